@@ -1,0 +1,14 @@
+//! gaitrig: a real-time capture appliance for markerless gait analysis, and its
+//! offline mesh-and-gait stage.
+//!
+//! Capture path (`gaitd`): [`source`] (cameras: synthetic, replay, V4L2) ->
+//! [`publish`] (iceoryx2 shared memory) , driven by [`daemon`] and steered over
+//! [`control`]. Time comes only from [`clock`]. Configuration is [`config`].
+//!
+//! Offline stage (`gaitstage`): [`sim`] (the digital actor and simulation),
+//! [`mesh`] (meshes, formats and the C2C metric), [`calib`] (camera model,
+//! calibration, undistortion), and the modules that follow in later issues.
+
+pub mod body;
+pub mod calib;
+pub mod mesh;
