@@ -1,0 +1,3 @@
+//! The capture daemon's wiring: capture threads, taps and status.
+
+pub mod tap;

@@ -1,0 +1,38 @@
+//! Frame taps: how in-process consumers (the recorder, frameset assembly,
+//! undistortion) see every frame without ever slowing capture.
+//!
+//! A capture thread calls [`FrameTap::frame`] for each frame right after it
+//! has published it to shared memory. Implementations must return at once:
+//! copy what they need into preallocated storage and hand it to their own
+//! thread through a bounded queue; when that queue or storage is full they
+//! drop the frame for themselves and count it. They must never block, lock a
+//! contended mutex, allocate per frame, or panic.
+//!
+//! ```
+//! use gaitrig::daemon::tap::FrameTap;
+//! use gaitrig::publish::header::FrameHeader;
+//! use std::sync::atomic::{AtomicU64, Ordering};
+//! #[derive(Debug, Default)]
+//! struct Count(AtomicU64);
+//! impl FrameTap for Count {
+//!     fn name(&self) -> &str { "count" }
+//!     fn frame(&self, _h: &FrameHeader, payload: &[u8]) {
+//!         self.0.fetch_add(payload.len() as u64, Ordering::Relaxed);
+//!     }
+//! }
+//! let c = Count::default();
+//! c.frame(&FrameHeader::new("cam0", 0), &[1, 2, 3]);
+//! assert_eq!(c.0.load(Ordering::Relaxed), 3);
+//! ```
+
+use crate::publish::header::FrameHeader;
+
+/// An in-process consumer of published frames; see the module docs.
+pub trait FrameTap: Send + Sync + std::fmt::Debug {
+    /// A short name for logs and status.
+    fn name(&self) -> &str;
+    /// Sees one published frame; must not block.
+    fn frame(&self, header: &FrameHeader, payload: &[u8]);
+    /// Capture of all cameras has stopped; flush and finish in the background.
+    fn capture_stopped(&self) {}
+}
