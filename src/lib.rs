@@ -13,6 +13,7 @@ pub mod body;
 pub mod calib;
 pub mod clock;
 pub mod config;
+pub mod control;
 pub mod daemon;
 pub mod mesh;
 pub mod publish;

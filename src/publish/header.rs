@@ -136,6 +136,13 @@ pub enum HeaderError {
     },
 }
 
+impl Default for FrameHeader {
+    /// A header with magic, version and length set and everything else zero.
+    fn default() -> Self {
+        FrameHeader::new("", 0)
+    }
+}
+
 impl FrameHeader {
     /// A zeroed header for a camera, with magic, version and length set.
     pub fn new(camera_id: &str, camera_index: u16) -> FrameHeader {

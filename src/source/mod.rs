@@ -28,7 +28,8 @@
 //! }
 //! ```
 
-// pub mod synthetic;
+pub mod mjpeg;
+pub mod synthetic;
 
 use crate::clock::MonoNs;
 use std::time::Duration;
@@ -102,6 +103,17 @@ pub enum SourceError {
     EndOfStream {
         /// Camera id.
         camera: String,
+    },
+    /// A frame arrived damaged (driver error flag, undecodable JPEG); it is
+    /// skipped and counted, and the stream goes on.
+    #[error("camera {camera}: frame {sequence} is corrupt ({reason}), skipped")]
+    Corrupt {
+        /// Camera id.
+        camera: String,
+        /// Its sequence number.
+        sequence: u64,
+        /// What is wrong with it.
+        reason: String,
     },
     /// A call in the wrong state (e.g. `next` before `start`).
     #[error("camera {camera}: {call} called while {state}")]

@@ -1,0 +1,181 @@
+//! A subscriber that checks a camera stream as a client sees it: headers
+//! decode, sequences have no gaps, timestamps strictly increase, payloads are
+//! MJPEG of the advertised size, and the latency from publish to receive.
+//! Used by `gaitctl demo`, the tests and the latency benchmark; one named
+//! thread per camera (`mon-<id>`), each woken by the publisher's event.
+
+use super::{CameraSubscriber, PublishError};
+use crate::source::mjpeg;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// What a monitor saw on one camera.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StreamReport {
+    /// Camera id.
+    pub camera: String,
+    /// Samples received.
+    pub frames: u64,
+    /// First and last sequence received.
+    pub first_sequence: Option<u64>,
+    /// Last sequence received.
+    pub last_sequence: Option<u64>,
+    /// Missing sequence numbers between first and last.
+    pub sequence_gaps: u64,
+    /// Frames whose capture timestamp did not increase.
+    pub non_increasing_timestamps: u64,
+    /// Headers that failed validation.
+    pub bad_headers: u64,
+    /// Payloads that are not complete JPEGs of the header's size.
+    pub bad_payloads: u64,
+    /// Frames the daemon itself reported lost (`lost_before`).
+    pub reported_lost: u64,
+    /// Publish-to-receive latencies, ns (only when recording latencies).
+    #[serde(skip)]
+    pub latencies_ns: Vec<u64>,
+    /// Capture timestamps, ns (only when recording timestamps).
+    #[serde(skip)]
+    pub capture_ns: Vec<u64>,
+    /// One payload, kept for decoding checks.
+    #[serde(skip)]
+    pub sample_payload: Option<Vec<u8>>,
+}
+
+/// Monitors several cameras until stopped.
+#[derive(Debug)]
+pub struct Monitor {
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<Result<StreamReport, PublishError>>>,
+}
+
+/// What to keep besides the counters.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MonitorOptions {
+    /// Keep every latency (preallocated for this many frames per camera).
+    pub keep_latencies: Option<usize>,
+    /// Keep every capture timestamp.
+    pub keep_timestamps: bool,
+    /// Subscriber buffer size.
+    pub buffer: usize,
+}
+
+impl Monitor {
+    /// Subscribes to each camera on its own thread.
+    pub fn start(
+        prefix: &str,
+        cameras: &[String],
+        options: MonitorOptions,
+        clock: crate::clock::SharedClock,
+    ) -> Result<Monitor, PublishError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut threads = Vec::new();
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded(cameras.len().max(1));
+        for id in cameras {
+            let (prefix, id, stop, clock, ready) = (prefix.to_string(), id.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
+            let h = std::thread::Builder::new()
+                .name(format!("mon-{id}"))
+                .spawn(move || watch(&prefix, &id, options, &stop, &*clock, ready))
+                .map_err(|e| PublishError::Setup { detail: e.to_string(), service: cameras.join(",") })?;
+            threads.push(h);
+        }
+        for _ in cameras {
+            match ready_rx.recv_timeout(Duration::from_secs(10)) {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => return Err(e),
+                Err(_) => return Err(PublishError::Setup { detail: "monitor thread did not start".into(), service: prefix.into() }),
+            }
+        }
+        Ok(Monitor { stop, threads })
+    }
+
+    /// Stops and returns the reports, in camera order.
+    pub fn finish(self) -> Result<Vec<StreamReport>, PublishError> {
+        self.stop.store(true, Ordering::Relaxed);
+        let mut out = Vec::new();
+        for t in self.threads {
+            match t.join() {
+                Ok(r) => out.push(r?),
+                Err(_) => return Err(PublishError::Setup { detail: "monitor thread panicked".into(), service: String::new() }),
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn watch(
+    prefix: &str,
+    id: &str,
+    options: MonitorOptions,
+    stop: &AtomicBool,
+    clock: &dyn crate::clock::Clock,
+    ready: crossbeam_channel::Sender<Result<(), PublishError>>,
+) -> Result<StreamReport, PublishError> {
+    let setup = (|| {
+        let node = super::node(&format!("monitor-{id}-{}", std::process::id()))?;
+        let sub = CameraSubscriber::open(&node, prefix, id, options.buffer.max(1))?;
+        Ok::<_, PublishError>((node, sub))
+    })();
+    let (_node, sub) = match setup {
+        Ok(v) => {
+            let _ = ready.send(Ok(()));
+            v
+        }
+        Err(e) => {
+            let _ = ready.send(Err(PublishError::Setup { detail: e.to_string(), service: id.to_string() }));
+            return Err(e);
+        }
+    };
+    let mut r = StreamReport { camera: id.to_string(), ..Default::default() };
+    if let Some(n) = options.keep_latencies {
+        r.latencies_ns.reserve(n);
+        if options.keep_timestamps {
+            r.capture_ns.reserve(n);
+        }
+    }
+    let mut last_ts: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) {
+        sub.wait(Duration::from_millis(50))?;
+        while let Some(sample) = sub.receive()? {
+            let now = clock.now().0;
+            let h = *sample.user_header();
+            let payload = sample.payload();
+            r.frames += 1;
+            if h.validate().is_err() {
+                r.bad_headers += 1;
+                continue;
+            }
+            if options.keep_latencies.is_some() {
+                r.latencies_ns.push(now.saturating_sub(h.publish_mono_ns));
+            }
+            if options.keep_timestamps {
+                r.capture_ns.push(h.capture_mono_ns);
+            }
+            if let Some(prev) = r.last_sequence {
+                r.sequence_gaps += crate::daemon::stats::sequence_gap(Some(prev), h.sequence);
+            } else {
+                r.first_sequence = Some(h.sequence);
+            }
+            r.last_sequence = Some(h.sequence);
+            if let Some(t) = last_ts {
+                if h.capture_mono_ns <= t {
+                    r.non_increasing_timestamps += 1;
+                }
+            }
+            last_ts = Some(h.capture_mono_ns);
+            r.reported_lost += h.lost_before as u64;
+            let ok = payload.len() == h.payload_len as usize
+                && mjpeg::looks_complete(payload)
+                && mjpeg::dimensions(payload) == Some((h.width, h.height));
+            if !ok {
+                r.bad_payloads += 1;
+            }
+            if r.sample_payload.is_none() {
+                r.sample_payload = Some(payload.to_vec());
+            }
+        }
+    }
+    Ok(r)
+}

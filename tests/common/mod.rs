@@ -1,0 +1,130 @@
+//! Helpers shared by the integration tests: temporary rigs and daemons.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The repository root.
+pub fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+/// A render cache shared by all tests of this build.
+pub fn cache_dir() -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR")).join("synthetic-cache")
+}
+
+/// The synthetic rig config, with edits, written into `dir`.
+pub fn write_rig(dir: &Path, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+    let text = std::fs::read_to_string(repo("firmware-config/synthetic.toml")).unwrap();
+    let mut t: toml::Table = toml::from_str(&text).unwrap();
+    if let Some(toml::Value::Table(s)) = t.get_mut("synthetic") {
+        s.insert("cache_dir".into(), toml::Value::String(cache_dir().display().to_string()));
+    }
+    edit(&mut t);
+    let path = dir.join("rig.toml");
+    std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+    path
+}
+
+/// Shrinks every camera's mode (fast to render, for control-path tests).
+pub fn small_mode(t: &mut toml::Table, width: i64, height: i64, cameras: usize) {
+    if let Some(toml::Value::Array(cams)) = t.get_mut("camera") {
+        cams.truncate(cameras);
+        for c in cams {
+            if let Some(toml::Value::Table(m)) = c.get_mut("mode") {
+                m.insert("width".into(), toml::Value::Integer(width));
+                m.insert("height".into(), toml::Value::Integer(height));
+            }
+        }
+    }
+}
+
+/// A unique iceoryx2 prefix for a test.
+pub fn prefix(name: &str) -> String {
+    format!("gaitrig-test-{name}-{}", std::process::id())
+}
+
+/// A running gaitd, killed on drop.
+pub struct Gaitd {
+    pub child: Child,
+    pub socket: PathBuf,
+    pub prefix: String,
+    pub log: PathBuf,
+}
+
+impl Gaitd {
+    /// Starts gaitd on `config` and waits until it answers.
+    pub fn spawn(dir: &Path, config: &Path, prefix: &str) -> Gaitd {
+        let socket = dir.join("gaitd.sock");
+        let log = dir.join("gaitd.log");
+        let child = Command::new(env!("CARGO_BIN_EXE_gaitd"))
+            .arg("--config")
+            .arg(config)
+            .arg("--socket")
+            .arg(&socket)
+            .arg("--service-prefix")
+            .arg(prefix)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let mut d = Gaitd { child, socket, prefix: prefix.to_string(), log };
+        d.wait_ready();
+        d
+    }
+
+    fn wait_ready(&mut self) {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                panic!("gaitd exited early ({st}): {}", std::fs::read_to_string(&self.log).unwrap_or_default());
+            }
+            if self.socket.exists() && gaitctl(&["--socket", self.socket.to_str().unwrap(), "status"]).status.success() {
+                return;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(900), "gaitd not ready after 15 minutes");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Runs gaitctl against this daemon.
+    pub fn ctl(&self, args: &[&str]) -> Output {
+        let mut a = vec!["--socket", self.socket.to_str().unwrap()];
+        a.extend_from_slice(args);
+        gaitctl(&a)
+    }
+
+    /// Asks the daemon to exit and waits for it.
+    pub fn shutdown(mut self) -> std::process::ExitStatus {
+        let _ = self.ctl(&["shutdown"]);
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                return st;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "gaitd did not exit");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Gaitd {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Runs gaitctl.
+pub fn gaitctl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gaitctl")).args(args).output().unwrap()
+}
+
+/// Stdout and stderr as text.
+pub fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
