@@ -17,4 +17,5 @@ pub mod control;
 pub mod daemon;
 pub mod mesh;
 pub mod publish;
+pub mod sim;
 pub mod source;
