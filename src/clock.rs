@@ -112,9 +112,8 @@ impl Clock for SystemClock {
         loop {
             // SAFETY: `ts` is a valid timespec; the remainder pointer may be null
             // with TIMER_ABSTIME.
-            let rc = unsafe {
-                libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
-            };
+            let rc =
+                unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
             if rc != libc::EINTR {
                 break;
             }

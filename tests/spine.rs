@@ -1,6 +1,8 @@
 //! The capture spine end to end: gaitd on the synthetic rig, a subscriber in
 //! this (separate) process, and gaitctl against the running daemon.
 
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use common::*;
@@ -12,14 +14,22 @@ use std::time::Duration;
 #[test]
 fn a_separate_subscriber_gets_every_frame_of_seven_cameras_for_ten_seconds() {
     let dir = tempfile::tempdir().unwrap();
-    let config = write_rig(dir.path(), |_| {});
+    // A one-second subscriber buffer: the test machine is shared with other
+    // tests, and a starved subscriber must not lose frames to overflow.
+    let config = write_rig(dir.path(), |t| {
+        if let Some(toml::Value::Table(p)) = t.get_mut("publish") {
+            p.insert("max_subscribers".into(), toml::Value::Integer(2));
+            p.insert("subscriber_buffer".into(), toml::Value::Integer(60));
+        }
+    });
     let cfg = gaitrig::config::load(&config).unwrap();
     let prefix = prefix("ten-seconds");
     let d = Gaitd::spawn(dir.path(), &config, &prefix);
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     assert_eq!(ids.len(), 7);
     let clock: SharedClock = Arc::new(SystemClock);
-    let opts = MonitorOptions { keep_latencies: Some(800), keep_timestamps: true, buffer: cfg.publish.subscriber_buffer };
+    let opts =
+        MonitorOptions { keep_latencies: Some(800), keep_timestamps: true, buffer: cfg.publish.subscriber_buffer };
     let monitor = Monitor::start(&prefix, &ids, opts, clock).unwrap();
     let o = d.ctl(&["start"]);
     assert!(o.status.success(), "{}", text(&o));
@@ -32,7 +42,12 @@ fn a_separate_subscriber_gets_every_frame_of_seven_cameras_for_ten_seconds() {
     for (r, cam) in reports.iter().zip(cams) {
         let published = cam["frames"].as_u64().unwrap();
         assert!(r.frames >= 600, "{}: only {} frames in 10 s", r.camera, r.frames);
-        assert_eq!(r.first_sequence, Some(0), "{}: the subscriber connected before start, so it sees frame 0", r.camera);
+        assert_eq!(
+            r.first_sequence,
+            Some(0),
+            "{}: the subscriber connected before start, so it sees frame 0",
+            r.camera
+        );
         assert_eq!(r.sequence_gaps, 0, "{}: gaps in the sequence", r.camera);
         assert_eq!(r.reported_lost, 0, "{}", r.camera);
         assert_eq!(r.bad_headers, 0, "{}", r.camera);
@@ -114,10 +129,10 @@ fn gaitctl_start_stop_status_and_their_error_cases() {
 fn gaitd_refuses_a_broken_config_and_names_the_field() {
     let dir = tempfile::tempdir().unwrap();
     let config = write_rig(dir.path(), |t| {
-        if let Some(toml::Value::Array(cams)) = t.get_mut("camera") {
-            if let Some(toml::Value::Table(m)) = cams[1].get_mut("mode") {
-                m.insert("fps".into(), toml::Value::Integer(0));
-            }
+        if let Some(toml::Value::Array(cams)) = t.get_mut("camera")
+            && let Some(toml::Value::Table(m)) = cams[1].get_mut("mode")
+        {
+            m.insert("fps".into(), toml::Value::Integer(0));
         }
     });
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_gaitd"))

@@ -37,7 +37,8 @@ struct Args {
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("GAITRIG_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            tracing_subscriber::EnvFilter::try_from_env("GAITRIG_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -59,7 +60,8 @@ fn run(args: Args) -> Result<()> {
     // Bind first: a second daemon on the same socket must fail before it renders or opens anything.
     let server = ControlServer::bind(&socket)?;
     info!(config = %args.config.display(), socket = %socket.display(), prefix = %prefix, "gaitd starting");
-    let options = DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
+    let options =
+        DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options, clock, sources).context("cannot start the daemon")?;

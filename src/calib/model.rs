@@ -49,14 +49,7 @@ impl Intrinsics {
     /// Intrinsics for a sensor with a given horizontal field of view, centred.
     pub fn from_hfov(width: u32, height: u32, hfov_deg: f64) -> Intrinsics {
         let fx = (width as f64 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
-        Intrinsics {
-            width,
-            height,
-            fx,
-            fy: fx,
-            cx: (width as f64 - 1.0) / 2.0,
-            cy: (height as f64 - 1.0) / 2.0,
-        }
+        Intrinsics { width, height, fx, fy: fx, cx: (width as f64 - 1.0) / 2.0, cy: (height as f64 - 1.0) / 2.0 }
     }
 }
 

@@ -380,16 +380,15 @@ pub const KNOWN_CONTROLS: &[&str] = &[
 
 /// Reads and validates a configuration file.
 pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { source, path: path.to_path_buf() })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| ConfigError::Read { source, path: path.to_path_buf() })?;
     parse(&text, path)
 }
 
 /// Parses and validates configuration text; `path` is only used in errors.
 pub fn parse(text: &str, path: &Path) -> Result<RigConfig, ConfigError> {
-    let cfg: RigConfig = toml::from_str(text).map_err(|e| ConfigError::Syntax {
-        message: syntax_message(&e, text),
-        path: path.to_path_buf(),
-    })?;
+    let cfg: RigConfig = toml::from_str(text)
+        .map_err(|e| ConfigError::Syntax { message: syntax_message(&e, text), path: path.to_path_buf() })?;
     validate(&cfg, text, path)?;
     Ok(cfg)
 }
@@ -422,10 +421,10 @@ fn locate(text: &str, path: &[Seg<'_>]) -> Option<usize> {
             Seg::Key(k) => {
                 let next = item.get(k)?;
                 span = next.span().or(span);
-                if let Some(t) = item.as_table_like() {
-                    if let Some((key, _)) = t.get_key_value(k) {
-                        span = key.span().or(span);
-                    }
+                if let Some(t) = item.as_table_like()
+                    && let Some((key, _)) = t.get_key_value(k)
+                {
+                    span = key.span().or(span);
                 }
                 next
             }
@@ -525,7 +524,9 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
     }
     let s = &cfg.synthetic;
     if !(1..=100).contains(&s.jpeg_quality) {
-        return Err(v.fail(&[Key("synthetic"), Key("jpeg_quality")], format!("must be 1..=100, got {}", s.jpeg_quality)));
+        return Err(
+            v.fail(&[Key("synthetic"), Key("jpeg_quality")], format!("must be 1..=100, got {}", s.jpeg_quality))
+        );
     }
     v.range(&[Key("synthetic"), Key("subject_height_m")], s.subject_height_m, 1.0, 2.3, "m")?;
     v.range(&[Key("synthetic"), Key("cadence_steps_per_min")], s.cadence_steps_per_min, 40.0, 200.0, "steps/min")?;
@@ -547,10 +548,7 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
             && c.id.len() <= crate::publish::header::CAMERA_ID_LEN
             && c.id.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-');
         if !id_ok {
-            return Err(v.fail(
-                &f("id"),
-                format!("must be 1-24 ASCII letters, digits, '_' or '-', got {:?}", c.id),
-            ));
+            return Err(v.fail(&f("id"), format!("must be 1-24 ASCII letters, digits, '_' or '-', got {:?}", c.id)));
         }
         if let Some(j) = ids.insert(&c.id, i) {
             return Err(v.fail(&f("id"), format!("{:?} is already used by camera[{j}]", c.id)));
@@ -591,14 +589,19 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
         v.range(&sf("jitter_ms"), sc.jitter_ms, 0.0, period_ms / 8.0, "ms")?;
         v.range(&sf("phase_ms"), sc.phase_ms, 0.0, period_ms, "ms")?;
         v.range(&sf("drift_ppm"), sc.drift_ppm, -1000.0, 1000.0, "ppm")?;
-        if let Some(d) = sc.distortion {
-            if d.iter().any(|x| !x.is_finite() || x.abs() > 2.0) {
-                return Err(v.fail(&sf("distortion"), format!("coefficients must be finite and within ±2, got {d:?}")));
-            }
+        if let Some(d) = sc.distortion
+            && d.iter().any(|x| !x.is_finite() || x.abs() > 2.0)
+        {
+            return Err(v.fail(&sf("distortion"), format!("coefficients must be finite and within ±2, got {d:?}")));
         }
     }
     let max_payload = cfg.publish.max_payload_bytes;
-    if let Some((i, c)) = cfg.cameras.iter().enumerate().find(|(_, c)| (c.mode.width as usize * c.mode.height as usize) / 2 > max_payload * 4) {
+    if let Some((i, c)) = cfg
+        .cameras
+        .iter()
+        .enumerate()
+        .find(|(_, c)| (c.mode.width as usize * c.mode.height as usize) / 2 > max_payload * 4)
+    {
         return Err(v.fail(
             &[Key("publish"), Key("max_payload_bytes")],
             format!(

@@ -10,7 +10,9 @@ use std::time::Duration;
 pub fn request(socket: &Path, req: &Request, timeout: Duration) -> Result<Response, ControlError> {
     let path = socket.to_path_buf();
     let stream = UnixStream::connect(socket).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound | std::io::ErrorKind::ConnectionRefused => ControlError::NotRunning { path: path.clone() },
+        std::io::ErrorKind::NotFound | std::io::ErrorKind::ConnectionRefused => {
+            ControlError::NotRunning { path: path.clone() }
+        }
         std::io::ErrorKind::PermissionDenied => ControlError::PermissionDenied { path: path.clone() },
         _ => ControlError::Io { what: "connect", source: e, path: path.clone() },
     })?;
@@ -20,7 +22,8 @@ pub fn request(socket: &Path, req: &Request, timeout: Duration) -> Result<Respon
     };
     stream.set_read_timeout(Some(timeout)).map_err(io("setup"))?;
     stream.set_write_timeout(Some(timeout)).map_err(io("setup"))?;
-    let mut line = serde_json::to_string(req).map_err(|e| ControlError::Protocol { detail: e.to_string(), path: path.clone() })?;
+    let mut line =
+        serde_json::to_string(req).map_err(|e| ControlError::Protocol { detail: e.to_string(), path: path.clone() })?;
     line.push('\n');
     (&stream).write_all(line.as_bytes()).map_err(io("write"))?;
     let mut reader = BufReader::new(&stream);

@@ -28,14 +28,23 @@ impl ControlServer {
             if UnixStream::connect(path).is_ok() {
                 return Err(ControlError::InUse { path: p });
             }
-            std::fs::remove_file(path).map_err(|source| ControlError::Io { what: "remove stale", source, path: p.clone() })?;
+            std::fs::remove_file(path).map_err(|source| ControlError::Io {
+                what: "remove stale",
+                source,
+                path: p.clone(),
+            })?;
         }
-        if let Some(dir) = path.parent() {
-            if !dir.as_os_str().is_empty() {
-                std::fs::create_dir_all(dir).map_err(|source| ControlError::Io { what: "create directory", source, path: p.clone() })?;
-            }
+        if let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(dir).map_err(|source| ControlError::Io {
+                what: "create directory",
+                source,
+                path: p.clone(),
+            })?;
         }
-        let listener = UnixListener::bind(path).map_err(|source| ControlError::Io { what: "bind", source, path: p.clone() })?;
+        let listener =
+            UnixListener::bind(path).map_err(|source| ControlError::Io { what: "bind", source, path: p.clone() })?;
         listener.set_nonblocking(true).map_err(|source| ControlError::Io { what: "setup", source, path: p.clone() })?;
         Ok(ControlServer { listener, path: p })
     }

@@ -88,7 +88,13 @@ pub fn run(ctx: CaptureContext) {
         Err(e) => return fail_setup(&ctx, e),
     };
     let _ = ctx.ready.send(Ok(()));
-    let mut capture = Capture { ctx, publisher, warn_drop: RateLimit::default(), warn_timeout: RateLimit::default(), warn_corrupt: RateLimit::default() };
+    let mut capture = Capture {
+        ctx,
+        publisher,
+        warn_drop: RateLimit::default(),
+        warn_timeout: RateLimit::default(),
+        warn_corrupt: RateLimit::default(),
+    };
     capture.idle_loop();
 }
 
@@ -179,6 +185,7 @@ impl Capture {
             stats.progress.fetch_add(1, Relaxed);
             match self.ctx.source.next(self.ctx.frame_timeout) {
                 Ok(frame) => {
+                    let ready = self.ctx.clock.now();
                     let meta = frame.meta;
                     let lost = sequence_gap(previous, meta.sequence);
                     previous = Some(meta.sequence);
@@ -189,7 +196,13 @@ impl Capture {
                             warn!(sequence = meta.sequence, lost, suppressed = n, "camera lost frames (sequence gap)");
                         }
                     }
-                    match self.publisher.publish(&meta, lost.min(u32::MAX as u64) as u32, realtime.offset_ns, frame.data, &*self.ctx.clock) {
+                    match self.publisher.publish(
+                        &meta,
+                        lost.min(u32::MAX as u64) as u32,
+                        realtime.offset_ns,
+                        frame.data,
+                        ready,
+                    ) {
                         Ok(header) => {
                             for tap in taps.iter() {
                                 tap.frame(&header, frame.data);

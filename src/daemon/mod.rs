@@ -195,7 +195,9 @@ impl Daemon {
         for (index, (mut source, cam)) in sources.into_iter().zip(&config.cameras).enumerate() {
             let stats = Arc::new(CameraStats::default());
             match source.open() {
-                Ok(info) => info!(camera = %cam.id, "{}: {}x{} at {:.2} fps", info.description, info.width, info.height, 1e9 / info.frame_period_ns as f64),
+                Ok(info) => {
+                    info!(camera = %cam.id, "{}: {}x{} at {:.2} fps", info.description, info.width, info.height, 1e9 / info.frame_period_ns as f64)
+                }
                 Err(e) => {
                     warn!(camera = %cam.id, "cannot open camera: {e}");
                     stats.set_state(CameraState::Failed);
@@ -226,11 +228,22 @@ impl Daemon {
         for (id, ready) in readies {
             match ready.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => return Err(DaemonError::Publish(crate::publish::PublishError::Setup { detail: e, service: id })),
+                Ok(Err(e)) => {
+                    return Err(DaemonError::Publish(crate::publish::PublishError::Setup { detail: e, service: id }));
+                }
                 Err(_) => return Err(DaemonError::ThreadGone { camera: id }),
             }
         }
-        Ok(Daemon { config, options, clock, cameras, taps: Arc::from(Vec::new()), tap_factories: Vec::new(), run: None, runs: 0 })
+        Ok(Daemon {
+            config,
+            options,
+            clock,
+            cameras,
+            taps: Arc::from(Vec::new()),
+            tap_factories: Vec::new(),
+            run: None,
+            runs: 0,
+        })
     }
 
     /// Adds a factory of taps for every run.
@@ -257,7 +270,10 @@ impl Daemon {
     pub fn start(&mut self, options: StartOptions) -> Result<Outcome, DaemonError> {
         if let Some(run) = &self.run {
             let secs = self.clock.now().0.saturating_sub(run.started_mono_ns) as f64 / 1e9;
-            return Ok(Outcome { changed: false, message: format!("already capturing (for {secs:.1} s); nothing changed") });
+            return Ok(Outcome {
+                changed: false,
+                message: format!("already capturing (for {secs:.1} s); nothing changed"),
+            });
         }
         let mut taps: Vec<Arc<dyn FrameTap>> = Vec::new();
         for f in &self.tap_factories {
@@ -359,10 +375,10 @@ impl Daemon {
             let _ = cam.commands.send(Command::Shutdown);
         }
         for cam in &mut self.cameras {
-            if let Some(h) = cam.handle.take() {
-                if h.join().is_err() {
-                    warn!(camera = %cam.id, "capture thread panicked");
-                }
+            if let Some(h) = cam.handle.take()
+                && h.join().is_err()
+            {
+                warn!(camera = %cam.id, "capture thread panicked");
             }
         }
     }

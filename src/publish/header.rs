@@ -15,7 +15,7 @@
 //! | 8      | u64      | `sequence`            | the camera's frame sequence (V4L2 `sequence`, widened); a gap means lost frames |
 //! | 16     | u64      | `capture_mono_ns`     | capture time, CLOCK_MONOTONIC ns (V4L2 SOE stamp for UVC) |
 //! | 24     | i64      | `capture_realtime_ns` | the same instant on CLOCK_REALTIME, ns since the Unix epoch |
-//! | 32     | u64      | `publish_mono_ns`     | when the sample was sent, CLOCK_MONOTONIC ns |
+//! | 32     | u64      | `publish_mono_ns`     | when the capture thread had the frame in hand (start of publishing), CLOCK_MONOTONIC ns |
 //! | 40     | u32      | `width`               | image width, px |
 //! | 44     | u32      | `height`              | image height, px |
 //! | 48     | u32      | `fourcc`              | pixel format, V4L2 fourcc (`MJPG` = 0x47504A4D) |

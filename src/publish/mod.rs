@@ -23,7 +23,6 @@
 pub mod header;
 pub mod monitor;
 
-use crate::clock::Clock;
 use crate::source::FrameMeta;
 use header::FrameHeader;
 use iceoryx2::port::listener::Listener;
@@ -234,18 +233,24 @@ impl CameraPublisher {
     }
 
     /// Publishes one frame: loans a sample, writes the header and copies the
-    /// payload into it (the one copy), stamps the publish time, sends, and
-    /// wakes subscribers. Returns the header as sent.
+    /// payload into it (the one copy), sends, and wakes subscribers. `ready`
+    /// is when the capture thread had the frame in hand; it becomes the
+    /// header's `publish_mono_ns`, so a subscriber measures the whole path.
+    /// Returns the header as sent.
     pub fn publish(
         &self,
         meta: &FrameMeta,
         lost_before: u32,
         realtime_offset_ns: i64,
         data: &[u8],
-        clock: &dyn Clock,
+        ready: crate::clock::MonoNs,
     ) -> Result<FrameHeader, PublishError> {
         if data.len() > self.max_payload {
-            return Err(PublishError::TooLarge { len: data.len(), max: self.max_payload, service: self.service.clone() });
+            return Err(PublishError::TooLarge {
+                len: data.len(),
+                max: self.max_payload,
+                service: self.service.clone(),
+            });
         }
         let mut sample = self
             .publisher
@@ -261,13 +266,9 @@ impl CameraPublisher {
         h.payload_len = data.len() as u32;
         h.flags = meta.flags;
         h.lost_before = lost_before;
-        let sample_ref = &mut sample;
-        let sample = {
-            // Stamp as late as possible, just before send.
-            h.publish_mono_ns = clock.now().0;
-            *sample_ref.user_header_mut() = h;
-            sample.write_from_slice(data)
-        };
+        h.publish_mono_ns = ready.0;
+        *sample.user_header_mut() = h;
+        let sample = sample.write_from_slice(data);
         sample
             .send()
             .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })?;

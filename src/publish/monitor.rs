@@ -74,7 +74,8 @@ impl Monitor {
         let mut threads = Vec::new();
         let (ready_tx, ready_rx) = crossbeam_channel::bounded(cameras.len().max(1));
         for id in cameras {
-            let (prefix, id, stop, clock, ready) = (prefix.to_string(), id.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
+            let (prefix, id, stop, clock, ready) =
+                (prefix.to_string(), id.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
             let h = std::thread::Builder::new()
                 .name(format!("mon-{id}"))
                 .spawn(move || watch(&prefix, &id, options, &stop, &*clock, ready))
@@ -85,7 +86,12 @@ impl Monitor {
             match ready_rx.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => return Err(e),
-                Err(_) => return Err(PublishError::Setup { detail: "monitor thread did not start".into(), service: prefix.into() }),
+                Err(_) => {
+                    return Err(PublishError::Setup {
+                        detail: "monitor thread did not start".into(),
+                        service: prefix.into(),
+                    });
+                }
             }
         }
         Ok(Monitor { stop, threads })
@@ -98,7 +104,12 @@ impl Monitor {
         for t in self.threads {
             match t.join() {
                 Ok(r) => out.push(r?),
-                Err(_) => return Err(PublishError::Setup { detail: "monitor thread panicked".into(), service: String::new() }),
+                Err(_) => {
+                    return Err(PublishError::Setup {
+                        detail: "monitor thread panicked".into(),
+                        service: String::new(),
+                    });
+                }
             }
         }
         Ok(out)
@@ -159,10 +170,10 @@ fn watch(
                 r.first_sequence = Some(h.sequence);
             }
             r.last_sequence = Some(h.sequence);
-            if let Some(t) = last_ts {
-                if h.capture_mono_ns <= t {
-                    r.non_increasing_timestamps += 1;
-                }
+            if let Some(t) = last_ts
+                && h.capture_mono_ns <= t
+            {
+                r.non_increasing_timestamps += 1;
             }
             last_ts = Some(h.capture_mono_ns);
             r.reported_lost += h.lost_before as u64;

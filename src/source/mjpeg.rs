@@ -59,7 +59,13 @@ mod tests {
     #[test]
     fn reads_dimensions_of_a_real_jpeg() {
         let rgb = vec![128u8; 64 * 48 * 3];
-        let img = turbojpeg::Image { pixels: rgb.as_slice(), width: 64, pitch: 64 * 3, height: 48, format: turbojpeg::PixelFormat::RGB };
+        let img = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: 64,
+            pitch: 64 * 3,
+            height: 48,
+            format: turbojpeg::PixelFormat::RGB,
+        };
         let jpeg = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).unwrap().to_vec();
         assert_eq!(dimensions(&jpeg), Some((64, 48)));
         assert!(looks_complete(&jpeg));

@@ -28,6 +28,7 @@
 //! }
 //! ```
 
+pub mod conformance;
 pub mod mjpeg;
 pub mod synthetic;
 

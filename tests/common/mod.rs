@@ -1,5 +1,5 @@
 //! Helpers shared by the integration tests: temporary rigs and daemons.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -81,7 +81,8 @@ impl Gaitd {
             if let Some(st) = self.child.try_wait().unwrap() {
                 panic!("gaitd exited early ({st}): {}", std::fs::read_to_string(&self.log).unwrap_or_default());
             }
-            if self.socket.exists() && gaitctl(&["--socket", self.socket.to_str().unwrap(), "status"]).status.success() {
+            if self.socket.exists() && gaitctl(&["--socket", self.socket.to_str().unwrap(), "status"]).status.success()
+            {
                 return;
             }
             assert!(t0.elapsed() < Duration::from_secs(900), "gaitd not ready after 15 minutes");

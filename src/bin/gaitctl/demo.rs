@@ -84,7 +84,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
     wait_ready(&socket, &mut daemon, &log_path)?;
 
     let clock: SharedClock = Arc::new(SystemClock);
-    let monitor = Monitor::start(&prefix, &cameras, MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() }, clock)?;
+    let monitor = Monitor::start(
+        &prefix,
+        &cameras,
+        MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() },
+        clock,
+    )?;
     let started = crate::simple_quiet(&socket, Request::Start { record: None })?;
     println!("{started}");
     let t0 = Instant::now();
@@ -107,7 +112,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mut ok = true;
     println!("\nseen by a separate subscriber process:");
     for r in &reports {
-        let clean = r.sequence_gaps == 0 && r.bad_headers == 0 && r.bad_payloads == 0 && r.non_increasing_timestamps == 0;
+        let clean =
+            r.sequence_gaps == 0 && r.bad_headers == 0 && r.bad_payloads == 0 && r.non_increasing_timestamps == 0;
         ok &= clean && r.frames > 0;
         println!(
             "  {:<8} {:>6} frames, seq {}..{}, gaps {}, bad headers {}, bad payloads {}, non-increasing timestamps {}",
@@ -144,14 +150,16 @@ fn wait_ready(socket: &Path, daemon: &mut DaemonGuard, log: &Path) -> Result<()>
         if let Some(status) = daemon.0.try_wait()? {
             let tail = std::fs::read_to_string(log).unwrap_or_default();
             let tail: Vec<&str> = tail.lines().rev().take(5).collect();
-            bail!("gaitd exited ({status}) before it was ready:\n{}", tail.into_iter().rev().collect::<Vec<_>>().join("\n"));
+            bail!(
+                "gaitd exited ({status}) before it was ready:\n{}",
+                tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+            );
         }
-        if client::request(socket, &Request::Status, Duration::from_secs(2)).is_ok() && socket.exists() {
-            if let Ok(s) = crate::fetch_status(socket) {
-                if !s.cameras.is_empty() {
-                    return Ok(());
-                }
-            }
+        if socket.exists()
+            && let Ok(s) = crate::fetch_status(socket)
+            && !s.cameras.is_empty()
+        {
+            return Ok(());
         }
         if !said && t0.elapsed() > Duration::from_secs(3) {
             println!("rendering one gait cycle per camera (first run only; cached afterwards)...");

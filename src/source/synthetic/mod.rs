@@ -259,7 +259,13 @@ pub struct SyntheticCamera {
 
 impl SyntheticCamera {
     /// A camera looping `frames` with the configured timing.
-    pub fn new(cam: &CameraConfig, index: usize, seed: u64, frames: Arc<Vec<Vec<u8>>>, clock: SharedClock) -> SyntheticCamera {
+    pub fn new(
+        cam: &CameraConfig,
+        index: usize,
+        seed: u64,
+        frames: Arc<Vec<Vec<u8>>>,
+        clock: SharedClock,
+    ) -> SyntheticCamera {
         let s = &cam.synthetic;
         let jitter_ns = s.jitter_ms * 1e6;
         SyntheticCamera {
@@ -346,10 +352,10 @@ impl FrameSource for SyntheticCamera {
         let exposure = self.exposure_time(k);
         let jitter = self.jitter.map(|n| n.sample(&mut self.rng).round() as i64).unwrap_or(0);
         let mut reported = exposure.offset(self.offset_ns + jitter);
-        if let Some(last) = self.last_reported {
-            if reported <= last {
-                reported = last.add_ns(1);
-            }
+        if let Some(last) = self.last_reported
+            && reported <= last
+        {
+            reported = last.add_ns(1);
         }
         let now = self.clock.now();
         let deadline = now.add_ns(timeout.as_nanos() as u64);
@@ -379,5 +385,93 @@ impl FrameSource for SyntheticCamera {
             self.state = State::Open;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::MockClock;
+    use crate::config::{Mode, SyntheticCamera as SynCfg};
+
+    fn camera(offset_ms: f64, jitter_ms: f64, phase_ms: f64, drift_ppm: f64) -> CameraConfig {
+        CameraConfig {
+            id: "c".into(),
+            selector: "synthetic:0".into(),
+            mode: Mode { width: 64, height: 48, format: "MJPG".into(), fps: 60 },
+            angle_deg: 90.0,
+            height_m: 0.5,
+            radius_m: 2.5,
+            controls: Default::default(),
+            synthetic: SynCfg { offset_ms, jitter_ms, phase_ms, drift_ppm, distortion: None },
+        }
+    }
+
+    fn frames() -> Arc<Vec<Vec<u8>>> {
+        let rgb = vec![100u8; 64 * 48 * 3];
+        let img = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: 64,
+            pitch: 192,
+            height: 48,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        Arc::new(vec![turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).unwrap().to_vec(); 3])
+    }
+
+    #[test]
+    fn timestamps_carry_offset_jitter_phase_and_drift() {
+        let clock = Arc::new(MockClock::new(MonoNs(1_000_000_000), 0));
+        let mut cam = SyntheticCamera::new(&camera(4.0, 0.5, 3.0, 100.0), 0, 7, frames(), clock.clone());
+        cam.open().unwrap();
+        cam.start().unwrap();
+        let n = 3000;
+        let mut residuals = Vec::new();
+        let mut last = 0;
+        for k in 0..n {
+            let cycle = Arc::clone(cam.cycle());
+            let f = cam.next(Duration::from_secs(1)).unwrap();
+            let (meta, len) = (f.meta, f.data.len());
+            assert_eq!(meta.sequence, k);
+            assert!(meta.capture.0 > last, "strictly increasing");
+            last = meta.capture.0;
+            residuals.push(meta.capture.diff(cam.exposure_time(k)) as f64);
+            // Frames come from the cycle in order.
+            assert_eq!(len, cycle[(k % 3) as usize].len());
+        }
+        let mean = residuals.iter().sum::<f64>() / n as f64;
+        let sd = (residuals.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+        assert!((mean - 4e6).abs() < 0.05e6, "mean offset {mean}");
+        assert!((sd - 0.5e6).abs() < 0.05e6, "jitter sd {sd}");
+        // Exposure grid: phase and drift.
+        let t0 = cam.exposure_time(0).0 - 3_000_000;
+        assert_eq!(t0 % 16_666_666, 0, "start on the period grid");
+        let span = cam.exposure_time(1000).0 - cam.exposure_time(0).0;
+        let expect = 1000.0 * 16_666_666.0 * (1.0 + 100e-6);
+        assert!((span as f64 - expect).abs() < 2.0, "drift: {span} vs {expect}");
+    }
+
+    #[test]
+    fn wrong_calls_are_state_errors() {
+        let clock = Arc::new(MockClock::new(MonoNs(0), 0));
+        let mut cam = SyntheticCamera::new(&camera(0.0, 0.0, 0.0, 0.0), 0, 1, frames(), clock);
+        assert!(matches!(cam.start(), Err(SourceError::State { .. })));
+        assert!(matches!(cam.next(Duration::from_millis(1)), Err(SourceError::State { .. })));
+        cam.open().unwrap();
+        assert!(matches!(cam.next(Duration::from_millis(1)), Err(SourceError::State { .. })));
+        cam.start().unwrap();
+        // A frame that is not due within the timeout is a timeout.
+        let _ = cam.next(Duration::from_secs(1)).unwrap();
+        assert!(matches!(cam.next(Duration::from_nanos(1)), Err(SourceError::Timeout { .. })));
+    }
+
+    #[test]
+    fn cadence_rounds_to_whole_frames_per_cycle() {
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/firmware-config/synthetic.toml")).unwrap();
+        let cfg = crate::config::parse(&text, Path::new("synthetic.toml")).unwrap();
+        let (p, n) = actor_for(&cfg, 60);
+        assert_eq!(n, 65);
+        assert!((p.cadence_steps_per_min - 120.0 * 60.0 / 65.0).abs() < 1e-9);
     }
 }

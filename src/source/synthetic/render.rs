@@ -225,9 +225,9 @@ fn raster_triangle(canvas: &mut Canvas, p: [(f64, f64, f64); 3], col: [[f64; 3];
                 continue;
             }
             canvas.depth[i] = z as f32;
-            for k in 0..3 {
+            for (k, out) in canvas.rgb[i * 3..i * 3 + 3].iter_mut().enumerate() {
                 let v = w0 * col[0][k] + w1 * col[1][k] + w2 * col[2][k];
-                canvas.rgb[i * 3 + k] = v.clamp(0.0, 255.0) as u8;
+                *out = v.clamp(0.0, 255.0) as u8;
             }
         }
     }

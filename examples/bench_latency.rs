@@ -1,0 +1,187 @@
+//! Benchmark: latency from "frame ready in the capture thread" to "sample
+//! received in another process", with seven synthetic cameras at 60 fps,
+//! against a baseline measured in the same run: bare iceoryx2 (a slice
+//! publisher plus an event notifier, no daemon) carrying payloads of the same
+//! size at the same total rate between two processes.
+//!
+//! Run by `tools/bench`; alone: `cargo run --release --example bench_latency -- --seconds 30`.
+
+use gaitrig::clock::{Clock, MonoNs, SharedClock, SystemClock};
+use gaitrig::publish::monitor::{Monitor, MonitorOptions};
+use iceoryx2::prelude::*;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn arg(name: &str) -> Option<String> {
+    let mut it = std::env::args();
+    while let Some(a) = it.next() {
+        if a == name {
+            return it.next();
+        }
+    }
+    None
+}
+
+fn percentile(sorted: &[u64], p: f64) -> u64 {
+    if sorted.is_empty() {
+        return 0;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn summary(name: &str, mut v: Vec<u64>) -> (u64, u64, u64) {
+    v.sort_unstable();
+    let (p50, p99, max) = (percentile(&v, 0.5), percentile(&v, 0.99), v.last().copied().unwrap_or(0));
+    println!("{name:<44} {:>7} {:>9.1} {:>9.1} {:>9.1}", v.len(), p50 as f64 / 1e3, p99 as f64 / 1e3, max as f64 / 1e3);
+    (p50, p99, max)
+}
+
+/// Child process of the baseline: publishes `payload` bytes at `rate` Hz.
+fn raw_publisher(service: &str, payload: usize, rate: f64, seconds: f64) -> Result<(), Box<dyn std::error::Error>> {
+    gaitrig::publish::quiet_iceoryx2();
+    let clock = SystemClock;
+    let node = NodeBuilder::new().create::<ipc::Service>()?;
+    let name = ServiceName::new(service)?;
+    let svc = node
+        .service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<u64>()
+        .subscriber_max_buffer_size(8)
+        .enable_safe_overflow(true)
+        .open_or_create()?;
+    let publisher = svc.publisher_builder().initial_max_slice_len(payload).create()?;
+    let notifier = node.service_builder(&name).event().open_or_create()?.notifier_builder().create()?;
+    let data = vec![0x5Au8; payload];
+    let period = (1e9 / rate) as u64;
+    // Give the subscriber time to connect.
+    std::thread::sleep(Duration::from_millis(500));
+    let mut next = clock.now();
+    let end = clock.now().add_ns((seconds * 1e9) as u64);
+    while clock.now() < end {
+        clock.sleep_until(next);
+        let ready = clock.now();
+        let mut s = publisher.loan_slice_uninit(payload)?;
+        *s.user_header_mut() = ready.0;
+        let s = s.write_from_slice(&data);
+        s.send()?;
+        notifier.notify()?;
+        next = next.add_ns(period);
+    }
+    Ok(())
+}
+
+fn baseline(payload: usize, rate: f64, seconds: f64) -> Result<Vec<u64>, Box<dyn std::error::Error>> {
+    let service = format!("gaitrig-bench-raw-{}", std::process::id());
+    let mut child = Command::new(std::env::current_exe()?)
+        .args(["--raw-publisher", &service, "--payload", &payload.to_string(), "--rate", &rate.to_string()])
+        .args(["--seconds", &seconds.to_string()])
+        .spawn()?;
+    let node = NodeBuilder::new().create::<ipc::Service>()?;
+    let name = ServiceName::new(&service)?;
+    let clock = SystemClock;
+    let t0 = Instant::now();
+    let svc = loop {
+        match node.service_builder(&name).publish_subscribe::<[u8]>().user_header::<u64>().open() {
+            Ok(s) => break s,
+            Err(_) if t0.elapsed() < Duration::from_secs(10) => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => return Err(format!("baseline publisher did not appear: {e:?}").into()),
+        }
+    };
+    let sub = svc.subscriber_builder().create()?;
+    let listener = node.service_builder(&name).event().open_or_create()?.listener_builder().create()?;
+    let mut lat = Vec::with_capacity((rate * seconds) as usize + 16);
+    while child.try_wait()?.is_none() {
+        listener.timed_wait(|_| {}, Duration::from_millis(50))?;
+        while let Some(s) = sub.receive()? {
+            let now = clock.now().0;
+            lat.push(now.saturating_sub(*s.user_header()));
+        }
+    }
+    Ok(lat)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    gaitrig::publish::quiet_iceoryx2();
+    if let Some(service) = arg("--raw-publisher") {
+        let payload: usize = arg("--payload").and_then(|v| v.parse().ok()).unwrap_or(300_000);
+        let rate: f64 = arg("--rate").and_then(|v| v.parse().ok()).unwrap_or(420.0);
+        let seconds: f64 = arg("--seconds").and_then(|v| v.parse().ok()).unwrap_or(10.0);
+        return raw_publisher(&service, payload, rate, seconds);
+    }
+    let seconds: u64 = arg("--seconds").and_then(|v| v.parse().ok()).unwrap_or(30);
+    let exe = std::env::current_exe()?;
+    let gaitd = arg("--gaitd")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| exe.parent().and_then(|p| p.parent()).map(|p| p.join("gaitd")).unwrap_or_default());
+    let config_src =
+        arg("--config").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("firmware-config/synthetic.toml"));
+    let dir = std::env::temp_dir().join(format!("gaitrig-bench-latency-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let cfg = gaitrig::config::load(&config_src)?;
+    let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
+    let socket = dir.join("gaitd.sock");
+    let prefix = format!("gaitrig-bench-{}", std::process::id());
+
+    println!("latency, frame ready in the capture thread -> sample received in another process");
+    println!("{:<44} {:>7} {:>9} {:>9} {:>9}", "path", "frames", "p50 us", "p99 us", "max us");
+
+    // Start gaitd first (it may render the synthetic rig on its first run).
+    let log = std::fs::File::create(dir.join("gaitd.log"))?;
+    let mut child = Command::new(&gaitd)
+        .args(["--config", config_src.to_str().unwrap_or_default(), "--socket", socket.to_str().unwrap_or_default()])
+        .args(["--service-prefix", &prefix])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()?;
+    let t0 = Instant::now();
+    while gaitrig::control::client::request(&socket, &gaitrig::control::Request::Status, Duration::from_secs(2))
+        .is_err()
+    {
+        if child.try_wait()?.is_some() || t0.elapsed() > Duration::from_secs(1800) {
+            return Err(format!("gaitd did not start; see {}", dir.join("gaitd.log").display()).into());
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // The mean payload of the synthetic cycle sets the baseline's payload size.
+    let clock: SharedClock = Arc::new(SystemClock);
+    let per_cam = (seconds as usize) * 61;
+    let monitor = Monitor::start(
+        &prefix,
+        &ids,
+        MonitorOptions { keep_latencies: Some(per_cam), keep_timestamps: false, buffer: cfg.publish.subscriber_buffer },
+        clock.clone(),
+    )?;
+    gaitrig::control::client::request(
+        &socket,
+        &gaitrig::control::Request::Start { record: None },
+        Duration::from_secs(30),
+    )?;
+    let started = clock.now();
+    clock.sleep_until(MonoNs(started.0 + seconds * 1_000_000_000));
+    gaitrig::control::client::request(&socket, &gaitrig::control::Request::Stop, Duration::from_secs(30))?;
+    std::thread::sleep(Duration::from_millis(200));
+    let reports = monitor.finish()?;
+    let _ = gaitrig::control::client::request(&socket, &gaitrig::control::Request::Shutdown, Duration::from_secs(10));
+    let _ = child.wait();
+    let payload =
+        reports.iter().filter_map(|r| r.sample_payload.as_ref().map(|p| p.len())).sum::<usize>() / reports.len().max(1);
+    let all: Vec<u64> = reports.iter().flat_map(|r| r.latencies_ns.iter().copied()).collect();
+    let gaps: u64 = reports.iter().map(|r| r.sequence_gaps).sum();
+
+    let rate = 60.0 * ids.len() as f64;
+    let base = baseline(payload, rate, (seconds as f64 / 2.0).max(5.0))?;
+    let (b50, b99, _) = summary(&format!("baseline: bare iceoryx2, {} KB at {rate:.0} Hz", payload / 1000), base);
+    let (g50, g99, gmax) = summary(&format!("gaitd: {} synthetic cameras x 60 fps", ids.len()), all);
+    println!(
+        "ratio gaitd/baseline: p50 {:.2}, p99 {:.2}",
+        g50 as f64 / b50.max(1) as f64,
+        g99 as f64 / b99.max(1) as f64
+    );
+    println!("goal: gaitd p99 < 100 us -> {}", if g99 < 100_000 { "met" } else { "NOT met" });
+    println!("sequence gaps seen by the subscriber: {gaps}; max latency {:.1} us", gmax as f64 / 1e3);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
