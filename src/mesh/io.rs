@@ -1,0 +1,2 @@
+//! Mesh files: PLY (read ascii / binary little / big endian; write binary
+//! little endian) and Wavefront OBJ (read and write).
