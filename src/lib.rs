@@ -12,4 +12,5 @@
 pub mod body;
 pub mod calib;
 pub mod mesh;
+pub mod selection;
 pub mod sim;

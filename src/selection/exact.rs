@@ -1,0 +1,255 @@
+//! Exact k-median camera selection by branch and bound: choose k cameras
+//! minimising MSE = (1/F) sum_f min_{c in S} a[c][f]^2.
+//!
+//! Incumbent: greedy addition followed by best-improvement swaps. Search:
+//! depth-first include/exclude over the cameras (ordered by their own cost),
+//! after removing cameras dominated by another on every keyframe. Bounds at a
+//! node with chosen set S, current per-frame cost `cur`, r picks left from the
+//! remaining cameras R:
+//! - LB1 = sum_f min(cur_f, min_{c in R} w[c][f]) (every frame gets its best
+//!   remaining camera);
+//! - LB2 = cost(S) - (sum of the r largest single-camera gains over R): the
+//!   gain of adding a set is at most the sum of its members' single gains
+//!   (the objective is supermodular in that sense).
+//!
+//! A node is pruned when max(LB1, LB2) >= incumbent. The result is `proven`
+//! when the search finishes within the node limit.
+//!
+//! ```
+//! use gaitrig::selection::{exact, ScoreMatrix};
+//! let m = ScoreMatrix::new(
+//!     vec!["a".into(), "b".into(), "c".into()], vec![0.2; 3], vec![0.0, 90.0, 180.0],
+//!     vec![vec![1.0, 5.0, 5.0], vec![5.0, 1.0, 5.0], vec![2.0, 2.0, 2.0]],
+//! ).unwrap();
+//! let r = exact::optimum(&m, 1, &exact::Limits::default());
+//! assert_eq!(r.cameras, vec![2]);
+//! assert!(r.proven);
+//! ```
+
+use super::{ScoreMatrix, mse};
+
+/// Search limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Maximum branch-and-bound nodes per k.
+    pub max_nodes: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_nodes: 20_000_000,
+        }
+    }
+}
+
+/// The optimum for one k.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Optimum {
+    /// Number of cameras.
+    pub k: usize,
+    /// The cameras (indices, ascending).
+    pub cameras: Vec<usize>,
+    /// MSE, mm^2.
+    pub mse: f64,
+    /// Whether optimality was proven (false: node limit hit; best found).
+    pub proven: bool,
+    /// Nodes explored.
+    pub nodes: u64,
+}
+
+/// Greedy addition from the empty set to k, then best-improvement swaps.
+fn heuristic(w: &[Vec<f64>], k: usize) -> Vec<usize> {
+    let c = w.len();
+    let f = w[0].len();
+    let cost = |s: &[usize]| -> f64 {
+        (0..f)
+            .map(|j| s.iter().map(|&i| w[i][j]).fold(f64::INFINITY, f64::min))
+            .sum()
+    };
+    let mut s: Vec<usize> = Vec::new();
+    while s.len() < k.min(c) {
+        let mut best = (usize::MAX, f64::INFINITY);
+        for i in 0..c {
+            if s.contains(&i) {
+                continue;
+            }
+            s.push(i);
+            let v = cost(&s);
+            s.pop();
+            if v < best.1 {
+                best = (i, v);
+            }
+        }
+        s.push(best.0);
+    }
+    let mut cur = cost(&s);
+    loop {
+        let mut improved = false;
+        for pos in 0..s.len() {
+            for i in 0..c {
+                if s.contains(&i) {
+                    continue;
+                }
+                let old = s[pos];
+                s[pos] = i;
+                let v = cost(&s);
+                if v < cur - 1e-12 {
+                    cur = v;
+                    improved = true;
+                } else {
+                    s[pos] = old;
+                }
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    s
+}
+
+struct Search<'a> {
+    w: &'a [Vec<f64>],
+    order: Vec<usize>,
+    /// suffix_min[i][f] = min over order[i..] of w[.][f].
+    suffix_min: Vec<Vec<f64>>,
+    best: f64,
+    best_set: Vec<usize>,
+    nodes: u64,
+    max_nodes: u64,
+    aborted: bool,
+}
+
+impl Search<'_> {
+    fn dfs(&mut self, idx: usize, chosen: &mut Vec<usize>, cur: &[f64], r: usize) {
+        self.nodes += 1;
+        if self.nodes > self.max_nodes {
+            self.aborted = true;
+            return;
+        }
+        let cost: f64 = cur.iter().sum();
+        if r == 0 {
+            if cost < self.best - 1e-12 {
+                self.best = cost;
+                self.best_set = chosen.clone();
+            }
+            return;
+        }
+        let left = self.order.len() - idx;
+        if left < r {
+            return;
+        }
+        let lb1: f64 = cur
+            .iter()
+            .zip(&self.suffix_min[idx])
+            .map(|(a, b)| a.min(*b))
+            .sum();
+        if lb1 >= self.best - 1e-12 {
+            return;
+        }
+        let mut gains: Vec<f64> = self.order[idx..]
+            .iter()
+            .map(|&c| {
+                cur.iter()
+                    .zip(&self.w[c])
+                    .map(|(a, b)| (a - b).max(0.0))
+                    .sum()
+            })
+            .collect();
+        let lb2 = if r < gains.len() {
+            gains.select_nth_unstable_by(r - 1, |a, b| b.total_cmp(a));
+            cost - gains[..r].iter().sum::<f64>()
+        } else {
+            cost - gains.iter().sum::<f64>()
+        };
+        if lb2 >= self.best - 1e-12 {
+            return;
+        }
+        // Include order[idx].
+        let c = self.order[idx];
+        let next: Vec<f64> = cur.iter().zip(&self.w[c]).map(|(a, b)| a.min(*b)).collect();
+        chosen.push(c);
+        self.dfs(idx + 1, chosen, &next, r - 1);
+        chosen.pop();
+        if self.aborted {
+            return;
+        }
+        // Exclude it.
+        self.dfs(idx + 1, chosen, cur, r);
+    }
+}
+
+/// The exact optimum for k cameras (k clamped to the camera count, at least 1).
+pub fn optimum(m: &ScoreMatrix, k: usize, limits: &Limits) -> Optimum {
+    let c = m.cameras.len();
+    let f = m.frames();
+    let k = k.clamp(1, c);
+    let w: Vec<Vec<f64>> = m
+        .scores
+        .iter()
+        .map(|r| r.iter().map(|v| v * v).collect())
+        .collect();
+    // Remove dominated cameras (another is at least as good everywhere and
+    // strictly better somewhere, or identical with a lower index), as long as
+    // k cameras remain.
+    let mut keep: Vec<usize> = (0..c)
+        .filter(|&i| {
+            !(0..c).any(|j| {
+                j != i
+                    && (0..f).all(|t| w[j][t] <= w[i][t])
+                    && ((0..f).any(|t| w[j][t] < w[i][t]) || j < i)
+            })
+        })
+        .collect();
+    if keep.len() < k {
+        keep = (0..c).collect();
+    }
+    let sub: Vec<Vec<f64>> = keep.iter().map(|&i| w[i].clone()).collect();
+    let inc = heuristic(&sub, k);
+    let cost = |s: &[usize]| -> f64 {
+        (0..f)
+            .map(|j| s.iter().map(|&i| sub[i][j]).fold(f64::INFINITY, f64::min))
+            .sum()
+    };
+    let mut order: Vec<usize> = (0..sub.len()).collect();
+    order.sort_by(|&a, &b| {
+        sub[a]
+            .iter()
+            .sum::<f64>()
+            .total_cmp(&sub[b].iter().sum::<f64>())
+    });
+    let n = order.len();
+    let mut suffix_min = vec![vec![f64::INFINITY; f]; n + 1];
+    for i in (0..n).rev() {
+        for t in 0..f {
+            suffix_min[i][t] = suffix_min[i + 1][t].min(sub[order[i]][t]);
+        }
+    }
+    let big = sub
+        .iter()
+        .flat_map(|r| r.iter())
+        .fold(0.0f64, |a, &b| a.max(b))
+        + 1.0;
+    let mut s = Search {
+        w: &sub,
+        order,
+        suffix_min,
+        best: cost(&inc) + 1e-9 * cost(&inc).abs().max(1.0),
+        best_set: inc.clone(),
+        nodes: 0,
+        max_nodes: limits.max_nodes,
+        aborted: false,
+    };
+    let cur = vec![big; f];
+    s.dfs(0, &mut Vec::new(), &cur, k);
+    let mut cams: Vec<usize> = s.best_set.iter().map(|&i| keep[i]).collect();
+    cams.sort_unstable();
+    Optimum {
+        k,
+        mse: mse(m, &cams),
+        cameras: cams,
+        proven: !s.aborted,
+        nodes: s.nodes,
+    }
+}
