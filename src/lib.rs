@@ -17,5 +17,6 @@ pub mod control;
 pub mod daemon;
 pub mod mesh;
 pub mod publish;
+pub mod selection;
 pub mod sim;
 pub mod source;
