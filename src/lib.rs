@@ -12,3 +12,4 @@
 pub mod body;
 pub mod calib;
 pub mod mesh;
+pub mod gait;
