@@ -396,10 +396,10 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     let bytes = std::fs::read(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;
     // c3dio indexes into the file without checking every offset: contain a
     // malformed file's panic and report it as an error on that file.
-    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes));
+    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(|e| format!("{e:?}")));
     let c3d = match parsed {
         Ok(Ok(c)) => c,
-        Ok(Err(e)) => return Err(GaitError::C3d { message: format!("unreadable ({e:?})"), path: path.into() }),
+        Ok(Err(e)) => return Err(GaitError::C3d { message: format!("unreadable ({e})"), path: path.into() }),
         Err(_) => return Err(GaitError::C3d { message: "malformed file (parser aborted)".into(), path: path.into() }),
     };
     let pts = &c3d.points;
@@ -430,10 +430,10 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
         });
     }
     let mut problems = Vec::new();
-    let first = u64::from(pts.first_frame.max(1));
+    let first = u64::from(pts.first_frame);
     let mut raw = Vec::with_capacity(pts.rows());
     for r in 0..pts.rows() {
-        let frame = first + r as u64 - 1;
+        let frame = first + r as u64;
         let mut kp: Keypoints = [None; 11];
         for k in Keypoint::ALL {
             let Some(c) = cols[k.index()] else { continue };
@@ -448,7 +448,7 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
             }
             kp[k.index()] = Some(Point3::new(p[0], p[1], p[2]) * scale);
         }
-        raw.push(TrialFrame { frame, t: (frame - first) as f64 / fps, keypoints: kp });
+        raw.push(TrialFrame { frame, t: r as f64 / fps, keypoints: kp });
     }
     finish(raw, fps, conv, path, problems)
 }

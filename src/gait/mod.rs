@@ -55,15 +55,15 @@
 //! ```
 
 pub mod angles;
-// pub mod c3d;
+pub mod c3d;
 pub mod cycles;
 pub mod events;
 pub mod footprint;
 pub mod input;
 pub mod normative;
 pub mod params;
-// pub mod plots;
-// pub mod report;
+pub mod plots;
+pub mod report;
 
 use nalgebra::Point3;
 use std::path::PathBuf;
