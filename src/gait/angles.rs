@@ -1,18 +1,21 @@
 //! Sagittal joint angles from keypoints, with clinical signs.
 //!
-//! Segments are projected on the sagittal plane spanned by the walking
-//! direction `f` (horizontal) and the vertical `z`. With `incl(v)` the angle of
-//! a downward segment `v` from the downward vertical, positive when its distal
-//! end is anterior (`atan2(v·f, -v·z)`):
+//! The pelvis frame is rebuilt from the keypoints: its lateral axis `y_p` runs
+//! from the right to the left hip joint centre, `z0` is the world vertical made
+//! perpendicular to `y_p`, and the pelvis vertical `z_p` is `z0` tilted forward
+//! about `y_p` by [`Sagittal::pelvic_tilt_deg`] (keypoints do not show the
+//! pelvic tilt; give it when known, e.g. from a static trial; default 0);
+//! `x_p = y_p × z_p` points forward. Then, per side:
 //!
-//! - hip flexion = `incl(knee - hip)`: the thigh against the pelvis vertical
-//!   (keypoints carry no pelvic tilt, so the pelvis vertical is the world
-//!   vertical); flexion positive;
-//! - knee flexion = `incl(thigh) - incl(shank)`: 180° minus the sagittal
-//!   hip-knee-ankle angle, flexion positive, hyperextension negative;
-//! - ankle dorsiflexion = `pitch(toe - heel) - incl(shank)`, where `pitch` is
-//!   the foot's angle above the horizontal: 0° with the foot at right angles
-//!   to the shank, dorsiflexion positive.
+//! - hip flexion = `atan2(d·x_p, -d·z_p)` with `d = knee - hip`: the thigh
+//!   against the pelvis vertical in the pelvis sagittal plane;
+//! - knee flexion = 180° minus the hip-knee-ankle angle, negative
+//!   (hyperextension) when the shank is ahead of the thigh in the sagittal plane;
+//! - ankle dorsiflexion = 90° minus the angle between the shank (knee - ankle)
+//!   and the sole line (toe - heel): 0° with the sole perpendicular to the
+//!   shank, dorsiflexion positive.
+//!
+//! Without both hips the walking direction [`Sagittal::forward`] stands in for `x_p`.
 //!
 //! ```
 //! use gaitrig::gait::angles::{inclination_deg, Sagittal};
@@ -26,7 +29,7 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::body::{self, Side};
+use crate::body::{self, Keypoint, Side};
 use crate::gait::{Keypoints, Trial};
 
 /// The sagittal plane: the walking direction (unit, horizontal) and up = +z.
@@ -34,11 +37,13 @@ use crate::gait::{Keypoints, Trial};
 pub struct Sagittal {
     /// Unit walking direction in the floor plane.
     pub forward: Vector3<f64>,
+    /// Anterior pelvic tilt added to the keypoint pelvis frame (degrees).
+    pub pelvic_tilt_deg: f64,
 }
 
 impl Default for Sagittal {
     fn default() -> Self {
-        Sagittal { forward: Vector3::x() }
+        Sagittal { forward: Vector3::x(), pelvic_tilt_deg: 0.0 }
     }
 }
 
@@ -49,7 +54,7 @@ impl Sagittal {
         let h = Vector3::new(d.x, d.y, 0.0);
         let n = h.norm();
         if n > 1e-9 && n.is_finite() {
-            Sagittal { forward: h / n }
+            Sagittal { forward: h / n, pelvic_tilt_deg: 0.0 }
         } else {
             Sagittal::default()
         }
@@ -99,24 +104,40 @@ pub fn joint_angles(kp: &Keypoints, side: Side, s: &Sagittal) -> Option<Sagittal
     let ankle = kp[body::ankle(side).index()]?;
     let heel = kp[body::heel(side).index()]?;
     let toe = kp[body::toe(side).index()]?;
-    let thigh = inclination_deg(s, &(knee - hip));
-    let shank = inclination_deg(s, &(ankle - knee));
-    let foot = pitch_deg(s, &(toe - heel));
-    Some(SagittalAngles {
-        hip_flexion_deg: thigh,
-        knee_flexion_deg: wrap180(thigh - shank),
-        ankle_dorsiflexion_deg: wrap180(foot - shank),
-    })
+    let (xp, zp) = pelvis_axes(kp, s);
+    let d = knee - hip;
+    let hip_flexion_deg = d.dot(&xp).atan2(-d.dot(&zp)).to_degrees();
+    let mut knee_flexion_deg = 180.0 - angle_deg(&(hip - knee), &(ankle - knee));
+    // Sign from the sagittal plane: hyperextension when the shank leans ahead of the thigh.
+    let plane = Sagittal { forward: xp, pelvic_tilt_deg: 0.0 };
+    if inclination_deg(&plane, &(ankle - knee)) > inclination_deg(&plane, &d) {
+        knee_flexion_deg = -knee_flexion_deg;
+    }
+    let ankle_dorsiflexion_deg = 90.0 - angle_deg(&(knee - ankle), &(toe - heel));
+    Some(SagittalAngles { hip_flexion_deg, knee_flexion_deg, ankle_dorsiflexion_deg })
 }
 
-fn wrap180(a: f64) -> f64 {
-    let mut x = a % 360.0;
-    if x > 180.0 {
-        x -= 360.0;
-    } else if x < -180.0 {
-        x += 360.0;
+fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let n = a.norm() * b.norm();
+    if n <= 0.0 {
+        return 0.0;
     }
-    x
+    (a.dot(b) / n).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The pelvis forward (`x_p`) and vertical (`z_p`) axes (see module docs).
+pub fn pelvis_axes(kp: &Keypoints, s: &Sagittal) -> (Vector3<f64>, Vector3<f64>) {
+    let tilt = s.pelvic_tilt_deg.to_radians();
+    let lat = match (kp[Keypoint::LHip.index()], kp[Keypoint::RHip.index()]) {
+        (Some(l), Some(r)) if (l - r).norm() > 1e-6 => (l - r).normalize(),
+        _ => s.left(),
+    };
+    let z = Vector3::z();
+    let z0 = z - lat * z.dot(&lat);
+    let z0 = if z0.norm() > 1e-9 { z0.normalize() } else { z };
+    let x0 = lat.cross(&z0);
+    let zp = z0 * tilt.cos() + x0 * tilt.sin();
+    (lat.cross(&zp), zp)
 }
 
 /// Per-frame angles of both sides over a trial: `[left, right]`, one entry per frame.

@@ -3,9 +3,12 @@
 //! **From footprints** ([`footprint_events`]): per foot, a *contact* is a run of
 //! frames whose footprint area exceeds [`EventConfig::contact_frac`] of the
 //! foot's full contact (runs shorter than [`EventConfig::min_stance_s`] are
-//! noise). In each contact, IC is where the run begins, FF the first frame at
-//! or above [`EventConfig::flat_frac`] of full contact, HR the first frame
-//! after that plateau below it, and TO where the run ends. An event between
+//! noise). Where the footprint lies along the foot (`u`, 0 at the heel
+//! keypoint, 1 at the toe keypoint) tells the rest: IC is where the run
+//! begins; FF the first frame whose footprint covers both the heel region
+//! (`u <` [`EventConfig::heel_region_u`]) and the forefoot region (`u >`
+//! [`EventConfig::toe_region_u`]); HR the first frame after FF without the heel
+//! region; TO where the run ends. An event between
 //! frames `k-1` and `k` (the first frame that meets its condition) is placed at
 //! their midpoint, so the error is at most half a frame plus the effect of the
 //! contact height.
@@ -39,14 +42,17 @@ use serde::{Deserialize, Serialize};
 use crate::body::{self, GaitEvent, Keypoint, Phase, Side};
 use crate::gait::Trial;
 use crate::gait::angles::Sagittal;
+use crate::gait::footprint::FootContact;
 
 /// Thresholds of the event detectors.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EventConfig {
     /// Contact when the area exceeds this fraction of full contact.
     pub contact_frac: f64,
-    /// Foot flat at or above this fraction of full contact.
-    pub flat_frac: f64,
+    /// The heel region is the footprint behind this fraction of the heel-toe length.
+    pub heel_region_u: f64,
+    /// The forefoot region is the footprint ahead of this fraction.
+    pub toe_region_u: f64,
     /// Shortest stance accepted (s).
     pub min_stance_s: f64,
     /// Half-window of the peak search (s); shorter than half a stride.
@@ -57,7 +63,7 @@ pub struct EventConfig {
 
 impl Default for EventConfig {
     fn default() -> Self {
-        EventConfig { contact_frac: 0.02, flat_frac: 0.9, min_stance_s: 0.15, peak_half_window_s: 0.3, kp_height_tol_m: 0.01 }
+        EventConfig { contact_frac: 0.01, heel_region_u: 0.3, toe_region_u: 0.65, min_stance_s: 0.15, peak_half_window_s: 0.3, kp_height_tol_m: 0.01 }
     }
 }
 
@@ -175,12 +181,17 @@ pub struct Stance {
     pub to: Option<f64>,
 }
 
-/// IC, FF, HR and TO of each contact in one foot's area curve (`None` = unknown frame).
-pub fn contact_events(t: &[f64], area: &[Option<f64>], full: f64, cfg: &EventConfig) -> Vec<Stance> {
+/// IC, FF, HR and TO of each contact in one foot's footprint series
+/// (`None` = unknown frame); `full` is the foot's full contact area (m²).
+pub fn contact_events(t: &[f64], fp: &[Option<FootContact>], full: f64, cfg: &EventConfig) -> Vec<Stance> {
     let n = t.len();
-    let on: Vec<Option<bool>> = area.iter().map(|a| a.map(|a| a > cfg.contact_frac * full)).collect();
-    let flat: Vec<Option<bool>> = area.iter().map(|a| a.map(|a| a >= cfg.flat_frac * full)).collect();
-    let mid = |k: usize| if k == 0 { t[0] } else { 0.5 * (t[k - 1] + t[k]) };
+    let on: Vec<Option<bool>> = fp.iter().map(|c| c.map(|c| c.area_m2 > cfg.contact_frac * full)).collect();
+    let heel_on = |c: &FootContact| c.u_range.is_some_and(|(lo, _)| lo < cfg.heel_region_u);
+    let flat: Vec<Option<bool>> = fp
+        .iter()
+        .map(|c| c.map(|c| heel_on(&c) && c.u_range.is_some_and(|(_, hi)| hi > cfg.toe_region_u)))
+        .collect();
+    let heel: Vec<Option<bool>> = fp.iter().map(|c| c.map(|c| heel_on(&c))).collect();
     let mut out = Vec::new();
     let mut i = 0;
     while i < n {
@@ -208,12 +219,10 @@ pub fn contact_events(t: &[f64], area: &[Option<f64>], full: f64, cfg: &EventCon
         let ic = prev_known_off.then(|| event_mid(t, &on, start));
         let to = next_known_off.then(|| event_mid(t, &on, end + 1));
         let ff_k = (start..=end).find(|&k| flat[k] == Some(true));
-        let ff = ff_k.filter(|&k| k > start || prev_known_off).map(|k| if k == start { mid(k) } else { event_mid(t, &flat, k) });
+        let ff = ff_k.filter(|&k| k > start || prev_known_off).map(|k| event_mid(t, &flat, k));
         let hr = ff_k.and_then(|k0| {
-            let k = (k0..=end).find(|&k| {
-                flat[k] == Some(false) && (k..=end).all(|m| flat[m] != Some(true))
-            })?;
-            Some(event_mid(t, &flat, k))
+            let k = (k0..=end).find(|&k| heel[k] == Some(false))?;
+            Some(event_mid(t, &heel, k))
         });
         out.push(Stance { ic, ff, hr, to });
     }
@@ -226,13 +235,16 @@ fn event_mid(t: &[f64], state: &[Option<bool>], k: usize) -> f64 {
     if k >= t.len() {
         return t[t.len() - 1];
     }
+    if prev == k {
+        return t[k];
+    }
     0.5 * (t[prev] + t[k])
 }
 
 /// Events from the footprint curves (`areas[side]` per frame, full contact per side).
 pub fn footprint_events(
     trial: &Trial,
-    areas: &[Vec<Option<f64>>; 2],
+    areas: &[Vec<Option<FootContact>>; 2],
     full: [f64; 2],
     s: &Sagittal,
     cfg: &EventConfig,
@@ -416,17 +428,21 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// A trapezoid footprint curve: 0 until ic, ramps to 1 by ff, flat, ramps down from hr to to.
-    fn curve(t: f64, ic: f64, ff: f64, hr: f64, to: f64) -> f64 {
-        if t <= ic || t >= to {
-            0.0
+    /// A footprint that grows from the heel (ic..ff), is full (ff..hr) and
+    /// shrinks to the toe (hr..to).
+    fn sample(t: f64, ic: f64, ff: f64, hr: f64, to: f64) -> Option<FootContact> {
+        let (area, lo, hi) = if t <= ic || t >= to {
+            return Some(FootContact { area_m2: 0.0, u_range: None });
         } else if t < ff {
-            0.1 + 0.9 * (t - ic) / (ff - ic)
+            let w = (t - ic) / (ff - ic);
+            (0.1 + 0.6 * w, -0.05, 0.65 * w + 0.01)
         } else if t <= hr {
-            1.0
+            (1.0, -0.05, 1.05)
         } else {
-            0.85 * (to - t) / (to - hr) + 0.01
-        }
+            let w = (t - hr) / (to - hr);
+            (0.9 * (1.0 - w) + 0.02, 0.3 + 0.7 * w, 1.05)
+        };
+        Some(FootContact { area_m2: area, u_range: Some((lo, hi)) })
     }
 
     proptest! {
@@ -434,15 +450,13 @@ mod tests {
         fn contact_events_within_a_frame(ic in 0.1f64..0.3, fps in 30.0f64..200.0) {
             let (ff, hr, to) = (ic + 0.1, ic + 0.4, ic + 0.6);
             let t: Vec<f64> = (0..(1.2 * fps) as usize).map(|i| i as f64 / fps).collect();
-            let a: Vec<Option<f64>> = t.iter().map(|&x| Some(curve(x, ic, ff, hr, to))).collect();
+            let a: Vec<Option<FootContact>> = t.iter().map(|&x| sample(x, ic, ff, hr, to)).collect();
             let st = contact_events(&t, &a, 1.0, &EventConfig::default());
             prop_assert_eq!(st.len(), 1);
             let dt = 1.0 / fps;
             prop_assert!((st[0].ic.unwrap() - ic).abs() <= dt);
             prop_assert!((st[0].to.unwrap() - to).abs() <= dt);
-            // FF where the ramp reaches 0.9, HR where it drops below 0.9.
-            let ff9 = ic + (ff - ic) * (0.8 / 0.9);
-            prop_assert!((st[0].ff.unwrap() - ff9).abs() <= dt, "ff {} vs {}", st[0].ff.unwrap(), ff9);
+            prop_assert!((st[0].ff.unwrap() - ff).abs() <= dt, "ff {} vs {}", st[0].ff.unwrap(), ff);
             prop_assert!((st[0].hr.unwrap() - hr).abs() <= dt);
         }
     }
@@ -450,7 +464,7 @@ mod tests {
     #[test]
     fn unknown_frames_do_not_split_a_contact() {
         let t: Vec<f64> = (0..100).map(|i| i as f64 / 100.0).collect();
-        let mut a: Vec<Option<f64>> = t.iter().map(|&x| Some(curve(x, 0.2, 0.3, 0.6, 0.8))).collect();
+        let mut a: Vec<Option<FootContact>> = t.iter().map(|&x| sample(x, 0.2, 0.3, 0.6, 0.8)).collect();
         a[50] = None;
         a[51] = None;
         let st = contact_events(&t, &a, 1.0, &EventConfig::default());
@@ -461,7 +475,10 @@ mod tests {
     #[test]
     fn a_contact_at_the_edges_has_no_ic_or_to() {
         let t: Vec<f64> = (0..100).map(|i| i as f64 / 100.0).collect();
-        let a: Vec<Option<f64>> = t.iter().map(|&x| Some(if x < 0.4 { 1.0 } else { 0.0 })).collect();
+        let a: Vec<Option<FootContact>> = t
+            .iter()
+            .map(|&x| Some(FootContact { area_m2: if x < 0.4 { 1.0 } else { 0.0 }, u_range: (x < 0.4).then_some((0.0, 1.0)) }))
+            .collect();
         let st = contact_events(&t, &a, 1.0, &EventConfig::default());
         assert_eq!(st.len(), 1);
         assert!(st[0].ic.is_none() && st[0].ff.is_none() && st[0].to.is_some());

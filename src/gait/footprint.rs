@@ -85,9 +85,25 @@ fn shoelace(poly: &[Point2<f64>]) -> f64 {
     0.5 * s.abs()
 }
 
+/// One foot's footprint in one frame.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FootContact {
+    /// Contact area projected on the floor (m²).
+    pub area_m2: f64,
+    /// Extent of the footprint along the foot, as fractions `u` of the
+    /// heel-to-toe keypoint distance (0 = heel, 1 = toe; beyond for the
+    /// rounded ends); `None` without contact.
+    pub u_range: Option<(f64, f64)>,
+}
+
 /// Contact areas (m²) of the left and right foot in one mesh; `None` for a
 /// foot whose keypoints are missing or that the mesh does not contain.
 pub fn foot_areas(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option<f64>; 2] {
+    foot_contacts(mesh, kp, cfg).map(|c| c.map(|c| c.area_m2))
+}
+
+/// Footprints of the left and right foot in one mesh (see [`foot_areas`]).
+pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option<FootContact>; 2] {
     let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
     let segs = [seg(Side::Left), seg(Side::Right)];
     // Which feet does the mesh contain at all?
@@ -117,6 +133,7 @@ pub fn foot_areas(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option
     let sign = if vol < 0.0 { -1.0 } else { 1.0 };
     let h = cfg.contact_height_m;
     let mut area = [0.0; 2];
+    let mut urange: [Option<(f64, f64)>; 2] = [None, None];
     for t in &mesh.triangles {
         let tri = t.map(|i| mesh.vertices[i as usize]);
         if tri.iter().all(|p| p.z > h) {
@@ -142,10 +159,25 @@ pub fn foot_areas(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option
             && dist <= cfg.foot_radius_m
         {
             let p2: Vec<Point2<f64>> = poly.iter().map(|p| Point2::new(p.x, p.y)).collect();
-            area[s] += shoelace(&p2);
+            let a = shoelace(&p2);
+            if a <= 0.0 {
+                continue;
+            }
+            area[s] += a;
+            if let Some((h0, t0)) = segs[s] {
+                let ax = t0 - h0;
+                let l2 = ax.norm_squared().max(1e-12);
+                for p in &poly {
+                    let u = (p - h0).dot(&ax) / l2;
+                    urange[s] = Some(match urange[s] {
+                        Some((lo, hi)) => (lo.min(u), hi.max(u)),
+                        None => (u, u),
+                    });
+                }
+            }
         }
     }
-    [0, 1].map(|s| (segs[s].is_some() && present[s]).then_some(area[s]))
+    [0, 1].map(|s| (segs[s].is_some() && present[s]).then_some(FootContact { area_m2: area[s], u_range: urange[s] }))
 }
 
 /// A foot's full contact area: the maximum of its median-of-3 filtered curve

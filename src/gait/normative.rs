@@ -58,6 +58,15 @@ impl Normative {
         Normative::parse(text, &format!("Schwartz 2008 {name} speed ({ATTRIBUTION})"), Path::new("<built-in>"))
     }
 
+    /// The default band (Schwartz 2008, free speed).
+    pub fn builtin_default() -> Normative {
+        // The built-in text is fixed and unit-tested: parsing cannot fail at run time.
+        match Normative::parse(FREE, &format!("Schwartz 2008 free speed ({ATTRIBUTION})"), Path::new("<built-in>")) {
+            Ok(n) => n,
+            Err(_) => Normative { source: "none".into(), pct: vec![0.0, 100.0], mean: [vec![0.0; 2], vec![0.0; 2], vec![0.0; 2]], sd: [vec![0.0; 2], vec![0.0; 2], vec![0.0; 2]] },
+        }
+    }
+
     /// Reads a band from a CSV file.
     pub fn read(path: &Path) -> Result<Normative, GaitError> {
         let text = std::fs::read_to_string(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;

@@ -51,11 +51,27 @@ pub struct Options {
     pub events: EventConfig,
     /// Normative band.
     pub normative: Normative,
+    /// Anterior pelvic tilt to add to the keypoint pelvis frame (degrees).
+    pub pelvic_tilt_deg: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            belt_speed: None,
+            footprint: FootprintConfig::default(),
+            events: EventConfig::default(),
+            normative: Normative::builtin_default(),
+            pelvic_tilt_deg: 0.0,
+        }
+    }
 }
 
 /// Footprint area curves of a trial (m², per trial frame; `None` = unknown).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FootprintCurves {
+    /// Left and right footprints per frame.
+    pub contact: [Vec<Option<footprint::FootContact>>; 2],
     /// Left and right areas per frame.
     pub area_m2: [Vec<Option<f64>>; 2],
     /// Full contact per foot (m²).
@@ -81,13 +97,13 @@ pub fn footprint_curves<F>(trial: &Trial, cfg: &FootprintConfig, mesh_of: F) -> 
 where
     F: Fn(usize) -> Result<Option<(Mesh, PathBuf)>, GaitError> + Sync,
 {
-    let per_frame: Vec<([Option<f64>; 2], Vec<GaitError>)> = (0..trial.frames.len())
+    let per_frame: Vec<([Option<footprint::FootContact>; 2], Vec<GaitError>)> = (0..trial.frames.len())
         .into_par_iter()
         .map(|i| {
             let fr = &trial.frames[i];
             match mesh_of(i) {
                 Ok(Some((mesh, path))) => {
-                    let a = footprint::foot_areas(&mesh, &fr.keypoints, cfg);
+                    let a = footprint::foot_contacts(&mesh, &fr.keypoints, cfg);
                     let mut probs = Vec::new();
                     for (s, side) in [Side::Left, Side::Right].into_iter().enumerate() {
                         let has_kp = fr.kp(crate::body::heel(side)).is_some() && fr.kp(crate::body::toe(side)).is_some();
@@ -102,15 +118,16 @@ where
             }
         })
         .collect();
-    let mut area_m2: [Vec<Option<f64>>; 2] = [Vec::new(), Vec::new()];
+    let mut contact: [Vec<Option<footprint::FootContact>>; 2] = [Vec::new(), Vec::new()];
     let mut problems = Vec::new();
     for (a, p) in per_frame {
-        area_m2[0].push(a[0]);
-        area_m2[1].push(a[1]);
+        contact[0].push(a[0]);
+        contact[1].push(a[1]);
         problems.extend(p);
     }
+    let area_m2 = [0, 1].map(|s| contact[s].iter().map(|c| c.map(|c| c.area_m2)).collect::<Vec<_>>());
     let full_m2 = [footprint::full_contact(&area_m2[0]), footprint::full_contact(&area_m2[1])];
-    (FootprintCurves { area_m2, full_m2 }, problems)
+    (FootprintCurves { contact, area_m2, full_m2 }, problems)
 }
 
 /// Everything the analysis found.
@@ -145,11 +162,11 @@ pub struct Analysis {
 /// Runs the analysis. Events come from the footprints when given and usable
 /// (both feet have contact), else from the keypoints (Zeni 2008).
 pub fn analyse(trial: Trial, footprints: Option<FootprintCurves>, opts: &Options, problems: Vec<GaitError>) -> Analysis {
-    let s = Sagittal::default();
+    let s = Sagittal { pelvic_tilt_deg: opts.pelvic_tilt_deg, ..Sagittal::default() };
     let mut problems: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
     let usable = footprints.as_ref().filter(|f| f.full_m2.iter().all(|&a| a > 0.0));
     let events = match usable {
-        Some(f) => events::footprint_events(&trial, &f.area_m2, f.full_m2, &s, &opts.events),
+        Some(f) => events::footprint_events(&trial, &f.contact, f.full_m2, &s, &opts.events),
         None => {
             if footprints.is_some() {
                 problems.push("footprints show no contact for at least one foot: events from keypoints (Zeni 2008) instead".into());
