@@ -13,3 +13,4 @@ pub mod body;
 pub mod calib;
 pub mod mesh;
 pub mod gait;
+pub mod sim;
