@@ -3,7 +3,7 @@
 //! **From footprints** ([`footprint_events`]): per foot, a *contact* is a run of
 //! frames whose footprint area exceeds [`EventConfig::contact_frac`] of the
 //! foot's full contact (runs shorter than [`EventConfig::min_stance_s`] are
-//! noise). Where the footprint lies along the foot (`u`, 0 at the heel
+//! noise, unless cut by the trial's edges). Where the footprint lies along the foot (`u`, 0 at the heel
 //! keypoint, 1 at the toe keypoint) tells the rest: IC is where the run
 //! begins; FF the first frame whose footprint covers both the heel region
 //! (`u <` [`EventConfig::heel_region_u`]) and the forefoot region (`u >`
@@ -213,7 +213,8 @@ pub fn contact_events(t: &[f64], fp: &[Option<FootContact>], full: f64, cfg: &Ev
         // Was the foot known to be off before the run?
         let prev_known_off = (0..start).rev().find_map(|k| on[k]).is_some_and(|v| !v);
         let next_known_off = j < n;
-        if t[end] - t[start] < cfg.min_stance_s {
+        // A short contact seen whole is noise; one cut by the trial's edge is not.
+        if prev_known_off && next_known_off && t[end] - t[start] < cfg.min_stance_s {
             continue;
         }
         let ic = prev_known_off.then(|| event_mid(t, &on, start));
@@ -347,7 +348,7 @@ fn assemble(trial: &Trial, stances: [Vec<Stance>; 2], s: &Sagittal, method: Even
             .iter()
             .map(|f| Some((f.kp(body::ankle(side))? - f.kp(body::ankle(side.other()))?).dot(&s.forward)))
             .collect();
-        let swings: Vec<(f64, f64)> = stances[si]
+        let mut swings: Vec<(f64, f64)> = stances[si]
             .iter()
             .enumerate()
             .filter_map(|(k, st)| {
@@ -356,6 +357,10 @@ fn assemble(trial: &Trial, stances: [Vec<Stance>; 2], s: &Sagittal, method: Even
                 Some((to, next))
             })
             .collect();
+        // A swing already under way at the first frame.
+        if let Some(ic) = stances[si].first().and_then(|st| st.ic) {
+            swings.insert(0, (f64::NEG_INFINITY, ic));
+        }
         for (a, b) in swings {
             let mut last: Option<(f64, f64)> = None;
             for k in 0..t.len() {
