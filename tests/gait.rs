@@ -155,3 +155,76 @@ fn actor_events_angles_and_parameters_match_ground_truth() {
 #[allow(dead_code)]
 fn unused(_: &Path) {}
 
+
+fn data(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/gait").join(name)
+}
+
+/// Keypoints-only (Zeni 2008) on real overground walking we did not make:
+/// Fukuchi et al. 2018 (CC BY 4.0) as shipped in gaitkit 1.5.0 (MIT), 150 Hz,
+/// mm, y up. The annotations are imperfect (see the assertions).
+#[test]
+fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
+    use gaitrig::gait::input::{Axis, Convention, Units, read_keypoints_csv};
+    let conv = Convention { up: Axis::Y, forward: None, units: Some(Units::Mm), fps: None };
+    let loaded = read_keypoints_csv(&data("fukuchi_healthy_keypoints.csv"), &conv).unwrap();
+    assert!((loaded.trial.fps - 150.0).abs() < 1e-3, "{}", loaded.trial.fps);
+    let ann: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap()).unwrap();
+    let trial = loaded.trial.clone();
+    let a = report::analyse(loaded.trial, None, &Options::default(), loaded.problems);
+    assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Zeni2008);
+    let fps = 150.0;
+    let frames = |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
+    let mut errors_ms = Vec::new();
+    for (side, key) in [(Side::Left, "left"), (Side::Right, "right")] {
+        let ic: Vec<f64> = a.events.times(side, GaitEvent::IC).iter().map(|t| t * fps).collect();
+        let to: Vec<f64> = a.events.times(side, GaitEvent::TO).iter().map(|t| t * fps).collect();
+        // Near-duplicate heel strikes (within 0.15 s of the previous one) are one strike.
+        let mut hs = frames(&ann["hs_frames"][key]);
+        hs.sort_by(f64::total_cmp);
+        hs.dedup_by(|b, a| *b - *a < 0.15 * fps);
+        for h in hs {
+            if h < 0.1 * fps {
+                continue; // the coordinate peak lies before the first frame: not detectable
+            }
+            let e = ic.iter().map(|d| (d - h).abs()).fold(f64::INFINITY, f64::min) / fps * 1e3;
+            eprintln!("{key} heel strike annotated at frame {h}: error {e:.1} ms");
+            errors_ms.push(e);
+        }
+        // Annotated right toe-offs fall in mid stance: inside a detected stance,
+        // with heel and toe both on the floor (within 30 mm of their lowest).
+        if side == Side::Right {
+            for t_off in frames(&ann["to_frames"][key]) {
+                let inside = ic.iter().any(|&i| i < t_off && to.iter().any(|&o| o > t_off && o - i < 1.2 * fps));
+                assert!(inside, "annotated right TO {t_off} not inside a detected right stance");
+                let k = t_off as usize;
+                let low = |kp: gaitrig::body::Keypoint| {
+                    let z: Vec<f64> = trial.frames.iter().filter_map(|f| f.kp(kp).map(|p| p.z)).collect();
+                    let min = z.iter().copied().fold(f64::INFINITY, f64::min);
+                    trial.frames[k].kp(kp).unwrap().z - min
+                };
+                assert!(low(gaitrig::body::Keypoint::RHeel) < 0.03 && low(gaitrig::body::Keypoint::RToe) < 0.03, "right TO {t_off}");
+            }
+        }
+        // Our toe-offs are where the toe leaves the floor: it rises over the next 5 frames.
+        for &o in &to {
+            let k = o.round() as usize;
+            if k < 5 || k + 5 >= trial.frames.len() {
+                continue;
+            }
+            let z = |k: usize| trial.frames[k].kp(gaitrig::body::toe(side)).unwrap().z;
+            assert!(z(k + 5) - z(k.saturating_sub(5)) > 0.01, "{key} TO at frame {o}: toe does not rise");
+        }
+    }
+    let mean = errors_ms.iter().sum::<f64>() / errors_ms.len() as f64;
+    let max = errors_ms.iter().copied().fold(0.0, f64::max);
+    eprintln!("Fukuchi heel strikes: n = {}, mean error {mean:.1} ms, max {max:.1} ms", errors_ms.len());
+    assert!(errors_ms.len() >= 4, "{errors_ms:?}");
+    assert!(mean < 50.0 && max < 120.0, "{errors_ms:?}");
+    assert!(errors_ms.iter().filter(|&&e| e < 30.0).count() >= 3, "{errors_ms:?}");
+    // Cadence from our events (the file's own 137.6 counts the near-duplicate strike).
+    let cad = a.params.cadence_steps_per_min.unwrap();
+    eprintln!("cadence {cad:.1} steps/min");
+    assert!((100.0..120.0).contains(&cad), "{cad}");
+}

@@ -264,6 +264,9 @@ pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -
 }
 
 fn estimate_fps(frames: &BTreeMap<u64, RawFrame>) -> Option<f64> {
+    // The slope of frame number over time between the first and last timed
+    // frames (the rounding of time_s then hardly matters), checked against
+    // the median step so that a single bad time does not set the rate.
     let pts: Vec<(u64, f64)> = frames.iter().filter_map(|(&f, r)| r.t.map(|t| (f, t))).collect();
     let mut rates: Vec<f64> = pts
         .windows(2)
@@ -277,7 +280,10 @@ fn estimate_fps(frames: &BTreeMap<u64, RawFrame>) -> Option<f64> {
         return None;
     }
     rates.sort_by(f64::total_cmp);
-    Some(rates[rates.len() / 2])
+    let median = rates[rates.len() / 2];
+    let (a, b) = (pts.first()?, pts.last()?);
+    let span = (b.0 - a.0) as f64 / (b.1 - a.1);
+    Some(if span.is_finite() && (span / median - 1.0).abs() < 0.01 { span } else { median })
 }
 
 /// Common tail of the readers: axes, sorting, gaps, missing keypoints.
