@@ -13,4 +13,5 @@ pub mod body;
 pub mod calib;
 pub mod mesh;
 pub mod gait;
+pub mod selection;
 pub mod sim;
