@@ -228,3 +228,109 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
     eprintln!("cadence {cad:.1} steps/min");
     assert!((100.0..120.0).contains(&cad), "{cad}");
 }
+
+/// Runs python3 with `code`; `None` (and a message) when python3 or `module` is missing.
+fn python(module: &str, code: &str, arg: &Path) -> Option<String> {
+    let probe = std::process::Command::new("python3").args(["-c", &format!("import {module}")]).output();
+    match probe {
+        Ok(o) if o.status.success() => {}
+        _ => {
+            eprintln!("SKIPPED: python3 module {module} is not installed (pip install {module})");
+            return None;
+        }
+    }
+    let out = std::process::Command::new("python3").args(["-c", code]).arg(arg).output().unwrap();
+    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
+    Some(String::from_utf8(out.stdout).unwrap())
+}
+
+const EZC3D_DUMP: &str = r#"
+import ezc3d, json, sys
+c = ezc3d.c3d(sys.argv[1])
+p = c['parameters']
+labels = p['POINT']['LABELS']['value']
+pts = c['data']['points']
+out = {
+  'labels': labels,
+  'rate': float(p['POINT']['RATE']['value'][0]),
+  'frames': int(pts.shape[2]),
+  'units': p['POINT']['UNITS']['value'][0],
+  'angles': p['POINT']['ANGLES']['value'],
+  'angle_units': p['POINT']['ANGLE_UNITS']['value'][0],
+  'lknee_x': [None if v != v else float(v) for v in pts[0, labels.index('LKneeAngles'), :]],
+  'rheel_z': [None if v != v else float(v) for v in pts[2, labels.index('r_heel'), :]],
+  'ev_labels': p['EVENT']['LABELS']['value'],
+  'ev_contexts': p['EVENT']['CONTEXTS']['value'],
+  'ev_times': [float(t) for t in p['EVENT']['TIMES']['value'][1]],
+  'ev_minutes': [float(t) for t in p['EVENT']['TIMES']['value'][0]],
+}
+print(json.dumps(out))
+"#;
+
+/// The C3D opens in ezc3d (a reader we did not write) with the right labels,
+/// rates, angles and events.
+#[test]
+fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
+    let actor = Actor::new(ActorParams::default()).unwrap();
+    let fps = 60.0;
+    let (trial, fp) = actor_trial(&actor, fps, (2.3 * actor.cycle_s() * fps) as usize, 0.05);
+    let a = report::analyse(trial, Some(fp), &options(Some(1.2)), Vec::new());
+    let dir = tempfile::tempdir().unwrap();
+    let written = report::write_all(&a, report::Sources { keypoints: "actor".as_ref(), meshes: None }, dir.path()).unwrap();
+    for f in ["gait.json", "footprint.csv", "angles.csv", "cycles.csv", "footprint.svg", "footprint.png", "angles.svg", "angles.png", "gait.c3d", "angles.mot"] {
+        assert!(written.contains(&dir.path().join(f)), "{f} not written");
+        assert!(std::fs::metadata(dir.path().join(f)).unwrap().len() > 100, "{f} is tiny");
+    }
+    // GAIT_TEST_OUT=<dir> keeps a copy of the report for a look.
+    if let Ok(keep) = std::env::var("GAIT_TEST_OUT") {
+        std::fs::create_dir_all(&keep).unwrap();
+        for f in &written {
+            std::fs::copy(f, Path::new(&keep).join(f.file_name().unwrap())).unwrap();
+        }
+    }
+    let Some(out) = python("ezc3d", EZC3D_DUMP, &dir.path().join("gait.c3d")) else { return };
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let labels: Vec<&str> = v["labels"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
+    for k in gaitrig::body::Keypoint::ALL {
+        assert!(labels.contains(&k.name()), "{labels:?}");
+    }
+    let angles: Vec<&str> = v["angles"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
+    assert_eq!(angles, ["LHipAngles", "LKneeAngles", "LAnkleAngles", "RHipAngles", "RKneeAngles", "RAnkleAngles"]);
+    assert_eq!(v["rate"].as_f64().unwrap(), 60.0);
+    assert_eq!(v["frames"].as_u64().unwrap() as usize, a.trial.frames.len());
+    assert_eq!(v["units"], "mm");
+    assert_eq!(v["angle_units"], "deg");
+    for (i, x) in v["lknee_x"].as_array().unwrap().iter().enumerate() {
+        let want = a.angles[0][i].unwrap().knee_flexion_deg;
+        assert!((x.as_f64().unwrap() - want).abs() < 1e-3, "frame {i}: {x} vs {want}");
+    }
+    for (i, z) in v["rheel_z"].as_array().unwrap().iter().enumerate() {
+        let want = a.trial.frames[i].kp(gaitrig::body::Keypoint::RHeel).unwrap().z * 1e3;
+        assert!((z.as_f64().unwrap() - want).abs() < 1e-2);
+    }
+    // Events: Foot Strike = IC, Foot Off = TO, contexts Left/Right, times from the first frame.
+    let want: Vec<(&str, &str, f64)> = a
+        .events
+        .events
+        .iter()
+        .filter_map(|e| {
+            let l = match e.event {
+                GaitEvent::IC => "Foot Strike",
+                GaitEvent::TO => "Foot Off",
+                _ => return None,
+            };
+            Some((l, if e.side == Side::Left { "Left" } else { "Right" }, e.t - a.trial.frames[0].t))
+        })
+        .collect();
+    assert!(want.len() >= 6, "{want:?}");
+    let labels = v["ev_labels"].as_array().unwrap();
+    let contexts = v["ev_contexts"].as_array().unwrap();
+    let times = v["ev_times"].as_array().unwrap();
+    assert_eq!(labels.len(), want.len());
+    for (k, (l, c, t)) in want.iter().enumerate() {
+        assert_eq!(labels[k].as_str().unwrap(), *l);
+        assert_eq!(contexts[k].as_str().unwrap(), *c);
+        let got = times[k].as_f64().unwrap() + 60.0 * v["ev_minutes"][k].as_f64().unwrap();
+        assert!((got - t).abs() < 1e-4, "event {k}: {got} vs {t}");
+    }
+}

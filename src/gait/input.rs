@@ -134,6 +134,24 @@ pub struct Loaded {
     pub trial: Trial,
     /// Non-fatal problems, each naming the file and frame.
     pub problems: Vec<GaitError>,
+    /// How input coordinates were put in the world frame (apply the same to meshes).
+    pub to_world: WorldTransform,
+}
+
+/// Input coordinates to world: `rotation * (p * scale)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldTransform {
+    /// Axis change.
+    pub rotation: Rotation3<f64>,
+    /// Units to metres.
+    pub scale: f64,
+}
+
+impl WorldTransform {
+    /// Applies the transform to an input point.
+    pub fn apply(&self, p: &Point3<f64>) -> Point3<f64> {
+        Point3::from(self.rotation * (p.coords * self.scale))
+    }
 }
 
 /// Reads a keypoint CSV file.
@@ -260,7 +278,7 @@ pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -
         .into_iter()
         .map(|(frame, r)| TrialFrame { frame, t: r.t.unwrap_or(frame as f64 / fps), keypoints: r.kp })
         .collect();
-    finish(raw, fps, conv, path, problems)
+    finish(raw, fps, conv, path, problems, scale)
 }
 
 fn estimate_fps(frames: &BTreeMap<u64, RawFrame>) -> Option<f64> {
@@ -293,6 +311,7 @@ fn finish(
     conv: &Convention,
     path: &Path,
     mut problems: Vec<GaitError>,
+    scale: f64,
 ) -> Result<Loaded, GaitError> {
     let rot = world_rotation(&raw, conv, path)?;
     for f in &mut raw {
@@ -337,7 +356,7 @@ fn finish(
             problems.push(GaitError::Unusable { message: format!("keypoint {} absent from every frame", k.name()), path: path.into() });
         }
     }
-    Ok(Loaded { trial, problems })
+    Ok(Loaded { trial, problems, to_world: WorldTransform { rotation: rot, scale } })
 }
 
 /// The rotation from input coordinates to the world frame.
@@ -456,7 +475,7 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
         }
         raw.push(TrialFrame { frame, t: r as f64 / fps, keypoints: kp });
     }
-    finish(raw, fps, conv, path, problems)
+    finish(raw, fps, conv, path, problems, scale)
 }
 
 #[cfg(test)]
