@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)]
 //! Integration tests of the gait analysis (`gaitrig::gait`): against the
 //! digital actor's ground truth, on real walking data (Fukuchi 2018 via
 //! gaitkit), through a C3D reader we did not write (ezc3d), and on bad input.
@@ -15,7 +16,11 @@ fn actor_trial(actor: &Actor, fps: f64, n: usize, t0: f64) -> (Trial, report::Fo
     let frames: Vec<TrialFrame> = (0..n)
         .map(|k| {
             let t = t0 + k as f64 / fps;
-            TrialFrame { frame: k as u64, t, keypoints: actor.keypoints_at(t).map(Some) }
+            TrialFrame {
+                frame: k as u64,
+                t,
+                keypoints: actor.keypoints_at(t).map(Some),
+            }
         })
         .collect();
     let trial = Trial::new(fps, frames);
@@ -29,7 +34,11 @@ fn actor_trial(actor: &Actor, fps: f64, n: usize, t0: f64) -> (Trial, report::Fo
 }
 
 fn options(belt: Option<f64>) -> Options {
-    Options { belt_speed: belt, pelvic_tilt_deg: PELVIS_TILT_DEG, ..Options::default() }
+    Options {
+        belt_speed: belt,
+        pelvic_tilt_deg: PELVIS_TILT_DEG,
+        ..Options::default()
+    }
 }
 
 /// Ground-truth events repeated over the trial's time span.
@@ -54,8 +63,17 @@ fn truth(actor: &Actor, t0: f64, t1: f64) -> Vec<(Side, GaitEvent, f64)> {
 
 /// Max |error| (in frames) of detected vs true events, and the true events
 /// (away from the edges) that were not found within `tol_frames`.
-fn event_errors(a: &Analysis, gt: &[(Side, GaitEvent, f64)], fps: f64, edge: f64, tol_frames: f64) -> (f64, Vec<String>) {
-    let (t0, t1) = (a.trial.frames[0].t, a.trial.frames[a.trial.frames.len() - 1].t);
+fn event_errors(
+    a: &Analysis,
+    gt: &[(Side, GaitEvent, f64)],
+    fps: f64,
+    edge: f64,
+    tol_frames: f64,
+) -> (f64, Vec<String>) {
+    let (t0, t1) = (
+        a.trial.frames[0].t,
+        a.trial.frames[a.trial.frames.len() - 1].t,
+    );
     let mut worst: f64 = 0.0;
     let mut missed = Vec::new();
     for &(side, ev, t) in gt {
@@ -70,7 +88,11 @@ fn event_errors(a: &Analysis, gt: &[(Side, GaitEvent, f64)], fps: f64, edge: f64
             .map(|e| (e.t - t).abs() * fps)
             .fold(f64::INFINITY, f64::min);
         if best > tol_frames {
-            missed.push(format!("{} {} at {t:.4}: nearest {best:.2} frames", side.name(), ev.name()));
+            missed.push(format!(
+                "{} {} at {t:.4}: nearest {best:.2} frames",
+                side.name(),
+                ev.name()
+            ));
         }
         if best.is_finite() {
             worst = worst.max(best);
@@ -84,7 +106,12 @@ fn event_errors(a: &Analysis, gt: &[(Side, GaitEvent, f64)], fps: f64, edge: f64
             .map(|g| (g.2 - e.t).abs() * fps)
             .fold(f64::INFINITY, f64::min);
         if best > tol_frames {
-            missed.push(format!("spurious {} {} at {:.4}: nearest truth {best:.2} frames", e.side.name(), e.event.name(), e.t));
+            missed.push(format!(
+                "spurious {} {} at {:.4}: nearest truth {best:.2} frames",
+                e.side.name(),
+                e.event.name(),
+                e.t
+            ));
         }
     }
     (worst, missed)
@@ -98,7 +125,11 @@ fn angle_rms(actor: &Actor, a: &Analysis) -> [[f64; 3]; 2] {
         for (i, f) in a.trial.frames.iter().enumerate() {
             let Some(got) = a.angles[si][i] else { continue };
             let gt = actor.joint_angles_at(f.t, side);
-            let g = [gt.hip_flexion_deg, gt.knee_flexion_deg, gt.ankle_dorsiflexion_deg];
+            let g = [
+                gt.hip_flexion_deg,
+                gt.knee_flexion_deg,
+                gt.ankle_dorsiflexion_deg,
+            ];
             for j in 0..3 {
                 se[j] += (got.to_array()[j] - g[j]).powi(2);
             }
@@ -114,8 +145,18 @@ fn actor_events_angles_and_parameters_match_ground_truth() {
     let fps = 60.0;
     let cases = [
         ActorParams::default(),
-        ActorParams { cadence_steps_per_min: 95.0, speed_m_s: 1.0, step_width_m: 0.10, ..ActorParams::default() },
-        ActorParams { cadence_steps_per_min: 125.0, speed_m_s: 1.5, step_width_m: 0.16, ..ActorParams::default() },
+        ActorParams {
+            cadence_steps_per_min: 95.0,
+            speed_m_s: 1.0,
+            step_width_m: 0.10,
+            ..ActorParams::default()
+        },
+        ActorParams {
+            cadence_steps_per_min: 125.0,
+            speed_m_s: 1.5,
+            step_width_m: 0.16,
+            ..ActorParams::default()
+        },
     ];
     for (ci, p) in cases.iter().enumerate() {
         let actor = Actor::new(*p).unwrap();
@@ -143,21 +184,39 @@ fn actor_events_angles_and_parameters_match_ground_truth() {
                 assert!(r < 2.0, "case {ci}: angle RMS {rms:?}");
             }
         }
-        assert!((cad / p.cadence_steps_per_min - 1.0).abs() < 0.01, "case {ci}: cadence {cad}");
-        assert!((step_len - want_step).abs() < 0.01, "case {ci}: step length {step_len} vs {want_step}");
-        assert!((width - p.step_width_m).abs() < 0.01, "case {ci}: step width {width} vs {}", p.step_width_m);
-        assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Footprint);
+        assert!(
+            (cad / p.cadence_steps_per_min - 1.0).abs() < 0.01,
+            "case {ci}: cadence {cad}"
+        );
+        assert!(
+            (step_len - want_step).abs() < 0.01,
+            "case {ci}: step length {step_len} vs {want_step}"
+        );
+        assert!(
+            (width - p.step_width_m).abs() < 0.01,
+            "case {ci}: step width {width} vs {}",
+            p.step_width_m
+        );
+        assert_eq!(
+            a.events.method,
+            gaitrig::gait::events::EventMethod::Footprint
+        );
         // Every complete cycle has its six phases.
-        assert!(a.phases.len() >= 6 * 2, "case {ci}: {} phases", a.phases.len());
+        assert!(
+            a.phases.len() >= 6 * 2,
+            "case {ci}: {} phases",
+            a.phases.len()
+        );
     }
 }
 
 #[allow(dead_code)]
 fn unused(_: &Path) {}
 
-
 fn data(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/gait").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/gait")
+        .join(name)
 }
 
 /// Keypoints-only (Zeni 2008) on real overground walking we did not make:
@@ -166,20 +225,50 @@ fn data(name: &str) -> std::path::PathBuf {
 #[test]
 fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
     use gaitrig::gait::input::{Axis, Convention, Units, read_keypoints_csv};
-    let conv = Convention { up: Axis::Y, forward: None, units: Some(Units::Mm), fps: None };
+    let conv = Convention {
+        up: Axis::Y,
+        forward: None,
+        units: Some(Units::Mm),
+        fps: None,
+    };
     let loaded = read_keypoints_csv(&data("fukuchi_healthy_keypoints.csv"), &conv).unwrap();
-    assert!((loaded.trial.fps - 150.0).abs() < 1e-3, "{}", loaded.trial.fps);
-    let ann: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap()).unwrap();
+    assert!(
+        (loaded.trial.fps - 150.0).abs() < 1e-3,
+        "{}",
+        loaded.trial.fps
+    );
+    let ann: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap(),
+    )
+    .unwrap();
     let trial = loaded.trial.clone();
     let a = report::analyse(loaded.trial, None, &Options::default(), loaded.problems);
-    assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Zeni2008);
+    assert_eq!(
+        a.events.method,
+        gaitrig::gait::events::EventMethod::Zeni2008
+    );
     let fps = 150.0;
-    let frames = |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
+    let frames = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
     let mut errors_ms = Vec::new();
     for (side, key) in [(Side::Left, "left"), (Side::Right, "right")] {
-        let ic: Vec<f64> = a.events.times(side, GaitEvent::IC).iter().map(|t| t * fps).collect();
-        let to: Vec<f64> = a.events.times(side, GaitEvent::TO).iter().map(|t| t * fps).collect();
+        let ic: Vec<f64> = a
+            .events
+            .times(side, GaitEvent::IC)
+            .iter()
+            .map(|t| t * fps)
+            .collect();
+        let to: Vec<f64> = a
+            .events
+            .times(side, GaitEvent::TO)
+            .iter()
+            .map(|t| t * fps)
+            .collect();
         // Near-duplicate heel strikes (within 0.15 s of the previous one) are one strike.
         let mut hs = frames(&ann["hs_frames"][key]);
         hs.sort_by(f64::total_cmp);
@@ -188,7 +277,12 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
             if h < 0.1 * fps {
                 continue; // the coordinate peak lies before the first frame: not detectable
             }
-            let e = ic.iter().map(|d| (d - h).abs()).fold(f64::INFINITY, f64::min) / fps * 1e3;
+            let e = ic
+                .iter()
+                .map(|d| (d - h).abs())
+                .fold(f64::INFINITY, f64::min)
+                / fps
+                * 1e3;
             eprintln!("{key} heel strike annotated at frame {h}: error {e:.1} ms");
             errors_ms.push(e);
         }
@@ -196,15 +290,28 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
         // with heel and toe both on the floor (within 30 mm of their lowest).
         if side == Side::Right {
             for t_off in frames(&ann["to_frames"][key]) {
-                let inside = ic.iter().any(|&i| i < t_off && to.iter().any(|&o| o > t_off && o - i < 1.2 * fps));
-                assert!(inside, "annotated right TO {t_off} not inside a detected right stance");
+                let inside = ic
+                    .iter()
+                    .any(|&i| i < t_off && to.iter().any(|&o| o > t_off && o - i < 1.2 * fps));
+                assert!(
+                    inside,
+                    "annotated right TO {t_off} not inside a detected right stance"
+                );
                 let k = t_off as usize;
                 let low = |kp: gaitrig::body::Keypoint| {
-                    let z: Vec<f64> = trial.frames.iter().filter_map(|f| f.kp(kp).map(|p| p.z)).collect();
+                    let z: Vec<f64> = trial
+                        .frames
+                        .iter()
+                        .filter_map(|f| f.kp(kp).map(|p| p.z))
+                        .collect();
                     let min = z.iter().copied().fold(f64::INFINITY, f64::min);
                     trial.frames[k].kp(kp).unwrap().z - min
                 };
-                assert!(low(gaitrig::body::Keypoint::RHeel) < 0.03 && low(gaitrig::body::Keypoint::RToe) < 0.03, "right TO {t_off}");
+                assert!(
+                    low(gaitrig::body::Keypoint::RHeel) < 0.03
+                        && low(gaitrig::body::Keypoint::RToe) < 0.03,
+                    "right TO {t_off}"
+                );
             }
         }
         // Our toe-offs are where the toe leaves the floor: it rises over the next 5 frames.
@@ -214,15 +321,24 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
                 continue;
             }
             let z = |k: usize| trial.frames[k].kp(gaitrig::body::toe(side)).unwrap().z;
-            assert!(z(k + 5) - z(k.saturating_sub(5)) > 0.01, "{key} TO at frame {o}: toe does not rise");
+            assert!(
+                z(k + 5) - z(k.saturating_sub(5)) > 0.01,
+                "{key} TO at frame {o}: toe does not rise"
+            );
         }
     }
     let mean = errors_ms.iter().sum::<f64>() / errors_ms.len() as f64;
     let max = errors_ms.iter().copied().fold(0.0, f64::max);
-    eprintln!("Fukuchi heel strikes: n = {}, mean error {mean:.1} ms, max {max:.1} ms", errors_ms.len());
+    eprintln!(
+        "Fukuchi heel strikes: n = {}, mean error {mean:.1} ms, max {max:.1} ms",
+        errors_ms.len()
+    );
     assert!(errors_ms.len() >= 4, "{errors_ms:?}");
     assert!(mean < 50.0 && max < 120.0, "{errors_ms:?}");
-    assert!(errors_ms.iter().filter(|&&e| e < 30.0).count() >= 3, "{errors_ms:?}");
+    assert!(
+        errors_ms.iter().filter(|&&e| e < 30.0).count() >= 3,
+        "{errors_ms:?}"
+    );
     // Cadence from our events (the file's own 137.6 counts the near-duplicate strike).
     let cad = a.params.cadence_steps_per_min.unwrap();
     eprintln!("cadence {cad:.1} steps/min");
@@ -231,7 +347,9 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
 
 /// Runs python3 with `code`; `None` (and a message) when python3 or `module` is missing.
 fn python(module: &str, code: &str, arg: &Path) -> Option<String> {
-    let probe = std::process::Command::new("python3").args(["-c", &format!("import {module}")]).output();
+    let probe = std::process::Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .output();
     match probe {
         Ok(o) if o.status.success() => {}
         _ => {
@@ -239,8 +357,16 @@ fn python(module: &str, code: &str, arg: &Path) -> Option<String> {
             return None;
         }
     }
-    let out = std::process::Command::new("python3").args(["-c", code]).arg(arg).output().unwrap();
-    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = std::process::Command::new("python3")
+        .args(["-c", code])
+        .arg(arg)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     Some(String::from_utf8(out.stdout).unwrap())
 }
 
@@ -276,10 +402,32 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
     let (trial, fp) = actor_trial(&actor, fps, (2.3 * actor.cycle_s() * fps) as usize, 0.05);
     let a = report::analyse(trial, Some(fp), &options(Some(1.2)), Vec::new());
     let dir = tempfile::tempdir().unwrap();
-    let written = report::write_all(&a, report::Sources { keypoints: "actor".as_ref(), meshes: None }, dir.path()).unwrap();
-    for f in ["gait.json", "footprint.csv", "angles.csv", "cycles.csv", "footprint.svg", "footprint.png", "angles.svg", "angles.png", "gait.c3d", "angles.mot"] {
+    let written = report::write_all(
+        &a,
+        report::Sources {
+            keypoints: "actor".as_ref(),
+            meshes: None,
+        },
+        dir.path(),
+    )
+    .unwrap();
+    for f in [
+        "gait.json",
+        "footprint.csv",
+        "angles.csv",
+        "cycles.csv",
+        "footprint.svg",
+        "footprint.png",
+        "angles.svg",
+        "angles.png",
+        "gait.c3d",
+        "angles.mot",
+    ] {
         assert!(written.contains(&dir.path().join(f)), "{f} not written");
-        assert!(std::fs::metadata(dir.path().join(f)).unwrap().len() > 100, "{f} is tiny");
+        assert!(
+            std::fs::metadata(dir.path().join(f)).unwrap().len() > 100,
+            "{f} is tiny"
+        );
     }
     // GAIT_TEST_OUT=<dir> keeps a copy of the report for a look.
     if let Ok(keep) = std::env::var("GAIT_TEST_OUT") {
@@ -288,24 +436,53 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
             std::fs::copy(f, Path::new(&keep).join(f.file_name().unwrap())).unwrap();
         }
     }
-    let Some(out) = python("ezc3d", EZC3D_DUMP, &dir.path().join("gait.c3d")) else { return };
+    let Some(out) = python("ezc3d", EZC3D_DUMP, &dir.path().join("gait.c3d")) else {
+        return;
+    };
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    let labels: Vec<&str> = v["labels"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
+    let labels: Vec<&str> = v["labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
     for k in gaitrig::body::Keypoint::ALL {
         assert!(labels.contains(&k.name()), "{labels:?}");
     }
-    let angles: Vec<&str> = v["angles"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
-    assert_eq!(angles, ["LHipAngles", "LKneeAngles", "LAnkleAngles", "RHipAngles", "RKneeAngles", "RAnkleAngles"]);
+    let angles: Vec<&str> = v["angles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        angles,
+        [
+            "LHipAngles",
+            "LKneeAngles",
+            "LAnkleAngles",
+            "RHipAngles",
+            "RKneeAngles",
+            "RAnkleAngles"
+        ]
+    );
     assert_eq!(v["rate"].as_f64().unwrap(), 60.0);
     assert_eq!(v["frames"].as_u64().unwrap() as usize, a.trial.frames.len());
     assert_eq!(v["units"], "mm");
     assert_eq!(v["angle_units"], "deg");
     for (i, x) in v["lknee_x"].as_array().unwrap().iter().enumerate() {
         let want = a.angles[0][i].unwrap().knee_flexion_deg;
-        assert!((x.as_f64().unwrap() - want).abs() < 1e-3, "frame {i}: {x} vs {want}");
+        assert!(
+            (x.as_f64().unwrap() - want).abs() < 1e-3,
+            "frame {i}: {x} vs {want}"
+        );
     }
     for (i, z) in v["rheel_z"].as_array().unwrap().iter().enumerate() {
-        let want = a.trial.frames[i].kp(gaitrig::body::Keypoint::RHeel).unwrap().z * 1e3;
+        let want = a.trial.frames[i]
+            .kp(gaitrig::body::Keypoint::RHeel)
+            .unwrap()
+            .z
+            * 1e3;
         assert!((z.as_f64().unwrap() - want).abs() < 1e-2);
     }
     // Events: Foot Strike = IC, Foot Off = TO, contexts Left/Right, times from the first frame.
@@ -319,7 +496,15 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
                 GaitEvent::TO => "Foot Off",
                 _ => return None,
             };
-            Some((l, if e.side == Side::Left { "Left" } else { "Right" }, e.t - a.trial.frames[0].t))
+            Some((
+                l,
+                if e.side == Side::Left {
+                    "Left"
+                } else {
+                    "Right"
+                },
+                e.t - a.trial.frames[0].t,
+            ))
         })
         .collect();
     assert!(want.len() >= 6, "{want:?}");

@@ -67,19 +67,28 @@ pub fn mean_sd(curves: &[&Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
         let mu = curves.iter().map(|c| c[i]).sum::<f64>() / n as f64;
         m[i] = mu;
         if n > 1 {
-            s[i] = (curves.iter().map(|c| (c[i] - mu).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+            s[i] =
+                (curves.iter().map(|c| (c[i] - mu).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
         }
     }
     (m, s)
 }
 
 /// Cuts the per-frame angles (`[left, right]`) into normalised cycles.
-pub fn cut_cycles(trial: &Trial, angles: &[Vec<Option<SagittalAngles>>; 2], ev: &Events) -> Vec<Cycle> {
+pub fn cut_cycles(
+    trial: &Trial,
+    angles: &[Vec<Option<SagittalAngles>>; 2],
+    ev: &Events,
+) -> Vec<Cycle> {
     let t = trial.times();
     let mut out = Vec::new();
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
-        let series: [Vec<Option<f64>>; 3] =
-            [0, 1, 2].map(|j| angles[si].iter().map(|a| a.map(|a| a.to_array()[j])).collect());
+        let series: [Vec<Option<f64>>; 3] = [0, 1, 2].map(|j| {
+            angles[si]
+                .iter()
+                .map(|a| a.map(|a| a.to_array()[j]))
+                .collect()
+        });
         let ics = ev.times(side, GaitEvent::IC);
         'cycle: for w in ics.windows(2) {
             let (a, b) = (w[0], w[1]);
@@ -111,7 +120,12 @@ pub fn cut_cycles(trial: &Trial, angles: &[Vec<Option<SagittalAngles>>; 2], ev: 
                     }
                 }
             }
-            out.push(Cycle { side, start: a, end: b, angles: curves });
+            out.push(Cycle {
+                side,
+                start: a,
+                end: b,
+                angles: curves,
+            });
         }
     }
     out
@@ -131,7 +145,12 @@ pub fn side_stats(cycles: &[Cycle]) -> Vec<SideStats> {
             let refs: Vec<&Vec<f64>> = cs.iter().map(|c| &c.angles[j]).collect();
             (mean[j], sd[j]) = mean_sd(&refs);
         }
-        out.push(SideStats { side, n: cs.len(), mean, sd });
+        out.push(SideStats {
+            side,
+            n: cs.len(),
+            mean,
+            sd,
+        });
     }
     out
 }
@@ -158,7 +177,9 @@ pub fn compare(stats: &[SideStats], norm: &Normative) -> Vec<NormComparison> {
             let mut inside = 0usize;
             let mut n = 0usize;
             for &p in &norm.pct {
-                let Some((m, sd)) = norm.at(j, p) else { continue };
+                let Some((m, sd)) = norm.at(j, p) else {
+                    continue;
+                };
                 let i = (p.round() as usize).min(CYCLE_POINTS - 1);
                 let v = s.mean[j][i];
                 se += (v - m).powi(2);

@@ -46,7 +46,10 @@ pub struct FootprintConfig {
 
 impl Default for FootprintConfig {
     fn default() -> Self {
-        FootprintConfig { contact_height_m: 0.005, foot_radius_m: 0.08 }
+        FootprintConfig {
+            contact_height_m: 0.005,
+            foot_radius_m: 0.08,
+        }
     }
 }
 
@@ -54,7 +57,11 @@ impl Default for FootprintConfig {
 pub fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
     let ab = b - a;
     let l2 = ab.norm_squared();
-    let w = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+    let w = if l2 > 0.0 {
+        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (p - (a + ab * w)).norm()
 }
 
@@ -103,7 +110,11 @@ pub fn foot_areas(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option
 }
 
 /// Footprints of the left and right foot in one mesh (see [`foot_areas`]).
-pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option<FootContact>; 2] {
+pub fn foot_contacts(
+    mesh: &Mesh,
+    kp: &Keypoints,
+    cfg: &FootprintConfig,
+) -> [Option<FootContact>; 2] {
     let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
     let segs = [seg(Side::Left), seg(Side::Right)];
     // Which feet does the mesh contain at all?
@@ -177,7 +188,12 @@ pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Opt
             }
         }
     }
-    [0, 1].map(|s| (segs[s].is_some() && present[s]).then_some(FootContact { area_m2: area[s], u_range: urange[s] }))
+    [0, 1].map(|s| {
+        (segs[s].is_some() && present[s]).then_some(FootContact {
+            area_m2: area[s],
+            u_range: urange[s],
+        })
+    })
 }
 
 /// A foot's full contact area: the maximum of its median-of-3 filtered curve
@@ -208,17 +224,28 @@ pub fn test_box(lo: Point3<f64>, hi: Point3<f64>) -> Mesh {
         })
         .collect();
     let t = vec![
-        [0, 2, 1], [1, 2, 3], // bottom (z = lo), facing down
-        [4, 5, 6], [5, 7, 6], // top
-        [0, 1, 4], [1, 5, 4], // y = lo
-        [2, 6, 3], [3, 6, 7], // y = hi
-        [0, 4, 2], [2, 4, 6], // x = lo
-        [1, 3, 5], [3, 7, 5], // x = hi
+        [0, 2, 1],
+        [1, 2, 3], // bottom (z = lo), facing down
+        [4, 5, 6],
+        [5, 7, 6], // top
+        [0, 1, 4],
+        [1, 5, 4], // y = lo
+        [2, 6, 3],
+        [3, 6, 7], // y = hi
+        [0, 4, 2],
+        [2, 4, 6], // x = lo
+        [1, 3, 5],
+        [3, 7, 5], // x = hi
     ];
-    Mesh { vertices: v, triangles: t, normals: None }
+    Mesh {
+        vertices: v,
+        triangles: t,
+        normals: None,
+    }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::body::Keypoint;
@@ -281,7 +308,14 @@ mod tests {
 
     #[test]
     fn full_contact_ignores_a_spike() {
-        let a = [Some(0.0), Some(1.0), Some(1.0), Some(5.0), Some(1.0), Some(0.0)];
+        let a = [
+            Some(0.0),
+            Some(1.0),
+            Some(1.0),
+            Some(5.0),
+            Some(1.0),
+            Some(0.0),
+        ];
         assert_eq!(full_contact(&a), 1.0);
     }
 }

@@ -49,7 +49,11 @@ impl Stat {
         }
         let n = v.len();
         let mean = v.iter().sum::<f64>() / n as f64;
-        let sd = if n > 1 { (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { 0.0 };
+        let sd = if n > 1 {
+            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
         Some(Stat { mean, sd, n })
     }
 }
@@ -136,17 +140,30 @@ pub fn estimate_belt_speed(trial: &Trial, ev: &Events, s: &Sagittal) -> Option<f
     let t = trial.times();
     let mut speeds = Vec::new();
     for side in [Side::Left, Side::Right] {
-        let x: Vec<Option<f64>> = trial.frames.iter().map(|f| f.kp(body::heel(side)).map(|p| p.coords.dot(&s.forward))).collect();
+        let x: Vec<Option<f64>> = trial
+            .frames
+            .iter()
+            .map(|f| f.kp(body::heel(side)).map(|p| p.coords.dot(&s.forward)))
+            .collect();
         for ic in ev.times(side, GaitEvent::IC) {
-            let Some(to) = ev.times(side, GaitEvent::TO).into_iter().find(|&v| v > ic) else { continue };
-            let ff = ev.times(side, GaitEvent::FF).into_iter().find(|&v| v > ic && v < to);
-            let hr = ev.times(side, GaitEvent::HR).into_iter().find(|&v| v > ic && v < to);
+            let Some(to) = ev.times(side, GaitEvent::TO).into_iter().find(|&v| v > ic) else {
+                continue;
+            };
+            let ff = ev
+                .times(side, GaitEvent::FF)
+                .into_iter()
+                .find(|&v| v > ic && v < to);
+            let hr = ev
+                .times(side, GaitEvent::HR)
+                .into_iter()
+                .find(|&v| v > ic && v < to);
             let (a, b) = match (ff, hr) {
                 (Some(a), Some(b)) if b > a => (a, b),
                 _ => (ic + 0.25 * (to - ic), ic + 0.75 * (to - ic)),
             };
             for k in 1..t.len() {
-                if t[k - 1] >= a && t[k] <= b
+                if t[k - 1] >= a
+                    && t[k] <= b
                     && let (Some(x0), Some(x1)) = (x[k - 1], x[k])
                 {
                     speeds.push(-(x1 - x0) / (t[k] - t[k - 1]));
@@ -167,7 +184,11 @@ pub fn compute(trial: &Trial, ev: &Events, s: &Sagittal, belt_speed: Option<f64>
     let f = s.forward;
     let lat = s.left();
     // Belt speed.
-    let pel: Vec<f64> = trial.frames.iter().filter_map(|fr| fr.kp(Keypoint::Pelvis).map(|p| p.coords.dot(&f))).collect();
+    let pel: Vec<f64> = trial
+        .frames
+        .iter()
+        .filter_map(|fr| fr.kp(Keypoint::Pelvis).map(|p| p.coords.dot(&f)))
+        .collect();
     let travel = match (pel.first(), pel.last()) {
         (Some(a), Some(b)) => (b - a).abs(),
         _ => 0.0,
@@ -183,8 +204,18 @@ pub fn compute(trial: &Trial, ev: &Events, s: &Sagittal, belt_speed: Option<f64>
     };
     let heel_at = |side: Side, x: f64| -> Option<nalgebra::Vector3<f64>> {
         let k = body::heel(side);
-        let c = |j: usize| -> Vec<Option<f64>> { trial.frames.iter().map(|fr| fr.kp(k).map(|p| p[j])).collect() };
-        Some(nalgebra::Vector3::new(interp_gappy(&t, &c(0), x)?, interp_gappy(&t, &c(1), x)?, interp_gappy(&t, &c(2), x)?))
+        let c = |j: usize| -> Vec<Option<f64>> {
+            trial
+                .frames
+                .iter()
+                .map(|fr| fr.kp(k).map(|p| p[j]))
+                .collect()
+        };
+        Some(nalgebra::Vector3::new(
+            interp_gappy(&t, &c(0), x)?,
+            interp_gappy(&t, &c(1), x)?,
+            interp_gappy(&t, &c(2), x)?,
+        ))
     };
 
     let mut stride_t = [Vec::new(), Vec::new()];
@@ -204,7 +235,9 @@ pub fn compute(trial: &Trial, ev: &Events, s: &Sagittal, belt_speed: Option<f64>
             if let (Some(p), Some(q)) = (heel_at(side, a), heel_at(side, b)) {
                 stride_l[si].push((q - p).dot(&f) + v * st);
             }
-            let Some(to) = tos.iter().copied().find(|&x| x > a && x < b) else { continue };
+            let Some(to) = tos.iter().copied().find(|&x| x > a && x < b) else {
+                continue;
+            };
             stance[si].push(100.0 * (to - a) / st);
             swing[si].push(100.0 * (b - to) / st);
             let o_to = o_tos.iter().copied().find(|&x| x > a && x < to);
