@@ -1,0 +1,521 @@
+#![allow(clippy::unwrap_used)]
+//! Integration tests of the gait analysis (`gaitrig::gait`): against the
+//! digital actor's ground truth, on real walking data (Fukuchi 2018 via
+//! gaitkit), through a C3D reader we did not write (ezc3d), and on bad input.
+
+use std::path::Path;
+
+use gaitrig::body::{GaitEvent, Side};
+use gaitrig::gait::report::{self, Analysis, Options};
+use gaitrig::gait::{Trial, TrialFrame};
+use gaitrig::sim::actor::{Actor, ActorParams, PELVIS_TILT_DEG};
+
+/// Samples the actor at `fps` for `n` frames from `t0`: the trial and the
+/// footprint curves computed from its meshes.
+fn actor_trial(actor: &Actor, fps: f64, n: usize, t0: f64) -> (Trial, report::FootprintCurves) {
+    let frames: Vec<TrialFrame> = (0..n)
+        .map(|k| {
+            let t = t0 + k as f64 / fps;
+            TrialFrame {
+                frame: k as u64,
+                t,
+                keypoints: actor.keypoints_at(t).map(Some),
+            }
+        })
+        .collect();
+    let trial = Trial::new(fps, frames);
+    let opts = Options::default();
+    let (fp, problems) = report::footprint_curves(&trial, &opts.footprint, |i| {
+        let t = trial.frames[i].t;
+        Ok(Some((actor.mesh_at(t).mesh, format!("actor t={t}").into())))
+    });
+    assert!(problems.is_empty(), "{problems:?}");
+    (trial, fp)
+}
+
+fn options(belt: Option<f64>) -> Options {
+    Options {
+        belt_speed: belt,
+        pelvic_tilt_deg: PELVIS_TILT_DEG,
+        ..Options::default()
+    }
+}
+
+/// Ground-truth events repeated over the trial's time span.
+fn truth(actor: &Actor, t0: f64, t1: f64) -> Vec<(Side, GaitEvent, f64)> {
+    let c = actor.cycle_s();
+    let mut out = Vec::new();
+    for e in actor.events() {
+        let mut m = ((t0 - e.t) / c).floor() as i64 - 1;
+        loop {
+            let t = e.t + m as f64 * c;
+            if t > t1 {
+                break;
+            }
+            if t >= t0 {
+                out.push((e.side, e.event, t));
+            }
+            m += 1;
+        }
+    }
+    out
+}
+
+/// Max |error| (in frames) of detected vs true events, and the true events
+/// (away from the edges) that were not found within `tol_frames`.
+fn event_errors(
+    a: &Analysis,
+    gt: &[(Side, GaitEvent, f64)],
+    fps: f64,
+    edge: f64,
+    tol_frames: f64,
+) -> (f64, Vec<String>) {
+    let (t0, t1) = (
+        a.trial.frames[0].t,
+        a.trial.frames[a.trial.frames.len() - 1].t,
+    );
+    let mut worst: f64 = 0.0;
+    let mut missed = Vec::new();
+    for &(side, ev, t) in gt {
+        if t < t0 + edge || t > t1 - edge {
+            continue;
+        }
+        let best = a
+            .events
+            .events
+            .iter()
+            .filter(|e| e.side == side && e.event == ev)
+            .map(|e| (e.t - t).abs() * fps)
+            .fold(f64::INFINITY, f64::min);
+        if best > tol_frames {
+            missed.push(format!(
+                "{} {} at {t:.4}: nearest {best:.2} frames",
+                side.name(),
+                ev.name()
+            ));
+        }
+        if best.is_finite() {
+            worst = worst.max(best);
+        }
+    }
+    // And nothing spurious: every detected event is near a true one.
+    for e in &a.events.events {
+        let best = gt
+            .iter()
+            .filter(|g| g.0 == e.side && g.1 == e.event)
+            .map(|g| (g.2 - e.t).abs() * fps)
+            .fold(f64::INFINITY, f64::min);
+        if best > tol_frames {
+            missed.push(format!(
+                "spurious {} {} at {:.4}: nearest truth {best:.2} frames",
+                e.side.name(),
+                e.event.name(),
+                e.t
+            ));
+        }
+    }
+    (worst, missed)
+}
+
+fn angle_rms(actor: &Actor, a: &Analysis) -> [[f64; 3]; 2] {
+    let mut out = [[0.0; 3]; 2];
+    for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+        let mut se = [0.0; 3];
+        let mut n = 0.0;
+        for (i, f) in a.trial.frames.iter().enumerate() {
+            let Some(got) = a.angles[si][i] else { continue };
+            let gt = actor.joint_angles_at(f.t, side);
+            let g = [
+                gt.hip_flexion_deg,
+                gt.knee_flexion_deg,
+                gt.ankle_dorsiflexion_deg,
+            ];
+            for j in 0..3 {
+                se[j] += (got.to_array()[j] - g[j]).powi(2);
+            }
+            n += 1.0;
+        }
+        out[si] = se.map(|s| (s / n).sqrt());
+    }
+    out
+}
+
+#[test]
+fn actor_events_angles_and_parameters_match_ground_truth() {
+    let fps = 60.0;
+    let cases = [
+        ActorParams::default(),
+        ActorParams {
+            cadence_steps_per_min: 95.0,
+            speed_m_s: 1.0,
+            step_width_m: 0.10,
+            ..ActorParams::default()
+        },
+        ActorParams {
+            cadence_steps_per_min: 125.0,
+            speed_m_s: 1.5,
+            step_width_m: 0.16,
+            ..ActorParams::default()
+        },
+    ];
+    for (ci, p) in cases.iter().enumerate() {
+        let actor = Actor::new(*p).unwrap();
+        let cyc = actor.cycle_s();
+        let n = (3.2 * cyc * fps) as usize;
+        let t0 = 0.0137 + 0.21 * ci as f64;
+        let (trial, fp) = actor_trial(&actor, fps, n, t0);
+        let t1 = trial.frames[n - 1].t;
+        let a = report::analyse(trial, Some(fp), &options(Some(p.speed_m_s)), Vec::new());
+        let gt = truth(&actor, t0, t1);
+        let (worst, missed) = event_errors(&a, &gt, fps, 2.0 / fps, 1.0);
+        let rms = angle_rms(&actor, &a);
+        let pr = &a.params;
+        let cad = pr.cadence_steps_per_min.unwrap();
+        let step_len = pr.step_length_m.both.unwrap().mean;
+        let width = pr.step_width_m.unwrap().mean;
+        let want_step = p.speed_m_s * 60.0 / p.cadence_steps_per_min;
+        eprintln!(
+            "case {ci} {p:?}: worst event error {worst:.2} frames; angle RMS L {:?} R {:?}; cadence {cad:.3}; step length {step_len:.4} (want {want_step:.4}); width {width:.4}",
+            rms[0], rms[1]
+        );
+        assert!(missed.is_empty(), "case {ci}: {missed:#?}");
+        for s in rms {
+            for r in s {
+                assert!(r < 2.0, "case {ci}: angle RMS {rms:?}");
+            }
+        }
+        assert!(
+            (cad / p.cadence_steps_per_min - 1.0).abs() < 0.01,
+            "case {ci}: cadence {cad}"
+        );
+        assert!(
+            (step_len - want_step).abs() < 0.01,
+            "case {ci}: step length {step_len} vs {want_step}"
+        );
+        assert!(
+            (width - p.step_width_m).abs() < 0.01,
+            "case {ci}: step width {width} vs {}",
+            p.step_width_m
+        );
+        assert_eq!(
+            a.events.method,
+            gaitrig::gait::events::EventMethod::Footprint
+        );
+        // Every complete cycle has its six phases.
+        assert!(
+            a.phases.len() >= 6 * 2,
+            "case {ci}: {} phases",
+            a.phases.len()
+        );
+    }
+}
+
+#[allow(dead_code)]
+fn unused(_: &Path) {}
+
+fn data(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/gait")
+        .join(name)
+}
+
+/// Keypoints-only (Zeni 2008) on real overground walking we did not make:
+/// Fukuchi et al. 2018 (CC BY 4.0) as shipped in gaitkit 1.5.0 (MIT), 150 Hz,
+/// mm, y up. The annotations are imperfect (see the assertions).
+#[test]
+fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
+    use gaitrig::gait::input::{Axis, Convention, Units, read_keypoints_csv};
+    let conv = Convention {
+        up: Axis::Y,
+        forward: None,
+        units: Some(Units::Mm),
+        fps: None,
+    };
+    let loaded = read_keypoints_csv(&data("fukuchi_healthy_keypoints.csv"), &conv).unwrap();
+    assert!(
+        (loaded.trial.fps - 150.0).abs() < 1e-3,
+        "{}",
+        loaded.trial.fps
+    );
+    let ann: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap(),
+    )
+    .unwrap();
+    let trial = loaded.trial.clone();
+    let a = report::analyse(loaded.trial, None, &Options::default(), loaded.problems);
+    assert_eq!(
+        a.events.method,
+        gaitrig::gait::events::EventMethod::Zeni2008
+    );
+    let fps = 150.0;
+    let frames = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let mut errors_ms = Vec::new();
+    for (side, key) in [(Side::Left, "left"), (Side::Right, "right")] {
+        let ic: Vec<f64> = a
+            .events
+            .times(side, GaitEvent::IC)
+            .iter()
+            .map(|t| t * fps)
+            .collect();
+        let to: Vec<f64> = a
+            .events
+            .times(side, GaitEvent::TO)
+            .iter()
+            .map(|t| t * fps)
+            .collect();
+        // Near-duplicate heel strikes (within 0.15 s of the previous one) are one strike.
+        let mut hs = frames(&ann["hs_frames"][key]);
+        hs.sort_by(f64::total_cmp);
+        hs.dedup_by(|b, a| *b - *a < 0.15 * fps);
+        for h in hs {
+            if h < 0.1 * fps {
+                continue; // the coordinate peak lies before the first frame: not detectable
+            }
+            let e = ic
+                .iter()
+                .map(|d| (d - h).abs())
+                .fold(f64::INFINITY, f64::min)
+                / fps
+                * 1e3;
+            eprintln!("{key} heel strike annotated at frame {h}: error {e:.1} ms");
+            errors_ms.push(e);
+        }
+        // Annotated right toe-offs fall in mid stance: inside a detected stance,
+        // with heel and toe both on the floor (within 30 mm of their lowest).
+        if side == Side::Right {
+            for t_off in frames(&ann["to_frames"][key]) {
+                let inside = ic
+                    .iter()
+                    .any(|&i| i < t_off && to.iter().any(|&o| o > t_off && o - i < 1.2 * fps));
+                assert!(
+                    inside,
+                    "annotated right TO {t_off} not inside a detected right stance"
+                );
+                let k = t_off as usize;
+                let low = |kp: gaitrig::body::Keypoint| {
+                    let z: Vec<f64> = trial
+                        .frames
+                        .iter()
+                        .filter_map(|f| f.kp(kp).map(|p| p.z))
+                        .collect();
+                    let min = z.iter().copied().fold(f64::INFINITY, f64::min);
+                    trial.frames[k].kp(kp).unwrap().z - min
+                };
+                assert!(
+                    low(gaitrig::body::Keypoint::RHeel) < 0.03
+                        && low(gaitrig::body::Keypoint::RToe) < 0.03,
+                    "right TO {t_off}"
+                );
+            }
+        }
+        // Our toe-offs are where the toe leaves the floor: it rises over the next 5 frames.
+        for &o in &to {
+            let k = o.round() as usize;
+            if k < 5 || k + 5 >= trial.frames.len() {
+                continue;
+            }
+            let z = |k: usize| trial.frames[k].kp(gaitrig::body::toe(side)).unwrap().z;
+            assert!(
+                z(k + 5) - z(k.saturating_sub(5)) > 0.01,
+                "{key} TO at frame {o}: toe does not rise"
+            );
+        }
+    }
+    let mean = errors_ms.iter().sum::<f64>() / errors_ms.len() as f64;
+    let max = errors_ms.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "Fukuchi heel strikes: n = {}, mean error {mean:.1} ms, max {max:.1} ms",
+        errors_ms.len()
+    );
+    assert!(errors_ms.len() >= 4, "{errors_ms:?}");
+    assert!(mean < 50.0 && max < 120.0, "{errors_ms:?}");
+    assert!(
+        errors_ms.iter().filter(|&&e| e < 30.0).count() >= 3,
+        "{errors_ms:?}"
+    );
+    // Cadence from our events (the file's own 137.6 counts the near-duplicate strike).
+    let cad = a.params.cadence_steps_per_min.unwrap();
+    eprintln!("cadence {cad:.1} steps/min");
+    assert!((100.0..120.0).contains(&cad), "{cad}");
+}
+
+/// Runs python3 with `code`; `None` (and a message) when python3 or `module` is missing.
+fn python(module: &str, code: &str, arg: &Path) -> Option<String> {
+    let probe = std::process::Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .output();
+    match probe {
+        Ok(o) if o.status.success() => {}
+        _ => {
+            eprintln!("SKIPPED: python3 module {module} is not installed (pip install {module})");
+            return None;
+        }
+    }
+    let out = std::process::Command::new("python3")
+        .args(["-c", code])
+        .arg(arg)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(String::from_utf8(out.stdout).unwrap())
+}
+
+const EZC3D_DUMP: &str = r#"
+import ezc3d, json, sys
+c = ezc3d.c3d(sys.argv[1])
+p = c['parameters']
+labels = p['POINT']['LABELS']['value']
+pts = c['data']['points']
+out = {
+  'labels': labels,
+  'rate': float(p['POINT']['RATE']['value'][0]),
+  'frames': int(pts.shape[2]),
+  'units': p['POINT']['UNITS']['value'][0],
+  'angles': p['POINT']['ANGLES']['value'],
+  'angle_units': p['POINT']['ANGLE_UNITS']['value'][0],
+  'lknee_x': [None if v != v else float(v) for v in pts[0, labels.index('LKneeAngles'), :]],
+  'rheel_z': [None if v != v else float(v) for v in pts[2, labels.index('r_heel'), :]],
+  'ev_labels': p['EVENT']['LABELS']['value'],
+  'ev_contexts': p['EVENT']['CONTEXTS']['value'],
+  'ev_times': [float(t) for t in p['EVENT']['TIMES']['value'][1]],
+  'ev_minutes': [float(t) for t in p['EVENT']['TIMES']['value'][0]],
+}
+print(json.dumps(out))
+"#;
+
+/// The C3D opens in ezc3d (a reader we did not write) with the right labels,
+/// rates, angles and events.
+#[test]
+fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
+    let actor = Actor::new(ActorParams::default()).unwrap();
+    let fps = 60.0;
+    let (trial, fp) = actor_trial(&actor, fps, (2.3 * actor.cycle_s() * fps) as usize, 0.05);
+    let a = report::analyse(trial, Some(fp), &options(Some(1.2)), Vec::new());
+    let dir = tempfile::tempdir().unwrap();
+    let written = report::write_all(
+        &a,
+        report::Sources {
+            keypoints: "actor".as_ref(),
+            meshes: None,
+        },
+        dir.path(),
+    )
+    .unwrap();
+    for f in [
+        "gait.json",
+        "footprint.csv",
+        "angles.csv",
+        "cycles.csv",
+        "footprint.svg",
+        "footprint.png",
+        "angles.svg",
+        "angles.png",
+        "gait.c3d",
+        "angles.mot",
+    ] {
+        assert!(written.contains(&dir.path().join(f)), "{f} not written");
+        assert!(
+            std::fs::metadata(dir.path().join(f)).unwrap().len() > 100,
+            "{f} is tiny"
+        );
+    }
+    // GAIT_TEST_OUT=<dir> keeps a copy of the report for a look.
+    if let Ok(keep) = std::env::var("GAIT_TEST_OUT") {
+        std::fs::create_dir_all(&keep).unwrap();
+        for f in &written {
+            std::fs::copy(f, Path::new(&keep).join(f.file_name().unwrap())).unwrap();
+        }
+    }
+    let Some(out) = python("ezc3d", EZC3D_DUMP, &dir.path().join("gait.c3d")) else {
+        return;
+    };
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let labels: Vec<&str> = v["labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    for k in gaitrig::body::Keypoint::ALL {
+        assert!(labels.contains(&k.name()), "{labels:?}");
+    }
+    let angles: Vec<&str> = v["angles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        angles,
+        [
+            "LHipAngles",
+            "LKneeAngles",
+            "LAnkleAngles",
+            "RHipAngles",
+            "RKneeAngles",
+            "RAnkleAngles"
+        ]
+    );
+    assert_eq!(v["rate"].as_f64().unwrap(), 60.0);
+    assert_eq!(v["frames"].as_u64().unwrap() as usize, a.trial.frames.len());
+    assert_eq!(v["units"], "mm");
+    assert_eq!(v["angle_units"], "deg");
+    for (i, x) in v["lknee_x"].as_array().unwrap().iter().enumerate() {
+        let want = a.angles[0][i].unwrap().knee_flexion_deg;
+        assert!(
+            (x.as_f64().unwrap() - want).abs() < 1e-3,
+            "frame {i}: {x} vs {want}"
+        );
+    }
+    for (i, z) in v["rheel_z"].as_array().unwrap().iter().enumerate() {
+        let want = a.trial.frames[i]
+            .kp(gaitrig::body::Keypoint::RHeel)
+            .unwrap()
+            .z
+            * 1e3;
+        assert!((z.as_f64().unwrap() - want).abs() < 1e-2);
+    }
+    // Events: Foot Strike = IC, Foot Off = TO, contexts Left/Right, times from the first frame.
+    let want: Vec<(&str, &str, f64)> = a
+        .events
+        .events
+        .iter()
+        .filter_map(|e| {
+            let l = match e.event {
+                GaitEvent::IC => "Foot Strike",
+                GaitEvent::TO => "Foot Off",
+                _ => return None,
+            };
+            Some((
+                l,
+                if e.side == Side::Left {
+                    "Left"
+                } else {
+                    "Right"
+                },
+                e.t - a.trial.frames[0].t,
+            ))
+        })
+        .collect();
+    assert!(want.len() >= 6, "{want:?}");
+    let labels = v["ev_labels"].as_array().unwrap();
+    let contexts = v["ev_contexts"].as_array().unwrap();
+    let times = v["ev_times"].as_array().unwrap();
+    assert_eq!(labels.len(), want.len());
+    for (k, (l, c, t)) in want.iter().enumerate() {
+        assert_eq!(labels[k].as_str().unwrap(), *l);
+        assert_eq!(contexts[k].as_str().unwrap(), *c);
+        let got = times[k].as_f64().unwrap() + 60.0 * v["ev_minutes"][k].as_f64().unwrap();
+        assert!((got - t).abs() < 1e-4, "event {k}: {got} vs {t}");
+    }
+}
