@@ -16,4 +16,5 @@ pub mod config;
 pub mod daemon;
 pub mod mesh;
 pub mod publish;
+pub mod record;
 pub mod source;

@@ -29,6 +29,7 @@
 //! ```
 
 // pub mod synthetic;
+pub mod replay;
 
 use crate::clock::MonoNs;
 use std::time::Duration;
