@@ -18,4 +18,5 @@ pub mod daemon;
 pub mod mesh;
 pub mod publish;
 pub mod record;
+pub mod sim;
 pub mod source;
