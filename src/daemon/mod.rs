@@ -159,6 +159,8 @@ pub fn make_sources(config: &RigConfig, clock: &SharedClock) -> Result<Vec<Box<d
         SourceKind::Synthetic => crate::source::synthetic::SyntheticRig::prepare(config, clock.clone())
             .map(|rig| rig.into_sources())
             .map_err(|e| DaemonError::Sources(e.to_string())),
+        SourceKind::Replay => crate::source::replay::sources_for_config(config, clock.clone())
+            .map_err(|e| DaemonError::Sources(e.to_string())),
         other => Err(DaemonError::Sources(format!(
             "rig.source = {other:?} is not available in this build yet; use \"synthetic\""
         ))),

@@ -38,6 +38,7 @@
 
 pub mod inspect;
 pub mod proto;
+pub mod publish;
 pub mod reader;
 pub mod recorder;
 pub mod recover;

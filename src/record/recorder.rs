@@ -448,6 +448,29 @@ impl Shared {
     }
 }
 
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        // The file must be finished before the process exits.
+        let _ = self.finish();
+    }
+}
+
+/// The daemon's tap factory: a run started with `record = Some(file)` gets a
+/// recorder for the rig's cameras, sized by [`RecorderOptions::for_rig`],
+/// with the rig configuration (as TOML) in the file's metadata.
+pub fn tap_factory(clock: SharedClock) -> crate::daemon::TapFactory {
+    Box::new(move |options, config| {
+        let Some(path) = options.record.as_deref() else { return Ok(Vec::new()) };
+        let tap_err = |message: String| crate::daemon::DaemonError::Tap { what: "the recording".into(), message };
+        let toml = toml::to_string(config).map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
+        let ids: Vec<String> = config.cameras.iter().map(|c| c.id.clone()).collect();
+        let fps: u32 = config.cameras.iter().map(|c| c.mode.fps).sum();
+        let opts = RecorderOptions::for_rig(fps, config.publish.max_payload_bytes);
+        let rec = Recorder::start(path, &toml, &ids, opts, clock.clone()).map_err(|e| tap_err(e.to_string()))?;
+        Ok(vec![rec as Arc<dyn FrameTap>])
+    })
+}
+
 impl FrameTap for Recorder {
     fn name(&self) -> &str {
         "recorder"
@@ -491,6 +514,10 @@ impl FrameTap for Recorder {
                 self.drop_frame(cam, id, header, "the recorder queue is full");
             }
         }
+    }
+
+    fn status(&self) -> serde_json::Value {
+        serde_json::to_value(self.stats()).unwrap_or(serde_json::Value::Null)
     }
 
     fn capture_stopped(&self) {

@@ -423,6 +423,31 @@ impl FrameSource for ReplayCamera {
     }
 }
 
+/// The sources of a configuration with `rig.source = "replay"`: the file of
+/// `[replay] file` at `[replay] speed`, one source per configured camera,
+/// whose `selector` is the camera id in the recording.
+pub fn sources_for_config(
+    config: &crate::config::RigConfig,
+    clock: SharedClock,
+) -> Result<Vec<Box<dyn FrameSource>>, SourceError> {
+    let Some(path) = config.replay.file.as_deref() else {
+        return Err(SourceError::Setup {
+            camera: "replay".into(),
+            message: "rig.source = \"replay\" needs [replay] file".into(),
+        });
+    };
+    let opts = ReplayOptions { pace: Pace::Speed(config.replay.speed.unwrap_or(1.0)), looping: false };
+    let file = ReplayFile::open(path, opts, clock)?;
+    config
+        .cameras
+        .iter()
+        .map(|c| file.camera(&c.selector).map(|mut cam| {
+            cam.camera_id = c.id.clone();
+            Box::new(cam) as Box<dyn FrameSource>
+        }))
+        .collect()
+}
+
 /// The recording a config's `[replay] file` names, resolved against the config file's directory.
 pub fn resolve_file(config_path: &Path, file: &Path) -> PathBuf {
     if file.is_absolute() {

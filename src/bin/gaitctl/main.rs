@@ -1,6 +1,7 @@
 //! `gaitctl`: what the operator types to run the rig.
 
 mod demo;
+mod record;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -44,6 +45,12 @@ enum Cmd {
     Shutdown,
     /// Run the main job on the built-in synthetic rig and write a summary.
     Demo(demo::DemoArgs),
+    /// Summarise a recording: cameras, frames, lost frames, completeness.
+    Inspect(record::InspectArgs),
+    /// Turn a truncated recording into a complete, indexed one.
+    Recover(record::RecoverArgs),
+    /// Publish a recording on the live services, as captured.
+    Replay(record::ReplayArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -91,6 +98,9 @@ fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Cmd::Demo(d) => demo::run(d),
+        Cmd::Inspect(a) => record::inspect(a),
+        Cmd::Recover(a) => record::recover(a),
+        Cmd::Replay(a) => record::replay(a, &args.config),
     }
 }
 
