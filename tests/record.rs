@@ -1,5 +1,6 @@
 //! Recording and replay (issue 6): round trips, other readers, crashes,
 //! damage, a full disk, and the daemon's `start --record`.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 
@@ -21,7 +22,9 @@ use std::time::Duration;
 const REALTIME_OFFSET: i64 = 1_765_000_000_000_000_000;
 
 /// Frames of the synthetic rig (3 small cameras), taken on a mock clock.
-fn synthetic_frames(dir: &Path, per_camera: usize) -> (String, Vec<String>, Vec<Vec<(FrameMeta, Vec<u8>)>>) {
+type Frames = Vec<Vec<(FrameMeta, Vec<u8>)>>;
+
+fn synthetic_frames(dir: &Path, per_camera: usize) -> (String, Vec<String>, Frames) {
     let config = write_rig(dir, |t| small_mode(t, 320, 180, 3));
     let text = std::fs::read_to_string(&config).unwrap();
     let cfg = gaitrig::config::load(&config).unwrap();

@@ -381,6 +381,9 @@ pub enum WireError {
     },
 }
 
+/// A field number and its value: `Ok(bytes)` or `Err(varint)`.
+type Field<'a> = (u64, Result<&'a [u8], u64>);
+
 struct Wire<'a> {
     buf: &'a [u8],
     pos: usize,
@@ -415,8 +418,8 @@ impl<'a> Wire<'a> {
         self.pos = end;
         Ok(s)
     }
-    /// Next (field, wire type, value): varints as `Ok(Err(v))`, bytes as `Ok(Ok(slice))`.
-    fn next_field(&mut self) -> Option<Result<(u64, Result<&'a [u8], u64>), WireError>> {
+    /// Next (field, value): varints as `Err(v)`, bytes (fixed or length-delimited) as `Ok(slice)`.
+    fn next_field(&mut self) -> Option<Result<Field<'a>, WireError>> {
         if self.pos >= self.buf.len() {
             return None;
         }
@@ -481,6 +484,7 @@ pub fn parse_compressed_image(msg: &[u8]) -> Result<CompressedImageView<'_>, Wir
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

@@ -461,6 +461,7 @@ pub fn resolve_file(config_path: &Path, file: &Path) -> PathBuf {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
