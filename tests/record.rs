@@ -28,7 +28,10 @@ fn synthetic_frames(dir: &Path, per_camera: usize) -> (String, Vec<String>, Fram
     let config = write_rig(dir, |t| small_mode(t, 320, 180, 3));
     let text = std::fs::read_to_string(&config).unwrap();
     let cfg = gaitrig::config::load(&config).unwrap();
-    let clock: SharedClock = Arc::new(MockClock::new(MonoNs(5_000_000_000), REALTIME_OFFSET + 5_000_000_000));
+    let clock: SharedClock = Arc::new(MockClock::new(
+        MonoNs(5_000_000_000),
+        REALTIME_OFFSET + 5_000_000_000,
+    ));
     let rig = gaitrig::source::synthetic::SyntheticRig::prepare(&cfg, clock).unwrap();
     let mut frames = Vec::new();
     for mut cam in rig.into_cameras() {
@@ -71,13 +74,28 @@ fn record(
 ) -> gaitrig::record::recorder::RecorderStats {
     let clock = Arc::new(MockClock::new(MonoNs(0), 0));
     let total: usize = frames.iter().map(Vec::len).sum();
-    let opts = RecorderOptions { slots: total + 1, slot_bytes: 256 << 10, writer, ..RecorderOptions::default() };
+    let opts = RecorderOptions {
+        slots: total + 1,
+        slot_bytes: 256 << 10,
+        writer,
+        ..RecorderOptions::default()
+    };
     let rec = Recorder::start(path, rig_toml, ids, opts, clock.clone()).unwrap();
-    let mut all: Vec<(usize, &(FrameMeta, Vec<u8>))> =
-        frames.iter().enumerate().flat_map(|(c, v)| v.iter().map(move |f| (c, f))).collect();
+    let mut all: Vec<(usize, &(FrameMeta, Vec<u8>))> = frames
+        .iter()
+        .enumerate()
+        .flat_map(|(c, v)| v.iter().map(move |f| (c, f)))
+        .collect();
     all.sort_by_key(|(_, (m, _))| m.capture);
     let k = [1100.0, 0.0, 159.5, 0.0, 1100.0, 89.5, 0.0, 0.0, 1.0];
-    let cal = gaitrig::record::proto::camera_calibration(&k, &[0.1, -0.02, 0.0, 0.0, 0.001], 320, 180, &ids[0], 0);
+    let cal = gaitrig::record::proto::camera_calibration(
+        &k,
+        &[0.1, -0.02, 0.0, 0.0, 0.001],
+        320,
+        180,
+        &ids[0],
+        0,
+    );
     assert!(rec.record_calibration(MonoNs(all[0].1.0.capture.0), &cal));
     for (i, (c, (m, data))) in all.iter().enumerate() {
         clock.set(m.capture);
@@ -87,11 +105,21 @@ fn record(
                 version: 1,
                 tick: i as u64 / 10,
                 tick_ns: m.capture.0,
-                members: vec![FramesetMember { camera: ids[*c].clone(), sequence: m.sequence, capture_ns: m.capture.0 }],
+                members: vec![FramesetMember {
+                    camera: ids[*c].clone(),
+                    sequence: m.sequence,
+                    capture_ns: m.capture.0,
+                }],
                 missing: vec![],
             };
             assert!(rec.record_frameset(&f));
-            let t = TriggerRecord { version: 1, t_ns: m.capture.0, source: "treadmill".into(), kind: "rising".into(), value: None };
+            let t = TriggerRecord {
+                version: 1,
+                t_ns: m.capture.0,
+                source: "treadmill".into(),
+                kind: "rising".into(),
+                value: None,
+            };
             assert!(rec.record_trigger(&t));
         }
     }
@@ -105,7 +133,10 @@ fn record(
 }
 
 fn small_chunks() -> WriterOptions {
-    WriterOptions { chunk_bytes: 64 << 10, ..WriterOptions::default() }
+    WriterOptions {
+        chunk_bytes: 64 << 10,
+        ..WriterOptions::default()
+    }
 }
 
 #[test]
@@ -131,7 +162,16 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
 
     // Replay through the FrameSource of every camera, at max speed.
     let clock: SharedClock = Arc::new(MockClock::new(MonoNs(1), 0));
-    let file = ReplayFile::open(&path, ReplayOptions { pace: Pace::Max, looping: false }, clock).unwrap();
+    let file = ReplayFile::open(
+        &path,
+        ReplayOptions {
+            pace: Pace::Max,
+            looping: false,
+            verify: true,
+        },
+        clock,
+    )
+    .unwrap();
     let mut sources = file.cameras();
     assert_eq!(sources.len(), 3);
     for (c, src) in sources.iter_mut().enumerate() {
@@ -142,13 +182,24 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
         src.start().unwrap();
         for (i, (m, data)) in frames[c].iter().enumerate() {
             let f = src.next(Duration::from_millis(10)).unwrap();
-            assert_eq!(f.data, data.as_slice(), "{} frame {i}: payload differs", ids[c]);
+            assert_eq!(
+                f.data,
+                data.as_slice(),
+                "{} frame {i}: payload differs",
+                ids[c]
+            );
             assert_eq!(f.meta.sequence, m.sequence, "{} frame {i}", ids[c]);
             assert_eq!(f.meta.capture, m.capture, "{} frame {i}", ids[c]);
-            assert_eq!((f.meta.width, f.meta.height, f.meta.fourcc), (m.width, m.height, m.fourcc));
+            assert_eq!(
+                (f.meta.width, f.meta.height, f.meta.fourcc),
+                (m.width, m.height, m.fourcc)
+            );
             assert_eq!(f.meta.flags, m.flags | flags::REPLAY);
         }
-        assert!(matches!(src.next(Duration::from_millis(10)), Err(SourceError::EndOfStream { .. })));
+        assert!(matches!(
+            src.next(Duration::from_millis(10)),
+            Err(SourceError::EndOfStream { .. })
+        ));
         // The realtime stamp and publish time of every frame survive too.
         let track = file.index().camera(&ids[c]).unwrap();
         for (f, (m, _)) in track.frames.iter().zip(&frames[c]) {
@@ -158,24 +209,40 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
     }
     // Side channels decode.
     let rec = file.recording();
-    let framesets: Vec<_> =
-        ix.messages_on("/frameset").map(|m| FramesetRecord::parse(rec.message_bytes(m)).unwrap()).collect();
+    let framesets: Vec<_> = ix
+        .messages_on("/frameset")
+        .map(|m| FramesetRecord::parse(rec.message_bytes(m)).unwrap())
+        .collect();
     assert_eq!(framesets.len(), 24);
     assert!(framesets.windows(2).all(|w| w[1].tick == w[0].tick + 1));
     assert_eq!(ix.messages_on("/trigger").count(), 25);
     let cal_topic = format!("/cam/{}/calibration", ids[0]);
     let cal = ix.messages_on(&cal_topic).next().unwrap();
-    let decoded = <gaitrig::record::proto::CameraCalibration as prost::Message>::decode(rec.message_bytes(cal)).unwrap();
+    let decoded = <gaitrig::record::proto::CameraCalibration as prost::Message>::decode(
+        rec.message_bytes(cal),
+    )
+    .unwrap();
     assert_eq!(decoded.k[0], 1100.0);
 
     // inspect agrees.
     let i = gaitrig::record::inspect::inspect(&path).unwrap();
     assert!(i.complete && i.indexed);
-    assert_eq!(i.cameras.iter().map(|c| c.frames).collect::<Vec<_>>(), vec![80, 80, 80]);
-    assert!(i.cameras.iter().all(|c| c.lost == 0 && c.recorder_dropped == Some(0)));
+    assert_eq!(
+        i.cameras.iter().map(|c| c.frames).collect::<Vec<_>>(),
+        vec![80, 80, 80]
+    );
+    assert!(
+        i.cameras
+            .iter()
+            .all(|c| c.lost == 0 && c.recorder_dropped == Some(0))
+    );
     assert_eq!((i.framesets, i.trigger_events), (24, 25));
     assert_eq!(i.calibrated_cameras, vec![ids[0].clone()]);
-    assert!((i.cameras[0].fps.unwrap() - 60.0).abs() < 0.5, "{:?}", i.cameras[0].fps);
+    assert!(
+        (i.cameras[0].fps.unwrap() - 60.0).abs() < 0.5,
+        "{:?}",
+        i.cameras[0].fps
+    );
 }
 
 #[test]
@@ -186,7 +253,16 @@ fn replay_paces_with_the_original_timing_on_the_clock() {
     record(&path, &toml, &ids, &frames, WriterOptions::default());
     let mock = Arc::new(MockClock::new(MonoNs(42_000_000_000), 0));
     let clock: SharedClock = mock.clone();
-    let file = ReplayFile::open(&path, ReplayOptions { pace: Pace::Speed(2.0), looping: true }, clock).unwrap();
+    let file = ReplayFile::open(
+        &path,
+        ReplayOptions {
+            pace: Pace::Speed(2.0),
+            looping: true,
+            verify: true,
+        },
+        clock,
+    )
+    .unwrap();
     let t0 = frames.iter().map(|f| f[0].0.capture).min().unwrap();
     let mut cam = file.camera(&ids[1]).unwrap();
     cam.open().unwrap();
@@ -196,12 +272,22 @@ fn replay_paces_with_the_original_timing_on_the_clock() {
         for (m, data) in &frames[1] {
             let f = cam.next(Duration::from_secs(5)).unwrap();
             assert_eq!(f.data, data.as_slice());
-            assert_eq!(f.meta.sequence, m.sequence + pass * span, "sequences keep increasing across loops");
+            assert_eq!(
+                f.meta.sequence,
+                m.sequence + pass * span,
+                "sequences keep increasing across loops"
+            );
             // At double speed the frame goes out at half its recorded offset.
-            let due = file.pacer().due(MonoNs(42_000_000_000), pass, m.capture).unwrap();
+            let due = file
+                .pacer()
+                .due(MonoNs(42_000_000_000), pass, m.capture)
+                .unwrap();
             assert_eq!(mock.now(), due);
             if pass == 0 {
-                assert_eq!(due.0 - 42_000_000_000, ((m.capture.0 - t0.0) as f64 / 2.0).round() as u64);
+                assert_eq!(
+                    due.0 - 42_000_000_000,
+                    ((m.capture.0 - t0.0) as f64 / 2.0).round() as u64
+                );
             }
         }
     }
@@ -215,10 +301,16 @@ fn replay_paces_with_the_original_timing_on_the_clock() {
     let first = cam.next(Duration::from_secs(1)).unwrap().meta;
     let before = mock.now();
     let e = cam.next(Duration::from_millis(1)).unwrap_err();
-    assert!(matches!(e, SourceError::Timeout { waited_ms: 1, .. }), "{e}");
+    assert!(
+        matches!(e, SourceError::Timeout { waited_ms: 1, .. }),
+        "{e}"
+    );
     assert_eq!(mock.now().since(before), 1_000_000);
     let second = cam.next(Duration::from_millis(100)).unwrap().meta;
-    assert_eq!(mock.now().since(MonoNs(7_000_000_000)), second.capture.since(t0));
+    assert_eq!(
+        mock.now().since(MonoNs(7_000_000_000)),
+        second.capture.since(t0)
+    );
     assert!(second.sequence == first.sequence + 1);
 }
 
@@ -273,8 +365,17 @@ print(json.dumps({"counts": counts, "sizes": sorted(sizes), "cal": cal, "side": 
                   "seqs_increase": all(all(b > a for a, b in zip(s, s[1:])) for s in seqs.values()),
                   "software": meta["gaitrig.recording"]["software"]}))
 "#;
-    let out = std::process::Command::new("python3").arg("-c").arg(script).arg(&path).output().unwrap();
-    assert!(out.status.success(), "python reader failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for id in &ids {
         assert_eq!(v["counts"][id], 30, "{v}");
@@ -302,20 +403,37 @@ fn truncated_files_read_up_to_the_last_chunk_and_recover_makes_them_complete() {
         let p = dir.path().join(format!("cut{round}.mcap"));
         std::fs::write(&p, &full_bytes[..cut]).unwrap();
         let ix = Recording::open(&p).unwrap().index().unwrap();
-        let End::Truncated { good_len, reason } = &ix.end else { panic!("cut at {cut} reads as complete") };
+        let End::Truncated { good_len, reason } = &ix.end else {
+            panic!("cut at {cut} reads as complete")
+        };
         assert!(*good_len as usize <= cut);
-        assert!(reason.contains("interrupted") || reason.contains("summary"), "{reason}");
+        assert!(
+            reason.contains("interrupted") || reason.contains("summary"),
+            "{reason}"
+        );
         // What is read is exactly the beginning of the full file.
         assert!(ix.messages.len() <= full.messages.len());
         assert_eq!(ix.messages[..], full.messages[..ix.messages.len()]);
         // Nothing that ended more than one chunk before the cut is lost.
-        let must_have = full.messages.iter().filter(|m| m.offset + m.len + (64 << 10) + largest + 4096 < cut).count();
-        assert!(ix.messages.len() >= must_have, "cut {cut}: read {} of {must_have} messages", ix.messages.len());
+        let must_have = full
+            .messages
+            .iter()
+            .filter(|m| m.offset + m.len + (64 << 10) + largest + 4096 < cut)
+            .count();
+        assert!(
+            ix.messages.len() >= must_have,
+            "cut {cut}: read {} of {must_have} messages",
+            ix.messages.len()
+        );
         // recover: complete, indexed, with everything read and maybe more (salvaged).
         let out = dir.path().join(format!("rec{round}.mcap"));
         let report = gaitrig::record::recover::recover(&p, Some(&out)).unwrap();
         let rx = Recording::open(&out).unwrap().index().unwrap();
-        assert!(rx.end.is_complete() && rx.summary, "cut {cut}: {:?}", rx.end);
+        assert!(
+            rx.end.is_complete() && rx.summary,
+            "cut {cut}: {:?}",
+            rx.end
+        );
         assert_eq!(rx.messages.len() as u64, report.messages);
         assert!(rx.messages.len() >= ix.messages.len());
         let rrec = Recording::open(&out).unwrap();
@@ -359,22 +477,64 @@ fn flipped_bytes_and_garbage_give_clear_errors_never_panics() {
     bad[f.offset + f.len / 2] ^= 0x10;
     let p = dir.path().join("flipped.mcap");
     std::fs::write(&p, &bad).unwrap();
-    let e = Recording::open(&p).unwrap().index().unwrap_err().to_string();
+    let e = Recording::open(&p)
+        .unwrap()
+        .index()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("CRC") && e.ends_with("flipped.mcap"), "{e}");
     let o = gaitctl(&["inspect", p.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("damaged") && text(&o).contains("flipped.mcap"), "{}", text(&o));
+    assert!(
+        text(&o).contains("damaged") && text(&o).contains("flipped.mcap"),
+        "{}",
+        text(&o)
+    );
+
+    // Replay checks the CRC too, lazily: frames before the damaged chunk go out, then a clear error.
+    let clock: SharedClock = Arc::new(MockClock::new(MonoNs(1), 0));
+    let opts = ReplayOptions {
+        pace: Pace::Max,
+        looping: false,
+        verify: true,
+    };
+    let file = ReplayFile::open(&p, opts, clock).unwrap();
+    let mut cam = file.camera(&ids[1]).unwrap();
+    cam.open().unwrap();
+    cam.start().unwrap();
+    let mut served = 0;
+    let err = loop {
+        match cam.next(Duration::from_millis(10)) {
+            Ok(_) => served += 1,
+            Err(e) => break e.to_string(),
+        }
+    };
+    assert!(
+        served <= 5 && err.contains("CRC") && err.ends_with("flipped.mcap"),
+        "{served}: {err}"
+    );
 
     // Garbage.
     let p = dir.path().join("garbage.mcap");
     std::fs::write(&p, b"this is a text file, not a recording\n").unwrap();
-    let e = Recording::open(&p).unwrap().index().unwrap_err().to_string();
-    assert!(e.contains("not an MCAP") && e.ends_with("garbage.mcap"), "{e}");
+    let e = Recording::open(&p)
+        .unwrap()
+        .index()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("not an MCAP") && e.ends_with("garbage.mcap"),
+        "{e}"
+    );
     let p = dir.path().join("empty.mcap");
     std::fs::write(&p, b"").unwrap();
     assert!(Recording::open(&p).and_then(|r| r.index()).is_err());
     let e = gaitctl(&["inspect", dir.path().join("missing.mcap").to_str().unwrap()]);
-    assert!(!e.status.success() && text(&e).contains("missing.mcap"), "{}", text(&e));
+    assert!(
+        !e.status.success() && text(&e).contains("missing.mcap"),
+        "{}",
+        text(&e)
+    );
 
     // Random mutations anywhere (headers, lengths, chunk records, summary): Ok or a clear error.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xF1);
@@ -391,7 +551,13 @@ fn flipped_bytes_and_garbage_give_clear_errors_never_panics() {
         }
         std::fs::write(&p, &m).unwrap();
         let r = Recording::open(&p).unwrap();
-        for opts in [IndexOptions::default(), IndexOptions { verify_crc: false, salvage: true }] {
+        for opts in [
+            IndexOptions::default(),
+            IndexOptions {
+                verify_crc: false,
+                salvage: true,
+            },
+        ] {
             if let Err(e) = r.index_with(opts) {
                 assert!(e.to_string().ends_with("mutant.mcap"), "{e}");
             }
@@ -411,7 +577,10 @@ fn mount_tmpfs(dir: &Path, size: &str) -> bool {
 struct Unmount(PathBuf);
 impl Drop for Unmount {
     fn drop(&mut self) {
-        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).output();
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .output();
     }
 }
 
@@ -428,7 +597,12 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     let (toml, ids, frames) = synthetic_frames(dir.path(), 200);
     let path = mnt.join("full.mcap");
     let clock = Arc::new(MockClock::new(MonoNs(0), 0));
-    let opts = RecorderOptions { slots: 8, slot_bytes: 256 << 10, writer: small_chunks(), ..Default::default() };
+    let opts = RecorderOptions {
+        slots: 8,
+        slot_bytes: 256 << 10,
+        writer: small_chunks(),
+        ..Default::default()
+    };
     let rec = Recorder::start(&path, &toml, &ids, opts, clock.clone()).unwrap();
     let mut offered = 0u64;
     'feed: for round in 0..20u64 {
@@ -459,8 +633,16 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     let s = rec.stats();
     assert_eq!(s.state, RecorderState::Failed, "2 MiB must fill up: {s:?}");
     let err = s.error.clone().unwrap();
-    assert!(err.contains("disk full") && err.contains("capture continues") && err.ends_with("full.mcap"), "{err}");
-    assert!(s.cameras.iter().all(|c| c.not_recorded >= 20), "frames after the end are counted: {s:?}");
+    assert!(
+        err.contains("disk full")
+            && err.contains("capture continues")
+            && err.ends_with("full.mcap"),
+        "{err}"
+    );
+    assert!(
+        s.cameras.iter().all(|c| c.not_recorded >= 20),
+        "frames after the end are counted: {s:?}"
+    );
     let fin = rec.finish();
     assert_eq!(fin.state, RecorderState::Failed);
     // The file is a complete MCAP up to its last chunk, and readable.
@@ -468,7 +650,10 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     assert!(ix.end.is_complete(), "{:?}", ix.end);
     let in_file: u64 = ix.cameras.iter().map(|c| c.frames.len() as u64).sum();
     let written: u64 = fin.cameras.iter().map(|c| c.written).sum();
-    assert!(in_file > 0 && in_file <= written, "{in_file} in the file, {written} written");
+    assert!(
+        in_file > 0 && in_file <= written,
+        "{in_file} in the file, {written} written"
+    );
 }
 
 fn wait_recorder(d: &Gaitd, state: &str) -> serde_json::Value {
@@ -498,24 +683,43 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     let status = wait_recorder(&d, "finished");
     // Zero loss: every published frame is in the file.
     let i: serde_json::Value =
-        serde_json::from_slice(&gaitctl(&["inspect", "--json", file.to_str().unwrap()]).stdout).unwrap();
+        serde_json::from_slice(&gaitctl(&["inspect", "--json", file.to_str().unwrap()]).stdout)
+            .unwrap();
     assert_eq!(i["complete"], true);
-    for (cam, st) in i["cameras"].as_array().unwrap().iter().zip(status["cameras"].as_array().unwrap()) {
+    for (cam, st) in i["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(status["cameras"].as_array().unwrap())
+    {
         assert_eq!(cam["frames"], st["frames"], "{cam} vs {st}");
         assert_eq!(cam["lost"], 0);
         assert!(cam["frames"].as_u64().unwrap() >= 60);
     }
     // A second start with the same file refuses to overwrite it.
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
-    assert!(!o.status.success() && text(&o).contains("already exists"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("already exists"),
+        "{}",
+        text(&o)
+    );
 
     // kill -9 while recording: the file reads up to its last chunk, about a second at most is lost.
     let file2 = dir.path().join("run2.mcap");
-    assert!(d.ctl(&["start", "--record", file2.to_str().unwrap()]).status.success());
+    assert!(
+        d.ctl(&["start", "--record", file2.to_str().unwrap()])
+            .status
+            .success()
+    );
     std::thread::sleep(Duration::from_millis(2200));
-    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
     let pid = d.child.id() as i32;
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pid),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
     std::thread::sleep(Duration::from_millis(200));
     let ix = Recording::open(&file2).unwrap().index().unwrap();
     assert!(!ix.end.is_complete());
@@ -530,7 +734,14 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     }
     let o = gaitctl(&["recover", file2.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
-    assert!(Recording::open(&file2).unwrap().index().unwrap().end.is_complete());
+    assert!(
+        Recording::open(&file2)
+            .unwrap()
+            .index()
+            .unwrap()
+            .end
+            .is_complete()
+    );
 }
 
 #[test]
@@ -541,7 +752,14 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
     record(&path, &toml, &ids, &frames, WriterOptions::default());
     let prefix = prefix("replay");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gaitctl"))
-        .args(["replay", "--loop", "--speed", "1", "--service-prefix", &prefix])
+        .args([
+            "replay",
+            "--loop",
+            "--speed",
+            "1",
+            "--service-prefix",
+            &prefix,
+        ])
         .arg(&path)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -564,7 +782,9 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
         let sub = loop {
             match gaitrig::publish::CameraSubscriber::open(&node, &prefix, id, buffer) {
                 Ok(s) => break s,
-                Err(_) if t0.elapsed() < Duration::from_secs(20) => std::thread::sleep(Duration::from_millis(20)),
+                Err(_) if t0.elapsed() < Duration::from_secs(20) => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
                 Err(e) => panic!("replay never created its services: {e}"),
             }
         };
@@ -574,7 +794,10 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
     let mut got = vec![0usize; ids.len()];
     let t0 = std::time::Instant::now();
     while got.iter().any(|&n| n < 50) {
-        assert!(t0.elapsed() < Duration::from_secs(30), "too few frames: {got:?}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "too few frames: {got:?}"
+        );
         for (c, sub) in subs.iter().enumerate() {
             let _ = sub.wait(Duration::from_millis(5));
             while let Some(s) = sub.receive().unwrap() {
@@ -586,9 +809,18 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
                 let first = frames[c][0].0.sequence;
                 let k = ((h.sequence - first) % span) as usize;
                 let (m, data) = &frames[c][k];
-                assert_eq!(s.payload(), data.as_slice(), "{} seq {}", ids[c], h.sequence);
+                assert_eq!(
+                    s.payload(),
+                    data.as_slice(),
+                    "{} seq {}",
+                    ids[c],
+                    h.sequence
+                );
                 assert_eq!(h.flags, m.flags | flags::REPLAY);
-                assert_eq!((h.width, h.height, h.payload_len as usize), (m.width, m.height, data.len()));
+                assert_eq!(
+                    (h.width, h.height, h.payload_len as usize),
+                    (m.width, m.height, data.len())
+                );
                 if h.sequence < first + span {
                     assert_eq!(h.capture_mono_ns, m.capture.0);
                     assert_eq!(h.capture_realtime_ns, m.capture.0 as i64 + REALTIME_OFFSET);

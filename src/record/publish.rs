@@ -30,6 +30,17 @@ use crate::source::replay::ReplayFile;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// Why a replay stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// Publishing failed.
+    #[error(transparent)]
+    Publish(#[from] PublishError),
+    /// The recording is damaged (a chunk's CRC does not match).
+    #[error(transparent)]
+    Damaged(#[from] crate::record::RecordError),
+}
+
 /// What a replay published.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplayReport {
@@ -62,10 +73,18 @@ pub fn publish_recording(
     prefix: &str,
     sizing: ServiceSizing,
     stop: &AtomicBool,
-) -> Result<ReplayReport, PublishError> {
+) -> Result<ReplayReport, ReplayError> {
     let ix = file.index();
-    let largest = ix.cameras.iter().flat_map(|c| c.frames.iter().map(|f| f.len)).max().unwrap_or(0);
-    let sizing = ServiceSizing { max_payload_bytes: sizing.max_payload_bytes.max(largest), ..sizing };
+    let largest = ix
+        .cameras
+        .iter()
+        .flat_map(|c| c.frames.iter().map(|f| f.len))
+        .max()
+        .unwrap_or(0);
+    let sizing = ServiceSizing {
+        max_payload_bytes: sizing.max_payload_bytes.max(largest),
+        ..sizing
+    };
     let node = node("gaitctl-replay")?;
     let publishers = ix
         .cameras
@@ -77,7 +96,13 @@ pub fn publish_recording(
     let pacer = *file.pacer();
     let rec = file.recording();
     let mut prev_seq: Vec<Option<u64>> = vec![None; ix.cameras.len()];
-    let mut report = ReplayReport { frames: 0, bytes: 0, dropped: 0, passes: 0, elapsed_ns: 0 };
+    let mut report = ReplayReport {
+        frames: 0,
+        bytes: 0,
+        dropped: 0,
+        passes: 0,
+        elapsed_ns: 0,
+    };
     let start = file.origin();
     let mut pass = 0u64;
     'outer: loop {
@@ -85,21 +110,32 @@ pub fn publish_recording(
             if stop.load(Ordering::Relaxed) {
                 break 'outer;
             }
-            let (Some(track), Some(publisher), Some(meta)) =
-                (ix.cameras.get(c), publishers.get(c), file.frame_meta(c, i, pass))
-            else {
+            let (Some(track), Some(publisher), Some(meta)) = (
+                ix.cameras.get(c),
+                publishers.get(c),
+                file.frame_meta(c, i, pass),
+            ) else {
                 continue;
             };
-            let Some(f) = track.frames.get(i) else { continue };
+            let Some(f) = track.frames.get(i) else {
+                continue;
+            };
             if let Some(due) = pacer.due(start, pass, f.capture) {
                 clock.sleep_until(due);
             }
             let lost_before = match prev_seq[c] {
-                Some(p) if meta.sequence > p + 1 => (meta.sequence - p - 1).min(u64::from(u32::MAX)) as u32,
+                Some(p) if meta.sequence > p + 1 => {
+                    (meta.sequence - p - 1).min(u64::from(u32::MAX)) as u32
+                }
                 _ => 0,
             };
             prev_seq[c] = Some(meta.sequence);
-            let realtime_offset = if f.realtime_ns != 0 { f.realtime_ns - f.capture.0 as i64 } else { 0 };
+            let realtime_offset = if f.realtime_ns != 0 {
+                f.realtime_ns - f.capture.0 as i64
+            } else {
+                0
+            };
+            file.check(f)?;
             let data = rec.frame_bytes(f);
             match publisher.publish(&meta, lost_before, realtime_offset, data, &**clock) {
                 Ok(_) => {
@@ -110,7 +146,7 @@ pub fn publish_recording(
                     report.dropped += 1;
                     tracing::trace!(camera = %track.id, "replay frame not published: {e}");
                 }
-                Err(e) => return Err(e),
+                Err(e) => return Err(e.into()),
             }
         }
         report.passes += 1;

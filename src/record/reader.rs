@@ -147,6 +147,47 @@ pub struct FrameRef {
     pub offset: usize,
     /// JPEG length.
     pub len: usize,
+    /// Index of its chunk in [`RecordingIndex::chunk_table`] ([`NO_CHUNK`] outside chunks).
+    pub chunk: u32,
+}
+
+/// [`FrameRef::chunk`] of a message outside any chunk.
+pub const NO_CHUNK: u32 = u32::MAX;
+
+/// Where a chunk's records are, and their CRC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChunkRef {
+    /// Offset of the chunk record in the file.
+    pub record_offset: usize,
+    /// Offset of the chunk's records (its uncompressed data).
+    pub data_offset: usize,
+    /// Length of the data.
+    pub len: usize,
+    /// The CRC the chunk states (0: none).
+    pub crc: u32,
+}
+
+impl ChunkRef {
+    /// Checks the chunk's CRC over `file` (the whole mapped file).
+    pub fn verify(&self, file: &[u8], path: &Path) -> Result<(), RecordError> {
+        if self.crc == 0 {
+            return Ok(());
+        }
+        let end = self.data_offset.saturating_add(self.len);
+        let data = file.get(self.data_offset..end).unwrap_or(&[]);
+        let crc = crc32fast::hash(data);
+        if crc != self.crc {
+            return Err(RecordError::Corrupt {
+                offset: self.record_offset as u64,
+                detail: format!(
+                    "chunk CRC is {crc:08x}, the chunk says {:08x} (flipped bytes?)",
+                    self.crc
+                ),
+                path: path.to_path_buf(),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// One camera's frames.
@@ -200,6 +241,8 @@ pub struct RecordingIndex {
     pub metadata: Vec<MetadataRecord>,
     /// Complete chunks read.
     pub chunks: usize,
+    /// The complete chunks, in file order.
+    pub chunk_table: Vec<ChunkRef>,
     /// Messages taken from a half-written last chunk (salvage only).
     pub salvaged: usize,
     /// The file has a summary section (it is indexed).
@@ -291,6 +334,7 @@ struct Walker<'a> {
     opts: IndexOptions,
     ix: RecordingIndex,
     camera_of_channel: BTreeMap<u16, usize>,
+    current_chunk: u32,
 }
 
 impl<'a> Walker<'a> {
@@ -418,6 +462,7 @@ impl<'a> Walker<'a> {
                             offset: (img.data.as_ptr() as usize)
                                 .wrapping_sub(self.base.as_ptr() as usize),
                             len: img.data.len(),
+                            chunk: self.current_chunk,
                         });
                     }
                 }
@@ -496,19 +541,20 @@ impl<'a> Walker<'a> {
                 ),
             ));
         }
-        if self.opts.verify_crc && header.uncompressed_crc != 0 {
-            let crc = crc32fast::hash(data);
-            if crc != header.uncompressed_crc {
-                return Err(self.corrupt(
-                    at,
-                    format!(
-                        "chunk CRC is {crc:08x}, the chunk says {:08x} (flipped bytes?)",
-                        header.uncompressed_crc
-                    ),
-                ));
-            }
+        let chunk = ChunkRef {
+            record_offset: at,
+            data_offset: self.offset_of(data),
+            len: data.len(),
+            crc: header.uncompressed_crc,
+        };
+        if self.opts.verify_crc {
+            chunk.verify(self.base, self.path)?;
         }
-        self.chunk_records(data, false)?;
+        self.current_chunk = u32::try_from(self.ix.chunk_table.len()).unwrap_or(NO_CHUNK);
+        self.ix.chunk_table.push(chunk);
+        let res = self.chunk_records(data, false);
+        self.current_chunk = NO_CHUNK;
+        res?;
         self.ix.chunks += 1;
         Ok(())
     }
@@ -679,6 +725,7 @@ impl Recording {
                 cameras: Vec::new(),
                 metadata: Vec::new(),
                 chunks: 0,
+                chunk_table: Vec::new(),
                 salvaged: 0,
                 summary: false,
                 end: End::Truncated {
@@ -687,6 +734,7 @@ impl Recording {
                 },
             },
             camera_of_channel: BTreeMap::new(),
+            current_chunk: NO_CHUNK,
         };
         w.walk()
     }

@@ -460,13 +460,20 @@ impl Drop for Recorder {
 /// with the rig configuration (as TOML) in the file's metadata.
 pub fn tap_factory(clock: SharedClock) -> crate::daemon::TapFactory {
     Box::new(move |options, config| {
-        let Some(path) = options.record.as_deref() else { return Ok(Vec::new()) };
-        let tap_err = |message: String| crate::daemon::DaemonError::Tap { what: "the recording".into(), message };
-        let toml = toml::to_string(config).map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
+        let Some(path) = options.record.as_deref() else {
+            return Ok(Vec::new());
+        };
+        let tap_err = |message: String| crate::daemon::DaemonError::Tap {
+            what: "the recording".into(),
+            message,
+        };
+        let toml = toml::to_string(config)
+            .map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
         let ids: Vec<String> = config.cameras.iter().map(|c| c.id.clone()).collect();
         let fps: u32 = config.cameras.iter().map(|c| c.mode.fps).sum();
         let opts = RecorderOptions::for_rig(fps, config.publish.max_payload_bytes);
-        let rec = Recorder::start(path, &toml, &ids, opts, clock.clone()).map_err(|e| tap_err(e.to_string()))?;
+        let rec = Recorder::start(path, &toml, &ids, opts, clock.clone())
+            .map_err(|e| tap_err(e.to_string()))?;
         Ok(vec![rec as Arc<dyn FrameTap>])
     })
 }

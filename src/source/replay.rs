@@ -28,8 +28,10 @@
 use super::{Frame, FrameMeta, FrameSource, SourceError, SourceInfo};
 use crate::clock::{MonoNs, SharedClock};
 use crate::publish::header::flags;
-use crate::record::reader::{CameraTrack, Recording, RecordingIndex};
+use crate::record::RecordError;
+use crate::record::reader::{CameraTrack, FrameRef, IndexOptions, Recording, RecordingIndex};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
@@ -49,6 +51,9 @@ pub struct ReplayOptions {
     pub pace: Pace,
     /// Start again at the end.
     pub looping: bool,
+    /// Check each chunk's CRC before its first frame goes out (catches
+    /// flipped bytes; costs one more read of the data, from cache).
+    pub verify: bool,
 }
 
 impl Default for ReplayOptions {
@@ -56,6 +61,7 @@ impl Default for ReplayOptions {
         ReplayOptions {
             pace: Pace::Speed(1.0),
             looping: false,
+            verify: true,
         }
     }
 }
@@ -102,6 +108,8 @@ pub struct ReplayFile {
     pacer: Pacer,
     opts: ReplayOptions,
     origin: OnceLock<MonoNs>,
+    /// Per chunk: 0 not yet checked, 1 CRC good, 2 CRC bad.
+    verified: Vec<AtomicU8>,
     clock: SharedClock,
 }
 
@@ -152,7 +160,15 @@ impl ReplayFile {
         }
         let rec = Recording::open(path).map_err(setup)?;
         rec.advise_sequential();
-        let index = rec.index().map_err(setup)?;
+        // Chunk CRCs are checked lazily, just before a chunk's first frame goes
+        // out, so the file is read once (CRC, then copy from cache), not twice.
+        let index = rec
+            .index_with(IndexOptions {
+                verify_crc: false,
+                salvage: false,
+            })
+            .map_err(setup)?;
+        let verified = index.chunk_table.iter().map(|_| AtomicU8::new(0)).collect();
         if let crate::record::reader::End::Truncated { good_len, reason } = &index.end {
             tracing::warn!(file = %path.display(), good_len, "replaying a truncated recording: {reason}");
         }
@@ -183,6 +199,7 @@ impl ReplayFile {
             },
             opts,
             origin: OnceLock::new(),
+            verified,
             clock,
         }))
     }
@@ -294,6 +311,29 @@ impl ReplayFile {
         self.opts.looping
     }
 
+    /// Checks the CRC of a frame's chunk, once per chunk (shared by all cameras).
+    pub fn check(&self, f: &FrameRef) -> Result<(), RecordError> {
+        if !self.opts.verify {
+            return Ok(());
+        }
+        let Some((chunk, state)) = self
+            .index
+            .chunk_table
+            .get(f.chunk as usize)
+            .zip(self.verified.get(f.chunk as usize))
+        else {
+            return Ok(());
+        };
+        match state.load(Ordering::Acquire) {
+            1 => Ok(()),
+            _ => {
+                let res = chunk.verify(self.rec.bytes(), self.rec.path());
+                state.store(if res.is_ok() { 1 } else { 2 }, Ordering::Release);
+                res
+            }
+        }
+    }
+
     /// The clock.
     pub fn clock(&self) -> &SharedClock {
         &self.clock
@@ -403,6 +443,10 @@ impl FrameSource for ReplayCamera {
             }
             file.clock.sleep_until(due);
         }
+        file.check(&f).map_err(|e| SourceError::Setup {
+            camera: self.camera_id.clone(),
+            message: e.to_string(),
+        })?;
         let meta = file
             .frame_meta(self.track, self.pos, self.pass)
             .ok_or_else(|| SourceError::EndOfStream {
@@ -436,15 +480,20 @@ pub fn sources_for_config(
             message: "rig.source = \"replay\" needs [replay] file".into(),
         });
     };
-    let opts = ReplayOptions { pace: Pace::Speed(config.replay.speed.unwrap_or(1.0)), looping: false };
+    let opts = ReplayOptions {
+        pace: Pace::Speed(config.replay.speed.unwrap_or(1.0)),
+        ..ReplayOptions::default()
+    };
     let file = ReplayFile::open(path, opts, clock)?;
     config
         .cameras
         .iter()
-        .map(|c| file.camera(&c.selector).map(|mut cam| {
-            cam.camera_id = c.id.clone();
-            Box::new(cam) as Box<dyn FrameSource>
-        }))
+        .map(|c| {
+            file.camera(&c.selector).map(|mut cam| {
+                cam.camera_id = c.id.clone();
+                Box::new(cam) as Box<dyn FrameSource>
+            })
+        })
         .collect()
 }
 

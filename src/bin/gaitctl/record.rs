@@ -45,6 +45,9 @@ pub struct ReplayArgs {
     /// Start again at the end (until interrupted).
     #[arg(long = "loop")]
     pub looping: bool,
+    /// Do not check chunk CRCs before publishing (faster; flipped bytes go unnoticed).
+    #[arg(long)]
+    pub no_verify: bool,
     /// iceoryx2 service prefix (default: the config's `publish.service_prefix`).
     #[arg(long)]
     pub service_prefix: Option<String>,
@@ -87,12 +90,17 @@ pub fn recover(a: RecoverArgs) -> Result<()> {
 pub fn replay(a: ReplayArgs, config_path: &std::path::Path) -> Result<()> {
     let pace = match (a.max_speed, a.speed) {
         (true, _) => Pace::Max,
-        (false, Some(s)) if !(s.is_finite() && s > 0.0) => bail!("--speed must be a positive number, not {s}"),
+        (false, Some(s)) if !(s.is_finite() && s > 0.0) => {
+            bail!("--speed must be a positive number, not {s}")
+        }
         (false, Some(s)) => Pace::Speed(s),
         (false, None) => Pace::Speed(1.0),
     };
     let (prefix, sizing) = match config::load(config_path) {
-        Ok(c) => (c.publish.service_prefix.clone(), ServiceSizing::from_config(&c.publish)),
+        Ok(c) => (
+            c.publish.service_prefix.clone(),
+            ServiceSizing::from_config(&c.publish),
+        ),
         Err(_) => {
             let p = config::PublishSection::default();
             (p.service_prefix.clone(), ServiceSizing::from_config(&p))
@@ -100,12 +108,24 @@ pub fn replay(a: ReplayArgs, config_path: &std::path::Path) -> Result<()> {
     };
     let prefix = a.service_prefix.unwrap_or(prefix);
     let clock: SharedClock = Arc::new(SystemClock);
-    let file = ReplayFile::open(&a.file, ReplayOptions { pace, looping: a.looping }, clock)?;
+    let file = ReplayFile::open(
+        &a.file,
+        ReplayOptions {
+            pace,
+            looping: a.looping,
+            verify: !a.no_verify,
+        },
+        clock,
+    )?;
     let cams = file.camera_ids();
     if cams.is_empty() {
         bail!("the recording has no camera frames: {}", a.file.display());
     }
-    eprintln!("replaying {} cameras ({}) on {prefix}/cam/<id>/mjpeg", cams.len(), cams.join(", "));
+    eprintln!(
+        "replaying {} cameras ({}) on {prefix}/cam/<id>/mjpeg",
+        cams.len(),
+        cams.join(", ")
+    );
     let report = publish::publish_recording(&file, &prefix, sizing, &AtomicBool::new(false))
         .with_context(|| format!("replay of {}", a.file.display()))?;
     if a.json {
