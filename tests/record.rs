@@ -831,3 +831,42 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
     }
     drop(guard);
 }
+
+#[test]
+fn gaitd_disk_full_shows_in_status_and_capture_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let mnt = dir.path().join("small");
+    std::fs::create_dir(&mnt).unwrap();
+    if !mount_tmpfs(&mnt, "2m") {
+        eprintln!("SKIPPED: cannot mount a 2 MiB tmpfs here (needs root and mount permission)");
+        return;
+    }
+    let _unmount = Unmount(mnt.clone());
+    let config = write_rig(dir.path(), |t| small_mode(t, 640, 360, 3));
+    let d = Gaitd::spawn(dir.path(), &config, &prefix("diskfull"));
+    let file = mnt.join("run.mcap");
+    let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let failed = wait_recorder(&d, "failed");
+    let err = failed["taps"]["recorder"]["error"].as_str().unwrap().to_string();
+    assert!(err.contains("disk full") && err.ends_with("run.mcap"), "{err}");
+    // Capture goes on: every camera keeps publishing after the recording ended.
+    let before: Vec<u64> =
+        failed["cameras"].as_array().unwrap().iter().map(|c| c["frames"].as_u64().unwrap()).collect();
+    std::thread::sleep(Duration::from_millis(700));
+    let o = d.ctl(&["status"]);
+    assert!(text(&o).contains("disk full"), "gaitctl status shows the error: {}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    assert_eq!(v["capturing"], true);
+    for (c, b) in v["cameras"].as_array().unwrap().iter().zip(&before) {
+        assert!(c["frames"].as_u64().unwrap() >= b + 30, "{}: capture stalled after disk full", c["id"]);
+        assert_eq!(c["lost"], 0, "{}", c["id"]);
+    }
+    assert!(v["taps"]["recorder"]["cameras"][0]["not_recorded"].as_u64().unwrap() > 0);
+    assert!(d.ctl(&["stop"]).status.success());
+    // The file is closed and readable.
+    let ix = Recording::open(&file).unwrap().index().unwrap();
+    assert!(ix.end.is_complete(), "{:?}", ix.end);
+    assert!(ix.cameras.iter().all(|c| !c.frames.is_empty()));
+    assert_eq!(d.shutdown().code(), Some(0));
+}

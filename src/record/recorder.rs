@@ -84,10 +84,12 @@ impl Default for RecorderOptions {
 }
 
 impl RecorderOptions {
-    /// Options for a rig: about 0.3 s of frames of all cameras queued (16 to
-    /// 256 buffers), each buffer as large as the largest publishable frame.
+    /// Options for a rig: about 0.6 s of frames of all cameras queued (16 to
+    /// 256 buffers; 7 cameras at 60 fps get 252), each buffer as large as the
+    /// largest publishable frame. The queue rides out the recorder thread
+    /// being starved of CPU (e.g. by undistortion workers) for that long.
     pub fn for_rig(total_fps: u32, max_payload_bytes: usize) -> RecorderOptions {
-        let slots = ((total_fps as usize * 3).div_ceil(10)).clamp(16, 256);
+        let slots = ((total_fps as usize * 6).div_ceil(10)).clamp(16, 256);
         RecorderOptions {
             slots,
             slot_bytes: max_payload_bytes + proto::IMAGE_PREFIX_RESERVE,
