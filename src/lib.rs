@@ -18,6 +18,7 @@ pub mod daemon;
 pub mod mesh;
 pub mod gait;
 pub mod publish;
+pub mod record;
 pub mod selection;
 pub mod sim;
 pub mod source;

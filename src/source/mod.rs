@@ -30,6 +30,7 @@
 
 pub mod conformance;
 pub mod mjpeg;
+pub mod replay;
 pub mod synthetic;
 
 use crate::clock::MonoNs;
