@@ -48,7 +48,19 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A CLOCK_MONOTONIC instant in nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+)]
 pub struct MonoNs(pub u64);
 
 impl MonoNs {
@@ -99,7 +111,9 @@ pub trait Clock: Send + Sync + Debug {
         let r = self.realtime_ns();
         let b = self.now();
         let mid = a.0 + (b.0 - a.0) / 2;
-        RealtimeMapping { offset_ns: r - mid as i64 }
+        RealtimeMapping {
+            offset_ns: r - mid as i64,
+        }
     }
 }
 
@@ -111,7 +125,10 @@ pub type SharedClock = Arc<dyn Clock>;
 pub struct SystemClock;
 
 fn read(clock: libc::clockid_t) -> libc::timespec {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes it.
     // CLOCK_MONOTONIC and CLOCK_REALTIME always exist on Linux, so it cannot fail.
     unsafe {
@@ -140,7 +157,12 @@ impl Clock for SystemClock {
             // SAFETY: `ts` is a valid timespec; the remainder pointer may be null
             // with TIMER_ABSTIME.
             let rc = unsafe {
-                libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &ts,
+                    std::ptr::null_mut(),
+                )
             };
             if rc != libc::EINTR {
                 break;
@@ -160,7 +182,10 @@ pub struct MockClock {
 impl MockClock {
     /// A mock clock at `start`, whose realtime reads `realtime_at_start` then.
     pub fn new(start: MonoNs, realtime_at_start: i64) -> MockClock {
-        MockClock { now: AtomicU64::new(start.0), realtime_offset_ns: realtime_at_start - start.0 as i64 }
+        MockClock {
+            now: AtomicU64::new(start.0),
+            realtime_offset_ns: realtime_at_start - start.0 as i64,
+        }
     }
     /// Moves the clock forward by `ns`.
     pub fn advance(&self, ns: u64) {
@@ -220,7 +245,10 @@ impl RealtimeTracker {
 
     fn sample(&mut self, clock: &dyn Clock) -> RealtimeSample {
         let map = clock.realtime_mapping();
-        let s = RealtimeSample { mono: clock.now(), offset_ns: map.offset_ns };
+        let s = RealtimeSample {
+            mono: clock.now(),
+            offset_ns: map.offset_ns,
+        };
         if self.history.len() == self.capacity {
             self.history.pop_front();
         }
@@ -239,7 +267,9 @@ impl RealtimeTracker {
 
     /// The latest mapping.
     pub fn mapping(&self) -> RealtimeMapping {
-        RealtimeMapping { offset_ns: self.history.back().map_or(0, |s| s.offset_ns) }
+        RealtimeMapping {
+            offset_ns: self.history.back().map_or(0, |s| s.offset_ns),
+        }
     }
 
     /// The kept samples, oldest first.
@@ -269,11 +299,15 @@ pub struct CameraOffsets {
 impl CameraOffsets {
     /// All-zero offsets for `cameras` cameras.
     pub fn zero(cameras: usize) -> CameraOffsets {
-        CameraOffsets { offsets_ns: vec![0; cameras] }
+        CameraOffsets {
+            offsets_ns: vec![0; cameras],
+        }
     }
     /// Offsets from milliseconds (as kept in the configuration).
     pub fn from_ms(ms: &[f64]) -> CameraOffsets {
-        CameraOffsets { offsets_ns: ms.iter().map(|m| (m * 1e6).round() as i64).collect() }
+        CameraOffsets {
+            offsets_ns: ms.iter().map(|m| (m * 1e6).round() as i64).collect(),
+        }
     }
     /// Number of cameras.
     pub fn len(&self) -> usize {
@@ -332,7 +366,11 @@ fn median_in_place(v: &mut [f64]) -> Option<f64> {
     }
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
 }
 
 /// Fits a line to `points` robustly: a median-of-slopes start (pairs half the
@@ -345,7 +383,10 @@ pub fn robust_line_fit(points: &[(f64, f64)], floor: f64) -> Option<LineFit> {
     if n < 2 {
         return None;
     }
-    let rel: Vec<(f64, f64)> = points.iter().map(|&(x, y)| (x - x_ref, y - y_ref)).collect();
+    let rel: Vec<(f64, f64)> = points
+        .iter()
+        .map(|&(x, y)| (x - x_ref, y - y_ref))
+        .collect();
     let half = n.div_ceil(2);
     let mut slopes: Vec<f64> = (0..n - half)
         .filter_map(|i| {
@@ -361,11 +402,17 @@ pub fn robust_line_fit(points: &[(f64, f64)], floor: f64) -> Option<LineFit> {
     let mut inliers = n;
     let mut rms = 0.0;
     for _ in 0..3 {
-        let mut abs_res: Vec<f64> = rel.iter().map(|&(x, y)| (y - a - slope * x).abs()).collect();
+        let mut abs_res: Vec<f64> = rel
+            .iter()
+            .map(|&(x, y)| (y - a - slope * x).abs())
+            .collect();
         let mad = median_in_place(&mut abs_res).unwrap_or(0.0);
         let thresh = (3.0 * 1.4826 * mad).max(floor);
-        let keep: Vec<(f64, f64)> =
-            rel.iter().copied().filter(|&(x, y)| (y - a - slope * x).abs() <= thresh).collect();
+        let keep: Vec<(f64, f64)> = rel
+            .iter()
+            .copied()
+            .filter(|&(x, y)| (y - a - slope * x).abs() <= thresh)
+            .collect();
         let m = keep.len() as f64;
         if keep.len() < 2 {
             break;
@@ -380,9 +427,22 @@ pub fn robust_line_fit(points: &[(f64, f64)], floor: f64) -> Option<LineFit> {
         slope = sxy / sxx;
         a = my - slope * mx;
         inliers = keep.len();
-        rms = (keep.iter().map(|&(x, y)| (y - a - slope * x).powi(2)).sum::<f64>() / m).sqrt();
+        rms = (keep
+            .iter()
+            .map(|&(x, y)| (y - a - slope * x).powi(2))
+            .sum::<f64>()
+            / m)
+            .sqrt();
     }
-    Some(LineFit { x_ref, y_ref, a, slope, inliers, outliers: n - inliers, residual_rms: rms })
+    Some(LineFit {
+        x_ref,
+        y_ref,
+        a,
+        slope,
+        inliers,
+        outliers: n - inliers,
+        residual_rms: rms,
+    })
 }
 
 /// Wraps a time difference into `(-period/2, period/2]`: the phase of an
@@ -419,7 +479,11 @@ impl PeriodEstimate {
     /// The fitted timestamp of frame `sequence` (extrapolated if outside the window).
     pub fn predict(&self, sequence: u64) -> MonoNs {
         let dseq = sequence as f64 - self.last_sequence as f64;
-        MonoNs((self.last_fitted.0 as f64 + dseq * self.period_ns).max(0.0).round() as u64)
+        MonoNs(
+            (self.last_fitted.0 as f64 + dseq * self.period_ns)
+                .max(0.0)
+                .round() as u64,
+        )
     }
     /// This camera's phase relative to a tick at `tick` with period `period_ns`,
     /// in `(-period/2, period/2]`.
@@ -447,16 +511,21 @@ impl PeriodEstimator {
     /// An estimator for a camera with a nominal period, keeping `capacity` frames.
     pub fn new(nominal_ns: u64, capacity: usize) -> PeriodEstimator {
         let capacity = capacity.max(Self::MIN_FRAMES);
-        PeriodEstimator { nominal_ns: nominal_ns.max(1), capacity, window: VecDeque::with_capacity(capacity), resets: 0 }
+        PeriodEstimator {
+            nominal_ns: nominal_ns.max(1),
+            capacity,
+            window: VecDeque::with_capacity(capacity),
+            resets: 0,
+        }
     }
 
     /// Adds a frame.
     pub fn push(&mut self, sequence: u64, capture: MonoNs) {
-        if let Some(&(s, t)) = self.window.back() {
-            if sequence <= s || capture <= t {
-                self.window.clear();
-                self.resets += 1;
-            }
+        if let Some(&(s, t)) = self.window.back()
+            && (sequence <= s || capture <= t)
+        {
+            self.window.clear();
+            self.resets += 1;
         }
         if self.window.len() == self.capacity {
             self.window.pop_front();
@@ -491,7 +560,11 @@ impl PeriodEstimator {
         if self.window.len() < Self::MIN_FRAMES {
             return None;
         }
-        let pts: Vec<(f64, f64)> = self.window.iter().map(|&(s, t)| (s as f64, t.0 as f64)).collect();
+        let pts: Vec<(f64, f64)> = self
+            .window
+            .iter()
+            .map(|&(s, t)| (s as f64, t.0 as f64))
+            .collect();
         let fit = robust_line_fit(&pts, self.nominal_ns as f64 / 100.0)?;
         let &(last_seq, _) = self.window.back()?;
         Some(PeriodEstimate {
@@ -556,7 +629,10 @@ mod tests {
         }
         assert_eq!(t.history().count(), 3);
         assert_eq!(t.last_step_ns(), 0);
-        assert_eq!(t.mapping().to_realtime(MonoNs(1_000_000_000)), 1_700_000_000_000_000_000);
+        assert_eq!(
+            t.mapping().to_realtime(MonoNs(1_000_000_000)),
+            1_700_000_000_000_000_000
+        );
     }
 
     #[test]
@@ -605,8 +681,8 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(256))]
         /// Drift, jitter, gaps and a few grossly late frames: the estimator
-        /// still finds the true period to well under 1 ppm-of-period-per-frame
-        /// accuracy and predicts exposure times within the jitter.
+        /// finds the true drift within the least-squares error bound, rejects
+        /// every late frame, and predicts exposure times within the jitter.
         #[test]
         fn period_estimator_recovers_drift_under_gaps_and_outliers(
             fps in prop::sample::select(vec![25u32, 30, 50, 60, 90]),

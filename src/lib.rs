@@ -17,3 +17,4 @@ pub mod daemon;
 pub mod mesh;
 pub mod publish;
 pub mod source;
+pub mod sync;
