@@ -3,10 +3,12 @@
 //! - [`assemble`]: the pure frameset assembler (tick, tolerance, invariants).
 //! - [`frameset`]: the versioned `#[repr(C)]` [`Frameset`](frameset::Frameset) record.
 //! - [`stats`]: completeness and skew distributions for `gaitctl status`.
+//! - [`tap`]: the [`FramesetAssembler`](tap::FramesetAssembler) frame tap and its `sync` thread.
 
 pub mod assemble;
 pub mod frameset;
 pub mod stats;
+pub mod tap;
 
 /// Errors of the sync module.
 #[derive(Debug, thiserror::Error)]
@@ -17,6 +19,20 @@ pub enum SyncError {
         /// The setting.
         field: &'static str,
         /// What is wrong.
+        message: String,
+    },
+    /// A frameset could not be published.
+    #[error("cannot publish frameset: {message} (service {service})")]
+    Publish {
+        /// The service or channel.
+        service: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The sync thread could not be started or reached.
+    #[error("sync thread: {message}")]
+    Thread {
+        /// What went wrong.
         message: String,
     },
 }

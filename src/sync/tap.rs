@@ -1,0 +1,323 @@
+//! [`FramesetAssembler`]: the frame tap that feeds the pure
+//! [`Assembler`](super::assemble::Assembler) on its own thread, `sync`.
+//!
+//! The capture threads call [`FrameTap::frame`]; it copies the few header
+//! fields the assembler needs into a bounded queue (`try_send`, never
+//! blocks; when the queue is full the header is dropped for sync only,
+//! counted in `tap_dropped`, with a WARN at most once a second). The `sync`
+//! thread corrects each capture time by the camera's offset, pushes it,
+//! polls at the next tick deadline, and hands each [`Frameset`] to a
+//! [`FramesetSink`] (iceoryx2 `<prefix>/frameset`, a channel in tests).
+//!
+//! ```
+//! use gaitrig::clock::{CameraOffsets, Clock, SharedClock, SystemClock};
+//! use gaitrig::daemon::tap::FrameTap;
+//! use gaitrig::publish::header::FrameHeader;
+//! use gaitrig::sync::assemble::AssemblerConfig;
+//! use gaitrig::sync::tap::FramesetAssembler;
+//! use std::sync::Arc;
+//! let clock: SharedClock = Arc::new(SystemClock);
+//! let (tx, rx) = crossbeam_channel::bounded(64);
+//! let period = 10_000_000;
+//! let tap = FramesetAssembler::start(AssemblerConfig::for_period(1, period), CameraOffsets::zero(1), clock.clone(), Box::new(tx)).unwrap();
+//! for k in 0..4 {
+//!     let mut h = FrameHeader::new("cam0", 0);
+//!     h.sequence = k;
+//!     h.capture_mono_ns = clock.now().0;
+//!     tap.frame(&h, &[]);
+//!     clock.sleep_until(clock.now().add_ns(period));
+//! }
+//! tap.capture_stopped();
+//! let fs = rx.recv_timeout(std::time::Duration::from_secs(2)).unwrap();
+//! assert!(fs.is_present(0));
+//! ```
+
+use super::SyncError;
+use super::assemble::{Assembler, AssemblerConfig};
+use super::frameset::Frameset;
+use super::stats::SyncStatus;
+use crate::clock::{CameraOffsets, MonoNs, RealtimeTracker, SharedClock};
+use crate::daemon::tap::FrameTap;
+use crate::publish::header::FrameHeader;
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Where assembled framesets go.
+pub trait FramesetSink: Send {
+    /// Publishes one frameset.
+    fn publish(&mut self, fs: &Frameset) -> Result<(), SyncError>;
+}
+
+impl FramesetSink for Sender<Frameset> {
+    fn publish(&mut self, fs: &Frameset) -> Result<(), SyncError> {
+        self.try_send(*fs).map_err(|e| SyncError::Publish { service: "channel".into(), message: e.to_string() })
+    }
+}
+
+/// Frame header fields the assembler needs.
+#[derive(Debug, Clone, Copy)]
+struct FrameNote {
+    camera_index: u16,
+    sequence: u64,
+    capture_mono_ns: u64,
+}
+
+#[derive(Debug)]
+enum Msg {
+    Frame(FrameNote),
+    Offsets(CameraOffsets),
+    ResetStats,
+    Stopped,
+    Exit,
+}
+
+/// Capacity of the tap-to-thread queue, frames.
+pub const QUEUE_FRAMES: usize = 1024;
+
+/// The frameset assembly tap; see the module docs.
+#[derive(Debug)]
+pub struct FramesetAssembler {
+    tx: Sender<Msg>,
+    dropped: Arc<AtomicU64>,
+    last_warn_ns: AtomicU64,
+    status: Arc<Mutex<SyncStatus>>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl FramesetAssembler {
+    /// Starts the `sync` thread.
+    pub fn start(
+        cfg: AssemblerConfig,
+        offsets: CameraOffsets,
+        clock: SharedClock,
+        sink: Box<dyn FramesetSink>,
+    ) -> Result<FramesetAssembler, SyncError> {
+        let asm = Assembler::new(cfg)?;
+        let (tx, rx) = crossbeam_channel::bounded(QUEUE_FRAMES);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let status = Arc::new(Mutex::new(SyncStatus::default()));
+        let worker = Worker {
+            asm,
+            offsets,
+            realtime: RealtimeTracker::new(clock.as_ref(), 1_000_000_000, 64),
+            clock,
+            sink,
+            rx,
+            dropped: dropped.clone(),
+            status: status.clone(),
+            publish_errors: 0,
+        };
+        let thread = std::thread::Builder::new()
+            .name("sync".into())
+            .spawn(move || worker.run())
+            .map_err(|e| SyncError::Thread { message: e.to_string() })?;
+        Ok(FramesetAssembler {
+            tx,
+            dropped,
+            last_warn_ns: AtomicU64::new(0),
+            status,
+            thread: Mutex::new(Some(thread)),
+        })
+    }
+
+    /// The latest statistics (refreshed by the thread about 4 times a second
+    /// and after every flush).
+    pub fn status(&self) -> SyncStatus {
+        let mut s = match self.status.lock() {
+            Ok(g) => g.clone(),
+            Err(p) => p.into_inner().clone(),
+        };
+        s.tap_dropped = self.dropped.load(Ordering::Relaxed);
+        s
+    }
+
+    /// Replaces the per-camera offsets (after `gaitctl sync`).
+    pub fn set_offsets(&self, offsets: CameraOffsets) -> Result<(), SyncError> {
+        self.tx.try_send(Msg::Offsets(offsets)).map_err(|e| SyncError::Thread { message: e.to_string() })
+    }
+
+    /// Forgets the statistics (e.g. after re-aligning phases).
+    pub fn reset_stats(&self) -> Result<(), SyncError> {
+        self.tx.try_send(Msg::ResetStats).map_err(|e| SyncError::Thread { message: e.to_string() })
+    }
+
+    /// Flushes and stops the thread, waiting for it.
+    pub fn shutdown(&self) {
+        let handle = match self.thread.lock() {
+            Ok(mut g) => g.take(),
+            Err(p) => p.into_inner().take(),
+        };
+        if let Some(h) = handle {
+            // Blocking send: shutdown is not on the capture path.
+            let _ = self.tx.send(Msg::Exit);
+            if h.join().is_err() {
+                tracing::error!("the sync thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for FramesetAssembler {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+impl FrameTap for FramesetAssembler {
+    fn name(&self) -> &str {
+        "sync"
+    }
+
+    fn frame(&self, header: &FrameHeader, _payload: &[u8]) {
+        let note = FrameNote {
+            camera_index: header.camera_index,
+            sequence: header.sequence,
+            capture_mono_ns: header.capture_mono_ns,
+        };
+        if let Err(TrySendError::Full(_)) = self.tx.try_send(Msg::Frame(note)) {
+            let n = self.dropped.fetch_add(1, Ordering::Relaxed) + 1;
+            let t = header.publish_mono_ns.max(header.capture_mono_ns);
+            let last = self.last_warn_ns.load(Ordering::Relaxed);
+            if t.saturating_sub(last) >= 1_000_000_000
+                && self.last_warn_ns.compare_exchange(last, t, Ordering::Relaxed, Ordering::Relaxed).is_ok()
+            {
+                tracing::warn!(camera = header.camera_id_str(), dropped = n, "sync queue full: frame headers dropped for frameset assembly");
+            }
+        }
+    }
+
+    fn capture_stopped(&self) {
+        let _ = self.tx.try_send(Msg::Stopped);
+    }
+}
+
+struct Worker {
+    asm: Assembler,
+    offsets: CameraOffsets,
+    realtime: RealtimeTracker,
+    clock: SharedClock,
+    sink: Box<dyn FramesetSink>,
+    rx: Receiver<Msg>,
+    dropped: Arc<AtomicU64>,
+    status: Arc<Mutex<SyncStatus>>,
+    publish_errors: u64,
+}
+
+impl Worker {
+    fn run(mut self) {
+        let mut next_status = self.clock.now();
+        loop {
+            let now = self.clock.now();
+            let wait = match self.asm.next_deadline() {
+                Some(d) => Duration::from_nanos(d.since(now).min(250_000_000)),
+                None => Duration::from_millis(250),
+            };
+            match self.rx.recv_timeout(wait) {
+                Ok(Msg::Exit) => {
+                    self.flush();
+                    return;
+                }
+                Ok(Msg::Frame(n)) => {
+                    let cap = MonoNs(n.capture_mono_ns);
+                    let idx = n.camera_index as usize;
+                    let exposure = self.offsets.correct(idx, cap);
+                    let outcome = self.asm.push(idx, n.sequence, cap, exposure, self.clock.now());
+                    tracing::trace!(camera = idx, sequence = n.sequence, ?outcome, "sync push");
+                }
+                Ok(Msg::Offsets(o)) => self.offsets = o,
+                Ok(Msg::ResetStats) => self.asm.reset_stats(),
+                Ok(Msg::Stopped) => self.flush(),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
+                    self.flush();
+                    return;
+                }
+            }
+            let now = self.clock.now();
+            if self.realtime.update(self.clock.as_ref()).is_some() {
+                self.asm.set_realtime_mapping(self.realtime.mapping());
+            }
+            let Worker { asm, sink, publish_errors, .. } = &mut self;
+            asm.poll(now, &mut |fs| publish(sink.as_mut(), fs, publish_errors));
+            if now >= next_status {
+                self.store_status();
+                next_status = now.add_ns(250_000_000);
+            }
+        }
+    }
+
+    fn flush(&mut self) {
+        let Worker { asm, sink, publish_errors, .. } = self;
+        asm.flush(&mut |fs| publish(sink.as_mut(), fs, publish_errors));
+        self.store_status();
+    }
+
+    fn store_status(&self) {
+        let mut s = self.asm.status();
+        s.tap_dropped = self.dropped.load(Ordering::Relaxed);
+        if self.publish_errors > 0 {
+            s.warnings.push(format!("{} framesets could not be published", self.publish_errors));
+        }
+        match self.status.lock() {
+            Ok(mut g) => *g = s,
+            Err(p) => *p.into_inner() = s,
+        }
+    }
+}
+
+fn publish(sink: &mut dyn FramesetSink, fs: &Frameset, errors: &mut u64) {
+    if let Err(e) = sink.publish(fs) {
+        *errors += 1;
+        if errors.is_power_of_two() {
+            tracing::warn!(tick = fs.tick_id, errors = *errors, "{e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::SystemClock;
+
+    #[test]
+    fn tap_assembles_offset_corrected_framesets_on_its_thread() {
+        let clock: SharedClock = Arc::new(SystemClock);
+        let (tx, rx) = crossbeam_channel::bounded(1024);
+        let period = 5_000_000;
+        let tap = FramesetAssembler::start(
+            AssemblerConfig::for_period(3, period),
+            CameraOffsets::from_ms(&[0.0, 1.0, 2.0]),
+            clock.clone(),
+            Box::new(tx),
+        )
+        .expect("start");
+        let t0 = clock.now().0;
+        for k in 0..40u64 {
+            let base = t0 + k * period;
+            clock.sleep_until(MonoNs(base + 2_500_000));
+            for c in 0..3u16 {
+                let mut h = FrameHeader::new(&format!("cam{c}"), c);
+                h.sequence = k;
+                // Same exposure instant, reported 0/1/2 ms late.
+                h.capture_mono_ns = base + c as u64 * 1_000_000;
+                tap.frame(&h, &[]);
+            }
+        }
+        tap.capture_stopped();
+        tap.shutdown();
+        let got: Vec<Frameset> = rx.try_iter().collect();
+        assert!(got.len() >= 39, "{} framesets", got.len());
+        for f in &got {
+            assert!(f.is_complete(), "tick {} incomplete", f.tick_id);
+            assert_eq!(f.spread_ns, 0, "offset correction leaves no spread");
+            assert_eq!(f.cameras[2].capture_mono_ns - f.cameras[2].exposure_mono_ns, 2_000_000);
+        }
+        let st = tap.status();
+        assert_eq!(st.framesets, got.len() as u64);
+        assert!((st.completeness - 1.0).abs() < 1e-9);
+        assert_eq!(st.tap_dropped, 0);
+    }
+}
