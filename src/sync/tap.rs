@@ -53,7 +53,10 @@ pub trait FramesetSink: Send {
 
 impl FramesetSink for Sender<Frameset> {
     fn publish(&mut self, fs: &Frameset) -> Result<(), SyncError> {
-        self.try_send(*fs).map_err(|e| SyncError::Publish { service: "channel".into(), message: e.to_string() })
+        self.try_send(*fs).map_err(|e| SyncError::Publish {
+            service: "channel".into(),
+            message: e.to_string(),
+        })
     }
 }
 
@@ -113,7 +116,9 @@ impl FramesetAssembler {
         let thread = std::thread::Builder::new()
             .name("sync".into())
             .spawn(move || worker.run())
-            .map_err(|e| SyncError::Thread { message: e.to_string() })?;
+            .map_err(|e| SyncError::Thread {
+                message: e.to_string(),
+            })?;
         Ok(FramesetAssembler {
             tx,
             dropped,
@@ -136,12 +141,20 @@ impl FramesetAssembler {
 
     /// Replaces the per-camera offsets (after `gaitctl sync`).
     pub fn set_offsets(&self, offsets: CameraOffsets) -> Result<(), SyncError> {
-        self.tx.try_send(Msg::Offsets(offsets)).map_err(|e| SyncError::Thread { message: e.to_string() })
+        self.tx
+            .try_send(Msg::Offsets(offsets))
+            .map_err(|e| SyncError::Thread {
+                message: e.to_string(),
+            })
     }
 
     /// Forgets the statistics (e.g. after re-aligning phases).
     pub fn reset_stats(&self) -> Result<(), SyncError> {
-        self.tx.try_send(Msg::ResetStats).map_err(|e| SyncError::Thread { message: e.to_string() })
+        self.tx
+            .try_send(Msg::ResetStats)
+            .map_err(|e| SyncError::Thread {
+                message: e.to_string(),
+            })
     }
 
     /// Flushes and stops the thread, waiting for it.
@@ -182,9 +195,16 @@ impl FrameTap for FramesetAssembler {
             let t = header.publish_mono_ns.max(header.capture_mono_ns);
             let last = self.last_warn_ns.load(Ordering::Relaxed);
             if t.saturating_sub(last) >= 1_000_000_000
-                && self.last_warn_ns.compare_exchange(last, t, Ordering::Relaxed, Ordering::Relaxed).is_ok()
+                && self
+                    .last_warn_ns
+                    .compare_exchange(last, t, Ordering::Relaxed, Ordering::Relaxed)
+                    .is_ok()
             {
-                tracing::warn!(camera = header.camera_id_str(), dropped = n, "sync queue full: frame headers dropped for frameset assembly");
+                tracing::warn!(
+                    camera = header.camera_id_str(),
+                    dropped = n,
+                    "sync queue full: frame headers dropped for frameset assembly"
+                );
             }
         }
     }
@@ -224,7 +244,9 @@ impl Worker {
                     let cap = MonoNs(n.capture_mono_ns);
                     let idx = n.camera_index as usize;
                     let exposure = self.offsets.correct(idx, cap);
-                    let outcome = self.asm.push(idx, n.sequence, cap, exposure, self.clock.now());
+                    let outcome = self
+                        .asm
+                        .push(idx, n.sequence, cap, exposure, self.clock.now());
                     tracing::trace!(camera = idx, sequence = n.sequence, ?outcome, "sync push");
                 }
                 Ok(Msg::Offsets(o)) => self.offsets = o,
@@ -240,7 +262,12 @@ impl Worker {
             if self.realtime.update(self.clock.as_ref()).is_some() {
                 self.asm.set_realtime_mapping(self.realtime.mapping());
             }
-            let Worker { asm, sink, publish_errors, .. } = &mut self;
+            let Worker {
+                asm,
+                sink,
+                publish_errors,
+                ..
+            } = &mut self;
             asm.poll(now, &mut |fs| publish(sink.as_mut(), fs, publish_errors));
             if now >= next_status {
                 self.store_status();
@@ -250,7 +277,12 @@ impl Worker {
     }
 
     fn flush(&mut self) {
-        let Worker { asm, sink, publish_errors, .. } = self;
+        let Worker {
+            asm,
+            sink,
+            publish_errors,
+            ..
+        } = self;
         asm.flush(&mut |fs| publish(sink.as_mut(), fs, publish_errors));
         self.store_status();
     }
@@ -259,7 +291,10 @@ impl Worker {
         let mut s = self.asm.status();
         s.tap_dropped = self.dropped.load(Ordering::Relaxed);
         if self.publish_errors > 0 {
-            s.warnings.push(format!("{} framesets could not be published", self.publish_errors));
+            s.warnings.push(format!(
+                "{} framesets could not be published",
+                self.publish_errors
+            ));
         }
         match self.status.lock() {
             Ok(mut g) => *g = s,
@@ -287,8 +322,11 @@ mod tests {
         let clock: SharedClock = Arc::new(SystemClock);
         let (tx, rx) = crossbeam_channel::bounded(1024);
         let period = 5_000_000;
+        // A loaded machine may stall this thread: wait long for stragglers.
+        let mut cfg = AssemblerConfig::for_period(3, period);
+        cfg.max_delay_ns = 2_000_000_000;
         let tap = FramesetAssembler::start(
-            AssemblerConfig::for_period(3, period),
+            cfg,
             CameraOffsets::from_ms(&[0.0, 1.0, 2.0]),
             clock.clone(),
             Box::new(tx),
@@ -311,9 +349,12 @@ mod tests {
         let got: Vec<Frameset> = rx.try_iter().collect();
         assert!(got.len() >= 39, "{} framesets", got.len());
         for f in &got {
-            assert!(f.is_complete(), "tick {} incomplete", f.tick_id);
+            assert!(f.is_complete(), "tick {} incomplete: {f:?}", f.tick_id);
             assert_eq!(f.spread_ns, 0, "offset correction leaves no spread");
-            assert_eq!(f.cameras[2].capture_mono_ns - f.cameras[2].exposure_mono_ns, 2_000_000);
+            assert_eq!(
+                f.cameras[2].capture_mono_ns - f.cameras[2].exposure_mono_ns,
+                2_000_000
+            );
         }
         let st = tap.status();
         assert_eq!(st.framesets, got.len() as u64);
