@@ -3,12 +3,14 @@
 //! - [`assemble`]: the pure frameset assembler (tick, tolerance, invariants).
 //! - [`frameset`]: the versioned `#[repr(C)]` [`Frameset`](frameset::Frameset) record.
 //! - [`stats`]: completeness and skew distributions for `gaitctl status`.
+//! - [`trigger`]: the trigger box line protocol, its clock mapping and serial I/O.
 //! - [`tap`]: the [`FramesetAssembler`](tap::FramesetAssembler) frame tap and its `sync` thread.
 
 pub mod assemble;
 pub mod frameset;
 pub mod stats;
 pub mod tap;
+pub mod trigger;
 
 /// Errors of the sync module.
 #[derive(Debug, thiserror::Error)]
@@ -34,5 +36,21 @@ pub enum SyncError {
     Thread {
         /// What went wrong.
         message: String,
+    },
+    /// A line from the trigger box did not parse.
+    #[error("trigger box sent {line:?}: {message}")]
+    Protocol {
+        /// The line.
+        line: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// Serial I/O with the trigger box failed.
+    #[error("trigger box: {message}: {}", path.display())]
+    Serial {
+        /// What went wrong.
+        message: String,
+        /// The tty.
+        path: std::path::PathBuf,
     },
 }
