@@ -29,6 +29,8 @@
 //! assert!(err.to_string().contains("line 12"), "{err}");
 //! ```
 
+pub mod trigger;
+
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -60,6 +60,10 @@ use std::time::Duration;
 pub const PROTOCOL_VERSION: u32 = 1;
 /// Longest line either side sends, bytes (without the newline).
 pub const MAX_LINE: usize = 120;
+/// Baud rates the serial setup supports.
+pub const SUPPORTED_BAUDS: [u32; 8] = [
+    9600, 19200, 38400, 57600, 115_200, 230_400, 460_800, 921_600,
+];
 /// Inputs the box has.
 pub const MAX_INPUTS: u16 = 16;
 

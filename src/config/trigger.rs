@@ -1,0 +1,382 @@
+//! The trigger box configuration (`firmware-config/trigger.toml`): serial
+//! settings, the sync flash, and the names of the trigger inputs. Format
+//! version 1; unknown keys are errors. The line protocol itself is
+//! documented in that file and in [`crate::sync::trigger`].
+//!
+//! ```
+//! let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/firmware-config/trigger.toml")).unwrap();
+//! let cfg = gaitrig::config::trigger::parse(&text, std::path::Path::new("trigger.toml")).unwrap();
+//! assert_eq!(cfg.trigger.baud, 115200);
+//! let bad = text.replace("baud = 115200", "baud = 1234");
+//! let err = gaitrig::config::trigger::parse(&bad, std::path::Path::new("trigger.toml")).unwrap_err();
+//! assert!(err.to_string().starts_with("trigger.baud:"), "{err}");
+//! assert!(err.to_string().contains("(line "), "{err}");
+//! ```
+
+use super::ConfigError;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The trigger configuration format version this build reads.
+pub const TRIGGER_CONFIG_VERSION: u32 = 1;
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TriggerConfig {
+    /// Format version.
+    pub version: u32,
+    /// The line protocol the box must speak.
+    pub protocol: ProtocolSection,
+    /// Serial settings.
+    pub trigger: TriggerSection,
+    /// The sync flash.
+    #[serde(default)]
+    pub flash: FlashSection,
+    /// Named inputs.
+    #[serde(default, rename = "input")]
+    pub inputs: Vec<InputConfig>,
+}
+
+/// `[protocol]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolSection {
+    /// Protocol version.
+    pub version: u32,
+    /// Longest line, bytes.
+    #[serde(default = "default_max_line")]
+    pub max_line_bytes: usize,
+}
+
+fn default_max_line() -> usize {
+    crate::sync::trigger::MAX_LINE
+}
+
+/// `[trigger]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TriggerSection {
+    /// The tty.
+    pub device: PathBuf,
+    /// Baud rate.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+    /// Ping interval, ms.
+    #[serde(default = "default_ping")]
+    pub ping_interval_ms: u64,
+    /// Reply timeout, ms.
+    #[serde(default = "default_reply")]
+    pub reply_timeout_ms: u64,
+}
+
+fn default_baud() -> u32 {
+    115_200
+}
+fn default_ping() -> u64 {
+    200
+}
+fn default_reply() -> u64 {
+    500
+}
+
+/// `[flash]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlashSection {
+    /// LED on time, ms.
+    #[serde(default = "default_duration")]
+    pub duration_ms: f64,
+    /// Flashes per sync.
+    #[serde(default = "default_count")]
+    pub count: u32,
+    /// Time between flashes, ms.
+    #[serde(default = "default_interval")]
+    pub interval_ms: f64,
+    /// Exposure time of cameras that do not set one, ms.
+    #[serde(default = "default_exposure")]
+    pub exposure_ms: f64,
+    /// Rolling-shutter readout as a fraction of the frame period.
+    #[serde(default = "default_readout")]
+    pub readout_fraction: f64,
+    /// Image region `[x0, y0, x1, y1]` (fractions) where the LED shows.
+    #[serde(default = "default_region")]
+    pub region: [f64; 4],
+}
+
+fn default_duration() -> f64 {
+    60.0
+}
+fn default_count() -> u32 {
+    6
+}
+fn default_interval() -> f64 {
+    737.0
+}
+fn default_exposure() -> f64 {
+    8.0
+}
+fn default_readout() -> f64 {
+    0.9
+}
+fn default_region() -> [f64; 4] {
+    [0.0, 0.0, 1.0, 1.0]
+}
+
+impl Default for FlashSection {
+    fn default() -> Self {
+        FlashSection {
+            duration_ms: default_duration(),
+            count: default_count(),
+            interval_ms: default_interval(),
+            exposure_ms: default_exposure(),
+            readout_fraction: default_readout(),
+            region: default_region(),
+        }
+    }
+}
+
+/// `[[input]]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputConfig {
+    /// Input number on the box.
+    pub index: u16,
+    /// What is connected.
+    pub name: String,
+}
+
+/// Reads and validates a trigger configuration file.
+pub fn load(path: &Path) -> Result<TriggerConfig, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        source,
+        path: path.to_path_buf(),
+    })?;
+    parse(&text, path)
+}
+
+/// The 1-based line of a dotted key (`flash.count`, `input[1].name`).
+fn line_of(text: &str, field: &str) -> Option<usize> {
+    let doc: toml_edit::Document<&str> = toml_edit::Document::parse(text).ok()?;
+    let mut item = doc.as_item();
+    let mut span = None;
+    for part in field.split('.') {
+        let (key, index) = match part.split_once('[') {
+            Some((k, rest)) => (k, rest.trim_end_matches(']').parse::<usize>().ok()),
+            None => (part, None),
+        };
+        if let Some(t) = item.as_table_like() {
+            if let Some((k, _)) = t.get_key_value(key) {
+                span = k.span().or(span);
+            }
+        }
+        item = item.get(key)?;
+        span = item.span().or(span);
+        if let Some(i) = index {
+            item = item.get(i)?;
+            span = item.span().or(span);
+        }
+    }
+    span.map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+}
+
+/// Parses and validates trigger configuration text; `path` is only used in errors.
+pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
+    let cfg: TriggerConfig = toml::from_str(text).map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        ConfigError::Syntax {
+            message: match line {
+                Some(l) => format!("{} (line {l})", e.message().trim()),
+                None => e.message().trim().to_string(),
+            },
+            path: path.to_path_buf(),
+        }
+    })?;
+    let fail = |field: String, message: String| ConfigError::Invalid {
+        line: line_of(text, &field),
+        field,
+        message,
+        path: path.to_path_buf(),
+    };
+    if cfg.version != TRIGGER_CONFIG_VERSION {
+        return Err(fail(
+            "version".into(),
+            format!(
+                "this build reads version {TRIGGER_CONFIG_VERSION}, the file is version {}",
+                cfg.version
+            ),
+        ));
+    }
+    if cfg.protocol.version != crate::sync::trigger::PROTOCOL_VERSION {
+        return Err(fail(
+            "protocol.version".into(),
+            format!(
+                "this build speaks trigger protocol {}, got {}",
+                crate::sync::trigger::PROTOCOL_VERSION,
+                cfg.protocol.version
+            ),
+        ));
+    }
+    if cfg.protocol.max_line_bytes != crate::sync::trigger::MAX_LINE {
+        return Err(fail(
+            "protocol.max_line_bytes".into(),
+            format!(
+                "protocol 1 lines are at most {} bytes",
+                crate::sync::trigger::MAX_LINE
+            ),
+        ));
+    }
+    let t = &cfg.trigger;
+    if t.device.as_os_str().is_empty() || !t.device.is_absolute() {
+        return Err(fail(
+            "trigger.device".into(),
+            format!("must be an absolute tty path, got {:?}", t.device),
+        ));
+    }
+    if !crate::sync::trigger::SUPPORTED_BAUDS.contains(&t.baud) {
+        return Err(fail(
+            "trigger.baud".into(),
+            format!(
+                "must be one of {:?}, got {}",
+                crate::sync::trigger::SUPPORTED_BAUDS,
+                t.baud
+            ),
+        ));
+    }
+    if !(10..=10_000).contains(&t.ping_interval_ms) {
+        return Err(fail(
+            "trigger.ping_interval_ms".into(),
+            format!("must be 10..=10000 ms, got {}", t.ping_interval_ms),
+        ));
+    }
+    if !(10..=10_000).contains(&t.reply_timeout_ms) {
+        return Err(fail(
+            "trigger.reply_timeout_ms".into(),
+            format!("must be 10..=10000 ms, got {}", t.reply_timeout_ms),
+        ));
+    }
+    let f = &cfg.flash;
+    let range = |field: &str, v: f64, lo: f64, hi: f64| {
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(fail(
+                field.into(),
+                format!("must be between {lo} and {hi}, got {v}"),
+            ))
+        }
+    };
+    range("flash.duration_ms", f.duration_ms, 1.0, 1000.0)?;
+    range(
+        "flash.interval_ms",
+        f.interval_ms,
+        f.duration_ms * 2.0,
+        10_000.0,
+    )?;
+    range("flash.exposure_ms", f.exposure_ms, 0.01, 1000.0)?;
+    range("flash.readout_fraction", f.readout_fraction, 0.05, 1.0)?;
+    if !(1..=100).contains(&f.count) {
+        return Err(fail(
+            "flash.count".into(),
+            format!("must be 1..=100, got {}", f.count),
+        ));
+    }
+    let [x0, y0, x1, y1] = f.region;
+    if !(f.region.iter().all(|v| (0.0..=1.0).contains(v)) && x1 > x0 && y1 > y0) {
+        return Err(fail(
+            "flash.region".into(),
+            format!(
+                "must be [x0, y0, x1, y1] fractions with x0 < x1, y0 < y1, got {:?}",
+                f.region
+            ),
+        ));
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for (i, inp) in cfg.inputs.iter().enumerate() {
+        if inp.index >= crate::sync::trigger::MAX_INPUTS {
+            return Err(fail(
+                format!("input[{i}].index"),
+                format!(
+                    "must be 0..{}, got {}",
+                    crate::sync::trigger::MAX_INPUTS,
+                    inp.index
+                ),
+            ));
+        }
+        if !seen.insert(inp.index) {
+            return Err(fail(
+                format!("input[{i}].index"),
+                format!("input {} is named twice", inp.index),
+            ));
+        }
+        if inp.name.trim().is_empty() {
+            return Err(fail(format!("input[{i}].name"), "must not be empty".into()));
+        }
+    }
+    Ok(cfg)
+}
+
+impl TriggerConfig {
+    /// Serial settings for [`crate::sync::trigger::TriggerBox::open`].
+    pub fn settings(&self) -> crate::sync::trigger::TriggerSettings {
+        let mut s = crate::sync::trigger::TriggerSettings::new(&self.trigger.device);
+        s.baud = self.trigger.baud;
+        s.ping_interval = std::time::Duration::from_millis(self.trigger.ping_interval_ms);
+        s.reply_timeout = std::time::Duration::from_millis(self.trigger.reply_timeout_ms);
+        s
+    }
+
+    /// The name of an input, or `input<n>`.
+    pub fn input_name(&self, index: u16) -> String {
+        self.inputs
+            .iter()
+            .find(|i| i.index == index)
+            .map_or_else(|| format!("input{index}"), |i| i.name.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> String {
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/firmware-config/trigger.toml"
+        ))
+        .expect("shipped file")
+    }
+
+    #[test]
+    fn shipped_file_loads() {
+        let c = parse(&shipped(), Path::new("trigger.toml")).expect("valid");
+        assert_eq!(c.input_name(0), "treadmill");
+        assert_eq!(c.input_name(7), "input7");
+        assert_eq!(c.settings().ping_interval.as_millis(), 200);
+    }
+
+    #[test]
+    fn errors_name_field_line_and_file() {
+        let p = Path::new("/etc/gaitrig/trigger.toml");
+        let e = parse(&shipped().replace("index = 1", "index = 0"), p).expect_err("duplicate");
+        let s = e.to_string();
+        assert!(
+            s.starts_with("input[1].index:") && s.ends_with("/etc/gaitrig/trigger.toml"),
+            "{s}"
+        );
+        assert!(s.contains("(line "), "{s}");
+        let e = parse(&shipped().replace("count = 6 ", "count = 0 "), p).expect_err("count");
+        assert!(e.to_string().starts_with("flash.count:"), "{e}");
+        let e =
+            parse(&shipped().replace("[flash]", "[flash]\nbogus = 1"), p).expect_err("unknown key");
+        assert!(e.to_string().contains("bogus"), "{e}");
+        let e = parse(
+            &shipped().replace("version = 1                       #", "version = 2 #"),
+            p,
+        )
+        .expect_err("protocol");
+        assert!(e.to_string().starts_with("protocol.version:"), "{e}");
+    }
+}
