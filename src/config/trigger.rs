@@ -165,10 +165,8 @@ fn line_of(text: &str, field: &str) -> Option<usize> {
             Some((k, rest)) => (k, rest.trim_end_matches(']').parse::<usize>().ok()),
             None => (part, None),
         };
-        if let Some(t) = item.as_table_like() {
-            if let Some((k, _)) = t.get_key_value(key) {
-                span = k.span().or(span);
-            }
+        if let Some((k, _)) = item.as_table_like().and_then(|t| t.get_key_value(key)) {
+            span = k.span().or(span);
         }
         item = item.get(key)?;
         span = item.span().or(span);
