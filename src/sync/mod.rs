@@ -1,5 +1,6 @@
 //! Sync: framesets on the rig tick, the trigger box, and the sync flash.
 //!
+//! - [`flash`]: the sync flash: rendering it (synthetic rig) and finding its onset row.
 //! - [`assemble`]: the pure frameset assembler (tick, tolerance, invariants).
 //! - [`frameset`]: the versioned `#[repr(C)]` [`Frameset`](frameset::Frameset) record.
 //! - [`stats`]: completeness and skew distributions for `gaitctl status`.
@@ -7,6 +8,7 @@
 //! - [`tap`]: the [`FramesetAssembler`](tap::FramesetAssembler) frame tap and its `sync` thread.
 
 pub mod assemble;
+pub mod flash;
 pub mod frameset;
 pub mod stats;
 pub mod tap;
@@ -52,5 +54,13 @@ pub enum SyncError {
         message: String,
         /// The tty.
         path: std::path::PathBuf,
+    },
+    /// Flash rendering or detection failed for a camera.
+    #[error("camera {camera}: sync flash: {message}")]
+    Flash {
+        /// Camera id.
+        camera: String,
+        /// What went wrong.
+        message: String,
     },
 }
