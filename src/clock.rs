@@ -579,6 +579,93 @@ impl PeriodEstimator {
     }
 }
 
+/// Removes host-side timestamp jitter: a camera's sensor runs on its own
+/// crystal, so its true exposure times lie on a line against the sequence
+/// number; USB arrival adds the jitter. `Dejitter` refits a
+/// [`PeriodEstimator`] every `refit_every` frames and returns the fitted
+/// time of each frame, or the raw time until a fit exists, or when the raw
+/// time is more than `max_dev_ns` off the line (a glitch the fit has not
+/// seen; counted in [`rejected`](Self::rejected)). A stream restart (sequence
+/// or time going backwards) starts over.
+///
+/// ```
+/// use gaitrig::clock::{Dejitter, MonoNs};
+/// let mut d = Dejitter::new(10_000_000, 128, 8, 2_000_000);
+/// let mut worst = 0i64;
+/// for k in 0..200u64 {
+///     let truth = 1_000_000_000 + k * 10_000_000;
+///     let jitter = [300_000i64, -250_000, 100_000, -400_000][(k % 4) as usize];
+///     let t = d.correct(k, MonoNs((truth as i64 + jitter) as u64));
+///     if k > 50 { worst = worst.max((t.0 as i64 - truth as i64).abs()); }
+/// }
+/// assert!(worst < 100_000, "{worst}");
+/// ```
+#[derive(Debug, Clone)]
+pub struct Dejitter {
+    est: PeriodEstimator,
+    fit: Option<PeriodEstimate>,
+    since_fit: usize,
+    refit_every: usize,
+    max_dev_ns: u64,
+    rejected: u64,
+}
+
+impl Dejitter {
+    /// A de-jitterer for a camera of nominal period `nominal_ns`, fitting
+    /// over the last `window` frames.
+    pub fn new(nominal_ns: u64, window: usize, refit_every: usize, max_dev_ns: u64) -> Dejitter {
+        Dejitter {
+            est: PeriodEstimator::new(nominal_ns, window),
+            fit: None,
+            since_fit: 0,
+            refit_every: refit_every.max(1),
+            max_dev_ns,
+            rejected: 0,
+        }
+    }
+
+    /// The de-jittered time of frame `sequence` reported at `raw`.
+    pub fn correct(&mut self, sequence: u64, raw: MonoNs) -> MonoNs {
+        let resets = self.est.resets();
+        self.est.push(sequence, raw);
+        if self.est.resets() != resets {
+            self.fit = None;
+            self.since_fit = 0;
+        }
+        self.since_fit += 1;
+        if self.since_fit >= self.refit_every
+            || (self.fit.is_none() && self.est.len() >= 2 * PeriodEstimator::MIN_FRAMES)
+        {
+            if let Some(f) = self.est.estimate() {
+                self.fit = Some(f);
+            }
+            self.since_fit = 0;
+        }
+        match self.fit {
+            Some(f) => {
+                let p = f.predict(sequence);
+                if p.0.abs_diff(raw.0) <= self.max_dev_ns {
+                    p
+                } else {
+                    self.rejected += 1;
+                    raw
+                }
+            }
+            None => raw,
+        }
+    }
+
+    /// Frames whose raw time was too far off the fit to be replaced.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// The latest fit.
+    pub fn estimate(&self) -> Option<&PeriodEstimate> {
+        self.fit.as_ref()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

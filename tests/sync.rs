@@ -208,3 +208,219 @@ fn missing_trigger_box_names_the_device() {
         "{err}"
     );
 }
+
+mod flash_sync {
+    use gaitrig::clock::{CameraOffsets, Dejitter, MonoNs};
+    use gaitrig::sync::assemble::{Assembler, AssemblerConfig};
+    use gaitrig::sync::flash::{
+        CameraTiming, FlashWindow, RowTiming, frames_around, measure_offset, median_offset,
+        overlay_flash,
+    };
+    use gaitrig::sync::stats::{SkewHistogram, SkewSummary};
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, Normal};
+
+    fn base_frame(w: usize, h: usize, seed: u64) -> Vec<u8> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut rgb = vec![0u8; w * h * 3];
+        for (i, px) in rgb.chunks_mut(3).enumerate() {
+            let (x, y) = (i % w, i / w);
+            let v = (40 + x * 60 / w + y * 40 / h) as i32 + rng.random_range(-12..12);
+            px.copy_from_slice(&[
+                v.clamp(0, 255) as u8,
+                (v + 4).clamp(0, 255) as u8,
+                (v - 4).clamp(0, 255) as u8,
+            ]);
+        }
+        let img = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: w,
+            pitch: w * 3,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        turbojpeg::compress(img, 85, turbojpeg::Subsamp::Sub2x1)
+            .expect("encode")
+            .to_vec()
+    }
+
+    /// Frameset skew of the rig's timestamps with the given offsets:
+    /// (|exposure - tick| distribution, per-frameset spread, completeness).
+    fn skew(
+        reported: &[Vec<MonoNs>],
+        offsets: &CameraOffsets,
+        period: u64,
+        dejitter: bool,
+    ) -> (SkewSummary, SkewSummary, f64) {
+        let mut dj: Vec<Dejitter> = reported
+            .iter()
+            .map(|_| Dejitter::new(period, 256, 16, 3_000_000))
+            .collect();
+        let mut asm =
+            Assembler::new(AssemblerConfig::for_period(reported.len(), period)).expect("config");
+        let mut events: Vec<(MonoNs, usize, u64)> = reported
+            .iter()
+            .enumerate()
+            .flat_map(|(c, ts)| ts.iter().enumerate().map(move |(k, &t)| (t, c, k as u64)))
+            .collect();
+        events.sort();
+        let mut abs = SkewHistogram::new();
+        let mut spread = SkewHistogram::new();
+        let mut sink = |f: &gaitrig::sync::frameset::Frameset| {
+            for c in 0..f.camera_count as usize {
+                if f.is_present(c) {
+                    abs.record(f.cameras[c].skew_ns.unsigned_abs() as u64);
+                }
+            }
+            if f.present >= 2 {
+                spread.record(f.spread_ns as u64);
+            }
+        };
+        for &(t, c, k) in &events {
+            asm.poll(t, &mut sink);
+            let e = if dejitter { dj[c].correct(k, t) } else { t };
+            asm.push(c, k, t, offsets.correct(c, e), t);
+        }
+        asm.flush(&mut sink);
+        (abs.summary(), spread.summary(), asm.status().completeness)
+    }
+
+    fn show(label: &str, s: &SkewSummary) -> String {
+        format!(
+            "{label}: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms (n = {})",
+            s.p50_us / 1e3,
+            s.p99_us / 1e3,
+            s.max_us / 1e3,
+            s.count
+        )
+    }
+
+    /// Seven cameras exposing in phase (as a triggered rig would) whose
+    /// timestamps carry latency offsets spread over 0-8 ms and 1 ms of
+    /// jitter (normal, sigma 0.33 ms: +-1 ms at 3 sigma). Six flashes are
+    /// rendered into real MJPEG frames through the rolling-shutter model;
+    /// the onsets recover every offset within 1 ms, and the frameset skew
+    /// drops from several ms to under 1.5 ms at p99.
+    #[test]
+    fn flash_recovers_latency_offsets_and_frameset_skew_drops() {
+        let (w, h) = (320usize, 240u32);
+        let period = 16_666_667u64;
+        let line_ns = period as f64 * 0.9 / h as f64;
+        let exposure_ns = 4_000_000.0;
+        let truth_ms = [0.4, 1.7, 2.9, 4.2, 5.3, 6.6, 7.9];
+        let jitter = Normal::new(0.0, 330_000.0).expect("normal");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(44);
+        let s0 = 20_000_000_000u64;
+        let frames = 300usize; // 5 s at 60 fps
+        let flashes: Vec<FlashWindow> = (0..6)
+            .map(|i| FlashWindow {
+                on: MonoNs(s0 + 250_000_000 + i * 737_000_000 + rng.random_range(0..3_000_000)),
+                duration_ns: 60_000_000,
+            })
+            .collect();
+        let timing = CameraTiming {
+            period_ns: period as f64,
+            line_ns,
+            exposure_ns,
+            region: [0.0, 0.0, 1.0, 1.0],
+            min_step: 20.0,
+        };
+        let mut reported_all = Vec::new();
+        let mut estimated = CameraOffsets::zero(truth_ms.len());
+        let mut report = Vec::new();
+        for (c, off_ms) in truth_ms.iter().enumerate() {
+            let base = base_frame(w, h as usize, c as u64);
+            let exposure_start: Vec<u64> = (0..frames as u64).map(|k| s0 + k * period).collect();
+            let mut last = 0;
+            let reported: Vec<MonoNs> = exposure_start
+                .iter()
+                .map(|&s| {
+                    let t = (s as f64 + off_ms * 1e6 + jitter.sample(&mut rng)).round() as u64;
+                    last = t.max(last + 1);
+                    MonoNs(last)
+                })
+                .collect();
+            // The camera's own clock is regular: measure against de-jittered timestamps.
+            let mut dj = Dejitter::new(period, 512, 1, 3_000_000);
+            for (k, &t) in reported.iter().enumerate() {
+                dj.correct(k as u64, t);
+            }
+            // Every frame's time from the fit over all of them.
+            let fit = *dj.estimate().expect("fit");
+            let fitted: Vec<MonoNs> = (0..frames as u64).map(|k| fit.predict(k)).collect();
+            let mut per_flash = Vec::new();
+            for f in &flashes {
+                let range = frames_around(&reported, f.on, period as f64);
+                let rendered: Vec<(MonoNs, Vec<u8>)> = range
+                    .map(|k| {
+                        let t = RowTiming {
+                            row0_start: MonoNs(exposure_start[k]),
+                            line_ns,
+                            exposure_ns,
+                            height: h,
+                        };
+                        let jpg = overlay_flash(
+                            &format!("cam{c}"),
+                            &base,
+                            &t,
+                            std::slice::from_ref(f),
+                            timing.region,
+                            90.0,
+                            85,
+                        )
+                        .expect("overlay")
+                        .unwrap_or_else(|| base.clone());
+                        (fitted[k], jpg)
+                    })
+                    .collect();
+                let view: Vec<(MonoNs, &[u8])> =
+                    rendered.iter().map(|(t, j)| (*t, j.as_slice())).collect();
+                if let Some(o) =
+                    measure_offset(&format!("cam{c}"), &view, f.on, &timing).expect("measure")
+                {
+                    per_flash.push(o);
+                }
+            }
+            let est = median_offset(&per_flash).expect("at least one usable flash");
+            estimated.set(c, est);
+            let err_ms = est as f64 / 1e6 - off_ms;
+            report.push(format!("cam{c}: true {off_ms:.2} ms, estimated {:.3} ms (error {err_ms:+.3} ms, {} of 6 flashes)", est as f64 / 1e6, per_flash.len()));
+            assert!(err_ms.abs() < 1.0, "cam{c}: offset {est} ns vs {off_ms} ms");
+            reported_all.push(reported);
+        }
+        let (before, before_spread, before_c) = skew(
+            &reported_all,
+            &CameraOffsets::zero(truth_ms.len()),
+            period,
+            false,
+        );
+        let (raw, raw_spread, raw_c) = skew(&reported_all, &estimated, period, false);
+        let (after, after_spread, after_c) = skew(&reported_all, &estimated, period, true);
+        println!("sync flash offsets:\n  {}", report.join("\n  "));
+        println!(
+            "frameset skew before sync: {} ; spread {} ; completeness {:.3}",
+            show("|skew|", &before),
+            show("", &before_spread),
+            before_c
+        );
+        println!(
+            "frameset skew after sync, raw timestamps: {} ; spread {} ; completeness {:.3}",
+            show("|skew|", &raw),
+            show("", &raw_spread),
+            raw_c
+        );
+        println!(
+            "frameset skew after sync, de-jittered:    {} ; spread {} ; completeness {:.3}",
+            show("|skew|", &after),
+            show("", &after_spread),
+            after_c
+        );
+        assert!(raw.p99_us < 1_500.0, "after, raw: {raw:?}");
+        assert!(before.p99_us > 3_000.0, "before: {before:?}");
+        assert!(
+            after.p99_us < 1_500.0 && after_spread.p99_us < 1_500.0,
+            "after: {after:?} {after_spread:?}"
+        );
+        assert!(after_c > 0.99, "completeness after {after_c}");
+    }
+}
