@@ -1,7 +1,9 @@
 //! Sync end-to-end tests: the trigger box over a pseudo-terminal.
 
 use gaitrig::clock::{SharedClock, SystemClock};
-use gaitrig::sync::trigger::{TriggerBox, TriggerEvent, TriggerSettings, configure_tty};
+use gaitrig::sync::trigger::{
+    TriggerBox, TriggerEvent, TriggerSettings, configure_tty, trigger_sink_of,
+};
 use rand::{Rng, SeedableRng};
 use std::io::{Read, Write};
 use std::os::fd::{AsFd, OwnedFd};
@@ -131,7 +133,7 @@ fn trigger_edges_land_on_the_rig_clock_within_1ms_with_50ppm_drift() {
         settings,
         clock.clone(),
         clock.realtime_mapping(),
-        Box::new(tx),
+        trigger_sink_of(tx),
     )
     .expect("open trigger box");
     assert_eq!(tb.name, "simulated box");
@@ -181,7 +183,7 @@ fn trigger_box_with_another_protocol_version_is_refused_by_path() {
         TriggerSettings::new(&path),
         clock.clone(),
         clock.realtime_mapping(),
-        Box::new(tx),
+        trigger_sink_of(tx),
     )
     .expect_err("version 2 must be refused");
     let msg = err.to_string();
@@ -200,7 +202,7 @@ fn missing_trigger_box_names_the_device() {
         TriggerSettings::new(path),
         clock.clone(),
         clock.realtime_mapping(),
-        Box::new(tx),
+        trigger_sink_of(tx),
     )
     .expect_err("no device");
     assert!(

@@ -3,6 +3,7 @@
 //! - [`flash`]: the sync flash: rendering it (synthetic rig) and finding its onset row.
 //! - [`assemble`]: the pure frameset assembler (tick, tolerance, invariants).
 //! - [`frameset`]: the versioned `#[repr(C)]` [`Frameset`](frameset::Frameset) record.
+//! - [`publish`]: the iceoryx2 services `<prefix>/frameset` and `<prefix>/trigger`.
 //! - [`stats`]: completeness and skew distributions for `gaitctl status`.
 //! - [`trigger`]: the trigger box line protocol, its clock mapping and serial I/O.
 //! - [`tap`]: the [`FramesetAssembler`](tap::FramesetAssembler) frame tap and its `sync` thread.
@@ -10,6 +11,7 @@
 pub mod assemble;
 pub mod flash;
 pub mod frameset;
+pub mod publish;
 pub mod stats;
 pub mod tap;
 pub mod trigger;

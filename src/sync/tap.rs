@@ -14,12 +14,13 @@
 //! use gaitrig::daemon::tap::FrameTap;
 //! use gaitrig::publish::header::FrameHeader;
 //! use gaitrig::sync::assemble::AssemblerConfig;
-//! use gaitrig::sync::tap::FramesetAssembler;
+//! use gaitrig::sync::tap::{sink_of, FramesetAssembler, SyncSettings};
 //! use std::sync::Arc;
 //! let clock: SharedClock = Arc::new(SystemClock);
 //! let (tx, rx) = crossbeam_channel::bounded(64);
 //! let period = 10_000_000;
-//! let tap = FramesetAssembler::start(AssemblerConfig::for_period(1, period), CameraOffsets::zero(1), clock.clone(), Box::new(tx)).unwrap();
+//! let settings = SyncSettings::raw(AssemblerConfig::for_period(1, period), CameraOffsets::zero(1));
+//! let tap = FramesetAssembler::start(settings, clock.clone(), sink_of(tx)).unwrap();
 //! for k in 0..4 {
 //!     let mut h = FrameHeader::new("cam0", 0);
 //!     h.sequence = k;
@@ -36,7 +37,7 @@ use super::SyncError;
 use super::assemble::{Assembler, AssemblerConfig};
 use super::frameset::Frameset;
 use super::stats::SyncStatus;
-use crate::clock::{CameraOffsets, MonoNs, RealtimeTracker, SharedClock};
+use crate::clock::{CameraOffsets, Dejitter, MonoNs, RealtimeTracker, SharedClock};
 use crate::daemon::tap::FrameTap;
 use crate::publish::header::FrameHeader;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
@@ -46,7 +47,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// Where assembled framesets go.
-pub trait FramesetSink: Send {
+pub trait FramesetSink {
     /// Publishes one frameset.
     fn publish(&mut self, fs: &Frameset) -> Result<(), SyncError>;
 }
@@ -90,35 +91,96 @@ pub struct FramesetAssembler {
     thread: Mutex<Option<JoinHandle<()>>>,
 }
 
+/// Makes the sink on the `sync` thread (iceoryx2 ports must be created on
+/// the thread that uses them).
+pub type FramesetSinkFactory = Box<dyn FnOnce() -> Result<Box<dyn FramesetSink>, SyncError> + Send>;
+
+/// A factory handing over an existing (sendable) sink.
+pub fn sink_of<S: FramesetSink + Send + 'static>(sink: S) -> FramesetSinkFactory {
+    Box::new(move || Ok(Box::new(sink) as Box<dyn FramesetSink>))
+}
+
+/// What the `sync` thread needs.
+#[derive(Debug, Clone)]
+pub struct SyncSettings {
+    /// The assembler.
+    pub assembler: AssemblerConfig,
+    /// Per-camera timestamp offsets (from `gaitctl sync`).
+    pub offsets: CameraOffsets,
+    /// Nominal frame period per camera, ns: when given, exposure times are
+    /// de-jittered ([`Dejitter`]) before assembly; empty: raw timestamps.
+    pub dejitter_periods_ns: Vec<u64>,
+}
+
+impl SyncSettings {
+    /// Settings with raw (not de-jittered) timestamps.
+    pub fn raw(assembler: AssemblerConfig, offsets: CameraOffsets) -> SyncSettings {
+        SyncSettings {
+            assembler,
+            offsets,
+            dejitter_periods_ns: Vec::new(),
+        }
+    }
+}
+
 impl FramesetAssembler {
-    /// Starts the `sync` thread.
+    /// Starts the `sync` thread; it makes its sink first and this returns
+    /// that sink's error, if any.
     pub fn start(
-        cfg: AssemblerConfig,
-        offsets: CameraOffsets,
+        settings: SyncSettings,
         clock: SharedClock,
-        sink: Box<dyn FramesetSink>,
+        sink: FramesetSinkFactory,
     ) -> Result<FramesetAssembler, SyncError> {
-        let asm = Assembler::new(cfg)?;
+        let asm = Assembler::new(settings.assembler)?;
         let (tx, rx) = crossbeam_channel::bounded(QUEUE_FRAMES);
         let dropped = Arc::new(AtomicU64::new(0));
         let status = Arc::new(Mutex::new(SyncStatus::default()));
-        let worker = Worker {
-            asm,
-            offsets,
-            realtime: RealtimeTracker::new(clock.as_ref(), 1_000_000_000, 64),
-            clock,
-            sink,
-            rx,
-            dropped: dropped.clone(),
-            status: status.clone(),
-            publish_errors: 0,
-        };
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded(1);
+        let dejitter = settings
+            .dejitter_periods_ns
+            .iter()
+            .map(|&p| Dejitter::new(p, 256, 16, (p / 4).max(1)))
+            .collect();
+        let (d, st) = (dropped.clone(), status.clone());
         let thread = std::thread::Builder::new()
             .name("sync".into())
-            .spawn(move || worker.run())
+            .spawn(move || {
+                let sink = match sink() {
+                    Ok(s) => {
+                        let _ = ready_tx.send(Ok(()));
+                        s
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                Worker {
+                    asm,
+                    offsets: settings.offsets,
+                    dejitter,
+                    realtime: RealtimeTracker::new(clock.as_ref(), 1_000_000_000, 64),
+                    clock,
+                    sink,
+                    rx,
+                    dropped: d,
+                    status: st,
+                    publish_errors: 0,
+                }
+                .run()
+            })
             .map_err(|e| SyncError::Thread {
                 message: e.to_string(),
             })?;
+        match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => {
+                return Err(SyncError::Thread {
+                    message: "the sync thread did not start".into(),
+                });
+            }
+        }
         Ok(FramesetAssembler {
             tx,
             dropped,
@@ -212,11 +274,16 @@ impl FrameTap for FramesetAssembler {
     fn capture_stopped(&self) {
         let _ = self.tx.try_send(Msg::Stopped);
     }
+
+    fn status(&self) -> serde_json::Value {
+        serde_json::to_value(FramesetAssembler::status(self)).unwrap_or(serde_json::Value::Null)
+    }
 }
 
 struct Worker {
     asm: Assembler,
     offsets: CameraOffsets,
+    dejitter: Vec<Dejitter>,
     realtime: RealtimeTracker,
     clock: SharedClock,
     sink: Box<dyn FramesetSink>,
@@ -243,7 +310,11 @@ impl Worker {
                 Ok(Msg::Frame(n)) => {
                     let cap = MonoNs(n.capture_mono_ns);
                     let idx = n.camera_index as usize;
-                    let exposure = self.offsets.correct(idx, cap);
+                    let fitted = match self.dejitter.get_mut(idx) {
+                        Some(d) => d.correct(n.sequence, cap),
+                        None => cap,
+                    };
+                    let exposure = self.offsets.correct(idx, fitted);
                     let outcome = self
                         .asm
                         .push(idx, n.sequence, cap, exposure, self.clock.now());
@@ -326,10 +397,9 @@ mod tests {
         let mut cfg = AssemblerConfig::for_period(3, period);
         cfg.max_delay_ns = 2_000_000_000;
         let tap = FramesetAssembler::start(
-            cfg,
-            CameraOffsets::from_ms(&[0.0, 1.0, 2.0]),
+            SyncSettings::raw(cfg, CameraOffsets::from_ms(&[0.0, 1.0, 2.0])),
             clock.clone(),
-            Box::new(tx),
+            sink_of(tx),
         )
         .expect("start");
         let t0 = clock.now().0;

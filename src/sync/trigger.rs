@@ -350,7 +350,7 @@ pub struct TriggerEvent {
 }
 
 /// Where trigger events go (iceoryx2, the recorder, a channel in tests).
-pub trait TriggerSink: Send {
+pub trait TriggerSink {
     /// Takes one event.
     fn event(&mut self, ev: &TriggerEvent) -> Result<(), SyncError>;
 }
@@ -362,6 +362,15 @@ impl TriggerSink for crossbeam_channel::Sender<TriggerEvent> {
             message: e.to_string(),
         })
     }
+}
+
+/// Makes the event sink on the `trigger` thread (iceoryx2 ports must be
+/// created on the thread that uses them).
+pub type TriggerSinkFactory = Box<dyn FnOnce() -> Result<Box<dyn TriggerSink>, SyncError> + Send>;
+
+/// A factory handing over an existing (sendable) sink.
+pub fn trigger_sink_of<S: TriggerSink + Send + 'static>(sink: S) -> TriggerSinkFactory {
+    Box::new(move || Ok(Box::new(sink) as Box<dyn TriggerSink>))
 }
 
 /// A flash the box confirmed.
@@ -518,7 +527,7 @@ impl TriggerBox {
         settings: TriggerSettings,
         clock: SharedClock,
         realtime: RealtimeMapping,
-        mut sink: Box<dyn TriggerSink>,
+        sink: TriggerSinkFactory,
     ) -> Result<TriggerBox, SyncError> {
         use std::os::unix::fs::OpenOptionsExt;
         let path = settings.device.clone();
@@ -582,6 +591,7 @@ impl TriggerBox {
             std::sync::Condvar::new(),
         ));
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded(1);
         let thread = {
             let (port, shared, stop, settings, clock) = (
                 port.clone(),
@@ -593,6 +603,16 @@ impl TriggerBox {
             std::thread::Builder::new()
                 .name("trigger".into())
                 .spawn(move || {
+                    let mut sink = match sink() {
+                        Ok(s) => {
+                            let _ = ready_tx.send(Ok(()));
+                            s
+                        }
+                        Err(e) => {
+                            let _ = ready_tx.send(Err(e));
+                            return;
+                        }
+                    };
                     reader(
                         &port,
                         &shared,
@@ -608,6 +628,15 @@ impl TriggerBox {
                     message: e.to_string(),
                 })?
         };
+        match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => {
+                return Err(SyncError::Thread {
+                    message: "the trigger thread did not start".into(),
+                });
+            }
+        }
         let tb = TriggerBox {
             settings,
             clock,
