@@ -1,9 +1,7 @@
 //! Sync end-to-end tests: the trigger box over a pseudo-terminal.
 
 use gaitrig::clock::{SharedClock, SystemClock};
-use gaitrig::sync::trigger::{
-    TriggerBox, TriggerEvent, TriggerSettings, configure_tty, trigger_sink_of,
-};
+use gaitrig::sync::trigger::{TriggerBox, TriggerEvent, TriggerSettings, configure_tty, trigger_sink_of};
 use rand::{Rng, SeedableRng};
 use std::io::{Read, Write};
 use std::os::fd::{AsFd, OwnedFd};
@@ -26,13 +24,7 @@ fn dev_us(rig_ns: u64, ppm: f64) -> u64 {
 }
 
 impl SimBox {
-    fn start(
-        master: OwnedFd,
-        clock: SharedClock,
-        ppm: f64,
-        version: u32,
-        edge_every_ms: u64,
-    ) -> SimBox {
+    fn start(master: OwnedFd, clock: SharedClock, ppm: f64, version: u32, edge_every_ms: u64) -> SimBox {
         let stop = Arc::new(AtomicBool::new(false));
         let truth = Arc::new(Mutex::new(Vec::new()));
         let (s, t) = (stop.clone(), truth.clone());
@@ -53,21 +45,14 @@ impl SimBox {
                         let d = dev_us(truth_ns, ppm);
                         t.lock().expect("truth").push((d, truth_ns));
                         clock.sleep_until(now.add_ns(rng.random_range(300_000..3_000_000)));
-                        let _ = port.write_all(
-                            format!("EDGE 1 {} {d}\n", if rising { "R" } else { "F" }).as_bytes(),
-                        );
+                        let _ = port.write_all(format!("EDGE 1 {} {d}\n", if rising { "R" } else { "F" }).as_bytes());
                         rising = !rising;
-                        next_edge = next_edge
-                            .add_ns(edge_every_ms * 1_000_000 + rng.random_range(0..10_000_000));
+                        next_edge = next_edge.add_ns(edge_every_ms * 1_000_000 + rng.random_range(0..10_000_000));
                         continue;
                     }
                     let ms = (next_edge.since(now) / 1_000_000).clamp(1, 50) as u16;
-                    let mut fds = [nix::poll::PollFd::new(
-                        port.as_fd(),
-                        nix::poll::PollFlags::POLLIN,
-                    )];
-                    if nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(ms)).unwrap_or(0) == 0
-                    {
+                    let mut fds = [nix::poll::PollFd::new(port.as_fd(), nix::poll::PollFlags::POLLIN)];
+                    if nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(ms)).unwrap_or(0) == 0 {
                         continue;
                     }
                     let n = match port.read(&mut buf) {
@@ -97,11 +82,7 @@ impl SimBox {
                 }
             })
             .expect("spawn sim");
-        SimBox {
-            stop,
-            thread: Some(thread),
-            truth,
-        }
+        SimBox { stop, thread: Some(thread), truth }
     }
 }
 
@@ -129,21 +110,13 @@ fn trigger_edges_land_on_the_rig_clock_within_1ms_with_50ppm_drift() {
     let (tx, rx) = crossbeam_channel::bounded::<TriggerEvent>(1024);
     let mut settings = TriggerSettings::new(&path);
     settings.ping_interval = Duration::from_millis(50);
-    let mut tb = TriggerBox::open(
-        settings,
-        clock.clone(),
-        clock.realtime_mapping(),
-        trigger_sink_of(tx),
-    )
-    .expect("open trigger box");
+    let mut tb = TriggerBox::open(settings, clock.clone(), clock.realtime_mapping(), trigger_sink_of(tx))
+        .expect("open trigger box");
     assert_eq!(tb.name, "simulated box");
     let flash = tb.flash(20_000).expect("flash");
     // The LED went on after we asked and before the report came back.
     let since_flash = clock.now().diff(flash.rig);
-    assert!(
-        (0..50_000_000).contains(&since_flash),
-        "flash mapped {since_flash} ns before now"
-    );
+    assert!((0..50_000_000).contains(&since_flash), "flash mapped {since_flash} ns before now");
     clock.sleep_until(clock.now().add_ns(2_500_000_000));
     tb.close();
     let events: Vec<TriggerEvent> = rx.try_iter().collect();
@@ -151,10 +124,7 @@ fn trigger_edges_land_on_the_rig_clock_within_1ms_with_50ppm_drift() {
     assert!(events.len() >= 20, "{} edges", events.len());
     let mut worst = 0i64;
     for (i, ev) in events.iter().enumerate() {
-        let &(_, true_ns) = truth
-            .iter()
-            .find(|(d, _)| *d == ev.device_us)
-            .expect("edge the box reported");
+        let &(_, true_ns) = truth.iter().find(|(d, _)| *d == ev.device_us).expect("edge the box reported");
         let err = ev.rig_mono_ns as i64 - true_ns as i64;
         worst = worst.max(err.abs());
         assert_eq!(ev.sequence, i as u64);
@@ -179,18 +149,11 @@ fn trigger_box_with_another_protocol_version_is_refused_by_path() {
     let (master, _slave, path) = pty();
     let _sim = SimBox::start(master, clock.clone(), 0.0, 2, 1000);
     let (tx, _rx) = crossbeam_channel::bounded::<TriggerEvent>(4);
-    let err = TriggerBox::open(
-        TriggerSettings::new(&path),
-        clock.clone(),
-        clock.realtime_mapping(),
-        trigger_sink_of(tx),
-    )
-    .expect_err("version 2 must be refused");
+    let err =
+        TriggerBox::open(TriggerSettings::new(&path), clock.clone(), clock.realtime_mapping(), trigger_sink_of(tx))
+            .expect_err("version 2 must be refused");
     let msg = err.to_string();
-    assert!(
-        msg.contains("protocol version 2") && msg.ends_with(&path.display().to_string()),
-        "{msg}"
-    );
+    assert!(msg.contains("protocol version 2") && msg.ends_with(&path.display().to_string()), "{msg}");
 }
 
 #[test]
@@ -198,25 +161,17 @@ fn missing_trigger_box_names_the_device() {
     let clock: SharedClock = Arc::new(SystemClock);
     let (tx, _rx) = crossbeam_channel::bounded::<TriggerEvent>(4);
     let path = std::path::Path::new("/dev/does-not-exist-trigger");
-    let err = TriggerBox::open(
-        TriggerSettings::new(path),
-        clock.clone(),
-        clock.realtime_mapping(),
-        trigger_sink_of(tx),
-    )
-    .expect_err("no device");
-    assert!(
-        err.to_string().contains("/dev/does-not-exist-trigger"),
-        "{err}"
-    );
+    let err =
+        TriggerBox::open(TriggerSettings::new(path), clock.clone(), clock.realtime_mapping(), trigger_sink_of(tx))
+            .expect_err("no device");
+    assert!(err.to_string().contains("/dev/does-not-exist-trigger"), "{err}");
 }
 
 mod flash_sync {
     use gaitrig::clock::{CameraOffsets, Dejitter, MonoNs};
     use gaitrig::sync::assemble::{Assembler, AssemblerConfig};
     use gaitrig::sync::flash::{
-        CameraTiming, FlashWindow, RowTiming, frames_around, measure_offset, median_offset,
-        overlay_flash,
+        CameraTiming, FlashWindow, RowTiming, frames_around, measure_offset, median_offset, overlay_flash,
     };
     use gaitrig::sync::stats::{SkewHistogram, SkewSummary};
     use rand::{Rng, SeedableRng};
@@ -228,11 +183,7 @@ mod flash_sync {
         for (i, px) in rgb.chunks_mut(3).enumerate() {
             let (x, y) = (i % w, i / w);
             let v = (40 + x * 60 / w + y * 40 / h) as i32 + rng.random_range(-12..12);
-            px.copy_from_slice(&[
-                v.clamp(0, 255) as u8,
-                (v + 4).clamp(0, 255) as u8,
-                (v - 4).clamp(0, 255) as u8,
-            ]);
+            px.copy_from_slice(&[v.clamp(0, 255) as u8, (v + 4).clamp(0, 255) as u8, (v - 4).clamp(0, 255) as u8]);
         }
         let img = turbojpeg::Image {
             pixels: rgb.as_slice(),
@@ -241,9 +192,7 @@ mod flash_sync {
             height: h,
             format: turbojpeg::PixelFormat::RGB,
         };
-        turbojpeg::compress(img, 85, turbojpeg::Subsamp::Sub2x1)
-            .expect("encode")
-            .to_vec()
+        turbojpeg::compress(img, 85, turbojpeg::Subsamp::Sub2x1).expect("encode").to_vec()
     }
 
     /// Frameset skew of the rig's timestamps with the given offsets:
@@ -254,12 +203,8 @@ mod flash_sync {
         period: u64,
         dejitter: bool,
     ) -> (SkewSummary, SkewSummary, f64) {
-        let mut dj: Vec<Dejitter> = reported
-            .iter()
-            .map(|_| Dejitter::new(period, 256, 16, 3_000_000))
-            .collect();
-        let mut asm =
-            Assembler::new(AssemblerConfig::for_period(reported.len(), period)).expect("config");
+        let mut dj: Vec<Dejitter> = reported.iter().map(|_| Dejitter::new(period, 256, 16, 3_000_000)).collect();
+        let mut asm = Assembler::new(AssemblerConfig::for_period(reported.len(), period)).expect("config");
         let mut events: Vec<(MonoNs, usize, u64)> = reported
             .iter()
             .enumerate()
@@ -355,12 +300,7 @@ mod flash_sync {
                 let range = frames_around(&reported, f.on, period as f64);
                 let rendered: Vec<(MonoNs, Vec<u8>)> = range
                     .map(|k| {
-                        let t = RowTiming {
-                            row0_start: MonoNs(exposure_start[k]),
-                            line_ns,
-                            exposure_ns,
-                            height: h,
-                        };
+                        let t = RowTiming { row0_start: MonoNs(exposure_start[k]), line_ns, exposure_ns, height: h };
                         let jpg = overlay_flash(
                             &format!("cam{c}"),
                             &base,
@@ -375,27 +315,24 @@ mod flash_sync {
                         (fitted[k], jpg)
                     })
                     .collect();
-                let view: Vec<(MonoNs, &[u8])> =
-                    rendered.iter().map(|(t, j)| (*t, j.as_slice())).collect();
-                if let Some(o) =
-                    measure_offset(&format!("cam{c}"), &view, f.on, &timing).expect("measure")
-                {
+                let view: Vec<(MonoNs, &[u8])> = rendered.iter().map(|(t, j)| (*t, j.as_slice())).collect();
+                if let Some(o) = measure_offset(&format!("cam{c}"), &view, f.on, &timing).expect("measure") {
                     per_flash.push(o);
                 }
             }
             let est = median_offset(&per_flash).expect("at least one usable flash");
             estimated.set(c, est);
             let err_ms = est as f64 / 1e6 - off_ms;
-            report.push(format!("cam{c}: true {off_ms:.2} ms, estimated {:.3} ms (error {err_ms:+.3} ms, {} of 6 flashes)", est as f64 / 1e6, per_flash.len()));
+            report.push(format!(
+                "cam{c}: true {off_ms:.2} ms, estimated {:.3} ms (error {err_ms:+.3} ms, {} of 6 flashes)",
+                est as f64 / 1e6,
+                per_flash.len()
+            ));
             assert!(err_ms.abs() < 1.0, "cam{c}: offset {est} ns vs {off_ms} ms");
             reported_all.push(reported);
         }
-        let (before, before_spread, before_c) = skew(
-            &reported_all,
-            &CameraOffsets::zero(truth_ms.len()),
-            period,
-            false,
-        );
+        let (before, before_spread, before_c) =
+            skew(&reported_all, &CameraOffsets::zero(truth_ms.len()), period, false);
         let (raw, raw_spread, raw_c) = skew(&reported_all, &estimated, period, false);
         let (after, after_spread, after_c) = skew(&reported_all, &estimated, period, true);
         println!("sync flash offsets:\n  {}", report.join("\n  "));
@@ -419,10 +356,7 @@ mod flash_sync {
         );
         assert!(raw.p99_us < 1_500.0, "after, raw: {raw:?}");
         assert!(before.p99_us > 3_000.0, "before: {before:?}");
-        assert!(
-            after.p99_us < 1_500.0 && after_spread.p99_us < 1_500.0,
-            "after: {after:?} {after_spread:?}"
-        );
+        assert!(after.p99_us < 1_500.0 && after_spread.p99_us < 1_500.0, "after: {after:?} {after_spread:?}");
         assert!(after_c > 0.99, "completeness after {after_c}");
     }
 }

@@ -148,10 +148,8 @@ pub struct InputConfig {
 
 /// Reads and validates a trigger configuration file.
 pub fn load(path: &Path) -> Result<TriggerConfig, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        source,
-        path: path.to_path_buf(),
-    })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| ConfigError::Read { source, path: path.to_path_buf() })?;
     parse(&text, path)
 }
 
@@ -181,9 +179,7 @@ fn line_of(text: &str, field: &str) -> Option<usize> {
 /// Parses and validates trigger configuration text; `path` is only used in errors.
 pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
     let cfg: TriggerConfig = toml::from_str(text).map_err(|e| {
-        let line = e
-            .span()
-            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
         ConfigError::Syntax {
             message: match line {
                 Some(l) => format!("{} (line {l})", e.message().trim()),
@@ -201,10 +197,7 @@ pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
     if cfg.version != TRIGGER_CONFIG_VERSION {
         return Err(fail(
             "version".into(),
-            format!(
-                "this build reads version {TRIGGER_CONFIG_VERSION}, the file is version {}",
-                cfg.version
-            ),
+            format!("this build reads version {TRIGGER_CONFIG_VERSION}, the file is version {}", cfg.version),
         ));
     }
     if cfg.protocol.version != crate::sync::trigger::PROTOCOL_VERSION {
@@ -220,27 +213,17 @@ pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
     if cfg.protocol.max_line_bytes != crate::sync::trigger::MAX_LINE {
         return Err(fail(
             "protocol.max_line_bytes".into(),
-            format!(
-                "protocol 1 lines are at most {} bytes",
-                crate::sync::trigger::MAX_LINE
-            ),
+            format!("protocol 1 lines are at most {} bytes", crate::sync::trigger::MAX_LINE),
         ));
     }
     let t = &cfg.trigger;
     if t.device.as_os_str().is_empty() || !t.device.is_absolute() {
-        return Err(fail(
-            "trigger.device".into(),
-            format!("must be an absolute tty path, got {:?}", t.device),
-        ));
+        return Err(fail("trigger.device".into(), format!("must be an absolute tty path, got {:?}", t.device)));
     }
     if !crate::sync::trigger::SUPPORTED_BAUDS.contains(&t.baud) {
         return Err(fail(
             "trigger.baud".into(),
-            format!(
-                "must be one of {:?}, got {}",
-                crate::sync::trigger::SUPPORTED_BAUDS,
-                t.baud
-            ),
+            format!("must be one of {:?}, got {}", crate::sync::trigger::SUPPORTED_BAUDS, t.baud),
         ));
     }
     if !(10..=10_000).contains(&t.ping_interval_ms) {
@@ -260,35 +243,21 @@ pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
         if v.is_finite() && (lo..=hi).contains(&v) {
             Ok(())
         } else {
-            Err(fail(
-                field.into(),
-                format!("must be between {lo} and {hi}, got {v}"),
-            ))
+            Err(fail(field.into(), format!("must be between {lo} and {hi}, got {v}")))
         }
     };
     range("flash.duration_ms", f.duration_ms, 1.0, 1000.0)?;
-    range(
-        "flash.interval_ms",
-        f.interval_ms,
-        f.duration_ms * 2.0,
-        10_000.0,
-    )?;
+    range("flash.interval_ms", f.interval_ms, f.duration_ms * 2.0, 10_000.0)?;
     range("flash.exposure_ms", f.exposure_ms, 0.01, 1000.0)?;
     range("flash.readout_fraction", f.readout_fraction, 0.05, 1.0)?;
     if !(1..=100).contains(&f.count) {
-        return Err(fail(
-            "flash.count".into(),
-            format!("must be 1..=100, got {}", f.count),
-        ));
+        return Err(fail("flash.count".into(), format!("must be 1..=100, got {}", f.count)));
     }
     let [x0, y0, x1, y1] = f.region;
     if !(f.region.iter().all(|v| (0.0..=1.0).contains(v)) && x1 > x0 && y1 > y0) {
         return Err(fail(
             "flash.region".into(),
-            format!(
-                "must be [x0, y0, x1, y1] fractions with x0 < x1, y0 < y1, got {:?}",
-                f.region
-            ),
+            format!("must be [x0, y0, x1, y1] fractions with x0 < x1, y0 < y1, got {:?}", f.region),
         ));
     }
     let mut seen = std::collections::BTreeSet::new();
@@ -296,18 +265,11 @@ pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
         if inp.index >= crate::sync::trigger::MAX_INPUTS {
             return Err(fail(
                 format!("input[{i}].index"),
-                format!(
-                    "must be 0..{}, got {}",
-                    crate::sync::trigger::MAX_INPUTS,
-                    inp.index
-                ),
+                format!("must be 0..{}, got {}", crate::sync::trigger::MAX_INPUTS, inp.index),
             ));
         }
         if !seen.insert(inp.index) {
-            return Err(fail(
-                format!("input[{i}].index"),
-                format!("input {} is named twice", inp.index),
-            ));
+            return Err(fail(format!("input[{i}].index"), format!("input {} is named twice", inp.index)));
         }
         if inp.name.trim().is_empty() {
             return Err(fail(format!("input[{i}].name"), "must not be empty".into()));
@@ -328,10 +290,7 @@ impl TriggerConfig {
 
     /// The name of an input, or `input<n>`.
     pub fn input_name(&self, index: u16) -> String {
-        self.inputs
-            .iter()
-            .find(|i| i.index == index)
-            .map_or_else(|| format!("input{index}"), |i| i.name.clone())
+        self.inputs.iter().find(|i| i.index == index).map_or_else(|| format!("input{index}"), |i| i.name.clone())
     }
 }
 
@@ -340,11 +299,8 @@ mod tests {
     use super::*;
 
     fn shipped() -> String {
-        std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/firmware-config/trigger.toml"
-        ))
-        .expect("shipped file")
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/firmware-config/trigger.toml"))
+            .expect("shipped file")
     }
 
     #[test]
@@ -360,21 +316,14 @@ mod tests {
         let p = Path::new("/etc/gaitrig/trigger.toml");
         let e = parse(&shipped().replace("index = 1", "index = 0"), p).expect_err("duplicate");
         let s = e.to_string();
-        assert!(
-            s.starts_with("input[1].index:") && s.ends_with("/etc/gaitrig/trigger.toml"),
-            "{s}"
-        );
+        assert!(s.starts_with("input[1].index:") && s.ends_with("/etc/gaitrig/trigger.toml"), "{s}");
         assert!(s.contains("(line "), "{s}");
         let e = parse(&shipped().replace("count = 6 ", "count = 0 "), p).expect_err("count");
         assert!(e.to_string().starts_with("flash.count:"), "{e}");
-        let e =
-            parse(&shipped().replace("[flash]", "[flash]\nbogus = 1"), p).expect_err("unknown key");
+        let e = parse(&shipped().replace("[flash]", "[flash]\nbogus = 1"), p).expect_err("unknown key");
         assert!(e.to_string().contains("bogus"), "{e}");
-        let e = parse(
-            &shipped().replace("version = 1                       #", "version = 2 #"),
-            p,
-        )
-        .expect_err("protocol");
+        let e =
+            parse(&shipped().replace("version = 1                       #", "version = 2 #"), p).expect_err("protocol");
         assert!(e.to_string().starts_with("protocol.version:"), "{e}");
     }
 }

@@ -15,7 +15,7 @@
 //! | 8      | u64      | `sequence`            | the camera's frame sequence (V4L2 `sequence`, widened); a gap means lost frames |
 //! | 16     | u64      | `capture_mono_ns`     | capture time, CLOCK_MONOTONIC ns (V4L2 SOE stamp for UVC) |
 //! | 24     | i64      | `capture_realtime_ns` | the same instant on CLOCK_REALTIME, ns since the Unix epoch |
-//! | 32     | u64      | `publish_mono_ns`     | when the sample was sent, CLOCK_MONOTONIC ns |
+//! | 32     | u64      | `publish_mono_ns`     | when the capture thread had the frame in hand (start of publishing), CLOCK_MONOTONIC ns |
 //! | 40     | u32      | `width`               | image width, px |
 //! | 44     | u32      | `height`              | image height, px |
 //! | 48     | u32      | `fourcc`              | pixel format, V4L2 fourcc (`MJPG` = 0x47504A4D) |
@@ -121,9 +121,7 @@ pub enum HeaderError {
         found: u32,
     },
     /// Unsupported version.
-    #[error(
-        "frame header version {found} is not supported (this build reads version {FRAME_HEADER_VERSION})"
-    )]
+    #[error("frame header version {found} is not supported (this build reads version {FRAME_HEADER_VERSION})")]
     Version {
         /// What was found.
         found: u16,
@@ -179,27 +177,18 @@ impl FrameHeader {
             return Err(HeaderError::Magic { found: self.magic });
         }
         if self.version != FRAME_HEADER_VERSION {
-            return Err(HeaderError::Version {
-                found: self.version,
-            });
+            return Err(HeaderError::Version { found: self.version });
         }
         let expected = std::mem::size_of::<FrameHeader>() as u16;
         if self.header_len != expected {
-            return Err(HeaderError::Length {
-                found: self.header_len,
-                expected,
-            });
+            return Err(HeaderError::Length { found: self.header_len, expected });
         }
         Ok(())
     }
 
     /// The camera id as a string (up to the first NUL; invalid UTF-8 is cut).
     pub fn camera_id_str(&self) -> &str {
-        let end = self
-            .camera_id
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(CAMERA_ID_LEN);
+        let end = self.camera_id.iter().position(|&b| b == 0).unwrap_or(CAMERA_ID_LEN);
         match std::str::from_utf8(&self.camera_id[..end]) {
             Ok(s) => s,
             Err(e) => std::str::from_utf8(&self.camera_id[..e.valid_up_to()]).unwrap_or(""),

@@ -98,49 +98,28 @@ impl AssemblerConfig {
     pub fn validate(&self) -> Result<(), SyncError> {
         let bad = |field: &'static str, message: String| Err(SyncError::Config { field, message });
         if self.cameras == 0 || self.cameras > MAX_CAMERAS {
-            return bad(
-                "cameras",
-                format!("must be 1..={MAX_CAMERAS}, got {}", self.cameras),
-            );
+            return bad("cameras", format!("must be 1..={MAX_CAMERAS}, got {}", self.cameras));
         }
         if !(1_000_000..=1_000_000_000).contains(&self.period_ns) {
-            return bad(
-                "period_ns",
-                format!("must be 1 ms..1 s, got {} ns", self.period_ns),
-            );
+            return bad("period_ns", format!("must be 1 ms..1 s, got {} ns", self.period_ns));
         }
         if self.tolerance_ns == 0 || self.tolerance_ns as f64 >= 0.45 * self.period_ns as f64 {
             return bad(
                 "tolerance_ns",
-                format!(
-                    "must be > 0 and < 0.45 x period ({} ns), got {}",
-                    self.period_ns, self.tolerance_ns
-                ),
+                format!("must be > 0 and < 0.45 x period ({} ns), got {}", self.period_ns, self.tolerance_ns),
             );
         }
         if self.max_step_ns > self.period_ns / 100 {
-            return bad(
-                "max_step_ns",
-                format!("must be at most period / 100, got {}", self.max_step_ns),
-            );
+            return bad("max_step_ns", format!("must be at most period / 100, got {}", self.max_step_ns));
         }
         if !(0.0..=1.0).contains(&self.phase_gain) {
-            return bad(
-                "phase_gain",
-                format!("must be 0..=1, got {}", self.phase_gain),
-            );
+            return bad("phase_gain", format!("must be 0..=1, got {}", self.phase_gain));
         }
         if self.buffer_per_camera == 0 || self.buffer_per_camera > 4096 {
-            return bad(
-                "buffer_per_camera",
-                format!("must be 1..=4096, got {}", self.buffer_per_camera),
-            );
+            return bad("buffer_per_camera", format!("must be 1..=4096, got {}", self.buffer_per_camera));
         }
         if self.max_delay_ns > 10_000_000_000 {
-            return bad(
-                "max_delay_ns",
-                format!("must be at most 10 s, got {} ns", self.max_delay_ns),
-            );
+            return bad("max_delay_ns", format!("must be at most 10 s, got {} ns", self.max_delay_ns));
         }
         Ok(())
     }
@@ -205,9 +184,7 @@ impl Assembler {
         cfg.validate()?;
         let n = cfg.cameras;
         Ok(Assembler {
-            buffers: (0..n)
-                .map(|_| VecDeque::with_capacity(cfg.buffer_per_camera))
-                .collect(),
+            buffers: (0..n).map(|_| VecDeque::with_capacity(cfg.buffer_per_camera)).collect(),
             newest: vec![None; n],
             last_seq: vec![None; n],
             tick: None,
@@ -279,8 +256,7 @@ impl Assembler {
         if let Some(t) = self.tick {
             if exposure.0.saturating_add(self.cfg.tolerance_ns) < t.time.0 {
                 let late = self.last_emitted.is_some_and(|prev| {
-                    wrap_phase(exposure.diff(prev.time), self.cfg.period_ns).unsigned_abs()
-                        <= self.cfg.tolerance_ns
+                    wrap_phase(exposure.diff(prev.time), self.cfg.period_ns).unsigned_abs() <= self.cfg.tolerance_ns
                 });
                 return if late {
                     self.cams[camera].late += 1;
@@ -300,12 +276,7 @@ impl Assembler {
             self.cams[camera].overflow += 1;
             outcome = PushOutcome::BufferedDroppedOldest;
         }
-        buf.push_back(Pending {
-            sequence,
-            capture,
-            exposure,
-            gap,
-        });
+        buf.push_back(Pending { sequence, capture, exposure, gap });
         outcome
     }
 
@@ -319,17 +290,12 @@ impl Assembler {
             let Some(t) = self.tick else { return emitted };
             let window_end = t.time.add_ns(self.cfg.tolerance_ns);
             let deadline = window_end.add_ns(self.cfg.max_delay_ns);
-            let all_past = self
-                .newest
-                .iter()
-                .all(|n| n.is_some_and(|e| e > window_end));
+            let all_past = self.newest.iter().all(|n| n.is_some_and(|e| e > window_end));
             if !all_past && now < deadline {
                 return emitted;
             }
             let nothing_buffered = self.buffers.iter().all(|b| b.is_empty());
-            let silent = self
-                .last_arrival
-                .is_none_or(|a| now.since(a) >= self.cfg.idle_ns);
+            let silent = self.last_arrival.is_none_or(|a| now.since(a) >= self.cfg.idle_ns);
             if nothing_buffered && silent {
                 // All cameras stopped: stop ticking; the next frames re-acquire the phase.
                 self.tick = None;
@@ -365,10 +331,7 @@ impl Assembler {
         let Some(since) = self.acquiring_since else {
             return false;
         };
-        let firsts = self
-            .buffers
-            .iter()
-            .filter_map(|b| b.front().map(|p| p.exposure));
+        let firsts = self.buffers.iter().filter_map(|b| b.front().map(|p| p.exposure));
         let have = firsts.clone().count();
         if have == 0 || (have < self.cfg.cameras && now.since(since) < self.startup_wait()) {
             return false;
@@ -379,12 +342,7 @@ impl Assembler {
         let Some(anchor) = circular_median(&mut self.scratch, p) else {
             return false;
         };
-        let Some(e_min) = self
-            .buffers
-            .iter()
-            .filter_map(|b| b.front().map(|f| f.exposure))
-            .min()
-        else {
+        let Some(e_min) = self.buffers.iter().filter_map(|b| b.front().map(|f| f.exposure)).min() else {
             return false;
         };
         let d = wrap_phase(anchor - e_min.0 as i64, p);
@@ -433,9 +391,7 @@ impl Assembler {
             while let Some(f) = buf.front().copied().filter(|f| f.exposure.0 <= hi) {
                 buf.pop_front();
                 match best {
-                    Some(b) if f.exposure.diff(t.time).abs() >= b.exposure.diff(t.time).abs() => {
-                        extra += 1
-                    }
+                    Some(b) if f.exposure.diff(t.time).abs() >= b.exposure.diff(t.time).abs() => extra += 1,
                     Some(_) => {
                         extra += 1;
                         best = Some(f);
@@ -454,11 +410,7 @@ impl Assembler {
                     entry.capture_mono_ns = b.capture.0;
                     entry.skew_ns = skew as i32;
                     entry.flags = camera_flags::PRESENT
-                        | if extra > 0 {
-                            camera_flags::EXTRA_DROPPED
-                        } else {
-                            0
-                        }
+                        | if extra > 0 { camera_flags::EXTRA_DROPPED } else { 0 }
                         | if b.gap { camera_flags::SEQUENCE_GAP } else { 0 };
                     fs.present += 1;
                     st.present += 1;
@@ -493,10 +445,7 @@ impl Assembler {
             self.complete += 1;
         }
         self.last_emitted = Some(t);
-        self.tick = Some(Tick {
-            id: t.id + 1,
-            time: t.time.add_ns(self.cfg.period_ns).offset(step),
-        });
+        self.tick = Some(Tick { id: t.id + 1, time: t.time.add_ns(self.cfg.period_ns).offset(step) });
         emit(&fs);
     }
 
@@ -524,11 +473,7 @@ impl Assembler {
         SyncStatus {
             framesets: self.framesets,
             complete: self.complete,
-            completeness: if slots == 0 {
-                0.0
-            } else {
-                present as f64 / slots as f64
-            },
+            completeness: if slots == 0 { 0.0 } else { present as f64 / slots as f64 },
             skew: self.skew.summary(),
             spread: self.spread.summary(),
             cameras: self.cams.clone(),
@@ -540,9 +485,7 @@ impl Assembler {
 
     /// Forgets the statistics (not the state).
     pub fn reset_stats(&mut self) {
-        self.cams
-            .iter_mut()
-            .for_each(|c| *c = CameraSyncStats::default());
+        self.cams.iter_mut().for_each(|c| *c = CameraSyncStats::default());
         self.mean_init.iter_mut().for_each(|m| *m = false);
         self.skew.clear();
         self.spread.clear();
@@ -557,11 +500,7 @@ fn median_i64(v: &mut [i64]) -> Option<i64> {
     }
     v.sort_unstable();
     let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2
-    })
+    Some(if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2 })
 }
 
 /// The circular median of times modulo `period`: the time (one of the
@@ -578,10 +517,7 @@ pub fn circular_median(times: &mut [i64], period: u64) -> Option<i64> {
         }
         let m = median_i64(&mut devs[..n])?;
         let cand = base + m;
-        let cost: u64 = times[..n]
-            .iter()
-            .map(|&t| wrap_phase(t - cand, period).unsigned_abs())
-            .sum();
+        let cost: u64 = times[..n].iter().map(|&t| wrap_phase(t - cand, period).unsigned_abs()).sum();
         if best.is_none_or(|(c, _)| cost < c) {
             best = Some((cost, cand));
         }
@@ -620,12 +556,8 @@ mod tests {
     }
 
     fn scenario(max_phase_frac: f64) -> impl Strategy<Value = Scenario> {
-        (
-            1usize..=8,
-            prop::sample::select(vec![16_666_667u64, 33_333_333, 10_000_000]),
-            any::<u64>(),
-        )
-            .prop_flat_map(move |(cams, period, seed)| {
+        (1usize..=8, prop::sample::select(vec![16_666_667u64, 33_333_333, 10_000_000]), any::<u64>()).prop_flat_map(
+            move |(cams, period, seed)| {
                 let max_phase = ((period as f64 * max_phase_frac) as u64).max(1);
                 (
                     Just(cams),
@@ -639,17 +571,7 @@ mod tests {
                     Just(seed),
                 )
                     .prop_map(
-                        |(
-                            cams,
-                            period,
-                            phases,
-                            drift_ppm,
-                            jitter,
-                            drop_per_mille,
-                            late_per_mille,
-                            frames,
-                            seed,
-                        )| {
+                        |(cams, period, phases, drift_ppm, jitter, drop_per_mille, late_per_mille, frames, seed)| {
                             Scenario {
                                 cams,
                                 period,
@@ -664,7 +586,8 @@ mod tests {
                             }
                         },
                     )
-            })
+            },
+        )
     }
 
     /// Frames of every camera, with per-camera in-order arrival.
@@ -679,11 +602,7 @@ mod tests {
                 if rng.random_range(0..1000) < s.drop_per_mille {
                     continue;
                 }
-                let j = if s.jitter > 0 {
-                    rng.random_range(0..=2 * s.jitter) as i64 - s.jitter as i64
-                } else {
-                    0
-                };
+                let j = if s.jitter > 0 { rng.random_range(0..=2 * s.jitter) as i64 - s.jitter as i64 } else { 0 };
                 let exposure = (start as f64 + s.phases[c] as f64 + k as f64 * period) as i64 + j;
                 let mut latency = rng.random_range(1_000_000..4_000_000u64);
                 if rng.random_range(0..1000) < s.late_per_mille {
@@ -691,12 +610,7 @@ mod tests {
                 }
                 let arrival = (exposure.max(0) as u64 + latency).max(last_arrival + 1);
                 last_arrival = arrival;
-                all.push(Frame {
-                    cam: c,
-                    seq: k,
-                    exposure: exposure as u64,
-                    arrival,
-                });
+                all.push(Frame { cam: c, seq: k, exposure: exposure as u64, arrival });
             }
         }
         all.sort_by_key(|f| (f.arrival, f.cam));
@@ -717,13 +631,7 @@ mod tests {
                 next_poll += grid;
             }
             asm.poll(MonoNs(f.arrival), &mut |fs| out.push((*fs, pushed)));
-            asm.push(
-                f.cam,
-                f.seq,
-                MonoNs(f.exposure + 1_000),
-                MonoNs(f.exposure),
-                MonoNs(f.arrival),
-            );
+            asm.push(f.cam, f.seq, MonoNs(f.exposure + 1_000), MonoNs(f.exposure), MonoNs(f.arrival));
         }
         let end = frames.last().map_or(0, |f| f.arrival) + 20 * s.period * s.rig_factor;
         while next_poll < end {
@@ -741,18 +649,13 @@ mod tests {
         grid: u64,
     ) -> Result<(), TestCaseError> {
         let tol = cfg.tolerance_ns;
-        let by_key: BTreeMap<(usize, u64), Frame> =
-            frames.iter().map(|f| ((f.cam, f.seq), *f)).collect();
+        let by_key: BTreeMap<(usize, u64), Frame> = frames.iter().map(|f| ((f.cam, f.seq), *f)).collect();
         let mut used = HashSet::new();
         for w in out.windows(2) {
             let (a, b) = (&w[0].0, &w[1].0);
             prop_assert!(b.tick_id > a.tick_id, "tick ids must increase");
             let dt = b.tick_mono_ns - a.tick_mono_ns;
-            prop_assert!(
-                dt >= cfg.period_ns - cfg.max_step_ns,
-                "ticks {dt} ns apart, period {}",
-                cfg.period_ns
-            );
+            prop_assert!(dt >= cfg.period_ns - cfg.max_step_ns, "ticks {dt} ns apart, period {}", cfg.period_ns);
         }
         // Ticks before the phase was acquired may come out together with the first.
         let first_emission = out.first().map_or(0, |f| f.0.emitted_mono_ns);
@@ -776,32 +679,15 @@ mod tests {
                     .collect();
                 if fs.is_present(c) {
                     present += 1;
-                    prop_assert!(
-                        used.insert((c, e.sequence)),
-                        "camera {c} frame {} used twice",
-                        e.sequence
-                    );
-                    let f = by_key
-                        .get(&(c, e.sequence))
-                        .ok_or_else(|| TestCaseError::fail("unknown frame"))?;
+                    prop_assert!(used.insert((c, e.sequence)), "camera {c} frame {} used twice", e.sequence);
+                    let f = by_key.get(&(c, e.sequence)).ok_or_else(|| TestCaseError::fail("unknown frame"))?;
                     prop_assert_eq!(f.exposure, e.exposure_mono_ns);
                     let skew = e.exposure_mono_ns as i64 - fs.tick_mono_ns as i64;
                     prop_assert_eq!(skew, e.skew_ns as i64);
-                    prop_assert!(
-                        skew.unsigned_abs() <= tol,
-                        "skew {skew} beyond tolerance {tol}"
-                    );
+                    prop_assert!(skew.unsigned_abs() <= tol, "skew {skew} beyond tolerance {tol}");
                     // Nearest among the candidates.
-                    let best = cands
-                        .iter()
-                        .map(|f| f.exposure.abs_diff(fs.tick_mono_ns))
-                        .min();
-                    prop_assert_eq!(
-                        best,
-                        Some(skew.unsigned_abs()),
-                        "camera {} not the nearest frame",
-                        c
-                    );
+                    let best = cands.iter().map(|f| f.exposure.abs_diff(fs.tick_mono_ns)).min();
+                    prop_assert_eq!(best, Some(skew.unsigned_abs()), "camera {} not the nearest frame", c);
                 } else {
                     prop_assert!(
                         cands.is_empty(),
@@ -867,10 +753,7 @@ mod tests {
         assert_eq!(out.len(), 2);
         assert!(out[0].is_complete());
         assert!(out[1].is_present(0) && !out[1].is_present(1));
-        assert_eq!(
-            asm.push(1, 1, MonoNs(t0 + p), MonoNs(t0 + p), MonoNs(t0 + 5 * p)),
-            PushOutcome::Late
-        );
+        assert_eq!(asm.push(1, 1, MonoNs(t0 + p), MonoNs(t0 + p), MonoNs(t0 + 5 * p)), PushOutcome::Late);
         let st = asm.status();
         assert_eq!(st.cameras[1].late, 1);
         assert_eq!(st.cameras[1].missing, 1);
@@ -898,10 +781,7 @@ mod tests {
             now += 1_000_000;
         }
         let before = out.len();
-        assert!(
-            before < 5 + (idle / p) as usize + 5,
-            "{before} framesets during a stall"
-        );
+        assert!(before < 5 + (idle / p) as usize + 5, "{before} framesets during a stall");
         assert!(asm.next_deadline().is_none());
         let t1 = t0 + 5 * p + 2 * idle + 3_000_000;
         for k in 0..3 {
@@ -912,8 +792,7 @@ mod tests {
         asm.flush(&mut |f| out.push(*f));
         let resumed = &out[before];
         assert!(resumed.is_present(0));
-        let expect_id = out[before - 1].tick_id
-            + (resumed.tick_mono_ns - out[before - 1].tick_mono_ns + p / 2) / p;
+        let expect_id = out[before - 1].tick_id + (resumed.tick_mono_ns - out[before - 1].tick_mono_ns + p / 2) / p;
         assert_eq!(resumed.tick_id, expect_id);
         assert_eq!(asm.status().reacquired, 1);
     }
@@ -933,11 +812,6 @@ mod tests {
         let e = Assembler::new(c).expect_err("tolerance too large");
         assert!(e.to_string().contains("tolerance_ns"), "{e}");
         let c = AssemblerConfig::for_period(17, 10_000_000);
-        assert!(
-            Assembler::new(c)
-                .expect_err("too many")
-                .to_string()
-                .contains("cameras")
-        );
+        assert!(Assembler::new(c).expect_err("too many").to_string().contains("cameras"));
     }
 }

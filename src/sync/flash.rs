@@ -77,25 +77,12 @@ pub fn row_lit_fraction(t: &RowTiming, r: u32, flashes: &[FlashWindow]) -> f64 {
 /// Pixel rows `[y0, y1)` and columns `[x0, x1)` of a region given as fractions.
 pub fn region_px(region: [f64; 4], width: u32, height: u32) -> (u32, u32, u32, u32) {
     let c = |v: f64, n: u32| ((v.clamp(0.0, 1.0) * n as f64).round() as u32).min(n);
-    let (x0, y0, x1, y1) = (
-        c(region[0], width),
-        c(region[1], height),
-        c(region[2], width),
-        c(region[3], height),
-    );
-    (
-        x0,
-        y0,
-        x1.max(x0 + 1).min(width),
-        y1.max(y0 + 1).min(height),
-    )
+    let (x0, y0, x1, y1) = (c(region[0], width), c(region[1], height), c(region[2], width), c(region[3], height));
+    (x0, y0, x1.max(x0 + 1).min(width), y1.max(y0 + 1).min(height))
 }
 
 fn jpeg_err(camera: &str, e: impl std::fmt::Display) -> SyncError {
-    SyncError::Flash {
-        camera: camera.to_string(),
-        message: format!("JPEG: {e}"),
-    }
+    SyncError::Flash { camera: camera.to_string(), message: format!("JPEG: {e}") }
 }
 
 /// Renders the flash into an MJPEG frame: every row of the region is
@@ -112,27 +99,18 @@ pub fn overlay_flash(
 ) -> Result<Option<Vec<u8>>, SyncError> {
     let first = row_lit_fraction(timing, 0, flashes);
     let last = row_lit_fraction(timing, timing.height.saturating_sub(1), flashes);
-    let any_lit = first > 0.0
-        || last > 0.0
-        || (0..timing.height)
-            .step_by(8)
-            .any(|r| row_lit_fraction(timing, r, flashes) > 0.0);
+    let any_lit =
+        first > 0.0 || last > 0.0 || (0..timing.height).step_by(8).any(|r| row_lit_fraction(timing, r, flashes) > 0.0);
     if !any_lit {
         return Ok(None);
     }
-    let mut img = turbojpeg::decompress(jpeg, turbojpeg::PixelFormat::RGB)
-        .map_err(|e| jpeg_err(camera, e))?;
+    let mut img = turbojpeg::decompress(jpeg, turbojpeg::PixelFormat::RGB).map_err(|e| jpeg_err(camera, e))?;
     let (w, h) = (img.width as u32, img.height as u32);
     let (x0, y0, x1, y1) = region_px(region, w, h);
     for y in y0..y1 {
         // Rows of the decoded image map onto sensor rows by height ratio.
         let sensor_row = ((y as f64 + 0.5) * timing.height as f64 / h as f64) as u32;
-        let add = gain
-            * row_lit_fraction(
-                timing,
-                sensor_row.min(timing.height.saturating_sub(1)),
-                flashes,
-            ) as f32;
+        let add = gain * row_lit_fraction(timing, sensor_row.min(timing.height.saturating_sub(1)), flashes) as f32;
         if add <= 0.0 {
             continue;
         }
@@ -168,20 +146,14 @@ pub struct GrayRegion {
 
 /// Decodes the region of an MJPEG frame to grayscale.
 pub fn decode_region(camera: &str, jpeg: &[u8], region: [f64; 4]) -> Result<GrayRegion, SyncError> {
-    let img = turbojpeg::decompress(jpeg, turbojpeg::PixelFormat::GRAY)
-        .map_err(|e| jpeg_err(camera, e))?;
+    let img = turbojpeg::decompress(jpeg, turbojpeg::PixelFormat::GRAY).map_err(|e| jpeg_err(camera, e))?;
     let (x0, y0, x1, y1) = region_px(region, img.width as u32, img.height as u32);
     let width = (x1 - x0) as usize;
     let mut pixels = Vec::with_capacity(width * (y1 - y0) as usize);
     for y in y0..y1 {
         pixels.extend_from_slice(&img.pixels[y as usize * img.pitch + x0 as usize..][..width]);
     }
-    Ok(GrayRegion {
-        pixels,
-        width,
-        y0,
-        image_height: img.height as u32,
-    })
+    Ok(GrayRegion { pixels, width, y0, image_height: img.height as u32 })
 }
 
 /// Where a flash starts in one camera's frames.
@@ -223,10 +195,7 @@ pub fn detect_onset(frames: &[GrayRegion], min_step: f32) -> Option<Onset> {
         .map(|f| {
             (0..rows)
                 .map(|r| {
-                    let a = f
-                        .pixels
-                        .get(r * base.width..(r + 1) * base.width)
-                        .unwrap_or(&[]);
+                    let a = f.pixels.get(r * base.width..(r + 1) * base.width).unwrap_or(&[]);
                     let b = &base.pixels[r * base.width..(r + 1) * base.width];
                     median_u8_diff(a, b, &mut scratch)
                 })
@@ -252,37 +221,19 @@ pub fn detect_onset(frames: &[GrayRegion], min_step: f32) -> Option<Onset> {
         p[lo..hi].iter().sum::<f32>() / (hi - lo) as f32 / step
     };
     let half = 0.5f32;
-    let (n, p) = profiles
-        .iter()
-        .enumerate()
-        .skip(1)
-        .find(|(_, p)| (0..rows).any(|r| smooth(p, r) >= half))?;
+    let (n, p) = profiles.iter().enumerate().skip(1).find(|(_, p)| (0..rows).any(|r| smooth(p, r) >= half))?;
     if smooth(p, 0) >= half {
         return None; // crossed during the blanking, before row 0
     }
     let r = (1..rows).find(|&r| smooth(p, r) >= half)?;
     let (a, b) = (smooth(p, r - 1), smooth(p, r));
-    let frac = if b > a {
-        ((half - a) / (b - a)).clamp(0.0, 1.0)
-    } else {
-        0.5
-    };
-    Some(Onset {
-        frame: n,
-        row_half: base.y0 as f64 + (r - 1) as f64 + frac as f64,
-        step,
-    })
+    let frac = if b > a { ((half - a) / (b - a)).clamp(0.0, 1.0) } else { 0.5 };
+    Some(Onset { frame: n, row_half: base.y0 as f64 + (r - 1) as f64 + frac as f64, step })
 }
 
 /// The camera's timestamp offset from one onset: `reported - s` where the
 /// frame's true row-0 start is `s = flash_on - E/2 - row_half L`.
-pub fn offset_from_onset(
-    reported: MonoNs,
-    flash_on: MonoNs,
-    row_half: f64,
-    line_ns: f64,
-    exposure_ns: f64,
-) -> i64 {
+pub fn offset_from_onset(reported: MonoNs, flash_on: MonoNs, row_half: f64, line_ns: f64, exposure_ns: f64) -> i64 {
     let s = flash_on.0 as f64 - exposure_ns / 2.0 - row_half * line_ns;
     (reported.0 as f64 - s).round() as i64
 }
@@ -304,11 +255,7 @@ pub struct CameraTiming {
 
 /// Which of a camera's frames (reported timestamps, capture order) to
 /// examine for a flash at `flash_on`: from 3 periods before to 5 after.
-pub fn frames_around(
-    reported: &[MonoNs],
-    flash_on: MonoNs,
-    period_ns: f64,
-) -> std::ops::Range<usize> {
+pub fn frames_around(reported: &[MonoNs], flash_on: MonoNs, period_ns: f64) -> std::ops::Range<usize> {
     let lo = flash_on.0 as f64 - 3.0 * period_ns;
     let hi = flash_on.0 as f64 + 5.0 * period_ns;
     let a = reported.partition_point(|t| (t.0 as f64) < lo);
@@ -325,20 +272,11 @@ pub fn measure_offset(
     flash_on: MonoNs,
     timing: &CameraTiming,
 ) -> Result<Option<i64>, SyncError> {
-    let decoded = frames
-        .iter()
-        .map(|(_, j)| decode_region(camera, j, timing.region))
-        .collect::<Result<Vec<_>, _>>()?;
+    let decoded = frames.iter().map(|(_, j)| decode_region(camera, j, timing.region)).collect::<Result<Vec<_>, _>>()?;
     Ok(detect_onset(&decoded, timing.min_step).and_then(|o| {
-        frames.get(o.frame).map(|(reported, _)| {
-            offset_from_onset(
-                *reported,
-                flash_on,
-                o.row_half,
-                timing.line_ns,
-                timing.exposure_ns,
-            )
-        })
+        frames
+            .get(o.frame)
+            .map(|(reported, _)| offset_from_onset(*reported, flash_on, o.row_half, timing.line_ns, timing.exposure_ns))
     }))
 }
 
@@ -379,9 +317,7 @@ mod tests {
             height: h,
             format: turbojpeg::PixelFormat::RGB,
         };
-        turbojpeg::compress(img, 85, turbojpeg::Subsamp::Sub2x1)
-            .expect("encode")
-            .to_vec()
+        turbojpeg::compress(img, 85, turbojpeg::Subsamp::Sub2x1).expect("encode").to_vec()
     }
 
     #[test]
@@ -398,10 +334,7 @@ mod tests {
             // Flash onset so that half-crossing lands at ~phase of frame 3's readout.
             let s3 = s0 as f64 + 3.0 * period;
             let on = MonoNs((s3 + exposure / 2.0 + phase_in_frame * h as f64 * line) as u64);
-            let flashes = [FlashWindow {
-                on,
-                duration_ns: 60_000_000,
-            }];
+            let flashes = [FlashWindow { on, duration_ns: 60_000_000 }];
             let frames: Vec<GrayRegion> = (0..8)
                 .map(|k| {
                     let t = RowTiming {
@@ -419,17 +352,10 @@ mod tests {
             let o = detect_onset(&frames, 20.0).expect("onset");
             assert_eq!(o.frame, 3, "case {i}: {o:?}");
             let expect_row = phase_in_frame * h as f64;
-            assert!(
-                (o.row_half - expect_row).abs() < 1.5,
-                "case {i}: row {} expected {expect_row}",
-                o.row_half
-            );
+            assert!((o.row_half - expect_row).abs() < 1.5, "case {i}: row {} expected {expect_row}", o.row_half);
             let reported = MonoNs((s3 + offset as f64) as u64);
             let est = offset_from_onset(reported, on, o.row_half, line, exposure);
-            assert!(
-                (est - offset).abs() < 100_000,
-                "case {i}: offset {est} vs {offset}"
-            );
+            assert!((est - offset).abs() < 100_000, "case {i}: offset {est} vs {offset}");
         }
     }
 
@@ -438,9 +364,7 @@ mod tests {
         let (w, h) = (160usize, 120u32);
         let base = base_frame(w, h as usize, 2);
         let region = [0.0, 0.0, 1.0, 1.0];
-        let dark: Vec<GrayRegion> = (0..5)
-            .map(|_| decode_region("c", &base, region).expect("decode"))
-            .collect();
+        let dark: Vec<GrayRegion> = (0..5).map(|_| decode_region("c", &base, region).expect("decode")).collect();
         assert!(detect_onset(&dark, 20.0).is_none());
         // Half-crossing in the blanking between frames 2 and 3.
         let period = 16_666_667f64;
@@ -448,10 +372,7 @@ mod tests {
         let exposure = 2_000_000.0;
         let s3 = 1e10 + 3.0 * period;
         let on = MonoNs((s3 - 0.05 * period + exposure / 2.0) as u64);
-        let fl = [FlashWindow {
-            on,
-            duration_ns: 60_000_000,
-        }];
+        let fl = [FlashWindow { on, duration_ns: 60_000_000 }];
         let frames: Vec<GrayRegion> = (0..7)
             .map(|k| {
                 let t = RowTiming {
@@ -471,8 +392,7 @@ mod tests {
 
     #[test]
     fn corrupt_jpeg_names_the_camera() {
-        let e = decode_region("cam4", &[0xFF, 0xD8, 1, 2, 3], [0.0, 0.0, 1.0, 1.0])
-            .expect_err("corrupt");
+        let e = decode_region("cam4", &[0xFF, 0xD8, 1, 2, 3], [0.0, 0.0, 1.0, 1.0]).expect_err("corrupt");
         assert!(e.to_string().contains("cam4"), "{e}");
     }
 }

@@ -127,9 +127,7 @@ pub enum FramesetError {
         found: u32,
     },
     /// Unsupported version.
-    #[error(
-        "frameset version {found} is not supported (this build reads version {FRAMESET_VERSION})"
-    )]
+    #[error("frameset version {found} is not supported (this build reads version {FRAMESET_VERSION})")]
     Version {
         /// What was found.
         found: u16,
@@ -168,14 +166,10 @@ impl Frameset {
             return Err(FramesetError::Magic { found: self.magic });
         }
         if self.version != FRAMESET_VERSION {
-            return Err(FramesetError::Version {
-                found: self.version,
-            });
+            return Err(FramesetError::Version { found: self.version });
         }
         if self.camera_count as usize > MAX_CAMERAS {
-            return Err(FramesetError::CameraCount {
-                found: self.camera_count,
-            });
+            return Err(FramesetError::CameraCount { found: self.camera_count });
         }
         Ok(())
     }
@@ -183,10 +177,7 @@ impl Frameset {
     /// Whether camera `index` is present.
     pub fn is_present(&self, index: usize) -> bool {
         index < self.camera_count as usize
-            && self
-                .cameras
-                .get(index)
-                .is_some_and(|c| c.flags & camera_flags::PRESENT != 0)
+            && self.cameras.get(index).is_some_and(|c| c.flags & camera_flags::PRESENT != 0)
     }
 
     /// True when every camera is present.

@@ -31,10 +31,7 @@ pub fn trigger_service(prefix: &str) -> String {
 }
 
 fn err(service: &str, e: impl Debug) -> SyncError {
-    SyncError::Publish {
-        service: service.to_string(),
-        message: format!("{e:?}"),
-    }
+    SyncError::Publish { service: service.to_string(), message: format!("{e:?}") }
 }
 
 /// Sizes of a record service.
@@ -48,10 +45,7 @@ pub struct RecordSizing {
 
 impl Default for RecordSizing {
     fn default() -> Self {
-        RecordSizing {
-            max_subscribers: 8,
-            subscriber_buffer: 256,
-        }
+        RecordSizing { max_subscribers: 8, subscriber_buffer: 256 }
     }
 }
 
@@ -66,11 +60,7 @@ pub struct RecordPublisher<T: ZeroCopySend + Debug + Copy + 'static> {
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> RecordPublisher<T> {
     /// Opens or creates the service and a publisher on it.
-    pub fn new(
-        node_name: &str,
-        service: &str,
-        sizing: RecordSizing,
-    ) -> Result<RecordPublisher<T>, SyncError> {
+    pub fn new(node_name: &str, service: &str, sizing: RecordSizing) -> Result<RecordPublisher<T>, SyncError> {
         let node = crate::publish::node(node_name).map_err(|e| err(service, e))?;
         let name = ServiceName::new(service).map_err(|e| err(service, e))?;
         let pubsub = node
@@ -83,33 +73,15 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> RecordPublisher<T> {
             .enable_safe_overflow(true)
             .open_or_create()
             .map_err(|e| err(service, e))?;
-        let publisher = pubsub
-            .publisher_builder()
-            .max_loaned_samples(2)
-            .create()
-            .map_err(|e| err(service, e))?;
-        let event = node
-            .service_builder(&name)
-            .event()
-            .open_or_create()
-            .map_err(|e| err(service, e))?;
-        let notifier = event
-            .notifier_builder()
-            .create()
-            .map_err(|e| err(service, e))?;
-        Ok(RecordPublisher {
-            _node: node,
-            publisher,
-            notifier,
-            service: service.to_string(),
-        })
+        let publisher = pubsub.publisher_builder().max_loaned_samples(2).create().map_err(|e| err(service, e))?;
+        let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(service, e))?;
+        let notifier = event.notifier_builder().create().map_err(|e| err(service, e))?;
+        Ok(RecordPublisher { _node: node, publisher, notifier, service: service.to_string() })
     }
 
     /// Sends one record and wakes subscribers.
     pub fn send(&self, value: &T) -> Result<(), SyncError> {
-        self.publisher
-            .send_copy(*value)
-            .map_err(|e| err(&self.service, e))?;
+        self.publisher.send_copy(*value).map_err(|e| err(&self.service, e))?;
         self.notifier.notify().map_err(|e| err(&self.service, e))?;
         Ok(())
     }
@@ -138,57 +110,23 @@ pub struct RecordSubscriber<T: ZeroCopySend + Debug + Copy + 'static> {
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> RecordSubscriber<T> {
     /// Opens the service (it must exist) with a buffer of `buffer` records.
-    pub fn open(
-        node_name: &str,
-        service: &str,
-        buffer: usize,
-    ) -> Result<RecordSubscriber<T>, SyncError> {
+    pub fn open(node_name: &str, service: &str, buffer: usize) -> Result<RecordSubscriber<T>, SyncError> {
         let node = crate::publish::node(node_name).map_err(|e| err(service, e))?;
         let name = ServiceName::new(service).map_err(|e| err(service, e))?;
-        let pubsub = node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .open()
-            .map_err(|e| err(service, e))?;
-        let subscriber = pubsub
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .map_err(|e| err(service, e))?;
-        let event = node
-            .service_builder(&name)
-            .event()
-            .open_or_create()
-            .map_err(|e| err(service, e))?;
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(|e| err(service, e))?;
-        Ok(RecordSubscriber {
-            _node: node,
-            subscriber,
-            listener,
-            service: service.to_string(),
-        })
+        let pubsub = node.service_builder(&name).publish_subscribe::<T>().open().map_err(|e| err(service, e))?;
+        let subscriber = pubsub.subscriber_builder().buffer_size(buffer).create().map_err(|e| err(service, e))?;
+        let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(service, e))?;
+        let listener = event.listener_builder().create().map_err(|e| err(service, e))?;
+        Ok(RecordSubscriber { _node: node, subscriber, listener, service: service.to_string() })
     }
 
     /// Takes the next record, waiting up to `timeout` for one.
     pub fn next(&self, timeout: Duration) -> Result<Option<T>, SyncError> {
-        if let Some(s) = self
-            .subscriber
-            .receive()
-            .map_err(|e| err(&self.service, e))?
-        {
+        if let Some(s) = self.subscriber.receive().map_err(|e| err(&self.service, e))? {
             return Ok(Some(*s.payload()));
         }
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map_err(|e| err(&self.service, e))?;
-        Ok(self
-            .subscriber
-            .receive()
-            .map_err(|e| err(&self.service, e))?
-            .map(|s| *s.payload()))
+        self.listener.timed_wait(|_| {}, timeout).map_err(|e| err(&self.service, e))?;
+        Ok(self.subscriber.receive().map_err(|e| err(&self.service, e))?.map(|s| *s.payload()))
     }
 }
 
@@ -202,17 +140,12 @@ mod tests {
         let prefix = format!("gaitrig-test-sync-{}", std::process::id());
         let service = frameset_service(&prefix);
         let mut publisher =
-            RecordPublisher::<Frameset>::new("sync-test-pub", &service, RecordSizing::default())
-                .expect("publisher");
-        let sub =
-            RecordSubscriber::<Frameset>::open("sync-test-sub", &service, 16).expect("subscriber");
+            RecordPublisher::<Frameset>::new("sync-test-pub", &service, RecordSizing::default()).expect("publisher");
+        let sub = RecordSubscriber::<Frameset>::open("sync-test-sub", &service, 16).expect("subscriber");
         let mut f = Frameset::empty(2, 16_666_667, 5_555_555);
         f.tick_id = 42;
         publisher.publish(&f).expect("send");
-        let got = sub
-            .next(Duration::from_secs(1))
-            .expect("receive")
-            .expect("a frameset");
+        let got = sub.next(Duration::from_secs(1)).expect("receive").expect("a frameset");
         assert_eq!(got.tick_id, 42);
         assert!(got.validate().is_ok());
     }

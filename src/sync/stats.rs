@@ -52,12 +52,7 @@ pub struct SkewSummary {
 impl SkewHistogram {
     /// An empty histogram (allocates its bins once).
     pub fn new() -> SkewHistogram {
-        SkewHistogram {
-            bins: vec![0; BINS],
-            count: 0,
-            max_ns: 0,
-            sum_ns: 0,
-        }
+        SkewHistogram { bins: vec![0; BINS], count: 0, max_ns: 0, sum_ns: 0 }
     }
 
     /// Records one absolute skew, ns.
@@ -92,11 +87,7 @@ impl SkewHistogram {
             p50_us: self.quantile_ns(0.5) as f64 / 1e3,
             p99_us: self.quantile_ns(0.99) as f64 / 1e3,
             max_us: self.max_ns as f64 / 1e3,
-            mean_us: if self.count == 0 {
-                0.0
-            } else {
-                (self.sum_ns / self.count as u128) as f64 / 1e3
-            },
+            mean_us: if self.count == 0 { 0.0 } else { (self.sum_ns / self.count as u128) as f64 / 1e3 },
         }
     }
 

@@ -54,10 +54,7 @@ pub trait FramesetSink {
 
 impl FramesetSink for Sender<Frameset> {
     fn publish(&mut self, fs: &Frameset) -> Result<(), SyncError> {
-        self.try_send(*fs).map_err(|e| SyncError::Publish {
-            service: "channel".into(),
-            message: e.to_string(),
-        })
+        self.try_send(*fs).map_err(|e| SyncError::Publish { service: "channel".into(), message: e.to_string() })
     }
 }
 
@@ -115,11 +112,7 @@ pub struct SyncSettings {
 impl SyncSettings {
     /// Settings with raw (not de-jittered) timestamps.
     pub fn raw(assembler: AssemblerConfig, offsets: CameraOffsets) -> SyncSettings {
-        SyncSettings {
-            assembler,
-            offsets,
-            dejitter_periods_ns: Vec::new(),
-        }
+        SyncSettings { assembler, offsets, dejitter_periods_ns: Vec::new() }
     }
 }
 
@@ -136,11 +129,8 @@ impl FramesetAssembler {
         let dropped = Arc::new(AtomicU64::new(0));
         let status = Arc::new(Mutex::new(SyncStatus::default()));
         let (ready_tx, ready_rx) = crossbeam_channel::bounded(1);
-        let dejitter = settings
-            .dejitter_periods_ns
-            .iter()
-            .map(|&p| Dejitter::new(p, 256, 16, (p / 4).max(1)))
-            .collect();
+        let dejitter =
+            settings.dejitter_periods_ns.iter().map(|&p| Dejitter::new(p, 256, 16, (p / 4).max(1))).collect();
         let (d, st) = (dropped.clone(), status.clone());
         let thread = std::thread::Builder::new()
             .name("sync".into())
@@ -169,25 +159,15 @@ impl FramesetAssembler {
                 }
                 .run()
             })
-            .map_err(|e| SyncError::Thread {
-                message: e.to_string(),
-            })?;
+            .map_err(|e| SyncError::Thread { message: e.to_string() })?;
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => return Err(e),
             Err(_) => {
-                return Err(SyncError::Thread {
-                    message: "the sync thread did not start".into(),
-                });
+                return Err(SyncError::Thread { message: "the sync thread did not start".into() });
             }
         }
-        Ok(FramesetAssembler {
-            tx,
-            dropped,
-            last_warn_ns: AtomicU64::new(0),
-            status,
-            thread: Mutex::new(Some(thread)),
-        })
+        Ok(FramesetAssembler { tx, dropped, last_warn_ns: AtomicU64::new(0), status, thread: Mutex::new(Some(thread)) })
     }
 
     /// The latest statistics (refreshed by the thread about 4 times a second
@@ -203,20 +183,12 @@ impl FramesetAssembler {
 
     /// Replaces the per-camera offsets (after `gaitctl sync`).
     pub fn set_offsets(&self, offsets: CameraOffsets) -> Result<(), SyncError> {
-        self.tx
-            .try_send(Msg::Offsets(offsets))
-            .map_err(|e| SyncError::Thread {
-                message: e.to_string(),
-            })
+        self.tx.try_send(Msg::Offsets(offsets)).map_err(|e| SyncError::Thread { message: e.to_string() })
     }
 
     /// Forgets the statistics (e.g. after re-aligning phases).
     pub fn reset_stats(&self) -> Result<(), SyncError> {
-        self.tx
-            .try_send(Msg::ResetStats)
-            .map_err(|e| SyncError::Thread {
-                message: e.to_string(),
-            })
+        self.tx.try_send(Msg::ResetStats).map_err(|e| SyncError::Thread { message: e.to_string() })
     }
 
     /// Flushes and stops the thread, waiting for it.
@@ -257,10 +229,7 @@ impl FrameTap for FramesetAssembler {
             let t = header.publish_mono_ns.max(header.capture_mono_ns);
             let last = self.last_warn_ns.load(Ordering::Relaxed);
             if t.saturating_sub(last) >= 1_000_000_000
-                && self
-                    .last_warn_ns
-                    .compare_exchange(last, t, Ordering::Relaxed, Ordering::Relaxed)
-                    .is_ok()
+                && self.last_warn_ns.compare_exchange(last, t, Ordering::Relaxed, Ordering::Relaxed).is_ok()
             {
                 tracing::warn!(
                     camera = header.camera_id_str(),
@@ -315,9 +284,7 @@ impl Worker {
                         None => cap,
                     };
                     let exposure = self.offsets.correct(idx, fitted);
-                    let outcome = self
-                        .asm
-                        .push(idx, n.sequence, cap, exposure, self.clock.now());
+                    let outcome = self.asm.push(idx, n.sequence, cap, exposure, self.clock.now());
                     tracing::trace!(camera = idx, sequence = n.sequence, ?outcome, "sync push");
                 }
                 Ok(Msg::Offsets(o)) => self.offsets = o,
@@ -333,12 +300,7 @@ impl Worker {
             if self.realtime.update(self.clock.as_ref()).is_some() {
                 self.asm.set_realtime_mapping(self.realtime.mapping());
             }
-            let Worker {
-                asm,
-                sink,
-                publish_errors,
-                ..
-            } = &mut self;
+            let Worker { asm, sink, publish_errors, .. } = &mut self;
             asm.poll(now, &mut |fs| publish(sink.as_mut(), fs, publish_errors));
             if now >= next_status {
                 self.store_status();
@@ -348,12 +310,7 @@ impl Worker {
     }
 
     fn flush(&mut self) {
-        let Worker {
-            asm,
-            sink,
-            publish_errors,
-            ..
-        } = self;
+        let Worker { asm, sink, publish_errors, .. } = self;
         asm.flush(&mut |fs| publish(sink.as_mut(), fs, publish_errors));
         self.store_status();
     }
@@ -362,10 +319,7 @@ impl Worker {
         let mut s = self.asm.status();
         s.tap_dropped = self.dropped.load(Ordering::Relaxed);
         if self.publish_errors > 0 {
-            s.warnings.push(format!(
-                "{} framesets could not be published",
-                self.publish_errors
-            ));
+            s.warnings.push(format!("{} framesets could not be published", self.publish_errors));
         }
         match self.status.lock() {
             Ok(mut g) => *g = s,
@@ -421,10 +375,7 @@ mod tests {
         for f in &got {
             assert!(f.is_complete(), "tick {} incomplete: {f:?}", f.tick_id);
             assert_eq!(f.spread_ns, 0, "offset correction leaves no spread");
-            assert_eq!(
-                f.cameras[2].capture_mono_ns - f.cameras[2].exposure_mono_ns,
-                2_000_000
-            );
+            assert_eq!(f.cameras[2].capture_mono_ns - f.cameras[2].exposure_mono_ns, 2_000_000);
         }
         let st = tap.status();
         assert_eq!(st.framesets, got.len() as u64);

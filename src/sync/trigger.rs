@@ -61,9 +61,7 @@ pub const PROTOCOL_VERSION: u32 = 1;
 /// Longest line either side sends, bytes (without the newline).
 pub const MAX_LINE: usize = 120;
 /// Baud rates the serial setup supports.
-pub const SUPPORTED_BAUDS: [u32; 8] = [
-    9600, 19200, 38400, 57600, 115_200, 230_400, 460_800, 921_600,
-];
+pub const SUPPORTED_BAUDS: [u32; 8] = [9600, 19200, 38400, 57600, 115_200, 230_400, 460_800, 921_600];
 /// Inputs the box has.
 pub const MAX_INPUTS: u16 = 16;
 
@@ -104,47 +102,31 @@ pub enum DeviceLine {
     Err(String),
 }
 
-fn field<T: std::str::FromStr>(
-    parts: &[&str],
-    i: usize,
-    line: &str,
-    what: &'static str,
-) -> Result<T, SyncError> {
+fn field<T: std::str::FromStr>(parts: &[&str], i: usize, line: &str, what: &'static str) -> Result<T, SyncError> {
     parts
         .get(i)
         .and_then(|s| s.parse().ok())
-        .ok_or_else(|| SyncError::Protocol {
-            line: line.to_string(),
-            message: format!("bad or missing {what}"),
-        })
+        .ok_or_else(|| SyncError::Protocol { line: line.to_string(), message: format!("bad or missing {what}") })
 }
 
 /// Parses one line from the box (without its newline).
 pub fn parse_device_line(line: &str) -> Result<DeviceLine, SyncError> {
     let line = line.trim_end_matches('\r');
     let parts: Vec<&str> = line.split_ascii_whitespace().collect();
-    let bad = |message: &str| SyncError::Protocol {
-        line: line.to_string(),
-        message: message.to_string(),
-    };
+    let bad = |message: &str| SyncError::Protocol { line: line.to_string(), message: message.to_string() };
     match parts.first().copied() {
         Some("HELLO") => {
             if parts.get(1) != Some(&"gaittrig") {
                 return Err(bad("not a gaittrig device"));
             }
-            Ok(DeviceLine::Hello {
-                version: field(&parts, 2, line, "version")?,
-                name: parts[3..].join(" "),
-            })
+            Ok(DeviceLine::Hello { version: field(&parts, 2, line, "version")?, name: parts[3..].join(" ") })
         }
-        Some("PONG") if parts.len() == 3 => Ok(DeviceLine::Pong {
-            n: field(&parts, 1, line, "ping number")?,
-            t_us: field(&parts, 2, line, "time")?,
-        }),
-        Some("FLASH") if parts.len() == 3 => Ok(DeviceLine::Flash {
-            n: field(&parts, 1, line, "flash number")?,
-            t_us: field(&parts, 2, line, "time")?,
-        }),
+        Some("PONG") if parts.len() == 3 => {
+            Ok(DeviceLine::Pong { n: field(&parts, 1, line, "ping number")?, t_us: field(&parts, 2, line, "time")? })
+        }
+        Some("FLASH") if parts.len() == 3 => {
+            Ok(DeviceLine::Flash { n: field(&parts, 1, line, "flash number")?, t_us: field(&parts, 2, line, "time")? })
+        }
         Some("EDGE") if parts.len() == 4 => {
             let input: u16 = field(&parts, 1, line, "input")?;
             if input >= MAX_INPUTS {
@@ -155,11 +137,7 @@ pub fn parse_device_line(line: &str) -> Result<DeviceLine, SyncError> {
                 "F" => false,
                 _ => return Err(bad("edge must be R or F")),
             };
-            Ok(DeviceLine::Edge {
-                input,
-                rising,
-                t_us: field(&parts, 3, line, "time")?,
-            })
+            Ok(DeviceLine::Edge { input, rising, t_us: field(&parts, 3, line, "time")? })
         }
         Some("ERR") => Ok(DeviceLine::Err(parts[1..].join(" "))),
         _ => Err(bad("unknown line")),
@@ -194,11 +172,7 @@ pub struct DeviceClockMap {
 impl DeviceClockMap {
     /// Keeps the last `capacity` pings.
     pub fn new(capacity: usize) -> DeviceClockMap {
-        DeviceClockMap {
-            capacity: capacity.max(2),
-            samples: VecDeque::with_capacity(capacity.max(2)),
-            fit: None,
-        }
+        DeviceClockMap { capacity: capacity.max(2), samples: VecDeque::with_capacity(capacity.max(2)), fit: None }
     }
 
     /// Adds a ping and refits.
@@ -229,21 +203,14 @@ impl DeviceClockMap {
         let Some(first) = self.samples.front() else {
             return;
         };
-        let (x_ref, y_ref) = (
-            first.t_us as f64,
-            first.sent.0 as f64 + first.rtt() as f64 / 2.0,
-        );
+        let (x_ref, y_ref) = (first.t_us as f64, first.sent.0 as f64 + first.rtt() as f64 / 2.0);
         let pts: Vec<(f64, f64, f64)> = self
             .samples
             .iter()
             .filter(|s| s.rtt() <= limit)
             .map(|s| {
                 let sigma = s.rtt() as f64 / 2.0 + 50_000.0;
-                (
-                    s.t_us as f64 - x_ref,
-                    s.sent.0 as f64 + s.rtt() as f64 / 2.0 - y_ref,
-                    1.0 / (sigma * sigma),
-                )
+                (s.t_us as f64 - x_ref, s.sent.0 as f64 + s.rtt() as f64 / 2.0 - y_ref, 1.0 / (sigma * sigma))
             })
             .collect();
         let sw: f64 = pts.iter().map(|p| p.2).sum();
@@ -260,12 +227,7 @@ impl DeviceClockMap {
         let slope = (sxy + prior_w * PRIOR_SLOPE) / (sxx + prior_w);
         let a = my - slope * mx;
         let n = pts.len() as f64;
-        let rms = (pts
-            .iter()
-            .map(|p| (p.1 - a - slope * p.0).powi(2))
-            .sum::<f64>()
-            / n)
-            .sqrt();
+        let rms = (pts.iter().map(|p| (p.1 - a - slope * p.0).powi(2)).sum::<f64>() / n).sqrt();
         self.fit = Some(LineFit {
             x_ref,
             y_ref,
@@ -299,8 +261,7 @@ impl DeviceClockMap {
 
     /// The rig time of a box timestamp (`None` before the first ping).
     pub fn to_rig(&self, t_us: u64) -> Option<MonoNs> {
-        self.fit
-            .map(|f| MonoNs(f.eval(t_us as f64).max(0.0).round() as u64))
+        self.fit.map(|f| MonoNs(f.eval(t_us as f64).max(0.0).round() as u64))
     }
 }
 
@@ -357,10 +318,7 @@ pub trait TriggerSink {
 
 impl TriggerSink for crossbeam_channel::Sender<TriggerEvent> {
     fn event(&mut self, ev: &TriggerEvent) -> Result<(), SyncError> {
-        self.try_send(*ev).map_err(|e| SyncError::Publish {
-            service: "channel".into(),
-            message: e.to_string(),
-        })
+        self.try_send(*ev).map_err(|e| SyncError::Publish { service: "channel".into(), message: e.to_string() })
     }
 }
 
@@ -430,10 +388,7 @@ fn baud_rate(baud: u32) -> Option<nix::sys::termios::BaudRate> {
 /// Puts a tty into raw mode at `baud`.
 pub fn configure_tty(fd: impl AsFd, baud: u32, path: &Path) -> Result<(), SyncError> {
     use nix::sys::termios;
-    let io = |e: nix::Error| SyncError::Serial {
-        message: e.to_string(),
-        path: path.to_path_buf(),
-    };
+    let io = |e: nix::Error| SyncError::Serial { message: e.to_string(), path: path.to_path_buf() };
     let rate = baud_rate(baud).ok_or_else(|| SyncError::Serial {
         message: format!("unsupported baud rate {baud}"),
         path: path.to_path_buf(),
@@ -505,10 +460,7 @@ pub struct TriggerBox {
 
 impl std::fmt::Debug for TriggerBox {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TriggerBox")
-            .field("device", &self.settings.device)
-            .field("name", &self.name)
-            .finish()
+        f.debug_struct("TriggerBox").field("device", &self.settings.device).field("name", &self.name).finish()
     }
 }
 
@@ -531,10 +483,7 @@ impl TriggerBox {
     ) -> Result<TriggerBox, SyncError> {
         use std::os::unix::fs::OpenOptionsExt;
         let path = settings.device.clone();
-        let serial = |e: std::io::Error| SyncError::Serial {
-            message: e.to_string(),
-            path: path.clone(),
-        };
+        let serial = |e: std::io::Error| SyncError::Serial { message: e.to_string(), path: path.clone() };
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -571,7 +520,9 @@ impl TriggerBox {
                 Ok(DeviceLine::Hello { version, name: nm }) if version == PROTOCOL_VERSION => name = Some(nm),
                 Ok(DeviceLine::Hello { version, .. }) => {
                     result = Err(SyncError::Serial {
-                        message: format!("trigger box speaks protocol version {version}, this build speaks {PROTOCOL_VERSION}"),
+                        message: format!(
+                            "trigger box speaks protocol version {version}, this build speaks {PROTOCOL_VERSION}"
+                        ),
                         path: path.clone(),
                     })
                 }
@@ -593,13 +544,8 @@ impl TriggerBox {
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (ready_tx, ready_rx) = crossbeam_channel::bounded(1);
         let thread = {
-            let (port, shared, stop, settings, clock) = (
-                port.clone(),
-                shared.clone(),
-                stop.clone(),
-                settings.clone(),
-                clock.clone(),
-            );
+            let (port, shared, stop, settings, clock) =
+                (port.clone(), shared.clone(), stop.clone(), settings.clone(), clock.clone());
             std::thread::Builder::new()
                 .name("trigger".into())
                 .spawn(move || {
@@ -613,28 +559,15 @@ impl TriggerBox {
                             return;
                         }
                     };
-                    reader(
-                        &port,
-                        &shared,
-                        &stop,
-                        &settings,
-                        clock,
-                        realtime,
-                        sink.as_mut(),
-                        lines,
-                    );
+                    reader(&port, &shared, &stop, &settings, clock, realtime, sink.as_mut(), lines);
                 })
-                .map_err(|e| SyncError::Thread {
-                    message: e.to_string(),
-                })?
+                .map_err(|e| SyncError::Thread { message: e.to_string() })?
         };
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => return Err(e),
             Err(_) => {
-                return Err(SyncError::Thread {
-                    message: "the trigger thread did not start".into(),
-                });
+                return Err(SyncError::Thread { message: "the trigger thread did not start".into() });
             }
         }
         let tb = TriggerBox {
@@ -655,10 +588,7 @@ impl TriggerBox {
     fn wait_for_pings(&self, n: usize) -> Result<(), SyncError> {
         let (m, cv) = &*self.shared;
         let mut g = lock(m);
-        let deadline = self
-            .clock
-            .now()
-            .add_ns(self.settings.reply_timeout.as_nanos() as u64 * (n as u64 + 4));
+        let deadline = self.clock.now().add_ns(self.settings.reply_timeout.as_nanos() as u64 * (n as u64 + 4));
         while g.map.len() < n {
             let left = Duration::from_nanos(deadline.since(self.clock.now()));
             if left.is_zero() {
@@ -679,40 +609,24 @@ impl TriggerBox {
         let _w = lock(&self.write_lock);
         (&*self.port)
             .write_all(line.as_bytes())
-            .map_err(|e| SyncError::Serial {
-                message: e.to_string(),
-                path: self.settings.device.clone(),
-            })
+            .map_err(|e| SyncError::Serial { message: e.to_string(), path: self.settings.device.clone() })
     }
 
     /// Fires the flash for `duration_us` and waits for the box's report.
     pub fn flash(&self, duration_us: u32) -> Result<FlashReport, SyncError> {
-        let n = self
-            .next_flash
-            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let n = self.next_flash.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         self.send(&format!("FLASH {n} {}\n", duration_us.clamp(1, 1_000_000)))?;
         let (m, cv) = &*self.shared;
         let mut g = lock(m);
-        let deadline = self
-            .clock
-            .now()
-            .add_ns(self.settings.reply_timeout.as_nanos() as u64);
+        let deadline = self.clock.now().add_ns(self.settings.reply_timeout.as_nanos() as u64);
         loop {
-            if let Some(f) = g
-                .flashes
-                .iter()
-                .position(|f| f.n == n)
-                .and_then(|i| g.flashes.remove(i))
-            {
+            if let Some(f) = g.flashes.iter().position(|f| f.n == n).and_then(|i| g.flashes.remove(i)) {
                 return Ok(f);
             }
             let left = Duration::from_nanos(deadline.since(self.clock.now()));
             if left.is_zero() {
                 return Err(SyncError::Serial {
-                    message: format!(
-                        "no report of flash {n} within {} ms",
-                        self.settings.reply_timeout.as_millis()
-                    ),
+                    message: format!("no report of flash {n} within {} ms", self.settings.reply_timeout.as_millis()),
                     path: self.settings.device.clone(),
                 });
             }
@@ -763,10 +677,7 @@ fn wait_readable(port: &std::fs::File, ns: u64, path: &Path) -> Result<bool, Syn
     match poll(&mut fds, PollTimeout::from(ms)) {
         Ok(n) => Ok(n > 0),
         Err(nix::Error::EINTR) => Ok(false),
-        Err(e) => Err(SyncError::Serial {
-            message: e.to_string(),
-            path: path.to_path_buf(),
-        }),
+        Err(e) => Err(SyncError::Serial { message: e.to_string(), path: path.to_path_buf() }),
     }
 }
 
@@ -811,10 +722,7 @@ fn reader(
         let n = match (&*port).read(&mut buf) {
             Ok(0) => continue,
             Ok(n) => n,
-            Err(e)
-                if e.kind() == std::io::ErrorKind::WouldBlock
-                    || e.kind() == std::io::ErrorKind::Interrupted =>
-            {
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock || e.kind() == std::io::ErrorKind::Interrupted => {
                 continue;
             }
             Err(e) => {
@@ -828,11 +736,7 @@ fn reader(
         lines.feed(&buf[..n], &mut |l| match parse_device_line(l) {
             Ok(DeviceLine::Pong { n, t_us }) => {
                 if let Some(sent) = g.pending_pings.remove(&n) {
-                    g.map.push(PingSample {
-                        sent,
-                        t_us,
-                        received,
-                    });
+                    g.map.push(PingSample { sent, t_us, received });
                 }
                 // Forget pings that were never answered.
                 let stale: Vec<u32> = g.pending_pings.keys().copied().filter(|&k| k < n).collect();
@@ -848,11 +752,7 @@ fn reader(
                     g.flashes.push_back(FlashReport { n, t_us, rig });
                 }
             }
-            Ok(DeviceLine::Edge {
-                input,
-                rising,
-                t_us,
-            }) => {
+            Ok(DeviceLine::Edge { input, rising, t_us }) => {
                 let Some(rig) = g.map.to_rig(t_us) else {
                     g.protocol_errors += 1;
                     return;
@@ -904,36 +804,15 @@ mod tests {
     fn device_lines_parse_and_reject_garbage() {
         assert_eq!(
             parse_device_line("HELLO gaittrig 1 bench box\r").expect("hello"),
-            DeviceLine::Hello {
-                version: 1,
-                name: "bench box".into()
-            }
+            DeviceLine::Hello { version: 1, name: "bench box".into() }
         );
-        assert_eq!(
-            parse_device_line("PONG 7 99").expect("pong"),
-            DeviceLine::Pong { n: 7, t_us: 99 }
-        );
-        assert_eq!(
-            parse_device_line("FLASH 3 5").expect("flash"),
-            DeviceLine::Flash { n: 3, t_us: 5 }
-        );
+        assert_eq!(parse_device_line("PONG 7 99").expect("pong"), DeviceLine::Pong { n: 7, t_us: 99 });
+        assert_eq!(parse_device_line("FLASH 3 5").expect("flash"), DeviceLine::Flash { n: 3, t_us: 5 });
         assert_eq!(
             parse_device_line("EDGE 0 F 5").expect("edge"),
-            DeviceLine::Edge {
-                input: 0,
-                rising: false,
-                t_us: 5
-            }
+            DeviceLine::Edge { input: 0, rising: false, t_us: 5 }
         );
-        for bad in [
-            "",
-            "PONG x 1",
-            "EDGE 16 R 1",
-            "EDGE 1 X 1",
-            "HELLO other 1",
-            "WHAT",
-            "PONG 1",
-        ] {
+        for bad in ["", "PONG x 1", "EDGE 16 R 1", "EDGE 1 X 1", "HELLO other 1", "WHAT", "PONG 1"] {
             let e = parse_device_line(bad).expect_err(bad);
             assert!(e.to_string().contains(bad), "{e}");
         }
@@ -972,11 +851,8 @@ mod tests {
                 up += 30_000_000;
             }
             let down = rng.random_range(200_000..4_000_000u64);
-            let s = PingSample {
-                sent: MonoNs(sent),
-                t_us: dev((sent + up) as f64),
-                received: MonoNs(sent + up + down),
-            };
+            let s =
+                PingSample { sent: MonoNs(sent), t_us: dev((sent + up) as f64), received: MonoNs(sent + up + down) };
             first.get_or_insert(s);
             map.push(s);
             // An edge between this ping and the next.
@@ -987,8 +863,7 @@ mod tests {
                 worst = worst.max((rig.0 as i64 - edge as i64).abs());
             }
             if let Some(f) = first {
-                let naive =
-                    f.sent.0 as i64 + f.rtt() as i64 / 2 + (t_us as i64 - f.t_us as i64) * 1000;
+                let naive = f.sent.0 as i64 + f.rtt() as i64 / 2 + (t_us as i64 - f.t_us as i64) * 1000;
                 naive_worst = naive_worst.max((naive - edge as i64).abs());
             }
         }
@@ -998,10 +873,7 @@ mod tests {
             naive_worst as f64 / 1e6
         );
         assert!(worst < 1_000_000, "worst edge error {worst} ns");
-        assert!(
-            naive_worst > 10_000_000,
-            "a fixed offset should drift: {naive_worst} ns"
-        );
+        assert!(naive_worst > 10_000_000, "a fixed offset should drift: {naive_worst} ns");
         let d = map.drift_ppm().expect("fit");
         assert!((d - ppm).abs() < 5.0, "drift {d} ppm");
     }
