@@ -64,7 +64,8 @@ fn run(args: Args) -> Result<()> {
         DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
-    let mut daemon = Daemon::new(cfg, options, clock, sources).context("cannot start the daemon")?;
+    let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
+    daemon.add_tap_factory(gaitrig::sync::wiring::frameset_tap_factory(options.service_prefix, options.config_path, clock));
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {
         let o = daemon.start(Default::default())?;

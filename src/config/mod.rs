@@ -105,6 +105,9 @@ pub struct RigConfig {
     /// Replay (used when `rig.source = "replay"`).
     #[serde(default)]
     pub replay: ReplaySection,
+    /// Frameset assembly and timestamp offsets (see [`trigger::SyncSection`]).
+    #[serde(default)]
+    pub sync: trigger::SyncSection,
     /// The cameras.
     #[serde(rename = "camera")]
     pub cameras: Vec<CameraConfig>,
@@ -612,7 +615,7 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
             ),
         ));
     }
-    Ok(())
+    trigger::validate_sync(cfg, text, path)
 }
 
 fn validate_selector(v: &Validator<'_>, i: usize, sel: &str, source: SourceKind) -> Result<(), ConfigError> {

@@ -294,6 +294,166 @@ impl TriggerConfig {
     }
 }
 
+/// `[sync]` of the rig configuration: frameset assembly and the offsets
+/// `gaitctl sync` measured.
+///
+/// ```toml
+/// [sync]
+/// trigger = "trigger.toml"   # the trigger box, relative to the rig file; optional
+/// tolerance_fraction = 0.3333
+/// max_delay_ms = 50.0
+/// dejitter = true
+/// phase_tolerance_ms = 1.0
+/// [sync.offsets_ms]          # written by `gaitctl sync`
+/// cam0 = 0.42
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SyncSection {
+    /// The trigger box configuration, relative to the rig file.
+    #[serde(default)]
+    pub trigger: Option<PathBuf>,
+    /// Frameset tolerance as a fraction of the tick period (0 < f < 0.45).
+    #[serde(default = "default_tol_frac")]
+    pub tolerance_fraction: f64,
+    /// How long a tick waits for late frames after its tolerance window, ms.
+    #[serde(default = "default_max_delay")]
+    pub max_delay_ms: f64,
+    /// De-jitter timestamps with each camera's fitted frame clock.
+    #[serde(default = "default_true")]
+    pub dejitter: bool,
+    /// `gaitctl sync --align-phase` target and the status drift warning, ms.
+    #[serde(default = "default_phase_tol")]
+    pub phase_tolerance_ms: f64,
+    /// Per-camera timestamp latency offsets, ms, by camera id.
+    #[serde(default)]
+    pub offsets_ms: std::collections::BTreeMap<String, f64>,
+}
+
+fn default_tol_frac() -> f64 {
+    1.0 / 3.0
+}
+fn default_max_delay() -> f64 {
+    50.0
+}
+fn default_true() -> bool {
+    true
+}
+fn default_phase_tol() -> f64 {
+    1.0
+}
+
+impl Default for SyncSection {
+    fn default() -> Self {
+        SyncSection {
+            trigger: None,
+            tolerance_fraction: default_tol_frac(),
+            max_delay_ms: default_max_delay(),
+            dejitter: true,
+            phase_tolerance_ms: default_phase_tol(),
+            offsets_ms: Default::default(),
+        }
+    }
+}
+
+/// Validates `[sync]` against the cameras (called from the rig validation).
+pub fn validate_sync(cfg: &super::RigConfig, text: &str, path: &Path) -> Result<(), ConfigError> {
+    let s = &cfg.sync;
+    let fail = |field: String, message: String| ConfigError::Invalid {
+        line: line_of(text, &field),
+        field,
+        message,
+        path: path.to_path_buf(),
+    };
+    if !(s.tolerance_fraction > 0.0 && s.tolerance_fraction < 0.45) {
+        return Err(fail(
+            "sync.tolerance_fraction".into(),
+            format!("must be > 0 and < 0.45, got {}", s.tolerance_fraction),
+        ));
+    }
+    if !(s.max_delay_ms.is_finite() && (0.0..=10_000.0).contains(&s.max_delay_ms)) {
+        return Err(fail("sync.max_delay_ms".into(), format!("must be 0..=10000 ms, got {}", s.max_delay_ms)));
+    }
+    if !(s.phase_tolerance_ms.is_finite() && s.phase_tolerance_ms > 0.0 && s.phase_tolerance_ms <= 100.0) {
+        return Err(fail(
+            "sync.phase_tolerance_ms".into(),
+            format!("must be > 0 and <= 100 ms, got {}", s.phase_tolerance_ms),
+        ));
+    }
+    for (id, &v) in &s.offsets_ms {
+        if cfg.camera(id).is_none() {
+            return Err(fail(format!("sync.offsets_ms.{id}"), format!("no camera {id:?} in this rig")));
+        }
+        if !(v.is_finite() && v.abs() <= 100.0) {
+            return Err(fail(format!("sync.offsets_ms.{id}"), format!("must be within ±100 ms, got {v}")));
+        }
+    }
+    Ok(())
+}
+
+impl SyncSection {
+    /// The offsets by rig camera index, ns.
+    pub fn offsets(&self, cfg: &super::RigConfig) -> crate::clock::CameraOffsets {
+        let ms: Vec<f64> = cfg.cameras.iter().map(|c| self.offsets_ms.get(&c.id).copied().unwrap_or(0.0)).collect();
+        crate::clock::CameraOffsets::from_ms(&ms)
+    }
+}
+
+/// Errors of writing offsets back to the rig file.
+#[derive(Debug, thiserror::Error)]
+pub enum OffsetWriteError {
+    /// Reading or writing failed.
+    #[error("cannot update the rig configuration: {source}: {path}")]
+    Io {
+        /// The I/O error.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The file is not TOML any more.
+    #[error("cannot update the rig configuration: {message}: {path}")]
+    Parse {
+        /// What the parser said.
+        message: String,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The result would not validate (nothing was written).
+    #[error("not writing offsets: {0}")]
+    Invalid(#[from] ConfigError),
+}
+
+/// Writes per-camera offsets (ms) into `[sync.offsets_ms]` of the rig file,
+/// keeping its comments and layout; validates the result first and replaces
+/// the file atomically (nothing is lost on error).
+pub fn write_offsets(
+    path: &Path,
+    offsets_ms: &std::collections::BTreeMap<String, f64>,
+) -> Result<(), OffsetWriteError> {
+    let io = |source| OffsetWriteError::Io { source, path: path.to_path_buf() };
+    let text = std::fs::read_to_string(path).map_err(io)?;
+    let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| OffsetWriteError::Parse {
+        message: e.to_string(),
+        path: path.to_path_buf(),
+    })?;
+    if !doc.contains_table("sync") {
+        doc["sync"] = toml_edit::table();
+    }
+    let sync = &mut doc["sync"];
+    if sync.get("offsets_ms").is_none() {
+        sync["offsets_ms"] = toml_edit::table();
+    }
+    for (id, v) in offsets_ms {
+        sync["offsets_ms"][id.as_str()] = toml_edit::value((v * 1000.0).round() / 1000.0);
+    }
+    let out = doc.to_string();
+    super::parse(&out, path)?;
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, &out).map_err(|source| OffsetWriteError::Io { source, path: tmp.clone() })?;
+    std::fs::rename(&tmp, path).map_err(io)?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -301,6 +461,27 @@ mod tests {
     fn shipped() -> String {
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/firmware-config/trigger.toml"))
             .expect("shipped file")
+    }
+
+    #[test]
+    fn offsets_are_written_into_the_rig_file_keeping_comments() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("rig.toml");
+        let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/firmware-config/synthetic.toml"))
+            .expect("rig");
+        std::fs::write(&path, &src).expect("write");
+        let mut m = std::collections::BTreeMap::new();
+        m.insert("cam1".to_string(), 1.2345);
+        write_offsets(&path, &m).expect("written");
+        let cfg = super::super::load(&path).expect("still valid");
+        assert_eq!(cfg.sync.offsets_ms.get("cam1"), Some(&1.235));
+        assert_eq!(cfg.sync.offsets(&cfg).get(1), 1_235_000);
+        let text = std::fs::read_to_string(&path).expect("read");
+        assert!(text.starts_with(src.lines().next().expect("line")), "comments kept");
+        m.insert("nope".to_string(), 1.0);
+        let e = write_offsets(&path, &m).expect_err("unknown camera");
+        assert!(e.to_string().contains("sync.offsets_ms.nope"), "{e}");
+        assert!(super::super::load(&path).is_ok(), "the file was not damaged");
     }
 
     #[test]

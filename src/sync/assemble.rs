@@ -176,7 +176,12 @@ pub struct Assembler {
     complete: u64,
     reacquired: u64,
     scratch: Vec<i64>,
+    phase_ring: Vec<[i64; PHASE_FRAMES]>,
+    phase_n: Vec<usize>,
 }
+
+/// Frames per camera behind its phase measurement.
+pub const PHASE_FRAMES: usize = 16;
 
 impl Assembler {
     /// A new assembler (validates the settings; allocates all its storage).
@@ -200,6 +205,8 @@ impl Assembler {
             complete: 0,
             reacquired: 0,
             scratch: Vec::with_capacity(n),
+            phase_ring: vec![[0; PHASE_FRAMES]; n],
+            phase_n: vec![0; n],
             cfg,
         })
     }
@@ -250,6 +257,16 @@ impl Assembler {
             return PushOutcome::OutOfOrder;
         }
         self.newest[camera] = Some(exposure);
+        if self.last_seq[camera].is_some_and(|s| sequence <= s) {
+            // The stream restarted: its phase is new.
+            self.cams[camera].restarts += 1;
+            self.phase_n[camera] = 0;
+        }
+        if let Some(t) = self.tick.or(self.last_emitted) {
+            let n = self.phase_n[camera];
+            self.phase_ring[camera][n % PHASE_FRAMES] = wrap_phase(exposure.diff(t.time), self.cfg.period_ns);
+            self.phase_n[camera] = n + 1;
+        }
         let gap = self.last_seq[camera].is_some_and(|s| sequence != s.wrapping_add(1));
         self.last_seq[camera] = Some(sequence);
         self.last_arrival = Some(now);
@@ -470,13 +487,21 @@ impl Assembler {
                 ));
             }
         }
+        let mut cameras = self.cams.clone();
+        for (c, st) in cameras.iter_mut().enumerate() {
+            let n = self.phase_n[c].min(PHASE_FRAMES);
+            st.phase_samples = n as u32;
+            let mut v = self.phase_ring[c];
+            st.phase_us = circular_median(&mut v[..n], self.cfg.period_ns)
+                .map(|m| wrap_phase(m, self.cfg.period_ns) as f64 / 1e3);
+        }
         SyncStatus {
             framesets: self.framesets,
             complete: self.complete,
             completeness: if slots == 0 { 0.0 } else { present as f64 / slots as f64 },
             skew: self.skew.summary(),
             spread: self.spread.summary(),
-            cameras: self.cams.clone(),
+            cameras,
             reacquired: self.reacquired,
             tap_dropped: 0,
             warnings,
@@ -485,7 +510,7 @@ impl Assembler {
 
     /// Forgets the statistics (not the state).
     pub fn reset_stats(&mut self) {
-        self.cams.iter_mut().for_each(|c| *c = CameraSyncStats::default());
+        self.cams.iter_mut().for_each(|c| *c = CameraSyncStats { restarts: c.restarts, ..CameraSyncStats::default() });
         self.mean_init.iter_mut().for_each(|m| *m = false);
         self.skew.clear();
         self.spread.clear();
@@ -795,6 +820,38 @@ mod tests {
         let expect_id = out[before - 1].tick_id + (resumed.tick_mono_ns - out[before - 1].tick_mono_ns + p / 2) / p;
         assert_eq!(resumed.tick_id, expect_id);
         assert_eq!(asm.status().reacquired, 1);
+    }
+
+    #[test]
+    fn phase_is_measured_for_cameras_off_the_tick_and_reset_on_restart() {
+        let p = 16_666_667u64;
+        let mut asm = Assembler::new(AssemblerConfig::for_period(3, p)).expect("config");
+        let t0 = 1_000_000_000u64;
+        let mut out = 0;
+        let mut run = |asm: &mut Assembler, from: u64, to: u64, seq0: u64, off1: u64| {
+            for k in from..to {
+                let t = t0 + k * p;
+                asm.push(0, k, MonoNs(t), MonoNs(t), MonoNs(t + 1));
+                asm.push(2, k, MonoNs(t + 300_000), MonoNs(t + 300_000), MonoNs(t + 300_001));
+                let e = t + off1;
+                asm.push(1, seq0 + k - from, MonoNs(e), MonoNs(e), MonoNs(e + 1));
+                asm.poll(MonoNs(t + off1 + 2), &mut |_| out += 1);
+            }
+        };
+        run(&mut asm, 0, 40, 0, 7_000_000);
+        let st = asm.status();
+        let ph = st.cameras[1].phase_us.expect("measured");
+        assert!((ph - 6_850.0).abs() < 200.0, "phase {ph} µs");
+        assert_eq!(st.cameras[1].present, 0, "7 ms is outside the 5.6 ms tolerance");
+        // Restart camera 1 (sequence from 0) with a new phase of 0.5 ms.
+        run(&mut asm, 40, 41, 0, 500_000);
+        let st = asm.status();
+        assert_eq!(st.cameras[1].restarts, 1);
+        assert_eq!(st.cameras[1].phase_samples, 1);
+        run(&mut asm, 41, 60, 1, 500_000);
+        let ph = asm.status().cameras[1].phase_us.expect("measured");
+        assert!((ph - 350.0).abs() < 200.0, "phase {ph} µs");
+        assert!(out > 50);
     }
 
     #[test]

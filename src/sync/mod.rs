@@ -1,13 +1,16 @@
 //! Sync: framesets on the rig tick, the trigger box, and the sync flash.
 //!
 //! - [`flash`]: the sync flash: rendering it (synthetic rig) and finding its onset row.
+//! - [`align`]: phase alignment by restarting streams (`gaitctl sync --align-phase`).
 //! - [`assemble`]: the pure frameset assembler (tick, tolerance, invariants).
 //! - [`frameset`]: the versioned `#[repr(C)]` [`Frameset`](frameset::Frameset) record.
 //! - [`publish`]: the iceoryx2 services `<prefix>/frameset` and `<prefix>/trigger`.
 //! - [`stats`]: completeness and skew distributions for `gaitctl status`.
 //! - [`trigger`]: the trigger box line protocol, its clock mapping and serial I/O.
+//! - [`wiring`]: settings from the rig file and gaitd's frameset tap factory.
 //! - [`tap`]: the [`FramesetAssembler`](tap::FramesetAssembler) frame tap and its `sync` thread.
 
+pub mod align;
 pub mod assemble;
 pub mod flash;
 pub mod frameset;
@@ -15,6 +18,7 @@ pub mod publish;
 pub mod stats;
 pub mod tap;
 pub mod trigger;
+pub mod wiring;
 
 /// Errors of the sync module.
 #[derive(Debug, thiserror::Error)]

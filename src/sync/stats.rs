@@ -115,8 +115,16 @@ pub struct CameraSyncStats {
     pub out_of_order: u64,
     /// Frames dropped because the per-camera buffer was full.
     pub overflow: u64,
-    /// Slowly averaged signed skew (exposure - tick), µs: the camera's phase against the tick.
+    /// Slowly averaged signed skew (exposure - tick), µs, over the framesets it was in.
     pub mean_skew_us: f64,
+    /// The camera's exposure phase against the tick (median of its last
+    /// frames, wrapped to half a period), µs, whether or not it is within
+    /// tolerance; `None` until measured (again, after a stream restart).
+    pub phase_us: Option<f64>,
+    /// Frames behind `phase_us` (at most 16).
+    pub phase_samples: u32,
+    /// Stream restarts seen (sequence going backwards).
+    pub restarts: u64,
 }
 
 /// What `gaitctl status` shows about framesets.
