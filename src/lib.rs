@@ -22,3 +22,4 @@ pub mod record;
 pub mod selection;
 pub mod sim;
 pub mod source;
+pub mod sync;
