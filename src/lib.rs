@@ -14,6 +14,7 @@ pub mod calib;
 pub mod clock;
 pub mod config;
 pub mod daemon;
+pub mod fakecam;
 pub mod mesh;
 pub mod publish;
 pub mod source;

@@ -29,6 +29,7 @@
 //! ```
 
 // pub mod synthetic;
+pub mod v4l2;
 
 use crate::clock::MonoNs;
 use std::time::Duration;
