@@ -256,9 +256,21 @@ impl Drop for Fakecam {
         }
         if let Some(s) = self.session.take() {
             if let Err(e) = s.umount_and_join() {
-                tracing::warn!("fakecam: unmount failed: {e}: {}", self.dir.display());
+                // Still in use (a client holds a node open): detach lazily.
+                tracing::warn!("fakecam: unmount failed ({e}), detaching lazily: {}", self.dir.display());
+                lazy_unmount(&self.dir);
             }
         }
+    }
+}
+
+fn lazy_unmount(dir: &Path) {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else { return };
+    // SAFETY: `c` is a valid NUL-terminated path for the duration of the call.
+    let rc = unsafe { libc::umount2(c.as_ptr(), libc::MNT_DETACH) };
+    if rc != 0 {
+        tracing::warn!("fakecam: lazy unmount failed: {}: {}", std::io::Error::last_os_error(), dir.display());
     }
 }
 
