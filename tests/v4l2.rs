@@ -277,10 +277,10 @@ fn corrupt_jpegs_and_error_buffers_are_counted_and_skipped() {
     let mut src = source(&rig, 0, 60);
     src.open().expect("open");
     src.start().expect("start");
-    drain_for(&mut src, Duration::from_millis(200)).expect("frames");
+    let mut seen = drain_for(&mut src, Duration::from_millis(200)).expect("frames");
     rig.cam.command("0 corrupt 2").expect("corrupt");
     // drain_for asserts every frame handed out is a whole JPEG.
-    let mut seen = drain_for(&mut src, Duration::from_millis(300)).expect("frames");
+    seen.extend(drain_for(&mut src, Duration::from_millis(300)).expect("frames"));
     rig.cam.command("0 error 3").expect("error");
     seen.extend(drain_for(&mut src, Duration::from_millis(300)).expect("frames"));
     let st = src.counters().snapshot();
