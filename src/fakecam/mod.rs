@@ -254,12 +254,12 @@ impl Drop for Fakecam {
         for h in self.producers.drain(..) {
             let _ = h.join();
         }
-        if let Some(s) = self.session.take() {
-            if let Err(e) = s.umount_and_join() {
-                // Still in use (a client holds a node open): detach lazily.
-                tracing::warn!("fakecam: unmount failed ({e}), detaching lazily: {}", self.dir.display());
-                lazy_unmount(&self.dir);
-            }
+        if let Some(s) = self.session.take()
+            && let Err(e) = s.umount_and_join()
+        {
+            // Still in use (a client holds a node open): detach lazily.
+            tracing::warn!("fakecam: unmount failed ({e}), detaching lazily: {}", self.dir.display());
+            lazy_unmount(&self.dir);
         }
     }
 }
