@@ -11,8 +11,8 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use gaitrig::clock::{SharedClock, SystemClock};
-use gaitrig::fakecam::device::{ModeSpec, NodeSpec};
-use gaitrig::fakecam::feed::{FrameFeed, PatternFeed};
+use gaitrig::fakecam::device::NodeSpec;
+use gaitrig::fakecam::feed::{FrameFeed, PatternFeed, SyntheticFeed};
 use gaitrig::fakecam::{Fakecam, faults};
 use nix::sys::signal::{SigSet, Signal};
 use std::path::PathBuf;
@@ -38,69 +38,39 @@ struct Args {
     /// Power-up mode WxH@FPS (default: from --config, else 640x480@30).
     #[arg(long)]
     mode: Option<String>,
+    /// Serve a test pattern instead of the synthetic rig's rendering (always without --config).
+    #[arg(long)]
+    pattern: bool,
 }
 
-fn specs(args: &Args) -> Result<Vec<NodeSpec>> {
-    let per = args.per_controller.max(1);
-    let mk = |i: usize, serial: String| {
-        let controller = format!("0000:{:02x}:00.0", 1 + i / per);
-        NodeSpec::kiyo_like(&serial, &controller, (i % per) as u32 + 1)
-    };
+fn specs(args: &Args, cfg: Option<&gaitrig::config::RigConfig>) -> Result<Vec<NodeSpec>> {
     let mode = match &args.mode {
         Some(m) => {
             Some(faults::parse_mode(m).with_context(|| format!("--mode {m:?} is not WxH@FPS"))?)
         }
         None => None,
     };
-    let mut out = Vec::new();
-    if let Some(path) = &args.config {
-        let cfg = gaitrig::config::load(path)?;
-        for (i, c) in cfg.cameras.iter().enumerate() {
-            let base = c.selector.rsplit('/').next().unwrap_or("").to_string();
-            let serial = c
-                .selector
-                .strip_prefix("serial:")
-                .map(str::to_string)
-                .or_else(|| {
-                    gaitrig::source::v4l2::selector::serial_of_by_id(&base).map(str::to_string)
+    let mut out = match cfg {
+        Some(cfg) => gaitrig::fakecam::specs_for_rig(cfg, args.per_controller),
+        None => {
+            let per = args.per_controller.max(1);
+            (0..args.cameras)
+                .map(|i| {
+                    let controller = format!("0000:{:02x}:00.0", 1 + i / per);
+                    let mut s = NodeSpec::kiyo_like(
+                        &format!("FC{:04}", i + 1),
+                        &controller,
+                        (i % per) as u32 + 1,
+                    );
+                    s.default_mode = (640, 480, 30);
+                    s
                 })
-                .unwrap_or_else(|| format!("FC{i:04}"));
-            let mut s = mk(i, serial);
-            if c.selector.contains("/by-id/") {
-                s.by_id = base;
-            } else if c.selector.contains("/by-path/") {
-                s.by_path = base;
-            }
-            let m = &c.mode;
-            if !s
-                .modes
-                .iter()
-                .any(|x| x.width == m.width && x.height == m.height)
-            {
-                s.modes.insert(
-                    0,
-                    ModeSpec {
-                        width: m.width,
-                        height: m.height,
-                        fps: vec![m.fps],
-                    },
-                );
-            } else if let Some(x) = s
-                .modes
-                .iter_mut()
-                .find(|x| x.width == m.width && x.height == m.height)
-                && !x.fps.contains(&m.fps)
-            {
-                x.fps.insert(0, m.fps);
-            }
-            s.default_mode = mode.unwrap_or((m.width, m.height, m.fps));
-            out.push(s);
+                .collect()
         }
-    } else {
-        for i in 0..args.cameras {
-            let mut s = mk(i, format!("FC{:04}", i + 1));
-            s.default_mode = mode.unwrap_or((640, 480, 30));
-            out.push(s);
+    };
+    if let Some(m) = mode {
+        for s in &mut out {
+            s.default_mode = m;
         }
     }
     Ok(out)
@@ -112,7 +82,19 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
-    let specs = specs(&args)?;
+    let cfg = match &args.config {
+        Some(p) => Some(gaitrig::config::load(p)?),
+        None => None,
+    };
+    let specs = specs(&args, cfg.as_ref())?;
+    // Frames: the synthetic rig's rendering of each configured camera, or a test pattern.
+    let mut feeds: Vec<Option<Box<dyn FrameFeed>>> = match (&cfg, args.pattern) {
+        (Some(cfg), false) => SyntheticFeed::for_rig(cfg)?
+            .into_iter()
+            .map(|f| Some(Box::new(f) as Box<dyn FrameFeed>))
+            .collect(),
+        _ => Vec::new(),
+    };
     // Block the stop signals in every thread, then wait for them here.
     let mut sigs = SigSet::empty();
     sigs.add(Signal::SIGINT);
@@ -122,7 +104,11 @@ fn main() -> Result<()> {
     let cam = Fakecam::mount(
         &args.mount,
         specs,
-        |i| Box::new(PatternFeed::with_tint((i * 37) as u8)) as Box<dyn FrameFeed>,
+        |i| {
+            feeds.get_mut(i).and_then(Option::take).unwrap_or_else(|| {
+                Box::new(PatternFeed::with_tint((i * 37) as u8)) as Box<dyn FrameFeed>
+            })
+        },
         clock,
     )?;
     let cams: Vec<serde_json::Value> = (0..cam.len())

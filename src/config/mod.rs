@@ -29,6 +29,8 @@
 //! assert!(err.to_string().contains("line 12"), "{err}");
 //! ```
 
+pub mod v4l2;
+
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -103,6 +105,9 @@ pub struct RigConfig {
     /// Replay (used when `rig.source = "replay"`).
     #[serde(default)]
     pub replay: ReplaySection,
+    /// V4L2 cameras (used when `rig.source = "v4l2"`).
+    #[serde(default)]
+    pub v4l2: v4l2::V4l2Section,
     /// The cameras.
     #[serde(rename = "camera")]
     pub cameras: Vec<CameraConfig>,
@@ -604,6 +609,7 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
     if let Some(speed) = cfg.replay.speed {
         v.range(&[Key("replay"), Key("speed")], speed, 0.01, 1000.0, "x")?;
     }
+    v4l2::validate(&v, &cfg.v4l2)?;
     if cfg.cameras.is_empty() {
         return Err(v.fail(
             &[Key("camera")],

@@ -28,15 +28,33 @@ impl ControlServer {
             if UnixStream::connect(path).is_ok() {
                 return Err(ControlError::InUse { path: p });
             }
-            std::fs::remove_file(path).map_err(|source| ControlError::Io { what: "remove stale", source, path: p.clone() })?;
+            std::fs::remove_file(path).map_err(|source| ControlError::Io {
+                what: "remove stale",
+                source,
+                path: p.clone(),
+            })?;
         }
         if let Some(dir) = path.parent() {
             if !dir.as_os_str().is_empty() {
-                std::fs::create_dir_all(dir).map_err(|source| ControlError::Io { what: "create directory", source, path: p.clone() })?;
+                std::fs::create_dir_all(dir).map_err(|source| ControlError::Io {
+                    what: "create directory",
+                    source,
+                    path: p.clone(),
+                })?;
             }
         }
-        let listener = UnixListener::bind(path).map_err(|source| ControlError::Io { what: "bind", source, path: p.clone() })?;
-        listener.set_nonblocking(true).map_err(|source| ControlError::Io { what: "setup", source, path: p.clone() })?;
+        let listener = UnixListener::bind(path).map_err(|source| ControlError::Io {
+            what: "bind",
+            source,
+            path: p.clone(),
+        })?;
+        listener
+            .set_nonblocking(true)
+            .map_err(|source| ControlError::Io {
+                what: "setup",
+                source,
+                path: p.clone(),
+            })?;
         Ok(ControlServer { listener, path: p })
     }
 
@@ -96,9 +114,15 @@ impl ControlServer {
 
     fn accept(&self, wait: Duration) -> Option<UnixStream> {
         use std::os::fd::AsFd;
-        let mut fds = [nix::poll::PollFd::new(self.listener.as_fd(), nix::poll::PollFlags::POLLIN)];
+        let mut fds = [nix::poll::PollFd::new(
+            self.listener.as_fd(),
+            nix::poll::PollFlags::POLLIN,
+        )];
         let ms = wait.as_millis().min(i32::MAX as u128) as i32;
-        match nix::poll::poll(&mut fds, nix::poll::PollTimeout::try_from(ms).unwrap_or(nix::poll::PollTimeout::MAX)) {
+        match nix::poll::poll(
+            &mut fds,
+            nix::poll::PollTimeout::try_from(ms).unwrap_or(nix::poll::PollTimeout::MAX),
+        ) {
             Ok(n) if n > 0 => self.listener.accept().ok().map(|(s, _)| s),
             _ => None,
         }

@@ -71,7 +71,9 @@ pub struct CaptureContext {
 
 impl std::fmt::Debug for CaptureContext {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CaptureContext").field("camera_id", &self.camera_id).finish_non_exhaustive()
+        f.debug_struct("CaptureContext")
+            .field("camera_id", &self.camera_id)
+            .finish_non_exhaustive()
     }
 }
 
@@ -83,12 +85,24 @@ pub fn run(ctx: CaptureContext) {
         Ok(n) => n,
         Err(e) => return fail_setup(&ctx, e),
     };
-    let publisher = match CameraPublisher::new(&node, &ctx.prefix, &ctx.camera_id, ctx.camera_index, ctx.sizing) {
+    let publisher = match CameraPublisher::new(
+        &node,
+        &ctx.prefix,
+        &ctx.camera_id,
+        ctx.camera_index,
+        ctx.sizing,
+    ) {
         Ok(p) => p,
         Err(e) => return fail_setup(&ctx, e),
     };
     let _ = ctx.ready.send(Ok(()));
-    let mut capture = Capture { ctx, publisher, warn_drop: RateLimit::default(), warn_timeout: RateLimit::default(), warn_corrupt: RateLimit::default() };
+    let mut capture = Capture {
+        ctx,
+        publisher,
+        warn_drop: RateLimit::default(),
+        warn_timeout: RateLimit::default(),
+        warn_corrupt: RateLimit::default(),
+    };
     capture.idle_loop();
 }
 
@@ -186,10 +200,21 @@ impl Capture {
                         stats.lost.fetch_add(lost, Relaxed);
                         let now = self.ctx.clock.now().0;
                         if let Some(n) = self.warn_drop.allow(now, WARN_INTERVAL_NS) {
-                            warn!(sequence = meta.sequence, lost, suppressed = n, "camera lost frames (sequence gap)");
+                            warn!(
+                                sequence = meta.sequence,
+                                lost,
+                                suppressed = n,
+                                "camera lost frames (sequence gap)"
+                            );
                         }
                     }
-                    match self.publisher.publish(&meta, lost.min(u32::MAX as u64) as u32, realtime.offset_ns, frame.data, &*self.ctx.clock) {
+                    match self.publisher.publish(
+                        &meta,
+                        lost.min(u32::MAX as u64) as u32,
+                        realtime.offset_ns,
+                        frame.data,
+                        &*self.ctx.clock,
+                    ) {
                         Ok(header) => {
                             for tap in taps.iter() {
                                 tap.frame(&header, frame.data);
@@ -204,12 +229,23 @@ impl Capture {
                             if stats.state() == CameraState::Stalled {
                                 stats.set_state(CameraState::Streaming);
                             }
-                            trace!(sequence = meta.sequence, capture_ns = meta.capture.0, "published");
+                            trace!(
+                                sequence = meta.sequence,
+                                capture_ns = meta.capture.0,
+                                "published"
+                            );
                         }
                         Err(e) => {
                             stats.publish_dropped.fetch_add(1, Relaxed);
-                            if let Some(n) = self.warn_drop.allow(self.ctx.clock.now().0, WARN_INTERVAL_NS) {
-                                warn!(sequence = meta.sequence, suppressed = n, "frame not published: {e}");
+                            if let Some(n) = self
+                                .warn_drop
+                                .allow(self.ctx.clock.now().0, WARN_INTERVAL_NS)
+                            {
+                                warn!(
+                                    sequence = meta.sequence,
+                                    suppressed = n,
+                                    "frame not published: {e}"
+                                );
                             }
                         }
                     }
@@ -217,16 +253,28 @@ impl Capture {
                 Err(SourceError::Timeout { waited_ms, .. }) => {
                     stats.timeouts.fetch_add(1, Relaxed);
                     stats.set_state(CameraState::Stalled);
-                    if let Some(n) = self.warn_timeout.allow(self.ctx.clock.now().0, WARN_INTERVAL_NS) {
-                        warn!(waited_ms, suppressed = n, "camera stopped delivering frames");
+                    if let Some(n) = self
+                        .warn_timeout
+                        .allow(self.ctx.clock.now().0, WARN_INTERVAL_NS)
+                    {
+                        warn!(
+                            waited_ms,
+                            suppressed = n,
+                            "camera stopped delivering frames"
+                        );
                     }
                 }
-                Err(SourceError::Corrupt { sequence, reason, .. }) => {
+                Err(SourceError::Corrupt {
+                    sequence, reason, ..
+                }) => {
                     stats.corrupt.fetch_add(1, Relaxed);
                     let lost = sequence_gap(previous, sequence);
                     stats.lost.fetch_add(lost, Relaxed);
                     previous = Some(sequence);
-                    if let Some(n) = self.warn_corrupt.allow(self.ctx.clock.now().0, WARN_INTERVAL_NS) {
+                    if let Some(n) = self
+                        .warn_corrupt
+                        .allow(self.ctx.clock.now().0, WARN_INTERVAL_NS)
+                    {
                         warn!(sequence, suppressed = n, "corrupt frame skipped: {reason}");
                     }
                 }
@@ -238,7 +286,9 @@ impl Capture {
                 Err(SourceError::Disconnected { detail, .. }) => {
                     stats.set_state(CameraState::Lost);
                     stats.set_error(Some(format!("disconnected: {detail}")));
-                    error!("camera lost: {detail}; the other cameras keep running, it is reopened when it returns");
+                    error!(
+                        "camera lost: {detail}; the other cameras keep running, it is reopened when it returns"
+                    );
                     match self.reopen() {
                         Some(after) => return after,
                         None => previous = None,
@@ -260,7 +310,10 @@ impl Capture {
             debug!("stopping the source: {e}");
         }
         let s = self.ctx.stats.state();
-        if matches!(s, CameraState::Streaming | CameraState::Stalled | CameraState::Lost) {
+        if matches!(
+            s,
+            CameraState::Streaming | CameraState::Stalled | CameraState::Lost
+        ) {
             self.ctx.stats.set_state(CameraState::Idle);
         }
     }
@@ -276,7 +329,9 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
-                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return After::Shutdown,
+                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
+                    return After::Shutdown;
+                }
                 Err(RecvTimeoutError::Timeout) => {
                     self.ctx.stats.progress.fetch_add(1, Relaxed);
                 }
@@ -294,7 +349,9 @@ impl Capture {
                     let _ = ack.send(());
                     return Some(After::Idle);
                 }
-                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return Some(After::Shutdown),
+                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
+                    return Some(After::Shutdown);
+                }
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }

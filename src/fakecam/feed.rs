@@ -1,8 +1,12 @@
 //! Where an emulated camera's MJPEG frames come from.
 //!
-//! A [`FrameFeed`] gives the JPEG for frame `n` at a size. [`PatternFeed`]
-//! encodes a test pattern (a moving bar, and the frame number as a row of
-//! blocks) with turbojpeg, [`PATTERN_FRAMES`] distinct frames per size, cached.
+//! A [`FrameFeed`] gives the JPEG for frame `n` at a size. [`SyntheticFeed`]
+//! loops the synthetic rig's rendered gait cycle of one camera (the digital
+//! actor on the treadmill, MJPEG), the same frames `source::synthetic` serves.
+//! [`PatternFeed`] encodes a test pattern (a moving bar, and the frame number
+//! as a row of blocks) with turbojpeg, [`PATTERN_FRAMES`] distinct frames per
+//! size, cached; the synthetic feed falls back to it at sizes it has no
+//! rendering for (a client may negotiate any offered size).
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -102,7 +106,62 @@ impl FrameFeed for PatternFeed {
     }
 }
 
+/// The synthetic rig's rendered cycle of one camera, looped.
+#[derive(Debug)]
+pub struct SyntheticFeed {
+    cycle: Arc<Vec<Vec<u8>>>,
+    width: u32,
+    height: u32,
+    fallback: PatternFeed,
+}
+
+impl SyntheticFeed {
+    /// Loops `cycle` (JPEGs of `width` x `height`).
+    pub fn new(cycle: Arc<Vec<Vec<u8>>>, width: u32, height: u32, tint: u8) -> SyntheticFeed {
+        SyntheticFeed {
+            cycle,
+            width,
+            height,
+            fallback: PatternFeed::with_tint(tint),
+        }
+    }
+
+    /// One feed per camera of a rig: renders (or loads from the cache) the
+    /// synthetic cycles of `rig`'s cameras at their configured modes.
+    pub fn for_rig(rig: &crate::config::RigConfig) -> Result<Vec<SyntheticFeed>, FeedError> {
+        let clock: crate::clock::SharedClock =
+            Arc::new(crate::clock::MockClock::new(crate::clock::MonoNs(0), 0));
+        let cams = crate::source::synthetic::SyntheticRig::prepare(rig, clock)
+            .map_err(|e| FeedError::Source(e.to_string()))?
+            .into_cameras();
+        Ok(cams
+            .iter()
+            .zip(&rig.cameras)
+            .enumerate()
+            .map(|(i, (c, cfg))| {
+                SyntheticFeed::new(
+                    c.cycle().clone(),
+                    cfg.mode.width,
+                    cfg.mode.height,
+                    (i * 37) as u8,
+                )
+            })
+            .collect())
+    }
+}
+
+impl FrameFeed for SyntheticFeed {
+    fn frame(&mut self, n: u64, width: u32, height: u32) -> Result<Arc<Vec<u8>>, FeedError> {
+        if (width, height) == (self.width, self.height) && !self.cycle.is_empty() {
+            let k = (n % self.cycle.len() as u64) as usize;
+            return Ok(Arc::new(self.cycle[k].clone()));
+        }
+        self.fallback.frame(n, width, height)
+    }
+}
+
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -71,6 +71,55 @@ pub enum FakecamError {
     Command(String),
 }
 
+/// Emulated cameras for a rig file: one per `[[camera]]`, with the by-id (or
+/// by-path) link name of its selector, the serial in it, and its mode offered
+/// and set at power-up; `per_controller` cameras share each USB controller
+/// (bus info `usb-0000:0N:00.0-P`).
+pub fn specs_for_rig(cfg: &crate::config::RigConfig, per_controller: usize) -> Vec<NodeSpec> {
+    let per = per_controller.max(1);
+    cfg.cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let base = c.selector.rsplit('/').next().unwrap_or("").to_string();
+            let serial = c
+                .selector
+                .strip_prefix("serial:")
+                .map(str::to_string)
+                .or_else(|| {
+                    crate::source::v4l2::selector::serial_of_by_id(&base).map(str::to_string)
+                })
+                .unwrap_or_else(|| format!("FC{:04}", i + 1));
+            let controller = format!("0000:{:02x}:00.0", 1 + i / per);
+            let mut s = NodeSpec::kiyo_like(&serial, &controller, (i % per) as u32 + 1);
+            if c.selector.contains("/by-id/") {
+                s.by_id = base;
+            } else if c.selector.contains("/by-path/") {
+                s.by_path = base;
+            }
+            let m = &c.mode;
+            match s
+                .modes
+                .iter_mut()
+                .find(|x| x.width == m.width && x.height == m.height)
+            {
+                Some(x) if !x.fps.contains(&m.fps) => x.fps.insert(0, m.fps),
+                Some(_) => {}
+                None => s.modes.insert(
+                    0,
+                    device::ModeSpec {
+                        width: m.width,
+                        height: m.height,
+                        fps: vec![m.fps],
+                    },
+                ),
+            }
+            s.default_mode = (m.width, m.height, m.fps);
+            s
+        })
+        .collect()
+}
+
 /// Whether this machine can run the emulator (`/dev/fuse` exists); the reason if not.
 pub fn fuse_available() -> Result<(), String> {
     match std::fs::metadata("/dev/fuse") {
@@ -258,7 +307,10 @@ impl Drop for Fakecam {
             && let Err(e) = s.umount_and_join()
         {
             // Still in use (a client holds a node open): detach lazily.
-            tracing::warn!("fakecam: unmount failed ({e}), detaching lazily: {}", self.dir.display());
+            tracing::warn!(
+                "fakecam: unmount failed ({e}), detaching lazily: {}",
+                self.dir.display()
+            );
             lazy_unmount(&self.dir);
         }
     }
@@ -266,11 +318,17 @@ impl Drop for Fakecam {
 
 fn lazy_unmount(dir: &Path) {
     use std::os::unix::ffi::OsStrExt;
-    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else { return };
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
+        return;
+    };
     // SAFETY: `c` is a valid NUL-terminated path for the duration of the call.
     let rc = unsafe { libc::umount2(c.as_ptr(), libc::MNT_DETACH) };
     if rc != 0 {
-        tracing::warn!("fakecam: lazy unmount failed: {}: {}", std::io::Error::last_os_error(), dir.display());
+        tracing::warn!(
+            "fakecam: lazy unmount failed: {}: {}",
+            std::io::Error::last_os_error(),
+            dir.display()
+        );
     }
 }
 

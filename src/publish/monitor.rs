@@ -74,18 +74,32 @@ impl Monitor {
         let mut threads = Vec::new();
         let (ready_tx, ready_rx) = crossbeam_channel::bounded(cameras.len().max(1));
         for id in cameras {
-            let (prefix, id, stop, clock, ready) = (prefix.to_string(), id.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
+            let (prefix, id, stop, clock, ready) = (
+                prefix.to_string(),
+                id.clone(),
+                Arc::clone(&stop),
+                clock.clone(),
+                ready_tx.clone(),
+            );
             let h = std::thread::Builder::new()
                 .name(format!("mon-{id}"))
                 .spawn(move || watch(&prefix, &id, options, &stop, &*clock, ready))
-                .map_err(|e| PublishError::Setup { detail: e.to_string(), service: cameras.join(",") })?;
+                .map_err(|e| PublishError::Setup {
+                    detail: e.to_string(),
+                    service: cameras.join(","),
+                })?;
             threads.push(h);
         }
         for _ in cameras {
             match ready_rx.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => return Err(e),
-                Err(_) => return Err(PublishError::Setup { detail: "monitor thread did not start".into(), service: prefix.into() }),
+                Err(_) => {
+                    return Err(PublishError::Setup {
+                        detail: "monitor thread did not start".into(),
+                        service: prefix.into(),
+                    });
+                }
             }
         }
         Ok(Monitor { stop, threads })
@@ -98,7 +112,12 @@ impl Monitor {
         for t in self.threads {
             match t.join() {
                 Ok(r) => out.push(r?),
-                Err(_) => return Err(PublishError::Setup { detail: "monitor thread panicked".into(), service: String::new() }),
+                Err(_) => {
+                    return Err(PublishError::Setup {
+                        detail: "monitor thread panicked".into(),
+                        service: String::new(),
+                    });
+                }
             }
         }
         Ok(out)
@@ -124,11 +143,17 @@ fn watch(
             v
         }
         Err(e) => {
-            let _ = ready.send(Err(PublishError::Setup { detail: e.to_string(), service: id.to_string() }));
+            let _ = ready.send(Err(PublishError::Setup {
+                detail: e.to_string(),
+                service: id.to_string(),
+            }));
             return Err(e);
         }
     };
-    let mut r = StreamReport { camera: id.to_string(), ..Default::default() };
+    let mut r = StreamReport {
+        camera: id.to_string(),
+        ..Default::default()
+    };
     if let Some(n) = options.keep_latencies {
         r.latencies_ns.reserve(n);
         if options.keep_timestamps {

@@ -1,5 +1,6 @@
 //! `gaitctl`: what the operator types to run the rig.
 
+mod cameras;
 mod demo;
 
 use anyhow::{Result, bail};
@@ -44,12 +45,15 @@ enum Cmd {
     Shutdown,
     /// Run the main job on the built-in synthetic rig and write a summary.
     Demo(demo::DemoArgs),
+    /// List the V4L2 cameras present, grouped by USB controller.
+    Cameras(cameras::CamerasArgs),
 }
 
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("GAITRIG_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+            tracing_subscriber::EnvFilter::try_from_env("GAITRIG_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -91,6 +95,7 @@ fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Cmd::Demo(d) => demo::run(d),
+        Cmd::Cameras(c) => cameras::run(c),
     }
 }
 
@@ -125,14 +130,27 @@ pub fn render_status(s: &Status) -> String {
         (true, Some(t)) => format!("capturing for {t:.1} s"),
         _ => "stopped".to_string(),
     };
-    let _ = writeln!(out, "rig {} ({:?}), gaitd {} pid {}: {state}", s.rig, s.source, s.version, s.pid);
+    let _ = writeln!(
+        out,
+        "rig {} ({:?}), gaitd {} pid {}: {state}",
+        s.rig, s.source, s.version, s.pid
+    );
     if let Some(r) = &s.recording {
         let _ = writeln!(out, "recording to {}", r.display());
     }
     let _ = writeln!(
         out,
         "{:<10} {:<10} {:>8} {:>7} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
-        "camera", "state", "frames", "fps", "lost", "corrupt", "dropped", "timeouts", "last seq", "last ts (s)"
+        "camera",
+        "state",
+        "frames",
+        "fps",
+        "lost",
+        "corrupt",
+        "dropped",
+        "timeouts",
+        "last seq",
+        "last ts (s)"
     );
     for c in &s.cameras {
         let _ = writeln!(
@@ -146,8 +164,12 @@ pub fn render_status(s: &Status) -> String {
             c.corrupt,
             c.publish_dropped,
             c.timeouts,
-            c.last_sequence.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
-            c.last_capture_ns.map(|v| format!("{:.6}", v as f64 / 1e9)).unwrap_or_else(|| "-".into()),
+            c.last_sequence
+                .map(|v| v.to_string())
+                .unwrap_or_else(|| "-".into()),
+            c.last_capture_ns
+                .map(|v| format!("{:.6}", v as f64 / 1e9))
+                .unwrap_or_else(|| "-".into()),
         );
         if let Some(e) = &c.error {
             let _ = writeln!(out, "           ! {e}");

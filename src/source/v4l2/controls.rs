@@ -74,6 +74,7 @@ impl ControlSpacer {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::clock::MockClock;

@@ -13,9 +13,10 @@
 //! - **start** requests at least [`MIN_BUFFERS`] MMAP buffers, maps them, queues
 //!   them and starts streaming. ENOSPC gets a message naming USB bandwidth, the
 //!   controller and the rig cameras sharing it ([`topology`]).
-//! - **next** polls with the timeout, dequeues, skips (and counts) buffers the
-//!   driver flagged ERROR and payloads that are not a complete JPEG of the
-//!   negotiated size, counts sequence gaps as lost frames, converts the
+//! - **next** polls with the timeout, dequeues, and hands back (requeued at
+//!   once, counted, as [`SourceError::Corrupt`]) buffers the driver flagged
+//!   ERROR and payloads that are not a complete JPEG of the negotiated size;
+//!   it counts sequence gaps as lost frames, converts the
 //!   driver timestamp once ([`timestamp`]) and lends the mapped buffer cut to
 //!   `bytesused`. The buffer goes back to the driver on the following call, so
 //!   the driver keeps at least `buffers - 1` to fill.
@@ -691,15 +692,20 @@ impl FrameSource for V4l2Source {
                     bump(&self.counters.bad_jpeg);
                 }
             }
-            if let Some(why) = skip {
-                tracing::warn!(camera = %camera, sequence = wide, "frame skipped: {why}");
+            if let Some(reason) = skip {
+                // Back to the driver at once; the caller counts it (rate-limited WARN there).
                 if (b.index as usize) < n_maps
                     && let Some(dev) = self.dev.as_ref()
                     && let Err(e) = dev.qbuf(b.index)
                 {
                     return Err(self.fail("VIDIOC_QBUF", e));
                 }
-                continue;
+                tracing::trace!(camera = %camera, sequence = wide, "frame skipped: {reason}");
+                return Err(SourceError::Corrupt {
+                    camera,
+                    sequence: wide,
+                    reason,
+                });
             }
             let stamp = timestamp::capture_time(b.flags, b.sec, b.usec, dequeued_at);
             if !stamp.from_driver && !self.warned_clock {
@@ -811,6 +817,33 @@ impl V4l2Source {
     }
 }
 
+/// The rig's V4L2 cameras, as the daemon runs them (`[v4l2]` settings, and
+/// every camera's selector as a peer for the ENOSPC message).
+pub fn rig_sources(
+    config: &crate::config::RigConfig,
+    clock: &SharedClock,
+) -> Vec<Box<dyn FrameSource>> {
+    let peers: Vec<(String, String)> = config
+        .cameras
+        .iter()
+        .map(|c| (c.id.clone(), c.selector.clone()))
+        .collect();
+    let opts = V4l2Options {
+        buffers: config.v4l2.buffers.max(MIN_BUFFERS),
+        dev_root: config.v4l2.dev_root.clone(),
+        sys_root: PathBuf::from("/sys"),
+        peers,
+    };
+    config
+        .cameras
+        .iter()
+        .map(|c| {
+            Box::new(V4l2Source::new(c.clone(), clock.clone(), opts.clone()))
+                as Box<dyn FrameSource>
+        })
+        .collect()
+}
+
 impl Drop for V4l2Source {
     fn drop(&mut self) {
         self.close();
@@ -824,6 +857,7 @@ mod sys_caps {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

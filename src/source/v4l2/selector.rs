@@ -123,6 +123,7 @@ pub fn resolve(selector: &str, dev_root: &Path) -> Result<PathBuf, SelectorError
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -62,6 +62,7 @@ pub fn capture_time(buf_flags: u32, sec: i64, usec: i64, dequeued: MonoNs) -> St
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

@@ -115,6 +115,7 @@ pub fn enospc_message(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
