@@ -1,8 +1,16 @@
 //! `gait-fakecam`: emulated UVC cameras on FUSE, to run the real V4L2 code
 //! path without hardware.
 //!
-//! [`Fakecam::mount`] mounts a FUSE filesystem shaped like `/dev` (see
-//! [`fs`] for the layout) with one `video<N>` file per emulated camera. Each
+//! [`Fakecam::mount`] mounts a FUSE filesystem shaped like `/dev`:
+//!
+//! ```text
+//! <mnt>/video<N>                      one per present camera (regular files answering V4L2 ioctls)
+//! <mnt>/v4l/by-id/<by_id name>       -> ../../video<N>
+//! <mnt>/v4l/by-path/<by_path name>   -> ../../video<N>
+//! <mnt>/control                       write fault commands; read a JSON status snapshot
+//! ```
+//!
+//! with one `video<N>` file per emulated camera. Each
 //! answers the V4L2 ioctls the project and `v4l2-ctl` use ([`device`]),
 //! streams MJPEG frames from a [`feed::FrameFeed`] into MMAP buffers at the
 //! negotiated rate, stamps them with CLOCK_MONOTONIC start-of-exposure
@@ -14,7 +22,7 @@
 //! Unsafe code: this module is the emulator's side of the FUSE and V4L2
 //! boundary, so besides the V4L2 source (`source::v4l2`) it is the only place
 //! with `unsafe`: struct bytes ([`wire`](self)) and the caller-memory access
-//! of `VIDIOC_*_EXT_CTRLS` in [`fs`].
+//! of `VIDIOC_*_EXT_CTRLS` in `fs.rs`.
 //!
 //! Invariants: per camera, sequence numbers count every frame tick while
 //! streaming (a dropped frame leaves a gap, as in uvcvideo); timestamps are

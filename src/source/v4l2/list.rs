@@ -1,7 +1,7 @@
 //! What `gaitctl cameras` shows: the V4L2 capture devices present, with card,
 //! bus info, stable paths, serial, formats and frame rates, grouped by USB
 //! controller, with a warning where a controller carries more isochronous
-//! bandwidth than it has ([`topology`](super::topology) has the model).
+//! bandwidth than it has ([`super::topology`] has the model).
 //!
 //! ```no_run
 //! use gaitrig::source::v4l2::list::{list_cameras, group_by_controller, render};
