@@ -163,6 +163,12 @@ impl Fakecam {
         clock: SharedClock,
     ) -> Result<Fakecam, FakecamError> {
         fuse_available().map_err(FakecamError::NoFuse)?;
+        if let Err(e) = std::fs::metadata(dir)
+            && e.raw_os_error() == Some(libc::ENOTCONN)
+        {
+            // A mount left behind by an emulator that died: clear it.
+            lazy_unmount(dir);
+        }
         std::fs::create_dir_all(dir).map_err(|e| FakecamError::Mount {
             source: e,
             path: dir.to_path_buf(),

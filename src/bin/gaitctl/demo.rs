@@ -30,6 +30,9 @@ pub struct DemoArgs {
     /// The gaitd binary (default: next to this gaitctl).
     #[arg(long)]
     gaitd: Option<PathBuf>,
+    /// Run through the real V4L2 path, against seven cameras emulated by gait-fakecam (FUSE).
+    #[arg(long)]
+    fakecam: bool,
 }
 
 struct DaemonGuard(Child);
@@ -61,7 +64,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
         .cache_dir
         .clone()
         .unwrap_or_else(|| PathBuf::from("/var/tmp/gaitrig/synthetic-cache"));
-    let mut rig: toml::Table = toml::from_str(SYNTHETIC_RIG)?;
+    let mut rig: toml::Table = if args.fakecam {
+        crate::fakecam::v4l2_rig(&out)?
+    } else {
+        toml::from_str(SYNTHETIC_RIG)?
+    };
     if let Some(toml::Value::Table(s)) = rig.get_mut("synthetic") {
         s.insert(
             "cache_dir".into(),
@@ -71,6 +78,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let config_path = out.join("rig.toml");
     std::fs::write(&config_path, toml::to_string(&rig)?)?;
     let cfg = gaitrig::config::load(&config_path)?;
+    let _fakecam = if args.fakecam {
+        Some(crate::fakecam::spawn(&config_path, &out)?)
+    } else {
+        None
+    };
     let cameras: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
 
     let log_path = out.join("gaitd.log");

@@ -2,6 +2,7 @@
 
 mod cameras;
 mod demo;
+mod fakecam;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
