@@ -112,11 +112,7 @@ impl Keypoint {
     pub fn side(self) -> Option<Side> {
         match self {
             Keypoint::Pelvis => None,
-            Keypoint::LHip
-            | Keypoint::LKnee
-            | Keypoint::LAnkle
-            | Keypoint::LHeel
-            | Keypoint::LToe => Some(Side::Left),
+            Keypoint::LHip | Keypoint::LKnee | Keypoint::LAnkle | Keypoint::LHeel | Keypoint::LToe => Some(Side::Left),
             _ => Some(Side::Right),
         }
     }
@@ -182,14 +178,8 @@ pub enum GaitEvent {
 
 impl GaitEvent {
     /// All events in cycle order.
-    pub const ALL: [GaitEvent; 6] = [
-        GaitEvent::IC,
-        GaitEvent::FF,
-        GaitEvent::HR,
-        GaitEvent::CIC,
-        GaitEvent::TO,
-        GaitEvent::FA,
-    ];
+    pub const ALL: [GaitEvent; 6] =
+        [GaitEvent::IC, GaitEvent::FF, GaitEvent::HR, GaitEvent::CIC, GaitEvent::TO, GaitEvent::FA];
     /// The short name, e.g. `"IC"`.
     pub fn name(self) -> &'static str {
         match self {
@@ -226,14 +216,7 @@ pub enum Phase {
 
 impl Phase {
     /// All phases in cycle order.
-    pub const ALL: [Phase; 6] = [
-        Phase::LR,
-        Phase::MS,
-        Phase::TS,
-        Phase::PS,
-        Phase::IS,
-        Phase::SW,
-    ];
+    pub const ALL: [Phase; 6] = [Phase::LR, Phase::MS, Phase::TS, Phase::PS, Phase::IS, Phase::SW];
     /// The short name, e.g. `"LR"`.
     pub fn name(self) -> &'static str {
         match self {

@@ -19,9 +19,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 #[derive(Parser, Debug)]
-#[command(
-    about = "Emulated UVC cameras on FUSE, for running gaitrig's real V4L2 path without hardware"
-)]
+#[command(about = "Emulated UVC cameras on FUSE, for running gaitrig's real V4L2 path without hardware")]
 struct Args {
     /// Where to mount (it looks like /dev: video*, v4l/by-id, v4l/by-path, control).
     #[arg(long)]
@@ -45,9 +43,7 @@ struct Args {
 
 fn specs(args: &Args, cfg: Option<&gaitrig::config::RigConfig>) -> Result<Vec<NodeSpec>> {
     let mode = match &args.mode {
-        Some(m) => {
-            Some(faults::parse_mode(m).with_context(|| format!("--mode {m:?} is not WxH@FPS"))?)
-        }
+        Some(m) => Some(faults::parse_mode(m).with_context(|| format!("--mode {m:?} is not WxH@FPS"))?),
         None => None,
     };
     let mut out = match cfg {
@@ -57,11 +53,7 @@ fn specs(args: &Args, cfg: Option<&gaitrig::config::RigConfig>) -> Result<Vec<No
             (0..args.cameras)
                 .map(|i| {
                     let controller = format!("0000:{:02x}:00.0", 1 + i / per);
-                    let mut s = NodeSpec::kiyo_like(
-                        &format!("FC{:04}", i + 1),
-                        &controller,
-                        (i % per) as u32 + 1,
-                    );
+                    let mut s = NodeSpec::kiyo_like(&format!("FC{:04}", i + 1), &controller, (i % per) as u32 + 1);
                     s.default_mode = (640, 480, 30);
                     s
                 })
@@ -89,10 +81,9 @@ fn main() -> Result<()> {
     let specs = specs(&args, cfg.as_ref())?;
     // Frames: the synthetic rig's rendering of each configured camera, or a test pattern.
     let mut feeds: Vec<Option<Box<dyn FrameFeed>>> = match (&cfg, args.pattern) {
-        (Some(cfg), false) => SyntheticFeed::for_rig(cfg)?
-            .into_iter()
-            .map(|f| Some(Box::new(f) as Box<dyn FrameFeed>))
-            .collect(),
+        (Some(cfg), false) => {
+            SyntheticFeed::for_rig(cfg)?.into_iter().map(|f| Some(Box::new(f) as Box<dyn FrameFeed>)).collect()
+        }
         _ => Vec::new(),
     };
     // Block the stop signals in every thread, then wait for them here.
@@ -105,9 +96,10 @@ fn main() -> Result<()> {
         &args.mount,
         specs,
         |i| {
-            feeds.get_mut(i).and_then(Option::take).unwrap_or_else(|| {
-                Box::new(PatternFeed::with_tint((i * 37) as u8)) as Box<dyn FrameFeed>
-            })
+            feeds
+                .get_mut(i)
+                .and_then(Option::take)
+                .unwrap_or_else(|| Box::new(PatternFeed::with_tint((i * 37) as u8)) as Box<dyn FrameFeed>)
         },
         clock,
     )?;

@@ -54,27 +54,17 @@ fn main() -> std::process::ExitCode {
 
 fn run(args: Args) -> Result<()> {
     let cfg = config::load(&args.config)?;
-    let socket = args
-        .socket
-        .clone()
-        .unwrap_or_else(|| cfg.control.socket.clone());
-    let prefix = args
-        .service_prefix
-        .clone()
-        .unwrap_or_else(|| cfg.publish.service_prefix.clone());
+    let socket = args.socket.clone().unwrap_or_else(|| cfg.control.socket.clone());
+    let prefix = args.service_prefix.clone().unwrap_or_else(|| cfg.publish.service_prefix.clone());
     let clock: SharedClock = Arc::new(SystemClock);
     // Bind first: a second daemon on the same socket must fail before it renders or opens anything.
     let server = ControlServer::bind(&socket)?;
     info!(config = %args.config.display(), socket = %socket.display(), prefix = %prefix, "gaitd starting");
-    let options = DaemonOptions {
-        config_path: args.config.clone(),
-        service_prefix: prefix,
-        shm_path: args.shm_path.clone(),
-    };
+    let options =
+        DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
-    let mut daemon =
-        Daemon::new(cfg, options, clock, sources).context("cannot start the daemon")?;
+    let mut daemon = Daemon::new(cfg, options, clock, sources).context("cannot start the daemon")?;
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {
         let o = daemon.start(Default::default())?;
@@ -82,27 +72,21 @@ fn run(args: Args) -> Result<()> {
     }
     let mut shutdown = false;
     while !shutdown {
-        server.serve_one(
-            Duration::from_millis(200),
-            &mut |_| true,
-            &mut |req| match req {
-                Request::Start { record } => {
-                    match daemon.start(gaitrig::daemon::StartOptions { record }) {
-                        Ok(o) => Response::done(o.changed, o.message),
-                        Err(e) => Response::error(e.to_string()),
-                    }
-                }
-                Request::Stop => match daemon.stop() {
-                    Ok(o) => Response::done(o.changed, o.message),
-                    Err(e) => Response::error(e.to_string()),
-                },
-                Request::Status => Response::status(daemon.status()),
-                Request::Shutdown => {
-                    shutdown = true;
-                    Response::done(true, "shutting down")
-                }
+        server.serve_one(Duration::from_millis(200), &mut |_| true, &mut |req| match req {
+            Request::Start { record } => match daemon.start(gaitrig::daemon::StartOptions { record }) {
+                Ok(o) => Response::done(o.changed, o.message),
+                Err(e) => Response::error(e.to_string()),
             },
-        );
+            Request::Stop => match daemon.stop() {
+                Ok(o) => Response::done(o.changed, o.message),
+                Err(e) => Response::error(e.to_string()),
+            },
+            Request::Status => Response::status(daemon.status()),
+            Request::Shutdown => {
+                shutdown = true;
+                Response::done(true, "shutting down")
+            }
+        });
     }
     info!("shutting down");
     daemon.shutdown();

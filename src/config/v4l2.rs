@@ -41,10 +41,7 @@ fn default_buffers() -> u32 {
 
 impl Default for V4l2Section {
     fn default() -> Self {
-        V4l2Section {
-            dev_root: default_dev_root(),
-            buffers: default_buffers(),
-        }
+        V4l2Section { dev_root: default_dev_root(), buffers: default_buffers() }
     }
 }
 
@@ -53,17 +50,11 @@ pub(super) fn validate(v: &Validator<'_>, s: &V4l2Section) -> Result<(), ConfigE
     if !s.dev_root.is_absolute() {
         return Err(v.fail(
             &[Key("v4l2"), Key("dev_root")],
-            format!(
-                "must be an absolute path, got {:?}",
-                s.dev_root.display().to_string()
-            ),
+            format!("must be an absolute path, got {:?}", s.dev_root.display().to_string()),
         ));
     }
     if !(4..=32).contains(&s.buffers) {
-        return Err(v.fail(
-            &[Key("v4l2"), Key("buffers")],
-            format!("must be between 4 and 32, got {}", s.buffers),
-        ));
+        return Err(v.fail(&[Key("v4l2"), Key("buffers")], format!("must be between 4 and 32, got {}", s.buffers)));
     }
     Ok(())
 }

@@ -43,18 +43,9 @@ impl ControlServer {
                 })?;
             }
         }
-        let listener = UnixListener::bind(path).map_err(|source| ControlError::Io {
-            what: "bind",
-            source,
-            path: p.clone(),
-        })?;
-        listener
-            .set_nonblocking(true)
-            .map_err(|source| ControlError::Io {
-                what: "setup",
-                source,
-                path: p.clone(),
-            })?;
+        let listener =
+            UnixListener::bind(path).map_err(|source| ControlError::Io { what: "bind", source, path: p.clone() })?;
+        listener.set_nonblocking(true).map_err(|source| ControlError::Io { what: "setup", source, path: p.clone() })?;
         Ok(ControlServer { listener, path: p })
     }
 
@@ -114,15 +105,9 @@ impl ControlServer {
 
     fn accept(&self, wait: Duration) -> Option<UnixStream> {
         use std::os::fd::AsFd;
-        let mut fds = [nix::poll::PollFd::new(
-            self.listener.as_fd(),
-            nix::poll::PollFlags::POLLIN,
-        )];
+        let mut fds = [nix::poll::PollFd::new(self.listener.as_fd(), nix::poll::PollFlags::POLLIN)];
         let ms = wait.as_millis().min(i32::MAX as u128) as i32;
-        match nix::poll::poll(
-            &mut fds,
-            nix::poll::PollTimeout::try_from(ms).unwrap_or(nix::poll::PollTimeout::MAX),
-        ) {
+        match nix::poll::poll(&mut fds, nix::poll::PollTimeout::try_from(ms).unwrap_or(nix::poll::PollTimeout::MAX)) {
             Ok(n) if n > 0 => self.listener.accept().ok().map(|(s, _)| s),
             _ => None,
         }

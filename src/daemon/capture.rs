@@ -71,9 +71,7 @@ pub struct CaptureContext {
 
 impl std::fmt::Debug for CaptureContext {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CaptureContext")
-            .field("camera_id", &self.camera_id)
-            .finish_non_exhaustive()
+        f.debug_struct("CaptureContext").field("camera_id", &self.camera_id).finish_non_exhaustive()
     }
 }
 
@@ -85,13 +83,7 @@ pub fn run(ctx: CaptureContext) {
         Ok(n) => n,
         Err(e) => return fail_setup(&ctx, e),
     };
-    let publisher = match CameraPublisher::new(
-        &node,
-        &ctx.prefix,
-        &ctx.camera_id,
-        ctx.camera_index,
-        ctx.sizing,
-    ) {
+    let publisher = match CameraPublisher::new(&node, &ctx.prefix, &ctx.camera_id, ctx.camera_index, ctx.sizing) {
         Ok(p) => p,
         Err(e) => return fail_setup(&ctx, e),
     };
@@ -200,12 +192,7 @@ impl Capture {
                         stats.lost.fetch_add(lost, Relaxed);
                         let now = self.ctx.clock.now().0;
                         if let Some(n) = self.warn_drop.allow(now, WARN_INTERVAL_NS) {
-                            warn!(
-                                sequence = meta.sequence,
-                                lost,
-                                suppressed = n,
-                                "camera lost frames (sequence gap)"
-                            );
+                            warn!(sequence = meta.sequence, lost, suppressed = n, "camera lost frames (sequence gap)");
                         }
                     }
                     match self.publisher.publish(
@@ -229,23 +216,12 @@ impl Capture {
                             if stats.state() == CameraState::Stalled {
                                 stats.set_state(CameraState::Streaming);
                             }
-                            trace!(
-                                sequence = meta.sequence,
-                                capture_ns = meta.capture.0,
-                                "published"
-                            );
+                            trace!(sequence = meta.sequence, capture_ns = meta.capture.0, "published");
                         }
                         Err(e) => {
                             stats.publish_dropped.fetch_add(1, Relaxed);
-                            if let Some(n) = self
-                                .warn_drop
-                                .allow(self.ctx.clock.now().0, WARN_INTERVAL_NS)
-                            {
-                                warn!(
-                                    sequence = meta.sequence,
-                                    suppressed = n,
-                                    "frame not published: {e}"
-                                );
+                            if let Some(n) = self.warn_drop.allow(self.ctx.clock.now().0, WARN_INTERVAL_NS) {
+                                warn!(sequence = meta.sequence, suppressed = n, "frame not published: {e}");
                             }
                         }
                     }
@@ -253,28 +229,16 @@ impl Capture {
                 Err(SourceError::Timeout { waited_ms, .. }) => {
                     stats.timeouts.fetch_add(1, Relaxed);
                     stats.set_state(CameraState::Stalled);
-                    if let Some(n) = self
-                        .warn_timeout
-                        .allow(self.ctx.clock.now().0, WARN_INTERVAL_NS)
-                    {
-                        warn!(
-                            waited_ms,
-                            suppressed = n,
-                            "camera stopped delivering frames"
-                        );
+                    if let Some(n) = self.warn_timeout.allow(self.ctx.clock.now().0, WARN_INTERVAL_NS) {
+                        warn!(waited_ms, suppressed = n, "camera stopped delivering frames");
                     }
                 }
-                Err(SourceError::Corrupt {
-                    sequence, reason, ..
-                }) => {
+                Err(SourceError::Corrupt { sequence, reason, .. }) => {
                     stats.corrupt.fetch_add(1, Relaxed);
                     let lost = sequence_gap(previous, sequence);
                     stats.lost.fetch_add(lost, Relaxed);
                     previous = Some(sequence);
-                    if let Some(n) = self
-                        .warn_corrupt
-                        .allow(self.ctx.clock.now().0, WARN_INTERVAL_NS)
-                    {
+                    if let Some(n) = self.warn_corrupt.allow(self.ctx.clock.now().0, WARN_INTERVAL_NS) {
                         warn!(sequence, suppressed = n, "corrupt frame skipped: {reason}");
                     }
                 }
@@ -286,9 +250,7 @@ impl Capture {
                 Err(SourceError::Disconnected { detail, .. }) => {
                     stats.set_state(CameraState::Lost);
                     stats.set_error(Some(format!("disconnected: {detail}")));
-                    error!(
-                        "camera lost: {detail}; the other cameras keep running, it is reopened when it returns"
-                    );
+                    error!("camera lost: {detail}; the other cameras keep running, it is reopened when it returns");
                     match self.reopen() {
                         Some(after) => return after,
                         None => previous = None,
@@ -310,10 +272,7 @@ impl Capture {
             debug!("stopping the source: {e}");
         }
         let s = self.ctx.stats.state();
-        if matches!(
-            s,
-            CameraState::Streaming | CameraState::Stalled | CameraState::Lost
-        ) {
+        if matches!(s, CameraState::Streaming | CameraState::Stalled | CameraState::Lost) {
             self.ctx.stats.set_state(CameraState::Idle);
         }
     }

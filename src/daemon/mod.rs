@@ -79,8 +79,7 @@ pub struct StartOptions {
 
 /// Builds the taps of a run from its start options (the recorder, frameset
 /// assembly, undistortion register themselves here as they land).
-pub type TapFactory =
-    Box<dyn Fn(&StartOptions, &RigConfig) -> Result<Vec<Arc<dyn FrameTap>>, DaemonError> + Send>;
+pub type TapFactory = Box<dyn Fn(&StartOptions, &RigConfig) -> Result<Vec<Arc<dyn FrameTap>>, DaemonError> + Send>;
 
 struct CameraThread {
     id: String,
@@ -103,10 +102,7 @@ pub struct Daemon {
 
 impl std::fmt::Debug for Daemon {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Daemon")
-            .field("rig", &self.config.rig.name)
-            .field("run", &self.run)
-            .finish_non_exhaustive()
+        f.debug_struct("Daemon").field("rig", &self.config.rig.name).field("run", &self.run).finish_non_exhaustive()
     }
 }
 
@@ -158,16 +154,11 @@ pub struct Status {
 }
 
 /// Makes the cameras of a configuration.
-pub fn make_sources(
-    config: &RigConfig,
-    clock: &SharedClock,
-) -> Result<Vec<Box<dyn FrameSource>>, DaemonError> {
+pub fn make_sources(config: &RigConfig, clock: &SharedClock) -> Result<Vec<Box<dyn FrameSource>>, DaemonError> {
     match config.rig.source {
-        SourceKind::Synthetic => {
-            crate::source::synthetic::SyntheticRig::prepare(config, clock.clone())
-                .map(|rig| rig.into_sources())
-                .map_err(|e| DaemonError::Sources(e.to_string()))
-        }
+        SourceKind::Synthetic => crate::source::synthetic::SyntheticRig::prepare(config, clock.clone())
+            .map(|rig| rig.into_sources())
+            .map_err(|e| DaemonError::Sources(e.to_string())),
         SourceKind::V4l2 => Ok(crate::source::v4l2::rig_sources(config, clock)),
         other => Err(DaemonError::Sources(format!(
             "rig.source = {other:?} is not available in this build yet; use \"synthetic\""
@@ -178,10 +169,7 @@ pub fn make_sources(
 /// Checks, before any camera is opened, that shared memory can hold the services.
 pub fn preflight(config: &RigConfig, options: &DaemonOptions) -> Result<(), DaemonError> {
     let sizing = ServiceSizing::from_config(&config.publish);
-    check_shm_space(
-        &options.shm_path,
-        sizing.bytes() * config.cameras.len() as u64,
-    )?;
+    check_shm_space(&options.shm_path, sizing.bytes() * config.cameras.len() as u64)?;
     Ok(())
 }
 
@@ -234,26 +222,15 @@ impl Daemon {
             let handle = std::thread::Builder::new()
                 .name(format!("cap-{}", cam.id))
                 .spawn(move || capture::run(ctx))
-                .map_err(|source| DaemonError::Spawn {
-                    camera: cam.id.clone(),
-                    source,
-                })?;
+                .map_err(|source| DaemonError::Spawn { camera: cam.id.clone(), source })?;
             readies.push((cam.id.clone(), ready_rx));
-            cameras.push(CameraThread {
-                id: cam.id.clone(),
-                stats,
-                commands: tx,
-                handle: Some(handle),
-            });
+            cameras.push(CameraThread { id: cam.id.clone(), stats, commands: tx, handle: Some(handle) });
         }
         for (id, ready) in readies {
             match ready.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => {
-                    return Err(DaemonError::Publish(crate::publish::PublishError::Setup {
-                        detail: e,
-                        service: id,
-                    }));
+                    return Err(DaemonError::Publish(crate::publish::PublishError::Setup { detail: e, service: id }));
                 }
                 Err(_) => return Err(DaemonError::ThreadGone { camera: id }),
             }
@@ -282,10 +259,7 @@ impl Daemon {
 
     /// Per-camera counters (for the watchdog and tests).
     pub fn camera_stats(&self) -> Vec<(String, Arc<CameraStats>)> {
-        self.cameras
-            .iter()
-            .map(|c| (c.id.clone(), Arc::clone(&c.stats)))
-            .collect()
+        self.cameras.iter().map(|c| (c.id.clone(), Arc::clone(&c.stats))).collect()
     }
 
     /// Whether capture runs.
@@ -310,17 +284,8 @@ impl Daemon {
         let mut acks = Vec::new();
         for cam in &self.cameras {
             let (tx, rx) = bounded(1);
-            if cam
-                .commands
-                .send(Command::Start {
-                    taps: Arc::clone(&self.taps),
-                    ack: tx,
-                })
-                .is_err()
-            {
-                return Err(DaemonError::ThreadGone {
-                    camera: cam.id.clone(),
-                });
+            if cam.commands.send(Command::Start { taps: Arc::clone(&self.taps), ack: tx }).is_err() {
+                return Err(DaemonError::ThreadGone { camera: cam.id.clone() });
             }
             acks.push((cam.id.clone(), rx));
         }
@@ -342,26 +307,16 @@ impl Daemon {
         let message = if failed.is_empty() {
             format!("capturing from {n} cameras")
         } else {
-            format!(
-                "capturing from {} of {n} cameras; not started: {}",
-                n - failed.len(),
-                failed.join("; ")
-            )
+            format!("capturing from {} of {n} cameras; not started: {}", n - failed.len(), failed.join("; "))
         };
         info!("{message}");
-        Ok(Outcome {
-            changed: true,
-            message,
-        })
+        Ok(Outcome { changed: true, message })
     }
 
     /// Stops all cameras. Stopping when stopped answers plainly.
     pub fn stop(&mut self) -> Result<Outcome, DaemonError> {
         if self.run.is_none() {
-            return Ok(Outcome {
-                changed: false,
-                message: "not capturing; nothing to stop".into(),
-            });
+            return Ok(Outcome { changed: false, message: "not capturing; nothing to stop".into() });
         }
         let mut acks = Vec::new();
         for cam in &self.cameras {
@@ -378,18 +333,11 @@ impl Daemon {
         for tap in self.taps.iter() {
             tap.capture_stopped();
         }
-        let frames: u64 = self
-            .cameras
-            .iter()
-            .map(|c| c.stats.frames.load(std::sync::atomic::Ordering::Relaxed))
-            .sum();
+        let frames: u64 = self.cameras.iter().map(|c| c.stats.frames.load(std::sync::atomic::Ordering::Relaxed)).sum();
         self.run = None;
         let message = format!("stopped; {frames} frames published in this run");
         info!("{message}");
-        Ok(Outcome {
-            changed: true,
-            message,
-        })
+        Ok(Outcome { changed: true, message })
     }
 
     /// A snapshot of everything `gaitctl status` shows.
@@ -410,18 +358,11 @@ impl Daemon {
             pid: std::process::id(),
             version: env!("CARGO_PKG_VERSION").to_string(),
             capturing: self.run.is_some(),
-            capturing_for_s: self
-                .run
-                .as_ref()
-                .map(|r| now.saturating_sub(r.started_mono_ns) as f64 / 1e9),
+            capturing_for_s: self.run.as_ref().map(|r| now.saturating_sub(r.started_mono_ns) as f64 / 1e9),
             started_realtime_ns: self.run.as_ref().map(|r| r.started_realtime_ns),
             recording: self.run.as_ref().and_then(|r| r.options.record.clone()),
             runs: self.runs,
-            cameras: self
-                .cameras
-                .iter()
-                .map(|c| c.stats.snapshot(&c.id))
-                .collect(),
+            cameras: self.cameras.iter().map(|c| c.stats.snapshot(&c.id)).collect(),
             taps,
         }
     }

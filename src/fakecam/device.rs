@@ -72,26 +72,10 @@ impl NodeSpec {
             by_id: format!("usb-Gaitrig_Fakecam_{serial}-video-index0"),
             by_path: format!("pci-{controller}-usb-0:{port}:1.0-video-index0"),
             modes: vec![
-                ModeSpec {
-                    width: 1920,
-                    height: 1080,
-                    fps: vec![60, 30],
-                },
-                ModeSpec {
-                    width: 1280,
-                    height: 720,
-                    fps: vec![60, 30],
-                },
-                ModeSpec {
-                    width: 640,
-                    height: 480,
-                    fps: vec![60, 30],
-                },
-                ModeSpec {
-                    width: 320,
-                    height: 240,
-                    fps: vec![60, 30],
-                },
+                ModeSpec { width: 1920, height: 1080, fps: vec![60, 30] },
+                ModeSpec { width: 1280, height: 720, fps: vec![60, 30] },
+                ModeSpec { width: 640, height: 480, fps: vec![60, 30] },
+                ModeSpec { width: 320, height: 240, fps: vec![60, 30] },
             ],
             default_mode: (1920, 1080, 30),
         }
@@ -99,12 +83,7 @@ impl NodeSpec {
 
     /// The largest `sizeimage` of any mode, page-aligned: the stride of buffers in the file.
     pub fn buffer_stride(&self) -> u64 {
-        let max = self
-            .modes
-            .iter()
-            .map(|m| sizeimage(m.width, m.height))
-            .max()
-            .unwrap_or(PAGE);
+        let max = self.modes.iter().map(|m| sizeimage(m.width, m.height)).max().unwrap_or(PAGE);
         round_page(max) as u64
     }
 }
@@ -186,36 +165,9 @@ pub fn uvc_controls() -> Vec<Ctrl> {
         active_when,
     };
     vec![
-        c(
-            sys::V4L2_CID_BRIGHTNESS,
-            "Brightness",
-            CtrlKind::Int,
-            0,
-            255,
-            1,
-            128,
-            None,
-        ),
-        c(
-            CID_AUTO_WHITE_BALANCE,
-            "White Balance, Automatic",
-            CtrlKind::Bool,
-            0,
-            1,
-            1,
-            1,
-            None,
-        ),
-        c(
-            CID_POWER_LINE_FREQUENCY,
-            "Power Line Frequency",
-            CtrlKind::Menu(POWER_LINE_MENU),
-            0,
-            2,
-            1,
-            2,
-            None,
-        ),
+        c(sys::V4L2_CID_BRIGHTNESS, "Brightness", CtrlKind::Int, 0, 255, 1, 128, None),
+        c(CID_AUTO_WHITE_BALANCE, "White Balance, Automatic", CtrlKind::Bool, 0, 1, 1, 1, None),
+        c(CID_POWER_LINE_FREQUENCY, "Power Line Frequency", CtrlKind::Menu(POWER_LINE_MENU), 0, 2, 1, 2, None),
         c(
             CID_WHITE_BALANCE_TEMPERATURE,
             "White Balance Temperature",
@@ -226,16 +178,7 @@ pub fn uvc_controls() -> Vec<Ctrl> {
             5000,
             Some((CID_AUTO_WHITE_BALANCE, 0)),
         ),
-        c(
-            CID_EXPOSURE_AUTO,
-            "Auto Exposure",
-            CtrlKind::Menu(EXPOSURE_MENU),
-            0,
-            3,
-            1,
-            3,
-            None,
-        ),
+        c(CID_EXPOSURE_AUTO, "Auto Exposure", CtrlKind::Menu(EXPOSURE_MENU), 0, 3, 1, 3, None),
         c(
             CID_EXPOSURE_ABSOLUTE,
             "Exposure Time, Absolute",
@@ -246,36 +189,9 @@ pub fn uvc_controls() -> Vec<Ctrl> {
             250,
             Some((CID_EXPOSURE_AUTO, 1)),
         ),
-        c(
-            CID_EXPOSURE_AUTO_PRIORITY,
-            "Exposure, Dynamic Framerate",
-            CtrlKind::Bool,
-            0,
-            1,
-            1,
-            0,
-            None,
-        ),
-        c(
-            CID_FOCUS_ABSOLUTE,
-            "Focus, Absolute",
-            CtrlKind::Int,
-            0,
-            255,
-            5,
-            0,
-            Some((CID_FOCUS_AUTO, 0)),
-        ),
-        c(
-            CID_FOCUS_AUTO,
-            "Focus, Automatic Continuous",
-            CtrlKind::Bool,
-            0,
-            1,
-            1,
-            1,
-            None,
-        ),
+        c(CID_EXPOSURE_AUTO_PRIORITY, "Exposure, Dynamic Framerate", CtrlKind::Bool, 0, 1, 1, 0, None),
+        c(CID_FOCUS_ABSOLUTE, "Focus, Absolute", CtrlKind::Int, 0, 255, 5, 0, Some((CID_FOCUS_AUTO, 0))),
+        c(CID_FOCUS_AUTO, "Focus, Automatic Continuous", CtrlKind::Bool, 0, 1, 1, 1, None),
     ]
 }
 
@@ -533,11 +449,7 @@ impl Node {
         if !self.streaming || self.owner != Some(fh) {
             return libc::POLLERR as u32;
         }
-        if self.readable() {
-            (libc::POLLIN | libc::POLLRDNORM) as u32
-        } else {
-            0
-        }
+        if self.readable() { (libc::POLLIN | libc::POLLRDNORM) as u32 } else { 0 }
     }
 
     /// The file handle is closed: if it owned the queue, streaming stops and
@@ -567,14 +479,7 @@ impl Node {
     }
 
     /// Answers one ioctl. `nonblock` is whether the file was opened O_NONBLOCK.
-    pub fn ioctl(
-        &mut self,
-        fh: u64,
-        nonblock: bool,
-        cmd: u32,
-        data: &[u8],
-        mem: &dyn ClientMem,
-    ) -> IoResult {
+    pub fn ioctl(&mut self, fh: u64, nonblock: bool, cmd: u32, data: &[u8], mem: &dyn ClientMem) -> IoResult {
         if !self.present {
             return Err(libc::ENODEV);
         }
@@ -599,11 +504,7 @@ impl Node {
             vidioc::VIDIOC_G_INPUT => ok_bytes(&0i32),
             vidioc::VIDIOC_S_INPUT => {
                 let i: i32 = arg(data)?;
-                if i == 0 {
-                    ok_bytes(&0i32)
-                } else {
-                    Err(libc::EINVAL)
-                }
+                if i == 0 { ok_bytes(&0i32) } else { Err(libc::EINVAL) }
             }
             vidioc::VIDIOC_QUERYCTRL => self.queryctrl(arg(data)?),
             vidioc::VIDIOC_QUERY_EXT_CTRL => self.query_ext_ctrl(arg(data)?),
@@ -618,9 +519,9 @@ impl Node {
                 c.value = self.set_ctrl(c.id, c.value as i64)? as i32;
                 ok_bytes(&c)
             }
-            vidioc::VIDIOC_G_EXT_CTRLS
-            | vidioc::VIDIOC_S_EXT_CTRLS
-            | vidioc::VIDIOC_TRY_EXT_CTRLS => self.ext_ctrls(cmd, arg(data)?, mem),
+            vidioc::VIDIOC_G_EXT_CTRLS | vidioc::VIDIOC_S_EXT_CTRLS | vidioc::VIDIOC_TRY_EXT_CTRLS => {
+                self.ext_ctrls(cmd, arg(data)?, mem)
+            }
             vidioc::VIDIOC_REQBUFS => self.reqbufs(fh, arg(data)?),
             vidioc::VIDIOC_QUERYBUF => {
                 let b: sys::v4l2_buffer = arg(data)?;
@@ -649,8 +550,7 @@ impl Node {
         wire::put_str(&mut c.card, &self.spec.card);
         wire::put_str(&mut c.bus_info, &self.spec.bus_info);
         c.version = (6 << 16) | (1 << 8);
-        c.device_caps =
-            sys::V4L2_CAP_VIDEO_CAPTURE | sys::V4L2_CAP_STREAMING | sys::V4L2_CAP_EXT_PIX_FORMAT;
+        c.device_caps = sys::V4L2_CAP_VIDEO_CAPTURE | sys::V4L2_CAP_STREAMING | sys::V4L2_CAP_EXT_PIX_FORMAT;
         c.capabilities = c.device_caps | sys::V4L2_CAP_DEVICE_CAPS;
         ok_bytes(&c)
     }
@@ -672,10 +572,7 @@ impl Node {
         }
         let m = self.spec.modes.get(f.index as usize).ok_or(libc::EINVAL)?;
         f.type_ = sys::v4l2_frmsizetypes_V4L2_FRMSIZE_TYPE_DISCRETE;
-        f.__bindgen_anon_1.discrete = sys::v4l2_frmsize_discrete {
-            width: m.width,
-            height: m.height,
-        };
+        f.__bindgen_anon_1.discrete = sys::v4l2_frmsize_discrete { width: m.width, height: m.height };
         ok_bytes(&f)
     }
 
@@ -683,18 +580,10 @@ impl Node {
         if f.pixel_format != PIX_FMT_MJPEG {
             return Err(libc::EINVAL);
         }
-        let m = self
-            .spec
-            .modes
-            .iter()
-            .find(|m| m.width == f.width && m.height == f.height)
-            .ok_or(libc::EINVAL)?;
+        let m = self.spec.modes.iter().find(|m| m.width == f.width && m.height == f.height).ok_or(libc::EINVAL)?;
         let fps = *m.fps.get(f.index as usize).ok_or(libc::EINVAL)?;
         f.type_ = sys::v4l2_frmivaltypes_V4L2_FRMIVAL_TYPE_DISCRETE;
-        f.__bindgen_anon_1.discrete = sys::v4l2_fract {
-            numerator: 1,
-            denominator: fps,
-        };
+        f.__bindgen_anon_1.discrete = sys::v4l2_fract { numerator: 1, denominator: fps };
         ok_bytes(&f)
     }
 
@@ -735,8 +624,7 @@ impl Node {
         let mut best = (self.width, self.height);
         let mut best_d = u64::MAX;
         for m in &self.spec.modes {
-            let d = (m.width as i64 - w as i64).unsigned_abs()
-                * (m.height as i64 - h as i64).unsigned_abs()
+            let d = (m.width as i64 - w as i64).unsigned_abs() * (m.height as i64 - h as i64).unsigned_abs()
                 + (m.width as i64 - w as i64).unsigned_abs()
                 + (m.height as i64 - h as i64).unsigned_abs();
             if d < best_d {
@@ -772,12 +660,7 @@ impl Node {
     }
 
     fn mode_fps(&self, w: u32, h: u32) -> Vec<u32> {
-        self.spec
-            .modes
-            .iter()
-            .find(|m| m.width == w && m.height == h)
-            .map(|m| m.fps.clone())
-            .unwrap_or_default()
+        self.spec.modes.iter().find(|m| m.width == w && m.height == h).map(|m| m.fps.clone()).unwrap_or_default()
     }
 
     fn fill_parm(&self, p: &mut sys::v4l2_streamparm) {
@@ -785,10 +668,7 @@ impl Node {
         let cap = sys::v4l2_captureparm {
             capability: sys::V4L2_CAP_TIMEPERFRAME,
             capturemode: 0,
-            timeperframe: sys::v4l2_fract {
-                numerator: 1,
-                denominator: self.fps,
-            },
+            timeperframe: sys::v4l2_fract { numerator: 1, denominator: self.fps },
             extendedmode: 0,
             readbuffers: 0,
             reserved: [0; 4],
@@ -855,10 +735,7 @@ impl Node {
     fn query_target(&self, id: u32) -> Result<usize, i32> {
         if id & sys::V4L2_CTRL_FLAG_NEXT_CTRL != 0 {
             let base = id & sys::V4L2_CTRL_ID_MASK;
-            self.controls
-                .iter()
-                .position(|c| c.id > base)
-                .ok_or(libc::EINVAL)
+            self.controls.iter().position(|c| c.id > base).ok_or(libc::EINVAL)
         } else {
             self.find_ctrl(id).ok_or(libc::EINVAL)
         }
@@ -929,11 +806,7 @@ impl Node {
         let CtrlKind::Menu(items) = c.kind else {
             return Err(libc::EINVAL);
         };
-        let name = items
-            .iter()
-            .find(|(v, _)| *v == m.index as i64)
-            .map(|(_, n)| *n)
-            .ok_or(libc::EINVAL)?;
+        let name = items.iter().find(|(v, _)| *v == m.index as i64).map(|(_, n)| *n).ok_or(libc::EINVAL)?;
         let mut raw = [0u8; 32];
         wire::put_str(&mut raw, name);
         m.__bindgen_anon_1.name = raw;
@@ -980,12 +853,7 @@ impl Node {
         })
     }
 
-    fn ext_ctrls(
-        &mut self,
-        cmd: vidioc::_IOC_TYPE,
-        mut ec: sys::v4l2_ext_controls,
-        mem: &dyn ClientMem,
-    ) -> IoResult {
+    fn ext_ctrls(&mut self, cmd: vidioc::_IOC_TYPE, mut ec: sys::v4l2_ext_controls, mem: &dyn ClientMem) -> IoResult {
         const MAX_CTRLS: u32 = 1024;
         if ec.count == 0 {
             return ok_bytes(&ec);
@@ -1019,9 +887,7 @@ impl Node {
         }
         for c in ctrls.iter_mut() {
             match cmd {
-                vidioc::VIDIOC_G_EXT_CTRLS => {
-                    c.__bindgen_anon_1.value = self.get_ctrl(c.id)? as i32
-                }
+                vidioc::VIDIOC_G_EXT_CTRLS => c.__bindgen_anon_1.value = self.get_ctrl(c.id)? as i32,
                 vidioc::VIDIOC_S_EXT_CTRLS => {
                     // SAFETY: as above.
                     let v = unsafe { c.__bindgen_anon_1.value } as i64;
@@ -1120,11 +986,7 @@ impl Node {
             return Err(libc::EINVAL);
         }
         if self.owner != Some(fh) {
-            return Err(if self.owner.is_some() {
-                libc::EBUSY
-            } else {
-                libc::EINVAL
-            });
+            return Err(if self.owner.is_some() { libc::EBUSY } else { libc::EINVAL });
         }
         let buf = self.bufs.get_mut(b.index as usize).ok_or(libc::EINVAL)?;
         if buf.state != BufState::Dequeued {
@@ -1141,21 +1003,13 @@ impl Node {
             return Err(libc::EINVAL);
         }
         if self.owner != Some(fh) {
-            return Err(if self.owner.is_some() {
-                libc::EBUSY
-            } else {
-                libc::EINVAL
-            });
+            return Err(if self.owner.is_some() { libc::EBUSY } else { libc::EINVAL });
         }
         if !self.streaming {
             return Err(libc::EINVAL);
         }
         let Some(index) = self.done.pop_front() else {
-            return if nonblock {
-                Err(libc::EAGAIN)
-            } else {
-                Ok(Outcome::WouldBlock)
-            };
+            return if nonblock { Err(libc::EAGAIN) } else { Ok(Outcome::WouldBlock) };
         };
         let mut req = b;
         req.index = index;
@@ -1171,11 +1025,7 @@ impl Node {
             return Err(libc::EINVAL);
         }
         if self.owner != Some(fh) {
-            return Err(if self.owner.is_some() {
-                libc::EBUSY
-            } else {
-                libc::EINVAL
-            });
+            return Err(if self.owner.is_some() { libc::EBUSY } else { libc::EINVAL });
         }
         if self.streaming {
             return Ok(Outcome::Reply(Vec::new()));
@@ -1211,36 +1061,15 @@ impl Node {
         self.sequence = self.sequence.wrapping_add(1);
         if self.faults.take_drop() {
             self.stats.dropped_injected += 1;
-            self.log_sent(SentFrame {
-                sequence,
-                ts_ns: 0,
-                bytes: 0,
-                delivered: false,
-                corrupt: false,
-                error: false,
-            });
-            return FrameAction::Lost {
-                sequence,
-                reason: LostReason::Injected,
-            };
+            self.log_sent(SentFrame { sequence, ts_ns: 0, bytes: 0, delivered: false, corrupt: false, error: false });
+            return FrameAction::Lost { sequence, reason: LostReason::Injected };
         }
         let Some(index) = self.queued.pop_front() else {
             self.stats.dropped_no_buffer += 1;
-            self.log_sent(SentFrame {
-                sequence,
-                ts_ns: 0,
-                bytes: 0,
-                delivered: false,
-                corrupt: false,
-                error: false,
-            });
-            return FrameAction::Lost {
-                sequence,
-                reason: LostReason::NoBuffer,
-            };
+            self.log_sent(SentFrame { sequence, ts_ns: 0, bytes: 0, delivered: false, corrupt: false, error: false });
+            return FrameAction::Lost { sequence, reason: LostReason::NoBuffer };
         };
-        let ts =
-            ((tick_ns as i64).saturating_add(jitter_ns).max(0) as u64).max(self.last_ts + 1_000);
+        let ts = ((tick_ns as i64).saturating_add(jitter_ns).max(0) as u64).max(self.last_ts + 1_000);
         // Timestamps are microsecond-resolution in struct timeval: report what the client will see.
         let ts = ts / 1000 * 1000;
         self.last_ts = ts;
@@ -1265,15 +1094,7 @@ impl Node {
 
     /// The producer has written `bytesused` bytes of the frame into buffer
     /// `index`: it becomes done (unless streaming stopped meanwhile).
-    pub fn finish_frame(
-        &mut self,
-        index: u32,
-        sequence: u32,
-        ts_ns: u64,
-        bytesused: u32,
-        corrupt: bool,
-        error: bool,
-    ) {
+    pub fn finish_frame(&mut self, index: u32, sequence: u32, ts_ns: u64, bytesused: u32, corrupt: bool, error: bool) {
         let streaming = self.streaming && self.present;
         let Some(buf) = self.bufs.get_mut(index as usize) else {
             return;
@@ -1298,14 +1119,7 @@ impl Node {
         if error {
             self.stats.errored += 1;
         }
-        self.log_sent(SentFrame {
-            sequence,
-            ts_ns,
-            bytes: bytesused,
-            delivered: true,
-            corrupt,
-            error,
-        });
+        self.log_sent(SentFrame { sequence, ts_ns, bytes: bytesused, delivered: true, corrupt, error });
     }
 }
 
@@ -1340,8 +1154,7 @@ mod tests {
         r.count = count;
         r.type_ = CAP_TYPE;
         r.memory = MMAP;
-        let out: sys::v4l2_requestbuffers =
-            wire::read(&call(n, fh, vidioc::VIDIOC_REQBUFS, &r)?).ok_or(-2)?;
+        let out: sys::v4l2_requestbuffers = wire::read(&call(n, fh, vidioc::VIDIOC_REQBUFS, &r)?).ok_or(-2)?;
         Ok(out.count)
     }
 
@@ -1356,15 +1169,9 @@ mod tests {
     #[test]
     fn unknown_ioctl_is_enotty_and_unplugged_is_enodev() {
         let mut n = node();
-        assert_eq!(
-            n.ioctl(1, true, 0xdead_beef, &[], &NoMem),
-            Err(libc::ENOTTY)
-        );
+        assert_eq!(n.ioctl(1, true, 0xdead_beef, &[], &NoMem), Err(libc::ENOTTY));
         n.present = false;
-        assert_eq!(
-            n.ioctl(1, true, vidioc::VIDIOC_QUERYCAP as u32, &[0; 104], &NoMem),
-            Err(libc::ENODEV)
-        );
+        assert_eq!(n.ioctl(1, true, vidioc::VIDIOC_QUERYCAP as u32, &[0; 104], &NoMem), Err(libc::ENODEV));
     }
 
     #[test]
@@ -1372,80 +1179,38 @@ mod tests {
         let mut n = node();
         let t = CAP_TYPE as i32;
         // STREAMON without buffers.
-        assert_eq!(
-            call(&mut n, 1, vidioc::VIDIOC_STREAMON, &t),
-            Err(libc::EINVAL)
-        );
+        assert_eq!(call(&mut n, 1, vidioc::VIDIOC_STREAMON, &t), Err(libc::EINVAL));
         assert_eq!(reqbufs(&mut n, 1, 4), Ok(4));
         // Another handle may not touch the queue.
         assert_eq!(reqbufs(&mut n, 2, 4), Err(libc::EBUSY));
-        assert_eq!(
-            call(&mut n, 2, vidioc::VIDIOC_QBUF, &buf(0)),
-            Err(libc::EBUSY)
-        );
+        assert_eq!(call(&mut n, 2, vidioc::VIDIOC_QBUF, &buf(0)), Err(libc::EBUSY));
         // Out of range and double queue.
-        assert_eq!(
-            call(&mut n, 1, vidioc::VIDIOC_QBUF, &buf(9)),
-            Err(libc::EINVAL)
-        );
+        assert_eq!(call(&mut n, 1, vidioc::VIDIOC_QBUF, &buf(9)), Err(libc::EINVAL));
         assert!(call(&mut n, 1, vidioc::VIDIOC_QBUF, &buf(0)).is_ok());
-        assert_eq!(
-            call(&mut n, 1, vidioc::VIDIOC_QBUF, &buf(0)),
-            Err(libc::EINVAL)
-        );
+        assert_eq!(call(&mut n, 1, vidioc::VIDIOC_QBUF, &buf(0)), Err(libc::EINVAL));
         // DQBUF before STREAMON.
-        assert_eq!(
-            call(&mut n, 1, vidioc::VIDIOC_DQBUF, &buf(0)),
-            Err(libc::EINVAL)
-        );
+        assert_eq!(call(&mut n, 1, vidioc::VIDIOC_DQBUF, &buf(0)), Err(libc::EINVAL));
         // S_FMT with buffers allocated is busy.
         let mut f: sys::v4l2_format = wire::zeroed();
         f.type_ = CAP_TYPE;
         assert_eq!(call(&mut n, 1, vidioc::VIDIOC_S_FMT, &f), Err(libc::EBUSY));
         assert!(call(&mut n, 1, vidioc::VIDIOC_STREAMON, &t).is_ok());
+        assert_eq!(call(&mut n, 1, vidioc::VIDIOC_DQBUF, &buf(0)), Err(libc::EAGAIN));
         assert_eq!(
-            call(&mut n, 1, vidioc::VIDIOC_DQBUF, &buf(0)),
-            Err(libc::EAGAIN)
-        );
-        assert_eq!(
-            n.ioctl(
-                1,
-                false,
-                vidioc::VIDIOC_DQBUF as u32,
-                &wire::bytes(&buf(0)),
-                &NoMem
-            ),
+            n.ioctl(1, false, vidioc::VIDIOC_DQBUF as u32, &wire::bytes(&buf(0)), &NoMem),
             Ok(Outcome::WouldBlock)
         );
         // A frame arrives.
-        let FrameAction::Fill {
-            index,
-            sequence,
-            ts_ns,
-            ..
-        } = n.begin_frame(1_000_000, 0)
-        else {
-            panic!("no fill")
-        };
+        let FrameAction::Fill { index, sequence, ts_ns, .. } = n.begin_frame(1_000_000, 0) else { panic!("no fill") };
         n.finish_frame(index, sequence, ts_ns, 1234, false, false);
         assert_ne!(n.poll_mask(1) & libc::POLLIN as u32, 0);
-        let out: sys::v4l2_buffer =
-            wire::read(&call(&mut n, 1, vidioc::VIDIOC_DQBUF, &buf(0)).unwrap()).unwrap();
+        let out: sys::v4l2_buffer = wire::read(&call(&mut n, 1, vidioc::VIDIOC_DQBUF, &buf(0)).unwrap()).unwrap();
         assert_eq!(out.bytesused, 1234);
         assert_eq!(out.sequence, 0);
-        assert_eq!(
-            out.flags & sys::V4L2_BUF_FLAG_TSTAMP_SRC_MASK,
-            sys::V4L2_BUF_FLAG_TSTAMP_SRC_SOE
-        );
+        assert_eq!(out.flags & sys::V4L2_BUF_FLAG_TSTAMP_SRC_MASK, sys::V4L2_BUF_FLAG_TSTAMP_SRC_SOE);
         assert_eq!(out.timestamp.tv_usec, 1000);
         // No buffer queued: the next frame is lost and the sequence advances.
-        assert!(matches!(
-            n.begin_frame(2_000_000, 0),
-            FrameAction::Lost {
-                sequence: 1,
-                reason: LostReason::NoBuffer
-            }
-        ));
+        assert!(matches!(n.begin_frame(2_000_000, 0), FrameAction::Lost { sequence: 1, reason: LostReason::NoBuffer }));
         // S_PARM while streaming is busy.
         let mut p: sys::v4l2_streamparm = wire::zeroed();
         p.type_ = CAP_TYPE;
@@ -1462,24 +1227,18 @@ mod tests {
         f.fmt.pix.width = 1300;
         f.fmt.pix.height = 700;
         f.fmt.pix.pixelformat = PIX_FMT_MJPEG;
-        let out: sys::v4l2_format =
-            wire::read(&call(&mut n, 1, vidioc::VIDIOC_S_FMT, &f).unwrap()).unwrap();
+        let out: sys::v4l2_format = wire::read(&call(&mut n, 1, vidioc::VIDIOC_S_FMT, &f).unwrap()).unwrap();
         // SAFETY: pix member of a format reply.
         let pix = unsafe { out.fmt.pix };
         assert_eq!((pix.width, pix.height), (1280, 720));
         let mut p: sys::v4l2_streamparm = wire::zeroed();
         p.type_ = CAP_TYPE;
-        p.parm.capture.timeperframe = sys::v4l2_fract {
-            numerator: 1,
-            denominator: 50,
-        };
-        let out: sys::v4l2_streamparm =
-            wire::read(&call(&mut n, 1, vidioc::VIDIOC_S_PARM, &p).unwrap()).unwrap();
+        p.parm.capture.timeperframe = sys::v4l2_fract { numerator: 1, denominator: 50 };
+        let out: sys::v4l2_streamparm = wire::read(&call(&mut n, 1, vidioc::VIDIOC_S_PARM, &p).unwrap()).unwrap();
         // SAFETY: capture member of a parm reply.
         assert_eq!(unsafe { out.parm.capture.timeperframe.denominator }, 60);
         n.faults.adjust = Some((640, 480, 30));
-        let out: sys::v4l2_format =
-            wire::read(&call(&mut n, 1, vidioc::VIDIOC_S_FMT, &f).unwrap()).unwrap();
+        let out: sys::v4l2_format = wire::read(&call(&mut n, 1, vidioc::VIDIOC_S_FMT, &f).unwrap()).unwrap();
         // SAFETY: as above.
         assert_eq!(unsafe { out.fmt.pix.width }, 640);
     }

@@ -91,10 +91,9 @@ pub struct CommandError {
 fn count(arg: Option<&str>, line: &str) -> Result<u32, CommandError> {
     match arg {
         None => Ok(1),
-        Some(a) => a.parse::<u32>().map_err(|_| CommandError {
-            line: line.to_string(),
-            reason: format!("{a:?} is not a count"),
-        }),
+        Some(a) => a
+            .parse::<u32>()
+            .map_err(|_| CommandError { line: line.to_string(), reason: format!("{a:?} is not a count") }),
     }
 }
 
@@ -102,10 +101,7 @@ fn on_off(arg: Option<&str>, line: &str) -> Result<bool, CommandError> {
     match arg {
         Some("on") | None => Ok(true),
         Some("off") => Ok(false),
-        Some(a) => Err(CommandError {
-            line: line.to_string(),
-            reason: format!("{a:?} is not on/off"),
-        }),
+        Some(a) => Err(CommandError { line: line.to_string(), reason: format!("{a:?} is not on/off") }),
     }
 }
 
@@ -118,10 +114,7 @@ pub fn parse_mode(s: &str) -> Option<(u32, u32, u32)> {
 
 /// Parses one command line (see the module docs).
 pub fn parse_command(line: &str) -> Result<Command, CommandError> {
-    let err = |reason: String| CommandError {
-        line: line.to_string(),
-        reason,
-    };
+    let err = |reason: String| CommandError { line: line.to_string(), reason };
     let mut it = line.split_whitespace();
     let target = match it.next() {
         None => return Err(err("empty command".into())),
@@ -151,9 +144,7 @@ pub fn parse_command(line: &str) -> Result<Command, CommandError> {
         "jitter" => Fault::Jitter(count(a, line)?),
         "adjust" => match a {
             Some("off") => Fault::Adjust(None),
-            Some(m) => Fault::Adjust(Some(
-                parse_mode(m).ok_or_else(|| err(format!("{m:?} is not WxH@FPS")))?,
-            )),
+            Some(m) => Fault::Adjust(Some(parse_mode(m).ok_or_else(|| err(format!("{m:?} is not WxH@FPS")))?)),
             None => return Err(err("adjust needs WxH@FPS or off".into())),
         },
         "silence" => Fault::Silence(on_off(a, line)?),
@@ -250,21 +241,10 @@ mod tests {
     #[test]
     fn commands_parse() {
         assert_eq!(parse_command("all unplug").unwrap().target, Target::All);
-        assert_eq!(
-            parse_command("FC0003 enospc once").unwrap().fault,
-            Fault::Enospc(Enospc::Once)
-        );
-        assert_eq!(
-            parse_command("0 adjust 640x480@30").unwrap().fault,
-            Fault::Adjust(Some((640, 480, 30)))
-        );
+        assert_eq!(parse_command("FC0003 enospc once").unwrap().fault, Fault::Enospc(Enospc::Once));
+        assert_eq!(parse_command("0 adjust 640x480@30").unwrap().fault, Fault::Adjust(Some((640, 480, 30))));
         assert_eq!(parse_command("0 corrupt").unwrap().fault, Fault::Corrupt(1));
-        assert!(
-            parse_command("0 drop x")
-                .unwrap_err()
-                .to_string()
-                .contains("\"x\" is not a count")
-        );
+        assert!(parse_command("0 drop x").unwrap_err().to_string().contains("\"x\" is not a count"));
         assert!(parse_command("0 drop 1 2").is_err());
         assert!(parse_command("").is_err());
     }

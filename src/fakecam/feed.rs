@@ -72,12 +72,10 @@ pub fn pattern_jpeg(k: u64, width: u32, height: u32, tint: u8) -> Result<Vec<u8>
         height: h,
         format: turbojpeg::PixelFormat::RGB,
     };
-    let out = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).map_err(|e| {
-        FeedError::Encode {
-            width,
-            height,
-            message: e.to_string(),
-        }
+    let out = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).map_err(|e| FeedError::Encode {
+        width,
+        height,
+        message: e.to_string(),
     })?;
     Ok(out.to_vec())
 }
@@ -85,10 +83,7 @@ pub fn pattern_jpeg(k: u64, width: u32, height: u32, tint: u8) -> Result<Vec<u8>
 impl PatternFeed {
     /// A pattern feed with a per-camera tint.
     pub fn with_tint(tint: u8) -> PatternFeed {
-        PatternFeed {
-            cache: HashMap::new(),
-            tint,
-        }
+        PatternFeed { cache: HashMap::new(), tint }
     }
 }
 
@@ -118,19 +113,13 @@ pub struct SyntheticFeed {
 impl SyntheticFeed {
     /// Loops `cycle` (JPEGs of `width` x `height`).
     pub fn new(cycle: Arc<Vec<Vec<u8>>>, width: u32, height: u32, tint: u8) -> SyntheticFeed {
-        SyntheticFeed {
-            cycle,
-            width,
-            height,
-            fallback: PatternFeed::with_tint(tint),
-        }
+        SyntheticFeed { cycle, width, height, fallback: PatternFeed::with_tint(tint) }
     }
 
     /// One feed per camera of a rig: renders (or loads from the cache) the
     /// synthetic cycles of `rig`'s cameras at their configured modes.
     pub fn for_rig(rig: &crate::config::RigConfig) -> Result<Vec<SyntheticFeed>, FeedError> {
-        let clock: crate::clock::SharedClock =
-            Arc::new(crate::clock::MockClock::new(crate::clock::MonoNs(0), 0));
+        let clock: crate::clock::SharedClock = Arc::new(crate::clock::MockClock::new(crate::clock::MonoNs(0), 0));
         let cams = crate::source::synthetic::SyntheticRig::prepare(rig, clock)
             .map_err(|e| FeedError::Source(e.to_string()))?
             .into_cameras();
@@ -138,14 +127,7 @@ impl SyntheticFeed {
             .iter()
             .zip(&rig.cameras)
             .enumerate()
-            .map(|(i, (c, cfg))| {
-                SyntheticFeed::new(
-                    c.cycle().clone(),
-                    cfg.mode.width,
-                    cfg.mode.height,
-                    (i * 37) as u8,
-                )
-            })
+            .map(|(i, (c, cfg))| SyntheticFeed::new(c.cycle().clone(), cfg.mode.width, cfg.mode.height, (i * 37) as u8))
             .collect())
     }
 }

@@ -22,9 +22,9 @@ use super::device::{ClientMem, Node, Outcome};
 use super::faults::{Command, Fault, Target};
 use crate::clock::SharedClock;
 use fuser::{
-    Errno, FileAttr, FileHandle, FileType, Filesystem, FopenFlags, INodeNo, IoctlFlags, LockOwner,
-    Notifier, OpenFlags, PollEvents, PollFlags, PollNotifier, ReplyAttr, ReplyData, ReplyDirectory,
-    ReplyEmpty, ReplyEntry, ReplyIoctl, ReplyOpen, ReplyPoll, ReplyWrite, Request, WriteFlags,
+    Errno, FileAttr, FileHandle, FileType, Filesystem, FopenFlags, INodeNo, IoctlFlags, LockOwner, Notifier, OpenFlags,
+    PollEvents, PollFlags, PollNotifier, ReplyAttr, ReplyData, ReplyDirectory, ReplyEmpty, ReplyEntry, ReplyIoctl,
+    ReplyOpen, ReplyPoll, ReplyWrite, Request, WriteFlags,
 };
 use std::collections::{HashMap, VecDeque};
 use std::ffi::OsStr;
@@ -87,13 +87,7 @@ impl Cell {
             let Some(p) = self.pending.pop_front() else {
                 break;
             };
-            match self.node.ioctl(
-                p.fh,
-                true,
-                v4l::v4l2::vidioc::VIDIOC_DQBUF as u32,
-                &p.arg,
-                &NoClientMem,
-            ) {
+            match self.node.ioctl(p.fh, true, v4l::v4l2::vidioc::VIDIOC_DQBUF as u32, &p.arg, &NoClientMem) {
                 Ok(Outcome::Reply(b)) => p.reply.ioctl(0, &b),
                 Ok(Outcome::WouldBlock) => p.reply.error(Errno::EAGAIN),
                 Err(e) => p.reply.error(Errno::from_i32(e)),
@@ -124,53 +118,27 @@ struct ProcMem {
 impl ClientMem for ProcMem {
     fn read(&self, addr: u64, len: usize) -> Result<Vec<u8>, i32> {
         let mut buf = vec![0u8; len];
-        let local = libc::iovec {
-            iov_base: buf.as_mut_ptr().cast(),
-            iov_len: len,
-        };
-        let remote = libc::iovec {
-            iov_base: addr as usize as *mut libc::c_void,
-            iov_len: len,
-        };
+        let local = libc::iovec { iov_base: buf.as_mut_ptr().cast(), iov_len: len };
+        let remote = libc::iovec { iov_base: addr as usize as *mut libc::c_void, iov_len: len };
         // SAFETY: `local` points at `len` writable bytes we own; `remote` is
         // only dereferenced by the kernel, in the other process, with checks.
         let n = unsafe { libc::process_vm_readv(self.pid, &local, 1, &remote, 1, 0) };
-        if n < 0 || n as usize != len {
-            Err(libc::EFAULT)
-        } else {
-            Ok(buf)
-        }
+        if n < 0 || n as usize != len { Err(libc::EFAULT) } else { Ok(buf) }
     }
     fn write(&self, addr: u64, data: &[u8]) -> Result<(), i32> {
-        let local = libc::iovec {
-            iov_base: data.as_ptr() as *mut libc::c_void,
-            iov_len: data.len(),
-        };
-        let remote = libc::iovec {
-            iov_base: addr as usize as *mut libc::c_void,
-            iov_len: data.len(),
-        };
+        let local = libc::iovec { iov_base: data.as_ptr() as *mut libc::c_void, iov_len: data.len() };
+        let remote = libc::iovec { iov_base: addr as usize as *mut libc::c_void, iov_len: data.len() };
         // SAFETY: `local` points at `data` (only read by the kernel); `remote`
         // is checked by the kernel in the target process.
         let n = unsafe { libc::process_vm_writev(self.pid, &local, 1, &remote, 1, 0) };
-        if n < 0 || n as usize != data.len() {
-            Err(libc::EFAULT)
-        } else {
-            Ok(())
-        }
+        if n < 0 || n as usize != data.len() { Err(libc::EFAULT) } else { Ok(()) }
     }
 }
 
 #[derive(Debug, Clone)]
 enum FhKind {
-    Video {
-        idx: usize,
-        generation: u64,
-        nonblock: bool,
-    },
-    Control {
-        snapshot: Vec<u8>,
-    },
+    Video { idx: usize, generation: u64, nonblock: bool },
+    Control { snapshot: Vec<u8> },
 }
 
 /// State shared by the filesystem, the producers and the handle.
@@ -188,9 +156,7 @@ pub(crate) struct Shared {
 
 impl std::fmt::Debug for Shared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Shared")
-            .field("cells", &self.cells.len())
-            .finish()
+        f.debug_struct("Shared").field("cells", &self.cells.len()).finish()
     }
 }
 
@@ -244,9 +210,8 @@ impl Shared {
                 return Err(format!("no camera {i} (there are {})", self.cells.len()));
             }
             Target::Serial(s) => {
-                let found: Vec<usize> = (0..self.cells.len())
-                    .filter(|&i| lock(&self.cells[i]).node.spec.serial == *s)
-                    .collect();
+                let found: Vec<usize> =
+                    (0..self.cells.len()).filter(|&i| lock(&self.cells[i]).node.spec.serial == *s).collect();
                 if found.is_empty() {
                     return Err(format!("no camera with serial {s}"));
                 }
@@ -316,24 +281,16 @@ impl Shared {
         let (kind, perm, size) = match ino {
             INO_ROOT | INO_V4L | INO_BY_ID | INO_BY_PATH => (FileType::Directory, 0o755, 0),
             INO_CONTROL => (FileType::RegularFile, 0o644, 0),
-            i if (INO_LINK_ID..INO_LINK_ID + self.cells.len() as u64).contains(&i) => (
-                FileType::Symlink,
-                0o777,
-                self.link_target(ino)?.len() as u64,
-            ),
-            i if (INO_LINK_PATH..INO_LINK_PATH + self.cells.len() as u64).contains(&i) => (
-                FileType::Symlink,
-                0o777,
-                self.link_target(ino)?.len() as u64,
-            ),
+            i if (INO_LINK_ID..INO_LINK_ID + self.cells.len() as u64).contains(&i) => {
+                (FileType::Symlink, 0o777, self.link_target(ino)?.len() as u64)
+            }
+            i if (INO_LINK_PATH..INO_LINK_PATH + self.cells.len() as u64).contains(&i) => {
+                (FileType::Symlink, 0o777, self.link_target(ino)?.len() as u64)
+            }
             i if i >= INO_VIDEO => {
                 let idx = ((i - INO_VIDEO) / GEN_SPAN) as usize;
                 let c = lock(self.cells.get(idx)?);
-                (
-                    FileType::RegularFile,
-                    0o660,
-                    c.node.spec.buffer_stride() * super::device::MAX_BUFFERS as u64,
-                )
+                (FileType::RegularFile, 0o660, c.node.spec.buffer_stride() * super::device::MAX_BUFFERS as u64)
             }
             _ => return None,
         };
@@ -358,11 +315,7 @@ impl Shared {
     }
 
     fn link_target(&self, ino: u64) -> Option<String> {
-        let idx = if ino >= INO_LINK_PATH {
-            ino - INO_LINK_PATH
-        } else {
-            ino - INO_LINK_ID
-        } as usize;
+        let idx = if ino >= INO_LINK_PATH { ino - INO_LINK_PATH } else { ino - INO_LINK_ID } as usize;
         let c = lock(self.cells.get(idx)?);
         c.node.present.then(|| format!("../../video{}", c.video))
     }
@@ -376,11 +329,7 @@ impl Shared {
                 for (i, m) in self.cells.iter().enumerate() {
                     let c = lock(m);
                     if c.node.present {
-                        v.push((
-                            c.video_ino(i),
-                            FileType::RegularFile,
-                            format!("video{}", c.video),
-                        ));
+                        v.push((c.video_ino(i), FileType::RegularFile, format!("video{}", c.video)));
                     }
                 }
             }
@@ -422,10 +371,7 @@ pub(crate) struct FakecamFs {
 impl Filesystem for FakecamFs {
     fn lookup(&self, _req: &Request, parent: INodeNo, name: &OsStr, reply: ReplyEntry) {
         let s = &self.shared;
-        let found = s
-            .entries(parent.0)
-            .into_iter()
-            .find(|(_, _, n)| OsStr::new(n) == name);
+        let found = s.entries(parent.0).into_iter().find(|(_, _, n)| OsStr::new(n) == name);
         match found.and_then(|(ino, _, _)| s.attr(ino)) {
             Some(a) => reply.entry(&TTL, &a, fuser::Generation(0)),
             None => reply.error(Errno::ENOENT),
@@ -473,14 +419,7 @@ impl Filesystem for FakecamFs {
             c.generation
         };
         let nonblock = flags.0 & libc::O_NONBLOCK != 0;
-        s.fhs().insert(
-            fh,
-            FhKind::Video {
-                idx,
-                generation,
-                nonblock,
-            },
-        );
+        s.fhs().insert(fh, FhKind::Video { idx, generation, nonblock });
         reply.opened(FileHandle(fh), FopenFlags::FOPEN_KEEP_CACHE);
     }
 
@@ -541,14 +480,8 @@ impl Filesystem for FakecamFs {
             return;
         }
         let text = String::from_utf8_lossy(data);
-        for line in text
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty() && !l.starts_with('#'))
-        {
-            let res = super::faults::parse_command(line)
-                .map_err(|e| e.to_string())
-                .and_then(|c| self.shared.apply(&c));
+        for line in text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')) {
+            let res = super::faults::parse_command(line).map_err(|e| e.to_string()).and_then(|c| self.shared.apply(&c));
             if let Err(e) = res {
                 tracing::warn!("{e}");
                 reply.error(Errno::EINVAL);
@@ -558,14 +491,7 @@ impl Filesystem for FakecamFs {
         reply.written(data.len() as u32);
     }
 
-    fn flush(
-        &self,
-        _req: &Request,
-        _ino: INodeNo,
-        _fh: FileHandle,
-        _lock_owner: LockOwner,
-        reply: ReplyEmpty,
-    ) {
+    fn flush(&self, _req: &Request, _ino: INodeNo, _fh: FileHandle, _lock_owner: LockOwner, reply: ReplyEmpty) {
         reply.ok();
     }
 
@@ -581,9 +507,7 @@ impl Filesystem for FakecamFs {
     ) {
         let s = &self.shared;
         let kind = s.fhs().remove(&fh.0);
-        if let Some(FhKind::Video {
-            idx, generation, ..
-        }) = kind
+        if let Some(FhKind::Video { idx, generation, .. }) = kind
             && let Some(m) = s.cells.get(idx)
         {
             let mut c = lock(m);
@@ -595,14 +519,7 @@ impl Filesystem for FakecamFs {
         reply.ok();
     }
 
-    fn readdir(
-        &self,
-        _req: &Request,
-        ino: INodeNo,
-        _fh: FileHandle,
-        offset: u64,
-        mut reply: ReplyDirectory,
-    ) {
+    fn readdir(&self, _req: &Request, ino: INodeNo, _fh: FileHandle, offset: u64, mut reply: ReplyDirectory) {
         let s = &self.shared;
         let mut all = vec![
             (ino.0, FileType::Directory, ".".to_string()),
@@ -629,12 +546,7 @@ impl Filesystem for FakecamFs {
         reply: ReplyIoctl,
     ) {
         let s = &self.shared;
-        let Some(FhKind::Video {
-            idx,
-            generation,
-            nonblock,
-        }) = s.fhs().get(&fh.0).cloned()
-        else {
+        let Some(FhKind::Video { idx, generation, nonblock }) = s.fhs().get(&fh.0).cloned() else {
             reply.error(Errno::ENOTTY);
             return;
         };
@@ -648,9 +560,7 @@ impl Filesystem for FakecamFs {
             return;
         }
         c.node.set_now(s.clock.now().0);
-        let mem = ProcMem {
-            pid: req.pid() as libc::pid_t,
-        };
+        let mem = ProcMem { pid: req.pid() as libc::pid_t };
         // The argument as the kernel copied it (for _IOR ioctls it is empty: pad it).
         let size = ((cmd >> 16) & 0x3fff) as usize;
         let mut arg = in_data.to_vec();
@@ -669,11 +579,7 @@ impl Filesystem for FakecamFs {
                     c.fail_pending(libc::EINVAL, None);
                 }
             }
-            Ok(Outcome::WouldBlock) => c.pending.push_back(Pending {
-                fh: fh.0,
-                arg,
-                reply,
-            }),
+            Ok(Outcome::WouldBlock) => c.pending.push_back(Pending { fh: fh.0, arg, reply }),
             Err(e) => reply.error(Errno::from_i32(e)),
         }
     }
@@ -689,10 +595,7 @@ impl Filesystem for FakecamFs {
         reply: ReplyPoll,
     ) {
         let s = &self.shared;
-        let Some(FhKind::Video {
-            idx, generation, ..
-        }) = s.fhs().get(&fh.0).cloned()
-        else {
+        let Some(FhKind::Video { idx, generation, .. }) = s.fhs().get(&fh.0).cloned() else {
             reply.poll(PollEvents::POLLIN | PollEvents::POLLOUT);
             return;
         };
@@ -701,11 +604,8 @@ impl Filesystem for FakecamFs {
             return;
         };
         let mut c = lock(m);
-        let mask = if c.generation != generation {
-            (libc::POLLERR | libc::POLLHUP) as u32
-        } else {
-            c.node.poll_mask(fh.0)
-        };
+        let mask =
+            if c.generation != generation { (libc::POLLERR | libc::POLLHUP) as u32 } else { c.node.poll_mask(fh.0) };
         if mask == 0 && flags.contains(PollFlags::FUSE_POLL_SCHEDULE_NOTIFY) {
             c.pollers.push(ph);
         }

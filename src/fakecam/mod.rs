@@ -94,9 +94,7 @@ pub fn specs_for_rig(cfg: &crate::config::RigConfig, per_controller: usize) -> V
                 .selector
                 .strip_prefix("serial:")
                 .map(str::to_string)
-                .or_else(|| {
-                    crate::source::v4l2::selector::serial_of_by_id(&base).map(str::to_string)
-                })
+                .or_else(|| crate::source::v4l2::selector::serial_of_by_id(&base).map(str::to_string))
                 .unwrap_or_else(|| format!("FC{:04}", i + 1));
             let controller = format!("0000:{:02x}:00.0", 1 + i / per);
             let mut s = NodeSpec::kiyo_like(&serial, &controller, (i % per) as u32 + 1);
@@ -106,21 +104,10 @@ pub fn specs_for_rig(cfg: &crate::config::RigConfig, per_controller: usize) -> V
                 s.by_path = base;
             }
             let m = &c.mode;
-            match s
-                .modes
-                .iter_mut()
-                .find(|x| x.width == m.width && x.height == m.height)
-            {
+            match s.modes.iter_mut().find(|x| x.width == m.width && x.height == m.height) {
                 Some(x) if !x.fps.contains(&m.fps) => x.fps.insert(0, m.fps),
                 Some(_) => {}
-                None => s.modes.insert(
-                    0,
-                    device::ModeSpec {
-                        width: m.width,
-                        height: m.height,
-                        fps: vec![m.fps],
-                    },
-                ),
+                None => s.modes.insert(0, device::ModeSpec { width: m.width, height: m.height, fps: vec![m.fps] }),
             }
             s.default_mode = (m.width, m.height, m.fps);
             s
@@ -146,10 +133,7 @@ pub struct Fakecam {
 
 impl std::fmt::Debug for Fakecam {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Fakecam")
-            .field("dir", &self.dir)
-            .field("cameras", &self.shared.cells.len())
-            .finish()
+        f.debug_struct("Fakecam").field("dir", &self.dir).field("cameras", &self.shared.cells.len()).finish()
     }
 }
 
@@ -169,31 +153,19 @@ impl Fakecam {
             // A mount left behind by an emulator that died: clear it.
             lazy_unmount(dir);
         }
-        std::fs::create_dir_all(dir).map_err(|e| FakecamError::Mount {
-            source: e,
-            path: dir.to_path_buf(),
-        })?;
+        std::fs::create_dir_all(dir).map_err(|e| FakecamError::Mount { source: e, path: dir.to_path_buf() })?;
         let nodes: Vec<Node> = specs.into_iter().map(Node::new).collect();
         let shared = Arc::new(Shared::new(nodes, clock));
-        let fsys = FakecamFs {
-            shared: shared.clone(),
-        };
+        let fsys = FakecamFs { shared: shared.clone() };
         let mut config = fuser::Config::default();
-        config.mount_options = vec![
-            fuser::MountOption::FSName("gait-fakecam".into()),
-            fuser::MountOption::Subtype("gait-fakecam".into()),
-        ];
+        config.mount_options =
+            vec![fuser::MountOption::FSName("gait-fakecam".into()), fuser::MountOption::Subtype("gait-fakecam".into())];
         config.acl = fuser::SessionACL::All;
         config.n_threads = Some(1);
-        let session = fuser::Session::new(fsys, dir, &config).map_err(|e| FakecamError::Mount {
-            source: e,
-            path: dir.to_path_buf(),
-        })?;
+        let session = fuser::Session::new(fsys, dir, &config)
+            .map_err(|e| FakecamError::Mount { source: e, path: dir.to_path_buf() })?;
         let _ = shared.notifier.set(session.notifier());
-        let session = session.spawn().map_err(|e| FakecamError::Mount {
-            source: e,
-            path: dir.to_path_buf(),
-        })?;
+        let session = session.spawn().map_err(|e| FakecamError::Mount { source: e, path: dir.to_path_buf() })?;
         let mut producers = Vec::new();
         for i in 0..shared.cells.len() {
             let sh = shared.clone();
@@ -204,12 +176,7 @@ impl Fakecam {
                 .map_err(FakecamError::Thread)?;
             producers.push(h);
         }
-        Ok(Fakecam {
-            shared,
-            session: Some(session),
-            producers,
-            dir: dir.to_path_buf(),
-        })
+        Ok(Fakecam { shared, session: Some(session), producers, dir: dir.to_path_buf() })
     }
 
     /// The mount point (use it as the dev root: it holds `video*` and `v4l/`).
@@ -229,34 +196,19 @@ impl Fakecam {
 
     /// The current `video<N>` path of camera `i`.
     pub fn video_path(&self, i: usize) -> PathBuf {
-        let n = self
-            .shared
-            .cells
-            .get(i)
-            .map(|m| lock(m).video)
-            .unwrap_or(u32::MAX);
+        let n = self.shared.cells.get(i).map(|m| lock(m).video).unwrap_or(u32::MAX);
         self.dir.join(format!("video{n}"))
     }
 
     /// The stable by-id path of camera `i`.
     pub fn by_id_path(&self, i: usize) -> PathBuf {
-        let name = self
-            .shared
-            .cells
-            .get(i)
-            .map(|m| lock(m).node.spec.by_id.clone())
-            .unwrap_or_default();
+        let name = self.shared.cells.get(i).map(|m| lock(m).node.spec.by_id.clone()).unwrap_or_default();
         self.dir.join("v4l/by-id").join(name)
     }
 
     /// The stable by-path path of camera `i`.
     pub fn by_path_path(&self, i: usize) -> PathBuf {
-        let name = self
-            .shared
-            .cells
-            .get(i)
-            .map(|m| lock(m).node.spec.by_path.clone())
-            .unwrap_or_default();
+        let name = self.shared.cells.get(i).map(|m| lock(m).node.spec.by_path.clone()).unwrap_or_default();
         self.dir.join("v4l/by-path").join(name)
     }
 
@@ -268,20 +220,12 @@ impl Fakecam {
 
     /// The frames camera `i` produced (delivered or lost), oldest first.
     pub fn sent(&self, i: usize) -> Vec<SentFrame> {
-        self.shared
-            .cells
-            .get(i)
-            .map(|m| lock(m).node.sent.iter().copied().collect())
-            .unwrap_or_default()
+        self.shared.cells.get(i).map(|m| lock(m).node.sent.iter().copied().collect()).unwrap_or_default()
     }
 
     /// Camera `i`'s counters.
     pub fn stats(&self, i: usize) -> NodeStats {
-        self.shared
-            .cells
-            .get(i)
-            .map(|m| lock(m).node.stats.clone())
-            .unwrap_or_default()
+        self.shared.cells.get(i).map(|m| lock(m).node.stats.clone()).unwrap_or_default()
     }
 
     /// Camera `i`'s current (width, height, fps) and whether it streams.
@@ -294,10 +238,7 @@ impl Fakecam {
 
     /// The current value of a control of camera `i`.
     pub fn control(&self, i: usize, id: u32) -> Option<i64> {
-        self.shared
-            .cells
-            .get(i)
-            .and_then(|m| lock(m).node.control(id))
+        self.shared.cells.get(i).and_then(|m| lock(m).node.control(id))
     }
 
     /// The status as JSON (what reading `control` returns).
@@ -321,10 +262,7 @@ impl Drop for Fakecam {
             && let Err(e) = s.umount_and_join()
         {
             // Still in use (a client holds a node open): detach lazily.
-            tracing::warn!(
-                "fakecam: unmount failed ({e}), detaching lazily: {}",
-                self.dir.display()
-            );
+            tracing::warn!("fakecam: unmount failed ({e}), detaching lazily: {}", self.dir.display());
             lazy_unmount(&self.dir);
         }
     }
@@ -338,11 +276,7 @@ fn lazy_unmount(dir: &Path) {
     // SAFETY: `c` is a valid NUL-terminated path for the duration of the call.
     let rc = unsafe { libc::umount2(c.as_ptr(), libc::MNT_DETACH) };
     if rc != 0 {
-        tracing::warn!(
-            "fakecam: lazy unmount failed: {}: {}",
-            std::io::Error::last_os_error(),
-            dir.display()
-        );
+        tracing::warn!("fakecam: lazy unmount failed: {}: {}", std::io::Error::last_os_error(), dir.display());
     }
 }
 
@@ -371,17 +305,7 @@ fn produce(sh: Arc<Shared>, i: usize, mut feed: Box<dyn FrameFeed>) {
             c.node.next_tick_ns = tick + c.node.period_ns();
             (a, c.video_ino(i))
         };
-        let FrameAction::Fill {
-            index,
-            offset,
-            sequence,
-            ts_ns,
-            corrupt,
-            error,
-            width,
-            height,
-            capacity,
-        } = action
+        let FrameAction::Fill { index, offset, sequence, ts_ns, corrupt, error, width, height, capacity } = action
         else {
             continue;
         };
@@ -405,8 +329,7 @@ fn produce(sh: Arc<Shared>, i: usize, mut feed: Box<dyn FrameFeed>) {
             let n = data.len().min(m.len());
             m[..n].copy_from_slice(&data[..n]);
         }
-        c.node
-            .finish_frame(index, sequence, ts_ns, data.len() as u32, corrupt, error);
+        c.node.finish_frame(index, sequence, ts_ns, data.len() as u32, corrupt, error);
         c.serve_waiters();
     }
 }

@@ -75,10 +75,6 @@ pub(crate) fn put_cstr<const N: usize>(dst: &mut [std::os::raw::c_char; N], s: &
     let b = s.as_bytes();
     let n = b.len().min(N.saturating_sub(1));
     for (i, slot) in dst.iter_mut().enumerate() {
-        *slot = if i < n {
-            b[i] as std::os::raw::c_char
-        } else {
-            0
-        };
+        *slot = if i < n { b[i] as std::os::raw::c_char } else { 0 };
     }
 }

@@ -145,10 +145,8 @@ impl ServiceSizing {
 
 /// Checks that the shared-memory filesystem at `path` has room for `needed` bytes.
 pub fn check_shm_space(path: &Path, needed: u64) -> Result<(), PublishError> {
-    let st = nix::sys::statvfs::statvfs(path).map_err(|e| PublishError::ShmStat {
-        detail: e.to_string(),
-        path: path.to_path_buf(),
-    })?;
+    let st = nix::sys::statvfs::statvfs(path)
+        .map_err(|e| PublishError::ShmStat { detail: e.to_string(), path: path.to_path_buf() })?;
     let free = st.blocks_available() as u64 * st.fragment_size() as u64;
     if free < needed {
         return Err(PublishError::ShmSpace {
@@ -162,10 +160,7 @@ pub fn check_shm_space(path: &Path, needed: u64) -> Result<(), PublishError> {
 
 fn setup_err(service: &str) -> impl Fn(&dyn std::fmt::Debug) -> PublishError + use<> {
     let service = service.to_string();
-    move |e| PublishError::Setup {
-        detail: format!("{e:?}"),
-        service: service.clone(),
-    }
+    move |e| PublishError::Setup { detail: format!("{e:?}"), service: service.clone() }
 }
 
 /// Keeps iceoryx2's own logger to errors (it warns on stderr when no
@@ -177,10 +172,7 @@ pub fn quiet_iceoryx2() {
 /// Creates an iceoryx2 node for this thread.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, PublishError> {
     let node_name = NodeName::new(name).map_err(|e| setup_err(name)(&e))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .create::<ipc::Service>()
-        .map_err(|e| setup_err(name)(&e))
+    NodeBuilder::new().name(&node_name).create::<ipc::Service>().map_err(|e| setup_err(name)(&e))
 }
 
 /// The publisher of one camera's MJPEG stream. Create it on the thread that uses it.
@@ -222,16 +214,10 @@ impl CameraPublisher {
             .initial_max_slice_len(sizing.max_payload_bytes)
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(MAX_LOANS)
-            .backpressure_strategy(
-                iceoryx2::port::backpressure_strategy::BackpressureStrategy::DiscardData,
-            )
+            .backpressure_strategy(iceoryx2::port::backpressure_strategy::BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| err(&e))?;
-        let event = node
-            .service_builder(&name)
-            .event()
-            .open_or_create()
-            .map_err(|e| err(&e))?;
+        let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&e))?;
         let notifier = event.notifier_builder().create().map_err(|e| err(&e))?;
         Ok(CameraPublisher {
             publisher,
@@ -265,13 +251,10 @@ impl CameraPublisher {
                 service: self.service.clone(),
             });
         }
-        let mut sample =
-            self.publisher
-                .loan_slice_uninit(data.len())
-                .map_err(|e| PublishError::Loan {
-                    detail: format!("{e:?}"),
-                    service: self.service.clone(),
-                })?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(data.len())
+            .map_err(|e| PublishError::Loan { detail: format!("{e:?}"), service: self.service.clone() })?;
         let mut h = self.template;
         h.sequence = meta.sequence;
         h.capture_mono_ns = meta.capture.0;
@@ -289,14 +272,12 @@ impl CameraPublisher {
             *sample_ref.user_header_mut() = h;
             sample.write_from_slice(data)
         };
-        sample.send().map_err(|e| PublishError::Transfer {
-            detail: format!("{e:?}"),
-            service: self.service.clone(),
-        })?;
-        self.notifier.notify().map_err(|e| PublishError::Transfer {
-            detail: format!("{e:?}"),
-            service: self.service.clone(),
-        })?;
+        sample
+            .send()
+            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })?;
+        self.notifier
+            .notify()
+            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })?;
         Ok(h)
     }
 }
@@ -329,22 +310,10 @@ impl CameraSubscriber {
             .user_header::<FrameHeader>()
             .open()
             .map_err(|e| err(&e))?;
-        let subscriber = pubsub
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .map_err(|e| err(&e))?;
-        let event = node
-            .service_builder(&name)
-            .event()
-            .open_or_create()
-            .map_err(|e| err(&e))?;
+        let subscriber = pubsub.subscriber_builder().buffer_size(buffer).create().map_err(|e| err(&e))?;
+        let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&e))?;
         let listener = event.listener_builder().create().map_err(|e| err(&e))?;
-        Ok(CameraSubscriber {
-            subscriber,
-            listener,
-            service,
-        })
+        Ok(CameraSubscriber { subscriber, listener, service })
     }
 
     /// Waits up to `timeout` for a notification (returns early when samples
@@ -356,20 +325,14 @@ impl CameraSubscriber {
         self.listener
             .timed_wait(|_| {}, timeout)
             .map(|_| ())
-            .map_err(|e| PublishError::Transfer {
-                detail: format!("{e:?}"),
-                service: self.service.clone(),
-            })
+            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })
     }
 
     /// Takes the next sample, if any.
     pub fn receive(&self) -> Result<Option<FrameSample>, PublishError> {
         self.subscriber
             .receive()
-            .map_err(|e| PublishError::Transfer {
-                detail: format!("{e:?}"),
-                service: self.service.clone(),
-            })
+            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })
     }
 
     /// The service name.

@@ -74,20 +74,12 @@ impl Monitor {
         let mut threads = Vec::new();
         let (ready_tx, ready_rx) = crossbeam_channel::bounded(cameras.len().max(1));
         for id in cameras {
-            let (prefix, id, stop, clock, ready) = (
-                prefix.to_string(),
-                id.clone(),
-                Arc::clone(&stop),
-                clock.clone(),
-                ready_tx.clone(),
-            );
+            let (prefix, id, stop, clock, ready) =
+                (prefix.to_string(), id.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
             let h = std::thread::Builder::new()
                 .name(format!("mon-{id}"))
                 .spawn(move || watch(&prefix, &id, options, &stop, &*clock, ready))
-                .map_err(|e| PublishError::Setup {
-                    detail: e.to_string(),
-                    service: cameras.join(","),
-                })?;
+                .map_err(|e| PublishError::Setup { detail: e.to_string(), service: cameras.join(",") })?;
             threads.push(h);
         }
         for _ in cameras {
@@ -143,17 +135,11 @@ fn watch(
             v
         }
         Err(e) => {
-            let _ = ready.send(Err(PublishError::Setup {
-                detail: e.to_string(),
-                service: id.to_string(),
-            }));
+            let _ = ready.send(Err(PublishError::Setup { detail: e.to_string(), service: id.to_string() }));
             return Err(e);
         }
     };
-    let mut r = StreamReport {
-        camera: id.to_string(),
-        ..Default::default()
-    };
+    let mut r = StreamReport { camera: id.to_string(), ..Default::default() };
     if let Some(n) = options.keep_latencies {
         r.latencies_ns.reserve(n);
         if options.keep_timestamps {

@@ -110,12 +110,7 @@ pub struct ActorParams {
 
 impl Default for ActorParams {
     fn default() -> Self {
-        ActorParams {
-            height_m: 1.75,
-            cadence_steps_per_min: 110.0,
-            speed_m_s: 1.2,
-            step_width_m: 0.12,
-        }
+        ActorParams { height_m: 1.75, cadence_steps_per_min: 110.0, speed_m_s: 1.2, step_width_m: 0.12 }
     }
 }
 
@@ -173,9 +168,7 @@ impl BodyPart {
     /// The side, if the part has one.
     pub fn side(self) -> Option<Side> {
         match self {
-            BodyPart::Arm(s) | BodyPart::Thigh(s) | BodyPart::Shank(s) | BodyPart::Foot(s) => {
-                Some(s)
-            }
+            BodyPart::Arm(s) | BodyPart::Thigh(s) | BodyPart::Shank(s) | BodyPart::Foot(s) => Some(s),
             _ => None,
         }
     }
@@ -240,22 +233,13 @@ impl NormativeCurves {
     /// ignored), rows at evenly spaced percentages from 0; a row at 100 % is
     /// dropped (the cycle is periodic). `source_name` names the file in errors.
     pub fn parse(text: &str, source_name: &str) -> Result<NormativeCurves, ActorError> {
-        let err = |reason: String, line: usize| ActorError::Curves {
-            reason,
-            line,
-            source_name: source_name.to_string(),
-        };
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
+        let err =
+            |reason: String, line: usize| ActorError::Curves { reason, line, source_name: source_name.to_string() };
+        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
         let (_, header) = lines.next().ok_or_else(|| err("empty file".into(), 0))?;
         let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-        let find = |name: &str| {
-            cols.iter()
-                .position(|c| *c == name)
-                .ok_or_else(|| err(format!("missing column {name}"), 1))
-        };
+        let find =
+            |name: &str| cols.iter().position(|c| *c == name).ok_or_else(|| err(format!("missing column {name}"), 1));
         let (ip, ih, ik, ia) = (
             find("cycle_pct")?,
             find("hip_flexion_mean_deg")?,
@@ -272,9 +256,7 @@ impl NormativeCurves {
                 "knee_flexion_mean_deg",
                 "ankle_dorsiflexion_mean_deg",
             ])) {
-                let s = f
-                    .get(idx)
-                    .ok_or_else(|| err(format!("missing field {name}"), n + 1))?;
+                let s = f.get(idx).ok_or_else(|| err(format!("missing field {name}"), n + 1))?;
                 *slot = s
                     .parse::<f64>()
                     .ok()
@@ -286,10 +268,7 @@ impl NormativeCurves {
             }
         }
         if rows.len() < 8 {
-            return Err(err(
-                format!("need at least 8 rows below 100 %, found {}", rows.len()),
-                0,
-            ));
+            return Err(err(format!("need at least 8 rows below 100 %, found {}", rows.len()), 0));
         }
         let step = rows[1][0] - rows[0][0];
         if rows[0][0].abs() > 1e-9 || step <= 0.0 {
@@ -297,17 +276,11 @@ impl NormativeCurves {
         }
         for (i, r) in rows.iter().enumerate() {
             if (r[0] - i as f64 * step).abs() > 1e-6 {
-                return Err(err(
-                    format!("cycle_pct {} is not evenly spaced (step {step})", r[0]),
-                    i + 2,
-                ));
+                return Err(err(format!("cycle_pct {} is not evenly spaced (step {step})", r[0]), i + 2));
             }
         }
         if ((rows.len() as f64) * step - 100.0).abs() > 1e-6 {
-            return Err(err(
-                format!("rows do not cover 0..100 % in steps of {step}"),
-                0,
-            ));
+            return Err(err(format!("rows do not cover 0..100 % in steps of {step}"), 0));
         }
         Ok(NormativeCurves {
             step_pct: step,
@@ -492,9 +465,7 @@ impl Template {
         for r in rings {
             for j in 0..around {
                 let th = 2.0 * PI * j as f64 / around as f64;
-                let p = r.c
-                    + e1 * (r.a * sgnpow(th.cos(), 2.0 / n_exp))
-                    + e2 * (r.b * sgnpow(th.sin(), 2.0 / n_exp));
+                let p = r.c + e1 * (r.a * sgnpow(th.cos(), 2.0 / n_exp)) + e2 * (r.b * sgnpow(th.sin(), 2.0 / n_exp));
                 push(self, p);
             }
         }
@@ -537,28 +508,16 @@ impl Template {
         let c1 = 0.5 * (a1 + b1);
         for k in 1..n_cap {
             let phi = k as f64 / n_cap as f64 * PI / 2.0;
-            rings.push(Ring {
-                c: Point3::new(0.0, 0.0, c0 * phi.cos()),
-                a: a0 * phi.sin(),
-                b: b0 * phi.sin(),
-            });
+            rings.push(Ring { c: Point3::new(0.0, 0.0, c0 * phi.cos()), a: a0 * phi.sin(), b: b0 * phi.sin() });
         }
         for k in 0..=n_body {
             let s = k as f64 / n_body as f64;
             let (a, b) = prof(s);
-            rings.push(Ring {
-                c: Point3::new(0.0, 0.0, -len * s),
-                a,
-                b,
-            });
+            rings.push(Ring { c: Point3::new(0.0, 0.0, -len * s), a, b });
         }
         for k in (1..n_cap).rev() {
             let phi = k as f64 / n_cap as f64 * PI / 2.0;
-            rings.push(Ring {
-                c: Point3::new(0.0, 0.0, -len - c1 * phi.cos()),
-                a: a1 * phi.sin(),
-                b: b1 * phi.sin(),
-            });
+            rings.push(Ring { c: Point3::new(0.0, 0.0, -len - c1 * phi.cos()), a: a1 * phi.sin(), b: b1 * phi.sin() });
         }
         self.tube(
             seg,
@@ -593,11 +552,7 @@ impl Template {
             let u = k as f64 / n_rings as f64;
             let s = 0.5 * (1.0 - (PI * u).cos());
             let (cx, a, b) = prof(s);
-            rings.push(Ring {
-                c: Point3::new(cx, 0.0, z0 + s * (z1 - z0)),
-                a,
-                b,
-            });
+            rings.push(Ring { c: Point3::new(cx, 0.0, z0 + s * (z1 - z0)), a, b });
         }
         let (cx0, _, _) = prof(0.0);
         let (cx1, _, _) = prof(1.0);
@@ -634,24 +589,10 @@ impl Template {
             pts[pts.len() - 1].1
         };
         // Top of the foot (local z) and full width, over local x (1.75 m units).
-        let top = [
-            (-0.053, 0.015),
-            (-0.02, 0.035),
-            (0.02, 0.03),
-            (0.08, -0.015),
-            (0.15, -0.04),
-            (0.213, -0.048),
-        ]
-        .map(|(x, z)| (x * s, z * s));
-        let width = [
-            (-0.053, 0.055),
-            (-0.02, 0.068),
-            (0.04, 0.08),
-            (0.12, 0.102),
-            (0.17, 0.095),
-            (0.213, 0.07),
-        ]
-        .map(|(x, w)| (x * s, w * s));
+        let top = [(-0.053, 0.015), (-0.02, 0.035), (0.02, 0.03), (0.08, -0.015), (0.15, -0.04), (0.213, -0.048)]
+            .map(|(x, z)| (x * s, z * s));
+        let width = [(-0.053, 0.055), (-0.02, 0.068), (0.04, 0.08), (0.12, 0.102), (0.17, 0.095), (0.213, 0.07)]
+            .map(|(x, w)| (x * s, w * s));
         let mut rings = Vec::new();
         for k in 1..n_rings {
             let u = k as f64 / n_rings as f64;
@@ -667,11 +608,7 @@ impl Template {
             let half_h = 0.5 * (tz - sole);
             let zc = sole + half_h;
             let w = lerp(&width, x);
-            rings.push(Ring {
-                c: Point3::new(x, 0.0, zc),
-                a: half_h * env,
-                b: 0.5 * w * env,
-            });
+            rings.push(Ring { c: Point3::new(x, 0.0, zc), a: half_h * env, b: 0.5 * w * env });
         }
         let zc_h = sole + 0.5 * (lerp(&top, xh) - sole);
         let zc_t = sole + 0.5 * (lerp(&top, xt) - sole);
@@ -717,11 +654,7 @@ fn build_template(d: &Dims) -> Template {
         &|u: f64| {
             let z = u;
             // waist -> chest -> shoulders, then rounding into the neck base.
-            let w = if z < 0.75 {
-                0.145 + 0.045 * (z / 0.75)
-            } else {
-                0.19 - 0.05 * ((z - 0.75) / 0.25).powi(2)
-            };
+            let w = if z < 0.75 { 0.145 + 0.045 * (z / 0.75) } else { 0.19 - 0.05 * ((z - 0.75) / 0.25).powi(2) };
             let dp = 0.095 + 0.025 * (PI * z * 0.9).sin();
             let cx = 0.01 * (PI * z).sin();
             (cx * s, dp * s, w * s)
@@ -731,15 +664,7 @@ fn build_template(d: &Dims) -> Template {
         2.5,
     );
     // Head and neck on the torso's head segment (origin at the neck base).
-    t.limb(
-        Seg::Head,
-        BodyPart::Head,
-        0.10 * s,
-        &|_| (0.05 * s, 0.055 * s),
-        8,
-        6,
-        32,
-    );
+    t.limb(Seg::Head, BodyPart::Head, 0.10 * s, &|_| (0.05 * s, 0.055 * s), 8, 6, 32);
     t.column(
         Seg::Head,
         BodyPart::Head,
@@ -755,39 +680,11 @@ fn build_template(d: &Dims) -> Template {
     );
     for side in [Side::Left, Side::Right] {
         let (ua, fa, th, sh, ft) = match side {
-            Side::Left => (
-                Seg::UpperArmL,
-                Seg::ForearmL,
-                Seg::ThighL,
-                Seg::ShankL,
-                Seg::FootL,
-            ),
-            Side::Right => (
-                Seg::UpperArmR,
-                Seg::ForearmR,
-                Seg::ThighR,
-                Seg::ShankR,
-                Seg::FootR,
-            ),
+            Side::Left => (Seg::UpperArmL, Seg::ForearmL, Seg::ThighL, Seg::ShankL, Seg::FootL),
+            Side::Right => (Seg::UpperArmR, Seg::ForearmR, Seg::ThighR, Seg::ShankR, Seg::FootR),
         };
-        t.limb(
-            ua,
-            BodyPart::Arm(side),
-            d.upper_arm,
-            &|u| ((0.05 - 0.012 * u) * s, (0.048 - 0.01 * u) * s),
-            24,
-            8,
-            28,
-        );
-        t.limb(
-            fa,
-            BodyPart::Arm(side),
-            d.forearm,
-            &|u| ((0.04 - 0.014 * u) * s, (0.038 - 0.01 * u) * s),
-            20,
-            8,
-            28,
-        );
+        t.limb(ua, BodyPart::Arm(side), d.upper_arm, &|u| ((0.05 - 0.012 * u) * s, (0.048 - 0.01 * u) * s), 24, 8, 28);
+        t.limb(fa, BodyPart::Arm(side), d.forearm, &|u| ((0.04 - 0.014 * u) * s, (0.038 - 0.01 * u) * s), 20, 8, 28);
         // Hand: a flat rounded block past the forearm's end.
         let len = d.forearm;
         t.column(
@@ -880,10 +777,7 @@ fn rot_z(a: f64) -> Rotation3<f64> {
     Rotation3::from_axis_angle(&Vector3::z_axis(), a)
 }
 fn iso(r: Rotation3<f64>, p: Point3<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(p.coords),
-        UnitQuaternion::from_rotation_matrix(&r),
-    )
+    Isometry3::from_parts(Translation3::from(p.coords), UnitQuaternion::from_rotation_matrix(&r))
 }
 
 fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
@@ -896,11 +790,7 @@ fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
 
 /// Sagittal joint angles from keypoints and the pelvis frame, as the module
 /// docs define them (degrees).
-pub fn joint_angles_from_keypoints(
-    kp: &[Point3<f64>; 11],
-    pelvis: &Rotation3<f64>,
-    side: Side,
-) -> JointAngles {
+pub fn joint_angles_from_keypoints(kp: &[Point3<f64>; 11], pelvis: &Rotation3<f64>, side: Side) -> JointAngles {
     let hip = kp[crate::body::hip(side).index()];
     let knee = kp[crate::body::knee(side).index()];
     let ankle = kp[crate::body::ankle(side).index()];
@@ -910,11 +800,7 @@ pub fn joint_angles_from_keypoints(
     let hip_flexion_deg = d.x.atan2(-d.z).to_degrees();
     let knee_flexion_deg = 180.0 - angle_between(&(hip - knee), &(ankle - knee)).to_degrees();
     let ankle_dorsiflexion_deg = 90.0 - angle_between(&(knee - ankle), &(toe - heel)).to_degrees();
-    JointAngles {
-        hip_flexion_deg,
-        knee_flexion_deg,
-        ankle_dorsiflexion_deg,
-    }
+    JointAngles { hip_flexion_deg, knee_flexion_deg, ankle_dorsiflexion_deg }
 }
 
 impl Actor {
@@ -929,21 +815,11 @@ impl Actor {
             if value.is_finite() && value >= lo && value <= hi {
                 Ok(())
             } else {
-                Err(ActorError::BadParam {
-                    field,
-                    value,
-                    range,
-                })
+                Err(ActorError::BadParam { field, value, range })
             }
         };
         check("height_m", params.height_m, 1.0, 2.3, "[1.0, 2.3] m")?;
-        check(
-            "cadence_steps_per_min",
-            params.cadence_steps_per_min,
-            40.0,
-            200.0,
-            "[40, 200] steps/min",
-        )?;
+        check("cadence_steps_per_min", params.cadence_steps_per_min, 40.0, 200.0, "[40, 200] steps/min")?;
         check("speed_m_s", params.speed_m_s, 0.0, 3.0, "[0, 3] m/s")?;
         check("step_width_m", params.step_width_m, 0.0, 0.4, "[0, 0.4] m")?;
         let dims = Dims::new(params.height_m);
@@ -994,9 +870,7 @@ impl Actor {
             .iter()
             .find(|e| e.event == GaitEvent::IC && e.side == Side::Right)
             .map(|e| e.t)
-            .ok_or_else(|| ActorError::Kinematics {
-                reason: "no right initial contact".into(),
-            })?;
+            .ok_or_else(|| ActorError::Kinematics { reason: "no right initial contact".into() })?;
         actor.phase0 = ic / actor.cycle_s();
         actor.events = actor.detect_events()?;
         Ok(actor)
@@ -1014,9 +888,7 @@ impl Actor {
 
     /// The 30 keyframe times in `[0, cycle_s)`, evenly spaced from t = 0.
     pub fn keyframe_times(&self) -> Vec<f64> {
-        (0..KEYFRAMES)
-            .map(|i| i as f64 * self.cycle_s() / KEYFRAMES as f64)
-            .collect()
+        (0..KEYFRAMES).map(|i| i as f64 * self.cycle_s() / KEYFRAMES as f64).collect()
     }
 
     fn phase_of(&self, t: f64) -> f64 {
@@ -1044,29 +916,16 @@ impl Actor {
     pub fn driving_angles_at(&self, t: f64, side: Side) -> JointAngles {
         let p = self.phase_of(t) + if side == Side::Left { 0.5 } else { 0.0 };
         let (h, k, a) = self.curves.eval(p);
-        JointAngles {
-            hip_flexion_deg: h,
-            knee_flexion_deg: k,
-            ankle_dorsiflexion_deg: a,
-        }
+        JointAngles { hip_flexion_deg: h, knee_flexion_deg: k, ankle_dorsiflexion_deg: a }
     }
 
     /// The labelled body mesh at time t, world frame.
     pub fn mesh_at(&self, t: f64) -> ActorMesh {
         let pose = self.pose_at_phase(self.phase_of(t));
-        let vertices = self
-            .template
-            .local
-            .iter()
-            .zip(&self.template.seg)
-            .map(|(p, &s)| pose.seg[s as usize] * p)
-            .collect();
+        let vertices =
+            self.template.local.iter().zip(&self.template.seg).map(|(p, &s)| pose.seg[s as usize] * p).collect();
         ActorMesh {
-            mesh: Mesh {
-                vertices,
-                triangles: self.template.tris.clone(),
-                normals: None,
-            },
+            mesh: Mesh { vertices, triangles: self.template.tris.clone(), normals: None },
             parts: self.template.parts.clone(),
         }
     }
@@ -1113,14 +972,10 @@ impl Actor {
             let ph = phase + if side == Side::Left { 0.5 } else { 0.0 };
             let (h, k, a) = self.curves.eval(ph);
             let h = self.hip_mean + self.hip_scale * (h - self.hip_mean);
-            let (h, k, a) = (
-                h.to_radians() + extra[side_idx(side)][1],
-                k.to_radians(),
-                a.to_radians(),
-            );
+            let (h, k, a) = (h.to_radians() + extra[side_idx(side)][1], k.to_radians(), a.to_radians());
             let hip = pelvis_c + r_anat * Vector3::new(0.0, sgn * d.hip_half, 0.0);
-            let chain = rot_y(-h) * Vector3::new(0.0, 0.0, -d.thigh)
-                + rot_y(-(h - k)) * Vector3::new(0.0, 0.0, -d.shank);
+            let chain =
+                rot_y(-h) * Vector3::new(0.0, 0.0, -d.thigh) + rot_y(-(h - k)) * Vector3::new(0.0, 0.0, -d.shank);
             // Hip adduction so that the ankle stays on its lateral line.
             let target = sgn * 0.5 * self.params.step_width_m;
             let ankle_y = |g: f64| hip.y + (r_anat * rot_x(g) * chain).y;
@@ -1153,21 +1008,16 @@ impl Actor {
             let beta = beta_kin - wflat * beta_kin.min(0.0) + extra[side_idx(side)][0];
             let r_foot = rot_z(psi) * rot_y(-beta);
             let i = side_idx(side);
-            let (th, sh, ft) = (
-                [Seg::ThighL, Seg::ThighR][i],
-                [Seg::ShankL, Seg::ShankR][i],
-                [Seg::FootL, Seg::FootR][i],
-            );
+            let (th, sh, ft) =
+                ([Seg::ThighL, Seg::ThighR][i], [Seg::ShankL, Seg::ShankR][i], [Seg::FootL, Seg::FootR][i]);
             seg[th as usize] = iso(r_thigh, hip);
             seg[sh as usize] = iso(r_shank, knee);
             seg[ft as usize] = iso(r_foot, ankle);
             kp[crate::body::hip(side).index()] = hip;
             kp[crate::body::knee(side).index()] = knee;
             kp[crate::body::ankle(side).index()] = ankle;
-            kp[crate::body::heel(side).index()] =
-                ankle + r_foot * Vector3::new(d.heel_kp_x(), 0.0, -d.ankle_h);
-            kp[crate::body::toe(side).index()] =
-                ankle + r_foot * Vector3::new(d.toe_kp_x(), 0.0, -d.ankle_h);
+            kp[crate::body::heel(side).index()] = ankle + r_foot * Vector3::new(d.heel_kp_x(), 0.0, -d.ankle_h);
+            kp[crate::body::toe(side).index()] = ankle + r_foot * Vector3::new(d.toe_kp_x(), 0.0, -d.ankle_h);
         }
         // Trunk, counter-rotating against the pelvis, slightly leaning forward.
         let r_torso = rot_z(-0.5 * rot) * rot_y(3.0f64.to_radians());
@@ -1181,8 +1031,7 @@ impl Actor {
             let wa = 2.0 * PI * ph;
             let flex = (-18.0 * wa.cos() + 4.0).to_radians();
             let elbow = (22.0 - 10.0 * wa.cos()).to_radians();
-            let shoulder =
-                lumbar + r_torso * Vector3::new(0.0, sgn * d.shoulder_half, d.shoulder_z);
+            let shoulder = lumbar + r_torso * Vector3::new(0.0, sgn * d.shoulder_half, d.shoulder_z);
             let r_up = r_torso * rot_x(sgn * 7.0f64.to_radians()) * rot_y(-flex);
             let elbow_p = shoulder + r_up * Vector3::new(0.0, 0.0, -d.upper_arm);
             let r_fore = r_up * rot_y(-elbow);
@@ -1190,11 +1039,7 @@ impl Actor {
             seg[[Seg::UpperArmL, Seg::UpperArmR][i] as usize] = iso(r_up, shoulder);
             seg[[Seg::ForearmL, Seg::ForearmR][i] as usize] = iso(r_fore, elbow_p);
         }
-        Pose {
-            seg,
-            pelvis_frame: r_anat,
-            keypoints: kp,
-        }
+        Pose { seg, pelvis_frame: r_anat, keypoints: kp }
     }
 
     /// Lowest sole point of one foot in a pose: (world z, sole index).
@@ -1217,14 +1062,10 @@ impl Actor {
     /// in swing, closer than [`SWING_CLEARANCE_M`] to it) is rotated about its
     /// ankle just enough to clear it.
     fn pose_z(&self, phase: f64) -> Pose {
-        let leg_phase =
-            |side: Side| (phase + if side == Side::Left { 0.5 } else { 0.0 }).rem_euclid(1.0);
+        let leg_phase = |side: Side| (phase + if side == Side::Left { 0.5 } else { 0.0 }).rem_euclid(1.0);
         let mut extra = [[0.0; 2]; 2];
         let mut pose = self.raw_pose(phase, extra);
-        let h = [
-            -self.lowest(&pose, Side::Left).0,
-            -self.lowest(&pose, Side::Right).0,
-        ];
+        let h = [-self.lowest(&pose, Side::Left).0, -self.lowest(&pose, Side::Right).0];
         let zp = [Side::Left, Side::Right]
             .iter()
             .map(|&s| h[side_idx(s)] - 0.3 * unsupport_w(leg_phase(s)))
@@ -1394,12 +1235,7 @@ impl Actor {
         }
         let state = |t: f64| {
             let pose = self.pose_at_phase(self.phase_of(t));
-            let mut st = State {
-                contact: [false; 2],
-                heel: [false; 2],
-                full: [false; 2],
-                ankle_x: [0.0; 2],
-            };
+            let mut st = State { contact: [false; 2], heel: [false; 2], full: [false; 2], ankle_x: [0.0; 2] };
             for side in [Side::Left, Side::Right] {
                 let i = side_idx(side);
                 let (h, to) = self.region_heights(&pose, side);
@@ -1433,22 +1269,10 @@ impl Actor {
             let preds: [EventPredicate<'_, State>; 5] = [
                 (GaitEvent::IC, true, Box::new(move |s: &State| s.contact[i])),
                 (GaitEvent::FF, true, Box::new(move |s: &State| s.full[i])),
-                (
-                    GaitEvent::HR,
-                    false,
-                    Box::new(move |s: &State| s.heel[i] && s.contact[i]),
-                ),
-                (
-                    GaitEvent::TO,
-                    false,
-                    Box::new(move |s: &State| s.contact[i]),
-                ),
+                (GaitEvent::HR, false, Box::new(move |s: &State| s.heel[i] && s.contact[i])),
+                (GaitEvent::TO, false, Box::new(move |s: &State| s.contact[i])),
                 // FA: this foot swings (no contact) and its ankle passes the other's.
-                (
-                    GaitEvent::FA,
-                    true,
-                    Box::new(move |s: &State| s.ankle_x[i] > s.ankle_x[o]),
-                ),
+                (GaitEvent::FA, true, Box::new(move |s: &State| s.ankle_x[i] > s.ankle_x[o])),
             ];
             for (ev, rising, f) in preds.iter() {
                 let mut found = Vec::new();
@@ -1472,25 +1296,13 @@ impl Actor {
                         ),
                     });
                 }
-                events.push(EventTime {
-                    event: *ev,
-                    side,
-                    t: found[0],
-                });
+                events.push(EventTime { event: *ev, side, t: found[0] });
             }
         }
         // CIC: the other foot's IC.
-        let ics: Vec<EventTime> = events
-            .iter()
-            .filter(|e| e.event == GaitEvent::IC)
-            .copied()
-            .collect();
+        let ics: Vec<EventTime> = events.iter().filter(|e| e.event == GaitEvent::IC).copied().collect();
         for e in ics {
-            events.push(EventTime {
-                event: GaitEvent::CIC,
-                side: e.side.other(),
-                t: e.t,
-            });
+            events.push(EventTime { event: GaitEvent::CIC, side: e.side.other(), t: e.t });
         }
         // Times within a hair of the cycle end wrap to 0.
         for e in &mut events {
@@ -1516,33 +1328,22 @@ mod tests {
     fn builtin_curves_parse() {
         let c = NormativeCurves::builtin();
         let (h, k, a) = c.eval(0.0);
-        assert!(
-            (h - 35.8264).abs() < 1e-9 && (k - 5.5537).abs() < 1e-9 && (a + 2.0993).abs() < 1e-9
-        );
+        assert!((h - 35.8264).abs() < 1e-9 && (k - 5.5537).abs() < 1e-9 && (a + 2.0993).abs() < 1e-9);
         assert!(NormativeCurves::parse("cycle_pct,x\n0,1\n", "f.csv").is_err());
-        let e = NormativeCurves::parse("cycle_pct,hip_flexion_mean_deg,knee_flexion_mean_deg,ankle_dorsiflexion_mean_deg\n0,a,1,1\n", "f.csv")
-            .unwrap_err()
-            .to_string();
+        let e = NormativeCurves::parse(
+            "cycle_pct,hip_flexion_mean_deg,knee_flexion_mean_deg,ankle_dorsiflexion_mean_deg\n0,a,1,1\n",
+            "f.csv",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("line 2") && e.ends_with("f.csv"), "{e}");
     }
 
     #[test]
     fn bad_params_are_rejected() {
-        let p = ActorParams {
-            height_m: 0.2,
-            ..ActorParams::default()
-        };
-        assert!(matches!(
-            Actor::new(p),
-            Err(ActorError::BadParam {
-                field: "height_m",
-                ..
-            })
-        ));
-        let p = ActorParams {
-            cadence_steps_per_min: f64::NAN,
-            ..ActorParams::default()
-        };
+        let p = ActorParams { height_m: 0.2, ..ActorParams::default() };
+        assert!(matches!(Actor::new(p), Err(ActorError::BadParam { field: "height_m", .. })));
+        let p = ActorParams { cadence_steps_per_min: f64::NAN, ..ActorParams::default() };
         assert!(Actor::new(p).is_err());
     }
 
@@ -1576,23 +1377,12 @@ mod tests {
         assert!(ev.windows(2).all(|w| w[0].t <= w[1].t));
         for side in [Side::Left, Side::Right] {
             let t = |e: GaitEvent| {
-                let ic = ev
-                    .iter()
-                    .find(|x| x.event == GaitEvent::IC && x.side == side)
-                    .unwrap()
-                    .t;
-                let te = ev
-                    .iter()
-                    .find(|x| x.event == e && x.side == side)
-                    .unwrap()
-                    .t;
+                let ic = ev.iter().find(|x| x.event == GaitEvent::IC && x.side == side).unwrap().t;
+                let te = ev.iter().find(|x| x.event == e && x.side == side).unwrap().t;
                 (te - ic).rem_euclid(cyc) / cyc
             };
             let seq: Vec<f64> = GaitEvent::ALL.iter().map(|&e| t(e)).collect();
-            assert!(
-                seq.windows(2).all(|w| w[0] < w[1]),
-                "{side:?} events out of order: {seq:?}"
-            );
+            assert!(seq.windows(2).all(|w| w[0] < w[1]), "{side:?} events out of order: {seq:?}");
             let stance = t(GaitEvent::TO);
             assert!((0.56..=0.66).contains(&stance), "stance {stance}");
             assert!((0.47..=0.53).contains(&t(GaitEvent::CIC)));
@@ -1600,10 +1390,7 @@ mod tests {
             assert!((0.25..=0.45).contains(&t(GaitEvent::HR)));
             assert!((0.68..=0.85).contains(&t(GaitEvent::FA)));
         }
-        let ric = ev
-            .iter()
-            .find(|x| x.event == GaitEvent::IC && x.side == Side::Right)
-            .unwrap();
+        let ric = ev.iter().find(|x| x.event == GaitEvent::IC && x.side == Side::Right).unwrap();
         assert!(ric.t < 1e-3, "t = 0 is the right IC");
         // At the right IC the right foot is just touching.
         assert!(a.foot_clearance_at(0.0, Side::Right).abs() < CONTACT_EPS_M + 1e-6);
@@ -1616,40 +1403,24 @@ mod tests {
         let a = shared();
         let cyc = a.cycle_s();
         let ev = a.events();
-        let find = |e: GaitEvent| {
-            ev.iter()
-                .find(|x| x.event == e && x.side == Side::Right)
-                .unwrap()
-                .t
-        };
+        let find = |e: GaitEvent| ev.iter().find(|x| x.event == e && x.side == Side::Right).unwrap().t;
         let (ff, hr) = (find(GaitEvent::FF), find(GaitEvent::HR));
         for n in 0..120 {
             let t = n as f64 * cyc / 120.0;
             for side in [Side::Left, Side::Right] {
-                assert!(
-                    a.foot_clearance_at(t, side) > -0.005,
-                    "foot below floor at t = {t}"
-                );
+                assert!(a.foot_clearance_at(t, side) > -0.005, "foot below floor at t = {t}");
             }
             if t > ff + 0.02 && t < hr - 0.02 {
                 let dt = 1e-3;
                 let v = (a.keypoints_at(t + dt)[Keypoint::RHeel.index()].x
                     - a.keypoints_at(t - dt)[Keypoint::RHeel.index()].x)
                     / (2.0 * dt);
-                assert!(
-                    (v + a.params().speed_m_s).abs() < 0.03,
-                    "stance heel speed {v} at t = {t}"
-                );
+                assert!((v + a.params().speed_m_s).abs() < 0.03, "stance heel speed {v} at t = {t}");
             }
         }
         assert!(a.mean_slip_m_s().abs() < 1e-3);
         let m = a.mesh_at(0.3 * cyc);
-        let zmin = m
-            .mesh
-            .vertices
-            .iter()
-            .map(|p| p.z)
-            .fold(f64::INFINITY, f64::min);
+        let zmin = m.mesh.vertices.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
         assert!(zmin > -0.005 && zmin < 0.002, "mesh lowest point {zmin}");
     }
 
@@ -1658,8 +1429,7 @@ mod tests {
         let a = shared();
         let cyc = a.cycle_s();
         let kp0 = a.keypoints_at(0.0);
-        let len =
-            |k: &[Point3<f64>; 11], p: Keypoint, q: Keypoint| (k[p.index()] - k[q.index()]).norm();
+        let len = |k: &[Point3<f64>; 11], p: Keypoint, q: Keypoint| (k[p.index()] - k[q.index()]).norm();
         let (thigh, shank, foot) = (
             len(&kp0, Keypoint::RHip, Keypoint::RKnee),
             len(&kp0, Keypoint::RKnee, Keypoint::RAnkle),
@@ -1677,22 +1447,14 @@ mod tests {
             for side in [Side::Left, Side::Right] {
                 let ja = a.joint_angles_at(t, side);
                 // Knee flexion by the law of cosines, independently.
-                let (h, kn, an) = (
-                    crate::body::hip(side),
-                    crate::body::knee(side),
-                    crate::body::ankle(side),
-                );
+                let (h, kn, an) = (crate::body::hip(side), crate::body::knee(side), crate::body::ankle(side));
                 let (l1, l2, l3) = (len(&k, h, kn), len(&k, kn, an), len(&k, h, an));
-                let inner = ((l1 * l1 + l2 * l2 - l3 * l3) / (2.0 * l1 * l2))
-                    .clamp(-1.0, 1.0)
-                    .acos()
-                    .to_degrees();
+                let inner = ((l1 * l1 + l2 * l2 - l3 * l3) / (2.0 * l1 * l2)).clamp(-1.0, 1.0).acos().to_degrees();
                 assert!((180.0 - inner - ja.knee_flexion_deg).abs() < 1e-6);
                 let dr = a.driving_angles_at(t, side);
                 worst[0] = worst[0].max((ja.hip_flexion_deg - dr.hip_flexion_deg).abs());
                 worst[1] = worst[1].max((ja.knee_flexion_deg - dr.knee_flexion_deg).abs());
-                worst[2] =
-                    worst[2].max((ja.ankle_dorsiflexion_deg - dr.ankle_dorsiflexion_deg).abs());
+                worst[2] = worst[2].max((ja.ankle_dorsiflexion_deg - dr.ankle_dorsiflexion_deg).abs());
             }
         }
         // The geometry follows the driving curves closely: the knee exactly,
@@ -1710,12 +1472,7 @@ mod tests {
         let n = m.mesh.vertices.len();
         assert!((20_000..=50_000).contains(&n), "{n} vertices");
         assert_eq!(m.parts.len(), n);
-        assert!(
-            m.mesh
-                .triangles
-                .iter()
-                .all(|t| t.iter().all(|&i| (i as usize) < n))
-        );
+        assert!(m.mesh.triangles.iter().all(|t| t.iter().all(|&i| (i as usize) < n)));
         // Each part's surface is closed and oriented outward: positive volume.
         let mut vol: std::collections::HashMap<BodyPart, f64> = std::collections::HashMap::new();
         for t in &m.mesh.triangles {
@@ -1726,12 +1483,7 @@ mod tests {
         assert!(vol.values().all(|&v| v > 0.0), "{vol:?}");
         let total: f64 = vol.values().sum();
         assert!((0.04..0.12).contains(&total), "body volume {total} m^3");
-        let zmax = m
-            .mesh
-            .vertices
-            .iter()
-            .map(|p| p.z)
-            .fold(f64::NEG_INFINITY, f64::max);
+        let zmax = m.mesh.vertices.iter().map(|p| p.z).fold(f64::NEG_INFINITY, f64::max);
         assert!((1.65..1.85).contains(&zmax), "top of head {zmax}");
         let b = Actor::new(ActorParams::default()).unwrap().mesh_at(0.2);
         assert_eq!(m.mesh, b.mesh);
@@ -1762,13 +1514,7 @@ mod tests {
     fn print_summary() {
         let a = actor();
         for e in a.events() {
-            eprintln!(
-                "{:?} {:?} {:.3} ({:.1} %)",
-                e.event,
-                e.side,
-                e.t,
-                100.0 * e.t / a.cycle_s()
-            );
+            eprintln!("{:?} {:?} {:.3} ({:.1} %)", e.event, e.side, e.t, 100.0 * e.t / a.cycle_s());
         }
         eprintln!("slip {} scale {}", a.mean_slip_m_s(), a.hip_scale());
         let m = a.mesh_at(0.0);

@@ -48,11 +48,7 @@ pub fn dimensions(data: &[u8]) -> Option<(u32, u32)> {
 /// Whether the data starts with SOI and ends with EOI (trailing zero padding,
 /// which some UVC firmwares add, is allowed).
 pub fn looks_complete(data: &[u8]) -> bool {
-    let end = data
-        .iter()
-        .rposition(|&b| b != 0)
-        .map(|p| p + 1)
-        .unwrap_or(0);
+    let end = data.iter().rposition(|&b| b != 0).map(|p| p + 1).unwrap_or(0);
     end >= 4 && data[0] == 0xFF && data[1] == 0xD8 && data[end - 2] == 0xFF && data[end - 1] == 0xD9
 }
 
@@ -70,9 +66,7 @@ mod tests {
             height: 48,
             format: turbojpeg::PixelFormat::RGB,
         };
-        let jpeg = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1)
-            .unwrap()
-            .to_vec();
+        let jpeg = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).unwrap().to_vec();
         assert_eq!(dimensions(&jpeg), Some((64, 48)));
         assert!(looks_complete(&jpeg));
         assert!(!looks_complete(&jpeg[..jpeg.len() / 2]));

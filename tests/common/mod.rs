@@ -20,10 +20,7 @@ pub fn write_rig(dir: &Path, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
     let text = std::fs::read_to_string(repo("firmware-config/synthetic.toml")).unwrap();
     let mut t: toml::Table = toml::from_str(&text).unwrap();
     if let Some(toml::Value::Table(s)) = t.get_mut("synthetic") {
-        s.insert(
-            "cache_dir".into(),
-            toml::Value::String(cache_dir().display().to_string()),
-        );
+        s.insert("cache_dir".into(), toml::Value::String(cache_dir().display().to_string()));
     }
     edit(&mut t);
     let path = dir.join("rig.toml");
@@ -73,12 +70,7 @@ impl Gaitd {
             .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .unwrap();
-        let mut d = Gaitd {
-            child,
-            socket,
-            prefix: prefix.to_string(),
-            log,
-        };
+        let mut d = Gaitd { child, socket, prefix: prefix.to_string(), log };
         d.wait_ready();
         d
     }
@@ -87,22 +79,13 @@ impl Gaitd {
         let t0 = Instant::now();
         loop {
             if let Some(st) = self.child.try_wait().unwrap() {
-                panic!(
-                    "gaitd exited early ({st}): {}",
-                    std::fs::read_to_string(&self.log).unwrap_or_default()
-                );
+                panic!("gaitd exited early ({st}): {}", std::fs::read_to_string(&self.log).unwrap_or_default());
             }
-            if self.socket.exists()
-                && gaitctl(&["--socket", self.socket.to_str().unwrap(), "status"])
-                    .status
-                    .success()
+            if self.socket.exists() && gaitctl(&["--socket", self.socket.to_str().unwrap(), "status"]).status.success()
             {
                 return;
             }
-            assert!(
-                t0.elapsed() < Duration::from_secs(900),
-                "gaitd not ready after 15 minutes"
-            );
+            assert!(t0.elapsed() < Duration::from_secs(900), "gaitd not ready after 15 minutes");
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -139,17 +122,10 @@ impl Drop for Gaitd {
 
 /// Runs gaitctl.
 pub fn gaitctl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_gaitctl"))
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(env!("CARGO_BIN_EXE_gaitctl")).args(args).output().unwrap()
 }
 
 /// Stdout and stderr as text.
 pub fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }

@@ -55,43 +55,25 @@ fn gaitd_path(explicit: &Option<PathBuf>) -> Result<PathBuf> {
 
 /// Runs the demo.
 pub fn run(args: DemoArgs) -> Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let out = args.out.canonicalize()?;
     let socket = out.join("gaitd.sock");
     let prefix = format!("gaitrig-demo-{}", std::process::id());
-    let cache = args
-        .cache_dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("/var/tmp/gaitrig/synthetic-cache"));
-    let mut rig: toml::Table = if args.fakecam {
-        crate::fakecam::v4l2_rig(&out)?
-    } else {
-        toml::from_str(SYNTHETIC_RIG)?
-    };
+    let cache = args.cache_dir.clone().unwrap_or_else(|| PathBuf::from("/var/tmp/gaitrig/synthetic-cache"));
+    let mut rig: toml::Table =
+        if args.fakecam { crate::fakecam::v4l2_rig(&out)? } else { toml::from_str(SYNTHETIC_RIG)? };
     if let Some(toml::Value::Table(s)) = rig.get_mut("synthetic") {
-        s.insert(
-            "cache_dir".into(),
-            toml::Value::String(cache.display().to_string()),
-        );
+        s.insert("cache_dir".into(), toml::Value::String(cache.display().to_string()));
     }
     let config_path = out.join("rig.toml");
     std::fs::write(&config_path, toml::to_string(&rig)?)?;
     let cfg = gaitrig::config::load(&config_path)?;
-    let _fakecam = if args.fakecam {
-        Some(crate::fakecam::spawn(&config_path, &out)?)
-    } else {
-        None
-    };
+    let _fakecam = if args.fakecam { Some(crate::fakecam::spawn(&config_path, &out)?) } else { None };
     let cameras: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
 
     let log_path = out.join("gaitd.log");
     let log = std::fs::File::create(&log_path)?;
-    println!(
-        "starting gaitd on the synthetic rig ({} cameras); log: {}",
-        cameras.len(),
-        log_path.display()
-    );
+    println!("starting gaitd on the synthetic rig ({} cameras); log: {}", cameras.len(), log_path.display());
     let child = Command::new(gaitd_path(&args.gaitd)?)
         .arg("--config")
         .arg(&config_path)
@@ -110,10 +92,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let monitor = Monitor::start(
         &prefix,
         &cameras,
-        MonitorOptions {
-            buffer: cfg.publish.subscriber_buffer,
-            ..Default::default()
-        },
+        MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() },
         clock,
     )?;
     let started = crate::simple_quiet(&socket, Request::Start { record: None })?;
@@ -125,11 +104,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let frames: u64 = s.cameras.iter().map(|c| c.frames).sum();
         let lost: u64 = s.cameras.iter().map(|c| c.lost + c.publish_dropped).sum();
         let fps: Vec<String> = s.cameras.iter().map(|c| format!("{:.1}", c.fps)).collect();
-        println!(
-            "{:>4.0} s  frames {frames:>6}  lost {lost}  fps [{}]",
-            t0.elapsed().as_secs_f64(),
-            fps.join(" ")
-        );
+        println!("{:>4.0} s  frames {frames:>6}  lost {lost}  fps [{}]", t0.elapsed().as_secs_f64(), fps.join(" "));
     }
     let status = crate::fetch_status(&socket)?;
     println!("{}", crate::simple_quiet(&socket, Request::Stop)?);
@@ -142,10 +117,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mut ok = true;
     println!("\nseen by a separate subscriber process:");
     for r in &reports {
-        let clean = r.sequence_gaps == 0
-            && r.bad_headers == 0
-            && r.bad_payloads == 0
-            && r.non_increasing_timestamps == 0;
+        let clean =
+            r.sequence_gaps == 0 && r.bad_headers == 0 && r.bad_payloads == 0 && r.non_increasing_timestamps == 0;
         ok &= clean && r.frames > 0;
         println!(
             "  {:<8} {:>6} frames, seq {}..{}, gaps {}, bad headers {}, bad payloads {}, non-increasing timestamps {}",
@@ -170,10 +143,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)?)?;
     println!("\nsummary: {}", summary_path.display());
     if !ok {
-        bail!(
-            "the subscriber saw gaps or bad frames; see {}",
-            summary_path.display()
-        );
+        bail!("the subscriber saw gaps or bad frames; see {}", summary_path.display());
     }
     Ok(())
 }
@@ -190,9 +160,7 @@ fn wait_ready(socket: &Path, daemon: &mut DaemonGuard, log: &Path) -> Result<()>
                 tail.into_iter().rev().collect::<Vec<_>>().join("\n")
             );
         }
-        if client::request(socket, &Request::Status, Duration::from_secs(2)).is_ok()
-            && socket.exists()
-        {
+        if client::request(socket, &Request::Status, Duration::from_secs(2)).is_ok() && socket.exists() {
             if let Ok(s) = crate::fetch_status(socket) {
                 if !s.cameras.is_empty() {
                     return Ok(());
@@ -204,10 +172,7 @@ fn wait_ready(socket: &Path, daemon: &mut DaemonGuard, log: &Path) -> Result<()>
             said = true;
         }
         if t0.elapsed() > Duration::from_secs(1800) {
-            bail!(
-                "gaitd did not become ready within 30 minutes; see {}",
-                log.display()
-            );
+            bail!("gaitd did not become ready within 30 minutes; see {}", log.display());
         }
         std::thread::sleep(Duration::from_millis(200));
     }

@@ -15,13 +15,9 @@ const V4L2_RIG: &str = include_str!("../../../firmware-config/rig.toml");
 pub fn v4l2_rig(out: &Path) -> Result<toml::Table> {
     let mut rig: toml::Table = toml::from_str(V4L2_RIG)?;
     let mut v = toml::Table::new();
-    v.insert(
-        "dev_root".into(),
-        toml::Value::String(out.join("dev").display().to_string()),
-    );
+    v.insert("dev_root".into(), toml::Value::String(out.join("dev").display().to_string()));
     rig.insert("v4l2".into(), toml::Value::Table(v));
-    rig.entry("synthetic")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    rig.entry("synthetic").or_insert_with(|| toml::Value::Table(toml::Table::new()));
     Ok(rig)
 }
 
@@ -46,9 +42,7 @@ pub fn spawn(config: &Path, out: &Path) -> Result<FakecamGuard> {
     if let Err(why) = gaitrig::fakecam::fuse_available() {
         bail!("--fakecam needs FUSE: {why}");
     }
-    let exe = std::env::current_exe()
-        .context("cannot find this program's path")?
-        .with_file_name("gait-fakecam");
+    let exe = std::env::current_exe().context("cannot find this program's path")?.with_file_name("gait-fakecam");
     let log_path = out.join("gait-fakecam.log");
     let log = std::fs::File::create(&log_path)?;
     println!(
@@ -71,10 +65,7 @@ pub fn spawn(config: &Path, out: &Path) -> Result<FakecamGuard> {
     std::io::BufReader::new(stdout).read_line(&mut line)?;
     if !line.contains("\"ready\":true") {
         let status = guard.child.wait()?;
-        bail!(
-            "gait-fakecam did not start ({status}); see {}",
-            log_path.display()
-        );
+        bail!("gait-fakecam did not start ({status}); see {}", log_path.display());
     }
     Ok(guard)
 }

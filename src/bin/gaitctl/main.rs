@@ -131,27 +131,14 @@ pub fn render_status(s: &Status) -> String {
         (true, Some(t)) => format!("capturing for {t:.1} s"),
         _ => "stopped".to_string(),
     };
-    let _ = writeln!(
-        out,
-        "rig {} ({:?}), gaitd {} pid {}: {state}",
-        s.rig, s.source, s.version, s.pid
-    );
+    let _ = writeln!(out, "rig {} ({:?}), gaitd {} pid {}: {state}", s.rig, s.source, s.version, s.pid);
     if let Some(r) = &s.recording {
         let _ = writeln!(out, "recording to {}", r.display());
     }
     let _ = writeln!(
         out,
         "{:<10} {:<10} {:>8} {:>7} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
-        "camera",
-        "state",
-        "frames",
-        "fps",
-        "lost",
-        "corrupt",
-        "dropped",
-        "timeouts",
-        "last seq",
-        "last ts (s)"
+        "camera", "state", "frames", "fps", "lost", "corrupt", "dropped", "timeouts", "last seq", "last ts (s)"
     );
     for c in &s.cameras {
         let _ = writeln!(
@@ -165,12 +152,8 @@ pub fn render_status(s: &Status) -> String {
             c.corrupt,
             c.publish_dropped,
             c.timeouts,
-            c.last_sequence
-                .map(|v| v.to_string())
-                .unwrap_or_else(|| "-".into()),
-            c.last_capture_ns
-                .map(|v| format!("{:.6}", v as f64 / 1e9))
-                .unwrap_or_else(|| "-".into()),
+            c.last_sequence.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
+            c.last_capture_ns.map(|v| format!("{:.6}", v as f64 / 1e9)).unwrap_or_else(|| "-".into()),
         );
         if let Some(e) = &c.error {
             let _ = writeln!(out, "           ! {e}");

@@ -93,10 +93,7 @@ fn links_in(dir: &Path) -> Vec<(PathBuf, PathBuf)> {
 }
 
 fn fourcc_str(f: u32) -> String {
-    f.to_le_bytes()
-        .iter()
-        .map(|&b| if b.is_ascii_graphic() { b as char } else { '?' })
-        .collect()
+    f.to_le_bytes().iter().map(|&b| if b.is_ascii_graphic() { b as char } else { '?' }).collect()
 }
 
 /// Lists the capture devices under `dev_root` (`video*` nodes and `v4l/by-*` links).
@@ -107,21 +104,13 @@ pub fn list_cameras(dev_root: &Path, sys_root: &Path) -> Vec<CameraListing> {
         .map(|rd| {
             rd.filter_map(|e| e.ok())
                 .map(|e| e.path())
-                .filter(|p| {
-                    p.file_name()
-                        .is_some_and(|n| n.to_string_lossy().starts_with("video"))
-                })
+                .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("video")))
                 .collect()
         })
         .unwrap_or_default();
     nodes.sort_by_key(|p| {
-        let n = p
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        n.trim_start_matches("video")
-            .parse::<u32>()
-            .unwrap_or(u32::MAX)
+        let n = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        n.trim_start_matches("video").parse::<u32>().unwrap_or(u32::MAX)
     });
     let mut out = Vec::new();
     for node in nodes {
@@ -135,39 +124,21 @@ pub fn list_cameras(dev_root: &Path, sys_root: &Path) -> Vec<CameraListing> {
         if caps.device_caps & v4l::v4l_sys::V4L2_CAP_VIDEO_CAPTURE == 0 {
             continue; // uvcvideo's metadata node
         }
-        let name = node
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        let name = node.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let (controller, speed) = match topology::controller_from_sysfs(&name, sys_root) {
             Some((c, s)) => (Some(c), s),
             None => (topology::controller_of_bus_info(&caps.bus_info), None),
         };
-        let ids: Vec<PathBuf> = by_id
-            .iter()
-            .filter(|(_, t)| *t == canon)
-            .map(|(l, _)| l.clone())
-            .collect();
-        let paths: Vec<PathBuf> = by_path
-            .iter()
-            .filter(|(_, t)| *t == canon)
-            .map(|(l, _)| l.clone())
-            .collect();
-        let serial = std::fs::read_to_string(
-            sys_root
-                .join("class/video4linux")
-                .join(&name)
-                .join("device/../serial"),
-        )
-        .ok()
-        .map(|s| s.trim().to_string())
-        .or_else(|| {
-            ids.iter().find_map(|l| {
-                l.file_name().and_then(|n| {
-                    selector::serial_of_by_id(&n.to_string_lossy()).map(str::to_string)
+        let ids: Vec<PathBuf> = by_id.iter().filter(|(_, t)| *t == canon).map(|(l, _)| l.clone()).collect();
+        let paths: Vec<PathBuf> = by_path.iter().filter(|(_, t)| *t == canon).map(|(l, _)| l.clone()).collect();
+        let serial = std::fs::read_to_string(sys_root.join("class/video4linux").join(&name).join("device/../serial"))
+            .ok()
+            .map(|s| s.trim().to_string())
+            .or_else(|| {
+                ids.iter().find_map(|l| {
+                    l.file_name().and_then(|n| selector::serial_of_by_id(&n.to_string_lossy()).map(str::to_string))
                 })
-            })
-        });
+            });
         let mut formats = Vec::new();
         for (f, desc) in dev.enum_formats().unwrap_or_default() {
             let mut sizes = Vec::new();
@@ -179,17 +150,9 @@ pub fn list_cameras(dev_root: &Path, sys_root: &Path) -> Vec<CameraListing> {
                     .filter(|(n, _)| *n > 0)
                     .map(|(n, d)| d as f64 / n as f64)
                     .collect();
-                sizes.push(SizeListing {
-                    width: w,
-                    height: h,
-                    fps,
-                });
+                sizes.push(SizeListing { width: w, height: h, fps });
             }
-            formats.push(FormatListing {
-                fourcc: fourcc_str(f),
-                description: desc,
-                sizes,
-            });
+            formats.push(FormatListing { fourcc: fourcc_str(f), description: desc, sizes });
         }
         out.push(CameraListing {
             path: node,
@@ -211,9 +174,7 @@ pub fn list_cameras(dev_root: &Path, sys_root: &Path) -> Vec<CameraListing> {
 pub fn group_by_controller(cams: Vec<CameraListing>) -> Vec<ControllerGroup> {
     let mut map: BTreeMap<String, Vec<CameraListing>> = BTreeMap::new();
     for c in cams {
-        map.entry(c.controller.clone().unwrap_or_else(|| "unknown".into()))
-            .or_default()
-            .push(c);
+        map.entry(c.controller.clone().unwrap_or_else(|| "unknown".into())).or_default().push(c);
     }
     map.into_iter()
         .map(|(controller, cameras)| {
@@ -248,10 +209,7 @@ pub fn render(groups: &[ControllerGroup]) -> String {
         s.push_str("no V4L2 capture devices found\n");
     }
     for g in groups {
-        let speed = g
-            .speed_mbps
-            .map(|v| format!("{v} Mbit/s"))
-            .unwrap_or_else(|| "speed unknown".into());
+        let speed = g.speed_mbps.map(|v| format!("{v} Mbit/s")).unwrap_or_else(|| "speed unknown".into());
         let _ = writeln!(
             s,
             "USB controller {} ({speed}): {} camera(s), ~{:.0} of ~{:.0} Mbit/s isochronous",
@@ -264,14 +222,7 @@ pub fn render(groups: &[ControllerGroup]) -> String {
             let _ = writeln!(s, "  {w}");
         }
         for c in &g.cameras {
-            let _ = writeln!(
-                s,
-                "  {}  {} [{}]  bus {}",
-                c.path.display(),
-                c.card,
-                c.driver,
-                c.bus_info
-            );
+            let _ = writeln!(s, "  {}  {} [{}]  bus {}", c.path.display(), c.card, c.driver, c.bus_info);
             let _ = writeln!(s, "    serial: {}", c.serial.as_deref().unwrap_or("-"));
             for l in c.by_id.iter().chain(&c.by_path) {
                 let _ = writeln!(s, "    {}", l.display());

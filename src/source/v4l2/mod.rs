@@ -172,40 +172,23 @@ impl SequenceTracker {
 
 /// Checks a payload is one complete JPEG (SOI first, EOI last, trailing
 /// padding of zero bytes allowed) whose header says `width` x `height`.
-pub fn check_jpeg(
-    data: &[u8],
-    width: u32,
-    height: u32,
-    dec: &mut turbojpeg::Decompressor,
-) -> Result<(), String> {
+pub fn check_jpeg(data: &[u8], width: u32, height: u32, dec: &mut turbojpeg::Decompressor) -> Result<(), String> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err("no JPEG start marker".into());
     }
-    let end = data
-        .iter()
-        .rposition(|&b| b != 0)
-        .map(|i| i + 1)
-        .unwrap_or(0);
+    let end = data.iter().rposition(|&b| b != 0).map(|i| i + 1).unwrap_or(0);
     if end < 2 || data[end - 2] != 0xFF || data[end - 1] != 0xD9 {
         return Err("no JPEG end marker (truncated frame)".into());
     }
-    let h = dec
-        .read_header(data)
-        .map_err(|e| format!("bad JPEG header: {e}"))?;
+    let h = dec.read_header(data).map_err(|e| format!("bad JPEG header: {e}"))?;
     if h.width != width as usize || h.height != height as usize {
-        return Err(format!(
-            "JPEG is {}x{}, the stream is {width}x{height}",
-            h.width, h.height
-        ));
+        return Err(format!("JPEG is {}x{}, the stream is {width}x{height}", h.width, h.height));
     }
     Ok(())
 }
 
 fn fourcc_str(f: u32) -> String {
-    f.to_le_bytes()
-        .iter()
-        .map(|&b| if b.is_ascii_graphic() { b as char } else { '?' })
-        .collect()
+    f.to_le_bytes().iter().map(|&b| if b.is_ascii_graphic() { b as char } else { '?' }).collect()
 }
 
 struct Stream {
@@ -291,27 +274,17 @@ impl V4l2Source {
             bump(&self.counters.disconnects);
             self.stream = None;
             self.dev = None;
-            return SourceError::Disconnected {
-                camera,
-                detail: format!("{what}: {e} (ENODEV)"),
-            };
+            return SourceError::Disconnected { camera, detail: format!("{what}: {e} (ENODEV)") };
         }
         SourceError::Io {
             camera,
             source: std::io::Error::new(e.kind(), format!("{what}: {e}")),
-            path: self
-                .dev
-                .as_ref()
-                .map(|d| d.path.clone())
-                .unwrap_or_else(|| self.selector_path()),
+            path: self.dev.as_ref().map(|d| d.path.clone()).unwrap_or_else(|| self.selector_path()),
         }
     }
 
     fn setup(&self, message: String) -> SourceError {
-        SourceError::Setup {
-            camera: self.cfg.id.clone(),
-            message,
-        }
+        SourceError::Setup { camera: self.cfg.id.clone(), message }
     }
 
     fn close(&mut self) {
@@ -328,28 +301,17 @@ impl V4l2Source {
     fn negotiate(&mut self, dev: &sys::Dev) -> Result<(u32, u32, u32, u64), SourceError> {
         let m = self.cfg.mode.clone();
         let want = m.fourcc();
-        let formats = dev
-            .enum_formats()
-            .map_err(|e| self.fail("VIDIOC_ENUM_FMT", e))?;
+        let formats = dev.enum_formats().map_err(|e| self.fail("VIDIOC_ENUM_FMT", e))?;
         if !formats.iter().any(|(f, _)| *f == want) {
-            let offered: Vec<String> = formats
-                .iter()
-                .map(|(f, d)| format!("{} ({d})", fourcc_str(*f)))
-                .collect();
+            let offered: Vec<String> = formats.iter().map(|(f, d)| format!("{} ({d})", fourcc_str(*f))).collect();
             return Err(self.setup(format!(
                 "the device does not offer format {} (it offers {}): {}",
                 m.format,
-                if offered.is_empty() {
-                    "none".into()
-                } else {
-                    offered.join(", ")
-                },
+                if offered.is_empty() { "none".into() } else { offered.join(", ") },
                 dev.path.display()
             )));
         }
-        let (w, h, f, _size) = dev
-            .s_fmt(m.width, m.height, want)
-            .map_err(|e| self.fail("VIDIOC_S_FMT", e))?;
+        let (w, h, f, _size) = dev.s_fmt(m.width, m.height, want).map_err(|e| self.fail("VIDIOC_S_FMT", e))?;
         if f != want {
             return Err(self.setup(format!(
                 "asked for {} {}x{}, the driver set {} {w}x{h}; gaitrig needs {}: {}",
@@ -367,24 +329,11 @@ impl V4l2Source {
                 m.width, m.height, m.width, m.height
             ));
         }
-        let (num, den) = dev
-            .s_parm(1, m.fps)
-            .map_err(|e| self.fail("VIDIOC_S_PARM", e))?;
-        let period_ns = if den == 0 {
-            m.period_ns()
-        } else {
-            num as u64 * 1_000_000_000 / den as u64
-        };
-        let granted_fps = if num == 0 {
-            0.0
-        } else {
-            den as f64 / num as f64
-        };
+        let (num, den) = dev.s_parm(1, m.fps).map_err(|e| self.fail("VIDIOC_S_PARM", e))?;
+        let period_ns = if den == 0 { m.period_ns() } else { num as u64 * 1_000_000_000 / den as u64 };
+        let granted_fps = if num == 0 { 0.0 } else { den as f64 / num as f64 };
         if (granted_fps - m.fps as f64).abs() > 0.01 {
-            self.adjustments.push(format!(
-                "frame rate: asked {} fps, the driver set {granted_fps:.2} fps",
-                m.fps
-            ));
+            self.adjustments.push(format!("frame rate: asked {} fps, the driver set {granted_fps:.2} fps", m.fps));
         }
         Ok((w, h, f, period_ns))
     }
@@ -393,19 +342,10 @@ impl V4l2Source {
         if self.cfg.controls.is_empty() {
             return Ok(());
         }
-        let offered = dev
-            .query_controls()
-            .map_err(|e| self.fail("VIDIOC_QUERYCTRL", e))?;
-        let by_name: std::collections::HashMap<String, sys::CtrlInfo> = offered
-            .iter()
-            .map(|c| (controls::v4l2_ctl_name(&c.name), c.clone()))
-            .collect();
-        let wanted: Vec<(String, ControlValue)> = self
-            .cfg
-            .controls
-            .iter()
-            .map(|(k, v)| (k.clone(), *v))
-            .collect();
+        let offered = dev.query_controls().map_err(|e| self.fail("VIDIOC_QUERYCTRL", e))?;
+        let by_name: std::collections::HashMap<String, sys::CtrlInfo> =
+            offered.iter().map(|c| (controls::v4l2_ctl_name(&c.name), c.clone())).collect();
+        let wanted: Vec<(String, ControlValue)> = self.cfg.controls.iter().map(|(k, v)| (k.clone(), *v)).collect();
         let order = controls::write_order(wanted.iter().map(|(k, _)| k.as_str()));
         for name in order {
             let Some((_, value)) = wanted.iter().find(|(k, _)| k == name) else {
@@ -420,11 +360,7 @@ impl V4l2Source {
                 names.sort();
                 self.adjustments.push(format!(
                     "control {name}: the device has no such control (it has {})",
-                    names
-                        .iter()
-                        .map(|s| s.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    names.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
                 ));
                 continue;
             };
@@ -440,23 +376,19 @@ impl V4l2Source {
                         Some(libc::ERANGE) => format!(" (out of range {}..{})", info.min, info.max),
                         _ => String::new(),
                     };
-                    self.adjustments
-                        .push(format!("control {name}: setting {v} failed: {e}{why}"));
+                    self.adjustments.push(format!("control {name}: setting {v} failed: {e}{why}"));
                     continue;
                 }
             }
             match dev.get_control(info.id) {
                 Ok(got) if got != v => {
-                    self.adjustments
-                        .push(format!("control {name}: asked {v}, the driver kept {got}"));
+                    self.adjustments.push(format!("control {name}: asked {v}, the driver kept {got}"));
                 }
                 Ok(_) => {}
                 Err(e) if e.raw_os_error() == Some(libc::ENODEV) => {
                     return Err(self.fail("VIDIOC_G_EXT_CTRLS", e));
                 }
-                Err(e) => self
-                    .adjustments
-                    .push(format!("control {name}: reading it back failed: {e}")),
+                Err(e) => self.adjustments.push(format!("control {name}: reading it back failed: {e}")),
             }
         }
         Ok(())
@@ -488,10 +420,7 @@ impl V4l2Source {
     }
 
     fn controller_of(&self, path: &Path, bus_info: &str) -> Option<String> {
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         topology::controller_from_sysfs(&name, &self.opts.sys_root)
             .map(|(c, _)| c)
             .or_else(|| topology::controller_of_bus_info(bus_info))
@@ -506,12 +435,8 @@ impl FrameSource for V4l2Source {
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         self.close();
         self.adjustments.clear();
-        let path = selector::resolve(&self.cfg.selector, &self.opts.dev_root).map_err(|e| {
-            SourceError::Disconnected {
-                camera: self.cfg.id.clone(),
-                detail: e.to_string(),
-            }
-        })?;
+        let path = selector::resolve(&self.cfg.selector, &self.opts.dev_root)
+            .map_err(|e| SourceError::Disconnected { camera: self.cfg.id.clone(), detail: e.to_string() })?;
         let dev = sys::Dev::open(&path).map_err(|e| {
             if matches!(e.raw_os_error(), Some(libc::ENODEV) | Some(libc::ENOENT)) {
                 SourceError::Disconnected {
@@ -519,16 +444,10 @@ impl FrameSource for V4l2Source {
                     detail: format!("open: {e}: {}", path.display()),
                 }
             } else {
-                SourceError::Io {
-                    camera: self.cfg.id.clone(),
-                    source: e,
-                    path: path.clone(),
-                }
+                SourceError::Io { camera: self.cfg.id.clone(), source: e, path: path.clone() }
             }
         })?;
-        let caps = dev
-            .querycap()
-            .map_err(|e| self.fail("VIDIOC_QUERYCAP", e))?;
+        let caps = dev.querycap().map_err(|e| self.fail("VIDIOC_QUERYCAP", e))?;
         let need = sys_caps::VIDEO_CAPTURE | sys_caps::STREAMING;
         if caps.device_caps & need != need {
             return Err(self.setup(format!(
@@ -548,13 +467,7 @@ impl FrameSource for V4l2Source {
         if caps.card.starts_with("Gaitrig Fakecam") {
             src_flags |= flags::EMULATED;
         }
-        let mut description = format!(
-            "{} ({}, {}) at {}",
-            caps.card,
-            caps.driver,
-            caps.bus_info,
-            path.display()
-        );
+        let mut description = format!("{} ({}, {}) at {}", caps.card, caps.driver, caps.bus_info, path.display());
         if !self.adjustments.is_empty() {
             description.push_str("; driver adjusted: ");
             description.push_str(&self.adjustments.join("; "));
@@ -581,11 +494,7 @@ impl FrameSource for V4l2Source {
 
     fn start(&mut self) -> Result<(), SourceError> {
         let Some(dev) = self.dev.take() else {
-            return Err(SourceError::State {
-                camera: self.cfg.id.clone(),
-                call: "start",
-                state: "not open",
-            });
+            return Err(SourceError::State { camera: self.cfg.id.clone(), call: "start", state: "not open" });
         };
         let r = self.start_on(&dev);
         self.dev = Some(dev);
@@ -602,18 +511,10 @@ impl FrameSource for V4l2Source {
     fn next(&mut self, timeout: Duration) -> Result<Frame<'_>, SourceError> {
         let camera = self.cfg.id.clone();
         let Some(dev) = self.dev.as_ref() else {
-            return Err(SourceError::State {
-                camera,
-                call: "next",
-                state: "not open",
-            });
+            return Err(SourceError::State { camera, call: "next", state: "not open" });
         };
         let Some(stream) = self.stream.as_mut() else {
-            return Err(SourceError::State {
-                camera,
-                call: "next",
-                state: "not streaming",
-            });
+            return Err(SourceError::State { camera, call: "next", state: "not streaming" });
         };
         if let Some(i) = stream.lent.take()
             && let Err(e) = dev.qbuf(i)
@@ -632,19 +533,12 @@ impl FrameSource for V4l2Source {
         });
         loop {
             let Some(dev) = self.dev.as_ref() else {
-                return Err(SourceError::State {
-                    camera,
-                    call: "next",
-                    state: "not open",
-                });
+                return Err(SourceError::State { camera, call: "next", state: "not open" });
             };
             let now = self.clock.now();
             if now >= deadline {
                 bump(&self.counters.timeouts);
-                return Err(SourceError::Timeout {
-                    camera,
-                    waited_ms: timeout.as_millis() as u64,
-                });
+                return Err(SourceError::Timeout { camera, waited_ms: timeout.as_millis() as u64 });
             }
             let wait_ms = deadline.since(now).div_ceil(1_000_000).min(i32::MAX as u64) as i32;
             let revents = match dev.poll(wait_ms) {
@@ -668,10 +562,7 @@ impl FrameSource for V4l2Source {
             }
             let mut skip: Option<String> = None;
             if b.index as usize >= n_maps {
-                skip = Some(format!(
-                    "driver returned buffer index {} of {n_maps}",
-                    b.index
-                ));
+                skip = Some(format!("driver returned buffer index {} of {n_maps}", b.index));
                 bump(&self.counters.driver_errors);
             } else if b.flags & v4l::v4l_sys::V4L2_BUF_FLAG_ERROR != 0 {
                 skip = Some("buffer flagged ERROR by the driver".into());
@@ -681,10 +572,7 @@ impl FrameSource for V4l2Source {
                 bump(&self.counters.driver_errors);
             }
             if skip.is_none() && info.fourcc == FOURCC_MJPG {
-                let data = self
-                    .stream
-                    .as_ref()
-                    .map(|s| s.maps[b.index as usize].bytes(b.bytesused as usize));
+                let data = self.stream.as_ref().map(|s| s.maps[b.index as usize].bytes(b.bytesused as usize));
                 if let (Some(data), Some(dec)) = (data, self.dec.as_mut())
                     && let Err(why) = check_jpeg(data, info.width, info.height, dec)
                 {
@@ -701,11 +589,7 @@ impl FrameSource for V4l2Source {
                     return Err(self.fail("VIDIOC_QBUF", e));
                 }
                 tracing::trace!(camera = %camera, sequence = wide, "frame skipped: {reason}");
-                return Err(SourceError::Corrupt {
-                    camera,
-                    sequence: wide,
-                    reason,
-                });
+                return Err(SourceError::Corrupt { camera, sequence: wide, reason });
             }
             let stamp = timestamp::capture_time(b.flags, b.sec, b.usec, dequeued_at);
             if !stamp.from_driver && !self.warned_clock {
@@ -715,11 +599,7 @@ impl FrameSource for V4l2Source {
             bump(&self.counters.frames);
             tracing::trace!(camera = %camera, sequence = wide, bytes = b.bytesused, "frame");
             let Some(stream) = self.stream.as_mut() else {
-                return Err(SourceError::State {
-                    camera,
-                    call: "next",
-                    state: "not streaming",
-                });
+                return Err(SourceError::State { camera, call: "next", state: "not streaming" });
             };
             stream.lent = Some(b.index);
             let data = stream.maps[b.index as usize].bytes(b.bytesused as usize);
@@ -764,9 +644,7 @@ impl V4l2Source {
             return Ok(());
         }
         let want = self.opts.buffers.max(MIN_BUFFERS);
-        let got = dev
-            .reqbufs(want)
-            .map_err(|e| self.fail("VIDIOC_REQBUFS", e))?;
+        let got = dev.reqbufs(want).map_err(|e| self.fail("VIDIOC_REQBUFS", e))?;
         if got < MIN_BUFFERS {
             return Err(self.setup(format!(
                 "the driver granted {got} MMAP buffers, gaitrig needs at least {MIN_BUFFERS}: {}",
@@ -775,9 +653,7 @@ impl V4l2Source {
         }
         let mut maps = Vec::with_capacity(got as usize);
         for i in 0..got {
-            let (off, len) = dev
-                .querybuf(i)
-                .map_err(|e| self.fail("VIDIOC_QUERYBUF", e))?;
+            let (off, len) = dev.querybuf(i).map_err(|e| self.fail("VIDIOC_QUERYBUF", e))?;
             let m = dev.map(off, len).map_err(|e| self.fail("mmap", e))?;
             maps.push(m);
         }
@@ -786,11 +662,7 @@ impl V4l2Source {
         }
         if let Err(e) = dev.streamon() {
             if e.raw_os_error() == Some(libc::ENOSPC) {
-                let bus = self
-                    .caps
-                    .as_ref()
-                    .map(|c| c.bus_info.clone())
-                    .unwrap_or_default();
+                let bus = self.caps.as_ref().map(|c| c.bus_info.clone()).unwrap_or_default();
                 let controller = self.controller_of(&dev.path, &bus);
                 let sharing = self.sharing_controller(controller.as_deref());
                 let m = &self.cfg.mode;
@@ -803,10 +675,7 @@ impl V4l2Source {
                     &self.selector_path(),
                 );
                 // The message already names camera and path; strip the duplicate camera prefix.
-                let msg = msg
-                    .strip_prefix(&format!("camera {}: ", self.cfg.id))
-                    .unwrap_or(&msg)
-                    .to_string();
+                let msg = msg.strip_prefix(&format!("camera {}: ", self.cfg.id)).unwrap_or(&msg).to_string();
                 return Err(self.setup(msg));
             }
             return Err(self.fail("VIDIOC_STREAMON", e));
@@ -819,15 +688,8 @@ impl V4l2Source {
 
 /// The rig's V4L2 cameras, as the daemon runs them (`[v4l2]` settings, and
 /// every camera's selector as a peer for the ENOSPC message).
-pub fn rig_sources(
-    config: &crate::config::RigConfig,
-    clock: &SharedClock,
-) -> Vec<Box<dyn FrameSource>> {
-    let peers: Vec<(String, String)> = config
-        .cameras
-        .iter()
-        .map(|c| (c.id.clone(), c.selector.clone()))
-        .collect();
+pub fn rig_sources(config: &crate::config::RigConfig, clock: &SharedClock) -> Vec<Box<dyn FrameSource>> {
+    let peers: Vec<(String, String)> = config.cameras.iter().map(|c| (c.id.clone(), c.selector.clone())).collect();
     let opts = V4l2Options {
         buffers: config.v4l2.buffers.max(MIN_BUFFERS),
         dev_root: config.v4l2.dev_root.clone(),
@@ -837,10 +699,7 @@ pub fn rig_sources(
     config
         .cameras
         .iter()
-        .map(|c| {
-            Box::new(V4l2Source::new(c.clone(), clock.clone(), opts.clone()))
-                as Box<dyn FrameSource>
-        })
+        .map(|c| Box::new(V4l2Source::new(c.clone(), clock.clone(), opts.clone())) as Box<dyn FrameSource>)
         .collect()
 }
 
@@ -882,18 +741,10 @@ mod tests {
         let mut padded = good.clone();
         padded.extend_from_slice(&[0, 0, 0]);
         assert!(check_jpeg(&padded, 32, 16, &mut dec).is_ok());
-        assert!(
-            check_jpeg(&good, 64, 16, &mut dec)
-                .unwrap_err()
-                .contains("32x16")
-        );
+        assert!(check_jpeg(&good, 64, 16, &mut dec).unwrap_err().contains("32x16"));
         let mut bad = good.clone();
         crate::fakecam::faults::corrupt_jpeg(&mut bad);
-        assert!(
-            check_jpeg(&bad, 32, 16, &mut dec)
-                .unwrap_err()
-                .contains("end marker")
-        );
+        assert!(check_jpeg(&bad, 32, 16, &mut dec).unwrap_err().contains("end marker"));
         assert!(check_jpeg(&[1, 2, 3], 32, 16, &mut dec).is_err());
     }
 

@@ -23,9 +23,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum SelectorError {
     /// Nothing at the path (unplugged, or a typo).
-    #[error(
-        "no device at selector {selector:?} (unplugged? `gaitctl cameras` lists what is present): {path}"
-    )]
+    #[error("no device at selector {selector:?} (unplugged? `gaitctl cameras` lists what is present): {path}")]
     Missing {
         /// The selector.
         selector: String,
@@ -43,9 +41,7 @@ pub enum SelectorError {
         dir: PathBuf,
     },
     /// Several links carry the serial.
-    #[error(
-        "USB serial {serial:?} matches several cameras ({matches}); use a by-path selector: {dir}"
-    )]
+    #[error("USB serial {serial:?} matches several cameras ({matches}); use a by-path selector: {dir}")]
     Ambiguous {
         /// The serial.
         serial: String,
@@ -77,38 +73,24 @@ pub fn resolve(selector: &str, dev_root: &Path) -> Result<PathBuf, SelectorError
     let link = if let Some(serial) = selector.strip_prefix("serial:") {
         let dir = dev_root.join("v4l/by-id");
         let names: Vec<String> = std::fs::read_dir(&dir)
-            .map(|rd| {
-                rd.filter_map(|e| e.ok())
-                    .map(|e| e.file_name().to_string_lossy().into_owned())
-                    .collect()
-            })
+            .map(|rd| rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect())
             .unwrap_or_default();
-        let mut matches: Vec<&String> = names
-            .iter()
-            .filter(|n| serial_of_by_id(n) == Some(serial) && n.ends_with("-video-index0"))
-            .collect();
+        let mut matches: Vec<&String> =
+            names.iter().filter(|n| serial_of_by_id(n) == Some(serial) && n.ends_with("-video-index0")).collect();
         matches.sort();
         match matches.as_slice() {
             [one] => dir.join(one),
             [] => {
                 return Err(SelectorError::NoSerial {
                     serial: serial.to_string(),
-                    present: if names.is_empty() {
-                        "none".into()
-                    } else {
-                        names.join(", ")
-                    },
+                    present: if names.is_empty() { "none".into() } else { names.join(", ") },
                     dir,
                 });
             }
             many => {
                 return Err(SelectorError::Ambiguous {
                     serial: serial.to_string(),
-                    matches: many
-                        .iter()
-                        .map(|s| s.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", "),
+                    matches: many.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "),
                     dir,
                 });
             }
@@ -116,10 +98,7 @@ pub fn resolve(selector: &str, dev_root: &Path) -> Result<PathBuf, SelectorError
     } else {
         remap(selector, dev_root)
     };
-    std::fs::canonicalize(&link).map_err(|_| SelectorError::Missing {
-        selector: selector.to_string(),
-        path: link,
-    })
+    std::fs::canonicalize(&link).map_err(|_| SelectorError::Missing { selector: selector.to_string(), path: link })
 }
 
 #[cfg(test)]
@@ -133,31 +112,18 @@ mod tests {
         let root = d.path();
         std::fs::create_dir_all(root.join("v4l/by-id")).unwrap();
         std::fs::write(root.join("video3"), b"").unwrap();
-        std::os::unix::fs::symlink(
-            "../../video3",
-            root.join("v4l/by-id/usb-A_B_SER1-video-index0"),
-        )
-        .unwrap();
+        std::os::unix::fs::symlink("../../video3", root.join("v4l/by-id/usb-A_B_SER1-video-index0")).unwrap();
         let want = std::fs::canonicalize(root.join("video3")).unwrap();
-        assert_eq!(
-            resolve("/dev/v4l/by-id/usb-A_B_SER1-video-index0", root).unwrap(),
-            want
-        );
+        assert_eq!(resolve("/dev/v4l/by-id/usb-A_B_SER1-video-index0", root).unwrap(), want);
         assert_eq!(resolve("serial:SER1", root).unwrap(), want);
         let e = resolve("serial:NOPE", root).unwrap_err().to_string();
         assert!(e.contains("usb-A_B_SER1-video-index0"), "{e}");
-        assert!(matches!(
-            resolve("/dev/v4l/by-id/gone", root),
-            Err(SelectorError::Missing { .. })
-        ));
+        assert!(matches!(resolve("/dev/v4l/by-id/gone", root), Err(SelectorError::Missing { .. })));
     }
 
     #[test]
     fn by_id_serials() {
-        assert_eq!(
-            serial_of_by_id("usb-046d_HD_Pro_Webcam_C920_ABCD1234-video-index1"),
-            Some("ABCD1234")
-        );
+        assert_eq!(serial_of_by_id("usb-046d_HD_Pro_Webcam_C920_ABCD1234-video-index1"), Some("ABCD1234"));
         assert_eq!(serial_of_by_id("garbage"), None);
     }
 }

@@ -85,10 +85,7 @@ pub struct Dev {
 
 impl std::fmt::Debug for Dev {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Dev")
-            .field("fd", &self.fd)
-            .field("path", &self.path)
-            .finish()
+        f.debug_struct("Dev").field("fd", &self.fd).field("path", &self.path).finish()
     }
 }
 
@@ -97,11 +94,7 @@ impl Dev {
     pub fn open(path: &Path) -> io::Result<Dev> {
         let dev = v4l::Device::with_path(path)?;
         let fd = dev.handle().fd();
-        Ok(Dev {
-            dev,
-            fd,
-            path: path.to_path_buf(),
-        })
+        Ok(Dev { dev, fd, path: path.to_path_buf() })
     }
 
     /// The `v4l` crate's device (for its safe enumeration calls).
@@ -119,17 +112,8 @@ impl Dev {
     pub fn querycap(&self) -> io::Result<Caps> {
         let mut c: sys::v4l2_capability = zeroed();
         self.ioctl(vidioc::VIDIOC_QUERYCAP, &mut c)?;
-        let device_caps = if c.capabilities & sys::V4L2_CAP_DEVICE_CAPS != 0 {
-            c.device_caps
-        } else {
-            c.capabilities
-        };
-        Ok(Caps {
-            driver: cstr(&c.driver),
-            card: cstr(&c.card),
-            bus_info: cstr(&c.bus_info),
-            device_caps,
-        })
+        let device_caps = if c.capabilities & sys::V4L2_CAP_DEVICE_CAPS != 0 { c.device_caps } else { c.capabilities };
+        Ok(Caps { driver: cstr(&c.driver), card: cstr(&c.card), bus_info: cstr(&c.bus_info), device_caps })
     }
 
     /// VIDIOC_ENUM_FMT: (fourcc, description).
@@ -176,12 +160,7 @@ impl Dev {
     }
 
     /// VIDIOC_ENUM_FRAMEINTERVALS: discrete intervals (numerator, denominator).
-    pub fn enum_intervals(
-        &self,
-        fourcc: u32,
-        width: u32,
-        height: u32,
-    ) -> io::Result<Vec<(u32, u32)>> {
+    pub fn enum_intervals(&self, fourcc: u32, width: u32, height: u32) -> io::Result<Vec<(u32, u32)>> {
         let mut out = Vec::new();
         for index in 0..64 {
             let mut f: sys::v4l2_frmivalenum = zeroed();
@@ -226,10 +205,7 @@ impl Dev {
         let mut p: sys::v4l2_streamparm = zeroed();
         p.type_ = CAPTURE;
         let mut cap: sys::v4l2_captureparm = zeroed();
-        cap.timeperframe = sys::v4l2_fract {
-            numerator,
-            denominator,
-        };
+        cap.timeperframe = sys::v4l2_fract { numerator, denominator };
         p.parm.capture = cap;
         self.ioctl(vidioc::VIDIOC_S_PARM, &mut p)?;
         // SAFETY: a capture parm reply fills the capture member.
@@ -355,11 +331,7 @@ impl Dev {
 
     /// `poll` for POLLIN; returns `revents` (0 on timeout).
     pub fn poll(&self, timeout_ms: i32) -> io::Result<i16> {
-        let mut p = libc::pollfd {
-            fd: self.fd,
-            events: libc::POLLIN,
-            revents: 0,
-        };
+        let mut p = libc::pollfd { fd: self.fd, events: libc::POLLIN, revents: 0 };
         loop {
             // SAFETY: one valid pollfd.
             let n = unsafe { libc::poll(&mut p, 1, timeout_ms) };
@@ -388,10 +360,7 @@ impl Dev {
                 offset as libc::off_t,
             )
         }?;
-        Ok(Mapping {
-            ptr: ptr.cast::<u8>(),
-            len: length as usize,
-        })
+        Ok(Mapping { ptr: ptr.cast::<u8>(), len: length as usize })
     }
 }
 

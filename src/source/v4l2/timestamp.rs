@@ -40,25 +40,11 @@ pub struct Stamp {
 pub fn capture_time(buf_flags: u32, sec: i64, usec: i64, dequeued: MonoNs) -> Stamp {
     let monotonic = buf_flags & TIMESTAMP_MASK == TIMESTAMP_MONOTONIC;
     if !monotonic || sec < 0 || !(0..1_000_000).contains(&usec) {
-        return Stamp {
-            capture: dequeued,
-            flags: 0,
-            from_driver: false,
-        };
+        return Stamp { capture: dequeued, flags: 0, from_driver: false };
     }
-    let ns = (sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(usec as u64 * 1000);
-    let src = if buf_flags & TSTAMP_SRC_MASK == TSTAMP_SRC_SOE {
-        flags::TS_SOE
-    } else {
-        flags::TS_EOF
-    };
-    Stamp {
-        capture: MonoNs(ns),
-        flags: src,
-        from_driver: true,
-    }
+    let ns = (sec as u64).saturating_mul(1_000_000_000).saturating_add(usec as u64 * 1000);
+    let src = if buf_flags & TSTAMP_SRC_MASK == TSTAMP_SRC_SOE { flags::TS_SOE } else { flags::TS_EOF };
+    Stamp { capture: MonoNs(ns), flags: src, from_driver: true }
 }
 
 #[cfg(test)]
@@ -73,14 +59,7 @@ mod tests {
         assert_eq!(s.flags, flags::TS_EOF);
         assert_eq!(s.capture, MonoNs(1_000_000_000));
         let u = capture_time(0x4000, 1, 0, MonoNs(5));
-        assert_eq!(
-            u,
-            Stamp {
-                capture: MonoNs(5),
-                flags: 0,
-                from_driver: false
-            }
-        );
+        assert_eq!(u, Stamp { capture: MonoNs(5), flags: 0, from_driver: false });
         let bad = capture_time(TIMESTAMP_MONOTONIC, 1, 2_000_000, MonoNs(7));
         assert!(!bad.from_driver);
     }

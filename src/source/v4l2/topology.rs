@@ -35,20 +35,9 @@ pub fn controller_of_bus_info(bus_info: &str) -> Option<String> {
 
 /// The controller and link speed (Mbit/s) of a video node from sysfs, if it has an entry.
 pub fn controller_from_sysfs(video_name: &str, sys_root: &Path) -> Option<(String, Option<u32>)> {
-    let dev = std::fs::canonicalize(
-        sys_root
-            .join("class/video4linux")
-            .join(video_name)
-            .join("device"),
-    )
-    .ok()?;
-    let comps: Vec<String> = dev
-        .components()
-        .map(|c| c.as_os_str().to_string_lossy().into_owned())
-        .collect();
-    let usb = comps
-        .iter()
-        .position(|c| c.starts_with("usb") && c[3..].chars().all(|d| d.is_ascii_digit()))?;
+    let dev = std::fs::canonicalize(sys_root.join("class/video4linux").join(video_name).join("device")).ok()?;
+    let comps: Vec<String> = dev.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+    let usb = comps.iter().position(|c| c.starts_with("usb") && c[3..].chars().all(|d| d.is_ascii_digit()))?;
     let controller = comps.get(usb.checked_sub(1)?)?.clone();
     // The interface's parent directory is the USB device, which has `speed`.
     let speed = dev
@@ -92,16 +81,11 @@ pub fn enospc_message(
 ) -> String {
     let ctl = controller.unwrap_or("(unknown: no sysfs entry and no USB bus info)");
     let others = if sharing.is_empty() {
-        "no other camera of this rig is known to share it, so check other USB devices on it"
-            .to_string()
+        "no other camera of this rig is known to share it, so check other USB devices on it".to_string()
     } else {
         format!(
             "it is shared with {}",
-            sharing
-                .iter()
-                .map(|(l, b)| format!("{l} ({b})"))
-                .collect::<Vec<_>>()
-                .join(", ")
+            sharing.iter().map(|(l, b)| format!("{l} ({b})")).collect::<Vec<_>>().join(", ")
         )
     };
     format!(
@@ -121,14 +105,8 @@ mod tests {
 
     #[test]
     fn bus_info_parsing() {
-        assert_eq!(
-            controller_of_bus_info("usb-0000:03:00.0-1").as_deref(),
-            Some("0000:03:00.0")
-        );
-        assert_eq!(
-            controller_of_bus_info("usb-xhci-hcd.0.auto-1.1").as_deref(),
-            Some("xhci-hcd.0.auto")
-        );
+        assert_eq!(controller_of_bus_info("usb-0000:03:00.0-1").as_deref(), Some("0000:03:00.0"));
+        assert_eq!(controller_of_bus_info("usb-xhci-hcd.0.auto-1.1").as_deref(), Some("xhci-hcd.0.auto"));
         assert_eq!(controller_of_bus_info("platform:vivid-000"), None);
         assert_eq!(controller_of_bus_info("usb--1"), None);
     }
@@ -139,17 +117,10 @@ mod tests {
         let sys = d.path();
         let intf = sys.join("devices/pci0000:00/0000:00:14.0/usb2/2-1/2-1:1.0");
         std::fs::create_dir_all(intf.join("video4linux/video0")).unwrap();
-        std::fs::write(
-            sys.join("devices/pci0000:00/0000:00:14.0/usb2/2-1/speed"),
-            "5000\n",
-        )
-        .unwrap();
+        std::fs::write(sys.join("devices/pci0000:00/0000:00:14.0/usb2/2-1/speed"), "5000\n").unwrap();
         std::fs::create_dir_all(sys.join("class/video4linux/video0")).unwrap();
         std::os::unix::fs::symlink(&intf, sys.join("class/video4linux/video0/device")).unwrap();
-        assert_eq!(
-            controller_from_sysfs("video0", sys),
-            Some(("0000:00:14.0".to_string(), Some(5000)))
-        );
+        assert_eq!(controller_from_sysfs("video0", sys), Some(("0000:00:14.0".to_string(), Some(5000))));
         assert_eq!(controller_from_sysfs("video9", sys), None);
     }
 
@@ -162,11 +133,7 @@ mod tests {
             &[("cam0".into(), "usb-0000:00:14.0-1".into())],
             Path::new("/dev/v4l/by-id/x"),
         );
-        assert!(
-            m.contains("USB bandwidth")
-                && m.contains("cam0 (usb-0000:00:14.0-1)")
-                && m.contains("0000:00:14.0")
-        );
+        assert!(m.contains("USB bandwidth") && m.contains("cam0 (usb-0000:00:14.0-1)") && m.contains("0000:00:14.0"));
         assert!(m.ends_with("/dev/v4l/by-id/x"));
     }
 }
