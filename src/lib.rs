@@ -15,6 +15,7 @@ pub mod clock;
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod fakecam;
 pub mod mesh;
 pub mod gait;
 pub mod publish;

@@ -30,6 +30,7 @@
 //! ```
 
 pub mod trigger;
+pub mod v4l2;
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -108,6 +109,8 @@ pub struct RigConfig {
     /// Frameset assembly and timestamp offsets (see [`trigger::SyncSection`]).
     #[serde(default)]
     pub sync: trigger::SyncSection,
+    /// V4L2 cameras (used when `rig.source = "v4l2"`).
+    pub v4l2: v4l2::V4l2Section,
     /// The cameras.
     #[serde(rename = "camera")]
     pub cameras: Vec<CameraConfig>,
@@ -542,6 +545,7 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
     if let Some(speed) = cfg.replay.speed {
         v.range(&[Key("replay"), Key("speed")], speed, 0.01, 1000.0, "x")?;
     }
+    v4l2::validate(&v, &cfg.v4l2)?;
     if cfg.cameras.is_empty() {
         return Err(v.fail(&[Key("camera")], "at least one [[camera]] is required".into()));
     }

@@ -1,7 +1,9 @@
 //! `gaitctl`: what the operator types to run the rig.
 
+mod cameras;
 mod demo;
 mod record;
+mod fakecam;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -51,6 +53,8 @@ enum Cmd {
     Recover(record::RecoverArgs),
     /// Publish a recording on the live services, as captured.
     Replay(record::ReplayArgs),
+    /// List the V4L2 cameras present, grouped by USB controller.
+    Cameras(cameras::CamerasArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -102,6 +106,7 @@ fn run(args: Args) -> Result<()> {
         Cmd::Inspect(a) => record::inspect(a),
         Cmd::Recover(a) => record::recover(a),
         Cmd::Replay(a) => record::replay(a, &args.config),
+        Cmd::Cameras(c) => cameras::run(c),
     }
 }
 
