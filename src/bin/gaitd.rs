@@ -4,13 +4,14 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::config;
+use gaitrig::control::auth::{self, AccessPolicy};
 use gaitrig::control::server::ControlServer;
 use gaitrig::control::{Request, Response};
-use gaitrig::daemon::{Daemon, DaemonOptions, make_sources};
+use gaitrig::daemon::{Daemon, DaemonOptions, make_sources, notify, rt, signals};
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
-use tracing::{error, info};
+use tracing::{error, info, warn};
 
 /// The gaitrig capture daemon: grabs the rig's cameras, timestamps their
 /// frames and publishes them over iceoryx2 shared memory.
@@ -32,15 +33,17 @@ struct Args {
     /// Start capturing at once, without waiting for `gaitctl start`.
     #[arg(long)]
     start: bool,
+    /// The group whose members may use the control socket.
+    #[arg(long, default_value = auth::CONTROL_GROUP)]
+    control_group: String,
+    /// Real-time capture threads (SCHED_FIFO) and locked memory, where the
+    /// system allows them (gaitd.service passes it).
+    #[arg(long)]
+    realtime: bool,
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("GAITRIG_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    gaitrig::daemon::logging::init();
     gaitrig::publish::quiet_iceoryx2();
     match run(Args::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -52,25 +55,78 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    let notifier = Arc::new(notify::Notifier::from_env()?);
+    let (_signals, sig) = signals::spawn_flags()?;
+    if args.realtime {
+        rt::enable_capture_realtime();
+    }
     let cfg = config::load(&args.config)?;
     let socket = args.socket.clone().unwrap_or_else(|| cfg.control.socket.clone());
     let prefix = args.service_prefix.clone().unwrap_or_else(|| cfg.publish.service_prefix.clone());
     let clock: SharedClock = Arc::new(SystemClock);
     // Bind first: a second daemon on the same socket must fail before it renders or opens anything.
     let server = ControlServer::bind(&socket)?;
+    let policy = AccessPolicy::for_group(&args.control_group);
+    auth::secure_socket(server.path(), &policy)?;
     info!(config = %args.config.display(), socket = %socket.display(), prefix = %prefix, "gaitd starting");
     let options = DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
-    let mut daemon = Daemon::new(cfg, options, clock, sources).context("cannot start the daemon")?;
+    let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
+    if args.realtime {
+        rt::lock_memory();
+    }
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {
         let o = daemon.start(Default::default())?;
         info!("{}", o.message);
     }
+    // READY=1 now: every camera is open and (with --start) streaming, or reported missing.
+    let mut last_status = notify::summarize(&daemon.status());
+    if let Err(e) = notifier.ready(&last_status) {
+        warn!("{e}");
+    }
+    let watched = Arc::new(Mutex::new(daemon.camera_stats()));
+    let _watchdog = match notify::watchdog_period_from_env()? {
+        Some(period) => {
+            let w = Arc::clone(&watched);
+            let probe = move || notify::capture_progress(&w.lock().unwrap_or_else(PoisonError::into_inner));
+            info!(period_ms = period.as_millis() as u64, "watchdog on: pinging while every capture thread makes progress");
+            Some(notify::spawn_watchdog(Arc::clone(&notifier), period, probe, clock.clone())?)
+        }
+        None => None,
+    };
     let mut shutdown = false;
     while !shutdown {
-        server.serve_one(Duration::from_millis(200), &mut |_| true, &mut |req| match req {
+        if sig.terminate_requested() {
+            info!("termination signal: finishing the recording and stopping");
+            break;
+        }
+        if sig.take_reload() {
+            match signals::reload_allowed(daemon.is_capturing(), &args.config) {
+                Err(e) => {
+                    warn!("SIGHUP: {e}");
+                    let _ = notifier.status(&format!("{last_status}; reload refused: capture is running"));
+                }
+                Ok(()) => match config::load(&args.config) {
+                    Err(e) => error!("SIGHUP: configuration not reloaded, keeping the running one: {e}"),
+                    Ok(new_cfg) => {
+                        let _ = notifier.notify(&[notify::NotifyState::Reloading]);
+                        info!(config = %args.config.display(), "SIGHUP: reloading the configuration");
+                        watched.lock().unwrap_or_else(PoisonError::into_inner).clear();
+                        daemon.shutdown();
+                        gaitrig::daemon::preflight(&new_cfg, &options)?;
+                        let sources = make_sources(&new_cfg, &clock)?;
+                        daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources).context("cannot restart the daemon on the reloaded configuration")?;
+                        *watched.lock().unwrap_or_else(PoisonError::into_inner) = daemon.camera_stats();
+                        last_status = notify::summarize(&daemon.status());
+                        let _ = notifier.ready(&last_status);
+                        info!("configuration reloaded: {} cameras", daemon.config().cameras.len());
+                    }
+                },
+            }
+        }
+        server.serve_one(Duration::from_millis(200), &mut |s| auth::admit(&policy, s), &mut |req| match req {
             Request::Start { record } => match daemon.start(gaitrig::daemon::StartOptions { record }) {
                 Ok(o) => Response::done(o.changed, o.message),
                 Err(e) => Response::error(e.to_string()),
@@ -85,8 +141,15 @@ fn run(args: Args) -> Result<()> {
                 Response::done(true, "shutting down")
             }
         });
+        let line = notify::summarize(&daemon.status());
+        if line != last_status {
+            let _ = notifier.status(&line);
+            last_status = line;
+        }
     }
     info!("shutting down");
+    let _ = notifier.stopping("stopping: finishing the recording");
+    watched.lock().unwrap_or_else(PoisonError::into_inner).clear();
     daemon.shutdown();
     Ok(())
 }

@@ -3,18 +3,17 @@
 //!
 //! Two gates, both keyed to one group (`gaitrig` by default):
 //!
-//! 1. The socket file ([`bind_control_socket`]) lives in `/run/gaitrig/`
+//! 1. The socket file ([`secure_socket`]) lives in `/run/gaitrig/`
 //!    (the unit's `RuntimeDirectory=`), mode `0660`, group `gaitrig`. The
 //!    kernel refuses `connect()` to anyone else with `EACCES`, which
-//!    `gaitctl` turns into a plain message naming the group to join
-//!    ([`explain_connect_error`]).
+//!    `gaitctl` turns into a plain message naming the group to join.
 //! 2. After `accept()`, the daemon reads the peer's credentials
 //!    (`SO_PEERCRED`: pid, uid, gid) and its supplementary groups
 //!    (`/proc/<pid>/status`, or the group database when `/proc` hides the
 //!    peer, as under `ProtectProc=invisible`), decides with [`decide`], and
 //!    logs the decision. Allowed: root, the daemon's own user, and members
-//!    of the group. Everyone else gets [`AuthError::Denied`], whose message
-//!    says which group to join.
+//!    of the group. Everyone else gets [`AuthError::Denied`] as a protocol
+//!    error line ([`admit`]), whose message says which group to join.
 //!
 //! Without the group on the system (a developer's run), only root and the
 //! daemon's own user are allowed and the socket is made `0600`.
@@ -31,8 +30,9 @@ use nix::sys::socket::{getsockopt, sockopt::PeerCredentials};
 use nix::unistd::{Gid, Group, Uid, User};
 use std::ffi::CString;
 use std::io;
-use std::os::unix::fs::{FileTypeExt, PermissionsExt};
-use std::os::unix::net::{UnixListener, UnixStream};
+use std::io::{BufRead, Write};
+use std::os::unix::fs::PermissionsExt;
+use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 
 /// The group whose members may use the control socket.
@@ -58,34 +58,11 @@ pub enum AuthError {
         /// The group to join.
         group: String,
     },
-    /// The kernel refused `connect()` (socket permissions).
-    #[error(
-        "permission denied: only members of group {group} may control gaitd; join it with \
-         `sudo usermod -aG {group} $USER` and log in again: {path}"
-    )]
-    ConnectDenied {
-        /// The group to join.
-        group: String,
-        /// The socket.
-        path: PathBuf,
-    },
     /// `SO_PEERCRED` failed.
     #[error("cannot read the peer's credentials on the control socket: {source}")]
     PeerCred {
         /// The OS error.
         source: nix::Error,
-    },
-    /// A live daemon already listens on the socket.
-    #[error("another gaitd is already listening on the control socket: {path}")]
-    InUse {
-        /// The socket.
-        path: PathBuf,
-    },
-    /// Something that is not a socket is in the way.
-    #[error("refusing to replace a file that is not a socket: {path}")]
-    NotASocket {
-        /// The path.
-        path: PathBuf,
     },
     /// File-system work on the socket or its directory failed.
     #[error("cannot {action} the control socket: {source}: {path}")]
@@ -294,75 +271,56 @@ fn peer_groups(peer: &PeerCred, user: &str) -> (Vec<u32>, GroupSource) {
     (vec![peer.gid], GroupSource::PrimaryOnly)
 }
 
-/// Creates the listening control socket at `path` for `policy`: makes the
-/// directory if needed, clears a stale socket left by a crash (but not a live
-/// daemon's, nor a file that is not a socket), binds, and sets mode `0660`
-/// and the group (`0600` without the group).
-pub fn bind_control_socket(path: &Path, policy: &AccessPolicy) -> Result<UnixListener, AuthError> {
-    if let Some(dir) = path.parent()
-        && !dir.as_os_str().is_empty()
-    {
-        std::fs::create_dir_all(dir).map_err(io_err("create the directory of", dir))?;
-    }
-    match std::fs::symlink_metadata(path) {
-        Ok(meta) if meta.file_type().is_socket() => match UnixStream::connect(path) {
-            Ok(_) => {
-                return Err(AuthError::InUse {
-                    path: path.to_path_buf(),
-                });
-            }
-            Err(_) => {
-                tracing::info!(path = %path.display(), "removing a stale control socket");
-                std::fs::remove_file(path).map_err(io_err("remove the stale", path))?;
-            }
-        },
-        Ok(_) => {
-            return Err(AuthError::NotASocket {
-                path: path.to_path_buf(),
-            });
-        }
-        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-        Err(e) => {
-            return Err(AuthError::Io {
-                action: "inspect",
-                source: e,
-                path: path.to_path_buf(),
-            });
-        }
-    }
-    let listener = UnixListener::bind(path).map_err(io_err("bind", path))?;
+/// Gives the bound control socket at `path` its group and mode: `0660`
+/// group `gaitrig` (`0600` without the group). Until this runs the socket
+/// has the umask's mode, which never lets others write (connect) to it.
+/// The group is changed only when it differs (under the unit the socket is
+/// already created with group gaitrig, and `chown` is not in its syscall set).
+pub fn secure_socket(path: &Path, policy: &AccessPolicy) -> Result<(), AuthError> {
     let mode = if policy.gid.is_some() {
         SOCKET_MODE
     } else {
         SOCKET_MODE_OWNER_ONLY
     };
     if let Some(gid) = policy.gid {
-        nix::unistd::chown(path, None, Some(Gid::from_raw(gid))).map_err(|e| AuthError::Io {
-            action: "set the group of",
-            source: e.into(),
-            path: path.to_path_buf(),
-        })?;
+        let meta = std::fs::symlink_metadata(path).map_err(io_err("inspect", path))?;
+        if std::os::unix::fs::MetadataExt::gid(&meta) != gid {
+            nix::unistd::chown(path, None, Some(Gid::from_raw(gid))).map_err(|e| {
+                AuthError::Io {
+                    action: "set the group of",
+                    source: e.into(),
+                    path: path.to_path_buf(),
+                }
+            })?;
+        }
     }
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
         .map_err(io_err("set the mode of", path))?;
-    tracing::info!(path = %path.display(), mode = format!("{mode:o}"), group = policy.group(), "control socket ready");
-    Ok(listener)
+    tracing::info!(path = %path.display(), mode = format!("{mode:o}"), group = policy.group(), "control socket secured");
+    Ok(())
 }
 
-/// Turns a client's `connect()` error into the message an operator needs:
-/// `EACCES`/`EPERM` become [`AuthError::ConnectDenied`] naming the group.
-/// Other errors are returned as they are.
-pub fn explain_connect_error(
-    err: io::Error,
-    path: &Path,
-    group: &str,
-) -> Result<AuthError, io::Error> {
-    match err.kind() {
-        io::ErrorKind::PermissionDenied => Ok(AuthError::ConnectDenied {
-            group: group.to_owned(),
-            path: path.to_path_buf(),
-        }),
-        _ => Err(err),
+/// The daemon's gate for one accepted connection: checks and logs the peer
+/// ([`AccessPolicy::check`]); a refused peer gets one protocol error line
+/// with the reason (naming the group to join) before the connection closes.
+pub fn admit(policy: &AccessPolicy, stream: &UnixStream) -> bool {
+    match policy.check(stream) {
+        Ok(_) => true,
+        Err(e) => {
+            // Take the request first, so the client's write never meets a closed
+            // socket, then answer with the reason.
+            let _ = stream.set_nonblocking(false);
+            let _ = stream.set_read_timeout(Some(std::time::Duration::from_secs(1)));
+            let _ = stream.set_write_timeout(Some(std::time::Duration::from_secs(1)));
+            let mut request = Vec::new();
+            let _ = std::io::BufReader::new(std::io::Read::take(stream, 64 * 1024))
+                .read_until(b'\n', &mut request);
+            if let Ok(mut line) = serde_json::to_string(&super::Response::error(e.to_string())) {
+                line.push('\n');
+                let _ = (&*stream).write_all(line.as_bytes());
+            }
+            false
+        }
     }
 }
 
@@ -385,9 +343,10 @@ mod tests {
     #[test]
     fn self_connection_is_allowed_and_logged() {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("run/gaitd.sock");
+        let path = dir.path().join("gaitd.sock");
         let policy = AccessPolicy::for_group("gaitrig-no-such-group-for-tests");
-        let listener = bind_control_socket(&path, &policy).unwrap();
+        let listener = std::os::unix::net::UnixListener::bind(&path).unwrap();
+        secure_socket(&path, &policy).unwrap();
         let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode, SOCKET_MODE_OWNER_ONLY);
         let _client = UnixStream::connect(&path).unwrap();
@@ -395,6 +354,7 @@ mod tests {
         let peer = policy.check(&server).unwrap();
         assert_eq!(peer.uid, Uid::effective().as_raw());
         assert_eq!(peer.pid as u32, std::process::id());
+        assert!(admit(&policy, &server));
     }
 
     #[test]
@@ -407,51 +367,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("gaitd.sock");
         let policy = AccessPolicy::for_group(&group.name);
-        let _l = bind_control_socket(&path, &policy).unwrap();
+        let _l = std::os::unix::net::UnixListener::bind(&path).unwrap();
+        secure_socket(&path, &policy).unwrap();
         let meta = std::fs::metadata(&path).unwrap();
         assert_eq!(meta.permissions().mode() & 0o777, SOCKET_MODE);
         assert_eq!(std::os::unix::fs::MetadataExt::gid(&meta), gid.as_raw());
-    }
-
-    #[test]
-    fn stale_sockets_are_replaced_live_ones_and_files_are_not() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("gaitd.sock");
-        let policy = AccessPolicy::for_group("gaitrig-no-such-group-for-tests");
-        let live = bind_control_socket(&path, &policy).unwrap();
-        let e = bind_control_socket(&path, &policy).unwrap_err();
-        assert!(matches!(e, AuthError::InUse { .. }), "{e}");
-        drop(live); // the file stays behind, like after a crash
-        assert!(path.exists());
-        let _again = bind_control_socket(&path, &policy).unwrap();
-        let file = dir.path().join("not-a-socket");
-        std::fs::write(&file, b"keep me").unwrap();
-        let e = bind_control_socket(&file, &policy).unwrap_err();
-        assert!(e.to_string().ends_with("not-a-socket"), "{e}");
-        assert_eq!(std::fs::read(&file).unwrap(), b"keep me");
-    }
-
-    #[test]
-    fn connect_refusal_names_the_group() {
-        let e = explain_connect_error(
-            io::Error::from_raw_os_error(libc::EACCES),
-            Path::new("/run/gaitrig/gaitd.sock"),
-            CONTROL_GROUP,
-        )
-        .unwrap();
-        let msg = e.to_string();
-        assert!(msg.starts_with("permission denied"), "{msg}");
-        assert!(
-            msg.contains("group gaitrig") && msg.contains("usermod -aG gaitrig"),
-            "{msg}"
-        );
-        assert!(msg.ends_with("/run/gaitrig/gaitd.sock"), "{msg}");
-        let other = explain_connect_error(
-            io::Error::from_raw_os_error(libc::ENOENT),
-            Path::new("/x"),
-            "g",
-        );
-        assert!(other.is_err());
+        let e = secure_socket(&dir.path().join("missing.sock"), &policy).unwrap_err();
+        assert!(e.to_string().ends_with("missing.sock"), "{e}");
     }
 
     proptest! {

@@ -79,6 +79,7 @@ impl std::fmt::Debug for CaptureContext {
 pub fn run(ctx: CaptureContext) {
     let span = info_span!("capture", camera = %ctx.camera_id);
     let _g = span.enter();
+    super::rt::promote_capture_thread(&format!("cap-{}", ctx.camera_id));
     let node = match crate::publish::node(&format!("gaitd-{}", ctx.camera_id)) {
         Ok(n) => n,
         Err(e) => return fail_setup(&ctx, e),
@@ -160,6 +161,7 @@ impl Capture {
         info!("streaming");
         let realtime = self.ctx.clock.realtime_mapping();
         let mut previous: Option<u64> = None;
+        let stall = super::notify::StallHook::from_env(&self.ctx.camera_id);
         loop {
             match self.ctx.commands.try_recv() {
                 Ok(Command::Stop { ack }) => {
@@ -175,6 +177,9 @@ impl Capture {
                     let _ = ack.send(Ok(()));
                 }
                 Err(TryRecvError::Empty) => {}
+            }
+            if let Some(h) = &stall {
+                h.park_while_requested();
             }
             stats.progress.fetch_add(1, Relaxed);
             match self.ctx.source.next(self.ctx.frame_timeout) {

@@ -7,7 +7,7 @@
 //! event and span field becomes a journal field (`camera` -> `CAMERA=cam3`,
 //! `sequence` -> `SEQUENCE=1234`), so `journalctl -u gaitd CAMERA=cam3` shows
 //! one camera. Otherwise (a terminal, a test, a pipe) it writes text to
-//! stderr. `RUST_LOG` sets the filter (default `info`).
+//! stderr. `GAITRIG_LOG` (or `RUST_LOG`) sets the filter (default `info`).
 //!
 //! ```
 //! use gaitrig::daemon::logging::{choose_backend, LogBackend};
@@ -51,9 +51,11 @@ fn stderr_dev_ino() -> Option<(u64, u64)> {
     Some((st.st_dev, st.st_ino))
 }
 
-/// The filter: `RUST_LOG` if set and valid, else `info`.
+/// The filter: `GAITRIG_LOG`, else `RUST_LOG`, else `info`.
 fn filter() -> EnvFilter {
-    EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"))
+    EnvFilter::try_from_env("GAITRIG_LOG")
+        .or_else(|_| EnvFilter::try_from_default_env())
+        .unwrap_or_else(|_| EnvFilter::new("info"))
 }
 
 /// Installs the global subscriber for a gaitrig binary and says which

@@ -16,35 +16,34 @@
 //!
 //! # The watchdog rule
 //!
-//! Each capture thread holds a [`ProgressHandle`] from a shared
-//! [`ProgressRegistry`] and calls [`ProgressHandle::beat`] every time its loop
-//! turns (a frame, a timeout, a retry: anything but hanging). The supervisor
-//! ([`spawn_watchdog`]) wakes every half watchdog period, snapshots every
-//! counter and asks [`judge`]: only if every thread that was already present
-//! at the previous check has advanced does it send `WATCHDOG=1`. One stuck
-//! thread therefore stops the pings, and systemd restarts the daemon after
-//! `WatchdogSec` (the last ping is at most half a period after the stall, so
-//! systemd acts at most 1.5 periods after it). Threads that started since the
-//! last check get one interval of grace; threads that ended are forgotten.
-//! Beating is one relaxed atomic add, so capture never waits on the watchdog.
+//! Each capture thread bumps its progress counter (`CameraStats::progress`)
+//! every time its loop turns: a frame, a frame timeout, an idle tick, a
+//! reopen attempt; anything but hanging. The supervisor ([`spawn_watchdog`])
+//! wakes every half watchdog period, reads every counter through a probe and
+//! asks [`judge`]: only if every thread that was already present at the
+//! previous check has advanced does it send `WATCHDOG=1`. One stuck thread
+//! therefore stops the pings, and systemd restarts the daemon after
+//! `WatchdogSec` (the last ping comes at most half a period after the stall,
+//! so systemd acts at most 1.5 periods after it). Threads that appeared since
+//! the last check get one interval of grace; threads that ended are
+//! forgotten. Capture never waits on the watchdog: it only bumps an atomic.
 //!
 //! ```
-//! use gaitrig::daemon::notify::{format_message, judge, NotifyState, ProgressRegistry, Verdict};
+//! use gaitrig::daemon::notify::{format_message, judge, NotifyState, ThreadProgress, Verdict};
 //! let msg = format_message(&[NotifyState::Ready, NotifyState::Status("7 cameras streaming".into())]);
 //! assert_eq!(msg, "READY=1\nSTATUS=7 cameras streaming\n");
 //!
-//! let reg = ProgressRegistry::default();
-//! let cam0 = reg.register("cap-cam0");
-//! let cam1 = reg.register("cap-cam1");
-//! let before = reg.snapshot();
-//! cam0.beat();
-//! cam1.beat();
-//! assert_eq!(judge(&before, &reg.snapshot()), Verdict::Ping);
-//! let before = reg.snapshot();
-//! cam0.beat(); // cam1 is stuck
-//! assert_eq!(judge(&before, &reg.snapshot()), Verdict::Withhold { stalled: vec!["cap-cam1".into()] });
+//! let at = |c0, c1| vec![
+//!     ThreadProgress { id: 0, name: "cap-cam0".into(), count: c0 },
+//!     ThreadProgress { id: 1, name: "cap-cam1".into(), count: c1 },
+//! ];
+//! assert_eq!(judge(&at(10, 20), &at(11, 25)), Verdict::Ping);
+//! // cam1 is stuck:
+//! assert_eq!(judge(&at(11, 25), &at(12, 25)), Verdict::Withhold { stalled: vec!["cap-cam1".into()] });
 //! ```
 
+use super::Status;
+use super::stats::{CameraState, CameraStats};
 use crate::clock::{MonoNs, SharedClock};
 use std::ffi::OsStr;
 use std::io;
@@ -52,8 +51,8 @@ use std::os::linux::net::SocketAddrExt;
 use std::os::unix::ffi::OsStrExt;
 use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -293,103 +292,54 @@ impl Notifier {
     }
 }
 
-/// Where each camera stands on the way to `READY=1`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum CameraReadiness {
-    /// Still opening or starting.
-    Pending,
-    /// Frames are flowing.
-    Streaming,
-    /// Could not be opened or started; the reason was reported.
-    Missing(String),
+/// The one-line `STATUS=` summary of a daemon status, e.g. `capturing 7/7
+/// cameras (recording to /var/lib/gaitrig/recordings/t1.mcap)` or `stopped;
+/// 6/7 cameras open; missing: cam3 (no such device)`.
+pub fn summarize(status: &Status) -> String {
+    let n = status.cameras.len();
+    let streaming = status
+        .cameras
+        .iter()
+        .filter(|c| matches!(c.state, CameraState::Streaming | CameraState::Stalled))
+        .count();
+    let missing: Vec<String> = status
+        .cameras
+        .iter()
+        .filter(|c| matches!(c.state, CameraState::Failed | CameraState::Lost))
+        .map(|c| match &c.error {
+            Some(e) => format!("{} ({e})", c.id),
+            None => c.id.clone(),
+        })
+        .collect();
+    let mut out = if status.capturing {
+        format!("capturing {streaming}/{n} cameras")
+    } else {
+        format!("stopped; {}/{n} cameras open", n - missing.len())
+    };
+    if let Some(r) = &status.recording {
+        out.push_str(&format!(" (recording to {})", r.display()));
+    }
+    if !missing.is_empty() {
+        out.push_str(&format!("; missing: {}", missing.join(", ")));
+    }
+    if !status.capturing {
+        out.push_str("; gaitctl start to capture");
+    }
+    out
 }
 
-/// Tracks the configured cameras until each is streaming or reported missing:
-/// the daemon is ready only then ([`Readiness::is_ready`]).
-///
-/// ```
-/// use gaitrig::daemon::notify::Readiness;
-/// let mut r = Readiness::new(["cam0", "cam1"]);
-/// r.streaming("cam0");
-/// assert!(!r.is_ready());
-/// r.missing("cam1", "no such device /dev/video3");
-/// assert!(r.is_ready());
-/// assert_eq!(r.summary(), "1/2 cameras streaming; missing: cam1 (no such device /dev/video3)");
-/// ```
-#[derive(Debug, Clone, Default)]
-pub struct Readiness {
-    cameras: Vec<(String, CameraReadiness)>,
-}
-
-impl Readiness {
-    /// All configured cameras, pending.
-    pub fn new<I, S>(ids: I) -> Readiness
-    where
-        I: IntoIterator<Item = S>,
-        S: Into<String>,
-    {
-        Readiness {
-            cameras: ids
-                .into_iter()
-                .map(|s| (s.into(), CameraReadiness::Pending))
-                .collect(),
-        }
-    }
-
-    fn set(&mut self, id: &str, state: CameraReadiness) {
-        if let Some(entry) = self.cameras.iter_mut().find(|(c, _)| c == id) {
-            entry.1 = state;
-        }
-    }
-
-    /// Marks a camera as streaming.
-    pub fn streaming(&mut self, id: &str) {
-        self.set(id, CameraReadiness::Streaming);
-    }
-
-    /// Marks a camera as missing, with the reason that was reported.
-    pub fn missing(&mut self, id: &str, reason: &str) {
-        self.set(id, CameraReadiness::Missing(reason.to_owned()));
-    }
-
-    /// True when no camera is pending.
-    pub fn is_ready(&self) -> bool {
-        self.cameras
-            .iter()
-            .all(|(_, s)| *s != CameraReadiness::Pending)
-    }
-
-    /// One line for `STATUS=`.
-    pub fn summary(&self) -> String {
-        let n = self.cameras.len();
-        let streaming = self
-            .cameras
-            .iter()
-            .filter(|(_, s)| *s == CameraReadiness::Streaming)
-            .count();
-        let mut out = format!("{streaming}/{n} cameras streaming");
-        let pending: Vec<&str> = self
-            .cameras
-            .iter()
-            .filter(|(_, s)| *s == CameraReadiness::Pending)
-            .map(|(c, _)| c.as_str())
-            .collect();
-        if !pending.is_empty() {
-            out.push_str(&format!("; starting: {}", pending.join(", ")));
-        }
-        let missing: Vec<String> = self
-            .cameras
-            .iter()
-            .filter_map(|(c, s)| match s {
-                CameraReadiness::Missing(why) => Some(format!("{c} ({why})")),
-                _ => None,
-            })
-            .collect();
-        if !missing.is_empty() {
-            out.push_str(&format!("; missing: {}", missing.join(", ")));
-        }
-        out
-    }
+/// The progress counters of the capture threads of a daemon, as the
+/// watchdog reads them (thread names `cap-<id>`).
+pub fn capture_progress(cameras: &[(String, Arc<CameraStats>)]) -> Vec<ThreadProgress> {
+    cameras
+        .iter()
+        .enumerate()
+        .map(|(i, (id, s))| ThreadProgress {
+            id: i as u64,
+            name: format!("cap-{id}"),
+            count: s.progress.load(Ordering::Relaxed),
+        })
+        .collect()
 }
 
 /// One thread's progress counter at a check.
@@ -401,91 +351,6 @@ pub struct ThreadProgress {
     pub name: String,
     /// Loop turns so far.
     pub count: u64,
-}
-
-#[derive(Debug)]
-struct Entry {
-    id: u64,
-    name: String,
-    counter: Arc<AtomicU64>,
-}
-
-#[derive(Debug, Default)]
-struct RegistryInner {
-    next_id: AtomicU64,
-    entries: Mutex<Vec<Entry>>,
-}
-
-/// The set of threads the watchdog watches. Cloning shares the set.
-#[derive(Debug, Clone, Default)]
-pub struct ProgressRegistry {
-    inner: Arc<RegistryInner>,
-}
-
-impl ProgressRegistry {
-    /// Registers a thread; it is watched until the handle is dropped.
-    pub fn register(&self, name: &str) -> ProgressHandle {
-        let id = self.inner.next_id.fetch_add(1, Ordering::Relaxed);
-        let counter = Arc::new(AtomicU64::new(0));
-        self.inner
-            .entries
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .push(Entry {
-                id,
-                name: name.to_owned(),
-                counter: Arc::clone(&counter),
-            });
-        ProgressHandle {
-            id,
-            counter,
-            registry: self.clone(),
-        }
-    }
-
-    /// Every registered thread's counter, now.
-    pub fn snapshot(&self) -> Vec<ThreadProgress> {
-        self.inner
-            .entries
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .iter()
-            .map(|e| ThreadProgress {
-                id: e.id,
-                name: e.name.clone(),
-                count: e.counter.load(Ordering::Relaxed),
-            })
-            .collect()
-    }
-
-    fn deregister(&self, id: u64) {
-        self.inner
-            .entries
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .retain(|e| e.id != id);
-    }
-}
-
-/// A watched thread's side: call [`ProgressHandle::beat`] on every loop turn.
-#[derive(Debug)]
-pub struct ProgressHandle {
-    id: u64,
-    counter: Arc<AtomicU64>,
-    registry: ProgressRegistry,
-}
-
-impl ProgressHandle {
-    /// Records one turn of the thread's loop (one relaxed atomic add).
-    pub fn beat(&self) {
-        self.counter.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-impl Drop for ProgressHandle {
-    fn drop(&mut self) {
-        self.registry.deregister(self.id);
-    }
 }
 
 /// What the supervisor does at a check.
@@ -552,16 +417,19 @@ impl Drop for WatchdogSupervisor {
 /// The longest the supervisor sleeps before looking at its stop flag.
 const STOP_POLL_NS: u64 = 50_000_000;
 
-/// Starts the thread `watchdog` that checks `registry` every half `period`
-/// and pings through `notifier` per [`judge`]. The first ping is sent at once.
+/// Starts the thread `watchdog` that reads `probe` every half `period` and
+/// pings through `notifier` per [`judge`]. The first ping is sent at once.
 /// A stall is logged at ERROR and put into `STATUS=` once, when it begins;
 /// recovery is logged too.
-pub fn spawn_watchdog(
+pub fn spawn_watchdog<P>(
     notifier: Arc<Notifier>,
     period: Duration,
-    registry: ProgressRegistry,
+    probe: P,
     clock: SharedClock,
-) -> Result<WatchdogSupervisor, NotifyError> {
+) -> Result<WatchdogSupervisor, NotifyError>
+where
+    P: Fn() -> Vec<ThreadProgress> + Send + 'static,
+{
     let stop = Arc::new(AtomicBool::new(false));
     let stop_flag = Arc::clone(&stop);
     let interval_ns = u64::try_from(period.as_nanos() / 2)
@@ -570,7 +438,7 @@ pub fn spawn_watchdog(
     let thread = std::thread::Builder::new()
         .name("watchdog".into())
         .spawn(move || {
-            let mut previous = registry.snapshot();
+            let mut previous = probe();
             let mut stalled_before = false;
             if let Err(e) = notifier.watchdog() {
                 tracing::warn!("{e}");
@@ -583,7 +451,7 @@ pub fn spawn_watchdog(
                     continue;
                 }
                 next = next.add_ns(interval_ns).max(now);
-                let current = registry.snapshot();
+                let current = probe();
                 match judge(&previous, &current) {
                     Verdict::Ping => {
                         if stalled_before {
@@ -646,8 +514,8 @@ impl StallHook {
     }
 
     /// Parks the calling thread while the stall file exists (checking every
-    /// 20 ms), or until `stop` is set. Returns whether it parked.
-    pub fn park_while_requested(&self, stop: &AtomicBool) -> bool {
+    /// 20 ms). Returns whether it parked.
+    pub fn park_while_requested(&self) -> bool {
         if !self.file.exists() {
             return false;
         }
@@ -655,7 +523,7 @@ impl StallHook {
             "debug stall: capture thread parks while {} exists",
             self.file.display()
         );
-        while self.file.exists() && !stop.load(Ordering::Relaxed) {
+        while self.file.exists() {
             std::thread::sleep(Duration::from_millis(20));
         }
         tracing::warn!("debug stall over: {}", self.file.display());
@@ -778,35 +646,99 @@ mod tests {
         assert!(Notifier::disabled().watchdog().is_ok());
     }
 
-    #[test]
-    fn handles_deregister_on_drop() {
-        let reg = ProgressRegistry::default();
-        let a = reg.register("a");
-        let b = reg.register("b");
-        assert_eq!(reg.snapshot().len(), 2);
-        drop(a);
-        let snap = reg.snapshot();
-        assert_eq!(snap.len(), 1);
-        assert_eq!(snap[0].name, "b");
-        b.beat();
-        assert_eq!(reg.snapshot()[0].count, 1);
+    fn status_with(capturing: bool, states: &[(&str, CameraState, Option<&str>)]) -> Status {
+        let cameras = states
+            .iter()
+            .map(|(id, st, err)| {
+                let stats = CameraStats::default();
+                stats.set_state(*st);
+                stats.set_error(err.map(str::to_owned));
+                stats.snapshot(id)
+            })
+            .collect();
+        Status {
+            rig: "t".into(),
+            source: crate::config::SourceKind::Synthetic,
+            config: "/etc/gaitrig/rig.toml".into(),
+            service_prefix: "gaitrig".into(),
+            pid: 1,
+            version: "0".into(),
+            capturing,
+            capturing_for_s: None,
+            started_realtime_ns: None,
+            recording: capturing.then(|| PathBuf::from("/var/lib/gaitrig/recordings/t1.mcap")),
+            runs: 0,
+            cameras,
+            taps: Default::default(),
+        }
     }
 
     #[test]
-    fn readiness_waits_for_every_camera() {
-        let mut r = Readiness::new(["cam0", "cam1", "cam2"]);
-        assert!(!r.is_ready());
-        assert_eq!(
-            r.summary(),
-            "0/3 cameras streaming; starting: cam0, cam1, cam2"
+    fn summaries_are_one_plain_line() {
+        let s = status_with(
+            false,
+            &[
+                ("cam0", CameraState::Idle, None),
+                ("cam1", CameraState::Failed, Some("no such device")),
+            ],
         );
-        r.streaming("cam0");
-        r.streaming("cam2");
-        r.streaming("unknown");
-        assert!(!r.is_ready());
-        r.missing("cam1", "STREAMON: no space left on device (USB bandwidth)");
-        assert!(r.is_ready());
-        assert!(Readiness::new(Vec::<String>::new()).is_ready());
+        assert_eq!(
+            summarize(&s),
+            "stopped; 1/2 cameras open; missing: cam1 (no such device); gaitctl start to capture"
+        );
+        let s = status_with(
+            true,
+            &[
+                ("cam0", CameraState::Streaming, None),
+                ("cam1", CameraState::Stalled, None),
+            ],
+        );
+        assert_eq!(
+            summarize(&s),
+            "capturing 2/2 cameras (recording to /var/lib/gaitrig/recordings/t1.mcap)"
+        );
+    }
+
+    #[test]
+    fn capture_progress_reads_the_counters() {
+        let a = Arc::new(CameraStats::default());
+        a.progress.store(5, Ordering::Relaxed);
+        let cams = vec![
+            ("cam0".to_string(), a),
+            ("cam1".to_string(), Arc::new(CameraStats::default())),
+        ];
+        let p = capture_progress(&cams);
+        assert_eq!(
+            p,
+            vec![tp_named(0, "cap-cam0", 5), tp_named(1, "cap-cam1", 0)]
+        );
+    }
+
+    fn tp_named(id: u64, name: &str, count: u64) -> ThreadProgress {
+        ThreadProgress {
+            id,
+            name: name.into(),
+            count,
+        }
+    }
+
+    #[test]
+    fn stall_hook_parks_while_its_file_exists() {
+        let dir = tempfile::tempdir().unwrap();
+        let hook = StallHook {
+            file: dir.path().join("cam0"),
+        };
+        assert!(!hook.park_while_requested());
+        std::fs::write(&hook.file, b"").unwrap();
+        let file = hook.file.clone();
+        let t = std::thread::spawn(move || hook.park_while_requested());
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(
+            !t.is_finished(),
+            "the hook must hold the thread while the file exists"
+        );
+        std::fs::remove_file(&file).unwrap();
+        assert!(t.join().unwrap());
     }
 
     #[test]
@@ -818,13 +750,22 @@ mod tests {
             .set_read_timeout(Some(Duration::from_millis(50)))
             .unwrap();
         let notifier = Arc::new(Notifier::to_address(path.as_os_str()).unwrap());
-        let reg = ProgressRegistry::default();
-        let h = reg.register("cap-cam0");
+        let stats = Arc::new(CameraStats::default());
+        let cams = vec![("cam0".to_string(), Arc::clone(&stats))];
+        let beat = || {
+            stats.progress.fetch_add(1, Ordering::Relaxed);
+        };
         let clock: SharedClock = Arc::new(SystemClock);
-        let sup = spawn_watchdog(notifier, Duration::from_millis(200), reg.clone(), clock).unwrap();
+        let sup = spawn_watchdog(
+            notifier,
+            Duration::from_millis(200),
+            move || capture_progress(&cams),
+            clock,
+        )
+        .unwrap();
         let mut pings = 0;
         for _ in 0..80 {
-            h.beat();
+            beat();
             std::thread::sleep(Duration::from_millis(5));
             pings += recv_all(&server)
                 .iter()
@@ -852,7 +793,7 @@ mod tests {
         );
         // Progress again: pings resume.
         for _ in 0..60 {
-            h.beat();
+            beat();
             std::thread::sleep(Duration::from_millis(5));
         }
         assert!(

@@ -92,6 +92,24 @@ pub fn mlock_plan(memlock_soft_limit: u64, infinity: u64) -> MlockPlan {
 }
 
 static WARNED_RT: AtomicBool = AtomicBool::new(false);
+static CAPTURE_RT: AtomicBool = AtomicBool::new(false);
+
+/// Turns on real-time capture for this process (`gaitd --realtime`, which
+/// `gaitd.service` passes): from now on [`promote_capture_thread`] asks for
+/// `SCHED_FIFO`. Off by default, so that test and developer daemons stay
+/// ordinary processes even when run as root.
+pub fn enable_capture_realtime() {
+    CAPTURE_RT.store(true, Ordering::Relaxed);
+}
+
+/// Called by every capture thread as it starts: `SCHED_FIFO` at
+/// [`CAPTURE_RT_PRIORITY`] if real-time capture is enabled (and allowed),
+/// nothing otherwise.
+pub fn promote_capture_thread(thread: &str) -> Option<RtOutcome> {
+    CAPTURE_RT
+        .load(Ordering::Relaxed)
+        .then(|| promote_current_thread(CAPTURE_RT_PRIORITY, thread))
+}
 
 /// Puts the calling thread on `SCHED_FIFO` at `priority` if allowed; else
 /// leaves it alone and warns (once per process at WARN, then at DEBUG).
@@ -192,7 +210,7 @@ mod tests {
         let limit = getrlimit(Resource::RLIMIT_RTPRIO).unwrap().0;
         match outcome {
             RtOutcome::Realtime { priority } => {
-                assert!(priority >= 1 && priority <= CAPTURE_RT_PRIORITY);
+                assert!((1..=CAPTURE_RT_PRIORITY).contains(&priority));
             }
             RtOutcome::Normal { reason } => {
                 // Only acceptable when neither the limit nor a capability allows it.
@@ -203,6 +221,15 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn capture_promotion_is_opt_in() {
+        // Not enabled in this test process: capture threads are left alone.
+        let out = std::thread::spawn(|| promote_capture_thread("cap-test"))
+            .join()
+            .unwrap();
+        assert_eq!(out, None);
     }
 
     #[test]

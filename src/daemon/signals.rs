@@ -25,6 +25,8 @@ use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use signal_hook::iterator::{Handle, Signals};
 use std::io;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
 /// Errors of signal handling.
@@ -93,6 +95,42 @@ pub fn reload_allowed(capturing: bool, config: &Path) -> Result<(), SignalError>
     } else {
         Ok(())
     }
+}
+
+/// Signal events as flags, for a daemon loop that polls: the handler of
+/// [`spawn_flags`] sets them, the loop takes them.
+#[derive(Debug, Default)]
+pub struct SignalFlags {
+    terminate: AtomicBool,
+    reload: AtomicBool,
+}
+
+impl SignalFlags {
+    /// Records an event.
+    pub fn record(&self, event: &SignalEvent) {
+        match event {
+            SignalEvent::Terminate { .. } => self.terminate.store(true, Ordering::SeqCst),
+            SignalEvent::Reload => self.reload.store(true, Ordering::SeqCst),
+        }
+    }
+
+    /// Whether termination was asked for (stays set).
+    pub fn terminate_requested(&self) -> bool {
+        self.terminate.load(Ordering::SeqCst)
+    }
+
+    /// Takes a pending reload request (clears it).
+    pub fn take_reload(&self) -> bool {
+        self.reload.swap(false, Ordering::SeqCst)
+    }
+}
+
+/// [`spawn`] with a handler that sets [`SignalFlags`].
+pub fn spawn_flags() -> Result<(SignalListener, Arc<SignalFlags>), SignalError> {
+    let flags = Arc::new(SignalFlags::default());
+    let f = Arc::clone(&flags);
+    let listener = spawn(move |e| f.record(&e))?;
+    Ok((listener, flags))
 }
 
 /// The running signal thread. Dropping it (or [`SignalListener::close`])
@@ -204,6 +242,20 @@ mod tests {
             ]
         );
         listener.close();
+    }
+
+    #[test]
+    fn flags_keep_terminate_and_take_reload() {
+        let f = SignalFlags::default();
+        assert!(!f.terminate_requested() && !f.take_reload());
+        f.record(&SignalEvent::Reload);
+        assert!(f.take_reload());
+        assert!(!f.take_reload());
+        f.record(&SignalEvent::Terminate {
+            signal: "SIGTERM",
+            repeat: 0,
+        });
+        assert!(f.terminate_requested() && f.terminate_requested());
     }
 
     #[test]

@@ -1,0 +1,723 @@
+//! The systemd appliance: units, hardening score, sd_notify and the
+//! progress watchdog against a real gaitd, signals, control-socket
+//! permissions with real users, and tools/install.
+//!
+//! Tests that need root (creating users, installing into a root tree) or
+//! systemd-analyze say SKIP and return when those are missing.
+
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::*;
+use std::ffi::OsStr;
+use std::os::unix::fs::PermissionsExt;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn have(tool: &str) -> bool {
+    Command::new("sh")
+        .arg("-c")
+        .arg(format!("command -v {tool}"))
+        .stdout(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false)
+}
+
+fn is_root() -> bool {
+    nix::unistd::geteuid().is_root()
+}
+
+fn bin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_gaitd"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// The repository's units, with `/usr/local/bin/` pointing at this build's
+/// binaries (what tools/install does for another prefix).
+fn units_for_this_build(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for unit in ["gaitd.service", "gaitstage.service"] {
+        let text = std::fs::read_to_string(repo(&format!("systemd/{unit}"))).unwrap();
+        let exe = text
+            .lines()
+            .find_map(|l| l.strip_prefix("ExecStart=/usr/local/bin/"))
+            .and_then(|rest| rest.split_whitespace().next())
+            .unwrap()
+            .to_string();
+        if !bin_dir().join(&exe).exists() {
+            eprintln!("SKIP {unit}: binary {exe} is not built in this package");
+            continue;
+        }
+        let text = text.replace("/usr/local/bin/", &format!("{}/", bin_dir().display()));
+        let path = dir.join(unit);
+        std::fs::write(&path, text).unwrap();
+        out.push(path);
+    }
+    out
+}
+
+#[test]
+fn every_unit_passes_systemd_analyze_verify() {
+    if !have("systemd-analyze") {
+        eprintln!("SKIP: systemd-analyze is not installed (apt-get install systemd)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let units = units_for_this_build(dir.path());
+    assert!(units.iter().any(|u| u.ends_with("gaitd.service")));
+    let o = Command::new("systemd-analyze")
+        .arg("verify")
+        .args(&units)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    let ours: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("gaitd") || l.contains("gaitstage"))
+        .collect();
+    assert!(
+        o.status.success() && ours.is_empty(),
+        "systemd-analyze verify: {}",
+        text(&o)
+    );
+}
+
+#[test]
+fn gaitd_service_exposure_is_at_most_2_5() {
+    if !have("systemd-analyze") {
+        eprintln!("SKIP: systemd-analyze is not installed (apt-get install systemd)");
+        return;
+    }
+    for (unit, limit) in [("gaitd.service", 2.5), ("gaitstage.service", 2.5)] {
+        let o = Command::new("systemd-analyze")
+            .args(["security", "--offline=yes", "--no-pager"])
+            .arg(repo(&format!("systemd/{unit}")))
+            .output()
+            .unwrap();
+        let all = text(&o);
+        let line = all
+            .lines()
+            .find(|l| l.contains("Overall exposure level"))
+            .unwrap_or_else(|| panic!("no exposure figure for {unit}: {all}"));
+        let figure: f64 = line
+            .split(':')
+            .nth(1)
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("unreadable: {line}"));
+        eprintln!("{unit}: exposure {figure}");
+        assert!(figure <= limit, "{unit} exposure {figure} > {limit}: {all}");
+    }
+}
+
+/// A small synthetic rig (the same one the spine tests render and cache).
+fn small_rig(dir: &Path, cameras: usize) -> PathBuf {
+    write_rig(dir, |t| small_mode(t, 320, 180, cameras))
+}
+
+struct Daemon {
+    child: Child,
+    socket: PathBuf,
+    log: PathBuf,
+}
+
+impl Daemon {
+    fn spawn(
+        dir: &Path,
+        config: &Path,
+        prefix: &str,
+        extra: &[&str],
+        env: &[(&str, &OsStr)],
+    ) -> Daemon {
+        let socket = dir.join("gaitd.sock");
+        let log = dir.join("gaitd.log");
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_gaitd"));
+        cmd.arg("--config")
+            .arg(config)
+            .arg("--socket")
+            .arg(&socket)
+            .arg("--service-prefix")
+            .arg(prefix)
+            .args(extra)
+            .env_remove("NOTIFY_SOCKET")
+            .env_remove("WATCHDOG_USEC")
+            .env_remove("WATCHDOG_PID")
+            .env_remove("JOURNAL_STREAM")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        Daemon {
+            child: cmd.spawn().unwrap(),
+            socket,
+            log,
+        }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn wait_answering(&mut self) {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                panic!("gaitd exited early ({st}): {}", self.log());
+            }
+            if self.socket.exists() && self.ctl(&["status"]).status.success() {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(900),
+                "gaitd not answering: {}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn ctl(&self, args: &[&str]) -> std::process::Output {
+        let mut a = vec!["--socket", self.socket.to_str().unwrap()];
+        a.extend_from_slice(args);
+        gaitctl(&a)
+    }
+
+    fn signal(&self, sig: nix::sys::signal::Signal) {
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.child.id() as i32), sig).unwrap();
+    }
+
+    fn wait_exit(&mut self, within: Duration) -> std::process::ExitStatus {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                return st;
+            }
+            assert!(t0.elapsed() < within, "gaitd did not exit: {}", self.log());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Datagrams received on the notify socket, with their arrival times.
+fn drain(sock: &UnixDatagram, until: Instant, out: &mut Vec<(Instant, String)>) {
+    let mut buf = vec![0u8; 4096];
+    loop {
+        let now = Instant::now();
+        if now >= until {
+            return;
+        }
+        sock.set_read_timeout(Some((until - now).max(Duration::from_millis(1))))
+            .unwrap();
+        match sock.recv(&mut buf) {
+            Ok(n) => out.push((
+                Instant::now(),
+                String::from_utf8_lossy(&buf[..n]).into_owned(),
+            )),
+            Err(_) => return,
+        }
+    }
+}
+
+#[test]
+fn notify_socket_sees_ready_status_and_pings_that_stop_when_a_capture_thread_stalls() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = small_rig(dir.path(), 3);
+    let notify_path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&notify_path).unwrap();
+    let stall_dir = dir.path().join("stall");
+    std::fs::create_dir(&stall_dir).unwrap();
+    let period = Duration::from_secs(1);
+    let usec = period.as_micros().to_string();
+    let env: [(&str, &OsStr); 3] = [
+        ("NOTIFY_SOCKET", notify_path.as_os_str()),
+        ("WATCHDOG_USEC", OsStr::new(&usec)),
+        ("GAITD_DEBUG_STALL_DIR", stall_dir.as_os_str()),
+    ];
+    let mut d = Daemon::spawn(dir.path(), &config, &prefix("notify"), &["--start"], &env);
+
+    // READY=1 with a status line, once every camera streams.
+    let mut got = Vec::new();
+    let t0 = Instant::now();
+    while !got
+        .iter()
+        .any(|(_, m): &(Instant, String)| m.contains("READY=1"))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(900),
+            "no READY=1: {got:?}\n{}",
+            d.log()
+        );
+        if let Some(st) = d.child.try_wait().unwrap() {
+            panic!("gaitd exited ({st}): {}", d.log());
+        }
+        drain(&sock, Instant::now() + Duration::from_millis(500), &mut got);
+    }
+    let ready = got
+        .iter()
+        .find(|(_, m)| m.contains("READY=1"))
+        .unwrap()
+        .1
+        .clone();
+    assert!(ready.contains("STATUS=capturing 3/3 cameras"), "{ready:?}");
+
+    // Pings while every capture thread makes progress (every half period).
+    let mut healthy = Vec::new();
+    drain(
+        &sock,
+        Instant::now() + Duration::from_millis(2600),
+        &mut healthy,
+    );
+    let pings = healthy
+        .iter()
+        .filter(|(_, m)| m.contains("WATCHDOG=1"))
+        .count();
+    assert!(
+        pings >= 3,
+        "{pings} pings in 2.6 s with a 1 s watchdog: {healthy:?}"
+    );
+
+    // Stall cam1's capture thread: the pings stop within one watchdog period.
+    let stall_file = stall_dir.join("cam1");
+    std::fs::write(&stall_file, b"").unwrap();
+    let stalled_at = Instant::now();
+    let mut stalled = Vec::new();
+    drain(&sock, stalled_at + 3 * period, &mut stalled);
+    let late: Vec<f64> = stalled
+        .iter()
+        .filter(|(t, m)| m.contains("WATCHDOG=1") && *t > stalled_at + period)
+        .map(|(t, _)| (*t - stalled_at).as_secs_f64())
+        .collect();
+    assert!(
+        late.is_empty(),
+        "pings {late:?} s after the stall, beyond one period: {stalled:?}"
+    );
+    assert!(
+        stalled
+            .iter()
+            .any(|(_, m)| m.contains("STATUS=watchdog: no progress in cap-cam1")),
+        "no stall status: {stalled:?}"
+    );
+    // The daemon itself still answers; only the watchdog knows.
+    assert!(d.ctl(&["status"]).status.success());
+
+    // The thread comes back: pings resume.
+    std::fs::remove_file(&stall_file).unwrap();
+    let mut back = Vec::new();
+    drain(&sock, Instant::now() + 2 * period, &mut back);
+    assert!(
+        back.iter().any(|(_, m)| m.contains("WATCHDOG=1")),
+        "pings did not resume: {back:?}"
+    );
+
+    // SIGTERM: STOPPING=1 and exit 0.
+    d.signal(nix::sys::signal::Signal::SIGTERM);
+    let st = d.wait_exit(Duration::from_secs(30));
+    assert_eq!(st.code(), Some(0), "{}", d.log());
+    let mut last = Vec::new();
+    drain(
+        &sock,
+        Instant::now() + Duration::from_millis(200),
+        &mut last,
+    );
+    assert!(
+        last.iter().any(|(_, m)| m.contains("STOPPING=1")),
+        "{last:?}"
+    );
+}
+
+#[test]
+fn sighup_reloads_when_stopped_and_refuses_plainly_while_capturing() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = small_rig(dir.path(), 3);
+    let mut d = Daemon::spawn(dir.path(), &config, &prefix("sighup"), &[], &[]);
+    d.wait_answering();
+    let cameras = |d: &Daemon| -> usize {
+        let o = d.ctl(&["status", "--json"]);
+        let v: serde_json::Value =
+            serde_json::from_slice(&o.stdout).unwrap_or_else(|_| panic!("{}", text(&o)));
+        v["cameras"].as_array().unwrap().len()
+    };
+    assert_eq!(cameras(&d), 3);
+    assert!(d.ctl(&["start"]).status.success());
+    // A reload while capturing: refused, capture untouched.
+    let fewer = small_rig(dir.path(), 2);
+    assert_eq!(fewer, config);
+    d.signal(nix::sys::signal::Signal::SIGHUP);
+    let t0 = Instant::now();
+    while !d.log().contains("reload refused") && !d.log().contains("capture is running") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no refusal logged: {}",
+            d.log()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(d.log().contains("stop it (gaitctl stop)"), "{}", d.log());
+    let o = d.ctl(&["status", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["capturing"], true);
+    assert_eq!(v["cameras"].as_array().unwrap().len(), 3);
+    // Stopped: the reload happens.
+    assert!(d.ctl(&["stop"]).status.success());
+    d.signal(nix::sys::signal::Signal::SIGHUP);
+    let t0 = Instant::now();
+    loop {
+        if d.ctl(&["status"]).status.success() && cameras(&d) == 2 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "not reloaded: {}",
+            d.log()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(
+        d.log().contains("configuration reloaded: 2 cameras"),
+        "{}",
+        d.log()
+    );
+    d.signal(nix::sys::signal::Signal::SIGTERM);
+    assert_eq!(
+        d.wait_exit(Duration::from_secs(30)).code(),
+        Some(0),
+        "{}",
+        d.log()
+    );
+}
+
+/// Test users and a group, removed on drop.
+struct Accounts {
+    group: String,
+    users: Vec<String>,
+}
+
+impl Accounts {
+    fn create(tag: &str) -> Accounts {
+        let id = std::process::id() % 100_000;
+        let group = format!("gtg{tag}{id}");
+        let mut a = Accounts {
+            group: group.clone(),
+            users: Vec::new(),
+        };
+        let ok = Command::new("groupadd")
+            .arg("--system")
+            .arg(&group)
+            .status()
+            .unwrap();
+        assert!(ok.success(), "groupadd {group}");
+        for (who, groups) in [("in", Some(group.as_str())), ("out", None)] {
+            let user = format!("gt{who}{tag}{id}");
+            let mut c = Command::new("useradd");
+            c.args([
+                "--system",
+                "--no-create-home",
+                "--shell",
+                "/usr/sbin/nologin",
+            ]);
+            if let Some(g) = groups {
+                c.args(["--groups", g]);
+            }
+            assert!(c.arg(&user).status().unwrap().success(), "useradd {user}");
+            a.users.push(user);
+        }
+        a
+    }
+}
+
+impl Drop for Accounts {
+    fn drop(&mut self) {
+        for u in &self.users {
+            let _ = Command::new("userdel").arg(u).status();
+        }
+        let _ = Command::new("groupdel").arg(&self.group).status();
+    }
+}
+
+fn gaitctl_as(user: &str, socket: &Path) -> std::process::Output {
+    Command::new("runuser")
+        .args(["-u", user, "--"])
+        .arg(env!("CARGO_BIN_EXE_gaitctl"))
+        .arg("--socket")
+        .arg(socket)
+        .arg("status")
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn control_socket_refuses_a_user_outside_the_group_and_accepts_a_member() {
+    if !is_root() || !have("useradd") || !have("runuser") {
+        eprintln!("SKIP: needs root, useradd and runuser to create and act as test users");
+        return;
+    }
+    let accounts = Accounts::create("a");
+    let (member, outsider) = (&accounts.users[0], &accounts.users[1]);
+    let dir = tempfile::tempdir().unwrap();
+    // The test users must be able to reach the socket's directory.
+    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let config = small_rig(dir.path(), 3);
+    let mut d = Daemon::spawn(
+        dir.path(),
+        &config,
+        &prefix("auth"),
+        &["--control-group", &accounts.group],
+        &[],
+    );
+    d.wait_answering();
+
+    // The socket: 0660, the control group.
+    let meta = std::fs::metadata(&d.socket).unwrap();
+    assert_eq!(meta.permissions().mode() & 0o777, 0o660);
+    let gid = nix::unistd::Group::from_name(&accounts.group)
+        .unwrap()
+        .unwrap()
+        .gid
+        .as_raw();
+    assert_eq!(std::os::unix::fs::MetadataExt::gid(&meta), gid);
+
+    // A member gets in.
+    let o = gaitctl_as(member, &d.socket);
+    assert!(
+        o.status.success(),
+        "member refused: {}\n{}",
+        text(&o),
+        d.log()
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("cam0"),
+        "{}",
+        text(&o)
+    );
+
+    // An outsider is stopped by the socket's permissions, with the reason.
+    let o = gaitctl_as(outsider, &d.socket);
+    assert!(!o.status.success(), "outsider got in: {}", text(&o));
+    let msg = text(&o);
+    assert!(
+        msg.contains("permission denied") && msg.contains("group"),
+        "{msg}"
+    );
+
+    // Even with the file opened up by mistake, the credential check refuses
+    // the outsider, names the group to join, and logs the peer.
+    std::fs::set_permissions(&d.socket, std::fs::Permissions::from_mode(0o666)).unwrap();
+    let o = gaitctl_as(outsider, &d.socket);
+    assert!(
+        !o.status.success(),
+        "outsider got in past the credential check: {}",
+        text(&o)
+    );
+    let msg = text(&o);
+    assert!(
+        msg.contains(&format!("is not in group {}", accounts.group)),
+        "{msg}"
+    );
+    assert!(
+        msg.contains(&format!("usermod -aG {} {outsider}", accounts.group)),
+        "{msg}"
+    );
+    let log = d.log();
+    assert!(
+        log.contains("control connection refused") && log.contains(outsider.as_str()),
+        "{log}"
+    );
+    assert!(
+        log.contains("control connection allowed") && log.contains(member.as_str()),
+        "{log}"
+    );
+    d.signal(nix::sys::signal::Signal::SIGTERM);
+    assert_eq!(d.wait_exit(Duration::from_secs(30)).code(), Some(0));
+}
+
+/// Every path under `root` with its type, mode, owner, link target and
+/// content hash (not times).
+fn tree(root: &Path) -> Vec<String> {
+    let o = Command::new("sh")
+        .arg("-c")
+        .arg(
+            "cd \"$1\" && find . -printf '%p %y %m %U:%G %l\\n' | LC_ALL=C sort && \
+             find . -type f -print0 | LC_ALL=C sort -z | xargs -0 sha256sum",
+        )
+        .arg("sh")
+        .arg(root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+fn install(root: &Path, extra: &[&str]) -> String {
+    let o = Command::new(repo("tools/install"))
+        .arg("--root")
+        .arg(root)
+        .arg("--from")
+        .arg(bin_dir())
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "tools/install failed: {}", text(&o));
+    text(&o)
+}
+
+#[test]
+fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
+    if !is_root() || !have("systemd-sysusers") {
+        eprintln!("SKIP: needs root and systemd-sysusers to install into a root tree");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let prefix_args = ["--prefix", "/opt/gaitrig"];
+    install(root, &prefix_args);
+    let first = tree(root);
+    install(root, &prefix_args);
+    assert_eq!(first, tree(root), "a second install changed the tree");
+
+    // What landed where.
+    for p in [
+        "opt/gaitrig/bin/gaitd",
+        "opt/gaitrig/bin/gaitctl",
+        "etc/systemd/system/gaitd.service",
+        "etc/systemd/system/multi-user.target.wants/gaitd.service",
+        "etc/sysusers.d/gaitrig.conf",
+        "etc/tmpfiles.d/gaitrig.conf",
+        "etc/udev/rules.d/70-gaitrig.rules",
+        "etc/gaitrig/rig.toml",
+        "etc/gaitrig/synthetic.toml",
+        "var/lib/gaitrig/recordings",
+    ] {
+        assert!(
+            root.join(p).exists() || root.join(p).is_symlink(),
+            "missing {p}"
+        );
+    }
+    let unit = std::fs::read_to_string(root.join("etc/systemd/system/gaitd.service")).unwrap();
+    assert!(
+        unit.contains("ExecStart=/opt/gaitrig/bin/gaitd "),
+        "prefix not applied"
+    );
+    let passwd = std::fs::read_to_string(root.join("etc/passwd")).unwrap();
+    assert!(
+        passwd.lines().any(|l| l.starts_with("gaitrig:")),
+        "{passwd}"
+    );
+    let meta = std::fs::metadata(root.join("var/lib/gaitrig")).unwrap();
+    let gaitrig_uid: u32 = passwd
+        .lines()
+        .find(|l| l.starts_with("gaitrig:"))
+        .unwrap()
+        .split(':')
+        .nth(2)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(std::os::unix::fs::MetadataExt::uid(&meta), gaitrig_uid);
+
+    // An edited configuration survives; the new version goes next to it.
+    let rig = root.join("etc/gaitrig/rig.toml");
+    let edited = format!(
+        "{}\n# lab edit: cam3 moved\n",
+        std::fs::read_to_string(&rig).unwrap()
+    );
+    std::fs::write(&rig, &edited).unwrap();
+    let out = install(root, &prefix_args);
+    assert!(out.contains("kept your edited"), "{out}");
+    assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
+    assert_eq!(
+        std::fs::read(root.join("etc/gaitrig/rig.toml.dist-new")).unwrap(),
+        std::fs::read(repo("firmware-config/rig.toml")).unwrap()
+    );
+    let with_edit = tree(root);
+    install(root, &prefix_args);
+    assert_eq!(
+        with_edit,
+        tree(root),
+        "a repeated install changed the tree after an edit"
+    );
+
+    // A new release: an unedited file is updated in place, the edited one
+    // stays and its .dist-new follows the release.
+    let release = tempfile::tempdir().unwrap();
+    for sub in ["tools", "systemd", "firmware-config"] {
+        let o = Command::new("cp")
+            .arg("-a")
+            .arg(repo(sub))
+            .arg(release.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let new_synthetic = format!(
+        "{}\n# release 2\n",
+        std::fs::read_to_string(repo("firmware-config/synthetic.toml")).unwrap()
+    );
+    std::fs::write(
+        release.path().join("firmware-config/synthetic.toml"),
+        &new_synthetic,
+    )
+    .unwrap();
+    let new_rig = format!(
+        "{}\n# release 2\n",
+        std::fs::read_to_string(repo("firmware-config/rig.toml")).unwrap()
+    );
+    std::fs::write(release.path().join("firmware-config/rig.toml"), &new_rig).unwrap();
+    let o = Command::new(release.path().join("tools/install"))
+        .arg("--root")
+        .arg(root)
+        .arg("--from")
+        .arg(bin_dir())
+        .args(prefix_args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let synthetic = root.join("etc/gaitrig/synthetic.toml");
+    assert_eq!(
+        std::fs::read_to_string(&synthetic).unwrap(),
+        new_synthetic,
+        "unedited file not updated"
+    );
+    assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
+    assert_eq!(
+        std::fs::read_to_string(root.join("etc/gaitrig/rig.toml.dist-new")).unwrap(),
+        new_rig
+    );
+
+    // Uninstall keeps the edited file and the data, removes the rest.
+    let o = Command::new(repo("tools/uninstall"))
+        .arg("--root")
+        .arg(root)
+        .args(prefix_args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(!root.join("opt/gaitrig/bin/gaitd").exists());
+    assert!(!root.join("etc/systemd/system/gaitd.service").exists());
+    assert!(
+        !root
+            .join("etc/systemd/system/multi-user.target.wants/gaitd.service")
+            .is_symlink()
+    );
+    assert!(!synthetic.exists(), "the unedited synthetic.toml should go");
+    assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
+    assert!(root.join("var/lib/gaitrig/recordings").is_dir());
+}
