@@ -721,3 +721,135 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
     assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
     assert!(root.join("var/lib/gaitrig/recordings").is_dir());
 }
+
+/// Parses one datagram of journald's native protocol: `KEY=value\n`, or
+/// `KEY\n` + 64-bit little-endian length + value + `\n`.
+fn journal_fields(mut b: &[u8]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    while !b.is_empty() {
+        let Some(end) = b.iter().position(|&c| c == b'=' || c == b'\n') else {
+            break;
+        };
+        let key = String::from_utf8_lossy(&b[..end]).into_owned();
+        if b[end] == b'=' {
+            let rest = &b[end + 1..];
+            let nl = rest.iter().position(|&c| c == b'\n').unwrap_or(rest.len());
+            out.push((key, String::from_utf8_lossy(&rest[..nl]).into_owned()));
+            b = &rest[(nl + 1).min(rest.len())..];
+        } else {
+            let rest = &b[end + 1..];
+            if rest.len() < 8 {
+                break;
+            }
+            let len = u64::from_le_bytes(rest[..8].try_into().unwrap()) as usize;
+            let value = &rest[8..(8 + len).min(rest.len())];
+            out.push((key, String::from_utf8_lossy(value).into_owned()));
+            b = &rest[(8 + len + 1).min(rest.len())..];
+        }
+    }
+    out
+}
+
+#[test]
+fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
+    if !is_root() || !have("unshare") {
+        eprintln!(
+            "SKIP: needs root and unshare to put a journald socket in a private mount namespace"
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let config = small_rig(dir.path(), 3);
+    // A journald stand-in: the native protocol's datagram socket, mounted at
+    // /run/systemd/journal/socket in gaitd's own mount namespace only.
+    let journal = dir.path().join("journal");
+    std::fs::create_dir(&journal).unwrap();
+    let sock = UnixDatagram::bind(journal.join("socket")).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let log = dir.path().join("stderr.log");
+    let stderr = std::fs::File::create(&log).unwrap();
+    let meta = stderr.metadata().unwrap();
+    let stream = format!(
+        "{}:{}",
+        std::os::unix::fs::MetadataExt::dev(&meta),
+        std::os::unix::fs::MetadataExt::ino(&meta)
+    );
+    let script = "mount -t tmpfs gaitrig-test /run/systemd 2>/dev/null || mount -t tmpfs gaitrig-test /run; \
+                  mkdir -p /run/systemd/journal && mount --bind \"$1\" /run/systemd/journal && shift && exec \"$@\"";
+    let mut child = Command::new("unshare")
+        .args([
+            "--mount",
+            "--propagation",
+            "private",
+            "sh",
+            "-c",
+            script,
+            "sh",
+        ])
+        .arg(&journal)
+        .arg(env!("CARGO_BIN_EXE_gaitd"))
+        .arg("--config")
+        .arg(&config)
+        .arg("--socket")
+        .arg(dir.path().join("gaitd.sock"))
+        .arg("--service-prefix")
+        .arg(prefix("journal"))
+        .arg("--start")
+        .env("JOURNAL_STREAM", &stream)
+        .env("GAITRIG_LOG", "info,gaitrig::daemon::capture=trace")
+        .env_remove("NOTIFY_SOCKET")
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .unwrap();
+    let mut buf = vec![0u8; 65536];
+    let mut entries: Vec<Vec<(String, String)>> = Vec::new();
+    let t0 = Instant::now();
+    let has = |e: &[(String, String)], k: &str, v: Option<&str>| {
+        e.iter()
+            .any(|(ek, ev)| ek == k && v.is_none_or(|v| ev == v))
+    };
+    let found = |entries: &[Vec<(String, String)>]| {
+        entries.iter().any(|e| {
+            has(e, "CAMERA", Some("cam1"))
+                && has(e, "SEQUENCE", None)
+                && has(e, "MESSAGE", Some("published"))
+        })
+    };
+    while !found(&entries) && t0.elapsed() < Duration::from_secs(300) {
+        if let Ok(Some(st)) = child.try_wait() {
+            panic!(
+                "gaitd exited ({st}): {}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+        }
+        if let Ok(n) = sock.recv(&mut buf) {
+            entries.push(journal_fields(&buf[..n]));
+        }
+    }
+    // Stop listening first: a full socket queue would block the logging threads.
+    drop(sock);
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let st = child.wait().unwrap();
+    let stderr_text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(
+        found(&entries),
+        "no structured frame entry among {} journal entries; stderr: {stderr_text}",
+        entries.len()
+    );
+    assert!(
+        entries
+            .iter()
+            .any(|e| has(e, "PRIORITY", Some("5")) && has(e, "MESSAGE", Some("gaitd starting"))),
+        "{:?}",
+        &entries[..entries.len().min(5)]
+    );
+    // Under journald nothing is printed as text.
+    assert!(!stderr_text.contains("gaitd starting"), "{stderr_text}");
+    assert_eq!(st.code(), Some(0), "{stderr_text}");
+}
