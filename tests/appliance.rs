@@ -853,3 +853,71 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
     assert!(!stderr_text.contains("gaitd starting"), "{stderr_text}");
     assert_eq!(st.code(), Some(0), "{stderr_text}");
 }
+
+#[test]
+fn realtime_capture_threads_run_sched_fifo_where_allowed_and_warn_otherwise() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = small_rig(dir.path(), 3);
+    let mut d = Daemon::spawn(
+        dir.path(),
+        &config,
+        &prefix("rt"),
+        &["--start", "--realtime"],
+        &[],
+    );
+    d.wait_answering();
+    let pid = d.child.id();
+    // Field 41 of /proc/<pid>/task/<tid>/stat is the policy, 40 the RT priority.
+    let mut capture = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let task = task.unwrap().path();
+        let comm = std::fs::read_to_string(task.join("comm")).unwrap_or_default();
+        if !comm.starts_with("cap-") {
+            continue;
+        }
+        let stat = std::fs::read_to_string(task.join("stat")).unwrap();
+        let after_comm = &stat[stat.rfind(')').unwrap() + 2..];
+        let fields: Vec<&str> = after_comm.split_whitespace().collect();
+        // after_comm starts at field 3 (state).
+        let rt_priority: u32 = fields[40 - 3].parse().unwrap();
+        let policy: u32 = fields[41 - 3].parse().unwrap();
+        capture.push((comm.trim().to_string(), policy, rt_priority));
+    }
+    assert_eq!(capture.len(), 3, "{capture:?}");
+    let log = d.log();
+    for (name, policy, prio) in &capture {
+        if *policy == 1 {
+            assert_eq!(*prio, 40, "{name}: SCHED_FIFO at {prio}");
+        } else {
+            assert_eq!(*policy, 0, "{name}: policy {policy}");
+            assert!(
+                log.contains("cannot use SCHED_FIFO priority 40"),
+                "{name} is not real-time and nobody said why: {log}"
+            );
+        }
+    }
+    assert!(
+        log.contains("memory locked")
+            || log.contains("memory mapped so far is locked")
+            || log.contains("cannot lock memory"),
+        "{log}"
+    );
+    // The main thread and the other helpers stay at normal priority.
+    let main_stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let fields: Vec<&str> = main_stat[main_stat.rfind(')').unwrap() + 2..]
+        .split_whitespace()
+        .collect();
+    assert_eq!(
+        fields[41 - 3],
+        "0",
+        "the control thread must not be real-time"
+    );
+    eprintln!("capture threads (name, policy, rt priority): {capture:?}");
+    d.signal(nix::sys::signal::Signal::SIGTERM);
+    assert_eq!(
+        d.wait_exit(Duration::from_secs(30)).code(),
+        Some(0),
+        "{}",
+        d.log()
+    );
+}
