@@ -14,6 +14,7 @@
 //! assert!(serde_json::to_string(&ok).unwrap().contains("\"changed\":true"));
 //! ```
 
+pub mod auth;
 pub mod client;
 pub mod server;
 
