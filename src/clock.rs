@@ -21,7 +21,19 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A CLOCK_MONOTONIC instant in nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+)]
 pub struct MonoNs(pub u64);
 
 impl MonoNs {
@@ -72,7 +84,9 @@ pub trait Clock: Send + Sync + Debug {
         let r = self.realtime_ns();
         let b = self.now();
         let mid = a.0 + (b.0 - a.0) / 2;
-        RealtimeMapping { offset_ns: r - mid as i64 }
+        RealtimeMapping {
+            offset_ns: r - mid as i64,
+        }
     }
 }
 
@@ -84,7 +98,10 @@ pub type SharedClock = Arc<dyn Clock>;
 pub struct SystemClock;
 
 fn read(clock: libc::clockid_t) -> libc::timespec {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes it.
     // CLOCK_MONOTONIC and CLOCK_REALTIME always exist on Linux, so it cannot fail.
     unsafe {
@@ -113,7 +130,12 @@ impl Clock for SystemClock {
             // SAFETY: `ts` is a valid timespec; the remainder pointer may be null
             // with TIMER_ABSTIME.
             let rc = unsafe {
-                libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &ts,
+                    std::ptr::null_mut(),
+                )
             };
             if rc != libc::EINTR {
                 break;
@@ -133,7 +155,10 @@ pub struct MockClock {
 impl MockClock {
     /// A mock clock at `start`, whose realtime reads `realtime_at_start` then.
     pub fn new(start: MonoNs, realtime_at_start: i64) -> MockClock {
-        MockClock { now: AtomicU64::new(start.0), realtime_offset_ns: realtime_at_start - start.0 as i64 }
+        MockClock {
+            now: AtomicU64::new(start.0),
+            realtime_offset_ns: realtime_at_start - start.0 as i64,
+        }
     }
     /// Moves the clock forward by `ns`.
     pub fn advance(&self, ns: u64) {

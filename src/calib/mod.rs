@@ -1,4 +1,5 @@
-//! Calibration and undistortion: the camera model, and (later) intrinsic and
-//! extrinsic calibration and the real-time remap.
+//! Calibration and undistortion: the camera model ([`model`]), and the
+//! real-time remap ([`undistort`]).
 
 pub mod model;
+pub mod undistort;

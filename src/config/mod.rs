@@ -148,7 +148,9 @@ pub struct ControlSection {
 
 impl Default for ControlSection {
     fn default() -> Self {
-        ControlSection { socket: default_socket() }
+        ControlSection {
+            socket: default_socket(),
+        }
     }
 }
 
@@ -380,7 +382,10 @@ pub const KNOWN_CONTROLS: &[&str] = &[
 
 /// Reads and validates a configuration file.
 pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { source, path: path.to_path_buf() })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        source,
+        path: path.to_path_buf(),
+    })?;
     parse(&text, path)
 }
 
@@ -470,11 +475,21 @@ impl Validator<'_> {
         }
     }
 
-    fn range(&self, field: &[Seg<'_>], v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+    fn range(
+        &self,
+        field: &[Seg<'_>],
+        v: f64,
+        lo: f64,
+        hi: f64,
+        unit: &str,
+    ) -> Result<(), ConfigError> {
         if v.is_finite() && v >= lo && v <= hi {
             Ok(())
         } else {
-            Err(self.fail(field, format!("must be between {lo} and {hi} {unit}, got {v}")))
+            Err(self.fail(
+                field,
+                format!("must be between {lo} and {hi} {unit}, got {v}"),
+            ))
         }
     }
 }
@@ -485,33 +500,59 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
     if cfg.version != CONFIG_VERSION {
         return Err(v.fail(
             &[Key("version")],
-            format!("this gaitd reads configuration version {CONFIG_VERSION}, the file is version {}", cfg.version),
+            format!(
+                "this gaitd reads configuration version {CONFIG_VERSION}, the file is version {}",
+                cfg.version
+            ),
         ));
     }
     if cfg.rig.name.trim().is_empty() {
         return Err(v.fail(&[Key("rig"), Key("name")], "must not be empty".into()));
     }
-    v.range(&[Key("rig"), Key("aim_height_m")], cfg.rig.aim_height_m, 0.0, 3.0, "m")?;
-    v.range(&[Key("rig"), Key("belt_speed_m_s")], cfg.rig.belt_speed_m_s, 0.0, 10.0, "m/s")?;
+    v.range(
+        &[Key("rig"), Key("aim_height_m")],
+        cfg.rig.aim_height_m,
+        0.0,
+        3.0,
+        "m",
+    )?;
+    v.range(
+        &[Key("rig"), Key("belt_speed_m_s")],
+        cfg.rig.belt_speed_m_s,
+        0.0,
+        10.0,
+        "m/s",
+    )?;
     if !(10..=60_000).contains(&cfg.rig.frame_timeout_ms) {
         return Err(v.fail(
             &[Key("rig"), Key("frame_timeout_ms")],
-            format!("must be between 10 and 60000 ms, got {}", cfg.rig.frame_timeout_ms),
+            format!(
+                "must be between 10 and 60000 ms, got {}",
+                cfg.rig.frame_timeout_ms
+            ),
         ));
     }
     let p = &cfg.publish;
     let prefix_ok = !p.service_prefix.is_empty()
-        && p.service_prefix.chars().all(|c| c.is_ascii_alphanumeric() || "_-/.".contains(c));
+        && p.service_prefix
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-/.".contains(c));
     if !prefix_ok {
         return Err(v.fail(
             &[Key("publish"), Key("service_prefix")],
-            format!("must be non-empty ASCII letters, digits, '_', '-', '.', '/', got {:?}", p.service_prefix),
+            format!(
+                "must be non-empty ASCII letters, digits, '_', '-', '.', '/', got {:?}",
+                p.service_prefix
+            ),
         ));
     }
     if !(4096..=64 << 20).contains(&p.max_payload_bytes) {
         return Err(v.fail(
             &[Key("publish"), Key("max_payload_bytes")],
-            format!("must be between 4096 and 67108864 bytes, got {}", p.max_payload_bytes),
+            format!(
+                "must be between 4096 and 67108864 bytes, got {}",
+                p.max_payload_bytes
+            ),
         ));
     }
     for (name, val, hi) in [
@@ -520,24 +561,54 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
         ("subscriber_max_borrowed", p.subscriber_max_borrowed, 64),
     ] {
         if !(1..=hi).contains(&val) {
-            return Err(v.fail(&[Key("publish"), Key(name)], format!("must be between 1 and {hi}, got {val}")));
+            return Err(v.fail(
+                &[Key("publish"), Key(name)],
+                format!("must be between 1 and {hi}, got {val}"),
+            ));
         }
     }
     let s = &cfg.synthetic;
     if !(1..=100).contains(&s.jpeg_quality) {
-        return Err(v.fail(&[Key("synthetic"), Key("jpeg_quality")], format!("must be 1..=100, got {}", s.jpeg_quality)));
+        return Err(v.fail(
+            &[Key("synthetic"), Key("jpeg_quality")],
+            format!("must be 1..=100, got {}", s.jpeg_quality),
+        ));
     }
-    v.range(&[Key("synthetic"), Key("subject_height_m")], s.subject_height_m, 1.0, 2.3, "m")?;
-    v.range(&[Key("synthetic"), Key("cadence_steps_per_min")], s.cadence_steps_per_min, 40.0, 200.0, "steps/min")?;
-    v.range(&[Key("synthetic"), Key("hfov_deg")], s.hfov_deg, 20.0, 150.0, "degrees")?;
+    v.range(
+        &[Key("synthetic"), Key("subject_height_m")],
+        s.subject_height_m,
+        1.0,
+        2.3,
+        "m",
+    )?;
+    v.range(
+        &[Key("synthetic"), Key("cadence_steps_per_min")],
+        s.cadence_steps_per_min,
+        40.0,
+        200.0,
+        "steps/min",
+    )?;
+    v.range(
+        &[Key("synthetic"), Key("hfov_deg")],
+        s.hfov_deg,
+        20.0,
+        150.0,
+        "degrees",
+    )?;
     if cfg.rig.source == SourceKind::Replay && cfg.replay.file.is_none() {
-        return Err(v.fail(&[Key("replay"), Key("file")], "is required when rig.source = \"replay\"".into()));
+        return Err(v.fail(
+            &[Key("replay"), Key("file")],
+            "is required when rig.source = \"replay\"".into(),
+        ));
     }
     if let Some(speed) = cfg.replay.speed {
         v.range(&[Key("replay"), Key("speed")], speed, 0.01, 1000.0, "x")?;
     }
     if cfg.cameras.is_empty() {
-        return Err(v.fail(&[Key("camera")], "at least one [[camera]] is required".into()));
+        return Err(v.fail(
+            &[Key("camera")],
+            "at least one [[camera]] is required".into(),
+        ));
     }
     let mut ids: BTreeMap<&str, usize> = BTreeMap::new();
     let mut selectors: BTreeMap<&str, usize> = BTreeMap::new();
@@ -545,33 +616,59 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
         let f = |k: &'static str| [Key("camera"), Index(i), Key(k)];
         let id_ok = !c.id.is_empty()
             && c.id.len() <= crate::publish::header::CAMERA_ID_LEN
-            && c.id.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-');
+            && c.id
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-');
         if !id_ok {
             return Err(v.fail(
                 &f("id"),
-                format!("must be 1-24 ASCII letters, digits, '_' or '-', got {:?}", c.id),
+                format!(
+                    "must be 1-24 ASCII letters, digits, '_' or '-', got {:?}",
+                    c.id
+                ),
             ));
         }
         if let Some(j) = ids.insert(&c.id, i) {
-            return Err(v.fail(&f("id"), format!("{:?} is already used by camera[{j}]", c.id)));
+            return Err(v.fail(
+                &f("id"),
+                format!("{:?} is already used by camera[{j}]", c.id),
+            ));
         }
         validate_selector(&v, i, &c.selector, cfg.rig.source)?;
         if let Some(j) = selectors.insert(&c.selector, i) {
-            return Err(v.fail(&f("selector"), format!("{:?} is already used by camera[{j}]", c.selector)));
+            return Err(v.fail(
+                &f("selector"),
+                format!("{:?} is already used by camera[{j}]", c.selector),
+            ));
         }
         let m = &c.mode;
         let mf = |k: &'static str| [Key("camera"), Index(i), Key("mode"), Key(k)];
         if !(16..=7680).contains(&m.width) || m.width % 2 != 0 {
-            return Err(v.fail(&mf("width"), format!("must be an even number of pixels 16..=7680, got {}", m.width)));
+            return Err(v.fail(
+                &mf("width"),
+                format!(
+                    "must be an even number of pixels 16..=7680, got {}",
+                    m.width
+                ),
+            ));
         }
         if !(16..=4320).contains(&m.height) || m.height % 2 != 0 {
-            return Err(v.fail(&mf("height"), format!("must be an even number of pixels 16..=4320, got {}", m.height)));
+            return Err(v.fail(
+                &mf("height"),
+                format!(
+                    "must be an even number of pixels 16..=4320, got {}",
+                    m.height
+                ),
+            ));
         }
         if !(1..=240).contains(&m.fps) {
             return Err(v.fail(&mf("fps"), format!("must be 1..=240, got {}", m.fps)));
         }
         if m.format != "MJPG" {
-            return Err(v.fail(&mf("format"), format!("only \"MJPG\" is supported, got {:?}", m.format)));
+            return Err(v.fail(
+                &mf("format"),
+                format!("only \"MJPG\" is supported, got {:?}", m.format),
+            ));
         }
         v.range(&f("angle_deg"), c.angle_deg, -360.0, 360.0, "degrees")?;
         v.range(&f("height_m"), c.height_m, 0.0, 3.0, "m")?;
@@ -587,18 +684,32 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
         let sc = &c.synthetic;
         let sf = |k: &'static str| [Key("camera"), Index(i), Key("synthetic"), Key(k)];
         let period_ms = 1000.0 / m.fps as f64;
-        v.range(&sf("offset_ms"), sc.offset_ms, -period_ms * 4.0, period_ms * 4.0, "ms")?;
+        v.range(
+            &sf("offset_ms"),
+            sc.offset_ms,
+            -period_ms * 4.0,
+            period_ms * 4.0,
+            "ms",
+        )?;
         v.range(&sf("jitter_ms"), sc.jitter_ms, 0.0, period_ms / 8.0, "ms")?;
         v.range(&sf("phase_ms"), sc.phase_ms, 0.0, period_ms, "ms")?;
         v.range(&sf("drift_ppm"), sc.drift_ppm, -1000.0, 1000.0, "ppm")?;
         if let Some(d) = sc.distortion {
             if d.iter().any(|x| !x.is_finite() || x.abs() > 2.0) {
-                return Err(v.fail(&sf("distortion"), format!("coefficients must be finite and within ±2, got {d:?}")));
+                return Err(v.fail(
+                    &sf("distortion"),
+                    format!("coefficients must be finite and within ±2, got {d:?}"),
+                ));
             }
         }
     }
     let max_payload = cfg.publish.max_payload_bytes;
-    if let Some((i, c)) = cfg.cameras.iter().enumerate().find(|(_, c)| (c.mode.width as usize * c.mode.height as usize) / 2 > max_payload * 4) {
+    if let Some((i, c)) = cfg
+        .cameras
+        .iter()
+        .enumerate()
+        .find(|(_, c)| (c.mode.width as usize * c.mode.height as usize) / 2 > max_payload * 4)
+    {
         return Err(v.fail(
             &[Key("publish"), Key("max_payload_bytes")],
             format!(
@@ -610,11 +721,18 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
     Ok(())
 }
 
-fn validate_selector(v: &Validator<'_>, i: usize, sel: &str, source: SourceKind) -> Result<(), ConfigError> {
+fn validate_selector(
+    v: &Validator<'_>,
+    i: usize,
+    sel: &str,
+    source: SourceKind,
+) -> Result<(), ConfigError> {
     use Seg::{Index, Key};
     let field = [Key("camera"), Index(i), Key("selector")];
     let ok = match source {
-        SourceKind::Synthetic => sel.strip_prefix("synthetic:").is_some_and(|n| n.parse::<u32>().is_ok()),
+        SourceKind::Synthetic => sel
+            .strip_prefix("synthetic:")
+            .is_some_and(|n| n.parse::<u32>().is_ok()),
         SourceKind::Replay => !sel.is_empty(),
         SourceKind::V4l2 => {
             sel.starts_with("/dev/v4l/by-id/")
@@ -630,7 +748,9 @@ fn validate_selector(v: &Validator<'_>, i: usize, sel: &str, source: SourceKind)
         let want = match source {
             SourceKind::Synthetic => "synthetic:<n>",
             SourceKind::Replay => "the camera id in the recording",
-            SourceKind::V4l2 => "a /dev/v4l/by-id/... or /dev/v4l/by-path/... path, or serial:<USB serial>",
+            SourceKind::V4l2 => {
+                "a /dev/v4l/by-id/... or /dev/v4l/by-path/... path, or serial:<USB serial>"
+            }
         };
         Err(v.fail(&field, format!("must be {want}, got {sel:?}")))
     }

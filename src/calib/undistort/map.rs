@@ -1,0 +1,252 @@
+//! Undistortion maps on a coarse grid, evaluated on the fly.
+//!
+//! A [`PlaneMap`] holds, for one image plane, the source position of every
+//! `step`-th output pixel (grid nodes, 16 fractional bits). The remap kernels
+//! interpolate the nodes bilinearly: once per output row between two grid
+//! rows, then linearly along the row. The exact per-pixel coordinates the
+//! kernels use are what [`PlaneMap::row_coords`] returns, so a full-resolution
+//! map for a reference (OpenCV's `remap`) can be produced from the same
+//! numbers. The map is a few kilobytes instead of the 8 MB of a per-pixel
+//! 1080p map, so remapping reads only the source and writes only the output.
+//!
+//! Invariants: `step` is a power of two; the grid covers the output with one
+//! node beyond its last pixel in each direction; node coordinates are clamped
+//! to `[-COORD_LIMIT, COORD_LIMIT]` px so that fixed-point arithmetic cannot
+//! overflow.
+//!
+//! ```
+//! use gaitrig::calib::model::{Distortion, Intrinsics};
+//! use gaitrig::calib::undistort::map::{PlaneMap, PlaneGeometry};
+//! let k = Intrinsics::from_hfov(64, 48, 70.0);
+//! let m = PlaneMap::build(&k, &Distortion::default(), &k.matrix(), PlaneGeometry::LUMA, 64, 48, 8);
+//! let mut xs = vec![0i32; 64];
+//! let mut ys = vec![0i32; 64];
+//! m.row_coords(10, &mut xs, &mut ys);
+//! // Without distortion and with the same camera matrix, the map is the identity.
+//! assert!((xs[5] as f64 / 65536.0 - 5.0).abs() < 1e-3);
+//! assert!((ys[5] as f64 / 65536.0 - 10.0).abs() < 1e-3);
+//! ```
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::calib::model::{Distortion, Intrinsics};
+
+/// Fractional bits of node and pixel coordinates.
+pub const FRAC_BITS: u32 = 16;
+/// Largest magnitude of a source coordinate, px.
+pub const COORD_LIMIT: f64 = 16384.0;
+
+/// How a plane samples the luma grid (JPEG siting: chroma samples centred in
+/// their block of luma samples).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlaneGeometry {
+    /// Horizontal subsampling factor (1 or 2).
+    pub sub_x: u32,
+    /// Vertical subsampling factor (1 or 2).
+    pub sub_y: u32,
+}
+
+impl PlaneGeometry {
+    /// A full-resolution plane.
+    pub const LUMA: PlaneGeometry = PlaneGeometry { sub_x: 1, sub_y: 1 };
+
+    /// Luma position of the centre of plane sample `i` along one axis.
+    #[inline]
+    fn to_luma(i: f64, sub: u32) -> f64 {
+        i * sub as f64 + (sub as f64 - 1.0) / 2.0
+    }
+
+    #[inline]
+    fn from_luma(l: f64, sub: u32) -> f64 {
+        (l - (sub as f64 - 1.0) / 2.0) / sub as f64
+    }
+}
+
+/// A coarse undistortion map of one plane; see the module docs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaneMap {
+    /// Output plane width, samples.
+    pub out_width: usize,
+    /// Output plane height, samples.
+    pub out_height: usize,
+    /// Grid step, output samples (a power of two).
+    pub step: usize,
+    shift: u32,
+    grid_w: usize,
+    grid_h: usize,
+    /// Node source coordinates (x, y), 16 fractional bits, row-major.
+    nodes: Vec<(i32, i32)>,
+}
+
+impl PlaneMap {
+    /// Builds the map of one plane: output pixel -> ray through `new_k` ->
+    /// distortion -> source pixel through `k`. `out_width`/`out_height` are
+    /// the plane's sizes; `step` is rounded up to a power of two (at least 2).
+    pub fn build(
+        k: &Intrinsics,
+        d: &Distortion,
+        new_k: &Matrix3<f64>,
+        geom: PlaneGeometry,
+        out_width: usize,
+        out_height: usize,
+        step: usize,
+    ) -> PlaneMap {
+        let step = step.max(2).next_power_of_two();
+        let shift = step.trailing_zeros();
+        let grid_w = out_width.div_ceil(step) + 1;
+        let grid_h = out_height.div_ceil(step) + 1;
+        let inv = new_k.try_inverse().unwrap_or_else(Matrix3::identity);
+        let mut nodes = Vec::with_capacity(grid_w * grid_h);
+        let scale = (1u64 << FRAC_BITS) as f64;
+        for gy in 0..grid_h {
+            for gx in 0..grid_w {
+                let u = PlaneGeometry::to_luma((gx * step) as f64, geom.sub_x);
+                let v = PlaneGeometry::to_luma((gy * step) as f64, geom.sub_y);
+                let r = inv * Vector3::new(u, v, 1.0);
+                let (sx, sy) = if r.z.abs() < 1e-12 {
+                    (COORD_LIMIT, COORD_LIMIT)
+                } else {
+                    let (xd, yd) = d.distort(r.x / r.z, r.y / r.z);
+                    (k.fx * xd + k.cx, k.fy * yd + k.cy)
+                };
+                let px = PlaneGeometry::from_luma(sx, geom.sub_x);
+                let py = PlaneGeometry::from_luma(sy, geom.sub_y);
+                let clamp = |c: f64| {
+                    if c.is_finite() {
+                        c.clamp(-COORD_LIMIT, COORD_LIMIT)
+                    } else {
+                        COORD_LIMIT
+                    }
+                };
+                nodes.push((
+                    (clamp(px) * scale).round() as i32,
+                    (clamp(py) * scale).round() as i32,
+                ));
+            }
+        }
+        PlaneMap {
+            out_width,
+            out_height,
+            step,
+            shift,
+            grid_w,
+            grid_h,
+            nodes,
+        }
+    }
+
+    /// Number of grid nodes per row.
+    pub fn grid_width(&self) -> usize {
+        self.grid_w
+    }
+
+    /// The interpolated node row for output row `y`: `(x, y)` of each grid
+    /// column, written into `row` (length [`PlaneMap::grid_width`]).
+    pub fn node_row(&self, y: usize, row: &mut [(i32, i32)]) {
+        let gy = (y >> self.shift).min(self.grid_h.saturating_sub(2));
+        let r = (y - (gy << self.shift)) as i64;
+        let a = &self.nodes[gy * self.grid_w..(gy + 1) * self.grid_w];
+        let b = &self.nodes[(gy + 1).min(self.grid_h - 1) * self.grid_w..][..self.grid_w];
+        for ((o, p), q) in row.iter_mut().zip(a).zip(b) {
+            let x = p.0 as i64 + (((q.0 as i64 - p.0 as i64) * r) >> self.shift);
+            let y = p.1 as i64 + (((q.1 as i64 - p.1 as i64) * r) >> self.shift);
+            *o = (x as i32, y as i32);
+        }
+    }
+
+    /// The exact per-pixel source coordinates (16 fractional bits) the
+    /// kernels use for output row `y`; `xs` and `ys` have `out_width` entries.
+    pub fn row_coords(&self, y: usize, xs: &mut [i32], ys: &mut [i32]) {
+        let mut row = vec![(0, 0); self.grid_w];
+        self.node_row(y, &mut row);
+        for x in 0..self.out_width.min(xs.len()).min(ys.len()) {
+            let k = x >> self.shift;
+            let i = (x - (k << self.shift)) as i32;
+            let (x0, y0) = row[k];
+            let (x1, y1) = row[k + 1];
+            let dx = (x1 - x0) >> self.shift;
+            let dy = (y1 - y0) >> self.shift;
+            xs[x] = x0 + i * dx;
+            ys[x] = y0 + i * dy;
+        }
+    }
+
+    /// The map at full resolution in pixels, as OpenCV's `remap` takes it
+    /// (`CV_32FC1` x and y maps, row-major); for references and tests.
+    pub fn to_float_maps(&self) -> (Vec<f32>, Vec<f32>) {
+        let n = self.out_width * self.out_height;
+        let (mut mx, mut my) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut xs = vec![0i32; self.out_width];
+        let mut ys = vec![0i32; self.out_width];
+        let scale = 1.0 / (1u64 << FRAC_BITS) as f64;
+        for y in 0..self.out_height {
+            self.row_coords(y, &mut xs, &mut ys);
+            mx.extend(xs.iter().map(|&v| (v as f64 * scale) as f32));
+            my.extend(ys.iter().map(|&v| (v as f64 * scale) as f32));
+        }
+        (mx, my)
+    }
+}
+
+/// The exact source position of output pixel `(u, v)` of a plane (no grid),
+/// for accuracy checks.
+pub fn exact_source(
+    k: &Intrinsics,
+    d: &Distortion,
+    new_k: &Matrix3<f64>,
+    geom: PlaneGeometry,
+    u: f64,
+    v: f64,
+) -> (f64, f64) {
+    let inv = new_k.try_inverse().unwrap_or_else(Matrix3::identity);
+    let r = inv
+        * Vector3::new(
+            PlaneGeometry::to_luma(u, geom.sub_x),
+            PlaneGeometry::to_luma(v, geom.sub_y),
+            1.0,
+        );
+    let (xd, yd) = d.distort(r.x / r.z, r.y / r.z);
+    (
+        PlaneGeometry::from_luma(k.fx * xd + k.cx, geom.sub_x),
+        PlaneGeometry::from_luma(k.fy * yd + k.cy, geom.sub_y),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn lens() -> (Intrinsics, Distortion) {
+        (
+            Intrinsics::from_hfov(1920, 1080, 78.0),
+            Distortion {
+                k1: -0.13,
+                k2: 0.035,
+                p1: 0.0003,
+                p2: 0.0004,
+                k3: 0.0,
+            },
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn grid_interpolation_is_within_a_fiftieth_of_a_pixel(u in 0usize..1920, v in 0usize..1080) {
+            let (k, d) = lens();
+            for geom in [PlaneGeometry::LUMA, PlaneGeometry { sub_x: 2, sub_y: 1 }] {
+                let (w, h) = (1920 / geom.sub_x as usize, 1080 / geom.sub_y as usize);
+                let m = PlaneMap::build(&k, &d, &k.matrix(), geom, w, h, 16);
+                let (u, v) = (u / geom.sub_x as usize, v / geom.sub_y as usize);
+                let mut xs = vec![0; w];
+                let mut ys = vec![0; w];
+                m.row_coords(v, &mut xs, &mut ys);
+                let (ex, ey) = exact_source(&k, &d, &k.matrix(), geom, u as f64, v as f64);
+                let s = 65536.0;
+                prop_assert!((xs[u] as f64 / s - ex).abs() < 0.02, "x {} vs {}", xs[u] as f64 / s, ex);
+                prop_assert!((ys[u] as f64 / s - ey).abs() < 0.02, "y {} vs {}", ys[u] as f64 / s, ey);
+            }
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Worker pool (filled in below).
