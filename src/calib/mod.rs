@@ -1,5 +1,9 @@
 //! Calibration and undistortion: the camera model ([`model`]), and the
 //! real-time remap ([`undistort`]).
 
+pub mod board;
+pub mod board_render;
+pub mod detect;
+pub mod intrinsics;
 pub mod model;
 pub mod undistort;
