@@ -8,34 +8,61 @@ use gaitrig::calib::model::{CameraModel, CameraPose, Distortion, Intrinsics};
 
 fn camera(w: u32, h: u32) -> CameraModel {
     CameraModel {
-        intrinsics: Intrinsics { cx: (w as f64 - 1.0) / 2.0 + 3.5, cy: (h as f64 - 1.0) / 2.0 - 2.0, ..Intrinsics::from_hfov(w, h, 78.0) },
-        distortion: Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 },
+        intrinsics: Intrinsics {
+            cx: (w as f64 - 1.0) / 2.0 + 3.5,
+            cy: (h as f64 - 1.0) / 2.0 - 2.0,
+            ..Intrinsics::from_hfov(w, h, 78.0)
+        },
+        distortion: Distortion {
+            k1: -0.12,
+            k2: 0.03,
+            p1: 0.0005,
+            p2: -0.0003,
+            k3: 0.0,
+        },
         pose: CameraPose::on_rig(90.0, 0.6, 2.5, 0.9),
     }
 }
 
 fn views(cam: &CameraModel, spec: &BoardSpec, n: usize, opts: &RenderOptions) -> Vec<View> {
     let det = Detector::new(spec).unwrap();
-    let (w, h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
+    let (w, h) = (
+        cam.intrinsics.width as usize,
+        cam.intrinsics.height as usize,
+    );
     let mut sel = ViewSelector::new();
     for (name, _pose, img) in render_calibration_set(cam, spec, n, opts).unwrap() {
-        let Some(d) = det.detect(&img).unwrap() else { continue };
+        let Some(d) = det.detect(&img).unwrap() else {
+            continue;
+        };
         let s = sharpness(&img, &d).unwrap();
         let g = view_geometry(spec, &d, w, h).unwrap();
-        sel.offer(View { name, detection: d, sharpness: s, geometry: g });
+        sel.offer(View {
+            name,
+            detection: d,
+            sharpness: s,
+            geometry: g,
+        });
     }
     sel.into_views()
 }
 
 fn check(cam: &CameraModel, r: &intrinsics::IntrinsicResult, f_tol: f64, c_tol: f64, rms_tol: f64) {
     let (t, e) = (&cam.intrinsics, &r.intrinsics);
-    eprintln!("truth {t:?}\nfound {e:?} {:?} rms {:.4}", r.distortion, r.rms_px);
+    eprintln!(
+        "truth {t:?}\nfound {e:?} {:?} rms {:.4}",
+        r.distortion, r.rms_px
+    );
     assert!((e.fx / t.fx - 1.0).abs() < f_tol, "fx {} vs {}", e.fx, t.fx);
     assert!((e.fy / t.fy - 1.0).abs() < f_tol, "fy {} vs {}", e.fy, t.fy);
     assert!((e.cx - t.cx).abs() < c_tol, "cx {} vs {}", e.cx, t.cx);
     assert!((e.cy - t.cy).abs() < c_tol, "cy {} vs {}", e.cy, t.cy);
     assert!(r.rms_px < rms_tol, "rms {}", r.rms_px);
-    assert!((r.distortion.k1 - cam.distortion.k1).abs() < 0.02, "k1 {}", r.distortion.k1);
+    assert!(
+        (r.distortion.k1 - cam.distortion.k1).abs() < 0.02,
+        "k1 {}",
+        r.distortion.k1
+    );
 }
 
 #[test]
@@ -43,7 +70,401 @@ fn calib_intrinsics_chessboard_clean_renders() {
     let cam = camera(640, 480);
     let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
     let v = views(&cam, &spec, 24, &RenderOptions::default());
-    let r = intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
+    let r =
+        intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
     assert_eq!(r.per_view.len(), v.len());
     check(&cam, &r, 0.005, 2.0, 0.3);
+}
+
+#[test]
+fn calib_intrinsics_charuco_clean_renders() {
+    let cam = camera(640, 480);
+    let spec: BoardSpec = "charuco:7x5:0.04:0.03:DICT_4X4_50".parse().unwrap();
+    let v = views(&cam, &spec, 24, &RenderOptions::default());
+    let r =
+        intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
+    check(&cam, &r, 0.005, 2.0, 0.3);
+}
+
+/// Stated bounds with sensor noise (sigma 3 grey levels) and a 0.8 px blur:
+/// fx, fy within 1%, cx, cy within 4 px, RMS under 0.5 px.
+#[test]
+fn calib_intrinsics_with_noise_and_blur() {
+    let cam = camera(640, 480);
+    let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
+    let opts = RenderOptions {
+        noise_sigma: 3.0,
+        blur_sigma: 0.8,
+        seed: 7,
+        ..Default::default()
+    };
+    let v = views(&cam, &spec, 24, &opts);
+    let r =
+        intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
+    check(&cam, &r, 0.01, 4.0, 0.5);
+}
+
+#[test]
+fn calib_degenerate_sets_are_refused_with_reasons() {
+    let cam = camera(640, 480);
+    let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
+    let all = views(&cam, &spec, 24, &RenderOptions::default());
+    let e = intrinsics::calibrate(
+        "cam0",
+        &spec,
+        &all[..3],
+        640,
+        480,
+        IntrinsicOptions::default(),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("3 usable views"), "{e}");
+    // Only fronto-parallel views (tilt below the threshold).
+    let flat: Vec<View> = all
+        .iter()
+        .filter(|v| {
+            v.geometry.tilt_x_deg.abs().max(v.geometry.tilt_y_deg.abs()) < intrinsics::FRONTO_DEG
+        })
+        .cloned()
+        .collect();
+    let mut flat6 = Vec::new();
+    while flat6.len() < 6 && !flat.is_empty() {
+        flat6.push(flat[flat6.len() % flat.len()].clone());
+    }
+    let e = intrinsics::check_views("cam0", &flat6).unwrap_err();
+    assert!(e.to_string().contains("fronto-parallel"), "{e}");
+    // Views only in the left half of the image: poor coverage, and the message names the right side.
+    let left: Vec<View> = all
+        .iter()
+        .filter(|v| v.geometry.cells.iter().all(|c| c.0 < 2))
+        .cloned()
+        .collect();
+    let mut left6 = left.clone();
+    while left6.len() < 6 && !left.is_empty() {
+        left6.push(left[0].clone());
+    }
+    if !left6.is_empty() {
+        let e = intrinsics::check_views("cam0", &left6).unwrap_err();
+        assert!(e.to_string().contains("right"), "{e}");
+    }
+}
+
+mod undistortion {
+    use super::*;
+    use gaitrig::calib::board::BoardPattern;
+    use gaitrig::calib::board_render::{GrayImage, LensRays, render_board};
+    use gaitrig::calib::undistort::jpeg::Subsampling;
+    use gaitrig::calib::undistort::{Undistorter, optimal_new_camera_matrix, output_layout};
+    use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+    use opencv::core::{Mat, Scalar};
+    use opencv::prelude::*;
+
+    /// A distorted view of a chessboard filling most of the image, through `cam`.
+    fn scene(cam: &CameraModel, spec: &BoardSpec, supersample: u32) -> GrayImage {
+        let k = &cam.intrinsics;
+        let cam0 = CameraModel {
+            pose: CameraPose {
+                rotation: Default::default(),
+                translation: Default::default(),
+            },
+            ..*cam
+        };
+        let (lo, hi) = spec.extent();
+        let width_m = hi.x - lo.x;
+        let dist = width_m * k.fx / (1.1 * k.width as f64);
+        let rot = nalgebra::Rotation3::from_euler_angles(0.15, -0.1, 0.05);
+        let c = spec.center();
+        let t = Vector3::new(0.0, 0.0, dist) - rot * Vector3::new(c.x, c.y, 0.0);
+        let pose = Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_rotation_matrix(&rot),
+        );
+        let opts = RenderOptions {
+            supersample,
+            ..Default::default()
+        };
+        render_board(
+            &cam0,
+            &LensRays::new(&cam0),
+            &BoardPattern::new(spec).unwrap(),
+            &pose,
+            &opts,
+        )
+    }
+
+    /// A colour 4:2:2 JPEG of the scene (board tinted by position so chroma varies).
+    fn jpeg_of(img: &GrayImage) -> Vec<u8> {
+        let (w, h) = (img.width, img.height);
+        let mut rgb = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in 0..w {
+                let g = img.data[y * w + x] as f64;
+                let i = (y * w + x) * 3;
+                rgb[i] = (g * (0.6 + 0.4 * x as f64 / w as f64)).min(255.0) as u8;
+                rgb[i + 1] = g as u8;
+                rgb[i + 2] = (g * (0.6 + 0.4 * y as f64 / h as f64)).min(255.0) as u8;
+            }
+        }
+        let image = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: w,
+            pitch: w * 3,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        turbojpeg::compress(image, 92, turbojpeg::Subsamp::Sub2x1)
+            .unwrap()
+            .to_vec()
+    }
+
+    fn mat_u8(data: &[u8], w: usize, h: usize) -> Mat {
+        assert_eq!(data.len(), w * h);
+        Mat::from_slice(data)
+            .unwrap()
+            .reshape(1, h as i32)
+            .unwrap()
+            .try_clone()
+            .unwrap()
+    }
+
+    fn mat_f32(data: &[f32], h: usize) -> Mat {
+        Mat::from_slice(data)
+            .unwrap()
+            .reshape(1, h as i32)
+            .unwrap()
+            .try_clone()
+            .unwrap()
+    }
+
+    fn psnr(a: &[u8], b: &[u8]) -> f64 {
+        let mse: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+            .sum::<f64>()
+            / a.len() as f64;
+        if mse == 0.0 {
+            f64::INFINITY
+        } else {
+            10.0 * (255.0f64 * 255.0 / mse).log10()
+        }
+    }
+
+    fn cv_remap(
+        src: &[u8],
+        sw: usize,
+        sh: usize,
+        mx: &[f32],
+        my: &[f32],
+        ow: usize,
+        oh: usize,
+        border: f64,
+    ) -> Vec<u8> {
+        let s = mat_u8(src, sw, sh);
+        let (m1, m2) = (mat_f32(mx, oh), mat_f32(my, oh));
+        let mut dst = Mat::default();
+        opencv::imgproc::remap(
+            &s,
+            &mut dst,
+            &m1,
+            &m2,
+            opencv::imgproc::INTER_LINEAR,
+            opencv::core::BORDER_CONSTANT,
+            Scalar::all(border),
+        )
+        .unwrap();
+        assert_eq!((dst.cols() as usize, dst.rows() as usize), (ow, oh));
+        dst.data_bytes().unwrap().to_vec()
+    }
+
+    fn matrix_mat(m: &Matrix3<f64>) -> Mat {
+        Mat::from_slice_2d(&[
+            [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+            [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+            [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+        ])
+        .unwrap()
+    }
+
+    fn check_against_opencv(w: u32, h: u32, supersample: u32) {
+        let cam = camera(w, h);
+        let spec: BoardSpec = "chessboard:15x9:0.03".parse().unwrap();
+        let jpeg = jpeg_of(&scene(&cam, &spec, supersample));
+        let (k, d) = (cam.intrinsics, cam.distortion);
+        let nk = optimal_new_camera_matrix(&k, &d, 0.5).unwrap();
+        let mut u = Undistorter::new(&k, &d, nk);
+        let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+        let layout = u.process(&jpeg, &mut out).unwrap();
+        assert_eq!(
+            layout,
+            output_layout(w as usize, h as usize, Subsampling::S422)
+        );
+        // Reference: the same decoded planes through OpenCV's remap with the same maps.
+        let yuv = turbojpeg::decompress_to_yuv(&jpeg).unwrap();
+        let (yw, yh) = (w as usize, h as usize);
+        let (cw, ch) = (yw / 2, yh);
+        let planes = [
+            (0usize, yw, yh, 0.0),
+            (yw * yh, cw, ch, 128.0),
+            (yw * yh + cw * ch, cw, ch, 128.0),
+        ];
+        let maps = u.maps(Subsampling::S422).to_vec();
+        for (i, &(off, pw, ph, border)) in planes.iter().enumerate() {
+            let src = &yuv.pixels[off..off + pw * ph];
+            let (mx, my) = maps[i].to_float_maps();
+            let reference = cv_remap(src, pw, ph, &mx, &my, pw, ph, border);
+            let ours = &out[layout.planes[i].offset as usize..][..pw * ph];
+            let p = psnr(ours, &reference);
+            eprintln!("{w}x{h} plane {i}: PSNR vs OpenCV remap, same maps: {p:.1} dB");
+            assert!(p >= 40.0, "plane {i}: PSNR {p:.1} dB");
+        }
+        // And the luma plane against OpenCV's own exact maps (initUndistortRectifyMap).
+        let (mut m1, mut m2) = (Mat::default(), Mat::default());
+        let darr = d.as_array();
+        opencv::calib3d::init_undistort_rectify_map(
+            &matrix_mat(&k.matrix()),
+            &Mat::from_slice(&darr).unwrap(),
+            &Mat::default(),
+            &matrix_mat(&nk),
+            opencv::core::Size::new(w as i32, h as i32),
+            opencv::core::CV_32FC1,
+            &mut m1,
+            &mut m2,
+        )
+        .unwrap();
+        let s = mat_u8(&yuv.pixels[..yw * yh], yw, yh);
+        let mut dst = Mat::default();
+        opencv::imgproc::remap(
+            &s,
+            &mut dst,
+            &m1,
+            &m2,
+            opencv::imgproc::INTER_LINEAR,
+            opencv::core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .unwrap();
+        let p = psnr(&out[..yw * yh], dst.data_bytes().unwrap());
+        eprintln!("{w}x{h} luma: PSNR vs OpenCV initUndistortRectifyMap + remap: {p:.1} dB");
+        assert!(p >= 40.0, "luma vs OpenCV's exact maps: {p:.1} dB");
+    }
+
+    #[test]
+    fn calib_undistort_matches_opencv_remap_640() {
+        check_against_opencv(640, 480, 3);
+    }
+
+    #[test]
+    fn calib_undistort_matches_opencv_remap_1080p() {
+        check_against_opencv(1920, 1080, 1);
+    }
+
+    /// Rows and columns of chessboard corners: RMS distance from their
+    /// total-least-squares lines, px (the worst line).
+    fn worst_line_rms(img: &GrayImage, spec: &BoardSpec) -> f64 {
+        let det = Detector::new(spec)
+            .unwrap()
+            .detect(img)
+            .unwrap()
+            .expect("board found");
+        let BoardSpec::Chessboard { cols, rows, .. } = spec else {
+            unreachable!()
+        };
+        let (cols, rows) = (*cols as usize, *rows as usize);
+        let mut worst: f64 = 0.0;
+        let mut line = |pts: Vec<(f64, f64)>| {
+            let n = pts.len() as f64;
+            let (mx, my) = pts
+                .iter()
+                .fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+            let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+            for p in &pts {
+                let (dx, dy) = (p.0 - mx, p.1 - my);
+                sxx += dx * dx;
+                sxy += dx * dy;
+                syy += dy * dy;
+            }
+            // Smallest eigenvalue of the scatter matrix = sum of squared normal distances.
+            let tr = sxx + syy;
+            let det = sxx * syy - sxy * sxy;
+            let lmin = tr / 2.0 - ((tr * tr / 4.0 - det).max(0.0)).sqrt();
+            worst = worst.max((lmin / n).sqrt());
+        };
+        for j in 0..rows {
+            line((0..cols).map(|i| det.points[j * cols + i]).collect());
+        }
+        for i in 0..cols {
+            line((0..rows).map(|j| det.points[j * cols + i]).collect());
+        }
+        worst
+    }
+
+    #[test]
+    fn calib_undistorted_grid_lines_are_straight() {
+        let (w, h) = (800u32, 600u32);
+        let cam = CameraModel {
+            distortion: Distortion {
+                k1: -0.3,
+                k2: 0.09,
+                ..cam_d()
+            },
+            ..camera(w, h)
+        };
+        let spec: BoardSpec = "chessboard:11x7:0.03".parse().unwrap();
+        let img = scene(&cam, &spec, 3);
+        let before = worst_line_rms(&img, &spec);
+        let jpeg = {
+            let image = turbojpeg::Image {
+                pixels: img.data.as_slice(),
+                width: img.width,
+                pitch: img.width,
+                height: img.height,
+                format: turbojpeg::PixelFormat::GRAY,
+            };
+            turbojpeg::compress(image, 95, turbojpeg::Subsamp::Gray)
+                .unwrap()
+                .to_vec()
+        };
+        let (k, d) = (cam.intrinsics, cam.distortion);
+        let mut u = Undistorter::new(&k, &d, optimal_new_camera_matrix(&k, &d, 0.0).unwrap());
+        let mut out = vec![0u8; u.output_len(Subsampling::Gray)];
+        u.process(&jpeg, &mut out).unwrap();
+        let after = worst_line_rms(
+            &GrayImage {
+                width: w as usize,
+                height: h as usize,
+                data: out[..(w * h) as usize].to_vec(),
+            },
+            &spec,
+        );
+        // Baseline: the same scene rendered through an ideal pinhole with the output camera matrix.
+        let nk = u.new_camera_matrix();
+        let ideal_k = Intrinsics {
+            width: w,
+            height: h,
+            fx: nk[(0, 0)],
+            fy: nk[(1, 1)],
+            cx: nk[(0, 2)],
+            cy: nk[(1, 2)],
+        };
+        let ideal = CameraModel {
+            intrinsics: ideal_k,
+            distortion: Distortion::default(),
+            ..cam
+        };
+        let baseline = worst_line_rms(&scene(&ideal, &spec, 3), &spec);
+        eprintln!(
+            "worst RMS distance from a straight line: distorted {before:.2} px, undistorted {after:.3} px, ideal pinhole render {baseline:.3} px"
+        );
+        assert!(before > 2.0, "the lens visibly bends lines ({before} px)");
+        // Straight within the corner detector's own scatter on an ideal render.
+        assert!(
+            after < 0.2 && after < 1.6 * baseline,
+            "undistorted lines are straight ({after} px, ideal {baseline} px)"
+        );
+    }
+
+    fn cam_d() -> Distortion {
+        Distortion::default()
+    }
 }

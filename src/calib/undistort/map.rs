@@ -135,6 +135,66 @@ impl PlaneMap {
         }
     }
 
+    /// Builds with the coarsest step (16, 8 or 4) whose interpolation error,
+    /// checked at every grid cell centre, is at most `max_error_px`; strong
+    /// lenses get finer grids.
+    pub fn build_adaptive(
+        k: &Intrinsics,
+        d: &Distortion,
+        new_k: &Matrix3<f64>,
+        geom: PlaneGeometry,
+        out_width: usize,
+        out_height: usize,
+        max_error_px: f64,
+    ) -> PlaneMap {
+        let mut step = 16;
+        loop {
+            let m = PlaneMap::build(k, d, new_k, geom, out_width, out_height, step);
+            if step <= 4 || m.max_error(k, d, new_k, geom) <= max_error_px {
+                return m;
+            }
+            step /= 2;
+        }
+    }
+
+    /// Largest difference between the interpolated and the exact source
+    /// position at the grid cell centres (where bilinear interpolation errs
+    /// most), px.
+    pub fn max_error(
+        &self,
+        k: &Intrinsics,
+        d: &Distortion,
+        new_k: &Matrix3<f64>,
+        geom: PlaneGeometry,
+    ) -> f64 {
+        let mut xs = vec![0i32; self.out_width];
+        let mut ys = vec![0i32; self.out_width];
+        let s = (1u64 << FRAC_BITS) as f64;
+        let half = self.step / 2;
+        let mut worst: f64 = 0.0;
+        let mut y = half.min(self.out_height.saturating_sub(1));
+        while y < self.out_height {
+            self.row_coords(y, &mut xs, &mut ys);
+            let mut x = half.min(self.out_width.saturating_sub(1));
+            while x < self.out_width {
+                let (ex, ey) = exact_source(k, d, new_k, geom, x as f64, y as f64);
+                // Only positions that see the source image matter.
+                if ex > -1.0
+                    && ey > -1.0
+                    && ex < self.out_width as f64 * 4.0
+                    && ey < self.out_height as f64 * 4.0
+                {
+                    worst = worst
+                        .max((xs[x] as f64 / s - ex).abs())
+                        .max((ys[x] as f64 / s - ey).abs());
+                }
+                x += self.step;
+            }
+            y += self.step;
+        }
+        worst
+    }
+
     /// Number of grid nodes per row.
     pub fn grid_width(&self) -> usize {
         self.grid_w

@@ -37,8 +37,9 @@ use jpeg::{JpegDecoder, JpegInfo, Subsampling};
 use map::{PlaneGeometry, PlaneMap};
 use remap::{SrcPlane, remap_plane};
 
-/// Grid step of the maps, output pixels.
-pub const MAP_STEP: usize = 16;
+/// Largest interpolation error of the coarse maps, px (the 1/32 px
+/// resolution of the fixed-point positions).
+pub const MAP_MAX_ERROR_PX: f64 = 1.0 / 32.0;
 
 /// Errors of undistortion.
 #[derive(Debug, thiserror::Error)]
@@ -175,7 +176,7 @@ impl Undistorter {
             for i in 0..ss.planes() {
                 let (sx, sy) = ss.factors(i);
                 let (pw, ph) = ss.plane_size(i, w, h);
-                maps.push(PlaneMap::build(
+                maps.push(PlaneMap::build_adaptive(
                     &k,
                     &d,
                     &nk,
@@ -185,7 +186,7 @@ impl Undistorter {
                     },
                     pw,
                     ph,
-                    MAP_STEP,
+                    MAP_MAX_ERROR_PX,
                 ));
                 srcs.push(SrcPlane::new(pw, ph, if i == 0 { 0 } else { 128 }));
             }
