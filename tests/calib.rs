@@ -468,3 +468,141 @@ mod undistortion {
         Distortion::default()
     }
 }
+
+mod extrinsic {
+    use super::*;
+    use gaitrig::calib::board::BoardPattern;
+    use gaitrig::calib::board_render::{LensRays, render_board};
+    use gaitrig::calib::extrinsics::{self, ExtrinsicCamera, floor_board_to_world};
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
+
+    fn run(opts: RenderOptions, pos_tol_m: f64, rot_tol_deg: f64) {
+        let spec: BoardSpec = "charuco:7x5:0.1:0.06:DICT_4X4_50".parse().unwrap();
+        let pattern = BoardPattern::new(&spec).unwrap();
+        let k = Intrinsics::from_hfov(1024, 768, 78.0);
+        let lenses = [
+            Distortion {
+                k1: -0.12,
+                k2: 0.03,
+                p1: 0.0005,
+                p2: -0.0003,
+                k3: 0.0,
+            },
+            Distortion {
+                k1: -0.1,
+                k2: 0.02,
+                p1: -0.0004,
+                p2: 0.0002,
+                k3: 0.0,
+            },
+            Distortion {
+                k1: -0.13,
+                k2: 0.035,
+                p1: 0.0003,
+                p2: 0.0004,
+                k3: 0.0,
+            },
+        ];
+        let truth: Vec<CameraModel> = [(20.0, 1.3), (140.0, 1.5), (260.0, 1.2)]
+            .iter()
+            .zip(lenses)
+            .map(|(&(a, hgt), d): (&(f64, f64), Distortion)| {
+                let ar = (a as f64).to_radians();
+                let pos = Point3::new(2.0 * ar.cos(), 2.0 * ar.sin(), hgt);
+                CameraModel {
+                    intrinsics: k,
+                    distortion: d,
+                    pose: CameraPose::look_at(pos, Point3::new(0.0, 0.0, 0.0)),
+                }
+            })
+            .collect();
+        let w0 = floor_board_to_world(&spec, Vector2::zeros());
+        let shift = |x: f64, y: f64, yaw_deg: f64| {
+            Isometry3::from_parts(
+                Translation3::new(x, y, 0.0),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians()),
+            ) * w0
+        };
+        let placements = [w0, shift(0.35, 0.2, 25.0), shift(-0.3, -0.25, -40.0)];
+        let det = Detector::new(&spec).unwrap();
+        let mut views = Vec::new();
+        for (p, place) in placements.iter().enumerate() {
+            let mut row = Vec::new();
+            for (c, cam) in truth.iter().enumerate() {
+                let img = render_board(
+                    cam,
+                    &LensRays::new(cam),
+                    &pattern,
+                    place,
+                    &RenderOptions {
+                        seed: (p * 10 + c) as u64,
+                        ..opts
+                    },
+                );
+                row.push(det.detect(&img).unwrap());
+            }
+            views.push(row);
+        }
+        let cams: Vec<ExtrinsicCamera> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, t)| ExtrinsicCamera {
+                id: format!("cam{i}"),
+                intrinsics: t.intrinsics,
+                distortion: t.distortion,
+                configured_position: Some(t.pose.center() + Vector3::new(0.05, -0.03, 0.02)),
+            })
+            .collect();
+        let r = extrinsics::calibrate(&spec, &cams, &views, Vector2::zeros()).unwrap();
+        eprintln!(
+            "RMS {:.3} px before refinement, {:.3} px after",
+            r.initial_rms_px, r.rms_px
+        );
+        assert!(r.rms_px <= r.initial_rms_px + 1e-9);
+        for (c, t) in r.cameras.iter().zip(&truth) {
+            let dpos = (c.pose.center() - t.pose.center()).norm();
+            let drot = (c.pose.rotation * t.pose.rotation.inverse())
+                .angle()
+                .to_degrees();
+            eprintln!(
+                "{}: position error {:.2} mm, orientation error {:.3} deg, RMS {:.3} px, {} views, {:.3} m from configured",
+                c.id,
+                dpos * 1e3,
+                drot,
+                c.rms_px,
+                c.views,
+                c.offset_from_configured_m.unwrap()
+            );
+            assert!(dpos < pos_tol_m, "{} position off by {dpos} m", c.id);
+            assert!(drot < rot_tol_deg, "{} orientation off by {drot} deg", c.id);
+            assert!((c.offset_from_configured_m.unwrap() - 0.0616).abs() < 0.01);
+        }
+    }
+
+    #[test]
+    fn calib_extrinsics_clean_renders_within_5mm_and_0_2deg() {
+        run(
+            RenderOptions {
+                supersample: 3,
+                ..Default::default()
+            },
+            0.005,
+            0.2,
+        );
+    }
+
+    /// Stated bounds with noise (sigma 2) and blur (0.5 px): 15 mm, 0.5 deg.
+    #[test]
+    fn calib_extrinsics_with_noise_and_blur() {
+        run(
+            RenderOptions {
+                supersample: 3,
+                noise_sigma: 2.0,
+                blur_sigma: 0.5,
+                ..Default::default()
+            },
+            0.015,
+            0.5,
+        );
+    }
+}

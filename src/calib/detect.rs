@@ -167,6 +167,35 @@ impl Detector {
                 if n < 6 {
                     return Ok(None);
                 }
+                // OpenCV 4.6 leaves ChArUco corners about half a pixel off
+                // (measured on renders); refine them as chessboard corners.
+                let mut spacing = f64::MAX;
+                for (i, a) in cc.iter().enumerate() {
+                    for b in cc.iter().skip(i + 1) {
+                        spacing = spacing.min(((a.x - b.x) as f64).hypot((a.y - b.y) as f64));
+                    }
+                }
+                // The window must stay inside the white margin around the markers.
+                let margin = match &self.spec {
+                    BoardSpec::Charuco {
+                        square_m, marker_m, ..
+                    } => (1.0 - marker_m / square_m) / 2.0,
+                    BoardSpec::Chessboard { .. } => 1.0 / 3.0,
+                };
+                let win = ((spacing * margin).floor() as i32 - 1)
+                    .min((spacing / 3.0) as i32)
+                    .clamp(2, 11);
+                opencv::imgproc::corner_sub_pix(
+                    &mat,
+                    &mut cc,
+                    Size::new(win, win),
+                    Size::new(-1, -1),
+                    TermCriteria::new(
+                        opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
+                        100,
+                        1e-4,
+                    )?,
+                )?;
                 Ok(Some(Detection {
                     ids: cids.iter().map(|i| i.max(0) as u32).collect(),
                     points: cc.iter().map(|p| (p.x as f64, p.y as f64)).collect(),

@@ -4,6 +4,8 @@
 pub mod board;
 pub mod board_render;
 pub mod detect;
+pub mod extrinsics;
 pub mod intrinsics;
 pub mod model;
+pub mod store;
 pub mod undistort;

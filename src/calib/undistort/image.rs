@@ -148,6 +148,12 @@ pub enum ImageHeaderError {
     },
 }
 
+impl Default for ImageHeader {
+    fn default() -> Self {
+        ImageHeader::new("", 0)
+    }
+}
+
 impl ImageHeader {
     /// A zeroed header with magic, version and length set.
     pub fn new(camera_id: &str, camera_index: u16) -> ImageHeader {

@@ -26,6 +26,7 @@ pub mod jpeg;
 pub mod map;
 pub mod pool;
 pub mod remap;
+pub mod shm;
 
 use std::collections::HashMap;
 
@@ -232,6 +233,12 @@ impl Undistorter {
         }
         self.prepare(info.subsampling);
         Ok(info)
+    }
+
+    /// The output layout a JPEG frame will have (reads only its header).
+    pub fn layout_for(&mut self, jpeg: &[u8]) -> Result<OutputLayout, UndistortError> {
+        let info = self.check(jpeg)?;
+        Ok(output_layout(info.width, info.height, info.subsampling))
     }
 
     /// The decoded source planes of the last frame.

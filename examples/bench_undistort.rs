@@ -1,0 +1,307 @@
+//! Benchmark: MJPEG decode + undistortion per core, ours against OpenCV
+//! (imdecode + remap, fixed-point maps, one thread) and a GStreamer pipeline
+//! (`jpegdec ! videoconvert ! cameraundistort`), on the same 1920x1080 4:2:2
+//! JPEG, in the same run. Prints a table of CPU-ms per frame, frames/s per
+//! core, cores needed for 7 x 1080p60 (420 frames/s) and ratios.
+//!
+//! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst]`
+
+use std::process::Command;
+use std::time::Instant;
+
+use gaitrig::calib::board::{BoardPattern, BoardSpec};
+use gaitrig::calib::board_render::{LensRays, RenderOptions, render_board};
+use gaitrig::calib::model::{CameraModel, CameraPose, Distortion, Intrinsics};
+use gaitrig::calib::undistort::jpeg::Subsampling;
+use gaitrig::calib::undistort::{Undistorter, optimal_new_camera_matrix};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use opencv::core::{Mat, Scalar};
+use opencv::prelude::*;
+
+fn cpu_ns(who: i32) -> u64 {
+    // SAFETY: getrusage writes into the struct we pass.
+    let mut r: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(who, &mut r) };
+    let t = |tv: libc::timeval| tv.tv_sec as u64 * 1_000_000_000 + tv.tv_usec as u64 * 1000;
+    t(r.ru_utime) + t(r.ru_stime)
+}
+
+fn measure(frames: usize, mut f: impl FnMut()) -> (f64, f64) {
+    f(); // warm-up
+    let (c0, w0) = (cpu_ns(libc::RUSAGE_SELF), Instant::now());
+    for _ in 0..frames {
+        f();
+    }
+    let cpu = (cpu_ns(libc::RUSAGE_SELF) - c0) as f64 / 1e6 / frames as f64;
+    let wall = w0.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    (cpu, wall)
+}
+
+fn frame(cam: &CameraModel) -> Vec<u8> {
+    let (w, h) = (
+        cam.intrinsics.width as usize,
+        cam.intrinsics.height as usize,
+    );
+    let spec: BoardSpec = "chessboard:15x9:0.05".parse().expect("spec");
+    let cam0 = CameraModel {
+        pose: CameraPose {
+            rotation: Default::default(),
+            translation: Default::default(),
+        },
+        ..*cam
+    };
+    let rot = nalgebra::Rotation3::from_euler_angles(0.2, -0.15, 0.05);
+    let pose = Isometry3::from_parts(
+        Translation3::from(Vector3::new(-0.4, -0.25, 1.2)),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    );
+    let opts = RenderOptions {
+        supersample: 1,
+        noise_sigma: 9.0,
+        ..Default::default()
+    };
+    let img = render_board(
+        &cam0,
+        &LensRays::new(&cam0),
+        &BoardPattern::new(&spec).expect("board"),
+        &pose,
+        &opts,
+    );
+    let mut rgb = vec![0u8; w * h * 3];
+    for y in 0..h {
+        for x in 0..w {
+            let g = img.data[y * w + x] as f64;
+            let i = (y * w + x) * 3;
+            rgb[i] = (g * (0.5 + 0.5 * x as f64 / w as f64)).min(255.0) as u8;
+            rgb[i + 1] = g as u8;
+            rgb[i + 2] = (g * (0.5 + 0.5 * y as f64 / h as f64)).min(255.0) as u8;
+        }
+    }
+    let image = turbojpeg::Image {
+        pixels: rgb.as_slice(),
+        width: w,
+        pitch: w * 3,
+        height: h,
+        format: turbojpeg::PixelFormat::RGB,
+    };
+    turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1)
+        .expect("jpeg")
+        .to_vec()
+}
+
+fn k_mat(m: &nalgebra::Matrix3<f64>) -> Mat {
+    Mat::from_slice_2d(&[
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+    ])
+    .expect("mat")
+}
+
+fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64) -> Option<f64> {
+    let mut args: Vec<String> = vec![
+        "-q".into(),
+        "multifilesrc".into(),
+        format!("location={}", file.display()),
+        "loop=true".into(),
+        format!("num-buffers={frames}"),
+        "caps=image/jpeg,framerate=1000/1".into(),
+        "!".into(),
+        "jpegdec".into(),
+    ];
+    if let Some(s) = settings {
+        args.extend(["!", "videoconvert", "!", "cameraundistort"].map(String::from));
+        args.push(format!("alpha={alpha}"));
+        args.push(format!("settings={s}"));
+    }
+    args.extend(["!", "fakesink", "sync=false"].map(String::from));
+    let c0 = cpu_ns(libc::RUSAGE_CHILDREN);
+    let st = Command::new("gst-launch-1.0")
+        .args(&args)
+        .env("OPENCV_FOR_THREADS_NUM", "1")
+        .status()
+        .ok()?;
+    if !st.success() {
+        eprintln!("gst-launch-1.0 failed ({st}); is gstreamer1.0-opencv installed?");
+        return None;
+    }
+    Some((cpu_ns(libc::RUSAGE_CHILDREN) - c0) as f64 / 1e6 / frames as f64)
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let frames: usize = args
+        .iter()
+        .position(|a| a == "--frames")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
+    let no_gst = args.iter().any(|a| a == "--no-gst");
+    let (w, h) = (1920u32, 1080u32);
+    let k = Intrinsics {
+        cx: 963.0,
+        cy: 537.0,
+        ..Intrinsics::from_hfov(w, h, 78.0)
+    };
+    let d = Distortion {
+        k1: -0.12,
+        k2: 0.03,
+        p1: 0.0005,
+        p2: -0.0003,
+        k3: 0.0,
+    };
+    let cam = CameraModel {
+        intrinsics: k,
+        distortion: d,
+        pose: CameraPose::on_rig(0.0, 1.0, 2.5, 1.0),
+    };
+    let jpeg = frame(&cam);
+    let alpha = 0.5;
+    let nk = optimal_new_camera_matrix(&k, &d, alpha)?;
+    println!(
+        "frame: {w}x{h} 4:2:2 JPEG, {} bytes; lens k1 {} k2 {}; alpha {alpha}; {frames} frames per method",
+        jpeg.len(),
+        d.k1,
+        d.k2
+    );
+    opencv::core::set_num_threads(1)?;
+
+    // Ours.
+    let mut u = Undistorter::new(&k, &d, nk);
+    let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+    let (dec_cpu, _) = measure(frames, || {
+        let _ = u.decode_only(&jpeg);
+    });
+    let (ours_cpu, ours_wall) = measure(frames, || {
+        let _ = u.process(&jpeg, &mut out);
+    });
+    let mut y_only = vec![0u8; (w * h) as usize];
+    let maps = u.maps(Subsampling::S422).to_vec();
+    let _ = u.decode_only(&jpeg);
+    let (remap_cpu, _) = {
+        let src = u.source_planes(Subsampling::S422).expect("planes").to_vec();
+        measure(frames, || {
+            for (i, m) in maps.iter().enumerate() {
+                let stride = m.out_width;
+                let _ = gaitrig::calib::undistort::remap::remap_plane(
+                    m,
+                    &src[i],
+                    &mut y_only[..],
+                    stride,
+                )
+                .map(|_| i);
+                if i == 0 {
+                    continue;
+                }
+            }
+        })
+    };
+
+    // OpenCV: imdecode to BGR + remap with fixed-point maps, one thread.
+    let darr = d.as_array();
+    let (mut m1, mut m2) = (Mat::default(), Mat::default());
+    opencv::calib3d::init_undistort_rectify_map(
+        &k_mat(&k.matrix()),
+        &Mat::from_slice(&darr)?,
+        &Mat::default(),
+        &k_mat(&nk),
+        opencv::core::Size::new(w as i32, h as i32),
+        opencv::core::CV_16SC2,
+        &mut m1,
+        &mut m2,
+    )?;
+    let buf = opencv::core::Vector::<u8>::from_slice(&jpeg);
+    let mut dst = Mat::default();
+    let (cv_dec_cpu, _) = measure(frames.min(100), || {
+        let _ = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR);
+    });
+    let (cv_cpu, _) = measure(frames.min(100), || {
+        if let Ok(img) = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR) {
+            let _ = opencv::imgproc::remap(
+                &img,
+                &mut dst,
+                &m1,
+                &m2,
+                opencv::imgproc::INTER_LINEAR,
+                opencv::core::BORDER_CONSTANT,
+                Scalar::all(0.0),
+            );
+        }
+    });
+
+    // GStreamer, fed the same JPEG from a file.
+    let dir = std::env::temp_dir().join(format!("gaitrig-bench-undistort-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let file = dir.join("frame.jpg");
+    std::fs::write(&file, &jpeg)?;
+    let settings = {
+        let mut fs = opencv::core::FileStorage::new(
+            ".xml",
+            opencv::core::FileStorage_WRITE | opencv::core::FileStorage_MEMORY,
+            "",
+        )?;
+        fs.write_mat("cameraMatrix", &k_mat(&k.matrix()))?;
+        fs.write_mat("distCoeffs", &Mat::from_slice(&darr)?.try_clone()?)?;
+        fs.release_and_get_string()?
+    };
+    let (gst_dec, gst_full) = if no_gst {
+        (None, None)
+    } else {
+        (
+            gst(frames, &file, None, alpha),
+            gst(frames, &file, Some(&settings), alpha),
+        )
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let row = |name: &str, ms: f64| {
+        println!(
+            "| {name:<52} | {ms:>8.2} | {:>8.1} | {:>6.2} | {:>6.2}x |",
+            1000.0 / ms,
+            420.0 * ms / 1000.0,
+            ms / ours_cpu
+        );
+    };
+    println!(
+        "| {:<52} | {:>8} | {:>8} | {:>6} | {:>7} |",
+        "method (one core)", "CPU ms", "fps/core", "cores", "vs ours"
+    );
+    println!(
+        "|{:-<54}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|",
+        "", "", "", "", ""
+    );
+    row("ours: TurboJPEG decode to planar YUV only", dec_cpu);
+    row("ours: remap only (Y, U, V planes)", remap_cpu);
+    row("ours: decode + undistort (4:2:2 planar out)", ours_cpu);
+    row("OpenCV 4.6: imdecode to BGR only", cv_dec_cpu);
+    row(
+        "OpenCV 4.6: imdecode + remap (16SC2 maps, 1 thread)",
+        cv_cpu,
+    );
+    if let Some(g) = gst_dec {
+        row("GStreamer: jpegdec only", g);
+    }
+    if let Some(g) = gst_full {
+        row("GStreamer: jpegdec ! videoconvert ! cameraundistort", g);
+    }
+    println!();
+    println!(
+        "undistortion adds {:.0}% to the decode-only cost (goal <= 40%)",
+        (ours_cpu / dec_cpu - 1.0) * 100.0
+    );
+    println!(
+        "ours vs OpenCV per core: {:.2}x (goal >= 3x)",
+        cv_cpu / ours_cpu
+    );
+    if let Some(g) = gst_full {
+        println!(
+            "ours vs GStreamer per core: {:.2}x (goal >= 3x)",
+            g / ours_cpu
+        );
+    }
+    println!(
+        "ours wall ms/frame {ours_wall:.2}; 7x1080p60 needs {:.2} cores",
+        420.0 * ours_cpu / 1000.0
+    );
+    Ok(())
+}
