@@ -606,3 +606,162 @@ mod extrinsic {
         );
     }
 }
+
+mod cli_and_storage {
+    use super::*;
+    use std::process::Command;
+
+    fn write_png(path: &std::path::Path, img: &gaitrig::calib::board_render::GrayImage) {
+        use opencv::prelude::*;
+        let m = opencv::core::Mat::from_slice(&img.data).unwrap().reshape(1, img.height as i32).unwrap().try_clone().unwrap();
+        assert!(opencv::imgcodecs::imwrite(path.to_str().unwrap(), &m, &opencv::core::Vector::new()).unwrap());
+    }
+
+    /// `gaitctl calibrate intrinsics --images`: writes calibration.toml and both
+    /// exports; cv2.FileStorage reads the YAML back; a rig whose camera mode has
+    /// another size makes it refuse and leaves the existing file alone.
+    #[test]
+    fn calib_cli_intrinsics_from_images_with_exports() {
+        let cam = camera(640, 480);
+        let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let imgs = dir.path().join("views");
+        std::fs::create_dir_all(&imgs).unwrap();
+        for (name, _, img) in render_calibration_set(&cam, &spec, 18, &RenderOptions::default()).unwrap() {
+            write_png(&imgs.join(format!("{name}.png")), &img);
+        }
+        let out = dir.path().join("calibration.toml");
+        let yml = dir.path().join("calib.yml");
+        let p2s = dir.path().join("Calib.toml");
+        let run = |config: &std::path::Path| {
+            Command::new(env!("CARGO_BIN_EXE_gaitctl"))
+                .args(["--config", config.to_str().unwrap(), "calibrate", "intrinsics", "--camera", "cam0", "--images"])
+                .arg(&imgs)
+                .args(["--board", "chessboard:9x6:0.025", "--out"])
+                .arg(&out)
+                .arg("--export-opencv")
+                .arg(&yml)
+                .arg("--export-pose2sim")
+                .arg(&p2s)
+                .output()
+                .unwrap()
+        };
+        let o = run(&dir.path().join("no-rig.toml"));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+        assert!(stdout.contains("reprojection RMS"), "{stdout}");
+        let cal = gaitrig::calib::store::load(&out).unwrap();
+        let c = cal.camera("cam0").unwrap();
+        assert_eq!((c.image_width, c.image_height), (640, 480));
+        assert!((c.fx / cam.intrinsics.fx - 1.0).abs() < 0.005);
+        let p2s_text = std::fs::read_to_string(&p2s).unwrap();
+        let parsed: toml::Table = toml::from_str(&p2s_text).unwrap();
+        assert_eq!(parsed["cam0"]["size"].as_array().unwrap().len(), 2);
+        assert_eq!(parsed["cam0"]["distortions"].as_array().unwrap().len(), 4);
+        // cv2 reads the FileStorage YAML.
+        if std::env::var_os("GAITRIG_SKIP_PYTHON").is_none() {
+            let script = format!(
+                "import cv2\nfs = cv2.FileStorage({:?}, cv2.FILE_STORAGE_READ)\nn = fs.getNode('cam0')\nk = n.getNode('camera_matrix').mat()\nd = n.getNode('distortion_coefficients').mat()\nprint(k[0,0], k[1,2], d.shape[1], int(n.getNode('image_width').real()))\n",
+                yml.to_str().unwrap()
+            );
+            let py = Command::new("python3").args(["-c", &script]).output().expect("python3 (with opencv-python-headless or python3-opencv)");
+            assert!(py.status.success(), "cv2 could not read the export: {}", String::from_utf8_lossy(&py.stderr));
+            let vals: Vec<f64> = String::from_utf8_lossy(&py.stdout).split_whitespace().map(|v| v.parse().unwrap()).collect();
+            assert!((vals[0] - c.fx).abs() < 1e-6 && (vals[1] - c.cy).abs() < 1e-6, "{vals:?}");
+            assert_eq!((vals[2], vals[3]), (5.0, 640.0));
+        }
+        // The synthetic rig runs cam0 at 1920x1080: refused, and the file is untouched.
+        let before = std::fs::read_to_string(&out).unwrap();
+        let rig = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware-config/synthetic.toml");
+        let o = run(&rig);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("640x480") && err.contains("1920x1080") && err.contains("cam0"), "{err}");
+        assert_eq!(std::fs::read_to_string(&out).unwrap(), before);
+    }
+
+    #[test]
+    fn calib_check_against_refuses_size_mismatch() {
+        let rig = gaitrig::config::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware-config/synthetic.toml")).unwrap();
+        let mut cal = gaitrig::calib::store::Calibration::default();
+        let k = Intrinsics::from_hfov(1920, 1080, 78.0);
+        cal.upsert(gaitrig::calib::store::CameraCalibration::new("cam0", &k, &Distortion::default(), 0.1, 10, "d"));
+        let p = std::path::Path::new("calibration.toml");
+        let r = gaitrig::calib::store::check_against(&cal, &rig, p).unwrap();
+        assert_eq!(r.calibrated, vec!["cam0".to_string()]);
+        assert!(r.uncalibrated.contains(&"cam1".to_string()));
+        let k2 = Intrinsics::from_hfov(1280, 720, 78.0);
+        cal.upsert(gaitrig::calib::store::CameraCalibration::new("cam1", &k2, &Distortion::default(), 0.1, 10, "d"));
+        let e = gaitrig::calib::store::check_against(&cal, &rig, p).unwrap_err().to_string();
+        assert!(e.contains("cam1") && e.contains("1280x720") && e.contains("1920x1080"), "{e}");
+    }
+}
+
+mod pool {
+    use super::*;
+    use gaitrig::calib::undistort::Undistorter;
+    use gaitrig::calib::undistort::jpeg::Subsampling;
+    use gaitrig::calib::undistort::pool::{PoolCamera, PoolConfig, UndistortPool, VecSink};
+    use gaitrig::clock::{Clock, SystemClock};
+    use gaitrig::daemon::tap::FrameTap;
+    use gaitrig::publish::header::FrameHeader;
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    fn jpeg(w: usize, h: usize, seed: u8) -> Vec<u8> {
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i / 3 % w) as u8).wrapping_mul(3).wrapping_add(seed).wrapping_add((i / 3 / w) as u8)).collect();
+        let image = turbojpeg::Image { pixels: rgb.as_slice(), width: w, pitch: w * 3, height: h, format: turbojpeg::PixelFormat::RGB };
+        turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1).unwrap().to_vec()
+    }
+
+    /// A burst faster than the workers: the tap never blocks, every frame is
+    /// either published (in order, identical to a direct undistortion) or
+    /// counted as dropped; corrupt and oversized frames are counted too.
+    #[test]
+    fn calib_pool_publishes_or_counts_every_frame() {
+        let (w, h) = (320usize, 240usize);
+        let cam = camera(w as u32, h as u32);
+        let (k, d) = (cam.intrinsics, cam.distortion);
+        let cams = vec![PoolCamera::new("cam0", 0, &k, &d, k.matrix()), PoolCamera::new("cam1", 1, &k, &d, k.matrix())];
+        let (sink, images) = VecSink::factory();
+        let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+        let pool = UndistortPool::start(cams, PoolConfig { workers: 2, queue_depth: 2, max_jpeg_bytes: 64 * 1024 }, sink, clock.clone()).unwrap();
+        let tap = pool.tap();
+        let frames: Vec<Vec<u8>> = (0..4).map(|i| jpeg(w, h, i * 40)).collect();
+        let n = 60u64;
+        for seq in 0..n {
+            for cam in 0..2u16 {
+                let mut hd = FrameHeader::new(if cam == 0 { "cam0" } else { "cam1" }, cam);
+                hd.sequence = seq;
+                let data = &frames[(seq % 4) as usize];
+                hd.payload_len = data.len() as u32;
+                tap.frame(&hd, data);
+            }
+        }
+        let mut bad = FrameHeader::new("cam0", 0);
+        bad.sequence = n;
+        tap.frame(&bad, b"not a jpeg at all");
+        tap.frame(&bad, &vec![0u8; 100 * 1024]);
+        assert!(pool.drain(Duration::from_secs(20), &SystemClock));
+        let st = pool.stop();
+        let imgs = images.lock().unwrap();
+        for c in &st.cameras {
+            let extra = if c.id == "cam0" { 2 } else { 0 };
+            assert_eq!(c.received, n + extra, "{c:?}");
+            assert_eq!(c.processed + c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors, c.received, "{c:?}");
+            let seqs: Vec<u64> = imgs.iter().filter(|(h, _)| h.camera_id[..4] == *c.id.as_bytes()).map(|(h, _)| h.sequence).collect();
+            assert_eq!(seqs.len() as u64, c.processed);
+            assert!(seqs.windows(2).all(|p| p[0] < p[1]), "in order");
+        }
+        let c0 = &st.cameras[0];
+        assert_eq!((c0.decode_errors, c0.dropped_oversize), (1, 1));
+        // Published images equal a direct undistortion of the same frame.
+        let mut u = Undistorter::new(&k, &d, k.matrix());
+        let mut direct = vec![0u8; u.output_len(Subsampling::S422)];
+        let (h0, p0) = &imgs[0];
+        h0.validate().unwrap();
+        u.process(&frames[(h0.sequence % 4) as usize], &mut direct).unwrap();
+        assert_eq!(p0, &direct);
+        assert_eq!(h0.pixel_format, u32::from_le_bytes(*b"422P"));
+    }
+}

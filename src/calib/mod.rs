@@ -8,4 +8,5 @@ pub mod extrinsics;
 pub mod intrinsics;
 pub mod model;
 pub mod store;
+pub mod synthetic;
 pub mod undistort;

@@ -21,6 +21,7 @@
 //! assert_eq!(u.output_len(gaitrig::calib::undistort::jpeg::Subsampling::S422), 64 * 32 * 2);
 //! ```
 
+pub mod daemon;
 pub mod image;
 pub mod jpeg;
 pub mod map;

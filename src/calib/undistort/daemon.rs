@@ -1,0 +1,170 @@
+//! Wiring of undistortion into `gaitd`: load and check the calibration at
+//! daemon start (a calibration whose image size does not match a camera mode
+//! is refused), and for every run start a worker pool publishing on
+//! `<prefix>/cam/<id>/image`, registered as a frame tap whose status
+//! (`gaitctl status`) shows throughput and drops.
+//!
+//! ```no_run
+//! # fn demo(cfg: &gaitrig::config::RigConfig) -> Result<(), Box<dyn std::error::Error>> {
+//! use gaitrig::calib::undistort::daemon::{UndistortSettings, tap_factory};
+//! let clock: gaitrig::clock::SharedClock = std::sync::Arc::new(gaitrig::clock::SystemClock);
+//! let settings = UndistortSettings::new("firmware-config/calibration.toml".into(), "gaitrig");
+//! if let Some(factory) = tap_factory(&settings, cfg, clock)? {
+//!     // daemon.add_tap_factory(factory);
+//!     # drop(factory);
+//! }
+//! # Ok(()) }
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use super::pool::{PoolCamera, PoolConfig, SinkFactory, UndistortPool, UndistortTap};
+use super::shm::ShmImageSink;
+use super::{UndistortError, optimal_new_camera_matrix};
+use crate::calib::store::{self, StoreError};
+use crate::clock::SharedClock;
+use crate::config::RigConfig;
+use crate::daemon::tap::FrameTap;
+use crate::daemon::{DaemonError, TapFactory};
+use crate::publish::header::FrameHeader;
+
+/// How `gaitd` undistorts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UndistortSettings {
+    /// The calibration file; a missing file means no undistortion.
+    pub calibration: PathBuf,
+    /// iceoryx2 service prefix.
+    pub prefix: String,
+    /// `getOptimalNewCameraMatrix` alpha: 0 only valid pixels .. 1 all source pixels.
+    pub alpha: f64,
+    /// Worker threads.
+    pub workers: usize,
+    /// Frame slots per worker.
+    pub queue_depth: usize,
+}
+
+impl UndistortSettings {
+    /// Defaults: alpha 0 (no black borders), 2 workers, 3 slots each.
+    pub fn new(calibration: PathBuf, prefix: &str) -> UndistortSettings {
+        UndistortSettings { calibration, prefix: prefix.to_string(), alpha: 0.0, workers: 2, queue_depth: 3 }
+    }
+}
+
+/// Errors of the wiring.
+#[derive(Debug, thiserror::Error)]
+pub enum WiringError {
+    /// The calibration is unusable for this rig.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// Maps could not be built.
+    #[error("camera {camera}: cannot build undistortion maps: {source}")]
+    Maps {
+        /// Camera.
+        camera: String,
+        /// Why.
+        source: UndistortError,
+    },
+}
+
+/// The default calibration path for a rig configuration file: next to it.
+pub fn default_calibration_path(config_path: &Path) -> PathBuf {
+    config_path.parent().unwrap_or_else(|| Path::new(".")).join("calibration.toml")
+}
+
+/// Loads and checks the calibration, and returns the tap factory for the
+/// daemon, or `None` when there is no calibration file or it covers none of
+/// the rig's cameras. A size mismatch is an error: the daemon must refuse it.
+pub fn tap_factory(s: &UndistortSettings, rig: &RigConfig, clock: SharedClock) -> Result<Option<TapFactory>, WiringError> {
+    if !s.calibration.exists() {
+        tracing::info!(path = %s.calibration.display(), "no calibration file: frames are not undistorted");
+        return Ok(None);
+    }
+    let cal = store::load(&s.calibration)?;
+    let report = store::check_against(&cal, rig, &s.calibration)?;
+    if !report.uncalibrated.is_empty() {
+        tracing::warn!(cameras = ?report.uncalibrated, "cameras without calibration are not undistorted");
+    }
+    let mut cameras = Vec::new();
+    for (i, cam) in rig.cameras.iter().enumerate() {
+        let Some(c) = cal.camera(&cam.id) else { continue };
+        let (k, d) = (c.intrinsics(), c.distortion());
+        let nk = optimal_new_camera_matrix(&k, &d, s.alpha)
+            .map_err(|source| WiringError::Maps { camera: cam.id.clone(), source })?;
+        cameras.push(PoolCamera::new(&cam.id, i as u16, &k, &d, nk));
+    }
+    if cameras.is_empty() {
+        return Ok(None);
+    }
+    let max_jpeg = rig.publish.max_payload_bytes;
+    let max_subs = rig.publish.max_subscribers;
+    let prefix = s.prefix.clone();
+    let config = PoolConfig { workers: s.workers, queue_depth: s.queue_depth, max_jpeg_bytes: max_jpeg };
+    let factory: TapFactory = Box::new(move |_opts, _rig| {
+        let prefix = prefix.clone();
+        let sink: SinkFactory = Arc::new(move |w, cams, mine| {
+            Ok(Box::new(ShmImageSink::new(&prefix, w, cams, mine, max_subs)?) as Box<dyn super::pool::ImageSink>)
+        });
+        let pool = UndistortPool::start(cameras.clone(), config, sink, clock.clone())
+            .map_err(|e| DaemonError::Tap { what: "undistortion".into(), message: e.to_string() })?;
+        Ok(vec![Arc::new(UndistortRun::new(pool)) as Arc<dyn FrameTap>])
+    });
+    Ok(Some(factory))
+}
+
+/// One run's undistortion: the pool and its tap.
+#[derive(Debug)]
+pub struct UndistortRun {
+    tap: UndistortTap,
+    pool: Mutex<Option<UndistortPool>>,
+    last: Mutex<Option<super::pool::PoolStats>>,
+}
+
+impl UndistortRun {
+    /// Wraps a started pool.
+    pub fn new(pool: UndistortPool) -> UndistortRun {
+        UndistortRun { tap: pool.tap(), pool: Mutex::new(Some(pool)), last: Mutex::new(None) }
+    }
+
+    /// Counters now.
+    pub fn stats(&self) -> Option<super::pool::PoolStats> {
+        if let Ok(p) = self.pool.lock()
+            && let Some(p) = p.as_ref()
+        {
+            return Some(p.stats());
+        }
+        self.last.lock().ok().and_then(|l| l.clone())
+    }
+}
+
+impl FrameTap for UndistortRun {
+    fn name(&self) -> &str {
+        "undistort"
+    }
+
+    fn frame(&self, header: &FrameHeader, payload: &[u8]) {
+        self.tap.frame(header, payload);
+    }
+
+    fn capture_stopped(&self) {
+        let pool = self.pool.lock().ok().and_then(|mut p| p.take());
+        if let Some(p) = pool {
+            let st = p.stop();
+            if let Ok(mut l) = self.last.lock() {
+                *l = Some(st);
+            }
+        }
+    }
+
+    fn status(&self) -> serde_json::Value {
+        let Some(st) = self.stats() else { return serde_json::Value::Null };
+        let busy_s: f64 = st.worker_busy_ns.iter().sum::<u64>() as f64 / 1e9;
+        serde_json::json!({
+            "images": st.processed(),
+            "dropped": st.dropped(),
+            "frames_per_busy_s": if busy_s > 0.0 { st.processed() as f64 / busy_s } else { 0.0 },
+            "worker_busy_s": st.worker_busy_ns.iter().map(|&b| b as f64 / 1e9).collect::<Vec<_>>(),
+            "cameras": st.cameras,
+        })
+    }
+}
