@@ -38,35 +38,17 @@ fn measure(frames: usize, mut f: impl FnMut()) -> (f64, f64) {
 }
 
 fn frame(cam: &CameraModel) -> Vec<u8> {
-    let (w, h) = (
-        cam.intrinsics.width as usize,
-        cam.intrinsics.height as usize,
-    );
+    let (w, h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
     let spec: BoardSpec = "chessboard:15x9:0.05".parse().expect("spec");
-    let cam0 = CameraModel {
-        pose: CameraPose {
-            rotation: Default::default(),
-            translation: Default::default(),
-        },
-        ..*cam
-    };
+    let cam0 =
+        CameraModel { pose: CameraPose { rotation: Default::default(), translation: Default::default() }, ..*cam };
     let rot = nalgebra::Rotation3::from_euler_angles(0.2, -0.15, 0.05);
     let pose = Isometry3::from_parts(
         Translation3::from(Vector3::new(-0.4, -0.25, 1.2)),
         UnitQuaternion::from_rotation_matrix(&rot),
     );
-    let opts = RenderOptions {
-        supersample: 1,
-        noise_sigma: 9.0,
-        ..Default::default()
-    };
-    let img = render_board(
-        &cam0,
-        &LensRays::new(&cam0),
-        &BoardPattern::new(&spec).expect("board"),
-        &pose,
-        &opts,
-    );
+    let opts = RenderOptions { supersample: 1, noise_sigma: 9.0, ..Default::default() };
+    let img = render_board(&cam0, &LensRays::new(&cam0), &BoardPattern::new(&spec).expect("board"), &pose, &opts);
     let mut rgb = vec![0u8; w * h * 3];
     for y in 0..h {
         for x in 0..w {
@@ -84,9 +66,7 @@ fn frame(cam: &CameraModel) -> Vec<u8> {
         height: h,
         format: turbojpeg::PixelFormat::RGB,
     };
-    turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1)
-        .expect("jpeg")
-        .to_vec()
+    turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1).expect("jpeg").to_vec()
 }
 
 fn k_mat(m: &nalgebra::Matrix3<f64>) -> Mat {
@@ -116,11 +96,7 @@ fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64
     }
     args.extend(["!", "fakesink", "sync=false"].map(String::from));
     let c0 = cpu_ns(libc::RUSAGE_CHILDREN);
-    let st = Command::new("gst-launch-1.0")
-        .args(&args)
-        .env("OPENCV_FOR_THREADS_NUM", "1")
-        .status()
-        .ok()?;
+    let st = Command::new("gst-launch-1.0").args(&args).env("OPENCV_FOR_THREADS_NUM", "1").status().ok()?;
     if !st.success() {
         eprintln!("gst-launch-1.0 failed ({st}); is gstreamer1.0-opencv installed?");
         return None;
@@ -138,23 +114,9 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or(200);
     let no_gst = args.iter().any(|a| a == "--no-gst");
     let (w, h) = (1920u32, 1080u32);
-    let k = Intrinsics {
-        cx: 963.0,
-        cy: 537.0,
-        ..Intrinsics::from_hfov(w, h, 78.0)
-    };
-    let d = Distortion {
-        k1: -0.12,
-        k2: 0.03,
-        p1: 0.0005,
-        p2: -0.0003,
-        k3: 0.0,
-    };
-    let cam = CameraModel {
-        intrinsics: k,
-        distortion: d,
-        pose: CameraPose::on_rig(0.0, 1.0, 2.5, 1.0),
-    };
+    let k = Intrinsics { cx: 963.0, cy: 537.0, ..Intrinsics::from_hfov(w, h, 78.0) };
+    let d = Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 };
+    let cam = CameraModel { intrinsics: k, distortion: d, pose: CameraPose::on_rig(0.0, 1.0, 2.5, 1.0) };
     let jpeg = frame(&cam);
     let alpha = 0.5;
     let nk = optimal_new_camera_matrix(&k, &d, alpha)?;
@@ -183,13 +145,7 @@ fn main() -> anyhow::Result<()> {
         measure(frames, || {
             for (i, m) in maps.iter().enumerate() {
                 let stride = m.out_width;
-                let _ = gaitrig::calib::undistort::remap::remap_plane(
-                    m,
-                    &src[i],
-                    &mut y_only[..],
-                    stride,
-                )
-                .map(|_| i);
+                let _ = gaitrig::calib::undistort::remap::remap_plane(m, &src[i], &mut y_only[..], stride).map(|_| i);
                 if i == 0 {
                     continue;
                 }
@@ -247,10 +203,7 @@ fn main() -> anyhow::Result<()> {
     let (gst_dec, gst_full) = if no_gst {
         (None, None)
     } else {
-        (
-            gst(frames, &file, None, alpha),
-            gst(frames, &file, Some(&settings), alpha),
-        )
+        (gst(frames, &file, None, alpha), gst(frames, &file, Some(&settings), alpha))
     };
     let _ = std::fs::remove_dir_all(&dir);
 
@@ -266,18 +219,12 @@ fn main() -> anyhow::Result<()> {
         "| {:<52} | {:>8} | {:>8} | {:>6} | {:>7} |",
         "method (one core)", "CPU ms", "fps/core", "cores", "vs ours"
     );
-    println!(
-        "|{:-<54}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|",
-        "", "", "", "", ""
-    );
+    println!("|{:-<54}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|", "", "", "", "", "");
     row("ours: TurboJPEG decode to planar YUV only", dec_cpu);
     row("ours: remap only (Y, U, V planes)", remap_cpu);
     row("ours: decode + undistort (4:2:2 planar out)", ours_cpu);
     row("OpenCV 4.6: imdecode to BGR only", cv_dec_cpu);
-    row(
-        "OpenCV 4.6: imdecode + remap (16SC2 maps, 1 thread)",
-        cv_cpu,
-    );
+    row("OpenCV 4.6: imdecode + remap (16SC2 maps, 1 thread)", cv_cpu);
     if let Some(g) = gst_dec {
         row("GStreamer: jpegdec only", g);
     }
@@ -285,23 +232,11 @@ fn main() -> anyhow::Result<()> {
         row("GStreamer: jpegdec ! videoconvert ! cameraundistort", g);
     }
     println!();
-    println!(
-        "undistortion adds {:.0}% to the decode-only cost (goal <= 40%)",
-        (ours_cpu / dec_cpu - 1.0) * 100.0
-    );
-    println!(
-        "ours vs OpenCV per core: {:.2}x (goal >= 3x)",
-        cv_cpu / ours_cpu
-    );
+    println!("undistortion adds {:.0}% to the decode-only cost (goal <= 40%)", (ours_cpu / dec_cpu - 1.0) * 100.0);
+    println!("ours vs OpenCV per core: {:.2}x (goal >= 3x)", cv_cpu / ours_cpu);
     if let Some(g) = gst_full {
-        println!(
-            "ours vs GStreamer per core: {:.2}x (goal >= 3x)",
-            g / ours_cpu
-        );
+        println!("ours vs GStreamer per core: {:.2}x (goal >= 3x)", g / ours_cpu);
     }
-    println!(
-        "ours wall ms/frame {ours_wall:.2}; 7x1080p60 needs {:.2} cores",
-        420.0 * ours_cpu / 1000.0
-    );
+    println!("ours wall ms/frame {ours_wall:.2}; 7x1080p60 needs {:.2} cores", 420.0 * ours_cpu / 1000.0);
     Ok(())
 }

@@ -1,5 +1,7 @@
 //! Calibration and undistortion against known synthetic lenses and OpenCV.
 
+#![allow(clippy::unwrap_used, clippy::too_many_arguments)]
+
 use gaitrig::calib::board::BoardSpec;
 use gaitrig::calib::board_render::{RenderOptions, render_calibration_set};
 use gaitrig::calib::detect::{Detector, sharpness};
@@ -13,23 +15,14 @@ fn camera(w: u32, h: u32) -> CameraModel {
             cy: (h as f64 - 1.0) / 2.0 - 2.0,
             ..Intrinsics::from_hfov(w, h, 78.0)
         },
-        distortion: Distortion {
-            k1: -0.12,
-            k2: 0.03,
-            p1: 0.0005,
-            p2: -0.0003,
-            k3: 0.0,
-        },
+        distortion: Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 },
         pose: CameraPose::on_rig(90.0, 0.6, 2.5, 0.9),
     }
 }
 
 fn views(cam: &CameraModel, spec: &BoardSpec, n: usize, opts: &RenderOptions) -> Vec<View> {
     let det = Detector::new(spec).unwrap();
-    let (w, h) = (
-        cam.intrinsics.width as usize,
-        cam.intrinsics.height as usize,
-    );
+    let (w, h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
     let mut sel = ViewSelector::new();
     for (name, _pose, img) in render_calibration_set(cam, spec, n, opts).unwrap() {
         let Some(d) = det.detect(&img).unwrap() else {
@@ -37,32 +30,20 @@ fn views(cam: &CameraModel, spec: &BoardSpec, n: usize, opts: &RenderOptions) ->
         };
         let s = sharpness(&img, &d).unwrap();
         let g = view_geometry(spec, &d, w, h).unwrap();
-        sel.offer(View {
-            name,
-            detection: d,
-            sharpness: s,
-            geometry: g,
-        });
+        sel.offer(View { name, detection: d, sharpness: s, geometry: g });
     }
     sel.into_views()
 }
 
 fn check(cam: &CameraModel, r: &intrinsics::IntrinsicResult, f_tol: f64, c_tol: f64, rms_tol: f64) {
     let (t, e) = (&cam.intrinsics, &r.intrinsics);
-    eprintln!(
-        "truth {t:?}\nfound {e:?} {:?} rms {:.4}",
-        r.distortion, r.rms_px
-    );
+    eprintln!("truth {t:?}\nfound {e:?} {:?} rms {:.4}", r.distortion, r.rms_px);
     assert!((e.fx / t.fx - 1.0).abs() < f_tol, "fx {} vs {}", e.fx, t.fx);
     assert!((e.fy / t.fy - 1.0).abs() < f_tol, "fy {} vs {}", e.fy, t.fy);
     assert!((e.cx - t.cx).abs() < c_tol, "cx {} vs {}", e.cx, t.cx);
     assert!((e.cy - t.cy).abs() < c_tol, "cy {} vs {}", e.cy, t.cy);
     assert!(r.rms_px < rms_tol, "rms {}", r.rms_px);
-    assert!(
-        (r.distortion.k1 - cam.distortion.k1).abs() < 0.02,
-        "k1 {}",
-        r.distortion.k1
-    );
+    assert!((r.distortion.k1 - cam.distortion.k1).abs() < 0.02, "k1 {}", r.distortion.k1);
 }
 
 #[test]
@@ -70,8 +51,7 @@ fn calib_intrinsics_chessboard_clean_renders() {
     let cam = camera(640, 480);
     let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
     let v = views(&cam, &spec, 24, &RenderOptions::default());
-    let r =
-        intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
+    let r = intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
     assert_eq!(r.per_view.len(), v.len());
     check(&cam, &r, 0.005, 2.0, 0.3);
 }
@@ -81,8 +61,7 @@ fn calib_intrinsics_charuco_clean_renders() {
     let cam = camera(640, 480);
     let spec: BoardSpec = "charuco:7x5:0.04:0.03:DICT_4X4_50".parse().unwrap();
     let v = views(&cam, &spec, 24, &RenderOptions::default());
-    let r =
-        intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
+    let r = intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
     check(&cam, &r, 0.005, 2.0, 0.3);
 }
 
@@ -92,15 +71,9 @@ fn calib_intrinsics_charuco_clean_renders() {
 fn calib_intrinsics_with_noise_and_blur() {
     let cam = camera(640, 480);
     let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
-    let opts = RenderOptions {
-        noise_sigma: 3.0,
-        blur_sigma: 0.8,
-        seed: 7,
-        ..Default::default()
-    };
+    let opts = RenderOptions { noise_sigma: 3.0, blur_sigma: 0.8, seed: 7, ..Default::default() };
     let v = views(&cam, &spec, 24, &opts);
-    let r =
-        intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
+    let r = intrinsics::calibrate("cam0", &spec, &v, 640, 480, IntrinsicOptions::default()).unwrap();
     check(&cam, &r, 0.01, 4.0, 0.5);
 }
 
@@ -109,22 +82,12 @@ fn calib_degenerate_sets_are_refused_with_reasons() {
     let cam = camera(640, 480);
     let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
     let all = views(&cam, &spec, 24, &RenderOptions::default());
-    let e = intrinsics::calibrate(
-        "cam0",
-        &spec,
-        &all[..3],
-        640,
-        480,
-        IntrinsicOptions::default(),
-    )
-    .unwrap_err();
+    let e = intrinsics::calibrate("cam0", &spec, &all[..3], 640, 480, IntrinsicOptions::default()).unwrap_err();
     assert!(e.to_string().contains("3 usable views"), "{e}");
     // Only fronto-parallel views (tilt below the threshold).
     let flat: Vec<View> = all
         .iter()
-        .filter(|v| {
-            v.geometry.tilt_x_deg.abs().max(v.geometry.tilt_y_deg.abs()) < intrinsics::FRONTO_DEG
-        })
+        .filter(|v| v.geometry.tilt_x_deg.abs().max(v.geometry.tilt_y_deg.abs()) < intrinsics::FRONTO_DEG)
         .cloned()
         .collect();
     let mut flat6 = Vec::new();
@@ -134,11 +97,7 @@ fn calib_degenerate_sets_are_refused_with_reasons() {
     let e = intrinsics::check_views("cam0", &flat6).unwrap_err();
     assert!(e.to_string().contains("fronto-parallel"), "{e}");
     // Views only in the left half of the image: poor coverage, and the message names the right side.
-    let left: Vec<View> = all
-        .iter()
-        .filter(|v| v.geometry.cells.iter().all(|c| c.0 < 2))
-        .cloned()
-        .collect();
+    let left: Vec<View> = all.iter().filter(|v| v.geometry.cells.iter().all(|c| c.0 < 2)).cloned().collect();
     let mut left6 = left.clone();
     while left6.len() < 6 && !left.is_empty() {
         left6.push(left[0].clone());
@@ -162,34 +121,17 @@ mod undistortion {
     /// A distorted view of a chessboard filling most of the image, through `cam`.
     fn scene(cam: &CameraModel, spec: &BoardSpec, supersample: u32) -> GrayImage {
         let k = &cam.intrinsics;
-        let cam0 = CameraModel {
-            pose: CameraPose {
-                rotation: Default::default(),
-                translation: Default::default(),
-            },
-            ..*cam
-        };
+        let cam0 =
+            CameraModel { pose: CameraPose { rotation: Default::default(), translation: Default::default() }, ..*cam };
         let (lo, hi) = spec.extent();
         let width_m = hi.x - lo.x;
         let dist = width_m * k.fx / (1.1 * k.width as f64);
         let rot = nalgebra::Rotation3::from_euler_angles(0.15, -0.1, 0.05);
         let c = spec.center();
         let t = Vector3::new(0.0, 0.0, dist) - rot * Vector3::new(c.x, c.y, 0.0);
-        let pose = Isometry3::from_parts(
-            Translation3::from(t),
-            UnitQuaternion::from_rotation_matrix(&rot),
-        );
-        let opts = RenderOptions {
-            supersample,
-            ..Default::default()
-        };
-        render_board(
-            &cam0,
-            &LensRays::new(&cam0),
-            &BoardPattern::new(spec).unwrap(),
-            &pose,
-            &opts,
-        )
+        let pose = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&rot));
+        let opts = RenderOptions { supersample, ..Default::default() };
+        render_board(&cam0, &LensRays::new(&cam0), &BoardPattern::new(spec).unwrap(), &pose, &opts)
     }
 
     /// A colour 4:2:2 JPEG of the scene (board tinted by position so chroma varies).
@@ -212,42 +154,21 @@ mod undistortion {
             height: h,
             format: turbojpeg::PixelFormat::RGB,
         };
-        turbojpeg::compress(image, 92, turbojpeg::Subsamp::Sub2x1)
-            .unwrap()
-            .to_vec()
+        turbojpeg::compress(image, 92, turbojpeg::Subsamp::Sub2x1).unwrap().to_vec()
     }
 
     fn mat_u8(data: &[u8], w: usize, h: usize) -> Mat {
         assert_eq!(data.len(), w * h);
-        Mat::from_slice(data)
-            .unwrap()
-            .reshape(1, h as i32)
-            .unwrap()
-            .try_clone()
-            .unwrap()
+        Mat::from_slice(data).unwrap().reshape(1, h as i32).unwrap().try_clone().unwrap()
     }
 
     fn mat_f32(data: &[f32], h: usize) -> Mat {
-        Mat::from_slice(data)
-            .unwrap()
-            .reshape(1, h as i32)
-            .unwrap()
-            .try_clone()
-            .unwrap()
+        Mat::from_slice(data).unwrap().reshape(1, h as i32).unwrap().try_clone().unwrap()
     }
 
     fn psnr(a: &[u8], b: &[u8]) -> f64 {
-        let mse: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
-            .sum::<f64>()
-            / a.len() as f64;
-        if mse == 0.0 {
-            f64::INFINITY
-        } else {
-            10.0 * (255.0f64 * 255.0 / mse).log10()
-        }
+        let mse: f64 = a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum::<f64>() / a.len() as f64;
+        if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / mse).log10() }
     }
 
     fn cv_remap(
@@ -295,19 +216,12 @@ mod undistortion {
         let mut u = Undistorter::new(&k, &d, nk);
         let mut out = vec![0u8; u.output_len(Subsampling::S422)];
         let layout = u.process(&jpeg, &mut out).unwrap();
-        assert_eq!(
-            layout,
-            output_layout(w as usize, h as usize, Subsampling::S422)
-        );
+        assert_eq!(layout, output_layout(w as usize, h as usize, Subsampling::S422));
         // Reference: the same decoded planes through OpenCV's remap with the same maps.
         let yuv = turbojpeg::decompress_to_yuv(&jpeg).unwrap();
         let (yw, yh) = (w as usize, h as usize);
         let (cw, ch) = (yw / 2, yh);
-        let planes = [
-            (0usize, yw, yh, 0.0),
-            (yw * yh, cw, ch, 128.0),
-            (yw * yh + cw * ch, cw, ch, 128.0),
-        ];
+        let planes = [(0usize, yw, yh, 0.0), (yw * yh, cw, ch, 128.0), (yw * yh + cw * ch, cw, ch, 128.0)];
         let maps = u.maps(Subsampling::S422).to_vec();
         for (i, &(off, pw, ph, border)) in planes.iter().enumerate() {
             let src = &yuv.pixels[off..off + pw * ph];
@@ -362,21 +276,13 @@ mod undistortion {
     /// Rows and columns of chessboard corners: RMS distance from their
     /// total-least-squares lines, px (the worst line).
     fn worst_line_rms(img: &GrayImage, spec: &BoardSpec) -> f64 {
-        let det = Detector::new(spec)
-            .unwrap()
-            .detect(img)
-            .unwrap()
-            .expect("board found");
-        let BoardSpec::Chessboard { cols, rows, .. } = spec else {
-            unreachable!()
-        };
+        let det = Detector::new(spec).unwrap().detect(img).unwrap().expect("board found");
+        let BoardSpec::Chessboard { cols, rows, .. } = spec else { unreachable!() };
         let (cols, rows) = (*cols as usize, *rows as usize);
         let mut worst: f64 = 0.0;
         let mut line = |pts: Vec<(f64, f64)>| {
             let n = pts.len() as f64;
-            let (mx, my) = pts
-                .iter()
-                .fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+            let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
             let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
             for p in &pts {
                 let (dx, dy) = (p.0 - mx, p.1 - my);
@@ -402,14 +308,7 @@ mod undistortion {
     #[test]
     fn calib_undistorted_grid_lines_are_straight() {
         let (w, h) = (800u32, 600u32);
-        let cam = CameraModel {
-            distortion: Distortion {
-                k1: -0.3,
-                k2: 0.09,
-                ..cam_d()
-            },
-            ..camera(w, h)
-        };
+        let cam = CameraModel { distortion: Distortion { k1: -0.3, k2: 0.09, ..cam_d() }, ..camera(w, h) };
         let spec: BoardSpec = "chessboard:11x7:0.03".parse().unwrap();
         let img = scene(&cam, &spec, 3);
         let before = worst_line_rms(&img, &spec);
@@ -421,37 +320,21 @@ mod undistortion {
                 height: img.height,
                 format: turbojpeg::PixelFormat::GRAY,
             };
-            turbojpeg::compress(image, 95, turbojpeg::Subsamp::Gray)
-                .unwrap()
-                .to_vec()
+            turbojpeg::compress(image, 95, turbojpeg::Subsamp::Gray).unwrap().to_vec()
         };
         let (k, d) = (cam.intrinsics, cam.distortion);
         let mut u = Undistorter::new(&k, &d, optimal_new_camera_matrix(&k, &d, 0.0).unwrap());
         let mut out = vec![0u8; u.output_len(Subsampling::Gray)];
         u.process(&jpeg, &mut out).unwrap();
         let after = worst_line_rms(
-            &GrayImage {
-                width: w as usize,
-                height: h as usize,
-                data: out[..(w * h) as usize].to_vec(),
-            },
+            &GrayImage { width: w as usize, height: h as usize, data: out[..(w * h) as usize].to_vec() },
             &spec,
         );
         // Baseline: the same scene rendered through an ideal pinhole with the output camera matrix.
         let nk = u.new_camera_matrix();
-        let ideal_k = Intrinsics {
-            width: w,
-            height: h,
-            fx: nk[(0, 0)],
-            fy: nk[(1, 1)],
-            cx: nk[(0, 2)],
-            cy: nk[(1, 2)],
-        };
-        let ideal = CameraModel {
-            intrinsics: ideal_k,
-            distortion: Distortion::default(),
-            ..cam
-        };
+        let ideal_k =
+            Intrinsics { width: w, height: h, fx: nk[(0, 0)], fy: nk[(1, 1)], cx: nk[(0, 2)], cy: nk[(1, 2)] };
+        let ideal = CameraModel { intrinsics: ideal_k, distortion: Distortion::default(), ..cam };
         let baseline = worst_line_rms(&scene(&ideal, &spec, 3), &spec);
         eprintln!(
             "worst RMS distance from a straight line: distorted {before:.2} px, undistorted {after:.3} px, ideal pinhole render {baseline:.3} px"
@@ -481,39 +364,17 @@ mod extrinsic {
         let pattern = BoardPattern::new(&spec).unwrap();
         let k = Intrinsics::from_hfov(1024, 768, 78.0);
         let lenses = [
-            Distortion {
-                k1: -0.12,
-                k2: 0.03,
-                p1: 0.0005,
-                p2: -0.0003,
-                k3: 0.0,
-            },
-            Distortion {
-                k1: -0.1,
-                k2: 0.02,
-                p1: -0.0004,
-                p2: 0.0002,
-                k3: 0.0,
-            },
-            Distortion {
-                k1: -0.13,
-                k2: 0.035,
-                p1: 0.0003,
-                p2: 0.0004,
-                k3: 0.0,
-            },
+            Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 },
+            Distortion { k1: -0.1, k2: 0.02, p1: -0.0004, p2: 0.0002, k3: 0.0 },
+            Distortion { k1: -0.13, k2: 0.035, p1: 0.0003, p2: 0.0004, k3: 0.0 },
         ];
         let truth: Vec<CameraModel> = [(20.0, 1.3), (140.0, 1.5), (260.0, 1.2)]
             .iter()
             .zip(lenses)
             .map(|(&(a, hgt), d): (&(f64, f64), Distortion)| {
-                let ar = (a as f64).to_radians();
+                let ar = a.to_radians();
                 let pos = Point3::new(2.0 * ar.cos(), 2.0 * ar.sin(), hgt);
-                CameraModel {
-                    intrinsics: k,
-                    distortion: d,
-                    pose: CameraPose::look_at(pos, Point3::new(0.0, 0.0, 0.0)),
-                }
+                CameraModel { intrinsics: k, distortion: d, pose: CameraPose::look_at(pos, Point3::new(0.0, 0.0, 0.0)) }
             })
             .collect();
         let w0 = floor_board_to_world(&spec, Vector2::zeros());
@@ -534,10 +395,7 @@ mod extrinsic {
                     &LensRays::new(cam),
                     &pattern,
                     place,
-                    &RenderOptions {
-                        seed: (p * 10 + c) as u64,
-                        ..opts
-                    },
+                    &RenderOptions { seed: (p * 10 + c) as u64, ..opts },
                 );
                 row.push(det.detect(&img).unwrap());
             }
@@ -554,16 +412,11 @@ mod extrinsic {
             })
             .collect();
         let r = extrinsics::calibrate(&spec, &cams, &views, Vector2::zeros()).unwrap();
-        eprintln!(
-            "RMS {:.3} px before refinement, {:.3} px after",
-            r.initial_rms_px, r.rms_px
-        );
+        eprintln!("RMS {:.3} px before refinement, {:.3} px after", r.initial_rms_px, r.rms_px);
         assert!(r.rms_px <= r.initial_rms_px + 1e-9);
         for (c, t) in r.cameras.iter().zip(&truth) {
             let dpos = (c.pose.center() - t.pose.center()).norm();
-            let drot = (c.pose.rotation * t.pose.rotation.inverse())
-                .angle()
-                .to_degrees();
+            let drot = (c.pose.rotation * t.pose.rotation.inverse()).angle().to_degrees();
             eprintln!(
                 "{}: position error {:.2} mm, orientation error {:.3} deg, RMS {:.3} px, {} views, {:.3} m from configured",
                 c.id,
@@ -581,29 +434,13 @@ mod extrinsic {
 
     #[test]
     fn calib_extrinsics_clean_renders_within_5mm_and_0_2deg() {
-        run(
-            RenderOptions {
-                supersample: 3,
-                ..Default::default()
-            },
-            0.005,
-            0.2,
-        );
+        run(RenderOptions { supersample: 3, ..Default::default() }, 0.005, 0.2);
     }
 
     /// Stated bounds with noise (sigma 2) and blur (0.5 px): 15 mm, 0.5 deg.
     #[test]
     fn calib_extrinsics_with_noise_and_blur() {
-        run(
-            RenderOptions {
-                supersample: 3,
-                noise_sigma: 2.0,
-                blur_sigma: 0.5,
-                ..Default::default()
-            },
-            0.015,
-            0.5,
-        );
+        run(RenderOptions { supersample: 3, noise_sigma: 2.0, blur_sigma: 0.5, ..Default::default() }, 0.015, 0.5);
     }
 }
 
@@ -613,7 +450,12 @@ mod cli_and_storage {
 
     fn write_png(path: &std::path::Path, img: &gaitrig::calib::board_render::GrayImage) {
         use opencv::prelude::*;
-        let m = opencv::core::Mat::from_slice(&img.data).unwrap().reshape(1, img.height as i32).unwrap().try_clone().unwrap();
+        let m = opencv::core::Mat::from_slice(&img.data)
+            .unwrap()
+            .reshape(1, img.height as i32)
+            .unwrap()
+            .try_clone()
+            .unwrap();
         assert!(opencv::imgcodecs::imwrite(path.to_str().unwrap(), &m, &opencv::core::Vector::new()).unwrap());
     }
 
@@ -664,9 +506,13 @@ mod cli_and_storage {
                 "import cv2\nfs = cv2.FileStorage({:?}, cv2.FILE_STORAGE_READ)\nn = fs.getNode('cam0')\nk = n.getNode('camera_matrix').mat()\nd = n.getNode('distortion_coefficients').mat()\nprint(k[0,0], k[1,2], d.shape[1], int(n.getNode('image_width').real()))\n",
                 yml.to_str().unwrap()
             );
-            let py = Command::new("python3").args(["-c", &script]).output().expect("python3 (with opencv-python-headless or python3-opencv)");
+            let py = Command::new("python3")
+                .args(["-c", &script])
+                .output()
+                .expect("python3 (with opencv-python-headless or python3-opencv)");
             assert!(py.status.success(), "cv2 could not read the export: {}", String::from_utf8_lossy(&py.stderr));
-            let vals: Vec<f64> = String::from_utf8_lossy(&py.stdout).split_whitespace().map(|v| v.parse().unwrap()).collect();
+            let vals: Vec<f64> =
+                String::from_utf8_lossy(&py.stdout).split_whitespace().map(|v| v.parse().unwrap()).collect();
             assert!((vals[0] - c.fx).abs() < 1e-6 && (vals[1] - c.cy).abs() < 1e-6, "{vals:?}");
             assert_eq!((vals[2], vals[3]), (5.0, 640.0));
         }
@@ -682,7 +528,10 @@ mod cli_and_storage {
 
     #[test]
     fn calib_check_against_refuses_size_mismatch() {
-        let rig = gaitrig::config::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware-config/synthetic.toml")).unwrap();
+        let rig = gaitrig::config::load(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware-config/synthetic.toml"),
+        )
+        .unwrap();
         let mut cal = gaitrig::calib::store::Calibration::default();
         let k = Intrinsics::from_hfov(1920, 1080, 78.0);
         cal.upsert(gaitrig::calib::store::CameraCalibration::new("cam0", &k, &Distortion::default(), 0.1, 10, "d"));
@@ -709,8 +558,16 @@ mod pool {
     use std::time::Duration;
 
     fn jpeg(w: usize, h: usize, seed: u8) -> Vec<u8> {
-        let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i / 3 % w) as u8).wrapping_mul(3).wrapping_add(seed).wrapping_add((i / 3 / w) as u8)).collect();
-        let image = turbojpeg::Image { pixels: rgb.as_slice(), width: w, pitch: w * 3, height: h, format: turbojpeg::PixelFormat::RGB };
+        let rgb: Vec<u8> = (0..w * h * 3)
+            .map(|i| ((i / 3 % w) as u8).wrapping_mul(3).wrapping_add(seed).wrapping_add((i / 3 / w) as u8))
+            .collect();
+        let image = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: w,
+            pitch: w * 3,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
         turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1).unwrap().to_vec()
     }
 
@@ -725,7 +582,13 @@ mod pool {
         let cams = vec![PoolCamera::new("cam0", 0, &k, &d, k.matrix()), PoolCamera::new("cam1", 1, &k, &d, k.matrix())];
         let (sink, images) = VecSink::factory();
         let clock: Arc<dyn Clock> = Arc::new(SystemClock);
-        let pool = UndistortPool::start(cams, PoolConfig { workers: 2, queue_depth: 2, max_jpeg_bytes: 64 * 1024 }, sink, clock.clone()).unwrap();
+        let pool = UndistortPool::start(
+            cams,
+            PoolConfig { workers: 2, queue_depth: 2, max_jpeg_bytes: 64 * 1024 },
+            sink,
+            clock.clone(),
+        )
+        .unwrap();
         let tap = pool.tap();
         let frames: Vec<Vec<u8>> = (0..4).map(|i| jpeg(w, h, i * 40)).collect();
         let n = 60u64;
@@ -748,8 +611,13 @@ mod pool {
         for c in &st.cameras {
             let extra = if c.id == "cam0" { 2 } else { 0 };
             assert_eq!(c.received, n + extra, "{c:?}");
-            assert_eq!(c.processed + c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors, c.received, "{c:?}");
-            let seqs: Vec<u64> = imgs.iter().filter(|(h, _)| h.camera_id[..4] == *c.id.as_bytes()).map(|(h, _)| h.sequence).collect();
+            assert_eq!(
+                c.processed + c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors,
+                c.received,
+                "{c:?}"
+            );
+            let seqs: Vec<u64> =
+                imgs.iter().filter(|(h, _)| h.camera_id[..4] == *c.id.as_bytes()).map(|(h, _)| h.sequence).collect();
             assert_eq!(seqs.len() as u64, c.processed);
             assert!(seqs.windows(2).all(|p| p[0] < p[1]), "in order");
         }

@@ -36,9 +36,7 @@ use opencv::prelude::*;
 #[derive(Debug, thiserror::Error)]
 pub enum BoardError {
     /// A spec that does not parse.
-    #[error(
-        "board spec {spec:?}: {reason} (expected chessboard:9x6:0.025 or charuco:7x5:0.04:0.03:DICT_4X4_50)"
-    )]
+    #[error("board spec {spec:?}: {reason} (expected chessboard:9x6:0.025 or charuco:7x5:0.04:0.03:DICT_4X4_50)")]
     Spec {
         /// The spec.
         spec: String,
@@ -99,30 +97,16 @@ const DICTS: [(&str, i32); 16] = [
 impl FromStr for BoardSpec {
     type Err = BoardError;
     fn from_str(s: &str) -> Result<BoardSpec, BoardError> {
-        let err = |reason: &str| BoardError::Spec {
-            spec: s.to_string(),
-            reason: reason.to_string(),
-        };
+        let err = |reason: &str| BoardError::Spec { spec: s.to_string(), reason: reason.to_string() };
         let parts: Vec<&str> = s.split(':').collect();
         let dims = |p: &str| -> Result<(u32, u32), BoardError> {
-            let (a, b) = p
-                .split_once(['x', 'X'])
-                .ok_or_else(|| err("size must be COLSxROWS"))?;
-            let a: u32 = a
-                .trim()
-                .parse()
-                .map_err(|_| err("size must be two integers"))?;
-            let b: u32 = b
-                .trim()
-                .parse()
-                .map_err(|_| err("size must be two integers"))?;
+            let (a, b) = p.split_once(['x', 'X']).ok_or_else(|| err("size must be COLSxROWS"))?;
+            let a: u32 = a.trim().parse().map_err(|_| err("size must be two integers"))?;
+            let b: u32 = b.trim().parse().map_err(|_| err("size must be two integers"))?;
             Ok((a, b))
         };
         let metres = |p: &str, what: &str| -> Result<f64, BoardError> {
-            let v: f64 = p
-                .trim()
-                .parse()
-                .map_err(|_| err(&format!("{what} must be a number in metres")))?;
+            let v: f64 = p.trim().parse().map_err(|_| err(&format!("{what} must be a number in metres")))?;
             if !(v.is_finite() && v > 0.0 && v < 2.0) {
                 return Err(err(&format!("{what} must be between 0 and 2 m")));
             }
@@ -138,15 +122,9 @@ impl FromStr for BoardSpec {
                     return Err(err("a chessboard needs at least 3x3 inner corners"));
                 }
                 if cols == rows {
-                    return Err(err(
-                        "a square chessboard is ambiguous in orientation; use different counts",
-                    ));
+                    return Err(err("a square chessboard is ambiguous in orientation; use different counts"));
                 }
-                Ok(BoardSpec::Chessboard {
-                    cols,
-                    rows,
-                    square_m: metres(parts[2], "square")?,
-                })
+                Ok(BoardSpec::Chessboard { cols, rows, square_m: metres(parts[2], "square")? })
             }
             Some("charuco") => {
                 if parts.len() != 5 {
@@ -165,21 +143,11 @@ impl FromStr for BoardSpec {
                 let Some(&(_, _)) = DICTS.iter().find(|(n, _)| *n == dictionary) else {
                     return Err(err("unknown dictionary (DICT_4X4_50 ... DICT_7X7_1000)"));
                 };
-                let capacity: u32 = dictionary
-                    .rsplit('_')
-                    .next()
-                    .and_then(|n| n.parse().ok())
-                    .unwrap_or(0);
+                let capacity: u32 = dictionary.rsplit('_').next().and_then(|n| n.parse().ok()).unwrap_or(0);
                 if (squares_x * squares_y).div_ceil(2) > capacity {
                     return Err(err("the dictionary has too few markers for this board"));
                 }
-                Ok(BoardSpec::Charuco {
-                    squares_x,
-                    squares_y,
-                    square_m,
-                    marker_m,
-                    dictionary,
-                })
+                Ok(BoardSpec::Charuco { squares_x, squares_y, square_m, marker_m, dictionary })
             }
             _ => Err(err("unknown board type")),
         }
@@ -189,22 +157,9 @@ impl FromStr for BoardSpec {
 impl fmt::Display for BoardSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            BoardSpec::Chessboard {
-                cols,
-                rows,
-                square_m,
-            } => write!(f, "chessboard:{cols}x{rows}:{square_m}"),
-            BoardSpec::Charuco {
-                squares_x,
-                squares_y,
-                square_m,
-                marker_m,
-                dictionary,
-            } => {
-                write!(
-                    f,
-                    "charuco:{squares_x}x{squares_y}:{square_m}:{marker_m}:{dictionary}"
-                )
+            BoardSpec::Chessboard { cols, rows, square_m } => write!(f, "chessboard:{cols}x{rows}:{square_m}"),
+            BoardSpec::Charuco { squares_x, squares_y, square_m, marker_m, dictionary } => {
+                write!(f, "charuco:{squares_x}x{squares_y}:{square_m}:{marker_m}:{dictionary}")
             }
         }
     }
@@ -215,20 +170,14 @@ impl BoardSpec {
     pub fn corner_count(&self) -> usize {
         match self {
             BoardSpec::Chessboard { cols, rows, .. } => (*cols * *rows) as usize,
-            BoardSpec::Charuco {
-                squares_x,
-                squares_y,
-                ..
-            } => ((*squares_x - 1) * (*squares_y - 1)) as usize,
+            BoardSpec::Charuco { squares_x, squares_y, .. } => ((*squares_x - 1) * (*squares_y - 1)) as usize,
         }
     }
 
     /// Square side, m.
     pub fn square(&self) -> f64 {
         match self {
-            BoardSpec::Chessboard { square_m, .. } | BoardSpec::Charuco { square_m, .. } => {
-                *square_m
-            }
+            BoardSpec::Chessboard { square_m, .. } | BoardSpec::Charuco { square_m, .. } => *square_m,
         }
     }
 
@@ -236,18 +185,12 @@ impl BoardSpec {
     pub fn extent(&self) -> (Point2<f64>, Point2<f64>) {
         let s = self.square();
         match self {
-            BoardSpec::Chessboard { cols, rows, .. } => (
-                Point2::new(-2.0 * s, -2.0 * s),
-                Point2::new((*cols as f64 + 1.0) * s, (*rows as f64 + 1.0) * s),
-            ),
-            BoardSpec::Charuco {
-                squares_x,
-                squares_y,
-                ..
-            } => (
-                Point2::new(-s, -s),
-                Point2::new((*squares_x as f64 + 1.0) * s, (*squares_y as f64 + 1.0) * s),
-            ),
+            BoardSpec::Chessboard { cols, rows, .. } => {
+                (Point2::new(-2.0 * s, -2.0 * s), Point2::new((*cols as f64 + 1.0) * s, (*rows as f64 + 1.0) * s))
+            }
+            BoardSpec::Charuco { squares_x, squares_y, .. } => {
+                (Point2::new(-s, -s), Point2::new((*squares_x as f64 + 1.0) * s, (*squares_y as f64 + 1.0) * s))
+            }
         }
     }
 
@@ -264,25 +207,14 @@ impl BoardSpec {
         let BoardSpec::Charuco { dictionary, .. } = self else {
             return Ok(None);
         };
-        let code = DICTS
-            .iter()
-            .find(|(n, _)| n == dictionary)
-            .map(|d| d.1)
-            .unwrap_or(0);
+        let code = DICTS.iter().find(|(n, _)| n == dictionary).map(|d| d.1).unwrap_or(0);
         let name = opencv::aruco::PREDEFINED_DICTIONARY_NAME::try_from(code)?;
         Ok(Some(opencv::aruco::get_predefined_dictionary(name)?))
     }
 
     /// OpenCV's ChArUco board object.
     pub fn charuco_board(&self) -> Result<Option<Ptr<opencv::aruco::CharucoBoard>>, BoardError> {
-        let BoardSpec::Charuco {
-            squares_x,
-            squares_y,
-            square_m,
-            marker_m,
-            ..
-        } = self
-        else {
+        let BoardSpec::Charuco { squares_x, squares_y, square_m, marker_m, .. } = self else {
             return Ok(None);
         };
         let Some(dict) = self.dictionary()? else {
@@ -300,28 +232,15 @@ impl BoardSpec {
     /// Board-frame position of every corner, indexed by id.
     pub fn corner_points(&self) -> Vec<Point3<f64>> {
         match self {
-            BoardSpec::Chessboard {
-                cols,
-                rows,
-                square_m,
-            } => (0..*rows)
-                .flat_map(|j| {
-                    (0..*cols)
-                        .map(move |i| Point3::new(i as f64 * square_m, j as f64 * square_m, 0.0))
-                })
+            BoardSpec::Chessboard { cols, rows, square_m } => (0..*rows)
+                .flat_map(|j| (0..*cols).map(move |i| Point3::new(i as f64 * square_m, j as f64 * square_m, 0.0)))
                 .collect(),
-            BoardSpec::Charuco {
-                squares_x,
-                squares_y,
-                square_m,
-                ..
-            } => {
+            BoardSpec::Charuco { squares_x, squares_y, square_m, .. } => {
                 // OpenCV: corner (x, y) of the inner grid at ((x + 1) s, (y + 1) s), row-major.
                 (0..*squares_y - 1)
                     .flat_map(|y| {
-                        (0..*squares_x - 1).map(move |x| {
-                            Point3::new((x + 1) as f64 * square_m, (y + 1) as f64 * square_m, 0.0)
-                        })
+                        (0..*squares_x - 1)
+                            .map(move |x| Point3::new((x + 1) as f64 * square_m, (y + 1) as f64 * square_m, 0.0))
                     })
                     .collect()
             }
@@ -355,22 +274,9 @@ pub struct BoardPattern {
 impl BoardPattern {
     /// Prepares the pattern (for ChArUco, takes markers from OpenCV).
     pub fn new(spec: &BoardSpec) -> Result<BoardPattern, BoardError> {
-        let mut p = BoardPattern {
-            spec: spec.clone(),
-            black: Vec::new(),
-            marker_in: Vec::new(),
-            markers: Vec::new(),
-        };
-        if let (
-            BoardSpec::Charuco {
-                squares_x,
-                squares_y,
-                square_m,
-                ..
-            },
-            Some(board),
-            Some(dict),
-        ) = (spec, spec.charuco_board()?, spec.dictionary()?)
+        let mut p = BoardPattern { spec: spec.clone(), black: Vec::new(), marker_in: Vec::new(), markers: Vec::new() };
+        if let (BoardSpec::Charuco { squares_x, squares_y, square_m, .. }, Some(board), Some(dict)) =
+            (spec, spec.charuco_board()?, spec.dictionary()?)
         {
             let (sx, sy) = (*squares_x as usize, *squares_y as usize);
             p.black = vec![true; sx * sy];
@@ -380,18 +286,12 @@ impl BoardPattern {
             let cells = dict.marker_size() as usize + 2;
             for (n, corners) in obj.iter().enumerate() {
                 let id = ids.get(n)?;
-                let c: Vec<Point2<f64>> = corners
-                    .iter()
-                    .map(|q| Point2::new(q.x as f64, q.y as f64))
-                    .collect();
+                let c: Vec<Point2<f64>> = corners.iter().map(|q| Point2::new(q.x as f64, q.y as f64)).collect();
                 if c.len() != 4 {
                     continue;
                 }
                 let centre = Point2::new((c[0].x + c[2].x) / 2.0, (c[0].y + c[2].y) / 2.0);
-                let (qx, qy) = (
-                    (centre.x / square_m) as usize,
-                    (centre.y / square_m) as usize,
-                );
+                let (qx, qy) = ((centre.x / square_m) as usize, (centre.y / square_m) as usize);
                 if qx < sx && qy < sy {
                     p.black[qy * sx + qx] = false;
                     p.marker_in[qy * sx + qx] = Some(p.markers.len());
@@ -404,13 +304,7 @@ impl BoardPattern {
                         bits.push(u8::from(*img.at_2d::<u8>(r as i32, col as i32)? > 127));
                     }
                 }
-                p.markers.push(Marker {
-                    origin: c[0],
-                    eu: c[1] - c[0],
-                    ev: c[3] - c[0],
-                    cells,
-                    bits,
-                });
+                p.markers.push(Marker { origin: c[0], eu: c[1] - c[0], ev: c[3] - c[0], cells, bits });
             }
         }
         Ok(p)
@@ -430,11 +324,7 @@ impl BoardPattern {
             return None;
         }
         match &self.spec {
-            BoardSpec::Chessboard {
-                cols,
-                rows,
-                square_m,
-            } => {
+            BoardSpec::Chessboard { cols, rows, square_m } => {
                 let a = (x / square_m).floor() as i64;
                 let b = (y / square_m).floor() as i64;
                 if a < -1 || b < -1 || a > *cols as i64 - 1 || b > *rows as i64 - 1 {
@@ -442,12 +332,7 @@ impl BoardPattern {
                 }
                 Some(if (a + b).rem_euclid(2) == 0 { 0.0 } else { 1.0 })
             }
-            BoardSpec::Charuco {
-                squares_x,
-                squares_y,
-                square_m,
-                ..
-            } => {
+            BoardSpec::Charuco { squares_x, squares_y, square_m, .. } => {
                 if x < 0.0 || y < 0.0 {
                     return Some(1.0);
                 }
@@ -458,21 +343,14 @@ impl BoardPattern {
                 if self.black[b * *squares_x as usize + a] {
                     return Some(0.0);
                 }
-                let idx = self
-                    .marker_in
-                    .get(b * *squares_x as usize + a)
-                    .copied()
-                    .flatten();
+                let idx = self.marker_in.get(b * *squares_x as usize + a).copied().flatten();
                 if let Some(m) = idx.and_then(|i| self.markers.get(i)) {
                     let d = Point2::new(x, y) - m.origin;
                     let u = d.dot(&m.eu) / m.eu.norm_squared();
                     let v = d.dot(&m.ev) / m.ev.norm_squared();
                     if (0.0..1.0).contains(&u) && (0.0..1.0).contains(&v) {
-                        let (cu, cv) =
-                            ((u * m.cells as f64) as usize, (v * m.cells as f64) as usize);
-                        return Some(
-                            m.bits[cv.min(m.cells - 1) * m.cells + cu.min(m.cells - 1)] as f64,
-                        );
+                        let (cu, cv) = ((u * m.cells as f64) as usize, (v * m.cells as f64) as usize);
+                        return Some(m.bits[cv.min(m.cells - 1) * m.cells + cu.min(m.cells - 1)] as f64);
                     }
                 }
                 Some(1.0)
@@ -502,10 +380,7 @@ mod tests {
         // Corners are where four squares meet: diagonal squares have the same colour.
         let s = 0.04;
         let at = |x: f64, y: f64| p.sample(x, y).unwrap();
-        assert_eq!(
-            at(s - 0.001, s - 0.001) == 0.0,
-            at(s + 0.001, s + 0.001) == 0.0
-        );
+        assert_eq!(at(s - 0.001, s - 0.001) == 0.0, at(s + 0.001, s + 0.001) == 0.0);
         assert!(p.sample(-0.05, 0.0).is_none());
     }
 

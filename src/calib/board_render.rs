@@ -86,21 +86,12 @@ pub struct LensRays {
 impl LensRays {
     /// Rays of every pixel corner `(u - 0.5, v - 0.5)`, `u` in `0..=width`.
     pub fn new(cam: &CameraModel) -> LensRays {
-        let (w, h) = (
-            cam.intrinsics.width as usize,
-            cam.intrinsics.height as usize,
-        );
+        let (w, h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
         let rays = (0..=h)
             .into_par_iter()
-            .flat_map_iter(|v| {
-                (0..=w).map(move |u| cam.pixel_to_normalized(u as f64 - 0.5, v as f64 - 0.5))
-            })
+            .flat_map_iter(|v| (0..=w).map(move |u| cam.pixel_to_normalized(u as f64 - 0.5, v as f64 - 0.5)))
             .collect();
-        LensRays {
-            width: w,
-            height: h,
-            rays,
-        }
+        LensRays { width: w, height: h, rays }
     }
 
     #[inline]
@@ -127,40 +118,31 @@ pub fn render_board(
     let n = opts.supersample.max(1) as usize;
     let (black, white, bg) = (opts.black, opts.white, opts.background);
     let mut data: Vec<f64> = vec![0.0; w * h];
-    data.par_chunks_mut(w.max(1))
-        .enumerate()
-        .for_each(|(v, row)| {
-            for (u, px) in row.iter_mut().enumerate() {
-                let (a, b, c, d) = (
-                    rays.at(u, v),
-                    rays.at(u + 1, v),
-                    rays.at(u, v + 1),
-                    rays.at(u + 1, v + 1),
-                );
-                let mut acc = 0.0;
-                for j in 0..n {
-                    let fy = (j as f64 + 0.5) / n as f64;
-                    for i in 0..n {
-                        let fx = (i as f64 + 0.5) / n as f64;
-                        let x = (a.0 * (1.0 - fx) + b.0 * fx) * (1.0 - fy)
-                            + (c.0 * (1.0 - fx) + d.0 * fx) * fy;
-                        let y = (a.1 * (1.0 - fx) + b.1 * fx) * (1.0 - fy)
-                            + (c.1 * (1.0 - fx) + d.1 * fx) * fy;
-                        let q = minv * Vector3::new(x, y, 1.0);
-                        let val = if q.z > 1e-12 {
-                            match pattern.sample(q.x / q.z, q.y / q.z) {
-                                Some(refl) => black + (white - black) * refl,
-                                None => bg,
-                            }
-                        } else {
-                            bg
-                        };
-                        acc += val;
-                    }
+    data.par_chunks_mut(w.max(1)).enumerate().for_each(|(v, row)| {
+        for (u, px) in row.iter_mut().enumerate() {
+            let (a, b, c, d) = (rays.at(u, v), rays.at(u + 1, v), rays.at(u, v + 1), rays.at(u + 1, v + 1));
+            let mut acc = 0.0;
+            for j in 0..n {
+                let fy = (j as f64 + 0.5) / n as f64;
+                for i in 0..n {
+                    let fx = (i as f64 + 0.5) / n as f64;
+                    let x = (a.0 * (1.0 - fx) + b.0 * fx) * (1.0 - fy) + (c.0 * (1.0 - fx) + d.0 * fx) * fy;
+                    let y = (a.1 * (1.0 - fx) + b.1 * fx) * (1.0 - fy) + (c.1 * (1.0 - fx) + d.1 * fx) * fy;
+                    let q = minv * Vector3::new(x, y, 1.0);
+                    let val = if q.z > 1e-12 {
+                        match pattern.sample(q.x / q.z, q.y / q.z) {
+                            Some(refl) => black + (white - black) * refl,
+                            None => bg,
+                        }
+                    } else {
+                        bg
+                    };
+                    acc += val;
                 }
-                *px = acc / (n * n) as f64;
             }
-        });
+            *px = acc / (n * n) as f64;
+        }
+    });
     if opts.blur_sigma > 0.0 {
         gaussian_blur(&mut data, w, h, opts.blur_sigma);
     }
@@ -172,21 +154,12 @@ pub fn render_board(
             }
         }
     }
-    GrayImage {
-        width: w,
-        height: h,
-        data: data
-            .iter()
-            .map(|&p| p.round().clamp(0.0, 255.0) as u8)
-            .collect(),
-    }
+    GrayImage { width: w, height: h, data: data.iter().map(|&p| p.round().clamp(0.0, 255.0) as u8).collect() }
 }
 
 fn gaussian_blur(data: &mut [f64], w: usize, h: usize, sigma: f64) {
     let r = (3.0 * sigma).ceil() as isize;
-    let k: Vec<f64> = (-r..=r)
-        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
-        .collect();
+    let k: Vec<f64> = (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp()).collect();
     let s: f64 = k.iter().sum();
     let k: Vec<f64> = k.iter().map(|v| v / s).collect();
     let mut tmp = vec![0.0; data.len()];
@@ -214,37 +187,24 @@ fn gaussian_blur(data: &mut [f64], w: usize, h: usize, sigma: f64) {
 
 /// Whether every corner and the margin of the board project inside the image
 /// (with `margin_px` to spare).
-pub fn board_visible(
-    cam: &CameraModel,
-    spec: &BoardSpec,
-    board_to_world: &Isometry3<f64>,
-    margin_px: f64,
-) -> bool {
+pub fn board_visible(cam: &CameraModel, spec: &BoardSpec, board_to_world: &Isometry3<f64>, margin_px: f64) -> bool {
     let (lo, hi) = spec.extent();
     let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
     let mut pts: Vec<Point3<f64>> = spec.corner_points();
     for (x, y) in [(lo.x, lo.y), (hi.x, lo.y), (lo.x, hi.y), (hi.x, hi.y)] {
         pts.push(Point3::new(x, y, 0.0));
     }
-    pts.iter()
-        .all(|p| match cam.project(&(board_to_world * p)) {
-            Some((u, v)) => {
-                u > margin_px && v > margin_px && u < w - 1.0 - margin_px && v < h - 1.0 - margin_px
-            }
-            None => false,
-        })
+    pts.iter().all(|p| match cam.project(&(board_to_world * p)) {
+        Some((u, v)) => u > margin_px && v > margin_px && u < w - 1.0 - margin_px && v < h - 1.0 - margin_px,
+        None => false,
+    })
 }
 
 /// Deterministic, diverse board poses (board -> world) for intrinsic
 /// calibration of `cam`: the board tilted up to about 35 degrees about both
 /// axes, at several distances, its centre spread over a 3x3 grid of the
 /// image. Only fully visible poses are returned (up to `count`).
-pub fn calibration_poses(
-    cam: &CameraModel,
-    spec: &BoardSpec,
-    count: usize,
-    seed: u64,
-) -> Vec<Isometry3<f64>> {
+pub fn calibration_poses(cam: &CameraModel, spec: &BoardSpec, count: usize, seed: u64) -> Vec<Isometry3<f64>> {
     let k = &cam.intrinsics;
     let (lo, hi) = spec.extent();
     let size = (hi.x - lo.x).max(hi.y - lo.y);
@@ -291,60 +251,13 @@ pub fn calibration_poses(
         let (x, y) = cam.pixel_to_normalized(cu * k.width as f64, cv * k.height as f64);
         let p = Vector3::new(x, y, 1.0) * dist;
         let t = p - rot * Vector3::new(centre.x, centre.y, 0.0);
-        let board_to_cam = Isometry3::from_parts(
-            Translation3::from(t),
-            UnitQuaternion::from_rotation_matrix(&rot),
-        );
+        let board_to_cam = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&rot));
         let pose = cam_to_world * board_to_cam;
         if board_visible(cam, spec, &pose, 3.0) {
             out.push(pose);
         }
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::calib::model::{CameraPose, Distortion, Intrinsics};
-
-    #[test]
-    fn rendered_corner_is_where_the_model_projects_it() {
-        let k = Intrinsics::from_hfov(200, 150, 70.0);
-        let cam = CameraModel {
-            intrinsics: k,
-            distortion: Distortion {
-                k1: -0.2,
-                ..Default::default()
-            },
-            pose: CameraPose {
-                rotation: Default::default(),
-                translation: Default::default(),
-            },
-        };
-        let spec: BoardSpec = "chessboard:4x3:0.05".parse().unwrap();
-        let pose = Isometry3::translation(-0.075, -0.05, 0.6);
-        let img = render_board(
-            &cam,
-            &LensRays::new(&cam),
-            &BoardPattern::new(&spec).unwrap(),
-            &pose,
-            &RenderOptions::default(),
-        );
-        // Corner id 0 sits at board (0, 0); around it the squares alternate.
-        let (u, v) = cam.project(&(pose * Point3::origin())).unwrap();
-        let at = |du: f64, dv: f64| {
-            img.data[(v + dv).round() as usize * 200 + (u + du).round() as usize] as i32
-        };
-        assert!(
-            (at(-3.0, -3.0) - at(3.0, 3.0)).abs() < 30,
-            "diagonal squares alike"
-        );
-        assert!(
-            (at(-3.0, -3.0) - at(3.0, -3.0)).abs() > 150,
-            "neighbours differ"
-        );
-    }
 }
 
 /// Renders a set of intrinsic calibration views of `spec` through `cam`
@@ -362,15 +275,38 @@ pub fn render_calibration_set(
         .into_iter()
         .enumerate()
         .map(|(i, pose)| {
-            let o = RenderOptions {
-                seed: opts.seed.wrapping_add(i as u64),
-                ..*opts
-            };
-            (
-                format!("view-{i:02}"),
-                pose,
-                render_board(cam, &rays, &pattern, &pose, &o),
-            )
+            let o = RenderOptions { seed: opts.seed.wrapping_add(i as u64), ..*opts };
+            (format!("view-{i:02}"), pose, render_board(cam, &rays, &pattern, &pose, &o))
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::model::{CameraPose, Distortion, Intrinsics};
+
+    #[test]
+    fn rendered_corner_is_where_the_model_projects_it() {
+        let k = Intrinsics::from_hfov(200, 150, 70.0);
+        let cam = CameraModel {
+            intrinsics: k,
+            distortion: Distortion { k1: -0.2, ..Default::default() },
+            pose: CameraPose { rotation: Default::default(), translation: Default::default() },
+        };
+        let spec: BoardSpec = "chessboard:4x3:0.05".parse().unwrap();
+        let pose = Isometry3::translation(-0.075, -0.05, 0.6);
+        let img = render_board(
+            &cam,
+            &LensRays::new(&cam),
+            &BoardPattern::new(&spec).unwrap(),
+            &pose,
+            &RenderOptions::default(),
+        );
+        // Corner id 0 sits at board (0, 0); around it the squares alternate.
+        let (u, v) = cam.project(&(pose * Point3::origin())).unwrap();
+        let at = |du: f64, dv: f64| img.data[(v + dv).round() as usize * 200 + (u + du).round() as usize] as i32;
+        assert!((at(-3.0, -3.0) - at(3.0, 3.0)).abs() < 30, "diagonal squares alike");
+        assert!((at(-3.0, -3.0) - at(3.0, -3.0)).abs() > 150, "neighbours differ");
+    }
 }

@@ -1,6 +1,7 @@
 //! Board detection with OpenCV: chessboard corners (`findChessboardCorners`
-//! + `cornerSubPix`) and ChArUco corners (`aruco::detectMarkers` +
-//! `interpolateCornersCharuco`), plus a sharpness measure for view selection.
+//! then `cornerSubPix`) and ChArUco corners (`aruco::detectMarkers`, then
+//! `interpolateCornersCharuco` and `cornerSubPix`), plus a sharpness measure
+//! for view selection.
 //!
 //! A [`Detection`] lists corner ids (see [`crate::calib::board`]) and their
 //! sub-pixel image positions (pixel centres at integers).
@@ -53,11 +54,7 @@ pub struct Detector {
 /// Wraps a grey image as an OpenCV matrix (copy; detection is not on the capture path).
 pub fn to_mat(img: &GrayImage) -> Result<Mat, DetectError> {
     if img.data.len() != img.width * img.height || img.width == 0 {
-        return Err(DetectError::Image {
-            width: img.width,
-            height: img.height,
-            len: img.data.len(),
-        });
+        return Err(DetectError::Image { width: img.width, height: img.height, len: img.data.len() });
     }
     let m = Mat::from_slice(&img.data)?;
     Ok(m.reshape(1, img.height as i32)?.try_clone()?)
@@ -70,12 +67,7 @@ impl Detector {
             BoardSpec::Charuco { .. } => Some(opencv::aruco::DetectorParameters::create()?),
             BoardSpec::Chessboard { .. } => None,
         };
-        Ok(Detector {
-            spec: spec.clone(),
-            dict: spec.dictionary()?,
-            board: spec.charuco_board()?,
-            params,
-        })
+        Ok(Detector { spec: spec.clone(), dict: spec.dictionary()?, board: spec.charuco_board()?, params })
     }
 
     /// The board.
@@ -87,18 +79,13 @@ impl Detector {
     pub fn detect(&self, img: &GrayImage) -> Result<Option<Detection>, DetectError> {
         let mat = to_mat(img)?;
         match &self.spec {
-            BoardSpec::Chessboard {
-                cols,
-                rows,
-                square_m: _,
-            } => {
+            BoardSpec::Chessboard { cols, rows, square_m: _ } => {
                 let mut corners: Vector<Point2f> = Vector::new();
                 let found = opencv::calib3d::find_chessboard_corners(
                     &mat,
                     Size::new(*cols as i32, *rows as i32),
                     &mut corners,
-                    opencv::calib3d::CALIB_CB_ADAPTIVE_THRESH
-                        | opencv::calib3d::CALIB_CB_NORMALIZE_IMAGE,
+                    opencv::calib3d::CALIB_CB_ADAPTIVE_THRESH | opencv::calib3d::CALIB_CB_NORMALIZE_IMAGE,
                 )?;
                 if !found || corners.len() != self.spec.corner_count() {
                     return Ok(None);
@@ -107,10 +94,7 @@ impl Detector {
                 let mut spacing = f64::MAX;
                 for j in 0..*rows as usize {
                     for i in 1..*cols as usize {
-                        let (a, b) = (
-                            corners.get(j * *cols as usize + i - 1)?,
-                            corners.get(j * *cols as usize + i)?,
-                        );
+                        let (a, b) = (corners.get(j * *cols as usize + i - 1)?, corners.get(j * *cols as usize + i)?);
                         spacing = spacing.min(((a.x - b.x) as f64).hypot((a.y - b.y) as f64));
                     }
                 }
@@ -120,11 +104,7 @@ impl Detector {
                     &mut corners,
                     Size::new(win, win),
                     Size::new(-1, -1),
-                    TermCriteria::new(
-                        opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
-                        100,
-                        1e-4,
-                    )?,
+                    TermCriteria::new(opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS, 100, 1e-4)?,
                 )?;
                 Ok(Some(Detection {
                     ids: (0..corners.len() as u32).collect(),
@@ -132,22 +112,13 @@ impl Detector {
                 }))
             }
             BoardSpec::Charuco { .. } => {
-                let (Some(dict), Some(board), Some(params)) =
-                    (&self.dict, &self.board, &self.params)
-                else {
+                let (Some(dict), Some(board), Some(params)) = (&self.dict, &self.board, &self.params) else {
                     return Ok(None);
                 };
                 let mut mcorners: Vector<Vector<Point2f>> = Vector::new();
                 let mut mids: Vector<i32> = Vector::new();
                 let mut rejected: Vector<Vector<Point2f>> = Vector::new();
-                opencv::aruco::detect_markers(
-                    &mat,
-                    dict,
-                    &mut mcorners,
-                    &mut mids,
-                    params,
-                    &mut rejected,
-                )?;
+                opencv::aruco::detect_markers(&mat, dict, &mut mcorners, &mut mids, params, &mut rejected)?;
                 if mids.len() < 2 {
                     return Ok(None);
                 }
@@ -177,24 +148,16 @@ impl Detector {
                 }
                 // The window must stay inside the white margin around the markers.
                 let margin = match &self.spec {
-                    BoardSpec::Charuco {
-                        square_m, marker_m, ..
-                    } => (1.0 - marker_m / square_m) / 2.0,
+                    BoardSpec::Charuco { square_m, marker_m, .. } => (1.0 - marker_m / square_m) / 2.0,
                     BoardSpec::Chessboard { .. } => 1.0 / 3.0,
                 };
-                let win = ((spacing * margin).floor() as i32 - 1)
-                    .min((spacing / 3.0) as i32)
-                    .clamp(2, 11);
+                let win = ((spacing * margin).floor() as i32 - 1).min((spacing / 3.0) as i32).clamp(2, 11);
                 opencv::imgproc::corner_sub_pix(
                     &mat,
                     &mut cc,
                     Size::new(win, win),
                     Size::new(-1, -1),
-                    TermCriteria::new(
-                        opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
-                        100,
-                        1e-4,
-                    )?,
+                    TermCriteria::new(opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS, 100, 1e-4)?,
                 )?;
                 Ok(Some(Detection {
                     ids: cids.iter().map(|i| i.max(0) as u32).collect(),
@@ -227,28 +190,11 @@ pub fn sharpness(img: &GrayImage, det: &Detection) -> Result<f64, DetectError> {
     );
     let roi = Mat::roi(&mat, rect)?;
     let mut lap = Mat::default();
-    opencv::imgproc::laplacian(
-        &roi,
-        &mut lap,
-        opencv::core::CV_32F,
-        3,
-        1.0,
-        0.0,
-        opencv::core::BORDER_REPLICATE,
-    )?;
-    let (mut m1, mut s1, mut m2, mut s2) = (
-        Mat::default(),
-        Mat::default(),
-        Mat::default(),
-        Mat::default(),
-    );
+    opencv::imgproc::laplacian(&roi, &mut lap, opencv::core::CV_32F, 3, 1.0, 0.0, opencv::core::BORDER_REPLICATE)?;
+    let (mut m1, mut s1, mut m2, mut s2) = (Mat::default(), Mat::default(), Mat::default(), Mat::default());
     opencv::core::mean_std_dev(&lap, &mut m1, &mut s1, &opencv::core::no_array())?;
     opencv::core::mean_std_dev(&roi, &mut m2, &mut s2, &opencv::core::no_array())?;
     let sl = *s1.at::<f64>(0)?;
     let si = *s2.at::<f64>(0)?;
-    Ok(if si > 1e-9 {
-        (sl * sl) / (si * si)
-    } else {
-        0.0
-    })
+    Ok(if si > 1e-9 { (sl * sl) / (si * si) } else { 0.0 })
 }

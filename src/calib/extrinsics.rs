@@ -29,8 +29,7 @@
 use std::collections::BTreeMap;
 
 use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector2,
-    Vector3,
+    DMatrix, DVector, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3,
 };
 use opencv::core::{Mat, Point2f, Vector};
 use opencv::prelude::*;
@@ -126,15 +125,10 @@ pub struct ExtrinsicResult {
 
 /// Board-to-world transform of a board lying face up on the floor; see the module docs.
 pub fn floor_board_to_world(spec: &BoardSpec, origin: Vector2<f64>) -> Isometry3<f64> {
-    let r = Rotation3::from_matrix_unchecked(Matrix3::new(
-        1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
-    ));
+    let r = Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0));
     let c = spec.center();
     let t = Vector3::new(origin.x, origin.y, 0.0) - r * Vector3::new(c.x, c.y, 0.0);
-    Isometry3::from_parts(
-        Translation3::from(t),
-        UnitQuaternion::from_rotation_matrix(&r),
-    )
+    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&r))
 }
 
 fn k_mat(k: &Intrinsics) -> Result<Mat, opencv::Error> {
@@ -142,17 +136,9 @@ fn k_mat(k: &Intrinsics) -> Result<Mat, opencv::Error> {
 }
 
 /// Board-to-camera pose from one detection.
-fn pnp(
-    cam: &ExtrinsicCamera,
-    spec: &BoardSpec,
-    det: &Detection,
-) -> Result<Isometry3<f64>, opencv::Error> {
+fn pnp(cam: &ExtrinsicCamera, spec: &BoardSpec, det: &Detection) -> Result<Isometry3<f64>, opencv::Error> {
     let obj = object_points(spec, &det.ids);
-    let img: Vector<Point2f> = det
-        .points
-        .iter()
-        .map(|&(x, y)| Point2f::new(x as f32, y as f32))
-        .collect();
+    let img: Vector<Point2f> = det.points.iter().map(|&(x, y)| Point2f::new(x as f32, y as f32)).collect();
     let darr = cam.distortion.as_array();
     let d = Mat::from_slice(&darr)?;
     let (mut rv, mut tv) = (Mat::default(), Mat::default());
@@ -166,27 +152,14 @@ fn pnp(
         false,
         opencv::calib3d::SOLVEPNP_IPPE,
     )?;
-    opencv::calib3d::solve_pnp_refine_lm_def(
-        &obj,
-        &img,
-        &k_mat(&cam.intrinsics)?,
-        &d,
-        &mut rv,
-        &mut tv,
-    )?;
+    opencv::calib3d::solve_pnp_refine_lm_def(&obj, &img, &k_mat(&cam.intrinsics)?, &d, &mut rv, &mut tv)?;
     let r = Vector3::new(*rv.at::<f64>(0)?, *rv.at::<f64>(1)?, *rv.at::<f64>(2)?);
     let t = Vector3::new(*tv.at::<f64>(0)?, *tv.at::<f64>(1)?, *tv.at::<f64>(2)?);
-    Ok(Isometry3::from_parts(
-        Translation3::from(t),
-        UnitQuaternion::from_scaled_axis(r),
-    ))
+    Ok(Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(r)))
 }
 
 fn pose_of(iso: &Isometry3<f64>) -> CameraPose {
-    CameraPose {
-        rotation: iso.rotation.to_rotation_matrix(),
-        translation: iso.translation.vector,
-    }
+    CameraPose { rotation: iso.rotation.to_rotation_matrix(), translation: iso.translation.vector }
 }
 
 fn perturb(iso: &Isometry3<f64>, d: &[f64]) -> Isometry3<f64> {
@@ -205,12 +178,7 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    fn residuals(
-        &self,
-        cam_poses: &[Isometry3<f64>],
-        placements: &[Isometry3<f64>],
-        out: &mut Vec<f64>,
-    ) {
+    fn residuals(&self, cam_poses: &[Isometry3<f64>], placements: &[Isometry3<f64>], out: &mut Vec<f64>) {
         out.clear();
         for &(c, p, det) in &self.obs {
             let model = CameraModel {
@@ -271,21 +239,13 @@ pub fn calibrate(
             }
             if chess {
                 if p != 0 {
-                    return Err(ExtrinsicsError::AmbiguousChessboard {
-                        camera: cam.id.clone(),
-                        placement: p,
-                    });
+                    return Err(ExtrinsicsError::AmbiguousChessboard { camera: cam.id.clone(), placement: p });
                 }
                 if let Some(conf) = cam.configured_position {
-                    let cv = |e| ExtrinsicsError::OpenCv {
-                        camera: cam.id.clone(),
-                        source: e,
-                    };
+                    let cv = |e| ExtrinsicsError::OpenCv { camera: cam.id.clone(), source: e };
                     let a = pnp(cam, spec, d).map_err(cv)?;
-                    let flipped = Detection {
-                        ids: d.ids.iter().map(|i| n_corners - 1 - i).collect(),
-                        points: d.points.clone(),
-                    };
+                    let flipped =
+                        Detection { ids: d.ids.iter().map(|i| n_corners - 1 - i).collect(), points: d.points.clone() };
                     let b = pnp(cam, spec, &flipped).map_err(cv)?;
                     let centre = |bc: &Isometry3<f64>| (w0 * bc.inverse()).translation.vector;
                     if (centre(&b) - conf.coords).norm() < (centre(&a) - conf.coords).norm() {
@@ -302,10 +262,8 @@ pub fn calibrate(
         for (c, det) in row.iter().enumerate().take(nc) {
             if let Some(d) = det {
                 let cam = &cams[c];
-                let iso = pnp(cam, spec, d).map_err(|e| ExtrinsicsError::OpenCv {
-                    camera: cam.id.clone(),
-                    source: e,
-                })?;
+                let iso =
+                    pnp(cam, spec, d).map_err(|e| ExtrinsicsError::OpenCv { camera: cam.id.clone(), source: e })?;
                 board_cam.insert((c, p), iso);
             }
         }
@@ -340,35 +298,20 @@ pub fn calibrate(
     if place_w[0].is_some() && !board_cam.keys().any(|&(_, p)| p == 0) {
         return Err(ExtrinsicsError::NoReference);
     }
-    let missing: Vec<String> = cams
-        .iter()
-        .zip(&cam_w)
-        .filter(|(_, p)| p.is_none())
-        .map(|(c, _)| c.id.clone())
-        .collect();
+    let missing: Vec<String> =
+        cams.iter().zip(&cam_w).filter(|(_, p)| p.is_none()).map(|(c, _)| c.id.clone()).collect();
     if !missing.is_empty() {
         return Err(ExtrinsicsError::Unconnected { cameras: missing });
     }
-    let mut cp: Vec<Isometry3<f64>> = cam_w
-        .iter()
-        .map(|p| p.unwrap_or_else(Isometry3::identity))
-        .collect();
+    let mut cp: Vec<Isometry3<f64>> = cam_w.iter().map(|p| p.unwrap_or_else(Isometry3::identity)).collect();
     let mut pp: Vec<Isometry3<f64>> = place_w.iter().map(|p| p.unwrap_or(w0)).collect();
     let obs: Vec<(usize, usize, &Detection)> = views
         .iter()
         .enumerate()
-        .flat_map(|(p, row)| {
-            row.iter()
-                .enumerate()
-                .filter_map(move |(c, d)| d.as_ref().map(|d| (c, p, d)))
-        })
+        .flat_map(|(p, row)| row.iter().enumerate().filter_map(move |(c, d)| d.as_ref().map(|d| (c, p, d))))
         .filter(|&(c, _, _)| c < nc)
         .collect();
-    let prob = Problem {
-        cams,
-        corners: spec.corner_points(),
-        obs,
-    };
+    let prob = Problem { cams, corners: spec.corner_points(), obs };
     let mut r = Vec::new();
     prob.residuals(&cp, &pp, &mut r);
     let initial = rms(&r);
@@ -460,10 +403,5 @@ pub fn calibrate(
             offset_from_configured_m: cam.configured_position.map(|q| (pose.center() - q).norm()),
         });
     }
-    Ok(ExtrinsicResult {
-        cameras,
-        placements: pp,
-        initial_rms_px: initial,
-        rms_px: final_rms,
-    })
+    Ok(ExtrinsicResult { cameras, placements: pp, initial_rms_px: initial, rms_px: final_rms })
 }

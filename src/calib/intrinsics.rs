@@ -89,16 +89,11 @@ pub struct View {
 fn homography(spec: &BoardSpec, det: &Detection) -> Option<Matrix3<f64>> {
     let obj = object_points(spec, &det.ids);
     let src: Vector<Point2f> = obj.iter().map(|p| Point2f::new(p.x, p.y)).collect();
-    let dst: Vector<Point2f> = det
-        .points
-        .iter()
-        .map(|&(x, y)| Point2f::new(x as f32, y as f32))
-        .collect();
+    let dst: Vector<Point2f> = det.points.iter().map(|&(x, y)| Point2f::new(x as f32, y as f32)).collect();
     if src.len() < 4 || src.len() != dst.len() {
         return None;
     }
-    let h =
-        opencv::calib3d::find_homography(&src, &dst, &mut opencv::core::no_array(), 0, 3.0).ok()?;
+    let h = opencv::calib3d::find_homography(&src, &dst, &mut opencv::core::no_array(), 0, 3.0).ok()?;
     if h.rows() != 3 {
         return None;
     }
@@ -118,12 +113,7 @@ fn angle_between(a: (f64, f64), b: (f64, f64)) -> f64 {
 }
 
 /// Analyses a detection in an image of `width` x `height`.
-pub fn view_geometry(
-    spec: &BoardSpec,
-    det: &Detection,
-    width: usize,
-    height: usize,
-) -> Option<ViewGeometry> {
+pub fn view_geometry(spec: &BoardSpec, det: &Detection, width: usize, height: usize) -> Option<ViewGeometry> {
     let h = homography(spec, det)?;
     let pts = spec.corner_points();
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
@@ -143,13 +133,9 @@ pub fn view_geometry(
     let left = (bl.0 - tl.0, bl.1 - tl.1);
     let right = (br.0 - tr.0, br.1 - tr.1);
     let n = det.points.len().max(1) as f64;
-    let (sx, sy) = det
-        .points
-        .iter()
-        .fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+    let (sx, sy) = det.points.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
     let diag = (width as f64).hypot(height as f64);
-    let scale =
-        ((tl.0 - br.0).hypot(tl.1 - br.1) + (tr.0 - bl.0).hypot(tr.1 - bl.1)) / (2.0 * diag);
+    let scale = ((tl.0 - br.0).hypot(tl.1 - br.1) + (tr.0 - bl.0).hypot(tr.1 - bl.1)) / (2.0 * diag);
     let mut cells: Vec<(usize, usize)> = det
         .points
         .iter()
@@ -233,10 +219,7 @@ impl ViewSelector {
         }
         self.best_sharpness = self.best_sharpness.max(view.sharpness);
         if view.sharpness < SHARPNESS_RATIO * self.best_sharpness {
-            return Verdict::Blurred {
-                sharpness: view.sharpness,
-                best: self.best_sharpness,
-            };
+            return Verdict::Blurred { sharpness: view.sharpness, best: self.best_sharpness };
         }
         let g = &view.geometry;
         let new_cell = g.cells.iter().any(|&(c, r)| !self.covered[r][c]);
@@ -275,20 +258,15 @@ impl ViewSelector {
 
 /// Refuses view sets that cannot determine the intrinsics; see the module docs.
 pub fn check_views(camera: &str, views: &[View]) -> Result<(), IntrinsicsError> {
-    let degenerate = |reason: String| IntrinsicsError::Degenerate {
-        camera: camera.to_string(),
-        reason,
-    };
+    let degenerate = |reason: String| IntrinsicsError::Degenerate { camera: camera.to_string(), reason };
     if views.len() < MIN_VIEWS {
         return Err(degenerate(format!(
             "{} usable views, at least {MIN_VIEWS} are needed (tilt the board and move it over the whole image)",
             views.len()
         )));
     }
-    let max_tilt = views
-        .iter()
-        .map(|v| v.geometry.tilt_x_deg.abs().max(v.geometry.tilt_y_deg.abs()))
-        .fold(0.0, f64::max);
+    let max_tilt =
+        views.iter().map(|v| v.geometry.tilt_x_deg.abs().max(v.geometry.tilt_y_deg.abs())).fold(0.0, f64::max);
     if max_tilt < FRONTO_DEG {
         return Err(degenerate(format!(
             "all views are fronto-parallel (largest tilt {max_tilt:.1} deg); the focal length cannot be told from the distance: tilt the board by 20-40 deg in some views"
@@ -341,37 +319,20 @@ pub fn calibrate(
     opts: IntrinsicOptions,
 ) -> Result<IntrinsicResult, IntrinsicsError> {
     check_views(camera, views)?;
-    let cv = |source| IntrinsicsError::OpenCv {
-        camera: camera.to_string(),
-        source,
-    };
+    let cv = |source| IntrinsicsError::OpenCv { camera: camera.to_string(), source };
     let mut obj: Vector<Vector<Point3f>> = Vector::new();
     let mut img: Vector<Vector<Point2f>> = Vector::new();
     for v in views {
         obj.push(object_points(spec, &v.detection.ids));
-        img.push(
-            v.detection
-                .points
-                .iter()
-                .map(|&(x, y)| Point2f::new(x as f32, y as f32))
-                .collect(),
-        );
+        img.push(v.detection.points.iter().map(|&(x, y)| Point2f::new(x as f32, y as f32)).collect());
     }
     let mut k = Mat::default();
     let mut d = Mat::default();
     let mut rvecs: Vector<Mat> = Vector::new();
     let mut tvecs: Vector<Mat> = Vector::new();
-    let flags = if opts.estimate_k3 {
-        0
-    } else {
-        opencv::calib3d::CALIB_FIX_K3
-    };
-    let crit = TermCriteria::new(
-        opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
-        200,
-        1e-12,
-    )
-    .map_err(cv)?;
+    let flags = if opts.estimate_k3 { 0 } else { opencv::calib3d::CALIB_FIX_K3 };
+    let crit =
+        TermCriteria::new(opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS, 200, 1e-12).map_err(cv)?;
     let rms = opencv::calib3d::calibrate_camera(
         &obj,
         &img,
@@ -384,25 +345,11 @@ pub fn calibrate(
         crit,
     )
     .map_err(cv)?;
-    let at = |m: &Mat, r: i32, c: i32| m.at_2d::<f64>(r, c).map(|v| *v).map_err(cv);
-    let intrinsics = Intrinsics {
-        width,
-        height,
-        fx: at(&k, 0, 0)?,
-        fy: at(&k, 1, 1)?,
-        cx: at(&k, 0, 2)?,
-        cy: at(&k, 1, 2)?,
-    };
-    let dv: Vec<f64> = (0..5)
-        .map(|i| d.at::<f64>(i).map(|v| *v).unwrap_or(0.0))
-        .collect();
-    let distortion = Distortion {
-        k1: dv[0],
-        k2: dv[1],
-        p1: dv[2],
-        p2: dv[3],
-        k3: dv[4],
-    };
+    let at = |m: &Mat, r: i32, c: i32| m.at_2d::<f64>(r, c).copied().map_err(cv);
+    let intrinsics =
+        Intrinsics { width, height, fx: at(&k, 0, 0)?, fy: at(&k, 1, 1)?, cx: at(&k, 0, 2)?, cy: at(&k, 1, 2)? };
+    let dv: Vec<f64> = (0..5).map(|i| d.at::<f64>(i).copied().unwrap_or(0.0)).collect();
+    let distortion = Distortion { k1: dv[0], k2: dv[1], p1: dv[2], p2: dv[3], k3: dv[4] };
     let mut per_view = Vec::new();
     for (i, v) in views.iter().enumerate() {
         let mut proj: Vector<Point2f> = Vector::new();
@@ -423,15 +370,7 @@ pub fn calibrate(
             .zip(&v.detection.points)
             .map(|(p, &(x, y))| (p.x as f64 - x).powi(2) + (p.y as f64 - y).powi(2))
             .sum();
-        per_view.push((
-            v.name.clone(),
-            (se / v.detection.points.len().max(1) as f64).sqrt(),
-        ));
+        per_view.push((v.name.clone(), (se / v.detection.points.len().max(1) as f64).sqrt()));
     }
-    Ok(IntrinsicResult {
-        intrinsics,
-        distortion,
-        rms_px: rms,
-        per_view,
-    })
+    Ok(IntrinsicResult { intrinsics, distortion, rms_px: rms, per_view })
 }

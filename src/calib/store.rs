@@ -154,12 +154,7 @@ impl Extrinsics {
     pub fn from_pose(pose: &CameraPose, rms_px: f64, date: &str) -> Extrinsics {
         let r = pose.rotation.scaled_axis();
         let t = pose.translation;
-        Extrinsics {
-            rvec: [r.x, r.y, r.z],
-            tvec: [t.x, t.y, t.z],
-            rms_px,
-            date: date.to_string(),
-        }
+        Extrinsics { rvec: [r.x, r.y, r.z], tvec: [t.x, t.y, t.z], rms_px, date: date.to_string() }
     }
 
     /// As a pose.
@@ -217,14 +212,7 @@ pub struct CameraCalibration {
 
 impl CameraCalibration {
     /// From intrinsics and distortion.
-    pub fn new(
-        id: &str,
-        k: &Intrinsics,
-        d: &Distortion,
-        rms_px: f64,
-        views: u32,
-        date: &str,
-    ) -> CameraCalibration {
+    pub fn new(id: &str, k: &Intrinsics, d: &Distortion, rms_px: f64, views: u32, date: &str) -> CameraCalibration {
         CameraCalibration {
             id: id.to_string(),
             image_width: k.width,
@@ -260,13 +248,7 @@ impl CameraCalibration {
 
     /// The distortion.
     pub fn distortion(&self) -> Distortion {
-        Distortion {
-            k1: self.k1,
-            k2: self.k2,
-            p1: self.p1,
-            p2: self.p2,
-            k3: self.k3,
-        }
+        Distortion { k1: self.k1, k2: self.k2, p1: self.p1, p2: self.p2, k3: self.k3 }
     }
 }
 
@@ -289,12 +271,7 @@ pub struct Calibration {
 
 impl Default for Calibration {
     fn default() -> Self {
-        Calibration {
-            version: CALIBRATION_VERSION,
-            created: String::new(),
-            board: String::new(),
-            cameras: Vec::new(),
-        }
+        Calibration { version: CALIBRATION_VERSION, created: String::new(), board: String::new(), cameras: Vec::new() }
     }
 }
 
@@ -308,9 +285,7 @@ impl Calibration {
     /// only if the image size is unchanged.
     pub fn upsert(&mut self, mut cam: CameraCalibration) {
         if let Some(old) = self.cameras.iter_mut().find(|c| c.id == cam.id) {
-            if cam.extrinsics.is_none()
-                && (old.image_width, old.image_height) == (cam.image_width, cam.image_height)
-            {
+            if cam.extrinsics.is_none() && (old.image_width, old.image_height) == (cam.image_width, cam.image_height) {
                 cam.extrinsics = old.extrinsics.take();
             }
             *old = cam;
@@ -322,10 +297,8 @@ impl Calibration {
 
 /// Parses and validates calibration text; `path` is for messages.
 pub fn parse(text: &str, path: &Path) -> Result<Calibration, StoreError> {
-    let cal: Calibration = toml::from_str(text).map_err(|e| StoreError::Parse {
-        message: e.to_string(),
-        path: path.to_path_buf(),
-    })?;
+    let cal: Calibration =
+        toml::from_str(text).map_err(|e| StoreError::Parse { message: e.to_string(), path: path.to_path_buf() })?;
     let invalid = |camera: &str, field: &'static str, reason: String| StoreError::Invalid {
         camera: camera.to_string(),
         field,
@@ -336,10 +309,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Calibration, StoreError> {
         return Err(invalid(
             "",
             "version",
-            format!(
-                "version {} is not supported (this build reads {CALIBRATION_VERSION})",
-                cal.version
-            ),
+            format!("version {} is not supported (this build reads {CALIBRATION_VERSION})", cal.version),
         ));
     }
     let mut seen = std::collections::BTreeSet::new();
@@ -348,37 +318,19 @@ pub fn parse(text: &str, path: &Path) -> Result<Calibration, StoreError> {
             return Err(invalid(&c.id, "id", "appears twice".into()));
         }
         if c.model != MODEL_BROWN5 {
-            return Err(invalid(
-                &c.id,
-                "model",
-                format!("{:?} is not supported (only {MODEL_BROWN5:?})", c.model),
-            ));
+            return Err(invalid(&c.id, "model", format!("{:?} is not supported (only {MODEL_BROWN5:?})", c.model)));
         }
         if c.image_width == 0 || c.image_height == 0 {
-            return Err(invalid(
-                &c.id,
-                "image_width",
-                "image size must be positive".into(),
-            ));
+            return Err(invalid(&c.id, "image_width", "image size must be positive".into()));
         }
         for (field, v) in [("fx", c.fx), ("fy", c.fy)] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(
-                    &c.id,
-                    field,
-                    format!("{v} is not a positive focal length"),
-                ));
+                return Err(invalid(&c.id, field, format!("{v} is not a positive focal length")));
             }
         }
-        for (field, v) in [
-            ("cx", c.cx),
-            ("cy", c.cy),
-            ("k1", c.k1),
-            ("k2", c.k2),
-            ("p1", c.p1),
-            ("p2", c.p2),
-            ("k3", c.k3),
-        ] {
+        for (field, v) in
+            [("cx", c.cx), ("cy", c.cy), ("k1", c.k1), ("k2", c.k2), ("p1", c.p1), ("p2", c.p2), ("k3", c.k3)]
+        {
             if !v.is_finite() {
                 return Err(invalid(&c.id, field, format!("{v} is not finite")));
             }
@@ -386,11 +338,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Calibration, StoreError> {
         if let Some(e) = &c.extrinsics
             && e.rvec.iter().chain(&e.tvec).any(|v| !v.is_finite())
         {
-            return Err(invalid(
-                &c.id,
-                "extrinsics",
-                "rvec/tvec must be finite".into(),
-            ));
+            return Err(invalid(&c.id, "extrinsics", "rvec/tvec must be finite".into()));
         }
     }
     Ok(cal)
@@ -408,21 +356,15 @@ pub fn load(path: &Path) -> Result<Calibration, StoreError> {
 
 /// Writes a calibration file atomically (temporary file + rename).
 pub fn save(cal: &Calibration, path: &Path) -> Result<(), StoreError> {
-    let body = toml::to_string(cal).map_err(|e| StoreError::Parse {
-        message: e.to_string(),
-        path: path.to_path_buf(),
-    })?;
+    let body =
+        toml::to_string(cal).map_err(|e| StoreError::Parse { message: e.to_string(), path: path.to_path_buf() })?;
     let text = format!(
         "# gaitrig camera calibration, format version {CALIBRATION_VERSION}; written by `gaitctl calibrate`.\n\
          # Model: OpenCV pinhole K with distortion (k1 k2 p1 p2 k3); extrinsics rvec/tvec world-to-camera, metres,\n\
          # world frame: floor z = 0, z up, x along the walking direction.\n{body}"
     );
     let tmp = path.with_extension("toml.tmp");
-    let io = |source| StoreError::Io {
-        action: "write",
-        source,
-        path: path.to_path_buf(),
-    };
+    let io = |source| StoreError::Io { action: "write", source, path: path.to_path_buf() };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io)?;
     }
@@ -443,11 +385,7 @@ pub struct CheckReport {
 
 /// Checks a calibration against the rig: every calibrated rig camera's image
 /// size must equal its mode. `path` names the calibration in errors.
-pub fn check_against(
-    cal: &Calibration,
-    rig: &RigConfig,
-    path: &Path,
-) -> Result<CheckReport, StoreError> {
+pub fn check_against(cal: &Calibration, rig: &RigConfig, path: &Path) -> Result<CheckReport, StoreError> {
     let mut r = CheckReport::default();
     for cam in &rig.cameras {
         match cal.camera(&cam.id) {
@@ -488,25 +426,11 @@ pub fn utc_string(realtime_ns: i64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
+    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
 }
 
 fn cv_key(id: &str) -> String {
-    let mut k: String = id
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
+    let mut k: String = id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '_' }).collect();
     if !k.starts_with(|c: char| c.is_ascii_alphabetic()) {
         k.insert_str(0, "cam_");
     }
@@ -521,10 +445,7 @@ fn cv_key(id: &str) -> String {
 pub fn export_opencv(cal: &Calibration, path: &Path) -> Result<(), StoreError> {
     use opencv::core::{FileNode_MAP, FileNode_SEQ, FileStorage, FileStorage_WRITE, Mat};
     use opencv::prelude::*;
-    let cv = |source| StoreError::OpenCv {
-        source,
-        path: path.to_path_buf(),
-    };
+    let cv = |source| StoreError::OpenCv { source, path: path.to_path_buf() };
     let name = path.to_str().ok_or_else(|| StoreError::Invalid {
         camera: String::new(),
         field: "export path",
@@ -532,26 +453,17 @@ pub fn export_opencv(cal: &Calibration, path: &Path) -> Result<(), StoreError> {
         path: path.to_path_buf(),
     })?;
     let mut fs = FileStorage::new(name, FileStorage_WRITE, "").map_err(cv)?;
-    fs.write_str(
-        "gaitrig_calibration_version",
-        &CALIBRATION_VERSION.to_string(),
-    )
-    .map_err(cv)?;
-    fs.start_write_struct("cameras", FileNode_SEQ, "")
-        .map_err(cv)?;
+    fs.write_str("gaitrig_calibration_version", &CALIBRATION_VERSION.to_string()).map_err(cv)?;
+    fs.start_write_struct("cameras", FileNode_SEQ, "").map_err(cv)?;
     for c in &cal.cameras {
         fs.write_str("", &c.id).map_err(cv)?;
     }
     fs.end_write_struct().map_err(cv)?;
     for c in &cal.cameras {
-        fs.start_write_struct(&cv_key(&c.id), FileNode_MAP, "")
-            .map_err(cv)?;
-        fs.write_i32("image_width", c.image_width as i32)
-            .map_err(cv)?;
-        fs.write_i32("image_height", c.image_height as i32)
-            .map_err(cv)?;
-        let k = Mat::from_slice_2d(&[[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])
-            .map_err(cv)?;
+        fs.start_write_struct(&cv_key(&c.id), FileNode_MAP, "").map_err(cv)?;
+        fs.write_i32("image_width", c.image_width as i32).map_err(cv)?;
+        fs.write_i32("image_height", c.image_height as i32).map_err(cv)?;
+        let k = Mat::from_slice_2d(&[[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]]).map_err(cv)?;
         fs.write_mat("camera_matrix", &k).map_err(cv)?;
         let d = Mat::from_slice_2d(&[[c.k1, c.k2, c.p1, c.p2, c.k3]]).map_err(cv)?;
         fs.write_mat("distortion_coefficients", &d).map_err(cv)?;
@@ -593,11 +505,7 @@ pub fn export_pose2sim(cal: &Calibration, path: &Path) -> Result<(), StoreError>
         });
         out.push_str(&format!("[{}]\n", cv_key(&c.id)));
         out.push_str(&format!("name = \"{}\"\n", c.id.replace('"', "")));
-        out.push_str(&format!(
-            "size = [ {}, {}]\n",
-            f(c.image_width as f64),
-            f(c.image_height as f64)
-        ));
+        out.push_str(&format!("size = [ {}, {}]\n", f(c.image_width as f64), f(c.image_height as f64)));
         out.push_str(&format!(
             "matrix = [ [ {}, 0.0, {}], [ 0.0, {}, {}], [ 0.0, 0.0, 1.0]]\n",
             f(c.fx),
@@ -605,41 +513,14 @@ pub fn export_pose2sim(cal: &Calibration, path: &Path) -> Result<(), StoreError>
             f(c.fy),
             f(c.cy)
         ));
-        out.push_str(&format!(
-            "distortions = [ {}, {}, {}, {}]\n",
-            f(c.k1),
-            f(c.k2),
-            f(c.p1),
-            f(c.p2)
-        ));
-        out.push_str(&format!(
-            "rotation = [ {}, {}, {}]\n",
-            f(e.rvec[0]),
-            f(e.rvec[1]),
-            f(e.rvec[2])
-        ));
-        out.push_str(&format!(
-            "translation = [ {}, {}, {}]\n",
-            f(e.tvec[0]),
-            f(e.tvec[1]),
-            f(e.tvec[2])
-        ));
+        out.push_str(&format!("distortions = [ {}, {}, {}, {}]\n", f(c.k1), f(c.k2), f(c.p1), f(c.p2)));
+        out.push_str(&format!("rotation = [ {}, {}, {}]\n", f(e.rvec[0]), f(e.rvec[1]), f(e.rvec[2])));
+        out.push_str(&format!("translation = [ {}, {}, {}]\n", f(e.tvec[0]), f(e.tvec[1]), f(e.tvec[2])));
         out.push_str("fisheye = false\n\n");
     }
-    let err = cal
-        .cameras
-        .iter()
-        .filter_map(|c| c.extrinsics.as_ref().map(|e| e.rms_px))
-        .fold(0.0, f64::max);
-    out.push_str(&format!(
-        "[metadata]\nadjusted = false\nerror = {}\n",
-        f(err)
-    ));
-    std::fs::write(path, out).map_err(|source| StoreError::Io {
-        action: "write",
-        source,
-        path: path.to_path_buf(),
-    })
+    let err = cal.cameras.iter().filter_map(|c| c.extrinsics.as_ref().map(|e| e.rms_px)).fold(0.0, f64::max);
+    out.push_str(&format!("[metadata]\nadjusted = false\nerror = {}\n", f(err)));
+    std::fs::write(path, out).map_err(|source| StoreError::Io { action: "write", source, path: path.to_path_buf() })
 }
 
 #[cfg(test)]
@@ -649,50 +530,26 @@ mod tests {
     #[test]
     fn utc_strings() {
         assert_eq!(utc_string(0), "1970-01-01T00:00:00Z");
-        assert_eq!(
-            utc_string(1_796_000_000 * 1_000_000_000),
-            "2026-11-30T00:53:20Z"
-        );
+        assert_eq!(utc_string(1_796_000_000 * 1_000_000_000), "2026-11-30T00:53:20Z");
     }
 
     #[test]
     fn round_trip_and_validation() {
         let mut cal = Calibration::default();
         let k = Intrinsics::from_hfov(640, 480, 70.0);
-        let mut c = CameraCalibration::new(
-            "cam0",
-            &k,
-            &Distortion {
-                k1: -0.1,
-                ..Default::default()
-            },
-            0.1,
-            20,
-            "d",
-        );
-        c.extrinsics = Some(Extrinsics::from_pose(
-            &CameraPose::on_rig(30.0, 1.0, 2.5, 1.0),
-            0.2,
-            "d",
-        ));
+        let mut c = CameraCalibration::new("cam0", &k, &Distortion { k1: -0.1, ..Default::default() }, 0.1, 20, "d");
+        c.extrinsics = Some(Extrinsics::from_pose(&CameraPose::on_rig(30.0, 1.0, 2.5, 1.0), 0.2, "d"));
         cal.upsert(c);
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.toml");
         save(&cal, &p).unwrap();
         let back = load(&p).unwrap();
         assert_eq!(back.cameras.len(), 1);
-        let (a, b) = (
-            cal.cameras[0].extrinsics.as_ref().unwrap().pose(),
-            back.cameras[0].extrinsics.as_ref().unwrap().pose(),
-        );
+        let (a, b) =
+            (cal.cameras[0].extrinsics.as_ref().unwrap().pose(), back.cameras[0].extrinsics.as_ref().unwrap().pose());
         assert!((a.center() - b.center()).norm() < 1e-9);
-        let bad = std::fs::read_to_string(&p)
-            .unwrap()
-            .replace("fx = ", "fx = -");
+        let bad = std::fs::read_to_string(&p).unwrap().replace("fx = ", "fx = -");
         let e = parse(&bad, &p).unwrap_err().to_string();
-        assert!(
-            e.contains("fx") && e.contains("cam0") && e.ends_with("c.toml"),
-            "{e}"
-        );
+        assert!(e.contains("fx") && e.contains("cam0") && e.ends_with("c.toml"), "{e}");
     }
 }

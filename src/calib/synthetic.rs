@@ -49,7 +49,8 @@ pub fn calibrate_rig(rig: &RigConfig, views: usize, date: &str) -> Result<Calibr
             }
         }
         let v = sel.into_views();
-        let r = intrinsics::calibrate(&cam.id, &spec, &v, cam.mode.width, cam.mode.height, IntrinsicOptions::default())?;
+        let r =
+            intrinsics::calibrate(&cam.id, &spec, &v, cam.mode.width, cam.mode.height, IntrinsicOptions::default())?;
         tracing::info!(camera = %cam.id, rms_px = r.rms_px, views = v.len(), "synthetic camera calibrated");
         cal.upsert(CameraCalibration::new(&cam.id, &r.intrinsics, &r.distortion, r.rms_px, v.len() as u32, date));
     }

@@ -123,7 +123,10 @@ pub fn run(args: CalibrateArgs, config_path: &Path) -> Result<()> {
             let rig = config::load(config_path)?;
             let mut cal = gaitrig::calib::synthetic::calibrate_rig(&rig, a.views, &now_utc())?;
             for c in &cal.cameras {
-                println!("{}: {}x{} fx {:.2} fy {:.2} cx {:.2} cy {:.2} k1 {:.4} k2 {:.4}, RMS {:.3} px over {} views", c.id, c.image_width, c.image_height, c.fx, c.fy, c.cx, c.cy, c.k1, c.k2, c.rms_px, c.views);
+                println!(
+                    "{}: {}x{} fx {:.2} fy {:.2} cx {:.2} cy {:.2} k1 {:.4} k2 {:.4}, RMS {:.3} px over {} views",
+                    c.id, c.image_width, c.image_height, c.fx, c.fy, c.cx, c.cy, c.k1, c.k2, c.rms_px, c.views
+                );
             }
             let spec: BoardSpec = gaitrig::calib::synthetic::SYNTHETIC_BOARD.parse()?;
             let path = out_path(&a.output, config_path);
@@ -243,7 +246,7 @@ fn intrinsic(a: IntrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
             let Some(sample) = sub.receive()? else { continue };
             n += 1;
             // Look at every 10th frame: consecutive frames are near-identical.
-            if n % 10 != 0 {
+            if !n.is_multiple_of(10) {
                 continue;
             }
             let img = gray_from_jpeg(sample.payload())?;
@@ -252,7 +255,11 @@ fn intrinsic(a: IntrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
             let line = offer(&mut sel, &det, &spec, format!("frame {}", sample.user_header().sequence), &img)?;
             if sel.kept().len() > before {
                 let missing = sel.missing();
-                println!("{line}; {} views; still no views in: {}", sel.kept().len(), if missing.is_empty() { "-" } else { &missing });
+                println!(
+                    "{line}; {} views; still no views in: {}",
+                    sel.kept().len(),
+                    if missing.is_empty() { "-" } else { &missing }
+                );
             }
         }
     }
@@ -273,7 +280,8 @@ fn intrinsic(a: IntrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
         );
     }
     let views = sel.into_views();
-    let r = intrinsics::calibrate(&a.camera, &spec, &views, w as u32, h as u32, IntrinsicOptions { estimate_k3: a.k3 })?;
+    let r =
+        intrinsics::calibrate(&a.camera, &spec, &views, w as u32, h as u32, IntrinsicOptions { estimate_k3: a.k3 })?;
     println!("camera {}: {} views, reprojection RMS {:.3} px", a.camera, views.len(), r.rms_px);
     for (name, e) in &r.per_view {
         println!("  {name}: {e:.3} px");
@@ -336,7 +344,12 @@ fn extrinsic(a: ExtrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
             for c in &cams {
                 let f = dir.join(&c.id).join(n);
                 let d = if f.exists() { det.detect(&read_gray(&f)?)? } else { None };
-                println!("placement {:?} camera {}: {}", n, c.id, d.as_ref().map(|d| format!("{} corners", d.ids.len())).unwrap_or("no board".into()));
+                println!(
+                    "placement {:?} camera {}: {}",
+                    n,
+                    c.id,
+                    d.as_ref().map(|d| format!("{} corners", d.ids.len())).unwrap_or("no board".into())
+                );
                 row.push(d);
             }
             views.push(row);
@@ -351,7 +364,10 @@ fn extrinsic(a: ExtrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
             .context("is gaitd capturing? (gaitctl start)")?;
         let stdin = std::io::stdin();
         loop {
-            println!("lay the board flat (placement {}; the first defines the world frame) and press Enter, or type q and Enter to finish", views.len());
+            println!(
+                "lay the board flat (placement {}; the first defines the world frame) and press Enter, or type q and Enter to finish",
+                views.len()
+            );
             let mut line = String::new();
             if stdin.read_line(&mut line)? == 0 || line.trim() == "q" {
                 break;
@@ -372,7 +388,11 @@ fn extrinsic(a: ExtrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
                     Some(img) => det.detect(img)?,
                     None => None,
                 };
-                println!("camera {}: {}", c.id, d.as_ref().map(|d| format!("{} corners", d.ids.len())).unwrap_or("no board".into()));
+                println!(
+                    "camera {}: {}",
+                    c.id,
+                    d.as_ref().map(|d| format!("{} corners", d.ids.len())).unwrap_or("no board".into())
+                );
                 row.push(d);
             }
             views.push(row);
@@ -383,8 +403,14 @@ fn extrinsic(a: ExtrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
     let date = now_utc();
     for c in &r.cameras {
         let p = c.pose.center();
-        let conf = c.offset_from_configured_m.map(|d| format!(", {:.0} mm from the configured position", d * 1e3)).unwrap_or_default();
-        println!("  {}: at ({:.3}, {:.3}, {:.3}) m, RMS {:.3} px over {} views{conf}", c.id, p.x, p.y, p.z, c.rms_px, c.views);
+        let conf = c
+            .offset_from_configured_m
+            .map(|d| format!(", {:.0} mm from the configured position", d * 1e3))
+            .unwrap_or_default();
+        println!(
+            "  {}: at ({:.3}, {:.3}, {:.3}) m, RMS {:.3} px over {} views{conf}",
+            c.id, p.x, p.y, p.z, c.rms_px, c.views
+        );
         if let Some(entry) = cal.cameras.iter_mut().find(|k| k.id == c.id) {
             entry.extrinsics = Some(Extrinsics::from_pose(&c.pose, c.rms_px, &date));
         }

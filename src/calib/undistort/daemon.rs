@@ -75,7 +75,11 @@ pub fn default_calibration_path(config_path: &Path) -> PathBuf {
 /// Loads and checks the calibration, and returns the tap factory for the
 /// daemon, or `None` when there is no calibration file or it covers none of
 /// the rig's cameras. A size mismatch is an error: the daemon must refuse it.
-pub fn tap_factory(s: &UndistortSettings, rig: &RigConfig, clock: SharedClock) -> Result<Option<TapFactory>, WiringError> {
+pub fn tap_factory(
+    s: &UndistortSettings,
+    rig: &RigConfig,
+    clock: SharedClock,
+) -> Result<Option<TapFactory>, WiringError> {
     if !s.calibration.exists() {
         tracing::info!(path = %s.calibration.display(), "no calibration file: frames are not undistorted");
         return Ok(None);

@@ -129,9 +129,7 @@ pub enum ImageHeaderError {
         found: u32,
     },
     /// Other version.
-    #[error(
-        "image header version {found} is not supported (this build reads version {IMAGE_HEADER_VERSION})"
-    )]
+    #[error("image header version {found} is not supported (this build reads version {IMAGE_HEADER_VERSION})")]
     Version {
         /// Found.
         found: u16,
@@ -193,27 +191,16 @@ impl ImageHeader {
             return Err(ImageHeaderError::Magic { found: self.magic });
         }
         if self.version != IMAGE_HEADER_VERSION {
-            return Err(ImageHeaderError::Version {
-                found: self.version,
-            });
+            return Err(ImageHeaderError::Version { found: self.version });
         }
-        for (i, p) in self
-            .planes
-            .iter()
-            .enumerate()
-            .take(self.plane_count as usize)
-        {
+        for (i, p) in self.planes.iter().enumerate().take(self.plane_count as usize) {
             let end = if p.height == 0 {
                 p.offset as u64
             } else {
                 p.offset as u64 + p.stride as u64 * (p.height as u64 - 1) + p.width as u64
             };
             if end > self.payload_len as u64 {
-                return Err(ImageHeaderError::Plane {
-                    plane: i,
-                    end,
-                    payload_len: self.payload_len,
-                });
+                return Err(ImageHeaderError::Plane { plane: i, end, payload_len: self.payload_len });
             }
         }
         Ok(())
@@ -243,21 +230,9 @@ mod tests {
     fn planes_beyond_the_payload_are_rejected() {
         let mut h = ImageHeader::new("c", 0);
         h.plane_count = 1;
-        h.planes[0] = PlaneDesc {
-            offset: 0,
-            stride: 10,
-            width: 10,
-            height: 10,
-        };
+        h.planes[0] = PlaneDesc { offset: 0, stride: 10, width: 10, height: 10 };
         h.payload_len = 99;
-        assert!(matches!(
-            h.validate(),
-            Err(ImageHeaderError::Plane {
-                plane: 0,
-                end: 100,
-                ..
-            })
-        ));
+        assert!(matches!(h.validate(), Err(ImageHeaderError::Plane { plane: 0, end: 100, .. })));
         h.payload_len = 100;
         assert!(h.validate().is_ok());
     }

@@ -96,9 +96,7 @@ impl JpegDecoder {
         // SAFETY: plain constructor; null means failure.
         let handle = unsafe { raw::tjInitDecompress() };
         if handle.is_null() {
-            return Err(UndistortError::Decoder {
-                message: "tjInitDecompress failed".into(),
-            });
+            return Err(UndistortError::Decoder { message: "tjInitDecompress failed".into() });
         }
         Ok(JpegDecoder { handle })
     }
@@ -110,9 +108,7 @@ impl JpegDecoder {
             return "unknown libjpeg-turbo error".into();
         }
         // SAFETY: TurboJPEG returns a NUL-terminated string.
-        unsafe { std::ffi::CStr::from_ptr(p) }
-            .to_string_lossy()
-            .into_owned()
+        unsafe { std::ffi::CStr::from_ptr(p) }.to_string_lossy().into_owned()
     }
 
     /// Reads the header of a JPEG.
@@ -131,33 +127,19 @@ impl JpegDecoder {
             )
         };
         if r != 0 {
-            return Err(UndistortError::Corrupt {
-                message: self.error(),
-            });
+            return Err(UndistortError::Corrupt { message: self.error() });
         }
-        let subsampling = Subsampling::from_tj(ss).ok_or(UndistortError::Unsupported {
-            what: format!("JPEG subsampling code {ss}"),
-        })?;
-        Ok(JpegInfo {
-            width: w.max(0) as usize,
-            height: h.max(0) as usize,
-            subsampling,
-        })
+        let subsampling = Subsampling::from_tj(ss)
+            .ok_or(UndistortError::Unsupported { what: format!("JPEG subsampling code {ss}") })?;
+        Ok(JpegInfo { width: w.max(0) as usize, height: h.max(0) as usize, subsampling })
     }
 
     /// Decodes `jpeg` into `planes` (one per JPEG plane, sized by
     /// [`Subsampling::plane_size`]) and restores their borders.
-    pub fn decode(
-        &mut self,
-        jpeg: &[u8],
-        info: &JpegInfo,
-        planes: &mut [SrcPlane],
-    ) -> Result<(), UndistortError> {
+    pub fn decode(&mut self, jpeg: &[u8], info: &JpegInfo, planes: &mut [SrcPlane]) -> Result<(), UndistortError> {
         let n = info.subsampling.planes();
         if planes.len() < n {
-            return Err(UndistortError::Unsupported {
-                what: format!("{} planes for {n}", planes.len()),
-            });
+            return Err(UndistortError::Unsupported { what: format!("{} planes for {n}", planes.len()) });
         }
         for (i, p) in planes.iter().enumerate().take(n) {
             let (pw, ph) = info.subsampling.plane_size(i, info.width, info.height);
@@ -193,9 +175,7 @@ impl JpegDecoder {
             p.restore_border();
         }
         if r != 0 {
-            return Err(UndistortError::Corrupt {
-                message: self.error(),
-            });
+            return Err(UndistortError::Corrupt { message: self.error() });
         }
         Ok(())
     }

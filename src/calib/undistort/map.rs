@@ -112,27 +112,12 @@ impl PlaneMap {
                 let px = PlaneGeometry::from_luma(sx, geom.sub_x);
                 let py = PlaneGeometry::from_luma(sy, geom.sub_y);
                 let clamp = |c: f64| {
-                    if c.is_finite() {
-                        c.clamp(-COORD_LIMIT, COORD_LIMIT)
-                    } else {
-                        COORD_LIMIT
-                    }
+                    if c.is_finite() { c.clamp(-COORD_LIMIT, COORD_LIMIT) } else { COORD_LIMIT }
                 };
-                nodes.push((
-                    (clamp(px) * scale).round() as i32,
-                    (clamp(py) * scale).round() as i32,
-                ));
+                nodes.push(((clamp(px) * scale).round() as i32, (clamp(py) * scale).round() as i32));
             }
         }
-        PlaneMap {
-            out_width,
-            out_height,
-            step,
-            shift,
-            grid_w,
-            grid_h,
-            nodes,
-        }
+        PlaneMap { out_width, out_height, step, shift, grid_w, grid_h, nodes }
     }
 
     /// Builds with the coarsest step (16, 8 or 4) whose interpolation error,
@@ -160,13 +145,7 @@ impl PlaneMap {
     /// Largest difference between the interpolated and the exact source
     /// position at the grid cell centres (where bilinear interpolation errs
     /// most), px.
-    pub fn max_error(
-        &self,
-        k: &Intrinsics,
-        d: &Distortion,
-        new_k: &Matrix3<f64>,
-        geom: PlaneGeometry,
-    ) -> f64 {
+    pub fn max_error(&self, k: &Intrinsics, d: &Distortion, new_k: &Matrix3<f64>, geom: PlaneGeometry) -> f64 {
         let mut xs = vec![0i32; self.out_width];
         let mut ys = vec![0i32; self.out_width];
         let s = (1u64 << FRAC_BITS) as f64;
@@ -179,14 +158,8 @@ impl PlaneMap {
             while x < self.out_width {
                 let (ex, ey) = exact_source(k, d, new_k, geom, x as f64, y as f64);
                 // Only positions that see the source image matter.
-                if ex > -1.0
-                    && ey > -1.0
-                    && ex < self.out_width as f64 * 4.0
-                    && ey < self.out_height as f64 * 4.0
-                {
-                    worst = worst
-                        .max((xs[x] as f64 / s - ex).abs())
-                        .max((ys[x] as f64 / s - ey).abs());
+                if ex > -1.0 && ey > -1.0 && ex < self.out_width as f64 * 4.0 && ey < self.out_height as f64 * 4.0 {
+                    worst = worst.max((xs[x] as f64 / s - ex).abs()).max((ys[x] as f64 / s - ey).abs());
                 }
                 x += self.step;
             }
@@ -259,17 +232,9 @@ pub fn exact_source(
     v: f64,
 ) -> (f64, f64) {
     let inv = new_k.try_inverse().unwrap_or_else(Matrix3::identity);
-    let r = inv
-        * Vector3::new(
-            PlaneGeometry::to_luma(u, geom.sub_x),
-            PlaneGeometry::to_luma(v, geom.sub_y),
-            1.0,
-        );
+    let r = inv * Vector3::new(PlaneGeometry::to_luma(u, geom.sub_x), PlaneGeometry::to_luma(v, geom.sub_y), 1.0);
     let (xd, yd) = d.distort(r.x / r.z, r.y / r.z);
-    (
-        PlaneGeometry::from_luma(k.fx * xd + k.cx, geom.sub_x),
-        PlaneGeometry::from_luma(k.fy * yd + k.cy, geom.sub_y),
-    )
+    (PlaneGeometry::from_luma(k.fx * xd + k.cx, geom.sub_x), PlaneGeometry::from_luma(k.fy * yd + k.cy, geom.sub_y))
 }
 
 #[cfg(test)]
@@ -278,16 +243,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn lens() -> (Intrinsics, Distortion) {
-        (
-            Intrinsics::from_hfov(1920, 1080, 78.0),
-            Distortion {
-                k1: -0.13,
-                k2: 0.035,
-                p1: 0.0003,
-                p2: 0.0004,
-                k3: 0.0,
-            },
-        )
+        (Intrinsics::from_hfov(1920, 1080, 78.0), Distortion { k1: -0.13, k2: 0.035, p1: 0.0003, p2: 0.0004, k3: 0.0 })
     }
 
     proptest! {

@@ -104,20 +104,10 @@ pub fn output_layout(width: usize, height: usize, ss: Subsampling) -> OutputLayo
     let mut off = 0usize;
     for (i, p) in planes.iter_mut().enumerate().take(ss.planes()) {
         let (w, h) = ss.plane_size(i, width, height);
-        *p = PlaneDesc {
-            offset: off as u32,
-            stride: w as u32,
-            width: w as u32,
-            height: h as u32,
-        };
+        *p = PlaneDesc { offset: off as u32, stride: w as u32, width: w as u32, height: h as u32 };
         off += w * h;
     }
-    OutputLayout {
-        pixel_format: ss.fourcc(),
-        plane_count: ss.planes(),
-        planes,
-        len: off,
-    }
+    OutputLayout { pixel_format: ss.fourcc(), plane_count: ss.planes(), planes, len: off }
 }
 
 #[derive(Debug)]
@@ -142,13 +132,7 @@ impl Undistorter {
     /// buffers for 4:2:2 (the UVC format) are built now; other subsamplings on
     /// their first frame.
     pub fn new(k: &Intrinsics, d: &Distortion, new_k: Matrix3<f64>) -> Undistorter {
-        let mut u = Undistorter {
-            k: *k,
-            d: *d,
-            new_k,
-            prepared: HashMap::new(),
-            decoder: None,
-        };
+        let mut u = Undistorter { k: *k, d: *d, new_k, prepared: HashMap::new(), decoder: None };
         u.prepare(Subsampling::S422);
         u
     }
@@ -182,10 +166,7 @@ impl Undistorter {
                     &k,
                     &d,
                     &nk,
-                    PlaneGeometry {
-                        sub_x: sx,
-                        sub_y: sy,
-                    },
+                    PlaneGeometry { sub_x: sx, sub_y: sy },
                     pw,
                     ph,
                     MAP_MAX_ERROR_PX,
@@ -209,12 +190,8 @@ impl Undistorter {
             Some(d) => d,
             None => self.decoder.insert(JpegDecoder::new()?),
         };
-        let p = self
-            .prepared
-            .get_mut(&info.subsampling)
-            .ok_or(UndistortError::Unsupported {
-                what: "plane set".into(),
-            })?;
+        let p =
+            self.prepared.get_mut(&info.subsampling).ok_or(UndistortError::Unsupported { what: "plane set".into() })?;
         dec.decode(jpeg, &info, &mut p.srcs)?;
         Ok(info)
     }
@@ -253,21 +230,12 @@ impl Undistorter {
         let info = self.decode_only(jpeg)?;
         let layout = output_layout(info.width, info.height, info.subsampling);
         if out.len() < layout.len {
-            return Err(UndistortError::OutputTooSmall {
-                needed: layout.len,
-                got: out.len(),
-            });
+            return Err(UndistortError::OutputTooSmall { needed: layout.len, got: out.len() });
         }
-        let p = self
-            .prepared
-            .get(&info.subsampling)
-            .ok_or(UndistortError::Unsupported {
-                what: "plane set".into(),
-            })?;
+        let p = self.prepared.get(&info.subsampling).ok_or(UndistortError::Unsupported { what: "plane set".into() })?;
         for i in 0..layout.plane_count {
             let d = layout.planes[i];
-            let dst =
-                &mut out[d.offset as usize..d.offset as usize + (d.stride * d.height) as usize];
+            let dst = &mut out[d.offset as usize..d.offset as usize + (d.stride * d.height) as usize];
             remap_plane(&p.maps[i], &p.srcs[i], dst, d.stride as usize)?;
         }
         Ok(layout)
@@ -276,11 +244,7 @@ impl Undistorter {
 
 /// OpenCV's `getOptimalNewCameraMatrix` for the same image size: `alpha` 0
 /// keeps only valid pixels, 1 keeps every source pixel.
-pub fn optimal_new_camera_matrix(
-    k: &Intrinsics,
-    d: &Distortion,
-    alpha: f64,
-) -> Result<Matrix3<f64>, UndistortError> {
+pub fn optimal_new_camera_matrix(k: &Intrinsics, d: &Distortion, alpha: f64) -> Result<Matrix3<f64>, UndistortError> {
     use opencv::core::{Mat, Rect, Size};
     use opencv::prelude::*;
     let km = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
@@ -288,15 +252,7 @@ pub fn optimal_new_camera_matrix(
     let dm = Mat::from_slice(&darr)?;
     let size = Size::new(k.width as i32, k.height as i32);
     let mut roi = Rect::default();
-    let nk = opencv::calib3d::get_optimal_new_camera_matrix(
-        &km,
-        &dm,
-        size,
-        alpha,
-        size,
-        Some(&mut roi),
-        false,
-    )?;
+    let nk = opencv::calib3d::get_optimal_new_camera_matrix(&km, &dm, size, alpha, size, Some(&mut roi), false)?;
     let mut m = Matrix3::zeros();
     for r in 0..3 {
         for c in 0..3 {

@@ -79,11 +79,7 @@ pub struct PoolConfig {
 
 impl Default for PoolConfig {
     fn default() -> Self {
-        PoolConfig {
-            workers: 2,
-            queue_depth: 3,
-            max_jpeg_bytes: 1 << 20,
-        }
+        PoolConfig { workers: 2, queue_depth: 3, max_jpeg_bytes: 1 << 20 }
     }
 }
 
@@ -104,20 +100,8 @@ pub struct PoolCamera {
 
 impl PoolCamera {
     /// A camera entry.
-    pub fn new(
-        id: &str,
-        index: u16,
-        k: &Intrinsics,
-        d: &Distortion,
-        new_k: Matrix3<f64>,
-    ) -> PoolCamera {
-        PoolCamera {
-            id: id.to_string(),
-            index,
-            intrinsics: *k,
-            distortion: *d,
-            new_k,
-        }
+    pub fn new(id: &str, index: u16, k: &Intrinsics, d: &Distortion, new_k: Matrix3<f64>) -> PoolCamera {
+        PoolCamera { id: id.to_string(), index, intrinsics: *k, distortion: *d, new_k }
     }
 }
 
@@ -135,9 +119,8 @@ pub trait ImageSink {
 }
 
 /// Creates a worker's sink on the worker thread: `(worker, cameras of the pool, indices of this worker's cameras)`.
-pub type SinkFactory = Arc<
-    dyn Fn(usize, &[PoolCamera], &[usize]) -> Result<Box<dyn ImageSink>, PoolError> + Send + Sync,
->;
+pub type SinkFactory =
+    Arc<dyn Fn(usize, &[PoolCamera], &[usize]) -> Result<Box<dyn ImageSink>, PoolError> + Send + Sync>;
 
 /// Counters of one camera.
 #[derive(Debug, Default)]
@@ -186,10 +169,7 @@ impl PoolStats {
     }
     /// Total frames dropped for any reason.
     pub fn dropped(&self) -> u64 {
-        self.cameras
-            .iter()
-            .map(|c| c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors)
-            .sum()
+        self.cameras.iter().map(|c| c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors).sum()
     }
 }
 
@@ -249,10 +229,8 @@ impl FrameTap for UndistortTap {
             Err(_) => match w.work_rx.try_recv() {
                 // Drop the oldest queued frame and reuse its slot.
                 Ok(i) => {
-                    let victim = w.slots[i]
-                        .try_lock()
-                        .ok()
-                        .and_then(|g| s.by_index.get(&g.header.camera_index).copied());
+                    let victim =
+                        w.slots[i].try_lock().ok().and_then(|g| s.by_index.get(&g.header.camera_index).copied());
                     let v = victim.unwrap_or(cam);
                     s.counters[v].dropped_queue.fetch_add(1, Ordering::Relaxed);
                     s.counters[v].since_last.fetch_add(1, Ordering::Relaxed);
@@ -330,11 +308,7 @@ impl UndistortPool {
             })
             .collect();
         let shared = Arc::new(Shared {
-            by_index: cameras
-                .iter()
-                .enumerate()
-                .map(|(i, c)| (c.index, i))
-                .collect(),
+            by_index: cameras.iter().enumerate().map(|(i, c)| (c.index, i)).collect(),
             counters: cameras.iter().map(|_| CameraCounters::default()).collect(),
             cameras,
             workers,
@@ -362,9 +336,7 @@ impl UndistortPool {
 
     /// The tap to register with the daemon.
     pub fn tap(&self) -> UndistortTap {
-        UndistortTap {
-            shared: self.shared.clone(),
-        }
+        UndistortTap { shared: self.shared.clone() }
     }
 
     /// Counter snapshot.
@@ -389,11 +361,7 @@ impl UndistortPool {
     pub fn drain(&self, timeout: Duration, clock: &dyn Clock) -> bool {
         let end = clock.now().add_ns(timeout.as_nanos() as u64);
         loop {
-            let idle = self
-                .shared
-                .workers
-                .iter()
-                .all(|w| w.free_rx.len() == w.slots.len());
+            let idle = self.shared.workers.iter().all(|w| w.free_rx.len() == w.slots.len());
             if idle {
                 return true;
             }
@@ -427,11 +395,7 @@ fn stats_of(s: &Shared) -> PoolStats {
                 sink_errors: c.sink_errors.load(Ordering::Relaxed),
             })
             .collect(),
-        worker_busy_ns: s
-            .busy_ns
-            .iter()
-            .map(|b| b.load(Ordering::Relaxed))
-            .collect(),
+        worker_busy_ns: s.busy_ns.iter().map(|b| b.load(Ordering::Relaxed)).collect(),
     }
 }
 
@@ -441,10 +405,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
     let mut sink = match sink(wi, &s.cameras, &mine) {
         Ok(k) => k,
         Err(e) => {
-            tracing::error!(
-                worker = wi,
-                "undistortion worker has no output, its cameras are not undistorted: {e}"
-            );
+            tracing::error!(worker = wi, "undistortion worker has no output, its cameras are not undistorted: {e}");
             return;
         }
     };
@@ -452,10 +413,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
         .iter()
         .map(|&c| {
             let cam = &s.cameras[c];
-            (
-                c,
-                Undistorter::new(&cam.intrinsics, &cam.distortion, cam.new_k),
-            )
+            (c, Undistorter::new(&cam.intrinsics, &cam.distortion, cam.new_k))
         })
         .collect();
     let q = &s.workers[wi];
@@ -545,24 +503,23 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
     }
 }
 
+/// Images collected by a [`VecSink`].
+pub type CollectedImages = Arc<Mutex<Vec<(ImageHeader, Vec<u8>)>>>;
+
 /// An in-process sink that keeps the published images (for tests and tools).
 #[derive(Debug)]
 pub struct VecSink {
-    out: Arc<Mutex<Vec<(ImageHeader, Vec<u8>)>>>,
+    out: CollectedImages,
     buf: Vec<u8>,
 }
 
 impl VecSink {
     /// A factory for the pool, and the shared list the images land in.
-    pub fn factory() -> (SinkFactory, Arc<Mutex<Vec<(ImageHeader, Vec<u8>)>>>) {
+    pub fn factory() -> (SinkFactory, CollectedImages) {
         let out = Arc::new(Mutex::new(Vec::new()));
         let o2 = out.clone();
-        let f: SinkFactory = Arc::new(move |_, _, _| {
-            Ok(Box::new(VecSink {
-                out: o2.clone(),
-                buf: Vec::new(),
-            }) as Box<dyn ImageSink>)
-        });
+        let f: SinkFactory =
+            Arc::new(move |_, _, _| Ok(Box::new(VecSink { out: o2.clone(), buf: Vec::new() }) as Box<dyn ImageSink>));
         (f, out)
     }
 }

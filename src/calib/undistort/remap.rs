@@ -53,13 +53,7 @@ impl SrcPlane {
     pub fn new(width: usize, height: usize, border: u8) -> SrcPlane {
         let stride = (width + PAD_LEFT + PAD_RIGHT).next_multiple_of(64);
         let rows = height + PAD_TOP + PAD_BOTTOM;
-        SrcPlane {
-            buf: vec![border; stride * rows + 64],
-            width,
-            height,
-            stride,
-            border,
-        }
+        SrcPlane { buf: vec![border; stride * rows + 64], width, height, stride, border }
     }
 
     /// Offset of sample (0, 0) in the buffer.
@@ -127,12 +121,7 @@ impl Kernel {
 
 /// Remaps `src` through `map` into `out` (row stride `out_stride`) with the
 /// fastest kernel.
-pub fn remap_plane(
-    map: &PlaneMap,
-    src: &SrcPlane,
-    out: &mut [u8],
-    out_stride: usize,
-) -> Result<(), UndistortError> {
+pub fn remap_plane(map: &PlaneMap, src: &SrcPlane, out: &mut [u8], out_stride: usize) -> Result<(), UndistortError> {
     remap_plane_with(Kernel::best(), map, src, out, out_stride)
 }
 
@@ -148,10 +137,7 @@ pub fn remap_plane_with(
     let (w, h) = (map.out_width, map.out_height);
     let need = if h == 0 { 0 } else { out_stride * (h - 1) + w };
     if out.len() < need || out_stride < w {
-        return Err(UndistortError::OutputTooSmall {
-            needed: need,
-            got: out.len(),
-        });
+        return Err(UndistortError::OutputTooSmall { needed: need, got: out.len() });
     }
     let mut row = vec![(0i32, 0i32); map.grid_width()];
     for y in 0..h {
@@ -221,12 +207,7 @@ mod avx2 {
     /// padded buffer (`PAD_LEFT`, `PAD_TOP` = 1; `PAD_RIGHT` = 4; `PAD_BOTTOM` = 2;
     /// plus 64 spare bytes).
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn row_avx2(
-        step: usize,
-        nodes: &[(i32, i32)],
-        src: &SrcPlane,
-        dst: &mut [u8],
-    ) {
+    pub(super) unsafe fn row_avx2(step: usize, nodes: &[(i32, i32)], src: &SrcPlane, dst: &mut [u8]) {
         let shift = step.trailing_zeros();
         let (xmax, ymax) = limits(src);
         let w = dst.len();
@@ -244,12 +225,12 @@ mod avx2 {
         let vstride = _mm256_set1_epi32(stride);
         let vorigin = _mm256_set1_epi32(origin);
         let pairs = _mm256_setr_epi8(
-            0, -128, 1, -128, 4, -128, 5, -128, 8, -128, 9, -128, 12, -128, 13, -128, 0, -128, 1,
-            -128, 4, -128, 5, -128, 8, -128, 9, -128, 12, -128, 13, -128,
+            0, -128, 1, -128, 4, -128, 5, -128, 8, -128, 9, -128, 12, -128, 13, -128, 0, -128, 1, -128, 4, -128, 5,
+            -128, 8, -128, 9, -128, 12, -128, 13, -128,
         );
         let bytes = _mm256_setr_epi8(
-            0, 4, 8, 12, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, 0,
-            4, 8, 12, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128,
+            0, 4, 8, 12, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, 0, 4, 8, 12, -128,
+            -128, -128, -128, -128, -128, -128, -128, -128, -128, -128, -128,
         );
         let gather_lo = _mm256_setr_epi32(0, 4, 0, 0, 0, 0, 0, 0);
         let mut x = 0usize;
@@ -264,40 +245,24 @@ mod avx2 {
             let dx = (x1 - x0) >> shift;
             let dy = (y1 - y0) >> shift;
             let li = _mm256_add_epi32(lane, _mm256_set1_epi32(i0));
-            let fxp = _mm256_add_epi32(
-                _mm256_set1_epi32(x0),
-                _mm256_mullo_epi32(li, _mm256_set1_epi32(dx)),
-            );
-            let fyp = _mm256_add_epi32(
-                _mm256_set1_epi32(y0),
-                _mm256_mullo_epi32(li, _mm256_set1_epi32(dy)),
-            );
+            let fxp = _mm256_add_epi32(_mm256_set1_epi32(x0), _mm256_mullo_epi32(li, _mm256_set1_epi32(dx)));
+            let fyp = _mm256_add_epi32(_mm256_set1_epi32(y0), _mm256_mullo_epi32(li, _mm256_set1_epi32(dy)));
             let vx = _mm256_min_epi32(
-                _mm256_max_epi32(
-                    _mm256_srai_epi32::<{ SHIFT as i32 }>(_mm256_add_epi32(fxp, round)),
-                    lo,
-                ),
+                _mm256_max_epi32(_mm256_srai_epi32::<{ SHIFT as i32 }>(_mm256_add_epi32(fxp, round)), lo),
                 vxmax,
             );
             let vy = _mm256_min_epi32(
-                _mm256_max_epi32(
-                    _mm256_srai_epi32::<{ SHIFT as i32 }>(_mm256_add_epi32(fyp, round)),
-                    lo,
-                ),
+                _mm256_max_epi32(_mm256_srai_epi32::<{ SHIFT as i32 }>(_mm256_add_epi32(fyp, round)), lo),
                 vymax,
             );
             let xi = _mm256_srai_epi32::<5>(vx);
             let yi = _mm256_srai_epi32::<5>(vy);
             let fx = _mm256_and_si256(vx, m31);
             let fy = _mm256_and_si256(vy, m31);
-            let off = _mm256_add_epi32(
-                _mm256_add_epi32(_mm256_mullo_epi32(yi, vstride), xi),
-                vorigin,
-            );
+            let off = _mm256_add_epi32(_mm256_add_epi32(_mm256_mullo_epi32(yi, vstride), xi), vorigin);
             // SAFETY: offsets are inside the padded buffer (see the function docs).
             let g0 = unsafe { _mm256_i32gather_epi32::<1>(base as *const i32, off) };
-            let g1 =
-                unsafe { _mm256_i32gather_epi32::<1>(base.add(src.stride) as *const i32, off) };
+            let g1 = unsafe { _mm256_i32gather_epi32::<1>(base.add(src.stride) as *const i32, off) };
             let wx = _mm256_or_si256(_mm256_sub_epi32(c32, fx), _mm256_slli_epi32::<16>(fx));
             let top = _mm256_madd_epi16(_mm256_shuffle_epi8(g0, pairs), wx);
             let bot = _mm256_madd_epi16(_mm256_shuffle_epi8(g1, pairs), wx);
@@ -345,20 +310,9 @@ mod tests {
     #[test]
     fn short_output_is_an_error() {
         let k = Intrinsics::from_hfov(16, 8, 60.0);
-        let map = PlaneMap::build(
-            &k,
-            &Distortion::default(),
-            &k.matrix(),
-            PlaneGeometry::LUMA,
-            16,
-            8,
-            8,
-        );
+        let map = PlaneMap::build(&k, &Distortion::default(), &k.matrix(), PlaneGeometry::LUMA, 16, 8, 8);
         let src = SrcPlane::new(16, 8, 0);
         let mut out = vec![0u8; 10];
-        assert!(matches!(
-            remap_plane(&map, &src, &mut out, 16),
-            Err(UndistortError::OutputTooSmall { .. })
-        ));
+        assert!(matches!(remap_plane(&map, &src, &mut out, 16), Err(UndistortError::OutputTooSmall { .. })));
     }
 }

@@ -46,9 +46,7 @@ pub struct ShmImageSink {
 
 impl std::fmt::Debug for ShmImageSink {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ShmImageSink")
-            .field("ports", &self.ports.iter().filter(|p| p.is_some()).count())
-            .finish()
+        f.debug_struct("ShmImageSink").field("ports", &self.ports.iter().filter(|p| p.is_some()).count()).finish()
     }
 }
 
@@ -65,21 +63,14 @@ impl ShmImageSink {
             camera: camera.to_string(),
             message: format!("{e:?}"),
         };
-        let node_name =
-            NodeName::new(&format!("gaitd-undist-{worker}")).map_err(|e| err("-", &e))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .create::<ipc::Service>()
-            .map_err(|e| err("-", &e))?;
+        let node_name = NodeName::new(&format!("gaitd-undist-{worker}")).map_err(|e| err("-", &e))?;
+        let node = NodeBuilder::new().name(&node_name).create::<ipc::Service>().map_err(|e| err("-", &e))?;
         let mut ports: Vec<Option<Port>> = (0..cameras.len()).map(|_| None).collect();
         for &c in mine {
             let cam = &cameras[c];
             let service = image_service_name(prefix, &cam.id);
             let name = ServiceName::new(&service).map_err(|e| err(&cam.id, &e))?;
-            let (w, h) = (
-                cam.intrinsics.width as usize,
-                cam.intrinsics.height as usize,
-            );
+            let (w, h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
             let pubsub = node
                 .service_builder(&name)
                 .publish_subscribe::<[u8]>()
@@ -98,25 +89,12 @@ impl ShmImageSink {
                 .initial_max_slice_len(w * h * 3)
                 .allocation_strategy(AllocationStrategy::Static)
                 .max_loaned_samples(1)
-                .backpressure_strategy(
-                    iceoryx2::port::backpressure_strategy::BackpressureStrategy::DiscardData,
-                )
+                .backpressure_strategy(iceoryx2::port::backpressure_strategy::BackpressureStrategy::DiscardData)
                 .create()
                 .map_err(|e| err(&cam.id, &e))?;
-            let event = node
-                .service_builder(&name)
-                .event()
-                .open_or_create()
-                .map_err(|e| err(&cam.id, &e))?;
-            let notifier = event
-                .notifier_builder()
-                .create()
-                .map_err(|e| err(&cam.id, &e))?;
-            ports[c] = Some(Port {
-                publisher,
-                notifier,
-                service,
-            });
+            let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&cam.id, &e))?;
+            let notifier = event.notifier_builder().create().map_err(|e| err(&cam.id, &e))?;
+            ports[c] = Some(Port { publisher, notifier, service });
         }
         Ok(ShmImageSink { _node: node, ports })
     }
@@ -130,24 +108,16 @@ impl ImageSink for ShmImageSink {
         fill: &mut dyn FnMut(&mut [u8], &mut ImageHeader) -> bool,
     ) -> Result<(), PoolError> {
         let Some(Some(port)) = self.ports.get(camera) else {
-            return Err(PoolError::Sink {
-                camera: camera.to_string(),
-                message: "no publisher for this camera".into(),
-            });
+            return Err(PoolError::Sink { camera: camera.to_string(), message: "no publisher for this camera".into() });
         };
-        let err = |e: &dyn std::fmt::Debug| PoolError::Sink {
-            camera: port.service.clone(),
-            message: format!("{e:?}"),
-        };
+        let err = |e: &dyn std::fmt::Debug| PoolError::Sink { camera: port.service.clone(), message: format!("{e:?}") };
         let mut sample = port.publisher.loan_slice_uninit(len).map_err(|e| err(&e))?;
         let mut header = ImageHeader::new("", 0);
         let payload = sample.payload_mut();
         // SAFETY: u8 has no invalid values and the shared-memory pages are
         // mapped (initialised by the OS); `fill` writes every byte of the
         // planes it reports, and the sample is sent only if it succeeded.
-        let bytes = unsafe {
-            std::slice::from_raw_parts_mut(payload.as_mut_ptr() as *mut u8, payload.len())
-        };
+        let bytes = unsafe { std::slice::from_raw_parts_mut(payload.as_mut_ptr() as *mut u8, payload.len()) };
         if !fill(bytes, &mut header) {
             return Ok(());
         }
@@ -168,9 +138,7 @@ pub struct ImageSubscriber {
 
 impl std::fmt::Debug for ImageSubscriber {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ImageSubscriber")
-            .field("service", &self.service)
-            .finish()
+        f.debug_struct("ImageSubscriber").field("service", &self.service).finish()
     }
 }
 
@@ -179,16 +147,10 @@ pub type ImageSample = Sample<ipc::Service, [u8], ImageHeader>;
 
 impl ImageSubscriber {
     /// Opens a camera's image service (the daemon creates it).
-    pub fn open(
-        node: &Node<ipc::Service>,
-        prefix: &str,
-        camera_id: &str,
-    ) -> Result<ImageSubscriber, PoolError> {
+    pub fn open(node: &Node<ipc::Service>, prefix: &str, camera_id: &str) -> Result<ImageSubscriber, PoolError> {
         let service = image_service_name(prefix, camera_id);
-        let err = |e: &dyn std::fmt::Debug| PoolError::Sink {
-            camera: camera_id.to_string(),
-            message: format!("{e:?}"),
-        };
+        let err =
+            |e: &dyn std::fmt::Debug| PoolError::Sink { camera: camera_id.to_string(), message: format!("{e:?}") };
         let name = ServiceName::new(&service).map_err(|e| err(&e))?;
         let pubsub = node
             .service_builder(&name)
@@ -196,22 +158,15 @@ impl ImageSubscriber {
             .user_header::<ImageHeader>()
             .open()
             .map_err(|e| err(&e))?;
-        let subscriber = pubsub
-            .subscriber_builder()
-            .buffer_size(IMAGE_SUBSCRIBER_BUFFER)
-            .create()
-            .map_err(|e| err(&e))?;
-        Ok(ImageSubscriber {
-            subscriber,
-            service,
-        })
+        let subscriber =
+            pubsub.subscriber_builder().buffer_size(IMAGE_SUBSCRIBER_BUFFER).create().map_err(|e| err(&e))?;
+        Ok(ImageSubscriber { subscriber, service })
     }
 
     /// Takes the next image, if any.
     pub fn receive(&self) -> Result<Option<ImageSample>, PoolError> {
-        self.subscriber.receive().map_err(|e| PoolError::Sink {
-            camera: self.service.clone(),
-            message: format!("{e:?}"),
-        })
+        self.subscriber
+            .receive()
+            .map_err(|e| PoolError::Sink { camera: self.service.clone(), message: format!("{e:?}") })
     }
 }
