@@ -3,6 +3,7 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use gaitrig::clock::{SharedClock, SystemClock};
+use gaitrig::calib::undistort;
 use gaitrig::config;
 use gaitrig::control::auth::{self, AccessPolicy};
 use gaitrig::control::server::ControlServer;
@@ -30,6 +31,10 @@ struct Args {
     /// The shared-memory filesystem whose free space is checked at start.
     #[arg(long, default_value = "/dev/shm")]
     shm_path: PathBuf,
+    /// Camera calibration (default: calibration.toml next to --config); frames
+    /// of calibrated cameras are undistorted onto `<prefix>/cam/<id>/image`.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
     /// Start capturing at once, without waiting for `gaitctl start`.
     #[arg(long)]
     start: bool,
@@ -74,7 +79,9 @@ fn run(args: Args) -> Result<()> {
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
-    add_taps(&mut daemon, &options, &clock);
+    let calibration = args.calibration.clone().unwrap_or_else(|| undistort::daemon::default_calibration_path(&args.config));
+    let und = undistort::daemon::UndistortSettings::new(calibration, &options.service_prefix);
+    add_taps(&mut daemon, &options, &clock, &und)?;
     if args.realtime {
         rt::lock_memory();
     }
@@ -120,7 +127,7 @@ fn run(args: Args) -> Result<()> {
                         gaitrig::daemon::preflight(&new_cfg, &options)?;
                         let sources = make_sources(&new_cfg, &clock)?;
                         daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources).context("cannot restart the daemon on the reloaded configuration")?;
-                        add_taps(&mut daemon, &options, &clock);
+                        add_taps(&mut daemon, &options, &clock, &und)?;
                         *watched.lock().unwrap_or_else(PoisonError::into_inner) = daemon.camera_stats();
                         last_status = notify::summarize(&daemon.status());
                         let _ = notifier.ready(&last_status);
@@ -157,12 +164,22 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Registers the in-process consumers of every run: the recorder and frameset assembly.
-fn add_taps(daemon: &mut Daemon, options: &DaemonOptions, clock: &SharedClock) {
+/// Registers the in-process consumers of every run: the recorder, frameset
+/// assembly and (for calibrated cameras) undistortion.
+fn add_taps(
+    daemon: &mut Daemon,
+    options: &DaemonOptions,
+    clock: &SharedClock,
+    und: &undistort::daemon::UndistortSettings,
+) -> Result<()> {
+    if let Some(f) = undistort::daemon::tap_factory(und, daemon.config(), clock.clone())? {
+        daemon.add_tap_factory(f);
+    }
     daemon.add_tap_factory(gaitrig::record::recorder::tap_factory(clock.clone()));
     daemon.add_tap_factory(gaitrig::sync::wiring::frameset_tap_factory(
         options.service_prefix.clone(),
         options.config_path.clone(),
         clock.clone(),
     ));
+    Ok(())
 }

@@ -1,4 +1,12 @@
-//! Calibration and undistortion: the camera model, and (later) intrinsic and
-//! extrinsic calibration and the real-time remap.
+//! Calibration and undistortion: the camera model ([`model`]), and the
+//! real-time remap ([`undistort`]).
 
+pub mod board;
+pub mod board_render;
+pub mod detect;
+pub mod extrinsics;
+pub mod intrinsics;
 pub mod model;
+pub mod store;
+pub mod synthetic;
+pub mod undistort;

@@ -279,6 +279,9 @@ impl Daemon {
                 message: format!("already capturing (for {secs:.1} s); nothing changed"),
             });
         }
+        // Release the previous run's taps first: they may hold services (the
+        // frameset publisher) that the new run's taps create again.
+        self.taps = Arc::from(Vec::new());
         let mut taps: Vec<Arc<dyn FrameTap>> = Vec::new();
         for f in &self.tap_factories {
             taps.extend(f(&options, &self.config)?);

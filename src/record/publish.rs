@@ -137,7 +137,7 @@ pub fn publish_recording(
             };
             file.check(f)?;
             let data = rec.frame_bytes(f);
-            match publisher.publish(&meta, lost_before, realtime_offset, data, &**clock) {
+            match publisher.publish(&meta, lost_before, realtime_offset, data, clock.now()) {
                 Ok(_) => {
                     report.frames += 1;
                     report.bytes += data.len() as u64;

@@ -1,6 +1,7 @@
 //! `gaitctl`: what the operator types to run the rig.
 
 mod cameras;
+mod calibrate;
 mod demo;
 mod record;
 mod fakecam;
@@ -55,6 +56,8 @@ enum Cmd {
     Replay(record::ReplayArgs),
     /// List the V4L2 cameras present, grouped by USB controller.
     Cameras(cameras::CamerasArgs),
+    /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
+    Calibrate(calibrate::CalibrateArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -107,6 +110,7 @@ fn run(args: Args) -> Result<()> {
         Cmd::Recover(a) => record::recover(a),
         Cmd::Replay(a) => record::replay(a, &args.config),
         Cmd::Cameras(c) => cameras::run(c),
+        Cmd::Calibrate(c) => calibrate::run(c, &args.config),
     }
 }
 
