@@ -112,9 +112,11 @@ impl Keypoint {
     pub fn side(self) -> Option<Side> {
         match self {
             Keypoint::Pelvis => None,
-            Keypoint::LHip | Keypoint::LKnee | Keypoint::LAnkle | Keypoint::LHeel | Keypoint::LToe => {
-                Some(Side::Left)
-            }
+            Keypoint::LHip
+            | Keypoint::LKnee
+            | Keypoint::LAnkle
+            | Keypoint::LHeel
+            | Keypoint::LToe => Some(Side::Left),
             _ => Some(Side::Right),
         }
     }
@@ -224,7 +226,14 @@ pub enum Phase {
 
 impl Phase {
     /// All phases in cycle order.
-    pub const ALL: [Phase; 6] = [Phase::LR, Phase::MS, Phase::TS, Phase::PS, Phase::IS, Phase::SW];
+    pub const ALL: [Phase; 6] = [
+        Phase::LR,
+        Phase::MS,
+        Phase::TS,
+        Phase::PS,
+        Phase::IS,
+        Phase::SW,
+    ];
     /// The short name, e.g. `"LR"`.
     pub fn name(self) -> &'static str {
         match self {

@@ -1,0 +1,33 @@
+//! `gaitstage`: the offline mesh-and-gait stage. One file per subcommand.
+
+mod evaluate;
+mod select;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "gaitstage", about = "gaitrig offline stage: simulation, mesh scoring, camera selection")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulate the digital actor and the SYNTHETIC score matrix.
+    Simulate(simulate::Args),
+    /// C2C evaluation score of a mesh against a reference.
+    Evaluate(evaluate::Args),
+    /// The camera-selection framework on a score matrix.
+    Select(select::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    match Cli::parse().command {
+        Command::Simulate(a) => simulate::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
+        Command::Select(a) => select::run(a),
+    }
+}
