@@ -189,6 +189,7 @@ impl ScoreMatrix {
             hs.push(num(1)?);
             angs.push(num(2)?);
             let mut row = Vec::with_capacity(h.len() - 3);
+            #[allow(clippy::needless_range_loop)]
             for i in 3..h.len() {
                 let v = num(i)?;
                 if v < 0.0 {
@@ -570,7 +571,7 @@ mod tests {
             }
             prop_assert!((mse(&m, &set) - direct / 6.0).abs() < 1e-9);
             let a = assignment(&m, &set);
-            for f in 0..6 { prop_assert!(set.iter().all(|&c| m.scores[a[f]][f] <= m.scores[c][f])); }
+            for (f, &af) in a.iter().enumerate() { prop_assert!(set.iter().all(|&c| m.scores[af][f] <= m.scores[c][f])); }
             // Algorithm 2 / 3 against enumeration.
             let add = best_addition(&m, &set).unwrap();
             let brute = (0..7).filter(|c| !set.contains(c)).map(|c| { let mut s = set.clone(); s.push(c); mse(&m, &s) }).fold(f64::INFINITY, f64::min);

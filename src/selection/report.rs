@@ -285,7 +285,10 @@ fn draw_heatmap<DB: DrawingBackend>(
             .margin(6)
             .x_label_area_size(28)
             .y_label_area_size(36)
-            .build_cartesian_2d(0.0..angles.len() as f64, 0.0..heights.len() as f64)
+            .build_cartesian_2d(
+                -0.5..angles.len() as f64 - 0.5,
+                -0.5..heights.len() as f64 - 0.5,
+            )
             .map_err(|e| e.to_string())?;
         let ang = angles.clone();
         let hts = heights.clone();
@@ -308,9 +311,13 @@ fn draw_heatmap<DB: DrawingBackend>(
             .map_err(|e| e.to_string())?;
         for (hi_, row) in g[pi].iter().enumerate() {
             for (ai, &v) in row.iter().enumerate() {
-                let (x0, y0) = (ai as f64, hi_ as f64);
+                let (x0, y0) = (ai as f64 - 0.5, hi_ as f64 - 0.5);
                 let color = if v.is_finite() {
-                    let t = if hi > lo { (v - lo) / (hi - lo) } else { 0.5 };
+                    let t = if hi > lo {
+                        ((v - lo) / (hi - lo)).clamp(0.0, 1.0)
+                    } else {
+                        0.5
+                    };
                     ViridisRGB::get_color(1.0 - t)
                 } else {
                     RGBColor(200, 200, 200)
@@ -348,7 +355,9 @@ pub fn write_heatmap(
     label: &str,
 ) -> Result<(), SelectionError> {
     let phases = keyframe_phases(events, m.frames());
-    let title = format!("Evaluation score per phase, mm, lower is better ({label})");
+    let title = format!(
+        "Mean evaluation score per gait phase, mm (yellow = low = good, purple = high) - {label}"
+    );
     let svg = dir.join("heatmap.svg");
     draw_heatmap(
         SVGBackend::new(&svg, (1500, 800)).into_drawing_area(),

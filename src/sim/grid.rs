@@ -42,7 +42,11 @@ pub fn candidate_grid() -> Vec<Candidate> {
                 angle_deg,
                 height_m,
                 radius_m: RADIUS_M,
-                camera: CameraModel { intrinsics: Intrinsics::from_hfov(1920, 1080, 70.0), distortion: Distortion::default(), pose },
+                camera: CameraModel {
+                    intrinsics: Intrinsics::from_hfov(1920, 1080, 70.0),
+                    distortion: Distortion::default(),
+                    pose,
+                },
             });
         }
     }

@@ -4,14 +4,16 @@
 //! errors, and everything it produces is labelled synthetic.
 //!
 //! Errors, per camera and keyframe (deterministic for a seed):
-//! - depth ambiguity: every body part's offset from the pelvis along the
-//!   viewing ray is shrunk by 45 % (single-view depth is flattened) plus a
-//!   random rigid depth offset (sigma 12 mm);
+//! - depth ambiguity: every point's offset from the pelvis along the viewing
+//!   ray is shrunk by 35 % (single-view depth is flattened: the legs' fore-aft
+//!   placement is lost in frontal and rear views) plus a random rigid depth
+//!   offset per body part (sigma 8 mm);
 //! - the occluded far leg: the leg farther from the camera gets a random
 //!   rigid offset growing with how much the near leg covers it;
-//! - foreshortening and low / steep viewpoints: a random offset of the feet
-//!   growing as the view of the foot sole becomes grazing (camera at floor
-//!   level) and of the legs as the elevation angle to them grows;
+//! - foreshortening and low / steep viewpoints: a random offset of the leg
+//!   parts growing with the elevation angle from the camera to the shanks,
+//!   and of the feet as the view of the sole becomes grazing (camera at
+//!   floor level);
 //! - leg-swap failures: with a probability growing with the legs' overlap
 //!   along the ray and their fore-aft spread, the two legs exchange their
 //!   fore-aft positions;
@@ -35,10 +37,13 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 /// A label for every output of this model.
-pub const SYNTHETIC_LABEL: &str = "SYNTHETIC reconstruction model (gaitrig sim::recon v1), not a real ARA";
+pub const SYNTHETIC_LABEL: &str =
+    "SYNTHETIC reconstruction model (gaitrig sim::recon v1), not a real ARA";
 
 fn rng_for(seed: u64, camera: usize, frame: usize) -> rand_chacha::ChaCha8Rng {
-    let s = seed ^ (camera as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (frame as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    let s = seed
+        ^ (camera as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (frame as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
     rand_chacha::ChaCha8Rng::seed_from_u64(s)
 }
 
@@ -51,9 +56,33 @@ fn leg_of(p: BodyPart) -> Option<Side> {
 
 /// The synthetic reconstruction of the actor at time `t` seen by `camera`
 /// (`camera_index` and `frame` only seed the randomness).
-pub fn reconstruct(actor: &Actor, t: f64, camera: &CameraModel, seed: u64, camera_index: usize, frame: usize) -> ActorMesh {
-    let gt = actor.mesh_at(t);
-    let kp = actor.keypoints_at(t);
+pub fn reconstruct(
+    actor: &Actor,
+    t: f64,
+    camera: &CameraModel,
+    seed: u64,
+    camera_index: usize,
+    frame: usize,
+) -> ActorMesh {
+    reconstruct_from(
+        &actor.mesh_at(t),
+        &actor.keypoints_at(t),
+        camera,
+        seed,
+        camera_index,
+        frame,
+    )
+}
+
+/// [`reconstruct`] from a ground-truth mesh and its keypoints.
+pub fn reconstruct_from(
+    gt: &ActorMesh,
+    kp: &[Point3<f64>; 11],
+    camera: &CameraModel,
+    seed: u64,
+    camera_index: usize,
+    frame: usize,
+) -> ActorMesh {
     let mut rng = rng_for(seed, camera_index, frame);
     let n01 = Normal::new(0.0, 1.0).unwrap_or_else(|_| unreachable!());
     let mut g = || n01.sample(&mut rng);
@@ -67,7 +96,11 @@ pub fn reconstruct(actor: &Actor, t: f64, camera: &CameraModel, seed: u64, camer
         nalgebra::center(&k, &a)
     };
     let (cl, cr) = (leg_c(Side::Left), leg_c(Side::Right));
-    let far = if (cl - c).norm() > (cr - c).norm() { Side::Left } else { Side::Right };
+    let far = if (cl - c).norm() > (cr - c).norm() {
+        Side::Left
+    } else {
+        Side::Right
+    };
     let between = cl - cr;
     // Overlap: 1 when one leg is straight behind the other along the ray.
     let overlap = (between.normalize().dot(&ray)).abs().powi(2);
@@ -75,8 +108,9 @@ pub fn reconstruct(actor: &Actor, t: f64, camera: &CameraModel, seed: u64, camer
     let spread_along_ray = between.dot(&ray).abs();
     // Elevation of the camera over the feet and the knees.
     let elev = |p: &Point3<f64>| ((c.z - p.z) / ((c - p).xy().norm()).max(1e-6)).atan();
-    let foot_elev = 0.5 * (elev(&kp[Keypoint::LAnkle.index()]) + elev(&kp[Keypoint::RAnkle.index()]));
-    let knee_elev = 0.5 * (elev(&kp[Keypoint::LKnee.index()]) + elev(&kp[Keypoint::RKnee.index()]));
+    let foot_elev =
+        0.5 * (elev(&kp[Keypoint::LAnkle.index()]) + elev(&kp[Keypoint::RAnkle.index()]));
+    let shank_elev = 0.5 * (elev(&cl) + elev(&cr));
     // Per-part rigid offsets.
     let parts = [
         BodyPart::Head,
@@ -93,38 +127,43 @@ pub fn reconstruct(actor: &Actor, t: f64, camera: &CameraModel, seed: u64, camer
     ];
     let mut offs = std::collections::HashMap::new();
     for p in parts {
-        let mut o = ray * (0.012 * g());
-        let lat = Vector3::new(g(), g(), g()) * 0.004;
+        let mut o = ray * (0.008 * g());
+        let lat = Vector3::new(g(), g(), g()) * 0.003;
         o += lat;
         if let Some(s) = leg_of(p) {
             if s == far {
-                let sig = 0.006 + 0.030 * overlap;
+                let sig = 0.004 + 0.020 * overlap;
                 o += Vector3::new(g(), g(), g()) * sig;
             }
             if matches!(p, BodyPart::Foot(_)) {
                 // Grazing view of the sole (camera at floor level) and steep views.
-                let graze = (1.0 - (foot_elev.abs() / 0.35).min(1.0)).powi(2);
-                o += Vector3::new(g(), g(), g() * 0.5) * (0.004 + 0.018 * graze + 0.010 * foot_elev.abs());
-            } else {
-                o += Vector3::new(g(), g(), g()) * (0.012 * knee_elev.abs());
+                // The sole seen edge-on from the floor.
+                let graze = (1.0 - (foot_elev.abs() / 0.08).min(1.0)).powi(2);
+                o += Vector3::new(g(), g(), g() * 0.5) * (0.003 + 0.012 * graze);
             }
+            // Steep views foreshorten the legs.
+            o += Vector3::new(g(), g(), g()) * (0.06 * shank_elev.abs());
         }
         offs.insert(p, o);
     }
     // Leg swap: more likely when the legs are spread along the ray.
-    let p_swap = 0.30 * (spread_along_ray / 0.35).min(1.0) * (1.0 - overlap).max(0.2);
+    let p_swap = 0.20 * (spread_along_ray / 0.35).min(1.0) * (1.0 - overlap).max(0.2);
     let swap = rand::Rng::random::<f64>(&mut rng) < p_swap;
     let dx = cl.x - cr.x;
     let mut out = gt.clone();
     let mut noise_rng = rng_for(seed.wrapping_add(1), camera_index, frame);
     for (v, part) in out.mesh.vertices.iter_mut().zip(&gt.parts) {
         let d = (*v - pelvis).dot(&ray);
-        let mut p = *v - ray * (0.45 * d);
+        let mut p = *v - ray * (0.35 * d);
         p += offs.get(part).copied().unwrap_or_else(Vector3::zeros);
         if swap && let Some(s) = leg_of(*part) {
             p.x += if s == Side::Left { -dx } else { dx };
         }
-        p += Vector3::new(n01.sample(&mut noise_rng), n01.sample(&mut noise_rng), n01.sample(&mut noise_rng)) * 0.003;
+        p += Vector3::new(
+            n01.sample(&mut noise_rng),
+            n01.sample(&mut noise_rng),
+            n01.sample(&mut noise_rng),
+        ) * 0.003;
         *v = p;
     }
     out

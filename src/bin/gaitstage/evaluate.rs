@@ -26,14 +26,28 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let region = Region::from_name(&a.region).with_context(|| format!("--region must be full, subischial or foot, not {:?}", a.region))?;
+    let region = Region::from_name(&a.region).with_context(|| {
+        format!(
+            "--region must be full, subischial or foot, not {:?}",
+            a.region
+        )
+    })?;
     let comp = read_mesh(&a.mesh)?;
     let refm = read_mesh(&a.reference)?;
     let filter = RegionFilter::from_extent(region, &refm.vertices);
-    let r = Reference::new(&refm.vertices).with_context(|| format!("reference {}", a.reference.display()))?;
+    let r = Reference::new(&refm.vertices)
+        .with_context(|| format!("reference {}", a.reference.display()))?;
     let t0 = std::time::Instant::now();
-    let s = c2c_region(&comp.vertices, &r, &filter, &C2cOptions { k: a.k, ..C2cOptions::default() })
-        .with_context(|| format!("comparing {}", a.mesh.display()))?;
+    let s = c2c_region(
+        &comp.vertices,
+        &r,
+        &filter,
+        &C2cOptions {
+            k: a.k,
+            ..C2cOptions::default()
+        },
+    )
+    .with_context(|| format!("comparing {}", a.mesh.display()))?;
     let secs = t0.elapsed().as_secs_f64();
     if a.json {
         let mut v = serde_json::to_value(s)?;
@@ -44,7 +58,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         println!(
             "C2C HF ({} region, k = {}), {} points: mean {:.3} mm, RMS {:.3} mm, max {:.3} mm, p50 {:.3} mm, p95 {:.3} mm, p99 {:.3} mm ({:.3} s)",
-            region.name(), a.k, s.points, s.mean_mm, s.rms_mm, s.max_mm, s.p50_mm, s.p95_mm, s.p99_mm, secs
+            region.name(),
+            a.k,
+            s.points,
+            s.mean_mm,
+            s.rms_mm,
+            s.max_mm,
+            s.p50_mm,
+            s.p95_mm,
+            s.p99_mm,
+            secs
         );
     }
     Ok(())

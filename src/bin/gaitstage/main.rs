@@ -7,7 +7,10 @@ mod simulate;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "gaitstage", about = "gaitrig offline stage: simulation, mesh scoring, camera selection")]
+#[command(
+    name = "gaitstage",
+    about = "gaitrig offline stage: simulation, mesh scoring, camera selection"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -24,7 +27,10 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     match Cli::parse().command {
         Command::Simulate(a) => simulate::run(a),
         Command::Evaluate(a) => evaluate::run(a),

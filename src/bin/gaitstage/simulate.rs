@@ -16,12 +16,20 @@ pub struct Args {
     #[arg(long)]
     meshes: bool,
     /// Cameras whose reconstructed meshes --meshes writes.
-    #[arg(long, value_delimiter = ',', default_value = "a000_h0.4,a090_h0.4,a180_h0.4,a270_h0.4")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "a000_h0.4,a090_h0.4,a180_h0.4,a270_h0.4"
+    )]
     mesh_cameras: Vec<String>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let opt = SimOptions { seed: a.seed, mesh_cameras: if a.meshes { a.mesh_cameras } else { Vec::new() }, ..SimOptions::default() };
+    let opt = SimOptions {
+        seed: a.seed,
+        mesh_cameras: if a.meshes { a.mesh_cameras } else { Vec::new() },
+        ..SimOptions::default()
+    };
     let t0 = std::time::Instant::now();
     let m = sim_run(&a.out, &opt)?;
     println!(
