@@ -1,12 +1,12 @@
 //! Exact k-median camera selection by branch and bound: choose k cameras
-//! minimising MSE = (1/F) sum_f min_{c in S} a[c][f]^2.
+//! minimising MSE = (1/F) sum_f min_{c in S} `a[c][f]`^2.
 //!
 //! Incumbent: greedy addition followed by best-improvement swaps. Search:
 //! depth-first include/exclude over the cameras (ordered by their own cost),
 //! after removing cameras dominated by another on every keyframe. Bounds at a
 //! node with chosen set S, current per-frame cost `cur`, r picks left from the
 //! remaining cameras R:
-//! - LB1 = sum_f min(cur_f, min_{c in R} w[c][f]) (every frame gets its best
+//! - LB1 = sum_f min(cur_f, min_{c in R} `w[c][f]`) (every frame gets its best
 //!   remaining camera);
 //! - LB2 = cost(S) - (sum of the r largest single-camera gains over R): the
 //!   gain of adding a set is at most the sum of its members' single gains

@@ -4,7 +4,7 @@
 //! reverse pass (ADI), and an exact k-median optimum for every k.
 //!
 //! Scores `a[c][f]` are in mm, lower is better. MSE(S) = (1/F) sum_f
-//! (min_{c in S} a[c][f])^2, in mm^2.
+//! (min_{c in S} `a[c][f]`)^2, in mm^2.
 //!
 //! File formats (version 1):
 //! - scores CSV: header `camera,height_m,angle_deg,f1..fF`, one row per
