@@ -4,8 +4,8 @@
 //! errors, and everything it produces is labelled synthetic.
 //!
 //! Errors, per camera and keyframe (deterministic for a seed):
-//! - depth ambiguity: every point's offset from the pelvis along the viewing
-//!   ray is shrunk by 35 % (single-view depth is flattened: the legs' fore-aft
+//! - depth ambiguity: every point's offset from the pelvis along the optical
+//!   axis is shrunk by 35 % (single-view depth is flattened: the legs' fore-aft
 //!   placement is lost in frontal and rear views) plus a random rigid depth
 //!   offset per body part (sigma 8 mm);
 //! - the occluded far leg: the leg farther from the camera gets a random
@@ -88,7 +88,8 @@ pub fn reconstruct_from(
     let mut g = || n01.sample(&mut rng);
     let c = camera.pose.center();
     let pelvis = kp[Keypoint::Pelvis.index()];
-    let ray = (pelvis - c).normalize();
+    // Depth is along the optical axis (the grid's cameras look horizontally).
+    let ray = camera.pose.forward().normalize();
     // Leg centroids (knee-ankle midpoints) and which is far.
     let leg_c = |s: Side| {
         let k = kp[crate::body::knee(s).index()];
