@@ -1,22 +1,27 @@
-//! `gaitstage`: the offline mesh-and-gait stage.
+//! `gaitstage`: the offline mesh-and-gait stage. One file per subcommand.
 
+mod evaluate;
 mod gait;
+mod select;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(
-    name = "gaitstage",
-    version,
-    about = "gaitrig offline stage: meshes, camera selection, gait analysis"
-)]
+#[command(name = "gaitstage", version, about = "gaitrig offline stage: simulation, mesh scoring, camera selection, gait analysis")]
 struct Cli {
     #[command(subcommand)]
-    cmd: Cmd,
+    command: Command,
 }
 
 #[derive(Debug, Subcommand)]
-enum Cmd {
+enum Command {
+    /// Simulate the digital actor and the SYNTHETIC score matrix.
+    Simulate(simulate::Args),
+    /// C2C evaluation score of a mesh against a reference.
+    Evaluate(evaluate::Args),
+    /// The camera-selection framework on a score matrix.
+    Select(select::Args),
     /// Gait analysis of a mesh sequence and/or keypoints: events, phases,
     /// joint angles, spatio-temporal parameters, plots, C3D and OpenSim files.
     Gait(gait::GaitArgs),
@@ -24,13 +29,13 @@ enum Cmd {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
-    match cli.cmd {
-        Cmd::Gait(a) => gait::run(a),
+    match Cli::parse().command {
+        Command::Simulate(a) => simulate::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
+        Command::Select(a) => select::run(a),
+        Command::Gait(a) => gait::run(a),
     }
 }
