@@ -519,3 +519,230 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
         assert!((got - t).abs() < 1e-4, "event {k}: {got} vs {t}");
     }
 }
+
+/// Writes the actor as a mesh directory (PLY per frame) and a keypoint CSV
+/// (PLY and OBJ) with damage: frames 40-41 missing, frame 60's mesh without the left foot,
+/// a NaN knee at frame 70, rows of frames 80-85 out of order, frame 90's mesh
+/// unreadable. Returns the directory, the CSV path and the frame times.
+fn write_damaged_actor(
+    dir: &Path,
+    actor: &Actor,
+    fps: f64,
+    n: usize,
+    t0: f64,
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    use gaitrig::sim::actor::BodyPart;
+    let meshes = dir.join("meshes");
+    std::fs::create_dir_all(&meshes).unwrap();
+    let mut rows: Vec<(u64, String)> = Vec::new();
+    for k in 0..n as u64 {
+        if k == 40 || k == 41 {
+            continue;
+        }
+        let t = t0 + k as f64 / fps;
+        let kp = actor.keypoints_at(t);
+        for key in gaitrig::body::Keypoint::ALL {
+            let p = kp[key.index()];
+            let x = if k == 70 && key == gaitrig::body::Keypoint::LKnee {
+                f64::NAN
+            } else {
+                p.x
+            };
+            rows.push((
+                k,
+                format!("{k},{t:.9},{},{x:.9},{:.9},{:.9}", key.name(), p.y, p.z),
+            ));
+        }
+        // Mostly OBJ (faster to read), every tenth frame PLY: both formats in one sequence.
+        let ext = if k % 10 == 0 { "ply" } else { "obj" };
+        let path = meshes.join(format!("frame_{k:05}.{ext}"));
+        if k == 90 {
+            std::fs::write(&path, b"ply\nformat nonsense\n").unwrap();
+            continue;
+        }
+        let am = actor.mesh_at(t);
+        let mut mesh = am.mesh;
+        if k == 60 {
+            // Drop the left foot: its vertices and every triangle touching them.
+            let keep: Vec<bool> = am
+                .parts
+                .iter()
+                .map(|p| *p != BodyPart::Foot(Side::Left))
+                .collect();
+            let mut map = vec![u32::MAX; keep.len()];
+            let mut verts = Vec::new();
+            for (i, v) in mesh.vertices.iter().enumerate() {
+                if keep[i] {
+                    map[i] = verts.len() as u32;
+                    verts.push(*v);
+                }
+            }
+            let tris = mesh
+                .triangles
+                .iter()
+                .filter(|t| t.iter().all(|&i| keep[i as usize]))
+                .map(|t| t.map(|i| map[i as usize]))
+                .collect();
+            mesh = gaitrig::mesh::Mesh::new(verts, tris).unwrap();
+        }
+        if ext == "ply" {
+            gaitrig::mesh::io::write_ply(&path, &mesh).unwrap();
+        } else {
+            gaitrig::mesh::io::write_obj(&path, &mesh).unwrap();
+        }
+    }
+    // Frames 80..=85 written in reverse order.
+    let (mut head, mut rest): (Vec<_>, Vec<_>) = rows.into_iter().partition(|r| r.0 < 80);
+    let (mut mid, tail): (Vec<_>, Vec<_>) = rest.drain(..).partition(|r| r.0 <= 85);
+    mid.sort_by(|a, b| b.0.cmp(&a.0));
+    head.extend(mid);
+    head.extend(tail);
+    let csv = dir.join("keypoints.csv");
+    let mut text = String::from("frame,time_s,name,x,y,z\n");
+    for (_, r) in head {
+        text.push_str(&r);
+        text.push('\n');
+    }
+    std::fs::write(&csv, text).unwrap();
+    (meshes, csv)
+}
+
+/// `gaitstage gait` on a damaged sequence: each problem is named with its file
+/// and frame, and the rest is analysed as well as the clean sequence.
+#[test]
+fn cli_reports_bad_input_and_analyses_the_rest() {
+    let actor = Actor::new(ActorParams::default()).unwrap();
+    let (fps, n, t0) = (60.0, 150usize, 0.031);
+    let dir = tempfile::tempdir().unwrap();
+    let clock = std::time::Instant::now();
+    let (meshes, csv) = write_damaged_actor(dir.path(), &actor, fps, n, t0);
+    if let Ok(keep) = std::env::var("GAIT_TEST_KEEP_INPUT") {
+        let _ = std::process::Command::new("cp")
+            .arg("-r")
+            .arg(dir.path())
+            .arg(&keep)
+            .status();
+    }
+    eprintln!(
+        "wrote in {:?}, mesh has {} vertices",
+        clock.elapsed(),
+        actor.mesh_at(0.0).mesh.vertices.len()
+    );
+    let clock = std::time::Instant::now();
+    let out = dir.path().join("out");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage"))
+        .args([
+            "gait",
+            "--belt-speed",
+            "1.2",
+            "--pelvic-tilt",
+            &PELVIS_TILT_DEG.to_string(),
+        ])
+        .arg("--meshes")
+        .arg(&meshes)
+        .arg("--keypoints")
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    eprintln!("ran in {:?}", clock.elapsed());
+    assert!(run.status.success(), "{stderr}");
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("gait.json")).unwrap()).unwrap();
+    assert_eq!(rep["format"], "gaitrig.gait");
+    assert_eq!(rep["version"], 1);
+    assert_eq!(rep["event_method"], "footprint");
+    let problems: Vec<String> = rep["problems"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap().to_string())
+        .collect();
+    let has = |needle: &str, file: &str| {
+        problems
+            .iter()
+            .any(|p| p.contains(needle) && p.ends_with(file))
+    };
+    let csv_name = csv.display().to_string();
+    assert!(has("frames 40..=41 missing", &csv_name), "{problems:#?}");
+    assert!(
+        has("frame 70: keypoint l_knee is not finite", &csv_name),
+        "{problems:#?}"
+    );
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("is earlier than the previous row") && p.ends_with(&csv_name)),
+        "{problems:#?}"
+    );
+    assert!(
+        has("frame 60: mesh has no left foot", "frame_00060.ply"),
+        "{problems:#?}"
+    );
+    assert!(
+        has("frame 90: mesh unreadable", "frame_00090.ply"),
+        "{problems:#?}"
+    );
+    // Every problem is also on stderr as a warning.
+    assert!(stderr.contains("frame_00090.ply"), "{stderr}");
+    // The rest is analysed: events as in the clean run, within a frame of the
+    // truth away from the damaged frames.
+    let damaged = [40.0, 41.0, 60.0, 70.0, 90.0];
+    let gt = truth(&actor, t0, t0 + (n - 1) as f64 / fps);
+    let evs = rep["events"].as_array().unwrap();
+    let mut checked = 0;
+    for &(side, ev, t) in &gt {
+        let fr = (t - t0) * fps;
+        if fr < 2.0 || fr > n as f64 - 3.0 || damaged.iter().any(|d| (d - fr).abs() < 2.5) {
+            continue;
+        }
+        let best = evs
+            .iter()
+            .filter(|e| e["side"] == side.name() && e["event"] == ev.name())
+            .map(|e| (e["t"].as_f64().unwrap() - t).abs() * fps)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            best <= 1.0,
+            "{} {} at frame {fr:.1}: {best:.2} frames off",
+            side.name(),
+            ev.name()
+        );
+        checked += 1;
+    }
+    assert!(checked >= 15, "{checked}");
+    let fp = std::fs::read_to_string(out.join("footprint.csv")).unwrap();
+    // Frame 60: left unknown, right known.
+    let row60 = fp.lines().find(|l| l.starts_with("60,")).unwrap();
+    let cols: Vec<&str> = row60.split(',').collect();
+    assert!(cols[2].is_empty() && !cols[4].is_empty(), "{row60}");
+    assert!(!fp.lines().any(|l| l.starts_with("40,")));
+
+    // The same with --keypoints alone: Zeni 2008.
+    let out2 = dir.path().join("out_kp");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage"))
+        .args(["gait", "--keypoints"])
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out2)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rep2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out2.join("gait.json")).unwrap()).unwrap();
+    assert_eq!(rep2["event_method"], "zeni2008");
+    // Treadmill without --belt-speed: estimated from the stance feet.
+    assert_eq!(
+        rep2["parameters"]["belt_speed_source"],
+        "estimated_from_stance_feet"
+    );
+    let v = rep2["parameters"]["belt_speed_m_s"].as_f64().unwrap();
+    assert!((v - 1.2).abs() < 0.05, "belt speed {v}");
+    assert!(!out2.join("footprint.csv").exists());
+    assert!(out2.join("gait.c3d").exists() && out2.join("angles.mot").exists());
+}

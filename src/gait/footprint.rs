@@ -8,7 +8,7 @@
 //! Boolean of the feet with a floor slab). Each clipped piece goes to the foot
 //! whose heel-toe segment is nearest its centroid, if within `foot_radius_m`;
 //! so the feet are told apart on any mesh by the keypoints, however it is
-//! triangulated. A foot with no vertex within `foot_radius_m` of its
+//! triangulated. A foot with no vertex within `presence_radius_m` of its
 //! heel-toe segment is *absent* from the mesh (`None`), unlike a foot in
 //! swing (area 0).
 //!
@@ -42,6 +42,9 @@ pub struct FootprintConfig {
     pub contact_height_m: f64,
     /// A surface piece belongs to a foot within this distance of its heel-toe segment (m).
     pub foot_radius_m: f64,
+    /// The mesh has the foot when some vertex lies within this distance of the
+    /// heel-toe segment (m); small, so that the shank above the ankle does not count.
+    pub presence_radius_m: f64,
 }
 
 impl Default for FootprintConfig {
@@ -49,6 +52,7 @@ impl Default for FootprintConfig {
         FootprintConfig {
             contact_height_m: 0.005,
             foot_radius_m: 0.08,
+            presence_radius_m: 0.035,
         }
     }
 }
@@ -117,13 +121,18 @@ pub fn foot_contacts(
 ) -> [Option<FootContact>; 2] {
     let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
     let segs = [seg(Side::Left), seg(Side::Right)];
-    // Which feet does the mesh contain at all?
+    // Which feet does the mesh contain at all? (vertices, then triangle centroids
+    // for coarse meshes)
     let mut present = [false; 2];
-    for v in &mesh.vertices {
+    let centroids = mesh.triangles.iter().map(|t| {
+        let [a, b, c] = t.map(|i| mesh.vertices[i as usize].coords);
+        Point3::from((a + b + c) / 3.0)
+    });
+    for v in mesh.vertices.iter().copied().chain(centroids) {
         for s in 0..2 {
             if !present[s]
                 && let Some((a, b)) = segs[s]
-                && segment_distance(v, &a, &b) <= cfg.foot_radius_m
+                && segment_distance(&v, &a, &b) <= cfg.presence_radius_m
             {
                 present[s] = true;
             }
@@ -286,7 +295,7 @@ mod tests {
             }
             let kp = kp_for(0.0, 0.1, 0.5);
             let h = 0.005;
-            let [l, _] = foot_areas(&m, &kp, &FootprintConfig { contact_height_m: h, foot_radius_m: 0.12 });
+            let [l, _] = foot_areas(&m, &kp, &FootprintConfig { contact_height_m: h, foot_radius_m: 0.12, presence_radius_m: 0.035 });
             // sole points with x' sin a <= h: x' <= h / sin a, projected length x' cos a.
             let len = (h / a.sin()).min(0.25) * a.cos();
             // plus the heel face (x = 0), which now faces down and back.

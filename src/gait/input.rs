@@ -419,14 +419,22 @@ fn finish(
             });
         }
     }
-    // Keypoints present somewhere but missing in a frame.
+    // Keypoints present somewhere but missing in a frame (unless already
+    // reported as not finite).
+    let nonfinite: std::collections::HashSet<(u64, String)> = problems
+        .iter()
+        .filter_map(|p| match p {
+            GaitError::NonFinite { frame, name, .. } => Some((*frame, name.clone())),
+            _ => None,
+        })
+        .collect();
     for k in Keypoint::ALL {
         if k == Keypoint::Pelvis {
             continue;
         }
         if trial.frames.iter().any(|f| f.kp(k).is_some()) {
             for f in &trial.frames {
-                if f.kp(k).is_none() {
+                if f.kp(k).is_none() && !nonfinite.contains(&(f.frame, k.name().to_string())) {
                     problems.push(GaitError::MissingKeypoint {
                         frame: f.frame,
                         name: k.name(),
