@@ -746,3 +746,88 @@ fn cli_reports_bad_input_and_analyses_the_rest() {
     assert!(!out2.join("footprint.csv").exists());
     assert!(out2.join("gait.c3d").exists() && out2.join("angles.mot").exists());
 }
+
+/// A C3D with named markers is an input too: our own `gait.c3d`, read back
+/// (via c3dio) and analysed keypoints-only, gives the same events as the CSV path.
+#[test]
+fn c3d_with_named_markers_is_an_input() {
+    use gaitrig::gait::input::{Convention, read_c3d};
+    let actor = Actor::new(ActorParams::default()).unwrap();
+    let fps = 60.0;
+    let n = (2.5 * actor.cycle_s() * fps) as usize;
+    let frames: Vec<TrialFrame> = (0..n)
+        .map(|k| {
+            let t = k as f64 / fps;
+            TrialFrame {
+                frame: k as u64,
+                t,
+                keypoints: actor.keypoints_at(t).map(Some),
+            }
+        })
+        .collect();
+    let a = report::analyse(Trial::new(fps, frames), None, &options(None), Vec::new());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gait.c3d");
+    report::write_c3d(&a, &path).unwrap();
+    let loaded = read_c3d(&path, &Convention::default()).unwrap();
+    assert!(loaded.problems.is_empty(), "{:?}", loaded.problems);
+    assert_eq!(loaded.trial.frames.len(), n);
+    assert!((loaded.trial.fps - fps).abs() < 1e-6);
+    let b = report::analyse(loaded.trial, None, &options(None), loaded.problems);
+    assert_eq!(a.events.events.len(), b.events.events.len());
+    for (x, y) in a.events.events.iter().zip(&b.events.events) {
+        assert_eq!((x.side, x.event), (y.side, y.event));
+        assert!((x.t - y.t).abs() < 1e-4, "{x:?} vs {y:?}");
+    }
+}
+
+/// Keypoints only on the actor (Zeni 2008): how close IC and TO come to the
+/// contact-based ground truth (a coordinate method, not a contact detector:
+/// the bound is looser than the footprint path's one frame).
+#[test]
+fn actor_keypoints_only_zeni_events_are_close() {
+    let actor = Actor::new(ActorParams::default()).unwrap();
+    let fps = 60.0;
+    let n = (3.2 * actor.cycle_s() * fps) as usize;
+    let t0 = 0.02;
+    let frames: Vec<TrialFrame> = (0..n)
+        .map(|k| {
+            let t = t0 + k as f64 / fps;
+            TrialFrame {
+                frame: k as u64,
+                t,
+                keypoints: actor.keypoints_at(t).map(Some),
+            }
+        })
+        .collect();
+    let a = report::analyse(Trial::new(fps, frames), None, &options(None), Vec::new());
+    let gt = truth(&actor, t0, t0 + (n - 1) as f64 / fps);
+    for ev in [
+        GaitEvent::IC,
+        GaitEvent::TO,
+        GaitEvent::FF,
+        GaitEvent::HR,
+        GaitEvent::FA,
+    ] {
+        let mut errs = Vec::new();
+        for e in a.events.events.iter().filter(|e| e.event == ev) {
+            let best = gt
+                .iter()
+                .filter(|g| g.0 == e.side && g.1 == ev)
+                .map(|g| (e.t - g.2) * fps)
+                .min_by(|x, y| x.abs().total_cmp(&y.abs()))
+                .unwrap();
+            errs.push(best);
+        }
+        let max = errs.iter().map(|e| e.abs()).fold(0.0, f64::max);
+        eprintln!(
+            "Zeni on the actor, {}: n = {}, signed errors (frames) {errs:.2?}, max |error| {max:.2}",
+            ev.name(),
+            errs.len()
+        );
+        assert!(errs.len() >= 4, "{}", ev.name());
+        if matches!(ev, GaitEvent::IC | GaitEvent::TO) {
+            assert!(max <= 4.0, "{}: {errs:?}", ev.name());
+        }
+    }
+}
