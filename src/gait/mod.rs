@@ -30,6 +30,12 @@
 //!    `footprint.csv`, `angles.csv`, `cycles.csv`, plots, `gait.c3d` ([`c3d`])
 //!    and `angles.mot`.
 //!
+//! Upstream of the analysis, [`ara`] runs an avatar-reconstruction program per
+//! keyframe (an external command following a documented recipe, or the built-in
+//! synthetic actor), retries a failed job once and reports it, and stages the
+//! returned meshes and keypoints as the inputs above; [`meshes`] reads a mesh
+//! directory (PLY/OBJ per frame).
+//!
 //! Invariants: a [`Trial`]'s frames are sorted by strictly increasing time;
 //! every event time lies inside the trial; cycle curves have
 //! [`cycles::CYCLE_POINTS`] samples at 0, 1, ..., 100 %.
@@ -55,6 +61,7 @@
 //! ```
 
 pub mod angles;
+pub mod ara;
 pub mod c3d;
 pub mod cycles;
 pub mod events;
