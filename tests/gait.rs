@@ -594,7 +594,7 @@ fn write_damaged_actor(
     // Frames 80..=85 written in reverse order.
     let (mut head, mut rest): (Vec<_>, Vec<_>) = rows.into_iter().partition(|r| r.0 < 80);
     let (mut mid, tail): (Vec<_>, Vec<_>) = rest.drain(..).partition(|r| r.0 <= 85);
-    mid.sort_by(|a, b| b.0.cmp(&a.0));
+    mid.sort_by_key(|r| std::cmp::Reverse(r.0));
     head.extend(mid);
     head.extend(tail);
     let csv = dir.join("keypoints.csv");

@@ -22,8 +22,9 @@
 //! let l = parse_keypoints_csv(csv.as_bytes(), "t.csv".as_ref(), &conv).unwrap();
 //! assert_eq!(l.trial.frames.len(), 2);
 //! assert!((l.trial.frames[1].t - 0.01).abs() < 1e-12);
-//! assert_eq!(l.problems.len(), 1); // the NaN, named with its frame
-//! assert!(l.problems[0].to_string().contains("frame 1"));
+//! // The NaN is named with its frame and file (then: the keypoints never given).
+//! assert_eq!(l.problems.len(), 2);
+//! assert_eq!(l.problems[0].to_string(), "frame 1: keypoint l_heel is not finite, dropped: t.csv");
 //! ```
 
 use std::collections::BTreeMap;
@@ -428,6 +429,7 @@ fn finish(
             _ => None,
         })
         .collect();
+    let mut absent = Vec::new();
     for k in Keypoint::ALL {
         if k == Keypoint::Pelvis {
             continue;
@@ -443,11 +445,14 @@ fn finish(
                 }
             }
         } else {
-            problems.push(GaitError::Unusable {
-                message: format!("keypoint {} absent from every frame", k.name()),
-                path: path.into(),
-            });
+            absent.push(k.name());
         }
+    }
+    if !absent.is_empty() {
+        problems.push(GaitError::Unusable {
+            message: format!("keypoints absent from every frame: {}", absent.join(", ")),
+            path: path.into(),
+        });
     }
     Ok(Loaded {
         trial,

@@ -18,7 +18,7 @@
 //!
 //! ```
 //! use gaitrig::gait::params::{symmetry_index, Stat};
-//! assert_eq!(symmetry_index(1.1, 0.9), Some(20.0));
+//! assert!((symmetry_index(1.1, 0.9).unwrap() - 20.0).abs() < 1e-9);
 //! let s = Stat::of(&[1.0, 2.0, 3.0]).unwrap();
 //! assert_eq!((s.mean, s.sd, s.n), (2.0, 1.0, 3));
 //! ```
