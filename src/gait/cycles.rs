@@ -200,3 +200,86 @@ pub fn compare(stats: &[SideStats], norm: &Normative) -> Vec<NormComparison> {
     }
     out
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::gait::events::{Event, EventMethod};
+    use crate::gait::{TrialFrame, angles::SagittalAngles};
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn cycles_are_normalised_between_ics(cycle in 0.8f64..1.4, ic0 in 0.05f64..0.3, fps in 50.0f64..200.0) {
+            // Knee angle = 30 sin(2 pi (t - ic0) / cycle): the same curve in every cycle.
+            let n = ((ic0 + 2.0 * cycle) * fps) as usize + 3;
+            let frames: Vec<TrialFrame> =
+                (0..n).map(|k| TrialFrame { frame: k as u64, t: k as f64 / fps, keypoints: [None; 11] }).collect();
+            let trial = Trial::new(fps, frames);
+            let f = |t: f64| 30.0 * (2.0 * std::f64::consts::PI * (t - ic0) / cycle).sin();
+            let series: Vec<Option<SagittalAngles>> = trial
+                .frames
+                .iter()
+                .map(|fr| Some(SagittalAngles { hip_flexion_deg: 0.0, knee_flexion_deg: f(fr.t), ankle_dorsiflexion_deg: 0.0 }))
+                .collect();
+            let mut ev = Vec::new();
+            for c in 0..3 {
+                ev.push(Event { side: Side::Left, event: GaitEvent::IC, t: ic0 + c as f64 * cycle, frame: 0 });
+            }
+            let ev = Events { method: EventMethod::Footprint, events: ev };
+            let cs = cut_cycles(&trial, &[series.clone(), series], &ev);
+            let left: Vec<&Cycle> = cs.iter().filter(|c| c.side == Side::Left).collect();
+            prop_assert_eq!(left.len(), 2);
+            let dt = 1.0 / fps;
+            // Linear interpolation error of the sine is at most amplitude * (w dt)^2 / 8.
+            let tol = 30.0 * (2.0 * std::f64::consts::PI * dt / cycle).powi(2) / 8.0 + 1e-9;
+            for c in &left {
+                for (i, v) in c.angles[1].iter().enumerate() {
+                    let want = 30.0 * (2.0 * std::f64::consts::PI * i as f64 / 100.0).sin();
+                    prop_assert!((v - want).abs() <= tol, "{} vs {}", v, want);
+                }
+            }
+            let st = side_stats(&cs);
+            prop_assert_eq!(st[0].n, 2);
+            prop_assert!(st[0].sd[1].iter().all(|s| *s < 2.0 * tol));
+        }
+    }
+
+    #[test]
+    fn a_long_hole_drops_the_cycle() {
+        let fps = 100.0;
+        let frames: Vec<TrialFrame> = (0..300)
+            .map(|k| TrialFrame {
+                frame: k,
+                t: k as f64 / fps,
+                keypoints: [None; 11],
+            })
+            .collect();
+        let trial = Trial::new(fps, frames);
+        let a = SagittalAngles {
+            hip_flexion_deg: 1.0,
+            knee_flexion_deg: 2.0,
+            ankle_dorsiflexion_deg: 3.0,
+        };
+        let mut series: Vec<Option<SagittalAngles>> = vec![Some(a); 300];
+        for s in series.iter_mut().take(70).skip(50) {
+            *s = None; // 0.2 s hole in the first cycle
+        }
+        let ev = Events {
+            method: EventMethod::Footprint,
+            events: [0.1, 1.1, 2.1]
+                .iter()
+                .map(|&t| Event {
+                    side: Side::Left,
+                    event: GaitEvent::IC,
+                    t,
+                    frame: 0,
+                })
+                .collect(),
+        };
+        let cs = cut_cycles(&trial, &[series, vec![None; 300]], &ev);
+        assert_eq!(cs.len(), 1);
+        assert!((cs[0].start - 1.1).abs() < 1e-12);
+    }
+}

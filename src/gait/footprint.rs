@@ -149,6 +149,7 @@ pub fn foot_contacts(
             let [a, b, c] = t.map(|i| mesh.vertices[i as usize].coords);
             a.dot(&b.cross(&c))
         })
+        .filter(|v| v.is_finite())
         .sum();
     let sign = if vol < 0.0 { -1.0 } else { 1.0 };
     let h = cfg.contact_height_m;
@@ -156,7 +157,10 @@ pub fn foot_contacts(
     let mut urange: [Option<(f64, f64)>; 2] = [None, None];
     for t in &mesh.triangles {
         let tri = t.map(|i| mesh.vertices[i as usize]);
-        if tri.iter().all(|p| p.z > h) {
+        // Far from the floor, or a broken (non-finite) triangle.
+        if tri.iter().all(|p| p.z > h)
+            || !tri.iter().all(|p| p.coords.iter().all(|c| c.is_finite()))
+        {
             continue;
         }
         let nz = (tri[1] - tri[0]).cross(&(tri[2] - tri[0])).z * sign;
@@ -313,6 +317,15 @@ mod tests {
         kp[Keypoint::LToe.index()] = Some(Point3::new(0.25, 0.1, 0.1));
         let [l, _] = foot_areas(&m, &kp, &FootprintConfig::default());
         assert_eq!(l, Some(0.0));
+    }
+
+    #[test]
+    fn non_finite_vertices_do_not_poison_the_area() {
+        let mut m = test_box(Point3::new(0.0, 0.05, 0.0), Point3::new(0.25, 0.15, 0.06));
+        m.vertices.push(Point3::new(f64::NAN, 0.1, 0.0));
+        m.triangles.push([0, 1, 8]);
+        let [l, _] = foot_areas(&m, &kp_for(0.0, 0.1, 0.0), &FootprintConfig::default());
+        assert!((l.unwrap() - 0.025).abs() < 1e-12);
     }
 
     #[test]

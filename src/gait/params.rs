@@ -291,3 +291,99 @@ pub fn compute(trial: &Trial, ev: &Events, s: &Sagittal, belt_speed: Option<f64>
         belt_speed_source: source,
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::gait::events::{Event, EventMethod};
+    use crate::gait::{Keypoints, TrialFrame};
+    use nalgebra::Point3;
+    use proptest::prelude::*;
+
+    /// An ideal treadmill gait: each heel rests on the belt (moving back at v)
+    /// from its IC to its TO and swings forward in between; right IC at 0,
+    /// left IC at half a cycle; heels at y = +-w/2.
+    fn ideal(v: f64, cycle: f64, stance: f64, w: f64, fps: f64) -> (Trial, Events) {
+        let step = v * cycle / 2.0; // step length on the belt
+        let heel_x = |t: f64, phase0: f64| {
+            let p = ((t / cycle - phase0).rem_euclid(1.0)) * cycle;
+            let ts = stance * cycle;
+            if p < ts {
+                step - v * p // lands ahead (x = step) and is carried back
+            } else {
+                let s = (p - ts) / (cycle - ts);
+                let back = step - v * ts;
+                back + (step - back) * s
+            }
+        };
+        let n = (4.0 * cycle * fps) as usize;
+        let frames: Vec<TrialFrame> = (0..n)
+            .map(|k| {
+                let t = k as f64 / fps;
+                let mut kp: Keypoints = [None; 11];
+                kp[Keypoint::Pelvis.index()] = Some(Point3::new(step / 2.0, 0.0, 0.9));
+                kp[Keypoint::RHeel.index()] = Some(Point3::new(heel_x(t, 0.0), -w / 2.0, 0.0));
+                kp[Keypoint::LHeel.index()] = Some(Point3::new(heel_x(t, 0.5), w / 2.0, 0.0));
+                TrialFrame {
+                    frame: k as u64,
+                    t,
+                    keypoints: kp,
+                }
+            })
+            .collect();
+        let trial = Trial::new(fps, frames);
+        let mut ev = Vec::new();
+        for c in 0..4 {
+            for (side, off) in [(Side::Right, 0.0), (Side::Left, 0.5)] {
+                let ic = (c as f64 + off) * cycle;
+                for (e, t) in [(GaitEvent::IC, ic), (GaitEvent::TO, ic + stance * cycle)] {
+                    if t < trial.duration() {
+                        ev.push(Event {
+                            side,
+                            event: e,
+                            t,
+                            frame: 0,
+                        });
+                    }
+                }
+            }
+        }
+        ev.sort_by(|a, b| a.t.total_cmp(&b.t));
+        (
+            trial,
+            Events {
+                method: EventMethod::Footprint,
+                events: ev,
+            },
+        )
+    }
+
+    proptest! {
+        #[test]
+        fn ideal_treadmill_gait(v in 0.6f64..1.8, cycle in 0.9f64..1.4, stance in 0.55f64..0.68, w in 0.05f64..0.25) {
+            // ICs on frames: a heel's track has a kink there, which linear
+            // interpolation between frames would round off.
+            let cycle = (cycle * 50.0).round() / 50.0;
+            let (trial, ev) = ideal(v, cycle, stance, w, 100.0);
+            let s = Sagittal::default();
+            let p = compute(&trial, &ev, &s, Some(v));
+            prop_assert!((p.cadence_steps_per_min.unwrap() - 120.0 / cycle).abs() < 1e-9);
+            prop_assert!((p.stride_time_s.both.unwrap().mean - cycle).abs() < 1e-9);
+            prop_assert!((p.stance_pct.both.unwrap().mean - 100.0 * stance).abs() < 1e-6);
+            prop_assert!((p.swing_pct.both.unwrap().mean - 100.0 * (1.0 - stance)).abs() < 1e-6);
+            // Two double supports of (stance - 0.5) cycles each.
+            prop_assert!((p.double_support_pct.both.unwrap().mean - 200.0 * (stance - 0.5)).abs() < 1e-6);
+            let step = v * cycle / 2.0;
+            prop_assert!((p.step_length_m.both.unwrap().mean - step).abs() < 1e-3);
+            prop_assert!((p.stride_length_m.both.unwrap().mean - 2.0 * step).abs() < 1e-3);
+            prop_assert!((p.step_width_m.unwrap().mean - w).abs() < 1e-9);
+            prop_assert!((p.speed_m_s.unwrap() - v).abs() < 1e-3);
+            prop_assert!(p.step_time_s.symmetry_index_pct.unwrap().abs() < 1e-6);
+            // Without the belt speed: a treadmill, estimated from the stance heels.
+            let q = compute(&trial, &ev, &s, None);
+            prop_assert_eq!(q.belt_speed_source, BeltSource::EstimatedFromStanceFeet);
+            prop_assert!((q.belt_speed_m_s - v).abs() < 1e-6);
+        }
+    }
+}
