@@ -468,7 +468,14 @@ pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
             path: path.into(),
         });
     };
-    let n = (last.frame - first.frame + 1) as usize;
+    let span = last.frame - first.frame + 1;
+    if span > u64::from(u16::MAX) {
+        return Err(GaitError::C3d {
+            message: format!("frames {}..={} span more than a C3D file holds (65535)", first.frame, last.frame),
+            path: path.into(),
+        });
+    }
+    let n = span as usize;
     let mut idx = vec![None; n];
     for (i, f) in a.trial.frames.iter().enumerate() {
         idx[(f.frame - first.frame) as usize] = Some(i);
