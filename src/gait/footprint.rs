@@ -8,7 +8,7 @@
 //! Boolean of the feet with a floor slab). Each clipped piece goes to the foot
 //! whose heel-toe segment is nearest its centroid, if within `foot_radius_m`;
 //! so the feet are told apart on any mesh by the keypoints, however it is
-//! triangulated. A foot with no vertex within `foot_radius_m` of its
+//! triangulated. A foot with no vertex within `presence_radius_m` of its
 //! heel-toe segment is *absent* from the mesh (`None`), unlike a foot in
 //! swing (area 0).
 //!
@@ -42,6 +42,9 @@ pub struct FootprintConfig {
     pub contact_height_m: f64,
     /// A surface piece belongs to a foot within this distance of its heel-toe segment (m).
     pub foot_radius_m: f64,
+    /// The mesh has the foot when some vertex lies within this distance of the
+    /// heel-toe segment (m); small, so that the shank above the ankle does not count.
+    pub presence_radius_m: f64,
 }
 
 impl Default for FootprintConfig {
@@ -49,6 +52,7 @@ impl Default for FootprintConfig {
         FootprintConfig {
             contact_height_m: 0.005,
             foot_radius_m: 0.08,
+            presence_radius_m: 0.035,
         }
     }
 }
@@ -117,13 +121,18 @@ pub fn foot_contacts(
 ) -> [Option<FootContact>; 2] {
     let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
     let segs = [seg(Side::Left), seg(Side::Right)];
-    // Which feet does the mesh contain at all?
+    // Which feet does the mesh contain at all? (vertices, then triangle centroids
+    // for coarse meshes)
     let mut present = [false; 2];
-    for v in &mesh.vertices {
+    let centroids = mesh.triangles.iter().map(|t| {
+        let [a, b, c] = t.map(|i| mesh.vertices[i as usize].coords);
+        Point3::from((a + b + c) / 3.0)
+    });
+    for v in mesh.vertices.iter().copied().chain(centroids) {
         for s in 0..2 {
             if !present[s]
                 && let Some((a, b)) = segs[s]
-                && segment_distance(v, &a, &b) <= cfg.foot_radius_m
+                && segment_distance(&v, &a, &b) <= cfg.presence_radius_m
             {
                 present[s] = true;
             }
@@ -140,6 +149,7 @@ pub fn foot_contacts(
             let [a, b, c] = t.map(|i| mesh.vertices[i as usize].coords);
             a.dot(&b.cross(&c))
         })
+        .filter(|v| v.is_finite())
         .sum();
     let sign = if vol < 0.0 { -1.0 } else { 1.0 };
     let h = cfg.contact_height_m;
@@ -147,7 +157,10 @@ pub fn foot_contacts(
     let mut urange: [Option<(f64, f64)>; 2] = [None, None];
     for t in &mesh.triangles {
         let tri = t.map(|i| mesh.vertices[i as usize]);
-        if tri.iter().all(|p| p.z > h) {
+        // Far from the floor, or a broken (non-finite) triangle.
+        if tri.iter().all(|p| p.z > h)
+            || !tri.iter().all(|p| p.coords.iter().all(|c| c.is_finite()))
+        {
             continue;
         }
         let nz = (tri[1] - tri[0]).cross(&(tri[2] - tri[0])).z * sign;
@@ -286,7 +299,7 @@ mod tests {
             }
             let kp = kp_for(0.0, 0.1, 0.5);
             let h = 0.005;
-            let [l, _] = foot_areas(&m, &kp, &FootprintConfig { contact_height_m: h, foot_radius_m: 0.12 });
+            let [l, _] = foot_areas(&m, &kp, &FootprintConfig { contact_height_m: h, foot_radius_m: 0.12, presence_radius_m: 0.035 });
             // sole points with x' sin a <= h: x' <= h / sin a, projected length x' cos a.
             let len = (h / a.sin()).min(0.25) * a.cos();
             // plus the heel face (x = 0), which now faces down and back.
@@ -304,6 +317,15 @@ mod tests {
         kp[Keypoint::LToe.index()] = Some(Point3::new(0.25, 0.1, 0.1));
         let [l, _] = foot_areas(&m, &kp, &FootprintConfig::default());
         assert_eq!(l, Some(0.0));
+    }
+
+    #[test]
+    fn non_finite_vertices_do_not_poison_the_area() {
+        let mut m = test_box(Point3::new(0.0, 0.05, 0.0), Point3::new(0.25, 0.15, 0.06));
+        m.vertices.push(Point3::new(f64::NAN, 0.1, 0.0));
+        m.triangles.push([0, 1, 8]);
+        let [l, _] = foot_areas(&m, &kp_for(0.0, 0.1, 0.0), &FootprintConfig::default());
+        assert!((l.unwrap() - 0.025).abs() < 1e-12);
     }
 
     #[test]

@@ -84,8 +84,9 @@ pub fn run(a: GaitArgs) -> anyhow::Result<()> {
         None => None,
     };
     let analysis = report::analyse(loaded.trial, footprints, &opts, problems);
+    // The problems are part of the command's output (and of gait.json).
     for p in &analysis.problems {
-        tracing::warn!("{p}");
+        eprintln!("warning: {p}");
     }
     let written = report::write_all(
         &analysis,
