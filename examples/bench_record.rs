@@ -8,11 +8,11 @@
 //!    measured in the same run: one thread writing the same bytes with a plain
 //!    `BufWriter<File>` (CPU per MB, ratio).
 //! 2. Replay: max-speed replay of that file through iceoryx2
-//!    (`gaitrig::record::publish::publish_recording`: index + CRC check + loan
-//!    + copy + send), in frames/s and MB/s, as a ratio to a plain sequential
-//!    `read()` of the same file in the same run (goal > 0.8). The `mcap`
-//!    crate's own `MessageStream` over the same map is timed too, to show what
-//!    the zero-copy walker gains.
+//!    (`gaitrig::record::publish::publish_recording`: index, CRC check, loan,
+//!    copy, send), in frames/s and MB/s, as a ratio to a plain sequential
+//!    `read()` of the same file in the same run (goal > 0.8), with and without
+//!    the CRC check. The `mcap` crate's own `MessageStream` over the same map
+//!    is timed too, for comparison with the zero-copy walker.
 //!
 //! Run: `cargo run --release --example bench_record -- [--seconds 10] [--dir DIR] [--json]`.
 

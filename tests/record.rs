@@ -848,25 +848,135 @@ fn gaitd_disk_full_shows_in_status_and_capture_goes_on() {
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     let failed = wait_recorder(&d, "failed");
-    let err = failed["taps"]["recorder"]["error"].as_str().unwrap().to_string();
-    assert!(err.contains("disk full") && err.ends_with("run.mcap"), "{err}");
+    let err = failed["taps"]["recorder"]["error"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("disk full") && err.ends_with("run.mcap"),
+        "{err}"
+    );
     // Capture goes on: every camera keeps publishing after the recording ended.
-    let before: Vec<u64> =
-        failed["cameras"].as_array().unwrap().iter().map(|c| c["frames"].as_u64().unwrap()).collect();
+    let before: Vec<u64> = failed["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["frames"].as_u64().unwrap())
+        .collect();
     std::thread::sleep(Duration::from_millis(700));
     let o = d.ctl(&["status"]);
-    assert!(text(&o).contains("disk full"), "gaitctl status shows the error: {}", text(&o));
-    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    assert!(
+        text(&o).contains("disk full"),
+        "gaitctl status shows the error: {}",
+        text(&o)
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
     assert_eq!(v["capturing"], true);
     for (c, b) in v["cameras"].as_array().unwrap().iter().zip(&before) {
-        assert!(c["frames"].as_u64().unwrap() >= b + 30, "{}: capture stalled after disk full", c["id"]);
+        assert!(
+            c["frames"].as_u64().unwrap() >= b + 30,
+            "{}: capture stalled after disk full",
+            c["id"]
+        );
         assert_eq!(c["lost"], 0, "{}", c["id"]);
     }
-    assert!(v["taps"]["recorder"]["cameras"][0]["not_recorded"].as_u64().unwrap() > 0);
+    assert!(
+        v["taps"]["recorder"]["cameras"][0]["not_recorded"]
+            .as_u64()
+            .unwrap()
+            > 0
+    );
     assert!(d.ctl(&["stop"]).status.success());
     // The file is closed and readable.
     let ix = Recording::open(&file).unwrap().index().unwrap();
     assert!(ix.end.is_complete(), "{:?}", ix.end);
     assert!(ix.cameras.iter().all(|c| !c.frames.is_empty()));
     assert_eq!(d.shutdown().code(), Some(0));
+}
+
+mod fuzz_style {
+    //! Property test: any mutation of a valid recording (bytes overwritten,
+    //! inserted, removed, or the file cut) reads as Ok or as an error that names
+    //! the file; the reader never panics and never reads out of bounds.
+    use super::*;
+    use proptest::prelude::*;
+    use std::sync::OnceLock;
+
+    fn sample() -> &'static (tempfile::TempDir, Vec<u8>) {
+        static S: OnceLock<(tempfile::TempDir, Vec<u8>)> = OnceLock::new();
+        S.get_or_init(|| {
+            let dir = tempfile::tempdir().unwrap();
+            let (toml, ids, frames) = synthetic_frames(dir.path(), 6);
+            let path = dir.path().join("seed.mcap");
+            record(
+                &path,
+                &toml,
+                &ids,
+                &frames,
+                WriterOptions {
+                    chunk_bytes: 16 << 10,
+                    ..WriterOptions::default()
+                },
+            );
+            let bytes = std::fs::read(&path).unwrap();
+            (dir, bytes)
+        })
+    }
+
+    #[derive(Debug, Clone)]
+    enum Edit {
+        Set(usize, u8),
+        Insert(usize, Vec<u8>),
+        Remove(usize, usize),
+        Cut(usize),
+    }
+
+    fn edit() -> impl Strategy<Value = Edit> {
+        prop_oneof![
+            (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Set(i, b)),
+            (
+                any::<usize>(),
+                proptest::collection::vec(any::<u8>(), 1..16)
+            )
+                .prop_map(|(i, v)| Edit::Insert(i, v)),
+            (any::<usize>(), 1usize..64).prop_map(|(i, n)| Edit::Remove(i, n)),
+            any::<usize>().prop_map(Edit::Cut),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+        #[test]
+        fn mutated_recordings_never_panic_the_reader(edits in proptest::collection::vec(edit(), 1..5)) {
+            let (dir, good) = sample();
+            let mut m = good.clone();
+            for e in edits {
+                let n = m.len().max(1);
+                match e {
+                    Edit::Set(i, b) => { if let Some(x) = m.get_mut(i % n) { *x = b; } }
+                    Edit::Insert(i, v) => { let at = (i % n).min(m.len()); m.splice(at..at, v); }
+                    Edit::Remove(i, k) => { let at = (i % n).min(m.len()); let end = (at + k).min(m.len()); m.drain(at..end); }
+                    Edit::Cut(i) => m.truncate(i % n),
+                }
+            }
+            let p = dir.path().join(format!("mutant-{}.mcap", std::process::id()));
+            std::fs::write(&p, &m).unwrap();
+            let rec = Recording::open(&p).unwrap();
+            for opts in [IndexOptions::default(), IndexOptions { verify_crc: false, salvage: true }] {
+                match rec.index_with(opts) {
+                    Ok(ix) => {
+                        for c in &ix.cameras {
+                            for f in &c.frames {
+                                prop_assert!(f.offset + f.len <= m.len());
+                                prop_assert_eq!(rec.frame_bytes(f).len(), f.len);
+                            }
+                        }
+                        let _ = gaitrig::record::inspect::summarise(p.clone(), &rec, &ix).to_text();
+                    }
+                    Err(e) => prop_assert!(e.to_string().ends_with(".mcap"), "{}", e),
+                }
+            }
+        }
+    }
 }

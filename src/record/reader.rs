@@ -664,8 +664,47 @@ impl<'a> Walker<'a> {
         for track in &mut self.ix.cameras {
             track.frames.sort_by_key(|f| f.capture);
         }
+        // Rig order, whatever camera's first frame came first.
+        self.ix
+            .cameras
+            .sort_by(|a, b| (a.camera_index, &a.id).cmp(&(b.camera_index, &b.id)));
         Ok(self.ix)
     }
+}
+
+/// Indexes a recording held in memory (`path` only names it in errors).
+/// Offsets in the index are relative to `bytes`. The fuzz target uses this.
+pub fn index_bytes(
+    bytes: &[u8],
+    path: &Path,
+    opts: IndexOptions,
+) -> Result<RecordingIndex, RecordError> {
+    let w = Walker {
+        base: bytes,
+        path,
+        opts,
+        ix: RecordingIndex {
+            file_len: bytes.len() as u64,
+            library: String::new(),
+            profile: String::new(),
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            messages: Vec::new(),
+            cameras: Vec::new(),
+            metadata: Vec::new(),
+            chunks: 0,
+            chunk_table: Vec::new(),
+            salvaged: 0,
+            summary: false,
+            end: End::Truncated {
+                good_len: 0,
+                reason: String::new(),
+            },
+        },
+        camera_of_channel: BTreeMap::new(),
+        current_chunk: NO_CHUNK,
+    };
+    w.walk()
 }
 
 impl Recording {
@@ -711,32 +750,7 @@ impl Recording {
 
     /// Indexes the whole file in one pass.
     pub fn index_with(&self, opts: IndexOptions) -> Result<RecordingIndex, RecordError> {
-        let w = Walker {
-            base: &self.map,
-            path: &self.path,
-            opts,
-            ix: RecordingIndex {
-                file_len: self.map.len() as u64,
-                library: String::new(),
-                profile: String::new(),
-                schemas: BTreeMap::new(),
-                channels: BTreeMap::new(),
-                messages: Vec::new(),
-                cameras: Vec::new(),
-                metadata: Vec::new(),
-                chunks: 0,
-                chunk_table: Vec::new(),
-                salvaged: 0,
-                summary: false,
-                end: End::Truncated {
-                    good_len: 0,
-                    reason: String::new(),
-                },
-            },
-            camera_of_channel: BTreeMap::new(),
-            current_chunk: NO_CHUNK,
-        };
-        w.walk()
+        index_bytes(&self.map, &self.path, opts)
     }
 
     /// The JPEG of a frame (empty if the reference is not from this file).
