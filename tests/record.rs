@@ -142,7 +142,11 @@ fn small_chunks() -> WriterOptions {
 #[test]
 fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
     let dir = tempfile::tempdir().unwrap();
-    let (toml, ids, frames) = synthetic_frames(dir.path(), 80);
+    let (toml, ids, mut frames) = synthetic_frames(dir.path(), 80);
+    // Some frames the driver flagged as erroneous: their own flags must survive.
+    for i in [0, 5, 41] {
+        frames[2][i].0.flags |= flags::DRIVER_ERROR;
+    }
     let path = dir.path().join("trial.mcap");
     let stats = record(&path, &toml, &ids, &frames, WriterOptions::default());
     assert_eq!(stats.state, RecorderState::Finished, "{stats:?}");
@@ -238,6 +242,16 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
     );
     assert_eq!((i.framesets, i.trigger_events), (24, 25));
     assert_eq!(i.calibrated_cameras, vec![ids[0].clone()]);
+    assert_eq!(
+        ix.messages_on(&format!("/cam/{}/frame_flags", ids[2]))
+            .count(),
+        3
+    );
+    assert_eq!(
+        file.index().cameras[2].flags & flags::DRIVER_ERROR,
+        0,
+        "the stream's flags are not the error's"
+    );
     assert!(
         (i.cameras[0].fps.unwrap() - 60.0).abs() < 0.5,
         "{:?}",

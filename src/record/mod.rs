@@ -9,6 +9,7 @@
 //! | channel / record            | schema (encoding)                         | message |
 //! |-----------------------------|-------------------------------------------|---------|
 //! | `/cam/<id>/mjpeg`           | `foxglove.CompressedImage` (protobuf)     | one camera frame: `data` = the bytes the camera sent, `format` = `jpeg`, `frame_id` = camera id, `timestamp` = capture time on CLOCK_REALTIME |
+//! | `/cam/<id>/frame_flags`     | `gaitrig.FrameFlags` (jsonschema, json)   | only for a frame whose header flags differ from the stream's (e.g. `DRIVER_ERROR`): its sequence and flags |
 //! | `/cam/<id>/calibration`     | `foxglove.CameraCalibration` (protobuf)   | the camera's calibration, when one exists |
 //! | `/frameset`                 | `gaitrig.Frameset` (jsonschema, json)     | [`schema::FramesetRecord`] |
 //! | `/trigger`                  | `gaitrig.TriggerEvent` (jsonschema, json) | [`schema::TriggerRecord`] |
@@ -66,6 +67,11 @@ pub fn camera_topic(camera_id: &str) -> String {
 /// The topic of a camera's calibration.
 pub fn calibration_topic(camera_id: &str) -> String {
     format!("/cam/{camera_id}/calibration")
+}
+
+/// The topic of a camera's per-frame flag exceptions.
+pub fn frame_flags_topic(camera_id: &str) -> String {
+    format!("/cam/{camera_id}/frame_flags")
 }
 
 /// The camera id of a frame topic, if it is one.

@@ -147,6 +147,8 @@ pub struct FrameRef {
     pub offset: usize,
     /// JPEG length.
     pub len: usize,
+    /// Its header flags (the stream's, or its own from `/cam/<id>/frame_flags`).
+    pub flags: u32,
     /// Index of its chunk in [`RecordingIndex::chunk_table`] ([`NO_CHUNK`] outside chunks).
     pub chunk: u32,
 }
@@ -462,6 +464,7 @@ impl<'a> Walker<'a> {
                             offset: (img.data.as_ptr() as usize)
                                 .wrapping_sub(self.base.as_ptr() as usize),
                             len: img.data.len(),
+                            flags: track.flags,
                             chunk: self.current_chunk,
                         });
                     }
@@ -663,6 +666,42 @@ impl<'a> Walker<'a> {
         }
         for track in &mut self.ix.cameras {
             track.frames.sort_by_key(|f| f.capture);
+        }
+        // Per-frame flag exceptions.
+        let flag_topics: Vec<(u16, String)> = self
+            .ix
+            .channels
+            .values()
+            .filter_map(|c| {
+                let id = c
+                    .topic
+                    .strip_prefix("/cam/")?
+                    .strip_suffix("/frame_flags")?;
+                Some((c.id, id.to_string()))
+            })
+            .collect();
+        for (channel, id) in flag_topics {
+            let Some(track) = self.ix.cameras.iter_mut().find(|t| t.id == id) else {
+                continue;
+            };
+            for m in self.ix.messages.iter().filter(|m| m.channel_id == channel) {
+                let Some(bytes) = self.base.get(m.offset..m.offset + m.len) else {
+                    continue;
+                };
+                let Ok(rec) = serde_json::from_slice::<super::schema::FrameFlagsRecord>(bytes)
+                else {
+                    return Err(
+                        self.corrupt(m.offset, format!("frame flags of camera {id} do not parse"))
+                    );
+                };
+                let t = MonoNs(m.log_time);
+                if let Ok(i) = track.frames.binary_search_by_key(&t, |f| f.capture)
+                    && let Some(f) = track.frames.get_mut(i)
+                    && f.sequence as u32 == rec.sequence as u32
+                {
+                    f.flags = rec.flags;
+                }
+            }
         }
         // Rig order, whatever camera's first frame came first.
         self.ix

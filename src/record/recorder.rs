@@ -271,6 +271,7 @@ impl Recorder {
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
+                raise_priority();
                 let mut t = RecorderThread {
                     shared: thread_shared,
                     writer,
@@ -441,6 +442,25 @@ impl Recorder {
     }
 }
 
+/// Asks for a higher scheduling priority (nice -10) for the calling thread, so
+/// that compilers, previews or other load on the lab PC do not starve the
+/// recorder. Needs root or CAP_SYS_NICE; without them the thread keeps the
+/// normal priority and the queue has to absorb the delays.
+fn raise_priority() {
+    // SAFETY: gettid and setpriority take no pointers; on Linux PRIO_PROCESS
+    // with a thread id sets that thread's nice value.
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, -10)
+    };
+    if rc != 0 {
+        tracing::debug!(
+            "recorder thread keeps normal priority (setpriority: {})",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 impl Shared {
     fn set_error(&self, msg: String) {
         match self.error.lock() {
@@ -540,7 +560,8 @@ impl FrameTap for Recorder {
 struct RecorderThread {
     shared: Arc<Shared>,
     writer: McapFileWriter,
-    channels: Vec<Option<u16>>,
+    /// Per camera: its channel and the stream's flags.
+    channels: Vec<Option<(u16, u32)>>,
     free: Sender<Vec<u8>>,
     side_free: Sender<Vec<u8>>,
     clock: SharedClock,
@@ -689,21 +710,23 @@ impl RecorderThread {
         else {
             return Ok(());
         };
-        let channel = match slot {
+        let (channel, base_flags) = match slot {
             Some(c) => c,
             None => {
+                // A first frame flagged erroneous does not make errors the norm.
+                let base = header.flags & !crate::publish::header::flags::DRIVER_ERROR;
                 let c = self.writer.add_camera(
                     id,
                     header.camera_index,
                     header.width,
                     header.height,
                     header.fourcc,
-                    header.flags,
+                    base,
                 )?;
                 if let Some(s) = self.channels.get_mut(idx) {
-                    *s = Some(c);
+                    *s = Some((c, base));
                 }
-                c
+                (c, base)
             }
         };
         let len = buf.len() - proto::IMAGE_PREFIX_RESERVE;
@@ -724,6 +747,15 @@ impl RecorderThread {
             msg,
             now,
         )?;
+        if header.flags != base_flags {
+            self.writer.write_frame_flags(
+                id,
+                MonoNs(header.capture_mono_ns),
+                header.sequence,
+                header.flags,
+                now,
+            )?;
+        }
         if let Some(c) = self.shared.cams.get(idx) {
             c.written.fetch_add(1, Relaxed);
         }

@@ -47,6 +47,34 @@ pub const FRAMESET_SCHEMA: &str = r#"{
   "required": ["version", "tick", "tick_ns", "members"]
 }"#;
 
+/// Schema name of per-frame flag exceptions.
+pub const FRAME_FLAGS: &str = "gaitrig.FrameFlags";
+
+/// JSON schema of [`FrameFlagsRecord`] version 1.
+pub const FRAME_FLAGS_SCHEMA: &str = r#"{
+  "$schema": "https://json-schema.org/draft/2020-12/schema",
+  "title": "gaitrig.FrameFlags",
+  "description": "A frame whose FrameHeader flags differ from its stream's (version 1)",
+  "type": "object",
+  "properties": {
+    "version": {"type": "integer", "const": 1},
+    "sequence": {"type": "integer", "description": "the frame's camera sequence"},
+    "flags": {"type": "integer", "description": "the frame's FrameHeader flags"}
+  },
+  "required": ["version", "sequence", "flags"]
+}"#;
+
+/// One frame's header flags, when they differ from the stream's (version 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FrameFlagsRecord {
+    /// [`SIDE_VERSION`].
+    pub version: u32,
+    /// The frame's camera sequence.
+    pub sequence: u64,
+    /// Its flags.
+    pub flags: u32,
+}
+
 /// JSON schema of [`TriggerRecord`] version 1.
 pub const TRIGGER_SCHEMA: &str = r#"{
   "$schema": "https://json-schema.org/draft/2020-12/schema",

@@ -74,6 +74,8 @@ pub struct McapFileWriter {
     channel_frameset: u16,
     channel_trigger: u16,
     calibration_channels: BTreeMap<String, u16>,
+    flags_channels: BTreeMap<String, u16>,
+    schema_frame_flags: u16,
     chunk_opened: Option<MonoNs>,
     sealed: bool,
 }
@@ -126,6 +128,9 @@ impl McapFileWriter {
         };
         let options = mcap::WriteOptions::new()
             .compression(None)
+            // Chunk CRCs catch damage chunk by chunk; a data-section CRC would be
+            // one more pass over every byte for no extra information.
+            .calculate_data_section_crc(false)
             .chunk_size(Some(opts.chunk_bytes))
             .library(format!(
                 "{}; mcap-rust {}",
@@ -163,6 +168,13 @@ impl McapFileWriter {
                 schema::TRIGGER_SCHEMA.as_bytes(),
             )
             .map_err(mcap_err)?;
+        let schema_frame_flags = writer
+            .add_schema(
+                schema::FRAME_FLAGS,
+                "jsonschema",
+                schema::FRAME_FLAGS_SCHEMA.as_bytes(),
+            )
+            .map_err(mcap_err)?;
         let version = BTreeMap::from([("version".to_string(), schema::SIDE_VERSION.to_string())]);
         let channel_frameset = writer
             .add_channel(schema_frameset, super::TOPIC_FRAMESET, "json", &version)
@@ -194,6 +206,8 @@ impl McapFileWriter {
             channel_frameset,
             channel_trigger,
             calibration_channels: BTreeMap::new(),
+            flags_channels: BTreeMap::new(),
+            schema_frame_flags,
             chunk_opened: None,
             sealed: false,
         };
@@ -349,6 +363,48 @@ impl McapFileWriter {
             }
         };
         self.write_side(channel, log_time.0, msg, now)
+    }
+
+    /// Records that one frame's header flags differ from its stream's (e.g. the
+    /// driver flagged it as erroneous), on `/cam/<id>/frame_flags`.
+    pub fn write_frame_flags(
+        &mut self,
+        camera_id: &str,
+        capture: MonoNs,
+        sequence: u64,
+        flags: u32,
+        now: MonoNs,
+    ) -> Result<(), RecordError> {
+        let channel = match self.flags_channels.get(camera_id) {
+            Some(&c) => c,
+            None => {
+                let schema = self.schema_frame_flags;
+                let topic = super::frame_flags_topic(camera_id);
+                let meta = BTreeMap::from([("camera_id".to_string(), camera_id.to_string())]);
+                let c = self
+                    .w()?
+                    .add_channel(schema, &topic, "json", &meta)
+                    .map_err(|e| self.mcap_err(e))?;
+                self.flags_channels.insert(camera_id.to_string(), c);
+                c
+            }
+        };
+        let msg = serde_json::to_vec(&schema::FrameFlagsRecord {
+            version: schema::SIDE_VERSION,
+            sequence,
+            flags,
+        })
+        .unwrap_or_default();
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: sequence as u32,
+            log_time: capture.0,
+            publish_time: capture.0,
+        };
+        self.note_write(now);
+        self.w()?
+            .write_to_known_channel(&header, &msg)
+            .map_err(|e| self.mcap_err(e))
     }
 
     /// Closes the open chunk and pushes it to the kernel, then remembers the

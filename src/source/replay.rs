@@ -302,7 +302,7 @@ impl ReplayFile {
             width: t.width,
             height: t.height,
             fourcc: t.fourcc,
-            flags: t.flags | flags::REPLAY,
+            flags: f.flags | flags::REPLAY,
         })
     }
 
