@@ -28,10 +28,7 @@ fn synthetic_frames(dir: &Path, per_camera: usize) -> (String, Vec<String>, Fram
     let config = write_rig(dir, |t| small_mode(t, 320, 180, 3));
     let text = std::fs::read_to_string(&config).unwrap();
     let cfg = gaitrig::config::load(&config).unwrap();
-    let clock: SharedClock = Arc::new(MockClock::new(
-        MonoNs(5_000_000_000),
-        REALTIME_OFFSET + 5_000_000_000,
-    ));
+    let clock: SharedClock = Arc::new(MockClock::new(MonoNs(5_000_000_000), REALTIME_OFFSET + 5_000_000_000));
     let rig = gaitrig::source::synthetic::SyntheticRig::prepare(&cfg, clock).unwrap();
     let mut frames = Vec::new();
     for mut cam in rig.into_cameras() {
@@ -74,28 +71,13 @@ fn record(
 ) -> gaitrig::record::recorder::RecorderStats {
     let clock = Arc::new(MockClock::new(MonoNs(0), 0));
     let total: usize = frames.iter().map(Vec::len).sum();
-    let opts = RecorderOptions {
-        slots: total + 1,
-        slot_bytes: 256 << 10,
-        writer,
-        ..RecorderOptions::default()
-    };
+    let opts = RecorderOptions { slots: total + 1, slot_bytes: 256 << 10, writer, ..RecorderOptions::default() };
     let rec = Recorder::start(path, rig_toml, ids, opts, clock.clone()).unwrap();
-    let mut all: Vec<(usize, &(FrameMeta, Vec<u8>))> = frames
-        .iter()
-        .enumerate()
-        .flat_map(|(c, v)| v.iter().map(move |f| (c, f)))
-        .collect();
+    let mut all: Vec<(usize, &(FrameMeta, Vec<u8>))> =
+        frames.iter().enumerate().flat_map(|(c, v)| v.iter().map(move |f| (c, f))).collect();
     all.sort_by_key(|(_, (m, _))| m.capture);
     let k = [1100.0, 0.0, 159.5, 0.0, 1100.0, 89.5, 0.0, 0.0, 1.0];
-    let cal = gaitrig::record::proto::camera_calibration(
-        &k,
-        &[0.1, -0.02, 0.0, 0.0, 0.001],
-        320,
-        180,
-        &ids[0],
-        0,
-    );
+    let cal = gaitrig::record::proto::camera_calibration(&k, &[0.1, -0.02, 0.0, 0.0, 0.001], 320, 180, &ids[0], 0);
     assert!(rec.record_calibration(MonoNs(all[0].1.0.capture.0), &cal));
     for (i, (c, (m, data))) in all.iter().enumerate() {
         clock.set(m.capture);
@@ -109,6 +91,7 @@ fn record(
                     camera: ids[*c].clone(),
                     sequence: m.sequence,
                     capture_ns: m.capture.0,
+                    exposure_ns: Some(m.capture.0 + 1),
                 }],
                 missing: vec![],
             };
@@ -133,10 +116,7 @@ fn record(
 }
 
 fn small_chunks() -> WriterOptions {
-    WriterOptions {
-        chunk_bytes: 64 << 10,
-        ..WriterOptions::default()
-    }
+    WriterOptions { chunk_bytes: 64 << 10, ..WriterOptions::default() }
 }
 
 #[test]
@@ -166,16 +146,7 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
 
     // Replay through the FrameSource of every camera, at max speed.
     let clock: SharedClock = Arc::new(MockClock::new(MonoNs(1), 0));
-    let file = ReplayFile::open(
-        &path,
-        ReplayOptions {
-            pace: Pace::Max,
-            looping: false,
-            verify: true,
-        },
-        clock,
-    )
-    .unwrap();
+    let file = ReplayFile::open(&path, ReplayOptions { pace: Pace::Max, looping: false, verify: true }, clock).unwrap();
     let mut sources = file.cameras();
     assert_eq!(sources.len(), 3);
     for (c, src) in sources.iter_mut().enumerate() {
@@ -186,24 +157,13 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
         src.start().unwrap();
         for (i, (m, data)) in frames[c].iter().enumerate() {
             let f = src.next(Duration::from_millis(10)).unwrap();
-            assert_eq!(
-                f.data,
-                data.as_slice(),
-                "{} frame {i}: payload differs",
-                ids[c]
-            );
+            assert_eq!(f.data, data.as_slice(), "{} frame {i}: payload differs", ids[c]);
             assert_eq!(f.meta.sequence, m.sequence, "{} frame {i}", ids[c]);
             assert_eq!(f.meta.capture, m.capture, "{} frame {i}", ids[c]);
-            assert_eq!(
-                (f.meta.width, f.meta.height, f.meta.fourcc),
-                (m.width, m.height, m.fourcc)
-            );
+            assert_eq!((f.meta.width, f.meta.height, f.meta.fourcc), (m.width, m.height, m.fourcc));
             assert_eq!(f.meta.flags, m.flags | flags::REPLAY);
         }
-        assert!(matches!(
-            src.next(Duration::from_millis(10)),
-            Err(SourceError::EndOfStream { .. })
-        ));
+        assert!(matches!(src.next(Duration::from_millis(10)), Err(SourceError::EndOfStream { .. })));
         // The realtime stamp and publish time of every frame survive too.
         let track = file.index().camera(&ids[c]).unwrap();
         for (f, (m, _)) in track.frames.iter().zip(&frames[c]) {
@@ -213,50 +173,27 @@ fn record_round_trip_every_payload_timestamp_and_sequence_preserved() {
     }
     // Side channels decode.
     let rec = file.recording();
-    let framesets: Vec<_> = ix
-        .messages_on("/frameset")
-        .map(|m| FramesetRecord::parse(rec.message_bytes(m)).unwrap())
-        .collect();
+    let framesets: Vec<_> =
+        ix.messages_on("/frameset").map(|m| FramesetRecord::parse(rec.message_bytes(m)).unwrap()).collect();
     assert_eq!(framesets.len(), 24);
     assert!(framesets.windows(2).all(|w| w[1].tick == w[0].tick + 1));
     assert_eq!(ix.messages_on("/trigger").count(), 25);
     let cal_topic = format!("/cam/{}/calibration", ids[0]);
     let cal = ix.messages_on(&cal_topic).next().unwrap();
-    let decoded = <gaitrig::record::proto::CameraCalibration as prost::Message>::decode(
-        rec.message_bytes(cal),
-    )
-    .unwrap();
+    let decoded =
+        <gaitrig::record::proto::CameraCalibration as prost::Message>::decode(rec.message_bytes(cal)).unwrap();
     assert_eq!(decoded.k[0], 1100.0);
 
     // inspect agrees.
     let i = gaitrig::record::inspect::inspect(&path).unwrap();
     assert!(i.complete && i.indexed);
-    assert_eq!(
-        i.cameras.iter().map(|c| c.frames).collect::<Vec<_>>(),
-        vec![80, 80, 80]
-    );
-    assert!(
-        i.cameras
-            .iter()
-            .all(|c| c.lost == 0 && c.recorder_dropped == Some(0))
-    );
+    assert_eq!(i.cameras.iter().map(|c| c.frames).collect::<Vec<_>>(), vec![80, 80, 80]);
+    assert!(i.cameras.iter().all(|c| c.lost == 0 && c.recorder_dropped == Some(0)));
     assert_eq!((i.framesets, i.trigger_events), (24, 25));
     assert_eq!(i.calibrated_cameras, vec![ids[0].clone()]);
-    assert_eq!(
-        ix.messages_on(&format!("/cam/{}/frame_flags", ids[2]))
-            .count(),
-        3
-    );
-    assert_eq!(
-        file.index().cameras[2].flags & flags::DRIVER_ERROR,
-        0,
-        "the stream's flags are not the error's"
-    );
-    assert!(
-        (i.cameras[0].fps.unwrap() - 60.0).abs() < 0.5,
-        "{:?}",
-        i.cameras[0].fps
-    );
+    assert_eq!(ix.messages_on(&format!("/cam/{}/frame_flags", ids[2])).count(), 3);
+    assert_eq!(file.index().cameras[2].flags & flags::DRIVER_ERROR, 0, "the stream's flags are not the error's");
+    assert!((i.cameras[0].fps.unwrap() - 60.0).abs() < 0.5, "{:?}", i.cameras[0].fps);
 }
 
 #[test]
@@ -267,16 +204,8 @@ fn replay_paces_with_the_original_timing_on_the_clock() {
     record(&path, &toml, &ids, &frames, WriterOptions::default());
     let mock = Arc::new(MockClock::new(MonoNs(42_000_000_000), 0));
     let clock: SharedClock = mock.clone();
-    let file = ReplayFile::open(
-        &path,
-        ReplayOptions {
-            pace: Pace::Speed(2.0),
-            looping: true,
-            verify: true,
-        },
-        clock,
-    )
-    .unwrap();
+    let file =
+        ReplayFile::open(&path, ReplayOptions { pace: Pace::Speed(2.0), looping: true, verify: true }, clock).unwrap();
     let t0 = frames.iter().map(|f| f[0].0.capture).min().unwrap();
     let mut cam = file.camera(&ids[1]).unwrap();
     cam.open().unwrap();
@@ -286,22 +215,12 @@ fn replay_paces_with_the_original_timing_on_the_clock() {
         for (m, data) in &frames[1] {
             let f = cam.next(Duration::from_secs(5)).unwrap();
             assert_eq!(f.data, data.as_slice());
-            assert_eq!(
-                f.meta.sequence,
-                m.sequence + pass * span,
-                "sequences keep increasing across loops"
-            );
+            assert_eq!(f.meta.sequence, m.sequence + pass * span, "sequences keep increasing across loops");
             // At double speed the frame goes out at half its recorded offset.
-            let due = file
-                .pacer()
-                .due(MonoNs(42_000_000_000), pass, m.capture)
-                .unwrap();
+            let due = file.pacer().due(MonoNs(42_000_000_000), pass, m.capture).unwrap();
             assert_eq!(mock.now(), due);
             if pass == 0 {
-                assert_eq!(
-                    due.0 - 42_000_000_000,
-                    ((m.capture.0 - t0.0) as f64 / 2.0).round() as u64
-                );
+                assert_eq!(due.0 - 42_000_000_000, ((m.capture.0 - t0.0) as f64 / 2.0).round() as u64);
             }
         }
     }
@@ -315,16 +234,10 @@ fn replay_paces_with_the_original_timing_on_the_clock() {
     let first = cam.next(Duration::from_secs(1)).unwrap().meta;
     let before = mock.now();
     let e = cam.next(Duration::from_millis(1)).unwrap_err();
-    assert!(
-        matches!(e, SourceError::Timeout { waited_ms: 1, .. }),
-        "{e}"
-    );
+    assert!(matches!(e, SourceError::Timeout { waited_ms: 1, .. }), "{e}");
     assert_eq!(mock.now().since(before), 1_000_000);
     let second = cam.next(Duration::from_millis(100)).unwrap().meta;
-    assert_eq!(
-        mock.now().since(MonoNs(7_000_000_000)),
-        second.capture.since(t0)
-    );
+    assert_eq!(mock.now().since(MonoNs(7_000_000_000)), second.capture.since(t0));
     assert!(second.sequence == first.sequence + 1);
 }
 
@@ -379,17 +292,8 @@ print(json.dumps({"counts": counts, "sizes": sorted(sizes), "cal": cal, "side": 
                   "seqs_increase": all(all(b > a for a, b in zip(s, s[1:])) for s in seqs.values()),
                   "software": meta["gaitrig.recording"]["software"]}))
 "#;
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "python reader failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = std::process::Command::new("python3").arg("-c").arg(script).arg(&path).output().unwrap();
+    assert!(out.status.success(), "python reader failed: {}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for id in &ids {
         assert_eq!(v["counts"][id], 30, "{v}");
@@ -417,37 +321,20 @@ fn truncated_files_read_up_to_the_last_chunk_and_recover_makes_them_complete() {
         let p = dir.path().join(format!("cut{round}.mcap"));
         std::fs::write(&p, &full_bytes[..cut]).unwrap();
         let ix = Recording::open(&p).unwrap().index().unwrap();
-        let End::Truncated { good_len, reason } = &ix.end else {
-            panic!("cut at {cut} reads as complete")
-        };
+        let End::Truncated { good_len, reason } = &ix.end else { panic!("cut at {cut} reads as complete") };
         assert!(*good_len as usize <= cut);
-        assert!(
-            reason.contains("interrupted") || reason.contains("summary"),
-            "{reason}"
-        );
+        assert!(reason.contains("interrupted") || reason.contains("summary"), "{reason}");
         // What is read is exactly the beginning of the full file.
         assert!(ix.messages.len() <= full.messages.len());
         assert_eq!(ix.messages[..], full.messages[..ix.messages.len()]);
         // Nothing that ended more than one chunk before the cut is lost.
-        let must_have = full
-            .messages
-            .iter()
-            .filter(|m| m.offset + m.len + (64 << 10) + largest + 4096 < cut)
-            .count();
-        assert!(
-            ix.messages.len() >= must_have,
-            "cut {cut}: read {} of {must_have} messages",
-            ix.messages.len()
-        );
+        let must_have = full.messages.iter().filter(|m| m.offset + m.len + (64 << 10) + largest + 4096 < cut).count();
+        assert!(ix.messages.len() >= must_have, "cut {cut}: read {} of {must_have} messages", ix.messages.len());
         // recover: complete, indexed, with everything read and maybe more (salvaged).
         let out = dir.path().join(format!("rec{round}.mcap"));
         let report = gaitrig::record::recover::recover(&p, Some(&out)).unwrap();
         let rx = Recording::open(&out).unwrap().index().unwrap();
-        assert!(
-            rx.end.is_complete() && rx.summary,
-            "cut {cut}: {:?}",
-            rx.end
-        );
+        assert!(rx.end.is_complete() && rx.summary, "cut {cut}: {:?}", rx.end);
         assert_eq!(rx.messages.len() as u64, report.messages);
         assert!(rx.messages.len() >= ix.messages.len());
         let rrec = Recording::open(&out).unwrap();
@@ -491,27 +378,15 @@ fn flipped_bytes_and_garbage_give_clear_errors_never_panics() {
     bad[f.offset + f.len / 2] ^= 0x10;
     let p = dir.path().join("flipped.mcap");
     std::fs::write(&p, &bad).unwrap();
-    let e = Recording::open(&p)
-        .unwrap()
-        .index()
-        .unwrap_err()
-        .to_string();
+    let e = Recording::open(&p).unwrap().index().unwrap_err().to_string();
     assert!(e.contains("CRC") && e.ends_with("flipped.mcap"), "{e}");
     let o = gaitctl(&["inspect", p.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(
-        text(&o).contains("damaged") && text(&o).contains("flipped.mcap"),
-        "{}",
-        text(&o)
-    );
+    assert!(text(&o).contains("damaged") && text(&o).contains("flipped.mcap"), "{}", text(&o));
 
     // Replay checks the CRC too, lazily: frames before the damaged chunk go out, then a clear error.
     let clock: SharedClock = Arc::new(MockClock::new(MonoNs(1), 0));
-    let opts = ReplayOptions {
-        pace: Pace::Max,
-        looping: false,
-        verify: true,
-    };
+    let opts = ReplayOptions { pace: Pace::Max, looping: false, verify: true };
     let file = ReplayFile::open(&p, opts, clock).unwrap();
     let mut cam = file.camera(&ids[1]).unwrap();
     cam.open().unwrap();
@@ -523,32 +398,18 @@ fn flipped_bytes_and_garbage_give_clear_errors_never_panics() {
             Err(e) => break e.to_string(),
         }
     };
-    assert!(
-        served <= 5 && err.contains("CRC") && err.ends_with("flipped.mcap"),
-        "{served}: {err}"
-    );
+    assert!(served <= 5 && err.contains("CRC") && err.ends_with("flipped.mcap"), "{served}: {err}");
 
     // Garbage.
     let p = dir.path().join("garbage.mcap");
     std::fs::write(&p, b"this is a text file, not a recording\n").unwrap();
-    let e = Recording::open(&p)
-        .unwrap()
-        .index()
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("not an MCAP") && e.ends_with("garbage.mcap"),
-        "{e}"
-    );
+    let e = Recording::open(&p).unwrap().index().unwrap_err().to_string();
+    assert!(e.contains("not an MCAP") && e.ends_with("garbage.mcap"), "{e}");
     let p = dir.path().join("empty.mcap");
     std::fs::write(&p, b"").unwrap();
     assert!(Recording::open(&p).and_then(|r| r.index()).is_err());
     let e = gaitctl(&["inspect", dir.path().join("missing.mcap").to_str().unwrap()]);
-    assert!(
-        !e.status.success() && text(&e).contains("missing.mcap"),
-        "{}",
-        text(&e)
-    );
+    assert!(!e.status.success() && text(&e).contains("missing.mcap"), "{}", text(&e));
 
     // Random mutations anywhere (headers, lengths, chunk records, summary): Ok or a clear error.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xF1);
@@ -565,13 +426,7 @@ fn flipped_bytes_and_garbage_give_clear_errors_never_panics() {
         }
         std::fs::write(&p, &m).unwrap();
         let r = Recording::open(&p).unwrap();
-        for opts in [
-            IndexOptions::default(),
-            IndexOptions {
-                verify_crc: false,
-                salvage: true,
-            },
-        ] {
+        for opts in [IndexOptions::default(), IndexOptions { verify_crc: false, salvage: true }] {
             if let Err(e) = r.index_with(opts) {
                 assert!(e.to_string().ends_with("mutant.mcap"), "{e}");
             }
@@ -591,10 +446,7 @@ fn mount_tmpfs(dir: &Path, size: &str) -> bool {
 struct Unmount(PathBuf);
 impl Drop for Unmount {
     fn drop(&mut self) {
-        let _ = std::process::Command::new("umount")
-            .arg("-l")
-            .arg(&self.0)
-            .output();
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).output();
     }
 }
 
@@ -611,12 +463,7 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     let (toml, ids, frames) = synthetic_frames(dir.path(), 200);
     let path = mnt.join("full.mcap");
     let clock = Arc::new(MockClock::new(MonoNs(0), 0));
-    let opts = RecorderOptions {
-        slots: 8,
-        slot_bytes: 256 << 10,
-        writer: small_chunks(),
-        ..Default::default()
-    };
+    let opts = RecorderOptions { slots: 8, slot_bytes: 256 << 10, writer: small_chunks(), ..Default::default() };
     let rec = Recorder::start(&path, &toml, &ids, opts, clock.clone()).unwrap();
     let mut offered = 0u64;
     'feed: for round in 0..20u64 {
@@ -647,16 +494,8 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     let s = rec.stats();
     assert_eq!(s.state, RecorderState::Failed, "2 MiB must fill up: {s:?}");
     let err = s.error.clone().unwrap();
-    assert!(
-        err.contains("disk full")
-            && err.contains("capture continues")
-            && err.ends_with("full.mcap"),
-        "{err}"
-    );
-    assert!(
-        s.cameras.iter().all(|c| c.not_recorded >= 20),
-        "frames after the end are counted: {s:?}"
-    );
+    assert!(err.contains("disk full") && err.contains("capture continues") && err.ends_with("full.mcap"), "{err}");
+    assert!(s.cameras.iter().all(|c| c.not_recorded >= 20), "frames after the end are counted: {s:?}");
     let fin = rec.finish();
     assert_eq!(fin.state, RecorderState::Failed);
     // The file is a complete MCAP up to its last chunk, and readable.
@@ -664,10 +503,7 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     assert!(ix.end.is_complete(), "{:?}", ix.end);
     let in_file: u64 = ix.cameras.iter().map(|c| c.frames.len() as u64).sum();
     let written: u64 = fin.cameras.iter().map(|c| c.written).sum();
-    assert!(
-        in_file > 0 && in_file <= written,
-        "{in_file} in the file, {written} written"
-    );
+    assert!(in_file > 0 && in_file <= written, "{in_file} in the file, {written} written");
 }
 
 fn wait_recorder(d: &Gaitd, state: &str) -> serde_json::Value {
@@ -697,43 +533,24 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     let status = wait_recorder(&d, "finished");
     // Zero loss: every published frame is in the file.
     let i: serde_json::Value =
-        serde_json::from_slice(&gaitctl(&["inspect", "--json", file.to_str().unwrap()]).stdout)
-            .unwrap();
+        serde_json::from_slice(&gaitctl(&["inspect", "--json", file.to_str().unwrap()]).stdout).unwrap();
     assert_eq!(i["complete"], true);
-    for (cam, st) in i["cameras"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .zip(status["cameras"].as_array().unwrap())
-    {
+    for (cam, st) in i["cameras"].as_array().unwrap().iter().zip(status["cameras"].as_array().unwrap()) {
         assert_eq!(cam["frames"], st["frames"], "{cam} vs {st}");
         assert_eq!(cam["lost"], 0);
         assert!(cam["frames"].as_u64().unwrap() >= 60);
     }
     // A second start with the same file refuses to overwrite it.
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
-    assert!(
-        !o.status.success() && text(&o).contains("already exists"),
-        "{}",
-        text(&o)
-    );
+    assert!(!o.status.success() && text(&o).contains("already exists"), "{}", text(&o));
 
     // kill -9 while recording: the file reads up to its last chunk, about a second at most is lost.
     let file2 = dir.path().join("run2.mcap");
-    assert!(
-        d.ctl(&["start", "--record", file2.to_str().unwrap()])
-            .status
-            .success()
-    );
+    assert!(d.ctl(&["start", "--record", file2.to_str().unwrap()]).status.success());
     std::thread::sleep(Duration::from_millis(2200));
-    let v: serde_json::Value =
-        serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
     let pid = d.child.id() as i32;
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(pid),
-        nix::sys::signal::Signal::SIGKILL,
-    )
-    .unwrap();
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL).unwrap();
     std::thread::sleep(Duration::from_millis(200));
     let ix = Recording::open(&file2).unwrap().index().unwrap();
     assert!(!ix.end.is_complete());
@@ -748,14 +565,7 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     }
     let o = gaitctl(&["recover", file2.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
-    assert!(
-        Recording::open(&file2)
-            .unwrap()
-            .index()
-            .unwrap()
-            .end
-            .is_complete()
-    );
+    assert!(Recording::open(&file2).unwrap().index().unwrap().end.is_complete());
 }
 
 #[test]
@@ -766,14 +576,7 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
     record(&path, &toml, &ids, &frames, WriterOptions::default());
     let prefix = prefix("replay");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gaitctl"))
-        .args([
-            "replay",
-            "--loop",
-            "--speed",
-            "1",
-            "--service-prefix",
-            &prefix,
-        ])
+        .args(["replay", "--loop", "--speed", "1", "--service-prefix", &prefix])
         .arg(&path)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -796,9 +599,7 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
         let sub = loop {
             match gaitrig::publish::CameraSubscriber::open(&node, &prefix, id, buffer) {
                 Ok(s) => break s,
-                Err(_) if t0.elapsed() < Duration::from_secs(20) => {
-                    std::thread::sleep(Duration::from_millis(20))
-                }
+                Err(_) if t0.elapsed() < Duration::from_secs(20) => std::thread::sleep(Duration::from_millis(20)),
                 Err(e) => panic!("replay never created its services: {e}"),
             }
         };
@@ -808,10 +609,7 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
     let mut got = vec![0usize; ids.len()];
     let t0 = std::time::Instant::now();
     while got.iter().any(|&n| n < 50) {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "too few frames: {got:?}"
-        );
+        assert!(t0.elapsed() < Duration::from_secs(30), "too few frames: {got:?}");
         for (c, sub) in subs.iter().enumerate() {
             let _ = sub.wait(Duration::from_millis(5));
             while let Some(s) = sub.receive().unwrap() {
@@ -823,18 +621,9 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
                 let first = frames[c][0].0.sequence;
                 let k = ((h.sequence - first) % span) as usize;
                 let (m, data) = &frames[c][k];
-                assert_eq!(
-                    s.payload(),
-                    data.as_slice(),
-                    "{} seq {}",
-                    ids[c],
-                    h.sequence
-                );
+                assert_eq!(s.payload(), data.as_slice(), "{} seq {}", ids[c], h.sequence);
                 assert_eq!(h.flags, m.flags | flags::REPLAY);
-                assert_eq!(
-                    (h.width, h.height, h.payload_len as usize),
-                    (m.width, m.height, data.len())
-                );
+                assert_eq!((h.width, h.height, h.payload_len as usize), (m.width, m.height, data.len()));
                 if h.sequence < first + span {
                     assert_eq!(h.capture_mono_ns, m.capture.0);
                     assert_eq!(h.capture_realtime_ns, m.capture.0 as i64 + REALTIME_OFFSET);
@@ -862,45 +651,21 @@ fn gaitd_disk_full_shows_in_status_and_capture_goes_on() {
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     let failed = wait_recorder(&d, "failed");
-    let err = failed["taps"]["recorder"]["error"]
-        .as_str()
-        .unwrap()
-        .to_string();
-    assert!(
-        err.contains("disk full") && err.ends_with("run.mcap"),
-        "{err}"
-    );
+    let err = failed["taps"]["recorder"]["error"].as_str().unwrap().to_string();
+    assert!(err.contains("disk full") && err.ends_with("run.mcap"), "{err}");
     // Capture goes on: every camera keeps publishing after the recording ended.
-    let before: Vec<u64> = failed["cameras"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c["frames"].as_u64().unwrap())
-        .collect();
+    let before: Vec<u64> =
+        failed["cameras"].as_array().unwrap().iter().map(|c| c["frames"].as_u64().unwrap()).collect();
     std::thread::sleep(Duration::from_millis(700));
     let o = d.ctl(&["status"]);
-    assert!(
-        text(&o).contains("disk full"),
-        "gaitctl status shows the error: {}",
-        text(&o)
-    );
-    let v: serde_json::Value =
-        serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    assert!(text(&o).contains("disk full"), "gaitctl status shows the error: {}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
     assert_eq!(v["capturing"], true);
     for (c, b) in v["cameras"].as_array().unwrap().iter().zip(&before) {
-        assert!(
-            c["frames"].as_u64().unwrap() >= b + 30,
-            "{}: capture stalled after disk full",
-            c["id"]
-        );
+        assert!(c["frames"].as_u64().unwrap() >= b + 30, "{}: capture stalled after disk full", c["id"]);
         assert_eq!(c["lost"], 0, "{}", c["id"]);
     }
-    assert!(
-        v["taps"]["recorder"]["cameras"][0]["not_recorded"]
-            .as_u64()
-            .unwrap()
-            > 0
-    );
+    assert!(v["taps"]["recorder"]["cameras"][0]["not_recorded"].as_u64().unwrap() > 0);
     assert!(d.ctl(&["stop"]).status.success());
     // The file is closed and readable.
     let ix = Recording::open(&file).unwrap().index().unwrap();
@@ -923,16 +688,7 @@ mod fuzz_style {
             let dir = tempfile::tempdir().unwrap();
             let (toml, ids, frames) = synthetic_frames(dir.path(), 6);
             let path = dir.path().join("seed.mcap");
-            record(
-                &path,
-                &toml,
-                &ids,
-                &frames,
-                WriterOptions {
-                    chunk_bytes: 16 << 10,
-                    ..WriterOptions::default()
-                },
-            );
+            record(&path, &toml, &ids, &frames, WriterOptions { chunk_bytes: 16 << 10, ..WriterOptions::default() });
             let bytes = std::fs::read(&path).unwrap();
             (dir, bytes)
         })
@@ -949,11 +705,7 @@ mod fuzz_style {
     fn edit() -> impl Strategy<Value = Edit> {
         prop_oneof![
             (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Set(i, b)),
-            (
-                any::<usize>(),
-                proptest::collection::vec(any::<u8>(), 1..16)
-            )
-                .prop_map(|(i, v)| Edit::Insert(i, v)),
+            (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16)).prop_map(|(i, v)| Edit::Insert(i, v)),
             (any::<usize>(), 1usize..64).prop_map(|(i, n)| Edit::Remove(i, n)),
             any::<usize>().prop_map(Edit::Cut),
         ]
@@ -993,4 +745,45 @@ mod fuzz_style {
             }
         }
     }
+}
+
+#[test]
+fn framesets_of_the_sync_engine_are_recorded_through_the_sink() {
+    use gaitrig::sync::frameset::{Frameset, camera_flags};
+    use gaitrig::sync::tap::FramesetSink;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fs.mcap");
+    let ids: Vec<String> = ["a", "b", "c"].iter().map(|s| s.to_string()).collect();
+    let clock = Arc::new(MockClock::new(MonoNs(0), 0));
+    let opts = RecorderOptions { slots: 4, slot_bytes: 4096, ..RecorderOptions::default() };
+    let rec = Recorder::start(&path, "", &ids, opts, clock).unwrap();
+    let (tx, rx) = crossbeam_channel::bounded::<Frameset>(8);
+    let mut sink = gaitrig::record::recorder::RecordingFramesetSink::new(rec.clone(), ids.clone(), Some(Box::new(tx)));
+    let mut fs = Frameset::empty(3, 16_666_667, 4_000_000);
+    fs.tick_id = 9;
+    fs.tick_mono_ns = 1_000_000_000;
+    for (i, seq) in [(0usize, 41u64), (2, 40)] {
+        fs.cameras[i].sequence = seq;
+        fs.cameras[i].capture_mono_ns = 999_000_000 + i as u64;
+        fs.cameras[i].exposure_mono_ns = 998_000_000 + i as u64;
+        fs.cameras[i].flags |= camera_flags::PRESENT;
+    }
+    fs.present = 2;
+    sink.publish(&fs).unwrap();
+    assert_eq!(rx.try_recv().unwrap().tick_id, 9, "the frameset is passed on");
+    drop(sink);
+    rec.capture_stopped();
+    assert_eq!(rec.finish().framesets, 1);
+    let r = Recording::open(&path).unwrap();
+    let ix = r.index().unwrap();
+    let m = ix.messages_on("/frameset").next().unwrap();
+    assert_eq!(m.log_time, 1_000_000_000);
+    let f = FramesetRecord::parse(r.message_bytes(m)).unwrap();
+    assert_eq!(f.tick, 9);
+    assert_eq!(
+        f.members.iter().map(|m| (m.camera.as_str(), m.sequence)).collect::<Vec<_>>(),
+        vec![("a", 41), ("c", 40)]
+    );
+    assert_eq!(f.members[1].exposure_ns, Some(998_000_002));
+    assert_eq!(f.missing, vec!["b".to_string()]);
 }

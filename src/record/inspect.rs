@@ -123,12 +123,8 @@ pub fn summarise(file: PathBuf, rec: &Recording, ix: &RecordingIndex) -> Inspect
                 last_sequence: seqs.last().copied(),
                 lost,
                 gaps,
-                recorder_dropped: stats
-                    .and_then(|m| m.get(&format!("{}.dropped", c.id)))
-                    .and_then(|v| v.parse().ok()),
-                fps: span
-                    .filter(|&s| s > 0)
-                    .map(|s| (c.frames.len() - 1) as f64 * 1e9 / s as f64),
+                recorder_dropped: stats.and_then(|m| m.get(&format!("{}.dropped", c.id))).and_then(|v| v.parse().ok()),
+                fps: span.filter(|&s| s > 0).map(|s| (c.frames.len() - 1) as f64 * 1e9 / s as f64),
                 bytes: c.frames.iter().map(|f| f.len as u64).sum(),
             }
         })
@@ -143,9 +139,7 @@ pub fn summarise(file: PathBuf, rec: &Recording, ix: &RecordingIndex) -> Inspect
         complete: ix.end.is_complete(),
         indexed: ix.summary,
         end: ix.end.clone(),
-        software: meta
-            .and_then(|m| m.get("software_version"))
-            .map(|v| format!("gaitrig {v}")),
+        software: meta.and_then(|m| m.get("software_version")).map(|v| format!("gaitrig {v}")),
         format_version: meta.and_then(|m| m.get("format_version")).cloned(),
         start_ns,
         end_ns,
@@ -159,12 +153,7 @@ pub fn summarise(file: PathBuf, rec: &Recording, ix: &RecordingIndex) -> Inspect
         calibrated_cameras: ix
             .channels
             .values()
-            .filter_map(|c| {
-                c.topic
-                    .strip_prefix("/cam/")?
-                    .strip_suffix("/calibration")
-                    .map(str::to_string)
-            })
+            .filter_map(|c| c.topic.strip_prefix("/cam/")?.strip_suffix("/calibration").map(str::to_string))
             .collect(),
         messages: ix.messages.len() as u64,
         chunks: ix.chunks as u64,
@@ -188,9 +177,7 @@ impl Inspection {
         let _ = writeln!(s, "size:       {:.1} MB", self.file_bytes as f64 / 1e6);
         let state = match &self.end {
             End::Complete if self.indexed => "complete, indexed".to_string(),
-            End::Complete => {
-                "complete, not indexed (run `gaitctl recover` to add the index)".to_string()
-            }
+            End::Complete => "complete, not indexed (run `gaitctl recover` to add the index)".to_string(),
             End::Truncated { good_len, reason } => format!(
                 "TRUNCATED: {reason}; read {good_len} of {} bytes (run `gaitctl recover` to fix it)",
                 self.file_bytes
@@ -198,35 +185,17 @@ impl Inspection {
         };
         let _ = writeln!(s, "state:      {state}");
         if let Some(v) = &self.software {
-            let _ = writeln!(
-                s,
-                "written by: {v} (recording format {})",
-                self.format_version.as_deref().unwrap_or("?")
-            );
+            let _ = writeln!(s, "written by: {v} (recording format {})", self.format_version.as_deref().unwrap_or("?"));
         }
         let _ = writeln!(s, "duration:   {:.3} s", self.duration_s);
-        let _ = writeln!(
-            s,
-            "chunks:     {}  messages: {}",
-            self.chunks, self.messages
-        );
+        let _ = writeln!(s, "chunks:     {}  messages: {}", self.chunks, self.messages);
         if self.salvaged > 0 {
-            let _ = writeln!(
-                s,
-                "salvaged:   {} messages from a half-written chunk",
-                self.salvaged
-            );
+            let _ = writeln!(s, "salvaged:   {} messages from a half-written chunk", self.salvaged);
         }
         let _ = writeln!(s, "cameras:    {}", self.cameras.len());
         for c in &self.cameras {
-            let fps = c
-                .fps
-                .map(|f| format!("{f:.2} fps"))
-                .unwrap_or_else(|| "-".into());
-            let dropped = c
-                .recorder_dropped
-                .map(|d| format!(" (recorder dropped {d})"))
-                .unwrap_or_default();
+            let fps = c.fps.map(|f| format!("{f:.2} fps")).unwrap_or_else(|| "-".into());
+            let dropped = c.recorder_dropped.map(|d| format!(" (recorder dropped {d})")).unwrap_or_default();
             let _ = writeln!(
                 s,
                 "  {:<10} {}x{}  frames {:>7}  lost {:>5} in {} gaps{}  {}  {:.1} MB",
@@ -243,11 +212,7 @@ impl Inspection {
         }
         let _ = writeln!(s, "framesets:  {}", self.framesets);
         let _ = writeln!(s, "triggers:   {}", self.trigger_events);
-        let cal = if self.calibrated_cameras.is_empty() {
-            "none".into()
-        } else {
-            self.calibrated_cameras.join(", ")
-        };
+        let cal = if self.calibrated_cameras.is_empty() { "none".into() } else { self.calibrated_cameras.join(", ") };
         let _ = writeln!(s, "calibrated: {cal}");
         s
     }

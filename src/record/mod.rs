@@ -76,10 +76,7 @@ pub fn frame_flags_topic(camera_id: &str) -> String {
 
 /// The camera id of a frame topic, if it is one.
 pub fn camera_of_topic(topic: &str) -> Option<&str> {
-    topic
-        .strip_prefix("/cam/")?
-        .strip_suffix("/mjpeg")
-        .filter(|id| !id.is_empty() && !id.contains('/'))
+    topic.strip_prefix("/cam/")?.strip_suffix("/mjpeg").filter(|id| !id.is_empty() && !id.contains('/'))
 }
 
 /// Errors of recording, reading and recovering. Each names the file, last.
@@ -148,14 +145,10 @@ impl RecordError {
     pub fn is_disk_full(&self) -> bool {
         let io = match self {
             RecordError::Io { source, .. } => Some(source),
-            RecordError::Mcap {
-                source: mcap::McapError::Io(e),
-                ..
-            } => Some(e),
+            RecordError::Mcap { source: mcap::McapError::Io(e), .. } => Some(e),
             _ => None,
         };
-        io.and_then(|e| e.raw_os_error())
-            .is_some_and(|c| c == libc::ENOSPC || c == libc::EDQUOT)
+        io.and_then(|e| e.raw_os_error()).is_some_and(|c| c == libc::ENOSPC || c == libc::EDQUOT)
     }
 }
 

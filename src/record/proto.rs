@@ -93,10 +93,7 @@ pub struct CameraCalibration {
 
 /// A protobuf `Timestamp` from ns since the Unix epoch.
 pub fn timestamp(ns: i64) -> prost_types::Timestamp {
-    prost_types::Timestamp {
-        seconds: ns.div_euclid(1_000_000_000),
-        nanos: ns.rem_euclid(1_000_000_000) as i32,
-    }
+    prost_types::Timestamp { seconds: ns.div_euclid(1_000_000_000), nanos: ns.rem_euclid(1_000_000_000) as i32 }
 }
 
 /// Builds a `foxglove.CameraCalibration` for one camera from OpenCV's model:
@@ -121,14 +118,8 @@ pub fn camera_calibration(
     frame_id: &str,
     time_ns: i64,
 ) -> CameraCalibration {
-    let model = if d.len() > 5 {
-        "rational_polynomial"
-    } else {
-        "plumb_bob"
-    };
-    let p = vec![
-        k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0,
-    ];
+    let model = if d.len() > 5 { "rational_polynomial" } else { "plumb_bob" };
+    let p = vec![k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0];
     CameraCalibration {
         timestamp: Some(timestamp(time_ns)),
         frame_id: frame_id.to_string(),
@@ -147,13 +138,7 @@ pub fn encode_calibration(c: &CameraCalibration) -> Vec<u8> {
     c.encode_to_vec()
 }
 
-fn field(
-    name: &str,
-    number: i32,
-    ty: Type,
-    label: Label,
-    type_name: Option<&str>,
-) -> FieldDescriptorProto {
+fn field(name: &str, number: i32, ty: Type, label: Label, type_name: Option<&str>) -> FieldDescriptorProto {
     FieldDescriptorProto {
         name: Some(name.to_string()),
         number: Some(number),
@@ -198,20 +183,12 @@ fn timestamp_file() -> FileDescriptorProto {
     }
 }
 
-fn foxglove_file(
-    file: &str,
-    message: &str,
-    fields: Vec<FieldDescriptorProto>,
-) -> FileDescriptorProto {
+fn foxglove_file(file: &str, message: &str, fields: Vec<FieldDescriptorProto>) -> FileDescriptorProto {
     FileDescriptorProto {
         name: Some(format!("foxglove/{file}")),
         package: Some("foxglove".into()),
         dependency: vec!["google/protobuf/timestamp.proto".into()],
-        message_type: vec![DescriptorProto {
-            name: Some(message.into()),
-            field: fields,
-            ..Default::default()
-        }],
+        message_type: vec![DescriptorProto { name: Some(message.into()), field: fields, ..Default::default() }],
         syntax: Some("proto3".into()),
         ..Default::default()
     }
@@ -231,10 +208,7 @@ pub fn compressed_image_schema() -> Vec<u8> {
             field("format", 3, Type::String, Label::Optional, None),
         ],
     );
-    FileDescriptorSet {
-        file: vec![timestamp_file(), file],
-    }
-    .encode_to_vec()
+    FileDescriptorSet { file: vec![timestamp_file(), file] }.encode_to_vec()
 }
 
 /// The `FileDescriptorSet` (serialized) of `foxglove.CameraCalibration`.
@@ -255,10 +229,7 @@ pub fn camera_calibration_schema() -> Vec<u8> {
             field("P", 8, Type::Double, rep, None),
         ],
     );
-    FileDescriptorSet {
-        file: vec![timestamp_file(), file],
-    }
-    .encode_to_vec()
+    FileDescriptorSet { file: vec![timestamp_file(), file] }.encode_to_vec()
 }
 
 fn put_varint(out: &mut [u8], pos: &mut usize, mut v: u64) -> Option<()> {
@@ -291,12 +262,7 @@ fn varint_len(v: u64) -> usize {
 /// `buf[start..IMAGE_PREFIX_RESERVE + payload_len]` is the whole message.
 /// Returns `start`, or `None` if the prefix does not fit (camera id too long)
 /// or `buf` is shorter than the reserve plus the payload.
-pub fn write_image_prefix(
-    buf: &mut [u8],
-    realtime_ns: i64,
-    frame_id: &str,
-    payload_len: usize,
-) -> Option<usize> {
+pub fn write_image_prefix(buf: &mut [u8], realtime_ns: i64, frame_id: &str, payload_len: usize) -> Option<usize> {
     if buf.len() < IMAGE_PREFIX_RESERVE + payload_len {
         return None;
     }
@@ -393,10 +359,7 @@ impl<'a> Wire<'a> {
     fn varint(&mut self, field: u64) -> Result<u64, WireError> {
         let mut v = 0u64;
         for i in 0..10 {
-            let b = *self
-                .buf
-                .get(self.pos)
-                .ok_or(WireError::Truncated { field })?;
+            let b = *self.buf.get(self.pos).ok_or(WireError::Truncated { field })?;
             self.pos += 1;
             v |= u64::from(b & 0x7F) << (7 * i);
             if b & 0x80 == 0 {
@@ -407,14 +370,8 @@ impl<'a> Wire<'a> {
     }
     fn take(&mut self, n: u64, field: u64) -> Result<&'a [u8], WireError> {
         let n = usize::try_from(n).map_err(|_| WireError::Truncated { field })?;
-        let end = self
-            .pos
-            .checked_add(n)
-            .ok_or(WireError::Truncated { field })?;
-        let s = self
-            .buf
-            .get(self.pos..end)
-            .ok_or(WireError::Truncated { field })?;
+        let end = self.pos.checked_add(n).ok_or(WireError::Truncated { field })?;
+        let s = self.buf.get(self.pos..end).ok_or(WireError::Truncated { field })?;
         self.pos = end;
         Ok(s)
     }
@@ -435,10 +392,7 @@ impl<'a> Wire<'a> {
                 }
                 5 => Ok(self.take(4, field)?),
                 _ => {
-                    return Err(WireError::WireType {
-                        field,
-                        wire_type: wt,
-                    });
+                    return Err(WireError::WireType { field, wire_type: wt });
                 }
             };
             Ok((field, value))
@@ -453,12 +407,7 @@ fn utf8(bytes: &[u8], field: u64) -> Result<&str, WireError> {
 /// Decodes a `foxglove.CompressedImage` without copying or allocating; unknown
 /// fields are skipped, as protobuf requires.
 pub fn parse_compressed_image(msg: &[u8]) -> Result<CompressedImageView<'_>, WireError> {
-    let mut view = CompressedImageView {
-        timestamp_ns: None,
-        frame_id: "",
-        format: "",
-        data: &[],
-    };
+    let mut view = CompressedImageView { timestamp_ns: None, frame_id: "", format: "", data: &[] };
     let mut w = Wire { buf: msg, pos: 0 };
     while let Some(f) = w.next_field() {
         match f? {
@@ -495,11 +444,7 @@ mod tests {
         assert_eq!(set.file.len(), 2);
         assert_eq!(set.file[1].package(), "foxglove");
         assert_eq!(set.file[1].message_type[0].name(), "CompressedImage");
-        let numbers: Vec<i32> = set.file[1].message_type[0]
-            .field
-            .iter()
-            .map(|f| f.number())
-            .collect();
+        let numbers: Vec<i32> = set.file[1].message_type[0].field.iter().map(|f| f.number()).collect();
         assert_eq!(numbers, vec![1, 4, 2, 3]);
         let cal = FileDescriptorSet::decode(camera_calibration_schema().as_slice()).unwrap();
         assert_eq!(cal.file[1].message_type[0].field.len(), 9);
@@ -516,13 +461,7 @@ mod tests {
         let k = [1.0, 0.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 1.0];
         let c = camera_calibration(&k, &[0.0; 8], 640, 480, "c", -1);
         assert_eq!(c.distortion_model, "rational_polynomial");
-        assert_eq!(
-            c.timestamp,
-            Some(prost_types::Timestamp {
-                seconds: -1,
-                nanos: 999_999_999
-            })
-        );
+        assert_eq!(c.timestamp, Some(prost_types::Timestamp { seconds: -1, nanos: 999_999_999 }));
         let buf = encode_calibration(&c);
         assert_eq!(CameraCalibration::decode(buf.as_slice()).unwrap(), c);
     }

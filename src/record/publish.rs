@@ -75,16 +75,8 @@ pub fn publish_recording(
     stop: &AtomicBool,
 ) -> Result<ReplayReport, ReplayError> {
     let ix = file.index();
-    let largest = ix
-        .cameras
-        .iter()
-        .flat_map(|c| c.frames.iter().map(|f| f.len))
-        .max()
-        .unwrap_or(0);
-    let sizing = ServiceSizing {
-        max_payload_bytes: sizing.max_payload_bytes.max(largest),
-        ..sizing
-    };
+    let largest = ix.cameras.iter().flat_map(|c| c.frames.iter().map(|f| f.len)).max().unwrap_or(0);
+    let sizing = ServiceSizing { max_payload_bytes: sizing.max_payload_bytes.max(largest), ..sizing };
     let node = node("gaitctl-replay")?;
     let publishers = ix
         .cameras
@@ -96,13 +88,7 @@ pub fn publish_recording(
     let pacer = *file.pacer();
     let rec = file.recording();
     let mut prev_seq: Vec<Option<u64>> = vec![None; ix.cameras.len()];
-    let mut report = ReplayReport {
-        frames: 0,
-        bytes: 0,
-        dropped: 0,
-        passes: 0,
-        elapsed_ns: 0,
-    };
+    let mut report = ReplayReport { frames: 0, bytes: 0, dropped: 0, passes: 0, elapsed_ns: 0 };
     let start = file.origin();
     let mut pass = 0u64;
     'outer: loop {
@@ -110,11 +96,9 @@ pub fn publish_recording(
             if stop.load(Ordering::Relaxed) {
                 break 'outer;
             }
-            let (Some(track), Some(publisher), Some(meta)) = (
-                ix.cameras.get(c),
-                publishers.get(c),
-                file.frame_meta(c, i, pass),
-            ) else {
+            let (Some(track), Some(publisher), Some(meta)) =
+                (ix.cameras.get(c), publishers.get(c), file.frame_meta(c, i, pass))
+            else {
                 continue;
             };
             let Some(f) = track.frames.get(i) else {
@@ -124,20 +108,14 @@ pub fn publish_recording(
                 clock.sleep_until(due);
             }
             let lost_before = match prev_seq[c] {
-                Some(p) if meta.sequence > p + 1 => {
-                    (meta.sequence - p - 1).min(u64::from(u32::MAX)) as u32
-                }
+                Some(p) if meta.sequence > p + 1 => (meta.sequence - p - 1).min(u64::from(u32::MAX)) as u32,
                 _ => 0,
             };
             prev_seq[c] = Some(meta.sequence);
-            let realtime_offset = if f.realtime_ns != 0 {
-                f.realtime_ns - f.capture.0 as i64
-            } else {
-                0
-            };
+            let realtime_offset = if f.realtime_ns != 0 { f.realtime_ns - f.capture.0 as i64 } else { 0 };
             file.check(f)?;
             let data = rec.frame_bytes(f);
-            match publisher.publish(&meta, lost_before, realtime_offset, data, &**clock) {
+            match publisher.publish(&meta, lost_before, realtime_offset, data, clock.now()) {
                 Ok(_) => {
                     report.frames += 1;
                     report.bytes += data.len() as u64;

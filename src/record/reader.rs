@@ -43,10 +43,7 @@ pub struct IndexOptions {
 
 impl Default for IndexOptions {
     fn default() -> Self {
-        IndexOptions {
-            verify_crc: true,
-            salvage: false,
-        }
+        IndexOptions { verify_crc: true, salvage: false }
     }
 }
 
@@ -58,10 +55,7 @@ pub struct Recording {
 
 impl std::fmt::Debug for Recording {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Recording")
-            .field("path", &self.path)
-            .field("len", &self.map.len())
-            .finish()
+        f.debug_struct("Recording").field("path", &self.path).field("len", &self.map.len()).finish()
     }
 }
 
@@ -181,10 +175,7 @@ impl ChunkRef {
         if crc != self.crc {
             return Err(RecordError::Corrupt {
                 offset: self.record_offset as u64,
-                detail: format!(
-                    "chunk CRC is {crc:08x}, the chunk says {:08x} (flipped bytes?)",
-                    self.crc
-                ),
+                detail: format!("chunk CRC is {crc:08x}, the chunk says {:08x} (flipped bytes?)", self.crc),
                 path: path.to_path_buf(),
             });
         }
@@ -256,24 +247,13 @@ pub struct RecordingIndex {
 impl RecordingIndex {
     /// Messages on a topic.
     pub fn messages_on<'a>(&'a self, topic: &'a str) -> impl Iterator<Item = &'a MessageRef> + 'a {
-        let ids: Vec<u16> = self
-            .channels
-            .values()
-            .filter(|c| c.topic == topic)
-            .map(|c| c.id)
-            .collect();
-        self.messages
-            .iter()
-            .filter(move |m| ids.contains(&m.channel_id))
+        let ids: Vec<u16> = self.channels.values().filter(|c| c.topic == topic).map(|c| c.id).collect();
+        self.messages.iter().filter(move |m| ids.contains(&m.channel_id))
     }
 
     /// A metadata record by name (the last one of that name).
     pub fn metadata_named(&self, name: &str) -> Option<&BTreeMap<String, String>> {
-        self.metadata
-            .iter()
-            .rev()
-            .find(|m| m.name == name)
-            .map(|m| &m.metadata)
+        self.metadata.iter().rev().find(|m| m.name == name).map(|m| &m.metadata)
     }
 
     /// The camera track of an id.
@@ -341,11 +321,7 @@ struct Walker<'a> {
 
 impl<'a> Walker<'a> {
     fn corrupt(&self, offset: usize, detail: String) -> RecordError {
-        RecordError::Corrupt {
-            offset: offset as u64,
-            detail,
-            path: self.path.to_path_buf(),
-        }
+        RecordError::Corrupt { offset: offset as u64, detail, path: self.path.to_path_buf() }
     }
 
     fn offset_of(&self, s: &[u8]) -> usize {
@@ -353,12 +329,8 @@ impl<'a> Walker<'a> {
     }
 
     fn parse(&self, opcode: u8, body: &'a [u8], at: usize) -> Result<Record<'a>, RecordError> {
-        mcap::read::parse_record(opcode, body).map_err(|e| {
-            self.corrupt(
-                at,
-                format!("{} record does not parse ({e})", op_name(opcode)),
-            )
-        })
+        mcap::read::parse_record(opcode, body)
+            .map_err(|e| self.corrupt(at, format!("{} record does not parse ({e})", op_name(opcode))))
     }
 
     /// Handles a record that may appear in the data section or in a chunk.
@@ -373,12 +345,7 @@ impl<'a> Walker<'a> {
                 }
                 self.ix.schemas.insert(
                     header.id,
-                    SchemaInfo {
-                        id: header.id,
-                        name: header.name,
-                        encoding: header.encoding,
-                        data: data.into_owned(),
-                    },
+                    SchemaInfo { id: header.id, name: header.name, encoding: header.encoding, data: data.into_owned() },
                 );
             }
             op::CHANNEL => {
@@ -386,24 +353,15 @@ impl<'a> Walker<'a> {
                     return Ok(());
                 };
                 if c.schema_id != 0 && !self.ix.schemas.contains_key(&c.schema_id) {
-                    return Err(self.corrupt(
-                        at,
-                        format!("channel {} uses unknown schema {}", c.topic, c.schema_id),
-                    ));
+                    return Err(self.corrupt(at, format!("channel {} uses unknown schema {}", c.topic, c.schema_id)));
                 }
                 if self.ix.channels.contains_key(&c.id) {
                     return Ok(()); // repeated (e.g. in the summary)
                 }
                 let schema = self.ix.schemas.get(&c.schema_id);
-                let is_frames = schema
-                    .is_some_and(|s| s.name == proto::COMPRESSED_IMAGE && s.encoding == "protobuf");
+                let is_frames = schema.is_some_and(|s| s.name == proto::COMPRESSED_IMAGE && s.encoding == "protobuf");
                 if let (true, Some(id)) = (is_frames, super::camera_of_topic(&c.topic)) {
-                    let num = |k: &str| {
-                        c.metadata
-                            .get(k)
-                            .and_then(|v| v.parse::<u64>().ok())
-                            .unwrap_or(0)
-                    };
+                    let num = |k: &str| c.metadata.get(k).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
                     self.camera_of_channel.insert(c.id, self.ix.cameras.len());
                     self.ix.cameras.push(CameraTrack {
                         id: id.to_string(),
@@ -435,24 +393,13 @@ impl<'a> Walker<'a> {
                     return Ok(());
                 };
                 if !self.ix.channels.contains_key(&header.channel_id) {
-                    return Err(self.corrupt(
-                        at,
-                        format!("message on unknown channel {}", header.channel_id),
-                    ));
+                    return Err(self.corrupt(at, format!("message on unknown channel {}", header.channel_id)));
                 }
                 let offset = self.offset_of(data);
                 if let Some(&cam) = self.camera_of_channel.get(&header.channel_id) {
                     let img = proto::parse_compressed_image(data).map_err(|e| {
-                        let id = self
-                            .ix
-                            .cameras
-                            .get(cam)
-                            .map(|c| c.id.as_str())
-                            .unwrap_or("?");
-                        self.corrupt(
-                            at,
-                            format!("frame of camera {id} is not a CompressedImage ({e})"),
-                        )
+                        let id = self.ix.cameras.get(cam).map(|c| c.id.as_str()).unwrap_or("?");
+                        self.corrupt(at, format!("frame of camera {id} is not a CompressedImage ({e})"))
                     })?;
                     if let Some(track) = self.ix.cameras.get_mut(cam) {
                         let prev = track.frames.last().map(|f| f.sequence);
@@ -461,8 +408,7 @@ impl<'a> Walker<'a> {
                             capture: MonoNs(header.log_time),
                             publish_mono_ns: header.publish_time,
                             realtime_ns: img.timestamp_ns.unwrap_or(0),
-                            offset: (img.data.as_ptr() as usize)
-                                .wrapping_sub(self.base.as_ptr() as usize),
+                            offset: (img.data.as_ptr() as usize).wrapping_sub(self.base.as_ptr() as usize),
                             len: img.data.len(),
                             flags: track.flags,
                             chunk: self.current_chunk,
@@ -482,10 +428,7 @@ impl<'a> Walker<'a> {
                 let Record::Metadata(m) = self.parse(opcode, body, at)? else {
                     return Ok(());
                 };
-                self.ix.metadata.push(MetadataRecord {
-                    name: m.name,
-                    metadata: m.metadata,
-                });
+                self.ix.metadata.push(MetadataRecord { name: m.name, metadata: m.metadata });
             }
             _ => {}
         }
@@ -502,10 +445,7 @@ impl<'a> Walker<'a> {
                 if partial {
                     break;
                 }
-                return Err(self.corrupt(
-                    at,
-                    "a record inside a chunk runs past the chunk's end".into(),
-                ));
+                return Err(self.corrupt(at, "a record inside a chunk runs past the chunk's end".into()));
             };
             if matches!(opcode, op::CHUNK | op::HEADER | op::FOOTER | op::DATA_END) {
                 return Err(self.corrupt(at, format!("{} record inside a chunk", op_name(opcode))));
@@ -524,10 +464,7 @@ impl<'a> Walker<'a> {
         };
         if !header.compression.is_empty() {
             return Err(RecordError::Unsupported {
-                detail: format!(
-                    "{} chunk compression (chunk at byte {at})",
-                    header.compression
-                ),
+                detail: format!("{} chunk compression (chunk at byte {at})", header.compression),
                 path: self.path.to_path_buf(),
             });
         }
@@ -535,14 +472,9 @@ impl<'a> Walker<'a> {
             return Ok(());
         };
         if header.uncompressed_size != data.len() as u64 {
-            return Err(self.corrupt(
-                at,
-                format!(
-                    "chunk says {} bytes but holds {}",
-                    header.uncompressed_size,
-                    data.len()
-                ),
-            ));
+            return Err(
+                self.corrupt(at, format!("chunk says {} bytes but holds {}", header.uncompressed_size, data.len()))
+            );
         }
         let chunk = ChunkRef {
             record_offset: at,
@@ -568,11 +500,7 @@ impl<'a> Walker<'a> {
         let Some(rest) = self.base.get(at + 9..) else {
             return 0;
         };
-        let Some(name_len) = rest
-            .get(28..32)
-            .and_then(|b| b.try_into().ok())
-            .map(u32::from_le_bytes)
-        else {
+        let Some(name_len) = rest.get(28..32).and_then(|b| b.try_into().ok()).map(u32::from_le_bytes) else {
             return 0;
         };
         if name_len != 0 {
@@ -590,9 +518,7 @@ impl<'a> Walker<'a> {
     fn walk(mut self) -> Result<RecordingIndex, RecordError> {
         let buf = self.base;
         if buf.len() < 8 || &buf[..8] != mcap::MAGIC {
-            return Err(RecordError::NotMcap {
-                path: self.path.to_path_buf(),
-            });
+            return Err(RecordError::NotMcap { path: self.path.to_path_buf() });
         }
         let ends_with_magic = buf.len() >= 16 && &buf[buf.len() - 8..] == mcap::MAGIC;
         let mut pos = 8;
@@ -603,13 +529,9 @@ impl<'a> Walker<'a> {
                 let reason = if data_end {
                     "the file ends in its summary section, before the footer".to_string()
                 } else {
-                    "the file ends without Data End and footer (the recording was interrupted)"
-                        .to_string()
+                    "the file ends without Data End and footer (the recording was interrupted)".to_string()
                 };
-                self.ix.end = End::Truncated {
-                    good_len: pos as u64,
-                    reason,
-                };
+                self.ix.end = End::Truncated { good_len: pos as u64, reason };
                 break;
             }
             let Some((opcode, body, next)) = frame(buf, pos) else {
@@ -622,9 +544,7 @@ impl<'a> Walker<'a> {
                 }
                 self.ix.end = End::Truncated {
                     good_len: pos as u64,
-                    reason: format!(
-                        "the {name} at byte {pos} is incomplete (the recording was interrupted)"
-                    ),
+                    reason: format!("the {name} at byte {pos} is incomplete (the recording was interrupted)"),
                 };
                 break;
             };
@@ -648,10 +568,7 @@ impl<'a> Walker<'a> {
                         break;
                     };
                     if buf.get(next..) != Some(mcap::MAGIC) {
-                        return Err(self.corrupt(
-                            next,
-                            "the footer is not followed by the closing magic".into(),
-                        ));
+                        return Err(self.corrupt(next, "the footer is not followed by the closing magic".into()));
                     }
                     self.ix.summary = f.summary_start != 0;
                     self.ix.end = End::Complete;
@@ -673,10 +590,7 @@ impl<'a> Walker<'a> {
             .channels
             .values()
             .filter_map(|c| {
-                let id = c
-                    .topic
-                    .strip_prefix("/cam/")?
-                    .strip_suffix("/frame_flags")?;
+                let id = c.topic.strip_prefix("/cam/")?.strip_suffix("/frame_flags")?;
                 Some((c.id, id.to_string()))
             })
             .collect();
@@ -688,11 +602,8 @@ impl<'a> Walker<'a> {
                 let Some(bytes) = self.base.get(m.offset..m.offset + m.len) else {
                     continue;
                 };
-                let Ok(rec) = serde_json::from_slice::<super::schema::FrameFlagsRecord>(bytes)
-                else {
-                    return Err(
-                        self.corrupt(m.offset, format!("frame flags of camera {id} do not parse"))
-                    );
+                let Ok(rec) = serde_json::from_slice::<super::schema::FrameFlagsRecord>(bytes) else {
+                    return Err(self.corrupt(m.offset, format!("frame flags of camera {id} do not parse")));
                 };
                 let t = MonoNs(m.log_time);
                 if let Ok(i) = track.frames.binary_search_by_key(&t, |f| f.capture)
@@ -704,20 +615,14 @@ impl<'a> Walker<'a> {
             }
         }
         // Rig order, whatever camera's first frame came first.
-        self.ix
-            .cameras
-            .sort_by(|a, b| (a.camera_index, &a.id).cmp(&(b.camera_index, &b.id)));
+        self.ix.cameras.sort_by(|a, b| (a.camera_index, &a.id).cmp(&(b.camera_index, &b.id)));
         Ok(self.ix)
     }
 }
 
 /// Indexes a recording held in memory (`path` only names it in errors).
 /// Offsets in the index are relative to `bytes`. The fuzz target uses this.
-pub fn index_bytes(
-    bytes: &[u8],
-    path: &Path,
-    opts: IndexOptions,
-) -> Result<RecordingIndex, RecordError> {
+pub fn index_bytes(bytes: &[u8], path: &Path, opts: IndexOptions) -> Result<RecordingIndex, RecordError> {
     let w = Walker {
         base: bytes,
         path,
@@ -735,10 +640,7 @@ pub fn index_bytes(
             chunk_table: Vec::new(),
             salvaged: 0,
             summary: false,
-            end: End::Truncated {
-                good_len: 0,
-                reason: String::new(),
-            },
+            end: End::Truncated { good_len: 0, reason: String::new() },
         },
         camera_of_channel: BTreeMap::new(),
         current_chunk: NO_CHUNK,
@@ -749,21 +651,14 @@ pub fn index_bytes(
 impl Recording {
     /// Memory-maps a recording.
     pub fn open(path: &Path) -> Result<Recording, RecordError> {
-        let io = |source| RecordError::Io {
-            action: "cannot open recording",
-            source,
-            path: path.to_path_buf(),
-        };
+        let io = |source| RecordError::Io { action: "cannot open recording", source, path: path.to_path_buf() };
         let file = File::open(path).map_err(io)?;
         // SAFETY: the map is read-only and private to this process. Recordings are
         // written once and then only read; a file that another process shortens
         // while it is mapped would fault (SIGBUS), which no safe API can prevent.
         // `recover` never shortens in place: it renames a new file over the old.
         let map = unsafe { Mmap::map(&file) }.map_err(io)?;
-        Ok(Recording {
-            path: path.to_path_buf(),
-            map,
-        })
+        Ok(Recording { path: path.to_path_buf(), map })
     }
 
     /// The file.
@@ -794,16 +689,12 @@ impl Recording {
 
     /// The JPEG of a frame (empty if the reference is not from this file).
     pub fn frame_bytes(&self, f: &FrameRef) -> &[u8] {
-        self.map
-            .get(f.offset..f.offset.saturating_add(f.len))
-            .unwrap_or(&[])
+        self.map.get(f.offset..f.offset.saturating_add(f.len)).unwrap_or(&[])
     }
 
     /// The data of a message (empty if the reference is not from this file).
     pub fn message_bytes(&self, m: &MessageRef) -> &[u8] {
-        self.map
-            .get(m.offset..m.offset.saturating_add(m.len))
-            .unwrap_or(&[])
+        self.map.get(m.offset..m.offset.saturating_add(m.len)).unwrap_or(&[])
     }
 }
 

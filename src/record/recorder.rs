@@ -90,11 +90,7 @@ impl RecorderOptions {
     /// being starved of CPU (e.g. by undistortion workers) for that long.
     pub fn for_rig(total_fps: u32, max_payload_bytes: usize) -> RecorderOptions {
         let slots = ((total_fps as usize * 6).div_ceil(10)).clamp(16, 256);
-        RecorderOptions {
-            slots,
-            slot_bytes: max_payload_bytes + proto::IMAGE_PREFIX_RESERVE,
-            ..Default::default()
-        }
+        RecorderOptions { slots, slot_bytes: max_payload_bytes + proto::IMAGE_PREFIX_RESERVE, ..Default::default() }
     }
 }
 
@@ -189,15 +185,8 @@ enum Side {
 
 #[derive(Debug)]
 enum Job {
-    Frame {
-        header: FrameHeader,
-        buf: Vec<u8>,
-    },
-    Side {
-        side: Side,
-        log_time: MonoNs,
-        buf: Vec<u8>,
-    },
+    Frame { header: FrameHeader, buf: Vec<u8> },
+    Side { side: Side, log_time: MonoNs, buf: Vec<u8> },
 }
 
 /// The side channels a producer can write to with [`Recorder::record_encoded`].
@@ -331,11 +320,7 @@ impl Recorder {
             calibrations: s.calibrations.load(Relaxed),
             side_dropped: s.side_dropped.load(Relaxed),
             unknown_camera: s.unknown_camera.load(Relaxed),
-            error: s
-                .error
-                .lock()
-                .map(|e| e.clone())
-                .unwrap_or_else(|p| p.into_inner().clone()),
+            error: s.error.lock().map(|e| e.clone()).unwrap_or_else(|p| p.into_inner().clone()),
         }
     }
 
@@ -358,10 +343,7 @@ impl Recorder {
         let last = cam.last_warn_ns.load(Relaxed);
         let first = !cam.warned.swap(true, Relaxed);
         if (first || now.saturating_sub(last) >= self.shared.warn_interval_ns)
-            && cam
-                .last_warn_ns
-                .compare_exchange(last, now, Relaxed, Relaxed)
-                .is_ok()
+            && cam.last_warn_ns.compare_exchange(last, now, Relaxed, Relaxed).is_ok()
         {
             tracing::warn!(
                 camera = id,
@@ -386,18 +368,10 @@ impl Recorder {
             buf.clear();
             buf.shrink_to(self.shared.side_slot_bytes);
             // An empty job only hands the buffer back to the pool.
-            let _ = self.jobs.try_send(Job::Side {
-                side: Side::Frameset,
-                log_time,
-                buf,
-            });
+            let _ = self.jobs.try_send(Job::Side { side: Side::Frameset, log_time, buf });
             return false;
         }
-        match self.jobs.try_send(Job::Side {
-            side,
-            log_time,
-            buf,
-        }) {
+        match self.jobs.try_send(Job::Side { side, log_time, buf }) {
             Ok(()) => true,
             Err(_) => {
                 self.shared.side_dropped.fetch_add(1, Relaxed);
@@ -421,16 +395,12 @@ impl Recorder {
 
     /// Records a frameset (log time = its tick time).
     pub fn record_frameset(&self, f: &schema::FramesetRecord) -> bool {
-        self.side(Side::Frameset, MonoNs(f.tick_ns), |buf| {
-            serde_json::to_writer(&mut *buf, f).is_ok()
-        })
+        self.side(Side::Frameset, MonoNs(f.tick_ns), |buf| serde_json::to_writer(&mut *buf, f).is_ok())
     }
 
     /// Records a trigger event (log time = its time).
     pub fn record_trigger(&self, t: &schema::TriggerRecord) -> bool {
-        self.side(Side::Trigger, MonoNs(t.t_ns), |buf| {
-            serde_json::to_writer(&mut *buf, t).is_ok()
-        })
+        self.side(Side::Trigger, MonoNs(t.t_ns), |buf| serde_json::to_writer(&mut *buf, t).is_ok())
     }
 
     /// Records a camera's calibration (see [`proto::camera_calibration`]) at `log_time`.
@@ -454,10 +424,7 @@ fn raise_priority() {
         libc::setpriority(libc::PRIO_PROCESS, tid, -10)
     };
     if rc != 0 {
-        tracing::debug!(
-            "recorder thread keeps normal priority (setpriority: {})",
-            std::io::Error::last_os_error()
-        );
+        tracing::debug!("recorder thread keeps normal priority (setpriority: {})", std::io::Error::last_os_error());
     }
 }
 
@@ -477,6 +444,43 @@ impl Drop for Recorder {
     }
 }
 
+/// A frameset sink of the sync engine that records every frameset on
+/// `/frameset` and hands it on to the next sink (e.g. the iceoryx2 publisher).
+/// Recording never fails the frameset: a full side queue is counted in
+/// [`RecorderStats::side_dropped`].
+pub struct RecordingFramesetSink {
+    recorder: Arc<Recorder>,
+    ids: Vec<String>,
+    next: Option<Box<dyn crate::sync::tap::FramesetSink>>,
+}
+
+impl std::fmt::Debug for RecordingFramesetSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RecordingFramesetSink").field("file", &self.recorder.path()).finish_non_exhaustive()
+    }
+}
+
+impl RecordingFramesetSink {
+    /// Records into `recorder`, then passes framesets to `next`.
+    pub fn new(
+        recorder: Arc<Recorder>,
+        ids: Vec<String>,
+        next: Option<Box<dyn crate::sync::tap::FramesetSink>>,
+    ) -> RecordingFramesetSink {
+        RecordingFramesetSink { recorder, ids, next }
+    }
+}
+
+impl crate::sync::tap::FramesetSink for RecordingFramesetSink {
+    fn publish(&mut self, fs: &crate::sync::frameset::Frameset) -> Result<(), crate::sync::SyncError> {
+        self.recorder.record_frameset(&schema::FramesetRecord::from_frameset(fs, &self.ids));
+        match &mut self.next {
+            Some(n) => n.publish(fs),
+            None => Ok(()),
+        }
+    }
+}
+
 /// The daemon's tap factory: a run started with `record = Some(file)` gets a
 /// recorder for the rig's cameras, sized by [`RecorderOptions::for_rig`],
 /// with the rig configuration (as TOML) in the file's metadata.
@@ -485,17 +489,12 @@ pub fn tap_factory(clock: SharedClock) -> crate::daemon::TapFactory {
         let Some(path) = options.record.as_deref() else {
             return Ok(Vec::new());
         };
-        let tap_err = |message: String| crate::daemon::DaemonError::Tap {
-            what: "the recording".into(),
-            message,
-        };
-        let toml = toml::to_string(config)
-            .map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
+        let tap_err = |message: String| crate::daemon::DaemonError::Tap { what: "the recording".into(), message };
+        let toml = toml::to_string(config).map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
         let ids: Vec<String> = config.cameras.iter().map(|c| c.id.clone()).collect();
         let fps: u32 = config.cameras.iter().map(|c| c.mode.fps).sum();
         let opts = RecorderOptions::for_rig(fps, config.publish.max_payload_bytes);
-        let rec = Recorder::start(path, &toml, &ids, opts, clock.clone())
-            .map_err(|e| tap_err(e.to_string()))?;
+        let rec = Recorder::start(path, &toml, &ids, opts, clock.clone()).map_err(|e| tap_err(e.to_string()))?;
         Ok(vec![rec as Arc<dyn FrameTap>])
     })
 }
@@ -516,12 +515,7 @@ impl FrameTap for Recorder {
             return;
         }
         if payload.len() + proto::IMAGE_PREFIX_RESERVE > self.shared.slot_bytes {
-            self.drop_frame(
-                cam,
-                id,
-                header,
-                "the frame is larger than a recorder buffer",
-            );
+            self.drop_frame(cam, id, header, "the frame is larger than a recorder buffer");
             return;
         }
         let Ok(mut buf) = self.free.try_recv() else {
@@ -531,10 +525,7 @@ impl FrameTap for Recorder {
         buf.clear();
         buf.resize(proto::IMAGE_PREFIX_RESERVE, 0);
         buf.extend_from_slice(payload);
-        match self.jobs.try_send(Job::Frame {
-            header: *header,
-            buf,
-        }) {
+        match self.jobs.try_send(Job::Frame { header: *header, buf }) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 // The buffer goes with the job and is freed; the pool is one short
@@ -627,26 +618,13 @@ impl RecorderThread {
             return;
         }
         self.shared.closed.store(true, Relaxed);
-        let written: u64 = self
-            .shared
-            .cams
-            .iter()
-            .map(|c| c.written.load(Relaxed))
-            .sum();
+        let written: u64 = self.shared.cams.iter().map(|c| c.written.load(Relaxed)).sum();
         let sealed = self.writer.seal();
         let tail = match &sealed {
-            Ok(len) => format!(
-                "the file is closed and readable up to its last complete chunk ({len} bytes)"
-            ),
-            Err(s) => format!(
-                "the file is readable up to its last complete chunk; closing it failed too ({s})"
-            ),
+            Ok(len) => format!("the file is closed and readable up to its last complete chunk ({len} bytes)"),
+            Err(s) => format!("the file is readable up to its last complete chunk; closing it failed too ({s})"),
         };
-        let what = if e.is_disk_full() {
-            "disk full"
-        } else {
-            "write error"
-        };
+        let what = if e.is_disk_full() { "disk full" } else { "write error" };
         let msg = format!(
             "recording ended early ({what}) after {written} frames; capture continues; {tail}; free space and run `gaitctl recover` to index it: {e}"
         );
@@ -666,26 +644,15 @@ impl RecorderThread {
                 }
                 let _ = self.free.try_send(buf);
             }
-            Job::Side {
-                side,
-                log_time,
-                buf,
-            } => {
+            Job::Side { side, log_time, buf } => {
                 if !buf.is_empty() && !self.shared.closed.load(Relaxed) {
                     let now = self.clock.now();
                     let (res, counter) = match &side {
-                        Side::Frameset => (
-                            self.writer.write_frameset(log_time, &buf, now),
-                            &self.shared.framesets,
-                        ),
-                        Side::Trigger => (
-                            self.writer.write_trigger(log_time, &buf, now),
-                            &self.shared.triggers,
-                        ),
-                        Side::Calibration(id) => (
-                            self.writer.write_calibration(id, log_time, &buf, now),
-                            &self.shared.calibrations,
-                        ),
+                        Side::Frameset => (self.writer.write_frameset(log_time, &buf, now), &self.shared.framesets),
+                        Side::Trigger => (self.writer.write_trigger(log_time, &buf, now), &self.shared.triggers),
+                        Side::Calibration(id) => {
+                            (self.writer.write_calibration(id, log_time, &buf, now), &self.shared.calibrations)
+                        }
                     };
                     match res {
                         Ok(()) => {
@@ -706,8 +673,7 @@ impl RecorderThread {
 
     fn write_frame(&mut self, header: &FrameHeader, buf: &mut [u8]) -> Result<(), RecordError> {
         let idx = header.camera_index as usize;
-        let (Some(id), Some(slot)) = (self.shared.ids.get(idx), self.channels.get(idx).copied())
-        else {
+        let (Some(id), Some(slot)) = (self.shared.ids.get(idx), self.channels.get(idx).copied()) else {
             return Ok(());
         };
         let (channel, base_flags) = match slot {
@@ -730,8 +696,7 @@ impl RecorderThread {
             }
         };
         let len = buf.len() - proto::IMAGE_PREFIX_RESERVE;
-        let Some(start) = proto::write_image_prefix(buf, header.capture_realtime_ns, id, len)
-        else {
+        let Some(start) = proto::write_image_prefix(buf, header.capture_realtime_ns, id, len) else {
             return Err(RecordError::Setup {
                 detail: format!("camera id {id:?} is too long for the frame prefix"),
                 path: self.shared.path.clone(),
@@ -748,13 +713,7 @@ impl RecorderThread {
             now,
         )?;
         if header.flags != base_flags {
-            self.writer.write_frame_flags(
-                id,
-                MonoNs(header.capture_mono_ns),
-                header.sequence,
-                header.flags,
-                now,
-            )?;
+            self.writer.write_frame_flags(id, MonoNs(header.capture_mono_ns), header.sequence, header.flags, now)?;
         }
         if let Some(c) = self.shared.cams.get(idx) {
             c.written.fetch_add(1, Relaxed);

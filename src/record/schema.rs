@@ -11,7 +11,7 @@
 //! use gaitrig::record::schema::{FramesetMember, FramesetRecord};
 //! let f = FramesetRecord {
 //!     version: 1, tick: 7, tick_ns: 1_000,
-//!     members: vec![FramesetMember { camera: "cam0".into(), sequence: 3, capture_ns: 990 }],
+//!     members: vec![FramesetMember { camera: "cam0".into(), sequence: 3, capture_ns: 990, exposure_ns: None }],
 //!     missing: vec!["cam1".into()],
 //! };
 //! let text = serde_json::to_string(&f).unwrap();
@@ -40,7 +40,8 @@ pub const FRAMESET_SCHEMA: &str = r#"{
     "members": {"type": "array", "items": {"type": "object", "properties": {
       "camera": {"type": "string"},
       "sequence": {"type": "integer"},
-      "capture_ns": {"type": "integer", "description": "capture time, CLOCK_MONOTONIC ns"}
+      "capture_ns": {"type": "integer", "description": "capture time, CLOCK_MONOTONIC ns"},
+      "exposure_ns": {"type": "integer", "description": "offset-corrected exposure start, CLOCK_MONOTONIC ns"}
     }, "required": ["camera", "sequence", "capture_ns"]}},
     "missing": {"type": "array", "items": {"type": "string"}, "description": "cameras without a frame on this tick"}
   },
@@ -100,6 +101,9 @@ pub struct FramesetMember {
     pub sequence: u64,
     /// The frame's capture time, CLOCK_MONOTONIC ns.
     pub capture_ns: u64,
+    /// Its offset-corrected exposure start, CLOCK_MONOTONIC ns, if known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exposure_ns: Option<u64>,
 }
 
 /// A frameset as recorded (version 1).
@@ -156,18 +160,31 @@ pub enum SchemaError {
 }
 
 impl FramesetRecord {
+    /// The record of a frameset of the sync engine; `ids` are the rig's camera
+    /// ids by index.
+    pub fn from_frameset(fs: &crate::sync::frameset::Frameset, ids: &[String]) -> FramesetRecord {
+        let mut members = Vec::new();
+        let mut missing = Vec::new();
+        for (i, id) in ids.iter().enumerate().take(fs.camera_count as usize) {
+            match fs.cameras.get(i) {
+                Some(c) if fs.is_present(i) => members.push(FramesetMember {
+                    camera: id.clone(),
+                    sequence: c.sequence,
+                    capture_ns: c.capture_mono_ns,
+                    exposure_ns: Some(c.exposure_mono_ns),
+                }),
+                _ => missing.push(id.clone()),
+            }
+        }
+        FramesetRecord { version: SIDE_VERSION, tick: fs.tick_id, tick_ns: fs.tick_mono_ns, members, missing }
+    }
+
     /// Parses and checks the version.
     pub fn parse(bytes: &[u8]) -> Result<FramesetRecord, SchemaError> {
         let f: FramesetRecord =
-            serde_json::from_slice(bytes).map_err(|source| SchemaError::Json {
-                schema: FRAMESET,
-                source,
-            })?;
+            serde_json::from_slice(bytes).map_err(|source| SchemaError::Json { schema: FRAMESET, source })?;
         if f.version != SIDE_VERSION {
-            return Err(SchemaError::Version {
-                schema: FRAMESET,
-                found: f.version,
-            });
+            return Err(SchemaError::Version { schema: FRAMESET, found: f.version });
         }
         Ok(f)
     }
@@ -177,15 +194,9 @@ impl TriggerRecord {
     /// Parses and checks the version.
     pub fn parse(bytes: &[u8]) -> Result<TriggerRecord, SchemaError> {
         let t: TriggerRecord =
-            serde_json::from_slice(bytes).map_err(|source| SchemaError::Json {
-                schema: TRIGGER,
-                source,
-            })?;
+            serde_json::from_slice(bytes).map_err(|source| SchemaError::Json { schema: TRIGGER, source })?;
         if t.version != SIDE_VERSION {
-            return Err(SchemaError::Version {
-                schema: TRIGGER,
-                found: t.version,
-            });
+            return Err(SchemaError::Version { schema: TRIGGER, found: t.version });
         }
         Ok(t)
     }
@@ -207,10 +218,7 @@ mod tests {
     #[test]
     fn other_versions_are_rejected() {
         let t = br#"{"version":2,"t_ns":1,"source":"treadmill","kind":"rising"}"#;
-        assert!(matches!(
-            TriggerRecord::parse(t),
-            Err(SchemaError::Version { found: 2, .. })
-        ));
+        assert!(matches!(TriggerRecord::parse(t), Err(SchemaError::Version { found: 2, .. })));
         let ok = br#"{"version":1,"t_ns":1,"source":"treadmill","kind":"rising"}"#;
         assert_eq!(TriggerRecord::parse(ok).unwrap().value, None);
     }

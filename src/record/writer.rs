@@ -49,11 +49,7 @@ pub struct WriterOptions {
 
 impl Default for WriterOptions {
     fn default() -> Self {
-        WriterOptions {
-            chunk_bytes: 8 << 20,
-            chunk_max_ms: 500,
-            buffer_bytes: 1 << 20,
-        }
+        WriterOptions { chunk_bytes: 8 << 20, chunk_max_ms: 500, buffer_bytes: 1 << 20 }
     }
 }
 
@@ -95,100 +91,50 @@ const MAGIC: &[u8] = mcap::MAGIC;
 impl McapFileWriter {
     /// Creates the file (never overwriting one), writes the header, schemas,
     /// side channels and the `gaitrig.recording` metadata, and flushes them.
-    pub fn create(
-        path: &Path,
-        rig_config_toml: &str,
-        opts: WriterOptions,
-    ) -> Result<McapFileWriter, RecordError> {
-        let file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .map_err(|source| {
-                if source.kind() == std::io::ErrorKind::AlreadyExists {
-                    RecordError::Exists {
-                        path: path.to_path_buf(),
-                    }
-                } else {
-                    RecordError::Io {
-                        action: "cannot create recording",
-                        source,
-                        path: path.to_path_buf(),
-                    }
-                }
-            })?;
+    pub fn create(path: &Path, rig_config_toml: &str, opts: WriterOptions) -> Result<McapFileWriter, RecordError> {
+        let file = OpenOptions::new().write(true).create_new(true).open(path).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::AlreadyExists {
+                RecordError::Exists { path: path.to_path_buf() }
+            } else {
+                RecordError::Io { action: "cannot create recording", source, path: path.to_path_buf() }
+            }
+        })?;
         let probe = file.try_clone().map_err(|source| RecordError::Io {
             action: "cannot open recording",
             source,
             path: path.to_path_buf(),
         })?;
-        let mcap_err = |source| RecordError::Mcap {
-            source,
-            path: path.to_path_buf(),
-        };
+        let mcap_err = |source| RecordError::Mcap { source, path: path.to_path_buf() };
         let options = mcap::WriteOptions::new()
             .compression(None)
             // Chunk CRCs catch damage chunk by chunk; a data-section CRC would be
             // one more pass over every byte for no extra information.
             .calculate_data_section_crc(false)
             .chunk_size(Some(opts.chunk_bytes))
-            .library(format!(
-                "{}; mcap-rust {}",
-                software_version(),
-                mcap::VERSION
-            ));
-        let mut writer = options
-            .create(BufWriter::with_capacity(opts.buffer_bytes, file))
-            .map_err(mcap_err)?;
+            .library(format!("{}; mcap-rust {}", software_version(), mcap::VERSION));
+        let mut writer = options.create(BufWriter::with_capacity(opts.buffer_bytes, file)).map_err(mcap_err)?;
         let schema_image = writer
-            .add_schema(
-                proto::COMPRESSED_IMAGE,
-                "protobuf",
-                &proto::compressed_image_schema(),
-            )
+            .add_schema(proto::COMPRESSED_IMAGE, "protobuf", &proto::compressed_image_schema())
             .map_err(mcap_err)?;
         let schema_calibration = writer
-            .add_schema(
-                proto::CAMERA_CALIBRATION,
-                "protobuf",
-                &proto::camera_calibration_schema(),
-            )
+            .add_schema(proto::CAMERA_CALIBRATION, "protobuf", &proto::camera_calibration_schema())
             .map_err(mcap_err)?;
-        let schema_frameset = writer
-            .add_schema(
-                schema::FRAMESET,
-                "jsonschema",
-                schema::FRAMESET_SCHEMA.as_bytes(),
-            )
-            .map_err(mcap_err)?;
-        let schema_trigger = writer
-            .add_schema(
-                schema::TRIGGER,
-                "jsonschema",
-                schema::TRIGGER_SCHEMA.as_bytes(),
-            )
-            .map_err(mcap_err)?;
+        let schema_frameset =
+            writer.add_schema(schema::FRAMESET, "jsonschema", schema::FRAMESET_SCHEMA.as_bytes()).map_err(mcap_err)?;
+        let schema_trigger =
+            writer.add_schema(schema::TRIGGER, "jsonschema", schema::TRIGGER_SCHEMA.as_bytes()).map_err(mcap_err)?;
         let schema_frame_flags = writer
-            .add_schema(
-                schema::FRAME_FLAGS,
-                "jsonschema",
-                schema::FRAME_FLAGS_SCHEMA.as_bytes(),
-            )
+            .add_schema(schema::FRAME_FLAGS, "jsonschema", schema::FRAME_FLAGS_SCHEMA.as_bytes())
             .map_err(mcap_err)?;
         let version = BTreeMap::from([("version".to_string(), schema::SIDE_VERSION.to_string())]);
-        let channel_frameset = writer
-            .add_channel(schema_frameset, super::TOPIC_FRAMESET, "json", &version)
-            .map_err(mcap_err)?;
-        let channel_trigger = writer
-            .add_channel(schema_trigger, super::TOPIC_TRIGGER, "json", &version)
-            .map_err(mcap_err)?;
+        let channel_frameset =
+            writer.add_channel(schema_frameset, super::TOPIC_FRAMESET, "json", &version).map_err(mcap_err)?;
+        let channel_trigger =
+            writer.add_channel(schema_trigger, super::TOPIC_TRIGGER, "json", &version).map_err(mcap_err)?;
         let meta = Metadata {
             name: super::META_RECORDING.into(),
             metadata: BTreeMap::from([
-                (
-                    "format_version".into(),
-                    super::RECORDING_FORMAT_VERSION.to_string(),
-                ),
+                ("format_version".into(), super::RECORDING_FORMAT_VERSION.to_string()),
                 ("software".into(), "gaitrig".into()),
                 ("software_version".into(), env!("CARGO_PKG_VERSION").into()),
                 ("rig_config".into(), rig_config_toml.into()),
@@ -226,19 +172,13 @@ impl McapFileWriter {
     }
 
     fn mcap_err(&self, source: mcap::McapError) -> RecordError {
-        RecordError::Mcap {
-            source,
-            path: self.path.clone(),
-        }
+        RecordError::Mcap { source, path: self.path.clone() }
     }
 
     fn w(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, RecordError> {
         match self.writer.as_mut() {
             Some(w) if !self.sealed => Ok(w),
-            _ => Err(RecordError::Setup {
-                detail: "the recording has already ended".into(),
-                path: self.path.clone(),
-            }),
+            _ => Err(RecordError::Setup { detail: "the recording has already ended".into(), path: self.path.clone() }),
         }
     }
 
@@ -268,9 +208,7 @@ impl McapFileWriter {
         ]);
         let schema = self.schema_image;
         let topic = super::camera_topic(camera_id);
-        self.w()?
-            .add_channel(schema, &topic, "protobuf", &meta)
-            .map_err(|e| self.mcap_err(e))
+        self.w()?.add_channel(schema, &topic, "protobuf", &meta).map_err(|e| self.mcap_err(e))
     }
 
     fn note_write(&mut self, now: MonoNs) {
@@ -296,47 +234,22 @@ impl McapFileWriter {
             publish_time: publish_mono_ns,
         };
         self.note_write(now);
-        self.w()?
-            .write_to_known_channel(&header, msg)
-            .map_err(|e| self.mcap_err(e))
+        self.w()?.write_to_known_channel(&header, msg).map_err(|e| self.mcap_err(e))
     }
 
-    fn write_side(
-        &mut self,
-        channel: u16,
-        log_time: u64,
-        msg: &[u8],
-        now: MonoNs,
-    ) -> Result<(), RecordError> {
-        let header = MessageHeader {
-            channel_id: channel,
-            sequence: 0,
-            log_time,
-            publish_time: log_time,
-        };
+    fn write_side(&mut self, channel: u16, log_time: u64, msg: &[u8], now: MonoNs) -> Result<(), RecordError> {
+        let header = MessageHeader { channel_id: channel, sequence: 0, log_time, publish_time: log_time };
         self.note_write(now);
-        self.w()?
-            .write_to_known_channel(&header, msg)
-            .map_err(|e| self.mcap_err(e))
+        self.w()?.write_to_known_channel(&header, msg).map_err(|e| self.mcap_err(e))
     }
 
     /// Writes an encoded frameset (JSON, [`schema::FramesetRecord`]).
-    pub fn write_frameset(
-        &mut self,
-        log_time: MonoNs,
-        msg: &[u8],
-        now: MonoNs,
-    ) -> Result<(), RecordError> {
+    pub fn write_frameset(&mut self, log_time: MonoNs, msg: &[u8], now: MonoNs) -> Result<(), RecordError> {
         self.write_side(self.channel_frameset, log_time.0, msg, now)
     }
 
     /// Writes an encoded trigger event (JSON, [`schema::TriggerRecord`]).
-    pub fn write_trigger(
-        &mut self,
-        log_time: MonoNs,
-        msg: &[u8],
-        now: MonoNs,
-    ) -> Result<(), RecordError> {
+    pub fn write_trigger(&mut self, log_time: MonoNs, msg: &[u8], now: MonoNs) -> Result<(), RecordError> {
         self.write_side(self.channel_trigger, log_time.0, msg, now)
     }
 
@@ -354,10 +267,7 @@ impl McapFileWriter {
                 let schema = self.schema_calibration;
                 let topic = super::calibration_topic(camera_id);
                 let meta = BTreeMap::from([("camera_id".to_string(), camera_id.to_string())]);
-                let c = self
-                    .w()?
-                    .add_channel(schema, &topic, "protobuf", &meta)
-                    .map_err(|e| self.mcap_err(e))?;
+                let c = self.w()?.add_channel(schema, &topic, "protobuf", &meta).map_err(|e| self.mcap_err(e))?;
                 self.calibration_channels.insert(camera_id.to_string(), c);
                 c
             }
@@ -381,20 +291,13 @@ impl McapFileWriter {
                 let schema = self.schema_frame_flags;
                 let topic = super::frame_flags_topic(camera_id);
                 let meta = BTreeMap::from([("camera_id".to_string(), camera_id.to_string())]);
-                let c = self
-                    .w()?
-                    .add_channel(schema, &topic, "json", &meta)
-                    .map_err(|e| self.mcap_err(e))?;
+                let c = self.w()?.add_channel(schema, &topic, "json", &meta).map_err(|e| self.mcap_err(e))?;
                 self.flags_channels.insert(camera_id.to_string(), c);
                 c
             }
         };
-        let msg = serde_json::to_vec(&schema::FrameFlagsRecord {
-            version: schema::SIDE_VERSION,
-            sequence,
-            flags,
-        })
-        .unwrap_or_default();
+        let msg = serde_json::to_vec(&schema::FrameFlagsRecord { version: schema::SIDE_VERSION, sequence, flags })
+            .unwrap_or_default();
         let header = MessageHeader {
             channel_id: channel,
             sequence: sequence as u32,
@@ -402,9 +305,7 @@ impl McapFileWriter {
             publish_time: capture.0,
         };
         self.note_write(now);
-        self.w()?
-            .write_to_known_channel(&header, &msg)
-            .map_err(|e| self.mcap_err(e))
+        self.w()?.write_to_known_channel(&header, &msg).map_err(|e| self.mcap_err(e))
     }
 
     /// Closes the open chunk and pushes it to the kernel, then remembers the
@@ -415,11 +316,7 @@ impl McapFileWriter {
         self.good_len = self
             .probe
             .metadata()
-            .map_err(|source| RecordError::Io {
-                action: "cannot stat recording",
-                source,
-                path: self.path.clone(),
-            })?
+            .map_err(|source| RecordError::Io { action: "cannot stat recording", source, path: self.path.clone() })?
             .len();
         Ok(())
     }
@@ -436,10 +333,7 @@ impl McapFileWriter {
     /// Ends the recording normally: writes the recorder's counters as
     /// `gaitrig.recording_stats`, the summary (index) and the footer.
     pub fn finish(&mut self, stats: &[(String, String)]) -> Result<(), RecordError> {
-        let meta = Metadata {
-            name: super::META_STATS.into(),
-            metadata: stats.iter().cloned().collect(),
-        };
+        let meta = Metadata { name: super::META_STATS.into(), metadata: stats.iter().cloned().collect() };
         let w = self.w()?;
         let res = w.write_metadata(&meta).and_then(|_| w.finish().map(|_| ()));
         if let Err(e) = res {
@@ -466,14 +360,8 @@ impl McapFileWriter {
         // Dropping the writer lets its BufWriter flush what it holds; that lands
         // past the good length and is cut off below.
         drop(self.writer.take());
-        let io = |action, source| RecordError::Io {
-            action,
-            source,
-            path: self.path.clone(),
-        };
-        self.probe
-            .set_len(self.good_len)
-            .map_err(|e| io("cannot cut the recording back to its last chunk", e))?;
+        let io = |action, source| RecordError::Io { action, source, path: self.path.clone() };
+        self.probe.set_len(self.good_len).map_err(|e| io("cannot cut the recording back to its last chunk", e))?;
         let mut tail = Vec::with_capacity(64);
         tail.push(mcap::records::op::DATA_END);
         tail.extend_from_slice(&4u64.to_le_bytes());
@@ -482,12 +370,8 @@ impl McapFileWriter {
         tail.extend_from_slice(&20u64.to_le_bytes());
         tail.extend_from_slice(&[0u8; 20]); // no summary, no summary offsets, no CRC
         tail.extend_from_slice(MAGIC);
-        self.probe
-            .seek(SeekFrom::Start(self.good_len))
-            .map_err(|e| io("cannot seek in the recording", e))?;
-        self.probe
-            .write_all(&tail)
-            .map_err(|e| io("cannot close the recording", e))?;
+        self.probe.seek(SeekFrom::Start(self.good_len)).map_err(|e| io("cannot seek in the recording", e))?;
+        self.probe.write_all(&tail).map_err(|e| io("cannot close the recording", e))?;
         self.good_len += tail.len() as u64;
         Ok(self.good_len)
     }
@@ -514,8 +398,7 @@ mod tests {
         let mut w = McapFileWriter::create(&p, "", WriterOptions::default()).unwrap();
         let ch = w.add_camera("c", 0, 1, 1, 0, 0).unwrap();
         let after_header = w.good_len();
-        w.write_frame(ch, 0, MonoNs(10), 10, b"\x12\x00", MonoNs(0))
-            .unwrap();
+        w.write_frame(ch, 0, MonoNs(10), 10, b"\x12\x00", MonoNs(0)).unwrap();
         w.maybe_close_chunk(MonoNs(499_000_000)).unwrap();
         assert_eq!(w.good_len(), after_header, "chunk closed too early");
         w.maybe_close_chunk(MonoNs(500_000_000)).unwrap();
@@ -528,11 +411,9 @@ mod tests {
         let p = dir.path().join("a.mcap");
         let mut w = McapFileWriter::create(&p, "", WriterOptions::default()).unwrap();
         let ch = w.add_camera("c", 0, 1, 1, 0, 0).unwrap();
-        w.write_frame(ch, 0, MonoNs(10), 10, b"\x12\x00", MonoNs(0))
-            .unwrap();
+        w.write_frame(ch, 0, MonoNs(10), 10, b"\x12\x00", MonoNs(0)).unwrap();
         w.close_chunk().unwrap();
-        w.write_frame(ch, 1, MonoNs(20), 20, b"\x12\x00", MonoNs(0))
-            .unwrap();
+        w.write_frame(ch, 1, MonoNs(20), 20, b"\x12\x00", MonoNs(0)).unwrap();
         w.seal().unwrap();
         let rec = crate::record::reader::Recording::open(&p).unwrap();
         let index = rec.index().unwrap();
@@ -540,9 +421,6 @@ mod tests {
         assert!(!index.summary);
         // The frame of the open chunk is gone, the closed one is kept.
         assert_eq!(index.cameras[0].frames.len(), 1);
-        assert!(
-            w.write_frame(ch, 2, MonoNs(30), 30, b"", MonoNs(0))
-                .is_err()
-        );
+        assert!(w.write_frame(ch, 2, MonoNs(30), 30, b"", MonoNs(0)).is_err());
     }
 }

@@ -58,11 +58,7 @@ pub struct ReplayOptions {
 
 impl Default for ReplayOptions {
     fn default() -> Self {
-        ReplayOptions {
-            pace: Pace::Speed(1.0),
-            looping: false,
-            verify: true,
-        }
+        ReplayOptions { pace: Pace::Speed(1.0), looping: false, verify: true }
     }
 }
 
@@ -84,14 +80,8 @@ impl Pacer {
         let Pace::Speed(speed) = self.pace else {
             return None;
         };
-        let offset = pass
-            .saturating_mul(self.loop_period_ns)
-            .saturating_add(t.since(self.rec_start));
-        let scaled = if speed == 1.0 {
-            offset
-        } else {
-            (offset as f64 / speed).round() as u64
-        };
+        let offset = pass.saturating_mul(self.loop_period_ns).saturating_add(t.since(self.rec_start));
+        let scaled = if speed == 1.0 { offset } else { (offset as f64 / speed).round() as u64 };
         Some(start.add_ns(scaled))
     }
 
@@ -115,19 +105,12 @@ pub struct ReplayFile {
 
 impl std::fmt::Debug for ReplayFile {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ReplayFile")
-            .field("file", &self.rec.path())
-            .field("pacer", &self.pacer)
-            .finish()
+        f.debug_struct("ReplayFile").field("file", &self.rec.path()).field("pacer", &self.pacer).finish()
     }
 }
 
 fn median_period(track: &CameraTrack) -> u64 {
-    let mut d: Vec<u64> = track
-        .frames
-        .windows(2)
-        .map(|w| w[1].capture.since(w[0].capture))
-        .collect();
+    let mut d: Vec<u64> = track.frames.windows(2).map(|w| w[1].capture.since(w[0].capture)).collect();
     if d.is_empty() {
         return 0;
     }
@@ -138,52 +121,28 @@ fn median_period(track: &CameraTrack) -> u64 {
 impl ReplayFile {
     /// Maps and indexes a recording. A truncated file replays up to its last
     /// complete chunk (and says so in the log).
-    pub fn open(
-        path: &Path,
-        opts: ReplayOptions,
-        clock: SharedClock,
-    ) -> Result<Arc<ReplayFile>, SourceError> {
-        let setup = |e: crate::record::RecordError| SourceError::Setup {
-            camera: "replay".into(),
-            message: e.to_string(),
-        };
+    pub fn open(path: &Path, opts: ReplayOptions, clock: SharedClock) -> Result<Arc<ReplayFile>, SourceError> {
+        let setup =
+            |e: crate::record::RecordError| SourceError::Setup { camera: "replay".into(), message: e.to_string() };
         if let Pace::Speed(s) = opts.pace
             && !(s.is_finite() && s > 0.0)
         {
             return Err(SourceError::Setup {
                 camera: "replay".into(),
-                message: format!(
-                    "replay speed {s} must be a positive number: {}",
-                    path.display()
-                ),
+                message: format!("replay speed {s} must be a positive number: {}", path.display()),
             });
         }
         let rec = Recording::open(path).map_err(setup)?;
         rec.advise_sequential();
         // Chunk CRCs are checked lazily, just before a chunk's first frame goes
         // out, so the file is read once (CRC, then copy from cache), not twice.
-        let index = rec
-            .index_with(IndexOptions {
-                verify_crc: false,
-                salvage: false,
-            })
-            .map_err(setup)?;
+        let index = rec.index_with(IndexOptions { verify_crc: false, salvage: false }).map_err(setup)?;
         let verified = index.chunk_table.iter().map(|_| AtomicU8::new(0)).collect();
         if let crate::record::reader::End::Truncated { good_len, reason } = &index.end {
             tracing::warn!(file = %path.display(), good_len, "replaying a truncated recording: {reason}");
         }
-        let first = index
-            .cameras
-            .iter()
-            .filter_map(|c| c.frames.first())
-            .map(|f| f.capture)
-            .min();
-        let last = index
-            .cameras
-            .iter()
-            .filter_map(|c| c.frames.last())
-            .map(|f| f.capture)
-            .max();
+        let first = index.cameras.iter().filter_map(|c| c.frames.first()).map(|f| f.capture).min();
+        let last = index.cameras.iter().filter_map(|c| c.frames.last()).map(|f| f.capture).max();
         let period = index.cameras.iter().map(median_period).max().unwrap_or(0);
         let (rec_start, loop_period_ns) = match (first, last) {
             (Some(a), Some(b)) => (a, b.since(a) + period.max(1)),
@@ -192,11 +151,7 @@ impl ReplayFile {
         Ok(Arc::new(ReplayFile {
             rec,
             index,
-            pacer: Pacer {
-                rec_start,
-                loop_period_ns,
-                pace: opts.pace,
-            },
+            pacer: Pacer { rec_start, loop_period_ns, pace: opts.pace },
             opts,
             origin: OnceLock::new(),
             verified,
@@ -277,12 +232,7 @@ impl ReplayFile {
             .cameras
             .iter()
             .enumerate()
-            .flat_map(|(c, t)| {
-                t.frames
-                    .iter()
-                    .enumerate()
-                    .map(move |(i, f)| (f.capture, c, i))
-            })
+            .flat_map(|(c, t)| t.frames.iter().enumerate().map(move |(i, f)| (f.capture, c, i)))
             .collect();
         all.sort_unstable();
         all.into_iter().map(|(_, c, i)| (c, i)).collect()
@@ -316,11 +266,8 @@ impl ReplayFile {
         if !self.opts.verify {
             return Ok(());
         }
-        let Some((chunk, state)) = self
-            .index
-            .chunk_table
-            .get(f.chunk as usize)
-            .zip(self.verified.get(f.chunk as usize))
+        let Some((chunk, state)) =
+            self.index.chunk_table.get(f.chunk as usize).zip(self.verified.get(f.chunk as usize))
         else {
             return Ok(());
         };
@@ -389,22 +336,14 @@ impl FrameSource for ReplayCamera {
             height: t.height,
             fourcc: t.fourcc,
             frame_period_ns: median_period(t),
-            description: format!(
-                "replay of {} frames from {}",
-                t.frames.len(),
-                self.file.path().display()
-            ),
+            description: format!("replay of {} frames from {}", t.frames.len(), self.file.path().display()),
             flags: t.flags | flags::REPLAY,
         })
     }
 
     fn start(&mut self) -> Result<(), SourceError> {
         if self.state == State::Closed {
-            return Err(SourceError::State {
-                camera: self.camera_id.clone(),
-                call: "start",
-                state: self.state.name(),
-            });
+            return Err(SourceError::State { camera: self.camera_id.clone(), call: "start", state: self.state.name() });
         }
         self.state = State::Streaming;
         Ok(())
@@ -412,19 +351,13 @@ impl FrameSource for ReplayCamera {
 
     fn next(&mut self, timeout: Duration) -> Result<Frame<'_>, SourceError> {
         if self.state != State::Streaming {
-            return Err(SourceError::State {
-                camera: self.camera_id.clone(),
-                call: "next",
-                state: self.state.name(),
-            });
+            return Err(SourceError::State { camera: self.camera_id.clone(), call: "next", state: self.state.name() });
         }
         let file = &*self.file;
         let frames = &file.index.cameras[self.track].frames;
         if self.pos >= frames.len() {
             if !file.opts.looping || frames.is_empty() {
-                return Err(SourceError::EndOfStream {
-                    camera: self.camera_id.clone(),
-                });
+                return Err(SourceError::EndOfStream { camera: self.camera_id.clone() });
             }
             self.pos = 0;
             self.pass += 1;
@@ -443,20 +376,12 @@ impl FrameSource for ReplayCamera {
             }
             file.clock.sleep_until(due);
         }
-        file.check(&f).map_err(|e| SourceError::Setup {
-            camera: self.camera_id.clone(),
-            message: e.to_string(),
-        })?;
+        file.check(&f).map_err(|e| SourceError::Setup { camera: self.camera_id.clone(), message: e.to_string() })?;
         let meta = file
             .frame_meta(self.track, self.pos, self.pass)
-            .ok_or_else(|| SourceError::EndOfStream {
-                camera: self.camera_id.clone(),
-            })?;
+            .ok_or_else(|| SourceError::EndOfStream { camera: self.camera_id.clone() })?;
         self.pos += 1;
-        Ok(Frame {
-            meta,
-            data: file.rec.frame_bytes(&f),
-        })
+        Ok(Frame { meta, data: file.rec.frame_bytes(&f) })
     }
 
     fn stop(&mut self) -> Result<(), SourceError> {
@@ -480,10 +405,7 @@ pub fn sources_for_config(
             message: "rig.source = \"replay\" needs [replay] file".into(),
         });
     };
-    let opts = ReplayOptions {
-        pace: Pace::Speed(config.replay.speed.unwrap_or(1.0)),
-        ..ReplayOptions::default()
-    };
+    let opts = ReplayOptions { pace: Pace::Speed(config.replay.speed.unwrap_or(1.0)), ..ReplayOptions::default() };
     let file = ReplayFile::open(path, opts, clock)?;
     config
         .cameras
@@ -502,10 +424,7 @@ pub fn resolve_file(config_path: &Path, file: &Path) -> PathBuf {
     if file.is_absolute() {
         file.to_path_buf()
     } else {
-        config_path
-            .parent()
-            .map(|d| d.join(file))
-            .unwrap_or_else(|| file.to_path_buf())
+        config_path.parent().map(|d| d.join(file)).unwrap_or_else(|| file.to_path_buf())
     }
 }
 
@@ -516,11 +435,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn pacer(speed: f64) -> Pacer {
-        Pacer {
-            rec_start: MonoNs(5_000_000_000),
-            loop_period_ns: 2_000_000_000,
-            pace: Pace::Speed(speed),
-        }
+        Pacer { rec_start: MonoNs(5_000_000_000), loop_period_ns: 2_000_000_000, pace: Pace::Speed(speed) }
     }
 
     proptest! {
@@ -566,10 +481,7 @@ mod tests {
 
     #[test]
     fn max_speed_is_never_due_later() {
-        let p = Pacer {
-            pace: Pace::Max,
-            ..pacer(1.0)
-        };
+        let p = Pacer { pace: Pace::Max, ..pacer(1.0) };
         assert_eq!(p.due(MonoNs(0), 3, MonoNs(9_000_000_000)), None);
     }
 
@@ -579,9 +491,6 @@ mod tests {
             resolve_file(Path::new("/etc/gaitrig/rig.toml"), Path::new("t.mcap")),
             PathBuf::from("/etc/gaitrig/t.mcap")
         );
-        assert_eq!(
-            resolve_file(Path::new("rig.toml"), Path::new("/d/t.mcap")),
-            PathBuf::from("/d/t.mcap")
-        );
+        assert_eq!(resolve_file(Path::new("rig.toml"), Path::new("/d/t.mcap")), PathBuf::from("/d/t.mcap"));
     }
 }
