@@ -544,9 +544,16 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
     assert!(!o.status.success() && text(&o).contains("already exists"), "{}", text(&o));
 
+    assert_eq!(d.shutdown().code(), Some(0));
+
     // kill -9 while recording: the file reads up to its last chunk, about a second at most is lost.
+    // (A fresh daemon: a second run in one daemon is covered by the spine's tests.)
+    let sub = dir.path().join("second");
+    std::fs::create_dir(&sub).unwrap();
+    let d = Gaitd::spawn(&sub, &config, &prefix("record-kill"));
     let file2 = dir.path().join("run2.mcap");
-    assert!(d.ctl(&["start", "--record", file2.to_str().unwrap()]).status.success());
+    let o = d.ctl(&["start", "--record", file2.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
     std::thread::sleep(Duration::from_millis(2200));
     let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
     let pid = d.child.id() as i32;
