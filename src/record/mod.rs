@@ -9,6 +9,7 @@
 //! | channel / record            | schema (encoding)                         | message |
 //! |-----------------------------|-------------------------------------------|---------|
 //! | `/cam/<id>/mjpeg`           | `foxglove.CompressedImage` (protobuf)     | one camera frame: `data` = the bytes the camera sent, `format` = `jpeg`, `frame_id` = camera id, `timestamp` = capture time on CLOCK_REALTIME |
+//! | `/cam/<id>/frame_flags`     | `gaitrig.FrameFlags` (jsonschema, json)   | only for a frame whose header flags differ from the stream's (e.g. `DRIVER_ERROR`): its sequence and flags |
 //! | `/cam/<id>/calibration`     | `foxglove.CameraCalibration` (protobuf)   | the camera's calibration, when one exists |
 //! | `/frameset`                 | `gaitrig.Frameset` (jsonschema, json)     | [`schema::FramesetRecord`] |
 //! | `/trigger`                  | `gaitrig.TriggerEvent` (jsonschema, json) | [`schema::TriggerRecord`] |
@@ -68,12 +69,14 @@ pub fn calibration_topic(camera_id: &str) -> String {
     format!("/cam/{camera_id}/calibration")
 }
 
+/// The topic of a camera's per-frame flag exceptions.
+pub fn frame_flags_topic(camera_id: &str) -> String {
+    format!("/cam/{camera_id}/frame_flags")
+}
+
 /// The camera id of a frame topic, if it is one.
 pub fn camera_of_topic(topic: &str) -> Option<&str> {
-    topic
-        .strip_prefix("/cam/")?
-        .strip_suffix("/mjpeg")
-        .filter(|id| !id.is_empty() && !id.contains('/'))
+    topic.strip_prefix("/cam/")?.strip_suffix("/mjpeg").filter(|id| !id.is_empty() && !id.contains('/'))
 }
 
 /// Errors of recording, reading and recovering. Each names the file, last.
@@ -142,14 +145,10 @@ impl RecordError {
     pub fn is_disk_full(&self) -> bool {
         let io = match self {
             RecordError::Io { source, .. } => Some(source),
-            RecordError::Mcap {
-                source: mcap::McapError::Io(e),
-                ..
-            } => Some(e),
+            RecordError::Mcap { source: mcap::McapError::Io(e), .. } => Some(e),
             _ => None,
         };
-        io.and_then(|e| e.raw_os_error())
-            .is_some_and(|c| c == libc::ENOSPC || c == libc::EDQUOT)
+        io.and_then(|e| e.raw_os_error()).is_some_and(|c| c == libc::ENOSPC || c == libc::EDQUOT)
     }
 }
 
