@@ -17,6 +17,8 @@ pub mod control;
 pub mod daemon;
 pub mod fakecam;
 pub mod mesh;
+pub mod gait;
 pub mod publish;
+pub mod selection;
 pub mod sim;
 pub mod source;

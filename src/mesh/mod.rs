@@ -95,3 +95,6 @@ impl Mesh {
         n
     }
 }
+
+pub mod io;
+pub mod metric;
