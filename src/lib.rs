@@ -19,6 +19,8 @@ pub mod fakecam;
 pub mod mesh;
 pub mod gait;
 pub mod publish;
+pub mod record;
 pub mod selection;
 pub mod sim;
 pub mod source;
+pub mod sync;

@@ -29,6 +29,7 @@
 //! assert!(err.to_string().contains("line 12"), "{err}");
 //! ```
 
+pub mod trigger;
 pub mod v4l2;
 
 use serde::{Deserialize, Serialize};
@@ -105,6 +106,9 @@ pub struct RigConfig {
     /// Replay (used when `rig.source = "replay"`).
     #[serde(default)]
     pub replay: ReplaySection,
+    /// Frameset assembly and timestamp offsets (see [`trigger::SyncSection`]).
+    #[serde(default)]
+    pub sync: trigger::SyncSection,
     /// V4L2 cameras (used when `rig.source = "v4l2"`).
     #[serde(default)]
     pub v4l2: v4l2::V4l2Section,
@@ -616,7 +620,7 @@ fn validate(cfg: &RigConfig, text: &str, path: &Path) -> Result<(), ConfigError>
             ),
         ));
     }
-    Ok(())
+    trigger::validate_sync(cfg, text, path)
 }
 
 fn validate_selector(v: &Validator<'_>, i: usize, sel: &str, source: SourceKind) -> Result<(), ConfigError> {

@@ -30,6 +30,7 @@
 
 pub mod conformance;
 pub mod mjpeg;
+pub mod replay;
 pub mod synthetic;
 pub mod v4l2;
 

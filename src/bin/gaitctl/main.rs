@@ -3,6 +3,7 @@
 mod cameras;
 mod demo;
 mod fakecam;
+mod record;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -48,6 +49,12 @@ enum Cmd {
     Demo(demo::DemoArgs),
     /// List the V4L2 cameras present, grouped by USB controller.
     Cameras(cameras::CamerasArgs),
+    /// Summarise a recording: cameras, frames, lost frames, completeness.
+    Inspect(record::InspectArgs),
+    /// Turn a truncated recording into a complete, indexed one.
+    Recover(record::RecoverArgs),
+    /// Publish a recording on the live services, as captured.
+    Replay(record::ReplayArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -97,6 +104,9 @@ fn run(args: Args) -> Result<()> {
         }
         Cmd::Demo(d) => demo::run(d),
         Cmd::Cameras(c) => cameras::run(c),
+        Cmd::Inspect(a) => record::inspect(a),
+        Cmd::Recover(a) => record::recover(a),
+        Cmd::Replay(a) => record::replay(a, &args.config),
     }
 }
 
@@ -131,27 +141,14 @@ pub fn render_status(s: &Status) -> String {
         (true, Some(t)) => format!("capturing for {t:.1} s"),
         _ => "stopped".to_string(),
     };
-    let _ = writeln!(
-        out,
-        "rig {} ({:?}), gaitd {} pid {}: {state}",
-        s.rig, s.source, s.version, s.pid
-    );
+    let _ = writeln!(out, "rig {} ({:?}), gaitd {} pid {}: {state}", s.rig, s.source, s.version, s.pid);
     if let Some(r) = &s.recording {
         let _ = writeln!(out, "recording to {}", r.display());
     }
     let _ = writeln!(
         out,
         "{:<10} {:<10} {:>8} {:>7} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
-        "camera",
-        "state",
-        "frames",
-        "fps",
-        "lost",
-        "corrupt",
-        "dropped",
-        "timeouts",
-        "last seq",
-        "last ts (s)"
+        "camera", "state", "frames", "fps", "lost", "corrupt", "dropped", "timeouts", "last seq", "last ts (s)"
     );
     for c in &s.cameras {
         let _ = writeln!(
@@ -165,12 +162,8 @@ pub fn render_status(s: &Status) -> String {
             c.corrupt,
             c.publish_dropped,
             c.timeouts,
-            c.last_sequence
-                .map(|v| v.to_string())
-                .unwrap_or_else(|| "-".into()),
-            c.last_capture_ns
-                .map(|v| format!("{:.6}", v as f64 / 1e9))
-                .unwrap_or_else(|| "-".into()),
+            c.last_sequence.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
+            c.last_capture_ns.map(|v| format!("{:.6}", v as f64 / 1e9)).unwrap_or_else(|| "-".into()),
         );
         if let Some(e) = &c.error {
             let _ = writeln!(out, "           ! {e}");
