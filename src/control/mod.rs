@@ -78,31 +78,15 @@ pub enum ResponseBody {
 impl Response {
     /// A `Done` answer.
     pub fn done(changed: bool, message: impl Into<String>) -> Response {
-        Response {
-            protocol: PROTOCOL_VERSION,
-            body: ResponseBody::Done {
-                changed,
-                message: message.into(),
-            },
-        }
+        Response { protocol: PROTOCOL_VERSION, body: ResponseBody::Done { changed, message: message.into() } }
     }
     /// An `Error` answer.
     pub fn error(message: impl Into<String>) -> Response {
-        Response {
-            protocol: PROTOCOL_VERSION,
-            body: ResponseBody::Error {
-                message: message.into(),
-            },
-        }
+        Response { protocol: PROTOCOL_VERSION, body: ResponseBody::Error { message: message.into() } }
     }
     /// A `Status` answer.
     pub fn status(status: Status) -> Response {
-        Response {
-            protocol: PROTOCOL_VERSION,
-            body: ResponseBody::Status {
-                status: Box::new(status),
-            },
-        }
+        Response { protocol: PROTOCOL_VERSION, body: ResponseBody::Status { status: Box::new(status) } }
     }
 }
 

@@ -118,11 +118,7 @@ impl CameraStats {
         let frames = self.frames.load(Relaxed);
         let first = self.first_capture_ns.load(Relaxed);
         let last = self.last_capture_ns.load(Relaxed);
-        let fps = if frames > 1 && last > first {
-            (frames - 1) as f64 * 1e9 / (last - first) as f64
-        } else {
-            0.0
-        };
+        let fps = if frames > 1 && last > first { (frames - 1) as f64 * 1e9 / (last - first) as f64 } else { 0.0 };
         CameraStatus {
             id: id.to_string(),
             state: self.state(),

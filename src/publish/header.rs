@@ -121,9 +121,7 @@ pub enum HeaderError {
         found: u32,
     },
     /// Unsupported version.
-    #[error(
-        "frame header version {found} is not supported (this build reads version {FRAME_HEADER_VERSION})"
-    )]
+    #[error("frame header version {found} is not supported (this build reads version {FRAME_HEADER_VERSION})")]
     Version {
         /// What was found.
         found: u16,
@@ -179,27 +177,18 @@ impl FrameHeader {
             return Err(HeaderError::Magic { found: self.magic });
         }
         if self.version != FRAME_HEADER_VERSION {
-            return Err(HeaderError::Version {
-                found: self.version,
-            });
+            return Err(HeaderError::Version { found: self.version });
         }
         let expected = std::mem::size_of::<FrameHeader>() as u16;
         if self.header_len != expected {
-            return Err(HeaderError::Length {
-                found: self.header_len,
-                expected,
-            });
+            return Err(HeaderError::Length { found: self.header_len, expected });
         }
         Ok(())
     }
 
     /// The camera id as a string (up to the first NUL; invalid UTF-8 is cut).
     pub fn camera_id_str(&self) -> &str {
-        let end = self
-            .camera_id
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(CAMERA_ID_LEN);
+        let end = self.camera_id.iter().position(|&b| b == 0).unwrap_or(CAMERA_ID_LEN);
         match std::str::from_utf8(&self.camera_id[..end]) {
             Ok(s) => s,
             Err(e) => std::str::from_utf8(&self.camera_id[..e.valid_up_to()]).unwrap_or(""),

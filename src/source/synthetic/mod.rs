@@ -49,13 +49,7 @@ use tracing::info;
 /// Version of the render cache (bump when the renderer changes its pixels).
 pub const CACHE_VERSION: u32 = 1;
 /// The default lens distortion of the synthetic cameras.
-pub const DEFAULT_DISTORTION: Distortion = Distortion {
-    k1: -0.12,
-    k2: 0.03,
-    p1: 0.0005,
-    p2: -0.0003,
-    k3: 0.0,
-};
+pub const DEFAULT_DISTORTION: Distortion = Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 };
 
 /// Errors of the synthetic rig.
 #[derive(Debug, thiserror::Error)]
@@ -106,25 +100,10 @@ pub fn camera_model(rig: &RigConfig, cam: &CameraConfig) -> CameraModel {
     let distortion = cam
         .synthetic
         .distortion
-        .map(|d| Distortion {
-            k1: d[0],
-            k2: d[1],
-            p1: d[2],
-            p2: d[3],
-            k3: d[4],
-        })
+        .map(|d| Distortion { k1: d[0], k2: d[1], p1: d[2], p2: d[3], k3: d[4] })
         .unwrap_or(DEFAULT_DISTORTION);
-    let pose = CameraPose::on_rig(
-        cam.angle_deg,
-        cam.height_m,
-        cam.radius_m,
-        rig.rig.aim_height_m,
-    );
-    CameraModel {
-        intrinsics,
-        distortion,
-        pose,
-    }
+    let pose = CameraPose::on_rig(cam.angle_deg, cam.height_m, cam.radius_m, rig.rig.aim_height_m);
+    CameraModel { intrinsics, distortion, pose }
 }
 
 /// Frames per cycle and the actor parameters rounded to them.
@@ -142,14 +121,7 @@ pub fn actor_for(rig: &RigConfig, fps: u32) -> (ActorParams, usize) {
     (params, frames)
 }
 
-fn cache_key(
-    model: &CameraModel,
-    params: &ActorParams,
-    frames: usize,
-    fps: u32,
-    quality: u8,
-    seed: u64,
-) -> String {
+fn cache_key(model: &CameraModel, params: &ActorParams, frames: usize, fps: u32, quality: u8, seed: u64) -> String {
     let mut h = Sha256::new();
     let k = &model.intrinsics;
     let d = model.distortion.as_array();
@@ -164,23 +136,16 @@ fn cache_key(
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> SyntheticError + '_ {
-    move |source| SyntheticError::Cache {
-        source,
-        path: path.to_path_buf(),
-    }
+    move |source| SyntheticError::Cache { source, path: path.to_path_buf() }
 }
 
 fn read_cached(dir: &Path, frames: usize) -> Option<Vec<Vec<u8>>> {
     let manifest = std::fs::read_to_string(dir.join("manifest.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&manifest).ok()?;
-    if v.get("version")?.as_u64()? != CACHE_VERSION as u64
-        || v.get("frames")?.as_u64()? != frames as u64
-    {
+    if v.get("version")?.as_u64()? != CACHE_VERSION as u64 || v.get("frames")?.as_u64()? != frames as u64 {
         return None;
     }
-    (0..frames)
-        .map(|i| std::fs::read(dir.join(format!("{i:04}.jpg"))).ok())
-        .collect()
+    (0..frames).map(|i| std::fs::read(dir.join(format!("{i:04}.jpg"))).ok()).collect()
 }
 
 /// Renders (or loads from the cache) one gait cycle of one camera.
@@ -191,14 +156,7 @@ pub fn render_cycle(
     frames: usize,
 ) -> Result<Cycle, SyntheticError> {
     let model = camera_model(rig, cam);
-    let key = cache_key(
-        &model,
-        actor.params(),
-        frames,
-        cam.mode.fps,
-        rig.synthetic.jpeg_quality,
-        rig.synthetic.seed,
-    );
+    let key = cache_key(&model, actor.params(), frames, cam.mode.fps, rig.synthetic.jpeg_quality, rig.synthetic.seed);
     let dir = rig.synthetic.cache_dir.join(format!("{}-{key}", cam.id));
     if let Some(frames) = read_cached(&dir, frames) {
         info!(camera = %cam.id, dir = %dir.display(), "synthetic cycle loaded from cache");
@@ -206,10 +164,7 @@ pub fn render_cycle(
     }
     // One renderer per cache entry at a time, across processes: others wait and then load it.
     std::fs::create_dir_all(&rig.synthetic.cache_dir).map_err(io_err(&rig.synthetic.cache_dir))?;
-    let lock_path = rig
-        .synthetic
-        .cache_dir
-        .join(format!(".{}-{key}.lock", cam.id));
+    let lock_path = rig.synthetic.cache_dir.join(format!(".{}-{key}.lock", cam.id));
     let lock_file = std::fs::File::create(&lock_path).map_err(io_err(&lock_path))?;
     let _lock = nix::fcntl::Flock::lock(lock_file, nix::fcntl::FlockArg::LockExclusive)
         .map_err(|(_, e)| io_err(&lock_path)(std::io::Error::from(e)))?;
@@ -217,10 +172,7 @@ pub fn render_cycle(
         return Ok(Cycle { frames, dir });
     }
     info!(camera = %cam.id, frames, "rendering one synthetic gait cycle");
-    let tmp = rig
-        .synthetic
-        .cache_dir
-        .join(format!(".{}-{key}.{}", cam.id, std::process::id()));
+    let tmp = rig.synthetic.cache_dir.join(format!(".{}-{key}.{}", cam.id, std::process::id()));
     std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
     let mut renderer = render::Renderer::new(model);
     let period = actor.cycle_s() / frames as f64;
@@ -228,12 +180,8 @@ pub fn render_cycle(
     for i in 0..frames {
         let mesh = actor.mesh_at(i as f64 * period);
         let canvas = renderer.render(&mesh, rig.synthetic.seed ^ ((i as u64) << 20));
-        let jpeg = render::encode_jpeg(canvas, rig.synthetic.jpeg_quality).map_err(|message| {
-            SyntheticError::Encode {
-                camera: cam.id.clone(),
-                message,
-            }
-        })?;
+        let jpeg = render::encode_jpeg(canvas, rig.synthetic.jpeg_quality)
+            .map_err(|message| SyntheticError::Encode { camera: cam.id.clone(), message })?;
         let path = tmp.join(format!("{i:04}.jpg"));
         std::fs::write(&path, &jpeg).map_err(io_err(&path))?;
         out.push(jpeg);
@@ -261,35 +209,19 @@ impl SyntheticRig {
         let fps = rig.cameras.first().map(|c| c.mode.fps).unwrap_or(60);
         let (params, frames) = actor_for(rig, fps);
         let actor = Actor::new(params)?;
-        let cycles: Vec<Result<Cycle, SyntheticError>> = rig
-            .cameras
-            .par_iter()
-            .map(|cam| render_cycle(rig, cam, &actor, frames))
-            .collect();
+        let cycles: Vec<Result<Cycle, SyntheticError>> =
+            rig.cameras.par_iter().map(|cam| render_cycle(rig, cam, &actor, frames)).collect();
         let mut cameras = Vec::with_capacity(rig.cameras.len());
         for (index, (cam, cycle)) in rig.cameras.iter().zip(cycles).enumerate() {
             let cycle = cycle?;
-            cameras.push(SyntheticCamera::new(
-                cam,
-                index,
-                rig.synthetic.seed,
-                Arc::new(cycle.frames),
-                clock.clone(),
-            ));
+            cameras.push(SyntheticCamera::new(cam, index, rig.synthetic.seed, Arc::new(cycle.frames), clock.clone()));
         }
-        Ok(SyntheticRig {
-            cameras,
-            actor_params: params,
-            frames_per_cycle: frames,
-        })
+        Ok(SyntheticRig { cameras, actor_params: params, frames_per_cycle: frames })
     }
 
     /// The cameras, as frame sources.
     pub fn into_sources(self) -> Vec<Box<dyn FrameSource>> {
-        self.cameras
-            .into_iter()
-            .map(|c| Box::new(c) as Box<dyn FrameSource>)
-            .collect()
+        self.cameras.into_iter().map(|c| Box::new(c) as Box<dyn FrameSource>).collect()
     }
 
     /// The cameras, as their concrete type.
@@ -343,14 +275,10 @@ impl SyntheticCamera {
             height: cam.mode.height,
             period_ns: cam.mode.period_ns(),
             offset_ns: (s.offset_ms * 1e6).round() as i64,
-            jitter: (jitter_ns > 0.0)
-                .then(|| Normal::new(0.0, jitter_ns))
-                .and_then(Result::ok),
+            jitter: (jitter_ns > 0.0).then(|| Normal::new(0.0, jitter_ns)).and_then(Result::ok),
             phase_ns: (s.phase_ms * 1e6).round() as u64,
             drift: s.drift_ppm * 1e-6,
-            rng: rand_chacha::ChaCha8Rng::seed_from_u64(
-                seed ^ (index as u64).wrapping_mul(0x5851_F42D_4C95_7F2D),
-            ),
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ (index as u64).wrapping_mul(0x5851_F42D_4C95_7F2D)),
             clock,
             state: State::Closed,
             next_k: 0,
@@ -384,10 +312,7 @@ impl FrameSource for SyntheticCamera {
 
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         if self.frames.is_empty() {
-            return Err(SourceError::Setup {
-                camera: self.id.clone(),
-                message: "no rendered frames".into(),
-            });
+            return Err(SourceError::Setup { camera: self.id.clone(), message: "no rendered frames".into() });
         }
         if self.state == State::Closed {
             self.state = State::Open;
@@ -398,21 +323,14 @@ impl FrameSource for SyntheticCamera {
             height: self.height,
             fourcc: FOURCC_MJPG,
             frame_period_ns: self.period_ns,
-            description: format!(
-                "synthetic camera ({} frames per gait cycle)",
-                self.frames.len()
-            ),
+            description: format!("synthetic camera ({} frames per gait cycle)", self.frames.len()),
             flags: flags::SYNTHETIC | flags::TS_SOE,
         })
     }
 
     fn start(&mut self) -> Result<(), SourceError> {
         match self.state {
-            State::Closed => Err(SourceError::State {
-                camera: self.id.clone(),
-                call: "start",
-                state: "closed",
-            }),
+            State::Closed => Err(SourceError::State { camera: self.id.clone(), call: "start", state: "closed" }),
             State::Streaming => Ok(()),
             State::Open => {
                 let now = self.clock.now().0 + 5_000_000;
@@ -427,23 +345,12 @@ impl FrameSource for SyntheticCamera {
 
     fn next(&mut self, timeout: Duration) -> Result<Frame<'_>, SourceError> {
         if self.state != State::Streaming {
-            let state = if self.state == State::Open {
-                "open, not streaming"
-            } else {
-                "closed"
-            };
-            return Err(SourceError::State {
-                camera: self.id.clone(),
-                call: "next",
-                state,
-            });
+            let state = if self.state == State::Open { "open, not streaming" } else { "closed" };
+            return Err(SourceError::State { camera: self.id.clone(), call: "next", state });
         }
         let k = self.next_k;
         let exposure = self.exposure_time(k);
-        let jitter = self
-            .jitter
-            .map(|n| n.sample(&mut self.rng).round() as i64)
-            .unwrap_or(0);
+        let jitter = self.jitter.map(|n| n.sample(&mut self.rng).round() as i64).unwrap_or(0);
         let mut reported = exposure.offset(self.offset_ns + jitter);
         if let Some(last) = self.last_reported
             && reported <= last
@@ -454,10 +361,7 @@ impl FrameSource for SyntheticCamera {
         let deadline = now.add_ns(timeout.as_nanos() as u64);
         if reported > deadline {
             self.clock.sleep_until(deadline);
-            return Err(SourceError::Timeout {
-                camera: self.id.clone(),
-                waited_ms: timeout.as_millis() as u64,
-            });
+            return Err(SourceError::Timeout { camera: self.id.clone(), waited_ms: timeout.as_millis() as u64 });
         }
         self.clock.sleep_until(reported);
         self.next_k += 1;

@@ -67,9 +67,7 @@ fn shade_lab(origin: &Point3<f64>, dir: &Vector3<f64>) -> ([f64; 3], f64) {
             // Belt with faint cross ribs.
             let rib = ((p.x * 25.0).rem_euclid(1.0) < 0.12) as u8 as f64;
             [38.0 + 8.0 * rib, 40.0 + 8.0 * rib, 44.0 + 8.0 * rib]
-        } else if p.x.abs() <= TREADMILL_HALF_LENGTH + 0.15
-            && p.y.abs() <= TREADMILL_HALF_WIDTH + 0.12
-        {
+        } else if p.x.abs() <= TREADMILL_HALF_LENGTH + 0.15 && p.y.abs() <= TREADMILL_HALF_WIDTH + 0.12 {
             [150.0, 152.0, 158.0]
         } else {
             // 0.5 m floor tiles with dark joints.
@@ -109,11 +107,7 @@ fn shade_lab(origin: &Point3<f64>, dir: &Vector3<f64>) -> ([f64; 3], f64) {
         let panel = (along / 1.2).rem_euclid(1.0) < 0.015;
         let skirting = p.z < 0.12;
         let stripe = (0.95..1.05).contains(&p.z);
-        let base = if axis == 0 {
-            [196.0, 204.0, 212.0]
-        } else {
-            [212.0, 206.0, 194.0]
-        };
+        let base = if axis == 0 { [196.0, 204.0, 212.0] } else { [212.0, 206.0, 194.0] };
         let c = if skirting {
             [90.0, 90.0, 96.0]
         } else if stripe {
@@ -150,20 +144,10 @@ impl Renderer {
                 depth[i] = t as f32;
             }
         }
-        let background = Canvas {
-            width: w,
-            height: h,
-            rgb,
-            depth,
-        };
+        let background = Canvas { width: w, height: h, rgb, depth };
         let frame = background.clone();
         let light = Vector3::new(0.4, 0.3, 1.0).normalize();
-        Renderer {
-            camera,
-            background,
-            frame,
-            light,
-        }
+        Renderer { camera, background, frame, light }
     }
 
     /// The camera.
@@ -199,14 +183,8 @@ impl Renderer {
         }
         for tri in &actor.mesh.triangles {
             let [a, b, c] = tri.map(|i| i as usize);
-            let (Some(pa), Some(pb), Some(pc)) = (proj[a], proj[b], proj[c]) else {
-                continue;
-            };
-            raster_triangle(
-                &mut self.frame,
-                [pa, pb, pc],
-                [shade[a], shade[b], shade[c]],
-            );
+            let (Some(pa), Some(pb), Some(pc)) = (proj[a], proj[b], proj[c]) else { continue };
+            raster_triangle(&mut self.frame, [pa, pb, pc], [shade[a], shade[b], shade[c]]);
         }
         add_noise(&mut self.frame.rgb, noise_seed);
         let _ = (w, h);
@@ -218,30 +196,10 @@ impl Renderer {
 fn raster_triangle(canvas: &mut Canvas, p: [(f64, f64, f64); 3], col: [[f64; 3]; 3]) {
     let w = canvas.width as i64;
     let h = canvas.height as i64;
-    let min_x = p
-        .iter()
-        .map(|q| q.0)
-        .fold(f64::INFINITY, f64::min)
-        .floor()
-        .max(0.0) as i64;
-    let max_x = p
-        .iter()
-        .map(|q| q.0)
-        .fold(f64::NEG_INFINITY, f64::max)
-        .ceil()
-        .min((w - 1) as f64) as i64;
-    let min_y = p
-        .iter()
-        .map(|q| q.1)
-        .fold(f64::INFINITY, f64::min)
-        .floor()
-        .max(0.0) as i64;
-    let max_y = p
-        .iter()
-        .map(|q| q.1)
-        .fold(f64::NEG_INFINITY, f64::max)
-        .ceil()
-        .min((h - 1) as f64) as i64;
+    let min_x = p.iter().map(|q| q.0).fold(f64::INFINITY, f64::min).floor().max(0.0) as i64;
+    let max_x = p.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max).ceil().min((w - 1) as f64) as i64;
+    let min_y = p.iter().map(|q| q.1).fold(f64::INFINITY, f64::min).floor().max(0.0) as i64;
+    let max_y = p.iter().map(|q| q.1).fold(f64::NEG_INFINITY, f64::max).ceil().min((h - 1) as f64) as i64;
     if min_x > max_x || min_y > max_y {
         return;
     }
