@@ -741,3 +741,16 @@ fn gaitctl_cameras_lists_the_emulated_cameras_by_controller() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     assert_eq!(v[0]["cameras"].as_array().map(Vec::len), Some(3));
 }
+
+#[test]
+fn the_emulated_v4l2_source_passes_the_frame_source_conformance_suite() {
+    use gaitrig::source::conformance::{Expect, check};
+    let Some(rig) = rig(2, 1, 60) else { return };
+    let mut a = source(&rig, 0, 60);
+    check(&mut a, &Expect { frames: 60, max_gaps: 0, period_tolerance: 0.01 }).expect("conforms");
+    // With frames dropped in the "driver", the gaps are reported as such.
+    rig.cam.command("1 drop 3").expect("drop");
+    let mut b = source(&rig, 1, 60);
+    check(&mut b, &Expect { frames: 60, max_gaps: 3, period_tolerance: 0.1 }).expect("conforms with drops");
+    assert_eq!(b.counters().snapshot().lost, 3);
+}

@@ -162,9 +162,6 @@ pub fn make_sources(config: &RigConfig, clock: &SharedClock) -> Result<Vec<Box<d
         SourceKind::Replay => crate::source::replay::sources_for_config(config, clock.clone())
             .map_err(|e| DaemonError::Sources(e.to_string())),
         SourceKind::V4l2 => Ok(crate::source::v4l2::rig_sources(config, clock)),
-        other => Err(DaemonError::Sources(format!(
-            "rig.source = {other:?} is not available in this build yet; use \"synthetic\""
-        ))),
     }
 }
 
