@@ -7,6 +7,10 @@
 //! the others go on. [`Daemon::status`] snapshots the counters.
 
 pub mod capture;
+pub mod logging;
+pub mod notify;
+pub mod rt;
+pub mod signals;
 pub mod stats;
 pub mod tap;
 
