@@ -294,7 +294,9 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
-                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return After::Shutdown,
+                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
+                    return After::Shutdown;
+                }
                 Err(RecvTimeoutError::Timeout) => {
                     self.ctx.stats.progress.fetch_add(1, Relaxed);
                 }
@@ -312,7 +314,9 @@ impl Capture {
                     let _ = ack.send(());
                     return Some(After::Idle);
                 }
-                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return Some(After::Shutdown),
+                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
+                    return Some(After::Shutdown);
+                }
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
