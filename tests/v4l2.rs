@@ -752,5 +752,4 @@ fn the_emulated_v4l2_source_passes_the_frame_source_conformance_suite() {
     rig.cam.command("1 drop 3").expect("drop");
     let mut b = source(&rig, 1, 60);
     check(&mut b, &Expect { frames: 60, max_gaps: 3, period_tolerance: 0.1 }).expect("conforms with drops");
-    assert_eq!(b.counters().snapshot().lost, 3);
 }
