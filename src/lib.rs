@@ -16,6 +16,8 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod mesh;
+pub mod gait;
 pub mod publish;
+pub mod selection;
 pub mod sim;
 pub mod source;

@@ -69,7 +69,8 @@ fn run(args: Args) -> Result<()> {
     let policy = AccessPolicy::for_group(&args.control_group);
     auth::secure_socket(server.path(), &policy)?;
     info!(config = %args.config.display(), socket = %socket.display(), prefix = %prefix, "gaitd starting");
-    let options = DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
+    let options =
+        DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
@@ -91,7 +92,10 @@ fn run(args: Args) -> Result<()> {
         Some(period) => {
             let w = Arc::clone(&watched);
             let probe = move || notify::capture_progress(&w.lock().unwrap_or_else(PoisonError::into_inner));
-            info!(period_ms = period.as_millis() as u64, "watchdog on: pinging while every capture thread makes progress");
+            info!(
+                period_ms = period.as_millis() as u64,
+                "watchdog on: pinging while every capture thread makes progress"
+            );
             Some(notify::spawn_watchdog(Arc::clone(&notifier), period, probe, clock.clone())?)
         }
         None => None,
@@ -117,7 +121,8 @@ fn run(args: Args) -> Result<()> {
                         daemon.shutdown();
                         gaitrig::daemon::preflight(&new_cfg, &options)?;
                         let sources = make_sources(&new_cfg, &clock)?;
-                        daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources).context("cannot restart the daemon on the reloaded configuration")?;
+                        daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources)
+                            .context("cannot restart the daemon on the reloaded configuration")?;
                         *watched.lock().unwrap_or_else(PoisonError::into_inner) = daemon.camera_stats();
                         last_status = notify::summarize(&daemon.status());
                         let _ = notifier.ready(&last_status);

@@ -90,11 +90,7 @@ pub struct PeerCred {
 /// Reads `SO_PEERCRED` of a connected stream.
 pub fn peer_credentials(stream: &UnixStream) -> Result<PeerCred, AuthError> {
     let c = getsockopt(stream, PeerCredentials).map_err(|source| AuthError::PeerCred { source })?;
-    Ok(PeerCred {
-        pid: c.pid(),
-        uid: c.uid(),
-        gid: c.gid(),
-    })
+    Ok(PeerCred { pid: c.pid(), uid: c.uid(), gid: c.gid() })
 }
 
 /// Why a peer was let in.
@@ -119,12 +115,7 @@ pub enum Access {
 
 /// The pure rule: root, the daemon's own uid, or any of `peer_groups`
 /// (primary and supplementary) equal to the control group's gid.
-pub fn decide(
-    peer_uid: u32,
-    peer_groups: &[u32],
-    daemon_uid: u32,
-    group_gid: Option<u32>,
-) -> Access {
+pub fn decide(peer_uid: u32, peer_groups: &[u32], daemon_uid: u32, group_gid: Option<u32>) -> Access {
     if peer_uid == 0 {
         Access::Allowed(AllowReason::Root)
     } else if peer_uid == daemon_uid {
@@ -182,11 +173,7 @@ impl AccessPolicy {
                 None
             }
         };
-        AccessPolicy {
-            group: group.to_owned(),
-            gid,
-            daemon_uid: Uid::effective().as_raw(),
-        }
+        AccessPolicy { group: group.to_owned(), gid, daemon_uid: Uid::effective().as_raw() }
     }
 
     /// The group's name.
@@ -227,22 +214,14 @@ impl AccessPolicy {
                     "control connection refused: not in group {}",
                     self.group
                 );
-                Err(AuthError::Denied {
-                    user,
-                    uid: peer.uid,
-                    group: self.group.clone(),
-                })
+                Err(AuthError::Denied { user, uid: peer.uid, group: self.group.clone() })
             }
         }
     }
 }
 
 fn io_err<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> AuthError + 'a {
-    move |source| AuthError::Io {
-        action,
-        source,
-        path: path.to_path_buf(),
-    }
+    move |source| AuthError::Io { action, source, path: path.to_path_buf() }
 }
 
 fn user_name(uid: u32) -> String {
@@ -253,9 +232,8 @@ fn user_name(uid: u32) -> String {
 }
 
 fn peer_groups(peer: &PeerCred, user: &str) -> (Vec<u32>, GroupSource) {
-    let from_proc = std::fs::read_to_string(format!("/proc/{}/status", peer.pid))
-        .ok()
-        .and_then(|s| parse_proc_groups(&s));
+    let from_proc =
+        std::fs::read_to_string(format!("/proc/{}/status", peer.pid)).ok().and_then(|s| parse_proc_groups(&s));
     if let Some(mut g) = from_proc {
         g.push(peer.gid);
         return (g, GroupSource::Proc);
@@ -263,10 +241,7 @@ fn peer_groups(peer: &PeerCred, user: &str) -> (Vec<u32>, GroupSource) {
     if let Ok(name) = CString::new(user)
         && let Ok(list) = nix::unistd::getgrouplist(&name, Gid::from_raw(peer.gid))
     {
-        return (
-            list.into_iter().map(|g| g.as_raw()).collect(),
-            GroupSource::Database,
-        );
+        return (list.into_iter().map(|g| g.as_raw()).collect(), GroupSource::Database);
     }
     (vec![peer.gid], GroupSource::PrimaryOnly)
 }
@@ -277,25 +252,18 @@ fn peer_groups(peer: &PeerCred, user: &str) -> (Vec<u32>, GroupSource) {
 /// The group is changed only when it differs (under the unit the socket is
 /// already created with group gaitrig, and `chown` is not in its syscall set).
 pub fn secure_socket(path: &Path, policy: &AccessPolicy) -> Result<(), AuthError> {
-    let mode = if policy.gid.is_some() {
-        SOCKET_MODE
-    } else {
-        SOCKET_MODE_OWNER_ONLY
-    };
+    let mode = if policy.gid.is_some() { SOCKET_MODE } else { SOCKET_MODE_OWNER_ONLY };
     if let Some(gid) = policy.gid {
         let meta = std::fs::symlink_metadata(path).map_err(io_err("inspect", path))?;
         if std::os::unix::fs::MetadataExt::gid(&meta) != gid {
-            nix::unistd::chown(path, None, Some(Gid::from_raw(gid))).map_err(|e| {
-                AuthError::Io {
-                    action: "set the group of",
-                    source: e.into(),
-                    path: path.to_path_buf(),
-                }
+            nix::unistd::chown(path, None, Some(Gid::from_raw(gid))).map_err(|e| AuthError::Io {
+                action: "set the group of",
+                source: e.into(),
+                path: path.to_path_buf(),
             })?;
         }
     }
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
-        .map_err(io_err("set the mode of", path))?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).map_err(io_err("set the mode of", path))?;
     tracing::info!(path = %path.display(), mode = format!("{mode:o}"), group = policy.group(), "control socket secured");
     Ok(())
 }
@@ -313,8 +281,7 @@ pub fn admit(policy: &AccessPolicy, stream: &UnixStream) -> bool {
             let _ = stream.set_read_timeout(Some(std::time::Duration::from_secs(1)));
             let _ = stream.set_write_timeout(Some(std::time::Duration::from_secs(1)));
             let mut request = Vec::new();
-            let _ = std::io::BufReader::new(std::io::Read::take(stream, 64 * 1024))
-                .read_until(b'\n', &mut request);
+            let _ = std::io::BufReader::new(std::io::Read::take(stream, 64 * 1024)).read_until(b'\n', &mut request);
             if let Ok(mut line) = serde_json::to_string(&super::Response::error(e.to_string())) {
                 line.push('\n');
                 let _ = (&*stream).write_all(line.as_bytes());
@@ -325,15 +292,13 @@ pub fn admit(policy: &AccessPolicy, stream: &UnixStream) -> bool {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
 
     #[test]
     fn proc_groups_parse() {
-        let status =
-            "Name:\tbash\nUid:\t1000\t1000\t1000\t1000\nGroups:\t24 27 980 1000 \nNgid:\t0\n";
+        let status = "Name:\tbash\nUid:\t1000\t1000\t1000\t1000\nGroups:\t24 27 980 1000 \nNgid:\t0\n";
         assert_eq!(parse_proc_groups(status), Some(vec![24, 27, 980, 1000]));
         assert_eq!(parse_proc_groups("Groups:\t\n"), Some(vec![]));
         assert_eq!(parse_proc_groups("Groups:\tx\n"), None);

@@ -32,10 +32,7 @@ pub enum LogBackend {
 
 /// Journald when `JOURNAL_STREAM` (`"dev:inode"`) names the stream stderr is
 /// connected to, text otherwise (including a malformed variable).
-pub fn choose_backend(
-    journal_stream: Option<&str>,
-    stderr_dev_ino: Option<(u64, u64)>,
-) -> LogBackend {
+pub fn choose_backend(journal_stream: Option<&str>, stderr_dev_ino: Option<(u64, u64)>) -> LogBackend {
     let parsed = journal_stream.and_then(|s| {
         let (dev, ino) = s.trim().split_once(':')?;
         Some((dev.parse::<u64>().ok()?, ino.parse::<u64>().ok()?))
@@ -68,12 +65,7 @@ pub fn init() -> LogBackend {
         match tracing_journald::layer() {
             Ok(layer) => {
                 let layer = layer.with_field_prefix(None);
-                if tracing_subscriber::registry()
-                    .with(filter())
-                    .with(layer)
-                    .try_init()
-                    .is_ok()
-                {
+                if tracing_subscriber::registry().with(filter()).with(layer).try_init().is_ok() {
                     return LogBackend::Journald;
                 }
                 return LogBackend::Text;
@@ -96,23 +88,15 @@ pub fn init() -> LogBackend {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
     #[test]
     fn malformed_journal_stream_means_text() {
         for bad in ["", "8", "8:", ":5", "x:y", "8:5:1"] {
-            assert_eq!(
-                choose_backend(Some(bad), Some((8, 5))),
-                LogBackend::Text,
-                "{bad:?}"
-            );
+            assert_eq!(choose_backend(Some(bad), Some((8, 5))), LogBackend::Text, "{bad:?}");
         }
-        assert_eq!(
-            choose_backend(Some(" 8:5\n"), Some((8, 5))),
-            LogBackend::Journald
-        );
+        assert_eq!(choose_backend(Some(" 8:5\n"), Some((8, 5))), LogBackend::Journald);
         assert_eq!(choose_backend(Some("8:5"), None), LogBackend::Text);
     }
 

@@ -138,10 +138,7 @@ pub fn format_message(states: &[NotifyState]) -> String {
             NotifyState::Watchdog => out.push_str("WATCHDOG=1\n"),
             NotifyState::Status(text) => {
                 out.push_str("STATUS=");
-                out.extend(
-                    text.chars()
-                        .map(|c| if c == '\n' || c == '\r' { ' ' } else { c }),
-                );
+                out.extend(text.chars().map(|c| if c == '\n' || c == '\r' { ' ' } else { c }));
                 out.push('\n');
             }
             NotifyState::Errno(e) => {
@@ -167,20 +164,14 @@ pub fn parse_notify_socket(value: &OsStr) -> Result<NotifyTarget, NotifyError> {
     match bytes.first() {
         Some(b'/') => Ok(NotifyTarget::Path(PathBuf::from(value))),
         Some(b'@') if bytes.len() > 1 => Ok(NotifyTarget::Abstract(bytes[1..].to_vec())),
-        _ => Err(NotifyError::BadAddress {
-            value: value.to_string_lossy().into_owned(),
-        }),
+        _ => Err(NotifyError::BadAddress { value: value.to_string_lossy().into_owned() }),
     }
 }
 
 /// Parses the watchdog environment: `Some(period)` if the watchdog is on and
 /// meant for `my_pid` (systemd sets `WATCHDOG_PID`; a child that inherited
 /// the variables must not ping), `None` when it is off.
-pub fn watchdog_period(
-    usec: Option<&str>,
-    pid: Option<&str>,
-    my_pid: u32,
-) -> Result<Option<Duration>, NotifyError> {
+pub fn watchdog_period(usec: Option<&str>, pid: Option<&str>, my_pid: u32) -> Result<Option<Duration>, NotifyError> {
     let Some(usec) = usec else { return Ok(None) };
     if let Some(pid) = pid
         && pid.trim().parse::<u32>().ok() != Some(my_pid)
@@ -189,9 +180,7 @@ pub fn watchdog_period(
     }
     match usec.trim().parse::<u64>() {
         Ok(u) if u > 0 && u < u64::MAX => Ok(Some(Duration::from_micros(u))),
-        _ => Err(NotifyError::BadWatchdogUsec {
-            value: usec.to_owned(),
-        }),
+        _ => Err(NotifyError::BadWatchdogUsec { value: usec.to_owned() }),
     }
 }
 
@@ -236,18 +225,9 @@ impl Notifier {
             NotifyTarget::Path(p) => SocketAddr::from_pathname(&p),
             NotifyTarget::Abstract(name) => SocketAddr::from_abstract_name(&name),
         }
-        .map_err(|source| NotifyError::Address {
-            source,
-            value: display.clone(),
-        })?;
+        .map_err(|source| NotifyError::Address { source, value: display.clone() })?;
         let socket = UnixDatagram::unbound().map_err(|source| NotifyError::Socket { source })?;
-        Ok(Notifier {
-            inner: Some(Connected {
-                socket,
-                addr,
-                display,
-            }),
-        })
+        Ok(Notifier { inner: Some(Connected { socket, addr, display }) })
     }
 
     /// Whether notifications go anywhere.
@@ -262,10 +242,7 @@ impl Notifier {
         c.socket
             .send_to_addr(msg.as_bytes(), &c.addr)
             .map(|_| ())
-            .map_err(|source| NotifyError::Send {
-                source,
-                target: c.display.clone(),
-            })
+            .map_err(|source| NotifyError::Send { source, target: c.display.clone() })
     }
 
     /// `READY=1` with a status line.
@@ -285,10 +262,7 @@ impl Notifier {
 
     /// `STOPPING=1` with a status line.
     pub fn stopping(&self, status: &str) -> Result<(), NotifyError> {
-        self.notify(&[
-            NotifyState::Stopping,
-            NotifyState::Status(status.to_owned()),
-        ])
+        self.notify(&[NotifyState::Stopping, NotifyState::Status(status.to_owned())])
     }
 }
 
@@ -297,11 +271,8 @@ impl Notifier {
 /// 6/7 cameras open; missing: cam3 (no such device)`.
 pub fn summarize(status: &Status) -> String {
     let n = status.cameras.len();
-    let streaming = status
-        .cameras
-        .iter()
-        .filter(|c| matches!(c.state, CameraState::Streaming | CameraState::Stalled))
-        .count();
+    let streaming =
+        status.cameras.iter().filter(|c| matches!(c.state, CameraState::Streaming | CameraState::Stalled)).count();
     let missing: Vec<String> = status
         .cameras
         .iter()
@@ -371,18 +342,10 @@ pub enum Verdict {
 pub fn judge(previous: &[ThreadProgress], current: &[ThreadProgress]) -> Verdict {
     let stalled: Vec<String> = current
         .iter()
-        .filter(|now| {
-            previous
-                .iter()
-                .any(|before| before.id == now.id && before.count == now.count)
-        })
+        .filter(|now| previous.iter().any(|before| before.id == now.id && before.count == now.count))
         .map(|now| now.name.clone())
         .collect();
-    if stalled.is_empty() {
-        Verdict::Ping
-    } else {
-        Verdict::Withhold { stalled }
-    }
+    if stalled.is_empty() { Verdict::Ping } else { Verdict::Withhold { stalled } }
 }
 
 /// The running watchdog supervisor; stops (and is joined) on drop.
@@ -432,9 +395,7 @@ where
 {
     let stop = Arc::new(AtomicBool::new(false));
     let stop_flag = Arc::clone(&stop);
-    let interval_ns = u64::try_from(period.as_nanos() / 2)
-        .unwrap_or(u64::MAX)
-        .max(1);
+    let interval_ns = u64::try_from(period.as_nanos() / 2).unwrap_or(u64::MAX).max(1);
     let thread = std::thread::Builder::new()
         .name("watchdog".into())
         .spawn(move || {
@@ -481,10 +442,7 @@ where
             }
         })
         .map_err(|source| NotifyError::Spawn { source })?;
-    Ok(WatchdogSupervisor {
-        stop,
-        thread: Some(thread),
-    })
+    Ok(WatchdogSupervisor { stop, thread: Some(thread) })
 }
 
 /// The test hook's environment variable: with `GAITD_DEBUG_STALL_DIR=<dir>`,
@@ -505,11 +463,7 @@ impl StallHook {
     pub fn from_env(camera: &str) -> Option<StallHook> {
         let dir = std::env::var_os(DEBUG_STALL_ENV).filter(|d| !d.is_empty())?;
         let file = PathBuf::from(dir).join(camera);
-        tracing::warn!(
-            camera,
-            "debug stall hook armed: capture stalls while {} exists",
-            file.display()
-        );
+        tracing::warn!(camera, "debug stall hook armed: capture stalls while {} exists", file.display());
         Some(StallHook { file })
     }
 
@@ -519,10 +473,7 @@ impl StallHook {
         if !self.file.exists() {
             return false;
         }
-        tracing::warn!(
-            "debug stall: capture thread parks while {} exists",
-            self.file.display()
-        );
+        tracing::warn!("debug stall: capture thread parks while {} exists", self.file.display());
         while self.file.exists() {
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -532,7 +483,6 @@ impl StallHook {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::clock::SystemClock;
@@ -540,11 +490,7 @@ mod tests {
     use std::ffi::OsString;
 
     fn tp(id: u64, count: u64) -> ThreadProgress {
-        ThreadProgress {
-            id,
-            name: format!("cap-cam{id}"),
-            count,
-        }
+        ThreadProgress { id, name: format!("cap-cam{id}"), count }
     }
 
     #[test]
@@ -566,14 +512,8 @@ mod tests {
     #[test]
     fn watchdog_env() {
         assert_eq!(watchdog_period(None, None, 7).unwrap(), None);
-        assert_eq!(
-            watchdog_period(Some("10000000"), None, 7).unwrap(),
-            Some(Duration::from_secs(10))
-        );
-        assert_eq!(
-            watchdog_period(Some("500000"), Some("7"), 7).unwrap(),
-            Some(Duration::from_millis(500))
-        );
+        assert_eq!(watchdog_period(Some("10000000"), None, 7).unwrap(), Some(Duration::from_secs(10)));
+        assert_eq!(watchdog_period(Some("500000"), Some("7"), 7).unwrap(), Some(Duration::from_millis(500)));
         // Meant for another process: not ours to ping.
         assert_eq!(watchdog_period(Some("500000"), Some("8"), 7).unwrap(), None);
         for bad in ["0", "-1", "ten", ""] {
@@ -584,10 +524,7 @@ mod tests {
 
     #[test]
     fn status_is_one_line() {
-        let m = format_message(&[
-            NotifyState::Status("a\nREADY=1".into()),
-            NotifyState::Errno(5),
-        ]);
+        let m = format_message(&[NotifyState::Status("a\nREADY=1".into()), NotifyState::Errno(5)]);
         assert_eq!(m, "STATUS=a READY=1\nERRNO=5\n");
     }
 
@@ -606,43 +543,27 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("notify");
         let server = UnixDatagram::bind(&path).unwrap();
-        server
-            .set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
+        server.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
         let n = Notifier::to_address(path.as_os_str()).unwrap();
         assert!(n.is_enabled());
         n.ready("up").unwrap();
         n.watchdog().unwrap();
-        assert_eq!(
-            recv_all(&server),
-            vec![
-                "READY=1\nSTATUS=up\n".to_string(),
-                "WATCHDOG=1\n".to_string()
-            ]
-        );
+        assert_eq!(recv_all(&server), vec!["READY=1\nSTATUS=up\n".to_string(), "WATCHDOG=1\n".to_string()]);
 
         let name = format!("gaitrig-notify-test-{}", std::process::id());
         let addr = SocketAddr::from_abstract_name(name.as_bytes()).unwrap();
         let server = UnixDatagram::bind_addr(&addr).unwrap();
-        server
-            .set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
+        server.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
         let n = Notifier::to_address(&OsString::from(format!("@{name}"))).unwrap();
         n.stopping("bye").unwrap();
-        assert_eq!(
-            recv_all(&server),
-            vec!["STOPPING=1\nSTATUS=bye\n".to_string()]
-        );
+        assert_eq!(recv_all(&server), vec!["STOPPING=1\nSTATUS=bye\n".to_string()]);
     }
 
     #[test]
     fn send_error_names_the_socket() {
         let n = Notifier::to_address(OsStr::new("/nonexistent/gaitrig/notify")).unwrap();
         let e = n.watchdog().unwrap_err();
-        assert!(
-            e.to_string().ends_with("/nonexistent/gaitrig/notify"),
-            "{e}"
-        );
+        assert!(e.to_string().ends_with("/nonexistent/gaitrig/notify"), "{e}");
         assert!(Notifier::disabled().watchdog().is_ok());
     }
 
@@ -677,66 +598,39 @@ mod tests {
     fn summaries_are_one_plain_line() {
         let s = status_with(
             false,
-            &[
-                ("cam0", CameraState::Idle, None),
-                ("cam1", CameraState::Failed, Some("no such device")),
-            ],
+            &[("cam0", CameraState::Idle, None), ("cam1", CameraState::Failed, Some("no such device"))],
         );
         assert_eq!(
             summarize(&s),
             "stopped; 1/2 cameras open; missing: cam1 (no such device); gaitctl start to capture"
         );
-        let s = status_with(
-            true,
-            &[
-                ("cam0", CameraState::Streaming, None),
-                ("cam1", CameraState::Stalled, None),
-            ],
-        );
-        assert_eq!(
-            summarize(&s),
-            "capturing 2/2 cameras (recording to /var/lib/gaitrig/recordings/t1.mcap)"
-        );
+        let s = status_with(true, &[("cam0", CameraState::Streaming, None), ("cam1", CameraState::Stalled, None)]);
+        assert_eq!(summarize(&s), "capturing 2/2 cameras (recording to /var/lib/gaitrig/recordings/t1.mcap)");
     }
 
     #[test]
     fn capture_progress_reads_the_counters() {
         let a = Arc::new(CameraStats::default());
         a.progress.store(5, Ordering::Relaxed);
-        let cams = vec![
-            ("cam0".to_string(), a),
-            ("cam1".to_string(), Arc::new(CameraStats::default())),
-        ];
+        let cams = vec![("cam0".to_string(), a), ("cam1".to_string(), Arc::new(CameraStats::default()))];
         let p = capture_progress(&cams);
-        assert_eq!(
-            p,
-            vec![tp_named(0, "cap-cam0", 5), tp_named(1, "cap-cam1", 0)]
-        );
+        assert_eq!(p, vec![tp_named(0, "cap-cam0", 5), tp_named(1, "cap-cam1", 0)]);
     }
 
     fn tp_named(id: u64, name: &str, count: u64) -> ThreadProgress {
-        ThreadProgress {
-            id,
-            name: name.into(),
-            count,
-        }
+        ThreadProgress { id, name: name.into(), count }
     }
 
     #[test]
     fn stall_hook_parks_while_its_file_exists() {
         let dir = tempfile::tempdir().unwrap();
-        let hook = StallHook {
-            file: dir.path().join("cam0"),
-        };
+        let hook = StallHook { file: dir.path().join("cam0") };
         assert!(!hook.park_while_requested());
         std::fs::write(&hook.file, b"").unwrap();
         let file = hook.file.clone();
         let t = std::thread::spawn(move || hook.park_while_requested());
         std::thread::sleep(Duration::from_millis(100));
-        assert!(
-            !t.is_finished(),
-            "the hook must hold the thread while the file exists"
-        );
+        assert!(!t.is_finished(), "the hook must hold the thread while the file exists");
         std::fs::remove_file(&file).unwrap();
         assert!(t.join().unwrap());
     }
@@ -746,9 +640,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("notify");
         let server = UnixDatagram::bind(&path).unwrap();
-        server
-            .set_read_timeout(Some(Duration::from_millis(50)))
-            .unwrap();
+        server.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
         let notifier = Arc::new(Notifier::to_address(path.as_os_str()).unwrap());
         let stats = Arc::new(CameraStats::default());
         let cams = vec![("cam0".to_string(), Arc::clone(&stats))];
@@ -756,50 +648,28 @@ mod tests {
             stats.progress.fetch_add(1, Ordering::Relaxed);
         };
         let clock: SharedClock = Arc::new(SystemClock);
-        let sup = spawn_watchdog(
-            notifier,
-            Duration::from_millis(200),
-            move || capture_progress(&cams),
-            clock,
-        )
-        .unwrap();
+        let sup = spawn_watchdog(notifier, Duration::from_millis(200), move || capture_progress(&cams), clock).unwrap();
         let mut pings = 0;
         for _ in 0..80 {
             beat();
             std::thread::sleep(Duration::from_millis(5));
-            pings += recv_all(&server)
-                .iter()
-                .filter(|m| m.contains("WATCHDOG=1"))
-                .count();
+            pings += recv_all(&server).iter().filter(|m| m.contains("WATCHDOG=1")).count();
         }
         assert!(pings >= 3, "{pings} pings in 400 ms at a 100 ms interval");
-        assert!(
-            !recv_all(&server).iter().any(|m| m.contains("STATUS=")),
-            "a stall was reported while beating"
-        );
+        assert!(!recv_all(&server).iter().any(|m| m.contains("STATUS=")), "a stall was reported while beating");
         // Stall: within two intervals the supervisor says so, then stays quiet.
         std::thread::sleep(Duration::from_millis(350));
         let msgs = recv_all(&server);
-        assert!(
-            msgs.iter()
-                .any(|m| m.contains("STATUS=watchdog: no progress in cap-cam0")),
-            "{msgs:?}"
-        );
+        assert!(msgs.iter().any(|m| m.contains("STATUS=watchdog: no progress in cap-cam0")), "{msgs:?}");
         std::thread::sleep(Duration::from_millis(300));
         let msgs = recv_all(&server);
-        assert!(
-            !msgs.iter().any(|m| m.contains("WATCHDOG=1")),
-            "pinged while stalled: {msgs:?}"
-        );
+        assert!(!msgs.iter().any(|m| m.contains("WATCHDOG=1")), "pinged while stalled: {msgs:?}");
         // Progress again: pings resume.
         for _ in 0..60 {
             beat();
             std::thread::sleep(Duration::from_millis(5));
         }
-        assert!(
-            recv_all(&server).iter().any(|m| m.contains("WATCHDOG=1")),
-            "pings did not resume"
-        );
+        assert!(recv_all(&server).iter().any(|m| m.contains("WATCHDOG=1")), "pings did not resume");
         sup.stop();
     }
 

@@ -84,11 +84,7 @@ pub fn priority_attempts(wanted: u8, rtprio_soft_limit: u64) -> Vec<u8> {
 /// How much to lock for a `RLIMIT_MEMLOCK` soft limit (`u64::MAX` = unlimited),
 /// and the value the system uses for unlimited.
 pub fn mlock_plan(memlock_soft_limit: u64, infinity: u64) -> MlockPlan {
-    if memlock_soft_limit == infinity {
-        MlockPlan::CurrentAndFuture
-    } else {
-        MlockPlan::CurrentOnly
-    }
+    if memlock_soft_limit == infinity { MlockPlan::CurrentAndFuture } else { MlockPlan::CurrentOnly }
 }
 
 static WARNED_RT: AtomicBool = AtomicBool::new(false);
@@ -106,18 +102,14 @@ pub fn enable_capture_realtime() {
 /// [`CAPTURE_RT_PRIORITY`] if real-time capture is enabled (and allowed),
 /// nothing otherwise.
 pub fn promote_capture_thread(thread: &str) -> Option<RtOutcome> {
-    CAPTURE_RT
-        .load(Ordering::Relaxed)
-        .then(|| promote_current_thread(CAPTURE_RT_PRIORITY, thread))
+    CAPTURE_RT.load(Ordering::Relaxed).then(|| promote_current_thread(CAPTURE_RT_PRIORITY, thread))
 }
 
 /// Puts the calling thread on `SCHED_FIFO` at `priority` if allowed; else
 /// leaves it alone and warns (once per process at WARN, then at DEBUG).
 /// `thread` names the thread in the message.
 pub fn promote_current_thread(priority: u8, thread: &str) -> RtOutcome {
-    let limit = getrlimit(Resource::RLIMIT_RTPRIO)
-        .map(|(soft, _)| soft)
-        .unwrap_or(0);
+    let limit = getrlimit(Resource::RLIMIT_RTPRIO).map(|(soft, _)| soft).unwrap_or(0);
     let mut last_err = String::new();
     for p in priority_attempts(priority, limit) {
         let value: thread_priority::ThreadPriorityValue = match p.try_into() {
@@ -142,11 +134,7 @@ pub fn promote_current_thread(priority: u8, thread: &str) -> RtOutcome {
             Err(e) => last_err = e.to_string(),
         }
     }
-    let limit_text = if limit == RLIM_INFINITY {
-        "unlimited".to_owned()
-    } else {
-        limit.to_string()
-    };
+    let limit_text = if limit == RLIM_INFINITY { "unlimited".to_owned() } else { limit.to_string() };
     let reason = format!(
         "cannot use SCHED_FIFO priority {priority} for {thread} ({last_err}; RLIMIT_RTPRIO is {limit_text}): \
          running at normal priority; allow it with LimitRTPRIO={priority} or CAP_SYS_NICE (gaitd.service does)"
@@ -161,9 +149,7 @@ pub fn promote_current_thread(priority: u8, thread: &str) -> RtOutcome {
 
 /// Locks the process's memory per [`mlock_plan`], or warns why it cannot.
 pub fn lock_memory() -> MlockOutcome {
-    let limit = getrlimit(Resource::RLIMIT_MEMLOCK)
-        .map(|(soft, _)| soft)
-        .unwrap_or(0);
+    let limit = getrlimit(Resource::RLIMIT_MEMLOCK).map(|(soft, _)| soft).unwrap_or(0);
     let plan = mlock_plan(limit, RLIM_INFINITY);
     let flags = match plan {
         MlockPlan::CurrentAndFuture => MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE,
@@ -196,7 +182,6 @@ pub fn lock_memory() -> MlockOutcome {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
@@ -204,9 +189,7 @@ mod tests {
     #[test]
     fn promotion_follows_the_rules_of_this_process() {
         // Run in a fresh thread so the test runner's threads are untouched.
-        let outcome = std::thread::spawn(|| promote_current_thread(CAPTURE_RT_PRIORITY, "rt-test"))
-            .join()
-            .unwrap();
+        let outcome = std::thread::spawn(|| promote_current_thread(CAPTURE_RT_PRIORITY, "rt-test")).join().unwrap();
         let limit = getrlimit(Resource::RLIMIT_RTPRIO).unwrap().0;
         match outcome {
             RtOutcome::Realtime { priority } => {
@@ -215,10 +198,7 @@ mod tests {
             RtOutcome::Normal { reason } => {
                 // Only acceptable when neither the limit nor a capability allows it.
                 assert!(limit == 0 || nix::unistd::geteuid().is_root(), "{reason}");
-                assert!(
-                    reason.contains("rt-test") && reason.contains("LimitRTPRIO"),
-                    "{reason}"
-                );
+                assert!(reason.contains("rt-test") && reason.contains("LimitRTPRIO"), "{reason}");
             }
         }
     }
@@ -226,9 +206,7 @@ mod tests {
     #[test]
     fn capture_promotion_is_opt_in() {
         // Not enabled in this test process: capture threads are left alone.
-        let out = std::thread::spawn(|| promote_capture_thread("cap-test"))
-            .join()
-            .unwrap();
+        let out = std::thread::spawn(|| promote_capture_thread("cap-test")).join().unwrap();
         assert_eq!(out, None);
     }
 
@@ -236,10 +214,7 @@ mod tests {
     fn lock_memory_reports_what_it_did() {
         match lock_memory() {
             MlockOutcome::Locked { future } => {
-                assert_eq!(
-                    future,
-                    getrlimit(Resource::RLIMIT_MEMLOCK).unwrap().0 == RLIM_INFINITY
-                )
+                assert_eq!(future, getrlimit(Resource::RLIMIT_MEMLOCK).unwrap().0 == RLIM_INFINITY)
             }
             MlockOutcome::NotLocked { reason } => {
                 assert!(reason.contains("LimitMEMLOCK"), "{reason}")

@@ -73,14 +73,8 @@ pub enum SignalEvent {
 /// The event for a signal number, if it is one gaitd handles (`repeat` 0).
 pub fn event_for(signal: i32) -> Option<SignalEvent> {
     match signal {
-        SIGTERM => Some(SignalEvent::Terminate {
-            signal: "SIGTERM",
-            repeat: 0,
-        }),
-        SIGINT => Some(SignalEvent::Terminate {
-            signal: "SIGINT",
-            repeat: 0,
-        }),
+        SIGTERM => Some(SignalEvent::Terminate { signal: "SIGTERM", repeat: 0 }),
+        SIGINT => Some(SignalEvent::Terminate { signal: "SIGINT", repeat: 0 }),
         SIGHUP => Some(SignalEvent::Reload),
         _ => None,
     }
@@ -88,13 +82,7 @@ pub fn event_for(signal: i32) -> Option<SignalEvent> {
 
 /// The reload rule: allowed only while capture is stopped.
 pub fn reload_allowed(capturing: bool, config: &Path) -> Result<(), SignalError> {
-    if capturing {
-        Err(SignalError::ReloadWhileCapturing {
-            path: config.to_path_buf(),
-        })
-    } else {
-        Ok(())
-    }
+    if capturing { Err(SignalError::ReloadWhileCapturing { path: config.to_path_buf() }) } else { Ok(()) }
 }
 
 /// Signal events as flags, for a daemon loop that polls: the handler of
@@ -170,8 +158,7 @@ pub fn spawn<F>(mut handler: F) -> Result<SignalListener, SignalError>
 where
     F: FnMut(SignalEvent) + Send + 'static,
 {
-    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP])
-        .map_err(|source| SignalError::Install { source })?;
+    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP]).map_err(|source| SignalError::Install { source })?;
     let handle = signals.handle();
     let thread = std::thread::Builder::new()
         .name("signals".into())
@@ -181,10 +168,7 @@ where
                 match event_for(sig) {
                     Some(SignalEvent::Terminate { signal, .. }) => {
                         tracing::info!(signal, "termination requested");
-                        handler(SignalEvent::Terminate {
-                            signal,
-                            repeat: terminations,
-                        });
+                        handler(SignalEvent::Terminate { signal, repeat: terminations });
                         terminations = terminations.saturating_add(1);
                     }
                     Some(SignalEvent::Reload) => {
@@ -196,14 +180,10 @@ where
             }
         })
         .map_err(|source| SignalError::Spawn { source })?;
-    Ok(SignalListener {
-        handle,
-        thread: Some(thread),
-    })
+    Ok(SignalListener { handle, thread: Some(thread) })
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use std::time::Duration;
@@ -215,30 +195,20 @@ mod tests {
             let _ = tx.send(e);
         })
         .unwrap();
-        for sig in [
-            nix::sys::signal::Signal::SIGHUP,
-            nix::sys::signal::Signal::SIGTERM,
-            nix::sys::signal::Signal::SIGTERM,
-        ] {
+        for sig in
+            [nix::sys::signal::Signal::SIGHUP, nix::sys::signal::Signal::SIGTERM, nix::sys::signal::Signal::SIGTERM]
+        {
             nix::sys::signal::raise(sig).unwrap();
             // Signals of one kind coalesce while pending: let each be taken.
             std::thread::sleep(Duration::from_millis(30));
         }
-        let got: Vec<SignalEvent> = (0..3)
-            .map(|_| rx.recv_timeout(Duration::from_secs(2)).unwrap())
-            .collect();
+        let got: Vec<SignalEvent> = (0..3).map(|_| rx.recv_timeout(Duration::from_secs(2)).unwrap()).collect();
         assert_eq!(
             got,
             vec![
                 SignalEvent::Reload,
-                SignalEvent::Terminate {
-                    signal: "SIGTERM",
-                    repeat: 0
-                },
-                SignalEvent::Terminate {
-                    signal: "SIGTERM",
-                    repeat: 1
-                },
+                SignalEvent::Terminate { signal: "SIGTERM", repeat: 0 },
+                SignalEvent::Terminate { signal: "SIGTERM", repeat: 1 },
             ]
         );
         listener.close();
@@ -251,10 +221,7 @@ mod tests {
         f.record(&SignalEvent::Reload);
         assert!(f.take_reload());
         assert!(!f.take_reload());
-        f.record(&SignalEvent::Terminate {
-            signal: "SIGTERM",
-            repeat: 0,
-        });
+        f.record(&SignalEvent::Terminate { signal: "SIGTERM", repeat: 0 });
         assert!(f.terminate_requested() && f.terminate_requested());
     }
 
