@@ -74,6 +74,7 @@ fn run(args: Args) -> Result<()> {
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
+    add_taps(&mut daemon, &options, &clock);
     if args.realtime {
         rt::lock_memory();
     }
@@ -123,6 +124,7 @@ fn run(args: Args) -> Result<()> {
                         let sources = make_sources(&new_cfg, &clock)?;
                         daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources)
                             .context("cannot restart the daemon on the reloaded configuration")?;
+                        add_taps(&mut daemon, &options, &clock);
                         *watched.lock().unwrap_or_else(PoisonError::into_inner) = daemon.camera_stats();
                         last_status = notify::summarize(&daemon.status());
                         let _ = notifier.ready(&last_status);
@@ -157,4 +159,14 @@ fn run(args: Args) -> Result<()> {
     watched.lock().unwrap_or_else(PoisonError::into_inner).clear();
     daemon.shutdown();
     Ok(())
+}
+
+/// The taps of every run: the recorder and frameset assembly.
+fn add_taps(daemon: &mut Daemon, options: &DaemonOptions, clock: &SharedClock) {
+    daemon.add_tap_factory(gaitrig::record::recorder::tap_factory(clock.clone()));
+    daemon.add_tap_factory(gaitrig::sync::wiring::frameset_tap_factory(
+        options.service_prefix.clone(),
+        options.config_path.clone(),
+        clock.clone(),
+    ));
 }
