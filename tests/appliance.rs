@@ -32,10 +32,7 @@ fn is_root() -> bool {
 }
 
 fn bin_dir() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_gaitd"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
+    Path::new(env!("CARGO_BIN_EXE_gaitd")).parent().unwrap().to_path_buf()
 }
 
 /// The repository's units, with `/usr/local/bin/` pointing at this build's
@@ -71,21 +68,10 @@ fn every_unit_passes_systemd_analyze_verify() {
     let dir = tempfile::tempdir().unwrap();
     let units = units_for_this_build(dir.path());
     assert!(units.iter().any(|u| u.ends_with("gaitd.service")));
-    let o = Command::new("systemd-analyze")
-        .arg("verify")
-        .args(&units)
-        .output()
-        .unwrap();
+    let o = Command::new("systemd-analyze").arg("verify").args(&units).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    let ours: Vec<&str> = err
-        .lines()
-        .filter(|l| l.contains("gaitd") || l.contains("gaitstage"))
-        .collect();
-    assert!(
-        o.status.success() && ours.is_empty(),
-        "systemd-analyze verify: {}",
-        text(&o)
-    );
+    let ours: Vec<&str> = err.lines().filter(|l| l.contains("gaitd") || l.contains("gaitstage")).collect();
+    assert!(o.status.success() && ours.is_empty(), "systemd-analyze verify: {}", text(&o));
 }
 
 #[test]
@@ -128,13 +114,7 @@ struct Daemon {
 }
 
 impl Daemon {
-    fn spawn(
-        dir: &Path,
-        config: &Path,
-        prefix: &str,
-        extra: &[&str],
-        env: &[(&str, &OsStr)],
-    ) -> Daemon {
+    fn spawn(dir: &Path, config: &Path, prefix: &str, extra: &[&str], env: &[(&str, &OsStr)]) -> Daemon {
         let socket = dir.join("gaitd.sock");
         let log = dir.join("gaitd.log");
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_gaitd"));
@@ -154,11 +134,7 @@ impl Daemon {
         for (k, v) in env {
             cmd.env(k, v);
         }
-        Daemon {
-            child: cmd.spawn().unwrap(),
-            socket,
-            log,
-        }
+        Daemon { child: cmd.spawn().unwrap(), socket, log }
     }
 
     fn log(&self) -> String {
@@ -174,11 +150,7 @@ impl Daemon {
             if self.socket.exists() && self.ctl(&["status"]).status.success() {
                 return;
             }
-            assert!(
-                t0.elapsed() < Duration::from_secs(900),
-                "gaitd not answering: {}",
-                self.log()
-            );
+            assert!(t0.elapsed() < Duration::from_secs(900), "gaitd not answering: {}", self.log());
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -222,13 +194,9 @@ fn drain(sock: &UnixDatagram, until: Instant, out: &mut Vec<(Instant, String)>) 
         if now >= until {
             return;
         }
-        sock.set_read_timeout(Some((until - now).max(Duration::from_millis(1))))
-            .unwrap();
+        sock.set_read_timeout(Some((until - now).max(Duration::from_millis(1)))).unwrap();
         match sock.recv(&mut buf) {
-            Ok(n) => out.push((
-                Instant::now(),
-                String::from_utf8_lossy(&buf[..n]).into_owned(),
-            )),
+            Ok(n) => out.push((Instant::now(), String::from_utf8_lossy(&buf[..n]).into_owned())),
             Err(_) => return,
         }
     }
@@ -254,43 +222,21 @@ fn notify_socket_sees_ready_status_and_pings_that_stop_when_a_capture_thread_sta
     // READY=1 with a status line, once every camera streams.
     let mut got = Vec::new();
     let t0 = Instant::now();
-    while !got
-        .iter()
-        .any(|(_, m): &(Instant, String)| m.contains("READY=1"))
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(900),
-            "no READY=1: {got:?}\n{}",
-            d.log()
-        );
+    while !got.iter().any(|(_, m): &(Instant, String)| m.contains("READY=1")) {
+        assert!(t0.elapsed() < Duration::from_secs(900), "no READY=1: {got:?}\n{}", d.log());
         if let Some(st) = d.child.try_wait().unwrap() {
             panic!("gaitd exited ({st}): {}", d.log());
         }
         drain(&sock, Instant::now() + Duration::from_millis(500), &mut got);
     }
-    let ready = got
-        .iter()
-        .find(|(_, m)| m.contains("READY=1"))
-        .unwrap()
-        .1
-        .clone();
+    let ready = got.iter().find(|(_, m)| m.contains("READY=1")).unwrap().1.clone();
     assert!(ready.contains("STATUS=capturing 3/3 cameras"), "{ready:?}");
 
     // Pings while every capture thread makes progress (every half period).
     let mut healthy = Vec::new();
-    drain(
-        &sock,
-        Instant::now() + Duration::from_millis(2600),
-        &mut healthy,
-    );
-    let pings = healthy
-        .iter()
-        .filter(|(_, m)| m.contains("WATCHDOG=1"))
-        .count();
-    assert!(
-        pings >= 3,
-        "{pings} pings in 2.6 s with a 1 s watchdog: {healthy:?}"
-    );
+    drain(&sock, Instant::now() + Duration::from_millis(2600), &mut healthy);
+    let pings = healthy.iter().filter(|(_, m)| m.contains("WATCHDOG=1")).count();
+    assert!(pings >= 3, "{pings} pings in 2.6 s with a 1 s watchdog: {healthy:?}");
 
     // Stall cam1's capture thread: the pings stop within one watchdog period.
     let stall_file = stall_dir.join("cam1");
@@ -303,14 +249,9 @@ fn notify_socket_sees_ready_status_and_pings_that_stop_when_a_capture_thread_sta
         .filter(|(t, m)| m.contains("WATCHDOG=1") && *t > stalled_at + period)
         .map(|(t, _)| (*t - stalled_at).as_secs_f64())
         .collect();
+    assert!(late.is_empty(), "pings {late:?} s after the stall, beyond one period: {stalled:?}");
     assert!(
-        late.is_empty(),
-        "pings {late:?} s after the stall, beyond one period: {stalled:?}"
-    );
-    assert!(
-        stalled
-            .iter()
-            .any(|(_, m)| m.contains("STATUS=watchdog: no progress in cap-cam1")),
+        stalled.iter().any(|(_, m)| m.contains("STATUS=watchdog: no progress in cap-cam1")),
         "no stall status: {stalled:?}"
     );
     // The daemon itself still answers; only the watchdog knows.
@@ -320,25 +261,15 @@ fn notify_socket_sees_ready_status_and_pings_that_stop_when_a_capture_thread_sta
     std::fs::remove_file(&stall_file).unwrap();
     let mut back = Vec::new();
     drain(&sock, Instant::now() + 2 * period, &mut back);
-    assert!(
-        back.iter().any(|(_, m)| m.contains("WATCHDOG=1")),
-        "pings did not resume: {back:?}"
-    );
+    assert!(back.iter().any(|(_, m)| m.contains("WATCHDOG=1")), "pings did not resume: {back:?}");
 
     // SIGTERM: STOPPING=1 and exit 0.
     d.signal(nix::sys::signal::Signal::SIGTERM);
     let st = d.wait_exit(Duration::from_secs(30));
     assert_eq!(st.code(), Some(0), "{}", d.log());
     let mut last = Vec::new();
-    drain(
-        &sock,
-        Instant::now() + Duration::from_millis(200),
-        &mut last,
-    );
-    assert!(
-        last.iter().any(|(_, m)| m.contains("STOPPING=1")),
-        "{last:?}"
-    );
+    drain(&sock, Instant::now() + Duration::from_millis(200), &mut last);
+    assert!(last.iter().any(|(_, m)| m.contains("STOPPING=1")), "{last:?}");
 }
 
 #[test]
@@ -349,8 +280,7 @@ fn sighup_reloads_when_stopped_and_refuses_plainly_while_capturing() {
     d.wait_answering();
     let cameras = |d: &Daemon| -> usize {
         let o = d.ctl(&["status", "--json"]);
-        let v: serde_json::Value =
-            serde_json::from_slice(&o.stdout).unwrap_or_else(|_| panic!("{}", text(&o)));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|_| panic!("{}", text(&o)));
         v["cameras"].as_array().unwrap().len()
     };
     assert_eq!(cameras(&d), 3);
@@ -361,11 +291,7 @@ fn sighup_reloads_when_stopped_and_refuses_plainly_while_capturing() {
     d.signal(nix::sys::signal::Signal::SIGHUP);
     let t0 = Instant::now();
     while !d.log().contains("reload refused") && !d.log().contains("capture is running") {
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "no refusal logged: {}",
-            d.log()
-        );
+        assert!(t0.elapsed() < Duration::from_secs(10), "no refusal logged: {}", d.log());
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(d.log().contains("stop it (gaitctl stop)"), "{}", d.log());
@@ -381,25 +307,12 @@ fn sighup_reloads_when_stopped_and_refuses_plainly_while_capturing() {
         if d.ctl(&["status"]).status.success() && cameras(&d) == 2 {
             break;
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(300),
-            "not reloaded: {}",
-            d.log()
-        );
+        assert!(t0.elapsed() < Duration::from_secs(300), "not reloaded: {}", d.log());
         std::thread::sleep(Duration::from_millis(200));
     }
-    assert!(
-        d.log().contains("configuration reloaded: 2 cameras"),
-        "{}",
-        d.log()
-    );
+    assert!(d.log().contains("configuration reloaded: 2 cameras"), "{}", d.log());
     d.signal(nix::sys::signal::Signal::SIGTERM);
-    assert_eq!(
-        d.wait_exit(Duration::from_secs(30)).code(),
-        Some(0),
-        "{}",
-        d.log()
-    );
+    assert_eq!(d.wait_exit(Duration::from_secs(30)).code(), Some(0), "{}", d.log());
 }
 
 /// Test users and a group, removed on drop.
@@ -412,25 +325,13 @@ impl Accounts {
     fn create(tag: &str) -> Accounts {
         let id = std::process::id() % 100_000;
         let group = format!("gtg{tag}{id}");
-        let mut a = Accounts {
-            group: group.clone(),
-            users: Vec::new(),
-        };
-        let ok = Command::new("groupadd")
-            .arg("--system")
-            .arg(&group)
-            .status()
-            .unwrap();
+        let mut a = Accounts { group: group.clone(), users: Vec::new() };
+        let ok = Command::new("groupadd").arg("--system").arg(&group).status().unwrap();
         assert!(ok.success(), "groupadd {group}");
         for (who, groups) in [("in", Some(group.as_str())), ("out", None)] {
             let user = format!("gt{who}{tag}{id}");
             let mut c = Command::new("useradd");
-            c.args([
-                "--system",
-                "--no-create-home",
-                "--shell",
-                "/usr/sbin/nologin",
-            ]);
+            c.args(["--system", "--no-create-home", "--shell", "/usr/sbin/nologin"]);
             if let Some(g) = groups {
                 c.args(["--groups", g]);
             }
@@ -473,75 +374,37 @@ fn control_socket_refuses_a_user_outside_the_group_and_accepts_a_member() {
     // The test users must be able to reach the socket's directory.
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
     let config = small_rig(dir.path(), 3);
-    let mut d = Daemon::spawn(
-        dir.path(),
-        &config,
-        &prefix("auth"),
-        &["--control-group", &accounts.group],
-        &[],
-    );
+    let mut d = Daemon::spawn(dir.path(), &config, &prefix("auth"), &["--control-group", &accounts.group], &[]);
     d.wait_answering();
 
     // The socket: 0660, the control group.
     let meta = std::fs::metadata(&d.socket).unwrap();
     assert_eq!(meta.permissions().mode() & 0o777, 0o660);
-    let gid = nix::unistd::Group::from_name(&accounts.group)
-        .unwrap()
-        .unwrap()
-        .gid
-        .as_raw();
+    let gid = nix::unistd::Group::from_name(&accounts.group).unwrap().unwrap().gid.as_raw();
     assert_eq!(std::os::unix::fs::MetadataExt::gid(&meta), gid);
 
     // A member gets in.
     let o = gaitctl_as(member, &d.socket);
-    assert!(
-        o.status.success(),
-        "member refused: {}\n{}",
-        text(&o),
-        d.log()
-    );
-    assert!(
-        String::from_utf8_lossy(&o.stdout).contains("cam0"),
-        "{}",
-        text(&o)
-    );
+    assert!(o.status.success(), "member refused: {}\n{}", text(&o), d.log());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("cam0"), "{}", text(&o));
 
     // An outsider is stopped by the socket's permissions, with the reason.
     let o = gaitctl_as(outsider, &d.socket);
     assert!(!o.status.success(), "outsider got in: {}", text(&o));
     let msg = text(&o);
-    assert!(
-        msg.contains("permission denied") && msg.contains("group"),
-        "{msg}"
-    );
+    assert!(msg.contains("permission denied") && msg.contains("group"), "{msg}");
 
     // Even with the file opened up by mistake, the credential check refuses
     // the outsider, names the group to join, and logs the peer.
     std::fs::set_permissions(&d.socket, std::fs::Permissions::from_mode(0o666)).unwrap();
     let o = gaitctl_as(outsider, &d.socket);
-    assert!(
-        !o.status.success(),
-        "outsider got in past the credential check: {}",
-        text(&o)
-    );
+    assert!(!o.status.success(), "outsider got in past the credential check: {}", text(&o));
     let msg = text(&o);
-    assert!(
-        msg.contains(&format!("is not in group {}", accounts.group)),
-        "{msg}"
-    );
-    assert!(
-        msg.contains(&format!("usermod -aG {} {outsider}", accounts.group)),
-        "{msg}"
-    );
+    assert!(msg.contains(&format!("is not in group {}", accounts.group)), "{msg}");
+    assert!(msg.contains(&format!("usermod -aG {} {outsider}", accounts.group)), "{msg}");
     let log = d.log();
-    assert!(
-        log.contains("control connection refused") && log.contains(outsider.as_str()),
-        "{log}"
-    );
-    assert!(
-        log.contains("control connection allowed") && log.contains(member.as_str()),
-        "{log}"
-    );
+    assert!(log.contains("control connection refused") && log.contains(outsider.as_str()), "{log}");
+    assert!(log.contains("control connection allowed") && log.contains(member.as_str()), "{log}");
     d.signal(nix::sys::signal::Signal::SIGTERM);
     assert_eq!(d.wait_exit(Duration::from_secs(30)).code(), Some(0));
 }
@@ -560,10 +423,7 @@ fn tree(root: &Path) -> Vec<String> {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", text(&o));
-    String::from_utf8_lossy(&o.stdout)
-        .lines()
-        .map(str::to_owned)
-        .collect()
+    String::from_utf8_lossy(&o.stdout).lines().map(str::to_owned).collect()
 }
 
 fn install(root: &Path, extra: &[&str]) -> String {
@@ -606,39 +466,20 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
         "etc/gaitrig/synthetic.toml",
         "var/lib/gaitrig/recordings",
     ] {
-        assert!(
-            root.join(p).exists() || root.join(p).is_symlink(),
-            "missing {p}"
-        );
+        assert!(root.join(p).exists() || root.join(p).is_symlink(), "missing {p}");
     }
     let unit = std::fs::read_to_string(root.join("etc/systemd/system/gaitd.service")).unwrap();
-    assert!(
-        unit.contains("ExecStart=/opt/gaitrig/bin/gaitd "),
-        "prefix not applied"
-    );
+    assert!(unit.contains("ExecStart=/opt/gaitrig/bin/gaitd "), "prefix not applied");
     let passwd = std::fs::read_to_string(root.join("etc/passwd")).unwrap();
-    assert!(
-        passwd.lines().any(|l| l.starts_with("gaitrig:")),
-        "{passwd}"
-    );
+    assert!(passwd.lines().any(|l| l.starts_with("gaitrig:")), "{passwd}");
     let meta = std::fs::metadata(root.join("var/lib/gaitrig")).unwrap();
-    let gaitrig_uid: u32 = passwd
-        .lines()
-        .find(|l| l.starts_with("gaitrig:"))
-        .unwrap()
-        .split(':')
-        .nth(2)
-        .unwrap()
-        .parse()
-        .unwrap();
+    let gaitrig_uid: u32 =
+        passwd.lines().find(|l| l.starts_with("gaitrig:")).unwrap().split(':').nth(2).unwrap().parse().unwrap();
     assert_eq!(std::os::unix::fs::MetadataExt::uid(&meta), gaitrig_uid);
 
     // An edited configuration survives; the new version goes next to it.
     let rig = root.join("etc/gaitrig/rig.toml");
-    let edited = format!(
-        "{}\n# lab edit: cam3 moved\n",
-        std::fs::read_to_string(&rig).unwrap()
-    );
+    let edited = format!("{}\n# lab edit: cam3 moved\n", std::fs::read_to_string(&rig).unwrap());
     std::fs::write(&rig, &edited).unwrap();
     let out = install(root, &prefix_args);
     assert!(out.contains("kept your edited"), "{out}");
@@ -649,37 +490,19 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
     );
     let with_edit = tree(root);
     install(root, &prefix_args);
-    assert_eq!(
-        with_edit,
-        tree(root),
-        "a repeated install changed the tree after an edit"
-    );
+    assert_eq!(with_edit, tree(root), "a repeated install changed the tree after an edit");
 
     // A new release: an unedited file is updated in place, the edited one
     // stays and its .dist-new follows the release.
     let release = tempfile::tempdir().unwrap();
     for sub in ["tools", "systemd", "firmware-config"] {
-        let o = Command::new("cp")
-            .arg("-a")
-            .arg(repo(sub))
-            .arg(release.path())
-            .output()
-            .unwrap();
+        let o = Command::new("cp").arg("-a").arg(repo(sub)).arg(release.path()).output().unwrap();
         assert!(o.status.success(), "{}", text(&o));
     }
-    let new_synthetic = format!(
-        "{}\n# release 2\n",
-        std::fs::read_to_string(repo("firmware-config/synthetic.toml")).unwrap()
-    );
-    std::fs::write(
-        release.path().join("firmware-config/synthetic.toml"),
-        &new_synthetic,
-    )
-    .unwrap();
-    let new_rig = format!(
-        "{}\n# release 2\n",
-        std::fs::read_to_string(repo("firmware-config/rig.toml")).unwrap()
-    );
+    let new_synthetic =
+        format!("{}\n# release 2\n", std::fs::read_to_string(repo("firmware-config/synthetic.toml")).unwrap());
+    std::fs::write(release.path().join("firmware-config/synthetic.toml"), &new_synthetic).unwrap();
+    let new_rig = format!("{}\n# release 2\n", std::fs::read_to_string(repo("firmware-config/rig.toml")).unwrap());
     std::fs::write(release.path().join("firmware-config/rig.toml"), &new_rig).unwrap();
     let o = Command::new(release.path().join("tools/install"))
         .arg("--root")
@@ -691,32 +514,16 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
         .unwrap();
     assert!(o.status.success(), "{}", text(&o));
     let synthetic = root.join("etc/gaitrig/synthetic.toml");
-    assert_eq!(
-        std::fs::read_to_string(&synthetic).unwrap(),
-        new_synthetic,
-        "unedited file not updated"
-    );
+    assert_eq!(std::fs::read_to_string(&synthetic).unwrap(), new_synthetic, "unedited file not updated");
     assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
-    assert_eq!(
-        std::fs::read_to_string(root.join("etc/gaitrig/rig.toml.dist-new")).unwrap(),
-        new_rig
-    );
+    assert_eq!(std::fs::read_to_string(root.join("etc/gaitrig/rig.toml.dist-new")).unwrap(), new_rig);
 
     // Uninstall keeps the edited file and the data, removes the rest.
-    let o = Command::new(repo("tools/uninstall"))
-        .arg("--root")
-        .arg(root)
-        .args(prefix_args)
-        .output()
-        .unwrap();
+    let o = Command::new(repo("tools/uninstall")).arg("--root").arg(root).args(prefix_args).output().unwrap();
     assert!(o.status.success(), "{}", text(&o));
     assert!(!root.join("opt/gaitrig/bin/gaitd").exists());
     assert!(!root.join("etc/systemd/system/gaitd.service").exists());
-    assert!(
-        !root
-            .join("etc/systemd/system/multi-user.target.wants/gaitd.service")
-            .is_symlink()
-    );
+    assert!(!root.join("etc/systemd/system/multi-user.target.wants/gaitd.service").is_symlink());
     assert!(!synthetic.exists(), "the unedited synthetic.toml should go");
     assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
     assert!(root.join("var/lib/gaitrig/recordings").is_dir());
@@ -753,9 +560,7 @@ fn journal_fields(mut b: &[u8]) -> Vec<(String, String)> {
 #[test]
 fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
     if !is_root() || !have("unshare") {
-        eprintln!(
-            "SKIP: needs root and unshare to put a journald socket in a private mount namespace"
-        );
+        eprintln!("SKIP: needs root and unshare to put a journald socket in a private mount namespace");
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -765,28 +570,16 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
     let journal = dir.path().join("journal");
     std::fs::create_dir(&journal).unwrap();
     let sock = UnixDatagram::bind(journal.join("socket")).unwrap();
-    sock.set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
     let log = dir.path().join("stderr.log");
     let stderr = std::fs::File::create(&log).unwrap();
     let meta = stderr.metadata().unwrap();
-    let stream = format!(
-        "{}:{}",
-        std::os::unix::fs::MetadataExt::dev(&meta),
-        std::os::unix::fs::MetadataExt::ino(&meta)
-    );
+    let stream =
+        format!("{}:{}", std::os::unix::fs::MetadataExt::dev(&meta), std::os::unix::fs::MetadataExt::ino(&meta));
     let script = "mount -t tmpfs gaitrig-test /run/systemd 2>/dev/null || mount -t tmpfs gaitrig-test /run; \
                   mkdir -p /run/systemd/journal && mount --bind \"$1\" /run/systemd/journal && shift && exec \"$@\"";
     let mut child = Command::new("unshare")
-        .args([
-            "--mount",
-            "--propagation",
-            "private",
-            "sh",
-            "-c",
-            script,
-            "sh",
-        ])
+        .args(["--mount", "--propagation", "private", "sh", "-c", script, "sh"])
         .arg(&journal)
         .arg(env!("CARGO_BIN_EXE_gaitd"))
         .arg("--config")
@@ -807,22 +600,16 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
     let mut entries: Vec<Vec<(String, String)>> = Vec::new();
     let t0 = Instant::now();
     let has = |e: &[(String, String)], k: &str, v: Option<&str>| {
-        e.iter()
-            .any(|(ek, ev)| ek == k && v.is_none_or(|v| ev == v))
+        e.iter().any(|(ek, ev)| ek == k && v.is_none_or(|v| ev == v))
     };
     let found = |entries: &[Vec<(String, String)>]| {
-        entries.iter().any(|e| {
-            has(e, "CAMERA", Some("cam1"))
-                && has(e, "SEQUENCE", None)
-                && has(e, "MESSAGE", Some("published"))
-        })
+        entries
+            .iter()
+            .any(|e| has(e, "CAMERA", Some("cam1")) && has(e, "SEQUENCE", None) && has(e, "MESSAGE", Some("published")))
     };
     while !found(&entries) && t0.elapsed() < Duration::from_secs(300) {
         if let Ok(Some(st)) = child.try_wait() {
-            panic!(
-                "gaitd exited ({st}): {}",
-                std::fs::read_to_string(&log).unwrap_or_default()
-            );
+            panic!("gaitd exited ({st}): {}", std::fs::read_to_string(&log).unwrap_or_default());
         }
         if let Ok(n) = sock.recv(&mut buf) {
             entries.push(journal_fields(&buf[..n]));
@@ -830,11 +617,7 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
     }
     // Stop listening first: a full socket queue would block the logging threads.
     drop(sock);
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(child.id() as i32),
-        nix::sys::signal::Signal::SIGTERM,
-    )
-    .unwrap();
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
     let st = child.wait().unwrap();
     let stderr_text = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(
@@ -843,9 +626,7 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
         entries.len()
     );
     assert!(
-        entries
-            .iter()
-            .any(|e| has(e, "PRIORITY", Some("5")) && has(e, "MESSAGE", Some("gaitd starting"))),
+        entries.iter().any(|e| has(e, "PRIORITY", Some("5")) && has(e, "MESSAGE", Some("gaitd starting"))),
         "{:?}",
         &entries[..entries.len().min(5)]
     );
@@ -858,13 +639,7 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
 fn realtime_capture_threads_run_sched_fifo_where_allowed_and_warn_otherwise() {
     let dir = tempfile::tempdir().unwrap();
     let config = small_rig(dir.path(), 3);
-    let mut d = Daemon::spawn(
-        dir.path(),
-        &config,
-        &prefix("rt"),
-        &["--start", "--realtime"],
-        &[],
-    );
+    let mut d = Daemon::spawn(dir.path(), &config, &prefix("rt"), &["--start", "--realtime"], &[]);
     d.wait_answering();
     let pid = d.child.id();
     // Field 41 of /proc/<pid>/task/<tid>/stat is the policy, 40 the RT priority.
@@ -904,20 +679,9 @@ fn realtime_capture_threads_run_sched_fifo_where_allowed_and_warn_otherwise() {
     );
     // The main thread and the other helpers stay at normal priority.
     let main_stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
-    let fields: Vec<&str> = main_stat[main_stat.rfind(')').unwrap() + 2..]
-        .split_whitespace()
-        .collect();
-    assert_eq!(
-        fields[41 - 3],
-        "0",
-        "the control thread must not be real-time"
-    );
+    let fields: Vec<&str> = main_stat[main_stat.rfind(')').unwrap() + 2..].split_whitespace().collect();
+    assert_eq!(fields[41 - 3], "0", "the control thread must not be real-time");
     eprintln!("capture threads (name, policy, rt priority): {capture:?}");
     d.signal(nix::sys::signal::Signal::SIGTERM);
-    assert_eq!(
-        d.wait_exit(Duration::from_secs(30)).code(),
-        Some(0),
-        "{}",
-        d.log()
-    );
+    assert_eq!(d.wait_exit(Duration::from_secs(30)).code(), Some(0), "{}", d.log());
 }

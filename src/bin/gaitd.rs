@@ -100,7 +100,10 @@ fn run(args: Args) -> Result<()> {
         Some(period) => {
             let w = Arc::clone(&watched);
             let probe = move || notify::capture_progress(&w.lock().unwrap_or_else(PoisonError::into_inner));
-            info!(period_ms = period.as_millis() as u64, "watchdog on: pinging while every capture thread makes progress");
+            info!(
+                period_ms = period.as_millis() as u64,
+                "watchdog on: pinging while every capture thread makes progress"
+            );
             Some(notify::spawn_watchdog(Arc::clone(&notifier), period, probe, clock.clone())?)
         }
         None => None,
