@@ -47,7 +47,7 @@ fn frame(cam: &CameraModel) -> Vec<u8> {
         Translation3::from(Vector3::new(-0.4, -0.25, 1.2)),
         UnitQuaternion::from_rotation_matrix(&rot),
     );
-    let opts = RenderOptions { supersample: 1, noise_sigma: 9.0, ..Default::default() };
+    let opts = RenderOptions { supersample: 1, noise_sigma: 4.0, ..Default::default() };
     let img = render_board(&cam0, &LensRays::new(&cam0), &BoardPattern::new(&spec).expect("board"), &pose, &opts);
     let mut rgb = vec![0u8; w * h * 3];
     for y in 0..h {
@@ -92,7 +92,7 @@ fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64
     if let Some(s) = settings {
         args.extend(["!", "videoconvert", "!", "cameraundistort"].map(String::from));
         args.push(format!("alpha={alpha}"));
-        args.push(format!("settings={s}"));
+        args.push(format!("settings=\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\"")));
     }
     args.extend(["!", "fakesink", "sync=false"].map(String::from));
     let c0 = cpu_ns(libc::RUSAGE_CHILDREN);
