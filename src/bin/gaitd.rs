@@ -71,7 +71,8 @@ fn run(args: Args) -> Result<()> {
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options, clock.clone(), sources).context("cannot start the daemon")?;
     let calibration = args.calibration.clone().unwrap_or_else(|| undistort::daemon::default_calibration_path(&args.config));
-    let und = undistort::daemon::UndistortSettings::new(calibration, &daemon.options().service_prefix);
+    let mut und = undistort::daemon::UndistortSettings::new(calibration, &daemon.options().service_prefix);
+    und.shm_path = args.shm_path.clone();
     if let Some(f) = undistort::daemon::tap_factory(&und, daemon.config(), clock)? {
         daemon.add_tap_factory(f);
     }

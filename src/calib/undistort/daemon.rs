@@ -42,12 +42,21 @@ pub struct UndistortSettings {
     pub workers: usize,
     /// Frame slots per worker.
     pub queue_depth: usize,
+    /// The shared-memory filesystem checked for room before each run.
+    pub shm_path: PathBuf,
 }
 
 impl UndistortSettings {
     /// Defaults: alpha 0 (no black borders), 2 workers, 3 slots each.
     pub fn new(calibration: PathBuf, prefix: &str) -> UndistortSettings {
-        UndistortSettings { calibration, prefix: prefix.to_string(), alpha: 0.0, workers: 2, queue_depth: 3 }
+        UndistortSettings {
+            calibration,
+            prefix: prefix.to_string(),
+            alpha: 0.0,
+            workers: 2,
+            queue_depth: 3,
+            shm_path: PathBuf::from("/dev/shm"),
+        }
     }
 }
 
@@ -104,7 +113,15 @@ pub fn tap_factory(
     let max_subs = rig.publish.max_subscribers;
     let prefix = s.prefix.clone();
     let config = PoolConfig { workers: s.workers, queue_depth: s.queue_depth, max_jpeg_bytes: max_jpeg };
+    let shm_needed: u64 = cameras
+        .iter()
+        .map(|c| super::shm::image_service_bytes(c.intrinsics.width as usize, c.intrinsics.height as usize, max_subs))
+        .sum();
+    let shm_path = s.shm_path.clone();
     let factory: TapFactory = Box::new(move |_opts, _rig| {
+        // The image services come on top of the MJPEG ones: check for room, so
+        // that a full /dev/shm is an error here and not a SIGBUS later.
+        crate::publish::check_shm_space(&shm_path, shm_needed)?;
         let prefix = prefix.clone();
         let sink: SinkFactory = Arc::new(move |w, cams, mine| {
             Ok(Box::new(ShmImageSink::new(&prefix, w, cams, mine, max_subs)?) as Box<dyn super::pool::ImageSink>)
