@@ -7,6 +7,10 @@
 //! the others go on. [`Daemon::status`] snapshots the counters.
 
 pub mod capture;
+pub mod logging;
+pub mod notify;
+pub mod rt;
+pub mod signals;
 pub mod stats;
 pub mod tap;
 
@@ -159,9 +163,9 @@ pub fn make_sources(config: &RigConfig, clock: &SharedClock) -> Result<Vec<Box<d
         SourceKind::Synthetic => crate::source::synthetic::SyntheticRig::prepare(config, clock.clone())
             .map(|rig| rig.into_sources())
             .map_err(|e| DaemonError::Sources(e.to_string())),
-        other => Err(DaemonError::Sources(format!(
-            "rig.source = {other:?} is not available in this build yet; use \"synthetic\""
-        ))),
+        SourceKind::Replay => crate::source::replay::sources_for_config(config, clock.clone())
+            .map_err(|e| DaemonError::Sources(e.to_string())),
+        SourceKind::V4l2 => Ok(crate::source::v4l2::rig_sources(config, clock)),
     }
 }
 

@@ -30,7 +30,9 @@
 
 pub mod conformance;
 pub mod mjpeg;
+pub mod replay;
 pub mod synthetic;
+pub mod v4l2;
 
 use crate::clock::MonoNs;
 use std::time::Duration;

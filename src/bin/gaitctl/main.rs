@@ -1,7 +1,10 @@
 //! `gaitctl`: what the operator types to run the rig.
 
 mod calibrate;
+mod cameras;
 mod demo;
+mod record;
+mod fakecam;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -47,6 +50,14 @@ enum Cmd {
     Demo(demo::DemoArgs),
     /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
     Calibrate(calibrate::CalibrateArgs),
+    /// Summarise a recording: cameras, frames, lost frames, completeness.
+    Inspect(record::InspectArgs),
+    /// Turn a truncated recording into a complete, indexed one.
+    Recover(record::RecoverArgs),
+    /// Publish a recording on the live services, as captured.
+    Replay(record::ReplayArgs),
+    /// List the V4L2 cameras present, grouped by USB controller.
+    Cameras(cameras::CamerasArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -96,6 +107,10 @@ fn run(args: Args) -> Result<()> {
         }
         Cmd::Demo(d) => demo::run(d),
         Cmd::Calibrate(c) => calibrate::run(c, &args.config),
+        Cmd::Inspect(a) => record::inspect(a),
+        Cmd::Recover(a) => record::recover(a),
+        Cmd::Replay(a) => record::replay(a, &args.config),
+        Cmd::Cameras(c) => cameras::run(c),
     }
 }
 

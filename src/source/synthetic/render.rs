@@ -183,7 +183,9 @@ impl Renderer {
         }
         for tri in &actor.mesh.triangles {
             let [a, b, c] = tri.map(|i| i as usize);
-            let (Some(pa), Some(pb), Some(pc)) = (proj[a], proj[b], proj[c]) else { continue };
+            let (Some(pa), Some(pb), Some(pc)) = (proj[a], proj[b], proj[c]) else {
+                continue;
+            };
             raster_triangle(&mut self.frame, [pa, pb, pc], [shade[a], shade[b], shade[c]]);
         }
         add_noise(&mut self.frame.rgb, noise_seed);
