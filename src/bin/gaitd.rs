@@ -80,7 +80,8 @@ fn run(args: Args) -> Result<()> {
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
     let calibration = args.calibration.clone().unwrap_or_else(|| undistort::daemon::default_calibration_path(&args.config));
-    let und = undistort::daemon::UndistortSettings::new(calibration, &options.service_prefix);
+    let mut und = undistort::daemon::UndistortSettings::new(calibration, &options.service_prefix);
+    und.shm_path = args.shm_path.clone();
     add_taps(&mut daemon, &options, &clock, &und)?;
     if args.realtime {
         rt::lock_memory();

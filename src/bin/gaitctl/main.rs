@@ -48,6 +48,8 @@ enum Cmd {
     Shutdown,
     /// Run the main job on the built-in synthetic rig and write a summary.
     Demo(demo::DemoArgs),
+    /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
+    Calibrate(calibrate::CalibrateArgs),
     /// Summarise a recording: cameras, frames, lost frames, completeness.
     Inspect(record::InspectArgs),
     /// Turn a truncated recording into a complete, indexed one.
@@ -106,6 +108,7 @@ fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Cmd::Demo(d) => demo::run(d),
+        Cmd::Calibrate(c) => calibrate::run(c, &args.config),
         Cmd::Inspect(a) => record::inspect(a),
         Cmd::Recover(a) => record::recover(a),
         Cmd::Replay(a) => record::replay(a, &args.config),
