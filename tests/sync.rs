@@ -1,4 +1,7 @@
-//! Sync end-to-end tests: the trigger box over a pseudo-terminal.
+//! Sync end-to-end tests: the trigger box over a pseudo-terminal, the sync
+//! flash on rendered frames, and phase alignment against a running gaitd.
+
+mod common;
 
 use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::sync::trigger::{TriggerBox, TriggerEvent, TriggerSettings, configure_tty, trigger_sink_of};
@@ -358,5 +361,79 @@ mod flash_sync {
         assert!(before.p99_us > 3_000.0, "before: {before:?}");
         assert!(after.p99_us < 1_500.0 && after_spread.p99_us < 1_500.0, "after: {after:?} {after_spread:?}");
         assert!(after_c > 0.99, "completeness after {after_c}");
+    }
+}
+
+mod align_phase {
+    use super::common::*;
+    use gaitrig::sync::frameset::Frameset;
+    use gaitrig::sync::publish::{RecordSubscriber, frameset_service};
+    use std::time::Duration;
+
+    /// Free-running synthetic cameras pick a random exposure phase at every
+    /// stream start; `gaitctl sync --align-phase` restarts streams until
+    /// every camera is within 1 ms of the rig tick. Then the published
+    /// framesets are complete, with every |skew| within 1 ms (+ jitter).
+    #[test]
+    fn align_phase_brings_free_running_cameras_onto_the_tick() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let config = write_rig(dir.path(), |t| {
+            small_mode(t, 160, 120, 7);
+            let mut offsets = toml::Table::new();
+            if let Some(toml::Value::Array(cams)) = t.get_mut("camera") {
+                for c in cams {
+                    let id = c.get("id").and_then(|v| v.as_str()).unwrap_or_default().to_string();
+                    if let Some(toml::Value::Table(s)) = c.get_mut("synthetic") {
+                        s.insert("random_phase".into(), toml::Value::Boolean(true));
+                        // The offsets are known (as if measured by the sync flash).
+                        offsets.insert(id, s.get("offset_ms").cloned().unwrap_or(toml::Value::Float(0.0)));
+                    }
+                }
+            }
+            let mut sync = toml::Table::new();
+            sync.insert("offsets_ms".into(), toml::Value::Table(offsets));
+            t.insert("sync".into(), toml::Value::Table(sync));
+        });
+        let prefix = prefix("align-phase");
+        let d = Gaitd::spawn(dir.path(), &config, &prefix);
+        let o = d.ctl(&["start"]);
+        assert!(o.status.success(), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(800));
+        let o = d.ctl(&["sync", "--align-phase", "--json"]);
+        assert!(o.status.success(), "{}\n{}", text(&o), std::fs::read_to_string(&d.log).unwrap_or_default());
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        println!("gaitctl sync --align-phase: {} restarts in total; per camera: {}", v["restarts"], v["cameras"]);
+        assert_eq!(v["aligned"], true);
+        // Independently: the published framesets.
+        gaitrig::publish::quiet_iceoryx2();
+        let sub =
+            RecordSubscriber::<Frameset>::open("test-align-sub", &frameset_service(&prefix), 256).expect("subscribe");
+        std::thread::sleep(Duration::from_millis(200));
+        let mut got = Vec::new();
+        let t0 = std::time::Instant::now();
+        while got.len() < 120 && t0.elapsed() < Duration::from_secs(10) {
+            if let Some(f) = sub.next(Duration::from_millis(200)).expect("receive") {
+                got.push(f);
+            }
+        }
+        assert!(got.len() >= 100, "{} framesets", got.len());
+        let complete = got.iter().filter(|f| f.is_complete()).count();
+        let worst = got
+            .iter()
+            .flat_map(|f| {
+                (0..f.camera_count as usize).filter(|&c| f.is_present(c)).map(|c| f.cameras[c].skew_ns.unsigned_abs())
+            })
+            .max()
+            .unwrap_or(0);
+        println!(
+            "after alignment: {complete} of {} framesets complete, worst |skew| {:.3} ms",
+            got.len(),
+            worst as f64 / 1e6
+        );
+        assert!(complete * 100 >= got.len() * 98, "{complete} of {} complete", got.len());
+        assert!(worst < 1_500_000, "worst skew {worst} ns");
+        let st = d.ctl(&["status"]);
+        assert!(text(&st).contains("framesets"), "{}", text(&st));
+        d.shutdown();
     }
 }

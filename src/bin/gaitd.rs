@@ -83,6 +83,10 @@ fn run(args: Args) -> Result<()> {
                 Err(e) => Response::error(e.to_string()),
             },
             Request::Status => Response::status(daemon.status()),
+            Request::RestartCamera { camera } => match daemon.restart_camera(&camera) {
+                Ok(o) => Response::done(o.changed, o.message),
+                Err(e) => Response::error(e.to_string()),
+            },
             Request::Shutdown => {
                 shutdown = true;
                 Response::done(true, "shutting down")

@@ -337,6 +337,10 @@ pub struct SyntheticCamera {
     /// Lens distortion `[k1, k2, p1, p2, k3]`.
     #[serde(default)]
     pub distortion: Option<[f64; 5]>,
+    /// Pick a random exposure phase at every stream start (a free-running
+    /// UVC camera); `phase_ms` is then ignored.
+    #[serde(default)]
+    pub random_phase: bool,
 }
 
 /// `[[camera]]`.

@@ -40,6 +40,11 @@ pub enum Request {
     Status,
     /// Stop capture and exit the daemon.
     Shutdown,
+    /// Restart one camera's stream (it picks a new exposure phase); `gaitctl sync --align-phase`.
+    RestartCamera {
+        /// Camera id.
+        camera: String,
+    },
 }
 
 /// The daemon's answer.

@@ -339,6 +339,31 @@ impl Daemon {
         Ok(Outcome { changed: true, message })
     }
 
+    /// Restarts one camera's stream (stop, then start with this run's taps),
+    /// so that a free-running UVC camera picks a new exposure phase. Used by
+    /// `gaitctl sync --align-phase`. The camera's run counters start over.
+    pub fn restart_camera(&mut self, id: &str) -> Result<Outcome, DaemonError> {
+        if self.run.is_none() {
+            return Ok(Outcome { changed: false, message: "not capturing; nothing to restart".into() });
+        }
+        let gone = || DaemonError::ThreadGone { camera: id.to_string() };
+        let cam = self
+            .cameras
+            .iter()
+            .find(|c| c.id == id)
+            .ok_or_else(|| DaemonError::Sources(format!("no camera {id:?} in this rig")))?;
+        let (tx, rx) = bounded(1);
+        cam.commands.send(Command::Stop { ack: tx }).map_err(|_| gone())?;
+        rx.recv_timeout(Duration::from_secs(10)).map_err(|_| gone())?;
+        let (tx, rx) = bounded(1);
+        cam.commands.send(Command::Start { taps: Arc::clone(&self.taps), ack: tx }).map_err(|_| gone())?;
+        match rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => Ok(Outcome { changed: true, message: format!("restarted the stream of camera {id}") }),
+            Ok(Err(e)) => Err(DaemonError::Sources(format!("camera {id} did not restart: {e}"))),
+            Err(_) => Err(gone()),
+        }
+    }
+
     /// A snapshot of everything `gaitctl status` shows.
     pub fn status(&self) -> Status {
         let now = self.clock.now().0;

@@ -1,6 +1,7 @@
 //! `gaitctl`: what the operator types to run the rig.
 
 mod demo;
+mod sync;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -44,6 +45,8 @@ enum Cmd {
     Shutdown,
     /// Run the main job on the built-in synthetic rig and write a summary.
     Demo(demo::DemoArgs),
+    /// Camera timing: align exposure phases to the rig tick (`--align-phase`).
+    Sync(sync::SyncArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -92,6 +95,7 @@ fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Cmd::Demo(d) => demo::run(d),
+        Cmd::Sync(a) => sync::run(&socket, a),
     }
 }
 
@@ -155,7 +159,11 @@ pub fn render_status(s: &Status) -> String {
         }
     }
     for (name, v) in &s.taps {
-        let _ = writeln!(out, "{name}: {v}");
+        if name == "sync" {
+            out.push_str(&sync::render_status(v));
+        } else {
+            let _ = writeln!(out, "{name}: {v}");
+        }
     }
     out
 }

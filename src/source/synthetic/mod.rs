@@ -248,6 +248,7 @@ pub struct SyntheticCamera {
     offset_ns: i64,
     jitter: Option<Normal<f64>>,
     phase_ns: u64,
+    random_phase: bool,
     drift: f64,
     rng: rand_chacha::ChaCha8Rng,
     clock: SharedClock,
@@ -277,6 +278,7 @@ impl SyntheticCamera {
             offset_ns: (s.offset_ms * 1e6).round() as i64,
             jitter: (jitter_ns > 0.0).then(|| Normal::new(0.0, jitter_ns)).and_then(Result::ok),
             phase_ns: (s.phase_ms * 1e6).round() as u64,
+            random_phase: s.random_phase,
             drift: s.drift_ppm * 1e-6,
             rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ (index as u64).wrapping_mul(0x5851_F42D_4C95_7F2D)),
             clock,
@@ -335,6 +337,9 @@ impl FrameSource for SyntheticCamera {
             State::Open => {
                 let now = self.clock.now().0 + 5_000_000;
                 self.t0 = MonoNs(now.div_ceil(self.period_ns) * self.period_ns);
+                if self.random_phase {
+                    self.phase_ns = rand::Rng::random_range(&mut self.rng, 0..self.period_ns.max(1));
+                }
                 self.next_k = 0;
                 self.last_reported = None;
                 self.state = State::Streaming;
@@ -403,7 +408,7 @@ mod tests {
             height_m: 0.5,
             radius_m: 2.5,
             controls: Default::default(),
-            synthetic: SynCfg { offset_ms, jitter_ms, phase_ms, drift_ppm, distortion: None },
+            synthetic: SynCfg { offset_ms, jitter_ms, phase_ms, drift_ppm, distortion: None, random_phase: false },
         }
     }
 
