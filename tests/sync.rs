@@ -146,6 +146,48 @@ fn trigger_edges_land_on_the_rig_clock_within_1ms_with_50ppm_drift() {
     assert_eq!(tb.events().len(), events.len());
 }
 
+/// gaitd's wiring: `[sync] trigger` opens the box and its edges are
+/// published on `<prefix>/trigger` for any subscriber.
+#[test]
+fn configured_trigger_box_publishes_edges_on_iceoryx2() {
+    gaitrig::publish::quiet_iceoryx2();
+    let clock: SharedClock = Arc::new(SystemClock);
+    let (master, _slave, tty) = pty();
+    let _sim = SimBox::start(master, clock.clone(), 50.0, 1, 30);
+    let dir = tempfile::tempdir().expect("tmp");
+    let trig = std::fs::read_to_string(common::repo("firmware-config/trigger.toml")).expect("trigger.toml");
+    let trig = trig.replace("/dev/serial/by-id/usb-gaitrig_trigger_box-if00", &tty.display().to_string());
+    std::fs::write(dir.path().join("trigger.toml"), trig).expect("write");
+    let rig = common::write_rig(dir.path(), |t| {
+        let mut sync = toml::Table::new();
+        sync.insert("trigger".into(), toml::Value::String("trigger.toml".into()));
+        t.insert("sync".into(), toml::Value::Table(sync));
+    });
+    let cfg = gaitrig::config::load(&rig).expect("rig");
+    let prefix = common::prefix("trigger-wiring");
+    let tb =
+        gaitrig::sync::wiring::open_trigger(&cfg, &rig, &prefix, clock.clone()).expect("open").expect("configured");
+    let sub = gaitrig::sync::publish::RecordSubscriber::<TriggerEvent>::open(
+        "test-trigger-sub",
+        &gaitrig::sync::publish::trigger_service(&prefix),
+        64,
+    )
+    .expect("subscribe");
+    let mut got = None;
+    for _ in 0..50 {
+        if let Some(ev) = sub.next(Duration::from_millis(100)).expect("receive") {
+            got = Some(ev);
+            break;
+        }
+    }
+    let ev = got.expect("an edge over shared memory");
+    assert_eq!(ev.input, 1);
+    assert!(ev.rig_mono_ns > 0 && ev.rig_realtime_ns > 1_600_000_000_000_000_000);
+    assert!(!tb.events().is_empty());
+    let no = gaitrig::config::RigConfig { sync: Default::default(), ..cfg };
+    assert!(gaitrig::sync::wiring::open_trigger(&no, &rig, &prefix, clock).expect("none").is_none());
+}
+
 #[test]
 fn trigger_box_with_another_protocol_version_is_refused_by_path() {
     let clock: SharedClock = Arc::new(SystemClock);

@@ -65,6 +65,11 @@ fn run(args: Args) -> Result<()> {
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
+    let _trigger = gaitrig::sync::wiring::open_trigger(daemon.config(), &options.config_path, &options.service_prefix, clock.clone())
+        .unwrap_or_else(|e| {
+            tracing::warn!("capturing without the trigger box: {e}");
+            None
+        });
     daemon.add_tap_factory(gaitrig::sync::wiring::frameset_tap_factory(options.service_prefix, options.config_path, clock));
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {

@@ -65,3 +65,30 @@ pub fn frameset_tap_factory(prefix: String, config_path: PathBuf, clock: SharedC
         Ok(vec![Arc::new(tap) as Arc<dyn FrameTap>])
     })
 }
+
+/// Opens the trigger box named by `[sync] trigger` (relative to the rig
+/// file), publishing its input edges on `<prefix>/trigger` and keeping the
+/// last ones for recording. `Ok(None)` when none is configured. A box that
+/// is configured but absent or silent is an error naming its file and tty;
+/// gaitd logs it and captures without it.
+pub fn open_trigger(
+    cfg: &RigConfig,
+    config_path: &std::path::Path,
+    prefix: &str,
+    clock: SharedClock,
+) -> Result<Option<super::trigger::TriggerBox>, super::SyncError> {
+    let Some(rel) = &cfg.sync.trigger else { return Ok(None) };
+    let path = config_path.parent().map_or_else(|| rel.clone(), |d| d.join(rel));
+    let tcfg = crate::config::trigger::load(&path)
+        .map_err(|e| super::SyncError::Serial { message: format!("trigger configuration: {e}"), path: path.clone() })?;
+    let service = super::publish::trigger_service(prefix);
+    let sizing = RecordSizing { max_subscribers: cfg.publish.max_subscribers.max(2), subscriber_buffer: 256 };
+    let sink: super::trigger::TriggerSinkFactory = Box::new(move || {
+        RecordPublisher::<super::trigger::TriggerEvent>::new("gaitd-trigger", &service, sizing)
+            .map(|p| Box::new(p) as Box<dyn super::trigger::TriggerSink>)
+    });
+    let mapping = clock.realtime_mapping();
+    let tb = super::trigger::TriggerBox::open(tcfg.settings(), clock, mapping, sink)?;
+    tracing::info!(device = %tcfg.trigger.device.display(), name = %tb.name, "trigger box ready");
+    Ok(Some(tb))
+}
