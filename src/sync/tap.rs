@@ -1,5 +1,5 @@
 //! [`FramesetAssembler`]: the frame tap that feeds the pure
-//! [`Assembler`](super::assemble::Assembler) on its own thread, `sync`.
+//! [`Assembler`] on its own thread, `sync`.
 //!
 //! The capture threads call [`FrameTap::frame`]; it copies the few header
 //! fields the assembler needs into a bounded queue (`try_send`, never
