@@ -86,6 +86,12 @@ fn run(args: Args) -> Result<()> {
     if args.realtime {
         rt::lock_memory();
     }
+    let _trigger =
+        gaitrig::sync::wiring::open_trigger(daemon.config(), &options.config_path, &options.service_prefix, clock.clone())
+            .unwrap_or_else(|e| {
+                tracing::warn!("capturing without the trigger box: {e}");
+                None
+            });
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {
         let o = daemon.start(Default::default())?;
@@ -150,6 +156,10 @@ fn run(args: Args) -> Result<()> {
                 Err(e) => Response::error(e.to_string()),
             },
             Request::Status => Response::status(daemon.status()),
+            Request::RestartCamera { camera } => match daemon.restart_camera(&camera) {
+                Ok(o) => Response::done(o.changed, o.message),
+                Err(e) => Response::error(e.to_string()),
+            },
             Request::Shutdown => {
                 shutdown = true;
                 Response::done(true, "shutting down")

@@ -5,6 +5,7 @@ mod calibrate;
 mod demo;
 mod record;
 mod fakecam;
+mod sync;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -48,8 +49,6 @@ enum Cmd {
     Shutdown,
     /// Run the main job on the built-in synthetic rig and write a summary.
     Demo(demo::DemoArgs),
-    /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
-    Calibrate(calibrate::CalibrateArgs),
     /// Summarise a recording: cameras, frames, lost frames, completeness.
     Inspect(record::InspectArgs),
     /// Turn a truncated recording into a complete, indexed one.
@@ -60,6 +59,8 @@ enum Cmd {
     Cameras(cameras::CamerasArgs),
     /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
     Calibrate(calibrate::CalibrateArgs),
+    /// Camera timing: align exposure phases to the rig tick (`--align-phase`).
+    Sync(sync::SyncArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -108,12 +109,12 @@ fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Cmd::Demo(d) => demo::run(d),
-        Cmd::Calibrate(c) => calibrate::run(c, &args.config),
         Cmd::Inspect(a) => record::inspect(a),
         Cmd::Recover(a) => record::recover(a),
         Cmd::Replay(a) => record::replay(a, &args.config),
         Cmd::Cameras(c) => cameras::run(c),
         Cmd::Calibrate(c) => calibrate::run(c, &args.config),
+        Cmd::Sync(a) => sync::run(&socket, a),
     }
 }
 
@@ -177,7 +178,11 @@ pub fn render_status(s: &Status) -> String {
         }
     }
     for (name, v) in &s.taps {
-        let _ = writeln!(out, "{name}: {v}");
+        if name == "sync" {
+            out.push_str(&sync::render_status(v));
+        } else {
+            let _ = writeln!(out, "{name}: {v}");
+        }
     }
     out
 }
