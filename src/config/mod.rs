@@ -110,6 +110,7 @@ pub struct RigConfig {
     #[serde(default)]
     pub sync: trigger::SyncSection,
     /// V4L2 cameras (used when `rig.source = "v4l2"`).
+    #[serde(default)]
     pub v4l2: v4l2::V4l2Section,
     /// The cameras.
     #[serde(rename = "camera")]

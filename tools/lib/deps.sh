@@ -3,10 +3,10 @@
 # shellcheck shell=bash
 
 # System packages the build and the tests need.
-GAITRIG_APT_BUILD=(pkg-config libturbojpeg0-dev clang libclang-dev libfontconfig1-dev libfreetype-dev)
-GAITRIG_APT_TEST=(python3 python3-pip)
+GAITRIG_APT_BUILD=(pkg-config libturbojpeg0-dev clang libclang-dev libfontconfig1-dev libfreetype-dev libopencv-dev fonts-dejavu-core)
+GAITRIG_APT_TEST=(python3 python3-pip v4l-utils systemd util-linux passwd)
 # Python packages the tests use as independent readers of our files.
-GAITRIG_PIP_TEST=()
+GAITRIG_PIP_TEST=(mcap mcap-protobuf-support protobuf pillow ezc3d opencv-python-headless)
 
 gaitrig_sudo() {
   if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi
