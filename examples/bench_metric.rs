@@ -53,11 +53,7 @@ fn cloudcompare(dir: &std::path::Path) -> Option<(f64, Option<f64>, f64)> {
         .output()
         .ok()?;
     let wall = t0.elapsed().as_secs_f64();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let mut mean = None;
     let mut time = None;
     for line in text.lines() {
@@ -86,29 +82,12 @@ fn cloudcompare(dir: &std::path::Path) -> Option<(f64, Option<f64>, f64)> {
 }
 
 fn main() {
-    let n: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(100_000);
+    let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(100_000);
     let refp = sphere(n, 1.00, 1);
     let comp = sphere(n, 1.01, 2);
     let dir = tempfile::tempdir().expect("temp dir");
-    write_ply(
-        &dir.path().join("ref.ply"),
-        &Mesh {
-            vertices: refp.clone(),
-            ..Mesh::default()
-        },
-    )
-    .unwrap();
-    write_ply(
-        &dir.path().join("comp.ply"),
-        &Mesh {
-            vertices: comp.clone(),
-            ..Mesh::default()
-        },
-    )
-    .unwrap();
+    write_ply(&dir.path().join("ref.ply"), &Mesh { vertices: refp.clone(), ..Mesh::default() }).unwrap();
+    write_ply(&dir.path().join("comp.ply"), &Mesh { vertices: comp.clone(), ..Mesh::default() }).unwrap();
     let truth_mm = 10.0;
     let opt = C2cOptions::default();
     // Warm-up, then the best of 3 (kd-tree build included).
@@ -124,45 +103,19 @@ fn main() {
     }
     let vertical = {
         let r = Reference::new(&refp).unwrap();
-        stats(
-            &c2c_distances(
-                &comp,
-                &r,
-                &C2cOptions {
-                    closest_point: false,
-                    ..opt
-                },
-            )
-            .unwrap(),
-        )
-        .mean_mm
+        stats(&c2c_distances(&comp, &r, &C2cOptions { closest_point: false, ..opt }).unwrap()).mean_mm
     };
     let nn = {
         let r = Reference::new(&refp).unwrap();
-        stats(
-            &c2c_distances(
-                &comp,
-                &r,
-                &C2cOptions {
-                    local_model: false,
-                    ..opt
-                },
-            )
-            .unwrap(),
-        )
-        .mean_mm
+        stats(&c2c_distances(&comp, &r, &C2cOptions { local_model: false, ..opt }).unwrap()).mean_mm
     };
-    println!(
-        "bench_metric: concentric spheres r = 1.00 / 1.01 m, {n} points each, truth {truth_mm} mm, HF k = 12"
-    );
+    println!("bench_metric: concentric spheres r = 1.00 / 1.01 m, {n} points each, truth {truth_mm} mm, HF k = 12");
     println!(
         "  gaitrig HF closest point : mean {mean:.3} mm (error {:+.2} %), {best:.3} s (best of 4, {} threads)",
         100.0 * (mean - truth_mm) / truth_mm,
         rayon::current_num_threads()
     );
-    println!(
-        "  gaitrig HF vertical      : mean {vertical:.3} mm (CloudCompare's way of measuring)"
-    );
+    println!("  gaitrig HF vertical      : mean {vertical:.3} mm (CloudCompare's way of measuring)");
     println!("  gaitrig plain NN         : mean {nn:.3} mm");
     match cloudcompare(dir.path()) {
         Some((m, t, wall)) => {
@@ -171,20 +124,12 @@ fn main() {
             println!(
                 "  CloudCompare 2.11 HF     : mean {cc_mm:.3} mm (error {:+.2} %), {cc_t:.3} s ({}; wall {wall:.2} s incl. start-up and loading)",
                 100.0 * (cc_mm - truth_mm) / truth_mm,
-                if t.is_some() {
-                    "its own C2C time"
-                } else {
-                    "wall time"
-                }
+                if t.is_some() { "its own C2C time" } else { "wall time" }
             );
             println!("  time ratio CloudCompare / gaitrig = {:.2}x", cc_t / best);
             println!(
                 "  closer to the truth: {}",
-                if (mean - truth_mm).abs() < (cc_mm - truth_mm).abs() {
-                    "gaitrig"
-                } else {
-                    "CloudCompare"
-                }
+                if (mean - truth_mm).abs() < (cc_mm - truth_mm).abs() { "gaitrig" } else { "CloudCompare" }
             );
         }
         None => {

@@ -33,9 +33,7 @@ const FPS: u64 = 60;
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
 }
 
 /// Real JPEGs of 300-400 KB: a textured 1080p image at quality 90.
@@ -66,9 +64,7 @@ fn make_frames(n: usize) -> Vec<Vec<u8>> {
         };
         let mut q = 90;
         loop {
-            let jpeg = turbojpeg::compress(img, q, turbojpeg::Subsamp::Sub2x1)
-                .map(|b| b.to_vec())
-                .unwrap_or_default();
+            let jpeg = turbojpeg::compress(img, q, turbojpeg::Subsamp::Sub2x1).map(|b| b.to_vec()).unwrap_or_default();
             if jpeg.len() > 400_000 && q > 40 {
                 q -= 5;
                 continue;
@@ -128,9 +124,7 @@ fn plain_read(path: &Path) -> (f64, u64) {
 
 fn main() {
     let seconds: u64 = arg("--seconds").and_then(|s| s.parse().ok()).unwrap_or(10);
-    let dir = arg("--dir")
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir);
+    let dir = arg("--dir").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
     let json = std::env::args().any(|a| a == "--json");
     gaitrig::publish::quiet_iceoryx2();
     let frames = Arc::new(make_frames(16));
@@ -148,8 +142,7 @@ fn main() {
     let clock: SharedClock = Arc::new(SystemClock);
     let ids: Vec<String> = (0..CAMERAS).map(|i| format!("cam{i}")).collect();
     let opts = RecorderOptions::for_rig((CAMERAS as u64 * FPS) as u32, 1 << 20);
-    let rec =
-        Recorder::start(&path, "version = 1 # bench", &ids, opts, clock.clone()).expect("recorder");
+    let rec = Recorder::start(&path, "version = 1 # bench", &ids, opts, clock.clone()).expect("recorder");
     let start = clock.now().add_ns(50_000_000);
     let per_camera = seconds * FPS;
     let t_wall = Instant::now();
@@ -185,11 +178,7 @@ fn main() {
                 .expect("spawn")
         })
         .collect();
-    let max_tap_ns = threads
-        .into_iter()
-        .map(|t| t.join().unwrap_or(0))
-        .max()
-        .unwrap_or(0);
+    let max_tap_ns = threads.into_iter().map(|t| t.join().unwrap_or(0)).max().unwrap_or(0);
     let recorder_cpu = thread_cpu_s("recorder").unwrap_or(f64::NAN);
     let stats = rec.finish();
     let wall = t_wall.elapsed().as_secs_f64();
@@ -202,13 +191,9 @@ fn main() {
     let cpu0 = self_cpu_s();
     let t0 = Instant::now();
     {
-        let mut w = std::io::BufWriter::with_capacity(
-            1 << 20,
-            std::fs::File::create(&base_path).expect("create"),
-        );
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&base_path).expect("create"));
         for k in 0..per_camera * CAMERAS as u64 {
-            w.write_all(&frames[k as usize % frames.len()])
-                .expect("write");
+            w.write_all(&frames[k as usize % frames.len()]).expect("write");
         }
         w.flush().expect("flush");
     }
@@ -235,33 +220,17 @@ fn main() {
         // Timed from the open: map + index (+ CRC checks) + publishing every frame.
         for verify in [true, false] {
             let t = Instant::now();
-            let opts = ReplayOptions {
-                pace: Pace::Max,
-                looping: false,
-                verify,
-            };
+            let opts = ReplayOptions { pace: Pace::Max, looping: false, verify };
             let file = ReplayFile::open(&path, opts, clock.clone()).expect("replay open");
             let prefix = format!("bench-replay-{}-{round}-{verify}", std::process::id());
-            let rep = gaitrig::record::publish::publish_recording(
-                &file,
-                &prefix,
-                sizing,
-                &AtomicBool::new(false),
-            )
-            .expect("replay");
+            let rep = gaitrig::record::publish::publish_recording(&file, &prefix, sizing, &AtomicBool::new(false))
+                .expect("replay");
             // rep.elapsed_ns runs from the first frame to the last; the total adds
             // the map, the index and creating the 7 services.
             let total_s = t.elapsed().as_secs_f64();
             drop(file);
-            let best = if verify {
-                &mut best_replay
-            } else {
-                &mut best_replay_noverify
-            };
-            if best
-                .as_ref()
-                .is_none_or(|(b, _)| rep.elapsed_ns < b.elapsed_ns)
-            {
+            let best = if verify { &mut best_replay } else { &mut best_replay_noverify };
+            if best.as_ref().is_none_or(|(b, _)| rep.elapsed_ns < b.elapsed_ns) {
                 *best = Some((rep, total_s));
             }
         }
@@ -279,12 +248,8 @@ fn main() {
     // Breakdown: the replay's two passes over the data, alone.
     let (crc_s, copy_s) = {
         let rec = gaitrig::record::reader::Recording::open(&path).expect("open");
-        let ix = rec
-            .index_with(gaitrig::record::reader::IndexOptions {
-                verify_crc: false,
-                salvage: false,
-            })
-            .expect("index");
+        let ix =
+            rec.index_with(gaitrig::record::reader::IndexOptions { verify_crc: false, salvage: false }).expect("index");
         let t = Instant::now();
         for c in &ix.chunk_table {
             c.verify(rec.bytes(), &path).expect("crc");
@@ -336,10 +301,7 @@ fn main() {
         }
     });
     if json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).unwrap_or_default()
-        );
+        println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     } else {
         println!(
             "recording: {CAMERAS} cameras x {FPS} fps x {seconds} s of {mean_kb:.0} KB MJPEG: {written}/{} written, {dropped} dropped ({})",

@@ -8,9 +8,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use gaitrig::selection::exact::{Limits, optimum};
-use gaitrig::selection::{
-    ScoreMatrix, forward_pass, max_set, min_set, read_events_csv, reverse_pass,
-};
+use gaitrig::selection::{ScoreMatrix, forward_pass, max_set, min_set, read_events_csv, reverse_pass};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::simulate::{SimOptions, event_keyframes, score_matrix};
@@ -26,21 +24,10 @@ fn main() {
         let actor = Actor::new(ActorParams::default()).unwrap();
         let t0 = Instant::now();
         let m = score_matrix(&actor, &candidate_grid(), &SimOptions::default()).unwrap();
-        eprintln!(
-            "simulated the SYNTHETIC 168 x 30 matrix in {:.1} s",
-            t0.elapsed().as_secs_f64()
-        );
-        (
-            m,
-            event_keyframes(&actor),
-            "SYNTHETIC simulation, seed 1".to_string(),
-        )
+        eprintln!("simulated the SYNTHETIC 168 x 30 matrix in {:.1} s", t0.elapsed().as_secs_f64());
+        (m, event_keyframes(&actor), "SYNTHETIC simulation, seed 1".to_string())
     };
-    println!(
-        "bench_select: {} cameras x {} keyframes ({label})",
-        m.cameras.len(),
-        m.frames()
-    );
+    println!("bench_select: {} cameras x {} keyframes ({label})", m.cameras.len(), m.frames());
     let t0 = Instant::now();
     let min = min_set(&m, &events);
     let max = max_set(&m);
@@ -64,17 +51,11 @@ fn main() {
             "  exact k = {k:2}: MSE {:9.2} mm^2, proven {}, greedy gap {}, {} nodes, {:.3} s",
             o.mse,
             o.proven,
-            g.map_or("-".into(), |g| format!(
-                "{:.3} %",
-                100.0 * (g - o.mse) / o.mse
-            )),
+            g.map_or("-".into(), |g| format!("{:.3} %", 100.0 * (g - o.mse) / o.mse)),
             o.nodes,
             tk.elapsed().as_secs_f64()
         );
     }
     let exact_s = t1.elapsed().as_secs_f64();
-    println!(
-        "  exact, all k: {exact_s:.3} s = {:.0}x the greedy passes",
-        exact_s / greedy_s.max(1e-9)
-    );
+    println!("  exact, all k: {exact_s:.3} s = {:.0}x the greedy passes", exact_s / greedy_s.max(1e-9));
 }

@@ -216,14 +216,7 @@ pub enum Phase {
 
 impl Phase {
     /// All phases in cycle order.
-    pub const ALL: [Phase; 6] = [
-        Phase::LR,
-        Phase::MS,
-        Phase::TS,
-        Phase::PS,
-        Phase::IS,
-        Phase::SW,
-    ];
+    pub const ALL: [Phase; 6] = [Phase::LR, Phase::MS, Phase::TS, Phase::PS, Phase::IS, Phase::SW];
     /// The short name, e.g. `"LR"`.
     pub fn name(self) -> &'static str {
         match self {

@@ -16,11 +16,7 @@ fn actor_trial(actor: &Actor, fps: f64, n: usize, t0: f64) -> (Trial, report::Fo
     let frames: Vec<TrialFrame> = (0..n)
         .map(|k| {
             let t = t0 + k as f64 / fps;
-            TrialFrame {
-                frame: k as u64,
-                t,
-                keypoints: actor.keypoints_at(t).map(Some),
-            }
+            TrialFrame { frame: k as u64, t, keypoints: actor.keypoints_at(t).map(Some) }
         })
         .collect();
     let trial = Trial::new(fps, frames);
@@ -34,11 +30,7 @@ fn actor_trial(actor: &Actor, fps: f64, n: usize, t0: f64) -> (Trial, report::Fo
 }
 
 fn options(belt: Option<f64>) -> Options {
-    Options {
-        belt_speed: belt,
-        pelvic_tilt_deg: PELVIS_TILT_DEG,
-        ..Options::default()
-    }
+    Options { belt_speed: belt, pelvic_tilt_deg: PELVIS_TILT_DEG, ..Options::default() }
 }
 
 /// Ground-truth events repeated over the trial's time span.
@@ -70,10 +62,7 @@ fn event_errors(
     edge: f64,
     tol_frames: f64,
 ) -> (f64, Vec<String>) {
-    let (t0, t1) = (
-        a.trial.frames[0].t,
-        a.trial.frames[a.trial.frames.len() - 1].t,
-    );
+    let (t0, t1) = (a.trial.frames[0].t, a.trial.frames[a.trial.frames.len() - 1].t);
     let mut worst: f64 = 0.0;
     let mut missed = Vec::new();
     for &(side, ev, t) in gt {
@@ -88,11 +77,7 @@ fn event_errors(
             .map(|e| (e.t - t).abs() * fps)
             .fold(f64::INFINITY, f64::min);
         if best > tol_frames {
-            missed.push(format!(
-                "{} {} at {t:.4}: nearest {best:.2} frames",
-                side.name(),
-                ev.name()
-            ));
+            missed.push(format!("{} {} at {t:.4}: nearest {best:.2} frames", side.name(), ev.name()));
         }
         if best.is_finite() {
             worst = worst.max(best);
@@ -125,11 +110,7 @@ fn angle_rms(actor: &Actor, a: &Analysis) -> [[f64; 3]; 2] {
         for (i, f) in a.trial.frames.iter().enumerate() {
             let Some(got) = a.angles[si][i] else { continue };
             let gt = actor.joint_angles_at(f.t, side);
-            let g = [
-                gt.hip_flexion_deg,
-                gt.knee_flexion_deg,
-                gt.ankle_dorsiflexion_deg,
-            ];
+            let g = [gt.hip_flexion_deg, gt.knee_flexion_deg, gt.ankle_dorsiflexion_deg];
             for j in 0..3 {
                 se[j] += (got.to_array()[j] - g[j]).powi(2);
             }
@@ -145,18 +126,8 @@ fn actor_events_angles_and_parameters_match_ground_truth() {
     let fps = 60.0;
     let cases = [
         ActorParams::default(),
-        ActorParams {
-            cadence_steps_per_min: 95.0,
-            speed_m_s: 1.0,
-            step_width_m: 0.10,
-            ..ActorParams::default()
-        },
-        ActorParams {
-            cadence_steps_per_min: 125.0,
-            speed_m_s: 1.5,
-            step_width_m: 0.16,
-            ..ActorParams::default()
-        },
+        ActorParams { cadence_steps_per_min: 95.0, speed_m_s: 1.0, step_width_m: 0.10, ..ActorParams::default() },
+        ActorParams { cadence_steps_per_min: 125.0, speed_m_s: 1.5, step_width_m: 0.16, ..ActorParams::default() },
     ];
     for (ci, p) in cases.iter().enumerate() {
         let actor = Actor::new(*p).unwrap();
@@ -184,29 +155,12 @@ fn actor_events_angles_and_parameters_match_ground_truth() {
                 assert!(r < 2.0, "case {ci}: angle RMS {rms:?}");
             }
         }
-        assert!(
-            (cad / p.cadence_steps_per_min - 1.0).abs() < 0.01,
-            "case {ci}: cadence {cad}"
-        );
-        assert!(
-            (step_len - want_step).abs() < 0.01,
-            "case {ci}: step length {step_len} vs {want_step}"
-        );
-        assert!(
-            (width - p.step_width_m).abs() < 0.01,
-            "case {ci}: step width {width} vs {}",
-            p.step_width_m
-        );
-        assert_eq!(
-            a.events.method,
-            gaitrig::gait::events::EventMethod::Footprint
-        );
+        assert!((cad / p.cadence_steps_per_min - 1.0).abs() < 0.01, "case {ci}: cadence {cad}");
+        assert!((step_len - want_step).abs() < 0.01, "case {ci}: step length {step_len} vs {want_step}");
+        assert!((width - p.step_width_m).abs() < 0.01, "case {ci}: step width {width} vs {}", p.step_width_m);
+        assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Footprint);
         // Every complete cycle has its six phases.
-        assert!(
-            a.phases.len() >= 6 * 2,
-            "case {ci}: {} phases",
-            a.phases.len()
-        );
+        assert!(a.phases.len() >= 6 * 2, "case {ci}: {} phases", a.phases.len());
     }
 }
 
@@ -214,9 +168,7 @@ fn actor_events_angles_and_parameters_match_ground_truth() {
 fn unused(_: &Path) {}
 
 fn data(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/gait")
-        .join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/gait").join(name)
 }
 
 /// Keypoints-only (Zeni 2008) on real overground walking we did not make:
@@ -225,50 +177,21 @@ fn data(name: &str) -> std::path::PathBuf {
 #[test]
 fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
     use gaitrig::gait::input::{Axis, Convention, Units, read_keypoints_csv};
-    let conv = Convention {
-        up: Axis::Y,
-        forward: None,
-        units: Some(Units::Mm),
-        fps: None,
-    };
+    let conv = Convention { up: Axis::Y, forward: None, units: Some(Units::Mm), fps: None };
     let loaded = read_keypoints_csv(&data("fukuchi_healthy_keypoints.csv"), &conv).unwrap();
-    assert!(
-        (loaded.trial.fps - 150.0).abs() < 1e-3,
-        "{}",
-        loaded.trial.fps
-    );
-    let ann: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap(),
-    )
-    .unwrap();
+    assert!((loaded.trial.fps - 150.0).abs() < 1e-3, "{}", loaded.trial.fps);
+    let ann: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap()).unwrap();
     let trial = loaded.trial.clone();
     let a = report::analyse(loaded.trial, None, &Options::default(), loaded.problems);
-    assert_eq!(
-        a.events.method,
-        gaitrig::gait::events::EventMethod::Zeni2008
-    );
+    assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Zeni2008);
     let fps = 150.0;
-    let frames = |v: &serde_json::Value| -> Vec<f64> {
-        v.as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect()
-    };
+    let frames =
+        |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
     let mut errors_ms = Vec::new();
     for (side, key) in [(Side::Left, "left"), (Side::Right, "right")] {
-        let ic: Vec<f64> = a
-            .events
-            .times(side, GaitEvent::IC)
-            .iter()
-            .map(|t| t * fps)
-            .collect();
-        let to: Vec<f64> = a
-            .events
-            .times(side, GaitEvent::TO)
-            .iter()
-            .map(|t| t * fps)
-            .collect();
+        let ic: Vec<f64> = a.events.times(side, GaitEvent::IC).iter().map(|t| t * fps).collect();
+        let to: Vec<f64> = a.events.times(side, GaitEvent::TO).iter().map(|t| t * fps).collect();
         // Near-duplicate heel strikes (within 0.15 s of the previous one) are one strike.
         let mut hs = frames(&ann["hs_frames"][key]);
         hs.sort_by(f64::total_cmp);
@@ -277,12 +200,7 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
             if h < 0.1 * fps {
                 continue; // the coordinate peak lies before the first frame: not detectable
             }
-            let e = ic
-                .iter()
-                .map(|d| (d - h).abs())
-                .fold(f64::INFINITY, f64::min)
-                / fps
-                * 1e3;
+            let e = ic.iter().map(|d| (d - h).abs()).fold(f64::INFINITY, f64::min) / fps * 1e3;
             eprintln!("{key} heel strike annotated at frame {h}: error {e:.1} ms");
             errors_ms.push(e);
         }
@@ -290,26 +208,16 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
         // with heel and toe both on the floor (within 30 mm of their lowest).
         if side == Side::Right {
             for t_off in frames(&ann["to_frames"][key]) {
-                let inside = ic
-                    .iter()
-                    .any(|&i| i < t_off && to.iter().any(|&o| o > t_off && o - i < 1.2 * fps));
-                assert!(
-                    inside,
-                    "annotated right TO {t_off} not inside a detected right stance"
-                );
+                let inside = ic.iter().any(|&i| i < t_off && to.iter().any(|&o| o > t_off && o - i < 1.2 * fps));
+                assert!(inside, "annotated right TO {t_off} not inside a detected right stance");
                 let k = t_off as usize;
                 let low = |kp: gaitrig::body::Keypoint| {
-                    let z: Vec<f64> = trial
-                        .frames
-                        .iter()
-                        .filter_map(|f| f.kp(kp).map(|p| p.z))
-                        .collect();
+                    let z: Vec<f64> = trial.frames.iter().filter_map(|f| f.kp(kp).map(|p| p.z)).collect();
                     let min = z.iter().copied().fold(f64::INFINITY, f64::min);
                     trial.frames[k].kp(kp).unwrap().z - min
                 };
                 assert!(
-                    low(gaitrig::body::Keypoint::RHeel) < 0.03
-                        && low(gaitrig::body::Keypoint::RToe) < 0.03,
+                    low(gaitrig::body::Keypoint::RHeel) < 0.03 && low(gaitrig::body::Keypoint::RToe) < 0.03,
                     "right TO {t_off}"
                 );
             }
@@ -321,24 +229,15 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
                 continue;
             }
             let z = |k: usize| trial.frames[k].kp(gaitrig::body::toe(side)).unwrap().z;
-            assert!(
-                z(k + 5) - z(k.saturating_sub(5)) > 0.01,
-                "{key} TO at frame {o}: toe does not rise"
-            );
+            assert!(z(k + 5) - z(k.saturating_sub(5)) > 0.01, "{key} TO at frame {o}: toe does not rise");
         }
     }
     let mean = errors_ms.iter().sum::<f64>() / errors_ms.len() as f64;
     let max = errors_ms.iter().copied().fold(0.0, f64::max);
-    eprintln!(
-        "Fukuchi heel strikes: n = {}, mean error {mean:.1} ms, max {max:.1} ms",
-        errors_ms.len()
-    );
+    eprintln!("Fukuchi heel strikes: n = {}, mean error {mean:.1} ms, max {max:.1} ms", errors_ms.len());
     assert!(errors_ms.len() >= 4, "{errors_ms:?}");
     assert!(mean < 50.0 && max < 120.0, "{errors_ms:?}");
-    assert!(
-        errors_ms.iter().filter(|&&e| e < 30.0).count() >= 3,
-        "{errors_ms:?}"
-    );
+    assert!(errors_ms.iter().filter(|&&e| e < 30.0).count() >= 3, "{errors_ms:?}");
     // Cadence from our events (the file's own 137.6 counts the near-duplicate strike).
     let cad = a.params.cadence_steps_per_min.unwrap();
     eprintln!("cadence {cad:.1} steps/min");
@@ -347,9 +246,7 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
 
 /// Runs python3 with `code`; `None` (and a message) when python3 or `module` is missing.
 fn python(module: &str, code: &str, arg: &Path) -> Option<String> {
-    let probe = std::process::Command::new("python3")
-        .args(["-c", &format!("import {module}")])
-        .output();
+    let probe = std::process::Command::new("python3").args(["-c", &format!("import {module}")]).output();
     match probe {
         Ok(o) if o.status.success() => {}
         _ => {
@@ -357,16 +254,8 @@ fn python(module: &str, code: &str, arg: &Path) -> Option<String> {
             return None;
         }
     }
-    let out = std::process::Command::new("python3")
-        .args(["-c", code])
-        .arg(arg)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "python failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = std::process::Command::new("python3").args(["-c", code]).arg(arg).output().unwrap();
+    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
     Some(String::from_utf8(out.stdout).unwrap())
 }
 
@@ -402,15 +291,8 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
     let (trial, fp) = actor_trial(&actor, fps, (2.3 * actor.cycle_s() * fps) as usize, 0.05);
     let a = report::analyse(trial, Some(fp), &options(Some(1.2)), Vec::new());
     let dir = tempfile::tempdir().unwrap();
-    let written = report::write_all(
-        &a,
-        report::Sources {
-            keypoints: "actor".as_ref(),
-            meshes: None,
-        },
-        dir.path(),
-    )
-    .unwrap();
+    let written =
+        report::write_all(&a, report::Sources { keypoints: "actor".as_ref(), meshes: None }, dir.path()).unwrap();
     for f in [
         "gait.json",
         "footprint.csv",
@@ -424,10 +306,7 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
         "angles.mot",
     ] {
         assert!(written.contains(&dir.path().join(f)), "{f} not written");
-        assert!(
-            std::fs::metadata(dir.path().join(f)).unwrap().len() > 100,
-            "{f} is tiny"
-        );
+        assert!(std::fs::metadata(dir.path().join(f)).unwrap().len() > 100, "{f} is tiny");
     }
     // GAIT_TEST_OUT=<dir> keeps a copy of the report for a look.
     if let Ok(keep) = std::env::var("GAIT_TEST_OUT") {
@@ -440,49 +319,22 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
         return;
     };
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    let labels: Vec<&str> = v["labels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s.as_str().unwrap())
-        .collect();
+    let labels: Vec<&str> = v["labels"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
     for k in gaitrig::body::Keypoint::ALL {
         assert!(labels.contains(&k.name()), "{labels:?}");
     }
-    let angles: Vec<&str> = v["angles"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s.as_str().unwrap())
-        .collect();
-    assert_eq!(
-        angles,
-        [
-            "LHipAngles",
-            "LKneeAngles",
-            "LAnkleAngles",
-            "RHipAngles",
-            "RKneeAngles",
-            "RAnkleAngles"
-        ]
-    );
+    let angles: Vec<&str> = v["angles"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
+    assert_eq!(angles, ["LHipAngles", "LKneeAngles", "LAnkleAngles", "RHipAngles", "RKneeAngles", "RAnkleAngles"]);
     assert_eq!(v["rate"].as_f64().unwrap(), 60.0);
     assert_eq!(v["frames"].as_u64().unwrap() as usize, a.trial.frames.len());
     assert_eq!(v["units"], "mm");
     assert_eq!(v["angle_units"], "deg");
     for (i, x) in v["lknee_x"].as_array().unwrap().iter().enumerate() {
         let want = a.angles[0][i].unwrap().knee_flexion_deg;
-        assert!(
-            (x.as_f64().unwrap() - want).abs() < 1e-3,
-            "frame {i}: {x} vs {want}"
-        );
+        assert!((x.as_f64().unwrap() - want).abs() < 1e-3, "frame {i}: {x} vs {want}");
     }
     for (i, z) in v["rheel_z"].as_array().unwrap().iter().enumerate() {
-        let want = a.trial.frames[i]
-            .kp(gaitrig::body::Keypoint::RHeel)
-            .unwrap()
-            .z
-            * 1e3;
+        let want = a.trial.frames[i].kp(gaitrig::body::Keypoint::RHeel).unwrap().z * 1e3;
         assert!((z.as_f64().unwrap() - want).abs() < 1e-2);
     }
     // Events: Foot Strike = IC, Foot Off = TO, contexts Left/Right, times from the first frame.
@@ -496,15 +348,7 @@ fn c3d_opens_in_ezc3d_with_labels_rates_angles_and_events() {
                 GaitEvent::TO => "Foot Off",
                 _ => return None,
             };
-            Some((
-                l,
-                if e.side == Side::Left {
-                    "Left"
-                } else {
-                    "Right"
-                },
-                e.t - a.trial.frames[0].t,
-            ))
+            Some((l, if e.side == Side::Left { "Left" } else { "Right" }, e.t - a.trial.frames[0].t))
         })
         .collect();
     assert!(want.len() >= 6, "{want:?}");
@@ -543,15 +387,8 @@ fn write_damaged_actor(
         let kp = actor.keypoints_at(t);
         for key in gaitrig::body::Keypoint::ALL {
             let p = kp[key.index()];
-            let x = if k == 70 && key == gaitrig::body::Keypoint::LKnee {
-                f64::NAN
-            } else {
-                p.x
-            };
-            rows.push((
-                k,
-                format!("{k},{t:.9},{},{x:.9},{:.9},{:.9}", key.name(), p.y, p.z),
-            ));
+            let x = if k == 70 && key == gaitrig::body::Keypoint::LKnee { f64::NAN } else { p.x };
+            rows.push((k, format!("{k},{t:.9},{},{x:.9},{:.9},{:.9}", key.name(), p.y, p.z)));
         }
         // Mostly OBJ (faster to read), every tenth frame PLY: both formats in one sequence.
         let ext = if k % 10 == 0 { "ply" } else { "obj" };
@@ -564,11 +401,7 @@ fn write_damaged_actor(
         let mut mesh = am.mesh;
         if k == 60 {
             // Drop the left foot: its vertices and every triangle touching them.
-            let keep: Vec<bool> = am
-                .parts
-                .iter()
-                .map(|p| *p != BodyPart::Foot(Side::Left))
-                .collect();
+            let keep: Vec<bool> = am.parts.iter().map(|p| *p != BodyPart::Foot(Side::Left)).collect();
             let mut map = vec![u32::MAX; keep.len()];
             let mut verts = Vec::new();
             for (i, v) in mesh.vertices.iter().enumerate() {
@@ -617,27 +450,13 @@ fn cli_reports_bad_input_and_analyses_the_rest() {
     let clock = std::time::Instant::now();
     let (meshes, csv) = write_damaged_actor(dir.path(), &actor, fps, n, t0);
     if let Ok(keep) = std::env::var("GAIT_TEST_KEEP_INPUT") {
-        let _ = std::process::Command::new("cp")
-            .arg("-r")
-            .arg(dir.path())
-            .arg(&keep)
-            .status();
+        let _ = std::process::Command::new("cp").arg("-r").arg(dir.path()).arg(&keep).status();
     }
-    eprintln!(
-        "wrote in {:?}, mesh has {} vertices",
-        clock.elapsed(),
-        actor.mesh_at(0.0).mesh.vertices.len()
-    );
+    eprintln!("wrote in {:?}, mesh has {} vertices", clock.elapsed(), actor.mesh_at(0.0).mesh.vertices.len());
     let clock = std::time::Instant::now();
     let out = dir.path().join("out");
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage"))
-        .args([
-            "gait",
-            "--belt-speed",
-            "1.2",
-            "--pelvic-tilt",
-            &PELVIS_TILT_DEG.to_string(),
-        ])
+        .args(["gait", "--belt-speed", "1.2", "--pelvic-tilt", &PELVIS_TILT_DEG.to_string()])
         .arg("--meshes")
         .arg(&meshes)
         .arg("--keypoints")
@@ -654,37 +473,18 @@ fn cli_reports_bad_input_and_analyses_the_rest() {
     assert_eq!(rep["format"], "gaitrig.gait");
     assert_eq!(rep["version"], 1);
     assert_eq!(rep["event_method"], "footprint");
-    let problems: Vec<String> = rep["problems"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p.as_str().unwrap().to_string())
-        .collect();
-    let has = |needle: &str, file: &str| {
-        problems
-            .iter()
-            .any(|p| p.contains(needle) && p.ends_with(file))
-    };
+    let problems: Vec<String> =
+        rep["problems"].as_array().unwrap().iter().map(|p| p.as_str().unwrap().to_string()).collect();
+    let has = |needle: &str, file: &str| problems.iter().any(|p| p.contains(needle) && p.ends_with(file));
     let csv_name = csv.display().to_string();
     assert!(has("frames 40..=41 missing", &csv_name), "{problems:#?}");
+    assert!(has("frame 70: keypoint l_knee is not finite", &csv_name), "{problems:#?}");
     assert!(
-        has("frame 70: keypoint l_knee is not finite", &csv_name),
+        problems.iter().any(|p| p.contains("is earlier than the previous row") && p.ends_with(&csv_name)),
         "{problems:#?}"
     );
-    assert!(
-        problems
-            .iter()
-            .any(|p| p.contains("is earlier than the previous row") && p.ends_with(&csv_name)),
-        "{problems:#?}"
-    );
-    assert!(
-        has("frame 60: mesh has no left foot", "frame_00060.ply"),
-        "{problems:#?}"
-    );
-    assert!(
-        has("frame 90: mesh unreadable", "frame_00090.ply"),
-        "{problems:#?}"
-    );
+    assert!(has("frame 60: mesh has no left foot", "frame_00060.ply"), "{problems:#?}");
+    assert!(has("frame 90: mesh unreadable", "frame_00090.ply"), "{problems:#?}");
     // Every problem is also on stderr as a warning.
     assert!(stderr.contains("frame_00090.ply"), "{stderr}");
     // The rest is analysed: events as in the clean run, within a frame of the
@@ -703,12 +503,7 @@ fn cli_reports_bad_input_and_analyses_the_rest() {
             .filter(|e| e["side"] == side.name() && e["event"] == ev.name())
             .map(|e| (e["t"].as_f64().unwrap() - t).abs() * fps)
             .fold(f64::INFINITY, f64::min);
-        assert!(
-            best <= 1.0,
-            "{} {} at frame {fr:.1}: {best:.2} frames off",
-            side.name(),
-            ev.name()
-        );
+        assert!(best <= 1.0, "{} {} at frame {fr:.1}: {best:.2} frames off", side.name(), ev.name());
         checked += 1;
     }
     assert!(checked >= 15, "{checked}");
@@ -728,19 +523,12 @@ fn cli_reports_bad_input_and_analyses_the_rest() {
         .arg(&out2)
         .output()
         .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let rep2: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out2.join("gait.json")).unwrap()).unwrap();
     assert_eq!(rep2["event_method"], "zeni2008");
     // Treadmill without --belt-speed: estimated from the stance feet.
-    assert_eq!(
-        rep2["parameters"]["belt_speed_source"],
-        "estimated_from_stance_feet"
-    );
+    assert_eq!(rep2["parameters"]["belt_speed_source"], "estimated_from_stance_feet");
     let v = rep2["parameters"]["belt_speed_m_s"].as_f64().unwrap();
     assert!((v - 1.2).abs() < 0.05, "belt speed {v}");
     assert!(!out2.join("footprint.csv").exists());
@@ -758,11 +546,7 @@ fn c3d_with_named_markers_is_an_input() {
     let frames: Vec<TrialFrame> = (0..n)
         .map(|k| {
             let t = k as f64 / fps;
-            TrialFrame {
-                frame: k as u64,
-                t,
-                keypoints: actor.keypoints_at(t).map(Some),
-            }
+            TrialFrame { frame: k as u64, t, keypoints: actor.keypoints_at(t).map(Some) }
         })
         .collect();
     let a = report::analyse(Trial::new(fps, frames), None, &options(None), Vec::new());
@@ -793,22 +577,12 @@ fn actor_keypoints_only_zeni_events_are_close() {
     let frames: Vec<TrialFrame> = (0..n)
         .map(|k| {
             let t = t0 + k as f64 / fps;
-            TrialFrame {
-                frame: k as u64,
-                t,
-                keypoints: actor.keypoints_at(t).map(Some),
-            }
+            TrialFrame { frame: k as u64, t, keypoints: actor.keypoints_at(t).map(Some) }
         })
         .collect();
     let a = report::analyse(Trial::new(fps, frames), None, &options(None), Vec::new());
     let gt = truth(&actor, t0, t0 + (n - 1) as f64 / fps);
-    for ev in [
-        GaitEvent::IC,
-        GaitEvent::TO,
-        GaitEvent::FF,
-        GaitEvent::HR,
-        GaitEvent::FA,
-    ] {
+    for ev in [GaitEvent::IC, GaitEvent::TO, GaitEvent::FF, GaitEvent::HR, GaitEvent::FA] {
         let mut errs = Vec::new();
         for e in a.events.events.iter().filter(|e| e.event == ev) {
             let best = gt

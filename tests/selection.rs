@@ -10,10 +10,7 @@ use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::simulate::{SimOptions, event_keyframes, provenance, score_matrix};
 
 fn index(name: &str) -> usize {
-    candidate_grid()
-        .iter()
-        .position(|c| c.name == name)
-        .unwrap()
+    candidate_grid().iter().position(|c| c.name == name).unwrap()
 }
 
 #[test]
@@ -21,25 +18,13 @@ fn simulation_is_deterministic_and_side_views_score_best() {
     let actor = Actor::new(ActorParams::default()).unwrap();
     let grid = candidate_grid();
     let names = ["a000_h0.4", "a090_h0.4", "a180_h0.4", "a270_h0.4"];
-    let opt = SimOptions {
-        cameras: names.iter().map(|n| index(n)).collect(),
-        stride: 8,
-        ..SimOptions::default()
-    };
+    let opt = SimOptions { cameras: names.iter().map(|n| index(n)).collect(), stride: 8, ..SimOptions::default() };
     let m = score_matrix(&actor, &grid, &opt).unwrap();
     assert_eq!(m.cameras, names);
     assert_eq!(m.frames(), 30);
     let again = score_matrix(&actor, &grid, &opt).unwrap();
     assert_eq!(m, again, "deterministic for a seed");
-    let other = score_matrix(
-        &actor,
-        &grid,
-        &SimOptions {
-            seed: 2,
-            ..opt.clone()
-        },
-    )
-    .unwrap();
+    let other = score_matrix(&actor, &grid, &SimOptions { seed: 2, ..opt.clone() }).unwrap();
     assert_ne!(m, other, "the seed matters");
     let mean = |c: usize| m.scores[c].iter().sum::<f64>() / 30.0;
     let (front, left, rear, right) = (mean(0), mean(1), mean(2), mean(3));
@@ -50,27 +35,9 @@ fn simulation_is_deterministic_and_side_views_score_best() {
 
     // The whole framework on this small matrix.
     let events = event_keyframes(&actor);
-    let r = run(
-        &m,
-        &events,
-        None,
-        0.05,
-        0.5,
-        &Limits::default(),
-        provenance(&opt),
-    )
-    .unwrap();
+    let r = run(&m, &events, None, 0.05, 0.5, &Limits::default(), provenance(&opt)).unwrap();
     let v = serde_json::to_value(&r).unwrap();
-    for key in [
-        "min_set",
-        "max_set",
-        "forward",
-        "forward_stop",
-        "reverse",
-        "reverse_stop",
-        "assignment",
-        "optimal",
-    ] {
+    for key in ["min_set", "max_set", "forward", "forward_stop", "reverse", "reverse_stop", "assignment", "optimal"] {
         assert!(v.get(key).is_some(), "JSON key {key}");
     }
     for o in &r.optimal {
@@ -101,31 +68,13 @@ fn select_cli_prints_the_json_report_and_writes_pictures() {
         vec![0.2, 0.2, 0.4, 0.4, 0.6, 0.6],
         vec![0.0, 90.0, 180.0, 270.0, 45.0, 135.0],
         (0..6)
-            .map(|i| {
-                (0..30)
-                    .map(|f| {
-                        if f % 6 == i {
-                            10.0
-                        } else {
-                            20.0 + (i * 7 + f) as f64 % 5.0
-                        }
-                    })
-                    .collect()
-            })
+            .map(|i| (0..30).map(|f| if f % 6 == i { 10.0 } else { 20.0 + (i * 7 + f) as f64 % 5.0 }).collect())
             .collect(),
     )
     .unwrap();
-    std::fs::write(
-        d.path().join("scores.csv"),
-        m.to_csv(&["test matrix".into()]),
-    )
-    .unwrap();
+    std::fs::write(d.path().join("scores.csv"), m.to_csv(&["test matrix".into()])).unwrap();
     let actor = Actor::new(ActorParams::default()).unwrap();
-    std::fs::write(
-        d.path().join("events.csv"),
-        events_to_csv(&event_keyframes(&actor)),
-    )
-    .unwrap();
+    std::fs::write(d.path().join("events.csv"), events_to_csv(&event_keyframes(&actor))).unwrap();
     let out = d.path().join("out");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage"))
         .args(["select", "--json", "--scores"])
@@ -139,29 +88,12 @@ fn select_cli_prints_the_json_report_and_writes_pictures() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["max_set"].as_array().unwrap().len(), 6);
-    assert!(
-        v["optimal"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|o| o["proven"] == true)
-    );
-    for f in [
-        "heatmap.svg",
-        "heatmap.png",
-        "passes.svg",
-        "passes.png",
-        "layout.toml",
-        "select.json",
-    ] {
+    assert!(v["optimal"].as_array().unwrap().iter().all(|o| o["proven"] == true));
+    for f in ["heatmap.svg", "heatmap.png", "passes.svg", "passes.png", "layout.toml", "select.json"] {
         assert!(out.join(f).is_file(), "{f}");
     }
     // A broken scores file names the file and line.
-    std::fs::write(
-        d.path().join("bad.csv"),
-        "camera,height_m,angle_deg,f1\nc,0.2,0,abc\n",
-    )
-    .unwrap();
+    std::fs::write(d.path().join("bad.csv"), "camera,height_m,angle_deg,f1\nc,0.2,0,abc\n").unwrap();
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage"))
         .args(["select", "--scores"])
         .arg(d.path().join("bad.csv"))

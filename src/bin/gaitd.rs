@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::calib::undistort;
+use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::config;
 use gaitrig::control::auth::{self, AccessPolicy};
 use gaitrig::control::server::ControlServer;
@@ -79,19 +79,24 @@ fn run(args: Args) -> Result<()> {
     gaitrig::daemon::preflight(&cfg, &options)?;
     let sources = make_sources(&cfg, &clock)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
-    let calibration = args.calibration.clone().unwrap_or_else(|| undistort::daemon::default_calibration_path(&args.config));
+    let calibration =
+        args.calibration.clone().unwrap_or_else(|| undistort::daemon::default_calibration_path(&args.config));
     let mut und = undistort::daemon::UndistortSettings::new(calibration, &options.service_prefix);
     und.shm_path = args.shm_path.clone();
     add_taps(&mut daemon, &options, &clock, &und)?;
     if args.realtime {
         rt::lock_memory();
     }
-    let _trigger =
-        gaitrig::sync::wiring::open_trigger(daemon.config(), &options.config_path, &options.service_prefix, clock.clone())
-            .unwrap_or_else(|e| {
-                tracing::warn!("capturing without the trigger box: {e}");
-                None
-            });
+    let _trigger = gaitrig::sync::wiring::open_trigger(
+        daemon.config(),
+        &options.config_path,
+        &options.service_prefix,
+        clock.clone(),
+    )
+    .unwrap_or_else(|e| {
+        tracing::warn!("capturing without the trigger box: {e}");
+        None
+    });
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {
         let o = daemon.start(Default::default())?;
@@ -136,7 +141,8 @@ fn run(args: Args) -> Result<()> {
                         daemon.shutdown();
                         gaitrig::daemon::preflight(&new_cfg, &options)?;
                         let sources = make_sources(&new_cfg, &clock)?;
-                        daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources).context("cannot restart the daemon on the reloaded configuration")?;
+                        daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources)
+                            .context("cannot restart the daemon on the reloaded configuration")?;
                         add_taps(&mut daemon, &options, &clock, &und)?;
                         *watched.lock().unwrap_or_else(PoisonError::into_inner) = daemon.camera_stats();
                         last_status = notify::summarize(&daemon.status());

@@ -129,10 +129,7 @@ impl CameraPose {
         let r = Matrix3::from_rows(&[right.transpose(), down.transpose(), forward.transpose()]);
         let rotation = Rotation3::from_matrix_unchecked(r);
         let translation = -(rotation * position.coords);
-        CameraPose {
-            rotation,
-            translation,
-        }
+        CameraPose { rotation, translation }
     }
 
     /// A camera on the rig circle: `angle_deg` around the subject (0 = front,
@@ -195,8 +192,7 @@ impl CameraModel {
     /// The undistorted normalised ray coordinates of a distorted pixel.
     pub fn pixel_to_normalized(&self, u: f64, v: f64) -> (f64, f64) {
         let k = &self.intrinsics;
-        self.distortion
-            .undistort((u - k.cx) / k.fx, (v - k.cy) / k.fy)
+        self.distortion.undistort((u - k.cx) / k.fx, (v - k.cy) / k.fy)
     }
 }
 
@@ -205,13 +201,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    const D: Distortion = Distortion {
-        k1: -0.12,
-        k2: 0.03,
-        p1: 0.0005,
-        p2: -0.0003,
-        k3: 0.0,
-    };
+    const D: Distortion = Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 };
 
     proptest! {
         #[test]
@@ -228,10 +218,7 @@ mod tests {
         let c = p.center();
         assert!((c - Point3::new(0.0, 2.5, 0.2)).norm() < 1e-12);
         let f = p.forward();
-        assert!(
-            f.y < -0.9 && f.z > 0.0,
-            "looks toward the axis and up: {f:?}"
-        );
+        assert!(f.y < -0.9 && f.z > 0.0, "looks toward the axis and up: {f:?}");
         // Facing -y, the image right is world -x: the subject walks to the image left.
         let right = p.rotation.inverse() * Vector3::x();
         assert!((right - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);

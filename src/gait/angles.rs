@@ -43,10 +43,7 @@ pub struct Sagittal {
 
 impl Default for Sagittal {
     fn default() -> Self {
-        Sagittal {
-            forward: Vector3::x(),
-            pelvic_tilt_deg: 0.0,
-        }
+        Sagittal { forward: Vector3::x(), pelvic_tilt_deg: 0.0 }
     }
 }
 
@@ -56,14 +53,7 @@ impl Sagittal {
     pub fn from_direction(d: Vector3<f64>) -> Sagittal {
         let h = Vector3::new(d.x, d.y, 0.0);
         let n = h.norm();
-        if n > 1e-9 && n.is_finite() {
-            Sagittal {
-                forward: h / n,
-                pelvic_tilt_deg: 0.0,
-            }
-        } else {
-            Sagittal::default()
-        }
+        if n > 1e-9 && n.is_finite() { Sagittal { forward: h / n, pelvic_tilt_deg: 0.0 } } else { Sagittal::default() }
     }
     /// The lateral (left) unit axis, `z × f`.
     pub fn left(&self) -> Vector3<f64> {
@@ -96,11 +86,7 @@ pub struct SagittalAngles {
 impl SagittalAngles {
     /// The angles as an array in the order hip, knee, ankle.
     pub fn to_array(self) -> [f64; 3] {
-        [
-            self.hip_flexion_deg,
-            self.knee_flexion_deg,
-            self.ankle_dorsiflexion_deg,
-        ]
+        [self.hip_flexion_deg, self.knee_flexion_deg, self.ankle_dorsiflexion_deg]
     }
 }
 
@@ -119,19 +105,12 @@ pub fn joint_angles(kp: &Keypoints, side: Side, s: &Sagittal) -> Option<Sagittal
     let hip_flexion_deg = d.dot(&xp).atan2(-d.dot(&zp)).to_degrees();
     let mut knee_flexion_deg = 180.0 - angle_deg(&(hip - knee), &(ankle - knee));
     // Sign from the sagittal plane: hyperextension when the shank leans ahead of the thigh.
-    let plane = Sagittal {
-        forward: xp,
-        pelvic_tilt_deg: 0.0,
-    };
+    let plane = Sagittal { forward: xp, pelvic_tilt_deg: 0.0 };
     if inclination_deg(&plane, &(ankle - knee)) > inclination_deg(&plane, &d) {
         knee_flexion_deg = -knee_flexion_deg;
     }
     let ankle_dorsiflexion_deg = 90.0 - angle_deg(&(knee - ankle), &(toe - heel));
-    Some(SagittalAngles {
-        hip_flexion_deg,
-        knee_flexion_deg,
-        ankle_dorsiflexion_deg,
-    })
+    Some(SagittalAngles { hip_flexion_deg, knee_flexion_deg, ankle_dorsiflexion_deg })
 }
 
 fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
@@ -159,13 +138,7 @@ pub fn pelvis_axes(kp: &Keypoints, s: &Sagittal) -> (Vector3<f64>, Vector3<f64>)
 
 /// Per-frame angles of both sides over a trial: `[left, right]`, one entry per frame.
 pub fn trial_angles(trial: &Trial, s: &Sagittal) -> [Vec<Option<SagittalAngles>>; 2] {
-    [Side::Left, Side::Right].map(|side| {
-        trial
-            .frames
-            .iter()
-            .map(|f| joint_angles(&f.keypoints, side, s))
-            .collect()
-    })
+    [Side::Left, Side::Right].map(|side| trial.frames.iter().map(|f| joint_angles(&f.keypoints, side, s)).collect())
 }
 
 #[cfg(test)]
@@ -186,8 +159,7 @@ mod tests {
         let a = k + dir(shank_incl) * 0.42;
         let pitch = ankle + shank_incl;
         let heel = a + Vector3::new(-0.05, 0.0, -0.07);
-        let toe =
-            heel + Vector3::new(pitch.to_radians().cos(), 0.0, pitch.to_radians().sin()) * 0.25;
+        let toe = heel + Vector3::new(pitch.to_radians().cos(), 0.0, pitch.to_radians().sin()) * 0.25;
         let mut kp: Keypoints = [None; 11];
         kp[Keypoint::LHip.index()] = Some(hip);
         kp[Keypoint::LKnee.index()] = Some(k);

@@ -165,28 +165,15 @@ impl AraAdapter for CommandAdapter {
     }
     fn run(&self, job: &AraJob) -> Result<(), AraError> {
         let argv = expand(&self.command, job);
-        let (prog, args) = argv.split_first().ok_or_else(|| AraError::Config {
-            message: "empty command".into(),
-        })?;
+        let (prog, args) = argv.split_first().ok_or_else(|| AraError::Config { message: "empty command".into() })?;
         let out = std::process::Command::new(prog)
             .args(args)
             .stdin(std::process::Stdio::null())
             .output()
-            .map_err(|source| AraError::Spawn {
-                frame: job.frame,
-                program: prog.clone(),
-                source,
-            })?;
+            .map_err(|source| AraError::Spawn { frame: job.frame, program: prog.clone(), source })?;
         if !out.status.success() {
             let err = String::from_utf8_lossy(&out.stderr);
-            let tail: String = err
-                .chars()
-                .rev()
-                .take(400)
-                .collect::<Vec<_>>()
-                .into_iter()
-                .rev()
-                .collect();
+            let tail: String = err.chars().rev().take(400).collect::<Vec<_>>().into_iter().rev().collect();
             return Err(AraError::Failed {
                 frame: job.frame,
                 status: out.status.to_string(),
@@ -210,28 +197,15 @@ impl AraAdapter for SyntheticAdapter {
         "synthetic"
     }
     fn run(&self, job: &AraJob) -> Result<(), AraError> {
-        let io = |source, path: &Path| AraError::Io {
-            frame: job.frame,
-            source,
-            path: path.into(),
-        };
+        let io = |source, path: &Path| AraError::Io { frame: job.frame, source, path: path.into() };
         let mesh = self.actor.mesh_at(job.t).mesh;
         let mp = job.out.join("mesh.obj");
-        crate::mesh::io::write_obj(&mp, &mesh)
-            .map_err(|e| io(std::io::Error::other(e.to_string()), &mp))?;
+        crate::mesh::io::write_obj(&mp, &mesh).map_err(|e| io(std::io::Error::other(e.to_string()), &mp))?;
         let kp = self.actor.keypoints_at(job.t);
         let mut s = String::from("frame,time_s,name,x,y,z\n");
         for k in Keypoint::ALL {
             let p = kp[k.index()];
-            s.push_str(&format!(
-                "{},{:.9},{},{:.9},{:.9},{:.9}\n",
-                job.frame,
-                job.t,
-                k.name(),
-                p.x,
-                p.y,
-                p.z
-            ));
+            s.push_str(&format!("{},{:.9},{},{:.9},{:.9},{:.9}\n", job.frame, job.t, k.name(), p.x, p.y, p.z));
         }
         let kpath = job.out.join("keypoints.csv");
         std::fs::write(&kpath, s).map_err(|e| io(e, &kpath))
@@ -256,18 +230,12 @@ impl AraConfig {
         struct Doc {
             ara: AraConfig,
         }
-        let d: Doc = toml::from_str(text).map_err(|e| AraError::Config {
-            message: e.to_string(),
-        })?;
+        let d: Doc = toml::from_str(text).map_err(|e| AraError::Config { message: e.to_string() })?;
         match d.ara.kind.as_str() {
             "synthetic" => Ok(d.ara),
             "command" if !d.ara.command.is_empty() => Ok(d.ara),
-            "command" => Err(AraError::Config {
-                message: "ara.command is empty".into(),
-            }),
-            k => Err(AraError::Config {
-                message: format!("ara.kind {k:?} is neither \"command\" nor \"synthetic\""),
-            }),
+            "command" => Err(AraError::Config { message: "ara.command is empty".into() }),
+            k => Err(AraError::Config { message: format!("ara.kind {k:?} is neither \"command\" nor \"synthetic\"") }),
         }
     }
 }
@@ -275,10 +243,7 @@ impl AraConfig {
 /// Checks that a job left the recipe's files; returns them.
 pub fn collect(job: &AraJob) -> Result<AraOutput, AraError> {
     let nonempty = |p: &Path| std::fs::metadata(p).is_ok_and(|m| m.len() > 0);
-    let mesh = ["mesh.ply", "mesh.obj"]
-        .iter()
-        .map(|n| job.out.join(n))
-        .find(|p| nonempty(p));
+    let mesh = ["mesh.ply", "mesh.obj"].iter().map(|n| job.out.join(n)).find(|p| nonempty(p));
     let mesh = mesh.ok_or_else(|| AraError::MissingOutput {
         frame: job.frame,
         what: "mesh.ply or mesh.obj",
@@ -286,17 +251,9 @@ pub fn collect(job: &AraJob) -> Result<AraOutput, AraError> {
     })?;
     let keypoints = job.out.join("keypoints.csv");
     if !nonempty(&keypoints) {
-        return Err(AraError::MissingOutput {
-            frame: job.frame,
-            what: "keypoints.csv",
-            path: job.out.clone(),
-        });
+        return Err(AraError::MissingOutput { frame: job.frame, what: "keypoints.csv", path: job.out.clone() });
     }
-    Ok(AraOutput {
-        frame: job.frame,
-        mesh,
-        keypoints,
-    })
+    Ok(AraOutput { frame: job.frame, mesh, keypoints })
 }
 
 /// Runs every job (in parallel), retrying a failed one once; `progress` is
@@ -324,10 +281,7 @@ pub fn run_jobs<F: Fn() + Sync>(
                 attempt()
             });
             progress();
-            r.map_err(|error| AraFailure {
-                job: job.clone(),
-                error,
-            })
+            r.map_err(|error| AraFailure { job: job.clone(), error })
         })
         .collect();
     let mut ok = Vec::new();
@@ -345,20 +299,12 @@ pub fn run_jobs<F: Fn() + Sync>(
 /// one keypoint CSV, the inputs of `gaitstage gait`.
 pub fn stage(outputs: &[AraOutput], dir: &Path) -> Result<(PathBuf, PathBuf), AraError> {
     let meshes = dir.join("meshes");
-    std::fs::create_dir_all(&meshes).map_err(|source| AraError::Io {
-        frame: 0,
-        source,
-        path: meshes.clone(),
-    })?;
+    std::fs::create_dir_all(&meshes).map_err(|source| AraError::Io { frame: 0, source, path: meshes.clone() })?;
     let mut csv = String::from("frame,time_s,name,x,y,z\n");
     for o in outputs {
         let ext = o.mesh.extension().and_then(|e| e.to_str()).unwrap_or("ply");
         let dst = meshes.join(format!("frame_{:06}.{ext}", o.frame));
-        std::fs::copy(&o.mesh, &dst).map_err(|source| AraError::Io {
-            frame: o.frame,
-            source,
-            path: o.mesh.clone(),
-        })?;
+        std::fs::copy(&o.mesh, &dst).map_err(|source| AraError::Io { frame: o.frame, source, path: o.mesh.clone() })?;
         let text = std::fs::read_to_string(&o.keypoints).map_err(|source| AraError::Io {
             frame: o.frame,
             source,
@@ -370,11 +316,7 @@ pub fn stage(outputs: &[AraOutput], dir: &Path) -> Result<(PathBuf, PathBuf), Ar
         }
     }
     let kp = dir.join("keypoints.csv");
-    std::fs::write(&kp, csv).map_err(|source| AraError::Io {
-        frame: 0,
-        source,
-        path: kp.clone(),
-    })?;
+    std::fs::write(&kp, csv).map_err(|source| AraError::Io { frame: 0, source, path: kp.clone() })?;
     Ok((meshes, kp))
 }
 
@@ -385,12 +327,7 @@ mod tests {
 
     fn jobs(dir: &Path, n: u64) -> Vec<AraJob> {
         (0..n)
-            .map(|k| AraJob {
-                frame: k,
-                t: k as f64 / 60.0,
-                images: vec![],
-                out: dir.join(format!("job{k}")),
-            })
+            .map(|k| AraJob { frame: k, t: k as f64 / 60.0, images: vec![], out: dir.join(format!("job{k}")) })
             .collect()
     }
 
@@ -405,14 +342,7 @@ if [ ! -e "$out/tried" ]; then touch "$out/tried"; exit 1; fi
 printf 'o\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n' > "$out/mesh.obj"
 printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv""#;
         let cmd = CommandAdapter {
-            command: vec![
-                "sh".into(),
-                "-c".into(),
-                script.into(),
-                "ara".into(),
-                "{out}".into(),
-                "{frame}".into(),
-            ],
+            command: vec!["sh".into(), "-c".into(), script.into(), "ara".into(), "{out}".into(), "{frame}".into()],
         };
         let js = jobs(dir.path(), 4);
         let count = std::sync::atomic::AtomicUsize::new(0);
@@ -420,16 +350,10 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
             count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         });
         assert_eq!(count.into_inner(), 4);
-        assert_eq!(
-            ok.iter().map(|o| o.frame).collect::<Vec<_>>(),
-            vec![0, 1, 3]
-        );
+        assert_eq!(ok.iter().map(|o| o.frame).collect::<Vec<_>>(), vec![0, 1, 3]);
         assert_eq!(failed.len(), 1);
         let msg = failed[0].error.to_string();
-        assert!(
-            msg.contains("frame 2") && msg.contains("no person found"),
-            "{msg}"
-        );
+        assert!(msg.contains("frame 2") && msg.contains("no person found"), "{msg}");
         let (meshes, kp) = stage(&ok, &dir.path().join("staged")).unwrap();
         assert!(meshes.join("frame_000003.obj").exists());
         assert_eq!(std::fs::read_to_string(kp).unwrap().lines().count(), 4);
@@ -438,53 +362,32 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
     #[test]
     fn a_command_that_writes_nothing_is_a_missing_output() {
         let dir = tempfile::tempdir().unwrap();
-        let cmd = CommandAdapter {
-            command: vec!["true".into()],
-        };
+        let cmd = CommandAdapter { command: vec!["true".into()] };
         let (ok, failed) = run_jobs(&cmd, &jobs(dir.path(), 1), || {});
         assert!(ok.is_empty());
-        assert!(
-            failed[0]
-                .error
-                .to_string()
-                .contains("no mesh.ply or mesh.obj"),
-            "{}",
-            failed[0].error
-        );
+        assert!(failed[0].error.to_string().contains("no mesh.ply or mesh.obj"), "{}", failed[0].error);
     }
 
     #[test]
     fn config_parses_and_rejects() {
-        let c =
-            AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n")
-                .unwrap();
+        let c = AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n").unwrap();
         assert_eq!(c.command, vec!["econ", "{image}"]);
         assert!(AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n").is_ok());
         assert!(AraConfig::from_toml("[ara]\nkind = \"command\"\n").is_err());
-        assert!(
-            AraConfig::from_toml("[ara]\nkind = \"gpu\"\n")
-                .unwrap_err()
-                .to_string()
-                .contains("gpu")
-        );
+        assert!(AraConfig::from_toml("[ara]\nkind = \"gpu\"\n").unwrap_err().to_string().contains("gpu"));
     }
 
     #[test]
     fn synthetic_adapter_follows_the_recipe() {
         let dir = tempfile::tempdir().unwrap();
-        let a = SyntheticAdapter {
-            actor: Actor::new(crate::sim::actor::ActorParams::default()).unwrap(),
-        };
+        let a = SyntheticAdapter { actor: Actor::new(crate::sim::actor::ActorParams::default()).unwrap() };
         let (ok, failed) = run_jobs(&a, &jobs(dir.path(), 2), || {});
         assert!(failed.is_empty());
         let m = crate::mesh::io::read_mesh(&ok[1].mesh).unwrap();
         assert!(m.vertices.len() > 1000);
         let l = crate::gait::input::read_keypoints_csv(
             &ok[1].keypoints,
-            &crate::gait::input::Convention {
-                fps: Some(60.0),
-                ..Default::default()
-            },
+            &crate::gait::input::Convention { fps: Some(60.0), ..Default::default() },
         )
         .unwrap();
         assert_eq!(l.trial.frames.len(), 1);

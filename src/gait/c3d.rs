@@ -74,59 +74,29 @@ struct Param {
 }
 
 fn p_int(name: &'static str, desc: &'static str, v: Vec<i16>, dims: Vec<u8>) -> Param {
-    Param {
-        name,
-        desc,
-        dims,
-        data: Data::Int(v),
-    }
+    Param { name, desc, dims, data: Data::Int(v) }
 }
 fn p_float(name: &'static str, desc: &'static str, v: Vec<f32>, dims: Vec<u8>) -> Param {
-    Param {
-        name,
-        desc,
-        dims,
-        data: Data::Float(v),
-    }
+    Param { name, desc, dims, data: Data::Float(v) }
 }
 fn p_strings(name: &'static str, desc: &'static str, v: Vec<String>) -> Param {
-    Param {
-        name,
-        desc,
-        dims: Vec::new(),
-        data: Data::Strings(v),
-    }
+    Param { name, desc, dims: Vec::new(), data: Data::Strings(v) }
 }
 
 impl C3dWriter {
     /// A writer for `frames` frames at `rate` Hz.
     pub fn new(rate: f64, frames: usize) -> C3dWriter {
-        C3dWriter {
-            rate,
-            frames,
-            points: Vec::new(),
-            events: Vec::new(),
-        }
+        C3dWriter { rate, frames, points: Vec::new(), events: Vec::new() }
     }
 
     /// Adds a point (a marker) with one value per frame (millimetres).
     pub fn add_point(&mut self, label: &str, description: &str, data: Vec<Option<[f64; 3]>>) {
-        self.points.push(Point {
-            label: label.into(),
-            description: description.into(),
-            data,
-            angle: false,
-        });
+        self.points.push(Point { label: label.into(), description: description.into(), data, angle: false });
     }
 
     /// Adds an angle "point" (degrees), listed in `POINT:ANGLES`.
     pub fn add_angle(&mut self, label: &str, description: &str, data: Vec<Option<[f64; 3]>>) {
-        self.points.push(Point {
-            label: label.into(),
-            description: description.into(),
-            data,
-            angle: true,
-        });
+        self.points.push(Point { label: label.into(), description: description.into(), data, angle: true });
     }
 
     /// Adds an event.
@@ -136,37 +106,20 @@ impl C3dWriter {
 
     /// Writes the file.
     pub fn write(&self, path: &Path) -> Result<(), GaitError> {
-        let bytes = self.to_bytes().map_err(|m| GaitError::C3d {
-            message: m,
-            path: path.into(),
-        })?;
-        std::fs::write(path, bytes).map_err(|source| GaitError::Io {
-            action: "write",
-            source,
-            path: path.into(),
-        })
+        let bytes = self.to_bytes().map_err(|m| GaitError::C3d { message: m, path: path.into() })?;
+        std::fs::write(path, bytes).map_err(|source| GaitError::Io { action: "write", source, path: path.into() })
     }
 
     fn groups(&self, data_start: u16) -> Vec<(&'static str, &'static str, Vec<Param>)> {
         let labels: Vec<String> = self.points.iter().map(|p| p.label.clone()).collect();
         let descs: Vec<String> = self.points.iter().map(|p| p.description.clone()).collect();
-        let angles: Vec<String> = self
-            .points
-            .iter()
-            .filter(|p| p.angle)
-            .map(|p| p.label.clone())
-            .collect();
+        let angles: Vec<String> = self.points.iter().filter(|p| p.angle).map(|p| p.label.clone()).collect();
         let n = self.points.len() as i16;
         let frames = self.frames.min(i16::MAX as usize) as i16;
         let mut point = vec![
             p_int("USED", "Number of points", vec![n], vec![]),
             p_int("FRAMES", "Number of frames", vec![frames], vec![]),
-            p_int(
-                "DATA_START",
-                "First block of data",
-                vec![data_start as i16],
-                vec![],
-            ),
+            p_int("DATA_START", "First block of data", vec![data_start as i16], vec![]),
             p_float("SCALE", "Negative: floating-point data", vec![-1.0], vec![]),
             p_float("RATE", "Frame rate (Hz)", vec![self.rate as f32], vec![]),
             p_strings("UNITS", "Point units", vec!["mm".into()]),
@@ -195,12 +148,7 @@ impl C3dWriter {
                 vec![(nf & 0xFFFF) as u16 as i16, (nf >> 16) as u16 as i16],
                 vec![2],
             ),
-            p_float(
-                "CAMERA_RATE",
-                "Frame rate (Hz)",
-                vec![self.rate as f32],
-                vec![],
-            ),
+            p_float("CAMERA_RATE", "Frame rate (Hz)", vec![self.rate as f32], vec![]),
         ];
         let ne = self.events.len();
         let mut event = vec![p_int("USED", "Number of events", vec![ne as i16], vec![])];
@@ -213,43 +161,22 @@ impl C3dWriter {
                     [m as f32, (e.time_s - 60.0 * m) as f32]
                 })
                 .collect();
-            event.push(p_strings(
-                "CONTEXTS",
-                "Context",
-                self.events.iter().map(|e| e.context.clone()).collect(),
-            ));
-            event.push(p_strings(
-                "LABELS",
-                "Label",
-                self.events.iter().map(|e| e.label.clone()).collect(),
-            ));
+            event.push(p_strings("CONTEXTS", "Context", self.events.iter().map(|e| e.context.clone()).collect()));
+            event.push(p_strings("LABELS", "Label", self.events.iter().map(|e| e.label.clone()).collect()));
             event.push(p_strings(
                 "DESCRIPTIONS",
                 "Description",
                 self.events.iter().map(|e| describe(&e.label)).collect(),
             ));
             event.push(p_strings("SUBJECTS", "Subject", vec![String::new(); ne]));
-            event.push(p_float(
-                "TIMES",
-                "Minutes, seconds from the first frame",
-                times,
-                vec![2, ne as u8],
-            ));
+            event.push(p_float("TIMES", "Minutes, seconds from the first frame", times, vec![2, ne as u8]));
             event.push(p_int(
                 "ICON_IDS",
                 "Icon",
-                self.events
-                    .iter()
-                    .map(|e| if e.label == "Foot Strike" { 1 } else { 2 })
-                    .collect(),
+                self.events.iter().map(|e| if e.label == "Foot Strike" { 1 } else { 2 }).collect(),
                 vec![ne as u8],
             ));
-            event.push(p_int(
-                "GENERIC_FLAGS",
-                "Generic flag",
-                vec![0; ne],
-                vec![ne as u8],
-            ));
+            event.push(p_int("GENERIC_FLAGS", "Generic flag", vec![0; ne], vec![ne as u8]));
         }
         let manu = vec![
             p_strings("COMPANY", "", vec!["gaitrig".into()]),
@@ -280,16 +207,8 @@ impl C3dWriter {
             let np = params.len();
             for (pi, p) in params.into_iter().enumerate() {
                 let (ty, dims, payload): (i8, Vec<u8>, Vec<u8>) = match &p.data {
-                    Data::Int(v) => (
-                        2,
-                        p.dims.clone(),
-                        v.iter().flat_map(|x| x.to_le_bytes()).collect(),
-                    ),
-                    Data::Float(v) => (
-                        4,
-                        p.dims.clone(),
-                        v.iter().flat_map(|x| x.to_le_bytes()).collect(),
-                    ),
+                    Data::Int(v) => (2, p.dims.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+                    Data::Float(v) => (4, p.dims.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()),
                     Data::Strings(v) => {
                         let len = v.iter().map(|s| s.len()).max().unwrap_or(0).max(1);
                         if len > 255 || v.len() > 255 {
@@ -297,10 +216,7 @@ impl C3dWriter {
                         }
                         let mut bytes = Vec::with_capacity(len * v.len());
                         for s in v {
-                            let mut sb: Vec<u8> = s
-                                .bytes()
-                                .map(|c| if c.is_ascii() { c } else { b'?' })
-                                .collect();
+                            let mut sb: Vec<u8> = s.bytes().map(|c| if c.is_ascii() { c } else { b'?' }).collect();
                             sb.resize(len, b' ');
                             bytes.extend(sb);
                         }
@@ -320,8 +236,7 @@ impl C3dWriter {
                 let next = if last {
                     0i16
                 } else {
-                    i16::try_from(next)
-                        .map_err(|_| format!("parameter {gname}:{} too large", p.name))?
+                    i16::try_from(next).map_err(|_| format!("parameter {gname}:{} too large", p.name))?
                 };
                 b.extend_from_slice(&next.to_le_bytes());
                 b.push(ty as u8);
@@ -344,22 +259,14 @@ impl C3dWriter {
     /// The whole file.
     pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
         if self.frames > u16::MAX as usize {
-            return Err(format!(
-                "{} frames: more than a C3D header can hold (65535)",
-                self.frames
-            ));
+            return Err(format!("{} frames: more than a C3D header can hold (65535)", self.frames));
         }
         if self.points.len() > u16::MAX as usize {
             return Err("too many points".into());
         }
         for p in &self.points {
             if p.data.len() != self.frames {
-                return Err(format!(
-                    "point {} has {} frames, expected {}",
-                    p.label,
-                    p.data.len(),
-                    self.frames
-                ));
+                return Err(format!("point {} has {} frames, expected {}", p.label, p.data.len(), self.frames));
             }
         }
         // The parameter size does not depend on DATA_START's value: size it first.
@@ -367,12 +274,9 @@ impl C3dWriter {
         let data_start = (2 + probe.len() / 512) as u16;
         let params = self.params_bytes(data_start)?;
         let mut h = vec![0u8; 512];
-        let w16 = |h: &mut Vec<u8>, word: usize, v: u16| {
-            h[2 * (word - 1)..2 * word].copy_from_slice(&v.to_le_bytes())
-        };
-        let wf = |h: &mut Vec<u8>, word: usize, v: f32| {
-            h[2 * (word - 1)..2 * word + 2].copy_from_slice(&v.to_le_bytes())
-        };
+        let w16 = |h: &mut Vec<u8>, word: usize, v: u16| h[2 * (word - 1)..2 * word].copy_from_slice(&v.to_le_bytes());
+        let wf =
+            |h: &mut Vec<u8>, word: usize, v: f32| h[2 * (word - 1)..2 * word + 2].copy_from_slice(&v.to_le_bytes());
         h[0] = 2;
         h[1] = 0x50;
         w16(&mut h, 2, self.points.len() as u16);
@@ -430,44 +334,16 @@ mod tests {
     fn c3dio_reads_back_what_we_write() {
         let n = 30;
         let mut w = C3dWriter::new(60.0, n);
-        w.add_point(
-            "l_heel",
-            "kp",
-            (0..n)
-                .map(|i| {
-                    if i == 5 {
-                        None
-                    } else {
-                        Some([i as f64, 2.0, 3.0])
-                    }
-                })
-                .collect(),
-        );
-        w.add_angle(
-            "LKneeAngles",
-            "deg",
-            (0..n).map(|i| Some([i as f64 * 0.5, 0.0, 0.0])).collect(),
-        );
-        w.add_event(C3dEvent {
-            label: "Foot Strike".into(),
-            context: "Left".into(),
-            time_s: 0.25,
-        });
-        w.add_event(C3dEvent {
-            label: "Foot Off".into(),
-            context: "Right".into(),
-            time_s: 61.5,
-        });
+        w.add_point("l_heel", "kp", (0..n).map(|i| if i == 5 { None } else { Some([i as f64, 2.0, 3.0]) }).collect());
+        w.add_angle("LKneeAngles", "deg", (0..n).map(|i| Some([i as f64 * 0.5, 0.0, 0.0])).collect());
+        w.add_event(C3dEvent { label: "Foot Strike".into(), context: "Left".into(), time_s: 0.25 });
+        w.add_event(C3dEvent { label: "Foot Off".into(), context: "Right".into(), time_s: 61.5 });
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.c3d");
         w.write(&path).unwrap();
         let c = c3dio::C3d::load_path(path.clone()).unwrap();
         assert_eq!(
-            c.points
-                .labels
-                .iter()
-                .map(|s| s.trim().to_string())
-                .collect::<Vec<_>>(),
+            c.points.labels.iter().map(|s| s.trim().to_string()).collect::<Vec<_>>(),
             vec!["l_heel", "LKneeAngles"]
         );
         assert_eq!(c.points.rows(), n);
@@ -481,14 +357,8 @@ mod tests {
         // c3dio 0.8 does not read EVENT:TIMES (its loop runs `0..len % 2` times);
         // the times are checked with ezc3d in tests/gait.rs.
         // and our reader (on c3dio) sees the keypoint in metres, frame 5 missing
-        let l = read_c3d(
-            &path,
-            &Convention {
-                forward: Some(crate::gait::input::Axis::X),
-                ..Convention::default()
-            },
-        )
-        .unwrap();
+        let l = read_c3d(&path, &Convention { forward: Some(crate::gait::input::Axis::X), ..Convention::default() })
+            .unwrap();
         assert_eq!(l.trial.frames.len(), n);
         assert!(l.trial.frames[5].kp(Keypoint::LHeel).is_none());
         let q = l.trial.frames[7].kp(Keypoint::LHeel).unwrap();

@@ -67,28 +67,19 @@ pub fn mean_sd(curves: &[&Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
         let mu = curves.iter().map(|c| c[i]).sum::<f64>() / n as f64;
         m[i] = mu;
         if n > 1 {
-            s[i] =
-                (curves.iter().map(|c| (c[i] - mu).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+            s[i] = (curves.iter().map(|c| (c[i] - mu).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
         }
     }
     (m, s)
 }
 
 /// Cuts the per-frame angles (`[left, right]`) into normalised cycles.
-pub fn cut_cycles(
-    trial: &Trial,
-    angles: &[Vec<Option<SagittalAngles>>; 2],
-    ev: &Events,
-) -> Vec<Cycle> {
+pub fn cut_cycles(trial: &Trial, angles: &[Vec<Option<SagittalAngles>>; 2], ev: &Events) -> Vec<Cycle> {
     let t = trial.times();
     let mut out = Vec::new();
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
-        let series: [Vec<Option<f64>>; 3] = [0, 1, 2].map(|j| {
-            angles[si]
-                .iter()
-                .map(|a| a.map(|a| a.to_array()[j]))
-                .collect()
-        });
+        let series: [Vec<Option<f64>>; 3] =
+            [0, 1, 2].map(|j| angles[si].iter().map(|a| a.map(|a| a.to_array()[j])).collect());
         let ics = ev.times(side, GaitEvent::IC);
         'cycle: for w in ics.windows(2) {
             let (a, b) = (w[0], w[1]);
@@ -120,12 +111,7 @@ pub fn cut_cycles(
                     }
                 }
             }
-            out.push(Cycle {
-                side,
-                start: a,
-                end: b,
-                angles: curves,
-            });
+            out.push(Cycle { side, start: a, end: b, angles: curves });
         }
     }
     out
@@ -145,12 +131,7 @@ pub fn side_stats(cycles: &[Cycle]) -> Vec<SideStats> {
             let refs: Vec<&Vec<f64>> = cs.iter().map(|c| &c.angles[j]).collect();
             (mean[j], sd[j]) = mean_sd(&refs);
         }
-        out.push(SideStats {
-            side,
-            n: cs.len(),
-            mean,
-            sd,
-        });
+        out.push(SideStats { side, n: cs.len(), mean, sd });
     }
     out
 }
@@ -249,19 +230,10 @@ mod tests {
     #[test]
     fn a_long_hole_drops_the_cycle() {
         let fps = 100.0;
-        let frames: Vec<TrialFrame> = (0..300)
-            .map(|k| TrialFrame {
-                frame: k,
-                t: k as f64 / fps,
-                keypoints: [None; 11],
-            })
-            .collect();
+        let frames: Vec<TrialFrame> =
+            (0..300).map(|k| TrialFrame { frame: k, t: k as f64 / fps, keypoints: [None; 11] }).collect();
         let trial = Trial::new(fps, frames);
-        let a = SagittalAngles {
-            hip_flexion_deg: 1.0,
-            knee_flexion_deg: 2.0,
-            ankle_dorsiflexion_deg: 3.0,
-        };
+        let a = SagittalAngles { hip_flexion_deg: 1.0, knee_flexion_deg: 2.0, ankle_dorsiflexion_deg: 3.0 };
         let mut series: Vec<Option<SagittalAngles>> = vec![Some(a); 300];
         for s in series.iter_mut().take(70).skip(50) {
             *s = None; // 0.2 s hole in the first cycle
@@ -270,12 +242,7 @@ mod tests {
             method: EventMethod::Footprint,
             events: [0.1, 1.1, 2.1]
                 .iter()
-                .map(|&t| Event {
-                    side: Side::Left,
-                    event: GaitEvent::IC,
-                    t,
-                    frame: 0,
-                })
+                .map(|&t| Event { side: Side::Left, event: GaitEvent::IC, t, frame: 0 })
                 .collect(),
         };
         let cs = cut_cycles(&trial, &[series, vec![None; 300]], &ev);

@@ -109,11 +109,7 @@ pub struct Events {
 impl Events {
     /// Times of one event type on one side, sorted.
     pub fn times(&self, side: Side, ev: GaitEvent) -> Vec<f64> {
-        self.events
-            .iter()
-            .filter(|e| e.side == side && e.event == ev)
-            .map(|e| e.t)
-            .collect()
+        self.events.iter().filter(|e| e.side == side && e.event == ev).map(|e| e.t).collect()
     }
 }
 
@@ -171,10 +167,7 @@ pub fn find_peaks(t: &[f64], y: &[Option<f64>], half_window: f64) -> Vec<f64> {
 /// The nearest frame number to time `t`.
 pub fn nearest_frame(trial: &Trial, t: f64) -> u64 {
     let i = trial.frames.partition_point(|f| f.t < t);
-    let cand = [
-        i.saturating_sub(1),
-        i.min(trial.frames.len().saturating_sub(1)),
-    ];
+    let cand = [i.saturating_sub(1), i.min(trial.frames.len().saturating_sub(1))];
     cand.iter()
         .filter_map(|&j| trial.frames.get(j))
         .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
@@ -197,22 +190,12 @@ pub struct Stance {
 
 /// IC, FF, HR and TO of each contact in one foot's footprint series
 /// (`None` = unknown frame); `full` is the foot's full contact area (m²).
-pub fn contact_events(
-    t: &[f64],
-    fp: &[Option<FootContact>],
-    full: f64,
-    cfg: &EventConfig,
-) -> Vec<Stance> {
+pub fn contact_events(t: &[f64], fp: &[Option<FootContact>], full: f64, cfg: &EventConfig) -> Vec<Stance> {
     let n = t.len();
-    let on: Vec<Option<bool>> = fp
-        .iter()
-        .map(|c| c.map(|c| c.area_m2 > cfg.contact_frac * full))
-        .collect();
+    let on: Vec<Option<bool>> = fp.iter().map(|c| c.map(|c| c.area_m2 > cfg.contact_frac * full)).collect();
     let heel_on = |c: &FootContact| c.u_range.is_some_and(|(lo, _)| lo < cfg.heel_region_u);
-    let flat: Vec<Option<bool>> = fp
-        .iter()
-        .map(|c| c.map(|c| heel_on(&c) && c.u_range.is_some_and(|(_, hi)| hi > cfg.toe_region_u)))
-        .collect();
+    let flat: Vec<Option<bool>> =
+        fp.iter().map(|c| c.map(|c| heel_on(&c) && c.u_range.is_some_and(|(_, hi)| hi > cfg.toe_region_u))).collect();
     let heel: Vec<Option<bool>> = fp.iter().map(|c| c.map(|c| heel_on(&c))).collect();
     let mut out = Vec::new();
     let mut i = 0;
@@ -242,9 +225,7 @@ pub fn contact_events(
         let ic = prev_known_off.then(|| event_mid(t, &on, start));
         let to = next_known_off.then(|| event_mid(t, &on, end + 1));
         let ff_k = (start..=end).find(|&k| flat[k] == Some(true));
-        let ff = ff_k
-            .filter(|&k| k > start || prev_known_off)
-            .map(|k| event_mid(t, &flat, k));
+        let ff = ff_k.filter(|&k| k > start || prev_known_off).map(|k| event_mid(t, &flat, k));
         let hr = ff_k.and_then(|k0| {
             let k = (k0..=end).find(|&k| heel[k] == Some(false))?;
             Some(event_mid(t, &heel, k))
@@ -277,11 +258,7 @@ pub fn footprint_events(
     let t = trial.times();
     let mut stances: [Vec<Stance>; 2] = Default::default();
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
-        stances[si] = if full[si] > 0.0 {
-            contact_events(&t, &areas[si], full[si], cfg)
-        } else {
-            Vec::new()
-        };
+        stances[si] = if full[si] > 0.0 { contact_events(&t, &areas[si], full[si], cfg) } else { Vec::new() };
         let _ = side;
     }
     assemble(trial, stances, s, EventMethod::Footprint)
@@ -294,28 +271,15 @@ pub fn zeni_events(trial: &Trial, s: &Sagittal, cfg: &EventConfig) -> Events {
     let mut stances: [Vec<Stance>; 2] = Default::default();
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
         let rel = |k: Keypoint| -> Vec<Option<f64>> {
-            trial
-                .frames
-                .iter()
-                .map(|fr| Some((fr.kp(k)? - fr.kp(Keypoint::Pelvis)?).dot(&f)))
-                .collect()
+            trial.frames.iter().map(|fr| Some((fr.kp(k)? - fr.kp(Keypoint::Pelvis)?).dot(&f))).collect()
         };
         let heel = rel(body::heel(side));
-        let toe_neg: Vec<Option<f64>> = rel(body::toe(side))
-            .into_iter()
-            .map(|v| v.map(|v| -v))
-            .collect();
+        let toe_neg: Vec<Option<f64>> = rel(body::toe(side)).into_iter().map(|v| v.map(|v| -v)).collect();
         let ics = find_peaks(&t, &heel, cfg.peak_half_window_s);
         let tos = find_peaks(&t, &toe_neg, cfg.peak_half_window_s);
         stances[si] = pair_stances(&ics, &tos, &t);
         // FF / HR heuristic from heights.
-        let hz = |k: Keypoint| -> Vec<Option<f64>> {
-            trial
-                .frames
-                .iter()
-                .map(|fr| fr.kp(k).map(|p| p.z))
-                .collect()
-        };
+        let hz = |k: Keypoint| -> Vec<Option<f64>> { trial.frames.iter().map(|fr| fr.kp(k).map(|p| p.z)).collect() };
         let heel_z = hz(body::heel(side));
         let toe_z = hz(body::toe(side));
         for st in &mut stances[si] {
@@ -323,19 +287,10 @@ pub fn zeni_events(trial: &Trial, s: &Sagittal, cfg: &EventConfig) -> Events {
                 continue;
             };
             let idx: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= a && t[k] <= b).collect();
-            let min_of = |z: &[Option<f64>]| {
-                idx.iter()
-                    .filter_map(|&k| z[k])
-                    .fold(f64::INFINITY, f64::min)
-            };
+            let min_of = |z: &[Option<f64>]| idx.iter().filter_map(|&k| z[k]).fold(f64::INFINITY, f64::min);
             let (hmin, tmin) = (min_of(&heel_z), min_of(&toe_z));
-            let ff_k = idx
-                .iter()
-                .copied()
-                .find(|&k| toe_z[k].is_some_and(|z| z <= tmin + cfg.kp_height_tol_m));
-            st.ff = ff_k
-                .map(|k| if k > 0 { 0.5 * (t[k - 1] + t[k]) } else { t[k] })
-                .map(|v| v.max(a));
+            let ff_k = idx.iter().copied().find(|&k| toe_z[k].is_some_and(|z| z <= tmin + cfg.kp_height_tol_m));
+            st.ff = ff_k.map(|k| if k > 0 { 0.5 * (t[k - 1] + t[k]) } else { t[k] }).map(|v| v.max(a));
             if let Some(k0) = ff_k {
                 st.hr = idx
                     .iter()
@@ -357,42 +312,24 @@ fn pair_stances(ics: &[f64], tos: &[f64], t: &[f64]) -> Vec<Stance> {
         && ics.first().is_none_or(|&ic| to0 < ic)
         && t.first().is_some_and(|&t0| to0 > t0)
     {
-        out.push(Stance {
-            ic: None,
-            ff: None,
-            hr: None,
-            to: Some(to0),
-        });
+        out.push(Stance { ic: None, ff: None, hr: None, to: Some(to0) });
     }
     for (k, &ic) in ics.iter().enumerate() {
         let next_ic = ics.get(k + 1).copied().unwrap_or(f64::INFINITY);
         let to = tos.iter().copied().find(|&x| x > ic && x < next_ic);
-        out.push(Stance {
-            ic: Some(ic),
-            ff: None,
-            hr: None,
-            to,
-        });
+        out.push(Stance { ic: Some(ic), ff: None, hr: None, to });
     }
     out
 }
 
 fn assemble(trial: &Trial, stances: [Vec<Stance>; 2], s: &Sagittal, method: EventMethod) -> Events {
     let mut ev = Vec::new();
-    let mk = |side, event, t: f64| Event {
-        side,
-        event,
-        t,
-        frame: nearest_frame(trial, t),
-    };
+    let mk = |side, event, t: f64| Event { side, event, t, frame: nearest_frame(trial, t) };
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
         for st in &stances[si] {
-            for (e, v) in [
-                (GaitEvent::IC, st.ic),
-                (GaitEvent::FF, st.ff),
-                (GaitEvent::HR, st.hr),
-                (GaitEvent::TO, st.to),
-            ] {
+            for (e, v) in
+                [(GaitEvent::IC, st.ic), (GaitEvent::FF, st.ff), (GaitEvent::HR, st.hr), (GaitEvent::TO, st.to)]
+            {
                 if let Some(v) = v {
                     ev.push(mk(side, e, v));
                 }
@@ -417,19 +354,14 @@ fn assemble(trial: &Trial, stances: [Vec<Stance>; 2], s: &Sagittal, method: Even
         let d: Vec<Option<f64>> = trial
             .frames
             .iter()
-            .map(|f| {
-                Some((f.kp(body::ankle(side))? - f.kp(body::ankle(side.other()))?).dot(&s.forward))
-            })
+            .map(|f| Some((f.kp(body::ankle(side))? - f.kp(body::ankle(side.other()))?).dot(&s.forward)))
             .collect();
         let mut swings: Vec<(f64, f64)> = stances[si]
             .iter()
             .enumerate()
             .filter_map(|(k, st)| {
                 let to = st.to?;
-                let next = stances[si]
-                    .get(k + 1)
-                    .and_then(|n| n.ic)
-                    .unwrap_or(f64::INFINITY);
+                let next = stances[si].get(k + 1).and_then(|n| n.ic).unwrap_or(f64::INFINITY);
                 Some((to, next))
             })
             .collect();
@@ -499,12 +431,7 @@ pub fn phases(ev: &Events) -> Vec<PhaseSpan> {
                 continue;
             }
             for (k, ph) in Phase::ALL.into_iter().enumerate() {
-                out.push(PhaseSpan {
-                    side,
-                    phase: ph,
-                    start: ts[k],
-                    end: ts[k + 1],
-                });
+                out.push(PhaseSpan { side, phase: ph, start: ts[k], end: ts[k + 1] });
             }
         }
     }
@@ -521,10 +448,7 @@ mod tests {
     /// shrinks to the toe (hr..to).
     fn sample(t: f64, ic: f64, ff: f64, hr: f64, to: f64) -> Option<FootContact> {
         let (area, lo, hi) = if t <= ic || t >= to {
-            return Some(FootContact {
-                area_m2: 0.0,
-                u_range: None,
-            });
+            return Some(FootContact { area_m2: 0.0, u_range: None });
         } else if t < ff {
             let w = (t - ic) / (ff - ic);
             (0.1 + 0.6 * w, -0.05, 0.65 * w + 0.01)
@@ -534,10 +458,7 @@ mod tests {
             let w = (t - hr) / (to - hr);
             (0.9 * (1.0 - w) + 0.02, 0.3 + 0.7 * w, 1.05)
         };
-        Some(FootContact {
-            area_m2: area,
-            u_range: Some((lo, hi)),
-        })
+        Some(FootContact { area_m2: area, u_range: Some((lo, hi)) })
     }
 
     proptest! {
@@ -559,8 +480,7 @@ mod tests {
     #[test]
     fn unknown_frames_do_not_split_a_contact() {
         let t: Vec<f64> = (0..100).map(|i| i as f64 / 100.0).collect();
-        let mut a: Vec<Option<FootContact>> =
-            t.iter().map(|&x| sample(x, 0.2, 0.3, 0.6, 0.8)).collect();
+        let mut a: Vec<Option<FootContact>> = t.iter().map(|&x| sample(x, 0.2, 0.3, 0.6, 0.8)).collect();
         a[50] = None;
         a[51] = None;
         let st = contact_events(&t, &a, 1.0, &EventConfig::default());
@@ -574,10 +494,7 @@ mod tests {
         let a: Vec<Option<FootContact>> = t
             .iter()
             .map(|&x| {
-                Some(FootContact {
-                    area_m2: if x < 0.4 { 1.0 } else { 0.0 },
-                    u_range: (x < 0.4).then_some((0.0, 1.0)),
-                })
+                Some(FootContact { area_m2: if x < 0.4 { 1.0 } else { 0.0 }, u_range: (x < 0.4).then_some((0.0, 1.0)) })
             })
             .collect();
         let st = contact_events(&t, &a, 1.0, &EventConfig::default());

@@ -49,11 +49,7 @@ pub struct FootprintConfig {
 
 impl Default for FootprintConfig {
     fn default() -> Self {
-        FootprintConfig {
-            contact_height_m: 0.005,
-            foot_radius_m: 0.08,
-            presence_radius_m: 0.035,
-        }
+        FootprintConfig { contact_height_m: 0.005, foot_radius_m: 0.08, presence_radius_m: 0.035 }
     }
 }
 
@@ -61,11 +57,7 @@ impl Default for FootprintConfig {
 pub fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
     let ab = b - a;
     let l2 = ab.norm_squared();
-    let w = if l2 > 0.0 {
-        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
+    let w = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
     (p - (a + ab * w)).norm()
 }
 
@@ -114,11 +106,7 @@ pub fn foot_areas(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option
 }
 
 /// Footprints of the left and right foot in one mesh (see [`foot_areas`]).
-pub fn foot_contacts(
-    mesh: &Mesh,
-    kp: &Keypoints,
-    cfg: &FootprintConfig,
-) -> [Option<FootContact>; 2] {
+pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Option<FootContact>; 2] {
     let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
     let segs = [seg(Side::Left), seg(Side::Right)];
     // Which feet does the mesh contain at all? (vertices, then triangle centroids
@@ -158,9 +146,7 @@ pub fn foot_contacts(
     for t in &mesh.triangles {
         let tri = t.map(|i| mesh.vertices[i as usize]);
         // Far from the floor, or a broken (non-finite) triangle.
-        if tri.iter().all(|p| p.z > h)
-            || !tri.iter().all(|p| p.coords.iter().all(|c| c.is_finite()))
-        {
+        if tri.iter().all(|p| p.z > h) || !tri.iter().all(|p| p.coords.iter().all(|c| c.is_finite())) {
             continue;
         }
         let nz = (tri[1] - tri[0]).cross(&(tri[2] - tri[0])).z * sign;
@@ -201,12 +187,7 @@ pub fn foot_contacts(
             }
         }
     }
-    [0, 1].map(|s| {
-        (segs[s].is_some() && present[s]).then_some(FootContact {
-            area_m2: area[s],
-            u_range: urange[s],
-        })
-    })
+    [0, 1].map(|s| (segs[s].is_some() && present[s]).then_some(FootContact { area_m2: area[s], u_range: urange[s] }))
 }
 
 /// A foot's full contact area: the maximum of its median-of-3 filtered curve
@@ -250,11 +231,7 @@ pub fn test_box(lo: Point3<f64>, hi: Point3<f64>) -> Mesh {
         [1, 3, 5],
         [3, 7, 5], // x = hi
     ];
-    Mesh {
-        vertices: v,
-        triangles: t,
-        normals: None,
-    }
+    Mesh { vertices: v, triangles: t, normals: None }
 }
 
 #[cfg(test)]
@@ -330,14 +307,7 @@ mod tests {
 
     #[test]
     fn full_contact_ignores_a_spike() {
-        let a = [
-            Some(0.0),
-            Some(1.0),
-            Some(1.0),
-            Some(5.0),
-            Some(1.0),
-            Some(0.0),
-        ];
+        let a = [Some(0.0), Some(1.0), Some(1.0), Some(5.0), Some(1.0), Some(0.0)];
         assert_eq!(full_contact(&a), 1.0);
     }
 }

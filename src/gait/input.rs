@@ -48,20 +48,11 @@ pub struct Axis {
 
 impl Axis {
     /// +x.
-    pub const X: Axis = Axis {
-        index: 0,
-        negative: false,
-    };
+    pub const X: Axis = Axis { index: 0, negative: false };
     /// +y.
-    pub const Y: Axis = Axis {
-        index: 1,
-        negative: false,
-    };
+    pub const Y: Axis = Axis { index: 1, negative: false };
     /// +z.
-    pub const Z: Axis = Axis {
-        index: 2,
-        negative: false,
-    };
+    pub const Z: Axis = Axis { index: 2, negative: false };
     /// The unit vector.
     pub fn vector(self) -> Vector3<f64> {
         let mut v = Vector3::zeros();
@@ -84,10 +75,7 @@ impl FromStr for Axis {
             "z" => 2,
             _ => return Err(format!("axis must be x, y, z, -x, -y or -z, not {s:?}")),
         };
-        Ok(Axis {
-            index,
-            negative: neg,
-        })
+        Ok(Axis { index, negative: neg })
     }
 }
 
@@ -136,12 +124,7 @@ pub struct Convention {
 
 impl Default for Convention {
     fn default() -> Self {
-        Convention {
-            up: Axis::Z,
-            forward: None,
-            units: None,
-            fps: None,
-        }
+        Convention { up: Axis::Z, forward: None, units: None, fps: None }
     }
 }
 
@@ -174,11 +157,7 @@ impl WorldTransform {
 
 /// Reads a keypoint CSV file.
 pub fn read_keypoints_csv(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
-    let f = std::fs::File::open(path).map_err(|source| GaitError::Io {
-        action: "read",
-        source,
-        path: path.into(),
-    })?;
+    let f = std::fs::File::open(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;
     parse_keypoints_csv(std::io::BufReader::new(f), path, conv)
 }
 
@@ -188,22 +167,11 @@ struct RawFrame {
 }
 
 /// Parses keypoint CSV text; `path` is used in messages.
-pub fn parse_keypoints_csv<R: Read>(
-    reader: R,
-    path: &Path,
-    conv: &Convention,
-) -> Result<Loaded, GaitError> {
-    let mut rdr = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .flexible(true)
-        .from_reader(reader);
+pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
+    let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).from_reader(reader);
     let headers = rdr
         .headers()
-        .map_err(|e| GaitError::Csv {
-            line: 1,
-            message: format!("no header row ({e})"),
-            path: path.into(),
-        })?
+        .map_err(|e| GaitError::Csv { line: 1, message: format!("no header row ({e})"), path: path.into() })?
         .clone();
     let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
     let need = |name: &'static str| {
@@ -213,13 +181,7 @@ pub fn parse_keypoints_csv<R: Read>(
             path: path.into(),
         })
     };
-    let (cf, cn, cx, cy, cz) = (
-        need("frame")?,
-        need("name")?,
-        need("x")?,
-        need("y")?,
-        need("z")?,
-    );
+    let (cf, cn, cx, cy, cz) = (need("frame")?, need("name")?, need("x")?, need("y")?, need("z")?);
     let ct = col("time_s");
     let scale = conv.units.unwrap_or(Units::M).to_m();
 
@@ -234,11 +196,7 @@ pub fn parse_keypoints_csv<R: Read>(
             Ok(true) => {}
             Err(e) => {
                 line += 1;
-                problems.push(GaitError::Csv {
-                    line,
-                    message: e.to_string(),
-                    path: path.into(),
-                });
+                problems.push(GaitError::Csv { line, message: e.to_string(), path: path.into() });
                 continue;
             }
         }
@@ -249,10 +207,7 @@ pub fn parse_keypoints_csv<R: Read>(
             Err(_) => {
                 problems.push(GaitError::Csv {
                     line,
-                    message: format!(
-                        "frame {:?} is not a non-negative integer, row skipped",
-                        get(cf)
-                    ),
+                    message: format!("frame {:?} is not a non-negative integer, row skipped", get(cf)),
                     path: path.into(),
                 });
                 continue;
@@ -268,9 +223,7 @@ pub fn parse_keypoints_csv<R: Read>(
                 _ => {
                     problems.push(GaitError::Csv {
                         line,
-                        message: format!(
-                            "frame {frame}: time_s {s:?} is not a number, row skipped"
-                        ),
+                        message: format!("frame {frame}: time_s {s:?} is not a number, row skipped"),
                         path: path.into(),
                     });
                     continue;
@@ -293,27 +246,17 @@ pub fn parse_keypoints_csv<R: Read>(
             entry.t = t;
         }
         if !ok {
-            problems.push(GaitError::NonFinite {
-                frame,
-                name: k.name().into(),
-                path: path.into(),
-            });
+            problems.push(GaitError::NonFinite { frame, name: k.name().into(), path: path.into() });
             continue;
         }
         if entry.kp[k.index()].is_some() {
-            problems.push(GaitError::DuplicateFrame {
-                frame,
-                path: path.into(),
-            });
+            problems.push(GaitError::DuplicateFrame { frame, path: path.into() });
             continue;
         }
         entry.kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }
     if frames.is_empty() {
-        return Err(GaitError::Unusable {
-            message: "no keypoint rows".into(),
-            path: path.into(),
-        });
+        return Err(GaitError::Unusable { message: "no keypoint rows".into(), path: path.into() });
     }
     // Frame rate.
     let fps = match conv.fps {
@@ -330,22 +273,13 @@ pub fn parse_keypoints_csv<R: Read>(
         if let Some(p) = prev
             && t < p
         {
-            problems.push(GaitError::UnsortedTime {
-                frame: fr,
-                t,
-                previous: p,
-                path: path.into(),
-            });
+            problems.push(GaitError::UnsortedTime { frame: fr, t, previous: p, path: path.into() });
         }
         prev = Some(t);
     }
     let raw: Vec<TrialFrame> = frames
         .into_iter()
-        .map(|(frame, r)| TrialFrame {
-            frame,
-            t: r.t.unwrap_or(frame as f64 / fps),
-            keypoints: r.kp,
-        })
+        .map(|(frame, r)| TrialFrame { frame, t: r.t.unwrap_or(frame as f64 / fps), keypoints: r.kp })
         .collect();
     finish(raw, fps, conv, path, problems, scale)
 }
@@ -354,10 +288,7 @@ fn estimate_fps(frames: &BTreeMap<u64, RawFrame>) -> Option<f64> {
     // The slope of frame number over time between the first and last timed
     // frames (the rounding of time_s then hardly matters), checked against
     // the median step so that a single bad time does not set the rate.
-    let pts: Vec<(u64, f64)> = frames
-        .iter()
-        .filter_map(|(&f, r)| r.t.map(|t| (f, t)))
-        .collect();
+    let pts: Vec<(u64, f64)> = frames.iter().filter_map(|(&f, r)| r.t.map(|t| (f, t))).collect();
     let mut rates: Vec<f64> = pts
         .windows(2)
         .filter_map(|w| {
@@ -373,11 +304,7 @@ fn estimate_fps(frames: &BTreeMap<u64, RawFrame>) -> Option<f64> {
     let median = rates[rates.len() / 2];
     let (a, b) = (pts.first()?, pts.last()?);
     let span = (b.0 - a.0) as f64 / (b.1 - a.1);
-    Some(if span.is_finite() && (span / median - 1.0).abs() < 0.01 {
-        span
-    } else {
-        median
-    })
+    Some(if span.is_finite() && (span / median - 1.0).abs() < 0.01 { span } else { median })
 }
 
 /// Common tail of the readers: axes, sorting, gaps, missing keypoints.
@@ -401,10 +328,7 @@ fn finish(
     times.sort_by(|a, b| a.0.total_cmp(&b.0));
     for w in times.windows(2) {
         if w[0].0 == w[1].0 {
-            problems.push(GaitError::DuplicateFrame {
-                frame: w[1].1,
-                path: path.into(),
-            });
+            problems.push(GaitError::DuplicateFrame { frame: w[1].1, path: path.into() });
         }
     }
     let trial = Trial::new(fps, raw);
@@ -437,11 +361,7 @@ fn finish(
         if trial.frames.iter().any(|f| f.kp(k).is_some()) {
             for f in &trial.frames {
                 if f.kp(k).is_none() && !nonfinite.contains(&(f.frame, k.name().to_string())) {
-                    problems.push(GaitError::MissingKeypoint {
-                        frame: f.frame,
-                        name: k.name(),
-                        path: path.into(),
-                    });
+                    problems.push(GaitError::MissingKeypoint { frame: f.frame, name: k.name(), path: path.into() });
                 }
             }
         } else {
@@ -454,22 +374,11 @@ fn finish(
             path: path.into(),
         });
     }
-    Ok(Loaded {
-        trial,
-        problems,
-        to_world: WorldTransform {
-            rotation: rot,
-            scale,
-        },
-    })
+    Ok(Loaded { trial, problems, to_world: WorldTransform { rotation: rot, scale } })
 }
 
 /// The rotation from input coordinates to the world frame.
-fn world_rotation(
-    raw: &[TrialFrame],
-    conv: &Convention,
-    path: &Path,
-) -> Result<Rotation3<f64>, GaitError> {
+fn world_rotation(raw: &[TrialFrame], conv: &Convention, path: &Path) -> Result<Rotation3<f64>, GaitError> {
     let up = conv.up.vector();
     let fwd = match conv.forward {
         Some(a) => {
@@ -483,12 +392,8 @@ fn world_rotation(
         }
         None => {
             let pel = |f: &TrialFrame| {
-                f.kp(Keypoint::Pelvis).or_else(|| {
-                    Some(nalgebra::center(
-                        &f.kp(Keypoint::LHip)?,
-                        &f.kp(Keypoint::RHip)?,
-                    ))
-                })
+                f.kp(Keypoint::Pelvis)
+                    .or_else(|| Some(nalgebra::center(&f.kp(Keypoint::LHip)?, &f.kp(Keypoint::RHip)?)))
             };
             let first = raw.iter().find_map(pel);
             let last = raw.iter().rev().find_map(pel);
@@ -501,11 +406,7 @@ fn world_rotation(
                 h.normalize()
             } else {
                 // Treadmill: the input's first axis that is not up.
-                if conv.up.index == 0 {
-                    Vector3::y()
-                } else {
-                    Vector3::x()
-                }
+                if conv.up.index == 0 { Vector3::y() } else { Vector3::x() }
             }
         }
     };
@@ -538,38 +439,21 @@ pub fn c3d_aliases(k: Keypoint) -> &'static [&'static str] {
 /// Markers are matched by [`c3d_aliases`]; a point with a negative residual
 /// is missing. Units come from `POINT:UNITS` unless the convention says.
 pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
-    let bytes = std::fs::read(path).map_err(|source| GaitError::Io {
-        action: "read",
-        source,
-        path: path.into(),
-    })?;
+    let bytes = std::fs::read(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;
     // c3dio indexes into the file without checking every offset: contain a
     // malformed file's panic and report it as an error on that file.
-    let parsed =
-        std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(|e| format!("{e:?}")));
+    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(|e| format!("{e:?}")));
     let c3d = match parsed {
         Ok(Ok(c)) => c,
         Ok(Err(e)) => {
-            return Err(GaitError::C3d {
-                message: format!("unreadable ({e})"),
-                path: path.into(),
-            });
+            return Err(GaitError::C3d { message: format!("unreadable ({e})"), path: path.into() });
         }
         Err(_) => {
-            return Err(GaitError::C3d {
-                message: "malformed file (parser aborted)".into(),
-                path: path.into(),
-            });
+            return Err(GaitError::C3d { message: "malformed file (parser aborted)".into(), path: path.into() });
         }
     };
     let pts = &c3d.points;
-    let units: String = pts
-        .units
-        .iter()
-        .collect::<String>()
-        .trim()
-        .trim_matches('\0')
-        .to_ascii_lowercase();
+    let units: String = pts.units.iter().collect::<String>().trim().trim_matches('\0').to_ascii_lowercase();
     let scale = match conv.units {
         Some(u) => u.to_m(),
         None if units == "m" => 1.0,
@@ -581,18 +465,12 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
         _ => f64::from(pts.frame_rate),
     };
     if fps <= 0.0 || !fps.is_finite() {
-        return Err(GaitError::C3d {
-            message: "POINT:RATE missing or zero; give --fps".into(),
-            path: path.into(),
-        });
+        return Err(GaitError::C3d { message: "POINT:RATE missing or zero; give --fps".into(), path: path.into() });
     }
     let mut cols: [Option<usize>; 11] = [None; 11];
     for k in Keypoint::ALL {
-        cols[k.index()] = c3d_aliases(k).iter().find_map(|a| {
-            pts.labels
-                .iter()
-                .position(|l| l.trim().eq_ignore_ascii_case(a))
-        });
+        cols[k.index()] =
+            c3d_aliases(k).iter().find_map(|a| pts.labels.iter().position(|l| l.trim().eq_ignore_ascii_case(a)));
     }
     if cols.iter().all(Option::is_none) {
         return Err(GaitError::C3d {
@@ -614,20 +492,12 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
                 continue;
             }
             if p.iter().any(|v| !v.is_finite()) {
-                problems.push(GaitError::NonFinite {
-                    frame,
-                    name: k.name().into(),
-                    path: path.into(),
-                });
+                problems.push(GaitError::NonFinite { frame, name: k.name().into(), path: path.into() });
                 continue;
             }
             kp[k.index()] = Some(Point3::new(p[0], p[1], p[2]) * scale);
         }
-        raw.push(TrialFrame {
-            frame,
-            t: r as f64 / fps,
-            keypoints: kp,
-        });
+        raw.push(TrialFrame { frame, t: r as f64 / fps, keypoints: kp });
     }
     finish(raw, fps, conv, path, problems, scale)
 }
@@ -641,12 +511,7 @@ mod tests {
     fn axes_and_units() {
         // y up, walking along -z in mm.
         let csv = "frame,time_s,name,x,y,z\n0,0,pelvis,0,900,0\n1,0.01,pelvis,0,900,-10\n";
-        let conv = Convention {
-            up: Axis::Y,
-            forward: Some("-z".parse().unwrap()),
-            units: Some(Units::Mm),
-            fps: None,
-        };
+        let conv = Convention { up: Axis::Y, forward: Some("-z".parse().unwrap()), units: Some(Units::Mm), fps: None };
         let l = parse_keypoints_csv(csv.as_bytes(), "a.csv".as_ref(), &conv).unwrap();
         let p = l.trial.frames[1].kp(Keypoint::Pelvis).unwrap();
         assert!((p - Point3::new(0.01, 0.0, 0.9)).norm() < 1e-12, "{p}");
@@ -656,47 +521,23 @@ mod tests {
     #[test]
     fn unsorted_missing_and_duplicates_are_reported_and_kept() {
         let csv = "frame,time_s,name,x,y,z\n2,0.2,l_heel,2,0,0\n0,0.0,l_heel,0,0,0\n0,0.0,l_heel,9,9,9\n5,0.5,l_heel,5,0,0\nx,1,l_heel,1,1,1\n";
-        let l =
-            parse_keypoints_csv(csv.as_bytes(), "b.csv".as_ref(), &Convention::default()).unwrap();
+        let l = parse_keypoints_csv(csv.as_bytes(), "b.csv".as_ref(), &Convention::default()).unwrap();
         let t: Vec<f64> = l.trial.times();
         assert_eq!(t, vec![0.0, 0.2, 0.5]);
         let msgs: Vec<String> = l.problems.iter().map(|p| p.to_string()).collect();
-        assert!(
-            msgs.iter()
-                .any(|m| m.contains("frame 0: time 0 s is earlier") && m.ends_with("b.csv")),
-            "{msgs:?}"
-        );
-        assert!(
-            msgs.iter().any(|m| m.contains("frame 0: duplicate")),
-            "{msgs:?}"
-        );
-        assert!(
-            msgs.iter().any(|m| m.contains("frames 1..=1 missing")),
-            "{msgs:?}"
-        );
-        assert!(
-            msgs.iter().any(|m| m.contains("frames 3..=4 missing")),
-            "{msgs:?}"
-        );
+        assert!(msgs.iter().any(|m| m.contains("frame 0: time 0 s is earlier") && m.ends_with("b.csv")), "{msgs:?}");
+        assert!(msgs.iter().any(|m| m.contains("frame 0: duplicate")), "{msgs:?}");
+        assert!(msgs.iter().any(|m| m.contains("frames 1..=1 missing")), "{msgs:?}");
+        assert!(msgs.iter().any(|m| m.contains("frames 3..=4 missing")), "{msgs:?}");
         assert!(msgs.iter().any(|m| m.contains("line 6")), "{msgs:?}");
         // first copy kept
-        assert_eq!(
-            l.trial.frames[0].kp(Keypoint::LHeel),
-            Some(Point3::origin())
-        );
+        assert_eq!(l.trial.frames[0].kp(Keypoint::LHeel), Some(Point3::origin()));
     }
 
     #[test]
     fn missing_column_is_an_error_naming_the_file() {
-        let e = parse_keypoints_csv(
-            "frame,name,x,y\n".as_bytes(),
-            "c.csv".as_ref(),
-            &Convention::default(),
-        )
-        .unwrap_err();
-        assert!(
-            e.to_string().contains("\"z\"") && e.to_string().ends_with("c.csv"),
-            "{e}"
-        );
+        let e =
+            parse_keypoints_csv("frame,name,x,y\n".as_bytes(), "c.csv".as_ref(), &Convention::default()).unwrap_err();
+        assert!(e.to_string().contains("\"z\"") && e.to_string().ends_with("c.csv"), "{e}");
     }
 }

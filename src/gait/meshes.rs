@@ -28,9 +28,7 @@ pub fn frame_number(path: &Path) -> Option<u64> {
     }
     let stem = path.file_stem()?.to_str()?;
     let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
-    let start = stem[..end]
-        .rfind(|c: char| !c.is_ascii_digit())
-        .map_or(0, |i| i + 1);
+    let start = stem[..end].rfind(|c: char| !c.is_ascii_digit()).map_or(0, |i| i + 1);
     stem[start..end].parse().ok()
 }
 
@@ -47,11 +45,7 @@ impl MeshDir {
     /// Lists a directory; two files of one frame number are a problem (the first
     /// in name order is used).
     pub fn open(dir: &Path) -> Result<(MeshDir, Vec<GaitError>), GaitError> {
-        let rd = std::fs::read_dir(dir).map_err(|source| GaitError::Io {
-            action: "list",
-            source,
-            path: dir.into(),
-        })?;
+        let rd = std::fs::read_dir(dir).map_err(|source| GaitError::Io { action: "list", source, path: dir.into() })?;
         let mut paths: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
         paths.sort();
         let mut files = BTreeMap::new();
@@ -70,23 +64,13 @@ impl MeshDir {
                 path: dir.into(),
             });
         }
-        Ok((
-            MeshDir {
-                dir: dir.into(),
-                files,
-            },
-            problems,
-        ))
+        Ok((MeshDir { dir: dir.into(), files }, problems))
     }
 
     /// Trial frame index -> mesh file, and the problems of the matching.
     pub fn match_trial(&self, trial: &Trial) -> (Vec<Option<PathBuf>>, Vec<GaitError>) {
         let mut problems = Vec::new();
-        let out: Vec<Option<PathBuf>> = trial
-            .frames
-            .iter()
-            .map(|f| self.files.get(&f.frame).cloned())
-            .collect();
+        let out: Vec<Option<PathBuf>> = trial.frames.iter().map(|f| self.files.get(&f.frame).cloned()).collect();
         // Trial frames without a mesh, as runs.
         let mut k = 0;
         while k < out.len() {
@@ -99,12 +83,7 @@ impl MeshDir {
                 k += 1;
             }
             let (first, last) = (trial.frames[s].frame, trial.frames[k - 1].frame);
-            problems.push(GaitError::MissingFrames {
-                first,
-                last,
-                count: (k - s) as u64,
-                path: self.dir.clone(),
-            });
+            problems.push(GaitError::MissingFrames { first, last, count: (k - s) as u64, path: self.dir.clone() });
         }
         let known: std::collections::HashSet<u64> = trial.frames.iter().map(|f| f.frame).collect();
         for (f, p) in &self.files {

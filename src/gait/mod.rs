@@ -115,9 +115,7 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// Frames are not in time order; they were sorted.
-    #[error(
-        "frame {frame}: time {t} s is earlier than the previous row's {previous} s; rows sorted by time: {path}"
-    )]
+    #[error("frame {frame}: time {t} s is earlier than the previous row's {previous} s; rows sorted by time: {path}")]
     UnsortedTime {
         /// Frame number.
         frame: u64,
@@ -137,9 +135,7 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// Frame numbers jump: frames are missing from the sequence.
-    #[error(
-        "frames {first}..={last} missing ({count} frames), analysis interpolates across the gap: {path}"
-    )]
+    #[error("frames {first}..={last} missing ({count} frames), analysis interpolates across the gap: {path}")]
     MissingFrames {
         /// First missing frame.
         first: u64,
@@ -171,9 +167,7 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// A mesh has no surface near a foot's keypoints.
-    #[error(
-        "frame {frame}: mesh has no {side} foot near the keypoints, footprint unknown for that frame: {path}"
-    )]
+    #[error("frame {frame}: mesh has no {side} foot near the keypoints, footprint unknown for that frame: {path}")]
     NoFoot {
         /// Frame number.
         frame: u64,

@@ -56,21 +56,13 @@ impl Normative {
                 });
             }
         };
-        Normative::parse(
-            text,
-            &format!("Schwartz 2008 {name} speed ({ATTRIBUTION})"),
-            Path::new("<built-in>"),
-        )
+        Normative::parse(text, &format!("Schwartz 2008 {name} speed ({ATTRIBUTION})"), Path::new("<built-in>"))
     }
 
     /// The default band (Schwartz 2008, free speed).
     pub fn builtin_default() -> Normative {
         // The built-in text is fixed and unit-tested: parsing cannot fail at run time.
-        match Normative::parse(
-            FREE,
-            &format!("Schwartz 2008 free speed ({ATTRIBUTION})"),
-            Path::new("<built-in>"),
-        ) {
+        match Normative::parse(FREE, &format!("Schwartz 2008 free speed ({ATTRIBUTION})"), Path::new("<built-in>")) {
             Ok(n) => n,
             Err(_) => Normative {
                 source: "none".into(),
@@ -93,22 +85,10 @@ impl Normative {
 
     /// Parses the CSV text.
     pub fn parse(text: &str, source: &str, path: &Path) -> Result<Normative, GaitError> {
-        let mut rdr = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .from_reader(text.as_bytes());
-        let err = |m: String| GaitError::Normative {
-            message: m,
-            path: path.into(),
-        };
-        let h = rdr
-            .headers()
-            .map_err(|e| err(format!("header: {e}")))?
-            .clone();
-        let col = |n: &str| {
-            h.iter()
-                .position(|x| x == n)
-                .ok_or_else(|| err(format!("missing column {n:?}")))
-        };
+        let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
+        let err = |m: String| GaitError::Normative { message: m, path: path.into() };
+        let h = rdr.headers().map_err(|e| err(format!("header: {e}")))?.clone();
+        let col = |n: &str| h.iter().position(|x| x == n).ok_or_else(|| err(format!("missing column {n:?}")));
         let c_pct = col("cycle_pct")?;
         let mut cm = [0; 3];
         let mut cs = [0; 3];
@@ -116,12 +96,8 @@ impl Normative {
             cm[j] = col(&format!("{name}_mean_deg"))?;
             cs[j] = col(&format!("{name}_sd_deg"))?;
         }
-        let mut n = Normative {
-            source: source.into(),
-            pct: Vec::new(),
-            mean: Default::default(),
-            sd: Default::default(),
-        };
+        let mut n =
+            Normative { source: source.into(), pct: Vec::new(), mean: Default::default(), sd: Default::default() };
         for (i, r) in rdr.records().enumerate() {
             let r = r.map_err(|e| err(format!("row {}: {e}", i + 2)))?;
             let num = |c: usize| -> Result<f64, GaitError> {
@@ -171,10 +147,8 @@ mod tests {
             assert_eq!(b.pct.first(), Some(&0.0));
             assert_eq!(b.pct.last(), Some(&100.0));
             // knee flexion peaks in swing around 60-75 %
-            let (imax, _) = b.mean[1]
-                .iter()
-                .enumerate()
-                .fold((0, f64::MIN), |a, (i, &v)| if v > a.1 { (i, v) } else { a });
+            let (imax, _) =
+                b.mean[1].iter().enumerate().fold((0, f64::MIN), |a, (i, &v)| if v > a.1 { (i, v) } else { a });
             assert!((60.0..=80.0).contains(&b.pct[imax]));
         }
     }
@@ -182,9 +156,7 @@ mod tests {
     #[test]
     fn bad_file_names_row() {
         let t = "cycle_pct,hip_flexion_mean_deg,hip_flexion_sd_deg,knee_flexion_mean_deg,knee_flexion_sd_deg,ankle_dorsiflexion_mean_deg,ankle_dorsiflexion_sd_deg\n0,1,1,1,1,1,1\n2,1,x,1,1,1,1\n";
-        let e = Normative::parse(t, "t", Path::new("n.csv"))
-            .unwrap_err()
-            .to_string();
+        let e = Normative::parse(t, "t", Path::new("n.csv")).unwrap_err().to_string();
         assert!(e.contains("row 3") && e.ends_with("n.csv"), "{e}");
     }
 }

@@ -49,11 +49,7 @@ impl Stat {
         }
         let n = v.len();
         let mean = v.iter().sum::<f64>() / n as f64;
-        let sd = if n > 1 {
-            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-        } else {
-            0.0
-        };
+        let sd = if n > 1 { (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { 0.0 };
         Some(Stat { mean, sd, n })
     }
 }
@@ -140,23 +136,14 @@ pub fn estimate_belt_speed(trial: &Trial, ev: &Events, s: &Sagittal) -> Option<f
     let t = trial.times();
     let mut speeds = Vec::new();
     for side in [Side::Left, Side::Right] {
-        let x: Vec<Option<f64>> = trial
-            .frames
-            .iter()
-            .map(|f| f.kp(body::heel(side)).map(|p| p.coords.dot(&s.forward)))
-            .collect();
+        let x: Vec<Option<f64>> =
+            trial.frames.iter().map(|f| f.kp(body::heel(side)).map(|p| p.coords.dot(&s.forward))).collect();
         for ic in ev.times(side, GaitEvent::IC) {
             let Some(to) = ev.times(side, GaitEvent::TO).into_iter().find(|&v| v > ic) else {
                 continue;
             };
-            let ff = ev
-                .times(side, GaitEvent::FF)
-                .into_iter()
-                .find(|&v| v > ic && v < to);
-            let hr = ev
-                .times(side, GaitEvent::HR)
-                .into_iter()
-                .find(|&v| v > ic && v < to);
+            let ff = ev.times(side, GaitEvent::FF).into_iter().find(|&v| v > ic && v < to);
+            let hr = ev.times(side, GaitEvent::HR).into_iter().find(|&v| v > ic && v < to);
             let (a, b) = match (ff, hr) {
                 (Some(a), Some(b)) if b > a => (a, b),
                 _ => (ic + 0.25 * (to - ic), ic + 0.75 * (to - ic)),
@@ -184,11 +171,8 @@ pub fn compute(trial: &Trial, ev: &Events, s: &Sagittal, belt_speed: Option<f64>
     let f = s.forward;
     let lat = s.left();
     // Belt speed.
-    let pel: Vec<f64> = trial
-        .frames
-        .iter()
-        .filter_map(|fr| fr.kp(Keypoint::Pelvis).map(|p| p.coords.dot(&f)))
-        .collect();
+    let pel: Vec<f64> =
+        trial.frames.iter().filter_map(|fr| fr.kp(Keypoint::Pelvis).map(|p| p.coords.dot(&f))).collect();
     let travel = match (pel.first(), pel.last()) {
         (Some(a), Some(b)) => (b - a).abs(),
         _ => 0.0,
@@ -204,13 +188,7 @@ pub fn compute(trial: &Trial, ev: &Events, s: &Sagittal, belt_speed: Option<f64>
     };
     let heel_at = |side: Side, x: f64| -> Option<nalgebra::Vector3<f64>> {
         let k = body::heel(side);
-        let c = |j: usize| -> Vec<Option<f64>> {
-            trial
-                .frames
-                .iter()
-                .map(|fr| fr.kp(k).map(|p| p[j]))
-                .collect()
-        };
+        let c = |j: usize| -> Vec<Option<f64>> { trial.frames.iter().map(|fr| fr.kp(k).map(|p| p[j])).collect() };
         Some(nalgebra::Vector3::new(
             interp_gappy(&t, &c(0), x)?,
             interp_gappy(&t, &c(1), x)?,
@@ -325,11 +303,7 @@ mod tests {
                 kp[Keypoint::Pelvis.index()] = Some(Point3::new(step / 2.0, 0.0, 0.9));
                 kp[Keypoint::RHeel.index()] = Some(Point3::new(heel_x(t, 0.0), -w / 2.0, 0.0));
                 kp[Keypoint::LHeel.index()] = Some(Point3::new(heel_x(t, 0.5), w / 2.0, 0.0));
-                TrialFrame {
-                    frame: k as u64,
-                    t,
-                    keypoints: kp,
-                }
+                TrialFrame { frame: k as u64, t, keypoints: kp }
             })
             .collect();
         let trial = Trial::new(fps, frames);
@@ -339,24 +313,13 @@ mod tests {
                 let ic = (c as f64 + off) * cycle;
                 for (e, t) in [(GaitEvent::IC, ic), (GaitEvent::TO, ic + stance * cycle)] {
                     if t < trial.duration() {
-                        ev.push(Event {
-                            side,
-                            event: e,
-                            t,
-                            frame: 0,
-                        });
+                        ev.push(Event { side, event: e, t, frame: 0 });
                     }
                 }
             }
         }
         ev.sort_by(|a, b| a.t.total_cmp(&b.t));
-        (
-            trial,
-            Events {
-                method: EventMethod::Footprint,
-                events: ev,
-            },
-        )
+        (trial, Events { method: EventMethod::Footprint, events: ev })
     }
 
     proptest! {

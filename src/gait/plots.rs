@@ -38,18 +38,11 @@ fn side_color(s: Side) -> RGBColor {
 }
 
 fn perr<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> GaitError + '_ {
-    move |e| GaitError::Plot {
-        message: e.to_string(),
-        path: path.into(),
-    }
+    move |e| GaitError::Plot { message: e.to_string(), path: path.into() }
 }
 
 /// Writes `<stem>.svg` and `<stem>.png`.
-pub fn plot_footprints(
-    s: &FootprintSeries,
-    events: &[Event],
-    stem: &Path,
-) -> Result<[PathBuf; 2], GaitError> {
+pub fn plot_footprints(s: &FootprintSeries, events: &[Event], stem: &Path) -> Result<[PathBuf; 2], GaitError> {
     let svg = stem.with_extension("svg");
     let png = stem.with_extension("png");
     {
@@ -82,20 +75,13 @@ where
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
         let area = &areas[si];
         let mut ch = ChartBuilder::on(area)
-            .caption(
-                format!("{} footprint (% of full contact)", side.name()),
-                ("sans-serif", 20),
-            )
+            .caption(format!("{} footprint (% of full contact)", side.name()), ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(50)
             .build_cartesian_2d(t0..t1, -5.0..115.0)
             .map_err(|e| e.to_string())?;
-        ch.configure_mesh()
-            .x_desc("time (s)")
-            .y_desc("contact (%)")
-            .draw()
-            .map_err(|e| e.to_string())?;
+        ch.configure_mesh().x_desc("time (s)").y_desc("contact (%)").draw().map_err(|e| e.to_string())?;
         let col = side_color(side);
         // Line segments between present samples.
         let mut seg: Vec<(f64, f64)> = Vec::new();
@@ -109,19 +95,12 @@ where
         }
         segs.push(seg);
         for sg in segs {
-            ch.draw_series(LineSeries::new(sg, col.stroke_width(2)))
-                .map_err(|e| e.to_string())?;
+            ch.draw_series(LineSeries::new(sg, col.stroke_width(2))).map_err(|e| e.to_string())?;
         }
-        for e in events
-            .iter()
-            .filter(|e| e.side == side && e.event != GaitEvent::CIC)
-        {
+        for e in events.iter().filter(|e| e.side == side && e.event != GaitEvent::CIC) {
             let c = RGBColor(220, 0, 0);
-            ch.draw_series(std::iter::once(PathElement::new(
-                vec![(e.t, -5.0), (e.t, 108.0)],
-                c.mix(0.6),
-            )))
-            .map_err(|e| e.to_string())?;
+            ch.draw_series(std::iter::once(PathElement::new(vec![(e.t, -5.0), (e.t, 108.0)], c.mix(0.6))))
+                .map_err(|e| e.to_string())?;
             ch.draw_series(std::iter::once(Text::new(
                 e.event.name().to_string(),
                 (e.t, 112.0),
@@ -135,11 +114,7 @@ where
 
 /// Writes `<stem>.svg` and `<stem>.png`: 3 panels (hip, knee, ankle), mean ± SD
 /// per side over the normative mean ± SD band.
-pub fn plot_angles(
-    stats: &[SideStats],
-    norm: &Normative,
-    stem: &Path,
-) -> Result<[PathBuf; 2], GaitError> {
+pub fn plot_angles(stats: &[SideStats], norm: &Normative, stem: &Path) -> Result<[PathBuf; 2], GaitError> {
     let svg = stem.with_extension("svg");
     let png = stem.with_extension("png");
     {
@@ -165,11 +140,7 @@ where
 {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let panels = root.split_evenly((1, 3));
-    let titles = [
-        "Hip flexion (deg)",
-        "Knee flexion (deg)",
-        "Ankle dorsiflexion (deg)",
-    ];
+    let titles = ["Hip flexion (deg)", "Knee flexion (deg)", "Ankle dorsiflexion (deg)"];
     for j in 0..3 {
         let mut lo = f64::INFINITY;
         let mut hi = f64::NEG_INFINITY;
@@ -194,52 +165,26 @@ where
             .y_label_area_size(45)
             .build_cartesian_2d(0.0..100.0, (lo - pad)..(hi + pad))
             .map_err(|e| e.to_string())?;
-        ch.configure_mesh()
-            .x_desc("gait cycle (%)")
-            .draw()
-            .map_err(|e| e.to_string())?;
+        ch.configure_mesh().x_desc("gait cycle (%)").draw().map_err(|e| e.to_string())?;
         // Normative band.
-        let mut band: Vec<(f64, f64)> = norm
-            .pct
-            .iter()
-            .zip(norm.mean[j].iter().zip(&norm.sd[j]))
-            .map(|(&p, (m, s))| (p, m + s))
-            .collect();
-        band.extend(
-            norm.pct
-                .iter()
-                .zip(norm.mean[j].iter().zip(&norm.sd[j]))
-                .rev()
-                .map(|(&p, (m, s))| (p, m - s)),
-        );
-        ch.draw_series(std::iter::once(Polygon::new(
-            band,
-            RGBColor(160, 160, 160).mix(0.35),
-        )))
-        .map_err(|e| e.to_string())?
-        .label("normative ±1 SD")
-        .legend(|(x, y)| {
-            Rectangle::new(
-                [(x, y - 5), (x + 15, y + 5)],
-                RGBColor(160, 160, 160).mix(0.35).filled(),
-            )
-        });
+        let mut band: Vec<(f64, f64)> =
+            norm.pct.iter().zip(norm.mean[j].iter().zip(&norm.sd[j])).map(|(&p, (m, s))| (p, m + s)).collect();
+        band.extend(norm.pct.iter().zip(norm.mean[j].iter().zip(&norm.sd[j])).rev().map(|(&p, (m, s))| (p, m - s)));
+        ch.draw_series(std::iter::once(Polygon::new(band, RGBColor(160, 160, 160).mix(0.35))))
+            .map_err(|e| e.to_string())?
+            .label("normative ±1 SD")
+            .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], RGBColor(160, 160, 160).mix(0.35).filled()));
         for st in stats {
             let col = side_color(st.side);
             let pts = |k: f64| -> Vec<(f64, f64)> {
-                (0..CYCLE_POINTS)
-                    .map(|i| (i as f64, st.mean[j][i] + k * st.sd[j][i]))
-                    .collect()
+                (0..CYCLE_POINTS).map(|i| (i as f64, st.mean[j][i] + k * st.sd[j][i])).collect()
             };
             ch.draw_series(LineSeries::new(pts(0.0), col.stroke_width(2)))
                 .map_err(|e| e.to_string())?
                 .label(format!("{} (n = {})", st.side.name(), st.n))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 15, y)], col.stroke_width(2))
-                });
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col.stroke_width(2)));
             for k in [-1.0, 1.0] {
-                ch.draw_series(LineSeries::new(pts(k), col.mix(0.5)))
-                    .map_err(|e| e.to_string())?;
+                ch.draw_series(LineSeries::new(pts(k), col.mix(0.5))).map_err(|e| e.to_string())?;
             }
         }
         ch.configure_series_labels()

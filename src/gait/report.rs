@@ -84,15 +84,7 @@ impl FootprintCurves {
         [0, 1].map(|s| {
             self.area_m2[s]
                 .iter()
-                .map(|a| {
-                    a.map(|a| {
-                        if self.full_m2[s] > 0.0 {
-                            100.0 * a / self.full_m2[s]
-                        } else {
-                            0.0
-                        }
-                    })
-                })
+                .map(|a| a.map(|a| if self.full_m2[s] > 0.0 { 100.0 * a / self.full_m2[s] } else { 0.0 }))
                 .collect()
         })
     }
@@ -101,41 +93,32 @@ impl FootprintCurves {
 /// Footprint curves from a mesh per trial frame. `mesh_of(i)` gives trial
 /// frame `i`'s mesh (and its file, for messages), `Ok(None)` when that frame
 /// has no mesh; errors become problems and leave the frame unknown.
-pub fn footprint_curves<F>(
-    trial: &Trial,
-    cfg: &FootprintConfig,
-    mesh_of: F,
-) -> (FootprintCurves, Vec<GaitError>)
+pub fn footprint_curves<F>(trial: &Trial, cfg: &FootprintConfig, mesh_of: F) -> (FootprintCurves, Vec<GaitError>)
 where
     F: Fn(usize) -> Result<Option<(Mesh, PathBuf)>, GaitError> + Sync,
 {
-    let per_frame: Vec<([Option<footprint::FootContact>; 2], Vec<GaitError>)> =
-        (0..trial.frames.len())
-            .into_par_iter()
-            .map(|i| {
-                let fr = &trial.frames[i];
-                match mesh_of(i) {
-                    Ok(Some((mesh, path))) => {
-                        let a = footprint::foot_contacts(&mesh, &fr.keypoints, cfg);
-                        let mut probs = Vec::new();
-                        for (s, side) in [Side::Left, Side::Right].into_iter().enumerate() {
-                            let has_kp = fr.kp(crate::body::heel(side)).is_some()
-                                && fr.kp(crate::body::toe(side)).is_some();
-                            if a[s].is_none() && has_kp {
-                                probs.push(GaitError::NoFoot {
-                                    frame: fr.frame,
-                                    side: side.name(),
-                                    path: path.clone(),
-                                });
-                            }
+    let per_frame: Vec<([Option<footprint::FootContact>; 2], Vec<GaitError>)> = (0..trial.frames.len())
+        .into_par_iter()
+        .map(|i| {
+            let fr = &trial.frames[i];
+            match mesh_of(i) {
+                Ok(Some((mesh, path))) => {
+                    let a = footprint::foot_contacts(&mesh, &fr.keypoints, cfg);
+                    let mut probs = Vec::new();
+                    for (s, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+                        let has_kp =
+                            fr.kp(crate::body::heel(side)).is_some() && fr.kp(crate::body::toe(side)).is_some();
+                        if a[s].is_none() && has_kp {
+                            probs.push(GaitError::NoFoot { frame: fr.frame, side: side.name(), path: path.clone() });
                         }
-                        (a, probs)
                     }
-                    Ok(None) => ([None, None], Vec::new()),
-                    Err(e) => ([None, None], vec![e]),
+                    (a, probs)
                 }
-            })
-            .collect();
+                Ok(None) => ([None, None], Vec::new()),
+                Err(e) => ([None, None], vec![e]),
+            }
+        })
+        .collect();
     let mut contact: [Vec<Option<footprint::FootContact>>; 2] = [Vec::new(), Vec::new()];
     let mut problems = Vec::new();
     for (a, p) in per_frame {
@@ -143,24 +126,9 @@ where
         contact[1].push(a[1]);
         problems.extend(p);
     }
-    let area_m2 = [0, 1].map(|s| {
-        contact[s]
-            .iter()
-            .map(|c| c.map(|c| c.area_m2))
-            .collect::<Vec<_>>()
-    });
-    let full_m2 = [
-        footprint::full_contact(&area_m2[0]),
-        footprint::full_contact(&area_m2[1]),
-    ];
-    (
-        FootprintCurves {
-            contact,
-            area_m2,
-            full_m2,
-        },
-        problems,
-    )
+    let area_m2 = [0, 1].map(|s| contact[s].iter().map(|c| c.map(|c| c.area_m2)).collect::<Vec<_>>());
+    let full_m2 = [footprint::full_contact(&area_m2[0]), footprint::full_contact(&area_m2[1])];
+    (FootprintCurves { contact, area_m2, full_m2 }, problems)
 }
 
 /// Everything the analysis found.
@@ -200,19 +168,17 @@ pub fn analyse(
     opts: &Options,
     problems: Vec<GaitError>,
 ) -> Analysis {
-    let s = Sagittal {
-        pelvic_tilt_deg: opts.pelvic_tilt_deg,
-        ..Sagittal::default()
-    };
+    let s = Sagittal { pelvic_tilt_deg: opts.pelvic_tilt_deg, ..Sagittal::default() };
     let mut problems: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
-    let usable = footprints
-        .as_ref()
-        .filter(|f| f.full_m2.iter().all(|&a| a > 0.0));
+    let usable = footprints.as_ref().filter(|f| f.full_m2.iter().all(|&a| a > 0.0));
     let events = match usable {
         Some(f) => events::footprint_events(&trial, &f.contact, f.full_m2, &s, &opts.events),
         None => {
             if footprints.is_some() {
-                problems.push("footprints show no contact for at least one foot: events from keypoints (Zeni 2008) instead".into());
+                problems.push(
+                    "footprints show no contact for at least one foot: events from keypoints (Zeni 2008) instead"
+                        .into(),
+                );
             }
             events::zeni_events(&trial, &s, &opts.events)
         }
@@ -293,11 +259,7 @@ pub struct Sources<'a> {
 }
 
 fn io_err<'a>(action: &'static str, path: &'a Path) -> impl Fn(std::io::Error) -> GaitError + 'a {
-    move |source| GaitError::Io {
-        action,
-        source,
-        path: path.into(),
-    }
+    move |source| GaitError::Io { action, source, path: path.into() }
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -325,19 +287,8 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
         events: &a.events.events,
         phases: &a.phases,
         parameters: &a.params,
-        cycles: a
-            .cycles
-            .iter()
-            .map(|c| JsonCycle {
-                side: c.side,
-                start_s: c.start,
-                end_s: c.end,
-            })
-            .collect(),
-        normative: JsonNorm {
-            source: &a.normative.source,
-            comparison: &a.comparison,
-        },
+        cycles: a.cycles.iter().map(|c| JsonCycle { side: c.side, start_s: c.start, end_s: c.end }).collect(),
+        normative: JsonNorm { source: &a.normative.source, comparison: &a.comparison },
         footprint: a.footprints.as_ref().map(|f| JsonFootprint {
             full_contact_cm2_left: f.full_m2[0] * 1e4,
             full_contact_cm2_right: f.full_m2[1] * 1e4,
@@ -346,10 +297,8 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
         problems: &a.problems,
     };
     let p = out.join("gait.json");
-    let text = serde_json::to_string_pretty(&rep).map_err(|e| GaitError::Unusable {
-        message: e.to_string(),
-        path: p.clone(),
-    })?;
+    let text = serde_json::to_string_pretty(&rep)
+        .map_err(|e| GaitError::Unusable { message: e.to_string(), path: p.clone() })?;
     std::fs::write(&p, text).map_err(io_err("write", &p))?;
     written.push(p);
 
@@ -371,15 +320,8 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
         }
         std::fs::write(&p, s).map_err(io_err("write", &p))?;
         written.push(p);
-        let series = plots::FootprintSeries {
-            t: a.trial.times(),
-            pct,
-        };
-        written.extend(plots::plot_footprints(
-            &series,
-            &a.events.events,
-            &out.join("footprint"),
-        )?);
+        let series = plots::FootprintSeries { t: a.trial.times(), pct };
+        written.extend(plots::plot_footprints(&series, &a.events.events, &out.join("footprint"))?);
     }
 
     // angles.csv
@@ -407,9 +349,8 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
 
     // cycles.csv
     let p = out.join("cycles.csv");
-    let mut s = String::from(
-        "side,cycle,start_s,end_s,cycle_pct,hip_flexion_deg,knee_flexion_deg,ankle_dorsiflexion_deg\n",
-    );
+    let mut s =
+        String::from("side,cycle,start_s,end_s,cycle_pct,hip_flexion_deg,knee_flexion_deg,ankle_dorsiflexion_deg\n");
     for side in [Side::Left, Side::Right] {
         for (k, c) in a.cycles.iter().filter(|c| c.side == side).enumerate() {
             for i in 0..cycles::CYCLE_POINTS {
@@ -429,26 +370,14 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
         for st in a.stats.iter().filter(|st| st.side == side) {
             for (label, v) in [("mean", &st.mean), ("sd", &st.sd)] {
                 for (i, ((h, k), an)) in v[0].iter().zip(&v[1]).zip(&v[2]).enumerate() {
-                    s.push_str(&format!(
-                        "{},{},,,{},{:.4},{:.4},{:.4}\n",
-                        side.name(),
-                        label,
-                        i,
-                        h,
-                        k,
-                        an
-                    ));
+                    s.push_str(&format!("{},{},,,{},{:.4},{:.4},{:.4}\n", side.name(), label, i, h, k, an));
                 }
             }
         }
     }
     std::fs::write(&p, s).map_err(io_err("write", &p))?;
     written.push(p);
-    written.extend(plots::plot_angles(
-        &a.stats,
-        &a.normative,
-        &out.join("angles"),
-    )?);
+    written.extend(plots::plot_angles(&a.stats, &a.normative, &out.join("angles"))?);
 
     let p = out.join("gait.c3d");
     write_c3d(a, &p)?;
@@ -463,10 +392,7 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
 /// frames missing from the trial are invalid points).
 pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
     let (Some(first), Some(last)) = (a.trial.frames.first(), a.trial.frames.last()) else {
-        return Err(GaitError::Unusable {
-            message: "no frames to write".into(),
-            path: path.into(),
-        });
+        return Err(GaitError::Unusable { message: "no frames to write".into(), path: path.into() });
     };
     let span = last.frame - first.frame + 1;
     if span > u64::from(u16::MAX) {
@@ -484,30 +410,15 @@ pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
     for k in Keypoint::ALL {
         let data = idx
             .iter()
-            .map(|i| {
-                i.and_then(|i| a.trial.frames[i].kp(k))
-                    .map(|p| [p.x * 1e3, p.y * 1e3, p.z * 1e3])
-            })
+            .map(|i| i.and_then(|i| a.trial.frames[i].kp(k)).map(|p| [p.x * 1e3, p.y * 1e3, p.z * 1e3]))
             .collect();
         w.add_point(k.name(), "keypoint (mm)", data);
     }
     for (si, pre) in ["L", "R"].into_iter().enumerate() {
-        for (j, name) in ["HipAngles", "KneeAngles", "AnkleAngles"]
-            .into_iter()
-            .enumerate()
-        {
-            let data = idx
-                .iter()
-                .map(|i| {
-                    i.and_then(|i| a.angles[si][i])
-                        .map(|v| [v.to_array()[j], 0.0, 0.0])
-                })
-                .collect();
-            w.add_angle(
-                &format!("{pre}{name}"),
-                "sagittal (X) angle, deg, clinical sign",
-                data,
-            );
+        for (j, name) in ["HipAngles", "KneeAngles", "AnkleAngles"].into_iter().enumerate() {
+            let data =
+                idx.iter().map(|i| i.and_then(|i| a.angles[si][i]).map(|v| [v.to_array()[j], 0.0, 0.0])).collect();
+            w.add_angle(&format!("{pre}{name}"), "sagittal (X) angle, deg, clinical sign", data);
         }
     }
     for e in &a.events.events {
@@ -520,11 +431,7 @@ pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
             Side::Left => "Left",
             Side::Right => "Right",
         };
-        w.add_event(C3dEvent {
-            label: label.into(),
-            context: context.into(),
-            time_s: e.t - first.t,
-        });
+        w.add_event(C3dEvent { label: label.into(), context: context.into(), time_s: e.t - first.t });
     }
     w.write(path)
 }

@@ -78,29 +78,15 @@ fn list(p: &Property) -> Option<Vec<i64>> {
 /// Reads a PLY file.
 pub fn read_ply(path: &Path) -> Result<Mesh, MeshIoError> {
     let ps = path.display().to_string();
-    let bad = |what: String| MeshIoError::Malformed {
-        format: "PLY",
-        what,
-        path: ps.clone(),
-    };
-    let f = std::fs::File::open(path).map_err(|source| MeshIoError::Io {
-        source,
-        path: ps.clone(),
-    })?;
+    let bad = |what: String| MeshIoError::Malformed { format: "PLY", what, path: ps.clone() };
+    let f = std::fs::File::open(path).map_err(|source| MeshIoError::Io { source, path: ps.clone() })?;
     let mut r = std::io::BufReader::new(f);
     let parser = ply_rs::parser::Parser::<DefaultElement>::new();
     let ply = parser.read_ply(&mut r).map_err(|e| bad(e.to_string()))?;
-    let verts = ply
-        .payload
-        .get("vertex")
-        .ok_or_else(|| bad("no vertex element".into()))?;
+    let verts = ply.payload.get("vertex").ok_or_else(|| bad("no vertex element".into()))?;
     let mut vertices = Vec::with_capacity(verts.len());
     for (i, v) in verts.iter().enumerate() {
-        let g = |k: &str| {
-            v.get(k)
-                .and_then(num)
-                .ok_or_else(|| bad(format!("vertex {i} has no numeric {k}")))
-        };
+        let g = |k: &str| v.get(k).and_then(num).ok_or_else(|| bad(format!("vertex {i} has no numeric {k}")));
         let p = Point3::new(g("x")?, g("y")?, g("z")?);
         if !p.coords.iter().all(|c| c.is_finite()) {
             return Err(bad(format!("vertex {i} is not finite")));
@@ -121,59 +107,39 @@ pub fn read_ply(path: &Path) -> Result<Mesh, MeshIoError> {
             for j in 1..idx.len() - 1 {
                 let t = [idx[0], idx[j], idx[j + 1]];
                 if t.iter().any(|&k| k < 0 || k as usize >= vertices.len()) {
-                    return Err(bad(format!(
-                        "face {i} refers to a vertex outside 0..{}",
-                        vertices.len()
-                    )));
+                    return Err(bad(format!("face {i} refers to a vertex outside 0..{}", vertices.len())));
                 }
                 triangles.push(t.map(|k| k as u32));
             }
         }
     }
-    Ok(Mesh {
-        vertices,
-        triangles,
-        normals: None,
-    })
+    Ok(Mesh { vertices, triangles, normals: None })
 }
 
 /// Reads an OBJ file (all objects merged, polygons triangulated).
 pub fn read_obj(path: &Path) -> Result<Mesh, MeshIoError> {
     let ps = path.display().to_string();
-    let opts = tobj::LoadOptions {
-        triangulate: true,
-        single_index: true,
-        ignore_points: true,
-        ignore_lines: true,
-    };
+    let opts = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
     let (models, _) = tobj::load_obj(path, &opts).map_err(|e| match e {
         tobj::LoadError::OpenFileFailed => MeshIoError::Io {
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "cannot open"),
             path: ps.clone(),
         },
-        other => MeshIoError::Malformed {
-            format: "OBJ",
-            what: other.to_string(),
-            path: ps.clone(),
-        },
+        other => MeshIoError::Malformed { format: "OBJ", what: other.to_string(), path: ps.clone() },
     })?;
     let mut m = Mesh::default();
     for model in models {
         let base = m.vertices.len() as u32;
         let p = &model.mesh.positions;
         for c in p.chunks_exact(3) {
-            m.vertices
-                .push(Point3::new(c[0] as f64, c[1] as f64, c[2] as f64));
+            m.vertices.push(Point3::new(c[0] as f64, c[1] as f64, c[2] as f64));
         }
         for t in model.mesh.indices.chunks_exact(3) {
             m.triangles.push([base + t[0], base + t[1], base + t[2]]);
         }
     }
-    if let Some((t, _)) = m
-        .triangles
-        .iter()
-        .enumerate()
-        .find(|(_, t)| t.iter().any(|&i| i as usize >= m.vertices.len()))
+    if let Some((t, _)) =
+        m.triangles.iter().enumerate().find(|(_, t)| t.iter().any(|&i| i as usize >= m.vertices.len()))
     {
         return Err(MeshIoError::Malformed {
             format: "OBJ",
@@ -186,32 +152,18 @@ pub fn read_obj(path: &Path) -> Result<Mesh, MeshIoError> {
 
 /// Reads `.ply` or `.obj` by extension.
 pub fn read_mesh(path: &Path) -> Result<Mesh, MeshIoError> {
-    match path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .as_deref()
-    {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("ply") => read_ply(path),
         Some("obj") => read_obj(path),
-        _ => Err(MeshIoError::Format {
-            path: path.display().to_string(),
-        }),
+        _ => Err(MeshIoError::Format { path: path.display().to_string() }),
     }
 }
 
 /// Writes a binary little-endian PLY (float64 vertices, uint32 faces), with
 /// optional comment lines.
-pub fn write_ply_with_comments(
-    path: &Path,
-    m: &Mesh,
-    comments: &[String],
-) -> Result<(), MeshIoError> {
+pub fn write_ply_with_comments(path: &Path, m: &Mesh, comments: &[String]) -> Result<(), MeshIoError> {
     let ps = path.display().to_string();
-    let io = |source| MeshIoError::Io {
-        source,
-        path: ps.clone(),
-    };
+    let io = |source| MeshIoError::Io { source, path: ps.clone() };
     let f = std::fs::File::create(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(f);
     let mut h = String::from("ply\nformat binary_little_endian 1.0\n");
@@ -246,10 +198,7 @@ pub fn write_ply(path: &Path, m: &Mesh) -> Result<(), MeshIoError> {
 /// Writes an OBJ.
 pub fn write_obj(path: &Path, m: &Mesh) -> Result<(), MeshIoError> {
     let ps = path.display().to_string();
-    let io = |source| MeshIoError::Io {
-        source,
-        path: ps.clone(),
-    };
+    let io = |source| MeshIoError::Io { source, path: ps.clone() };
     let f = std::fs::File::create(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(f);
     for v in &m.vertices {
@@ -300,10 +249,7 @@ mod tests {
             bytes.extend_from_slice(&v.to_be_bytes());
         }
         std::fs::write(&b, bytes).unwrap();
-        assert_eq!(
-            read_mesh(&b).unwrap().vertices,
-            vec![Point3::new(1.5, -2.0, 0.25)]
-        );
+        assert_eq!(read_mesh(&b).unwrap().vertices, vec![Point3::new(1.5, -2.0, 0.25)]);
     }
 
     #[test]
@@ -313,14 +259,9 @@ mod tests {
         std::fs::write(&a, "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n3 0 1 2\n").unwrap();
         let e = read_mesh(&a).unwrap_err().to_string();
         assert!(e.contains("face 0") && e.ends_with("bad.ply"), "{e}");
-        let e = read_mesh(&d.path().join("missing.obj"))
-            .unwrap_err()
-            .to_string();
+        let e = read_mesh(&d.path().join("missing.obj")).unwrap_err().to_string();
         assert!(e.ends_with("missing.obj"), "{e}");
-        assert!(matches!(
-            read_mesh(&d.path().join("x.stl")),
-            Err(MeshIoError::Format { .. })
-        ));
+        assert!(matches!(read_mesh(&d.path().join("x.stl")), Err(MeshIoError::Format { .. })));
         let t = d.path().join("trunc.ply");
         std::fs::write(&t, "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n").unwrap();
         assert!(read_mesh(&t).is_err());

@@ -80,11 +80,7 @@ pub struct C2cOptions {
 
 impl Default for C2cOptions {
     fn default() -> Self {
-        C2cOptions {
-            k: 12,
-            local_model: true,
-            closest_point: true,
-        }
+        C2cOptions { k: 12, local_model: true, closest_point: true }
     }
 }
 
@@ -162,28 +158,17 @@ impl RegionFilter {
     pub fn from_keypoints(region: Region, kp: &[Point3<f64>; 11]) -> RegionFilter {
         let g = |k: Keypoint| kp[k.index()];
         let hip_z = 0.5 * (g(Keypoint::LHip).z + g(Keypoint::RHip).z);
-        let leg = 0.5
-            * ((g(Keypoint::LHip) - g(Keypoint::LAnkle)).norm()
-                + (g(Keypoint::RHip) - g(Keypoint::RAnkle)).norm());
-        let foot_len = 0.5
-            * ((g(Keypoint::LToe) - g(Keypoint::LHeel)).norm()
-                + (g(Keypoint::RToe) - g(Keypoint::RHeel)).norm());
+        let leg =
+            0.5 * ((g(Keypoint::LHip) - g(Keypoint::LAnkle)).norm() + (g(Keypoint::RHip) - g(Keypoint::RAnkle)).norm());
+        let foot_len =
+            0.5 * ((g(Keypoint::LToe) - g(Keypoint::LHeel)).norm() + (g(Keypoint::RToe) - g(Keypoint::RHeel)).norm());
         RegionFilter {
             region,
             ischium_z: hip_z - 0.08 * leg,
-            feet: [
-                (g(Keypoint::LHeel), g(Keypoint::LToe)),
-                (g(Keypoint::RHeel), g(Keypoint::RToe)),
-            ],
+            feet: [(g(Keypoint::LHeel), g(Keypoint::LToe)), (g(Keypoint::RHeel), g(Keypoint::RToe))],
             shank: [
-                (
-                    g(Keypoint::LAnkle),
-                    (g(Keypoint::LKnee) - g(Keypoint::LAnkle)).normalize(),
-                ),
-                (
-                    g(Keypoint::RAnkle),
-                    (g(Keypoint::RKnee) - g(Keypoint::RAnkle)).normalize(),
-                ),
+                (g(Keypoint::LAnkle), (g(Keypoint::LKnee) - g(Keypoint::LAnkle)).normalize()),
+                (g(Keypoint::RAnkle), (g(Keypoint::RKnee) - g(Keypoint::RAnkle)).normalize()),
             ],
             foot_top: 0.06 * foot_len / 0.2,
             foot_top_z: [f64::INFINITY; 2],
@@ -196,10 +181,7 @@ impl RegionFilter {
     /// height, feet below 8.5 % of the height.
     pub fn from_extent(region: Region, reference: &[Point3<f64>]) -> RegionFilter {
         let zmin = reference.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
-        let zmax = reference
-            .iter()
-            .map(|p| p.z)
-            .fold(f64::NEG_INFINITY, f64::max);
+        let zmax = reference.iter().map(|p| p.z).fold(f64::NEG_INFINITY, f64::max);
         let h = (zmax - zmin).max(0.0);
         let far = Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY);
         RegionFilter {
@@ -249,19 +231,10 @@ impl Reference {
     /// Indexes a reference cloud.
     pub fn new(points: &[Point3<f64>]) -> Result<Reference, MetricError> {
         if points.is_empty() {
-            return Err(MetricError::Empty {
-                which: "reference",
-                detail: String::new(),
-            });
+            return Err(MetricError::Empty { which: "reference", detail: String::new() });
         }
-        if let Some(index) = points
-            .iter()
-            .position(|p| !p.coords.iter().all(|c| c.is_finite()))
-        {
-            return Err(MetricError::NonFinite {
-                which: "reference",
-                index,
-            });
+        if let Some(index) = points.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            return Err(MetricError::NonFinite { which: "reference", index });
         }
         let pts: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
         let tree = ImmutableKdTree::new_from_slice(&pts);
@@ -286,9 +259,7 @@ impl Reference {
             return d_nn;
         };
         let n = self.point(nn.item);
-        let neigh = self
-            .tree
-            .nearest_n::<SquaredEuclidean>(&[n.x, n.y, n.z], kk);
+        let neigh = self.tree.nearest_n::<SquaredEuclidean>(&[n.x, n.y, n.z], kk);
         let nb: Vec<Vector3<f64>> = neigh.iter().map(|m| self.point(m.item)).collect();
         local_distance(&p.coords, &nb, opt.closest_point).map_or(d_nn, |d| d.min(d_nn))
     }
@@ -309,11 +280,7 @@ fn local_distance(p: &Vector3<f64>, nb: &[Vector3<f64>], closest: bool) -> Optio
     let eig = SymmetricEigen::new(cov);
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-    let (l0, l1, l2) = (
-        eig.eigenvalues[idx[0]],
-        eig.eigenvalues[idx[1]],
-        eig.eigenvalues[idx[2]],
-    );
+    let (l0, l1, l2) = (eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]], eig.eigenvalues[idx[2]]);
     if l2 <= 0.0 || l1 <= 1e-9 * l2 {
         return None; // collinear or coincident
     }
@@ -346,9 +313,7 @@ fn local_distance(p: &Vector3<f64>, nb: &[Vector3<f64>], closest: bool) -> Optio
     if !coef.iter().all(|c| c.is_finite()) {
         return Some(plane(pz));
     }
-    let f = |x: f64, y: f64| {
-        coef[0] + coef[1] * x + coef[2] * y + coef[3] * x * x + coef[4] * x * y + coef[5] * y * y
-    };
+    let f = |x: f64, y: f64| coef[0] + coef[1] * x + coef[2] * y + coef[3] * x * x + coef[4] * x * y + coef[5] * y * y;
     if !closest {
         return Some((pz - f(px, py)).abs() * s);
     }
@@ -363,11 +328,7 @@ fn local_distance(p: &Vector3<f64>, nb: &[Vector3<f64>], closest: bool) -> Optio
         let fy = coef[2] + coef[4] * x + 2.0 * coef[5] * y;
         let r = f(x, y) - pz;
         let g = [(x - px) + r * fx, (y - py) + r * fy];
-        let mut h = [
-            1.0 + fx * fx + r * 2.0 * coef[3],
-            fx * fy + r * coef[4],
-            1.0 + fy * fy + r * 2.0 * coef[5],
-        ];
+        let mut h = [1.0 + fx * fx + r * 2.0 * coef[3], fx * fy + r * coef[4], 1.0 + fy * fy + r * 2.0 * coef[5]];
         let mut det = h[0] * h[2] - h[1] * h[1];
         if h[0] <= 0.0 || det <= 1e-12 {
             h = [1.0 + fx * fx, fx * fy, 1.0 + fy * fy];
@@ -407,25 +368,12 @@ pub fn c2c_distances(
         return Err(MetricError::BadK { k: opt.k });
     }
     if compared.is_empty() {
-        return Err(MetricError::Empty {
-            which: "compared",
-            detail: String::new(),
-        });
+        return Err(MetricError::Empty { which: "compared", detail: String::new() });
     }
-    if let Some(index) = compared
-        .iter()
-        .position(|p| !p.coords.iter().all(|c| c.is_finite()))
-    {
-        return Err(MetricError::NonFinite {
-            which: "compared",
-            index,
-        });
+    if let Some(index) = compared.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+        return Err(MetricError::NonFinite { which: "compared", index });
     }
-    Ok(compared
-        .par_iter()
-        .with_min_len(256)
-        .map(|p| reference.distance(p, opt))
-        .collect())
+    Ok(compared.par_iter().with_min_len(256).map(|p| reference.distance(p, opt)).collect())
 }
 
 /// Summary statistics (millimetres) of distances in metres.
@@ -456,11 +404,7 @@ pub fn stats(dist_m: &[f64]) -> C2cStats {
 }
 
 /// C2C statistics of `compared` against `reference` (both in metres).
-pub fn c2c_hf(
-    compared: &[Point3<f64>],
-    reference: &[Point3<f64>],
-    opt: &C2cOptions,
-) -> Result<C2cStats, MetricError> {
+pub fn c2c_hf(compared: &[Point3<f64>], reference: &[Point3<f64>], opt: &C2cOptions) -> Result<C2cStats, MetricError> {
     let r = Reference::new(reference)?;
     Ok(stats(&c2c_distances(compared, &r, opt)?))
 }
@@ -473,16 +417,9 @@ pub fn c2c_region(
     filter: &RegionFilter,
     opt: &C2cOptions,
 ) -> Result<C2cStats, MetricError> {
-    let cropped: Vec<Point3<f64>> = compared
-        .iter()
-        .filter(|p| filter.contains(p))
-        .copied()
-        .collect();
+    let cropped: Vec<Point3<f64>> = compared.iter().filter(|p| filter.contains(p)).copied().collect();
     if cropped.is_empty() {
-        return Err(MetricError::Empty {
-            which: "compared",
-            detail: format!(" in region {}", filter.region.name()),
-        });
+        return Err(MetricError::Empty { which: "compared", detail: format!(" in region {}", filter.region.name()) });
     }
     Ok(stats(&c2c_distances(&cropped, reference, opt)?))
 }
@@ -558,15 +495,7 @@ mod tests {
         let refp = random_sphere(20_000, 1.00, 2);
         let s = c2c_hf(&comp, &refp, &C2cOptions::default()).unwrap();
         assert!((s.mean_mm - 10.0).abs() < 0.2, "HF closest point: {s:?}");
-        let nn = c2c_hf(
-            &comp,
-            &refp,
-            &C2cOptions {
-                local_model: false,
-                ..C2cOptions::default()
-            },
-        )
-        .unwrap();
+        let nn = c2c_hf(&comp, &refp, &C2cOptions { local_model: false, ..C2cOptions::default() }).unwrap();
         assert!(nn.mean_mm > 11.0, "plain NN overestimates: {nn:?}");
     }
 
@@ -574,9 +503,7 @@ mod tests {
     fn plane_offset_and_resampling() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let plane = |n: usize, z: f64, rng: &mut rand_chacha::ChaCha8Rng| -> Vec<Point3<f64>> {
-            (0..n)
-                .map(|_| Point3::new(rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), z))
-                .collect()
+            (0..n).map(|_| Point3::new(rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), z)).collect()
         };
         let refp = plane(20_000, 0.0, &mut rng);
         let comp: Vec<Point3<f64>> = plane(5_000, 0.004, &mut rng)
@@ -608,28 +535,12 @@ mod tests {
     #[test]
     fn bad_input_is_an_error() {
         let p = vec![Point3::new(0.0, 0.0, 0.0)];
-        assert!(matches!(
-            c2c_hf(&[], &p, &C2cOptions::default()),
-            Err(MetricError::Empty { .. })
-        ));
-        assert!(matches!(
-            c2c_hf(&p, &[], &C2cOptions::default()),
-            Err(MetricError::Empty { .. })
-        ));
+        assert!(matches!(c2c_hf(&[], &p, &C2cOptions::default()), Err(MetricError::Empty { .. })));
+        assert!(matches!(c2c_hf(&p, &[], &C2cOptions::default()), Err(MetricError::Empty { .. })));
         let bad = vec![Point3::new(f64::NAN, 0.0, 0.0)];
+        assert!(matches!(c2c_hf(&bad, &p, &C2cOptions::default()), Err(MetricError::NonFinite { .. })));
         assert!(matches!(
-            c2c_hf(&bad, &p, &C2cOptions::default()),
-            Err(MetricError::NonFinite { .. })
-        ));
-        assert!(matches!(
-            c2c_hf(
-                &p,
-                &p,
-                &C2cOptions {
-                    k: 1,
-                    ..C2cOptions::default()
-                }
-            ),
+            c2c_hf(&p, &p, &C2cOptions { k: 1, ..C2cOptions::default() }),
             Err(MetricError::BadK { k: 1 })
         ));
     }
@@ -656,10 +567,7 @@ mod tests {
                 _ => {}
             }
         }
-        assert!(
-            inf as f64 > 0.97 * nf as f64,
-            "{inf} of {nf} foot vertices in the foot region"
-        );
+        assert!(inf as f64 > 0.97 * nf as f64, "{inf} of {nf} foot vertices in the foot region");
     }
 
     proptest::proptest! {

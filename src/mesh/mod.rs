@@ -50,19 +50,11 @@ impl Mesh {
         for (t, tri) in triangles.iter().enumerate() {
             for &i in tri {
                 if i as usize >= vertices.len() {
-                    return Err(MeshError::BadIndex {
-                        triangle: t,
-                        index: i,
-                        vertices: vertices.len(),
-                    });
+                    return Err(MeshError::BadIndex { triangle: t, index: i, vertices: vertices.len() });
                 }
             }
         }
-        Ok(Mesh {
-            vertices,
-            triangles,
-            normals: None,
-        })
+        Ok(Mesh { vertices, triangles, normals: None })
     }
 
     /// Total surface area.

@@ -37,9 +37,7 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits {
-            max_nodes: 20_000_000,
-        }
+        Limits { max_nodes: 20_000_000 }
     }
 }
 
@@ -62,11 +60,7 @@ pub struct Optimum {
 fn heuristic(w: &[Vec<f64>], k: usize) -> Vec<usize> {
     let c = w.len();
     let f = w[0].len();
-    let cost = |s: &[usize]| -> f64 {
-        (0..f)
-            .map(|j| s.iter().map(|&i| w[i][j]).fold(f64::INFINITY, f64::min))
-            .sum()
-    };
+    let cost = |s: &[usize]| -> f64 { (0..f).map(|j| s.iter().map(|&i| w[i][j]).fold(f64::INFINITY, f64::min)).sum() };
     let mut s: Vec<usize> = Vec::new();
     while s.len() < k.min(c) {
         let mut best = (usize::MAX, f64::INFINITY);
@@ -140,22 +134,13 @@ impl Search<'_> {
         if left < r {
             return;
         }
-        let lb1: f64 = cur
-            .iter()
-            .zip(&self.suffix_min[idx])
-            .map(|(a, b)| a.min(*b))
-            .sum();
+        let lb1: f64 = cur.iter().zip(&self.suffix_min[idx]).map(|(a, b)| a.min(*b)).sum();
         if lb1 >= self.best - 1e-12 {
             return;
         }
         let mut gains: Vec<f64> = self.order[idx..]
             .iter()
-            .map(|&c| {
-                cur.iter()
-                    .zip(&self.w[c])
-                    .map(|(a, b)| (a - b).max(0.0))
-                    .sum()
-            })
+            .map(|&c| cur.iter().zip(&self.w[c]).map(|(a, b)| (a - b).max(0.0)).sum())
             .collect();
         let lb2 = if r < gains.len() {
             gains.select_nth_unstable_by(r - 1, |a, b| b.total_cmp(a));
@@ -185,21 +170,14 @@ pub fn optimum(m: &ScoreMatrix, k: usize, limits: &Limits) -> Optimum {
     let c = m.cameras.len();
     let f = m.frames();
     let k = k.clamp(1, c);
-    let w: Vec<Vec<f64>> = m
-        .scores
-        .iter()
-        .map(|r| r.iter().map(|v| v * v).collect())
-        .collect();
+    let w: Vec<Vec<f64>> = m.scores.iter().map(|r| r.iter().map(|v| v * v).collect()).collect();
     // Remove dominated cameras (another is at least as good everywhere and
     // strictly better somewhere, or identical with a lower index), as long as
     // k cameras remain.
     let mut keep: Vec<usize> = (0..c)
         .filter(|&i| {
-            !(0..c).any(|j| {
-                j != i
-                    && (0..f).all(|t| w[j][t] <= w[i][t])
-                    && ((0..f).any(|t| w[j][t] < w[i][t]) || j < i)
-            })
+            !(0..c)
+                .any(|j| j != i && (0..f).all(|t| w[j][t] <= w[i][t]) && ((0..f).any(|t| w[j][t] < w[i][t]) || j < i))
         })
         .collect();
     if keep.len() < k {
@@ -207,18 +185,10 @@ pub fn optimum(m: &ScoreMatrix, k: usize, limits: &Limits) -> Optimum {
     }
     let sub: Vec<Vec<f64>> = keep.iter().map(|&i| w[i].clone()).collect();
     let inc = heuristic(&sub, k);
-    let cost = |s: &[usize]| -> f64 {
-        (0..f)
-            .map(|j| s.iter().map(|&i| sub[i][j]).fold(f64::INFINITY, f64::min))
-            .sum()
-    };
+    let cost =
+        |s: &[usize]| -> f64 { (0..f).map(|j| s.iter().map(|&i| sub[i][j]).fold(f64::INFINITY, f64::min)).sum() };
     let mut order: Vec<usize> = (0..sub.len()).collect();
-    order.sort_by(|&a, &b| {
-        sub[a]
-            .iter()
-            .sum::<f64>()
-            .total_cmp(&sub[b].iter().sum::<f64>())
-    });
+    order.sort_by(|&a, &b| sub[a].iter().sum::<f64>().total_cmp(&sub[b].iter().sum::<f64>()));
     let n = order.len();
     let mut suffix_min = vec![vec![f64::INFINITY; f]; n + 1];
     for i in (0..n).rev() {
@@ -226,11 +196,7 @@ pub fn optimum(m: &ScoreMatrix, k: usize, limits: &Limits) -> Optimum {
             suffix_min[i][t] = suffix_min[i + 1][t].min(sub[order[i]][t]);
         }
     }
-    let big = sub
-        .iter()
-        .flat_map(|r| r.iter())
-        .fold(0.0f64, |a, &b| a.max(b))
-        + 1.0;
+    let big = sub.iter().flat_map(|r| r.iter()).fold(0.0f64, |a, &b| a.max(b)) + 1.0;
     let mut s = Search {
         w: &sub,
         order,
@@ -245,11 +211,5 @@ pub fn optimum(m: &ScoreMatrix, k: usize, limits: &Limits) -> Optimum {
     s.dfs(0, &mut Vec::new(), &cur, k);
     let mut cams: Vec<usize> = s.best_set.iter().map(|&i| keep[i]).collect();
     cams.sort_unstable();
-    Optimum {
-        k,
-        mse: mse(m, &cams),
-        cameras: cams,
-        proven: !s.aborted,
-        nodes: s.nodes,
-    }
+    Optimum { k, mse: mse(m, &cams), cameras: cams, proven: !s.aborted, nodes: s.nodes }
 }

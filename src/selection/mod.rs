@@ -81,47 +81,28 @@ impl ScoreMatrix {
     ) -> Result<ScoreMatrix, SelectionError> {
         let c = cameras.len();
         if c == 0 {
-            return Err(SelectionError::Matrix {
-                reason: "no cameras".into(),
-            });
+            return Err(SelectionError::Matrix { reason: "no cameras".into() });
         }
         if height_m.len() != c || angle_deg.len() != c || scores.len() != c {
-            return Err(SelectionError::Matrix {
-                reason: "column lengths differ".into(),
-            });
+            return Err(SelectionError::Matrix { reason: "column lengths differ".into() });
         }
         let f = scores[0].len();
         if f == 0 {
-            return Err(SelectionError::Matrix {
-                reason: "no keyframes".into(),
-            });
+            return Err(SelectionError::Matrix { reason: "no keyframes".into() });
         }
         for (i, row) in scores.iter().enumerate() {
             if row.len() != f {
                 return Err(SelectionError::Matrix {
-                    reason: format!(
-                        "camera {} has {} keyframes, expected {f}",
-                        cameras[i],
-                        row.len()
-                    ),
+                    reason: format!("camera {} has {} keyframes, expected {f}", cameras[i], row.len()),
                 });
             }
             if let Some(j) = row.iter().position(|v| !v.is_finite() || *v < 0.0) {
                 return Err(SelectionError::Matrix {
-                    reason: format!(
-                        "camera {} keyframe f{} is not a finite score >= 0",
-                        cameras[i],
-                        j + 1
-                    ),
+                    reason: format!("camera {} keyframe f{} is not a finite score >= 0", cameras[i], j + 1),
                 });
             }
         }
-        Ok(ScoreMatrix {
-            cameras,
-            height_m,
-            angle_deg,
-            scores,
-        })
+        Ok(ScoreMatrix { cameras, height_m, angle_deg, scores })
     }
 
     /// Number of keyframes.
@@ -131,56 +112,37 @@ impl ScoreMatrix {
 
     /// Reads a scores CSV.
     pub fn read_csv(path: &Path) -> Result<ScoreMatrix, SelectionError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SelectionError::Io {
-            source,
-            path: path.display().to_string(),
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SelectionError::Io { source, path: path.display().to_string() })?;
         ScoreMatrix::parse_csv(&text, &path.display().to_string())
     }
 
     /// Parses scores CSV text; `path` names it in errors.
     pub fn parse_csv(text: &str, path: &str) -> Result<ScoreMatrix, SelectionError> {
-        let err = |reason: String, line: usize| SelectionError::Csv {
-            reason,
-            line,
-            path: path.to_string(),
-        };
-        let mut rows = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+        let err = |reason: String, line: usize| SelectionError::Csv { reason, line, path: path.to_string() };
+        let mut rows =
+            text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
         let (hl, header) = rows.next().ok_or_else(|| err("empty file".into(), 0))?;
         let h: Vec<&str> = header.split(',').map(str::trim).collect();
         if h.len() < 4 || h[0] != "camera" || h[1] != "height_m" || h[2] != "angle_deg" {
-            return Err(err(
-                "header must be camera,height_m,angle_deg,f1..fN".into(),
-                hl + 1,
-            ));
+            return Err(err("header must be camera,height_m,angle_deg,f1..fN".into(), hl + 1));
         }
         for (j, name) in h[3..].iter().enumerate() {
             if *name != format!("f{}", j + 1) {
-                return Err(err(
-                    format!("column {} must be f{}, found {name:?}", j + 4, j + 1),
-                    hl + 1,
-                ));
+                return Err(err(format!("column {} must be f{}, found {name:?}", j + 4, j + 1), hl + 1));
             }
         }
         let (mut cams, mut hs, mut angs, mut sc) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (n, line) in rows {
             let f: Vec<&str> = line.split(',').map(str::trim).collect();
             if f.len() != h.len() {
-                return Err(err(
-                    format!("{} fields, expected {}", f.len(), h.len()),
-                    n + 1,
-                ));
+                return Err(err(format!("{} fields, expected {}", f.len(), h.len()), n + 1));
             }
             let num = |i: usize| {
                 f[i].parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
-                    .ok_or_else(|| {
-                        err(format!("field {} is not a number: {:?}", h[i], f[i]), n + 1)
-                    })
+                    .ok_or_else(|| err(format!("field {} is not a number: {:?}", h[i], f[i]), n + 1))
             };
             if cams.contains(&f[0].to_string()) {
                 return Err(err(format!("camera {} appears twice", f[0]), n + 1));
@@ -214,10 +176,7 @@ impl ScoreMatrix {
         }
         s.push('\n');
         for c in 0..self.cameras.len() {
-            s.push_str(&format!(
-                "{},{},{}",
-                self.cameras[c], self.height_m[c], self.angle_deg[c]
-            ));
+            s.push_str(&format!("{},{},{}", self.cameras[c], self.height_m[c], self.angle_deg[c]));
             for v in &self.scores[c] {
                 s.push_str(&format!(",{v:.3}"));
             }
@@ -240,28 +199,15 @@ pub struct EventFrame {
 
 /// Reads an events CSV (`event,foot,keyframe`, keyframe 1-based).
 pub fn read_events_csv(path: &Path, frames: usize) -> Result<Vec<EventFrame>, SelectionError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SelectionError::Io {
-        source,
-        path: path.display().to_string(),
-    })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| SelectionError::Io { source, path: path.display().to_string() })?;
     parse_events_csv(&text, frames, &path.display().to_string())
 }
 
 /// Parses events CSV text.
-pub fn parse_events_csv(
-    text: &str,
-    frames: usize,
-    path: &str,
-) -> Result<Vec<EventFrame>, SelectionError> {
-    let err = |reason: String, line: usize| SelectionError::Csv {
-        reason,
-        line,
-        path: path.to_string(),
-    };
-    let mut rows = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+pub fn parse_events_csv(text: &str, frames: usize, path: &str) -> Result<Vec<EventFrame>, SelectionError> {
+    let err = |reason: String, line: usize| SelectionError::Csv { reason, line, path: path.to_string() };
+    let mut rows = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
     let (hl, header) = rows.next().ok_or_else(|| err("empty file".into(), 0))?;
     if header.split(',').map(str::trim).collect::<Vec<_>>() != ["event", "foot", "keyframe"] {
         return Err(err("header must be event,foot,keyframe".into(), hl + 1));
@@ -272,29 +218,19 @@ pub fn parse_events_csv(
         if f.len() != 3 {
             return Err(err(format!("{} fields, expected 3", f.len()), n + 1));
         }
-        let event = GaitEvent::from_name(f[0])
-            .ok_or_else(|| err(format!("unknown event {:?}", f[0]), n + 1))?;
+        let event = GaitEvent::from_name(f[0]).ok_or_else(|| err(format!("unknown event {:?}", f[0]), n + 1))?;
         let foot = match f[1] {
             "left" => Side::Left,
             "right" => Side::Right,
             o => {
-                return Err(err(
-                    format!("foot must be left or right, found {o:?}"),
-                    n + 1,
-                ));
+                return Err(err(format!("foot must be left or right, found {o:?}"), n + 1));
             }
         };
-        let k: usize = f[2]
-            .parse()
-            .map_err(|_| err(format!("keyframe is not an integer: {:?}", f[2]), n + 1))?;
+        let k: usize = f[2].parse().map_err(|_| err(format!("keyframe is not an integer: {:?}", f[2]), n + 1))?;
         if k == 0 || k > frames {
             return Err(err(format!("keyframe {k} outside 1..={frames}"), n + 1));
         }
-        out.push(EventFrame {
-            event,
-            foot,
-            keyframe: k - 1,
-        });
+        out.push(EventFrame { event, foot, keyframe: k - 1 });
     }
     if out.is_empty() {
         return Err(err("no events".into(), 0));
@@ -306,12 +242,7 @@ pub fn parse_events_csv(
 pub fn events_to_csv(events: &[EventFrame]) -> String {
     let mut s = String::from("event,foot,keyframe\n");
     for e in events {
-        s.push_str(&format!(
-            "{},{},{}\n",
-            e.event.name(),
-            e.foot.name(),
-            e.keyframe + 1
-        ));
+        s.push_str(&format!("{},{},{}\n", e.event.name(), e.foot.name(), e.keyframe + 1));
     }
     s
 }
@@ -340,10 +271,7 @@ pub fn mse(m: &ScoreMatrix, set: &[usize]) -> f64 {
     let f = m.frames();
     (0..f)
         .map(|j| {
-            let v = set
-                .iter()
-                .map(|&c| m.scores[c][j])
-                .fold(f64::INFINITY, f64::min);
+            let v = set.iter().map(|&c| m.scores[c][j]).fold(f64::INFINITY, f64::min);
             v * v
         })
         .sum::<f64>()
@@ -431,12 +359,7 @@ pub fn best_removal(m: &ScoreMatrix, set: &[usize]) -> Option<(usize, f64)> {
     }
     let mut best: Option<(usize, f64)> = None;
     for (i, &c) in set.iter().enumerate() {
-        let s: Vec<usize> = set
-            .iter()
-            .enumerate()
-            .filter(|&(j, _)| j != i)
-            .map(|(_, &x)| x)
-            .collect();
+        let s: Vec<usize> = set.iter().enumerate().filter(|&(j, _)| j != i).map(|(_, &x)| x).collect();
         let v = mse(m, &s);
         if best.is_none_or(|(_, b)| v < b) {
             best = Some((c, v));
@@ -448,27 +371,13 @@ pub fn best_removal(m: &ScoreMatrix, set: &[usize]) -> Option<(usize, f64)> {
 /// The forward pass from the minimum set until MSE reaches MSE(maximum set);
 /// returns the steps and the index of the stopping step: the last set before
 /// the first addition that gains less than `aii_step` of AII.
-pub fn forward_pass(
-    m: &ScoreMatrix,
-    min: &[usize],
-    max: &[usize],
-    aii_step: f64,
-) -> (Vec<ForwardStep>, usize) {
+pub fn forward_pass(m: &ScoreMatrix, min: &[usize], max: &[usize], aii_step: f64) -> (Vec<ForwardStep>, usize) {
     let hi = mse(m, min);
     let lo = mse(m, max);
     let aii = |v: f64| {
-        if hi - lo > 0.0 {
-            (hi - v) / (hi - lo)
-        } else {
-            1.0
-        }
+        if hi - lo > 0.0 { (hi - v) / (hi - lo) } else { 1.0 }
     };
-    let mut steps = vec![ForwardStep {
-        cameras: min.to_vec(),
-        added: None,
-        mse: hi,
-        aii: aii(hi),
-    }];
+    let mut steps = vec![ForwardStep { cameras: min.to_vec(), added: None, mse: hi, aii: aii(hi) }];
     let mut set = min.to_vec();
     let mut cur = hi;
     while cur > lo + 1e-9 * lo.max(1.0) {
@@ -477,16 +386,10 @@ pub fn forward_pass(
         };
         set.push(c);
         cur = v;
-        steps.push(ForwardStep {
-            cameras: set.clone(),
-            added: Some(c),
-            mse: v,
-            aii: aii(v),
-        });
+        steps.push(ForwardStep { cameras: set.clone(), added: Some(c), mse: v, aii: aii(v) });
     }
-    let stop = (1..steps.len())
-        .find(|&i| steps[i].aii - steps[i - 1].aii < aii_step)
-        .map_or(steps.len() - 1, |i| i - 1);
+    let stop =
+        (1..steps.len()).find(|&i| steps[i].aii - steps[i - 1].aii < aii_step).map_or(steps.len() - 1, |i| i - 1);
     (steps, stop)
 }
 
@@ -495,12 +398,7 @@ pub fn forward_pass(
 /// ADI uses MSE_min' = MSE(start) and MSE_max' = MSE(minimum set) on `m`.
 /// Returns the steps and the index of the stopping step: the smallest set
 /// before ADI first exceeds `adi_max`.
-pub fn reverse_pass(
-    m: &ScoreMatrix,
-    start: &[usize],
-    min: &[usize],
-    adi_max: f64,
-) -> (Vec<ReverseStep>, usize) {
+pub fn reverse_pass(m: &ScoreMatrix, start: &[usize], min: &[usize], adi_max: f64) -> (Vec<ReverseStep>, usize) {
     let lo = mse(m, start);
     let hi = mse(m, min);
     let adi = |v: f64| {
@@ -512,25 +410,13 @@ pub fn reverse_pass(
             0.0
         }
     };
-    let mut steps = vec![ReverseStep {
-        cameras: start.to_vec(),
-        removed: None,
-        mse: lo,
-        adi: 0.0,
-    }];
+    let mut steps = vec![ReverseStep { cameras: start.to_vec(), removed: None, mse: lo, adi: 0.0 }];
     let mut set = start.to_vec();
     while let Some((c, v)) = best_removal(m, &set) {
         set.retain(|&x| x != c);
-        steps.push(ReverseStep {
-            cameras: set.clone(),
-            removed: Some(c),
-            mse: v,
-            adi: adi(v),
-        });
+        steps.push(ReverseStep { cameras: set.clone(), removed: Some(c), mse: v, adi: adi(v) });
     }
-    let stop = (1..steps.len())
-        .find(|&i| steps[i].adi > adi_max)
-        .map_or(steps.len() - 1, |i| i - 1);
+    let stop = (1..steps.len()).find(|&i| steps[i].adi > adi_max).map_or(steps.len() - 1, |i| i - 1);
     (steps, stop)
 }
 
@@ -606,31 +492,18 @@ mod tests {
         let text = m.to_csv(&["SYNTHETIC".into()]);
         let back = ScoreMatrix::parse_csv(&text, "s.csv").unwrap();
         assert_eq!(back, m);
-        let e = ScoreMatrix::parse_csv("camera,height_m,angle_deg,f1\nc0,0.2,0,x\n", "s.csv")
-            .unwrap_err()
-            .to_string();
+        let e = ScoreMatrix::parse_csv("camera,height_m,angle_deg,f1\nc0,0.2,0,x\n", "s.csv").unwrap_err().to_string();
         assert!(e.contains("line 2") && e.ends_with("s.csv"), "{e}");
-        let e = parse_events_csv("event,foot,keyframe\nIC,left,31\n", 30, "e.csv")
-            .unwrap_err()
-            .to_string();
+        let e = parse_events_csv("event,foot,keyframe\nIC,left,31\n", 30, "e.csv").unwrap_err().to_string();
         assert!(e.contains("keyframe 31"), "{e}");
-        let ev = vec![EventFrame {
-            event: GaitEvent::TO,
-            foot: Side::Left,
-            keyframe: 4,
-        }];
-        assert_eq!(
-            parse_events_csv(&events_to_csv(&ev), 30, "e.csv").unwrap(),
-            ev
-        );
+        let ev = vec![EventFrame { event: GaitEvent::TO, foot: Side::Left, keyframe: 4 }];
+        assert_eq!(parse_events_csv(&events_to_csv(&ev), 30, "e.csv").unwrap(), ev);
     }
 
     #[test]
     fn reverse_pass_stops_at_adi_threshold() {
         // Four cameras each best at one frame, with growing importance.
-        let vals = [
-            1.0, 9.0, 9.0, 9.0, 9.0, 1.0, 9.0, 9.0, 9.0, 9.0, 1.0, 9.0, 9.0, 9.0, 9.0, 1.0,
-        ];
+        let vals = [1.0, 9.0, 9.0, 9.0, 9.0, 1.0, 9.0, 9.0, 9.0, 9.0, 1.0, 9.0, 9.0, 9.0, 9.0, 1.0];
         let m = matrix(4, 4, &vals);
         let (steps, stop) = reverse_pass(&m, &[0, 1, 2, 3], &[0], 0.5);
         assert_eq!(steps.len(), 4);

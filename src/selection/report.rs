@@ -3,10 +3,7 @@
 //! Fig. 7) and the rig-layout fragment.
 
 use super::exact::{self, Limits};
-use super::{
-    EventFrame, ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, mse,
-    reverse_pass,
-};
+use super::{EventFrame, ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, mse, reverse_pass};
 use crate::body::{GaitEvent, Phase, Side};
 use plotters::prelude::*;
 use serde::Serialize;
@@ -106,11 +103,7 @@ pub fn run(
     }
     if let Some(e) = events.iter().find(|e| e.keyframe >= m.frames()) {
         return Err(SelectionError::Matrix {
-            reason: format!(
-                "event keyframe {} beyond {} keyframes",
-                e.keyframe + 1,
-                m.frames()
-            ),
+            reason: format!("event keyframe {} beyond {} keyframes", e.keyframe + 1, m.frames()),
         });
     }
     let names = |s: &[usize]| s.iter().map(|&c| m.cameras[c].clone()).collect::<Vec<_>>();
@@ -142,13 +135,7 @@ pub fn run(
             mse: o.mse,
             proven: o.proven,
             greedy_mse: greedy,
-            greedy_gap: greedy.map(|g| {
-                if o.mse > 0.0 {
-                    (g - o.mse) / o.mse
-                } else {
-                    0.0
-                }
-            }),
+            greedy_gap: greedy.map(|g| if o.mse > 0.0 { (g - o.mse) / o.mse } else { 0.0 }),
             nodes: o.nodes,
             seconds: t0.elapsed().as_secs_f64(),
         });
@@ -171,12 +158,7 @@ pub fn run(
 /// The phase of every keyframe, from the reference (right) foot's events;
 /// `None` where the events do not bound it.
 pub fn keyframe_phases(events: &[EventFrame], frames: usize) -> Vec<Option<Phase>> {
-    let at = |e: GaitEvent| {
-        events
-            .iter()
-            .find(|x| x.event == e && x.foot == Side::Right)
-            .map(|x| x.keyframe)
-    };
+    let at = |e: GaitEvent| events.iter().find(|x| x.event == e && x.foot == Side::Right).map(|x| x.keyframe);
     (0..frames)
         .map(|f| {
             Phase::ALL.into_iter().find(|p| {
@@ -193,18 +175,12 @@ pub fn keyframe_phases(events: &[EventFrame], frames: usize) -> Vec<Option<Phase
 
 /// Errors of drawing.
 fn draw_err(path: &Path, e: impl std::fmt::Display) -> SelectionError {
-    SelectionError::Io {
-        source: std::io::Error::other(e.to_string()),
-        path: path.display().to_string(),
-    }
+    SelectionError::Io { source: std::io::Error::other(e.to_string()), path: path.display().to_string() }
 }
 
 /// Mean score per phase over (angle, height): `[phase][height][angle]`, with
 /// the sorted distinct angles and heights.
-pub fn phase_grid(
-    m: &ScoreMatrix,
-    phases: &[Option<Phase>],
-) -> (Vec<f64>, Vec<f64>, Vec<Vec<Vec<f64>>>) {
+pub fn phase_grid(m: &ScoreMatrix, phases: &[Option<Phase>]) -> (Vec<f64>, Vec<f64>, Vec<Vec<Vec<f64>>>) {
     let mut angles: Vec<f64> = m.angle_deg.clone();
     angles.sort_by(f64::total_cmp);
     angles.dedup();
@@ -213,26 +189,14 @@ pub fn phase_grid(
     heights.dedup();
     let mut g = vec![vec![vec![f64::NAN; angles.len()]; heights.len()]; Phase::ALL.len()];
     for (pi, p) in Phase::ALL.iter().enumerate() {
-        let frames: Vec<usize> = phases
-            .iter()
-            .enumerate()
-            .filter(|(_, q)| **q == Some(*p))
-            .map(|(f, _)| f)
-            .collect();
+        let frames: Vec<usize> = phases.iter().enumerate().filter(|(_, q)| **q == Some(*p)).map(|(f, _)| f).collect();
         if frames.is_empty() {
             continue;
         }
         for c in 0..m.cameras.len() {
-            let hi = heights
-                .iter()
-                .position(|&h| h == m.height_m[c])
-                .unwrap_or(0);
-            let ai = angles
-                .iter()
-                .position(|&a| a == m.angle_deg[c])
-                .unwrap_or(0);
-            g[pi][hi][ai] =
-                frames.iter().map(|&f| m.scores[c][f]).sum::<f64>() / frames.len() as f64;
+            let hi = heights.iter().position(|&h| h == m.height_m[c]).unwrap_or(0);
+            let ai = angles.iter().position(|&a| a == m.angle_deg[c]).unwrap_or(0);
+            g[pi][hi][ai] = frames.iter().map(|&f| m.scores[c][f]).sum::<f64>() / frames.len() as f64;
         }
     }
     (angles, heights, g)
@@ -246,49 +210,26 @@ fn draw_heatmap<DB: DrawingBackend>(
 ) -> Result<(), String> {
     let (angles, heights, g) = phase_grid(m, phases);
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = root
-        .titled(title, ("sans-serif", 22))
-        .map_err(|e| e.to_string())?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(|e| e.to_string())?;
     let areas = root.split_evenly((2, 3));
-    let all: Vec<f64> = g
-        .iter()
-        .flatten()
-        .flatten()
-        .copied()
-        .filter(|v| v.is_finite())
-        .collect();
+    let all: Vec<f64> = g.iter().flatten().flatten().copied().filter(|v| v.is_finite()).collect();
     let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     for (pi, area) in areas.iter().enumerate() {
         let p = Phase::ALL[pi];
-        let vals: Vec<f64> = g[pi]
-            .iter()
-            .flatten()
-            .copied()
-            .filter(|v| v.is_finite())
-            .collect();
+        let vals: Vec<f64> = g[pi].iter().flatten().copied().filter(|v| v.is_finite()).collect();
         let mut sorted = vals.clone();
         sorted.sort_by(f64::total_cmp);
         let q = |x: f64| {
-            if sorted.is_empty() {
-                f64::NAN
-            } else {
-                sorted[((sorted.len() - 1) as f64 * x) as usize]
-            }
+            if sorted.is_empty() { f64::NAN } else { sorted[((sorted.len() - 1) as f64 * x) as usize] }
         };
         let (good, bad) = (q(0.15), q(0.85));
         let mut chart = ChartBuilder::on(area)
-            .caption(
-                format!("{}  (green: acceptable, red: avoid)", p.name()),
-                ("sans-serif", 15),
-            )
+            .caption(format!("{}  (green: acceptable, red: avoid)", p.name()), ("sans-serif", 15))
             .margin(6)
             .x_label_area_size(28)
             .y_label_area_size(36)
-            .build_cartesian_2d(
-                -0.5..angles.len() as f64 - 0.5,
-                -0.5..heights.len() as f64 - 0.5,
-            )
+            .build_cartesian_2d(-0.5..angles.len() as f64 - 0.5, -0.5..heights.len() as f64 - 0.5)
             .map_err(|e| e.to_string())?;
         let ang = angles.clone();
         let hts = heights.clone();
@@ -297,14 +238,8 @@ fn draw_heatmap<DB: DrawingBackend>(
             .disable_mesh()
             .x_labels(9)
             .y_labels(heights.len())
-            .x_label_formatter(&move |x| {
-                ang.get(*x as usize)
-                    .map_or(String::new(), |a| format!("{a:.0}"))
-            })
-            .y_label_formatter(&move |y| {
-                hts.get(*y as usize)
-                    .map_or(String::new(), |h| format!("{h:.1}"))
-            })
+            .x_label_formatter(&move |x| ang.get(*x as usize).map_or(String::new(), |a| format!("{a:.0}")))
+            .y_label_formatter(&move |y| hts.get(*y as usize).map_or(String::new(), |h| format!("{h:.1}")))
             .x_desc("angle (deg)")
             .y_desc("height (m)")
             .draw()
@@ -313,27 +248,16 @@ fn draw_heatmap<DB: DrawingBackend>(
             for (ai, &v) in row.iter().enumerate() {
                 let (x0, y0) = (ai as f64 - 0.5, hi_ as f64 - 0.5);
                 let color = if v.is_finite() {
-                    let t = if hi > lo {
-                        ((v - lo) / (hi - lo)).clamp(0.0, 1.0)
-                    } else {
-                        0.5
-                    };
+                    let t = if hi > lo { ((v - lo) / (hi - lo)).clamp(0.0, 1.0) } else { 0.5 };
                     ViridisRGB::get_color(1.0 - t)
                 } else {
                     RGBColor(200, 200, 200)
                 };
                 chart
-                    .draw_series(std::iter::once(Rectangle::new(
-                        [(x0, y0), (x0 + 1.0, y0 + 1.0)],
-                        color.filled(),
-                    )))
+                    .draw_series(std::iter::once(Rectangle::new([(x0, y0), (x0 + 1.0, y0 + 1.0)], color.filled())))
                     .map_err(|e| e.to_string())?;
                 if v.is_finite() && (v <= good || v >= bad) {
-                    let c = if v <= good {
-                        RGBColor(0, 140, 0)
-                    } else {
-                        RGBColor(220, 0, 0)
-                    };
+                    let c = if v <= good { RGBColor(0, 140, 0) } else { RGBColor(220, 0, 0) };
                     chart
                         .draw_series(std::iter::once(Rectangle::new(
                             [(x0 + 0.08, y0 + 0.08), (x0 + 0.92, y0 + 0.92)],
@@ -348,32 +272,15 @@ fn draw_heatmap<DB: DrawingBackend>(
 }
 
 /// Writes the heatmap as SVG and PNG (`heatmap.svg`, `heatmap.png` in `dir`).
-pub fn write_heatmap(
-    dir: &Path,
-    m: &ScoreMatrix,
-    events: &[EventFrame],
-    label: &str,
-) -> Result<(), SelectionError> {
+pub fn write_heatmap(dir: &Path, m: &ScoreMatrix, events: &[EventFrame], label: &str) -> Result<(), SelectionError> {
     let phases = keyframe_phases(events, m.frames());
-    let title = format!(
-        "Mean evaluation score per gait phase, mm (yellow = low = good, purple = high) - {label}"
-    );
+    let title = format!("Mean evaluation score per gait phase, mm (yellow = low = good, purple = high) - {label}");
     let svg = dir.join("heatmap.svg");
-    draw_heatmap(
-        SVGBackend::new(&svg, (1500, 800)).into_drawing_area(),
-        m,
-        &phases,
-        &title,
-    )
-    .map_err(|e| draw_err(&svg, e))?;
+    draw_heatmap(SVGBackend::new(&svg, (1500, 800)).into_drawing_area(), m, &phases, &title)
+        .map_err(|e| draw_err(&svg, e))?;
     let png = dir.join("heatmap.png");
-    draw_heatmap(
-        BitMapBackend::new(&png, (1500, 800)).into_drawing_area(),
-        m,
-        &phases,
-        &title,
-    )
-    .map_err(|e| draw_err(&png, e))?;
+    draw_heatmap(BitMapBackend::new(&png, (1500, 800)).into_drawing_area(), m, &phases, &title)
+        .map_err(|e| draw_err(&png, e))?;
     Ok(())
 }
 
@@ -383,50 +290,23 @@ fn draw_curves<DB: DrawingBackend>(
     label: &str,
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let kmax = r
-        .forward
-        .iter()
-        .map(|s| s.cameras.len())
-        .max()
-        .unwrap_or(1)
-        .max(1);
-    let ymax = r
-        .reverse
-        .iter()
-        .map(|s| s.adi)
-        .filter(|v| v.is_finite())
-        .fold(1.0f64, f64::max)
-        .min(3.0)
-        * 100.0;
+    let kmax = r.forward.iter().map(|s| s.cameras.len()).max().unwrap_or(1).max(1);
+    let ymax = r.reverse.iter().map(|s| s.adi).filter(|v| v.is_finite()).fold(1.0f64, f64::max).min(3.0) * 100.0;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!("Forward (AII) and reverse (ADI) pass ({label})"),
-            ("sans-serif", 20),
-        )
+        .caption(format!("Forward (AII) and reverse (ADI) pass ({label})"), ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(48)
         .build_cartesian_2d(0.5..kmax as f64 + 0.5, 0.0..ymax.max(100.0) * 1.05)
         .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc("cameras")
-        .y_desc("index (%)")
-        .draw()
-        .map_err(|e| e.to_string())?;
-    let fw: Vec<(f64, f64)> = r
-        .forward
-        .iter()
-        .map(|s| (s.cameras.len() as f64, 100.0 * s.aii))
-        .collect();
+    chart.configure_mesh().x_desc("cameras").y_desc("index (%)").draw().map_err(|e| e.to_string())?;
+    let fw: Vec<(f64, f64)> = r.forward.iter().map(|s| (s.cameras.len() as f64, 100.0 * s.aii)).collect();
     chart
         .draw_series(LineSeries::new(fw.clone(), BLUE.stroke_width(2)))
         .map_err(|e| e.to_string())?
         .label("AII (forward)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
-    chart
-        .draw_series(fw.iter().map(|&p| Circle::new(p, 4, BLUE.filled())))
-        .map_err(|e| e.to_string())?;
+    chart.draw_series(fw.iter().map(|&p| Circle::new(p, 4, BLUE.filled()))).map_err(|e| e.to_string())?;
     let rv: Vec<(f64, f64)> = r
         .reverse
         .iter()
@@ -438,59 +318,31 @@ fn draw_curves<DB: DrawingBackend>(
         .map_err(|e| e.to_string())?
         .label("ADI (reverse)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
-    chart
-        .draw_series(rv.iter().map(|&p| Circle::new(p, 4, RED.filled())))
-        .map_err(|e| e.to_string())?;
+    chart.draw_series(rv.iter().map(|&p| Circle::new(p, 4, RED.filled()))).map_err(|e| e.to_string())?;
     let fs = r.forward_stop.cameras.len() as f64;
     let rs = r.reverse_stop.cameras.len() as f64;
     chart
-        .draw_series(std::iter::once(PathElement::new(
-            vec![(fs, 0.0), (fs, 100.0)],
-            BLUE.mix(0.4),
-        )))
+        .draw_series(std::iter::once(PathElement::new(vec![(fs, 0.0), (fs, 100.0)], BLUE.mix(0.4))))
         .map_err(|e| e.to_string())?;
     chart
-        .draw_series(std::iter::once(PathElement::new(
-            vec![(rs, 0.0), (rs, 100.0)],
-            RED.mix(0.4),
-        )))
+        .draw_series(std::iter::once(PathElement::new(vec![(rs, 0.0), (rs, 100.0)], RED.mix(0.4))))
         .map_err(|e| e.to_string())?;
-    chart
-        .configure_series_labels()
-        .background_style(WHITE)
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| e.to_string())?;
+    chart.configure_series_labels().background_style(WHITE).border_style(BLACK).draw().map_err(|e| e.to_string())?;
     root.present().map_err(|e| e.to_string())
 }
 
 /// Writes the AII/ADI curves (`passes.svg`, `passes.png`).
 pub fn write_curves(dir: &Path, r: &SelectReport, label: &str) -> Result<(), SelectionError> {
     let svg = dir.join("passes.svg");
-    draw_curves(
-        SVGBackend::new(&svg, (900, 560)).into_drawing_area(),
-        r,
-        label,
-    )
-    .map_err(|e| draw_err(&svg, e))?;
+    draw_curves(SVGBackend::new(&svg, (900, 560)).into_drawing_area(), r, label).map_err(|e| draw_err(&svg, e))?;
     let png = dir.join("passes.png");
-    draw_curves(
-        BitMapBackend::new(&png, (900, 560)).into_drawing_area(),
-        r,
-        label,
-    )
-    .map_err(|e| draw_err(&png, e))?;
+    draw_curves(BitMapBackend::new(&png, (900, 560)).into_drawing_area(), r, label).map_err(|e| draw_err(&png, e))?;
     Ok(())
 }
 
 /// The chosen layout as a rig-configuration fragment (`[[camera]]` tables
 /// with `id`, `angle_deg`, `height_m`, `radius_m`).
-pub fn layout_toml(
-    m: &ScoreMatrix,
-    cameras: &[String],
-    radius_m: f64,
-    provenance: &[String],
-) -> String {
+pub fn layout_toml(m: &ScoreMatrix, cameras: &[String], radius_m: f64, provenance: &[String]) -> String {
     let mut s = String::from("# Camera layout chosen by gaitstage select (layout fragment v1).\n");
     for p in provenance {
         s.push_str(&format!("# {p}\n"));
@@ -513,9 +365,6 @@ pub fn layout_toml(
 
 /// MSE of a named set (for reporting).
 pub fn mse_of(m: &ScoreMatrix, names: &[String]) -> f64 {
-    let idx: Vec<usize> = names
-        .iter()
-        .filter_map(|n| m.cameras.iter().position(|c| c == n))
-        .collect();
+    let idx: Vec<usize> = names.iter().filter_map(|n| m.cameras.iter().position(|c| c == n)).collect();
     mse(m, &idx)
 }

@@ -37,13 +37,11 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 /// A label for every output of this model.
-pub const SYNTHETIC_LABEL: &str =
-    "SYNTHETIC reconstruction model (gaitrig sim::recon v1), not a real ARA";
+pub const SYNTHETIC_LABEL: &str = "SYNTHETIC reconstruction model (gaitrig sim::recon v1), not a real ARA";
 
 fn rng_for(seed: u64, camera: usize, frame: usize) -> rand_chacha::ChaCha8Rng {
-    let s = seed
-        ^ (camera as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (frame as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    let s =
+        seed ^ (camera as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (frame as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
     rand_chacha::ChaCha8Rng::seed_from_u64(s)
 }
 
@@ -64,14 +62,7 @@ pub fn reconstruct(
     camera_index: usize,
     frame: usize,
 ) -> ActorMesh {
-    reconstruct_from(
-        &actor.mesh_at(t),
-        &actor.keypoints_at(t),
-        camera,
-        seed,
-        camera_index,
-        frame,
-    )
+    reconstruct_from(&actor.mesh_at(t), &actor.keypoints_at(t), camera, seed, camera_index, frame)
 }
 
 /// [`reconstruct`] from a ground-truth mesh and its keypoints.
@@ -97,11 +88,7 @@ pub fn reconstruct_from(
         nalgebra::center(&k, &a)
     };
     let (cl, cr) = (leg_c(Side::Left), leg_c(Side::Right));
-    let far = if (cl - c).norm() > (cr - c).norm() {
-        Side::Left
-    } else {
-        Side::Right
-    };
+    let far = if (cl - c).norm() > (cr - c).norm() { Side::Left } else { Side::Right };
     let between = cl - cr;
     // Overlap: 1 when one leg is straight behind the other along the ray.
     let overlap = (between.normalize().dot(&ray)).abs().powi(2);
@@ -109,8 +96,7 @@ pub fn reconstruct_from(
     let spread_along_ray = between.dot(&ray).abs();
     // Elevation of the camera over the feet and the knees.
     let elev = |p: &Point3<f64>| ((c.z - p.z) / ((c - p).xy().norm()).max(1e-6)).atan();
-    let foot_elev =
-        0.5 * (elev(&kp[Keypoint::LAnkle.index()]) + elev(&kp[Keypoint::RAnkle.index()]));
+    let foot_elev = 0.5 * (elev(&kp[Keypoint::LAnkle.index()]) + elev(&kp[Keypoint::RAnkle.index()]));
     let shank_elev = 0.5 * (elev(&cl) + elev(&cr));
     // Per-part rigid offsets.
     let parts = [
@@ -160,11 +146,7 @@ pub fn reconstruct_from(
         if swap && let Some(s) = leg_of(*part) {
             p.x += if s == Side::Left { -dx } else { dx };
         }
-        p += Vector3::new(
-            n01.sample(&mut noise_rng),
-            n01.sample(&mut noise_rng),
-            n01.sample(&mut noise_rng),
-        ) * 0.003;
+        p += Vector3::new(n01.sample(&mut noise_rng), n01.sample(&mut noise_rng), n01.sample(&mut noise_rng)) * 0.003;
         *v = p;
     }
     out

@@ -64,13 +64,7 @@ pub struct SimOptions {
 
 impl Default for SimOptions {
     fn default() -> Self {
-        SimOptions {
-            seed: 1,
-            params: ActorParams::default(),
-            stride: 4,
-            cameras: Vec::new(),
-            mesh_cameras: Vec::new(),
-        }
+        SimOptions { seed: 1, params: ActorParams::default(), stride: 4, cameras: Vec::new(), mesh_cameras: Vec::new() }
     }
 }
 
@@ -90,17 +84,9 @@ pub fn event_keyframes(actor: &Actor) -> Vec<EventFrame> {
 }
 
 /// Computes the synthetic score matrix.
-pub fn score_matrix(
-    actor: &Actor,
-    grid: &[Candidate],
-    opt: &SimOptions,
-) -> Result<ScoreMatrix, SimError> {
+pub fn score_matrix(actor: &Actor, grid: &[Candidate], opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
     let times = actor.keyframe_times();
-    let cams: Vec<usize> = if opt.cameras.is_empty() {
-        (0..grid.len()).collect()
-    } else {
-        opt.cameras.clone()
-    };
+    let cams: Vec<usize> = if opt.cameras.is_empty() { (0..grid.len()).collect() } else { opt.cameras.clone() };
     let copt = C2cOptions::default();
     struct Frame {
         gt: super::actor::ActorMesh,
@@ -114,45 +100,27 @@ pub fn score_matrix(
         .map(|(f, &t)| {
             let gt = actor.mesh_at(t);
             let kp = actor.keypoints_at(t);
-            let reference =
-                Reference::new(&gt.mesh.vertices).map_err(|source| SimError::Metric {
-                    camera: "(ground truth)".into(),
-                    frame: f + 1,
-                    source,
-                })?;
-            Ok(Frame {
-                filter: RegionFilter::from_keypoints(Region::Subischial, &kp),
-                gt,
-                kp,
-                reference,
+            let reference = Reference::new(&gt.mesh.vertices).map_err(|source| SimError::Metric {
+                camera: "(ground truth)".into(),
+                frame: f + 1,
+                source,
+            })?;
+            Ok(Frame { filter: RegionFilter::from_keypoints(Region::Subischial, &kp), gt, kp, reference })
+        })
+        .collect::<Result<_, SimError>>()?;
+    let pairs: Vec<(usize, usize)> = cams.iter().flat_map(|&c| (0..times.len()).map(move |f| (c, f))).collect();
+    let vals: Vec<f64> =
+        pairs
+            .par_iter()
+            .map(|&(ci, f)| {
+                let fr = &frames[f];
+                let rec = reconstruct_from(&fr.gt, &fr.kp, &grid[ci].camera, opt.seed, ci, f);
+                let pts: Vec<_> = rec.mesh.vertices.iter().step_by(opt.stride.max(1)).copied().collect();
+                c2c_region(&pts, &fr.reference, &fr.filter, &copt)
+                    .map(|s| s.mean_mm)
+                    .map_err(|source| SimError::Metric { camera: grid[ci].name.clone(), frame: f + 1, source })
             })
-        })
-        .collect::<Result<_, SimError>>()?;
-    let pairs: Vec<(usize, usize)> = cams
-        .iter()
-        .flat_map(|&c| (0..times.len()).map(move |f| (c, f)))
-        .collect();
-    let vals: Vec<f64> = pairs
-        .par_iter()
-        .map(|&(ci, f)| {
-            let fr = &frames[f];
-            let rec = reconstruct_from(&fr.gt, &fr.kp, &grid[ci].camera, opt.seed, ci, f);
-            let pts: Vec<_> = rec
-                .mesh
-                .vertices
-                .iter()
-                .step_by(opt.stride.max(1))
-                .copied()
-                .collect();
-            c2c_region(&pts, &fr.reference, &fr.filter, &copt)
-                .map(|s| s.mean_mm)
-                .map_err(|source| SimError::Metric {
-                    camera: grid[ci].name.clone(),
-                    frame: f + 1,
-                    source,
-                })
-        })
-        .collect::<Result<_, SimError>>()?;
+            .collect::<Result<_, SimError>>()?;
     let scores: Vec<Vec<f64>> = vals.chunks(times.len()).map(<[f64]>::to_vec).collect();
     Ok(ScoreMatrix::new(
         cams.iter().map(|&c| grid[c].name.clone()).collect(),
@@ -175,25 +143,16 @@ pub fn provenance(opt: &SimOptions) -> Vec<String> {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), SimError> {
-    std::fs::write(path, text).map_err(|source| SimError::Io {
-        source,
-        path: path.display().to_string(),
-    })
+    std::fs::write(path, text).map_err(|source| SimError::Io { source, path: path.display().to_string() })
 }
 
 /// Runs the whole simulation into `out`.
 pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
-    std::fs::create_dir_all(out).map_err(|source| SimError::Io {
-        source,
-        path: out.display().to_string(),
-    })?;
+    std::fs::create_dir_all(out).map_err(|source| SimError::Io { source, path: out.display().to_string() })?;
     let actor = Actor::new(opt.params)?;
     let grid = candidate_grid();
     let gt_dir = out.join("ground_truth");
-    std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io {
-        source,
-        path: gt_dir.display().to_string(),
-    })?;
+    std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io { source, path: gt_dir.display().to_string() })?;
     let mut kp_csv = String::from("frame,time_s,name,x,y,z\n");
     for (f, &t) in actor.keyframe_times().iter().enumerate() {
         let m = actor.mesh_at(t);
@@ -205,14 +164,7 @@ pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
         let kp = actor.keypoints_at(t);
         for k in Keypoint::ALL {
             let p = kp[k.index()];
-            kp_csv.push_str(&format!(
-                "{},{t:.6},{},{:.6},{:.6},{:.6}\n",
-                f + 1,
-                k.name(),
-                p.x,
-                p.y,
-                p.z
-            ));
+            kp_csv.push_str(&format!("{},{t:.6},{},{:.6},{:.6},{:.6}\n", f + 1, k.name(), p.x, p.y, p.z));
         }
     }
     write(&gt_dir.join("keypoints.csv"), &kp_csv)?;
@@ -222,10 +174,7 @@ pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
     write(&out.join("scores.csv"), &m.to_csv(&provenance(opt)))?;
     if !opt.mesh_cameras.is_empty() {
         let rd = out.join("reconstructed");
-        std::fs::create_dir_all(&rd).map_err(|source| SimError::Io {
-            source,
-            path: rd.display().to_string(),
-        })?;
+        std::fs::create_dir_all(&rd).map_err(|source| SimError::Io { source, path: rd.display().to_string() })?;
         for name in &opt.mesh_cameras {
             let Some(ci) = grid.iter().position(|c| &c.name == name) else {
                 continue;

@@ -1,10 +1,10 @@
 //! `gaitctl`: what the operator types to run the rig.
 
-mod cameras;
 mod calibrate;
+mod cameras;
 mod demo;
-mod record;
 mod fakecam;
+mod record;
 mod sync;
 
 use anyhow::{Result, bail};

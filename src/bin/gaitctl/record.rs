@@ -97,10 +97,7 @@ pub fn replay(a: ReplayArgs, config_path: &std::path::Path) -> Result<()> {
         (false, None) => Pace::Speed(1.0),
     };
     let (prefix, sizing) = match config::load(config_path) {
-        Ok(c) => (
-            c.publish.service_prefix.clone(),
-            ServiceSizing::from_config(&c.publish),
-        ),
+        Ok(c) => (c.publish.service_prefix.clone(), ServiceSizing::from_config(&c.publish)),
         Err(_) => {
             let p = config::PublishSection::default();
             (p.service_prefix.clone(), ServiceSizing::from_config(&p))
@@ -108,24 +105,12 @@ pub fn replay(a: ReplayArgs, config_path: &std::path::Path) -> Result<()> {
     };
     let prefix = a.service_prefix.unwrap_or(prefix);
     let clock: SharedClock = Arc::new(SystemClock);
-    let file = ReplayFile::open(
-        &a.file,
-        ReplayOptions {
-            pace,
-            looping: a.looping,
-            verify: !a.no_verify,
-        },
-        clock,
-    )?;
+    let file = ReplayFile::open(&a.file, ReplayOptions { pace, looping: a.looping, verify: !a.no_verify }, clock)?;
     let cams = file.camera_ids();
     if cams.is_empty() {
         bail!("the recording has no camera frames: {}", a.file.display());
     }
-    eprintln!(
-        "replaying {} cameras ({}) on {prefix}/cam/<id>/mjpeg",
-        cams.len(),
-        cams.join(", ")
-    );
+    eprintln!("replaying {} cameras ({}) on {prefix}/cam/<id>/mjpeg", cams.len(), cams.join(", "));
     let report = publish::publish_recording(&file, &prefix, sizing, &AtomicBool::new(false))
         .with_context(|| format!("replay of {}", a.file.display()))?;
     if a.json {

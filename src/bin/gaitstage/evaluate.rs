@@ -26,28 +26,15 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let region = Region::from_name(&a.region).with_context(|| {
-        format!(
-            "--region must be full, subischial or foot, not {:?}",
-            a.region
-        )
-    })?;
+    let region = Region::from_name(&a.region)
+        .with_context(|| format!("--region must be full, subischial or foot, not {:?}", a.region))?;
     let comp = read_mesh(&a.mesh)?;
     let refm = read_mesh(&a.reference)?;
     let filter = RegionFilter::from_extent(region, &refm.vertices);
-    let r = Reference::new(&refm.vertices)
-        .with_context(|| format!("reference {}", a.reference.display()))?;
+    let r = Reference::new(&refm.vertices).with_context(|| format!("reference {}", a.reference.display()))?;
     let t0 = std::time::Instant::now();
-    let s = c2c_region(
-        &comp.vertices,
-        &r,
-        &filter,
-        &C2cOptions {
-            k: a.k,
-            ..C2cOptions::default()
-        },
-    )
-    .with_context(|| format!("comparing {}", a.mesh.display()))?;
+    let s = c2c_region(&comp.vertices, &r, &filter, &C2cOptions { k: a.k, ..C2cOptions::default() })
+        .with_context(|| format!("comparing {}", a.mesh.display()))?;
     let secs = t0.elapsed().as_secs_f64();
     if a.json {
         let mut v = serde_json::to_value(s)?;

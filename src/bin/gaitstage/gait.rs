@@ -48,31 +48,16 @@ pub struct GaitArgs {
 
 /// Runs the analysis and writes the report.
 pub fn run(a: GaitArgs) -> anyhow::Result<()> {
-    let conv = Convention {
-        up: a.up,
-        forward: a.forward,
-        units: a.units,
-        fps: a.fps,
-    };
-    let is_c3d = a
-        .keypoints
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("c3d"));
-    let loaded = if is_c3d {
-        input::read_c3d(&a.keypoints, &conv)?
-    } else {
-        input::read_keypoints_csv(&a.keypoints, &conv)?
-    };
+    let conv = Convention { up: a.up, forward: a.forward, units: a.units, fps: a.fps };
+    let is_c3d = a.keypoints.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d"));
+    let loaded =
+        if is_c3d { input::read_c3d(&a.keypoints, &conv)? } else { input::read_keypoints_csv(&a.keypoints, &conv)? };
     let normative = match a.normative.as_str() {
         "free" | "slow" | "fast" => Normative::builtin(&a.normative)?,
         file => Normative::read(file.as_ref())?,
     };
-    let mut opts = Options {
-        belt_speed: a.belt_speed,
-        normative,
-        pelvic_tilt_deg: a.pelvic_tilt,
-        ..Options::default()
-    };
+    let mut opts =
+        Options { belt_speed: a.belt_speed, normative, pelvic_tilt_deg: a.pelvic_tilt, ..Options::default() };
     opts.footprint.contact_height_m = a.contact_height;
     let mut problems = loaded.problems;
     let footprints = match &a.meshes {
@@ -88,35 +73,21 @@ pub fn run(a: GaitArgs) -> anyhow::Result<()> {
     for p in &analysis.problems {
         eprintln!("warning: {p}");
     }
-    let written = report::write_all(
-        &analysis,
-        Sources {
-            keypoints: &a.keypoints,
-            meshes: a.meshes.as_deref(),
-        },
-        &a.out,
-    )
-    .with_context(|| format!("writing the report into {}", a.out.display()))?;
+    let written =
+        report::write_all(&analysis, Sources { keypoints: &a.keypoints, meshes: a.meshes.as_deref() }, &a.out)
+            .with_context(|| format!("writing the report into {}", a.out.display()))?;
     let pr = &analysis.params;
     println!(
         "events: {} ({:?}); cycles: {}; cadence: {}; step length: {}; belt speed {:.3} m/s ({:?})",
         analysis.events.events.len(),
         analysis.events.method,
         analysis.cycles.len(),
-        pr.cadence_steps_per_min
-            .map_or("-".into(), |c| format!("{c:.1} steps/min")),
-        pr.step_length_m
-            .both
-            .map_or("-".into(), |s| format!("{:.3} m", s.mean)),
+        pr.cadence_steps_per_min.map_or("-".into(), |c| format!("{c:.1} steps/min")),
+        pr.step_length_m.both.map_or("-".into(), |s| format!("{:.3} m", s.mean)),
         pr.belt_speed_m_s,
         pr.belt_speed_source
     );
-    println!(
-        "problems: {}; wrote {} files into {}",
-        analysis.problems.len(),
-        written.len(),
-        a.out.display()
-    );
+    println!("problems: {}; wrote {} files into {}", analysis.problems.len(), written.len(), a.out.display());
     Ok(())
 }
 
@@ -140,16 +111,13 @@ mod gait_meshes {
         let (files, p) = md.match_trial(trial);
         problems.extend(p);
         let bar = ProgressBar::new(trial.frames.len() as u64);
-        if let Ok(style) =
-            ProgressStyle::with_template("footprints {bar:40} {pos}/{len} meshes {elapsed}")
-        {
+        if let Ok(style) = ProgressStyle::with_template("footprints {bar:40} {pos}/{len} meshes {elapsed}") {
             bar.set_style(style);
         }
         let (fp, p) = report::footprint_curves(trial, &opts.footprint, |i| {
             bar.inc(1);
             match &files[i] {
-                Some(path) => meshes::load_mesh(path, trial.frames[i].frame, to_world)
-                    .map(|m| Some((m, path.clone()))),
+                Some(path) => meshes::load_mesh(path, trial.frames[i].frame, to_world).map(|m| Some((m, path.clone()))),
                 None => Ok(None),
             }
         });

@@ -8,7 +8,11 @@ mod simulate;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "gaitstage", version, about = "gaitrig offline stage: simulation, mesh scoring, camera selection, gait analysis")]
+#[command(
+    name = "gaitstage",
+    version,
+    about = "gaitrig offline stage: simulation, mesh scoring, camera selection, gait analysis"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

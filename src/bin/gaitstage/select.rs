@@ -37,53 +37,25 @@ pub struct Args {
 
 fn comments(path: &PathBuf) -> Vec<String> {
     std::fs::read_to_string(path)
-        .map(|t| {
-            t.lines()
-                .filter_map(|l| {
-                    l.trim_start()
-                        .strip_prefix('#')
-                        .map(|c| c.trim().to_string())
-                })
-                .collect()
-        })
+        .map(|t| t.lines().filter_map(|l| l.trim_start().strip_prefix('#').map(|c| c.trim().to_string())).collect())
         .unwrap_or_default()
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let m = ScoreMatrix::read_csv(&a.scores)?;
     let events = read_events_csv(&a.events, m.frames())?;
-    let rev = a
-        .reverse_scores
-        .as_ref()
-        .map(|p| ScoreMatrix::read_csv(p))
-        .transpose()?;
+    let rev = a.reverse_scores.as_ref().map(|p| ScoreMatrix::read_csv(p)).transpose()?;
     let prov = comments(&a.scores);
-    let label = if prov.iter().any(|c| c.contains("SYNTHETIC")) {
-        "SYNTHETIC scores"
-    } else {
-        "measured scores"
-    };
-    let r = select_run(
-        &m,
-        &events,
-        rev.as_ref(),
-        a.aii_step,
-        a.adi_max,
-        &Limits {
-            max_nodes: a.max_nodes,
-        },
-        prov.clone(),
-    )?;
+    let label = if prov.iter().any(|c| c.contains("SYNTHETIC")) { "SYNTHETIC scores" } else { "measured scores" };
+    let r =
+        select_run(&m, &events, rev.as_ref(), a.aii_step, a.adi_max, &Limits { max_nodes: a.max_nodes }, prov.clone())?;
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         write_heatmap(dir, &m, &events, label)?;
         write_curves(dir, &r, label)?;
         let radius = 2.5;
-        std::fs::write(
-            dir.join("layout.toml"),
-            layout_toml(&m, &r.reverse_stop.cameras, radius, &prov),
-        )
-        .with_context(|| format!("writing {}", dir.join("layout.toml").display()))?;
+        std::fs::write(dir.join("layout.toml"), layout_toml(&m, &r.reverse_stop.cameras, radius, &prov))
+            .with_context(|| format!("writing {}", dir.join("layout.toml").display()))?;
         std::fs::write(dir.join("select.json"), serde_json::to_string_pretty(&r)?)
             .with_context(|| format!("writing {}", dir.join("select.json").display()))?;
     }
@@ -112,19 +84,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 100.0 * s.adi
             );
         }
-        println!(
-            "reverse stop: {} cameras: {}",
-            r.reverse_stop.cameras.len(),
-            r.reverse_stop.cameras.join(" ")
-        );
+        println!("reverse stop: {} cameras: {}", r.reverse_stop.cameras.len(), r.reverse_stop.cameras.join(" "));
         for o in &r.optimal {
             println!(
                 "optimal k={:2} MSE {:10.1} mm^2 proven {} greedy gap {} ({} nodes, {:.2} s)",
                 o.k,
                 o.mse,
                 o.proven,
-                o.greedy_gap
-                    .map_or("-".to_string(), |g| format!("{:.2} %", 100.0 * g)),
+                o.greedy_gap.map_or("-".to_string(), |g| format!("{:.2} %", 100.0 * g)),
                 o.nodes,
                 o.seconds
             );

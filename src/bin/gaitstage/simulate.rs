@@ -16,11 +16,7 @@ pub struct Args {
     #[arg(long)]
     meshes: bool,
     /// Cameras whose reconstructed meshes --meshes writes.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "a000_h0.4,a090_h0.4,a180_h0.4,a270_h0.4"
-    )]
+    #[arg(long, value_delimiter = ',', default_value = "a000_h0.4,a090_h0.4,a180_h0.4,a270_h0.4")]
     mesh_cameras: Vec<String>,
 }
 
