@@ -158,8 +158,6 @@ impl Renderer {
     /// Renders the actor over the lab and returns the frame (valid until the
     /// next call). `noise_seed` varies the sensor noise per frame.
     pub fn render(&mut self, actor: &ActorMesh, noise_seed: u64) -> &Canvas {
-        let w = self.frame.width;
-        let h = self.frame.height;
         self.frame.rgb.copy_from_slice(&self.background.rgb);
         self.frame.depth.copy_from_slice(&self.background.depth);
         let cam = self.camera;
@@ -189,7 +187,6 @@ impl Renderer {
             raster_triangle(&mut self.frame, [pa, pb, pc], [shade[a], shade[b], shade[c]]);
         }
         add_noise(&mut self.frame.rgb, noise_seed);
-        let _ = (w, h);
         &self.frame
     }
 }
