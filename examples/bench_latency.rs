@@ -7,7 +7,7 @@
 //! Run by `tools/bench`; alone: `cargo run --release --example bench_latency -- --seconds 30`.
 
 use gaitrig::clock::{Clock, MonoNs, SharedClock, SystemClock};
-use gaitrig::publish::monitor::{Monitor, MonitorOptions};
+use gaitrig::publish::monitor::{Monitor, MonitorOptions, Wait};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -72,7 +72,7 @@ fn raw_publisher(service: &str, payload: usize, rate: f64, seconds: f64) -> Resu
     Ok(())
 }
 
-fn baseline(payload: usize, rate: f64, seconds: f64) -> Result<Vec<u64>, Box<dyn std::error::Error>> {
+fn baseline(payload: usize, rate: f64, seconds: f64, wait: Wait) -> Result<Vec<u64>, Box<dyn std::error::Error>> {
     let service = format!("gaitrig-bench-raw-{}", std::process::id());
     let mut child = Command::new(std::env::current_exe()?)
         .args(["--raw-publisher", &service, "--payload", &payload.to_string(), "--rate", &rate.to_string()])
@@ -93,10 +93,17 @@ fn baseline(payload: usize, rate: f64, seconds: f64) -> Result<Vec<u64>, Box<dyn
     let listener = node.service_builder(&name).event().open_or_create()?.listener_builder().create()?;
     let mut lat = Vec::with_capacity((rate * seconds) as usize + 16);
     while child.try_wait()?.is_none() {
-        listener.timed_wait(|_| {}, Duration::from_millis(50))?;
+        if wait == Wait::Event {
+            listener.timed_wait(|_| {}, Duration::from_millis(50))?;
+        }
+        let mut got = false;
         while let Some(s) = sub.receive()? {
             let now = clock.now().0;
             lat.push(now.saturating_sub(*s.user_header()));
+            got = true;
+        }
+        if !got && wait == Wait::Spin {
+            std::thread::yield_now();
         }
     }
     Ok(lat)
@@ -145,43 +152,65 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         std::thread::sleep(Duration::from_millis(200));
     }
 
-    // The mean payload of the synthetic cycle sets the baseline's payload size.
+    // Each wait mode in turn: the subscriber asleep on the publisher's event
+    // (a wake-up per frame), then one thread polling all seven subscribers.
     let clock: SharedClock = Arc::new(SystemClock);
     let per_cam = (seconds as usize) * 61;
-    let monitor = Monitor::start(
-        &prefix,
-        &ids,
-        MonitorOptions { keep_latencies: Some(per_cam), keep_timestamps: false, buffer: cfg.publish.subscriber_buffer },
-        clock.clone(),
-    )?;
-    gaitrig::control::client::request(
-        &socket,
-        &gaitrig::control::Request::Start { record: None },
-        Duration::from_secs(30),
-    )?;
-    let started = clock.now();
-    clock.sleep_until(MonoNs(started.0 + seconds * 1_000_000_000));
-    gaitrig::control::client::request(&socket, &gaitrig::control::Request::Stop, Duration::from_secs(30))?;
-    std::thread::sleep(Duration::from_millis(200));
-    let reports = monitor.finish()?;
+    let mut runs = Vec::new();
+    for wait in [Wait::Event, Wait::Spin] {
+        let monitor = Monitor::start(
+            &prefix,
+            &ids,
+            MonitorOptions {
+                keep_latencies: Some(per_cam),
+                keep_timestamps: false,
+                buffer: cfg.publish.subscriber_buffer,
+                wait,
+            },
+            clock.clone(),
+        )?;
+        gaitrig::control::client::request(
+            &socket,
+            &gaitrig::control::Request::Start { record: None },
+            Duration::from_secs(30),
+        )?;
+        let started = clock.now();
+        clock.sleep_until(MonoNs(started.0 + seconds * 1_000_000_000));
+        gaitrig::control::client::request(&socket, &gaitrig::control::Request::Stop, Duration::from_secs(30))?;
+        std::thread::sleep(Duration::from_millis(200));
+        runs.push((wait, monitor.finish()?));
+    }
     let _ = gaitrig::control::client::request(&socket, &gaitrig::control::Request::Shutdown, Duration::from_secs(10));
     let _ = child.wait();
-    let payload =
-        reports.iter().filter_map(|r| r.sample_payload.as_ref().map(|p| p.len())).sum::<usize>() / reports.len().max(1);
-    let all: Vec<u64> = reports.iter().flat_map(|r| r.latencies_ns.iter().copied()).collect();
-    let gaps: u64 = reports.iter().map(|r| r.sequence_gaps).sum();
 
-    let rate = 60.0 * ids.len() as f64;
-    let base = baseline(payload, rate, (seconds as f64 / 2.0).max(5.0))?;
-    let (b50, b99, _) = summary(&format!("baseline: bare iceoryx2, {} KB at {rate:.0} Hz", payload / 1000), base);
-    let (g50, g99, gmax) = summary(&format!("gaitd: {} synthetic cameras x 60 fps", ids.len()), all);
-    println!(
-        "ratio gaitd/baseline: p50 {:.2}, p99 {:.2}",
-        g50 as f64 / b50.max(1) as f64,
-        g99 as f64 / b99.max(1) as f64
-    );
-    println!("goal: gaitd p99 < 100 us -> {}", if g99 < 100_000 { "met" } else { "NOT met" });
-    println!("sequence gaps seen by the subscriber: {gaps}; max latency {:.1} us", gmax as f64 / 1e3);
+    let mut met = true;
+    for (wait, reports) in runs {
+        // The mean payload of the synthetic cycle sets the baseline's payload size.
+        let payload = reports.iter().filter_map(|r| r.sample_payload.as_ref().map(|p| p.len())).sum::<usize>()
+            / reports.len().max(1);
+        let all: Vec<u64> = reports.iter().flat_map(|r| r.latencies_ns.iter().copied()).collect();
+        let gaps: u64 = reports.iter().map(|r| r.sequence_gaps).sum();
+        let rate = 60.0 * ids.len() as f64;
+        let base = baseline(payload, rate, (seconds as f64 / 2.0).max(5.0), wait)?;
+        let mode = match wait {
+            Wait::Event => "event wake-up",
+            Wait::Spin => "polling subscriber",
+        };
+        println!("-- {mode}");
+        let (b50, b99, _) = summary(&format!("baseline: bare iceoryx2, {} KB at {rate:.0} Hz", payload / 1000), base);
+        let (g50, g99, gmax) = summary(&format!("gaitd: {} synthetic cameras x 60 fps", ids.len()), all);
+        println!(
+            "ratio gaitd/baseline: p50 {:.2}, p99 {:.2}",
+            g50 as f64 / b50.max(1) as f64,
+            g99 as f64 / b99.max(1) as f64
+        );
+        println!("goal: gaitd p99 < 100 us -> {}", if g99 < 100_000 { "met" } else { "NOT met" });
+        println!("sequence gaps seen by the subscriber: {gaps}; max latency {:.1} us", gmax as f64 / 1e3);
+        met &= g99 < 100_000 && gaps == 0;
+    }
     let _ = std::fs::remove_dir_all(&dir);
+    if !met {
+        println!("(the p99 goal or zero gaps was not met in at least one mode)");
+    }
     Ok(())
 }

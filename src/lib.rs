@@ -23,4 +23,5 @@ pub mod record;
 pub mod selection;
 pub mod sim;
 pub mod source;
+pub mod stage;
 pub mod sync;

@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use gaitrig::clock::{SharedClock, SystemClock};
-use gaitrig::publish::monitor::{Monitor, MonitorOptions};
+use gaitrig::publish::monitor::{Monitor, MonitorOptions, Wait};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -28,8 +28,12 @@ fn a_separate_subscriber_gets_every_frame_of_seven_cameras_for_ten_seconds() {
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     assert_eq!(ids.len(), 7);
     let clock: SharedClock = Arc::new(SystemClock);
-    let opts =
-        MonitorOptions { keep_latencies: Some(800), keep_timestamps: true, buffer: cfg.publish.subscriber_buffer };
+    let opts = MonitorOptions {
+        keep_latencies: Some(800),
+        keep_timestamps: true,
+        buffer: cfg.publish.subscriber_buffer,
+        wait: Wait::Spin,
+    };
     let monitor = Monitor::start(&prefix, &ids, opts, clock).unwrap();
     let o = d.ctl(&["start"]);
     assert!(o.status.success(), "{}", text(&o));

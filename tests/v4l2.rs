@@ -605,8 +605,12 @@ fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
     let d = common::Gaitd::spawn(dir.path(), &config, &prefix);
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     assert_eq!(ids.len(), 7);
-    let opts =
-        MonitorOptions { keep_latencies: Some(100), keep_timestamps: true, buffer: cfg.publish.subscriber_buffer };
+    let opts = MonitorOptions {
+        keep_latencies: Some(100),
+        keep_timestamps: true,
+        buffer: cfg.publish.subscriber_buffer,
+        wait: Default::default(),
+    };
     let monitor = Monitor::start(&prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
     let o = d.ctl(&["start"]);
     assert!(o.status.success() && common::text(&o).contains("capturing from 7 cameras"), "{}", common::text(&o));
@@ -658,8 +662,12 @@ fn gaitd_marks_an_unplugged_camera_lost_and_reopens_it_while_the_others_lose_not
     let prefix = common::prefix("v4l2-unplug");
     let d = common::Gaitd::spawn(dir.path(), &config, &prefix);
     let ids: Vec<String> = vec!["cam0".into(), "cam2".into()];
-    let opts =
-        MonitorOptions { keep_latencies: Some(100), keep_timestamps: true, buffer: cfg.publish.subscriber_buffer };
+    let opts = MonitorOptions {
+        keep_latencies: Some(100),
+        keep_timestamps: true,
+        buffer: cfg.publish.subscriber_buffer,
+        wait: Default::default(),
+    };
     let monitor = Monitor::start(&prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
     assert!(d.ctl(&["start"]).status.success());
     std::thread::sleep(Duration::from_millis(1000));

@@ -22,7 +22,8 @@
 //!   r_hip 2, l_knee 4, r_knee 5, l_ankle 7, r_ankle 8; heel and toe from the
 //!   mesh's sole).
 //!
-//! A failed job (non-zero exit, missing or empty files) is retried once; a
+//! A failed job (non-zero exit, missing or empty files, or still running after
+//! the `timeout_s` of the configuration) is retried once; a
 //! second failure is reported as an [`AraFailure`] and the other jobs go on.
 //!
 //! Configuration (TOML, e.g. in the stage's config file):
@@ -30,6 +31,7 @@
 //! [ara]
 //! kind = "command"      # or "synthetic": the built-in digital actor
 //! command = ["python3", "-m", "apps.infer", "-in_dir", "{image}", "-out_dir", "{out}"]
+//! timeout_s = 600        # a job still running then is killed, and retried once
 //! ```
 //!
 //! ```
@@ -64,6 +66,14 @@ pub enum AraError {
         program: String,
         /// Why.
         source: std::io::Error,
+    },
+    /// The command ran past its time limit and was killed.
+    #[error("frame {frame}: ARA command still running after {seconds} s, killed")]
+    TimedOut {
+        /// Frame number.
+        frame: u64,
+        /// The limit, s.
+        seconds: f64,
     },
     /// The command failed.
     #[error("frame {frame}: ARA command exited with {status}; stderr: {stderr}")]
@@ -157,6 +167,9 @@ pub fn expand(args: &[String], job: &AraJob) -> Vec<String> {
 pub struct CommandAdapter {
     /// Program and arguments, with placeholders.
     pub command: Vec<String>,
+    /// A job still running after this long is killed and counts as failed
+    /// (`None`: no limit).
+    pub timeout: Option<std::time::Duration>,
 }
 
 impl AraAdapter for CommandAdapter {
@@ -164,19 +177,38 @@ impl AraAdapter for CommandAdapter {
         self.command.first().map_or("command", String::as_str)
     }
     fn run(&self, job: &AraJob) -> Result<(), AraError> {
+        use wait_timeout::ChildExt;
         let argv = expand(&self.command, job);
         let (prog, args) = argv.split_first().ok_or_else(|| AraError::Config { message: "empty command".into() })?;
-        let out = std::process::Command::new(prog)
+        // Its output goes to files in the job's directory (no pipe to fill up).
+        let io = |source, path: &Path| AraError::Io { frame: job.frame, source, path: path.into() };
+        let (out_log, err_log) = (job.out.join("ara-stdout.log"), job.out.join("ara-stderr.log"));
+        let stdout = std::fs::File::create(&out_log).map_err(|e| io(e, &out_log))?;
+        let stderr = std::fs::File::create(&err_log).map_err(|e| io(e, &err_log))?;
+        let mut child = std::process::Command::new(prog)
             .args(args)
             .stdin(std::process::Stdio::null())
-            .output()
+            .stdout(stdout)
+            .stderr(stderr)
+            .spawn()
             .map_err(|source| AraError::Spawn { frame: job.frame, program: prog.clone(), source })?;
-        if !out.status.success() {
-            let err = String::from_utf8_lossy(&out.stderr);
+        let status = match self.timeout {
+            Some(limit) => match child.wait_timeout(limit).map_err(|e| io(e, Path::new(prog)))? {
+                Some(status) => status,
+                None => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    return Err(AraError::TimedOut { frame: job.frame, seconds: limit.as_secs_f64() });
+                }
+            },
+            None => child.wait().map_err(|e| io(e, Path::new(prog)))?,
+        };
+        if !status.success() {
+            let err = std::fs::read_to_string(&err_log).unwrap_or_default();
             let tail: String = err.chars().rev().take(400).collect::<Vec<_>>().into_iter().rev().collect();
             return Err(AraError::Failed {
                 frame: job.frame,
-                status: out.status.to_string(),
+                status: status.to_string(),
                 stderr: tail.trim().to_string(),
             });
         }
@@ -221,6 +253,27 @@ pub struct AraConfig {
     /// For `command`: program and arguments with placeholders.
     #[serde(default)]
     pub command: Vec<String>,
+    /// For `command`: seconds after which a job is killed and counts as
+    /// failed (then retried once). Default 600; 0 means no limit.
+    #[serde(default)]
+    pub timeout_s: Option<f64>,
+}
+
+impl AraConfig {
+    /// The adapter this configuration describes (`actor` serves `synthetic`).
+    pub fn adapter(&self, actor: impl FnOnce() -> Result<Actor, AraError>) -> Result<Box<dyn AraAdapter>, AraError> {
+        match self.kind.as_str() {
+            "synthetic" => Ok(Box::new(SyntheticAdapter { actor: actor()? })),
+            _ => {
+                let secs = self.timeout_s.unwrap_or(600.0);
+                if !(secs.is_finite() && secs >= 0.0) {
+                    return Err(AraError::Config { message: format!("ara.timeout_s must be >= 0, got {secs}") });
+                }
+                let timeout = (secs > 0.0).then(|| std::time::Duration::from_secs_f64(secs));
+                Ok(Box::new(CommandAdapter { command: self.command.clone(), timeout }))
+            }
+        }
+    }
 }
 
 impl AraConfig {
@@ -295,7 +348,7 @@ pub fn run_jobs<F: Fn() + Sync>(
     (ok, failed)
 }
 
-/// Gathers the outputs into one mesh directory (`frame_<n>.<ext>` copies) and
+/// Gathers the outputs into one mesh directory (`frame_<n>.<ext>`, moved there) and
 /// one keypoint CSV, the inputs of `gaitstage gait`.
 pub fn stage(outputs: &[AraOutput], dir: &Path) -> Result<(PathBuf, PathBuf), AraError> {
     let meshes = dir.join("meshes");
@@ -304,7 +357,10 @@ pub fn stage(outputs: &[AraOutput], dir: &Path) -> Result<(PathBuf, PathBuf), Ar
     for o in outputs {
         let ext = o.mesh.extension().and_then(|e| e.to_str()).unwrap_or("ply");
         let dst = meshes.join(format!("frame_{:06}.{ext}", o.frame));
-        std::fs::copy(&o.mesh, &dst).map_err(|source| AraError::Io { frame: o.frame, source, path: o.mesh.clone() })?;
+        // Moved, not copied (meshes are large); a copy across filesystems.
+        std::fs::rename(&o.mesh, &dst)
+            .or_else(|_| std::fs::copy(&o.mesh, &dst).map(|_| ()))
+            .map_err(|source| AraError::Io { frame: o.frame, source, path: o.mesh.clone() })?;
         let text = std::fs::read_to_string(&o.keypoints).map_err(|source| AraError::Io {
             frame: o.frame,
             source,
@@ -343,6 +399,7 @@ printf 'o\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n' > "$out/mesh.obj"
 printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv""#;
         let cmd = CommandAdapter {
             command: vec!["sh".into(), "-c".into(), script.into(), "ara".into(), "{out}".into(), "{frame}".into()],
+            timeout: None,
         };
         let js = jobs(dir.path(), 4);
         let count = std::sync::atomic::AtomicUsize::new(0);
@@ -362,10 +419,38 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
     #[test]
     fn a_command_that_writes_nothing_is_a_missing_output() {
         let dir = tempfile::tempdir().unwrap();
-        let cmd = CommandAdapter { command: vec!["true".into()] };
+        let cmd = CommandAdapter { command: vec!["true".into()], timeout: None };
         let (ok, failed) = run_jobs(&cmd, &jobs(dir.path(), 1), || {});
         assert!(ok.is_empty());
         assert!(failed[0].error.to_string().contains("no mesh.ply or mesh.obj"), "{}", failed[0].error);
+    }
+
+    #[test]
+    fn a_hung_command_is_killed_at_its_timeout_and_the_other_jobs_go_on() {
+        let dir = tempfile::tempdir().unwrap();
+        // Frame 1 hangs; the others write their files at once.
+        let script = r#"out="$1"; f="$2"
+if [ "$f" = 1 ]; then exec sleep 600; fi
+printf 'o\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n' > "$out/mesh.obj"
+printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv""#;
+        let cfg = AraConfig {
+            kind: "command".into(),
+            command: vec!["sh".into(), "-c".into(), script.into(), "ara".into(), "{out}".into(), "{frame}".into()],
+            timeout_s: Some(0.3),
+        };
+        let adapter = cfg.adapter(|| Err(AraError::Config { message: "no actor".into() })).unwrap();
+        let (ok, failed) = run_jobs(adapter.as_ref(), &jobs(dir.path(), 3), || {});
+        assert_eq!(ok.iter().map(|o| o.frame).collect::<Vec<_>>(), vec![0, 2]);
+        assert_eq!(failed.len(), 1);
+        let msg = failed[0].error.to_string();
+        assert!(msg.contains("frame 1") && msg.contains("still running after 0.3 s"), "{msg}");
+    }
+
+    #[test]
+    fn a_negative_timeout_is_a_config_error() {
+        let c = AraConfig { kind: "command".into(), command: vec!["x".into()], timeout_s: Some(-1.0) };
+        let e = c.adapter(|| Err(AraError::Config { message: "no actor".into() })).err().unwrap();
+        assert!(e.to_string().contains("ara.timeout_s"), "{e}");
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //! decode, sequences have no gaps, timestamps strictly increase, payloads are
 //! MJPEG of the advertised size, and the latency from publish to receive.
 //! Used by `gaitctl demo`, the tests and the latency benchmark; one named
-//! thread per camera (`mon-<id>`), each woken by the publisher's event.
+//! thread per camera (`mon-<id>`), each woken by the publisher's event, or
+//! one polling thread for all of them ([`Wait::Spin`]).
 
 use super::{CameraSubscriber, PublishError};
 use crate::source::mjpeg;
@@ -48,7 +49,7 @@ pub struct StreamReport {
 #[derive(Debug)]
 pub struct Monitor {
     stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<Result<StreamReport, PublishError>>>,
+    threads: Vec<JoinHandle<Result<Vec<StreamReport>, PublishError>>>,
 }
 
 /// What to keep besides the counters.
@@ -60,10 +61,28 @@ pub struct MonitorOptions {
     pub keep_timestamps: bool,
     /// Subscriber buffer size.
     pub buffer: usize,
+    /// How the monitor waits for samples.
+    pub wait: Wait,
+}
+
+/// How a monitor waits for samples.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Wait {
+    /// One thread per camera (`mon-<id>`), each asleep on the publisher's
+    /// event until a sample arrives. Costs no CPU while idle; the latency
+    /// includes the kernel's wake-up of the thread.
+    #[default]
+    Event,
+    /// One thread (`mon-spin`) that polls every camera's subscriber in turn
+    /// and yields the CPU between empty rounds. It keeps a core busy, and
+    /// takes the wake-up out of the latency: what a low-latency client on a
+    /// dedicated core would do.
+    Spin,
 }
 
 impl Monitor {
-    /// Subscribes to each camera on its own thread.
+    /// Subscribes to each camera: on its own thread ([`Wait::Event`]), or all
+    /// on one polling thread ([`Wait::Spin`]).
     pub fn start(
         prefix: &str,
         cameras: &[String],
@@ -71,18 +90,26 @@ impl Monitor {
         clock: crate::clock::SharedClock,
     ) -> Result<Monitor, PublishError> {
         let stop = Arc::new(AtomicBool::new(false));
+        let groups: Vec<Vec<String>> = match options.wait {
+            Wait::Event => cameras.iter().map(|c| vec![c.clone()]).collect(),
+            Wait::Spin => vec![cameras.to_vec()],
+        };
         let mut threads = Vec::new();
-        let (ready_tx, ready_rx) = crossbeam_channel::bounded(cameras.len().max(1));
-        for id in cameras {
-            let (prefix, id, stop, clock, ready) =
-                (prefix.to_string(), id.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded(groups.len().max(1));
+        for group in &groups {
+            let name = match options.wait {
+                Wait::Event => format!("mon-{}", group.first().map(String::as_str).unwrap_or_default()),
+                Wait::Spin => "mon-spin".to_string(),
+            };
+            let (prefix, group, stop, clock, ready) =
+                (prefix.to_string(), group.clone(), Arc::clone(&stop), clock.clone(), ready_tx.clone());
             let h = std::thread::Builder::new()
-                .name(format!("mon-{id}"))
-                .spawn(move || watch(&prefix, &id, options, &stop, &*clock, ready))
+                .name(name)
+                .spawn(move || watch(&prefix, &group, options, &stop, &*clock, ready))
                 .map_err(|e| PublishError::Setup { detail: e.to_string(), service: cameras.join(",") })?;
             threads.push(h);
         }
-        for _ in cameras {
+        for _ in &groups {
             match ready_rx.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => return Err(e),
@@ -103,7 +130,7 @@ impl Monitor {
         let mut out = Vec::new();
         for t in self.threads {
             match t.join() {
-                Ok(r) => out.push(r?),
+                Ok(r) => out.extend(r?),
                 Err(_) => {
                     return Err(PublishError::Setup {
                         detail: "monitor thread panicked".into(),
@@ -116,77 +143,118 @@ impl Monitor {
     }
 }
 
+/// The checks of one camera's stream, fed one sample at a time.
+struct Checker {
+    report: StreamReport,
+    last_ts: Option<u64>,
+    options: MonitorOptions,
+}
+
+impl Checker {
+    fn new(id: &str, options: MonitorOptions) -> Checker {
+        let mut report = StreamReport { camera: id.to_string(), ..Default::default() };
+        if let Some(n) = options.keep_latencies {
+            report.latencies_ns.reserve(n);
+            if options.keep_timestamps {
+                report.capture_ns.reserve(n);
+            }
+        }
+        Checker { report, last_ts: None, options }
+    }
+
+    /// `now` is read before anything else is done with the sample.
+    fn sample(&mut self, now: u64, h: &super::FrameHeader, payload: &[u8]) {
+        let r = &mut self.report;
+        r.frames += 1;
+        if h.validate().is_err() {
+            r.bad_headers += 1;
+            return;
+        }
+        if self.options.keep_latencies.is_some() {
+            r.latencies_ns.push(now.saturating_sub(h.publish_mono_ns));
+        }
+        if self.options.keep_timestamps {
+            r.capture_ns.push(h.capture_mono_ns);
+        }
+        if let Some(prev) = r.last_sequence {
+            r.sequence_gaps += crate::daemon::stats::sequence_gap(Some(prev), h.sequence);
+        } else {
+            r.first_sequence = Some(h.sequence);
+        }
+        r.last_sequence = Some(h.sequence);
+        if let Some(t) = self.last_ts
+            && h.capture_mono_ns <= t
+        {
+            r.non_increasing_timestamps += 1;
+        }
+        self.last_ts = Some(h.capture_mono_ns);
+        r.reported_lost += h.lost_before as u64;
+        let ok = payload.len() == h.payload_len as usize
+            && mjpeg::looks_complete(payload)
+            && mjpeg::dimensions(payload) == Some((h.width, h.height));
+        if !ok {
+            r.bad_payloads += 1;
+        }
+        if r.sample_payload.is_none() {
+            r.sample_payload = Some(payload.to_vec());
+        }
+    }
+
+    /// Drains every sample waiting on `sub`; returns how many there were.
+    fn drain(&mut self, sub: &CameraSubscriber, clock: &dyn crate::clock::Clock) -> Result<usize, PublishError> {
+        let mut n = 0;
+        while let Some(sample) = sub.receive()? {
+            let now = clock.now().0;
+            self.sample(now, sample.user_header(), sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
 fn watch(
     prefix: &str,
-    id: &str,
+    ids: &[String],
     options: MonitorOptions,
     stop: &AtomicBool,
     clock: &dyn crate::clock::Clock,
     ready: crossbeam_channel::Sender<Result<(), PublishError>>,
-) -> Result<StreamReport, PublishError> {
+) -> Result<Vec<StreamReport>, PublishError> {
     let setup = (|| {
-        let node = super::node(&format!("monitor-{id}-{}", std::process::id()))?;
-        let sub = CameraSubscriber::open(&node, prefix, id, options.buffer.max(1))?;
-        Ok::<_, PublishError>((node, sub))
+        let node = super::node(&format!("monitor-{}-{}", ids.join("-"), std::process::id()))?;
+        let subs = ids
+            .iter()
+            .map(|id| CameraSubscriber::open(&node, prefix, id, options.buffer.max(1)))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok::<_, PublishError>((node, subs))
     })();
-    let (_node, sub) = match setup {
+    let (_node, subs) = match setup {
         Ok(v) => {
             let _ = ready.send(Ok(()));
             v
         }
         Err(e) => {
-            let _ = ready.send(Err(PublishError::Setup { detail: e.to_string(), service: id.to_string() }));
+            let _ = ready.send(Err(PublishError::Setup { detail: e.to_string(), service: ids.join(",") }));
             return Err(e);
         }
     };
-    let mut r = StreamReport { camera: id.to_string(), ..Default::default() };
-    if let Some(n) = options.keep_latencies {
-        r.latencies_ns.reserve(n);
-        if options.keep_timestamps {
-            r.capture_ns.reserve(n);
-        }
-    }
-    let mut last_ts: Option<u64> = None;
+    let mut checkers: Vec<Checker> = ids.iter().map(|id| Checker::new(id, options)).collect();
     while !stop.load(Ordering::Relaxed) {
-        sub.wait(Duration::from_millis(50))?;
-        while let Some(sample) = sub.receive()? {
-            let now = clock.now().0;
-            let h = *sample.user_header();
-            let payload = sample.payload();
-            r.frames += 1;
-            if h.validate().is_err() {
-                r.bad_headers += 1;
-                continue;
+        match (options.wait, subs.as_slice(), checkers.as_mut_slice()) {
+            (Wait::Event, [sub], [checker]) => {
+                sub.wait(Duration::from_millis(50))?;
+                checker.drain(sub, clock)?;
             }
-            if options.keep_latencies.is_some() {
-                r.latencies_ns.push(now.saturating_sub(h.publish_mono_ns));
-            }
-            if options.keep_timestamps {
-                r.capture_ns.push(h.capture_mono_ns);
-            }
-            if let Some(prev) = r.last_sequence {
-                r.sequence_gaps += crate::daemon::stats::sequence_gap(Some(prev), h.sequence);
-            } else {
-                r.first_sequence = Some(h.sequence);
-            }
-            r.last_sequence = Some(h.sequence);
-            if let Some(t) = last_ts
-                && h.capture_mono_ns <= t
-            {
-                r.non_increasing_timestamps += 1;
-            }
-            last_ts = Some(h.capture_mono_ns);
-            r.reported_lost += h.lost_before as u64;
-            let ok = payload.len() == h.payload_len as usize
-                && mjpeg::looks_complete(payload)
-                && mjpeg::dimensions(payload) == Some((h.width, h.height));
-            if !ok {
-                r.bad_payloads += 1;
-            }
-            if r.sample_payload.is_none() {
-                r.sample_payload = Some(payload.to_vec());
+            _ => {
+                let mut got = 0;
+                for (sub, checker) in subs.iter().zip(checkers.iter_mut()) {
+                    got += checker.drain(sub, clock)?;
+                }
+                if got == 0 {
+                    std::thread::yield_now();
+                }
             }
         }
     }
-    Ok(r)
+    Ok(checkers.into_iter().map(|c| c.report).collect())
 }

@@ -1,6 +1,16 @@
-//! `gaitctl demo`: the main job on the built-in synthetic rig. Starts `gaitd`
-//! on the embedded synthetic configuration, watches every camera from this
-//! separate process, shows live status, stops, and writes a summary.
+//! `gaitctl demo`: the main job on the built-in synthetic rig.
+//!
+//! 1. Calibrates the synthetic rig from rendered board views
+//!    (`gaitctl calibrate synthetic`), so that `gaitd` undistorts every frame.
+//! 2. Starts `gaitd` on the embedded synthetic configuration and records the
+//!    run (`start --record`), watching every camera from this separate
+//!    process, with live status.
+//! 3. Inspects the recording and replays it through a second `gaitd` whose
+//!    source is the recording, checking that the subscriber sees every frame.
+//! 4. Runs the offline stage on the recording (`gaitstage run`) and ends with
+//!    the gait report.
+//!
+//! It writes a summary (`summary.json`) of every step.
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -33,6 +43,21 @@ pub struct DemoArgs {
     /// Run through the real V4L2 path, against seven cameras emulated by gait-fakecam (FUSE).
     #[arg(long)]
     fakecam: bool,
+    /// Skip the calibration (no undistortion).
+    #[arg(long)]
+    no_calibrate: bool,
+    /// Board views rendered per camera for the calibration.
+    #[arg(long, default_value_t = 10)]
+    calibration_views: usize,
+    /// Capture only: no recording, replay or gait report.
+    #[arg(long)]
+    no_record: bool,
+    /// Framesets of the recording the stage analyses (from the start).
+    #[arg(long, default_value_t = 300)]
+    stage_framesets: u64,
+    /// Keep the stage's keyframe images and meshes (large) after the report.
+    #[arg(long)]
+    keep_meshes: bool,
 }
 
 struct DaemonGuard(Child);
@@ -71,22 +96,26 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let _fakecam = if args.fakecam { Some(crate::fakecam::spawn(&config_path, &out)?) } else { None };
     let cameras: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
 
+    // 1. Calibration: written next to rig.toml, where gaitd looks for it.
+    let calibration = gaitrig::calib::undistort::daemon::default_calibration_path(&config_path);
+    let _ = std::fs::remove_file(&calibration);
+    let calibrated = !args.no_calibrate && !args.fakecam;
+    if calibrated {
+        println!("== calibrating the synthetic rig ({} rendered board views per camera)", args.calibration_views);
+        let st = Command::new(std::env::current_exe()?)
+            .arg("--config")
+            .arg(&config_path)
+            .args(["calibrate", "synthetic", "--views", &args.calibration_views.to_string()])
+            .status()
+            .context("cannot run gaitctl calibrate")?;
+        if !st.success() {
+            bail!("calibration of the synthetic rig failed ({st})");
+        }
+    }
+
     let log_path = out.join("gaitd.log");
-    let log = std::fs::File::create(&log_path)?;
-    println!("starting gaitd on the synthetic rig ({} cameras); log: {}", cameras.len(), log_path.display());
-    let child = Command::new(gaitd_path(&args.gaitd)?)
-        .arg("--config")
-        .arg(&config_path)
-        .arg("--socket")
-        .arg(&socket)
-        .arg("--service-prefix")
-        .arg(&prefix)
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .context("cannot start gaitd")?;
-    let mut daemon = DaemonGuard(child);
-    wait_ready(&socket, &mut daemon, &log_path)?;
+    println!("== capture: gaitd on the synthetic rig ({} cameras); log: {}", cameras.len(), log_path.display());
+    let mut daemon = spawn_gaitd(&args.gaitd, &config_path, &socket, &prefix, &log_path)?;
 
     let clock: SharedClock = Arc::new(SystemClock);
     let monitor = Monitor::start(
@@ -95,7 +124,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
         MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() },
         clock,
     )?;
-    let started = crate::simple_quiet(&socket, Request::Start { record: None })?;
+    let recording = out.join("demo.mcap");
+    let _ = std::fs::remove_file(&recording);
+    let record = (!args.no_record).then(|| recording.clone());
+    let started = crate::simple_quiet(&socket, Request::Start { record: record.clone() })?;
     println!("{started}");
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(args.seconds) {
@@ -106,10 +138,13 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let fps: Vec<String> = s.cameras.iter().map(|c| format!("{:.1}", c.fps)).collect();
         println!("{:>4.0} s  frames {frames:>6}  lost {lost}  fps [{}]", t0.elapsed().as_secs_f64(), fps.join(" "));
     }
-    let status = crate::fetch_status(&socket)?;
     println!("{}", crate::simple_quiet(&socket, Request::Stop)?);
     std::thread::sleep(Duration::from_millis(200));
     let reports = monitor.finish()?;
+    if record.is_some() {
+        wait_recorder_done(&socket)?;
+    }
+    let status = crate::fetch_status(&socket)?;
     let _ = client::request(&socket, &Request::Shutdown, Duration::from_secs(10));
     let _ = daemon.0.wait();
 
@@ -132,20 +167,183 @@ pub fn run(args: DemoArgs) -> Result<()> {
             r.non_increasing_timestamps
         );
     }
+    let published: Vec<u64> = status.cameras.iter().map(|c| c.frames).collect();
+
+    let mut replay = serde_json::Value::Null;
+    let mut stage = serde_json::Value::Null;
+    if record.is_some() {
+        // 3. The recording: inspect it, then replay it through gaitd.
+        println!("\n== the recording");
+        let i = gaitrig::record::inspect::inspect(&recording)?;
+        print!("{}", i.to_text());
+        let in_file: Vec<u64> = i.cameras.iter().map(|c| c.frames).collect();
+        if in_file != published {
+            ok = false;
+            println!("MISMATCH: published {published:?} frames per camera, the recording holds {in_file:?}");
+        }
+        println!("\n== replay: gaitd with the recording as its source");
+        let (rr, clean) = replay_through_gaitd(&args, &out, &rig, &recording, &in_file)?;
+        ok &= clean;
+        replay = rr;
+
+        // 4. The offline stage on the recording, to the gait report.
+        println!("\n== gaitstage run on the recording (first {} framesets)", args.stage_framesets);
+        let stage_dir = out.join("stage");
+        let gaitstage = gaitd_path(&args.gaitd)?.with_file_name("gaitstage");
+        let st = Command::new(&gaitstage)
+            .args(["run", "--recording"])
+            .arg(&recording)
+            .arg("--out")
+            .arg(&stage_dir)
+            .args(["--framesets", &args.stage_framesets.to_string()])
+            .status()
+            .with_context(|| format!("cannot run {}", gaitstage.display()))?;
+        ok &= st.success();
+        if !args.keep_meshes {
+            for d in ["keyframes", "staged/meshes"] {
+                let _ = std::fs::remove_dir_all(stage_dir.join(d));
+            }
+        }
+        println!("gait report: {}", stage_dir.join("report").display());
+        stage = serde_json::json!({ "ok": st.success(), "report": stage_dir.join("report") });
+    }
+
     let summary = serde_json::json!({
         "what": "gaitctl demo on the synthetic rig (rendered digital actor, simulated cameras)",
         "seconds": args.seconds,
+        "calibrated": calibrated,
         "daemon_status": status,
         "subscriber": reports,
+        "recording": record,
+        "replay": replay,
+        "stage": stage,
         "clean": ok,
     });
     let summary_path = out.join("summary.json");
     std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)?)?;
     println!("\nsummary: {}", summary_path.display());
     if !ok {
-        bail!("the subscriber saw gaps or bad frames; see {}", summary_path.display());
+        bail!(
+            "a step of the demo was not clean (gaps, bad frames, a mismatch or a failed step); see {}",
+            summary_path.display()
+        );
     }
     Ok(())
+}
+
+fn spawn_gaitd(
+    explicit: &Option<PathBuf>,
+    config: &Path,
+    socket: &Path,
+    prefix: &str,
+    log_path: &Path,
+) -> Result<DaemonGuard> {
+    let log = std::fs::File::create(log_path)?;
+    let child = Command::new(gaitd_path(explicit)?)
+        .arg("--config")
+        .arg(config)
+        .arg("--socket")
+        .arg(socket)
+        .arg("--service-prefix")
+        .arg(prefix)
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .context("cannot start gaitd")?;
+    let mut daemon = DaemonGuard(child);
+    wait_ready(socket, &mut daemon, log_path)?;
+    Ok(daemon)
+}
+
+/// Waits until the recorder has closed its file.
+fn wait_recorder_done(socket: &Path) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        let v = serde_json::to_value(crate::fetch_status(socket)?)?;
+        match v["taps"]["recorder"]["state"].as_str() {
+            Some("finished") | None => return Ok(()),
+            Some("failed") => bail!("the recorder failed: {}", v["taps"]["recorder"]),
+            _ if t0.elapsed() > Duration::from_secs(60) => bail!("the recorder did not finish within 60 s"),
+            _ => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+}
+
+/// Replays `recording` through a second gaitd (source `replay`) and checks
+/// that a subscriber sees every recorded frame, in order, without gaps.
+fn replay_through_gaitd(
+    args: &DemoArgs,
+    out: &Path,
+    rig: &toml::Table,
+    recording: &Path,
+    in_file: &[u64],
+) -> Result<(serde_json::Value, bool)> {
+    let mut t = rig.clone();
+    if let Some(toml::Value::Table(r)) = t.get_mut("rig") {
+        r.insert("source".into(), "replay".into());
+    }
+    let mut replay = toml::Table::new();
+    replay.insert("file".into(), toml::Value::String(recording.display().to_string()));
+    t.insert("replay".into(), toml::Value::Table(replay));
+    if let Some(toml::Value::Array(cams)) = t.get_mut("camera") {
+        for c in cams.iter_mut() {
+            if let toml::Value::Table(c) = c
+                && let Some(id) = c.get("id").cloned()
+            {
+                c.insert("selector".into(), id);
+            }
+        }
+    }
+    let dir = out.join("replay");
+    std::fs::create_dir_all(&dir)?;
+    let config = dir.join("rig.toml");
+    std::fs::write(&config, toml::to_string(&t)?)?;
+    let cfg = gaitrig::config::load(&config)?;
+    let cameras: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
+    let socket = dir.join("gaitd.sock");
+    let prefix = format!("gaitrig-demo-replay-{}", std::process::id());
+    let mut daemon = spawn_gaitd(&args.gaitd, &config, &socket, &prefix, &dir.join("gaitd.log"))?;
+    let clock: SharedClock = Arc::new(SystemClock);
+    let monitor = Monitor::start(
+        &prefix,
+        &cameras,
+        MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() },
+        clock,
+    )?;
+    crate::simple_quiet(&socket, Request::Start { record: None })?;
+    let t0 = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(500));
+        let s = crate::fetch_status(&socket)?;
+        let frames: u64 = s.cameras.iter().map(|c| c.frames).sum();
+        println!("{:>4.0} s  replayed {frames:>6} frames", t0.elapsed().as_secs_f64());
+        if s.cameras.iter().all(|c| c.state == gaitrig::daemon::stats::CameraState::Ended) {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(args.seconds * 3 + 30) {
+            bail!("the replay did not end");
+        }
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let reports = monitor.finish()?;
+    let _ = crate::simple_quiet(&socket, Request::Stop);
+    let _ = client::request(&socket, &Request::Shutdown, Duration::from_secs(10));
+    let _ = daemon.0.wait();
+    let mut clean = true;
+    for (r, &n) in reports.iter().zip(in_file) {
+        let ok = r.frames == n && r.sequence_gaps == 0 && r.bad_payloads == 0 && r.non_increasing_timestamps == 0;
+        clean &= ok;
+        println!(
+            "  {:<8} {:>6} of {n} recorded frames, gaps {}, bad payloads {}, non-increasing timestamps {}{}",
+            r.camera,
+            r.frames,
+            r.sequence_gaps,
+            r.bad_payloads,
+            r.non_increasing_timestamps,
+            if ok { "" } else { "  <- NOT CLEAN" }
+        );
+    }
+    Ok((serde_json::json!({ "subscriber": reports, "clean": clean }), clean))
 }
 
 fn wait_ready(socket: &Path, daemon: &mut DaemonGuard, log: &Path) -> Result<()> {

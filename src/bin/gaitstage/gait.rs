@@ -13,37 +13,37 @@ use gaitrig::gait::report::{self, Options, Sources};
 pub struct GaitArgs {
     /// Directory of meshes, one PLY or OBJ per frame (frame number = last digits of the name).
     #[arg(long)]
-    meshes: Option<PathBuf>,
+    pub(crate) meshes: Option<PathBuf>,
     /// Keypoints: CSV `frame,time_s,name,x,y,z`, or a C3D with named markers (by extension).
     #[arg(long)]
-    keypoints: PathBuf,
+    pub(crate) keypoints: PathBuf,
     /// Output directory.
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Treadmill belt speed (m/s); without it a treadmill's is estimated from the stance feet.
     #[arg(long)]
-    belt_speed: Option<f64>,
+    pub(crate) belt_speed: Option<f64>,
     /// The input's up axis (x, y, z, -x, ...).
     #[arg(long, default_value = "z")]
-    up: Axis,
+    pub(crate) up: Axis,
     /// The input's walking direction; default: the pelvis's travel overground, else x.
     #[arg(long)]
-    forward: Option<Axis>,
+    pub(crate) forward: Option<Axis>,
     /// Units of the input (m or mm); default m for CSV, POINT:UNITS for C3D.
     #[arg(long)]
-    units: Option<Units>,
+    pub(crate) units: Option<Units>,
     /// Frame rate (Hz); default from time_s (CSV) or POINT:RATE (C3D).
     #[arg(long)]
-    fps: Option<f64>,
+    pub(crate) fps: Option<f64>,
     /// Normative band: free, slow, fast (Schwartz 2008) or a CSV file.
     #[arg(long, default_value = "free")]
-    normative: String,
+    pub(crate) normative: String,
     /// Anterior pelvic tilt (deg) for hip flexion; keypoints do not show it.
     #[arg(long, default_value_t = 0.0)]
-    pelvic_tilt: f64,
+    pub(crate) pelvic_tilt: f64,
     /// Surface within this height of the floor is contact (m).
     #[arg(long, default_value_t = 0.005)]
-    contact_height: f64,
+    pub(crate) contact_height: f64,
 }
 
 /// Runs the analysis and writes the report.

@@ -2,6 +2,7 @@
 
 mod evaluate;
 mod gait;
+mod run;
 mod select;
 mod simulate;
 
@@ -29,6 +30,10 @@ enum Command {
     /// Gait analysis of a mesh sequence and/or keypoints: events, phases,
     /// joint angles, spatio-temporal parameters, plots, C3D and OpenSim files.
     Gait(gait::GaitArgs),
+    /// The stage as a process: framesets from a recording (--recording) or
+    /// the running rig (--live), keyframe images, the ARA per keyframe, and
+    /// the gait report.
+    Run(run::RunArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -36,10 +41,12 @@ fn main() -> anyhow::Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
+    gaitrig::publish::quiet_iceoryx2();
     match Cli::parse().command {
         Command::Simulate(a) => simulate::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Select(a) => select::run(a),
         Command::Gait(a) => gait::run(a),
+        Command::Run(a) => run::run(a),
     }
 }

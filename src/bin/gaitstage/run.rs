@@ -1,0 +1,191 @@
+//! `gaitstage run`: the stage as a process. Framesets from a recording or the
+//! running rig, keyframe images for the ARA, the ARA per keyframe (retried
+//! once, with a timeout), then the gait analysis. See [`gaitrig::stage`].
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use gaitrig::clock::{SharedClock, SystemClock};
+use gaitrig::gait::ara::{self, AraConfig, AraError};
+use gaitrig::stage::{KeyframeWriter, Selection, input};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Arguments of `gaitstage run`.
+#[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("from").required(true).args(["recording", "live"])))]
+pub struct RunArgs {
+    /// Take the framesets from this recording (`gaitctl start --record`).
+    #[arg(long)]
+    recording: Option<PathBuf>,
+    /// Take the framesets from the running rig (iceoryx2).
+    #[arg(long)]
+    live: bool,
+    /// Output directory: keyframe images, ARA results, the gait report in `report/`.
+    #[arg(long)]
+    out: PathBuf,
+    /// The ARA adapter: a TOML file with an `[ara]` table (see `gaitrig::gait::ara`); default: the built-in synthetic adapter.
+    #[arg(long)]
+    ara_config: Option<PathBuf>,
+    /// The selection framework's output (`gaitstage select --json`): its keyframe-to-camera assignment picks each keyframe's camera.
+    #[arg(long)]
+    selection: Option<PathBuf>,
+    /// Gait cycle duration (s) that the assignment's keyframes span; default: the synthetic rig's.
+    #[arg(long)]
+    cycle_s: Option<f64>,
+    /// Use every N-th frameset as a keyframe.
+    #[arg(long, default_value_t = 1)]
+    stride: u64,
+    /// Live: the rig configuration (cameras, service prefix).
+    #[arg(long, default_value = "/etc/gaitrig/rig.toml")]
+    config: PathBuf,
+    /// Live: the iceoryx2 service prefix (default: the configuration's).
+    #[arg(long)]
+    service_prefix: Option<String>,
+    /// Use only the first N framesets (live: stop after N; default 600 live, all of a recording).
+    #[arg(long)]
+    framesets: Option<u64>,
+    /// Live: stop when no frameset came for this long (s).
+    #[arg(long, default_value_t = 5.0)]
+    idle_s: f64,
+    /// Treadmill belt speed (m/s); default: the rig configuration's.
+    #[arg(long)]
+    belt_speed: Option<f64>,
+    /// Anterior pelvic tilt (deg) for hip flexion; default: the digital actor's with the synthetic adapter, else 0.
+    #[arg(long)]
+    pelvic_tilt: Option<f64>,
+}
+
+fn spinner(what: &'static str) -> ProgressBar {
+    let bar = ProgressBar::new_spinner();
+    if let Ok(style) = ProgressStyle::with_template("{spinner} {msg} {pos} framesets {elapsed}") {
+        bar.set_style(style);
+    }
+    bar.set_message(what);
+    bar
+}
+
+/// Runs the stage.
+pub fn run(a: RunArgs) -> Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let keyframe_dir = a.out.join("keyframes");
+    // The rig: recorded in the file, or the live configuration.
+    let rig = match &a.recording {
+        Some(path) => {
+            let rec = gaitrig::record::reader::Recording::open(path)?;
+            input::recorded_rig(&rec)?.map(|(_, cfg)| cfg)
+        }
+        None => Some(gaitrig::config::load(&a.config)?),
+    };
+    let fps = rig.as_ref().and_then(|r| r.cameras.first()).map_or(60, |c| c.mode.fps);
+    let actor_params = rig.as_ref().map(|r| gaitrig::source::synthetic::actor_for(r, fps).0);
+    let cycle_s = match (a.cycle_s, &actor_params) {
+        (Some(c), _) => Some(c),
+        (None, Some(p)) => Some(120.0 / p.cadence_steps_per_min),
+        (None, None) => None,
+    };
+    let selection = match &a.selection {
+        Some(p) => {
+            let Some(cycle) = cycle_s else { bail!("--selection needs --cycle-s: the recording carries no rig") };
+            Some(Selection::read(p, cycle)?)
+        }
+        None => None,
+    };
+    let live_n = a.framesets.unwrap_or(600);
+    let mut writer =
+        KeyframeWriter::new(&keyframe_dir, a.stride, selection).limit(if a.live { Some(live_n) } else { a.framesets });
+
+    let bar = spinner("framesets");
+    let mut on = |(tick, images): input::FramesetImages<'_>| {
+        bar.inc(1);
+        writer.frameset(tick, images)
+    };
+    let input_summary = match &a.recording {
+        Some(path) => serde_json::to_value(input::from_recording(path, &mut on)?)?,
+        None => {
+            let Some(cfg) = &rig else { bail!("no rig configuration") };
+            let prefix = a.service_prefix.clone().unwrap_or_else(|| cfg.publish.service_prefix.clone());
+            let cameras: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
+            let clock: SharedClock = Arc::new(SystemClock);
+            let idle = Duration::from_secs_f64(a.idle_s.max(0.1));
+            let got = input::live(&prefix, &cameras, cfg.publish.subscriber_buffer, live_n, idle, &clock, &mut on)
+                .with_context(|| format!("live framesets on {prefix}/frameset (is gaitd running and started?)"))?;
+            serde_json::to_value(got)?
+        }
+    };
+    bar.finish_and_clear();
+    let (jobs, kf) = writer.finish();
+    println!(
+        "framesets: {}; keyframes: {}; empty framesets: {}; missing images: {}",
+        kf.framesets, kf.keyframes, kf.empty, kf.missing_images
+    );
+    if jobs.is_empty() {
+        bail!("no keyframes to reconstruct (no framesets with a camera present)");
+    }
+
+    // The ARA.
+    let ara_cfg = match &a.ara_config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            AraConfig::from_toml(&text).with_context(|| format!("in {}", p.display()))?
+        }
+        None => AraConfig { kind: "synthetic".into(), command: Vec::new(), timeout_s: None },
+    };
+    let synthetic = ara_cfg.kind == "synthetic";
+    let adapter = ara_cfg.adapter(|| {
+        let params = actor_params.unwrap_or_default();
+        gaitrig::sim::actor::Actor::new(params).map_err(|e| AraError::Config { message: e.to_string() })
+    })?;
+    if synthetic {
+        println!("ARA: the built-in SYNTHETIC adapter (the digital actor's mesh at each keyframe time; images unused)");
+    } else {
+        println!("ARA: {} per keyframe", adapter.name());
+    }
+    let bar = ProgressBar::new(jobs.len() as u64);
+    if let Ok(style) = ProgressStyle::with_template("ARA {bar:40} {pos}/{len} keyframes {elapsed} (eta {eta})") {
+        bar.set_style(style);
+    }
+    let (ok, failed) = ara::run_jobs(adapter.as_ref(), &jobs, || bar.inc(1));
+    bar.finish_and_clear();
+    for f in &failed {
+        eprintln!("warning: keyframe {} not reconstructed (after one retry): {}", f.job.frame, f.error);
+    }
+    println!("reconstructed {} of {} keyframes ({} failed)", ok.len(), jobs.len(), failed.len());
+    if ok.is_empty() {
+        bail!(
+            "every ARA job failed; the first error: {}",
+            failed.first().map(|f| f.error.to_string()).unwrap_or_default()
+        );
+    }
+    let (meshes, keypoints) = ara::stage(&ok, &a.out.join("staged"))?;
+
+    // The gait analysis, as `gaitstage gait` does it.
+    let report_dir = a.out.join("report");
+    let belt_speed = a.belt_speed.or(rig.as_ref().map(|r| r.rig.belt_speed_m_s));
+    let pelvic_tilt = a.pelvic_tilt.unwrap_or(if synthetic { gaitrig::sim::actor::PELVIS_TILT_DEG } else { 0.0 });
+    let summary = serde_json::json!({
+        "input": input_summary,
+        "keyframes": kf,
+        "ara": { "adapter": adapter.name(), "synthetic": synthetic, "ok": ok.len(),
+                 "failed": failed.iter().map(|f| serde_json::json!({"frame": f.job.frame, "error": f.error.to_string()})).collect::<Vec<_>>() },
+        "report": report_dir,
+    });
+    let summary_path = a.out.join("run.json");
+    std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("cannot write {}", summary_path.display()))?;
+    crate::gait::run(crate::gait::GaitArgs {
+        meshes: Some(meshes),
+        keypoints,
+        out: report_dir,
+        belt_speed,
+        up: gaitrig::gait::input::Axis::Z,
+        forward: None,
+        units: None,
+        fps: None,
+        normative: "free".into(),
+        pelvic_tilt,
+        contact_height: 0.005,
+    })
+}

@@ -1,0 +1,104 @@
+//! `gaitstage run`: the stage as a process, on a recording of the synthetic
+//! rig and live on a running gaitd, through to the gait report.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::Duration;
+
+fn gaitstage(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gaitstage")).args(args).output().unwrap()
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{e}: {}", p.display()))).unwrap()
+}
+
+/// The synthetic rig's cadence (steps/min) at 60 fps, as the digital actor rounds it.
+fn rig_cadence(config: &Path) -> f64 {
+    let rig = gaitrig::config::load(config).unwrap();
+    gaitrig::source::synthetic::actor_for(&rig, 60).0.cadence_steps_per_min
+}
+
+fn check_report(out: &Path, cadence: f64) -> serde_json::Value {
+    let g = json(&out.join("report/gait.json"));
+    let got = g["parameters"]["cadence_steps_per_min"].as_f64().unwrap_or_else(|| panic!("no cadence: {g}"));
+    assert!((got - cadence).abs() / cadence < 0.02, "cadence {got} vs the actor's {cadence}");
+    let cycles = g["cycles"].as_array().unwrap();
+    for side in ["left", "right"] {
+        assert!(cycles.iter().any(|c| c["side"].as_str().is_some_and(|s| s.eq_ignore_ascii_case(side))), "{cycles:?}");
+    }
+    for f in ["gait.c3d", "angles.csv", "footprint.csv", "cycles.csv", "angles.mot"] {
+        assert!(out.join("report").join(f).exists(), "{f} missing");
+    }
+    g
+}
+
+#[test]
+fn run_on_a_recording_of_the_synthetic_rig_ends_with_the_gait_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_rig(dir.path(), |t| small_mode(t, 320, 180, 3));
+    let d = Gaitd::spawn(dir.path(), &config, &prefix("stage-rec"));
+    let file = dir.path().join("trial.mcap");
+    let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    std::thread::sleep(Duration::from_millis(3800));
+    assert!(d.ctl(&["stop"]).status.success());
+    assert_eq!(d.shutdown().code(), Some(0));
+
+    let out = dir.path().join("stage");
+    let o = gaitstage(&["run", "--recording", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--stride", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = json(&out.join("run.json"));
+    let framesets = run["keyframes"]["framesets"].as_u64().unwrap();
+    assert!(framesets >= 200, "{run}");
+    assert_eq!(run["keyframes"]["keyframes"].as_u64().unwrap(), framesets.div_ceil(2), "{run}");
+    assert_eq!(run["ara"]["failed"].as_array().unwrap().len(), 0, "{run}");
+    assert!(run["input"]["complete"].as_u64().unwrap() >= framesets - 2, "{run}");
+    // The ARA's images are the bytes the cameras sent: JPEGs of the mode's size.
+    let img = std::fs::read(out.join("keyframes/frame_000000/cam0.jpg")).unwrap();
+    assert_eq!(gaitrig::source::mjpeg::dimensions(&img), Some((320, 180)));
+    check_report(&out, rig_cadence(&config));
+}
+
+#[test]
+fn run_live_takes_framesets_from_a_running_gaitd() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_rig(dir.path(), |t| small_mode(t, 320, 180, 3));
+    let d = Gaitd::spawn(dir.path(), &config, &prefix("stage-live"));
+    let o = d.ctl(&["start"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = dir.path().join("live");
+    let o = gaitstage(&[
+        "run",
+        "--live",
+        "--config",
+        config.to_str().unwrap(),
+        "--service-prefix",
+        &d.prefix,
+        "--framesets",
+        "240",
+        "--stride",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let _ = d.ctl(&["stop"]);
+    let run = json(&out.join("run.json"));
+    assert_eq!(run["keyframes"]["framesets"].as_u64(), Some(240), "{run}");
+    assert_eq!(run["input"]["images_not_found"].as_u64(), Some(0), "{run}");
+    check_report(&out, rig_cadence(&config));
+}
+
+#[test]
+fn run_on_a_garbage_recording_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("garbage.mcap");
+    std::fs::write(&bad, b"not an mcap file at all").unwrap();
+    let o = gaitstage(&["run", "--recording", bad.to_str().unwrap(), "--out", dir.path().join("o").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("garbage.mcap"), "{}", text(&o));
+}
