@@ -1,5 +1,6 @@
 //! `gaitstage run`: the stage as a process, on a recording of the synthetic
 //! rig and live on a running gaitd, through to the gait report.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 
