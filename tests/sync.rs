@@ -479,3 +479,181 @@ mod align_phase {
         d.shutdown();
     }
 }
+
+mod flash_e2e {
+    use super::common::*;
+    use std::time::Duration;
+
+    /// True latency offsets of the rig's cameras, ms (spread over 0-8 ms).
+    const TRUTH_MS: [f64; 7] = [0.4, 1.7, 2.9, 4.2, 5.3, 6.6, 7.9];
+    /// Timestamp jitter, ms (standard deviation of the synthetic cameras' normal jitter).
+    const JITTER_MS: f64 = 1.0;
+
+    /// A synthetic rig whose cameras expose in phase (as a triggered rig
+    /// would) but report timestamps `TRUTH_MS` late, plus jitter, with the
+    /// simulated trigger box on a pty (`[synthetic] simulate_trigger`).
+    fn flash_rig(dir: &std::path::Path, cameras: usize, edge_ms: u64) -> std::path::PathBuf {
+        let trig = std::fs::read_to_string(repo("firmware-config/trigger.toml")).expect("trigger.toml");
+        std::fs::write(dir.join("trigger.toml"), trig).expect("write");
+        write_rig(dir, |t| {
+            small_mode(t, 160, 120, cameras);
+            if let Some(toml::Value::Array(cams)) = t.get_mut("camera") {
+                for (i, c) in cams.iter_mut().enumerate() {
+                    if let Some(toml::Value::Table(s)) = c.get_mut("synthetic") {
+                        s.insert("offset_ms".into(), toml::Value::Float(TRUTH_MS[i]));
+                        s.insert("jitter_ms".into(), toml::Value::Float(JITTER_MS));
+                        s.insert("phase_ms".into(), toml::Value::Float(0.0));
+                    }
+                }
+            }
+            if let Some(toml::Value::Table(s)) = t.get_mut("synthetic") {
+                s.insert("simulate_trigger".into(), toml::Value::Boolean(true));
+                s.insert("trigger_edge_ms".into(), toml::Value::Integer(edge_ms as i64));
+            }
+            let mut sync = toml::Table::new();
+            sync.insert("trigger".into(), toml::Value::String("trigger.toml".into()));
+            t.insert("sync".into(), toml::Value::Table(sync));
+        })
+    }
+
+    fn skew_of(d: &Gaitd) -> serde_json::Value {
+        let o = d.ctl(&["status", "--json"]);
+        assert!(o.status.success(), "{}", text(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("status json");
+        v["taps"]["sync"].clone()
+    }
+
+    fn show(label: &str, s: &serde_json::Value) -> String {
+        let ms = |k: &str| s[k].as_f64().unwrap_or(f64::NAN) / 1e3;
+        format!(
+            "{label}: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, mean {:.3} ms (n = {})",
+            ms("p50_us"),
+            ms("p99_us"),
+            ms("max_us"),
+            ms("mean_us"),
+            s["count"]
+        )
+    }
+
+    /// `gaitctl sync` end to end: gaitd fires the (simulated) trigger box's
+    /// flash over the real serial code path, the synthetic cameras render
+    /// it through the rolling-shutter model, gaitd finds the onsets,
+    /// recovers every camera's latency offset within 1 ms, writes them to
+    /// the rig file (keeping the rest of it) and applies them: the frameset
+    /// skew drops from several ms to under 1.5 ms at p99.
+    #[test]
+    fn gaitctl_sync_recovers_latency_offsets_and_brings_skew_down() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let config = flash_rig(dir.path(), TRUTH_MS.len(), 0);
+        let before_text = std::fs::read_to_string(&config).expect("rig");
+        let prefix = prefix("flash-sync");
+        let d = Gaitd::spawn(dir.path(), &config, &prefix);
+        let o = d.ctl(&["start"]);
+        assert!(o.status.success(), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(3000));
+        let before = skew_of(&d);
+        let o = d.ctl(&["sync", "--json"]);
+        let log = || std::fs::read_to_string(&d.log).unwrap_or_default();
+        assert!(o.status.success(), "{}\n{}", text(&o), log());
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        let flashes = report["flashes"].as_array().map_or(0, |a| a.len());
+        assert_eq!(flashes, 6, "{report}");
+        assert_eq!(report["applied"], true);
+        let cams = report["cameras"].as_array().expect("cameras");
+        assert_eq!(cams.len(), TRUTH_MS.len());
+        let mut lines = Vec::new();
+        for (c, truth) in cams.iter().zip(TRUTH_MS) {
+            let est = c["offset_ms"].as_f64().unwrap_or_else(|| panic!("no offset: {c}"));
+            let used = c["flash_offsets_ms"].as_array().map_or(0, |a| a.iter().filter(|v| !v.is_null()).count());
+            println!("{}: per flash {}", c["camera"], c["flash_offsets_ms"]);
+            lines.push(format!(
+                "{}: true {truth:.2} ms, measured {est:.3} ms (error {:+.3} ms, {used} of {flashes} flashes, spread {:.3} ms)",
+                c["camera"].as_str().unwrap_or("?"),
+                est - truth,
+                c["spread_ms"].as_f64().unwrap_or(f64::NAN)
+            ));
+            assert!((est - truth).abs() < 1.0, "{c}");
+        }
+        println!("gaitctl sync (box drift {} ppm):\n  {}", report["box_drift_ppm"], lines.join("\n  "));
+        // The rig file holds the offsets, and everything else it had.
+        let cfg = gaitrig::config::load(&config).expect("rig file still valid");
+        for (i, truth) in TRUTH_MS.iter().enumerate() {
+            let v = cfg.sync.offsets_ms.get(&format!("cam{i}")).copied().expect("offset written");
+            assert!((v - truth).abs() < 1.0, "cam{i}: {v}");
+        }
+        let after_text = std::fs::read_to_string(&config).expect("rig");
+        for line in before_text.lines().filter(|l| !l.trim().is_empty()) {
+            assert!(after_text.contains(line), "lost line {line:?}");
+        }
+        std::thread::sleep(Duration::from_millis(3000));
+        let after = skew_of(&d);
+        println!("frameset |exposure - tick| before sync: {}", show("skew", &before["skew"]));
+        println!("frameset spread before sync:            {}", show("spread", &before["spread"]));
+        println!("frameset |exposure - tick| after sync:  {}", show("skew", &after["skew"]));
+        println!("frameset spread after sync:             {}", show("spread", &after["spread"]));
+        println!("completeness before {} after {}", before["completeness"], after["completeness"]);
+        let p99 = |v: &serde_json::Value, k: &str| v[k]["p99_us"].as_f64().unwrap_or(f64::NAN);
+        assert!(p99(&before, "skew") > 3_000.0, "before: {before}");
+        assert!(p99(&after, "skew") < 1_500.0, "after: {after}");
+        assert!(p99(&after, "spread") < 3_000.0, "after: {after}");
+        assert!(after["skew"]["count"].as_u64().unwrap_or(0) > 500, "{after}");
+        assert!(after["completeness"].as_f64().unwrap_or(0.0) > 0.99, "{after}");
+        d.shutdown();
+    }
+
+    /// Without a trigger box, `gaitctl sync` says so and names the rig file.
+    #[test]
+    fn gaitctl_sync_without_a_trigger_box_is_a_clear_error() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let config = write_rig(dir.path(), |t| small_mode(t, 160, 120, 2));
+        let d = Gaitd::spawn(dir.path(), &config, &prefix("flash-none"));
+        assert!(d.ctl(&["start"]).status.success());
+        let o = d.ctl(&["sync"]);
+        assert!(!o.status.success());
+        let msg = text(&o);
+        assert!(msg.contains("no trigger box") && msg.contains(&config.display().to_string()), "{msg}");
+        d.shutdown();
+    }
+
+    /// A recording holds the framesets and the trigger box's edges and
+    /// flashes, and `gaitctl inspect` counts them.
+    #[test]
+    fn recording_holds_framesets_and_trigger_events() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let config = flash_rig(dir.path(), 2, 100);
+        let d = Gaitd::spawn(dir.path(), &config, &prefix("record-sync"));
+        let file = dir.path().join("trial.mcap");
+        let o = d.ctl(&["start", "--record", file.to_str().expect("utf-8")]);
+        assert!(o.status.success(), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(1500));
+        let o = d.ctl(&["sync", "--dry-run", "--count", "2"]);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains("dry run"), "{}", text(&o));
+        let o = d.ctl(&["stop"]);
+        assert!(o.status.success(), "{}", text(&o));
+        d.shutdown();
+        let o = gaitctl(&["inspect", "--json", file.to_str().expect("utf-8")]);
+        assert!(o.status.success(), "{}", text(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        let framesets = v["framesets"].as_u64().unwrap_or(0);
+        let triggers = v["trigger_events"].as_u64().unwrap_or(0);
+        println!("recording: {framesets} framesets, {triggers} trigger events");
+        // About 2.6 s at 60 fps, and input edges every 100 ms plus 2 flashes.
+        assert!(framesets >= 100, "{v}");
+        assert!(triggers >= 12, "{v}");
+        // The events themselves: flashes and edges on the rig clock, in the run.
+        let rec = gaitrig::record::reader::Recording::open(&file).expect("open");
+        let ix = rec.index().expect("index");
+        let mut kinds = std::collections::BTreeMap::new();
+        for m in ix.messages_on(gaitrig::record::TOPIC_TRIGGER) {
+            let bytes = rec.message_bytes(m);
+            let t = gaitrig::record::schema::TriggerRecord::parse(bytes).expect("trigger record");
+            *kinds.entry(format!("{}/{}", t.source, t.kind)).or_insert(0u32) += 1;
+        }
+        println!("trigger events by kind: {kinds:?}");
+        assert_eq!(kinds.get("sync_flash/flash"), Some(&2), "{kinds:?}");
+        assert!(kinds.get("treadmill/rising").copied().unwrap_or(0) >= 5, "{kinds:?}");
+        let recorded = ix.messages_on(gaitrig::record::TOPIC_FRAMESET).count() as u64;
+        assert_eq!(recorded, framesets);
+    }
+}

@@ -8,7 +8,9 @@ use gaitrig::config;
 use gaitrig::control::auth::{self, AccessPolicy};
 use gaitrig::control::server::ControlServer;
 use gaitrig::control::{Request, Response};
-use gaitrig::daemon::{Daemon, DaemonOptions, make_sources, notify, rt, signals};
+use gaitrig::daemon::{Daemon, DaemonOptions, make_sources_with_flash, notify, rt, signals};
+use gaitrig::sync::flashsync::{FlashCollector, FlashPlan};
+use gaitrig::sync::trigger::TriggerBox;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
@@ -77,26 +79,31 @@ fn run(args: Args) -> Result<()> {
     let options =
         DaemonOptions { config_path: args.config.clone(), service_prefix: prefix, shm_path: args.shm_path.clone() };
     gaitrig::daemon::preflight(&cfg, &options)?;
-    let sources = make_sources(&cfg, &clock)?;
+    // The synthetic rig's simulated trigger box, whose LED its cameras see.
+    let sim_trigger = gaitrig::sync::wiring::simulated_trigger(&cfg, &options.config_path, clock.clone())?;
+    let led = sim_trigger.as_ref().map(|s| (&s.led, &s.flash));
+    let sources = make_sources_with_flash(&cfg, &clock, led)?;
     let mut daemon = Daemon::new(cfg, options.clone(), clock.clone(), sources).context("cannot start the daemon")?;
     let calibration =
         args.calibration.clone().unwrap_or_else(|| undistort::daemon::default_calibration_path(&args.config));
     let mut und = undistort::daemon::UndistortSettings::new(calibration, &options.service_prefix);
     und.shm_path = args.shm_path.clone();
-    add_taps(&mut daemon, &options, &clock, &und)?;
-    if args.realtime {
-        rt::lock_memory();
-    }
-    let _trigger = gaitrig::sync::wiring::open_trigger(
+    let trigger: Result<Option<Arc<TriggerBox>>, String> = gaitrig::sync::wiring::open_trigger_on(
         daemon.config(),
         &options.config_path,
         &options.service_prefix,
         clock.clone(),
+        sim_trigger.as_ref().map(|s| s.device.path.as_path()),
     )
-    .unwrap_or_else(|e| {
-        tracing::warn!("capturing without the trigger box: {e}");
-        None
+    .map(|t| t.map(Arc::new))
+    .map_err(|e| {
+        warn!("capturing without the trigger box: {e}");
+        e.to_string()
     });
+    let mut collector = add_taps(&mut daemon, &options, &clock, &und, trigger.as_ref().ok().cloned().flatten())?;
+    if args.realtime {
+        rt::lock_memory();
+    }
     info!("ready: {} cameras", daemon.config().cameras.len());
     if args.start {
         let o = daemon.start(Default::default())?;
@@ -140,10 +147,12 @@ fn run(args: Args) -> Result<()> {
                         watched.lock().unwrap_or_else(PoisonError::into_inner).clear();
                         daemon.shutdown();
                         gaitrig::daemon::preflight(&new_cfg, &options)?;
-                        let sources = make_sources(&new_cfg, &clock)?;
+                        let led = sim_trigger.as_ref().map(|s| (&s.led, &s.flash));
+                        let sources = make_sources_with_flash(&new_cfg, &clock, led)?;
                         daemon = Daemon::new(new_cfg, options.clone(), clock.clone(), sources)
                             .context("cannot restart the daemon on the reloaded configuration")?;
-                        add_taps(&mut daemon, &options, &clock, &und)?;
+                        collector =
+                            add_taps(&mut daemon, &options, &clock, &und, trigger.as_ref().ok().cloned().flatten())?;
                         *watched.lock().unwrap_or_else(PoisonError::into_inner) = daemon.camera_stats();
                         last_status = notify::summarize(&daemon.status());
                         let _ = notifier.ready(&last_status);
@@ -166,6 +175,9 @@ fn run(args: Args) -> Result<()> {
                 Ok(o) => Response::done(o.changed, o.message),
                 Err(e) => Response::error(e.to_string()),
             },
+            Request::SyncFlash { count, dry_run } => {
+                flash_sync(&mut daemon, trigger.as_ref().map(Option::as_deref), &collector, &clock, count, dry_run)
+            }
             Request::Shutdown => {
                 shutdown = true;
                 Response::done(true, "shutting down")
@@ -184,22 +196,88 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Registers the in-process consumers of every run: the recorder, frameset
-/// assembly and (for calibrated cameras) undistortion.
+/// Registers the in-process consumers of every run: undistortion (for
+/// calibrated cameras), and the recorder, frameset assembly, trigger-event
+/// recording and the flash sync collector (one factory, so that framesets
+/// and trigger events go into the run's recording). Returns the collector.
 fn add_taps(
     daemon: &mut Daemon,
     options: &DaemonOptions,
     clock: &SharedClock,
     und: &undistort::daemon::UndistortSettings,
-) -> Result<()> {
+    trigger: Option<Arc<TriggerBox>>,
+) -> Result<Arc<FlashCollector>> {
     if let Some(f) = undistort::daemon::tap_factory(und, daemon.config(), clock.clone())? {
         daemon.add_tap_factory(f);
     }
-    daemon.add_tap_factory(gaitrig::record::recorder::tap_factory(clock.clone()));
-    daemon.add_tap_factory(gaitrig::sync::wiring::frameset_tap_factory(
-        options.service_prefix.clone(),
-        options.config_path.clone(),
-        clock.clone(),
-    ));
-    Ok(())
+    let collector = Arc::new(FlashCollector::new(daemon.config().cameras.len()));
+    daemon.add_tap_factory(gaitrig::sync::wiring::run_tap_factory(gaitrig::sync::wiring::RunTaps {
+        prefix: options.service_prefix.clone(),
+        config_path: options.config_path.clone(),
+        clock: clock.clone(),
+        trigger,
+        input_names: gaitrig::sync::wiring::input_names(daemon.config(), &options.config_path),
+        collector: collector.clone(),
+    }));
+    Ok(collector)
+}
+
+/// `gaitctl sync` (flash mode): fires the flashes, measures every camera's
+/// offset, writes the measured ones into `[sync.offsets_ms]` of the rig file
+/// (keeping its comments) and applies them to the running frameset assembly.
+fn flash_sync(
+    daemon: &mut Daemon,
+    trigger: Result<Option<&TriggerBox>, &String>,
+    collector: &FlashCollector,
+    clock: &SharedClock,
+    count: Option<u32>,
+    dry_run: bool,
+) -> Response {
+    let tb = match trigger {
+        Ok(Some(tb)) => tb,
+        Ok(None) => {
+            return Response::error(format!(
+                "no trigger box: set [sync] trigger in the rig file (or [synthetic] simulate_trigger): {}",
+                daemon.config_path().display()
+            ));
+        }
+        Err(e) => return Response::error(format!("the trigger box did not open when gaitd started: {e}")),
+    };
+    if !daemon.is_capturing() {
+        return Response::error("the daemon is not capturing; run `gaitctl start` first");
+    }
+    let cfg = daemon.config().clone();
+    let flash = match gaitrig::sync::wiring::flash_section(&cfg, daemon.config_path()) {
+        Ok(f) => f,
+        Err(e) => return Response::error(e.to_string()),
+    };
+    let plan = FlashPlan::for_rig(&cfg, &flash, count);
+    let previous: Vec<f64> =
+        cfg.cameras.iter().map(|c| cfg.sync.offsets_ms.get(&c.id).copied().unwrap_or(0.0)).collect();
+    info!(flashes = plan.count, "sync flash: measuring camera offsets");
+    let mut report = match gaitrig::sync::flashsync::run(tb, collector, &plan, &previous, clock) {
+        Ok(r) => r,
+        Err(e) => return Response::error(format!("sync flash failed: {e}")),
+    };
+    for c in &report.cameras {
+        match (c.offset_ms, &c.error) {
+            (Some(o), _) => info!(camera = %c.camera, offset_ms = o, spread_ms = c.spread_ms, "sync flash offset"),
+            (None, Some(e)) => warn!(camera = %c.camera, "{e}"),
+            (None, None) => {}
+        }
+    }
+    let offsets = report.offsets_ms();
+    if !dry_run && !offsets.is_empty() {
+        let path = daemon.config_path().to_path_buf();
+        match config::trigger::write_offsets(&path, &offsets) {
+            Ok(()) => report.written = Some(path),
+            Err(e) => {
+                error!("{e}");
+                return Response::error(e.to_string());
+            }
+        }
+        daemon.apply_offsets(&offsets);
+        report.applied = true;
+    }
+    Response::flash_sync(report)
 }

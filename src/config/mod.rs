@@ -236,6 +236,13 @@ pub struct SyntheticSection {
     /// Horizontal field of view of the simulated lenses, degrees.
     #[serde(default = "default_hfov")]
     pub hfov_deg: f64,
+    /// Run a simulated trigger box on a pseudo-terminal (its LED seen by the
+    /// synthetic cameras) in place of `[sync] trigger`'s device.
+    #[serde(default)]
+    pub simulate_trigger: bool,
+    /// The simulated box toggles its input 0 this often, ms (0: never).
+    #[serde(default)]
+    pub trigger_edge_ms: u64,
 }
 
 impl Default for SyntheticSection {
@@ -247,6 +254,8 @@ impl Default for SyntheticSection {
             subject_height_m: default_subject_height(),
             cadence_steps_per_min: default_cadence(),
             hfov_deg: default_hfov(),
+            simulate_trigger: false,
+            trigger_edge_ms: 0,
         }
     }
 }

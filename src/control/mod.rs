@@ -46,6 +46,17 @@ pub enum Request {
         /// Camera id.
         camera: String,
     },
+    /// `gaitctl sync`: fire the trigger box's flash, measure every camera's
+    /// timestamp offset, write them to the rig file and apply them (unless
+    /// `dry_run`). Answered by [`ResponseBody::FlashSync`].
+    SyncFlash {
+        /// Flashes to fire (default: the trigger box's `flash.count`).
+        #[serde(default)]
+        count: Option<u32>,
+        /// Measure only: write and apply nothing.
+        #[serde(default)]
+        dry_run: bool,
+    },
 }
 
 /// The daemon's answer.
@@ -74,6 +85,11 @@ pub enum ResponseBody {
         /// The snapshot.
         status: Box<Status>,
     },
+    /// The result of [`Request::SyncFlash`].
+    FlashSync {
+        /// Per camera offsets and the flashes fired.
+        report: Box<crate::sync::flashsync::FlashSyncReport>,
+    },
     /// The request failed.
     Error {
         /// Why, in plain words.
@@ -89,6 +105,10 @@ impl Response {
     /// An `Error` answer.
     pub fn error(message: impl Into<String>) -> Response {
         Response { protocol: PROTOCOL_VERSION, body: ResponseBody::Error { message: message.into() } }
+    }
+    /// A `FlashSync` answer.
+    pub fn flash_sync(report: crate::sync::flashsync::FlashSyncReport) -> Response {
+        Response { protocol: PROTOCOL_VERSION, body: ResponseBody::FlashSync { report: Box::new(report) } }
     }
     /// A `Status` answer.
     pub fn status(status: Status) -> Response {

@@ -159,9 +159,24 @@ pub struct Status {
 
 /// Makes the cameras of a configuration.
 pub fn make_sources(config: &RigConfig, clock: &SharedClock) -> Result<Vec<Box<dyn FrameSource>>, DaemonError> {
+    make_sources_with_flash(config, clock, None)
+}
+
+/// Makes the cameras of a configuration; synthetic cameras see the sync
+/// flash LED of the simulated trigger box, when there is one.
+pub fn make_sources_with_flash(
+    config: &RigConfig,
+    clock: &SharedClock,
+    flash: Option<(&Arc<crate::sync::simbox::FlashLed>, &crate::config::trigger::FlashSection)>,
+) -> Result<Vec<Box<dyn FrameSource>>, DaemonError> {
     match config.rig.source {
         SourceKind::Synthetic => crate::source::synthetic::SyntheticRig::prepare(config, clock.clone())
-            .map(|rig| rig.into_sources())
+            .map(|mut rig| {
+                if let Some((led, section)) = flash {
+                    rig.attach_flash(config, led, section);
+                }
+                rig.into_sources()
+            })
             .map_err(|e| DaemonError::Sources(e.to_string())),
         SourceKind::Replay => crate::source::replay::sources_for_config(config, clock.clone())
             .map_err(|e| DaemonError::Sources(e.to_string())),
@@ -368,6 +383,21 @@ impl Daemon {
             Ok(Ok(())) => Ok(Outcome { changed: true, message: format!("restarted the stream of camera {id}") }),
             Ok(Err(e)) => Err(DaemonError::Sources(format!("camera {id} did not restart: {e}"))),
             Err(_) => Err(gone()),
+        }
+    }
+
+    /// Takes new per-camera timestamp offsets (ms, by camera id; cameras
+    /// not named keep theirs) into the running configuration and hands the
+    /// whole table to this run's taps (frameset assembly uses it at once).
+    pub fn apply_offsets(&mut self, offsets_ms: &std::collections::BTreeMap<String, f64>) {
+        for (id, v) in offsets_ms {
+            if self.config.camera(id).is_some() {
+                self.config.sync.offsets_ms.insert(id.clone(), *v);
+            }
+        }
+        let table = self.config.sync.offsets(&self.config);
+        for tap in self.taps.iter() {
+            tap.offsets_changed(&table);
         }
     }
 

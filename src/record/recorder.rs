@@ -481,21 +481,31 @@ impl crate::sync::tap::FramesetSink for RecordingFramesetSink {
     }
 }
 
-/// The daemon's tap factory: a run started with `record = Some(file)` gets a
-/// recorder for the rig's cameras, sized by [`RecorderOptions::for_rig`],
-/// with the rig configuration (as TOML) in the file's metadata.
+/// The recorder of a run started with `record = Some(file)`, for the rig's
+/// cameras, sized by [`RecorderOptions::for_rig`], with the rig
+/// configuration (as TOML) in the file's metadata; `None` without `record`.
+pub fn start_for_run(
+    options: &crate::daemon::StartOptions,
+    config: &crate::config::RigConfig,
+    clock: &SharedClock,
+) -> Result<Option<Arc<Recorder>>, crate::daemon::DaemonError> {
+    let Some(path) = options.record.as_deref() else {
+        return Ok(None);
+    };
+    let tap_err = |message: String| crate::daemon::DaemonError::Tap { what: "the recording".into(), message };
+    let toml = toml::to_string(config).map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
+    let ids: Vec<String> = config.cameras.iter().map(|c| c.id.clone()).collect();
+    let fps: u32 = config.cameras.iter().map(|c| c.mode.fps).sum();
+    let opts = RecorderOptions::for_rig(fps, config.publish.max_payload_bytes);
+    Recorder::start(path, &toml, &ids, opts, clock.clone()).map(Some).map_err(|e| tap_err(e.to_string()))
+}
+
+/// The daemon's tap factory of the recorder alone ([`start_for_run`]);
+/// gaitd uses [`crate::sync::wiring::run_tap_factory`], which also records
+/// framesets and trigger events.
 pub fn tap_factory(clock: SharedClock) -> crate::daemon::TapFactory {
     Box::new(move |options, config| {
-        let Some(path) = options.record.as_deref() else {
-            return Ok(Vec::new());
-        };
-        let tap_err = |message: String| crate::daemon::DaemonError::Tap { what: "the recording".into(), message };
-        let toml = toml::to_string(config).map_err(|e| tap_err(format!("cannot write the rig configuration: {e}")))?;
-        let ids: Vec<String> = config.cameras.iter().map(|c| c.id.clone()).collect();
-        let fps: u32 = config.cameras.iter().map(|c| c.mode.fps).sum();
-        let opts = RecorderOptions::for_rig(fps, config.publish.max_payload_bytes);
-        let rec = Recorder::start(path, &toml, &ids, opts, clock.clone()).map_err(|e| tap_err(e.to_string()))?;
-        Ok(vec![rec as Arc<dyn FrameTap>])
+        Ok(start_for_run(options, config, &clock)?.into_iter().map(|r| r as Arc<dyn FrameTap>).collect())
     })
 }
 

@@ -178,6 +178,8 @@ pub struct Assembler {
     scratch: Vec<i64>,
     phase_ring: Vec<[i64; PHASE_FRAMES]>,
     phase_n: Vec<usize>,
+    /// Set by [`Assembler::retime`]: the next acquisition may jump to the new phase.
+    retimed: bool,
 }
 
 /// Frames per camera behind its phase measurement.
@@ -207,6 +209,7 @@ impl Assembler {
             scratch: Vec::with_capacity(n),
             phase_ring: vec![[0; PHASE_FRAMES]; n],
             phase_n: vec![0; n],
+            retimed: false,
             cfg,
         })
     }
@@ -342,6 +345,20 @@ impl Assembler {
         emitted
     }
 
+    /// The cameras' offsets changed (`gaitctl sync`): emits the buffered
+    /// frames as [`flush`](Self::flush) does, then forgets the newest
+    /// exposure per camera (corrected exposures may step back by the
+    /// offset change) and the phases, so the next frames re-acquire the
+    /// tick. Tick ids keep increasing and the new tick never falls into the
+    /// last emitted tick's window.
+    pub fn retime(&mut self, emit: &mut dyn FnMut(&Frameset)) -> usize {
+        let n = self.flush(emit);
+        self.newest.iter_mut().for_each(|e| *e = None);
+        self.phase_n.iter_mut().for_each(|p| *p = 0);
+        self.retimed = true;
+        n
+    }
+
     /// Acquires the tick phase from the buffered frames once every camera
     /// has one, or the startup wait has passed.
     fn try_acquire(&mut self, now: MonoNs) -> bool {
@@ -367,7 +384,7 @@ impl Assembler {
         if t0.add_ns(self.cfg.tolerance_ns) < e_min {
             t0 = t0.add_ns(p);
         }
-        let id = match self.last_emitted {
+        let mut id = match self.last_emitted {
             Some(prev) if t0 > prev.time => {
                 self.reacquired += 1;
                 prev.id + ((t0.since(prev.time) as f64 / p as f64).round() as u64).max(1)
@@ -376,10 +393,20 @@ impl Assembler {
             None => 0,
         };
         if let Some(prev) = self.last_emitted {
-            // Never tick into the previous tick's window.
-            let min_t = prev.time.add_ns(p - self.cfg.max_step_ns);
-            if t0 < min_t {
-                t0 = min_t;
+            if std::mem::take(&mut self.retimed) {
+                // New offsets: jump to the new phase at the first tick whose
+                // window does not overlap the previous tick's.
+                let min_t = prev.time.add_ns(2 * self.cfg.tolerance_ns + 1);
+                while t0 < min_t {
+                    t0 = t0.add_ns(p);
+                }
+                id = prev.id + ((t0.since(prev.time) as f64 / p as f64).round() as u64).max(1);
+            } else {
+                // Never tick into the previous tick's window.
+                let min_t = prev.time.add_ns(p - self.cfg.max_step_ns);
+                if t0 < min_t {
+                    t0 = min_t;
+                }
             }
         }
         self.tick = Some(Tick { id, time: t0 });

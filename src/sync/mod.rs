@@ -1,6 +1,8 @@
 //! Sync: framesets on the rig tick, the trigger box, and the sync flash.
 //!
 //! - [`flash`]: the sync flash: rendering it (synthetic rig) and finding its onset row.
+//! - [`flashsync`]: `gaitctl sync` in flash mode: fire, collect frames, measure offsets.
+//! - [`simbox`]: the synthetic rig's simulated trigger box on a pty, and its LED.
 //! - [`align`]: phase alignment by restarting streams (`gaitctl sync --align-phase`).
 //! - [`assemble`]: the pure frameset assembler (tick, tolerance, invariants).
 //! - [`frameset`]: the versioned `#[repr(C)]` [`Frameset`](frameset::Frameset) record.
@@ -13,8 +15,10 @@
 pub mod align;
 pub mod assemble;
 pub mod flash;
+pub mod flashsync;
 pub mod frameset;
 pub mod publish;
+pub mod simbox;
 pub mod stats;
 pub mod tap;
 pub mod trigger;

@@ -156,6 +156,7 @@ impl FramesetAssembler {
                     dropped: d,
                     status: st,
                     publish_errors: 0,
+                    reset_at: None,
                 }
                 .run()
             })
@@ -181,7 +182,9 @@ impl FramesetAssembler {
         s
     }
 
-    /// Replaces the per-camera offsets (after `gaitctl sync`).
+    /// Replaces the per-camera offsets (after `gaitctl sync`): the buffered
+    /// frames are assembled, the tick is re-acquired on the corrected
+    /// times, and the statistics start over half a second later.
     pub fn set_offsets(&self, offsets: CameraOffsets) -> Result<(), SyncError> {
         self.tx.try_send(Msg::Offsets(offsets)).map_err(|e| SyncError::Thread { message: e.to_string() })
     }
@@ -244,6 +247,12 @@ impl FrameTap for FramesetAssembler {
         let _ = self.tx.try_send(Msg::Stopped);
     }
 
+    fn offsets_changed(&self, offsets: &CameraOffsets) {
+        if let Err(e) = FramesetAssembler::set_offsets(self, offsets.clone()) {
+            tracing::warn!("frameset assembly did not take the new offsets: {e}");
+        }
+    }
+
     fn status(&self) -> serde_json::Value {
         serde_json::to_value(FramesetAssembler::status(self)).unwrap_or(serde_json::Value::Null)
     }
@@ -260,7 +269,13 @@ struct Worker {
     dropped: Arc<AtomicU64>,
     status: Arc<Mutex<SyncStatus>>,
     publish_errors: u64,
+    /// When to forget the statistics after an offset change.
+    reset_at: Option<MonoNs>,
 }
+
+/// How long after an offset change the statistics start over (the frames
+/// buffered across the change are assembled first).
+const RESET_AFTER_OFFSETS_NS: u64 = 500_000_000;
 
 impl Worker {
     fn run(mut self) {
@@ -287,7 +302,13 @@ impl Worker {
                     let outcome = self.asm.push(idx, n.sequence, cap, exposure, self.clock.now());
                     tracing::trace!(camera = idx, sequence = n.sequence, ?outcome, "sync push");
                 }
-                Ok(Msg::Offsets(o)) => self.offsets = o,
+                Ok(Msg::Offsets(o)) => {
+                    tracing::info!(offsets = ?o, "frameset assembly: new camera offsets");
+                    self.offsets = o;
+                    let Worker { asm, sink, publish_errors, .. } = &mut self;
+                    asm.retime(&mut |fs| publish(sink.as_mut(), fs, publish_errors));
+                    self.reset_at = Some(self.clock.now().add_ns(RESET_AFTER_OFFSETS_NS));
+                }
                 Ok(Msg::ResetStats) => self.asm.reset_stats(),
                 Ok(Msg::Stopped) => self.flush(),
                 Err(RecvTimeoutError::Timeout) => {}
@@ -297,6 +318,10 @@ impl Worker {
                 }
             }
             let now = self.clock.now();
+            if self.reset_at.is_some_and(|t| now >= t) {
+                self.reset_at = None;
+                self.asm.reset_stats();
+            }
             if self.realtime.update(self.clock.as_ref()).is_some() {
                 self.asm.set_realtime_mapping(self.realtime.mapping());
             }

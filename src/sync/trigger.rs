@@ -432,7 +432,18 @@ impl LineBuffer {
     }
 }
 
+/// Sees every input edge and every flash as it happens (the recorder, for a
+/// recording run). Called on the `trigger` thread (edges) or the flashing
+/// thread; must not block.
+pub trait TriggerObserver: Send + Sync + std::fmt::Debug {
+    /// An input edge, on the rig clock.
+    fn edge(&self, ev: &TriggerEvent);
+    /// A flash the box confirmed, `duration_us` long.
+    fn flash(&self, _flash: &FlashReport, _duration_us: u32) {}
+}
+
 struct Shared {
+    observer: Option<Arc<dyn TriggerObserver>>,
     map: DeviceClockMap,
     events: VecDeque<TriggerEvent>,
     pending_pings: BTreeMap<u32, MonoNs>,
@@ -532,6 +543,7 @@ impl TriggerBox {
         }
         let shared = Arc::new((
             Mutex::new(Shared {
+                observer: None,
                 map: DeviceClockMap::new(settings.pings_kept),
                 events: VecDeque::with_capacity(EVENTS_KEPT),
                 pending_pings: BTreeMap::new(),
@@ -612,15 +624,26 @@ impl TriggerBox {
             .map_err(|e| SyncError::Serial { message: e.to_string(), path: self.settings.device.clone() })
     }
 
+    /// Sets (or clears) the observer of edges and flashes.
+    pub fn set_observer(&self, observer: Option<Arc<dyn TriggerObserver>>) {
+        lock(&self.shared.0).observer = observer;
+    }
+
     /// Fires the flash for `duration_us` and waits for the box's report.
     pub fn flash(&self, duration_us: u32) -> Result<FlashReport, SyncError> {
         let n = self.next_flash.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        self.send(&format!("FLASH {n} {}\n", duration_us.clamp(1, 1_000_000)))?;
+        let duration_us = duration_us.clamp(1, 1_000_000);
+        self.send(&format!("FLASH {n} {duration_us}\n"))?;
         let (m, cv) = &*self.shared;
         let mut g = lock(m);
         let deadline = self.clock.now().add_ns(self.settings.reply_timeout.as_nanos() as u64);
         loop {
             if let Some(f) = g.flashes.iter().position(|f| f.n == n).and_then(|i| g.flashes.remove(i)) {
+                let observer = g.observer.clone();
+                drop(g);
+                if let Some(o) = observer {
+                    o.flash(&f, duration_us);
+                }
                 return Ok(f);
             }
             let left = Duration::from_nanos(deadline.since(self.clock.now()));
@@ -774,6 +797,9 @@ fn reader(
                 }
                 g.events.push_back(ev);
                 tracing::debug!(input, rising, rig_mono_ns = rig.0, "trigger edge");
+                if let Some(o) = &g.observer {
+                    o.edge(&ev);
+                }
                 if let Err(e) = sink.event(&ev) {
                     sink_errors += 1;
                     if sink_errors.is_power_of_two() {

@@ -59,7 +59,7 @@ enum Cmd {
     Cameras(cameras::CamerasArgs),
     /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
     Calibrate(calibrate::CalibrateArgs),
-    /// Camera timing: align exposure phases to the rig tick (`--align-phase`).
+    /// Camera timing: measure latency offsets with the sync flash, or align exposure phases (`--align-phase`).
     Sync(sync::SyncArgs),
 }
 
@@ -128,7 +128,7 @@ pub fn simple_quiet(socket: &std::path::Path, req: Request) -> Result<String> {
     match client::request(socket, &req, TIMEOUT)?.body {
         ResponseBody::Done { message, .. } => Ok(message),
         ResponseBody::Error { message } => bail!("{message}"),
-        ResponseBody::Status { .. } => bail!("unexpected status answer"),
+        _ => bail!("unexpected answer to {req:?}"),
     }
 }
 
@@ -137,7 +137,7 @@ pub fn fetch_status(socket: &std::path::Path) -> Result<Status> {
     match client::request(socket, &Request::Status, TIMEOUT)?.body {
         ResponseBody::Status { status } => Ok(*status),
         ResponseBody::Error { message } => bail!("{message}"),
-        ResponseBody::Done { message, .. } => bail!("unexpected answer: {message}"),
+        _ => bail!("unexpected answer to a status request"),
     }
 }
 

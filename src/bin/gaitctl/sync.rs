@@ -1,6 +1,13 @@
-//! `gaitctl sync`: camera timing. `--align-phase` restarts the streams of
-//! cameras whose exposure phase is off the rig tick until each is within
-//! `sync.phase_tolerance_ms` of it (bounded tries), and reports the restarts.
+//! `gaitctl sync`: camera timing.
+//!
+//! Without options, flash sync: gaitd fires the trigger box's LED a few
+//! times, finds each flash's onset in every camera's frames (a brightness
+//! step, refined to the rolling-shutter row where it begins), estimates each
+//! camera's timestamp latency offset, writes the offsets into
+//! `[sync.offsets_ms]` of the rig file and applies them at once.
+//! `--align-phase` restarts the streams of cameras whose exposure phase is
+//! off the rig tick until each is within `sync.phase_tolerance_ms` of it
+//! (bounded tries), and reports the restarts.
 
 use anyhow::{Context, Result, bail};
 use gaitrig::control::{Request, ResponseBody, client};
@@ -28,13 +35,69 @@ pub struct SyncArgs {
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Flash sync: flashes to fire (default: the trigger box's `flash.count`).
+    #[arg(long)]
+    pub count: Option<u32>,
+    /// Flash sync: measure and print the offsets, but write and apply nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// `gaitctl sync` in flash mode.
+fn flash(socket: &Path, args: &SyncArgs) -> Result<()> {
+    let req = Request::SyncFlash { count: args.count, dry_run: args.dry_run };
+    let report = match client::request(socket, &req, Duration::from_secs(600))?.body {
+        ResponseBody::FlashSync { report } => *report,
+        ResponseBody::Error { message } => bail!("{message}"),
+        _ => bail!("unexpected answer to the sync request"),
+    };
+    let failed: Vec<&str> =
+        report.cameras.iter().filter(|c| c.offset_ms.is_none()).map(|c| c.camera.as_str()).collect();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{} flashes fired; trigger box clock {}",
+            report.flashes.len(),
+            report.box_drift_ppm.map_or("not fitted".into(), |d| format!("{d:+.1} ppm off the rig clock"))
+        );
+        println!(
+            "{:<10} {:>12} {:>12} {:>8} {:>10} {:>10}",
+            "camera", "offset ms", "before ms", "flashes", "spread ms", "jitter ms"
+        );
+        for c in &report.cameras {
+            let used = c.flash_offsets_ms.iter().flatten().count();
+            println!(
+                "{:<10} {:>12} {:>12.3} {:>8} {:>10.3} {:>10}",
+                c.camera,
+                c.offset_ms.map_or("-".into(), |o| format!("{o:.3}")),
+                c.previous_ms,
+                format!("{used}/{}", c.flash_offsets_ms.len()),
+                c.spread_ms,
+                c.jitter_ms.map_or("-".into(), |j| format!("{j:.3}"))
+            );
+            if let Some(e) = &c.error {
+                println!("           ! {e}");
+            }
+        }
+        match (&report.written, report.applied) {
+            (Some(p), true) => println!("offsets written to {} and applied", p.display()),
+            (Some(p), false) => println!("offsets written to {}", p.display()),
+            (None, _) if args.dry_run => println!("dry run: nothing written"),
+            (None, _) => println!("nothing written"),
+        }
+    }
+    if !failed.is_empty() {
+        bail!("no offset measured for {} (their offsets are unchanged)", failed.join(", "));
+    }
+    Ok(())
 }
 
 fn status(socket: &Path) -> Result<Status> {
     match client::request(socket, &Request::Status, Duration::from_secs(30))?.body {
         ResponseBody::Status { status } => Ok(*status),
         ResponseBody::Error { message } => bail!("{message}"),
-        ResponseBody::Done { message, .. } => bail!("unexpected answer: {message}"),
+        _ => bail!("unexpected answer to a status request"),
     }
 }
 
@@ -46,10 +109,7 @@ fn sync_status(s: &Status) -> Result<SyncStatus> {
 /// Runs `gaitctl sync`.
 pub fn run(socket: &Path, args: SyncArgs) -> Result<()> {
     if !args.align_phase {
-        bail!(
-            "flash sync (gaitctl sync without --align-phase) is not available in this build yet; \
-             use --align-phase, or measure offsets with the trigger box and set [sync.offsets_ms]"
-        );
+        return flash(socket, &args);
     }
     let st = status(socket)?;
     if !st.capturing {

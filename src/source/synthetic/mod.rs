@@ -34,9 +34,12 @@ pub mod render;
 use super::{Frame, FrameMeta, FrameSource, SourceError, SourceInfo};
 use crate::calib::model::{CameraModel, CameraPose, Distortion, Intrinsics};
 use crate::clock::{MonoNs, SharedClock};
+use crate::config::trigger::FlashSection;
 use crate::config::{CameraConfig, RigConfig};
 use crate::publish::header::{FOURCC_MJPG, flags};
 use crate::sim::actor::{Actor, ActorParams};
+use crate::sync::flash::{FlashWindow, RowTiming, overlay_flash};
+use crate::sync::simbox::FlashLed;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
@@ -219,6 +222,23 @@ impl SyntheticRig {
         Ok(SyntheticRig { cameras, actor_params: params, frames_per_cycle: frames })
     }
 
+    /// Lets every camera see the sync flash LED of the simulated trigger
+    /// box, with the sensor timing of `flash` (exposure, rolling-shutter
+    /// readout, the lit region); see [`SyntheticCamera::attach_flash`].
+    pub fn attach_flash(&mut self, rig: &RigConfig, led: &Arc<FlashLed>, flash: &FlashSection) {
+        for (cam, cfg) in self.cameras.iter_mut().zip(&rig.cameras) {
+            let t = crate::sync::flashsync::camera_timing(cfg, flash);
+            cam.attach_flash(FlashRender {
+                led: Arc::clone(led),
+                line_ns: t.line_ns,
+                exposure_ns: t.exposure_ns,
+                region: t.region,
+                gain: crate::sync::simbox::LED_GAIN,
+                quality: rig.synthetic.jpeg_quality,
+            });
+        }
+    }
+
     /// The cameras, as frame sources.
     pub fn into_sources(self) -> Vec<Box<dyn FrameSource>> {
         self.cameras.into_iter().map(|c| Box::new(c) as Box<dyn FrameSource>).collect()
@@ -228,6 +248,23 @@ impl SyntheticRig {
     pub fn into_cameras(self) -> Vec<SyntheticCamera> {
         self.cameras
     }
+}
+
+/// How a synthetic camera renders the sync flash LED.
+#[derive(Debug, Clone)]
+pub struct FlashRender {
+    /// The LED (switched by the simulated trigger box).
+    pub led: Arc<FlashLed>,
+    /// Rolling-shutter line time, ns.
+    pub line_ns: f64,
+    /// Exposure time, ns.
+    pub exposure_ns: f64,
+    /// Region the LED lights (fractions).
+    pub region: [f64; 4],
+    /// Brightening of a fully lit row, grey levels.
+    pub gain: f32,
+    /// JPEG quality of re-encoded frames.
+    pub quality: u8,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -256,6 +293,9 @@ pub struct SyntheticCamera {
     next_k: u64,
     t0: MonoNs,
     last_reported: Option<MonoNs>,
+    flash: Option<FlashRender>,
+    flash_frame: Vec<u8>,
+    flash_windows: Vec<FlashWindow>,
 }
 
 impl SyntheticCamera {
@@ -286,7 +326,20 @@ impl SyntheticCamera {
             next_k: 0,
             t0: MonoNs(0),
             last_reported: None,
+            flash: None,
+            flash_frame: Vec::new(),
+            flash_windows: Vec::with_capacity(4),
         }
+    }
+
+    /// Renders the sync flash: every frame whose rows expose while the LED
+    /// is on is brightened row by row ([`overlay_flash`] with this frame's
+    /// [`RowTiming`]). A camera cannot deliver a frame before its last row
+    /// is exposed, so with a flash attached each frame is delivered at
+    /// `max(reported, row-0 start + readout + exposure)`; its timestamp is
+    /// unchanged.
+    pub fn attach_flash(&mut self, render: FlashRender) {
+        self.flash = Some(render);
     }
 
     /// The exposure time of frame `k` of the current stream.
@@ -362,16 +415,41 @@ impl FrameSource for SyntheticCamera {
         {
             reported = last.add_ns(1);
         }
+        let timing = self.flash.as_ref().map(|f| RowTiming {
+            row0_start: exposure,
+            line_ns: f.line_ns,
+            exposure_ns: f.exposure_ns,
+            height: self.height,
+        });
+        let exposed = timing.map(|t| {
+            exposure.add_ns((t.line_ns * self.height.saturating_sub(1) as f64 + t.exposure_ns).max(0.0) as u64)
+        });
+        let deliver = exposed.map_or(reported, |e| e.max(reported));
         let now = self.clock.now();
         let deadline = now.add_ns(timeout.as_nanos() as u64);
-        if reported > deadline {
+        if deliver > deadline {
             self.clock.sleep_until(deadline);
             return Err(SourceError::Timeout { camera: self.id.clone(), waited_ms: timeout.as_millis() as u64 });
         }
-        self.clock.sleep_until(reported);
+        self.clock.sleep_until(deliver);
         self.next_k += 1;
         self.last_reported = Some(reported);
-        let data = &self.frames[(k % self.frames.len() as u64) as usize];
+        let cycle = &self.frames[(k % self.frames.len() as u64) as usize];
+        let mut flashed = false;
+        if let (Some(f), Some(t), Some(end)) = (&self.flash, timing, exposed) {
+            f.led.windows_between(exposure, end, &mut self.flash_windows);
+            if !self.flash_windows.is_empty() {
+                match overlay_flash(&self.id, cycle, &t, &self.flash_windows, f.region, f.gain, f.quality) {
+                    Ok(Some(jpeg)) => {
+                        self.flash_frame = jpeg;
+                        flashed = true;
+                    }
+                    Ok(None) => {}
+                    Err(e) => tracing::debug!(camera = %self.id, sequence = k, "flash not rendered: {e}"),
+                }
+            }
+        }
+        let data = if flashed { &self.flash_frame } else { cycle };
         Ok(Frame {
             meta: FrameMeta {
                 sequence: k,
