@@ -849,6 +849,85 @@ mod tests {
         assert_eq!(asm.status().reacquired, 1);
     }
 
+    /// Status warns (naming the camera and `--align-phase`) once a camera's
+    /// clock has drifted its exposure phase beyond the tolerance, and not before.
+    #[test]
+    fn a_drifting_camera_raises_a_phase_warning() {
+        let p = 16_666_667u64;
+        let mut cfg = AssemblerConfig::for_period(3, p);
+        cfg.phase_warn_ns = 1_000_000;
+        let mut asm = Assembler::new(cfg).expect("config");
+        let t0 = 1_000_000_000u64;
+        let mut warned_at = None;
+        for k in 0..1500u64 {
+            let t = t0 + k * p;
+            // Camera 2 runs 100 ppm slow: 1.67 µs later every frame.
+            let e2 = t + (k as f64 * p as f64 * 100e-6) as u64;
+            for (c, e) in [(0, t), (1, t + 100_000), (2, e2)] {
+                asm.push(c, k, MonoNs(e), MonoNs(e), MonoNs(e + 1));
+            }
+            asm.poll(MonoNs(e2.max(t + 100_000) + 2), &mut |_| {});
+            if k == 180 {
+                assert!(asm.status().warnings.is_empty(), "{:?}", asm.status().warnings);
+            }
+            if warned_at.is_none() && !asm.status().warnings.is_empty() {
+                warned_at = Some(k);
+            }
+        }
+        let st = asm.status();
+        let k = warned_at.expect("a warning");
+        let drift_ms = k as f64 * p as f64 * 100e-6 / 1e6;
+        assert!((1.0..2.0).contains(&drift_ms), "warned at {drift_ms:.2} ms of drift");
+        assert!(st.warnings.iter().any(|w| w.contains("camera 2") && w.contains("--align-phase")), "{:?}", st.warnings);
+        assert!(!st.warnings.iter().any(|w| w.contains("camera 0") || w.contains("camera 1")), "{:?}", st.warnings);
+    }
+
+    /// New offsets: the tick jumps to the corrected phase at once, tick ids
+    /// keep increasing, and no frame is used twice.
+    #[test]
+    fn retime_jumps_to_the_corrected_phase() {
+        let p = 16_666_667u64;
+        let mut asm = Assembler::new(AssemblerConfig::for_period(2, p)).expect("config");
+        let t0 = 1_000_000_000u64;
+        let mut out = Vec::new();
+        let late = 4_000_000u64;
+        for k in 0..60u64 {
+            let t = t0 + k * p;
+            asm.push(0, k, MonoNs(t), MonoNs(t), MonoNs(t + 1));
+            asm.push(1, k, MonoNs(t + late), MonoNs(t + late), MonoNs(t + late + 1));
+            asm.poll(MonoNs(t + late + 2), &mut |f| out.push(*f));
+        }
+        let before = out.len();
+        assert!(out[before - 1].spread_ns as u64 >= late - 1);
+        asm.retime(&mut |f| out.push(*f));
+        let flushed = out.len();
+        for k in 60..90u64 {
+            let t = t0 + k * p;
+            // Camera 1 corrected: its frames now carry the true exposure time.
+            asm.push(0, k, MonoNs(t), MonoNs(t), MonoNs(t + 1));
+            asm.push(1, k, MonoNs(t + late), MonoNs(t), MonoNs(t + late + 1));
+            asm.poll(MonoNs(t + late + 2), &mut |f| out.push(*f));
+        }
+        let after = &out[flushed..];
+        assert!(after.len() >= 28, "{} framesets after retime", after.len());
+        for f in after {
+            assert!(f.is_complete(), "{f:?}");
+            assert_eq!(f.spread_ns, 0);
+            for c in 0..2 {
+                assert!(f.cameras[c].skew_ns.unsigned_abs() < 100_000, "tick not on the new phase: {f:?}");
+            }
+        }
+        assert!(out.windows(2).all(|w| w[1].tick_id > w[0].tick_id));
+        let mut seen = HashSet::new();
+        for f in &out {
+            for c in 0..2 {
+                if f.is_present(c) {
+                    assert!(seen.insert((c, f.cameras[c].sequence)), "frame used twice");
+                }
+            }
+        }
+    }
+
     #[test]
     fn phase_is_measured_for_cameras_off_the_tick_and_reset_on_restart() {
         let p = 16_666_667u64;
