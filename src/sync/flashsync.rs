@@ -20,7 +20,8 @@
 //!    flash when fewer were fired).
 //!
 //! The collector copies frames only while armed (a few seconds); its ring
-//! buffers grow to the frame size once and are then reused. Its tap never
+//! buffers grow to the frame size once, are reused, and are freed when the
+//! run ends. Its tap never
 //! blocks: when the run's thread holds a camera's ring (to copy frames
 //! out), that frame is skipped for the sync, and counted.
 //!
@@ -157,9 +158,16 @@ impl FlashCollector {
         self.armed.store(true, Ordering::Release);
     }
 
-    /// Stops keeping frames.
+    /// Stops keeping frames and frees the ring buffers.
     pub fn disarm(&self) {
         self.armed.store(false, Ordering::Release);
+        for c in &self.cams {
+            let mut g = lock(c);
+            g.slots = Vec::new();
+            g.times = Vec::new();
+            g.filled = 0;
+            g.next = 0;
+        }
     }
 
     /// Frames skipped because their ring was busy.
@@ -323,7 +331,7 @@ pub fn run(
     let max_period = plan.timings.iter().map(|t| t.period_ns).fold(0.0f64, f64::max) as u64;
     let settle = 8 * max_period + 60_000_000;
     collector.arm();
-    let _guard = Disarm(collector);
+    let guard = Disarm(collector);
     let start = clock.now().add_ns(plan.lead_in_ns);
     let mut fired = Vec::new();
     // Per flash, per camera: the frames around it.
@@ -352,14 +360,17 @@ pub fn run(
     if fired.is_empty() {
         return Err(last_error.unwrap_or(SyncError::Thread { message: "no flash was fired".into() }));
     }
+    let all_times: Vec<Vec<(u64, MonoNs)>> = (0..n_cams).map(|c| collector.timestamps(c)).collect();
+    let skipped = collector.skipped();
+    drop(guard);
     let need = MIN_FLASHES.min(fired.len());
     let mut cameras = Vec::with_capacity(n_cams);
     for c in 0..n_cams {
         let id = &plan.ids[c];
         let timing = &plan.timings[c];
-        let times = collector.timestamps(c);
+        let times = &all_times[c];
         let mut est = PeriodEstimator::new(timing.period_ns as u64, times.len().max(8));
-        for &(s, t) in &times {
+        for &(s, t) in times {
             est.push(s, t);
         }
         let fit = est.estimate();
@@ -421,7 +432,7 @@ pub fn run(
         flashes: fired,
         cameras,
         box_drift_ppm: tb.clock_fit().0,
-        skipped_frames: collector.skipped(),
+        skipped_frames: skipped,
         written: None,
         applied: false,
     })
@@ -457,7 +468,7 @@ mod tests {
         c.disarm();
         h.capture_mono_ns = 99_999;
         c.frame(&h, &[0]);
-        assert_eq!(c.timestamps(1).len(), RING_FRAMES + 10);
+        assert!(c.timestamps(1).is_empty() && c.frames_between(1, MonoNs(0), MonoNs(u64::MAX)).is_empty());
         // An unknown camera index is ignored.
         c.arm();
         c.frame(&FrameHeader::new("x", 9), &[0]);
