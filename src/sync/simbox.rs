@@ -217,3 +217,45 @@ fn device(master: OwnedFd, clock: SharedClock, led: Arc<FlashLed>, p: SimBoxPara
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::SystemClock;
+    use crate::sync::trigger::{TriggerBox, TriggerEvent, TriggerSettings, trigger_sink_of};
+    use std::time::Duration;
+
+    /// The real host side against the simulated device: `HELLO`, the clock
+    /// fit of a 50 ppm fast box, flashes that switch the LED on when the box
+    /// says (within 1 ms on the rig clock), and input edges.
+    #[test]
+    fn trigger_box_drives_the_simulated_device_and_its_led() {
+        let clock: SharedClock = Arc::new(SystemClock);
+        let led = Arc::new(FlashLed::default());
+        let params = SimBoxParams { edge_every_ms: 40, ..SimBoxParams::default() };
+        let sim = SimulatedTriggerBox::start(clock.clone(), led.clone(), params).expect("pty");
+        let (tx, rx) = crossbeam_channel::bounded::<TriggerEvent>(256);
+        let mut settings = TriggerSettings::new(&sim.path);
+        settings.ping_interval = Duration::from_millis(50);
+        let mut tb =
+            TriggerBox::open(settings, clock.clone(), clock.realtime_mapping(), trigger_sink_of(tx)).expect("open");
+        assert_eq!(tb.name, "simulated trigger box");
+        clock.sleep_until(clock.now().add_ns(300_000_000));
+        let mut worst = 0i64;
+        let mut windows = Vec::new();
+        for _ in 0..3 {
+            let f = tb.flash(20_000).expect("flash");
+            led.windows_between(f.rig.offset(-5_000_000), f.rig.add_ns(5_000_000), &mut windows);
+            let w = windows.last().copied().expect("the LED went on");
+            assert_eq!(w.duration_ns, 20_000_000);
+            worst = worst.max(w.on.diff(f.rig).abs());
+            clock.sleep_until(clock.now().add_ns(60_000_000));
+        }
+        assert!(worst < 1_000_000, "flash mapped {worst} ns off the LED");
+        tb.close();
+        let edges: Vec<TriggerEvent> = rx.try_iter().collect();
+        assert!(edges.len() >= 5, "{} edges", edges.len());
+        assert!(edges.iter().all(|e| e.input == 0));
+        assert_eq!(tb.protocol_errors(), 0);
+    }
+}

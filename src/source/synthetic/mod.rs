@@ -534,6 +534,55 @@ mod tests {
         assert!((span as f64 - expect).abs() < 2.0, "drift: {span} vs {expect}");
     }
 
+    /// The flash LED: frames whose rows expose while it is on come out
+    /// brightened row by row (the onset row where the rolling shutter meets
+    /// the LED), the others byte-identical; timestamps keep their model, and
+    /// a frame is delivered once its last row is exposed.
+    #[test]
+    fn flash_is_rendered_at_the_right_frame_and_row() {
+        let clock = Arc::new(MockClock::new(MonoNs(1_000_000_000), 0));
+        let mut cam = SyntheticCamera::new(&camera(3.0, 0.0, 0.0, 0.0), 0, 7, frames(), clock.clone());
+        let led = Arc::new(FlashLed::default());
+        let (line_ns, exposure_ns) = (16_666_666.0 * 0.9 / 48.0, 2_000_000.0);
+        cam.attach_flash(FlashRender {
+            led: led.clone(),
+            line_ns,
+            exposure_ns,
+            region: [0.0, 0.0, 1.0, 1.0],
+            gain: 40.0,
+            quality: 90,
+        });
+        cam.open().unwrap();
+        cam.start().unwrap();
+        // LED on so that frame 3's half-lit row is row 24 (the middle).
+        let s3 = cam.exposure_time(3);
+        let on = s3.add_ns((exposure_ns / 2.0 + 24.0 * line_ns) as u64);
+        led.switch_on(FlashWindow { on, duration_ns: 60_000_000 });
+        let mut means = Vec::new();
+        for k in 0..8u64 {
+            let cycle = Arc::clone(cam.cycle());
+            let expect = cam.exposure_time(k).add_ns(3_000_000);
+            let f = cam.next(Duration::from_secs(1)).unwrap();
+            assert_eq!(f.meta.capture, expect, "the timestamp keeps its model");
+            let img = turbojpeg::decompress(f.data, turbojpeg::PixelFormat::GRAY).unwrap();
+            let row_mean = |y: usize| {
+                img.pixels[y * img.pitch..][..img.width].iter().map(|&v| v as f64).sum::<f64>() / img.width as f64
+            };
+            means.push((row_mean(2), row_mean(45)));
+            if k < 3 {
+                assert_eq!(f.data, &cycle[(k % 3) as usize][..], "frame {k} is before the flash");
+            }
+        }
+        let base = means[0].0;
+        // Frame 3: top rows dark, bottom rows lit; frame 4 and 5 fully lit.
+        assert!((means[3].0 - base).abs() < 4.0, "{means:?}");
+        assert!(means[3].1 - means[0].1 > 30.0, "{means:?}");
+        assert!(means[5].0 - base > 30.0 && means[5].1 - means[0].1 > 30.0, "{means:?}");
+        // The delivery waits for the last row: readout + exposure after row 0 starts.
+        let readout_end = cam.exposure_time(7).add_ns((line_ns * 47.0 + exposure_ns) as u64);
+        assert!(crate::clock::Clock::now(clock.as_ref()) >= readout_end, "delivered before its last row was exposed");
+    }
+
     #[test]
     fn wrong_calls_are_state_errors() {
         let clock = Arc::new(MockClock::new(MonoNs(0), 0));
