@@ -629,6 +629,12 @@ mod flash_e2e {
         let o = d.ctl(&["sync", "--dry-run", "--count", "2"]);
         assert!(o.status.success(), "{}", text(&o));
         assert!(text(&o).contains("dry run"), "{}", text(&o));
+        let st = d.ctl(&["status", "--json"]);
+        let st: serde_json::Value = serde_json::from_slice(&st.stdout).expect("status json");
+        let tb = &st["taps"]["trigger"];
+        assert_eq!(tb["name"], "simulated trigger box", "{st}");
+        assert!(tb["edges"].as_u64().unwrap_or(0) >= 5, "{tb}");
+        assert!(tb["clock_drift_ppm"].is_number() && tb["protocol_errors"] == 0, "{tb}");
         let o = d.ctl(&["stop"]);
         assert!(o.status.success(), "{}", text(&o));
         d.shutdown();

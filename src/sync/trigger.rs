@@ -671,6 +671,16 @@ impl TriggerBox {
         (g.map.drift_ppm(), g.map.residual_ns())
     }
 
+    /// The tty.
+    pub fn device(&self) -> &Path {
+        &self.settings.device
+    }
+
+    /// Input edges reported since the box was opened.
+    pub fn events_total(&self) -> u64 {
+        lock(&self.shared.0).events_total
+    }
+
     /// Lines from the box that did not parse.
     pub fn protocol_errors(&self) -> u64 {
         lock(&self.shared.0).protocol_errors

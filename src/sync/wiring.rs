@@ -206,6 +206,31 @@ pub fn input_names(cfg: &RigConfig, config_path: &Path) -> Vec<String> {
         .collect()
 }
 
+/// Shows the trigger box in `gaitctl status` (as the `trigger` entry of
+/// the taps); it takes no frames.
+#[derive(Debug)]
+struct TriggerStatus(Arc<TriggerBox>);
+
+impl FrameTap for TriggerStatus {
+    fn name(&self) -> &str {
+        "trigger"
+    }
+
+    fn frame(&self, _header: &crate::publish::header::FrameHeader, _payload: &[u8]) {}
+
+    fn status(&self) -> serde_json::Value {
+        let (drift, residual) = self.0.clock_fit();
+        serde_json::json!({
+            "name": self.0.name,
+            "device": self.0.device(),
+            "clock_drift_ppm": drift,
+            "clock_residual_us": residual.map(|r| r / 1e3),
+            "edges": self.0.events_total(),
+            "protocol_errors": self.0.protocol_errors(),
+        })
+    }
+}
+
 /// What gaitd's per-run taps need.
 #[derive(Debug, Clone)]
 pub struct RunTaps {
@@ -241,6 +266,9 @@ pub fn run_tap_factory(run: RunTaps) -> TapFactory {
             }));
         }
         taps.push(run.collector.clone() as Arc<dyn FrameTap>);
+        if let Some(tb) = &run.trigger {
+            taps.push(Arc::new(TriggerStatus(tb.clone())) as Arc<dyn FrameTap>);
+        }
         Ok(taps)
     })
 }
