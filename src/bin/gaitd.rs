@@ -272,8 +272,9 @@ fn flash_sync(
         match config::trigger::write_offsets(&path, &offsets) {
             Ok(()) => report.written = Some(path),
             Err(e) => {
+                // Keep the measurement: apply it, and say the file is unchanged.
                 error!("{e}");
-                return Response::error(e.to_string());
+                report.write_error = Some(e.to_string());
             }
         }
         daemon.apply_offsets(&offsets);

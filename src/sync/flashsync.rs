@@ -300,6 +300,9 @@ pub struct FlashSyncReport {
     pub written: Option<std::path::PathBuf>,
     /// Whether the running frameset assembly uses the new offsets.
     pub applied: bool,
+    /// Why the offsets could not be written to the rig file (they apply to the running capture anyway).
+    #[serde(default)]
+    pub write_error: Option<String>,
 }
 
 impl FlashSyncReport {
@@ -435,6 +438,7 @@ pub fn run(
         skipped_frames: skipped,
         written: None,
         applied: false,
+        write_error: None,
     })
 }
 

@@ -87,6 +87,9 @@ fn flash(socket: &Path, args: &SyncArgs) -> Result<()> {
             (None, _) => println!("nothing written"),
         }
     }
+    if let Some(e) = &report.write_error {
+        bail!("the offsets apply to this capture run only; the rig file is unchanged: {e}");
+    }
     if !failed.is_empty() {
         bail!("no offset measured for {} (their offsets are unchanged)", failed.join(", "));
     }
