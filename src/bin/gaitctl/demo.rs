@@ -24,6 +24,8 @@ use std::time::{Duration, Instant};
 
 /// The embedded synthetic rig.
 const SYNTHETIC_RIG: &str = include_str!("../../../firmware-config/synthetic.toml");
+/// The embedded trigger-box protocol (the synthetic rig simulates the box).
+const TRIGGER_BOX: &str = include_str!("../../../firmware-config/trigger.toml");
 
 /// Options of the demo.
 #[derive(Debug, Args)]
@@ -43,6 +45,9 @@ pub struct DemoArgs {
     /// Run through the real V4L2 path, against seven cameras emulated by gait-fakecam (FUSE).
     #[arg(long)]
     fakecam: bool,
+    /// Skip the flash sync (`gaitctl sync` against the simulated trigger box).
+    #[arg(long)]
+    no_sync: bool,
     /// Skip the calibration (no undistortion).
     #[arg(long)]
     no_calibrate: bool,
@@ -90,6 +95,20 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if let Some(toml::Value::Table(s)) = rig.get_mut("synthetic") {
         s.insert("cache_dir".into(), toml::Value::String(cache.display().to_string()));
     }
+    let flash_sync = !args.no_sync && !args.fakecam;
+    if flash_sync {
+        // A simulated trigger box on a pty inside gaitd, whose LED the
+        // synthetic cameras see; its input toggles once a second.
+        if let Some(toml::Value::Table(s)) = rig.get_mut("synthetic") {
+            s.insert("simulate_trigger".into(), toml::Value::Boolean(true));
+            s.insert("trigger_edge_ms".into(), toml::Value::Integer(1000));
+        }
+        std::fs::write(out.join("trigger.toml"), TRIGGER_BOX)?;
+        let sync = rig.entry("sync").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(s) = sync {
+            s.insert("trigger".into(), toml::Value::String("trigger.toml".into()));
+        }
+    }
     let config_path = out.join("rig.toml");
     std::fs::write(&config_path, toml::to_string(&rig)?)?;
     let cfg = gaitrig::config::load(&config_path)?;
@@ -130,7 +149,22 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let started = crate::simple_quiet(&socket, Request::Start { record: record.clone() })?;
     println!("{started}");
     let t0 = Instant::now();
+    let mut synced = None;
     while t0.elapsed() < Duration::from_secs(args.seconds) {
+        if flash_sync && synced.is_none() && t0.elapsed() > Duration::from_secs(2) {
+            // Flashes while recording: the offsets go into rig.toml and the
+            // running frameset assembly, the flashes into the recording.
+            println!("== flash sync: gaitctl sync (simulated trigger box)");
+            let st = Command::new(std::env::current_exe()?)
+                .arg("--socket")
+                .arg(&socket)
+                .arg("--config")
+                .arg(&config_path)
+                .arg("sync")
+                .status()
+                .context("cannot run gaitctl sync")?;
+            synced = Some(st.success());
+        }
         std::thread::sleep(Duration::from_secs(1));
         let s = crate::fetch_status(&socket)?;
         let frames: u64 = s.cameras.iter().map(|c| c.frames).sum();
@@ -149,7 +183,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let _ = daemon.0.wait();
 
     print!("{}", crate::render_status(&status));
-    let mut ok = true;
+    let mut ok = synced.unwrap_or(true);
     println!("\nseen by a separate subscriber process:");
     for r in &reports {
         let clean =
@@ -212,6 +246,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "what": "gaitctl demo on the synthetic rig (rendered digital actor, simulated cameras)",
         "seconds": args.seconds,
         "calibrated": calibrated,
+        "flash_sync_ok": synced,
         "daemon_status": status,
         "subscriber": reports,
         "recording": record,
