@@ -45,9 +45,12 @@ pub struct DemoArgs {
     /// Run through the real V4L2 path, against seven cameras emulated by gait-fakecam (FUSE).
     #[arg(long)]
     fakecam: bool,
-    /// Skip the flash sync (`gaitctl sync` against the simulated trigger box).
+    /// Also run a flash sync (`gaitctl sync`) against a simulated trigger box
+    /// while recording. Off by default: at 1920x1080 the synthetic cameras
+    /// re-encode every frame while the LED is lit, which these two cores do
+    /// not keep up with in real time (the flash sync test runs at 160x120).
     #[arg(long)]
-    no_sync: bool,
+    flash_sync: bool,
     /// Skip the calibration (no undistortion).
     #[arg(long)]
     no_calibrate: bool,
@@ -95,7 +98,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if let Some(toml::Value::Table(s)) = rig.get_mut("synthetic") {
         s.insert("cache_dir".into(), toml::Value::String(cache.display().to_string()));
     }
-    let flash_sync = !args.no_sync && !args.fakecam;
+    let flash_sync = args.flash_sync && !args.fakecam;
     if flash_sync {
         // A simulated trigger box on a pty inside gaitd, whose LED the
         // synthetic cameras see; its input toggles once a second.
