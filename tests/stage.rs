@@ -41,6 +41,22 @@ fn check_report(out: &Path, cadence: f64) -> serde_json::Value {
 fn run_on_a_recording_of_the_synthetic_rig_ends_with_the_gait_report() {
     let dir = tempfile::tempdir().unwrap();
     let config = write_rig(dir.path(), |t| small_mode(t, 320, 180, 3));
+    // A calibration next to rig.toml (the synthetic lenses' truth): gaitd
+    // undistorts with it, and the recording starts with it.
+    let rig = gaitrig::config::load(&config).unwrap();
+    let mut cal = gaitrig::calib::store::Calibration::default();
+    for cam in &rig.cameras {
+        let m = gaitrig::source::synthetic::camera_model(&rig, cam);
+        cal.upsert(gaitrig::calib::store::CameraCalibration::new(
+            &cam.id,
+            &m.intrinsics,
+            &m.distortion,
+            0.0,
+            0,
+            "test",
+        ));
+    }
+    gaitrig::calib::store::save(&cal, &dir.path().join("calibration.toml")).unwrap();
     let d = Gaitd::spawn(dir.path(), &config, &prefix("stage-rec"));
     let file = dir.path().join("trial.mcap");
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
@@ -48,6 +64,10 @@ fn run_on_a_recording_of_the_synthetic_rig_ends_with_the_gait_report() {
     std::thread::sleep(Duration::from_millis(3800));
     assert!(d.ctl(&["stop"]).status.success());
     assert_eq!(d.shutdown().code(), Some(0));
+    let i: serde_json::Value =
+        serde_json::from_slice(&gaitctl(&["inspect", "--json", file.to_str().unwrap()]).stdout).unwrap();
+    assert_eq!(i["calibrated_cameras"], serde_json::json!(["cam0", "cam1", "cam2"]), "{i}");
+    assert!(i["framesets"].as_u64().unwrap() > 200, "{i}");
 
     let out = dir.path().join("stage");
     let o = gaitstage(&["run", "--recording", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--stride", "2"]);

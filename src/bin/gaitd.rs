@@ -218,6 +218,7 @@ fn add_taps(
         trigger,
         input_names: gaitrig::sync::wiring::input_names(daemon.config(), &options.config_path),
         collector: collector.clone(),
+        calibration: Some(und.calibration.clone()),
     }));
     Ok(collector)
 }

@@ -246,6 +246,29 @@ pub struct RunTaps {
     pub input_names: Vec<String>,
     /// The flash sync collector (the same for every run).
     pub collector: Arc<FlashCollector>,
+    /// The camera calibration file; when it exists, a recording starts with
+    /// each calibrated camera's `foxglove.CameraCalibration`.
+    pub calibration: Option<PathBuf>,
+}
+
+/// Records each camera of the calibration file (when it exists) that belongs
+/// to the running rig; returns how many. A calibration that cannot be read is
+/// the undistortion's to report; the recording goes on without it.
+fn record_calibration(rec: &Recorder, path: &std::path::Path, running: &RigConfig, clock: &SharedClock) -> usize {
+    let Ok(cal) = crate::calib::store::load(path) else {
+        return 0;
+    };
+    let now = clock.now();
+    let realtime = clock.realtime_mapping();
+    let mut n = 0;
+    for c in cal.cameras.iter().filter(|c| running.cameras.iter().any(|r| r.id == c.id)) {
+        let k = [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0];
+        let d = [c.k1, c.k2, c.p1, c.p2, c.k3];
+        let time_ns = (now.0 as i64).saturating_add(realtime.offset_ns);
+        let msg = crate::record::proto::camera_calibration(&k, &d, c.image_width, c.image_height, &c.id, time_ns);
+        n += usize::from(rec.record_calibration(now, &msg));
+    }
+    n
 }
 
 /// The tap factory gaitd registers: per run, the recorder (with `record`),
@@ -257,6 +280,10 @@ pub fn run_tap_factory(run: RunTaps) -> TapFactory {
         let rec = crate::record::recorder::start_for_run(opts, running, &run.clock)?;
         let mut taps: Vec<Arc<dyn FrameTap>> = Vec::new();
         if let Some(r) = &rec {
+            if let Some(path) = &run.calibration {
+                let n = record_calibration(r, path, running, &run.clock);
+                tracing::info!(cameras = n, path = %path.display(), "calibration recorded");
+            }
             taps.push(r.clone() as Arc<dyn FrameTap>);
         }
         taps.extend(frameset_factory(running, rec.clone())?);
