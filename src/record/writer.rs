@@ -11,6 +11,17 @@
 //! a complete MCAP that every reader opens; `gaitctl recover` later adds the
 //! index.
 //!
+//! **Write-behind.** After each closed chunk the writer starts the kernel's
+//! writeback of that chunk (`sync_file_range(SYNC_FILE_RANGE_WRITE)`, which
+//! does not wait), waits for the writeback of the chunk before it (started a
+//! chunk earlier, so normally done), and drops that one from the page cache
+//! (`POSIX_FADV_DONTNEED`). Dirty data stays at about two chunks, so the
+//! kernel never throttles the recorder for seconds to flush a backlog of
+//! gigabytes (which a bounded queue cannot ride out), recording does not push
+//! the rest of the lab PC out of memory, and a crash or power cut loses at
+//! most about two chunks. Both calls are advice: where a filesystem refuses
+//! them (tmpfs, some FUSE), writing goes on through the page cache as before.
+//!
 //! ```
 //! use gaitrig::clock::MonoNs;
 //! use gaitrig::record::writer::{McapFileWriter, WriterOptions};
@@ -73,6 +84,8 @@ pub struct McapFileWriter {
     flags_channels: BTreeMap<String, u16>,
     schema_frame_flags: u16,
     chunk_opened: Option<MonoNs>,
+    /// The previous closed chunk's byte range, whose writeback was started.
+    behind: Option<(u64, u64)>,
     sealed: bool,
 }
 
@@ -155,6 +168,7 @@ impl McapFileWriter {
             flags_channels: BTreeMap::new(),
             schema_frame_flags,
             chunk_opened: None,
+            behind: None,
             sealed: false,
         };
         w.close_chunk()?;
@@ -313,12 +327,37 @@ impl McapFileWriter {
     pub fn close_chunk(&mut self) -> Result<(), RecordError> {
         self.w()?.flush().map_err(|e| self.mcap_err(e))?;
         self.chunk_opened = None;
+        let start = self.good_len;
         self.good_len = self
             .probe
             .metadata()
             .map_err(|source| RecordError::Io { action: "cannot stat recording", source, path: self.path.clone() })?
             .len();
+        self.write_behind(start, self.good_len);
         Ok(())
+    }
+
+    /// Starts writeback of `[start, end)` and retires the previous range;
+    /// see the module docs. Failures are ignored: the calls are advice.
+    fn write_behind(&mut self, start: u64, end: u64) {
+        use std::os::fd::AsRawFd;
+        if end <= start {
+            return;
+        }
+        let fd = self.probe.as_raw_fd();
+        let range = |a: u64, b: u64| (a as libc::off64_t, (b - a) as libc::off64_t);
+        let (off, len) = range(start, end);
+        // SAFETY: sync_file_range takes no pointers; `fd` is our open file.
+        unsafe { libc::sync_file_range(fd, off, len, libc::SYNC_FILE_RANGE_WRITE) };
+        if let Some((a, b)) = self.behind.replace((start, end)) {
+            let (off, len) = range(a, b);
+            let wait =
+                libc::SYNC_FILE_RANGE_WAIT_BEFORE | libc::SYNC_FILE_RANGE_WRITE | libc::SYNC_FILE_RANGE_WAIT_AFTER;
+            // SAFETY: as above.
+            unsafe { libc::sync_file_range(fd, off, len, wait) };
+            let _ =
+                nix::fcntl::posix_fadvise(&self.probe, off, len, nix::fcntl::PosixFadviseAdvice::POSIX_FADV_DONTNEED);
+        }
     }
 
     /// Closes the open chunk if its first message was written at least
