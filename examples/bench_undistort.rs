@@ -4,6 +4,12 @@
 //! JPEG, in the same run. Prints a table of CPU-ms per frame, frames/s per
 //! core, cores needed for 7 x 1080p60 (420 frames/s) and ratios.
 //!
+//! Our figures and OpenCV's are the median of 5 rounds that interleave the
+//! methods; GStreamer runs once per pipeline as a `gst-launch-1.0` child
+//! (CPU time of the child from `getrusage(RUSAGE_CHILDREN)`), on the same
+//! JPEG in a file, with the settings string generated from the same
+//! calibration.
+//!
 //! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst]`
 
 use std::process::Command;
@@ -47,7 +53,9 @@ fn frame(cam: &CameraModel) -> Vec<u8> {
         Translation3::from(Vector3::new(-0.4, -0.25, 1.2)),
         UnitQuaternion::from_rotation_matrix(&rot),
     );
-    let opts = RenderOptions { supersample: 1, noise_sigma: 4.0, ..Default::default() };
+    // Sensor-like noise; the JPEG quality is then chosen so that the frame is
+    // about the size of a real 1080p webcam frame (375 KB).
+    let opts = RenderOptions { supersample: 1, noise_sigma: 2.5, ..Default::default() };
     let img = render_board(&cam0, &LensRays::new(&cam0), &BoardPattern::new(&spec).expect("board"), &pose, &opts);
     let mut rgb = vec![0u8; w * h * 3];
     for y in 0..h {
@@ -66,7 +74,18 @@ fn frame(cam: &CameraModel) -> Vec<u8> {
         height: h,
         format: turbojpeg::PixelFormat::RGB,
     };
-    turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1).expect("jpeg").to_vec()
+    let mut best: Vec<u8> = Vec::new();
+    for q in (60..=98).rev() {
+        let j = turbojpeg::compress(image, q, turbojpeg::Subsamp::Sub2x1).expect("jpeg").to_vec();
+        let better = best.is_empty() || (j.len() as i64 - 375_000).abs() < (best.len() as i64 - 375_000).abs();
+        if better {
+            best = j;
+        }
+        if best.len() < 375_000 {
+            break;
+        }
+    }
+    best
 }
 
 fn k_mat(m: &nalgebra::Matrix3<f64>) -> Mat {
@@ -128,31 +147,6 @@ fn main() -> anyhow::Result<()> {
     );
     opencv::core::set_num_threads(1)?;
 
-    // Ours.
-    let mut u = Undistorter::new(&k, &d, nk);
-    let mut out = vec![0u8; u.output_len(Subsampling::S422)];
-    let (dec_cpu, _) = measure(frames, || {
-        let _ = u.decode_only(&jpeg);
-    });
-    let (ours_cpu, ours_wall) = measure(frames, || {
-        let _ = u.process(&jpeg, &mut out);
-    });
-    let mut y_only = vec![0u8; (w * h) as usize];
-    let maps = u.maps(Subsampling::S422).to_vec();
-    let _ = u.decode_only(&jpeg);
-    let (remap_cpu, _) = {
-        let src = u.source_planes(Subsampling::S422).expect("planes").to_vec();
-        measure(frames, || {
-            for (i, m) in maps.iter().enumerate() {
-                let stride = m.out_width;
-                let _ = gaitrig::calib::undistort::remap::remap_plane(m, &src[i], &mut y_only[..], stride).map(|_| i);
-                if i == 0 {
-                    continue;
-                }
-            }
-        })
-    };
-
     // OpenCV: imdecode to BGR + remap with fixed-point maps, one thread.
     let darr = d.as_array();
     let (mut m1, mut m2) = (Mat::default(), Mat::default());
@@ -167,23 +161,87 @@ fn main() -> anyhow::Result<()> {
         &mut m2,
     )?;
     let buf = opencv::core::Vector::<u8>::from_slice(&jpeg);
+    let gray = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_GRAYSCALE)?;
     let mut dst = Mat::default();
-    let (cv_dec_cpu, _) = measure(frames.min(100), || {
-        let _ = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR);
-    });
-    let (cv_cpu, _) = measure(frames.min(100), || {
-        if let Ok(img) = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR) {
-            let _ = opencv::imgproc::remap(
-                &img,
-                &mut dst,
-                &m1,
-                &m2,
-                opencv::imgproc::INTER_LINEAR,
-                opencv::core::BORDER_CONSTANT,
-                Scalar::all(0.0),
-            );
-        }
-    });
+    let mut dst_y = Mat::default();
+    let cv_remap = |src: &Mat, dst: &mut Mat| {
+        let _ = opencv::imgproc::remap(
+            src,
+            dst,
+            &m1,
+            &m2,
+            opencv::imgproc::INTER_LINEAR,
+            opencv::core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        );
+    };
+
+    // Ours.
+    let kernel = gaitrig::calib::undistort::remap::Kernel::best();
+    let mut u = Undistorter::new(&k, &d, nk);
+    let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+    let layout = u.layout_for(&jpeg)?;
+    let maps = u.maps(Subsampling::S422).to_vec();
+    u.decode_only(&jpeg)?;
+    let src = u.source_planes(Subsampling::S422).map(|p| p.to_vec()).unwrap_or_default();
+    let mut remap_out = vec![0u8; layout.len];
+
+    // Rounds interleave the methods, so that load from elsewhere on the
+    // machine hits all of them alike; each figure is the median over rounds.
+    let rounds = 5usize;
+    let per = frames.div_ceil(rounds).max(2);
+    let cv_per = per.min(40);
+    let mut t: Vec<Vec<f64>> = vec![Vec::new(); 7];
+    let mut ours_wall = Vec::new();
+    for _ in 0..rounds {
+        t[0].push(
+            measure(per, || {
+                let _ = u.decode_only(&jpeg);
+            })
+            .0,
+        );
+        let (c, wl) = measure(per, || {
+            let _ = u.process(&jpeg, &mut out);
+        });
+        t[1].push(c);
+        ours_wall.push(wl);
+        t[2].push(
+            measure(per, || {
+                for (i, m) in maps.iter().enumerate().take(layout.plane_count) {
+                    let pd = layout.planes[i];
+                    let dst = &mut remap_out[pd.offset as usize..(pd.offset + pd.stride * pd.height) as usize];
+                    let _ = gaitrig::calib::undistort::remap::remap_plane(m, &src[i], dst, pd.stride as usize);
+                }
+            })
+            .0,
+        );
+        t[3].push(
+            measure(cv_per, || {
+                let _ = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR);
+            })
+            .0,
+        );
+        t[4].push(
+            measure(cv_per, || {
+                if let Ok(img) = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR) {
+                    cv_remap(&img, &mut dst);
+                }
+            })
+            .0,
+        );
+        t[5].push(measure(per, || cv_remap(&gray, &mut dst_y)).0);
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let dec_cpu = med(&mut t[0]);
+    let ours_cpu = med(&mut t[1]);
+    let remap_cpu = med(&mut t[2]);
+    let cv_dec_cpu = med(&mut t[3]);
+    let cv_cpu = med(&mut t[4]);
+    let cv_y_cpu = med(&mut t[5]);
+    let ours_wall = med(&mut ours_wall);
 
     // GStreamer, fed the same JPEG from a file.
     let dir = std::env::temp_dir().join(format!("gaitrig-bench-undistort-{}", std::process::id()));
@@ -221,10 +279,11 @@ fn main() -> anyhow::Result<()> {
     );
     println!("|{:-<54}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|", "", "", "", "", "");
     row("ours: TurboJPEG decode to planar YUV only", dec_cpu);
-    row("ours: remap only (Y, U, V planes)", remap_cpu);
+    row(&format!("ours: remap only (Y, U, V planes, {kernel:?})"), remap_cpu);
     row("ours: decode + undistort (4:2:2 planar out)", ours_cpu);
     row("OpenCV 4.6: imdecode to BGR only", cv_dec_cpu);
-    row("OpenCV 4.6: imdecode + remap (16SC2 maps, 1 thread)", cv_cpu);
+    row("OpenCV 4.6: Y-plane remap only (16SC2 maps)", cv_y_cpu);
+    row("OpenCV 4.6: imdecode + BGR remap (16SC2 maps, 1 thread)", cv_cpu);
     if let Some(g) = gst_dec {
         row("GStreamer: jpegdec only", g);
     }

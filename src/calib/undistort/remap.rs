@@ -5,8 +5,18 @@
 //! fixed-point maps, `INTER_BITS` = 5) and clamped to one pixel outside the
 //! image, where the border holds the border value; so pixels that map
 //! outside get the border value and pixels within one pixel of the edge blend
-//! with it, as OpenCV's `BORDER_CONSTANT`. The scalar and the AVX2 kernels
-//! give bit-identical output.
+//! with it, as OpenCV's `BORDER_CONSTANT`. Each pixel is
+//! `h0 = a*(32-fx) + b*fx`, `h1 = c*(32-fx) + d*fx` (exact),
+//! `v = h0 + (((h1 - h0) * (fy << 10) + 2^14) >> 15)` (the rounding of the
+//! x86 `pmulhrsw`), `out = (v + 16) >> 5`. The scalar, AVX2 and AVX-512
+//! kernels give bit-identical output.
+//!
+//! The AVX-512 kernel (AVX-512 BW + VBMI: Ice Lake and later Xeons, Zen 4)
+//! uses no gathers: for 64 output pixels it loads 128 source bytes of each
+//! source row the group touches and picks the pixel pairs with one byte
+//! permute (`vpermi2b`) per row and 32 pixels, selecting rows per lane with
+//! masks. Groups whose footprint is too wide (more than 126 columns or 9
+//! rows, which only extreme lenses produce) take the scalar path.
 //!
 //! ```
 //! use gaitrig::calib::model::{Distortion, Intrinsics};
@@ -29,8 +39,12 @@ use super::map::{FRAC_BITS, PlaneMap};
 pub const PAD_LEFT: usize = 1;
 /// Border rows above the image.
 pub const PAD_TOP: usize = 1;
-/// Border columns right of the image (the vector kernel reads 4 bytes at a time).
-pub const PAD_RIGHT: usize = 4;
+/// Columns right of the image a kernel may read: the AVX2 kernel reads 4
+/// bytes at a time, the AVX-512 kernel 128 from the group's leftmost column.
+pub const PAD_RIGHT: usize = 132;
+/// Border columns right of the image that hold the border value (the
+/// kernels give any column beyond these a zero weight).
+pub const BORDER_RIGHT: usize = 4;
 /// Border rows below the image.
 pub const PAD_BOTTOM: usize = 2;
 
@@ -90,7 +104,7 @@ impl SrcPlane {
         let (w, s, o, b) = (self.width, self.stride, self.origin(), self.border);
         for y in 0..self.height {
             let start = o + y * s + w;
-            self.buf[start..start + PAD_RIGHT].fill(b);
+            self.buf[start..start + BORDER_RIGHT].fill(b);
         }
         let bottom = o - PAD_LEFT + self.height * s;
         self.buf[bottom..].fill(b);
@@ -104,6 +118,9 @@ pub enum Kernel {
     Scalar,
     /// AVX2 gathers (x86_64 with AVX2 only).
     Avx2,
+    /// AVX-512 BW + VBMI byte permutes (x86_64 only); rows with a grid step
+    /// under 16 use the AVX2 kernel.
+    Avx512,
 }
 
 impl Kernel {
@@ -111,6 +128,9 @@ impl Kernel {
     pub fn best() -> Kernel {
         #[cfg(target_arch = "x86_64")]
         {
+            if avx512_available() {
+                return Kernel::Avx512;
+            }
             if std::arch::is_x86_feature_detected!("avx2") {
                 return Kernel::Avx2;
             }
@@ -119,14 +139,22 @@ impl Kernel {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+fn avx512_available() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vbmi")
+        && std::arch::is_x86_feature_detected!("avx2")
+}
+
 /// Remaps `src` through `map` into `out` (row stride `out_stride`) with the
 /// fastest kernel.
 pub fn remap_plane(map: &PlaneMap, src: &SrcPlane, out: &mut [u8], out_stride: usize) -> Result<(), UndistortError> {
     remap_plane_with(Kernel::best(), map, src, out, out_stride)
 }
 
-/// Remaps with a chosen kernel; [`Kernel::Avx2`] falls back to scalar where
-/// the CPU lacks AVX2.
+/// Remaps with a chosen kernel; a vector kernel the CPU lacks falls back to
+/// the next one it has (AVX-512 to AVX2 to scalar).
 pub fn remap_plane_with(
     kernel: Kernel,
     map: &PlaneMap,
@@ -140,12 +168,22 @@ pub fn remap_plane_with(
         return Err(UndistortError::OutputTooSmall { needed: need, got: out.len() });
     }
     let mut row = vec![(0i32, 0i32); map.grid_width()];
+    #[cfg(target_arch = "x86_64")]
+    let mut scratch = avx512::RowScratch::new(map.grid_width());
+    #[cfg(target_arch = "x86_64")]
+    let has_avx512 = avx512_available();
     for y in 0..h {
         map.node_row(y, &mut row);
         let dst = &mut out[y * out_stride..y * out_stride + w];
         match kernel {
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 if std::arch::is_x86_feature_detected!("avx2") => {
+            Kernel::Avx512 if has_avx512 => {
+                // SAFETY: AVX-512 F/BW/VBMI and AVX2 are present (checked above); see
+                // `avx512::row` for the bounds argument.
+                unsafe { avx512::row(map.step, &row, &mut scratch, src, dst) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 | Kernel::Avx512 if std::arch::is_x86_feature_detected!("avx2") => {
                 // SAFETY: AVX2 is present (checked above); see `row_avx2` for the bounds argument.
                 unsafe { avx2::row_avx2(map.step, &row, src, dst) }
             }
@@ -164,6 +202,13 @@ fn limits(src: &SrcPlane) -> (i32, i32) {
 
 const ROUND: i32 = 1 << (FRAC_BITS - 6);
 const SHIFT: u32 = FRAC_BITS - 5;
+
+/// The vertical step of every kernel (see the module docs).
+#[inline]
+fn blend_rows(top: i32, bot: i32, fy: i32) -> u8 {
+    let v = top + (((bot - top) * (fy << 10) + (1 << 14)) >> 15);
+    ((v + 16) >> 5) as u8
+}
 
 /// Scalar kernel for one output row from pixel `from` on.
 fn row_scalar(step: usize, nodes: &[(i32, i32)], src: &SrcPlane, dst: &mut [u8], from: usize) {
@@ -185,9 +230,9 @@ fn row_scalar(step: usize, nodes: &[(i32, i32)], src: &SrcPlane, dst: &mut [u8],
         let idx = (o as isize + yi as isize * s as isize + xi as isize) as usize;
         let (a, b) = (buf[idx] as u32, buf[idx + 1] as u32);
         let (c, d) = (buf[idx + s] as u32, buf[idx + s + 1] as u32);
-        let top = a * (32 - fx) + b * fx;
-        let bot = c * (32 - fx) + d * fx;
-        *out = ((top * (32 - fy) + bot * fy + 512) >> 10) as u8;
+        let top = (a * (32 - fx) + b * fx) as i32;
+        let bot = (c * (32 - fx) + d * fx) as i32;
+        *out = blend_rows(top, bot, fy as i32);
     }
 }
 
@@ -221,7 +266,8 @@ mod avx2 {
         let vymax = _mm256_set1_epi32(ymax);
         let m31 = _mm256_set1_epi32(31);
         let c32 = _mm256_set1_epi32(32);
-        let c512 = _mm256_set1_epi32(512);
+        let c16 = _mm256_set1_epi32(16);
+        let c4000 = _mm256_set1_epi32(1 << 14);
         let vstride = _mm256_set1_epi32(stride);
         let vorigin = _mm256_set1_epi32(origin);
         let pairs = _mm256_setr_epi8(
@@ -266,14 +312,205 @@ mod avx2 {
             let wx = _mm256_or_si256(_mm256_sub_epi32(c32, fx), _mm256_slli_epi32::<16>(fx));
             let top = _mm256_madd_epi16(_mm256_shuffle_epi8(g0, pairs), wx);
             let bot = _mm256_madd_epi16(_mm256_shuffle_epi8(g1, pairs), wx);
-            let tb = _mm256_or_si256(top, _mm256_slli_epi32::<16>(bot));
-            let wy = _mm256_or_si256(_mm256_sub_epi32(c32, fy), _mm256_slli_epi32::<16>(fy));
-            let r = _mm256_srli_epi32::<10>(_mm256_add_epi32(_mm256_madd_epi16(tb, wy), c512));
+            // (bot - top) fits 16 bits and its upper half is its sign, fy << 10 has a
+            // zero upper half: madd gives the exact 32-bit product.
+            let prod = _mm256_madd_epi16(_mm256_sub_epi32(bot, top), _mm256_slli_epi32::<10>(fy));
+            let v = _mm256_add_epi32(top, _mm256_srai_epi32::<15>(_mm256_add_epi32(prod, c4000)));
+            let r = _mm256_srli_epi32::<5>(_mm256_add_epi32(v, c16));
             let packed = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(r, bytes), gather_lo);
             let v = _mm256_castsi256_si128(packed);
             // SAFETY: x + 8 <= w = dst.len().
             unsafe { _mm_storel_epi64(dst.as_mut_ptr().add(x) as *mut __m128i, v) };
             x += 8;
+        }
+        row_scalar(1 << shift, nodes, src, dst, x);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{ROUND, SHIFT, SrcPlane, row_scalar};
+    use std::arch::x86_64::*;
+
+    /// Per-row scratch of the AVX-512 kernel: each grid segment's start
+    /// position (rounding and the one-pixel pad folded in) and per-pixel step.
+    #[derive(Debug)]
+    pub(super) struct RowScratch {
+        bx: Vec<i32>,
+        by: Vec<i32>,
+        dx: Vec<i32>,
+        dy: Vec<i32>,
+    }
+
+    impl RowScratch {
+        pub(super) fn new(grid_width: usize) -> RowScratch {
+            let n = grid_width.max(1);
+            RowScratch { bx: vec![0; n], by: vec![0; n], dx: vec![0; n], dy: vec![0; n] }
+        }
+    }
+
+    /// Output byte order after `packus_epi32` then `packus_epi16` of four
+    /// 16-lane vectors: `FIX[pixel]` is the byte holding `pixel`.
+    const FIX: [u8; 64] = {
+        let mut t = [0u8; 64];
+        let mut p = 0;
+        while p < 64 {
+            let (j, b) = (p / 16, p % 16);
+            let (h, s) = (b / 8, b % 8);
+            let (z, e) = if s < 4 { (2 * h, 4 * j + s) } else { (2 * h + 1, 4 * j + s - 4) };
+            t[z * 16 + e] = p as u8;
+            p += 1;
+        }
+        t
+    };
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx2,sse4.1")]
+    fn hmin(a: __m512i, b: __m512i) -> u32 {
+        let m = _mm512_min_epu16(a, b);
+        let m = _mm256_min_epu16(_mm512_castsi512_si256(m), _mm512_extracti64x4_epi64::<1>(m));
+        let m = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+        (_mm_cvtsi128_si32(_mm_minpos_epu16(m)) & 0xffff) as u32
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx2,sse4.1")]
+    fn hmax(a: __m512i, b: __m512i) -> u32 {
+        let m = _mm512_max_epu16(a, b);
+        let m = _mm256_max_epu16(_mm512_castsi512_si256(m), _mm512_extracti64x4_epi64::<1>(m));
+        let m = _mm_max_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+        let m = _mm_xor_si128(m, _mm_set1_epi32(-1));
+        0xffff - (_mm_cvtsi128_si32(_mm_minpos_epu16(m)) & 0xffff) as u32
+    }
+
+    /// One output row, 64 pixels per group; see the module docs.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512 F, BW, VBMI and AVX2. Bounds: positions
+    /// are clamped to padded columns `[0, width + 1]` and padded rows
+    /// `[0, height + 1]`; a group reads 128 bytes from its leftmost column
+    /// (so up to padded column `width + 129`, inside the `PAD_LEFT + width +
+    /// PAD_RIGHT` bytes of a row) of padded rows up to `height + 2` (the last
+    /// row of the buffer, `PAD_BOTTOM` = 2).
+    #[target_feature(enable = "avx512f,avx512bw,avx512vbmi,avx2,sse4.1")]
+    pub(super) unsafe fn row(step: usize, nodes: &[(i32, i32)], sc: &mut RowScratch, src: &SrcPlane, dst: &mut [u8]) {
+        let shift = step.trailing_zeros();
+        let w = dst.len();
+        if shift < 4 || nodes.len() < 2 {
+            // SAFETY: AVX2 is present (caller's contract).
+            unsafe { super::avx2::row_avx2(step, nodes, src, dst) };
+            return;
+        }
+        let segs = (nodes.len() - 1).min(sc.bx.len());
+        for k in 0..segs {
+            let (x0, y0) = nodes[k];
+            let (x1, y1) = nodes[k + 1];
+            sc.bx[k] = x0 + ROUND + (32 << SHIFT);
+            sc.by[k] = y0 + ROUND + (32 << SHIFT);
+            sc.dx[k] = (x1 - x0) >> shift;
+            sc.dy[k] = (y1 - y0) >> shift;
+        }
+        let xlim = _mm512_set1_epi16(((src.width as i32 + 1) * 32) as i16);
+        let ylim = _mm512_set1_epi16(((src.height as i32 + 1) * 32) as i16);
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let m31 = _mm512_set1_epi16(31);
+        let c32 = _mm512_set1_epi16(32);
+        let c255 = _mm512_set1_epi16(255);
+        let c257 = _mm512_set1_epi16(0x0101);
+        let c256 = _mm512_set1_epi16(0x0100);
+        let c16 = _mm512_set1_epi16(16);
+        // SAFETY: FIX is 64 bytes.
+        let fix = unsafe { _mm512_loadu_si512(FIX.as_ptr() as *const _) };
+        let base = src.buf.as_ptr();
+        let stride = src.stride;
+        let mut x = 0usize;
+        // Groups of 64 whose four 16-pixel blocks each lie in one grid segment.
+        while x + 64 <= w && ((x + 63) >> shift) < segs {
+            let mut vx = [_mm512_setzero_si512(); 4];
+            let mut vy = [_mm512_setzero_si512(); 4];
+            for q in 0..4 {
+                let xq = x + 16 * q;
+                let k = xq >> shift;
+                let l0 = (xq - (k << shift)) as i32;
+                let (dxk, dyk) = (sc.dx[k], sc.dy[k]);
+                let bxk = sc.bx[k] + l0 * dxk;
+                let byk = sc.by[k] + l0 * dyk;
+                vx[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
+                    _mm512_set1_epi32(bxk),
+                    _mm512_mullo_epi32(iota, _mm512_set1_epi32(dxk)),
+                ));
+                vy[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
+                    _mm512_set1_epi32(byk),
+                    _mm512_mullo_epi32(iota, _mm512_set1_epi32(dyk)),
+                ));
+            }
+            // Padded positions in 1/32 px: packus clamps below at 0 (one pixel
+            // left of / above the image), min clamps at one pixel past its end.
+            let px = [
+                _mm512_min_epu16(_mm512_packus_epi32(vx[0], vx[1]), xlim),
+                _mm512_min_epu16(_mm512_packus_epi32(vx[2], vx[3]), xlim),
+            ];
+            let py = [
+                _mm512_min_epu16(_mm512_packus_epi32(vy[0], vy[1]), ylim),
+                _mm512_min_epu16(_mm512_packus_epi32(vy[2], vy[3]), ylim),
+            ];
+            let xi = [_mm512_srli_epi16::<5>(px[0]), _mm512_srli_epi16::<5>(px[1])];
+            let yi = [_mm512_srli_epi16::<5>(py[0]), _mm512_srli_epi16::<5>(py[1])];
+            let xmin = hmin(xi[0], xi[1]);
+            let xmax = hmax(xi[0], xi[1]);
+            let ymin = hmin(yi[0], yi[1]);
+            let ymax = hmax(yi[0], yi[1]);
+            if xmax - xmin > 126 || ymax - ymin > 8 {
+                row_scalar(1 << shift, nodes, src, &mut dst[..x + 64], x);
+                x += 64;
+                continue;
+            }
+            let vmin = _mm512_set1_epi16(xmin as i16);
+            // Byte pairs (x - xmin, x - xmin + 1) into the 128 loaded bytes.
+            let idx = [
+                _mm512_add_epi16(_mm512_mullo_epi16(_mm512_sub_epi16(xi[0], vmin), c257), c256),
+                _mm512_add_epi16(_mm512_mullo_epi16(_mm512_sub_epi16(xi[1], vmin), c257), c256),
+            ];
+            let fx = [_mm512_and_si512(px[0], m31), _mm512_and_si512(px[1], m31)];
+            // Weight pairs (32 - fx, fx) as signed bytes.
+            let wts = [
+                _mm512_add_epi16(_mm512_mullo_epi16(fx[0], c255), c32),
+                _mm512_add_epi16(_mm512_mullo_epi16(fx[1], c255), c32),
+            ];
+            let fy = [
+                _mm512_slli_epi16::<10>(_mm512_and_si512(py[0], m31)),
+                _mm512_slli_epi16::<10>(_mm512_and_si512(py[1], m31)),
+            ];
+            let mut top = [_mm512_setzero_si512(); 2];
+            let mut bot = [_mm512_setzero_si512(); 2];
+            let mut prev: [__mmask32; 2] = [0; 2];
+            for r in ymin..=ymax + 1 {
+                // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
+                // lie inside the buffer (see the function docs).
+                let (t0, t1) = unsafe {
+                    let p = base.add(r as usize * stride + xmin as usize);
+                    (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
+                };
+                let vr = _mm512_set1_epi16(r as i16);
+                for h in 0..2 {
+                    let pairs = _mm512_permutex2var_epi8(t0, idx[h], t1);
+                    let hr = _mm512_maddubs_epi16(pairs, wts[h]);
+                    let m = _mm512_cmpeq_epi16_mask(yi[h], vr);
+                    top[h] = _mm512_mask_mov_epi16(top[h], m, hr);
+                    bot[h] = _mm512_mask_mov_epi16(bot[h], prev[h], hr);
+                    prev[h] = m;
+                }
+            }
+            let mut v = [_mm512_setzero_si512(); 2];
+            for h in 0..2 {
+                let d = _mm512_sub_epi16(bot[h], top[h]);
+                let t = _mm512_add_epi16(top[h], _mm512_mulhrs_epi16(d, fy[h]));
+                v[h] = _mm512_srli_epi16::<5>(_mm512_add_epi16(t, c16));
+            }
+            let out = _mm512_permutexvar_epi8(fix, _mm512_packus_epi16(v[0], v[1]));
+            // SAFETY: x + 64 <= w = dst.len().
+            unsafe { _mm512_storeu_si512(dst.as_mut_ptr().add(x) as *mut _, out) };
+            x += 64;
         }
         row_scalar(1 << shift, nodes, src, dst, x);
     }
@@ -289,7 +526,7 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(16))]
         #[test]
-        fn avx2_and_scalar_agree(seed in 0u64..1000, w in 9usize..120, h in 2usize..40, k1 in -0.4f64..0.2, step_pow in 3u32..6) {
+        fn vector_kernels_and_scalar_agree(seed in 0u64..1000, w in 9usize..300, h in 2usize..40, k1 in -0.4f64..0.2, step_pow in 3u32..6) {
             let k = Intrinsics::from_hfov(w as u32, h as u32, 80.0);
             let d = Distortion { k1, k2: 0.02, p1: 0.001, p2: -0.001, k3: 0.0 };
             let mut nk = k.matrix();
@@ -303,7 +540,10 @@ mod tests {
             let mut b = vec![0u8; w * h];
             remap_plane_with(Kernel::Scalar, &map, &src, &mut a, w).unwrap();
             remap_plane_with(Kernel::Avx2, &map, &src, &mut b, w).unwrap();
-            prop_assert_eq!(a, b);
+            prop_assert_eq!(&a, &b);
+            let mut c = vec![0u8; w * h];
+            remap_plane_with(Kernel::Avx512, &map, &src, &mut c, w).unwrap();
+            prop_assert_eq!(&a, &c);
         }
     }
 

@@ -1,0 +1,237 @@
+//! Benchmark: a run of the synthetic rig (seven 1080p60 MJPEG cameras) in a
+//! real `gaitd` with undistortion on, for `--seconds` (default 60).
+//!
+//! It subscribes in this process to every camera's raw MJPEG stream
+//! (`<prefix>/cam/<id>/frames`, sequence check by the publish monitor) and to
+//! every undistorted image stream (`<prefix>/cam/<id>/image`), and at the end
+//! prints, per camera: raw frames received and raw sequence gaps (must be 0),
+//! the pool's counters from `gaitctl status` (received, published, dropped),
+//! the images received here, their sequence gaps and the drops the daemon
+//! reported in the images' `dropped_before` (the two must agree: every
+//! undistorted frame that is missing is counted). On a 2-core machine the
+//! workers cannot keep up with 420 frames/s, so the image streams drop while
+//! the raw streams lose nothing. The calibration is the synthetic rig's true
+//! lens ([`gaitrig::source::synthetic::camera_model`]), written to a
+//! temporary file.
+//!
+//! `cargo run --release --example bench_undistort_rig -- [--seconds 60] [--config firmware-config/synthetic.toml]`
+
+use gaitrig::calib::store::{Calibration, CameraCalibration};
+use gaitrig::calib::undistort::shm::ImageSubscriber;
+use gaitrig::clock::{MonoNs, SharedClock, SystemClock};
+use gaitrig::control::{Request, ResponseBody, client};
+use gaitrig::publish::monitor::{Monitor, MonitorOptions};
+use iceoryx2::prelude::*;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+fn arg(name: &str) -> Option<String> {
+    let mut it = std::env::args();
+    while let Some(a) = it.next() {
+        if a == name {
+            return it.next();
+        }
+    }
+    None
+}
+
+/// What the image subscriber of one camera saw.
+#[derive(Debug, Default, Clone)]
+struct ImageStreamReport {
+    images: u64,
+    first: Option<u64>,
+    last: Option<u64>,
+    /// Missing sequence numbers between consecutive images.
+    gaps: u64,
+    /// Sum of `dropped_before` over the images after the first.
+    reported_dropped: u64,
+    bad_headers: u64,
+}
+
+fn image_subscriber(
+    prefix: String,
+    camera: String,
+    stop: Arc<AtomicBool>,
+) -> Result<ImageStreamReport, Box<dyn std::error::Error + Send + Sync>> {
+    let node = NodeBuilder::new().create::<ipc::Service>()?;
+    let t0 = Instant::now();
+    let sub = loop {
+        match ImageSubscriber::open(&node, &prefix, &camera) {
+            Ok(s) => break s,
+            Err(e) if t0.elapsed() > Duration::from_secs(30) => return Err(e.into()),
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    };
+    let mut r = ImageStreamReport::default();
+    while !stop.load(Ordering::Relaxed) {
+        let mut got = false;
+        while let Some(s) = sub.receive()? {
+            got = true;
+            let h = *s.user_header();
+            if h.validate().is_err() {
+                r.bad_headers += 1;
+                continue;
+            }
+            if let Some(last) = r.last {
+                r.gaps += h.sequence.saturating_sub(last + 1);
+                r.reported_dropped += h.dropped_before as u64;
+            } else {
+                r.first = Some(h.sequence);
+            }
+            r.last = Some(h.sequence);
+            r.images += 1;
+        }
+        if !got {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    Ok(r)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    gaitrig::publish::quiet_iceoryx2();
+    let seconds: u64 = arg("--seconds").and_then(|v| v.parse().ok()).unwrap_or(60);
+    let exe = std::env::current_exe()?;
+    let gaitd = arg("--gaitd")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| exe.parent().and_then(|p| p.parent()).map(|p| p.join("gaitd")).unwrap_or_default());
+    let config_src =
+        arg("--config").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("firmware-config/synthetic.toml"));
+    let dir = std::env::temp_dir().join(format!("gaitrig-bench-undistort-rig-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let cfg = gaitrig::config::load(&config_src)?;
+    let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
+    let socket = dir.join("gaitd.sock");
+    let prefix = format!("gaitrig-bench-undist-{}", std::process::id());
+
+    // The synthetic rig's true lenses as the calibration.
+    let mut cal = Calibration { board: "truth".into(), created: "synthetic".into(), ..Default::default() };
+    for cam in &cfg.cameras {
+        let m = gaitrig::source::synthetic::camera_model(&cfg, cam);
+        cal.upsert(CameraCalibration::new(&cam.id, &m.intrinsics, &m.distortion, 0.0, 0, "synthetic"));
+    }
+    let cal_path = dir.join("calibration.toml");
+    gaitrig::calib::store::save(&cal, &cal_path)?;
+
+    let log_path = dir.join("gaitd.log");
+    let log = std::fs::File::create(&log_path)?;
+    let mut child = Command::new(&gaitd)
+        .args(["--config", config_src.to_str().unwrap_or_default(), "--socket", socket.to_str().unwrap_or_default()])
+        .args(["--service-prefix", &prefix, "--calibration", cal_path.to_str().unwrap_or_default()])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()?;
+    let t0 = Instant::now();
+    while client::request(&socket, &Request::Status, Duration::from_secs(2)).is_err() {
+        if child.try_wait()?.is_some() || t0.elapsed() > Duration::from_secs(1800) {
+            return Err(format!("gaitd did not start; see {}", log_path.display()).into());
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    let clock: SharedClock = Arc::new(SystemClock);
+    let monitor = Monitor::start(
+        &prefix,
+        &ids,
+        MonitorOptions { keep_latencies: None, keep_timestamps: false, buffer: cfg.publish.subscriber_buffer },
+        clock.clone(),
+    )?;
+    client::request(&socket, &Request::Start { record: None }, Duration::from_secs(30))?;
+    // The image services exist once the run has started.
+    let stop = Arc::new(AtomicBool::new(false));
+    let subs: Vec<_> = ids
+        .iter()
+        .map(|id| {
+            let (p, c, s) = (prefix.clone(), id.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name(format!("img-{id}"))
+                .spawn(move || image_subscriber(p, c, s).map_err(|e| e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    let started = clock.now();
+    clock.sleep_until(MonoNs(started.0 + seconds * 1_000_000_000));
+    let status = client::request(&socket, &Request::Status, Duration::from_secs(10))?;
+    client::request(&socket, &Request::Stop, Duration::from_secs(30))?;
+    std::thread::sleep(Duration::from_millis(300));
+    stop.store(true, Ordering::Relaxed);
+    let raw = monitor.finish()?;
+    let images: Vec<Result<ImageStreamReport, String>> =
+        subs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("subscriber panicked".into()))).collect();
+    let _ = client::request(&socket, &Request::Shutdown, Duration::from_secs(10));
+    let _ = child.wait();
+
+    let pool = match status.body {
+        ResponseBody::Status { status } => status.taps.get("undistort").cloned().unwrap_or_default(),
+        _ => serde_json::Value::Null,
+    };
+    let pool_cam = |id: &str| -> (u64, u64, u64) {
+        let cams = pool.get("cameras").and_then(|c| c.as_array()).cloned().unwrap_or_default();
+        let c = cams.iter().find(|c| c.get("id").and_then(|v| v.as_str()) == Some(id));
+        let g = |k: &str| c.and_then(|c| c.get(k)).and_then(|v| v.as_u64()).unwrap_or(0);
+        let dropped = g("dropped_queue") + g("dropped_oversize") + g("decode_errors") + g("sink_errors");
+        (g("received"), g("processed"), dropped)
+    };
+
+    println!(
+        "synthetic rig, {} cameras x {}x{} MJPEG at {} fps, undistortion on, {seconds} s (counters at {seconds} s)",
+        ids.len(),
+        cfg.cameras.first().map(|c| c.mode.width).unwrap_or(0),
+        cfg.cameras.first().map(|c| c.mode.height).unwrap_or(0),
+        cfg.cameras.first().map(|c| c.mode.fps).unwrap_or(0),
+    );
+    println!(
+        "| {:<8} | {:>9} | {:>8} | {:>9} | {:>9} | {:>8} | {:>9} | {:>9} | {:>9} |",
+        "camera", "raw recv", "raw gaps", "pool recv", "published", "dropped", "img recv", "img gaps", "img reprt"
+    );
+    let (mut raw_gaps, mut raw_frames, mut all_dropped, mut mismatch) = (0u64, 0u64, 0u64, 0u64);
+    for (id, img) in ids.iter().zip(&images) {
+        let r = raw.iter().find(|r| &r.camera == id);
+        let (rf, rg) = r.map(|r| (r.frames, r.sequence_gaps + r.bad_headers + r.bad_payloads)).unwrap_or((0, 0));
+        raw_gaps += rg;
+        raw_frames += rf;
+        let (pr, pp, pd) = pool_cam(id);
+        all_dropped += pd;
+        match img {
+            Ok(i) => {
+                if i.gaps != i.reported_dropped || i.bad_headers > 0 {
+                    mismatch += 1;
+                }
+                println!(
+                    "| {id:<8} | {rf:>9} | {rg:>8} | {pr:>9} | {pp:>9} | {pd:>8} | {:>9} | {:>9} | {:>9} |",
+                    i.images, i.gaps, i.reported_dropped
+                );
+            }
+            Err(e) => {
+                mismatch += 1;
+                println!("| {id:<8} | {rf:>9} | {rg:>8} | {pr:>9} | {pp:>9} | {pd:>8} | image subscriber failed: {e}");
+            }
+        }
+    }
+    let busy: Vec<f64> = pool
+        .get("worker_busy_s")
+        .and_then(|v| v.as_array())
+        .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
+        .unwrap_or_default();
+    let per_busy = pool.get("frames_per_busy_s").and_then(|v| v.as_f64()).unwrap_or(0.0);
+    println!(
+        "undistortion: {} images published, {all_dropped} dropped and counted; {per_busy:.1} images per busy worker-second; worker busy s {busy:?}",
+        pool.get("images").and_then(|v| v.as_u64()).unwrap_or(0)
+    );
+    println!(
+        "raw MJPEG streams: {raw_frames} frames received, {raw_gaps} sequence gaps -> {}",
+        if raw_gaps == 0 && raw_frames > 0 { "nothing lost" } else { "FRAMES LOST" }
+    );
+    println!(
+        "undistorted streams: gaps seen by the subscribers {} the drops the daemon reported -> {}",
+        if mismatch == 0 { "equal" } else { "differ from" },
+        if mismatch == 0 { "every missing image is counted" } else { "MISMATCH (see table)" }
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    if raw_gaps > 0 || raw_frames == 0 || mismatch > 0 {
+        return Err("the run lost raw frames or left undistorted drops uncounted".into());
+    }
+    Ok(())
+}
