@@ -549,6 +549,7 @@ mod cli_and_storage {
 mod pool {
     use super::*;
     use gaitrig::calib::undistort::Undistorter;
+    use gaitrig::calib::undistort::image::ImageHeader as ImageHeaderAlias;
     use gaitrig::calib::undistort::jpeg::Subsampling;
     use gaitrig::calib::undistort::pool::{PoolCamera, PoolConfig, UndistortPool, VecSink};
     use gaitrig::clock::{Clock, SystemClock};
@@ -620,6 +621,18 @@ mod pool {
                 imgs.iter().filter(|(h, _)| h.camera_id[..4] == *c.id.as_bytes()).map(|(h, _)| h.sequence).collect();
             assert_eq!(seqs.len() as u64, c.processed);
             assert!(seqs.windows(2).all(|p| p[0] < p[1]), "in order");
+            // Every frame missing between two images is counted in the later
+            // image's `dropped_before` (the corrupt and oversized frames come last).
+            let mine: Vec<&ImageHeaderAlias> =
+                imgs.iter().filter(|(h, _)| h.camera_id[..4] == *c.id.as_bytes()).map(|(h, _)| h).collect();
+            let gaps: u64 = seqs.windows(2).map(|p| p[1] - p[0] - 1).sum();
+            let reported: u64 = mine.iter().skip(1).map(|h| h.dropped_before as u64).sum();
+            assert_eq!(gaps, reported, "{c:?}");
+            assert_eq!(
+                mine.first().map(|h| h.dropped_before as u64),
+                seqs.first().copied(),
+                "drops before the first image"
+            );
         }
         let c0 = &st.cameras[0];
         assert_eq!((c0.decode_errors, c0.dropped_oversize), (1, 1));

@@ -428,6 +428,11 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
             if let Some(&cam) = s.by_index.get(&hdr.camera_index)
                 && let Some(u) = und.get_mut(&cam)
             {
+                // Taken now, not at publish time: the frames dropped so far are
+                // older than this one (the tap drops the oldest queued frame), those
+                // dropped while it is being undistorted are newer and belong to the
+                // next image.
+                let dropped_before = s.counters[cam].since_last.swap(0, Ordering::Relaxed);
                 let span = tracing::trace_span!("undistort", camera = %s.cameras[cam].id, sequence = hdr.sequence);
                 let _e = span.enter();
                 let c = &s.counters[cam];
@@ -458,7 +463,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                             ih.pixel_format = layout.pixel_format;
                             ih.payload_len = layout.len as u32;
                             ih.flags = hdr.flags;
-                            ih.dropped_before = c.since_last.swap(0, Ordering::Relaxed);
+                            ih.dropped_before = dropped_before;
                             ih.plane_count = layout.plane_count as u16;
                             ih.planes = layout.planes;
                             ih.fx = nk[(0, 0)];
@@ -476,7 +481,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                 match (r, decode_failed) {
                     (_, Some(e)) => {
                         c.decode_errors.fetch_add(1, Ordering::Relaxed);
-                        c.since_last.fetch_add(1, Ordering::Relaxed);
+                        c.since_last.fetch_add(dropped_before + 1, Ordering::Relaxed);
                         let n = c.decode_errors.load(Ordering::Relaxed);
                         if n >= warned_at * 2 {
                             warned_at = n;
@@ -485,7 +490,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                     }
                     (Err(e), None) => {
                         c.sink_errors.fetch_add(1, Ordering::Relaxed);
-                        c.since_last.fetch_add(1, Ordering::Relaxed);
+                        c.since_last.fetch_add(dropped_before + 1, Ordering::Relaxed);
                         let n = c.sink_errors.load(Ordering::Relaxed);
                         if n >= warned_at * 2 {
                             warned_at = n;
