@@ -526,6 +526,66 @@ mod cli_and_storage {
         assert_eq!(std::fs::read_to_string(&out).unwrap(), before);
     }
 
+    /// `gaitctl calibrate intrinsics --recording`: board views recorded as an
+    /// MCAP by the real writer (each view held for 10 frames, as a slowly moved
+    /// board would be) calibrate cam0; a camera the recording lacks is an
+    /// error that names the file.
+    #[test]
+    fn calib_cli_intrinsics_from_recording() {
+        use gaitrig::clock::MonoNs;
+        use gaitrig::record::writer::{McapFileWriter, WriterOptions};
+        let cam = camera(640, 480);
+        let spec: BoardSpec = "chessboard:9x6:0.025".parse().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let rec = dir.path().join("board.mcap");
+        let mut w = McapFileWriter::create(&rec, "version = 1", WriterOptions::default()).unwrap();
+        let ch = w.add_camera("cam0", 0, 640, 480, u32::from_le_bytes(*b"MJPG"), 0).unwrap();
+        let mut seq = 0u64;
+        for (_, _, img) in render_calibration_set(&cam, &spec, 18, &RenderOptions::default()).unwrap() {
+            let image = turbojpeg::Image {
+                pixels: img.data.as_slice(),
+                width: img.width,
+                pitch: img.width,
+                height: img.height,
+                format: turbojpeg::PixelFormat::GRAY,
+            };
+            let jpeg = turbojpeg::compress(image, 95, turbojpeg::Subsamp::Gray).unwrap();
+            for _ in 0..10 {
+                let mut msg = vec![0u8; gaitrig::record::proto::IMAGE_PREFIX_RESERVE];
+                msg.extend_from_slice(&jpeg);
+                let start = gaitrig::record::proto::write_image_prefix(&mut msg, 0, "cam0", jpeg.len()).unwrap();
+                let t = MonoNs(1_000_000_000 + seq * 16_666_667);
+                w.write_frame(ch, seq, t, t.0 + 1000, &msg[start..], t).unwrap();
+                seq += 1;
+            }
+        }
+        w.finish(&[]).unwrap();
+        let out = dir.path().join("calibration.toml");
+        let run = |camera: &str| {
+            Command::new(env!("CARGO_BIN_EXE_gaitctl"))
+                .args(["--config", dir.path().join("no-rig.toml").to_str().unwrap(), "calibrate", "intrinsics"])
+                .args(["--camera", camera, "--recording"])
+                .arg(&rec)
+                .args(["--board", "chessboard:9x6:0.025", "--out"])
+                .arg(&out)
+                .output()
+                .unwrap()
+        };
+        let o = run("cam0");
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+        assert!(stdout.contains("frame 170"), "every 10th frame is looked at: {stdout}");
+        let c = gaitrig::calib::store::load(&out).unwrap();
+        let c = c.camera("cam0").unwrap();
+        assert_eq!((c.image_width, c.image_height), (640, 480));
+        assert!((c.fx / cam.intrinsics.fx - 1.0).abs() < 0.005, "fx {} vs {}", c.fx, cam.intrinsics.fx);
+        assert!((c.cx - cam.intrinsics.cx).abs() < 2.0 && (c.cy - cam.intrinsics.cy).abs() < 2.0);
+        let o = run("cam9");
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("cam9") && err.contains("board.mcap"), "{err}");
+    }
+
     #[test]
     fn calib_check_against_refuses_size_mismatch() {
         let rig = gaitrig::config::load(

@@ -49,9 +49,26 @@ struct Source {
     /// Take views from the running daemon's MJPEG stream.
     #[arg(long)]
     live: bool,
-    /// Images (PNG/JPEG) in a directory; for extrinsics one subdirectory per
-    /// camera id, the same file name for the same board placement (sorted;
-    /// the first placement defines the world frame).
+    /// Images (PNG/JPEG) in a directory.
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// A gaitd recording (MCAP): intrinsics look at every 10th frame of the
+    /// camera, in capture order, as `--live` does.
+    #[arg(long)]
+    recording: Option<PathBuf>,
+}
+
+/// Where extrinsic placements come from (a recording has no marked
+/// placements, so it is not offered here).
+#[derive(Debug, Args)]
+#[group(required = true, multiple = false)]
+struct ExtrinsicSource {
+    /// Take each placement from the running daemon's MJPEG streams when Enter is pressed.
+    #[arg(long)]
+    live: bool,
+    /// Images (PNG/JPEG) in a directory: one subdirectory per camera id, the
+    /// same file name for the same board placement (sorted; the first
+    /// placement defines the world frame).
     #[arg(long)]
     images: Option<PathBuf>,
 }
@@ -95,7 +112,7 @@ struct IntrinsicArgs {
 #[derive(Debug, Args)]
 struct ExtrinsicArgs {
     #[command(flatten)]
-    source: Source,
+    source: ExtrinsicSource,
     /// Board (a ChArUco board for several placements).
     #[arg(long)]
     board: String,
@@ -231,6 +248,35 @@ fn intrinsic(a: IntrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
             }
             let name = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             println!("{}", offer(&mut sel, &det, &spec, name, &img)?);
+        }
+    } else if let Some(file) = &a.source.recording {
+        let rec = gaitrig::record::reader::Recording::open(file)?;
+        let index = rec.index()?;
+        if !index.end.is_complete() {
+            println!("the recording ends early; using its complete part: {}", file.display());
+        }
+        let Some(track) = index.camera(&a.camera) else {
+            let ids: Vec<&str> = index.cameras.iter().map(|c| c.id.as_str()).collect();
+            bail!("camera {} is not in the recording (it has {}): {}", a.camera, ids.join(", "), file.display());
+        };
+        let mut checked = std::collections::HashSet::new();
+        for (i, f) in track.frames.iter().enumerate() {
+            if sel.kept().len() >= a.views {
+                break;
+            }
+            // Look at every 10th frame: consecutive frames are near-identical.
+            if i % 10 != 0 {
+                continue;
+            }
+            if let Some(c) = index.chunk_table.get(f.chunk as usize)
+                && checked.insert(f.chunk)
+            {
+                c.verify(rec.bytes(), file)?;
+            }
+            let img = gray_from_jpeg(rec.frame_bytes(f))
+                .with_context(|| format!("frame {} of camera {} in {}", f.sequence, a.camera, file.display()))?;
+            size = Some((img.width, img.height));
+            println!("{}", offer(&mut sel, &det, &spec, format!("frame {}", f.sequence), &img)?);
         }
     } else {
         let rig = rig.context("--live needs the rig configuration (--config) for the service prefix")?;
