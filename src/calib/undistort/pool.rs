@@ -8,8 +8,9 @@
 //! blocks or allocates. When a worker has no free slot, the tap **drops the
 //! oldest queued frame** of that worker (stale images are useless to live
 //! consumers) and reuses its slot; drops are counted per camera
-//! ([`CameraStats::dropped_queue`]) and reported in the next image's
-//! `dropped_before`. Oversized and undecodable frames are counted too. The
+//! ([`CameraStats::dropped_queue`]); the next image's `dropped_before` says
+//! how many frames of its camera (by sequence) since the previous image have
+//! no image, whatever the cause. Oversized and undecodable frames are counted too. The
 //! raw MJPEG stream and the recorder are unaffected by any of this.
 //!
 //! Workers are threads named `undist-<n>`; each owns its decoders, maps and
@@ -30,7 +31,7 @@
 //! ```
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -131,7 +132,8 @@ struct CameraCounters {
     dropped_oversize: AtomicU64,
     decode_errors: AtomicU64,
     sink_errors: AtomicU64,
-    since_last: AtomicU32,
+    /// Sequence of the first frame the tap saw (`u64::MAX` before it).
+    first_sequence: AtomicU64,
 }
 
 /// A snapshot of one camera's counters.
@@ -217,10 +219,11 @@ impl FrameTap for UndistortTap {
             return;
         };
         let c = &s.counters[cam];
-        c.received.fetch_add(1, Ordering::Relaxed);
+        if c.received.fetch_add(1, Ordering::Relaxed) == 0 {
+            c.first_sequence.store(header.sequence, Ordering::Release);
+        }
         if payload.len() > s.max_jpeg {
             c.dropped_oversize.fetch_add(1, Ordering::Relaxed);
-            c.since_last.fetch_add(1, Ordering::Relaxed);
             return;
         }
         let w = &s.workers[cam % s.workers.len()];
@@ -233,13 +236,11 @@ impl FrameTap for UndistortTap {
                         w.slots[i].try_lock().ok().and_then(|g| s.by_index.get(&g.header.camera_index).copied());
                     let v = victim.unwrap_or(cam);
                     s.counters[v].dropped_queue.fetch_add(1, Ordering::Relaxed);
-                    s.counters[v].since_last.fetch_add(1, Ordering::Relaxed);
                     i
                 }
                 Err(_) => {
                     // Every slot is being decoded right now.
                     c.dropped_queue.fetch_add(1, Ordering::Relaxed);
-                    c.since_last.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
             },
@@ -309,7 +310,10 @@ impl UndistortPool {
             .collect();
         let shared = Arc::new(Shared {
             by_index: cameras.iter().enumerate().map(|(i, c)| (c.index, i)).collect(),
-            counters: cameras.iter().map(|_| CameraCounters::default()).collect(),
+            counters: cameras
+                .iter()
+                .map(|_| CameraCounters { first_sequence: AtomicU64::new(u64::MAX), ..Default::default() })
+                .collect(),
             cameras,
             workers,
             busy_ns: (0..nw).map(|_| AtomicU64::new(0)).collect(),
@@ -418,6 +422,8 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
         .collect();
     let q = &s.workers[wi];
     let mut warned_at: u64 = 0;
+    // Sequence of each camera's last published image (each camera has one worker).
+    let mut prev_seq: Vec<Option<u64>> = vec![None; s.cameras.len()];
     while !s.stop.load(Ordering::Relaxed) {
         let Ok(slot) = q.work_rx.recv_timeout(Duration::from_millis(50)) else {
             continue;
@@ -428,11 +434,13 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
             if let Some(&cam) = s.by_index.get(&hdr.camera_index)
                 && let Some(u) = und.get_mut(&cam)
             {
-                // Taken now, not at publish time: the frames dropped so far are
-                // older than this one (the tap drops the oldest queued frame), those
-                // dropped while it is being undistorted are newer and belong to the
-                // next image.
-                let dropped_before = s.counters[cam].since_last.swap(0, Ordering::Relaxed);
+                // By sequence: every frame between the previous image and this one
+                // was dropped (and counted by its cause), whenever that happened.
+                let from = match prev_seq[cam] {
+                    Some(p) => p.saturating_add(1),
+                    None => s.counters[cam].first_sequence.load(Ordering::Acquire).min(hdr.sequence),
+                };
+                let dropped_before = u32::try_from(hdr.sequence.saturating_sub(from)).unwrap_or(u32::MAX);
                 let span = tracing::trace_span!("undistort", camera = %s.cameras[cam].id, sequence = hdr.sequence);
                 let _e = span.enter();
                 let c = &s.counters[cam];
@@ -481,7 +489,6 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                 match (r, decode_failed) {
                     (_, Some(e)) => {
                         c.decode_errors.fetch_add(1, Ordering::Relaxed);
-                        c.since_last.fetch_add(dropped_before + 1, Ordering::Relaxed);
                         let n = c.decode_errors.load(Ordering::Relaxed);
                         if n >= warned_at * 2 {
                             warned_at = n;
@@ -490,7 +497,6 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                     }
                     (Err(e), None) => {
                         c.sink_errors.fetch_add(1, Ordering::Relaxed);
-                        c.since_last.fetch_add(dropped_before + 1, Ordering::Relaxed);
                         let n = c.sink_errors.load(Ordering::Relaxed);
                         if n >= warned_at * 2 {
                             warned_at = n;
@@ -499,6 +505,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                     }
                     (Ok(()), None) => {
                         c.processed.fetch_add(1, Ordering::Relaxed);
+                        prev_seq[cam] = Some(hdr.sequence);
                     }
                 }
             }
