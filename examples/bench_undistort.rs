@@ -181,9 +181,6 @@ fn main() -> anyhow::Result<()> {
     let mut u = Undistorter::new(&k, &d, nk);
     let mut out = vec![0u8; u.output_len(Subsampling::S422)];
     let layout = u.layout_for(&jpeg)?;
-    let maps = u.maps(Subsampling::S422).to_vec();
-    u.decode_only(&jpeg)?;
-    let src = u.source_planes(Subsampling::S422).map(|p| p.to_vec()).unwrap_or_default();
     let mut remap_out = vec![0u8; layout.len];
 
     // Rounds interleave the methods, so that load from elsewhere on the
@@ -205,13 +202,10 @@ fn main() -> anyhow::Result<()> {
         });
         t[1].push(c);
         ours_wall.push(wl);
+        // The planes of the last process() stay decoded for the remap-only figure.
         t[2].push(
             measure(per, || {
-                for (i, m) in maps.iter().enumerate().take(layout.plane_count) {
-                    let pd = layout.planes[i];
-                    let dst = &mut remap_out[pd.offset as usize..(pd.offset + pd.stride * pd.height) as usize];
-                    let _ = gaitrig::calib::undistort::remap::remap_plane(m, &src[i], dst, pd.stride as usize);
-                }
+                let _ = u.remap_decoded(Subsampling::S422, &mut remap_out);
             })
             .0,
         );
@@ -267,19 +261,19 @@ fn main() -> anyhow::Result<()> {
 
     let row = |name: &str, ms: f64| {
         println!(
-            "| {name:<52} | {ms:>8.2} | {:>8.1} | {:>6.2} | {:>6.2}x |",
+            "| {name:<58} | {ms:>8.2} | {:>8.1} | {:>6.2} | {:>6.2}x |",
             1000.0 / ms,
             420.0 * ms / 1000.0,
             ms / ours_cpu
         );
     };
     println!(
-        "| {:<52} | {:>8} | {:>8} | {:>6} | {:>7} |",
+        "| {:<58} | {:>8} | {:>8} | {:>6} | {:>7} |",
         "method (one core)", "CPU ms", "fps/core", "cores", "vs ours"
     );
-    println!("|{:-<54}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|", "", "", "", "", "");
+    println!("|{:-<60}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|", "", "", "", "", "");
     row("ours: TurboJPEG decode to planar YUV only", dec_cpu);
-    row(&format!("ours: remap only (Y, U, V planes, {kernel:?})"), remap_cpu);
+    row(&format!("ours: remap only (Y; U+V in one pass; {kernel:?})"), remap_cpu);
     row("ours: decode + undistort (4:2:2 planar out)", ours_cpu);
     row("OpenCV 4.6: imdecode to BGR only", cv_dec_cpu);
     row("OpenCV 4.6: Y-plane remap only (16SC2 maps)", cv_y_cpu);

@@ -37,7 +37,7 @@ use crate::calib::model::{Distortion, Intrinsics};
 use image::PlaneDesc;
 use jpeg::{JpegDecoder, JpegInfo, Subsampling};
 use map::{PlaneGeometry, PlaneMap};
-use remap::{SrcPlane, remap_plane};
+use remap::{SrcPlane, remap_plane, remap_plane_pair};
 
 /// Largest interpolation error of the coarse maps, px (the 1/32 px
 /// resolution of the fixed-point positions).
@@ -114,6 +114,8 @@ pub fn output_layout(width: usize, height: usize, ss: Subsampling) -> OutputLayo
 struct Prepared {
     maps: Vec<PlaneMap>,
     srcs: Vec<SrcPlane>,
+    /// Planes 1 and 2 have the same map (remapped in one pass).
+    chroma_pair: bool,
 }
 
 /// One camera's undistortion: maps, decoder and source planes, built once.
@@ -173,7 +175,8 @@ impl Undistorter {
                 ));
                 srcs.push(SrcPlane::new(pw, ph, if i == 0 { 0 } else { 128 }));
             }
-            Prepared { maps, srcs }
+            let chroma_pair = maps.len() == 3 && maps[1] == maps[2];
+            Prepared { maps, srcs, chroma_pair }
         })
     }
 
@@ -228,15 +231,32 @@ impl Undistorter {
     /// written. Nothing is allocated unless the frame's subsampling is new.
     pub fn process(&mut self, jpeg: &[u8], out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
         let info = self.decode_only(jpeg)?;
-        let layout = output_layout(info.width, info.height, info.subsampling);
+        self.remap_decoded(info.subsampling, out)
+    }
+
+    /// Undistorts the planes [`Undistorter::decode_only`] decoded last (of
+    /// subsampling `ss`) into `out` (for benchmarks of the remap alone;
+    /// [`Undistorter::process`] is decode then this).
+    pub fn remap_decoded(&self, ss: Subsampling, out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
+        let (w, h) = self.size();
+        let layout = output_layout(w, h, ss);
         if out.len() < layout.len {
             return Err(UndistortError::OutputTooSmall { needed: layout.len, got: out.len() });
         }
-        let p = self.prepared.get(&info.subsampling).ok_or(UndistortError::Unsupported { what: "plane set".into() })?;
-        for i in 0..layout.plane_count {
+        let p = self.prepared.get(&ss).ok_or(UndistortError::Unsupported { what: "plane set".into() })?;
+        let planes = if p.chroma_pair && layout.plane_count == 3 { 1 } else { layout.plane_count };
+        for i in 0..planes {
             let d = layout.planes[i];
             let dst = &mut out[d.offset as usize..d.offset as usize + (d.stride * d.height) as usize];
             remap_plane(&p.maps[i], &p.srcs[i], dst, d.stride as usize)?;
+        }
+        if planes == 1 && layout.plane_count == 3 {
+            // U and V share their map: one pass for both.
+            let (u, v) = (layout.planes[1], layout.planes[2]);
+            let (lo, hi) = out.split_at_mut(v.offset as usize);
+            let du = &mut lo[u.offset as usize..u.offset as usize + (u.stride * u.height) as usize];
+            let dv = &mut hi[..(v.stride * v.height) as usize];
+            remap_plane_pair(&p.maps[1], [&p.srcs[1], &p.srcs[2]], [du, dv], u.stride as usize)?;
         }
         Ok(layout)
     }

@@ -180,7 +180,7 @@ pub fn remap_plane_with(
             Kernel::Avx512 if has_avx512 => {
                 // SAFETY: AVX-512 F/BW/VBMI and AVX2 are present (checked above); see
                 // `avx512::row` for the bounds argument.
-                unsafe { avx512::row(map.step, &row, &mut scratch, src, dst) }
+                unsafe { avx512::row(map.step, &row, &mut scratch, [src], [dst]) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 | Kernel::Avx512 if std::arch::is_x86_feature_detected!("avx2") => {
@@ -191,6 +191,41 @@ pub fn remap_plane_with(
         }
     }
     Ok(())
+}
+
+/// Remaps two planes of the same size through the same map (the U and V
+/// planes) in one pass, sharing the position arithmetic; the output equals
+/// two [`remap_plane`] calls.
+pub fn remap_plane_pair(
+    map: &PlaneMap,
+    srcs: [&SrcPlane; 2],
+    outs: [&mut [u8]; 2],
+    out_stride: usize,
+) -> Result<(), UndistortError> {
+    let [out_a, out_b] = outs;
+    let (w, h) = (map.out_width, map.out_height);
+    let need = if h == 0 { 0 } else { out_stride * (h - 1) + w };
+    for o in [&*out_a, &*out_b] {
+        if o.len() < need || out_stride < w {
+            return Err(UndistortError::OutputTooSmall { needed: need, got: o.len() });
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    if Kernel::best() == Kernel::Avx512 && srcs[0].stride == srcs[1].stride {
+        let mut row = vec![(0i32, 0i32); map.grid_width()];
+        let mut scratch = avx512::RowScratch::new(map.grid_width());
+        for y in 0..h {
+            map.node_row(y, &mut row);
+            let da = &mut out_a[y * out_stride..y * out_stride + w];
+            let db = &mut out_b[y * out_stride..y * out_stride + w];
+            // SAFETY: Kernel::best() returned Avx512, so AVX-512 F/BW/VBMI and AVX2
+            // are present; see `avx512::row` for the bounds argument.
+            unsafe { avx512::row(map.step, &row, &mut scratch, srcs, [da, db]) }
+        }
+        return Ok(());
+    }
+    remap_plane(map, srcs[0], out_a, out_stride)?;
+    remap_plane(map, srcs[1], out_b, out_stride)
 }
 
 /// Fixed-point limits of a source plane: positions in 1/32 px clamped to
@@ -383,7 +418,8 @@ mod avx512 {
         0xffff - (_mm_cvtsi128_si32(_mm_minpos_epu16(m)) & 0xffff) as u32
     }
 
-    /// One output row, 64 pixels per group; see the module docs.
+    /// One output row of `N` planes that share one map and one geometry
+    /// (the U and V planes), 64 pixels per group; see the module docs.
     ///
     /// # Safety
     /// The CPU must support AVX-512 F, BW, VBMI and AVX2. Bounds: positions
@@ -391,14 +427,26 @@ mod avx512 {
     /// `[0, height + 1]`; a group reads 128 bytes from its leftmost column
     /// (so up to padded column `width + 129`, inside the `PAD_LEFT + width +
     /// PAD_RIGHT` bytes of a row) of padded rows up to `height + 2` (the last
-    /// row of the buffer, `PAD_BOTTOM` = 2).
+    /// row of the buffer, `PAD_BOTTOM` = 2). The planes of `srcs` have the
+    /// same width, height and stride; the rows of `dsts` the same length.
     #[target_feature(enable = "avx512f,avx512bw,avx512vbmi,avx2,sse4.1")]
-    pub(super) unsafe fn row(step: usize, nodes: &[(i32, i32)], sc: &mut RowScratch, src: &SrcPlane, dst: &mut [u8]) {
+    pub(super) unsafe fn row<const N: usize>(
+        step: usize,
+        nodes: &[(i32, i32)],
+        sc: &mut RowScratch,
+        srcs: [&SrcPlane; N],
+        mut dsts: [&mut [u8]; N],
+    ) {
         let shift = step.trailing_zeros();
-        let w = dst.len();
-        if shift < 4 || nodes.len() < 2 {
-            // SAFETY: AVX2 is present (caller's contract).
-            unsafe { super::avx2::row_avx2(step, nodes, src, dst) };
+        let src = srcs[0];
+        let w = dsts[0].len();
+        let same = srcs.iter().all(|p| (p.width, p.height, p.stride) == (src.width, src.height, src.stride))
+            && dsts.iter().all(|d| d.len() == w);
+        if shift < 4 || nodes.len() < 2 || !same {
+            for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
+                // SAFETY: AVX2 is present (caller's contract).
+                unsafe { super::avx2::row_avx2(step, nodes, p, d) };
+            }
             return;
         }
         let segs = (nodes.len() - 1).min(sc.bx.len());
@@ -421,7 +469,7 @@ mod avx512 {
         let c16 = _mm512_set1_epi16(16);
         // SAFETY: FIX is 64 bytes.
         let fix = unsafe { _mm512_loadu_si512(FIX.as_ptr() as *const _) };
-        let base = src.buf.as_ptr();
+        let bases = srcs.map(|p| p.buf.as_ptr());
         let stride = src.stride;
         let mut x = 0usize;
         // Groups of 64 whose four 16-pixel blocks each lie in one grid segment.
@@ -461,7 +509,9 @@ mod avx512 {
             let ymin = hmin(yi[0], yi[1]);
             let ymax = hmax(yi[0], yi[1]);
             if xmax - xmin > 126 || ymax - ymin > 8 {
-                row_scalar(1 << shift, nodes, src, &mut dst[..x + 64], x);
+                for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
+                    row_scalar(1 << shift, nodes, p, &mut d[..x + 64], x);
+                }
                 x += 64;
                 continue;
             }
@@ -481,38 +531,44 @@ mod avx512 {
                 _mm512_slli_epi16::<10>(_mm512_and_si512(py[0], m31)),
                 _mm512_slli_epi16::<10>(_mm512_and_si512(py[1], m31)),
             ];
-            let mut top = [_mm512_setzero_si512(); 2];
-            let mut bot = [_mm512_setzero_si512(); 2];
+            let mut top = [[_mm512_setzero_si512(); 2]; N];
+            let mut bot = [[_mm512_setzero_si512(); 2]; N];
             let mut prev: [__mmask32; 2] = [0; 2];
             for r in ymin..=ymax + 1 {
-                // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
-                // lie inside the buffer (see the function docs).
-                let (t0, t1) = unsafe {
-                    let p = base.add(r as usize * stride + xmin as usize);
-                    (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
-                };
                 let vr = _mm512_set1_epi16(r as i16);
-                for h in 0..2 {
-                    let pairs = _mm512_permutex2var_epi8(t0, idx[h], t1);
-                    let hr = _mm512_maddubs_epi16(pairs, wts[h]);
-                    let m = _mm512_cmpeq_epi16_mask(yi[h], vr);
-                    top[h] = _mm512_mask_mov_epi16(top[h], m, hr);
-                    bot[h] = _mm512_mask_mov_epi16(bot[h], prev[h], hr);
-                    prev[h] = m;
+                let m = [_mm512_cmpeq_epi16_mask(yi[0], vr), _mm512_cmpeq_epi16_mask(yi[1], vr)];
+                for n in 0..N {
+                    // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
+                    // lie inside the buffer (see the function docs).
+                    let (t0, t1) = unsafe {
+                        let p = bases[n].add(r as usize * stride + xmin as usize);
+                        (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
+                    };
+                    for h in 0..2 {
+                        let hr = _mm512_permutex2var_epi8(t0, idx[h], t1);
+                        top[n][h] = _mm512_mask_mov_epi16(top[n][h], m[h], hr);
+                        bot[n][h] = _mm512_mask_mov_epi16(bot[n][h], prev[h], hr);
+                    }
                 }
+                prev = m;
             }
-            let mut v = [_mm512_setzero_si512(); 2];
-            for h in 0..2 {
-                let d = _mm512_sub_epi16(bot[h], top[h]);
-                let t = _mm512_add_epi16(top[h], _mm512_mulhrs_epi16(d, fy[h]));
-                v[h] = _mm512_srli_epi16::<5>(_mm512_add_epi16(t, c16));
+            for n in 0..N {
+                let mut v = [_mm512_setzero_si512(); 2];
+                for h in 0..2 {
+                    let t = _mm512_maddubs_epi16(top[n][h], wts[h]);
+                    let b = _mm512_maddubs_epi16(bot[n][h], wts[h]);
+                    let s = _mm512_add_epi16(t, _mm512_mulhrs_epi16(_mm512_sub_epi16(b, t), fy[h]));
+                    v[h] = _mm512_srli_epi16::<5>(_mm512_add_epi16(s, c16));
+                }
+                let out = _mm512_permutexvar_epi8(fix, _mm512_packus_epi16(v[0], v[1]));
+                // SAFETY: x + 64 <= w = the length of every row of `dsts`.
+                unsafe { _mm512_storeu_si512(dsts[n].as_mut_ptr().add(x) as *mut _, out) };
             }
-            let out = _mm512_permutexvar_epi8(fix, _mm512_packus_epi16(v[0], v[1]));
-            // SAFETY: x + 64 <= w = dst.len().
-            unsafe { _mm512_storeu_si512(dst.as_mut_ptr().add(x) as *mut _, out) };
             x += 64;
         }
-        row_scalar(1 << shift, nodes, src, dst, x);
+        for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
+            row_scalar(1 << shift, nodes, p, d, x);
+        }
     }
 }
 
@@ -544,6 +600,16 @@ mod tests {
             let mut c = vec![0u8; w * h];
             remap_plane_with(Kernel::Avx512, &map, &src, &mut c, w).unwrap();
             prop_assert_eq!(&a, &c);
+            // Two planes through one map in one pass equal two single passes.
+            let mut src2 = SrcPlane::new(w, h, 128);
+            let px2: Vec<u8> = px.iter().map(|v| v.wrapping_mul(7).wrapping_add(3)).collect();
+            src2.fill_from(&px2, w);
+            let mut a2 = vec![0u8; w * h];
+            remap_plane_with(Kernel::Scalar, &map, &src2, &mut a2, w).unwrap();
+            let (mut p, mut q) = (vec![0u8; w * h], vec![0u8; w * h]);
+            remap_plane_pair(&map, [&src, &src2], [&mut p, &mut q], w).unwrap();
+            prop_assert_eq!(&a, &p);
+            prop_assert_eq!(&a2, &q);
         }
     }
 
