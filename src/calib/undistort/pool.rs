@@ -13,9 +13,11 @@
 //! no image, whatever the cause. Oversized and undecodable frames are counted too. The
 //! raw MJPEG stream and the recorder are unaffected by any of this.
 //!
-//! Workers are threads named `undist-<n>`; each owns its decoders, maps and
-//! output [`ImageSink`] (created on the worker thread, so sinks need not be
-//! `Send`).
+//! Workers are threads named `undist-<n>`, at nice [`WORKER_NICE`] (so that
+//! when the machine is short of CPU, capture, publishing and the subscribers
+//! of the raw streams go first and undistortion is what drops); each owns its
+//! decoders, maps and output [`ImageSink`] (created on the worker thread, so
+//! sinks need not be `Send`).
 //!
 //! ```
 //! use gaitrig::calib::undistort::pool::{VecSink, UndistortPool, PoolCamera, PoolConfig};
@@ -403,7 +405,22 @@ fn stats_of(s: &Shared) -> PoolStats {
     }
 }
 
+/// Nice value of the worker threads.
+pub const WORKER_NICE: i32 = 10;
+
+fn lower_priority(worker: usize) {
+    // SAFETY: plain syscalls on the calling thread; no memory is shared.
+    let r = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, WORKER_NICE)
+    };
+    if r != 0 {
+        tracing::debug!(worker, "undistortion worker keeps its priority: {}", std::io::Error::last_os_error());
+    }
+}
+
 fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
+    lower_priority(wi);
     let nw = s.workers.len();
     let mine: Vec<usize> = (0..s.cameras.len()).filter(|c| c % nw == wi).collect();
     let mut sink = match sink(wi, &s.cameras, &mine) {
