@@ -136,7 +136,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let monitor = Monitor::start(
         &prefix,
         &ids,
-        MonitorOptions { keep_latencies: None, keep_timestamps: false, buffer: cfg.publish.subscriber_buffer },
+        MonitorOptions {
+            keep_latencies: None,
+            keep_timestamps: false,
+            buffer: cfg.publish.subscriber_buffer,
+            ..Default::default()
+        },
         clock.clone(),
     )?;
     client::request(&socket, &Request::Start { record: None }, Duration::from_secs(30))?;
