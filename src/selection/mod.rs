@@ -444,6 +444,33 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// The exact search (with its Lagrangian bound) against enumeration on
+        /// larger matrices, including near-ties that stress the pruning.
+        #[test]
+        fn exact_optimum_equals_enumeration_on_14_cameras(
+            vals in proptest::collection::vec(1.0f64..50.0, 14 * 12),
+            ties in proptest::collection::vec(0usize..14, 0..6),
+        ) {
+            let mut vals = vals;
+            for (n, &c) in ties.iter().enumerate() {
+                // Copy a camera's row onto another: exact ties between cameras.
+                let d = (c + n + 1) % 14;
+                for t in 0..12 {
+                    vals[d * 12 + t] = vals[c * 12 + t];
+                }
+            }
+            let m = matrix(14, 12, &vals);
+            for k in 2..=5 {
+                let r = exact::optimum(&m, k, &exact::Limits::default());
+                prop_assert!(r.proven);
+                let brute = subsets(14, k).iter().map(|s| mse(&m, s)).fold(f64::INFINITY, f64::min);
+                prop_assert!((r.mse - brute).abs() < 1e-9 * brute.max(1.0), "k {} exact {} brute {}", k, r.mse, brute);
+            }
+        }
+    }
+
+    proptest! {
         #[test]
         fn algorithms_agree_with_brute_force(vals in proptest::collection::vec(1.0f64..200.0, 7 * 6)) {
             let m = matrix(7, 6, &vals);
