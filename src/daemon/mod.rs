@@ -299,7 +299,15 @@ impl Daemon {
         self.taps = Arc::from(Vec::new());
         let mut taps: Vec<Arc<dyn FrameTap>> = Vec::new();
         for f in &self.tap_factories {
-            taps.extend(f(&options, &self.config)?);
+            match f(&options, &self.config) {
+                Ok(t) => taps.extend(t),
+                Err(e) => {
+                    for t in &taps {
+                        t.start_failed();
+                    }
+                    return Err(e);
+                }
+            }
         }
         self.taps = Arc::from(taps);
         let mut acks = Vec::new();
@@ -325,6 +333,12 @@ impl Daemon {
             options,
         });
         let n = self.cameras.len();
+        if n > 0 && failed.len() == n {
+            // Nothing captures: the taps' files (an empty recording) go.
+            for t in self.taps.iter() {
+                t.start_failed();
+            }
+        }
         let message = if failed.is_empty() {
             format!("capturing from {n} cameras")
         } else {

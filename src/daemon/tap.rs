@@ -35,6 +35,10 @@ pub trait FrameTap: Send + Sync + std::fmt::Debug {
     fn frame(&self, header: &FrameHeader, payload: &[u8]);
     /// Capture of all cameras has stopped; flush and finish in the background.
     fn capture_stopped(&self) {}
+    /// The run this tap was made for did not start (a later tap factory
+    /// failed, or no camera started): undo what the tap created, e.g. an
+    /// empty recording file.
+    fn start_failed(&self) {}
     /// The cameras' timestamp offsets changed (`gaitctl sync`), by rig index.
     fn offsets_changed(&self, _offsets: &crate::clock::CameraOffsets) {}
     /// The tap's counters for `gaitctl status` (a JSON object), if it has any.

@@ -514,6 +514,15 @@ impl FrameTap for Recorder {
         "recorder"
     }
 
+    /// The run did not start: the recording is finished and, when it holds
+    /// no frame, removed, so a failed `start --record F` leaves no empty F.
+    fn start_failed(&self) {
+        let stats = self.finish();
+        if stats.cameras.iter().all(|c| c.written == 0) {
+            let _ = std::fs::remove_file(&stats.file);
+        }
+    }
+
     fn frame(&self, header: &FrameHeader, payload: &[u8]) {
         let idx = header.camera_index as usize;
         let (Some(cam), Some(id)) = (self.shared.cams.get(idx), self.shared.ids.get(idx)) else {
@@ -730,5 +739,48 @@ impl RecorderThread {
         }
         self.shared.bytes.fetch_add(msg.len() as u64, Relaxed);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::clock::MockClock;
+
+    fn recorder(path: &Path) -> Arc<Recorder> {
+        let clock = Arc::new(MockClock::new(MonoNs(0), 0));
+        let opts = RecorderOptions { slots: 4, slot_bytes: 4096, ..RecorderOptions::default() };
+        Recorder::start(path, "version = 1", &["cam0".to_string()], opts, clock).unwrap()
+    }
+
+    #[test]
+    fn a_run_that_did_not_start_leaves_no_empty_recording() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("empty.mcap");
+        let rec = recorder(&path);
+        assert!(path.exists());
+        rec.start_failed();
+        assert!(!path.exists(), "the empty recording is removed");
+    }
+
+    #[test]
+    fn a_recording_with_frames_is_kept_when_start_fails_late() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("some.mcap");
+        let rec = recorder(&path);
+        let mut h = FrameHeader::new("cam0", 0);
+        h.capture_mono_ns = 1_000;
+        h.payload_len = 4;
+        rec.frame(&h, &[0xFF, 0xD8, 0xFF, 0xD9]);
+        // Wait until the recorder thread has written it.
+        for _ in 0..200 {
+            if rec.stats().cameras[0].written == 1 {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        rec.start_failed();
+        assert!(path.exists(), "frames already recorded are never thrown away");
     }
 }
