@@ -90,3 +90,6 @@ impl Mesh {
 
 pub mod io;
 pub mod metric;
+pub mod icp;
+pub mod poisson;
+pub mod repair;

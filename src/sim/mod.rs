@@ -7,3 +7,4 @@ pub mod actor;
 pub mod grid;
 pub mod recon;
 pub mod simulate;
+pub mod repair;

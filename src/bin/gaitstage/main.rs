@@ -2,6 +2,7 @@
 
 mod evaluate;
 mod gait;
+mod merge;
 mod select;
 mod simulate;
 
@@ -29,6 +30,10 @@ enum Command {
     /// Gait analysis of a mesh sequence and/or keypoints: events, phases,
     /// joint angles, spatio-temporal parameters, plots, C3D and OpenSim files.
     Gait(gait::GaitArgs),
+    /// Mesh repair: the legs of one mesh joined with the feet of another (ICP + Poisson).
+    Merge(merge::Args),
+    /// Mesh repair pass over a simulation directory: writes repaired.csv for select --reverse-scores.
+    Repair(merge::RepairArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -41,5 +46,7 @@ fn main() -> anyhow::Result<()> {
         Command::Evaluate(a) => evaluate::run(a),
         Command::Select(a) => select::run(a),
         Command::Gait(a) => gait::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Repair(a) => merge::run_repair(a),
     }
 }

@@ -1,0 +1,444 @@
+//! Mesh repair (paper, section II-F): the legs of the mesh with accurate leg
+//! positioning (ALP) joined with the feet of the mesh with robust foot
+//! geometry (RFG).
+//!
+//! 1. Align: the RFG mesh's foot-region vertices are registered to the ALP
+//!    mesh's foot-region vertices by point-to-plane ICP ([`super::icp`]),
+//!    coarse to fine over [`RepairOptions::icp_distances`], starting from
+//!    the identity. The foot region is the metric's ([`RegionFilter`], from
+//!    the keypoints).
+//! 2. Cut: per foot, a plane across the shank axis (ankle -> knee) at the
+//!    foot height above the ankle centre: `foot_top` of the foot region, 6 cm
+//!    for a 20 cm foot, scaled with the heel-toe length. A point is on the
+//!    foot side of the cut when it is below that plane and within the foot
+//!    radius (11.5 cm for a 20 cm foot) of the heel-toe segment. Without
+//!    keypoints, the cut is horizontal at 8.5 % of the ALP mesh's height.
+//! 3. Join: the ALP vertices above the cut and the aligned RFG vertices below
+//!    it, each with its mesh's (area-weighted, outward) vertex normal, are
+//!    reconstructed by screened Poisson ([`super::poisson`]), trimmed where
+//!    the sample density is low.
+//! 4. Score (with a reference): the full, subischial and foot-region C2C HF
+//!    means (mm) of the ALP, the RFG and the repaired mesh's vertices against
+//!    the reference, as `scores.csv` scores them.
+//!
+//! The merge report is JSON with `version: 1` (see [`MergeReport`]).
+//!
+//! ```no_run
+//! use gaitrig::mesh::{io::read_mesh, repair::{merge, RepairOptions}};
+//! let alp = read_mesh("alp.ply".as_ref()).unwrap();
+//! let rfg = read_mesh("rfg.ply".as_ref()).unwrap();
+//! let (mesh, report) = merge(&alp, &rfg, None, None, &RepairOptions::default()).unwrap();
+//! assert!(report.icp.fitness > 0.0 && !mesh.triangles.is_empty());
+//! ```
+
+use super::Mesh;
+use super::icp::{IcpError, IcpMethod, IcpOptions, IcpResult, icp_multiscale};
+use super::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
+use super::poisson::{PoissonError, PoissonOptions, reconstruct};
+use crate::body::Keypoint;
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+use std::path::Path;
+
+/// Errors of mesh repair. `which` is `"legs"` (ALP), `"feet"` (RFG) or
+/// `"reference"`; the CLI adds the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RepairError {
+    /// A mesh has no triangles, so no oriented normals.
+    #[error("the {which} mesh has no triangles (repair needs a surface with oriented normals)")]
+    NoFaces {
+        /// Which mesh.
+        which: &'static str,
+    },
+    /// A mesh has too few vertices in the foot region.
+    #[error("the {which} mesh has {found} vertices in the foot region (need at least {min})")]
+    EmptyFoot {
+        /// Which mesh.
+        which: &'static str,
+        /// Found.
+        found: usize,
+        /// Needed.
+        min: usize,
+    },
+    /// Nothing is left of a mesh on its side of the cut.
+    #[error("the {which} mesh has no vertices {side} the foot cut")]
+    EmptyCut {
+        /// Which mesh.
+        which: &'static str,
+        /// `"above"` or `"below"`.
+        side: &'static str,
+    },
+    /// ICP failed.
+    #[error("aligning the feet mesh to the legs mesh on the foot region: {0}")]
+    Icp(#[from] IcpError),
+    /// Poisson failed.
+    #[error("Poisson reconstruction of the merged points: {0}")]
+    Poisson(#[from] PoissonError),
+    /// Scoring failed.
+    #[error("scoring the {which} mesh against the reference: {source}")]
+    Metric {
+        /// Which mesh.
+        which: &'static str,
+        /// Cause.
+        source: MetricError,
+    },
+    /// The keypoint file is unreadable or incomplete.
+    #[error("keypoints: {reason}: {path}")]
+    Keypoints {
+        /// What is wrong.
+        reason: String,
+        /// The file.
+        path: String,
+    },
+}
+
+/// Options of [`merge`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RepairOptions {
+    /// ICP metric and convergence (its distance is overridden by the schedule).
+    pub icp: IcpOptions,
+    /// Maximum correspondence distances, coarse to fine (metres).
+    pub icp_distances: Vec<f64>,
+    /// Poisson options.
+    pub poisson: PoissonOptions,
+    /// Score every `score_stride`-th vertex.
+    pub score_stride: usize,
+}
+
+impl Default for RepairOptions {
+    fn default() -> Self {
+        RepairOptions {
+            icp: IcpOptions { method: IcpMethod::PointToPlane, max_iterations: 50, ..IcpOptions::default() },
+            icp_distances: vec![0.08, 0.04, 0.02, 0.01],
+            poisson: PoissonOptions::default(),
+            score_stride: 1,
+        }
+    }
+}
+
+/// Mean C2C HF (mm) per region.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RegionScores {
+    /// Whole body.
+    pub full: f64,
+    /// Below the ischium.
+    pub subischial: f64,
+    /// Feet.
+    pub foot: f64,
+}
+
+/// Scores before and after.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ScoreComparison {
+    /// The ALP (legs) mesh.
+    pub legs: RegionScores,
+    /// The RFG (feet) mesh, as given (before alignment).
+    pub feet: RegionScores,
+    /// The repaired mesh.
+    pub repaired: RegionScores,
+}
+
+/// What [`merge`] did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MergeReport {
+    /// Format version (1).
+    pub version: u32,
+    /// The foot-region registration of the RFG to the ALP mesh.
+    pub icp: IcpResult,
+    /// Foot-region vertices of the ALP and of the RFG mesh used by ICP.
+    pub icp_points: [usize; 2],
+    /// How the cut was placed: `"keypoints"` or `"extent"`.
+    pub cut_from: &'static str,
+    /// Cut height above the ankle centre along the shank (keypoints) or above the floor (extent), m.
+    pub cut_height_m: f64,
+    /// ALP points kept (above the cut) and RFG points kept (below it).
+    pub merged_points: [usize; 2],
+    /// Vertices and triangles of the repaired mesh.
+    pub vertices: usize,
+    /// Triangles of the repaired mesh.
+    pub triangles: usize,
+    /// Region scores, with a reference.
+    pub scores: Option<ScoreComparison>,
+}
+
+/// The foot side of the cut.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FootCut {
+    /// From keypoints: per foot, shank-axis plane and heel-toe neighbourhood.
+    Keypoints {
+        /// Per foot: ankle centre, unit shank axis, heel, toe.
+        feet: [(Point3<f64>, Vector3<f64>, Point3<f64>, Point3<f64>); 2],
+        /// Cut height above the ankle along the shank axis, m.
+        height: f64,
+        /// Radius around the heel-toe segment, m.
+        radius: f64,
+    },
+    /// Horizontal, from the extent.
+    Extent {
+        /// Cut height, m (world z).
+        z: f64,
+        /// Floor height (lowest point), m.
+        floor: f64,
+    },
+}
+
+impl FootCut {
+    /// From keypoints (indexed by [`Keypoint::index`]), with the foot region's
+    /// dimensions.
+    pub fn from_keypoints(kp: &[Point3<f64>; 11]) -> FootCut {
+        let g = |k: Keypoint| kp[k.index()];
+        let foot_len =
+            0.5 * ((g(Keypoint::LToe) - g(Keypoint::LHeel)).norm() + (g(Keypoint::RToe) - g(Keypoint::RHeel)).norm());
+        let axis = |a: Keypoint, k: Keypoint| {
+            let v = g(k) - g(a);
+            if v.norm() > 1e-9 { v.normalize() } else { Vector3::z() }
+        };
+        FootCut::Keypoints {
+            feet: [
+                (g(Keypoint::LAnkle), axis(Keypoint::LAnkle, Keypoint::LKnee), g(Keypoint::LHeel), g(Keypoint::LToe)),
+                (g(Keypoint::RAnkle), axis(Keypoint::RAnkle, Keypoint::RKnee), g(Keypoint::RHeel), g(Keypoint::RToe)),
+            ],
+            height: 0.06 * foot_len / 0.2,
+            radius: 0.115 * foot_len / 0.2,
+        }
+    }
+
+    /// Horizontal at 8.5 % of the height of `points` above their lowest point.
+    pub fn from_extent(points: &[Point3<f64>]) -> FootCut {
+        let zmin = points.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
+        let zmax = points.iter().map(|p| p.z).fold(f64::NEG_INFINITY, f64::max);
+        FootCut::Extent { z: zmin + 0.085 * (zmax - zmin).max(0.0), floor: zmin }
+    }
+
+    /// Whether `p` is on the foot side.
+    pub fn below(&self, p: &Point3<f64>) -> bool {
+        match *self {
+            FootCut::Keypoints { feet, height, radius } => feet.iter().any(|&(ankle, axis, heel, toe)| {
+                if (p - ankle).dot(&axis) >= height {
+                    return false;
+                }
+                let ab = toe - heel;
+                let u = ((p - heel).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                (p - (heel + ab * u)).norm() < radius
+            }),
+            FootCut::Extent { z, .. } => p.z < z,
+        }
+    }
+
+    fn height(&self) -> f64 {
+        match *self {
+            FootCut::Keypoints { height, .. } => height,
+            FootCut::Extent { z, floor } => z - floor,
+        }
+    }
+}
+
+/// Fewest foot-region vertices ICP works with.
+pub const MIN_FOOT_POINTS: usize = 30;
+
+/// Region scores of `points` against an indexed reference.
+pub fn score_regions(
+    points: &[Point3<f64>],
+    reference: &Reference,
+    filter_of: &dyn Fn(Region) -> RegionFilter,
+    stride: usize,
+    which: &'static str,
+) -> Result<RegionScores, RepairError> {
+    let pts: Vec<Point3<f64>> = points.iter().step_by(stride.max(1)).copied().collect();
+    let s = |r: Region| {
+        c2c_region(&pts, reference, &filter_of(r), &C2cOptions::default())
+            .map(|s| s.mean_mm)
+            .map_err(|source| RepairError::Metric { which, source })
+    };
+    Ok(RegionScores { full: s(Region::Full)?, subischial: s(Region::Subischial)?, foot: s(Region::Foot)? })
+}
+
+/// Merges the ALP `legs` with the RFG `feet`. `keypoints` place the foot
+/// region and the cut (else the ALP mesh's extent does); with a `reference`
+/// the region scores before and after are reported.
+pub fn merge(
+    legs: &Mesh,
+    feet: &Mesh,
+    keypoints: Option<&[Point3<f64>; 11]>,
+    reference: Option<&Mesh>,
+    opt: &RepairOptions,
+) -> Result<(Mesh, MergeReport), RepairError> {
+    if legs.triangles.is_empty() {
+        return Err(RepairError::NoFaces { which: "legs" });
+    }
+    if feet.triangles.is_empty() {
+        return Err(RepairError::NoFaces { which: "feet" });
+    }
+    let filter_of = |r: Region| match keypoints {
+        Some(kp) => RegionFilter::from_keypoints(r, kp),
+        None => RegionFilter::from_extent(r, &legs.vertices),
+    };
+    let foot = filter_of(Region::Foot);
+    let cut = keypoints.map_or_else(|| FootCut::from_extent(&legs.vertices), FootCut::from_keypoints);
+    // 1. Align on the foot region.
+    let legs_n = legs.vertex_normals();
+    let feet_n = feet.vertex_normals();
+    let (tgt, tgt_n): (Vec<Point3<f64>>, Vec<Vector3<f64>>) = legs
+        .vertices
+        .iter()
+        .zip(&legs_n)
+        .filter(|(p, n)| foot.contains(p) && n.norm_squared() > 0.5)
+        .map(|(p, n)| (*p, *n))
+        .unzip();
+    let src: Vec<Point3<f64>> = feet.vertices.iter().filter(|p| foot.contains(p)).copied().collect();
+    for (which, found) in [("legs", tgt.len()), ("feet", src.len())] {
+        if found < MIN_FOOT_POINTS {
+            return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
+        }
+    }
+    let reg = icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &opt.icp_distances, &opt.icp)?;
+    let iso = reg.isometry();
+    // 2-3. Cut and join.
+    let mut pts = Vec::new();
+    let mut nrm = Vec::new();
+    for (p, n) in legs.vertices.iter().zip(&legs_n) {
+        if !cut.below(p) && n.norm_squared() > 0.5 {
+            pts.push(*p);
+            nrm.push(*n);
+        }
+    }
+    let n_legs = pts.len();
+    for (p, n) in feet.vertices.iter().zip(&feet_n) {
+        let q = iso * p;
+        if cut.below(&q) && n.norm_squared() > 0.5 {
+            pts.push(q);
+            nrm.push(iso.rotation * n);
+        }
+    }
+    let n_feet = pts.len() - n_legs;
+    if n_legs == 0 {
+        return Err(RepairError::EmptyCut { which: "legs", side: "above" });
+    }
+    if n_feet == 0 {
+        return Err(RepairError::EmptyCut { which: "feet", side: "below" });
+    }
+    let mesh = reconstruct(&pts, &nrm, &opt.poisson)?;
+    // 4. Score.
+    let scores = match reference {
+        None => None,
+        Some(r) => {
+            let rf = Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
+            Some(ScoreComparison {
+                legs: score_regions(&legs.vertices, &rf, &filter_of, opt.score_stride, "legs")?,
+                feet: score_regions(&feet.vertices, &rf, &filter_of, opt.score_stride, "feet")?,
+                repaired: score_regions(&mesh.vertices, &rf, &filter_of, opt.score_stride, "repaired")?,
+            })
+        }
+    };
+    let report = MergeReport {
+        version: 1,
+        icp_points: [tgt.len(), src.len()],
+        icp: reg,
+        cut_from: if keypoints.is_some() { "keypoints" } else { "extent" },
+        cut_height_m: cut.height(),
+        merged_points: [n_legs, n_feet],
+        vertices: mesh.vertices.len(),
+        triangles: mesh.triangles.len(),
+        scores,
+    };
+    Ok((mesh, report))
+}
+
+/// Reads one frame's keypoints from a keypoint CSV (`frame,time_s,name,x,y,z`,
+/// as `gaitstage simulate` writes; other columns ignored). `frame` picks the
+/// frame; without it the file must hold exactly one. All 11 keypoints must be
+/// present and finite.
+pub fn read_keypoints(path: &Path, frame: Option<u64>) -> Result<[Point3<f64>; 11], RepairError> {
+    let ps = path.display().to_string();
+    let bad = |reason: String| RepairError::Keypoints { reason, path: ps.clone() };
+    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read ({e})")))?;
+    parse_keypoints(&text, frame).map_err(bad)
+}
+
+/// [`read_keypoints`] on text; the error is the reason.
+pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<[Point3<f64>; 11], String> {
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
+    let (_, header) = lines.next().ok_or("empty file")?;
+    let h: Vec<&str> = header.split(',').map(str::trim).collect();
+    let col = |n: &str| h.iter().position(|c| c.eq_ignore_ascii_case(n)).ok_or(format!("no column {n:?}"));
+    let (cf, cn, cx, cy, cz) = (col("frame")?, col("name")?, col("x")?, col("y")?, col("z")?);
+    let mut frames = std::collections::BTreeSet::new();
+    let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
+    for (i, line) in lines {
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let get = |c: usize| f.get(c).copied().unwrap_or("");
+        let fr: u64 = get(cf).parse().map_err(|_| format!("line {}: frame {:?} is not an integer", i + 1, get(cf)))?;
+        frames.insert(fr);
+        if frame.is_some_and(|want| want != fr) {
+            continue;
+        }
+        let Some(k) = Keypoint::from_name(get(cn)) else {
+            continue;
+        };
+        let mut xyz = [0.0; 3];
+        for (j, c) in [cx, cy, cz].into_iter().enumerate() {
+            xyz[j] = get(c)
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or(format!("line {}: {} coordinate {:?} is not a number", i + 1, k.name(), get(c)))?;
+        }
+        kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
+    }
+    match frame {
+        None if frames.len() > 1 => return Err(format!("{} frames in the file: say which one", frames.len())),
+        Some(want) if !frames.contains(&want) => return Err(format!("no frame {want}")),
+        _ => {}
+    }
+    let mut out = [Point3::origin(); 11];
+    for k in Keypoint::ALL {
+        out[k.index()] = kp[k.index()].ok_or(format!("keypoint {} missing", k.name()))?;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keypoints_parse_and_errors() {
+        let mut csv = String::from("frame,time_s,name,x,y,z\n");
+        for f in [1, 2] {
+            for k in Keypoint::ALL {
+                csv.push_str(&format!("{f},0.0,{},{},0,0.5\n", k.name(), k.index() as f64 * 0.1 + f as f64));
+            }
+        }
+        let kp = parse_keypoints(&csv, Some(2)).unwrap();
+        assert!((kp[Keypoint::LKnee.index()].x - (Keypoint::LKnee.index() as f64 * 0.1 + 2.0)).abs() < 1e-12);
+        assert!(parse_keypoints(&csv, None).unwrap_err().contains("2 frames"));
+        assert!(parse_keypoints(&csv, Some(3)).unwrap_err().contains("no frame 3"));
+        let cut: String = csv.lines().filter(|l| !l.contains("r_toe")).collect::<Vec<_>>().join("\n");
+        assert!(parse_keypoints(&cut, Some(1)).unwrap_err().contains("missing"));
+    }
+
+    #[test]
+    fn cut_splits_the_actor_at_the_feet() {
+        use crate::sim::actor::{Actor, ActorParams, BodyPart};
+        let a = Actor::new(ActorParams::default()).unwrap();
+        let t = a.keyframe_times()[5];
+        let m = a.mesh_at(t);
+        let cut = FootCut::from_keypoints(&a.keypoints_at(t));
+        let (mut below_foot, mut foot, mut below_other) = (0, 0, 0);
+        for (p, part) in m.mesh.vertices.iter().zip(&m.parts) {
+            match part {
+                BodyPart::Foot(_) => {
+                    foot += 1;
+                    below_foot += usize::from(cut.below(p));
+                }
+                BodyPart::Thigh(_) | BodyPart::Torso | BodyPart::Head | BodyPart::Pelvis => {
+                    below_other += usize::from(cut.below(p))
+                }
+                _ => {}
+            }
+        }
+        assert!(below_foot as f64 > 0.9 * foot as f64, "{below_foot} of {foot}");
+        assert_eq!(below_other, 0);
+    }
+}

@@ -1,0 +1,390 @@
+//! The mesh-repair pass of the simulation (paper, II-F), on the SYNTHETIC
+//! reconstructions: `gaitstage repair --sim-dir DIR`.
+//!
+//! Inputs: `DIR/scores.csv` and `DIR/events.csv` as `gaitstage simulate`
+//! wrote them (the seed is read from the scores' provenance line). Steps:
+//! 1. the forward pass of camera selection on `scores.csv` (AII step
+//!    `aii_step`) gives the camera set and, per keyframe, the assigned
+//!    camera: the ALP;
+//! 2. the foot-region score of every candidate at every keyframe
+//!    (`foot_scores.csv`, same format) gives, per keyframe, the RFG: the best
+//!    camera by foot score;
+//! 3. each repaired cell `(camera, keyframe)` is the merge
+//!    ([`crate::mesh::repair::merge`]) of that camera's reconstruction (legs)
+//!    with the RFG's (feet), scored like `scores.csv` (subischial C2C HF mean,
+//!    mm, every `stride`-th vertex);
+//! 4. `repaired.csv` is `scores.csv` with the repaired cells replaced. Which
+//!    cells: [`RepairCells::Forward`] repairs every camera of the forward set
+//!    at every keyframe (the reverse pass only ever looks at those, and each
+//!    removal reassigns keyframes among them, so all its cells must be
+//!    repaired for the ADI to compare like with like);
+//!    [`RepairCells::Assigned`] only the assigned camera of each keyframe.
+//!    `repair.csv` lists, per keyframe, the ALP and RFG cameras with their
+//!    subischial and foot scores before and after.
+//!
+//! `gaitstage select --scores scores.csv --reverse-scores repaired.csv` then
+//! runs its reverse pass on the repaired scores.
+
+use super::actor::{Actor, ActorMesh, ActorParams};
+use super::grid::{Candidate, candidate_grid};
+use super::recon::{SYNTHETIC_LABEL, reconstruct_from};
+use crate::mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
+use crate::mesh::repair::{RepairError, RepairOptions, merge, score_regions};
+use crate::selection::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
+use nalgebra::Point3;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::Path;
+
+/// Errors of the repair pass.
+#[derive(Debug, thiserror::Error)]
+pub enum SimRepairError {
+    /// Reading the score matrix or events, or a mismatch with the grid.
+    #[error(transparent)]
+    Selection(#[from] SelectionError),
+    /// The actor.
+    #[error(transparent)]
+    Actor(#[from] super::actor::ActorError),
+    /// A camera of the matrix is not in the candidate grid.
+    #[error("camera {camera} of the score matrix is not a candidate of the grid: {path}")]
+    UnknownCamera {
+        /// Camera.
+        camera: String,
+        /// The scores file.
+        path: String,
+    },
+    /// The matrix has another number of keyframes than the actor.
+    #[error("{found} keyframes in the score matrix, the actor has {expected}: {path}")]
+    Frames {
+        /// In the file.
+        found: usize,
+        /// The actor's.
+        expected: usize,
+        /// The scores file.
+        path: String,
+    },
+    /// Scoring.
+    #[error("foot score of camera {camera} keyframe {frame}: {source}")]
+    Metric {
+        /// Camera.
+        camera: String,
+        /// 1-based keyframe.
+        frame: usize,
+        /// Cause.
+        source: MetricError,
+    },
+    /// A merge failed.
+    #[error("repairing camera {camera} keyframe {frame} with feet of {feet}: {source}")]
+    Repair {
+        /// ALP camera.
+        camera: String,
+        /// RFG camera.
+        feet: String,
+        /// 1-based keyframe.
+        frame: usize,
+        /// Cause.
+        source: RepairError,
+    },
+    /// Writing.
+    #[error("cannot write: {source}: {path}")]
+    Io {
+        /// Cause.
+        source: std::io::Error,
+        /// The file.
+        path: String,
+    },
+}
+
+/// Which cells of the score matrix are repaired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RepairCells {
+    /// Every camera of the forward-pass set at every keyframe.
+    Forward,
+    /// The assigned camera of each keyframe.
+    Assigned,
+}
+
+/// Options of the repair pass.
+#[derive(Debug, Clone)]
+pub struct SimRepairOptions {
+    /// Seed of the synthetic model (None: from the scores' provenance, else 1).
+    pub seed: Option<u64>,
+    /// Actor parameters (as the simulation's).
+    pub params: ActorParams,
+    /// Score every `stride`-th vertex of the reconstructions (as the simulation).
+    pub stride: usize,
+    /// Forward-pass AII step.
+    pub aii_step: f64,
+    /// Which cells.
+    pub cells: RepairCells,
+    /// Merge options.
+    pub repair: RepairOptions,
+}
+
+impl Default for SimRepairOptions {
+    fn default() -> Self {
+        SimRepairOptions {
+            seed: None,
+            params: ActorParams::default(),
+            stride: 4,
+            aii_step: 0.05,
+            cells: RepairCells::Forward,
+            repair: RepairOptions::default(),
+        }
+    }
+}
+
+/// One keyframe's repair of its assigned camera.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct KeyframeRepair {
+    /// 1-based keyframe.
+    pub frame: usize,
+    /// The ALP camera (assigned by the forward pass).
+    pub alp: String,
+    /// The RFG camera (best foot score).
+    pub rfg: String,
+    /// ALP subischial score before, mm (as in scores.csv).
+    pub alp_subischial: f64,
+    /// ALP foot score, mm.
+    pub alp_foot: f64,
+    /// RFG foot score, mm.
+    pub rfg_foot: f64,
+    /// Repaired subischial score, mm.
+    pub repaired_subischial: f64,
+    /// Repaired foot score, mm.
+    pub repaired_foot: f64,
+    /// ICP fitness and inlier RMSE (m) of the foot alignment.
+    pub icp_fitness: f64,
+    /// ICP inlier RMSE, m.
+    pub icp_rmse: f64,
+}
+
+/// The outcome of the pass.
+#[derive(Debug, Clone)]
+pub struct RepairOutcome {
+    /// Foot-region scores.
+    pub foot: ScoreMatrix,
+    /// The repaired matrix (subischial).
+    pub repaired: ScoreMatrix,
+    /// Per keyframe.
+    pub keyframes: Vec<KeyframeRepair>,
+    /// Cells repaired.
+    pub cells: usize,
+}
+
+struct Frame {
+    gt: ActorMesh,
+    kp: [Point3<f64>; 11],
+    reference: Reference,
+}
+
+fn frames(actor: &Actor) -> Result<Vec<Frame>, SimRepairError> {
+    actor
+        .keyframe_times()
+        .par_iter()
+        .enumerate()
+        .map(|(f, &t)| {
+            let gt = actor.mesh_at(t);
+            let reference = Reference::new(&gt.mesh.vertices).map_err(|source| SimRepairError::Metric {
+                camera: "(ground truth)".into(),
+                frame: f + 1,
+                source,
+            })?;
+            Ok(Frame { kp: actor.keypoints_at(t), gt, reference })
+        })
+        .collect()
+}
+
+/// Foot-region scores (C2C HF mean, mm, every `stride`-th vertex) of the
+/// synthetic reconstructions of `cams` (grid indices) at every keyframe.
+pub fn foot_score_matrix(
+    actor: &Actor,
+    grid: &[Candidate],
+    cams: &[usize],
+    seed: u64,
+    stride: usize,
+) -> Result<ScoreMatrix, SimRepairError> {
+    let fr = frames(actor)?;
+    foot_scores(&fr, grid, cams, seed, stride)
+}
+
+fn foot_scores(
+    fr: &[Frame],
+    grid: &[Candidate],
+    cams: &[usize],
+    seed: u64,
+    stride: usize,
+) -> Result<ScoreMatrix, SimRepairError> {
+    let pairs: Vec<(usize, usize)> = cams.iter().flat_map(|&c| (0..fr.len()).map(move |f| (c, f))).collect();
+    let vals: Vec<f64> = pairs
+        .par_iter()
+        .map(|&(ci, f)| {
+            let x = &fr[f];
+            let rec = reconstruct_from(&x.gt, &x.kp, &grid[ci].camera, seed, ci, f);
+            let pts: Vec<_> = rec.mesh.vertices.iter().step_by(stride.max(1)).copied().collect();
+            c2c_region(&pts, &x.reference, &RegionFilter::from_keypoints(Region::Foot, &x.kp), &C2cOptions::default())
+                .map(|s| s.mean_mm)
+                .map_err(|source| SimRepairError::Metric { camera: grid[ci].name.clone(), frame: f + 1, source })
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(ScoreMatrix::new(
+        cams.iter().map(|&c| grid[c].name.clone()).collect(),
+        cams.iter().map(|&c| grid[c].height_m).collect(),
+        cams.iter().map(|&c| grid[c].angle_deg).collect(),
+        vals.chunks(fr.len()).map(<[f64]>::to_vec).collect(),
+    )?)
+}
+
+/// The seed in a scores file's provenance (`...; seed N`).
+pub fn seed_from_provenance(text: &str) -> Option<u64> {
+    text.lines()
+        .filter(|l| l.trim_start().starts_with('#'))
+        .find_map(|l| l.split("seed ").nth(1).and_then(|s| s.split_whitespace().next()?.parse().ok()))
+}
+
+/// Repairs the cells of `m` (the subischial scores of the synthetic model
+/// with `seed`); `events` as read from events.csv.
+pub fn repair_matrix(
+    actor: &Actor,
+    m: &ScoreMatrix,
+    events: &[crate::selection::EventFrame],
+    seed: u64,
+    opt: &SimRepairOptions,
+    path: &str,
+) -> Result<RepairOutcome, SimRepairError> {
+    let grid = candidate_grid();
+    let cams: Vec<usize> = m
+        .cameras
+        .iter()
+        .map(|c| {
+            grid.iter()
+                .position(|g| &g.name == c)
+                .ok_or_else(|| SimRepairError::UnknownCamera { camera: c.clone(), path: path.to_string() })
+        })
+        .collect::<Result<_, _>>()?;
+    let fr = frames(actor)?;
+    if m.frames() != fr.len() {
+        return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_string() });
+    }
+    let foot = foot_scores(&fr, &grid, &cams, seed, opt.stride)?;
+    let min = min_set(m, events);
+    let max = max_set(m);
+    let (fw, stop) = forward_pass(m, &min, &max, opt.aii_step);
+    let set = fw[stop].cameras.clone();
+    let assigned = assignment(m, &set);
+    let rfg: Vec<usize> = (0..fr.len())
+        .map(|f| (0..cams.len()).min_by(|&a, &b| foot.scores[a][f].total_cmp(&foot.scores[b][f])).unwrap_or(0))
+        .collect();
+    let cells: Vec<(usize, usize)> = match opt.cells {
+        RepairCells::Forward => set.iter().flat_map(|&c| (0..fr.len()).map(move |f| (c, f))).collect(),
+        RepairCells::Assigned => assigned.iter().enumerate().map(|(f, &c)| (c, f)).collect(),
+    };
+    tracing::info!(cells = cells.len(), cameras = set.len(), "repairing");
+    // Merges run one at a time; each one is parallel inside.
+    let mut repaired = m.clone();
+    let mut detail = vec![None; fr.len()];
+    for &(c, f) in &cells {
+        let x = &fr[f];
+        let (ci, ri) = (cams[c], cams[rfg[f]]);
+        let legs = reconstruct_from(&x.gt, &x.kp, &grid[ci].camera, seed, ci, f);
+        let feet = reconstruct_from(&x.gt, &x.kp, &grid[ri].camera, seed, ri, f);
+        let err = |source| SimRepairError::Repair {
+            camera: m.cameras[c].clone(),
+            feet: m.cameras[rfg[f]].clone(),
+            frame: f + 1,
+            source,
+        };
+        let (mesh, rep) =
+            merge(&legs.mesh, &feet.mesh, Some(&x.kp), None, &opt.repair).map_err(&err)?;
+        let filter_of = |r: Region| RegionFilter::from_keypoints(r, &x.kp);
+        let after = score_regions(&mesh.vertices, &x.reference, &filter_of, 1, "repaired").map_err(&err)?;
+        repaired.scores[c][f] = after.subischial;
+        tracing::debug!(camera = %m.cameras[c], frame = f + 1, before = m.scores[c][f], after = after.subischial, "repaired");
+        if assigned[f] == c {
+            detail[f] = Some(KeyframeRepair {
+                frame: f + 1,
+                alp: m.cameras[c].clone(),
+                rfg: m.cameras[rfg[f]].clone(),
+                alp_subischial: m.scores[c][f],
+                alp_foot: foot.scores[c][f],
+                rfg_foot: foot.scores[rfg[f]][f],
+                repaired_subischial: after.subischial,
+                repaired_foot: after.foot,
+                icp_fitness: rep.icp.fitness,
+                icp_rmse: rep.icp.inlier_rmse,
+            });
+        }
+    }
+    Ok(RepairOutcome { foot, repaired, keyframes: detail.into_iter().flatten().collect(), cells: cells.len() })
+}
+
+fn write(path: &Path, text: &str) -> Result<(), SimRepairError> {
+    std::fs::write(path, text).map_err(|source| SimRepairError::Io { source, path: path.display().to_string() })
+}
+
+/// Runs the pass on a simulation directory; writes `foot_scores.csv`,
+/// `repaired.csv` and `repair.csv` there.
+pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepairError> {
+    let sp = dir.join("scores.csv");
+    let text = std::fs::read_to_string(&sp)
+        .map_err(|source| SelectionError::Io { source, path: sp.display().to_string() })?;
+    let m = ScoreMatrix::parse_csv(&text, &sp.display().to_string())?;
+    let events = read_events_csv(&dir.join("events.csv"), m.frames())?;
+    let seed = opt.seed.or_else(|| seed_from_provenance(&text)).unwrap_or(1);
+    let actor = Actor::new(opt.params)?;
+    let out = repair_matrix(&actor, &m, &events, seed, opt, &sp.display().to_string())?;
+    let prov = |what: &str| {
+        vec![
+            "gaitrig scores v1".to_string(),
+            format!("{SYNTHETIC_LABEL}; seed {seed}"),
+            what.to_string(),
+        ]
+    };
+    write(
+        &dir.join("foot_scores.csv"),
+        &out.foot.to_csv(&prov("score: foot-region C2C HF mean (k=12, closest point), mm, lower is better")),
+    )?;
+    write(
+        &dir.join("repaired.csv"),
+        &out.repaired.to_csv(&prov(&format!(
+            "score: subischial C2C HF mean, mm, after mesh repair (ICP + Poisson, feet of the best foot-score camera) of {} cells ({}); other cells as in scores.csv",
+            out.cells,
+            match opt.cells {
+                RepairCells::Forward => "every forward-set camera at every keyframe",
+                RepairCells::Assigned => "the assigned camera of every keyframe",
+            }
+        ))),
+    )?;
+    let mut csv = String::from(
+        "# gaitrig repair v1\nframe,alp,rfg,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
+    );
+    for k in &out.keyframes {
+        csv.push_str(&format!(
+            "{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.3}\n",
+            k.frame,
+            k.alp,
+            k.rfg,
+            k.alp_subischial,
+            k.alp_foot,
+            k.rfg_foot,
+            k.repaired_subischial,
+            k.repaired_foot,
+            k.icp_fitness,
+            k.icp_rmse * 1000.0
+        ));
+    }
+    write(&dir.join("repair.csv"), &csv)?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seed_is_read_from_the_provenance() {
+        let t = "# gaitrig scores v1\n# SYNTHETIC reconstruction model (x); seed 42\ncamera,height_m\n";
+        assert_eq!(seed_from_provenance(t), Some(42));
+        assert_eq!(seed_from_provenance("camera,x\n"), None);
+    }
+}

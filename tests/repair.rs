@@ -1,0 +1,253 @@
+//! Mesh repair (issue 8): ICP on the actor's foot region, Poisson
+//! watertightness and accuracy, the merge on the SYNTHETIC model, and errors.
+#![allow(clippy::unwrap_used)]
+
+use gaitrig::body::Keypoint;
+use gaitrig::mesh::Mesh;
+use gaitrig::mesh::icp::{IcpMethod, IcpOptions, icp_multiscale};
+use gaitrig::mesh::io::write_ply;
+use gaitrig::mesh::metric::{Reference, Region, RegionFilter, fibonacci_sphere, sample_surface};
+use gaitrig::mesh::poisson::{PoissonOptions, boundary_edges, is_watertight, nonmanifold_edges, reconstruct};
+use gaitrig::mesh::repair::{RepairError, RepairOptions, merge, score_regions};
+use gaitrig::sim::actor::{Actor, ActorParams};
+use gaitrig::sim::grid::candidate_grid;
+use gaitrig::sim::recon::reconstruct_from;
+use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+
+fn actor() -> Actor {
+    Actor::new(ActorParams::default()).unwrap()
+}
+
+/// The actor's foot region at keyframe `k`: target vertices with normals, and
+/// a different sampling of the same surface (the source before the motion).
+fn foot_clouds(a: &Actor, k: usize, n_samples: usize) -> (Vec<Point3<f64>>, Vec<Vector3<f64>>, Vec<Point3<f64>>) {
+    let t = a.keyframe_times()[k];
+    let m = a.mesh_at(t).mesh;
+    let foot = RegionFilter::from_keypoints(Region::Foot, &a.keypoints_at(t));
+    let n = m.vertex_normals();
+    let (tgt, tn): (Vec<_>, Vec<_>) = m.vertices.iter().zip(&n).filter(|(p, _)| foot.contains(p)).map(|(p, n)| (*p, *n)).unzip();
+    let src: Vec<_> = sample_surface(&m, n_samples, 77 + k as u64).into_iter().filter(|p| foot.contains(p)).collect();
+    (tgt, tn, src)
+}
+
+/// Moves `src` by `motion` about its centroid and adds `outlier_frac`
+/// uniform outliers in the grown bounding box; returns the moved cloud and the
+/// true source-to-target transform.
+fn perturb(src: &[Point3<f64>], motion: &Isometry3<f64>, outlier_frac: f64, seed: u64) -> (Vec<Point3<f64>>, Isometry3<f64>) {
+    let c = src.iter().map(|p| p.coords).sum::<Vector3<f64>>() / src.len() as f64;
+    let about = Isometry3::translation(c.x, c.y, c.z) * motion * Isometry3::translation(-c.x, -c.y, -c.z);
+    let mut moved: Vec<_> = src.iter().map(|p| about * p).collect();
+    let (mut lo, mut hi) = (moved[0], moved[0]);
+    for p in &moved {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
+    }
+    let grow = Vector3::repeat(0.05);
+    let (lo, hi) = (lo - grow, hi + grow);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let n_out = (outlier_frac / (1.0 - outlier_frac) * moved.len() as f64).round() as usize;
+    for _ in 0..n_out {
+        moved.push(Point3::new(rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y), rng.random_range(lo.z..hi.z)));
+    }
+    (moved, about.inverse())
+}
+
+/// Largest displacement between two transforms over the points, and the
+/// angle between their rotations (degrees).
+fn errors(est: &Isometry3<f64>, truth: &Isometry3<f64>, pts: &[Point3<f64>]) -> (f64, f64) {
+    let d = pts.iter().map(|p| (est * p - truth * p).norm()).fold(0.0, f64::max);
+    (d, (est.rotation.inverse() * truth.rotation).angle().to_degrees())
+}
+
+const SCHEDULE: [f64; 4] = [0.12, 0.04, 0.015, 0.006];
+
+fn check_recovery(method: IcpMethod, motion: Isometry3<f64>, k: usize, seed: u64) {
+    let a = actor();
+    let (tgt, tn, src) = foot_clouds(&a, k, 60_000);
+    assert!(tgt.len() > 200 && src.len() > 200, "{} / {}", tgt.len(), src.len());
+    let (moved, truth) = perturb(&src, &motion, 0.3, seed);
+    let opt = IcpOptions { method, max_iterations: 100, ..IcpOptions::default() };
+    let r = icp_multiscale(&moved, &tgt, Some(&tn), &Isometry3::identity(), &SCHEDULE, &opt).unwrap();
+    let clean: Vec<_> = moved[..src.len()].to_vec();
+    let (d, ang) = errors(&r.isometry(), &truth, &clean);
+    assert!(d < 0.0005 && ang < 0.1, "{method:?} k={k}: max displacement error {:.3} mm, rotation error {ang:.4} deg, {r:?}", d * 1e3);
+    // 30 % outliers: the fitness cannot exceed the inlier share by much.
+    assert!(r.fitness < 0.8, "{r:?}");
+}
+
+#[test]
+fn icp_recovers_the_largest_foot_motions() {
+    // 20 degrees about a tilted axis and 5 cm, both metrics, two gait phases.
+    let axis = Unit::new_normalize(Vector3::new(0.3, -0.5, 1.0));
+    let motion = Isometry3::from_parts(
+        Translation3::new(0.03, -0.03, 0.0285),
+        UnitQuaternion::from_axis_angle(&axis, 20f64.to_radians()),
+    );
+    for method in [IcpMethod::PointToPlane, IcpMethod::PointToPoint] {
+        for k in [0, 17] {
+            check_recovery(method, motion, k, 5 + k as u64);
+        }
+    }
+}
+
+#[test]
+fn icp_handles_partial_overlap() {
+    // The source only covers the front 60 % of the feet (a cropped scan).
+    let a = actor();
+    let (tgt, tn, src) = foot_clouds(&a, 8, 60_000);
+    let xmin = src.iter().map(|p| p.x).fold(f64::INFINITY, f64::min);
+    let xmax = src.iter().map(|p| p.x).fold(f64::NEG_INFINITY, f64::max);
+    let part: Vec<_> = src.into_iter().filter(|p| p.x > xmin + 0.4 * (xmax - xmin)).collect();
+    let motion =
+        Isometry3::from_parts(Translation3::new(-0.02, 0.01, 0.02), UnitQuaternion::from_euler_angles(0.1, -0.15, 0.2));
+    let (moved, truth) = perturb(&part, &motion, 0.3, 9);
+    let r = icp_multiscale(&moved, &tgt, Some(&tn), &Isometry3::identity(), &SCHEDULE, &IcpOptions::default()).unwrap();
+    let (d, ang) = errors(&r.isometry(), &truth, &moved[..part.len()]);
+    assert!(d < 0.0005 && ang < 0.1, "{:.3} mm {ang:.4} deg", d * 1e3);
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::test_runner::Config { cases: 6, ..Default::default() })]
+    #[test]
+    fn icp_recovers_random_foot_motions(
+        ax in -1.0f64..1.0, ay in -1.0f64..1.0, az in 0.2f64..1.0,
+        deg in 0.0f64..20.0,
+        tx in -1.0f64..1.0, ty in -1.0f64..1.0, tz in -1.0f64..1.0, tlen in 0.0f64..0.05,
+        k in 0usize..30,
+        seed in 0u64..1000,
+    ) {
+        let axis = Unit::new_normalize(Vector3::new(ax, ay, az));
+        let dir = Vector3::new(tx, ty, tz);
+        let t = if dir.norm() > 1e-6 { dir.normalize() * tlen } else { Vector3::zeros() };
+        let motion = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_axis_angle(&axis, deg.to_radians()));
+        check_recovery(IcpMethod::PointToPlane, motion, k, seed);
+    }
+}
+
+#[test]
+fn poisson_sphere_is_watertight_and_within_a_millimetre() {
+    let pts = fibonacci_sphere(30_000, 1.0, 0.0);
+    let nrm: Vec<_> = pts.iter().map(|p| p.coords.normalize()).collect();
+    let m = reconstruct(&pts, &nrm, &PoissonOptions { depth: 7, density_depth: 5, ..PoissonOptions::default() }).unwrap();
+    assert!(is_watertight(&m), "boundary {} nonmanifold {}", boundary_edges(&m), nonmanifold_edges(&m));
+    // Distance of the surface to the true sphere: its vertices and its triangle centroids.
+    let mean_v = m.vertices.iter().map(|v| (v.coords.norm() - 1.0).abs()).sum::<f64>() / m.vertices.len() as f64;
+    let mean_c = m
+        .triangles
+        .iter()
+        .map(|t| {
+            let c = (m.vertices[t[0] as usize].coords + m.vertices[t[1] as usize].coords + m.vertices[t[2] as usize].coords) / 3.0;
+            (c.norm() - 1.0).abs()
+        })
+        .sum::<f64>()
+        / m.triangles.len() as f64;
+    assert!(mean_v < 0.001 && mean_c < 0.001, "mean C2C {:.3} mm (vertices), {:.3} mm (centroids)", mean_v * 1e3, mean_c * 1e3);
+}
+
+#[test]
+fn poisson_actor_is_watertight() {
+    let a = actor();
+    let m = a.mesh_at(a.keyframe_times()[4]).mesh;
+    let n = m.vertex_normals();
+    let r = reconstruct(&m.vertices, &n, &PoissonOptions { depth: 7, density_depth: 5, ..PoissonOptions::default() }).unwrap();
+    assert!(is_watertight(&r), "boundary {} nonmanifold {}", boundary_edges(&r), nonmanifold_edges(&r));
+    assert!(gaitrig::mesh::poisson::signed_volume(&r) > 0.03, "{}", gaitrig::mesh::poisson::signed_volume(&r));
+}
+
+/// On the SYNTHETIC model: for a sample of keyframes, the ALP is the best
+/// subischial camera and the RFG the best foot camera over a subset of the
+/// grid (every third angle at three heights, 24 cameras).
+#[test]
+fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
+    let a = actor();
+    let grid = candidate_grid();
+    let cams: Vec<usize> =
+        (0..grid.len()).filter(|&c| (grid[c].angle_deg as i64 / 15) % 3 == 0 && [0.2, 0.6, 1.0].iter().any(|h| (grid[c].height_m - h).abs() < 1e-6)).collect();
+    assert_eq!(cams.len(), 24);
+    let opt = RepairOptions { poisson: PoissonOptions { depth: 8, density_depth: 6, ..PoissonOptions::default() }, ..RepairOptions::default() };
+    let mut worse_feet = 0;
+    for k in [0usize, 5, 10, 15, 20, 25] {
+        let t = a.keyframe_times()[k];
+        let gt = a.mesh_at(t);
+        let kp = a.keypoints_at(t);
+        let reference = Reference::new(&gt.mesh.vertices).unwrap();
+        let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
+        let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
+        let sc: Vec<_> = recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 2, "rec").unwrap()).collect();
+        let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
+        let rfg = (0..cams.len()).min_by(|&i, &j| sc[i].foot.total_cmp(&sc[j].foot)).unwrap();
+        let (mesh, rep) = merge(&recs[alp].mesh, &recs[rfg].mesh, Some(&kp), Some(&gt.mesh), &opt).unwrap();
+        let s = rep.scores.unwrap();
+        assert!(!mesh.triangles.is_empty());
+        let (before, after) = (s.legs, s.repaired);
+        eprintln!(
+            "f{:02} ALP {} RFG {}: foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm, ICP fitness {:.3} rmse {:.2} mm",
+            k + 1, grid[cams[alp]].name, grid[cams[rfg]].name, before.foot, s.feet.foot, after.foot, before.subischial, after.subischial,
+            rep.icp.fitness, rep.icp.inlier_rmse * 1e3
+        );
+        if before.foot > s.feet.foot {
+            worse_feet += 1;
+            assert!(after.foot < before.foot, "keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot);
+        }
+        assert!(after.subischial <= 1.05 * before.subischial, "keyframe {}: subischial {:.2} -> {:.2} mm", k + 1, before.subischial, after.subischial);
+    }
+    assert!(worse_feet > 0, "no keyframe had ALP feet worse than RFG feet: the test tested nothing");
+}
+
+fn gaitstage(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage")).args(args).output().unwrap()
+}
+
+#[test]
+fn malformed_mesh_and_empty_foot_region_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = actor();
+    let t = a.keyframe_times()[0];
+    let m = a.mesh_at(t).mesh;
+    let good = dir.path().join("alp.ply");
+    write_ply(&good, &m).unwrap();
+    // A truncated PLY.
+    let bad = dir.path().join("broken_feet.ply");
+    std::fs::write(&bad, b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n0\n").unwrap();
+    let out = dir.path().join("out.ply");
+    let o = gaitstage(&["merge", "--legs", good.to_str().unwrap(), "--feet", bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("broken_feet.ply"), "{err}");
+    // A feet mesh without feet: only the upper body.
+    let keep: Vec<bool> = m.vertices.iter().map(|p| p.z > 0.9).collect();
+    let mut map = vec![u32::MAX; m.vertices.len()];
+    let mut verts = Vec::new();
+    for (i, p) in m.vertices.iter().enumerate() {
+        if keep[i] {
+            map[i] = verts.len() as u32;
+            verts.push(*p);
+        }
+    }
+    let tris: Vec<[u32; 3]> =
+        m.triangles.iter().filter(|t| t.iter().all(|&i| keep[i as usize])).map(|t| t.map(|i| map[i as usize])).collect();
+    let upper = Mesh::new(verts, tris).unwrap();
+    let footless = dir.path().join("footless.ply");
+    write_ply(&footless, &upper).unwrap();
+    let kp = dir.path().join("kp.csv");
+    let mut csv = String::from("frame,time_s,name,x,y,z\n");
+    let k = a.keypoints_at(t);
+    for key in Keypoint::ALL {
+        let p = k[key.index()];
+        csv.push_str(&format!("1,0,{},{},{},{}\n", key.name(), p.x, p.y, p.z));
+    }
+    std::fs::write(&kp, csv).unwrap();
+    let o = gaitstage(&[
+        "merge", "--legs", good.to_str().unwrap(), "--feet", footless.to_str().unwrap(), "--keypoints", kp.to_str().unwrap(), "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("foot region") && err.trim_end().ends_with("footless.ply"), "{err}");
+    assert!(matches!(
+        merge(&m, &upper, Some(&k), None, &RepairOptions::default()),
+        Err(RepairError::EmptyFoot { which: "feet", .. })
+    ));
+    // A point cloud (no faces) has no oriented normals.
+    let cloud = Mesh { vertices: m.vertices.clone(), triangles: vec![], normals: None };
+    assert!(matches!(merge(&m, &cloud, Some(&k), None, &RepairOptions::default()), Err(RepairError::NoFaces { which: "feet" })));
+}
