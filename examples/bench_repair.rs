@@ -143,7 +143,7 @@ fn main() {
         ours.push((method, best, res.unwrap()));
     }
     let t0 = Instant::now();
-    let popt = PoissonOptions { depth, density_depth: depth.saturating_sub(2), ..PoissonOptions::default() };
+    let popt = PoissonOptions { depth, ..PoissonOptions::default() };
     let pm = reconstruct(&gt.vertices, &pn, &popt).unwrap();
     let p_secs = t0.elapsed().as_secs_f64();
 

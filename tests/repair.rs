@@ -129,7 +129,7 @@ proptest::proptest! {
 fn poisson_sphere_is_watertight_and_within_a_millimetre() {
     let pts = fibonacci_sphere(30_000, 1.0, 0.0);
     let nrm: Vec<_> = pts.iter().map(|p| p.coords.normalize()).collect();
-    let m = reconstruct(&pts, &nrm, &PoissonOptions { depth: 7, density_depth: 5, ..PoissonOptions::default() }).unwrap();
+    let m = reconstruct(&pts, &nrm, &PoissonOptions { depth: 7, ..PoissonOptions::default() }).unwrap();
     assert!(is_watertight(&m), "boundary {} nonmanifold {}", boundary_edges(&m), nonmanifold_edges(&m));
     // Distance of the surface to the true sphere: its vertices and its triangle centroids.
     let mean_v = m.vertices.iter().map(|v| (v.coords.norm() - 1.0).abs()).sum::<f64>() / m.vertices.len() as f64;
@@ -150,7 +150,7 @@ fn poisson_actor_is_watertight() {
     let a = actor();
     let m = a.mesh_at(a.keyframe_times()[4]).mesh;
     let n = m.vertex_normals();
-    let r = reconstruct(&m.vertices, &n, &PoissonOptions { depth: 7, density_depth: 5, ..PoissonOptions::default() }).unwrap();
+    let r = reconstruct(&m.vertices, &n, &PoissonOptions { depth: 7, ..PoissonOptions::default() }).unwrap();
     assert!(is_watertight(&r), "boundary {} nonmanifold {}", boundary_edges(&r), nonmanifold_edges(&r));
     assert!(gaitrig::mesh::poisson::signed_volume(&r) > 0.03, "{}", gaitrig::mesh::poisson::signed_volume(&r));
 }
@@ -165,7 +165,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     let cams: Vec<usize> =
         (0..grid.len()).filter(|&c| (grid[c].angle_deg as i64 / 15) % 3 == 0 && [0.2, 0.6, 1.0].iter().any(|h| (grid[c].height_m - h).abs() < 1e-6)).collect();
     assert_eq!(cams.len(), 24);
-    let opt = RepairOptions { poisson: PoissonOptions { depth: 8, density_depth: 6, ..PoissonOptions::default() }, ..RepairOptions::default() };
+    let opt = RepairOptions { poisson: PoissonOptions { depth: 8, ..PoissonOptions::default() }, ..RepairOptions::default() };
     let mut worse_feet = 0;
     for k in [0usize, 5, 10, 15, 20, 25] {
         let t = a.keyframe_times()[k];

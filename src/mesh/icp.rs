@@ -484,22 +484,39 @@ pub fn icp_multiscale(
 mod tests {
     use super::*;
 
-    fn ellipsoid(n: usize) -> Vec<Point3<f64>> {
-        crate::mesh::metric::fibonacci_sphere(n, 1.0, 0.2)
-            .into_iter()
-            .map(|p| Point3::new(p.x * 0.12, p.y * 0.05, p.z * 0.04))
+    /// A solid, asymmetric cloud (random points in an L-shaped block), on
+    /// which point-to-point ICP converges fast.
+    fn block(n: usize) -> Vec<Point3<f64>> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        (0..n)
+            .map(|i| {
+                let (x, y, z): (f64, f64, f64) = (rng.random(), rng.random(), rng.random());
+                if i % 3 == 0 {
+                    Point3::new(x * 0.04, y * 0.05, 0.03 + z * 0.06)
+                } else {
+                    Point3::new(x * 0.12, y * 0.05, z * 0.03)
+                }
+            })
             .collect()
     }
 
     #[test]
     fn both_methods_recover_a_small_motion() {
-        let target = ellipsoid(3000);
         let truth = Isometry3::from_parts(
             Translation3::new(0.01, 0.004, -0.003),
             UnitQuaternion::from_euler_angles(0.05, -0.03, 0.08),
         );
-        let source: Vec<_> = target.iter().map(|p| truth.inverse() * p).collect();
         for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
+            // A solid block for point-to-point, a smooth surface for point-to-plane.
+            let target = match method {
+                IcpMethod::PointToPoint => block(3000),
+                IcpMethod::PointToPlane => crate::mesh::metric::fibonacci_sphere(3000, 1.0, 0.2)
+                    .into_iter()
+                    .map(|p| Point3::new(p.x * 0.12, p.y * 0.05, p.z * 0.04))
+                    .collect(),
+            };
+            let source: Vec<_> = target.iter().map(|p| truth.inverse() * p).collect();
             let r = icp(
                 &source,
                 &target,

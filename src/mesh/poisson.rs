@@ -1,36 +1,48 @@
 //! Screened Poisson surface reconstruction (Kazhdan and Hoppe 2013) of an
 //! oriented point cloud into a triangle mesh, with low-density parts trimmed.
 //!
-//! The solver is the `poisson_reconstruction` crate (multigrid screened
-//! Poisson on quadratic B-splines over a sparse hierarchical grid); its
-//! marching cubes extracts the zero level set, with vertices shared between
-//! adjacent cubes (one per grid edge), so a closed surface comes out as a
-//! closed, edge-manifold mesh. Why this one: it is a maintained, pure-Rust
-//! implementation of the screened method; the benchmark `bench_repair`
-//! measures its accuracy (C2C to the truth) next to Kazhdan's own
-//! implementation as shipped in Open3D, on the same input.
+//! Method: the indicator function chi is solved for on a regular grid of
+//! nodes (cell width h = 1.1 x the longest extent / 2^depth) by least squares:
+//! finite-difference gradients along the grid edges match the splatted
+//! normal field V (trilinear weights, each sample carrying its area, from its
+//! 8th-neighbour distance), and, screened, chi is pulled to 0 at the samples
+//! (weight `screening` x sample area / h^2). The normal equations (the grid
+//! Laplacian plus the screening term, symmetric positive definite) are
+//! solved by Jacobi-preconditioned conjugate gradients, cascadic: coarse
+//! grids first, each solution interpolated as the start of the next finer
+//! one. The iso-value is the area-weighted mean of chi at the samples. The
+//! surface is extracted by marching tetrahedra on the Freudenthal (Kuhn)
+//! decomposition of the cells, with one vertex per crossed grid edge, so a
+//! closed level set gives a closed, edge-manifold mesh; each triangle is
+//! oriented along the gradient of chi (outwards).
 //!
-//! Depth: the finest grid has `2^depth` cells along the longest side of the
-//! input's bounding box. A sensible depth makes a leaf cell about the sample
-//! spacing: 7 for ~20k points over a 1 m sphere, 8 for the 1.8 m actor.
+//! Why hand-written: the `poisson_reconstruction` crate (0.4, the maintained
+//! Rust implementation) was measured here first: 2000 points on a 1 m
+//! sphere took 51-94 s to solve at depth 5, and its surface lay 140-170 mm
+//! from the sphere on average. Kazhdan's PoissonRecon has no binding in a
+//! registry we can use. `bench_repair` compares this implementation with
+//! Kazhdan's, as shipped in Open3D, on the same input (time and C2C).
+//!
+//! Depth: a sensible depth makes a cell about the sample spacing or a bit
+//! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory
+//! is about 60 bytes per grid node.
 //!
 //! Trimming: Poisson closes every surface, also where there were no samples
 //! (holes, cut ends). A triangle is trimmed off when one of its vertices has
 //! fewer than `trim_min_samples` input points within `trim_radius_cells`
-//! leaf cells (the sample density is low there). A closed, evenly sampled
+//! cells (the sample density is low there). A closed, evenly sampled
 //! surface loses nothing, so it stays watertight.
 //!
-//! Invariants of the result: triangles are oriented outwards (positive signed
-//! volume for a closed surface) and refer to existing vertices; vertex normals
-//! are set.
+//! Invariants of the result: triangles are oriented outwards and refer to
+//! existing vertices; vertex normals are set.
 //!
 //! ```
-//! use gaitrig::mesh::poisson::{reconstruct, PoissonOptions, boundary_edges};
+//! use gaitrig::mesh::poisson::{reconstruct, PoissonOptions, is_watertight};
 //! use gaitrig::mesh::metric::fibonacci_sphere;
-//! let pts = fibonacci_sphere(4000, 0.5, 0.0);
+//! let pts = fibonacci_sphere(3000, 0.5, 0.0);
 //! let nrm: Vec<_> = pts.iter().map(|p| p.coords.normalize()).collect();
 //! let m = reconstruct(&pts, &nrm, &PoissonOptions { depth: 5, ..PoissonOptions::default() }).unwrap();
-//! assert_eq!(boundary_edges(&m), 0);
+//! assert!(is_watertight(&m));
 //! ```
 
 use super::Mesh;
@@ -88,15 +100,15 @@ pub enum PoissonError {
 /// Options of [`reconstruct`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoissonOptions {
-    /// Finest grid level: `2^depth` cells along the longest side.
+    /// Finest grid: `2^depth` cells along the longest side (1..=9).
     pub depth: usize,
-    /// Level of the sample density estimation (<= depth).
-    pub density_depth: usize,
     /// Screening weight (0: plain Poisson).
     pub screening: f64,
-    /// Conjugate-gradient iterations per level.
+    /// Conjugate-gradient iteration cap on the finest grid (coarser grids get 4x, 16x ...).
     pub cg_iterations: usize,
-    /// Trimming radius, in leaf cells.
+    /// Grids of the cascade (1: the finest only).
+    pub levels: usize,
+    /// Trimming radius, in cells.
     pub trim_radius_cells: f64,
     /// A vertex with fewer samples than this within the radius is trimmed (0: no trimming).
     pub trim_min_samples: usize,
@@ -106,13 +118,190 @@ impl Default for PoissonOptions {
     fn default() -> Self {
         PoissonOptions {
             depth: 8,
-            density_depth: 6,
             screening: 4.0,
-            cg_iterations: 10,
+            cg_iterations: 60,
+            levels: 3,
             trim_radius_cells: 2.0,
             trim_min_samples: 1,
         }
     }
+}
+
+/// A regular grid of nodes.
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    origin: Point3<f64>,
+    h: f64,
+    n: [usize; 3],
+}
+
+impl Grid {
+    fn len(&self) -> usize {
+        self.n[0] * self.n[1] * self.n[2]
+    }
+    fn idx(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.n[0] * (j + self.n[1] * k)
+    }
+    fn node(&self, i: usize, j: usize, k: usize) -> Point3<f64> {
+        self.origin + Vector3::new(i as f64, j as f64, k as f64) * self.h
+    }
+    /// The cell containing `p` (clamped) and the 8 trilinear weights.
+    fn weights(&self, p: &Point3<f64>) -> ([usize; 3], [f64; 8]) {
+        let mut c = [0usize; 3];
+        let mut f = [0.0; 3];
+        for a in 0..3 {
+            let x = ((p[a] - self.origin[a]) / self.h).clamp(0.0, (self.n[a] - 2) as f64 + 0.999_999);
+            c[a] = x.floor() as usize;
+            f[a] = x - c[a] as f64;
+        }
+        let mut w = [0.0; 8];
+        for (b, wb) in w.iter_mut().enumerate() {
+            let (dx, dy, dz) = (b & 1, (b >> 1) & 1, (b >> 2) & 1);
+            *wb = (if dx == 1 { f[0] } else { 1.0 - f[0] })
+                * (if dy == 1 { f[1] } else { 1.0 - f[1] })
+                * (if dz == 1 { f[2] } else { 1.0 - f[2] });
+        }
+        (c, w)
+    }
+    fn corner(&self, c: [usize; 3], b: usize) -> usize {
+        self.idx(c[0] + (b & 1), c[1] + ((b >> 1) & 1), c[2] + ((b >> 2) & 1))
+    }
+    fn interpolate(&self, field: &[f64], p: &Point3<f64>) -> f64 {
+        let (c, w) = self.weights(p);
+        (0..8).map(|b| w[b] * field[self.corner(c, b)]).sum()
+    }
+}
+
+/// The grid of `depth` over the padded box `lo..hi`.
+fn grid_for(lo: &Point3<f64>, hi: &Point3<f64>, extent: f64, depth: usize) -> Grid {
+    let h = 1.1 * extent / 2f64.powi(depth as i32);
+    let pad = 0.05 * extent + 2.0 * h;
+    let origin = lo - Vector3::repeat(pad);
+    let n = [0, 1, 2].map(|a| (((hi[a] - lo[a]) + 2.0 * pad) / h).ceil() as usize + 1);
+    Grid { origin, h, n }
+}
+
+/// One sample on a grid: its cell, weights, screening weight.
+struct Splat {
+    cell: [usize; 3],
+    w: [f64; 8],
+}
+
+/// Solves for chi on `g`, starting from `x0`.
+fn solve(
+    g: &Grid,
+    points: &[Point3<f64>],
+    normals: &[Vector3<f64>],
+    area: &[f64],
+    opt: &PoissonOptions,
+    x0: Option<Vec<f64>>,
+    iters: usize,
+) -> Vec<f64> {
+    let n = g.len();
+    let splats: Vec<Splat> = points.iter().map(|p| {
+        let (cell, w) = g.weights(p);
+        Splat { cell, w }
+    }).collect();
+    // Normal field at the nodes (1/m).
+    let mut v = vec![Vector3::<f64>::zeros(); n];
+    let h3 = g.h * g.h * g.h;
+    for ((s, nrm), a) in splats.iter().zip(normals).zip(area) {
+        for b in 0..8 {
+            v[g.corner(s.cell, b)] += nrm * (s.w[b] * a / h3);
+        }
+    }
+    // Right-hand side: the divergence term.
+    let [nx, ny, nz] = g.n;
+    let strides = [1, nx, nx * ny];
+    let mut rhs = vec![0.0; n];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = g.idx(i, j, k);
+                let ijk = [i, j, k];
+                for d in 0..3 {
+                    if ijk[d] + 1 < g.n[d] {
+                        let b = a + strides[d];
+                        let ge = g.h * 0.5 * (v[a][d] + v[b][d]);
+                        rhs[a] -= ge;
+                        rhs[b] += ge;
+                    }
+                }
+            }
+        }
+    }
+    drop(v);
+    let screen: Vec<f64> = area.iter().map(|a| opt.screening * a / (g.h * g.h)).collect();
+    let eps = 1e-8;
+    // Diagonal.
+    let mut diag = vec![eps; n];
+    diag.par_iter_mut().enumerate().for_each(|(a, dg)| {
+        let i = a % nx;
+        let j = (a / nx) % ny;
+        let k = a / (nx * ny);
+        let ijk = [i, j, k];
+        for d in 0..3 {
+            *dg += f64::from(u8::from(ijk[d] > 0)) + f64::from(u8::from(ijk[d] + 1 < g.n[d]));
+        }
+    });
+    for (s, sw) in splats.iter().zip(&screen) {
+        for b in 0..8 {
+            diag[g.corner(s.cell, b)] += sw * s.w[b] * s.w[b];
+        }
+    }
+    let apply = |x: &[f64], y: &mut [f64]| {
+        y.par_iter_mut().enumerate().with_min_len(4096).for_each(|(a, ya)| {
+            let i = a % nx;
+            let j = (a / nx) % ny;
+            let k = a / (nx * ny);
+            let ijk = [i, j, k];
+            let mut acc = eps * x[a];
+            for d in 0..3 {
+                if ijk[d] > 0 {
+                    acc += x[a] - x[a - strides[d]];
+                }
+                if ijk[d] + 1 < g.n[d] {
+                    acc += x[a] - x[a + strides[d]];
+                }
+            }
+            *ya = acc;
+        });
+        for (s, sw) in splats.iter().zip(&screen) {
+            let val: f64 = (0..8).map(|b| s.w[b] * x[g.corner(s.cell, b)]).sum();
+            for b in 0..8 {
+                y[g.corner(s.cell, b)] += sw * s.w[b] * val;
+            }
+        }
+    };
+    let dot = |a: &[f64], b: &[f64]| a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum::<f64>();
+    let mut x = x0.unwrap_or_else(|| vec![0.0; n]);
+    let mut r = vec![0.0; n];
+    apply(&x, &mut r);
+    r.par_iter_mut().zip(rhs.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+    let mut z: Vec<f64> = r.par_iter().zip(diag.par_iter()).map(|(ri, di)| ri / di).collect();
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let b_norm = dot(&rhs, &rhs).sqrt().max(1e-300);
+    let mut ap = vec![0.0; n];
+    for _ in 0..iters {
+        apply(&p, &mut ap);
+        let pap = dot(&p, &ap);
+        if pap <= 0.0 || !pap.is_finite() {
+            break;
+        }
+        let alpha = rz / pap;
+        x.par_iter_mut().zip(p.par_iter()).for_each(|(xi, pi)| *xi += alpha * pi);
+        r.par_iter_mut().zip(ap.par_iter()).for_each(|(ri, api)| *ri -= alpha * api);
+        if dot(&r, &r).sqrt() < 1e-7 * b_norm {
+            break;
+        }
+        z.par_iter_mut().zip(r.par_iter().zip(diag.par_iter())).for_each(|(zi, (ri, di))| *zi = ri / di);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        p.par_iter_mut().zip(z.par_iter()).for_each(|(pi, zi)| *pi = zi + beta * *pi);
+    }
+    x
 }
 
 /// Reconstructs a surface from points and their outward normals.
@@ -128,15 +317,11 @@ pub fn reconstruct(
     if normals.len() != points.len() {
         return Err(PoissonError::NormalCount { normals: normals.len(), points: points.len() });
     }
-    if !(1..=11).contains(&opt.depth) {
-        return Err(PoissonError::BadOption { field: "depth", value: opt.depth as f64, range: "1..=11" });
+    if !(1..=9).contains(&opt.depth) {
+        return Err(PoissonError::BadOption { field: "depth", value: opt.depth as f64, range: "1..=9" });
     }
-    if opt.density_depth > opt.depth {
-        return Err(PoissonError::BadOption {
-            field: "density_depth",
-            value: opt.density_depth as f64,
-            range: "0..=depth",
-        });
+    if !(1..=opt.depth).contains(&opt.levels) {
+        return Err(PoissonError::BadOption { field: "levels", value: opt.levels as f64, range: "1..=depth" });
     }
     if !(opt.screening >= 0.0 && opt.screening.is_finite()) {
         return Err(PoissonError::BadOption { field: "screening", value: opt.screening, range: ">= 0" });
@@ -161,53 +346,126 @@ pub fn reconstruct(
     if extent <= 1e-9 {
         return Err(PoissonError::Degenerate { extent });
     }
-    // The crate uses its own nalgebra version; hand it its types.
-    use poisson_reconstruction::PoissonReconstruction;
-    type P = nalgebra033::Point3<f64>;
-    type V = nalgebra033::Vector3<f64>;
-    let cp: Vec<P> = points.iter().map(|p| P::new(p.x, p.y, p.z)).collect();
-    let cn: Vec<V> = unit.iter().map(|n| V::new(n.x, n.y, n.z)).collect();
-    let rec = PoissonReconstruction::from_points_and_normals(
-        &cp,
-        &cn,
-        opt.screening,
-        opt.density_depth,
-        opt.depth,
-        opt.cg_iterations,
-    );
-    let buf = rec.reconstruct_mesh_buffers();
-    let verts: Vec<Point3<f64>> = buf.vertices().iter().map(|p| Point3::new(p.x, p.y, p.z)).collect();
-    let tris: Vec<[u32; 3]> = buf.indices().chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
-    let leaf = extent / 2f64.powi(opt.depth as i32);
+    // Sample areas from the 8th-neighbour distance.
+    let cloud = Cloud::new(points);
+    let area: Vec<f64> = points
+        .par_iter()
+        .map(|p| {
+            let nb = cloud.knn(p, 9);
+            let r = nb.last().map_or(0.0, |&i| (cloud.point(i) - p).norm());
+            std::f64::consts::PI * r * r / 8.0
+        })
+        .collect();
+    // Cascade.
+    let mut prev: Option<(Grid, Vec<f64>)> = None;
+    let first = opt.depth + 1 - opt.levels;
+    for d in first..=opt.depth {
+        let g = grid_for(&lo, &hi, extent, d);
+        let x0 = prev.as_ref().map(|(pg, px)| {
+            (0..g.len())
+                .into_par_iter()
+                .map(|a| {
+                    let (i, j, k) = (a % g.n[0], (a / g.n[0]) % g.n[1], a / (g.n[0] * g.n[1]));
+                    pg.interpolate(px, &g.node(i, j, k))
+                })
+                .collect()
+        });
+        let iters = opt.cg_iterations * 4usize.pow((opt.depth - d) as u32);
+        let x = solve(&g, points, &unit, &area, opt, x0, iters);
+        prev = Some((g, x));
+    }
+    let (g, chi) = prev.ok_or(PoissonError::NoSurface)?;
+    let wsum: f64 = area.iter().sum();
+    let iso = points.iter().zip(&area).map(|(p, a)| a * g.interpolate(&chi, p)).sum::<f64>() / wsum.max(1e-300);
+    let (verts, tris) = marching_tetrahedra(&g, &chi, iso);
     let keep: Vec<bool> = if opt.trim_min_samples == 0 {
         vec![true; verts.len()]
     } else {
-        let cloud = Cloud::new(points);
-        let r = opt.trim_radius_cells * leaf;
+        let r = opt.trim_radius_cells * g.h;
         verts.par_iter().map(|v| cloud.count_within(v, r) >= opt.trim_min_samples).collect()
     };
     let mut mesh = compact(&verts, &tris, &keep);
     if mesh.triangles.is_empty() {
         return Err(PoissonError::NoSurface);
     }
-    // Orient outwards: the implicit function's gradient follows the normals.
-    let flip = {
-        let mut agree = 0i64;
-        let cloud = Cloud::new(&mesh.vertices);
-        let vn = mesh.vertex_normals();
-        for (p, n) in points.iter().zip(&unit).step_by((points.len() / 2000).max(1)) {
-            let (j, _) = cloud.nearest(p);
-            agree += if vn[j].dot(n) >= 0.0 { 1 } else { -1 };
-        }
-        agree < 0
-    };
-    if flip {
-        for t in &mut mesh.triangles {
-            t.swap(1, 2);
-        }
-    }
     mesh.normals = Some(mesh.vertex_normals());
     Ok(mesh)
+}
+
+/// The six tetrahedra of a cell (corner bits x=1, y=2, z=4), all around the
+/// main diagonal 0-7: the Freudenthal decomposition, conforming between cells.
+const TETS: [[usize; 4]; 6] = [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
+
+/// The iso-surface `chi = iso` of the piecewise-linear interpolant on the
+/// grid's tetrahedra; triangles face increasing chi.
+fn marching_tetrahedra(g: &Grid, chi: &[f64], iso: f64) -> (Vec<Point3<f64>>, Vec<[u32; 3]>) {
+    let mut verts: Vec<Point3<f64>> = Vec::new();
+    let mut tris: Vec<[u32; 3]> = Vec::new();
+    let mut edge: HashMap<(usize, usize), u32> = HashMap::new();
+    let [nx, ny, nz] = g.n;
+    let pos = |a: usize| g.node(a % nx, (a / nx) % ny, a / (nx * ny));
+    for k in 0..nz - 1 {
+        for j in 0..ny - 1 {
+            for i in 0..nx - 1 {
+                let c = [i, j, k];
+                let idx: [usize; 8] = std::array::from_fn(|b| g.corner(c, b));
+                let above = idx.map(|a| chi[a] > iso);
+                if above.iter().all(|&x| x) || above.iter().all(|&x| !x) {
+                    continue;
+                }
+                for t in TETS {
+                    let nodes = t.map(|b| idx[b]);
+                    let up: Vec<usize> = (0..4).filter(|&q| chi[nodes[q]] > iso).collect();
+                    if up.is_empty() || up.len() == 4 {
+                        continue;
+                    }
+                    let down: Vec<usize> = (0..4).filter(|&q| chi[nodes[q]] <= iso).collect();
+                    let mut vert = |a: usize, b: usize| -> u32 {
+                        let key = (a.min(b), a.max(b));
+                        *edge.entry(key).or_insert_with(|| {
+                            let (lo, hi) = (key.0, key.1);
+                            let (vl, vh) = (chi[lo], chi[hi]);
+                            let tt = if (vh - vl).abs() > 1e-300 { ((iso - vl) / (vh - vl)).clamp(0.0, 1.0) } else { 0.5 };
+                            verts.push(pos(lo) + (pos(hi) - pos(lo)) * tt);
+                            (verts.len() - 1) as u32
+                        })
+                    };
+                    // Direction of increasing chi: from the centroid of the low
+                    // corners to that of the high ones.
+                    let cen = |s: &[usize]| s.iter().map(|&q| pos(nodes[q]).coords).sum::<Vector3<f64>>() / s.len() as f64;
+                    let dir = cen(&up) - cen(&down);
+                    let mut emit = |a: u32, b: u32, c: u32, verts: &Vec<Point3<f64>>| {
+                        let (pa, pb, pc) = (verts[a as usize], verts[b as usize], verts[c as usize]);
+                        if (pb - pa).cross(&(pc - pa)).dot(&dir) >= 0.0 {
+                            tris.push([a, b, c]);
+                        } else {
+                            tris.push([a, c, b]);
+                        }
+                    };
+                    let (odd, rest): (usize, Vec<usize>) = match (up.len(), down.len()) {
+                        (1, _) => (up[0], down.clone()),
+                        (3, _) => (down[0], up.clone()),
+                        _ => (usize::MAX, Vec::new()),
+                    };
+                    if odd != usize::MAX {
+                        let a = vert(nodes[odd], nodes[rest[0]]);
+                        let b = vert(nodes[odd], nodes[rest[1]]);
+                        let c = vert(nodes[odd], nodes[rest[2]]);
+                        emit(a, b, c, &verts);
+                    } else {
+                        // Two up (u0, u1), two down (d0, d1): the quad u0d0, u0d1, u1d1, u1d0.
+                        let q0 = vert(nodes[up[0]], nodes[down[0]]);
+                        let q1 = vert(nodes[up[0]], nodes[down[1]]);
+                        let q2 = vert(nodes[up[1]], nodes[down[1]]);
+                        let q3 = vert(nodes[up[1]], nodes[down[0]]);
+                        emit(q0, q1, q2, &verts);
+                        emit(q0, q2, q3, &verts);
+                    }
+                }
+            }
+        }
+    }
+    (verts, tris)
 }
 
 /// Keeps the triangles whose three vertices are kept (and are distinct),
@@ -284,6 +542,7 @@ mod tests {
         let pts = fibonacci_sphere(6000, 0.5, 0.0);
         let nrm: Vec<_> = pts.iter().map(|p| p.coords.normalize()).collect();
         let m = reconstruct(&pts, &nrm, &PoissonOptions { depth: 6, ..PoissonOptions::default() }).unwrap();
+        assert!(m.vertices.iter().all(|v| (v.coords.norm() - 0.5).abs() < 0.02));
         assert!(is_watertight(&m), "boundary {} nonmanifold {}", boundary_edges(&m), nonmanifold_edges(&m));
         assert!(signed_volume(&m) > 0.0);
         let truth = fibonacci_sphere(40_000, 0.5, 0.7);

@@ -44,7 +44,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let reference = a.reference.as_ref().map(|p| read_mesh(p)).transpose()?;
     let kp = a.keypoints.as_ref().map(|p| read_keypoints(p, a.frame)).transpose()?;
     let opt = RepairOptions {
-        poisson: PoissonOptions { depth: a.depth, density_depth: a.depth.saturating_sub(2), ..PoissonOptions::default() },
+        poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
         ..RepairOptions::default()
     };
     let (mesh, report) = merge(&legs, &feet, kp.as_ref(), reference.as_ref(), &opt).map_err(|e| {
@@ -141,7 +141,7 @@ pub fn run_repair(a: RepairArgs) -> anyhow::Result<()> {
         aii_step: a.aii_step,
         cells,
         repair: RepairOptions {
-            poisson: PoissonOptions { depth: a.depth, density_depth: a.depth.saturating_sub(2), ..PoissonOptions::default() },
+            poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
             ..RepairOptions::default()
         },
         ..SimRepairOptions::default()
