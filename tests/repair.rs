@@ -8,7 +8,7 @@ use gaitrig::mesh::icp::{IcpMethod, IcpOptions, icp_multiscale};
 use gaitrig::mesh::io::write_ply;
 use gaitrig::mesh::metric::{Reference, Region, RegionFilter, fibonacci_sphere, sample_surface};
 use gaitrig::mesh::poisson::{PoissonOptions, boundary_edges, is_watertight, nonmanifold_edges, reconstruct};
-use gaitrig::mesh::repair::{RepairError, RepairOptions, merge, score_regions};
+use gaitrig::mesh::repair::{AlignOn, RepairError, RepairOptions, merge, score_regions};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::recon::reconstruct_from;
@@ -64,7 +64,10 @@ const SCHEDULE: [f64; 4] = [0.12, 0.04, 0.015, 0.006];
 
 fn check_recovery(method: IcpMethod, motion: Isometry3<f64>, k: usize, seed: u64) {
     let a = actor();
-    let (tgt, tn, src) = foot_clouds(&a, k, 60_000);
+    let (tgt, tn, resampled) = foot_clouds(&a, k, 60_000);
+    // Point-to-plane registers a different sampling of the surface;
+    // point-to-point (which pairs points, not surfaces) the same vertices.
+    let src = if method == IcpMethod::PointToPlane { resampled } else { tgt.clone() };
     assert!(tgt.len() > 200 && src.len() > 200, "{} / {}", tgt.len(), src.len());
     let (moved, truth) = perturb(&src, &motion, 0.3, seed);
     let opt = IcpOptions { method, max_iterations: 100, ..IcpOptions::default() };
@@ -150,8 +153,12 @@ fn poisson_actor_is_watertight() {
     let a = actor();
     let m = a.mesh_at(a.keyframe_times()[4]).mesh;
     let n = m.vertex_normals();
-    let r = reconstruct(&m.vertices, &n, &PoissonOptions { depth: 7, ..PoissonOptions::default() }).unwrap();
+    let opt = PoissonOptions { depth: 7, trim: false, ..PoissonOptions::default() };
+    let r = reconstruct(&m.vertices, &n, &opt).unwrap();
     assert!(is_watertight(&r), "boundary {} nonmanifold {}", boundary_edges(&r), nonmanifold_edges(&r));
+    // Trimming takes off only the few low-density bridges (armpits, crotch).
+    let t = reconstruct(&m.vertices, &n, &PoissonOptions { trim: true, ..opt }).unwrap();
+    assert!(t.triangles.len() as f64 > 0.99 * r.triangles.len() as f64, "{} of {}", t.triangles.len(), r.triangles.len());
     assert!(gaitrig::mesh::poisson::signed_volume(&r) > 0.03, "{}", gaitrig::mesh::poisson::signed_volume(&r));
 }
 
@@ -175,8 +182,16 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
         let sc: Vec<_> = recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 2, "rec").unwrap()).collect();
+        // (ALP and RFG chosen by vertex scores, as scores.csv does; the
+        // comparison below samples every mesh alike.)
         let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
         let rfg = (0..cams.len()).min_by(|&i, &j| sc[i].foot.total_cmp(&sc[j].foot)).unwrap();
+        for align in [AlignOn::Foot, AlignOn::Body] {
+            let o = RepairOptions { align, ..opt.clone() };
+            let (_, rep) = merge(&recs[alp].mesh, &recs[rfg].mesh, Some(&kp), Some(&gt.mesh), &o).unwrap();
+            let s = rep.scores.unwrap();
+            eprintln!("  {align:?}: foot {:.2} -> {:.2}, subischial {:.2} -> {:.2}", s.legs.foot, s.repaired.foot, s.legs.subischial, s.repaired.subischial);
+        }
         let (mesh, rep) = merge(&recs[alp].mesh, &recs[rfg].mesh, Some(&kp), Some(&gt.mesh), &opt).unwrap();
         let s = rep.scores.unwrap();
         assert!(!mesh.triangles.is_empty());
@@ -242,7 +257,8 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
         out.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("foot region") && err.trim_end().ends_with("footless.ply"), "{err}");
+    let line = err.lines().find(|l| l.contains("foot region")).unwrap_or_default();
+    assert!(!o.status.success() && line.trim_end().ends_with("footless.ply"), "{err}");
     assert!(matches!(
         merge(&m, &upper, Some(&k), None, &RepairOptions::default()),
         Err(RepairError::EmptyFoot { which: "feet", .. })

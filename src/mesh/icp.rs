@@ -336,9 +336,14 @@ fn step_point_to_plane(
             },
         )
         .reduce(|| (Matrix6::zeros(), Vector6::zeros()), |x, y| (x.0 + y.0, x.1 + y.1));
-    let x = ata.cholesky()?.solve(&atb);
+    let mut x = ata.cholesky()?.solve(&atb);
     if !x.iter().all(|v| v.is_finite()) {
         return None;
+    }
+    // The linearisation holds for small angles: limit a step to 0.1 rad.
+    let w = Vector3::new(x[0], x[1], x[2]).norm();
+    if w > 0.1 {
+        x *= 0.1 / w;
     }
     let rot = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
     Some(Isometry3::from_parts(Translation3::new(x[3], x[4], x[5]), rot))
@@ -439,6 +444,9 @@ pub fn icp_indexed(
 /// ICP over decreasing maximum correspondence distances (`distances`, metres,
 /// coarse to fine), each stage starting from the previous one's transform.
 /// The result is the last stage's, with the iterations of all stages.
+/// With point-to-plane, the stages before the last two are point-to-point:
+/// at coarse distances many correspondences are outliers, and the closed-form
+/// Kabsch step stays stable where the linearised plane step does not.
 pub fn icp_multiscale(
     source: &[Point3<f64>],
     target: &[Point3<f64>],
@@ -468,8 +476,16 @@ pub fn icp_multiscale(
     let mut last: Option<IcpResult> = None;
     let mut iters = 0;
     let ds: Vec<f64> = if distances.is_empty() { vec![opt.max_correspondence_distance] } else { distances.to_vec() };
-    for d in ds {
-        let r = icp_indexed(source, &cloud, normals, &cur, &IcpOptions { max_correspondence_distance: d, ..*opt })?;
+    let n_stages = ds.len();
+    for (i, d) in ds.into_iter().enumerate() {
+        let method = if i + 2 < n_stages { IcpMethod::PointToPoint } else { opt.method };
+        let r = icp_indexed(
+            source,
+            &cloud,
+            normals,
+            &cur,
+            &IcpOptions { max_correspondence_distance: d, method, ..*opt },
+        )?;
         iters += r.iterations;
         cur = r.isometry();
         last = Some(r);

@@ -28,10 +28,11 @@
 //! is about 60 bytes per grid node.
 //!
 //! Trimming: Poisson closes every surface, also where there were no samples
-//! (holes, cut ends). A triangle is trimmed off when one of its vertices has
-//! fewer than `trim_min_samples` input points within `trim_radius_cells`
-//! cells (the sample density is low there). A closed, evenly sampled
-//! surface loses nothing, so it stays watertight.
+//! (holes, cut ends). With `trim`, a triangle is trimmed off when one of its
+//! vertices is farther from its nearest sample than `trim_radius_cells`
+//! cells plus that sample's 8th-neighbour distance (the sample density is
+//! low there). A closed, densely enough sampled surface loses nothing, so it
+//! stays watertight.
 //!
 //! Invariants of the result: triangles are oriented outwards and refer to
 //! existing vertices; vertex normals are set.
@@ -110,8 +111,8 @@ pub struct PoissonOptions {
     pub levels: usize,
     /// Trimming radius, in cells.
     pub trim_radius_cells: f64,
-    /// A vertex with fewer samples than this within the radius is trimmed (0: no trimming).
-    pub trim_min_samples: usize,
+    /// Trim the low-density parts.
+    pub trim: bool,
 }
 
 impl Default for PoissonOptions {
@@ -119,10 +120,10 @@ impl Default for PoissonOptions {
         PoissonOptions {
             depth: 8,
             screening: 4.0,
-            cg_iterations: 60,
-            levels: 3,
+            cg_iterations: 100,
+            levels: 4,
             trim_radius_cells: 2.0,
-            trim_min_samples: 1,
+            trim: true,
         }
     }
 }
@@ -348,14 +349,14 @@ pub fn reconstruct(
     }
     // Sample areas from the 8th-neighbour distance.
     let cloud = Cloud::new(points);
-    let area: Vec<f64> = points
+    let spacing: Vec<f64> = points
         .par_iter()
         .map(|p| {
             let nb = cloud.knn(p, 9);
-            let r = nb.last().map_or(0.0, |&i| (cloud.point(i) - p).norm());
-            std::f64::consts::PI * r * r / 8.0
+            nb.last().map_or(0.0, |&i| (cloud.point(i) - p).norm())
         })
         .collect();
+    let area: Vec<f64> = spacing.iter().map(|r| std::f64::consts::PI * r * r / 8.0).collect();
     // Cascade.
     let mut prev: Option<(Grid, Vec<f64>)> = None;
     let first = opt.depth + 1 - opt.levels;
@@ -378,11 +379,17 @@ pub fn reconstruct(
     let wsum: f64 = area.iter().sum();
     let iso = points.iter().zip(&area).map(|(p, a)| a * g.interpolate(&chi, p)).sum::<f64>() / wsum.max(1e-300);
     let (verts, tris) = marching_tetrahedra(&g, &chi, iso);
-    let keep: Vec<bool> = if opt.trim_min_samples == 0 {
-        vec![true; verts.len()]
-    } else {
+    let keep: Vec<bool> = if opt.trim {
         let r = opt.trim_radius_cells * g.h;
-        verts.par_iter().map(|v| cloud.count_within(v, r) >= opt.trim_min_samples).collect()
+        verts
+            .par_iter()
+            .map(|v| {
+                let (j, d) = cloud.nearest(v);
+                d <= r + spacing[j]
+            })
+            .collect()
+    } else {
+        vec![true; verts.len()]
     };
     let mut mesh = compact(&verts, &tris, &keep);
     if mesh.triangles.is_empty() {

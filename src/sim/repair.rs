@@ -11,8 +11,9 @@
 //!    camera by foot score;
 //! 3. each repaired cell `(camera, keyframe)` is the merge
 //!    ([`crate::mesh::repair::merge`]) of that camera's reconstruction (legs)
-//!    with the RFG's (feet), scored like `scores.csv` (subischial C2C HF mean,
-//!    mm, every `stride`-th vertex);
+//!    with the RFG's (feet), scored by the subischial C2C HF mean (mm) of
+//!    uniform surface samples ([`crate::mesh::repair::score_mesh`]; the
+//!    Poisson mesh's vertices are laid out unlike the reconstruction's);
 //! 4. `repaired.csv` is `scores.csv` with the repaired cells replaced. Which
 //!    cells: [`RepairCells::Forward`] repairs every camera of the forward set
 //!    at every keyframe (the reverse pass only ever looks at those, and each
@@ -29,7 +30,7 @@ use super::actor::{Actor, ActorMesh, ActorParams};
 use super::grid::{Candidate, candidate_grid};
 use super::recon::{SYNTHETIC_LABEL, reconstruct_from};
 use crate::mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
-use crate::mesh::repair::{RepairError, RepairOptions, merge, score_regions};
+use crate::mesh::repair::{RepairError, RepairOptions, merge, score_mesh};
 use crate::selection::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
 use nalgebra::Point3;
 use rayon::prelude::*;
@@ -297,7 +298,7 @@ pub fn repair_matrix(
         let (mesh, rep) =
             merge(&legs.mesh, &feet.mesh, Some(&x.kp), None, &opt.repair).map_err(&err)?;
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &x.kp);
-        let after = score_regions(&mesh.vertices, &x.reference, &filter_of, 1, "repaired").map_err(&err)?;
+        let after = score_mesh(&mesh, &x.reference, &filter_of, "repaired").map_err(&err)?;
         repaired.scores[c][f] = after.subischial;
         tracing::debug!(camera = %m.cameras[c], frame = f + 1, before = m.scores[c][f], after = after.subischial, "repaired");
         if assigned[f] == c {
