@@ -23,6 +23,11 @@
 //! registry we can use. `bench_repair` compares this implementation with
 //! Kazhdan's, as shipped in Open3D, on the same input (time and C2C).
 //!
+//! Screening 16 (Kazhdan's default is 4 in his weighting): measured on the
+//! merge of keyframe 1 of the synthetic model at depth 8, the subischial
+//! score of the repaired mesh was 15.97 mm at screening 4 and 15.55 mm at 16
+//! (input 15.04 mm; depth 9: 15.37 mm at four times the time).
+//!
 //! Depth: a sensible depth makes a cell about the sample spacing or a bit
 //! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory
 //! is about 60 bytes per grid node.
@@ -119,7 +124,7 @@ impl Default for PoissonOptions {
     fn default() -> Self {
         PoissonOptions {
             depth: 8,
-            screening: 4.0,
+            screening: 16.0,
             cg_iterations: 100,
             levels: 4,
             trim_radius_cells: 2.0,

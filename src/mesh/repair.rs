@@ -5,14 +5,19 @@
 //! 1. Align: the RFG mesh's vertices are registered to the ALP mesh's
 //!    (all of them, or those of the foot region: [`AlignOn`]) by
 //!    point-to-plane ICP ([`super::icp`]),
-//!    coarse to fine over [`RepairOptions::icp_distances`], starting from
-//!    the identity. The foot region is the metric's ([`RegionFilter`], from
+//!    coarse to fine over [`RepairOptions::icp_distances`] (3, 1.5, 0.75 cm),
+//!    starting from the identity: the meshes are in the world frame already,
+//!    and ICP corrects what is left. Wide distances let two differently
+//!    distorted meshes slide: measured on keyframe 9 (ALP a180_h0.2, RFG
+//!    a225_h0.6) a schedule from 8 cm moved the RFG feet so far that the
+//!    foot score went 9.00 -> 15.24 mm. The foot region is the metric's ([`RegionFilter`], from
 //!    the keypoints).
 //! 2. Cut: per foot, a plane across the shank axis (ankle -> knee) at the
 //!    foot height above the ankle centre: `foot_top` of the foot region, 6 cm
 //!    for a 20 cm foot, scaled with the heel-toe length. A point is on the
 //!    foot side of the cut when it is below that plane and within the foot
-//!    radius (11.5 cm for a 20 cm foot) of the heel-toe segment. Without
+//!    radius (11.5 cm for a 20 cm foot) of the heel-toe segment; the ALP side
+//!    drops its feet within twice that radius (its feet may lie off). Without
 //!    keypoints, the cut is horizontal at 8.5 % of the ALP mesh's height.
 //! 3. Join: the ALP vertices above the cut and the aligned RFG vertices below
 //!    it, each with its mesh's (area-weighted, outward) vertex normal, are
@@ -134,7 +139,7 @@ impl Default for RepairOptions {
         RepairOptions {
             align: AlignOn::Body,
             icp: IcpOptions { method: IcpMethod::PointToPlane, max_iterations: 50, ..IcpOptions::default() },
-            icp_distances: vec![0.08, 0.04, 0.02, 0.01],
+            icp_distances: vec![0.03, 0.015, 0.0075],
             poisson: PoissonOptions::default(),
         }
     }
@@ -238,8 +243,14 @@ impl FootCut {
 
     /// Whether `p` is on the foot side.
     pub fn below(&self, p: &Point3<f64>) -> bool {
+        self.below_within(p, 1.0)
+    }
+
+    /// [`FootCut::below`] with the radius scaled by `scale`.
+    pub fn below_within(&self, p: &Point3<f64>, scale: f64) -> bool {
         match *self {
             FootCut::Keypoints { feet, height, radius } => feet.iter().any(|&(ankle, axis, heel, toe)| {
+                let radius = radius * scale;
                 if (p - ankle).dot(&axis) >= height {
                     return false;
                 }
@@ -258,6 +269,9 @@ impl FootCut {
         }
     }
 }
+
+/// The radius scale of the foot cut on the ALP side.
+pub const ALP_MARGIN: f64 = 2.0;
 
 /// Fewest foot-region vertices ICP works with.
 pub const MIN_FOOT_POINTS: usize = 30;
@@ -330,7 +344,9 @@ pub fn merge(
         .unzip();
     let src: Vec<Point3<f64>> =
         feet.vertices.iter().filter(|p| opt.align == AlignOn::Body || foot.contains(p)).copied().collect();
-    for (which, found) in [("legs", tgt.len()), ("feet", src.len())] {
+    // Both meshes must have feet, whatever the registration region.
+    let n_foot = |m: &Mesh| m.vertices.iter().filter(|p| foot.contains(p)).count();
+    for (which, found) in [("legs", n_foot(legs)), ("feet", n_foot(feet))] {
         if found < MIN_FOOT_POINTS {
             return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
         }
@@ -340,8 +356,10 @@ pub fn merge(
     // 2-3. Cut and join.
     let mut pts = Vec::new();
     let mut nrm = Vec::new();
+    // The ALP loses its feet with a wider margin: its feet may lie a few cm
+    // off (a fragment left beside the RFG feet would become a blob).
     for (p, n) in legs.vertices.iter().zip(&legs_n) {
-        if !cut.below(p) && n.norm_squared() > 0.5 {
+        if !cut.below_within(p, ALP_MARGIN) && n.norm_squared() > 0.5 {
             pts.push(*p);
             nrm.push(*n);
         }
