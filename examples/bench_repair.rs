@@ -131,7 +131,12 @@ fn main() {
     };
     let mut ours = Vec::new();
     for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
-        let opt = IcpOptions { method, max_correspondence_distance: max_dist, max_iterations: iters, ..IcpOptions::default() };
+        let opt = IcpOptions {
+            method,
+            max_correspondence_distance: max_dist,
+            max_iterations: iters,
+            ..IcpOptions::default()
+        };
         let mut best = f64::INFINITY;
         let mut res = None;
         for _ in 0..repeats {
@@ -198,7 +203,10 @@ fn main() {
                 }
             }
             let rot = nalgebra::Rotation3::from_matrix_unchecked(m.fixed_view::<3, 3>(0, 0).into_owned());
-            Isometry3::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), UnitQuaternion::from_rotation_matrix(&rot))
+            Isometry3::from_parts(
+                Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+                UnitQuaternion::from_rotation_matrix(&rot),
+            )
         });
         println!(
             "{:32} ours {:.4} mm / {:.5} deg; O3D {}",
@@ -222,7 +230,11 @@ fn main() {
     );
     println!(
         "{:32} {:9.3} {:>9} {:>8} {:>8.3} mm {:>9} mm {}/{}",
-        format!("depth {depth} ({} / {} verts)", pm.vertices.len(), bp.and_then(|v| v["vertices"].as_u64()).unwrap_or(0)),
+        format!(
+            "depth {depth} ({} / {} verts)",
+            pm.vertices.len(),
+            bp.and_then(|v| v["vertices"].as_u64()).unwrap_or(0)
+        ),
         p_secs,
         bs.map_or("-".into(), |v| format!("{v:.3}")),
         ratio(p_secs, bs),
@@ -237,5 +249,7 @@ fn main() {
         ours_c.p95_mm,
         o3d_c.map_or("-".into(), |s| format!("{:.3} mm", s.p95_mm))
     );
-    println!("speedup = Open3D time / ours (above 1: ours is faster); C2C: mean over each mesh's vertices, lower is better");
+    println!(
+        "speedup = Open3D time / ours (above 1: ours is faster); C2C: mean over each mesh's vertices, lower is better"
+    );
 }

@@ -19,14 +19,17 @@ fn actor() -> Actor {
     Actor::new(ActorParams::default()).unwrap()
 }
 
+type FootClouds = (Vec<Point3<f64>>, Vec<Vector3<f64>>, Vec<Point3<f64>>);
+
 /// The actor's foot region at keyframe `k`: target vertices with normals, and
 /// a different sampling of the same surface (the source before the motion).
-fn foot_clouds(a: &Actor, k: usize, n_samples: usize) -> (Vec<Point3<f64>>, Vec<Vector3<f64>>, Vec<Point3<f64>>) {
+fn foot_clouds(a: &Actor, k: usize, n_samples: usize) -> FootClouds {
     let t = a.keyframe_times()[k];
     let m = a.mesh_at(t).mesh;
     let foot = RegionFilter::from_keypoints(Region::Foot, &a.keypoints_at(t));
     let n = m.vertex_normals();
-    let (tgt, tn): (Vec<_>, Vec<_>) = m.vertices.iter().zip(&n).filter(|(p, _)| foot.contains(p)).map(|(p, n)| (*p, *n)).unzip();
+    let (tgt, tn): (Vec<_>, Vec<_>) =
+        m.vertices.iter().zip(&n).filter(|(p, _)| foot.contains(p)).map(|(p, n)| (*p, *n)).unzip();
     let src: Vec<_> = sample_surface(&m, n_samples, 77 + k as u64).into_iter().filter(|p| foot.contains(p)).collect();
     (tgt, tn, src)
 }
@@ -34,7 +37,12 @@ fn foot_clouds(a: &Actor, k: usize, n_samples: usize) -> (Vec<Point3<f64>>, Vec<
 /// Moves `src` by `motion` about its centroid and adds `outlier_frac`
 /// uniform outliers in the grown bounding box; returns the moved cloud and the
 /// true source-to-target transform.
-fn perturb(src: &[Point3<f64>], motion: &Isometry3<f64>, outlier_frac: f64, seed: u64) -> (Vec<Point3<f64>>, Isometry3<f64>) {
+fn perturb(
+    src: &[Point3<f64>],
+    motion: &Isometry3<f64>,
+    outlier_frac: f64,
+    seed: u64,
+) -> (Vec<Point3<f64>>, Isometry3<f64>) {
     let c = src.iter().map(|p| p.coords).sum::<Vector3<f64>>() / src.len() as f64;
     let about = Isometry3::translation(c.x, c.y, c.z) * motion * Isometry3::translation(-c.x, -c.y, -c.z);
     let mut moved: Vec<_> = src.iter().map(|p| about * p).collect();
@@ -48,7 +56,11 @@ fn perturb(src: &[Point3<f64>], motion: &Isometry3<f64>, outlier_frac: f64, seed
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let n_out = (outlier_frac / (1.0 - outlier_frac) * moved.len() as f64).round() as usize;
     for _ in 0..n_out {
-        moved.push(Point3::new(rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y), rng.random_range(lo.z..hi.z)));
+        moved.push(Point3::new(
+            rng.random_range(lo.x..hi.x),
+            rng.random_range(lo.y..hi.y),
+            rng.random_range(lo.z..hi.z),
+        ));
     }
     (moved, about.inverse())
 }
@@ -74,7 +86,11 @@ fn check_recovery(method: IcpMethod, motion: Isometry3<f64>, k: usize, seed: u64
     let r = icp_multiscale(&moved, &tgt, Some(&tn), &Isometry3::identity(), &SCHEDULE, &opt).unwrap();
     let clean: Vec<_> = moved[..src.len()].to_vec();
     let (d, ang) = errors(&r.isometry(), &truth, &clean);
-    assert!(d < 0.0005 && ang < 0.1, "{method:?} k={k}: max displacement error {:.3} mm, rotation error {ang:.4} deg, {r:?}", d * 1e3);
+    assert!(
+        d < 0.0005 && ang < 0.1,
+        "{method:?} k={k}: max displacement error {:.3} mm, rotation error {ang:.4} deg, {r:?}",
+        d * 1e3
+    );
     // 30 % outliers: the fitness cannot exceed the inlier share by much.
     assert!(r.fitness < 0.8, "{r:?}");
 }
@@ -140,12 +156,20 @@ fn poisson_sphere_is_watertight_and_within_a_millimetre() {
         .triangles
         .iter()
         .map(|t| {
-            let c = (m.vertices[t[0] as usize].coords + m.vertices[t[1] as usize].coords + m.vertices[t[2] as usize].coords) / 3.0;
+            let c = (m.vertices[t[0] as usize].coords
+                + m.vertices[t[1] as usize].coords
+                + m.vertices[t[2] as usize].coords)
+                / 3.0;
             (c.norm() - 1.0).abs()
         })
         .sum::<f64>()
         / m.triangles.len() as f64;
-    assert!(mean_v < 0.001 && mean_c < 0.001, "mean C2C {:.3} mm (vertices), {:.3} mm (centroids)", mean_v * 1e3, mean_c * 1e3);
+    assert!(
+        mean_v < 0.001 && mean_c < 0.001,
+        "mean C2C {:.3} mm (vertices), {:.3} mm (centroids)",
+        mean_v * 1e3,
+        mean_c * 1e3
+    );
 }
 
 #[test]
@@ -158,7 +182,12 @@ fn poisson_actor_is_watertight() {
     assert!(is_watertight(&r), "boundary {} nonmanifold {}", boundary_edges(&r), nonmanifold_edges(&r));
     // Trimming takes off only the few low-density bridges (armpits, crotch).
     let t = reconstruct(&m.vertices, &n, &PoissonOptions { trim: true, ..opt }).unwrap();
-    assert!(t.triangles.len() as f64 > 0.99 * r.triangles.len() as f64, "{} of {}", t.triangles.len(), r.triangles.len());
+    assert!(
+        t.triangles.len() as f64 > 0.99 * r.triangles.len() as f64,
+        "{} of {}",
+        t.triangles.len(),
+        r.triangles.len()
+    );
     assert!(gaitrig::mesh::poisson::signed_volume(&r) > 0.03, "{}", gaitrig::mesh::poisson::signed_volume(&r));
 }
 
@@ -170,10 +199,15 @@ fn poisson_actor_is_watertight() {
 fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     let a = actor();
     let grid = candidate_grid();
-    let cams: Vec<usize> =
-        (0..grid.len()).filter(|&c| (grid[c].angle_deg as i64 / 15) % 3 == 0 && [0.2, 0.6, 1.0].iter().any(|h| (grid[c].height_m - h).abs() < 1e-6)).collect();
+    let cams: Vec<usize> = (0..grid.len())
+        .filter(|&c| {
+            (grid[c].angle_deg as i64 / 15) % 3 == 0
+                && [0.2, 0.6, 1.0].iter().any(|h| (grid[c].height_m - h).abs() < 1e-6)
+        })
+        .collect();
     assert_eq!(cams.len(), 24);
-    let opt = RepairOptions { poisson: PoissonOptions { depth: 8, ..PoissonOptions::default() }, ..RepairOptions::default() };
+    let opt =
+        RepairOptions { poisson: PoissonOptions { depth: 8, ..PoissonOptions::default() }, ..RepairOptions::default() };
     let mut worse_feet = 0;
     for k in [0usize, 8, 15, 22] {
         let t = a.keyframe_times()[k];
@@ -182,7 +216,8 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let reference = Reference::new(&gt.mesh.vertices).unwrap();
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
-        let sc: Vec<_> = recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 2, "rec").unwrap()).collect();
+        let sc: Vec<_> =
+            recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 2, "rec").unwrap()).collect();
         // (ALP and RFG chosen by vertex scores, as scores.csv does; the
         // comparison below samples every mesh alike.)
         let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
@@ -193,14 +228,28 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let (before, after) = (s.legs, s.repaired);
         eprintln!(
             "f{:02} ALP {} RFG {}: foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm, ICP fitness {:.3} rmse {:.2} mm",
-            k + 1, grid[cams[alp]].name, grid[cams[rfg]].name, before.foot, s.feet.foot, after.foot, before.subischial, after.subischial,
-            rep.icp.fitness, rep.icp.inlier_rmse * 1e3
+            k + 1,
+            grid[cams[alp]].name,
+            grid[cams[rfg]].name,
+            before.foot,
+            s.feet.foot,
+            after.foot,
+            before.subischial,
+            after.subischial,
+            rep.icp.fitness,
+            rep.icp.inlier_rmse * 1e3
         );
         if before.foot > s.feet.foot {
             worse_feet += 1;
             assert!(after.foot < before.foot, "keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot);
         }
-        assert!(after.subischial <= 1.05 * before.subischial, "keyframe {}: subischial {:.2} -> {:.2} mm", k + 1, before.subischial, after.subischial);
+        assert!(
+            after.subischial <= 1.05 * before.subischial,
+            "keyframe {}: subischial {:.2} -> {:.2} mm",
+            k + 1,
+            before.subischial,
+            after.subischial
+        );
     }
     assert!(worse_feet > 0, "no keyframe had ALP feet worse than RFG feet: the test tested nothing");
 }
@@ -221,7 +270,15 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
     let bad = dir.path().join("broken_feet.ply");
     std::fs::write(&bad, b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n0\n").unwrap();
     let out = dir.path().join("out.ply");
-    let o = gaitstage(&["merge", "--legs", good.to_str().unwrap(), "--feet", bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = gaitstage(&[
+        "merge",
+        "--legs",
+        good.to_str().unwrap(),
+        "--feet",
+        bad.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("broken_feet.ply"), "{err}");
     // A feet mesh without feet: only the upper body.
@@ -234,8 +291,12 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
             verts.push(*p);
         }
     }
-    let tris: Vec<[u32; 3]> =
-        m.triangles.iter().filter(|t| t.iter().all(|&i| keep[i as usize])).map(|t| t.map(|i| map[i as usize])).collect();
+    let tris: Vec<[u32; 3]> = m
+        .triangles
+        .iter()
+        .filter(|t| t.iter().all(|&i| keep[i as usize]))
+        .map(|t| t.map(|i| map[i as usize]))
+        .collect();
     let upper = Mesh::new(verts, tris).unwrap();
     let footless = dir.path().join("footless.ply");
     write_ply(&footless, &upper).unwrap();
@@ -248,7 +309,14 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
     }
     std::fs::write(&kp, csv).unwrap();
     let o = gaitstage(&[
-        "merge", "--legs", good.to_str().unwrap(), "--feet", footless.to_str().unwrap(), "--keypoints", kp.to_str().unwrap(), "--out",
+        "merge",
+        "--legs",
+        good.to_str().unwrap(),
+        "--feet",
+        footless.to_str().unwrap(),
+        "--keypoints",
+        kp.to_str().unwrap(),
+        "--out",
         out.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -260,6 +328,8 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
     ));
     // A point cloud (no faces) has no oriented normals.
     let cloud = Mesh { vertices: m.vertices.clone(), triangles: vec![], normals: None };
-    assert!(matches!(merge(&m, &cloud, Some(&k), None, &RepairOptions::default()), Err(RepairError::NoFaces { which: "feet" })));
+    assert!(matches!(
+        merge(&m, &cloud, Some(&k), None, &RepairOptions::default()),
+        Err(RepairError::NoFaces { which: "feet" })
+    ));
 }
-

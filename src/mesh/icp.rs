@@ -479,13 +479,8 @@ pub fn icp_multiscale(
     let n_stages = ds.len();
     for (i, d) in ds.into_iter().enumerate() {
         let method = if i + 2 < n_stages { IcpMethod::PointToPoint } else { opt.method };
-        let r = icp_indexed(
-            source,
-            &cloud,
-            normals,
-            &cur,
-            &IcpOptions { max_correspondence_distance: d, method, ..*opt },
-        )?;
+        let r =
+            icp_indexed(source, &cloud, normals, &cur, &IcpOptions { max_correspondence_distance: d, method, ..*opt })?;
         iters += r.iterations;
         cur = r.isometry();
         last = Some(r);
@@ -582,14 +577,8 @@ mod tests {
     fn bad_input_is_an_error() {
         let p = vec![Point3::new(0.0, 0.0, 0.0); 4];
         let o = IcpOptions::default();
-        assert!(matches!(
-            icp(&[], &p, None, &Isometry3::identity(), &o),
-            Err(IcpError::Empty { which: "source" })
-        ));
-        assert!(matches!(
-            icp(&p, &[], None, &Isometry3::identity(), &o),
-            Err(IcpError::Empty { which: "target" })
-        ));
+        assert!(matches!(icp(&[], &p, None, &Isometry3::identity(), &o), Err(IcpError::Empty { which: "source" })));
+        assert!(matches!(icp(&p, &[], None, &Isometry3::identity(), &o), Err(IcpError::Empty { which: "target" })));
         let bad = vec![Point3::new(f64::NAN, 0.0, 0.0)];
         assert!(matches!(icp(&bad, &p, None, &Isometry3::identity(), &o), Err(IcpError::NonFinite { .. })));
         let o2 = IcpOptions { max_correspondence_distance: -1.0, ..o };

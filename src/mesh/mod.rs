@@ -88,8 +88,8 @@ impl Mesh {
     }
 }
 
+pub mod icp;
 pub mod io;
 pub mod metric;
-pub mod icp;
 pub mod poisson;
 pub mod repair;

@@ -122,14 +122,7 @@ pub struct PoissonOptions {
 
 impl Default for PoissonOptions {
     fn default() -> Self {
-        PoissonOptions {
-            depth: 8,
-            screening: 16.0,
-            cg_iterations: 100,
-            levels: 4,
-            trim_radius_cells: 2.0,
-            trim: true,
-        }
+        PoissonOptions { depth: 8, screening: 16.0, cg_iterations: 100, levels: 4, trim_radius_cells: 2.0, trim: true }
     }
 }
 
@@ -204,10 +197,13 @@ fn solve(
     iters: usize,
 ) -> Vec<f64> {
     let n = g.len();
-    let splats: Vec<Splat> = points.iter().map(|p| {
-        let (cell, w) = g.weights(p);
-        Splat { cell, w }
-    }).collect();
+    let splats: Vec<Splat> = points
+        .iter()
+        .map(|p| {
+            let (cell, w) = g.weights(p);
+            Splat { cell, w }
+        })
+        .collect();
     // Normal field at the nodes (1/m).
     let mut v = vec![Vector3::<f64>::zeros(); n];
     let h3 = g.h * g.h * g.h;
@@ -245,9 +241,8 @@ fn solve(
         let i = a % nx;
         let j = (a / nx) % ny;
         let k = a / (nx * ny);
-        let ijk = [i, j, k];
-        for d in 0..3 {
-            *dg += f64::from(u8::from(ijk[d] > 0)) + f64::from(u8::from(ijk[d] + 1 < g.n[d]));
+        for (c, len) in [i, j, k].into_iter().zip(g.n) {
+            *dg += f64::from(u8::from(c > 0)) + f64::from(u8::from(c + 1 < len));
         }
     });
     for (s, sw) in splats.iter().zip(&screen) {
@@ -437,14 +432,16 @@ fn marching_tetrahedra(g: &Grid, chi: &[f64], iso: f64) -> (Vec<Point3<f64>>, Ve
                         *edge.entry(key).or_insert_with(|| {
                             let (lo, hi) = (key.0, key.1);
                             let (vl, vh) = (chi[lo], chi[hi]);
-                            let tt = if (vh - vl).abs() > 1e-300 { ((iso - vl) / (vh - vl)).clamp(0.0, 1.0) } else { 0.5 };
+                            let tt =
+                                if (vh - vl).abs() > 1e-300 { ((iso - vl) / (vh - vl)).clamp(0.0, 1.0) } else { 0.5 };
                             verts.push(pos(lo) + (pos(hi) - pos(lo)) * tt);
                             (verts.len() - 1) as u32
                         })
                     };
                     // Direction of increasing chi: from the centroid of the low
                     // corners to that of the high ones.
-                    let cen = |s: &[usize]| s.iter().map(|&q| pos(nodes[q]).coords).sum::<Vector3<f64>>() / s.len() as f64;
+                    let cen =
+                        |s: &[usize]| s.iter().map(|&q| pos(nodes[q]).coords).sum::<Vector3<f64>>() / s.len() as f64;
                     let dir = cen(&up) - cen(&down);
                     let mut emit = |a: u32, b: u32, c: u32, verts: &Vec<Point3<f64>>| {
                         let (pa, pb, pc) = (verts[a as usize], verts[b as usize], verts[c as usize]);

@@ -192,13 +192,16 @@ pub struct MergeReport {
     pub scores: Option<ScoreComparison>,
 }
 
+/// Ankle centre, unit shank axis, heel and toe of one foot.
+pub type FootAxes = (Point3<f64>, Vector3<f64>, Point3<f64>, Point3<f64>);
+
 /// The foot side of the cut.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FootCut {
     /// From keypoints: per foot, shank-axis plane and heel-toe neighbourhood.
     Keypoints {
         /// Per foot: ankle centre, unit shank axis, heel, toe.
-        feet: [(Point3<f64>, Vector3<f64>, Point3<f64>, Point3<f64>); 2],
+        feet: [FootAxes; 2],
         /// Cut height above the ankle along the shank axis, m.
         height: f64,
         /// Radius around the heel-toe segment, m.
@@ -384,7 +387,8 @@ pub fn merge(
     let scores = match reference {
         None => None,
         Some(r) => {
-            let rf = Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
+            let rf =
+                Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
             Some(ScoreComparison {
                 legs: score_mesh(legs, &rf, &filter_of, "legs")?,
                 feet: score_mesh(feet, &rf, &filter_of, "feet")?,
@@ -440,11 +444,12 @@ pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<[Point3<f64>; 1
         };
         let mut xyz = [0.0; 3];
         for (j, c) in [cx, cy, cz].into_iter().enumerate() {
-            xyz[j] = get(c)
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or(format!("line {}: {} coordinate {:?} is not a number", i + 1, k.name(), get(c)))?;
+            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or(format!(
+                "line {}: {} coordinate {:?} is not a number",
+                i + 1,
+                k.name(),
+                get(c)
+            ))?;
         }
         kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }

@@ -6,5 +6,5 @@
 pub mod actor;
 pub mod grid;
 pub mod recon;
-pub mod simulate;
 pub mod repair;
+pub mod simulate;

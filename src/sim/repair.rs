@@ -295,8 +295,7 @@ pub fn repair_matrix(
             frame: f + 1,
             source,
         };
-        let (mesh, rep) =
-            merge(&legs.mesh, &feet.mesh, Some(&x.kp), None, &opt.repair).map_err(&err)?;
+        let (mesh, rep) = merge(&legs.mesh, &feet.mesh, Some(&x.kp), None, &opt.repair).map_err(&err)?;
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &x.kp);
         let after = score_mesh(&mesh, &x.reference, &filter_of, "repaired").map_err(&err)?;
         repaired.scores[c][f] = after.subischial;
@@ -327,20 +326,15 @@ fn write(path: &Path, text: &str) -> Result<(), SimRepairError> {
 /// `repaired.csv` and `repair.csv` there.
 pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepairError> {
     let sp = dir.join("scores.csv");
-    let text = std::fs::read_to_string(&sp)
-        .map_err(|source| SelectionError::Io { source, path: sp.display().to_string() })?;
+    let text =
+        std::fs::read_to_string(&sp).map_err(|source| SelectionError::Io { source, path: sp.display().to_string() })?;
     let m = ScoreMatrix::parse_csv(&text, &sp.display().to_string())?;
     let events = read_events_csv(&dir.join("events.csv"), m.frames())?;
     let seed = opt.seed.or_else(|| seed_from_provenance(&text)).unwrap_or(1);
     let actor = Actor::new(opt.params)?;
     let out = repair_matrix(&actor, &m, &events, seed, opt, &sp.display().to_string())?;
-    let prov = |what: &str| {
-        vec![
-            "gaitrig scores v1".to_string(),
-            format!("{SYNTHETIC_LABEL}; seed {seed}"),
-            what.to_string(),
-        ]
-    };
+    let prov =
+        |what: &str| vec!["gaitrig scores v1".to_string(), format!("{SYNTHETIC_LABEL}; seed {seed}"), what.to_string()];
     write(
         &dir.join("foot_scores.csv"),
         &out.foot.to_csv(&prov("score: foot-region C2C HF mean (k=12, closest point), mm, lower is better")),

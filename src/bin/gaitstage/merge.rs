@@ -50,9 +50,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (mesh, report) = merge(&legs, &feet, kp.as_ref(), reference.as_ref(), &opt).map_err(|e| {
         // Name the file the error is about, last.
         let file = match &e {
-            RepairError::NoFaces { which } | RepairError::EmptyFoot { which, .. } | RepairError::EmptyCut { which, .. } => {
-                Some(*which)
-            }
+            RepairError::NoFaces { which }
+            | RepairError::EmptyFoot { which, .. }
+            | RepairError::EmptyCut { which, .. } => Some(*which),
             RepairError::Metric { which, .. } => Some(*which),
             _ => None,
         }
