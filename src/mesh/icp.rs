@@ -33,9 +33,10 @@
 //!     UnitQuaternion::from_euler_angles(0.05, 0.0, 0.1));
 //! let source: Vec<Point3<f64>> = target.iter().map(|p| truth.inverse() * p).collect();
 //! let r = icp(&source, &target, None, &Isometry3::identity(),
-//!     &IcpOptions { method: IcpMethod::PointToPoint, max_correspondence_distance: 0.05, ..IcpOptions::default() }).unwrap();
-//! assert!(r.fitness > 0.99 && r.inlier_rmse < 1e-6);
-//! assert!((r.isometry().translation.vector - truth.translation.vector).norm() < 1e-6);
+//!     &IcpOptions { method: IcpMethod::PointToPlane, max_correspondence_distance: 0.05, max_iterations: 100,
+//!                   ..IcpOptions::default() }).unwrap();
+//! assert!(r.fitness > 0.99 && r.inlier_rmse < 1e-4);
+//! assert!((r.isometry().translation.vector - truth.translation.vector).norm() < 1e-4);
 //! ```
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};

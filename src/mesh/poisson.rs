@@ -28,6 +28,12 @@
 //! score of the repaired mesh was 15.97 mm at screening 4 and 15.55 mm at 16
 //! (input 15.04 mm; depth 9: 15.37 mm at four times the time).
 //!
+//! Measured by `bench_repair` (release, this 2-core machine, the actor's
+//! 31,568 vertices, depth 8): 12.7 s and a mean C2C HF of 2.72 mm (p95
+//! 16.1 mm) to the true surface, where Open3D 0.20 takes 2.2 s for 2.41 mm
+//! (p95 12.0 mm). Kazhdan's adaptive octree and multigrid are faster and a
+//! little closer; this dense grid is the price of a small, checkable solver.
+//!
 //! Depth: a sensible depth makes a cell about the sample spacing or a bit
 //! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory
 //! is about 60 bytes per grid node.
