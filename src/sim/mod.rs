@@ -6,4 +6,5 @@
 pub mod actor;
 pub mod grid;
 pub mod recon;
+pub mod repair;
 pub mod simulate;

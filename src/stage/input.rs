@@ -7,9 +7,11 @@
 //! handed over straight from the memory-mapped file.
 //!
 //! Live, the stage subscribes to `<prefix>/frameset` and to each camera's
-//! MJPEG service on one thread; it keeps each camera's newest
-//! [`LIVE_RING`] frames (buffers reused), so the frames of a frameset,
-//! which are published before it, are at hand when it arrives.
+//! MJPEG service on one thread; it drains the cameras every 2 ms into a ring
+//! of each camera's newest [`LIVE_RING`] frames (buffers reused), so the
+//! frames of a frameset, which are published before it, are at hand when it
+//! arrives. A frame that is not (its subscriber buffer overflowed while the
+//! stage was starved of CPU) is counted in [`LiveInput::images_not_found`].
 
 use std::collections::{HashMap, VecDeque};
 use std::path::Path;
@@ -128,6 +130,130 @@ pub fn from_recording(
             failure = Some(e);
         }
     };
+    for (capture, c, i) in order {
+        let f = &tracks[c].frames[i];
+        let fitted = match dejitter.get_mut(c) {
+            Some(d) => d.correct(f.sequence, f.capture),
+            None => f.capture,
+        };
+        let exposure = settings.offsets.correct(c, fitted);
+        asm.push(c, f.sequence, f.capture, exposure, MonoNs(capture));
+        asm.poll(MonoNs(capture), &mut emit);
+    }
+    asm.flush(&mut emit);
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(out),
+    }
+}
+
+fn empty_track(id: &str) -> crate::record::reader::CameraTrack {
+    crate::record::reader::CameraTrack {
+        id: id.to_string(),
+        channel_id: 0,
+        camera_index: 0,
+        width: 0,
+        height: 0,
+        fourcc: 0,
+        flags: 0,
+        frames: Vec::new(),
+    }
+}
+
+fn median_period(tracks: &[crate::record::reader::CameraTrack]) -> Option<u64> {
+    let mut d: Vec<u64> = tracks
+        .iter()
+        .flat_map(|t| t.frames.windows(2).map(|w| w[1].capture.0.saturating_sub(w[0].capture.0)))
+        .collect();
+    if d.is_empty() {
+        return None;
+    }
+    let mid = d.len() / 2;
+    Some(*d.select_nth_unstable(mid).1).filter(|&p| p > 0)
+}
+
+/// Frames kept per camera while waiting for their frameset.
+pub const LIVE_RING: usize = 16;
+
+/// What a live run saw.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct LiveInput {
+    /// Framesets received.
+    pub framesets: u64,
+    /// Frames of a frameset no longer (or not yet) in the ring.
+    pub images_not_found: u64,
+}
+
+/// Takes framesets from the running rig until `framesets` have arrived or
+/// `idle` passes without one; hands each to `on`.
+pub fn live(
+    prefix: &str,
+    cameras: &[String],
+    buffer: usize,
+    framesets: u64,
+    idle: Duration,
+    clock: &SharedClock,
+    on: &mut dyn FnMut(FramesetImages<'_>) -> Result<(), StageError>,
+) -> Result<LiveInput, StageError> {
+    let node = crate::publish::node(&format!("stage-{}", std::process::id()))?;
+    let subs = cameras
+        .iter()
+        .map(|id| CameraSubscriber::open(&node, prefix, id, buffer.max(1)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let fs_sub = RecordSubscriber::<Frameset>::open(
+        &format!("stage-fs-{}", std::process::id()),
+        &frameset_service(prefix),
+        256,
+    )?;
+    // (sequence, jpeg) per camera, newest last; buffers are reused.
+    let mut rings: Vec<VecDeque<(u64, Vec<u8>)>> = cameras.iter().map(|_| VecDeque::with_capacity(LIVE_RING)).collect();
+    let mut out = LiveInput::default();
+    let mut last = clock.now();
+    // Drain the cameras at every turn, not only when a frameset comes, so
+    // that their (small) subscriber buffers never overflow while we wait.
+    let drain = |rings: &mut Vec<VecDeque<(u64, Vec<u8>)>>| -> Result<(), StageError> {
+        for (sub, ring) in subs.iter().zip(rings.iter_mut()) {
+            while let Some(s) = sub.receive()? {
+                let mut buf = if ring.len() >= LIVE_RING {
+                    ring.pop_front().map(|(_, b)| b).unwrap_or_default()
+                } else {
+                    Vec::new()
+                };
+                buf.clear();
+                buf.extend_from_slice(s.payload());
+                ring.push_back((s.user_header().sequence, buf));
+            }
+        }
+        Ok(())
+    };
+    while out.framesets < framesets {
+        drain(&mut rings)?;
+        let Some(fs) = fs_sub.next(Duration::from_millis(2))? else {
+            if clock.now().0.saturating_sub(last.0) > idle.as_nanos() as u64 {
+                break;
+            }
+            continue;
+        };
+        last = clock.now();
+        drain(&mut rings)?;
+        out.framesets += 1;
+        out.complete += u64::from(fs.is_complete());
+        let images: Vec<(&str, Option<&[u8]>)> = ids
+            .iter()
+            .enumerate()
+            .map(|(c, id)| {
+                let jpeg = fs
+                    .is_present(c)
+                    .then(|| by_seq[c].get(&fs.cameras[c].sequence))
+                    .flatten()
+                    .map(|&i| rec.frame_bytes(&tracks[c].frames[i]));
+                (id.as_str(), jpeg)
+            })
+            .collect();
+        if let Err(e) = on((fs.tick_mono_ns, &images)) {
+            failure = Some(e);
+        }
+    }
     for (capture, c, i) in order {
         let f = &tracks[c].frames[i];
         let fitted = match dejitter.get_mut(c) {

@@ -2,6 +2,7 @@
 
 mod evaluate;
 mod gait;
+mod merge;
 mod run;
 mod select;
 mod simulate;
@@ -34,6 +35,10 @@ enum Command {
     /// the running rig (--live), keyframe images, the ARA per keyframe, and
     /// the gait report.
     Run(run::RunArgs),
+    /// Mesh repair: the legs of one mesh joined with the feet of another (ICP + Poisson).
+    Merge(merge::Args),
+    /// Mesh repair pass over a simulation directory: writes repaired.csv for select --reverse-scores.
+    Repair(merge::RepairArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -48,5 +53,7 @@ fn main() -> anyhow::Result<()> {
         Command::Select(a) => select::run(a),
         Command::Gait(a) => gait::run(a),
         Command::Run(a) => run::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Repair(a) => merge::run_repair(a),
     }
 }
