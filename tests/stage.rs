@@ -82,6 +82,29 @@ fn run_on_a_recording_of_the_synthetic_rig_ends_with_the_gait_report() {
     let img = std::fs::read(out.join("keyframes/frame_000000/cam0.jpg")).unwrap();
     assert_eq!(gaitrig::source::mjpeg::dimensions(&img), Some((320, 180)));
     check_report(&out, rig_cadence(&config));
+
+    // With the calibration the ARA gets undistorted images of the same size,
+    // different from the raw frames.
+    let und = dir.path().join("stage-undistorted");
+    let cal = dir.path().join("calibration.toml");
+    let o = gaitstage(&[
+        "run",
+        "--recording",
+        file.to_str().unwrap(),
+        "--out",
+        und.to_str().unwrap(),
+        "--calibration",
+        cal.to_str().unwrap(),
+        "--framesets",
+        "130",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let fixed = std::fs::read(und.join("keyframes/frame_000000/cam0.jpg")).unwrap();
+    assert_eq!(gaitrig::source::mjpeg::dimensions(&fixed), Some((320, 180)));
+    assert_ne!(fixed, img, "undistorted, not the raw frame");
+    let run = json(&und.join("run.json"));
+    assert_eq!(run["undistorted"], true, "{run}");
+    assert_eq!(run["raw_cameras"], serde_json::json!([]), "{run}");
 }
 
 #[test]

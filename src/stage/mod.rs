@@ -9,8 +9,9 @@
 //!    camera is the selection framework's assignment for the keyframe's gait
 //!    phase ([`Selection::camera_for`]) when a selection is given, else the
 //!    rig's first present camera. Its images, the chosen camera's first, are
-//!    written as `frame_<n>/<camera>.jpg`: exactly the bytes the camera sent
-//!    (raw MJPEG is a JPEG file).
+//!    written as `frame_<n>/<camera>.jpg`: undistorted with the calibration
+//!    when one is given ([`undistort`]), else exactly the bytes the camera
+//!    sent (raw MJPEG is a JPEG file).
 //! 3. **Reconstruction**: the ARA runs once per keyframe through an adapter
 //!    ([`crate::gait::ara`]), retried once, with a timeout.
 //! 4. **Analysis**: meshes and keypoints are gathered ([`crate::gait::ara::stage`])
@@ -30,6 +31,7 @@
 //! ```
 
 pub mod input;
+pub mod undistort;
 
 use std::path::{Path, PathBuf};
 
@@ -70,6 +72,14 @@ pub enum StageError {
         detail: String,
         /// The file.
         path: PathBuf,
+    },
+    /// Undistorting a keyframe image failed.
+    #[error("cannot undistort the image of camera {camera}: {detail}")]
+    Undistort {
+        /// The camera.
+        camera: String,
+        /// OpenCV's message.
+        detail: String,
     },
     /// Writing an image failed.
     #[error("cannot write keyframe image: {source}: {path}")]
@@ -149,6 +159,7 @@ pub struct KeyframeWriter {
     selection: Option<Selection>,
     first_tick: Option<u64>,
     limit: Option<u64>,
+    undistort: Option<undistort::ImageUndistorter>,
     jobs: Vec<AraJob>,
     stats: KeyframeStats,
 }
@@ -162,6 +173,7 @@ impl KeyframeWriter {
             selection,
             first_tick: None,
             limit: None,
+            undistort: None,
             jobs: Vec::new(),
             stats: KeyframeStats::default(),
         }
@@ -171,6 +183,17 @@ impl KeyframeWriter {
     pub fn limit(mut self, n: Option<u64>) -> KeyframeWriter {
         self.limit = n;
         self
+    }
+
+    /// Undistorts the images with these tables before writing them.
+    pub fn undistort(mut self, u: Option<undistort::ImageUndistorter>) -> KeyframeWriter {
+        self.undistort = u;
+        self
+    }
+
+    /// Cameras whose images were written raw although undistortion was asked for.
+    pub fn raw_cameras(&self) -> Vec<String> {
+        self.undistort.as_ref().map(|u| u.raw_cameras()).unwrap_or_default()
     }
 
     /// Handles one frameset: its tick time (CLOCK_MONOTONIC ns) and the
@@ -209,7 +232,12 @@ impl KeyframeWriter {
         for i in order {
             let (camera, jpeg) = present[i];
             let p = frame_dir.join(format!("{camera}.jpg"));
-            std::fs::write(&p, jpeg).map_err(|source| StageError::Io { source, path: p.clone() })?;
+            let fixed = match &mut self.undistort {
+                Some(u) => u.apply(camera, jpeg)?,
+                None => None,
+            };
+            let bytes = fixed.as_deref().unwrap_or(jpeg);
+            std::fs::write(&p, bytes).map_err(|source| StageError::Io { source, path: p.clone() })?;
             paths.push(p);
         }
         self.jobs.push(AraJob { frame: index, t: t_s, images: paths, out: frame_dir.join("out") });

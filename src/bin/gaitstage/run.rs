@@ -35,6 +35,9 @@ pub struct RunArgs {
     /// Gait cycle duration (s) that the assignment's keyframes span; default: the synthetic rig's.
     #[arg(long)]
     cycle_s: Option<f64>,
+    /// Undistort the ARA's images with this calibration (`gaitctl calibrate`'s calibration.toml); default: raw images.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
     /// Use every N-th frameset as a keyframe.
     #[arg(long, default_value_t = 1)]
     stride: u64,
@@ -94,8 +97,13 @@ pub fn run(a: RunArgs) -> Result<()> {
         None => None,
     };
     let live_n = a.framesets.unwrap_or(600);
-    let mut writer =
-        KeyframeWriter::new(&keyframe_dir, a.stride, selection).limit(if a.live { Some(live_n) } else { a.framesets });
+    let undistort = match &a.calibration {
+        Some(p) => Some(gaitrig::stage::undistort::ImageUndistorter::new(&gaitrig::calib::store::load(p)?)?),
+        None => None,
+    };
+    let mut writer = KeyframeWriter::new(&keyframe_dir, a.stride, selection)
+        .limit(if a.live { Some(live_n) } else { a.framesets })
+        .undistort(undistort);
 
     let bar = spinner("framesets");
     let mut on = |(tick, images): input::FramesetImages<'_>| {
@@ -116,6 +124,13 @@ pub fn run(a: RunArgs) -> Result<()> {
         }
     };
     bar.finish_and_clear();
+    let raw_cameras = writer.raw_cameras();
+    if !raw_cameras.is_empty() {
+        eprintln!(
+            "warning: no calibration for this image size of {}: their images went to the ARA raw",
+            raw_cameras.join(", ")
+        );
+    }
     let (jobs, kf) = writer.finish();
     println!(
         "framesets: {}; keyframes: {}; empty framesets: {}; missing images: {}",
@@ -168,6 +183,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     let summary = serde_json::json!({
         "input": input_summary,
         "keyframes": kf,
+        "undistorted": a.calibration.is_some(),
+        "raw_cameras": raw_cameras,
         "ara": { "adapter": adapter.name(), "synthetic": synthetic, "ok": ok.len(),
                  "failed": failed.iter().map(|f| serde_json::json!({"frame": f.job.frame, "error": f.error.to_string()})).collect::<Vec<_>>() },
         "report": report_dir,
