@@ -4,7 +4,8 @@
 //! publisher plus an event notifier, no daemon) carrying payloads of the same
 //! size at the same total rate between two processes.
 //!
-//! Run by `tools/bench`; alone: `cargo run --release --example bench_latency -- --seconds 30`.
+//! Run by `tools/bench` (both without and with `--realtime`); alone:
+//! `cargo run --release --example bench_latency -- --seconds 30 [--realtime]`.
 
 use gaitrig::clock::{Clock, MonoNs, SharedClock, SystemClock};
 use gaitrig::publish::monitor::{Monitor, MonitorOptions, Wait};
@@ -118,6 +119,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return raw_publisher(&service, payload, rate, seconds);
     }
     let seconds: u64 = arg("--seconds").and_then(|v| v.parse().ok()).unwrap_or(30);
+    // `--realtime`: gaitd's capture threads at SCHED_FIFO (as the systemd unit
+    // allows), and this process's subscriber threads too, as a real-time
+    // client on the lab PC would run.
+    let realtime = std::env::args().any(|a| a == "--realtime");
+    if realtime {
+        gaitrig::daemon::rt::enable_capture_realtime();
+    }
     let exe = std::env::current_exe()?;
     let gaitd = arg("--gaitd")
         .map(PathBuf::from)
@@ -139,6 +147,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut child = Command::new(&gaitd)
         .args(["--config", config_src.to_str().unwrap_or_default(), "--socket", socket.to_str().unwrap_or_default()])
         .args(["--service-prefix", &prefix])
+        .args(if realtime { &["--realtime"][..] } else { &[][..] })
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()?;

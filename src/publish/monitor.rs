@@ -220,6 +220,9 @@ fn watch(
     clock: &dyn crate::clock::Clock,
     ready: crossbeam_channel::Sender<Result<(), PublishError>>,
 ) -> Result<Vec<StreamReport>, PublishError> {
+    // A real-time client (the latency benchmark with --realtime) runs its
+    // subscribers at the capture threads' priority; otherwise a no-op.
+    let _ = crate::daemon::rt::promote_capture_thread(&format!("monitor {}", ids.join(",")));
     let setup = (|| {
         let node = super::node(&format!("monitor-{}-{}", ids.join("-"), std::process::id()))?;
         let subs = ids
