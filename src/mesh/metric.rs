@@ -38,6 +38,7 @@ use nalgebra::{Matrix3, Matrix6, Point3, SymmetricEigen, Vector3, Vector6};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::num::NonZero;
+use std::sync::OnceLock;
 
 /// Errors of the metric.
 #[derive(Debug, thiserror::Error)]
@@ -223,8 +224,50 @@ impl RegionFilter {
 /// The reference surface, indexed for repeated queries.
 #[derive(Debug)]
 pub struct Reference {
+    /// The points in Morton (Z-curve) order of `grid`, so that points near in
+    /// space are near in memory (and in the model cache).
     pts: Vec<[f64; 3]>,
     tree: ImmutableKdTree<f64, 3>,
+    grid: MortonGrid,
+}
+
+/// Quantises points to 21 bits per axis over a bounding box, for Z-curve
+/// ordering (memory locality only: no result depends on it).
+#[derive(Debug, Clone, Copy)]
+struct MortonGrid {
+    lo: [f64; 3],
+    scale: f64,
+}
+
+impl MortonGrid {
+    fn new(pts: &[[f64; 3]]) -> MortonGrid {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in pts {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+        let scale = if ext > 0.0 && ext.is_finite() { ((1u64 << 21) - 1) as f64 / ext } else { 0.0 };
+        MortonGrid { lo, scale }
+    }
+
+    /// The Z-curve code of a point (clamped to the box).
+    fn code(&self, p: &[f64; 3]) -> u64 {
+        let max = ((1u64 << 21) - 1) as f64;
+        let spread = |c: f64| -> u64 {
+            // Truncation is the quantisation; NaN maps to 0.
+            let mut x = (c * self.scale).clamp(0.0, max) as u64;
+            x = (x | (x << 32)) & 0x001f_0000_0000_ffff;
+            x = (x | (x << 16)) & 0x001f_0000_ff00_00ff;
+            x = (x | (x << 8)) & 0x100f_00f0_0f00_f00f;
+            x = (x | (x << 4)) & 0x10c3_0c30_c30c_30c3;
+            (x | (x << 2)) & 0x1249_2492_4924_9249
+        };
+        spread(p[0] - self.lo[0]) | (spread(p[1] - self.lo[1]) << 1) | (spread(p[2] - self.lo[2]) << 2)
+    }
 }
 
 impl Reference {
@@ -236,9 +279,20 @@ impl Reference {
         if let Some(index) = points.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
             return Err(MetricError::NonFinite { which: "reference", index });
         }
-        let pts: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let raw: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let grid = MortonGrid::new(&raw);
+        let mut keyed: Vec<(u64, [f64; 3])> = raw.iter().map(|p| (grid.code(p), *p)).collect();
+        // Ties broken by the coordinates: the order (and so the tree) does not
+        // depend on the input order.
+        keyed.sort_unstable_by(|a, b| {
+            a.0.cmp(&b.0)
+                .then(a.1[0].total_cmp(&b.1[0]))
+                .then(a.1[1].total_cmp(&b.1[1]))
+                .then(a.1[2].total_cmp(&b.1[2]))
+        });
+        let pts: Vec<[f64; 3]> = keyed.into_iter().map(|(_, p)| p).collect();
         let tree = ImmutableKdTree::new_from_slice(&pts);
-        Ok(Reference { pts, tree })
+        Ok(Reference { pts, tree, grid })
     }
 
     fn point(&self, i: u64) -> Vector3<f64> {
@@ -248,6 +302,14 @@ impl Reference {
 
     /// Distance (metres) from one point to the reference surface.
     pub fn distance(&self, p: &Point3<f64>, opt: &C2cOptions) -> f64 {
+        self.distance_with(p, opt, None)
+    }
+
+    /// [`Reference::distance`], with the local models of the reference
+    /// points cached in `cache` (one slot per reference point, all for the
+    /// same `opt.k`): queries whose nearest reference point is the same share
+    /// its fit.
+    fn distance_with(&self, p: &Point3<f64>, opt: &C2cOptions, cache: Option<&[OnceLock<LocalModel>]>) -> f64 {
         let q = [p.x, p.y, p.z];
         let nn = self.tree.nearest_one::<SquaredEuclidean>(&q);
         let d_nn = nn.distance.sqrt();
@@ -258,104 +320,205 @@ impl Reference {
         let Some(kk) = NonZero::new(k) else {
             return d_nn;
         };
-        let n = self.point(nn.item);
-        let neigh = self.tree.nearest_n::<SquaredEuclidean>(&[n.x, n.y, n.z], kk);
-        let nb: Vec<Vector3<f64>> = neigh.iter().map(|m| self.point(m.item)).collect();
-        local_distance(&p.coords, &nb, opt.closest_point).map_or(d_nn, |d| d.min(d_nn))
+        let fit = || {
+            let n = self.point(nn.item);
+            // Unsorted (a bounded heap): the fit does not depend on the order.
+            let neigh = self.tree.nearest_n_within::<SquaredEuclidean>(&[n.x, n.y, n.z], f64::INFINITY, kk, false);
+            LocalModel::fit(neigh.iter().map(|m| self.point(m.item)), neigh.len())
+        };
+        let d = match cache.and_then(|c| c.get(nn.item as usize)) {
+            Some(slot) => slot.get_or_init(fit).distance(&p.coords, opt.closest_point),
+            None => fit().distance(&p.coords, opt.closest_point),
+        };
+        d.map_or(d_nn, |d| d.min(d_nn))
     }
 }
 
-/// Distance from `p` to the local surface model of the neighbours `nb`, or
-/// `None` when the neighbourhood is degenerate.
-fn local_distance(p: &Vector3<f64>, nb: &[Vector3<f64>], closest: bool) -> Option<f64> {
-    if nb.len() < 3 {
-        return None;
+/// The local frame of a neighbourhood: centroid, in-plane axes, normal and
+/// patch scale (coordinates are divided by it for conditioning).
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    c: Vector3<f64>,
+    u: Vector3<f64>,
+    v: Vector3<f64>,
+    n: Vector3<f64>,
+    s: f64,
+}
+
+impl Frame {
+    fn local(&self, q: &Vector3<f64>) -> (f64, f64, f64) {
+        let d = q - self.c;
+        (d.dot(&self.u) / self.s, d.dot(&self.v) / self.s, d.dot(&self.n) / self.s)
     }
-    let c = nb.iter().sum::<Vector3<f64>>() / nb.len() as f64;
-    let mut cov = Matrix3::zeros();
-    for q in nb {
-        let d = q - c;
-        cov += d * d.transpose();
-    }
-    let eig = SymmetricEigen::new(cov);
-    let mut idx = [0usize, 1, 2];
-    idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-    let (l0, l1, l2) = (eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]], eig.eigenvalues[idx[2]]);
-    if l2 <= 0.0 || l1 <= 1e-9 * l2 {
-        return None; // collinear or coincident
-    }
-    let nrm = eig.eigenvectors.column(idx[0]).into_owned();
-    let u = eig.eigenvectors.column(idx[2]).into_owned();
-    let v = nrm.cross(&u);
-    // Patch scale for conditioning.
-    let s = (l2 / nb.len() as f64).sqrt().max(1e-12);
-    let to_local = |q: &Vector3<f64>| {
-        let d = q - c;
-        (d.dot(&u) / s, d.dot(&v) / s, d.dot(&nrm) / s)
+}
+
+/// The local surface model of one reference point's neighbourhood.
+#[derive(Debug, Clone, Copy)]
+enum LocalModel {
+    /// Degenerate neighbourhood (collinear, coincident, fewer than 3 points).
+    Degenerate,
+    /// The plane through the neighbours.
+    Plane(Frame),
+    /// The height function z = a + bx + cy + dx^2 + exy + fy^2 in the frame.
+    Quadric(Frame, [f64; 6]),
+}
+
+/// Eigenvalues (ascending) and the unit eigenvector of the smallest one of a
+/// symmetric positive semi-definite 3x3 matrix, in closed form (trigonometric
+/// eigenvalues, eigenvector from the cross products of the rows of A - l0 I).
+/// Falls back to nalgebra's iterative solver where the smallest eigenvalue is
+/// (nearly) repeated and the cross products lose precision.
+fn smallest_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let q = a.trace() / 3.0;
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    let l = if p1 == 0.0 || p == 0.0 {
+        let mut d = [a[(0, 0)], a[(1, 1)], a[(2, 2)]];
+        d.sort_by(f64::total_cmp);
+        d
+    } else {
+        let b = (a - Matrix3::identity() * q) / p;
+        let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+        let phi = r.acos() / 3.0;
+        let l2 = q + 2.0 * p * phi.cos();
+        let l0 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+        [l0, 3.0 * q - l2 - l0, l2]
     };
-    let (px, py, pz) = to_local(p);
-    let plane = |pz: f64| pz.abs() * s;
-    if nb.len() < 6 || l0 < 0.0 {
-        return Some(plane(pz));
-    }
-    let mut ata = Matrix6::zeros();
-    let mut atb = Vector6::zeros();
-    for q in nb {
-        let (x, y, z) = to_local(q);
-        let row = Vector6::new(1.0, x, y, x * x, x * y, y * y);
-        ata += row * row.transpose();
-        atb += row * z;
-    }
-    let Some(ch) = ata.cholesky() else {
-        return Some(plane(pz));
-    };
-    let coef = ch.solve(&atb);
-    if !coef.iter().all(|c| c.is_finite()) {
-        return Some(plane(pz));
-    }
-    let f = |x: f64, y: f64| coef[0] + coef[1] * x + coef[2] * y + coef[3] * x * x + coef[4] * x * y + coef[5] * y * y;
-    if !closest {
-        return Some((pz - f(px, py)).abs() * s);
-    }
-    // Closest point on the height field: minimise
-    // F(x, y) = 0.5 ((x-px)^2 + (y-py)^2 + (f(x,y)-pz)^2) by Newton, with a
-    // Gauss-Newton step where the Hessian is not positive definite.
-    let (mut x, mut y) = (px, py);
-    let d2 = |x: f64, y: f64| (x - px).powi(2) + (y - py).powi(2) + (f(x, y) - pz).powi(2);
-    let mut best = d2(x, y);
-    for _ in 0..12 {
-        let fx = coef[1] + 2.0 * coef[3] * x + coef[4] * y;
-        let fy = coef[2] + coef[4] * x + 2.0 * coef[5] * y;
-        let r = f(x, y) - pz;
-        let g = [(x - px) + r * fx, (y - py) + r * fy];
-        let mut h = [1.0 + fx * fx + r * 2.0 * coef[3], fx * fy + r * coef[4], 1.0 + fy * fy + r * 2.0 * coef[5]];
-        let mut det = h[0] * h[2] - h[1] * h[1];
-        if h[0] <= 0.0 || det <= 1e-12 {
-            h = [1.0 + fx * fx, fx * fy, 1.0 + fy * fy];
-            det = h[0] * h[2] - h[1] * h[1];
+    let m = a - Matrix3::identity() * l[0];
+    let (r0, r1, r2) = (m.row(0).transpose(), m.row(1).transpose(), m.row(2).transpose());
+    let cands = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let mut best = cands[0];
+    for c in &cands[1..] {
+        if c.norm_squared() > best.norm_squared() {
+            best = *c;
         }
-        let dx = -(h[2] * g[0] - h[1] * g[1]) / det;
-        let dy = -(-h[1] * g[0] + h[0] * g[1]) / det;
-        // Backtrack if the step does not decrease the distance.
-        let mut t = 1.0;
-        let mut accepted = false;
-        for _ in 0..8 {
-            let (nx, ny) = (x + t * dx, y + t * dy);
-            let nd = d2(nx, ny);
-            if nd <= best {
-                x = nx;
-                y = ny;
-                best = nd;
-                accepted = true;
+    }
+    let scale = l[2] * l[2];
+    if scale > 0.0 && best.norm() >= 1e-6 * scale {
+        return (l, best.normalize());
+    }
+    let eig = SymmetricEigen::new(*a);
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
+    (idx.map(|i| eig.eigenvalues[i]), eig.eigenvectors.column(idx[0]).into_owned())
+}
+
+impl LocalModel {
+    /// Fits the model to the `len` neighbours `nb` (iterated several times).
+    fn fit<I: Iterator<Item = Vector3<f64>> + Clone>(nb: I, len: usize) -> LocalModel {
+        if len < 3 {
+            return LocalModel::Degenerate;
+        }
+        let c = nb.clone().sum::<Vector3<f64>>() / len as f64;
+        let mut cov = Matrix3::zeros();
+        for q in nb.clone() {
+            let d = q - c;
+            cov += d * d.transpose();
+        }
+        let ([l0, l1, l2], n) = smallest_eigen(&cov);
+        if l2 <= 0.0 || l1 <= 1e-9 * l2 {
+            return LocalModel::Degenerate; // collinear or coincident
+        }
+        // Any orthonormal in-plane axes do: the quadric's span is invariant
+        // under rotations about the normal.
+        let (ax, ay, az) = (n.x.abs(), n.y.abs(), n.z.abs());
+        let e = if ax <= ay && ax <= az {
+            Vector3::x()
+        } else if ay <= az {
+            Vector3::y()
+        } else {
+            Vector3::z()
+        };
+        let u = n.cross(&e).normalize();
+        let v = n.cross(&u);
+        let s = (l2 / len as f64).sqrt().max(1e-12);
+        let frame = Frame { c, u, v, n, s };
+        if len < 6 || l0 < 0.0 {
+            return LocalModel::Plane(frame);
+        }
+        // Normal equations, upper triangle only.
+        let mut ata = Matrix6::zeros();
+        let mut atb = Vector6::zeros();
+        for q in nb {
+            let (x, y, z) = frame.local(&q);
+            let row = [1.0, x, y, x * x, x * y, y * y];
+            for i in 0..6 {
+                for j in i..6 {
+                    ata[(i, j)] += row[i] * row[j];
+                }
+                atb[i] += row[i] * z;
+            }
+        }
+        for i in 0..6 {
+            for j in 0..i {
+                ata[(i, j)] = ata[(j, i)];
+            }
+        }
+        let Some(ch) = ata.cholesky() else {
+            return LocalModel::Plane(frame);
+        };
+        let coef: Vector6<f64> = ch.solve(&atb);
+        if !coef.iter().all(|c| c.is_finite()) {
+            return LocalModel::Plane(frame);
+        }
+        LocalModel::Quadric(frame, [coef[0], coef[1], coef[2], coef[3], coef[4], coef[5]])
+    }
+
+    /// Distance from `p` to the model, or `None` when it is degenerate.
+    fn distance(&self, p: &Vector3<f64>, closest: bool) -> Option<f64> {
+        let (frame, coef) = match self {
+            LocalModel::Degenerate => return None,
+            LocalModel::Plane(f) => return Some(f.local(p).2.abs() * f.s),
+            LocalModel::Quadric(f, c) => (f, c),
+        };
+        let s = frame.s;
+        let (px, py, pz) = frame.local(p);
+        let f =
+            |x: f64, y: f64| coef[0] + coef[1] * x + coef[2] * y + coef[3] * x * x + coef[4] * x * y + coef[5] * y * y;
+        if !closest {
+            return Some((pz - f(px, py)).abs() * s);
+        }
+        // Closest point on the height field: minimise
+        // F(x, y) = 0.5 ((x-px)^2 + (y-py)^2 + (f(x,y)-pz)^2) by Newton, with a
+        // Gauss-Newton step where the Hessian is not positive definite.
+        let (mut x, mut y) = (px, py);
+        let d2 = |x: f64, y: f64| (x - px).powi(2) + (y - py).powi(2) + (f(x, y) - pz).powi(2);
+        let mut best = d2(x, y);
+        for _ in 0..12 {
+            let fx = coef[1] + 2.0 * coef[3] * x + coef[4] * y;
+            let fy = coef[2] + coef[4] * x + 2.0 * coef[5] * y;
+            let r = f(x, y) - pz;
+            let g = [(x - px) + r * fx, (y - py) + r * fy];
+            let mut h = [1.0 + fx * fx + r * 2.0 * coef[3], fx * fy + r * coef[4], 1.0 + fy * fy + r * 2.0 * coef[5]];
+            let mut det = h[0] * h[2] - h[1] * h[1];
+            if h[0] <= 0.0 || det <= 1e-12 {
+                h = [1.0 + fx * fx, fx * fy, 1.0 + fy * fy];
+                det = h[0] * h[2] - h[1] * h[1];
+            }
+            let dx = -(h[2] * g[0] - h[1] * g[1]) / det;
+            let dy = -(-h[1] * g[0] + h[0] * g[1]) / det;
+            // Backtrack if the step does not decrease the distance.
+            let mut t = 1.0;
+            let mut accepted = false;
+            for _ in 0..8 {
+                let (nx, ny) = (x + t * dx, y + t * dy);
+                let nd = d2(nx, ny);
+                if nd <= best {
+                    x = nx;
+                    y = ny;
+                    best = nd;
+                    accepted = true;
+                    break;
+                }
+                t *= 0.5;
+            }
+            if !accepted || (dx * dx + dy * dy) * t * t < 1e-20 {
                 break;
             }
-            t *= 0.5;
         }
-        if !accepted || (dx * dx + dy * dy) * t * t < 1e-20 {
-            break;
-        }
+        Some(best.sqrt() * s)
     }
-    Some(best.sqrt() * s)
 }
 
 /// Per-point distances (metres) from `compared` to the `reference` surface.
@@ -373,7 +536,24 @@ pub fn c2c_distances(
     if let Some(index) = compared.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
         return Err(MetricError::NonFinite { which: "compared", index });
     }
-    Ok(compared.par_iter().with_min_len(256).map(|p| reference.distance(p, opt)).collect())
+    let cache: Vec<OnceLock<LocalModel>> =
+        if opt.local_model { (0..reference.pts.len()).map(|_| OnceLock::new()).collect() } else { Vec::new() };
+    // Queries in Z-curve order (of the reference's grid), so that successive
+    // queries touch the same tree leaves and cached models; results go back
+    // to the input order.
+    let mut order: Vec<(u64, usize)> =
+        compared.iter().enumerate().map(|(i, p)| (reference.grid.code(&[p.x, p.y, p.z]), i)).collect();
+    order.sort_unstable();
+    let sorted: Vec<f64> = order
+        .par_iter()
+        .with_min_len(256)
+        .map(|&(_, i)| reference.distance_with(&compared[i], opt, Some(&cache)))
+        .collect();
+    let mut out = vec![0.0; compared.len()];
+    for (&(_, i), d) in order.iter().zip(sorted) {
+        out[i] = d;
+    }
+    Ok(out)
 }
 
 /// Summary statistics (millimetres) of distances in metres.
