@@ -33,7 +33,8 @@
 
 use crate::body::Keypoint;
 use crate::mesh::Mesh;
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use nalgebra::{Matrix3, Matrix6, Point3, SymmetricEigen, Vector3, Vector6};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -221,13 +222,16 @@ impl RegionFilter {
     }
 }
 
+/// Leaf size of the kd-tree.
+const BUCKET: usize = 16;
+
 /// The reference surface, indexed for repeated queries.
 #[derive(Debug)]
 pub struct Reference {
     /// The points in Morton (Z-curve) order of `grid`, so that points near in
     /// space are near in memory (and in the model cache).
     pts: Vec<[f64; 3]>,
-    tree: ImmutableKdTree<f64, 3>,
+    tree: ImmutableKdTree<f64, u64, 3, BUCKET>,
     grid: MortonGrid,
 }
 
@@ -284,7 +288,7 @@ impl Reference {
         let mut keyed: Vec<(u64, [f64; 3])> = raw.iter().map(|p| (grid.code(p), *p)).collect();
         // Ties broken by the coordinates: the order (and so the tree) does not
         // depend on the input order.
-        keyed.sort_unstable_by(|a, b| {
+        keyed.par_sort_unstable_by(|a, b| {
             a.0.cmp(&b.0)
                 .then(a.1[0].total_cmp(&b.1[0]))
                 .then(a.1[1].total_cmp(&b.1[1]))
@@ -536,14 +540,17 @@ pub fn c2c_distances(
     if let Some(index) = compared.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
         return Err(MetricError::NonFinite { which: "compared", index });
     }
-    let cache: Vec<OnceLock<LocalModel>> =
-        if opt.local_model { (0..reference.pts.len()).map(|_| OnceLock::new()).collect() } else { Vec::new() };
+    let cache: Vec<OnceLock<LocalModel>> = if opt.local_model {
+        (0..reference.pts.len()).into_par_iter().with_min_len(4096).map(|_| OnceLock::new()).collect()
+    } else {
+        Vec::new()
+    };
     // Queries in Z-curve order (of the reference's grid), so that successive
     // queries touch the same tree leaves and cached models; results go back
     // to the input order.
     let mut order: Vec<(u64, usize)> =
         compared.iter().enumerate().map(|(i, p)| (reference.grid.code(&[p.x, p.y, p.z]), i)).collect();
-    order.sort_unstable();
+    order.par_sort_unstable();
     let sorted: Vec<f64> = order
         .par_iter()
         .with_min_len(256)
