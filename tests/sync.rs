@@ -626,9 +626,12 @@ mod flash_e2e {
         let o = d.ctl(&["start", "--record", file.to_str().expect("utf-8")]);
         assert!(o.status.success(), "{}", text(&o));
         std::thread::sleep(Duration::from_millis(1500));
+        // The flashes are what this test records. Whether every camera shows
+        // both (one may fall in a frame's vertical blanking, and then the
+        // camera gets no offset and gaitctl exits 1) is the flash-sync test's
+        // business, not this one's.
         let o = d.ctl(&["sync", "--dry-run", "--count", "2"]);
-        assert!(o.status.success(), "{}", text(&o));
-        assert!(text(&o).contains("dry run"), "{}", text(&o));
+        assert!(text(&o).contains("2 flashes fired") && text(&o).contains("dry run"), "{}", text(&o));
         let st = d.ctl(&["status", "--json"]);
         let st: serde_json::Value = serde_json::from_slice(&st.stdout).expect("status json");
         let tb = &st["taps"]["trigger"];
