@@ -15,7 +15,7 @@
 //!   chosen camera" with multipliers λ_f gives, for any λ,
 //!   `Σ_f λ_f + Σ_{c∈S} ρ_c + (sum of the r smallest ρ_c over R)` with
 //!   `ρ_c = Σ_f min(0, w[c][f] - λ_f)`. λ is tuned once at the root by
-//!   subgradient ascent ([`lagrangian`]); at the root it reaches the linear
+//!   subgradient ascent (`lagrangian`); at the root it reaches the linear
 //!   relaxation's bound, which for k-median is usually within a fraction of a
 //!   percent of the optimum, so whole subtrees are cut.
 //!
