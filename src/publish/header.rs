@@ -136,6 +136,16 @@ pub enum HeaderError {
     },
 }
 
+/// A camera id as the headers carry it: UTF-8, NUL-padded to
+/// [`CAMERA_ID_LEN`] bytes, cut at that length.
+pub fn pack_camera_id(camera_id: &str) -> [u8; CAMERA_ID_LEN] {
+    let mut id = [0u8; CAMERA_ID_LEN];
+    let bytes = camera_id.as_bytes();
+    let n = bytes.len().min(CAMERA_ID_LEN);
+    id[..n].copy_from_slice(&bytes[..n]);
+    id
+}
+
 impl Default for FrameHeader {
     /// A header with magic, version and length set and everything else zero.
     fn default() -> Self {
@@ -146,10 +156,7 @@ impl Default for FrameHeader {
 impl FrameHeader {
     /// A zeroed header for a camera, with magic, version and length set.
     pub fn new(camera_id: &str, camera_index: u16) -> FrameHeader {
-        let mut id = [0u8; CAMERA_ID_LEN];
-        let bytes = camera_id.as_bytes();
-        let n = bytes.len().min(CAMERA_ID_LEN);
-        id[..n].copy_from_slice(&bytes[..n]);
+        let id = pack_camera_id(camera_id);
         FrameHeader {
             magic: FRAME_MAGIC,
             version: FRAME_HEADER_VERSION,

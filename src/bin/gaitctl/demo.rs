@@ -137,15 +137,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
     let log_path = out.join("gaitd.log");
     println!("== capture: gaitd on the synthetic rig ({} cameras); log: {}", cameras.len(), log_path.display());
-    let mut daemon = spawn_gaitd(&args.gaitd, &config_path, &socket, &prefix, &log_path)?;
-
-    let clock: SharedClock = Arc::new(SystemClock);
-    let monitor = Monitor::start(
-        &prefix,
-        &cameras,
-        MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() },
-        clock,
-    )?;
+    let (mut daemon, monitor) =
+        start_watched(&args.gaitd, &config_path, &prefix, &log_path, &cameras, cfg.publish.subscriber_buffer)?;
     let recording = out.join("demo.mcap");
     let _ = std::fs::remove_file(&recording);
     let record = (!args.no_record).then(|| recording.clone());
@@ -293,6 +286,23 @@ fn spawn_gaitd(
     Ok(daemon)
 }
 
+/// Starts gaitd on `config` (its socket next to the log) and a monitor of
+/// every camera in this process.
+fn start_watched(
+    gaitd: &Option<PathBuf>,
+    config: &Path,
+    prefix: &str,
+    log_path: &Path,
+    cameras: &[String],
+    buffer: usize,
+) -> Result<(DaemonGuard, Monitor)> {
+    let socket = log_path.with_file_name("gaitd.sock");
+    let daemon = spawn_gaitd(gaitd, config, &socket, prefix, log_path)?;
+    let clock: SharedClock = Arc::new(SystemClock);
+    let monitor = Monitor::start(prefix, cameras, MonitorOptions { buffer, ..Default::default() }, clock)?;
+    Ok((daemon, monitor))
+}
+
 /// Waits until the recorder has closed its file.
 fn wait_recorder_done(socket: &Path) -> Result<()> {
     let t0 = Instant::now();
@@ -340,14 +350,8 @@ fn replay_through_gaitd(
     let cameras: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     let socket = dir.join("gaitd.sock");
     let prefix = format!("gaitrig-demo-replay-{}", std::process::id());
-    let mut daemon = spawn_gaitd(&args.gaitd, &config, &socket, &prefix, &dir.join("gaitd.log"))?;
-    let clock: SharedClock = Arc::new(SystemClock);
-    let monitor = Monitor::start(
-        &prefix,
-        &cameras,
-        MonitorOptions { buffer: cfg.publish.subscriber_buffer, ..Default::default() },
-        clock,
-    )?;
+    let (mut daemon, monitor) =
+        start_watched(&args.gaitd, &config, &prefix, &dir.join("gaitd.log"), &cameras, cfg.publish.subscriber_buffer)?;
     crate::simple_quiet(&socket, Request::Start { record: None })?;
     let t0 = Instant::now();
     loop {

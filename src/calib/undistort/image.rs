@@ -155,10 +155,7 @@ impl Default for ImageHeader {
 impl ImageHeader {
     /// A zeroed header with magic, version and length set.
     pub fn new(camera_id: &str, camera_index: u16) -> ImageHeader {
-        let mut id = [0u8; CAMERA_ID_LEN];
-        let b = camera_id.as_bytes();
-        let n = b.len().min(CAMERA_ID_LEN);
-        id[..n].copy_from_slice(&b[..n]);
+        let id = crate::publish::header::pack_camera_id(camera_id);
         ImageHeader {
             magic: IMAGE_MAGIC,
             version: IMAGE_HEADER_VERSION,
