@@ -21,6 +21,13 @@
 //! share a grid), and reported timestamp `e_k + offset_i + N(0, jitter_i)`,
 //! kept strictly increasing; the frame is delivered at its reported time.
 //!
+//! Delivery writes the frame into the camera's own transfer buffer first, as
+//! a UVC driver does: uvcvideo copies each USB packet's payload into the V4L2
+//! buffer with the CPU as it arrives, so a dequeued buffer is warm in cache
+//! and the capture thread's copy into shared memory reads it from there. A
+//! synthetic camera that lent its cached cycle directly would instead make
+//! that copy read a cold 60 MB loop from DRAM, which no real camera does.
+//!
 //! ```no_run
 //! use gaitrig::{clock::SystemClock, config, source::synthetic::SyntheticRig};
 //! use std::sync::Arc;
@@ -296,6 +303,8 @@ pub struct SyntheticCamera {
     flash: Option<FlashRender>,
     flash_frame: Vec<u8>,
     flash_windows: Vec<FlashWindow>,
+    /// The camera's transfer buffer (see the module docs), preallocated.
+    transfer: Vec<u8>,
 }
 
 impl SyntheticCamera {
@@ -309,6 +318,7 @@ impl SyntheticCamera {
     ) -> SyntheticCamera {
         let s = &cam.synthetic;
         let jitter_ns = s.jitter_ms * 1e6;
+        let largest = frames.iter().map(Vec::len).max().unwrap_or(0);
         SyntheticCamera {
             id: cam.id.clone(),
             frames,
@@ -329,6 +339,7 @@ impl SyntheticCamera {
             flash: None,
             flash_frame: Vec::new(),
             flash_windows: Vec::with_capacity(4),
+            transfer: Vec::with_capacity(largest),
         }
     }
 
@@ -449,7 +460,16 @@ impl FrameSource for SyntheticCamera {
                 }
             }
         }
-        let data = if flashed { &self.flash_frame } else { cycle };
+        // The flash frame was just encoded, so it is warm already; a cycle
+        // frame goes through the transfer buffer (no allocation: it holds the
+        // largest frame of the cycle).
+        let data = if flashed {
+            &self.flash_frame
+        } else {
+            self.transfer.clear();
+            self.transfer.extend_from_slice(cycle);
+            &self.transfer
+        };
         Ok(Frame {
             meta: FrameMeta {
                 sequence: k,
