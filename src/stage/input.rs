@@ -14,7 +14,6 @@
 //! stage was starved of CPU) is counted in [`LiveInput::images_not_found`].
 
 use std::collections::{HashMap, VecDeque};
-use std::path::Path;
 use std::time::Duration;
 
 use super::StageError;
@@ -59,15 +58,15 @@ pub fn recorded_rig(rec: &Recording) -> Result<Option<(String, crate::config::Ri
 
 /// Assembles the framesets of a recording and hands each to `on`, in tick order.
 pub fn from_recording(
-    path: &Path,
+    rec: &Recording,
     on: &mut dyn FnMut(FramesetImages<'_>) -> Result<(), StageError>,
 ) -> Result<RecordingInput, StageError> {
-    let rec = Recording::open(path)?;
+    let path = rec.path();
     let index = rec.index()?;
     if index.cameras.iter().all(|c| c.frames.is_empty()) {
         return Err(StageError::NoFrames { path: path.to_path_buf() });
     }
-    let rig = recorded_rig(&rec)?;
+    let rig = recorded_rig(rec)?;
     // The recorded rig's settings when it matches the tracks, else a rig at
     // the tracks' own median frame period without offsets.
     let tracks: Vec<_> = match &rig {

@@ -75,11 +75,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let keyframe_dir = a.out.join("keyframes");
     // The rig: recorded in the file, or the live configuration.
-    let rig = match &a.recording {
-        Some(path) => {
-            let rec = gaitrig::record::reader::Recording::open(path)?;
-            input::recorded_rig(&rec)?.map(|(_, cfg)| cfg)
-        }
+    let recording = a.recording.as_deref().map(gaitrig::record::reader::Recording::open).transpose()?;
+    let rig = match &recording {
+        Some(rec) => input::recorded_rig(rec)?.map(|(_, cfg)| cfg),
         None => Some(gaitrig::config::load(&a.config)?),
     };
     let fps = rig.as_ref().and_then(|r| r.cameras.first()).map_or(60, |c| c.mode.fps);
@@ -110,8 +108,8 @@ pub fn run(a: RunArgs) -> Result<()> {
         bar.inc(1);
         writer.frameset(tick, images)
     };
-    let input_summary = match &a.recording {
-        Some(path) => serde_json::to_value(input::from_recording(path, &mut on)?)?,
+    let input_summary = match &recording {
+        Some(rec) => serde_json::to_value(input::from_recording(rec, &mut on)?)?,
         None => {
             let Some(cfg) = &rig else { bail!("no rig configuration") };
             let prefix = a.service_prefix.clone().unwrap_or_else(|| cfg.publish.service_prefix.clone());
