@@ -583,6 +583,36 @@ fn fakecam_for(cfg: &gaitrig::config::RigConfig, per_controller: usize) -> Fakec
     .expect("mount")
 }
 
+/// A gaitd on `cameras` emulated 320x240 cameras, `per_controller` to a USB
+/// controller, with its own tempdir, rig file and service prefix; `None`
+/// (the test is skipped) without FUSE.
+struct DaemonRig {
+    dir: tempfile::TempDir,
+    cfg: gaitrig::config::RigConfig,
+    cam: Fakecam,
+    prefix: String,
+    config: std::path::PathBuf,
+}
+
+impl DaemonRig {
+    fn new(cameras: usize, per_controller: usize, name: &str) -> Option<DaemonRig> {
+        if let Err(why) = fuse_available() {
+            eprintln!("SKIPPED: needs FUSE: {why}");
+            return None;
+        }
+        let dir = tempfile::tempdir().expect("tempdir");
+        let dev = dir.path().join("dev");
+        let config = v4l2_rig(dir.path(), &dev, cameras, 320, 240);
+        let cfg = gaitrig::config::load(&config).expect("config");
+        let cam = fakecam_for(&cfg, per_controller);
+        Some(DaemonRig { dir, cfg, cam, prefix: common::prefix(name), config })
+    }
+
+    fn spawn(&self) -> common::Gaitd {
+        common::Gaitd::spawn(self.dir.path(), &self.config, &self.prefix)
+    }
+}
+
 fn status(d: &common::Gaitd) -> serde_json::Value {
     let o = d.ctl(&["status", "--json"]);
     assert!(o.status.success(), "{}", common::text(&o));
@@ -591,18 +621,10 @@ fn status(d: &common::Gaitd) -> serde_json::Value {
 
 #[test]
 fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
-    if let Err(why) = fuse_available() {
-        eprintln!("SKIPPED: needs FUSE: {why}");
-        return;
-    }
     use gaitrig::publish::monitor::{Monitor, MonitorOptions};
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dev = dir.path().join("dev");
-    let config = v4l2_rig(dir.path(), &dev, 7, 320, 240);
-    let cfg = gaitrig::config::load(&config).expect("config");
-    let cam = fakecam_for(&cfg, 2);
-    let prefix = common::prefix("v4l2-seven");
-    let d = common::Gaitd::spawn(dir.path(), &config, &prefix);
+    let Some(rig) = DaemonRig::new(7, 2, "v4l2-seven") else { return };
+    let (cfg, cam, prefix) = (&rig.cfg, &rig.cam, &rig.prefix);
+    let d = rig.spawn();
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     assert_eq!(ids.len(), 7);
     let opts = MonitorOptions {
@@ -611,7 +633,7 @@ fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
         buffer: cfg.publish.subscriber_buffer,
         wait: Default::default(),
     };
-    let monitor = Monitor::start(&prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
+    let monitor = Monitor::start(prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
     let o = d.ctl(&["start"]);
     assert!(o.status.success() && common::text(&o).contains("capturing from 7 cameras"), "{}", common::text(&o));
     std::thread::sleep(Duration::from_millis(10_500));
@@ -649,18 +671,10 @@ fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
 
 #[test]
 fn gaitd_marks_an_unplugged_camera_lost_and_reopens_it_while_the_others_lose_nothing() {
-    if let Err(why) = fuse_available() {
-        eprintln!("SKIPPED: needs FUSE: {why}");
-        return;
-    }
     use gaitrig::publish::monitor::{Monitor, MonitorOptions};
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dev = dir.path().join("dev");
-    let config = v4l2_rig(dir.path(), &dev, 3, 320, 240);
-    let cfg = gaitrig::config::load(&config).expect("config");
-    let cam = fakecam_for(&cfg, 1);
-    let prefix = common::prefix("v4l2-unplug");
-    let d = common::Gaitd::spawn(dir.path(), &config, &prefix);
+    let Some(rig) = DaemonRig::new(3, 1, "v4l2-unplug") else { return };
+    let (cfg, cam, prefix) = (&rig.cfg, &rig.cam, &rig.prefix);
+    let d = rig.spawn();
     let ids: Vec<String> = vec!["cam0".into(), "cam2".into()];
     let opts = MonitorOptions {
         keep_latencies: Some(100),
@@ -668,7 +682,7 @@ fn gaitd_marks_an_unplugged_camera_lost_and_reopens_it_while_the_others_lose_not
         buffer: cfg.publish.subscriber_buffer,
         wait: Default::default(),
     };
-    let monitor = Monitor::start(&prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
+    let monitor = Monitor::start(prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
     assert!(d.ctl(&["start"]).status.success());
     std::thread::sleep(Duration::from_millis(1000));
     cam.command("1 unplug").expect("unplug");
@@ -700,18 +714,9 @@ fn gaitd_marks_an_unplugged_camera_lost_and_reopens_it_while_the_others_lose_not
 
 #[test]
 fn gaitd_reports_enospc_in_plain_words_and_starts_the_other_cameras() {
-    if let Err(why) = fuse_available() {
-        eprintln!("SKIPPED: needs FUSE: {why}");
-        return;
-    }
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dev = dir.path().join("dev");
-    let config = v4l2_rig(dir.path(), &dev, 3, 320, 240);
-    let cfg = gaitrig::config::load(&config).expect("config");
-    let cam = fakecam_for(&cfg, 3);
-    cam.command("2 enospc on").expect("enospc");
-    let prefix = common::prefix("v4l2-enospc");
-    let d = common::Gaitd::spawn(dir.path(), &config, &prefix);
+    let Some(rig) = DaemonRig::new(3, 3, "v4l2-enospc") else { return };
+    rig.cam.command("2 enospc on").expect("enospc");
+    let d = rig.spawn();
     let o = d.ctl(&["start"]);
     let text = common::text(&o);
     assert!(text.contains("capturing from 2 of 3 cameras"), "{text}");
