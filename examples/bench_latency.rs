@@ -10,20 +10,12 @@
 use gaitrig::clock::{Clock, MonoNs, SharedClock, SystemClock};
 use gaitrig::publish::monitor::{Monitor, MonitorOptions, Wait};
 use iceoryx2::prelude::*;
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-fn arg(name: &str) -> Option<String> {
-    let mut it = std::env::args();
-    while let Some(a) = it.next() {
-        if a == name {
-            return it.next();
-        }
-    }
-    None
-}
+mod common;
+use common::{BenchDaemon, arg};
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {
     if sorted.is_empty() {
@@ -126,40 +118,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if realtime {
         gaitrig::daemon::rt::enable_capture_realtime();
     }
-    let exe = std::env::current_exe()?;
-    let gaitd = arg("--gaitd")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| exe.parent().and_then(|p| p.parent()).map(|p| p.join("gaitd")).unwrap_or_default());
-    let config_src =
-        arg("--config").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("firmware-config/synthetic.toml"));
-    let dir = std::env::temp_dir().join(format!("gaitrig-bench-latency-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    let config_src = common::config_arg();
     let cfg = gaitrig::config::load(&config_src)?;
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
-    let socket = dir.join("gaitd.sock");
-    let prefix = format!("gaitrig-bench-{}", std::process::id());
 
     println!("latency, frame ready in the capture thread -> sample received in another process");
     println!("{:<44} {:>7} {:>9} {:>9} {:>9}", "path", "frames", "p50 us", "p99 us", "max us");
 
     // Start gaitd first (it may render the synthetic rig on its first run).
-    let log = std::fs::File::create(dir.join("gaitd.log"))?;
-    let mut child = Command::new(&gaitd)
-        .args(["--config", config_src.to_str().unwrap_or_default(), "--socket", socket.to_str().unwrap_or_default()])
-        .args(["--service-prefix", &prefix])
-        .args(if realtime { &["--realtime"][..] } else { &[][..] })
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()?;
-    let t0 = Instant::now();
-    while gaitrig::control::client::request(&socket, &gaitrig::control::Request::Status, Duration::from_secs(2))
-        .is_err()
-    {
-        if child.try_wait()?.is_some() || t0.elapsed() > Duration::from_secs(1800) {
-            return Err(format!("gaitd did not start; see {}", dir.join("gaitd.log").display()).into());
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    let dir = BenchDaemon::scratch("latency")?;
+    let daemon =
+        BenchDaemon::start("latency", &dir, &config_src, if realtime { &["--realtime"][..] } else { &[][..] })?;
+    let prefix = daemon.prefix.clone();
 
     // Each wait mode in turn: the subscriber asleep on the publisher's event
     // (a wake-up per frame), then one thread polling all seven subscribers.
@@ -178,19 +148,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             },
             clock.clone(),
         )?;
-        gaitrig::control::client::request(
-            &socket,
-            &gaitrig::control::Request::Start { record: None },
-            Duration::from_secs(30),
-        )?;
+        daemon.request(&gaitrig::control::Request::Start { record: None }, Duration::from_secs(30))?;
         let started = clock.now();
         clock.sleep_until(MonoNs(started.0 + seconds * 1_000_000_000));
-        gaitrig::control::client::request(&socket, &gaitrig::control::Request::Stop, Duration::from_secs(30))?;
+        daemon.request(&gaitrig::control::Request::Stop, Duration::from_secs(30))?;
         std::thread::sleep(Duration::from_millis(200));
         runs.push((wait, monitor.finish()?));
     }
-    let _ = gaitrig::control::client::request(&socket, &gaitrig::control::Request::Shutdown, Duration::from_secs(10));
-    let _ = child.wait();
+    daemon.shutdown();
 
     let mut met = true;
     for (wait, reports) in runs {
@@ -217,7 +182,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("sequence gaps seen by the subscriber: {gaps}; max latency {:.1} us", gmax as f64 / 1e3);
         met &= g99 < 100_000 && gaps == 0;
     }
-    let _ = std::fs::remove_dir_all(&dir);
     if !met {
         println!("(the p99 goal or zero gaps was not met in at least one mode)");
     }

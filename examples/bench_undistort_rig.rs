@@ -22,21 +22,12 @@ use gaitrig::clock::{MonoNs, SharedClock, SystemClock};
 use gaitrig::control::{Request, ResponseBody, client};
 use gaitrig::publish::monitor::{Monitor, MonitorOptions};
 use iceoryx2::prelude::*;
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-fn arg(name: &str) -> Option<String> {
-    let mut it = std::env::args();
-    while let Some(a) = it.next() {
-        if a == name {
-            return it.next();
-        }
-    }
-    None
-}
+mod common;
+use common::{BenchDaemon, arg};
 
 /// What the image subscriber of one camera saw.
 #[derive(Debug, Default, Clone)]
@@ -94,18 +85,10 @@ fn image_subscriber(
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     gaitrig::publish::quiet_iceoryx2();
     let seconds: u64 = arg("--seconds").and_then(|v| v.parse().ok()).unwrap_or(60);
-    let exe = std::env::current_exe()?;
-    let gaitd = arg("--gaitd")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| exe.parent().and_then(|p| p.parent()).map(|p| p.join("gaitd")).unwrap_or_default());
-    let config_src =
-        arg("--config").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("firmware-config/synthetic.toml"));
-    let dir = std::env::temp_dir().join(format!("gaitrig-bench-undistort-rig-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    let config_src = common::config_arg();
+    let dir = BenchDaemon::scratch("undistort-rig")?;
     let cfg = gaitrig::config::load(&config_src)?;
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
-    let socket = dir.join("gaitd.sock");
-    let prefix = format!("gaitrig-bench-undist-{}", std::process::id());
 
     // The synthetic rig's true lenses as the calibration.
     let mut cal = Calibration { board: "truth".into(), created: "synthetic".into(), ..Default::default() };
@@ -116,21 +99,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cal_path = dir.join("calibration.toml");
     gaitrig::calib::store::save(&cal, &cal_path)?;
 
-    let log_path = dir.join("gaitd.log");
-    let log = std::fs::File::create(&log_path)?;
-    let mut child = Command::new(&gaitd)
-        .args(["--config", config_src.to_str().unwrap_or_default(), "--socket", socket.to_str().unwrap_or_default()])
-        .args(["--service-prefix", &prefix, "--calibration", cal_path.to_str().unwrap_or_default()])
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()?;
-    let t0 = Instant::now();
-    while client::request(&socket, &Request::Status, Duration::from_secs(2)).is_err() {
-        if child.try_wait()?.is_some() || t0.elapsed() > Duration::from_secs(1800) {
-            return Err(format!("gaitd did not start; see {}", log_path.display()).into());
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    let daemon = BenchDaemon::start(
+        "undistort-rig",
+        &dir,
+        &config_src,
+        &["--calibration", cal_path.to_str().unwrap_or_default()],
+    )?;
+    let (socket, prefix) = (daemon.socket.clone(), daemon.prefix.clone());
 
     let clock: SharedClock = Arc::new(SystemClock);
     let monitor = Monitor::start(
@@ -165,8 +140,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let raw = monitor.finish()?;
     let images: Vec<Result<ImageStreamReport, String>> =
         subs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("subscriber panicked".into()))).collect();
-    let _ = client::request(&socket, &Request::Shutdown, Duration::from_secs(10));
-    let _ = child.wait();
+    daemon.shutdown();
 
     let pool = match status.body {
         ResponseBody::Status { status } => status.taps.get("undistort").cloned().unwrap_or_default(),
@@ -234,7 +208,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if mismatch == 0 { "equal" } else { "differ from" },
         if mismatch == 0 { "every missing image is counted" } else { "MISMATCH (see table)" }
     );
-    let _ = std::fs::remove_dir_all(&dir);
     if raw_gaps > 0 || raw_frames == 0 || mismatch > 0 {
         return Err("the run lost raw frames or left undistorted drops uncounted".into());
     }
