@@ -434,17 +434,26 @@ fn flipped_bytes_and_garbage_give_clear_errors_never_panics() {
     }
 }
 
-fn mount_tmpfs(dir: &Path, size: &str) -> bool {
-    std::process::Command::new("mount")
-        .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
-        .arg(dir)
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false)
+/// A 2 MiB tmpfs under `dir`, unmounted on drop; `None` (the test is
+/// skipped) where mounting is not allowed.
+struct SmallDisk(PathBuf);
+impl SmallDisk {
+    fn mount(dir: &Path) -> Option<SmallDisk> {
+        let mnt = dir.join("small");
+        std::fs::create_dir(&mnt).ok()?;
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
+            .arg(&mnt)
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !ok {
+            eprintln!("SKIPPED: cannot mount a 2 MiB tmpfs here (needs root and mount permission)");
+            return None;
+        }
+        Some(SmallDisk(mnt))
+    }
 }
-
-struct Unmount(PathBuf);
-impl Drop for Unmount {
+impl Drop for SmallDisk {
     fn drop(&mut self) {
         let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).output();
     }
@@ -453,13 +462,8 @@ impl Drop for Unmount {
 #[test]
 fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     let dir = tempfile::tempdir().unwrap();
-    let mnt = dir.path().join("small");
-    std::fs::create_dir(&mnt).unwrap();
-    if !mount_tmpfs(&mnt, "2m") {
-        eprintln!("SKIPPED: cannot mount a 2 MiB tmpfs here (needs root and mount permission)");
-        return;
-    }
-    let _unmount = Unmount(mnt.clone());
+    let Some(small) = SmallDisk::mount(dir.path()) else { return };
+    let mnt = small.0.clone();
     let (toml, ids, frames) = synthetic_frames(dir.path(), 200);
     let path = mnt.join("full.mcap");
     let clock = Arc::new(MockClock::new(MonoNs(0), 0));
@@ -645,13 +649,8 @@ fn gaitctl_replay_publishes_like_live_with_the_replay_flag() {
 #[test]
 fn gaitd_disk_full_shows_in_status_and_capture_goes_on() {
     let dir = tempfile::tempdir().unwrap();
-    let mnt = dir.path().join("small");
-    std::fs::create_dir(&mnt).unwrap();
-    if !mount_tmpfs(&mnt, "2m") {
-        eprintln!("SKIPPED: cannot mount a 2 MiB tmpfs here (needs root and mount permission)");
-        return;
-    }
-    let _unmount = Unmount(mnt.clone());
+    let Some(small) = SmallDisk::mount(dir.path()) else { return };
+    let mnt = small.0.clone();
     let config = write_rig(dir.path(), |t| small_mode(t, 640, 360, 3));
     let d = Gaitd::spawn(dir.path(), &config, &prefix("diskfull"));
     let file = mnt.join("run.mcap");

@@ -74,6 +74,14 @@ fn source(rig: &Rig, i: usize, fps: u32) -> V4l2Source {
 /// What a consumer saw: (sequence, capture ns, bytes).
 type Seen = Vec<(u64, u64, usize)>;
 
+/// Camera `i` of the rig, opened and streaming.
+fn streaming(rig: &Rig, i: usize, fps: u32) -> V4l2Source {
+    let mut src = source(rig, i, fps);
+    src.open().expect("open");
+    src.start().expect("start");
+    src
+}
+
 fn drain_for(src: &mut V4l2Source, dur: Duration) -> Result<Seen, SourceError> {
     let mut seen = Vec::new();
     let end = Instant::now() + dur;
@@ -266,9 +274,7 @@ fn unplugged_camera_is_lost_and_reopened_while_the_others_lose_nothing() {
 #[test]
 fn dropped_frames_are_counted_from_sequence_gaps() {
     let Some(rig) = rig(1, 1, 60) else { return };
-    let mut src = source(&rig, 0, 60);
-    src.open().expect("open");
-    src.start().expect("start");
+    let mut src = streaming(&rig, 0, 60);
     let mut seen = drain_for(&mut src, Duration::from_millis(300)).expect("frames");
     rig.cam.command("0 drop 5").expect("drop");
     seen.extend(drain_for(&mut src, Duration::from_millis(500)).expect("frames"));
@@ -282,9 +288,7 @@ fn dropped_frames_are_counted_from_sequence_gaps() {
 #[test]
 fn corrupt_jpegs_and_error_buffers_are_counted_and_skipped() {
     let Some(rig) = rig(1, 1, 60) else { return };
-    let mut src = source(&rig, 0, 60);
-    src.open().expect("open");
-    src.start().expect("start");
+    let mut src = streaming(&rig, 0, 60);
     let mut seen = drain_for(&mut src, Duration::from_millis(200)).expect("frames");
     rig.cam.command("0 corrupt 2").expect("corrupt");
     // drain_for asserts every frame handed out is a whole JPEG.
@@ -334,9 +338,7 @@ fn enospc_at_streamon_names_usb_bandwidth_and_the_cameras_sharing_the_controller
 fn jittered_timestamps_pass_through_unchanged() {
     let Some(rig) = rig(1, 1, 60) else { return };
     rig.cam.command("0 jitter 3000").expect("jitter");
-    let mut src = source(&rig, 0, 60);
-    src.open().expect("open");
-    src.start().expect("start");
+    let mut src = streaming(&rig, 0, 60);
     let seen = drain_for(&mut src, Duration::from_millis(800)).expect("frames");
     assert_matches_sent(&seen, &rig.cam.sent(0), "cam0");
     let periods: Vec<i64> = seen.windows(2).map(|w| w[1].1 as i64 - w[0].1 as i64).collect();
@@ -364,9 +366,7 @@ fn driver_adjusted_format_is_reported_plainly() {
 #[test]
 fn a_silent_camera_is_detected_by_timeout() {
     let Some(rig) = rig(1, 1, 30) else { return };
-    let mut src = source(&rig, 0, 30);
-    src.open().expect("open");
-    src.start().expect("start");
+    let mut src = streaming(&rig, 0, 30);
     src.next(Duration::from_secs(1)).expect("frame");
     rig.cam.command("0 silence on").expect("silence");
     // Drain what was already done, then time out.
