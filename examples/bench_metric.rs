@@ -4,7 +4,9 @@
 //! Clouds: concentric spheres of radii 1.00 m (reference) and 1.01 m
 //! (compared), N points each (default 100000), uniformly random on the
 //! sphere; the analytic truth is 10 mm. Prints both means against the truth
-//! and the time ratio. Run: `cargo run --release --example bench_metric [N]`.
+//! and the time ratio. Run: `cargo run --release --example bench_metric [N]`. The
+//! timings are interleaved rounds (`GAITRIG_BENCH_ROUNDS`, default 3): per
+//! round gaitrig twice and CloudCompare once; the best time of each.
 //! CloudCompare runs headless as
 //! `QT_QPA_PLATFORM=offscreen CloudCompare -SILENT -AUTO_SAVE OFF -O comp.ply
 //! -O ref.ply -C2C_DIST -MODEL HF KNN 12`; when it is missing, only this
@@ -90,16 +92,34 @@ fn main() {
     write_ply(&dir.path().join("comp.ply"), &Mesh { vertices: comp.clone(), ..Mesh::default() }).unwrap();
     let truth_mm = 10.0;
     let opt = C2cOptions::default();
-    // Warm-up, then the best of 3 (kd-tree build included).
+    // Interleaved rounds (the machine is shared): per round, gaitrig twice
+    // (index build included) and CloudCompare once; the best of each.
+    let rounds: usize = std::env::var("GAITRIG_BENCH_ROUNDS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
     let mut best = f64::INFINITY;
     let mut mean = 0.0;
-    for _ in 0..4 {
-        let t0 = Instant::now();
-        let r = Reference::new(&refp).unwrap();
-        let d = c2c_distances(&comp, &r, &opt).unwrap();
-        let s = stats(&d);
-        best = best.min(t0.elapsed().as_secs_f64());
-        mean = s.mean_mm;
+    let mut cc: Option<(f64, Option<f64>, f64)> = None;
+    let mut cc_missing = false;
+    for _ in 0..rounds.max(1) {
+        for _ in 0..2 {
+            let t0 = Instant::now();
+            let r = Reference::new(&refp).unwrap();
+            let d = c2c_distances(&comp, &r, &opt).unwrap();
+            let s = stats(&d);
+            best = best.min(t0.elapsed().as_secs_f64());
+            mean = s.mean_mm;
+        }
+        if cc_missing {
+            continue;
+        }
+        match cloudcompare(dir.path()) {
+            Some(run) => {
+                let t = |r: &(f64, Option<f64>, f64)| r.1.unwrap_or(r.2);
+                if cc.as_ref().is_none_or(|b| t(&run) < t(b)) {
+                    cc = Some(run);
+                }
+            }
+            None => cc_missing = true,
+        }
     }
     let vertical = {
         let r = Reference::new(&refp).unwrap();
@@ -111,18 +131,19 @@ fn main() {
     };
     println!("bench_metric: concentric spheres r = 1.00 / 1.01 m, {n} points each, truth {truth_mm} mm, HF k = 12");
     println!(
-        "  gaitrig HF closest point : mean {mean:.3} mm (error {:+.2} %), {best:.3} s (best of 4, {} threads)",
+        "  gaitrig HF closest point : mean {mean:.3} mm (error {:+.2} %), {best:.3} s (best of {}, {} threads)",
         100.0 * (mean - truth_mm) / truth_mm,
+        2 * rounds.max(1),
         rayon::current_num_threads()
     );
     println!("  gaitrig HF vertical      : mean {vertical:.3} mm (CloudCompare's way of measuring)");
     println!("  gaitrig plain NN         : mean {nn:.3} mm");
-    match cloudcompare(dir.path()) {
+    match cc {
         Some((m, t, wall)) => {
             let cc_mm = m * 1000.0;
             let cc_t = t.unwrap_or(wall);
             println!(
-                "  CloudCompare 2.11 HF     : mean {cc_mm:.3} mm (error {:+.2} %), {cc_t:.3} s ({}; wall {wall:.2} s incl. start-up and loading)",
+                "  CloudCompare 2.11 HF     : mean {cc_mm:.3} mm (error {:+.2} %), {cc_t:.3} s (best of {rounds}, {}; wall {wall:.2} s incl. start-up and loading)",
                 100.0 * (cc_mm - truth_mm) / truth_mm,
                 if t.is_some() { "its own C2C time" } else { "wall time" }
             );
