@@ -7,7 +7,7 @@ use gaitrig::selection::report::{layout_toml, run};
 use gaitrig::selection::{ScoreMatrix, events_to_csv};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
-use gaitrig::sim::simulate::{SimOptions, event_keyframes, provenance, score_matrix};
+use gaitrig::sim::simulate::{SimOptions, event_keyframes, provenance, score_matrices, score_matrix};
 
 fn index(name: &str) -> usize {
     candidate_grid().iter().position(|c| c.name == name).unwrap()
@@ -56,6 +56,49 @@ fn simulation_is_deterministic_and_side_views_score_best() {
             assert!(c.get(k).is_some(), "layout key {k}");
         }
     }
+}
+
+/// The other finding: frontal and rear views place the far leg
+/// worst (the paper's Table II picks side views for 21 of 30 keyframes). The far leg of a camera is the leg
+/// farther from it at that keyframe (the one the near leg hides, whose
+/// fore-aft placement lies along the viewing ray in a frontal or rear view);
+/// its score is the C2C of that leg's reconstructed vertices against its
+/// own ground-truth surface.
+#[test]
+fn frontal_and_rear_views_score_worst_for_the_far_leg() {
+    let actor = Actor::new(ActorParams::default()).unwrap();
+    let grid = candidate_grid();
+    let angles = [0, 45, 90, 135, 180, 225, 270, 315];
+    let names: Vec<String> = angles.iter().map(|a| format!("a{a:03}_h0.4")).collect();
+    // Leg swaps are rare random events that weigh heavily on one leg's
+    // score: the mean over three seeds.
+    let seeds = [1, 2, 3];
+    let (mut far, mut near) = (vec![0.0; angles.len()], vec![0.0; angles.len()]);
+    for seed in seeds {
+        let opt =
+            SimOptions { cameras: names.iter().map(|n| index(n)).collect(), stride: 16, seed, ..SimOptions::default() };
+        let s = score_matrices(&actor, &grid, &opt).unwrap();
+        if seed == 1 {
+            assert_eq!(s.subischial, score_matrix(&actor, &grid, &opt).unwrap(), "the same subischial scores");
+        }
+        let mean = |m: &gaitrig::selection::ScoreMatrix, c: usize| m.scores[c].iter().sum::<f64>() / m.frames() as f64;
+        for c in 0..angles.len() {
+            far[c] += mean(&s.far_leg, c) / seeds.len() as f64;
+            near[c] += mean(&s.near_leg, c) / seeds.len() as f64;
+        }
+    }
+    let table: Vec<String> =
+        angles.iter().zip(far.iter().zip(&near)).map(|(a, (f, n))| format!("{a}: far {f:.1} near {n:.1}")).collect();
+    let table = table.join(", ");
+    // Every frontal and rear view (within 45 deg of the walking axis: 315,
+    // 0, 45 and 135, 180, 225) places the far leg worse than both side views.
+    let side = far[2].max(far[6]);
+    for (i, &a) in angles.iter().enumerate() {
+        if a != 90 && a != 270 {
+            assert!(far[i] > side, "far leg at {a} deg worse than the side views (mm): {table}");
+        }
+    }
+    eprintln!("far / near leg mean scores at 0.4 m (mm): {table}");
 }
 
 #[test]
