@@ -191,11 +191,11 @@ fn poisson_actor_is_watertight() {
     assert!(gaitrig::mesh::poisson::signed_volume(&r) > 0.03, "{}", gaitrig::mesh::poisson::signed_volume(&r));
 }
 
-/// On the SYNTHETIC model: for a sample of keyframes, the ALP is the best
+/// On the SYNTHETIC model: at every other keyframe, the ALP is the best
 /// subischial camera and the RFG the best foot camera over a subset of the
-/// grid (every third angle at three heights, 24 cameras).
+/// grid (every third angle at three heights, 24 cameras); each keyframe
+/// whose ALP and RFG differ is merged with the default options.
 #[test]
-#[ignore = "fails on keyframe 9 (ALP a180_h0.2, RFG a225_h0.6: foot 9.00 -> 15.76 mm); keyframe 1 passes (foot 10.15 -> 9.19, subischial +2.9 %)"]
 fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     let a = actor();
     let grid = candidate_grid();
@@ -206,10 +206,10 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         })
         .collect();
     assert_eq!(cams.len(), 24);
-    let opt =
-        RepairOptions { poisson: PoissonOptions { depth: 8, ..PoissonOptions::default() }, ..RepairOptions::default() };
-    let mut worse_feet = 0;
-    for k in [0usize, 8, 15, 22] {
+    let opt = RepairOptions::default();
+    let (mut worse_feet, mut merged) = (0, 0);
+    let mut failures = Vec::new();
+    for k in (0..a.keyframe_times().len()).step_by(2) {
         let t = a.keyframe_times()[k];
         let gt = a.mesh_at(t);
         let kp = a.keypoints_at(t);
@@ -217,17 +217,22 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
         let sc: Vec<_> =
-            recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 2, "rec").unwrap()).collect();
+            recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 4, "rec").unwrap()).collect();
         // (ALP and RFG chosen by vertex scores, as scores.csv does; the
         // comparison below samples every mesh alike.)
         let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
         let rfg = (0..cams.len()).min_by(|&i, &j| sc[i].foot.total_cmp(&sc[j].foot)).unwrap();
+        if alp == rfg {
+            eprintln!("f{:02} ALP = RFG = {}: nothing to merge", k + 1, grid[cams[alp]].name);
+            continue;
+        }
         let (mesh, rep) = merge(&recs[alp].mesh, &recs[rfg].mesh, Some(&kp), Some(&gt.mesh), &opt).unwrap();
+        merged += 1;
         let s = rep.scores.unwrap();
         assert!(!mesh.triangles.is_empty());
         let (before, after) = (s.legs, s.repaired);
         eprintln!(
-            "f{:02} ALP {} RFG {}: foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm, ICP fitness {:.3} rmse {:.2} mm",
+            "f{:02} ALP {} RFG {}: foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %), feet agree: fitness {:.3} rmse {:.2} mm",
             k + 1,
             grid[cams[alp]].name,
             grid[cams[rfg]].name,
@@ -236,22 +241,27 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
             after.foot,
             before.subischial,
             after.subischial,
+            100.0 * (after.subischial / before.subischial - 1.0),
             rep.icp.fitness,
             rep.icp.inlier_rmse * 1e3
         );
         if before.foot > s.feet.foot {
             worse_feet += 1;
-            assert!(after.foot < before.foot, "keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot);
+            if after.foot >= before.foot {
+                failures.push(format!("keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot));
+            }
         }
-        assert!(
-            after.subischial <= 1.05 * before.subischial,
-            "keyframe {}: subischial {:.2} -> {:.2} mm",
-            k + 1,
-            before.subischial,
-            after.subischial
-        );
+        if after.subischial > 1.05 * before.subischial {
+            failures.push(format!(
+                "keyframe {}: subischial {:.2} -> {:.2} mm",
+                k + 1,
+                before.subischial,
+                after.subischial
+            ));
+        }
     }
-    assert!(worse_feet > 0, "no keyframe had ALP feet worse than RFG feet: the test tested nothing");
+    assert!(failures.is_empty(), "{failures:#?}");
+    assert!(worse_feet >= 3, "{worse_feet} of {merged} merged keyframes had ALP feet worse than RFG feet");
 }
 
 fn gaitstage(args: &[&str]) -> std::process::Output {

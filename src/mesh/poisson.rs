@@ -124,11 +124,26 @@ pub struct PoissonOptions {
     pub trim_radius_cells: f64,
     /// Trim the low-density parts.
     pub trim: bool,
+    /// Grids up to this depth are dense; finer ones are solved only in a
+    /// narrow band around the samples (values outside the band come from
+    /// the next coarser grid).
+    pub dense_depth: usize,
+    /// Half-width of the narrow band, in cells of its grid.
+    pub band_cells: usize,
 }
 
 impl Default for PoissonOptions {
     fn default() -> Self {
-        PoissonOptions { depth: 8, screening: 16.0, cg_iterations: 100, levels: 4, trim_radius_cells: 2.0, trim: true }
+        PoissonOptions {
+            depth: 8,
+            screening: 256.0,
+            cg_iterations: 100,
+            levels: 4,
+            trim_radius_cells: 2.0,
+            trim: true,
+            dense_depth: 7,
+            band_cells: 4,
+        }
     }
 }
 
@@ -192,7 +207,46 @@ struct Splat {
     w: [f64; 8],
 }
 
-/// Solves for chi on `g`, starting from `x0`.
+/// Regularisation of the Laplacian's diagonal.
+const EPS: f64 = 1e-8;
+
+/// Jacobi-preconditioned conjugate gradients on `apply(x) = rhs`, from `x`.
+fn cg(apply: &dyn Fn(&[f64], &mut [f64]), rhs: &[f64], diag: &[f64], mut x: Vec<f64>, iters: usize) -> Vec<f64> {
+    let n = rhs.len();
+    let dot = |a: &[f64], b: &[f64]| a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum::<f64>();
+    let mut r = vec![0.0; n];
+    apply(&x, &mut r);
+    r.par_iter_mut().zip(rhs.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+    let mut z: Vec<f64> = r.par_iter().zip(diag.par_iter()).map(|(ri, di)| ri / di).collect();
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let b_norm = dot(rhs, rhs).sqrt().max(1e-300);
+    let mut ap = vec![0.0; n];
+    let mut done = iters;
+    for it in 0..iters {
+        apply(&p, &mut ap);
+        let pap = dot(&p, &ap);
+        if pap <= 0.0 || !pap.is_finite() {
+            break;
+        }
+        let alpha = rz / pap;
+        x.par_iter_mut().zip(p.par_iter()).for_each(|(xi, pi)| *xi += alpha * pi);
+        r.par_iter_mut().zip(ap.par_iter()).for_each(|(ri, api)| *ri -= alpha * api);
+        if dot(&r, &r).sqrt() < 1e-7 * b_norm {
+            done = it + 1;
+            break;
+        }
+        z.par_iter_mut().zip(r.par_iter().zip(diag.par_iter())).for_each(|(zi, (ri, di))| *zi = ri / di);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        p.par_iter_mut().zip(z.par_iter()).for_each(|(pi, zi)| *pi = zi + beta * *pi);
+    }
+    tracing::debug!(unknowns = n, iterations = done, residual = dot(&r, &r).sqrt() / b_norm, "poisson cg");
+    x
+}
+
+/// Solves for chi on the dense grid `g`, starting from `x0`.
 fn solve(
     g: &Grid,
     points: &[Point3<f64>],
@@ -240,9 +294,8 @@ fn solve(
     }
     drop(v);
     let screen: Vec<f64> = area.iter().map(|a| opt.screening * a / (g.h * g.h)).collect();
-    let eps = 1e-8;
     // Diagonal.
-    let mut diag = vec![eps; n];
+    let mut diag = vec![EPS; n];
     diag.par_iter_mut().enumerate().for_each(|(a, dg)| {
         let i = a % nx;
         let j = (a / nx) % ny;
@@ -262,7 +315,7 @@ fn solve(
             let j = (a / nx) % ny;
             let k = a / (nx * ny);
             let ijk = [i, j, k];
-            let mut acc = eps * x[a];
+            let mut acc = EPS * x[a];
             for d in 0..3 {
                 if ijk[d] > 0 {
                     acc += x[a] - x[a - strides[d]];
@@ -280,35 +333,231 @@ fn solve(
             }
         }
     };
-    let dot = |a: &[f64], b: &[f64]| a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum::<f64>();
-    let mut x = x0.unwrap_or_else(|| vec![0.0; n]);
-    let mut r = vec![0.0; n];
-    apply(&x, &mut r);
-    r.par_iter_mut().zip(rhs.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
-    let mut z: Vec<f64> = r.par_iter().zip(diag.par_iter()).map(|(ri, di)| ri / di).collect();
-    let mut p = z.clone();
-    let mut rz = dot(&r, &z);
-    let b_norm = dot(&rhs, &rhs).sqrt().max(1e-300);
-    let mut ap = vec![0.0; n];
-    for _ in 0..iters {
-        apply(&p, &mut ap);
-        let pap = dot(&p, &ap);
-        if pap <= 0.0 || !pap.is_finite() {
-            break;
+    cg(&apply, &rhs, &diag, x0.unwrap_or_else(|| vec![0.0; n]), iters)
+}
+
+/// The active nodes of a narrow-band grid: a bit per node of the dense
+/// index space, with per-word ranks, so a node's position in the compact
+/// arrays is found in constant time.
+struct Band {
+    bits: Vec<u64>,
+    ranks: Vec<u32>,
+    /// Dense indices of the active nodes, ascending.
+    nodes: Vec<usize>,
+}
+
+impl Band {
+    /// Every node within `r` cells (Chebyshev) of a cell holding a sample.
+    fn new(g: &Grid, points: &[Point3<f64>], r: usize) -> Band {
+        let mut cells: Vec<usize> = points
+            .par_iter()
+            .map(|p| {
+                let (c, _) = g.weights(p);
+                g.idx(c[0], c[1], c[2])
+            })
+            .collect();
+        cells.par_sort_unstable();
+        cells.dedup();
+        let [nx, ny, nz] = g.n;
+        let mut bits = vec![0u64; g.len().div_ceil(64)];
+        for &c in &cells {
+            let (i, j, k) = (c % nx, (c / nx) % ny, c / (nx * ny));
+            for kk in k.saturating_sub(r)..=(k + 1 + r).min(nz - 1) {
+                for jj in j.saturating_sub(r)..=(j + 1 + r).min(ny - 1) {
+                    let row = g.idx(0, jj, kk);
+                    for ii in i.saturating_sub(r)..=(i + 1 + r).min(nx - 1) {
+                        let a = row + ii;
+                        bits[a / 64] |= 1 << (a % 64);
+                    }
+                }
+            }
         }
-        let alpha = rz / pap;
-        x.par_iter_mut().zip(p.par_iter()).for_each(|(xi, pi)| *xi += alpha * pi);
-        r.par_iter_mut().zip(ap.par_iter()).for_each(|(ri, api)| *ri -= alpha * api);
-        if dot(&r, &r).sqrt() < 1e-7 * b_norm {
-            break;
+        let mut ranks = Vec::with_capacity(bits.len());
+        let mut nodes = Vec::new();
+        for (w, &word) in bits.iter().enumerate() {
+            ranks.push(nodes.len() as u32);
+            let mut m = word;
+            while m != 0 {
+                nodes.push(w * 64 + m.trailing_zeros() as usize);
+                m &= m - 1;
+            }
         }
-        z.par_iter_mut().zip(r.par_iter().zip(diag.par_iter())).for_each(|(zi, (ri, di))| *zi = ri / di);
-        let rz_new = dot(&r, &z);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        p.par_iter_mut().zip(z.par_iter()).for_each(|(pi, zi)| *pi = zi + beta * *pi);
+        Band { bits, ranks, nodes }
     }
-    x
+
+    /// The compact index of dense node `a`, if active.
+    fn rank(&self, a: usize) -> Option<usize> {
+        let word = *self.bits.get(a / 64)?;
+        let b = a % 64;
+        if (word >> b) & 1 == 0 {
+            return None;
+        }
+        Some(self.ranks[a / 64] as usize + (word & ((1u64 << b) - 1)).count_ones() as usize)
+    }
+}
+
+/// The solution of one level: dense, or on a narrow band with the next
+/// coarser level outside it.
+enum Field {
+    Dense { g: Grid, x: Vec<f64> },
+    Band { g: Grid, band: Band, x: Vec<f64>, parent: Box<Field> },
+}
+
+impl Field {
+    fn grid(&self) -> &Grid {
+        match self {
+            Field::Dense { g, .. } | Field::Band { g, .. } => g,
+        }
+    }
+
+    /// chi at `p`: trilinear on the finest level whose cell around `p` is
+    /// entirely known.
+    fn value(&self, p: &Point3<f64>) -> f64 {
+        match self {
+            Field::Dense { g, x } => g.interpolate(x, p),
+            Field::Band { g, band, x, parent } => {
+                let (c, w) = g.weights(p);
+                let mut acc = 0.0;
+                for (b, wb) in w.iter().enumerate() {
+                    match band.rank(g.corner(c, b)) {
+                        Some(r) => acc += wb * x[r],
+                        None => return parent.value(p),
+                    }
+                }
+                acc
+            }
+        }
+    }
+
+    /// chi at the grid's node `a`, if this level holds it.
+    fn at(&self, a: usize) -> Option<f64> {
+        match self {
+            Field::Dense { x, .. } => x.get(a).copied(),
+            Field::Band { band, x, .. } => band.rank(a).map(|r| x[r]),
+        }
+    }
+}
+
+/// Solves for chi on the narrow band of `g`, with `parent` giving the
+/// values at the band's outer neighbours and the initial guess.
+#[allow(clippy::too_many_arguments)]
+fn solve_band(
+    g: &Grid,
+    band: &Band,
+    parent: &Field,
+    points: &[Point3<f64>],
+    normals: &[Vector3<f64>],
+    area: &[f64],
+    opt: &PoissonOptions,
+    iters: usize,
+) -> Vec<f64> {
+    const NONE: u32 = u32::MAX;
+    let m = band.nodes.len();
+    let [nx, ny, _] = g.n;
+    let strides = [1, nx, nx * ny];
+    let ijk_of = |a: usize| [a % nx, (a / nx) % ny, a / (nx * ny)];
+    // Per sample: the compact indices of its cell's corners (all in the band).
+    let splats: Vec<([u32; 8], [f64; 8])> = points
+        .par_iter()
+        .map(|p| {
+            let (c, w) = g.weights(p);
+            let r = std::array::from_fn(|b| band.rank(g.corner(c, b)).map_or(NONE, |r| r as u32));
+            (r, w)
+        })
+        .collect();
+    let mut v = vec![Vector3::<f64>::zeros(); m];
+    let h3 = g.h * g.h * g.h;
+    for (((r, w), nrm), a) in splats.iter().zip(normals).zip(area) {
+        for b in 0..8 {
+            if r[b] != NONE {
+                v[r[b] as usize] += nrm * (w[b] * a / h3);
+            }
+        }
+    }
+    // Neighbours: active (compact index) or known from the parent (summed).
+    let nb: Vec<([u32; 6], f64, f64)> = band
+        .nodes
+        .par_iter()
+        .map(|&a| {
+            let ijk = ijk_of(a);
+            let mut out = [NONE; 6];
+            let (mut deg, mut fixed) = (0.0, 0.0);
+            for d in 0..3 {
+                for (s, ok) in [(0, ijk[d] > 0), (1, ijk[d] + 1 < g.n[d])] {
+                    if !ok {
+                        continue;
+                    }
+                    let b = if s == 0 { a - strides[d] } else { a + strides[d] };
+                    deg += 1.0;
+                    match band.rank(b) {
+                        Some(r) => out[2 * d + s] = r as u32,
+                        None => {
+                            let q = ijk_of(b);
+                            fixed += parent.value(&g.node(q[0], q[1], q[2]));
+                        }
+                    }
+                }
+            }
+            (out, deg, fixed)
+        })
+        .collect();
+    // Right-hand side: the divergence term, plus the known neighbours.
+    let mut rhs: Vec<f64> = nb.iter().map(|n| n.2).collect();
+    for (ra, &a) in band.nodes.iter().enumerate() {
+        let ijk = ijk_of(a);
+        for d in 0..3 {
+            if ijk[d] + 1 < g.n[d] {
+                let vb = nb[ra].0[2 * d + 1];
+                let vbd = if vb == NONE { 0.0 } else { v[vb as usize][d] };
+                let ge = g.h * 0.5 * (v[ra][d] + vbd);
+                rhs[ra] -= ge;
+                if vb != NONE {
+                    rhs[vb as usize] += ge;
+                }
+            }
+            if ijk[d] > 0 && nb[ra].0[2 * d] == NONE {
+                rhs[ra] += g.h * 0.5 * v[ra][d];
+            }
+        }
+    }
+    drop(v);
+    let screen: Vec<f64> = area.iter().map(|a| opt.screening * a / (g.h * g.h)).collect();
+    let mut diag: Vec<f64> = nb.iter().map(|n| EPS + n.1).collect();
+    for ((r, w), sw) in splats.iter().zip(&screen) {
+        for b in 0..8 {
+            if r[b] != NONE {
+                diag[r[b] as usize] += sw * w[b] * w[b];
+            }
+        }
+    }
+    let apply = |x: &[f64], y: &mut [f64]| {
+        y.par_iter_mut().zip(nb.par_iter()).enumerate().with_min_len(4096).for_each(|(ra, (ya, (n, deg, _)))| {
+            let mut acc = (EPS + deg) * x[ra];
+            for &q in n {
+                if q != NONE {
+                    acc -= x[q as usize];
+                }
+            }
+            *ya = acc;
+        });
+        for ((r, w), sw) in splats.iter().zip(&screen) {
+            let val: f64 = (0..8).filter(|&b| r[b] != NONE).map(|b| w[b] * x[r[b] as usize]).sum();
+            for b in 0..8 {
+                if r[b] != NONE {
+                    y[r[b] as usize] += sw * w[b] * val;
+                }
+            }
+        }
+    };
+    let x0: Vec<f64> = band
+        .nodes
+        .par_iter()
+        .map(|&a| {
+            let q = ijk_of(a);
+            parent.value(&g.node(q[0], q[1], q[2]))
+        })
+        .collect();
+    cg(&apply, &rhs, &diag, x0, iters)
 }
 
 /// Reconstructs a surface from points and their outward normals.
@@ -363,28 +612,45 @@ pub fn reconstruct(
         })
         .collect();
     let area: Vec<f64> = spacing.iter().map(|r| std::f64::consts::PI * r * r / 8.0).collect();
-    // Cascade.
-    let mut prev: Option<(Grid, Vec<f64>)> = None;
+    // Cascade: dense grids up to `dense_depth`, narrow bands above.
+    let mut field: Option<Field> = None;
     let first = opt.depth + 1 - opt.levels;
     for d in first..=opt.depth {
+        let t0 = std::time::Instant::now();
         let g = grid_for(&lo, &hi, extent, d);
-        let x0 = prev.as_ref().map(|(pg, px)| {
-            (0..g.len())
-                .into_par_iter()
-                .map(|a| {
-                    let (i, j, k) = (a % g.n[0], (a / g.n[0]) % g.n[1], a / (g.n[0] * g.n[1]));
-                    pg.interpolate(px, &g.node(i, j, k))
-                })
-                .collect()
-        });
         let iters = opt.cg_iterations * 4usize.pow((opt.depth - d) as u32);
-        let x = solve(&g, points, &unit, &area, opt, x0, iters);
-        prev = Some((g, x));
+        field = Some(match field.take() {
+            Some(parent) if d > opt.dense_depth => {
+                let band = Band::new(&g, points, opt.band_cells);
+                let x = solve_band(&g, &band, &parent, points, &unit, &area, opt, iters);
+                tracing::debug!(
+                    depth = d,
+                    nodes = band.nodes.len(),
+                    secs = t0.elapsed().as_secs_f64(),
+                    "poisson band level"
+                );
+                Field::Band { g, band, x, parent: Box::new(parent) }
+            }
+            parent => {
+                let x0 = parent.map(|f| {
+                    (0..g.len())
+                        .into_par_iter()
+                        .map(|a| f.value(&g.node(a % g.n[0], (a / g.n[0]) % g.n[1], a / (g.n[0] * g.n[1]))))
+                        .collect()
+                });
+                let x = solve(&g, points, &unit, &area, opt, x0, iters);
+                tracing::debug!(depth = d, nodes = g.len(), secs = t0.elapsed().as_secs_f64(), "poisson dense level");
+                Field::Dense { g, x }
+            }
+        });
     }
-    let (g, chi) = prev.ok_or(PoissonError::NoSurface)?;
+    let field = field.ok_or(PoissonError::NoSurface)?;
+    let g = *field.grid();
     let wsum: f64 = area.iter().sum();
-    let iso = points.iter().zip(&area).map(|(p, a)| a * g.interpolate(&chi, p)).sum::<f64>() / wsum.max(1e-300);
-    let (verts, tris) = marching_tetrahedra(&g, &chi, iso);
+    let iso = points.iter().zip(&area).map(|(p, a)| a * field.value(p)).sum::<f64>() / wsum.max(1e-300);
+    let t0 = std::time::Instant::now();
+    let (verts, tris) = marching_tetrahedra(&field, iso);
+    tracing::debug!(triangles = tris.len(), secs = t0.elapsed().as_secs_f64(), "poisson surface");
     let keep: Vec<bool> = if opt.trim {
         let r = opt.trim_radius_cells * g.h;
         verts
@@ -410,73 +676,83 @@ pub fn reconstruct(
 const TETS: [[usize; 4]; 6] = [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
 
 /// The iso-surface `chi = iso` of the piecewise-linear interpolant on the
-/// grid's tetrahedra; triangles face increasing chi.
-fn marching_tetrahedra(g: &Grid, chi: &[f64], iso: f64) -> (Vec<Point3<f64>>, Vec<[u32; 3]>) {
+/// grid's tetrahedra (of the cells whose 8 corners the finest level
+/// holds); triangles face increasing chi.
+fn marching_tetrahedra(field: &Field, iso: f64) -> (Vec<Point3<f64>>, Vec<[u32; 3]>) {
+    let g = *field.grid();
+    let [nx, ny, nz] = g.n;
+    let pos = |a: usize| g.node(a % nx, (a / nx) % ny, a / (nx * ny));
+    // The crossed cells (by corner 0) and their corner values.
+    let crossed = |a: usize| -> Option<(usize, [f64; 8])> {
+        let c = [a % nx, (a / nx) % ny, a / (nx * ny)];
+        if c[0] + 1 >= nx || c[1] + 1 >= ny || c[2] + 1 >= nz {
+            return None;
+        }
+        let mut vals = [0.0; 8];
+        for (b, v) in vals.iter_mut().enumerate() {
+            *v = field.at(g.corner(c, b))?;
+        }
+        let up = vals.iter().filter(|&&v| v > iso).count();
+        (up != 0 && up != 8).then_some((a, vals))
+    };
+    let cells: Vec<(usize, [f64; 8])> = match field {
+        Field::Dense { .. } => (0..g.len()).into_par_iter().filter_map(crossed).collect(),
+        Field::Band { band, .. } => band.nodes.par_iter().filter_map(|&a| crossed(a)).collect(),
+    };
     let mut verts: Vec<Point3<f64>> = Vec::new();
     let mut tris: Vec<[u32; 3]> = Vec::new();
     let mut edge: HashMap<(usize, usize), u32> = HashMap::new();
-    let [nx, ny, nz] = g.n;
-    let pos = |a: usize| g.node(a % nx, (a / nx) % ny, a / (nx * ny));
-    for k in 0..nz - 1 {
-        for j in 0..ny - 1 {
-            for i in 0..nx - 1 {
-                let c = [i, j, k];
-                let idx: [usize; 8] = std::array::from_fn(|b| g.corner(c, b));
-                let above = idx.map(|a| chi[a] > iso);
-                if above.iter().all(|&x| x) || above.iter().all(|&x| !x) {
-                    continue;
+    for &(a0, vals) in &cells {
+        let c = [a0 % nx, (a0 / nx) % ny, a0 / (nx * ny)];
+        let idx: [usize; 8] = std::array::from_fn(|b| g.corner(c, b));
+        let chi_of = |a: usize| idx.iter().position(|&x| x == a).map_or(0.0, |q| vals[q]);
+        for t in TETS {
+            let nodes = t.map(|b| idx[b]);
+            let up: Vec<usize> = (0..4).filter(|&q| vals[t[q]] > iso).collect();
+            if up.is_empty() || up.len() == 4 {
+                continue;
+            }
+            let down: Vec<usize> = (0..4).filter(|&q| vals[t[q]] <= iso).collect();
+            let mut vert = |a: usize, b: usize| -> u32 {
+                let key = (a.min(b), a.max(b));
+                *edge.entry(key).or_insert_with(|| {
+                    let (lo, hi) = (key.0, key.1);
+                    let (vl, vh) = (chi_of(lo), chi_of(hi));
+                    let tt = if (vh - vl).abs() > 1e-300 { ((iso - vl) / (vh - vl)).clamp(0.0, 1.0) } else { 0.5 };
+                    verts.push(pos(lo) + (pos(hi) - pos(lo)) * tt);
+                    (verts.len() - 1) as u32
+                })
+            };
+            // Direction of increasing chi: from the centroid of the low
+            // corners to that of the high ones.
+            let cen = |s: &[usize]| s.iter().map(|&q| pos(nodes[q]).coords).sum::<Vector3<f64>>() / s.len() as f64;
+            let dir = cen(&up) - cen(&down);
+            let mut emit = |a: u32, b: u32, c: u32, verts: &Vec<Point3<f64>>| {
+                let (pa, pb, pc) = (verts[a as usize], verts[b as usize], verts[c as usize]);
+                if (pb - pa).cross(&(pc - pa)).dot(&dir) >= 0.0 {
+                    tris.push([a, b, c]);
+                } else {
+                    tris.push([a, c, b]);
                 }
-                for t in TETS {
-                    let nodes = t.map(|b| idx[b]);
-                    let up: Vec<usize> = (0..4).filter(|&q| chi[nodes[q]] > iso).collect();
-                    if up.is_empty() || up.len() == 4 {
-                        continue;
-                    }
-                    let down: Vec<usize> = (0..4).filter(|&q| chi[nodes[q]] <= iso).collect();
-                    let mut vert = |a: usize, b: usize| -> u32 {
-                        let key = (a.min(b), a.max(b));
-                        *edge.entry(key).or_insert_with(|| {
-                            let (lo, hi) = (key.0, key.1);
-                            let (vl, vh) = (chi[lo], chi[hi]);
-                            let tt =
-                                if (vh - vl).abs() > 1e-300 { ((iso - vl) / (vh - vl)).clamp(0.0, 1.0) } else { 0.5 };
-                            verts.push(pos(lo) + (pos(hi) - pos(lo)) * tt);
-                            (verts.len() - 1) as u32
-                        })
-                    };
-                    // Direction of increasing chi: from the centroid of the low
-                    // corners to that of the high ones.
-                    let cen =
-                        |s: &[usize]| s.iter().map(|&q| pos(nodes[q]).coords).sum::<Vector3<f64>>() / s.len() as f64;
-                    let dir = cen(&up) - cen(&down);
-                    let mut emit = |a: u32, b: u32, c: u32, verts: &Vec<Point3<f64>>| {
-                        let (pa, pb, pc) = (verts[a as usize], verts[b as usize], verts[c as usize]);
-                        if (pb - pa).cross(&(pc - pa)).dot(&dir) >= 0.0 {
-                            tris.push([a, b, c]);
-                        } else {
-                            tris.push([a, c, b]);
-                        }
-                    };
-                    let (odd, rest): (usize, Vec<usize>) = match (up.len(), down.len()) {
-                        (1, _) => (up[0], down.clone()),
-                        (3, _) => (down[0], up.clone()),
-                        _ => (usize::MAX, Vec::new()),
-                    };
-                    if odd != usize::MAX {
-                        let a = vert(nodes[odd], nodes[rest[0]]);
-                        let b = vert(nodes[odd], nodes[rest[1]]);
-                        let c = vert(nodes[odd], nodes[rest[2]]);
-                        emit(a, b, c, &verts);
-                    } else {
-                        // Two up (u0, u1), two down (d0, d1): the quad u0d0, u0d1, u1d1, u1d0.
-                        let q0 = vert(nodes[up[0]], nodes[down[0]]);
-                        let q1 = vert(nodes[up[0]], nodes[down[1]]);
-                        let q2 = vert(nodes[up[1]], nodes[down[1]]);
-                        let q3 = vert(nodes[up[1]], nodes[down[0]]);
-                        emit(q0, q1, q2, &verts);
-                        emit(q0, q2, q3, &verts);
-                    }
-                }
+            };
+            let (odd, rest): (usize, Vec<usize>) = match (up.len(), down.len()) {
+                (1, _) => (up[0], down.clone()),
+                (3, _) => (down[0], up.clone()),
+                _ => (usize::MAX, Vec::new()),
+            };
+            if odd != usize::MAX {
+                let a = vert(nodes[odd], nodes[rest[0]]);
+                let b = vert(nodes[odd], nodes[rest[1]]);
+                let c = vert(nodes[odd], nodes[rest[2]]);
+                emit(a, b, c, &verts);
+            } else {
+                // Two up (u0, u1), two down (d0, d1): the quad u0d0, u0d1, u1d1, u1d0.
+                let q0 = vert(nodes[up[0]], nodes[down[0]]);
+                let q1 = vert(nodes[up[0]], nodes[down[1]]);
+                let q2 = vert(nodes[up[1]], nodes[down[1]]);
+                let q3 = vert(nodes[up[1]], nodes[down[0]]);
+                emit(q0, q1, q2, &verts);
+                emit(q0, q2, q3, &verts);
             }
         }
     }

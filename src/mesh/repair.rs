@@ -113,6 +113,10 @@ pub enum RepairError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum AlignOn {
+    /// No registration: the meshes share a frame (world-frame
+    /// reconstructions, as the synthetic model's). ICP only evaluates the
+    /// agreement of the feet as given (fitness and RMSE of the identity).
+    None,
     /// The foot region (issue 8's choice): right when the ALP feet are in
     /// the right place and only their surface is broken.
     Foot,
@@ -132,15 +136,19 @@ pub struct RepairOptions {
     pub icp_distances: Vec<f64>,
     /// Poisson options.
     pub poisson: PoissonOptions,
+    /// Vertices of the Poisson surface within this many of its cells of the
+    /// kept input surface are projected onto it (0: none).
+    pub snap_cells: f64,
 }
 
 impl Default for RepairOptions {
     fn default() -> Self {
         RepairOptions {
-            align: AlignOn::Body,
+            align: AlignOn::None,
             icp: IcpOptions { method: IcpMethod::PointToPlane, max_iterations: 50, ..IcpOptions::default() },
             icp_distances: vec![0.03, 0.015, 0.0075],
             poisson: PoissonOptions::default(),
+            snap_cells: 3.0,
         }
     }
 }
@@ -354,23 +362,37 @@ pub fn merge(
             return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
         }
     }
-    let reg = icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &opt.icp_distances, &opt.icp)?;
+    let reg = match opt.align {
+        AlignOn::None => {
+            let finest = opt.icp_distances.last().copied().unwrap_or(opt.icp.max_correspondence_distance);
+            let eval = IcpOptions { max_iterations: 0, ..opt.icp };
+            icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &[finest], &eval)?
+        }
+        AlignOn::Foot | AlignOn::Body => {
+            icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &opt.icp_distances, &opt.icp)?
+        }
+    };
     let iso = reg.isometry();
     // 2-3. Cut and join.
     let mut pts = Vec::new();
     let mut nrm = Vec::new();
+    // Where each input vertex went in `pts` (u32::MAX: not kept).
+    let mut legs_at = vec![u32::MAX; legs.vertices.len()];
+    let mut feet_at = vec![u32::MAX; feet.vertices.len()];
     // The ALP loses its feet with a wider margin: its feet may lie a few cm
     // off (a fragment left beside the RFG feet would become a blob).
-    for (p, n) in legs.vertices.iter().zip(&legs_n) {
+    for (i, (p, n)) in legs.vertices.iter().zip(&legs_n).enumerate() {
         if !cut.below_within(p, ALP_MARGIN) && n.norm_squared() > 0.5 {
+            legs_at[i] = pts.len() as u32;
             pts.push(*p);
             nrm.push(*n);
         }
     }
     let n_legs = pts.len();
-    for (p, n) in feet.vertices.iter().zip(&feet_n) {
+    for (i, (p, n)) in feet.vertices.iter().zip(&feet_n).enumerate() {
         let q = iso * p;
         if cut.below(&q) && n.norm_squared() > 0.5 {
+            feet_at[i] = pts.len() as u32;
             pts.push(q);
             nrm.push(iso.rotation * n);
         }
@@ -382,7 +404,22 @@ pub fn merge(
     if n_feet == 0 {
         return Err(RepairError::EmptyCut { which: "feet", side: "below" });
     }
-    let mesh = reconstruct(&pts, &nrm, &opt.poisson)?;
+    // The kept input surface: the triangles whose vertices were all kept.
+    let support: Vec<[u32; 3]> = [(legs, &legs_at), (feet, &feet_at)]
+        .into_iter()
+        .flat_map(|(m, at)| {
+            m.triangles.iter().filter_map(move |t| {
+                let u = t.map(|i| at.get(i as usize).copied().unwrap_or(u32::MAX));
+                u.iter().all(|&i| i != u32::MAX).then_some(u)
+            })
+        })
+        .collect();
+    let mut mesh = reconstruct(&pts, &nrm, &opt.poisson)?;
+    if opt.snap_cells > 0.0 {
+        let (lo, hi) = pts.iter().fold((pts[0], pts[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        let cell = 1.1 * (hi - lo).max() / 2f64.powi(opt.poisson.depth as i32);
+        snap(&mut mesh, &pts, &support, opt.snap_cells * cell);
+    }
     // 4. Score.
     let scores = match reference {
         None => None,
@@ -409,6 +446,80 @@ pub fn merge(
         scores,
     };
     Ok((mesh, report))
+}
+
+/// Projects each vertex of `mesh` within `max_dist` of the surface
+/// (`points`, `triangles`) onto its closest point there; resets the normals.
+pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max_dist: f64) {
+    use rayon::prelude::*;
+    if triangles.is_empty() || points.is_empty() {
+        return;
+    }
+    let mut incident: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
+    for (ti, t) in triangles.iter().enumerate() {
+        for &v in t {
+            if let Some(l) = incident.get_mut(v as usize) {
+                l.push(ti as u32);
+            }
+        }
+    }
+    let cloud = super::icp::Cloud::new(points);
+    mesh.vertices.par_iter_mut().for_each(|v| {
+        let mut best: Option<(f64, Point3<f64>)> = None;
+        for i in cloud.knn(v, 8) {
+            for &ti in &incident[i] {
+                let [a, b, c] = triangles[ti as usize].map(|k| points[k as usize]);
+                let q = closest_on_triangle(v, &a, &b, &c);
+                let d = (q - *v).norm();
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, q));
+                }
+            }
+        }
+        if let Some((d, q)) = best
+            && d <= max_dist
+        {
+            *v = q;
+        }
+    });
+    mesh.normals = Some(mesh.vertex_normals());
+}
+
+/// The closest point to `p` on the triangle `a b c` (Ericson, Real-Time
+/// Collision Detection, 5.1.5).
+pub fn closest_on_triangle(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> Point3<f64> {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return *a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return *b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return *c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = va + vb + vc;
+    if denom.abs() < 1e-300 {
+        return *a;
+    }
+    a + ab * (vb / denom) + ac * (vc / denom)
 }
 
 /// Reads one frame's keypoints from a keypoint CSV (`frame,time_s,name,x,y,z`,
