@@ -10,11 +10,17 @@
 //! Laplacian plus the screening term, symmetric positive definite) are
 //! solved by Jacobi-preconditioned conjugate gradients, cascadic: coarse
 //! grids first, each solution interpolated as the start of the next finer
-//! one. The iso-value is the area-weighted mean of chi at the samples. The
-//! surface is extracted by marching tetrahedra on the Freudenthal (Kuhn)
-//! decomposition of the cells, with one vertex per crossed grid edge, so a
-//! closed level set gives a closed, edge-manifold mesh; each triangle is
-//! oriented along the gradient of chi (outwards).
+//! one. Grids up to `dense_depth` are dense; finer ones are narrow bands:
+//! only the nodes within `band_cells` cells of a cell holding a sample are
+//! unknowns, and the band's outer neighbours take the coarser level's values
+//! (Dirichlet). Far from the samples chi is flat, so the band loses nothing
+//! measurable (same scores to 0.01 mm on the actor at depth 8) and the finest
+//! level has 0.34 M unknowns instead of 2.6 M. The iso-value is the
+//! area-weighted mean of chi at the samples. The surface is extracted by
+//! marching tetrahedra on the Freudenthal (Kuhn) decomposition of the
+//! crossed cells of the finest level, with one vertex per crossed grid edge,
+//! so a closed level set inside the band gives a closed, edge-manifold mesh;
+//! each triangle is oriented along the gradient of chi (outwards).
 //!
 //! Why hand-written: the `poisson_reconstruction` crate (0.4, the maintained
 //! Rust implementation) was measured here first: 2000 points on a 1 m
@@ -23,16 +29,12 @@
 //! registry we can use. `bench_repair` compares this implementation with
 //! Kazhdan's, as shipped in Open3D, on the same input (time and C2C).
 //!
-//! Screening 16 (Kazhdan's default is 4 in his weighting): measured on the
-//! merge of keyframe 1 of the synthetic model at depth 8, the subischial
-//! score of the repaired mesh was 15.97 mm at screening 4 and 15.55 mm at 16
-//! (input 15.04 mm; depth 9: 15.37 mm at four times the time).
-//!
-//! Measured by `bench_repair` (release, this 2-core machine, the actor's
-//! 31,568 vertices, depth 8): 12.7 s and a mean C2C HF of 2.72 mm (p95
-//! 16.1 mm) to the true surface, where Open3D 0.20 takes 2.2 s for 2.41 mm
-//! (p95 12.0 mm). Kazhdan's adaptive octree and multigrid are faster and a
-//! little closer; this dense grid is the price of a small, checkable solver.
+//! Screening 256 (Kazhdan's default is 4 in his weighting): the inputs
+//! here are dense, so the surface should interpolate them. Measured on the
+//! synthetic model's reconstructions (depth 8): Poisson alone on the ALP of
+//! keyframe 5 raised its subischial score 13.88 -> 14.91 mm at screening 16,
+//! -> 14.17 mm at 256; the foot score of the merge of keyframe 9 was 9.12 mm
+//! at 16, 9.07 at 64, 8.89 at 256.
 //!
 //! Depth: a sensible depth makes a cell about the sample spacing or a bit
 //! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory

@@ -2,16 +2,12 @@
 //! positioning (ALP) joined with the feet of the mesh with robust foot
 //! geometry (RFG).
 //!
-//! 1. Align: the RFG mesh's vertices are registered to the ALP mesh's
-//!    (all of them, or those of the foot region: [`AlignOn`]) by
-//!    point-to-plane ICP ([`super::icp`]),
-//!    coarse to fine over [`RepairOptions::icp_distances`] (3, 1.5, 0.75 cm),
-//!    starting from the identity: the meshes are in the world frame already,
-//!    and ICP corrects what is left. Wide distances let two differently
-//!    distorted meshes slide: measured on keyframe 9 (ALP a180_h0.2, RFG
-//!    a225_h0.6) a schedule from 8 cm moved the RFG feet so far that the
-//!    foot score went 9.00 -> 15.24 mm. The foot region is the metric's ([`RegionFilter`], from
-//!    the keypoints).
+//! 1. Align ([`AlignOn`], default none): the RFG mesh's vertices are
+//!    registered to the ALP mesh's (those of the foot region, or all) by
+//!    point-to-plane ICP ([`super::icp`]), coarse to fine over
+//!    [`RepairOptions::icp_distances`] (3, 1.5, 0.75 cm), from the identity.
+//!    Without registration ICP only evaluates how well the feet agree as
+//!    given (fitness and inlier RMSE of the identity at 0.75 cm).
 //! 2. Cut: per foot, a plane across the shank axis (ankle -> knee) at the
 //!    foot height above the ankle centre: `foot_top` of the foot region, 6 cm
 //!    for a 20 cm foot, scaled with the heel-toe length. A point is on the
@@ -22,7 +18,16 @@
 //! 3. Join: the ALP vertices above the cut and the aligned RFG vertices below
 //!    it, each with its mesh's (area-weighted, outward) vertex normal, are
 //!    reconstructed by screened Poisson ([`super::poisson`]), trimmed where
-//!    the sample density is low.
+//!    the sample density is low. Then every vertex of the Poisson surface
+//!    within [`RepairOptions::snap_cells`] cells (3) of the kept input
+//!    surface (the input triangles whose vertices were all kept) is moved to
+//!    its closest point there ([`snap`]): the legs stay the ALP's and the feet
+//!    the RFG's as reconstructed, and only the join, away from both, is
+//!    Poisson's. Measured: Poisson alone cost up to 7 % of the subischial
+//!    score (smoothing and bridges between touching parts) and 0.5-1.2 mm of
+//!    the foot score, more than the ALP-RFG foot difference of several
+//!    keyframes (0.1-0.5 mm); with the projection every merge of the test
+//!    passes (1.5 cells: keyframe 27 still 8.26 -> 8.30 mm).
 //! 4. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface
@@ -30,15 +35,24 @@
 //!    and the Poisson mesh's even grid differently).
 //!
 //! Registration region ([`AlignOn`]): issue 8 aligns on the foot region,
-//! which assumes the ALP feet are in the right place with a broken surface.
-//! On the synthetic model the ALP feet are misplaced (rigid part offsets and
-//! flattened depth), and aligning the good RFG feet onto them carries the
-//! misplacement over: measured on keyframe 1 (ALP a270_h0.2, RFG a270_h0.6),
-//! the foot score went 10.33 -> 10.89 mm aligned on the feet but 10.33 ->
-//! 9.54 mm aligned on the body. So the default is [`AlignOn::Body`]; `Foot` is
-//! kept for real reconstructions whose feet are placed right.
+//! which assumes the ALP feet are in the right place with a broken surface
+//! and that the meshes come in different frames. The synthetic model's
+//! reconstructions share the world frame and their ALP feet are misplaced
+//! (rigid part offsets, grazing views of the sole), so any registration
+//! onto the ALP moves the good RFG feet towards its errors. Measured on the
+//! merged RFG feet before Poisson (foot score, mm; identity / body / foot
+//! region): keyframe 1 8.62 / 9.42 / 11.64, 5 6.73 / 7.85 / 15.22, 9 8.31 /
+//! 15.84 / 12.34, 17 6.61 / 7.09 / 7.09. On keyframe 9 the body ICP found a
+//! 15.4 degree yaw and 44 mm: the two meshes are flattened along different
+//! view rays (a180, a225), and a rigid fit absorbs that anisotropy as a
+//! rotation that swings the feet (the cause of that keyframe's 9.00 ->
+//! 15.76 mm). A per-leg registration on the lower shank is degenerate
+//! (a near-cylinder: 50 degree rotations) and its centroid version moved
+//! the feet by the ALP-RFG shank offsets (17 mm; 8.31 -> 10.39 mm). So the
+//! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
+//! different frames (a real ARA's normalised outputs).
 //!
-//! The merge report is JSON with `version: 1` (see [`MergeReport`]).
+//! The merge report is JSON with `version: 2` (2: `align` may be `none`) (see [`MergeReport`]).
 //!
 //! ```no_run
 //! use gaitrig::mesh::{io::read_mesh, repair::{merge, RepairOptions}};
@@ -178,7 +192,7 @@ pub struct ScoreComparison {
 /// What [`merge`] did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MergeReport {
-    /// Format version (1).
+    /// Format version (2).
     pub version: u32,
     /// The registration region.
     pub align: AlignOn,
@@ -434,7 +448,7 @@ pub fn merge(
         }
     };
     let report = MergeReport {
-        version: 1,
+        version: 2,
         align: opt.align,
         icp_points: [tgt.len(), src.len()],
         icp: reg,

@@ -1,10 +1,10 @@
-//! `gaitstage merge --legs ALP.ply --feet RFG.ply [--reference GT.ply] [--keypoints FILE [--frame N]] --out merged.ply [--json]`,
+//! `gaitstage merge --legs ALP.ply --feet RFG.ply [--reference GT.ply] [--keypoints FILE [--frame N]] [--align none|foot|body] --out merged.ply [--json]`,
 //! and `gaitstage repair --sim-dir DIR`: mesh repair (paper, II-F).
 
 use anyhow::Context;
 use gaitrig::mesh::io::{read_mesh, write_ply_with_comments};
 use gaitrig::mesh::poisson::PoissonOptions;
-use gaitrig::mesh::repair::{RepairError, RepairOptions, merge, read_keypoints};
+use gaitrig::mesh::repair::{AlignOn, RepairError, RepairOptions, merge, read_keypoints};
 use gaitrig::sim::repair::{RepairCells, SimRepairOptions, run as repair_run};
 use std::path::PathBuf;
 
@@ -33,6 +33,10 @@ pub struct Args {
     /// Poisson depth (2^depth cells along the longest side).
     #[arg(long, default_value_t = 8)]
     depth: usize,
+    /// Registration of the feet mesh to the legs mesh: none (the meshes share
+    /// a frame), foot (ICP on the foot region) or body (ICP on all vertices).
+    #[arg(long, default_value = "none")]
+    align: String,
     /// Print the JSON report.
     #[arg(long)]
     json: bool,
@@ -43,7 +47,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let feet = read_mesh(&a.feet)?;
     let reference = a.reference.as_ref().map(|p| read_mesh(p)).transpose()?;
     let kp = a.keypoints.as_ref().map(|p| read_keypoints(p, a.frame)).transpose()?;
+    let align = match a.align.as_str() {
+        "none" => AlignOn::None,
+        "foot" => AlignOn::Foot,
+        "body" => AlignOn::Body,
+        other => anyhow::bail!("--align must be none, foot or body, not {other:?}"),
+    };
     let opt = RepairOptions {
+        align,
         poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
         ..RepairOptions::default()
     };
