@@ -2,16 +2,12 @@
 //! positioning (ALP) joined with the feet of the mesh with robust foot
 //! geometry (RFG).
 //!
-//! 1. Align: the RFG mesh's vertices are registered to the ALP mesh's
-//!    (all of them, or those of the foot region: [`AlignOn`]) by
-//!    point-to-plane ICP ([`super::icp`]),
-//!    coarse to fine over [`RepairOptions::icp_distances`] (3, 1.5, 0.75 cm),
-//!    starting from the identity: the meshes are in the world frame already,
-//!    and ICP corrects what is left. Wide distances let two differently
-//!    distorted meshes slide: measured on keyframe 9 (ALP a180_h0.2, RFG
-//!    a225_h0.6) a schedule from 8 cm moved the RFG feet so far that the
-//!    foot score went 9.00 -> 15.24 mm. The foot region is the metric's ([`RegionFilter`], from
-//!    the keypoints).
+//! 1. Align ([`AlignOn`], default none): the RFG mesh's vertices are
+//!    registered to the ALP mesh's (those of the foot region, or all) by
+//!    point-to-plane ICP ([`super::icp`]), coarse to fine over
+//!    [`RepairOptions::icp_distances`] (3, 1.5, 0.75 cm), from the identity.
+//!    Without registration ICP only evaluates how well the feet agree as
+//!    given (fitness and inlier RMSE of the identity at 0.75 cm).
 //! 2. Cut: per foot, a plane across the shank axis (ankle -> knee) at the
 //!    foot height above the ankle centre: `foot_top` of the foot region, 6 cm
 //!    for a 20 cm foot, scaled with the heel-toe length. A point is on the
@@ -22,7 +18,16 @@
 //! 3. Join: the ALP vertices above the cut and the aligned RFG vertices below
 //!    it, each with its mesh's (area-weighted, outward) vertex normal, are
 //!    reconstructed by screened Poisson ([`super::poisson`]), trimmed where
-//!    the sample density is low.
+//!    the sample density is low. Then every vertex of the Poisson surface
+//!    within [`RepairOptions::snap_cells`] cells (3) of the kept input
+//!    surface (the input triangles whose vertices were all kept) is moved to
+//!    its closest point there ([`snap`]): the legs stay the ALP's and the feet
+//!    the RFG's as reconstructed, and only the join, away from both, is
+//!    Poisson's. Measured: Poisson alone cost up to 7 % of the subischial
+//!    score (smoothing and bridges between touching parts) and 0.5-1.2 mm of
+//!    the foot score, more than the ALP-RFG foot difference of several
+//!    keyframes (0.1-0.5 mm); with the projection every merge of the test
+//!    passes (1.5 cells: keyframe 27 still 8.26 -> 8.30 mm).
 //! 4. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface
@@ -30,15 +35,24 @@
 //!    and the Poisson mesh's even grid differently).
 //!
 //! Registration region ([`AlignOn`]): issue 8 aligns on the foot region,
-//! which assumes the ALP feet are in the right place with a broken surface.
-//! On the synthetic model the ALP feet are misplaced (rigid part offsets and
-//! flattened depth), and aligning the good RFG feet onto them carries the
-//! misplacement over: measured on keyframe 1 (ALP a270_h0.2, RFG a270_h0.6),
-//! the foot score went 10.33 -> 10.89 mm aligned on the feet but 10.33 ->
-//! 9.54 mm aligned on the body. So the default is [`AlignOn::Body`]; `Foot` is
-//! kept for real reconstructions whose feet are placed right.
+//! which assumes the ALP feet are in the right place with a broken surface
+//! and that the meshes come in different frames. The synthetic model's
+//! reconstructions share the world frame and their ALP feet are misplaced
+//! (rigid part offsets, grazing views of the sole), so any registration
+//! onto the ALP moves the good RFG feet towards its errors. Measured on the
+//! merged RFG feet before Poisson (foot score, mm; identity / body / foot
+//! region): keyframe 1 8.62 / 9.42 / 11.64, 5 6.73 / 7.85 / 15.22, 9 8.31 /
+//! 15.84 / 12.34, 17 6.61 / 7.09 / 7.09. On keyframe 9 the body ICP found a
+//! 15.4 degree yaw and 44 mm: the two meshes are flattened along different
+//! view rays (a180, a225), and a rigid fit absorbs that anisotropy as a
+//! rotation that swings the feet (the cause of that keyframe's 9.00 ->
+//! 15.76 mm). A per-leg registration on the lower shank is degenerate
+//! (a near-cylinder: 50 degree rotations) and its centroid version moved
+//! the feet by the ALP-RFG shank offsets (17 mm; 8.31 -> 10.39 mm). So the
+//! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
+//! different frames (a real ARA's normalised outputs).
 //!
-//! The merge report is JSON with `version: 1` (see [`MergeReport`]).
+//! The merge report is JSON with `version: 2` (2: `align` may be `none`) (see [`MergeReport`]).
 //!
 //! ```no_run
 //! use gaitrig::mesh::{io::read_mesh, repair::{merge, RepairOptions}};
@@ -113,6 +127,10 @@ pub enum RepairError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum AlignOn {
+    /// No registration: the meshes share a frame (world-frame
+    /// reconstructions, as the synthetic model's). ICP only evaluates the
+    /// agreement of the feet as given (fitness and RMSE of the identity).
+    None,
     /// The foot region (issue 8's choice): right when the ALP feet are in
     /// the right place and only their surface is broken.
     Foot,
@@ -132,15 +150,19 @@ pub struct RepairOptions {
     pub icp_distances: Vec<f64>,
     /// Poisson options.
     pub poisson: PoissonOptions,
+    /// Vertices of the Poisson surface within this many of its cells of the
+    /// kept input surface are projected onto it (0: none).
+    pub snap_cells: f64,
 }
 
 impl Default for RepairOptions {
     fn default() -> Self {
         RepairOptions {
-            align: AlignOn::Body,
+            align: AlignOn::None,
             icp: IcpOptions { method: IcpMethod::PointToPlane, max_iterations: 50, ..IcpOptions::default() },
             icp_distances: vec![0.03, 0.015, 0.0075],
             poisson: PoissonOptions::default(),
+            snap_cells: 3.0,
         }
     }
 }
@@ -170,7 +192,7 @@ pub struct ScoreComparison {
 /// What [`merge`] did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MergeReport {
-    /// Format version (1).
+    /// Format version (2).
     pub version: u32,
     /// The registration region.
     pub align: AlignOn,
@@ -354,23 +376,37 @@ pub fn merge(
             return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
         }
     }
-    let reg = icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &opt.icp_distances, &opt.icp)?;
+    let reg = match opt.align {
+        AlignOn::None => {
+            let finest = opt.icp_distances.last().copied().unwrap_or(opt.icp.max_correspondence_distance);
+            let eval = IcpOptions { max_iterations: 0, ..opt.icp };
+            icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &[finest], &eval)?
+        }
+        AlignOn::Foot | AlignOn::Body => {
+            icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &opt.icp_distances, &opt.icp)?
+        }
+    };
     let iso = reg.isometry();
     // 2-3. Cut and join.
     let mut pts = Vec::new();
     let mut nrm = Vec::new();
+    // Where each input vertex went in `pts` (u32::MAX: not kept).
+    let mut legs_at = vec![u32::MAX; legs.vertices.len()];
+    let mut feet_at = vec![u32::MAX; feet.vertices.len()];
     // The ALP loses its feet with a wider margin: its feet may lie a few cm
     // off (a fragment left beside the RFG feet would become a blob).
-    for (p, n) in legs.vertices.iter().zip(&legs_n) {
+    for (i, (p, n)) in legs.vertices.iter().zip(&legs_n).enumerate() {
         if !cut.below_within(p, ALP_MARGIN) && n.norm_squared() > 0.5 {
+            legs_at[i] = pts.len() as u32;
             pts.push(*p);
             nrm.push(*n);
         }
     }
     let n_legs = pts.len();
-    for (p, n) in feet.vertices.iter().zip(&feet_n) {
+    for (i, (p, n)) in feet.vertices.iter().zip(&feet_n).enumerate() {
         let q = iso * p;
         if cut.below(&q) && n.norm_squared() > 0.5 {
+            feet_at[i] = pts.len() as u32;
             pts.push(q);
             nrm.push(iso.rotation * n);
         }
@@ -382,7 +418,22 @@ pub fn merge(
     if n_feet == 0 {
         return Err(RepairError::EmptyCut { which: "feet", side: "below" });
     }
-    let mesh = reconstruct(&pts, &nrm, &opt.poisson)?;
+    // The kept input surface: the triangles whose vertices were all kept.
+    let support: Vec<[u32; 3]> = [(legs, &legs_at), (feet, &feet_at)]
+        .into_iter()
+        .flat_map(|(m, at)| {
+            m.triangles.iter().filter_map(move |t| {
+                let u = t.map(|i| at.get(i as usize).copied().unwrap_or(u32::MAX));
+                u.iter().all(|&i| i != u32::MAX).then_some(u)
+            })
+        })
+        .collect();
+    let mut mesh = reconstruct(&pts, &nrm, &opt.poisson)?;
+    if opt.snap_cells > 0.0 {
+        let (lo, hi) = pts.iter().fold((pts[0], pts[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        let cell = 1.1 * (hi - lo).max() / 2f64.powi(opt.poisson.depth as i32);
+        snap(&mut mesh, &pts, &support, opt.snap_cells * cell);
+    }
     // 4. Score.
     let scores = match reference {
         None => None,
@@ -397,7 +448,7 @@ pub fn merge(
         }
     };
     let report = MergeReport {
-        version: 1,
+        version: 2,
         align: opt.align,
         icp_points: [tgt.len(), src.len()],
         icp: reg,
@@ -409,6 +460,80 @@ pub fn merge(
         scores,
     };
     Ok((mesh, report))
+}
+
+/// Projects each vertex of `mesh` within `max_dist` of the surface
+/// (`points`, `triangles`) onto its closest point there; resets the normals.
+pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max_dist: f64) {
+    use rayon::prelude::*;
+    if triangles.is_empty() || points.is_empty() {
+        return;
+    }
+    let mut incident: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
+    for (ti, t) in triangles.iter().enumerate() {
+        for &v in t {
+            if let Some(l) = incident.get_mut(v as usize) {
+                l.push(ti as u32);
+            }
+        }
+    }
+    let cloud = super::icp::Cloud::new(points);
+    mesh.vertices.par_iter_mut().for_each(|v| {
+        let mut best: Option<(f64, Point3<f64>)> = None;
+        for i in cloud.knn(v, 8) {
+            for &ti in &incident[i] {
+                let [a, b, c] = triangles[ti as usize].map(|k| points[k as usize]);
+                let q = closest_on_triangle(v, &a, &b, &c);
+                let d = (q - *v).norm();
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, q));
+                }
+            }
+        }
+        if let Some((d, q)) = best
+            && d <= max_dist
+        {
+            *v = q;
+        }
+    });
+    mesh.normals = Some(mesh.vertex_normals());
+}
+
+/// The closest point to `p` on the triangle `a b c` (Ericson, Real-Time
+/// Collision Detection, 5.1.5).
+pub fn closest_on_triangle(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> Point3<f64> {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return *a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return *b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return *c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = va + vb + vc;
+    if denom.abs() < 1e-300 {
+        return *a;
+    }
+    a + ab * (vb / denom) + ac * (vc / denom)
 }
 
 /// Reads one frame's keypoints from a keypoint CSV (`frame,time_s,name,x,y,z`,
