@@ -154,7 +154,10 @@ impl JpegDecoder {
         let mut strides = [0i32; 3];
         for (i, p) in planes.iter_mut().enumerate().take(n) {
             strides[i] = p.stride as i32;
-            ptrs[i] = p.image_mut().as_mut_ptr();
+            let Some(img) = p.image_mut() else {
+                return Err(UndistortError::Unsupported { what: "a row ring as a whole-frame decode target".into() });
+            };
+            ptrs[i] = img.as_mut_ptr();
         }
         // SAFETY: each plane pointer addresses at least `stride * (height + PAD_BOTTOM)`
         // bytes and TurboJPEG writes at most the plane width rounded up to the

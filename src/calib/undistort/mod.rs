@@ -2,11 +2,16 @@
 //! through the camera's undistortion map straight into an output buffer (a
 //! loaned shared-memory sample on `<prefix>/cam/<id>/image`).
 //!
-//! Pipeline per frame ([`Undistorter::process`]): libjpeg-turbo decodes the
-//! JPEG into per-camera preallocated source planes ([`jpeg`]); each plane is
-//! remapped with bilinear interpolation ([`remap`]) through a coarse map
-//! ([`map`]) evaluated on the fly, into the output buffer, laid out as
-//! described by [`image::ImageHeader`]. The maps are built once per camera
+//! Pipeline per frame ([`Undistorter::process`]), fused ([`fused`]):
+//! libjpeg-turbo decodes the JPEG one iMCU row at a time ([`rawjpeg`]) into
+//! small per-plane row rings ([`ring`]), and each output row is remapped with
+//! bilinear interpolation ([`remap`]) through a coarse map ([`map`])
+//! evaluated on the fly, into the output buffer (laid out as described by
+//! [`image::ImageHeader`]), as soon as its source rows are in. Should that
+//! path fail on a frame, the frame goes the unfused way
+//! ([`Undistorter::process_unfused`]: TurboJPEG decodes the whole frame into
+//! preallocated planes ([`jpeg`]), then each plane is remapped), with the
+//! same output bit for bit, and [`Undistorter::fused_fallbacks`] counts it. The maps are built once per camera
 //! from its calibration and a chosen `alpha` (OpenCV's
 //! `getOptimalNewCameraMatrix`: 0 = only valid pixels, 1 = all source pixels).
 //! [`pool`] runs it on worker threads behind a [`crate::daemon::tap::FrameTap`].
@@ -22,11 +27,14 @@
 //! ```
 
 pub mod daemon;
+pub mod fused;
 pub mod image;
 pub mod jpeg;
 pub mod map;
 pub mod pool;
+pub mod rawjpeg;
 pub mod remap;
+pub mod ring;
 pub mod shm;
 
 use std::collections::HashMap;
@@ -34,9 +42,11 @@ use std::collections::HashMap;
 use nalgebra::Matrix3;
 
 use crate::calib::model::{Distortion, Intrinsics};
+use fused::FusedPlan;
 use image::PlaneDesc;
 use jpeg::{JpegDecoder, JpegInfo, Subsampling};
 use map::{PlaneGeometry, PlaneMap};
+use rawjpeg::RawDecoder;
 use remap::{SrcPlane, remap_plane, remap_plane_pair};
 
 /// Largest interpolation error of the coarse maps, px (the 1/32 px
@@ -116,6 +126,8 @@ struct Prepared {
     srcs: Vec<SrcPlane>,
     /// Planes 1 and 2 have the same map (remapped in one pass).
     chroma_pair: bool,
+    /// Rings and schedule of the fused path (built on its first frame).
+    fused: Option<FusedPlan>,
 }
 
 /// One camera's undistortion: maps, decoder and source planes, built once.
@@ -126,6 +138,8 @@ pub struct Undistorter {
     new_k: Matrix3<f64>,
     prepared: HashMap<Subsampling, Prepared>,
     decoder: Option<JpegDecoder>,
+    raw: Option<RawDecoder>,
+    fallbacks: u64,
 }
 
 impl Undistorter {
@@ -134,7 +148,8 @@ impl Undistorter {
     /// buffers for 4:2:2 (the UVC format) are built now; other subsamplings on
     /// their first frame.
     pub fn new(k: &Intrinsics, d: &Distortion, new_k: Matrix3<f64>) -> Undistorter {
-        let mut u = Undistorter { k: *k, d: *d, new_k, prepared: HashMap::new(), decoder: None };
+        let mut u =
+            Undistorter { k: *k, d: *d, new_k, prepared: HashMap::new(), decoder: None, raw: None, fallbacks: 0 };
         u.prepare(Subsampling::S422);
         u
     }
@@ -156,28 +171,8 @@ impl Undistorter {
     }
 
     fn prepare(&mut self, ss: Subsampling) -> &mut Prepared {
-        let (w, h) = (self.k.width as usize, self.k.height as usize);
         let (k, d, nk) = (self.k, self.d, self.new_k);
-        self.prepared.entry(ss).or_insert_with(|| {
-            let mut maps = Vec::new();
-            let mut srcs = Vec::new();
-            for i in 0..ss.planes() {
-                let (sx, sy) = ss.factors(i);
-                let (pw, ph) = ss.plane_size(i, w, h);
-                maps.push(PlaneMap::build_adaptive(
-                    &k,
-                    &d,
-                    &nk,
-                    PlaneGeometry { sub_x: sx, sub_y: sy },
-                    pw,
-                    ph,
-                    MAP_MAX_ERROR_PX,
-                ));
-                srcs.push(SrcPlane::new(pw, ph, if i == 0 { 0 } else { 128 }));
-            }
-            let chroma_pair = maps.len() == 3 && maps[1] == maps[2];
-            Prepared { maps, srcs, chroma_pair }
-        })
+        self.prepared.entry(ss).or_insert_with(|| prepare(&k, &d, &nk, ss))
     }
 
     /// The maps of each plane for a subsampling (for references and tests).
@@ -188,6 +183,11 @@ impl Undistorter {
     /// Decodes `jpeg` into the source planes (without remapping); for
     /// benchmarks of the decode-only cost and for tests.
     pub fn decode_only(&mut self, jpeg: &[u8]) -> Result<JpegInfo, UndistortError> {
+        let r = self.decode_only_inner(jpeg);
+        self.reset_after(r)
+    }
+
+    fn decode_only_inner(&mut self, jpeg: &[u8]) -> Result<JpegInfo, UndistortError> {
         let info = self.check(jpeg)?;
         let dec = match &mut self.decoder {
             Some(d) => d,
@@ -218,7 +218,8 @@ impl Undistorter {
 
     /// The output layout a JPEG frame will have (reads only its header).
     pub fn layout_for(&mut self, jpeg: &[u8]) -> Result<OutputLayout, UndistortError> {
-        let info = self.check(jpeg)?;
+        let r = self.check(jpeg);
+        let info = self.reset_after(r)?;
         Ok(output_layout(info.width, info.height, info.subsampling))
     }
 
@@ -228,10 +229,90 @@ impl Undistorter {
     }
 
     /// Decodes and undistorts one JPEG frame into `out`, returning the layout
-    /// written. Nothing is allocated unless the frame's subsampling is new.
+    /// written: the fused path, or the unfused one should the fused one fail
+    /// on this frame (counted by [`Undistorter::fused_fallbacks`]; a frame
+    /// of the wrong size is an error without a second try). Nothing is
+    /// allocated unless the frame's subsampling is new.
     pub fn process(&mut self, jpeg: &[u8], out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
+        match self.process_fused(jpeg, out) {
+            Ok(l) => Ok(l),
+            Err(e @ (UndistortError::SizeMismatch { .. } | UndistortError::OutputTooSmall { .. })) => Err(e),
+            Err(e) => {
+                self.fallbacks += 1;
+                tracing::debug!(count = self.fallbacks, "fused undistortion failed, trying the unfused path: {e}");
+                self.process_unfused(jpeg, out)
+            }
+        }
+    }
+
+    /// Frames [`Undistorter::process`] sent the unfused way because the fused
+    /// path failed on them.
+    pub fn fused_fallbacks(&self) -> u64 {
+        self.fallbacks
+    }
+
+    /// The unfused path: TurboJPEG decodes the whole frame into the source
+    /// planes ([`Undistorter::decode_only`]), then each plane is remapped
+    /// ([`Undistorter::remap_decoded`]).
+    pub fn process_unfused(&mut self, jpeg: &[u8], out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
         let info = self.decode_only(jpeg)?;
         self.remap_decoded(info.subsampling, out)
+    }
+
+    /// Drops the TurboJPEG handle after a corrupt frame (it is recreated
+    /// for the next one): a handle that failed on some malformed streams
+    /// fails on good frames after them.
+    fn reset_after<T>(&mut self, r: Result<T, UndistortError>) -> Result<T, UndistortError> {
+        if matches!(r, Err(UndistortError::Corrupt { .. })) {
+            self.decoder = None;
+        }
+        r
+    }
+
+    /// The fused path alone (see the module docs and [`fused`]).
+    pub fn process_fused(&mut self, jpeg: &[u8], out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
+        Ok(self.run_fused(jpeg, Some(out))?.1)
+    }
+
+    /// Decodes `jpeg` with the fused path's decoder into its row rings,
+    /// without remapping (for benchmarks of its decode-only cost).
+    pub fn decode_fused_only(&mut self, jpeg: &[u8]) -> Result<JpegInfo, UndistortError> {
+        Ok(self.run_fused(jpeg, None)?.0)
+    }
+
+    /// Padded rows of memory behind each plane's ring in the fused plan of
+    /// `ss` (empty before its first fused frame); a ring as tall as the
+    /// padded plane means whole-plane buffers.
+    pub fn ring_rows(&self, ss: Subsampling) -> Vec<usize> {
+        self.prepared.get(&ss).and_then(|p| p.fused.as_ref()).map(|f| f.ring_rows()).unwrap_or_default()
+    }
+
+    fn run_fused(&mut self, jpeg: &[u8], out: Option<&mut [u8]>) -> Result<(JpegInfo, OutputLayout), UndistortError> {
+        let (w, h) = self.size();
+        let raw = match &mut self.raw {
+            Some(d) => d,
+            None => self.raw.insert(RawDecoder::new()?),
+        };
+        let mut session = raw.begin(jpeg)?;
+        let ri = session.info();
+        let info = ri.info;
+        if (info.width, info.height) != (w, h) {
+            return Err(UndistortError::SizeMismatch {
+                expected: (w as u32, h as u32),
+                got: (info.width as u32, info.height as u32),
+            });
+        }
+        let (k, d, nk) = (self.k, self.d, self.new_k);
+        let p = self.prepared.entry(info.subsampling).or_insert_with(|| prepare(&k, &d, &nk, info.subsampling));
+        if !p.fused.as_ref().is_some_and(|f| f.fits(&ri)) {
+            p.fused = Some(FusedPlan::new(&p.maps, info.subsampling, w, h, &ri));
+        }
+        let Some(plan) = p.fused.as_mut() else {
+            return Err(UndistortError::Unsupported { what: "fused plan".into() });
+        };
+        let layout = plan.run(&mut session, &p.maps, p.chroma_pair, out)?;
+        session.finish()?;
+        Ok((info, layout))
     }
 
     /// Undistorts the planes [`Undistorter::decode_only`] decoded last (of
@@ -262,6 +343,21 @@ impl Undistorter {
     }
 }
 
+/// Maps and whole-plane source buffers of one subsampling.
+fn prepare(k: &Intrinsics, d: &Distortion, nk: &Matrix3<f64>, ss: Subsampling) -> Prepared {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let mut maps = Vec::new();
+    let mut srcs = Vec::new();
+    for i in 0..ss.planes() {
+        let (sx, sy) = ss.factors(i);
+        let (pw, ph) = ss.plane_size(i, w, h);
+        maps.push(PlaneMap::build_adaptive(k, d, nk, PlaneGeometry { sub_x: sx, sub_y: sy }, pw, ph, MAP_MAX_ERROR_PX));
+        srcs.push(SrcPlane::new(pw, ph, if i == 0 { 0 } else { 128 }));
+    }
+    let chroma_pair = maps.len() == 3 && maps[1] == maps[2];
+    Prepared { maps, srcs, chroma_pair, fused: None }
+}
+
 /// OpenCV's `getOptimalNewCameraMatrix` for the same image size: `alpha` 0
 /// keeps only valid pixels, 1 keeps every source pixel.
 pub fn optimal_new_camera_matrix(k: &Intrinsics, d: &Distortion, alpha: f64) -> Result<Matrix3<f64>, UndistortError> {
@@ -280,4 +376,175 @@ pub fn optimal_new_camera_matrix(k: &Intrinsics, d: &Distortion, alpha: f64) -> 
         }
     }
     Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A colour JPEG of `w` x `h` with detail everywhere (a tinted pattern).
+    fn jpeg(w: usize, h: usize, ss: turbojpeg::Subsamp, gray: bool) -> Vec<u8> {
+        let mut rgb = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in 0..w {
+                let v = (((x / 7 + y / 5) % 2) * 160 + (x * 3 + y * 5) % 90) as u8;
+                let i = (y * w + x) * 3;
+                rgb[i] = v.wrapping_add((x * 255 / w) as u8 / 4);
+                rgb[i + 1] = v;
+                rgb[i + 2] = v.wrapping_sub((y * 255 / h) as u8 / 4);
+            }
+        }
+        let image = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: w,
+            pitch: w * 3,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        let ss = if gray { turbojpeg::Subsamp::Gray } else { ss };
+        turbojpeg::compress(image, 90, ss).expect("encode").to_vec()
+    }
+
+    fn undistorter(w: u32, h: u32) -> Undistorter {
+        let k = Intrinsics { cx: w as f64 / 2.0 + 3.0, cy: h as f64 / 2.0 - 2.0, ..Intrinsics::from_hfov(w, h, 80.0) };
+        let d = Distortion { k1: -0.15, k2: 0.04, p1: 0.0008, p2: -0.0005, k3: 0.0 };
+        let mut nk = k.matrix();
+        nk[(0, 0)] *= 0.85;
+        nk[(1, 1)] *= 0.85;
+        Undistorter::new(&k, &d, nk)
+    }
+
+    #[test]
+    fn fused_output_equals_the_unfused_path_bit_for_bit() {
+        let cases = [
+            (1280, 720, turbojpeg::Subsamp::Sub2x1, false),
+            (1280, 720, turbojpeg::Subsamp::Sub2x2, false),
+            (333, 250, turbojpeg::Subsamp::Sub2x2, false),
+            (333, 251, turbojpeg::Subsamp::Sub2x1, false),
+            (320, 240, turbojpeg::Subsamp::None, false),
+            (320, 240, turbojpeg::Subsamp::Sub1x2, false),
+            (321, 243, turbojpeg::Subsamp::None, true),
+        ];
+        for (w, h, ss, gray) in cases {
+            let j = jpeg(w, h, ss, gray);
+            let mut u = undistorter(w as u32, h as u32);
+            let layout = u.layout_for(&j).expect("header");
+            let mut a = vec![1u8; layout.len];
+            let mut b = vec![2u8; layout.len];
+            let la = u.process_unfused(&j, &mut a).expect("unfused");
+            let lb = u.process_fused(&j, &mut b).expect("fused");
+            assert_eq!(la, lb);
+            assert!(a == b, "{w}x{h} {ss:?} gray {gray}: fused output differs");
+            // Again, with the rings holding the previous frame.
+            let mut c = vec![3u8; layout.len];
+            u.process(&j, &mut c).expect("process");
+            assert!(a == c, "{w}x{h} {ss:?}: second fused frame differs");
+            assert_eq!(u.fused_fallbacks(), 0);
+            let info = u.decode_fused_only(&j).expect("decode only");
+            assert_eq!((info.width, info.height), (w, h));
+        }
+    }
+
+    #[test]
+    fn a_720p_frame_goes_through_rings_not_whole_planes() {
+        let (w, h) = (1280, 720);
+        let j = jpeg(w, h, turbojpeg::Subsamp::Sub2x1, false);
+        let mut u = undistorter(w as u32, h as u32);
+        let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+        u.process_fused(&j, &mut out).expect("fused");
+        let rings = u.ring_rows(Subsampling::S422);
+        assert_eq!(rings.len(), 3);
+        for r in rings {
+            assert!(r < h / 2, "ring of {r} rows for {h} rows");
+        }
+    }
+
+    #[test]
+    fn corrupt_frames_are_errors_and_fall_back() {
+        let (w, h) = (320, 240);
+        let j = jpeg(w, h, turbojpeg::Subsamp::Sub2x1, false);
+        let mut u = undistorter(w as u32, h as u32);
+        let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+        // Truncated: libjpeg warns (premature end), which is an error on both paths.
+        let cut = &j[..j.len() / 2];
+        assert!(matches!(u.process_fused(cut, &mut out), Err(UndistortError::Corrupt { .. })));
+        assert!(u.process(cut, &mut out).is_err());
+        assert_eq!(u.fused_fallbacks(), 1);
+        // Garbage in the entropy-coded data, a broken header, nothing at all.
+        let mut bad = j.clone();
+        let n = bad.len();
+        for (i, b) in bad[n / 3..n / 3 + 200].iter_mut().enumerate() {
+            *b = (i * 37) as u8;
+        }
+        let _ = u.process(&bad, &mut out);
+        let mut header = j.clone();
+        header[2..40].fill(0xff);
+        assert!(u.process(&header, &mut out).is_err());
+        assert!(u.process(&[], &mut out).is_err());
+        assert!(u.process(&[0xff, 0xd8, 0xff], &mut out).is_err());
+        // A good frame after all that decodes as before.
+        let mut a = vec![0u8; out.len()];
+        u.process_unfused(&j, &mut a).expect("unfused");
+        u.process_fused(&j, &mut out).expect("fused after errors");
+        assert!(a == out);
+        // Wrong size: an error, no second try.
+        let other = jpeg(160, 120, turbojpeg::Subsamp::Sub2x1, false);
+        let before = u.fused_fallbacks();
+        assert!(matches!(u.process(&other, &mut out), Err(UndistortError::SizeMismatch { .. })));
+        assert_eq!(u.fused_fallbacks(), before);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// Replaying the schedule on a ring of the planned size, every row an
+        /// output row reads is still in its slot when that row is remapped.
+        #[test]
+        fn planned_ring_holds_every_row_when_it_is_read(
+            height in 8usize..200,
+            imcu_pow in 3u32..5,
+            spans in proptest::collection::vec((0usize..40, 0usize..30), 8..200),
+        ) {
+            let imcu = 1usize << imcu_pow;
+            let padded = height + remap::PAD_TOP + remap::PAD_BOTTOM;
+            let n = spans.len();
+            // Output row y reads around source row y * height / n, with a random spread.
+            let rows: Vec<(usize, usize)> = spans
+                .iter()
+                .enumerate()
+                .map(|(y, &(below, span))| {
+                    let c = y * height / n;
+                    let lo = c.saturating_sub(below).min(padded - 1);
+                    (lo, (lo + span + 1).min(padded - 1))
+                })
+                .collect();
+            let count = height.div_ceil(imcu);
+            let ring = fused::ring_rows_needed(&rows, height, imcu, count);
+            let mut slot: Vec<Option<usize>> = vec![None; ring];
+            slot[0] = Some(0);
+            let mut next = 0;
+            let end = height + remap::PAD_TOP;
+            let check = |b: usize, next: &mut usize, slot: &[Option<usize>]| -> Result<(), TestCaseError> {
+                while *next < n && rows[*next].1 < b {
+                    for p in rows[*next].0..=rows[*next].1 {
+                        prop_assert_eq!(slot[p % ring], Some(p), "row {} of output row {}", p, *next);
+                    }
+                    *next += 1;
+                }
+                Ok(())
+            };
+            for k in 0..count {
+                let (a, b) = ((1 + k * imcu).min(end), (1 + (k + 1) * imcu).min(end));
+                for p in a..b {
+                    slot[p % ring] = Some(p);
+                }
+                check(b, &mut next, &slot)?;
+            }
+            for p in end..end + remap::PAD_BOTTOM {
+                slot[p % ring] = Some(p);
+            }
+            check(end + remap::PAD_BOTTOM, &mut next, &slot)?;
+            prop_assert_eq!(next, n);
+        }
+    }
 }

@@ -34,6 +34,7 @@
 
 use super::UndistortError;
 use super::map::{FRAC_BITS, PlaneMap};
+use super::ring::RingMap;
 
 /// Border columns left of the image.
 pub const PAD_LEFT: usize = 1;
@@ -48,10 +49,30 @@ pub const BORDER_RIGHT: usize = 4;
 /// Border rows below the image.
 pub const PAD_BOTTOM: usize = 2;
 
+/// Storage of a [`SrcPlane`]: a heap buffer, or a [`RingMap`] whose rows
+/// repeat every `ring_rows` rows (see [`super::ring`]).
+#[derive(Debug)]
+enum PlaneBuf {
+    Heap(Vec<u8>),
+    Ring(RingMap),
+}
+
+impl std::ops::Deref for PlaneBuf {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            PlaneBuf::Heap(v) => v,
+            // SAFETY: the whole range is mapped read-write; reads through this
+            // slice happen while nothing writes (see the ring's docs).
+            PlaneBuf::Ring(r) => unsafe { std::slice::from_raw_parts(r.as_ptr(), r.len()) },
+        }
+    }
+}
+
 /// One decoded source plane with a constant border; see the module docs.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct SrcPlane {
-    buf: Vec<u8>,
+    buf: PlaneBuf,
     /// Width, samples.
     pub width: usize,
     /// Height, samples.
@@ -60,14 +81,67 @@ pub struct SrcPlane {
     pub stride: usize,
     /// The border value.
     pub border: u8,
+    /// Padded rows of memory: `height + PAD_TOP + PAD_BOTTOM` for a whole
+    /// plane, fewer for a ring.
+    ring_rows: usize,
 }
 
 impl SrcPlane {
+    fn stride_for(width: usize) -> usize {
+        (width + PAD_LEFT + PAD_RIGHT).next_multiple_of(64)
+    }
+
     /// A plane of `width` x `height` filled with `border`.
     pub fn new(width: usize, height: usize, border: u8) -> SrcPlane {
-        let stride = (width + PAD_LEFT + PAD_RIGHT).next_multiple_of(64);
+        let stride = SrcPlane::stride_for(width);
         let rows = height + PAD_TOP + PAD_BOTTOM;
-        SrcPlane { buf: vec![border; stride * rows + 64], width, height, stride, border }
+        SrcPlane {
+            buf: PlaneBuf::Heap(vec![border; stride * rows + 64]),
+            width,
+            height,
+            stride,
+            border,
+            ring_rows: rows,
+        }
+    }
+
+    /// A plane backed by a ring of at least `ring_rows` padded rows (rounded
+    /// up so that the ring is whole pages), for filling band by band; a
+    /// whole plane ([`SrcPlane::new`]) when the ring would not be smaller or
+    /// cannot be mapped.
+    pub fn ring(width: usize, height: usize, border: u8, ring_rows: usize) -> SrcPlane {
+        let stride = SrcPlane::stride_for(width);
+        let rows = height + PAD_TOP + PAD_BOTTOM;
+        let page = super::ring::page_size();
+        // Rows per page-aligned unit: stride * unit is a multiple of the page.
+        let unit = page / gcd(page, stride);
+        let ring = ring_rows.max(1).next_multiple_of(unit);
+        // One copy more than the plane needs covers the kernels' reads past the last row.
+        let copies = rows.div_ceil(ring) + 1;
+        if ring >= rows || copies < 3 {
+            return SrcPlane::new(width, height, border);
+        }
+        match RingMap::new(ring * stride, copies) {
+            Ok(map) => {
+                // SAFETY: the first copy is `ring * stride` writable bytes.
+                unsafe { std::ptr::write_bytes(map.as_ptr(), border, ring * stride) };
+                SrcPlane { buf: PlaneBuf::Ring(map), width, height, stride, border, ring_rows: ring }
+            }
+            Err(e) => {
+                tracing::debug!("undistortion falls back to whole-plane buffers: {e}");
+                SrcPlane::new(width, height, border)
+            }
+        }
+    }
+
+    /// Padded rows of memory behind the plane (see [`SrcPlane::ring`]).
+    pub fn ring_rows(&self) -> usize {
+        self.ring_rows
+    }
+
+    /// Whether rows repeat (a ring).
+    pub fn is_ring(&self) -> bool {
+        matches!(self.buf, PlaneBuf::Ring(_))
     }
 
     /// Offset of sample (0, 0) in the buffer.
@@ -76,11 +150,64 @@ impl SrcPlane {
         self.stride * PAD_TOP + PAD_LEFT
     }
 
+    fn base_mut(&mut self) -> *mut u8 {
+        match &mut self.buf {
+            PlaneBuf::Heap(v) => v.as_mut_ptr(),
+            PlaneBuf::Ring(r) => r.as_ptr(),
+        }
+    }
+
+    /// Pointer to sample 0 of padded row `p` (image row `p - PAD_TOP`), for a
+    /// decoder to write `stride - PAD_LEFT` bytes at; `None` past the last
+    /// image row.
+    pub fn row_ptr(&mut self, p: usize) -> Option<*mut u8> {
+        if p < PAD_TOP || p >= self.height + PAD_TOP {
+            return None;
+        }
+        let off = p * self.stride + PAD_LEFT;
+        // SAFETY: padded row p < height + PAD_TOP lies inside the buffer (or the ring's virtual range).
+        Some(unsafe { self.base_mut().add(off) })
+    }
+
+    /// Sets the top border row to the border value (before a frame is
+    /// decoded into a ring, whose first row held image data).
+    pub fn reset_top(&mut self) {
+        let (s, b) = (self.stride, self.border);
+        // SAFETY: padded row 0 is `stride` bytes inside the buffer.
+        unsafe { std::ptr::write_bytes(self.base_mut(), b, s) };
+    }
+
+    /// Restores the right border of the padded rows `rows` after a decoder
+    /// wrote past the image width.
+    pub fn restore_right_border(&mut self, rows: std::ops::Range<usize>) {
+        let (w, s, b) = (self.width, self.stride, self.border);
+        let base = self.base_mut();
+        for p in rows.start.max(PAD_TOP)..rows.end.min(self.height + PAD_TOP) {
+            // SAFETY: the BORDER_RIGHT bytes after the image row lie inside its stride.
+            unsafe { std::ptr::write_bytes(base.add(p * s + PAD_LEFT + w), b, BORDER_RIGHT) };
+        }
+    }
+
+    /// Sets the rows below the image to the border value (after the last row
+    /// was decoded into a ring).
+    pub fn fill_bottom(&mut self) {
+        let (s, b, h) = (self.stride, self.border, self.height);
+        let base = self.base_mut();
+        for p in h + PAD_TOP..h + PAD_TOP + PAD_BOTTOM {
+            // SAFETY: the padded rows below the image lie inside the buffer.
+            unsafe { std::ptr::write_bytes(base.add(p * s), b, s) };
+        }
+    }
+
     /// The image rows as a mutable slice starting at sample (0, 0), with
-    /// [`SrcPlane::stride`] bytes per row (for a decoder to write into).
-    pub fn image_mut(&mut self) -> &mut [u8] {
+    /// [`SrcPlane::stride`] bytes per row (for a decoder to write into);
+    /// `None` for a ring, whose rows repeat.
+    pub fn image_mut(&mut self) -> Option<&mut [u8]> {
         let o = self.origin();
-        &mut self.buf[o..]
+        match &mut self.buf {
+            PlaneBuf::Heap(v) => Some(&mut v[o..]),
+            PlaneBuf::Ring(_) => None,
+        }
     }
 
     /// Sample `(x, y)` of the image.
@@ -88,27 +215,34 @@ impl SrcPlane {
         self.buf[self.origin() + y * self.stride + x]
     }
 
-    /// Copies an image with row stride `stride` in.
+    /// Copies an image with row stride `stride` in (whole planes only; a
+    /// ring is left as it is).
     pub fn fill_from(&mut self, pixels: &[u8], stride: usize) {
-        let (w, s, o) = (self.width, self.stride, self.origin());
-        for y in 0..self.height {
+        let (w, s, o, h) = (self.width, self.stride, self.origin(), self.height);
+        let PlaneBuf::Heap(buf) = &mut self.buf else {
+            return;
+        };
+        for y in 0..h {
             let Some(row) = pixels.get(y * stride..y * stride + w) else {
                 break;
             };
-            self.buf[o + y * s..o + y * s + w].copy_from_slice(row);
+            buf[o + y * s..o + y * s + w].copy_from_slice(row);
         }
     }
 
     /// Restores the border after a decoder wrote past the image width.
     pub fn restore_border(&mut self) {
-        let (w, s, o, b) = (self.width, self.stride, self.origin(), self.border);
-        for y in 0..self.height {
-            let start = o + y * s + w;
-            self.buf[start..start + BORDER_RIGHT].fill(b);
+        let rows = PAD_TOP..self.height + PAD_TOP;
+        self.restore_right_border(rows);
+        if let PlaneBuf::Heap(buf) = &mut self.buf {
+            let bottom = (self.height + PAD_TOP) * self.stride;
+            buf[bottom..].fill(self.border);
         }
-        let bottom = o - PAD_LEFT + self.height * s;
-        self.buf[bottom..].fill(b);
     }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
 }
 
 /// Which kernel runs.
@@ -153,6 +287,46 @@ pub fn remap_plane(map: &PlaneMap, src: &SrcPlane, out: &mut [u8], out_stride: u
     remap_plane_with(Kernel::best(), map, src, out, out_stride)
 }
 
+/// Per-row buffers of the kernels, reusable across calls with maps of the
+/// same grid width (they grow otherwise).
+#[derive(Debug)]
+pub struct RemapScratch {
+    row: Vec<(i32, i32)>,
+    #[cfg(target_arch = "x86_64")]
+    avx: avx512::RowScratch,
+}
+
+impl RemapScratch {
+    /// Buffers for `map`.
+    pub fn new(map: &PlaneMap) -> RemapScratch {
+        RemapScratch {
+            row: vec![(0, 0); map.grid_width()],
+            #[cfg(target_arch = "x86_64")]
+            avx: avx512::RowScratch::new(map.grid_width()),
+        }
+    }
+
+    fn fit(&mut self, map: &PlaneMap) {
+        if self.row.len() != map.grid_width() {
+            *self = RemapScratch::new(map);
+        }
+    }
+}
+
+fn check_out(
+    map: &PlaneMap,
+    out: &[u8],
+    out_stride: usize,
+    rows: &std::ops::Range<usize>,
+) -> Result<(), UndistortError> {
+    let w = map.out_width;
+    let need = if rows.end == 0 { 0 } else { out_stride * (rows.end - 1) + w };
+    if out.len() < need || out_stride < w {
+        return Err(UndistortError::OutputTooSmall { needed: need, got: out.len() });
+    }
+    Ok(())
+}
+
 /// Remaps with a chosen kernel; a vector kernel the CPU lacks falls back to
 /// the next one it has (AVX-512 to AVX2 to scalar).
 pub fn remap_plane_with(
@@ -162,32 +336,56 @@ pub fn remap_plane_with(
     out: &mut [u8],
     out_stride: usize,
 ) -> Result<(), UndistortError> {
-    let (w, h) = (map.out_width, map.out_height);
-    let need = if h == 0 { 0 } else { out_stride * (h - 1) + w };
-    if out.len() < need || out_stride < w {
-        return Err(UndistortError::OutputTooSmall { needed: need, got: out.len() });
-    }
-    let mut row = vec![(0i32, 0i32); map.grid_width()];
-    #[cfg(target_arch = "x86_64")]
-    let mut scratch = avx512::RowScratch::new(map.grid_width());
+    remap_rows_with(kernel, map, src, out, out_stride, 0..map.out_height, &mut RemapScratch::new(map))
+}
+
+/// Remaps output rows `rows` only (`out` is the whole output plane, row `y`
+/// at `y * out_stride`), with the fastest kernel; the result equals those
+/// rows of [`remap_plane`].
+pub fn remap_rows(
+    map: &PlaneMap,
+    src: &SrcPlane,
+    out: &mut [u8],
+    out_stride: usize,
+    rows: std::ops::Range<usize>,
+    scratch: &mut RemapScratch,
+) -> Result<(), UndistortError> {
+    remap_rows_with(Kernel::best(), map, src, out, out_stride, rows, scratch)
+}
+
+/// [`remap_rows`] with a chosen kernel (see [`remap_plane_with`]).
+pub fn remap_rows_with(
+    kernel: Kernel,
+    map: &PlaneMap,
+    src: &SrcPlane,
+    out: &mut [u8],
+    out_stride: usize,
+    rows: std::ops::Range<usize>,
+    scratch: &mut RemapScratch,
+) -> Result<(), UndistortError> {
+    let rows = rows.start..rows.end.min(map.out_height);
+    check_out(map, out, out_stride, &rows)?;
+    let w = map.out_width;
+    scratch.fit(map);
     #[cfg(target_arch = "x86_64")]
     let has_avx512 = avx512_available();
-    for y in 0..h {
-        map.node_row(y, &mut row);
+    for y in rows {
+        map.node_row(y, &mut scratch.row);
+        let row = &scratch.row;
         let dst = &mut out[y * out_stride..y * out_stride + w];
         match kernel {
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 if has_avx512 => {
                 // SAFETY: AVX-512 F/BW/VBMI and AVX2 are present (checked above); see
                 // `avx512::row` for the bounds argument.
-                unsafe { avx512::row(map.step, &row, &mut scratch, [src], [dst]) }
+                unsafe { avx512::row(map.step, row, &mut scratch.avx, [src], [dst]) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 | Kernel::Avx512 if std::arch::is_x86_feature_detected!("avx2") => {
                 // SAFETY: AVX2 is present (checked above); see `row_avx2` for the bounds argument.
-                unsafe { avx2::row_avx2(map.step, &row, src, dst) }
+                unsafe { avx2::row_avx2(map.step, row, src, dst) }
             }
-            _ => row_scalar(map.step, &row, src, dst, 0),
+            _ => row_scalar(map.step, row, src, dst, 0),
         }
     }
     Ok(())
@@ -202,30 +400,61 @@ pub fn remap_plane_pair(
     outs: [&mut [u8]; 2],
     out_stride: usize,
 ) -> Result<(), UndistortError> {
+    remap_rows_pair(map, srcs, outs, out_stride, 0..map.out_height, &mut RemapScratch::new(map))
+}
+
+/// [`remap_plane_pair`] for output rows `rows` only (see [`remap_rows`]).
+pub fn remap_rows_pair(
+    map: &PlaneMap,
+    srcs: [&SrcPlane; 2],
+    outs: [&mut [u8]; 2],
+    out_stride: usize,
+    rows: std::ops::Range<usize>,
+    scratch: &mut RemapScratch,
+) -> Result<(), UndistortError> {
     let [out_a, out_b] = outs;
-    let (w, h) = (map.out_width, map.out_height);
-    let need = if h == 0 { 0 } else { out_stride * (h - 1) + w };
-    for o in [&*out_a, &*out_b] {
-        if o.len() < need || out_stride < w {
-            return Err(UndistortError::OutputTooSmall { needed: need, got: o.len() });
-        }
-    }
+    let rows = rows.start..rows.end.min(map.out_height);
+    check_out(map, out_a, out_stride, &rows)?;
+    check_out(map, out_b, out_stride, &rows)?;
+    let w = map.out_width;
     #[cfg(target_arch = "x86_64")]
     if Kernel::best() == Kernel::Avx512 && srcs[0].stride == srcs[1].stride {
-        let mut row = vec![(0i32, 0i32); map.grid_width()];
-        let mut scratch = avx512::RowScratch::new(map.grid_width());
-        for y in 0..h {
-            map.node_row(y, &mut row);
+        scratch.fit(map);
+        for y in rows {
+            map.node_row(y, &mut scratch.row);
             let da = &mut out_a[y * out_stride..y * out_stride + w];
             let db = &mut out_b[y * out_stride..y * out_stride + w];
             // SAFETY: Kernel::best() returned Avx512, so AVX-512 F/BW/VBMI and AVX2
             // are present; see `avx512::row` for the bounds argument.
-            unsafe { avx512::row(map.step, &row, &mut scratch, srcs, [da, db]) }
+            unsafe { avx512::row(map.step, &scratch.row, &mut scratch.avx, srcs, [da, db]) }
         }
         return Ok(());
     }
-    remap_plane(map, srcs[0], out_a, out_stride)?;
-    remap_plane(map, srcs[1], out_b, out_stride)
+    remap_rows(map, srcs[0], out_a, out_stride, rows.clone(), scratch)?;
+    remap_rows(map, srcs[1], out_b, out_stride, rows, scratch)
+}
+
+/// The padded source rows (`PAD_TOP` + image row) each output row of `map`
+/// reads from a plane of `src_height` rows, as inclusive `(first, last)`:
+/// exactly the rows the kernels touch (the rows of every pixel's bilinear
+/// pair after clamping), so a plane filled band by band can be remapped
+/// row by row as soon as its rows are in.
+pub fn source_rows(map: &PlaneMap, src_height: usize) -> Vec<(usize, usize)> {
+    let w = map.out_width;
+    let (mut xs, mut ys) = (vec![0i32; w], vec![0i32; w]);
+    let ymax = src_height as i32 * 32;
+    (0..map.out_height)
+        .map(|y| {
+            map.row_coords(y, &mut xs, &mut ys);
+            let (mut lo, mut hi) = (i32::MAX, i32::MIN);
+            for &fy in &ys {
+                let yi = ((fy + ROUND) >> SHIFT).clamp(-32, ymax) >> 5;
+                lo = lo.min(yi);
+                hi = hi.max(yi);
+            }
+            if w == 0 { (0, 0) } else { ((lo + PAD_TOP as i32) as usize, (hi + 1 + PAD_TOP as i32) as usize) }
+        })
+        .collect()
 }
 
 /// Fixed-point limits of a source plane: positions in 1/32 px clamped to
