@@ -4,8 +4,11 @@
 //! JPEG, in the same run. Prints a table of CPU-ms per frame, frames/s per
 //! core, cores needed for 7 x 1080p60 (420 frames/s) and ratios.
 //!
-//! Our figures and OpenCV's are the median of 5 rounds that interleave the
-//! methods; GStreamer runs once per pipeline as a `gst-launch-1.0` child
+//! "Ours" is the fused path gaitd runs (libjpeg raw decoding by iMCU rows
+//! into row rings, each output row remapped as soon as its source rows are
+//! in); the unfused path (TurboJPEG whole-frame decode, then remap) and both
+//! decoders' decode-only costs are measured too. Our figures and OpenCV's
+//! are the median of 5 rounds that interleave the methods; GStreamer runs once per pipeline as a `gst-launch-1.0` child
 //! (CPU time of the child from `getrusage(RUSAGE_CHILDREN)`), on the same
 //! JPEG in a file, with the settings string generated from the same
 //! calibration.
@@ -188,8 +191,27 @@ fn main() -> anyhow::Result<()> {
     let rounds = 5usize;
     let per = frames.div_ceil(rounds).max(2);
     let cv_per = per.min(40);
-    let mut t: Vec<Vec<f64>> = vec![Vec::new(); 7];
+    // `--only fused|unfused|decode|rawdecode N`: just that, N frames (for profilers).
+    if let Some(i) = args.iter().position(|a| a == "--only") {
+        let what = args.get(i + 1).map(String::as_str).unwrap_or("fused");
+        let n: usize = args.get(i + 2).and_then(|v| v.parse().ok()).unwrap_or(500);
+        let (c, _) = measure(n, || {
+            let _ = match what {
+                "unfused" => u.process_unfused(&jpeg, &mut out).map(|_| ()),
+                "decode" => u.decode_only(&jpeg).map(|_| ()),
+                "rawdecode" => u.decode_fused_only(&jpeg).map(|_| ()),
+                _ => u.process_fused(&jpeg, &mut out).map(|_| ()),
+            };
+        });
+        println!("{what}: {c:.2} CPU ms/frame over {n} frames");
+        return Ok(());
+    }
+    let mut t: Vec<Vec<f64>> = vec![Vec::new(); 8];
     let mut ours_wall = Vec::new();
+    // Both paths must succeed on the frame (and agree), or the figures mean nothing.
+    u.process_fused(&jpeg, &mut out)?;
+    u.process_unfused(&jpeg, &mut remap_out)?;
+    anyhow::ensure!(out == remap_out, "fused and unfused outputs differ");
     for _ in 0..rounds {
         t[0].push(
             measure(per, || {
@@ -197,12 +219,25 @@ fn main() -> anyhow::Result<()> {
             })
             .0,
         );
+        t[6].push(
+            measure(per, || {
+                let _ = u.decode_fused_only(&jpeg);
+            })
+            .0,
+        );
+        t[7].push(
+            measure(per, || {
+                let _ = u.process_unfused(&jpeg, &mut out);
+            })
+            .0,
+        );
         let (c, wl) = measure(per, || {
-            let _ = u.process(&jpeg, &mut out);
+            let _ = u.process_fused(&jpeg, &mut out);
         });
         t[1].push(c);
         ours_wall.push(wl);
-        // The planes of the last process() stay decoded for the remap-only figure.
+        // The planes of the last decode_only() stay decoded for the remap-only figure.
+        let _ = u.decode_only(&jpeg);
         t[2].push(
             measure(per, || {
                 let _ = u.remap_decoded(Subsampling::S422, &mut remap_out);
@@ -235,7 +270,10 @@ fn main() -> anyhow::Result<()> {
     let cv_dec_cpu = med(&mut t[3]);
     let cv_cpu = med(&mut t[4]);
     let cv_y_cpu = med(&mut t[5]);
+    let raw_dec_cpu = med(&mut t[6]);
+    let unfused_cpu = med(&mut t[7]);
     let ours_wall = med(&mut ours_wall);
+    let rings = u.ring_rows(Subsampling::S422);
 
     // GStreamer, fed the same JPEG from a file.
     let dir = std::env::temp_dir().join(format!("gaitrig-bench-undistort-{}", std::process::id()));
@@ -272,9 +310,11 @@ fn main() -> anyhow::Result<()> {
         "method (one core)", "CPU ms", "fps/core", "cores", "vs ours"
     );
     println!("|{:-<60}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|", "", "", "", "", "");
-    row("ours: TurboJPEG decode to planar YUV only", dec_cpu);
+    row("ours: TurboJPEG decode to planar YUV only (whole frame)", dec_cpu);
+    row("ours: libjpeg raw decode only (iMCU rows into row rings)", raw_dec_cpu);
     row(&format!("ours: remap only (Y; U+V in one pass; {kernel:?})"), remap_cpu);
-    row("ours: decode + undistort (4:2:2 planar out)", ours_cpu);
+    row("ours: unfused: TurboJPEG decode, then remap", unfused_cpu);
+    row("ours: fused decode + undistort, band by band (4:2:2 out)", ours_cpu);
     row("OpenCV 4.6: imdecode to BGR only", cv_dec_cpu);
     row("OpenCV 4.6: Y-plane remap only (16SC2 maps)", cv_y_cpu);
     row("OpenCV 4.6: imdecode + BGR remap (16SC2 maps, 1 thread)", cv_cpu);
@@ -285,7 +325,19 @@ fn main() -> anyhow::Result<()> {
         row("GStreamer: jpegdec ! videoconvert ! cameraundistort", g);
     }
     println!();
-    println!("undistortion adds {:.0}% to the decode-only cost (goal <= 40%)", (ours_cpu / dec_cpu - 1.0) * 100.0);
+    println!(
+        "\"ours\" is the fused path (what gaitd runs); row rings (padded rows, Y U V): {rings:?} of {} rows",
+        h + 3
+    );
+    let best_dec = dec_cpu.min(raw_dec_cpu);
+    println!(
+        "undistortion adds {:.0}% to the decode-only cost of the same decoder (libjpeg raw), {:.0}% to the faster \
+         decode-only figure ({:.2} ms) (goal <= 40%)",
+        (ours_cpu / raw_dec_cpu - 1.0) * 100.0,
+        (ours_cpu / best_dec - 1.0) * 100.0,
+        best_dec
+    );
+    println!("fused vs unfused: {:.2}x", unfused_cpu / ours_cpu);
     println!("ours vs OpenCV per core: {:.2}x (goal >= 3x)", cv_cpu / ours_cpu);
     if let Some(g) = gst_full {
         println!("ours vs GStreamer per core: {:.2}x (goal >= 3x)", g / ours_cpu);

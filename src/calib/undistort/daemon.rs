@@ -183,6 +183,7 @@ impl FrameTap for UndistortRun {
         serde_json::json!({
             "images": st.processed(),
             "dropped": st.dropped(),
+            "fused_fallbacks": st.cameras.iter().map(|c| c.fused_fallbacks).sum::<u64>(),
             "frames_per_busy_s": if busy_s > 0.0 { st.processed() as f64 / busy_s } else { 0.0 },
             "worker_busy_s": st.worker_busy_ns.iter().map(|&b| b as f64 / 1e9).collect::<Vec<_>>(),
             "cameras": st.cameras,

@@ -10,7 +10,10 @@
 //! consumers) and reuses its slot; drops are counted per camera
 //! ([`CameraStats::dropped_queue`]); the next image's `dropped_before` says
 //! how many frames of its camera (by sequence) since the previous image have
-//! no image, whatever the cause. Oversized and undecodable frames are counted too. The
+//! no image, whatever the cause. Oversized and undecodable frames are counted too.
+//! Each frame is decoded and remapped band by band ([`super::fused`]); a
+//! frame that path fails on goes the unfused way and is counted
+//! ([`CameraStats::fused_fallbacks`]). The
 //! raw MJPEG stream and the recorder are unaffected by any of this.
 //!
 //! Workers are threads named `undist-<n>`, at nice [`WORKER_NICE`] (so that
@@ -134,6 +137,7 @@ struct CameraCounters {
     dropped_oversize: AtomicU64,
     decode_errors: AtomicU64,
     sink_errors: AtomicU64,
+    fused_fallbacks: AtomicU64,
     /// Sequence of the first frame the tap saw (`u64::MAX` before it).
     first_sequence: AtomicU64,
 }
@@ -155,6 +159,11 @@ pub struct CameraStats {
     pub decode_errors: u64,
     /// Images the output could not take.
     pub sink_errors: u64,
+    /// Frames the fused decode-and-remap path failed on, sent the unfused
+    /// way (TurboJPEG, then remap); if that failed too they are also in
+    /// `decode_errors`.
+    #[serde(default)]
+    pub fused_fallbacks: u64,
 }
 
 /// A snapshot of the pool's counters.
@@ -399,6 +408,7 @@ fn stats_of(s: &Shared) -> PoolStats {
                 dropped_oversize: c.dropped_oversize.load(Ordering::Relaxed),
                 decode_errors: c.decode_errors.load(Ordering::Relaxed),
                 sink_errors: c.sink_errors.load(Ordering::Relaxed),
+                fused_fallbacks: c.fused_fallbacks.load(Ordering::Relaxed),
             })
             .collect(),
         worker_busy_ns: s.busy_ns.iter().map(|b| b.load(Ordering::Relaxed)).collect(),
@@ -472,6 +482,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                         0
                     }
                 };
+                let fallbacks_before = u.fused_fallbacks();
                 let r = if decode_failed.is_some() {
                     Ok(())
                 } else {
@@ -503,6 +514,13 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                         }
                     })
                 };
+                let fell_back = u.fused_fallbacks().saturating_sub(fallbacks_before);
+                if fell_back > 0 {
+                    let n = c.fused_fallbacks.fetch_add(fell_back, Ordering::Relaxed) + fell_back;
+                    if n.is_power_of_two() {
+                        tracing::warn!(camera = %s.cameras[cam].id, sequence = hdr.sequence, count = n, "fused undistortion failed on a frame, it went the unfused way");
+                    }
+                }
                 match (r, decode_failed) {
                     (_, Some(e)) => {
                         c.decode_errors.fetch_add(1, Ordering::Relaxed);
