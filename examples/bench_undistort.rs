@@ -182,7 +182,10 @@ fn main() -> anyhow::Result<()> {
     // Ours.
     let kernel = gaitrig::calib::undistort::remap::Kernel::best();
     let mut u = Undistorter::new(&k, &d, nk);
-    let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+    // The output as a loaned shared-memory sample would be: page-aligned.
+    let mut out_store = vec![0u8; u.output_len(Subsampling::S422) + 4096];
+    let skip = out_store.as_ptr().align_offset(4096);
+    let out = &mut out_store[skip..][..u.output_len(Subsampling::S422)];
     let layout = u.layout_for(&jpeg)?;
     let mut remap_out = vec![0u8; layout.len];
 
@@ -197,10 +200,10 @@ fn main() -> anyhow::Result<()> {
         let n: usize = args.get(i + 2).and_then(|v| v.parse().ok()).unwrap_or(500);
         let (c, _) = measure(n, || {
             let _ = match what {
-                "unfused" => u.process_unfused(&jpeg, &mut out).map(|_| ()),
+                "unfused" => u.process_unfused(&jpeg, out).map(|_| ()),
                 "decode" => u.decode_only(&jpeg).map(|_| ()),
                 "rawdecode" => u.decode_fused_only(&jpeg).map(|_| ()),
-                _ => u.process_fused(&jpeg, &mut out).map(|_| ()),
+                _ => u.process_fused(&jpeg, out).map(|_| ()),
             };
         });
         println!("{what}: {c:.2} CPU ms/frame over {n} frames");
@@ -209,9 +212,9 @@ fn main() -> anyhow::Result<()> {
     let mut t: Vec<Vec<f64>> = vec![Vec::new(); 8];
     let mut ours_wall = Vec::new();
     // Both paths must succeed on the frame (and agree), or the figures mean nothing.
-    u.process_fused(&jpeg, &mut out)?;
+    u.process_fused(&jpeg, out)?;
     u.process_unfused(&jpeg, &mut remap_out)?;
-    anyhow::ensure!(out == remap_out, "fused and unfused outputs differ");
+    anyhow::ensure!(*out == remap_out[..], "fused and unfused outputs differ");
     for _ in 0..rounds {
         t[0].push(
             measure(per, || {
@@ -227,12 +230,12 @@ fn main() -> anyhow::Result<()> {
         );
         t[7].push(
             measure(per, || {
-                let _ = u.process_unfused(&jpeg, &mut out);
+                let _ = u.process_unfused(&jpeg, out);
             })
             .0,
         );
         let (c, wl) = measure(per, || {
-            let _ = u.process_fused(&jpeg, &mut out);
+            let _ = u.process_fused(&jpeg, out);
         });
         t[1].push(c);
         ours_wall.push(wl);

@@ -6,7 +6,8 @@
 //! loaned sample).
 //!
 //! Schedule (the same at plan time and at run time, so the ring sizes the
-//! plan computes hold): before iMCU row `k`, padded source rows
+//! plan computes hold): the image is decoded in bands of [`BAND_ROWS`] luma
+//! rows (a whole number of iMCU rows). Before band `k`, padded source rows
 //! `[0, a_k)` of a plane are in (row 0 is the top border); decoding it
 //! writes rows `[a_k, b_k)`; then output rows are remapped in order while
 //! the last source row the next one reads ([`super::remap::source_rows`]) is
@@ -31,6 +32,12 @@ use super::map::PlaneMap;
 use super::rawjpeg::{RawInfo, RawSession};
 use super::remap::{PAD_BOTTOM, PAD_TOP, RemapScratch, SrcPlane, remap_rows, remap_rows_pair, source_rows};
 use super::{OutputLayout, output_layout};
+
+/// Luma rows decoded per remap step (8 iMCU rows of 4:2:2): remapping after
+/// every iMCU row costs more in switching between decoder and kernels than
+/// it saves in cache (measured with `bench_undistort --only fused`: about
+/// 0.2-0.4 ms a 1080p frame less with 64 rows than with 8).
+pub const BAND_ROWS: usize = 64;
 
 /// Largest rows per iMCU row per plane handled (libjpeg allows sampling
 /// factors up to 4, i.e. 32 rows).
@@ -70,6 +77,8 @@ pub fn ring_rows_needed(rows: &[(usize, usize)], height: usize, imcu_rows: usize
 pub struct FusedPlan {
     imcu_rows: [usize; 3],
     imcu_count: usize,
+    /// iMCU rows decoded per remap step.
+    band: usize,
     rings: Vec<SrcPlane>,
     rows: Vec<Vec<(usize, usize)>>,
     scratch_row: Vec<u8>,
@@ -83,10 +92,11 @@ impl FusedPlan {
         let mut rings = Vec::new();
         let mut rows = Vec::new();
         let mut widest = 0;
+        let band = (BAND_ROWS / raw.imcu_rows[0].max(1)).max(1);
         for (i, map) in maps.iter().enumerate().take(ss.planes()) {
             let (pw, ph) = ss.plane_size(i, width, height);
             let r = source_rows(map, ph);
-            let need = ring_rows_needed(&r, ph, raw.imcu_rows[i], raw.imcu_count);
+            let need = ring_rows_needed(&r, ph, raw.imcu_rows[i] * band, raw.imcu_count.div_ceil(band));
             let ring = SrcPlane::ring(pw, ph, if i == 0 { 0 } else { 128 }, need);
             widest = widest.max(ring.stride);
             rings.push(ring);
@@ -95,6 +105,7 @@ impl FusedPlan {
         FusedPlan {
             imcu_rows: raw.imcu_rows,
             imcu_count: raw.imcu_count,
+            band,
             remap: maps.iter().map(RemapScratch::new).collect(),
             rings,
             rows,
@@ -175,6 +186,9 @@ impl FusedPlan {
             let Some(o) = out.as_deref_mut() else {
                 continue;
             };
+            if !last && (k + 1) % self.band != 0 {
+                continue;
+            }
             for c in 0..np {
                 if pair && c == 2 {
                     continue;

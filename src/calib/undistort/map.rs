@@ -76,6 +76,9 @@ pub struct PlaneMap {
     grid_h: usize,
     /// Node source coordinates (x, y), 16 fractional bits, row-major.
     nodes: Vec<(i32, i32)>,
+    /// Every vertical node difference is below [`SMALL_STEP`] (and the step
+    /// at most 16): node rows can be interpolated in 32 bits.
+    small_steps: bool,
 }
 
 impl PlaneMap {
@@ -117,7 +120,11 @@ impl PlaneMap {
                 nodes.push(((clamp(px) * scale).round() as i32, (clamp(py) * scale).round() as i32));
             }
         }
-        PlaneMap { out_width, out_height, step, shift, grid_w, grid_h, nodes }
+        let small_steps = shift <= 4
+            && nodes.iter().zip(nodes.iter().skip(grid_w)).all(|(p, q)| {
+                (q.0 as i64 - p.0 as i64).abs() < SMALL_STEP && (q.1 as i64 - p.1 as i64).abs() < SMALL_STEP
+            });
+        PlaneMap { out_width, out_height, step, shift, grid_w, grid_h, nodes, small_steps }
     }
 
     /// Builds with the coarsest step (16, 8 or 4) whose interpolation error,
@@ -180,6 +187,12 @@ impl PlaneMap {
         let r = (y - (gy << self.shift)) as i64;
         let a = &self.nodes[gy * self.grid_w..(gy + 1) * self.grid_w];
         let b = &self.nodes[(gy + 1).min(self.grid_h - 1) * self.grid_w..][..self.grid_w];
+        #[cfg(target_arch = "x86_64")]
+        if self.small_steps && node_avx2() {
+            // SAFETY: AVX2 is present (checked).
+            unsafe { node_row_i32(a, b, r as i32, self.shift, row) };
+            return;
+        }
         for ((o, p), q) in row.iter_mut().zip(a).zip(b) {
             let x = p.0 as i64 + (((q.0 as i64 - p.0 as i64) * r) >> self.shift);
             let y = p.1 as i64 + (((q.1 as i64 - p.1 as i64) * r) >> self.shift);
@@ -220,6 +233,32 @@ impl PlaneMap {
         (mx, my)
     }
 }
+
+#[cfg(target_arch = "x86_64")]
+fn node_avx2() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::arch::is_x86_feature_detected!("avx2"))
+}
+
+/// [`PlaneMap::node_row`] in 32-bit arithmetic, which the compiler
+/// vectorizes: exact when every vertical node difference is below
+/// [`SMALL_STEP`] (then `(q - p) * r` cannot overflow for `r < 2^shift <= 16`).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn node_row_i32(a: &[(i32, i32)], b: &[(i32, i32)], r: i32, shift: u32, row: &mut [(i32, i32)]) {
+    for ((o, p), q) in row.iter_mut().zip(a).zip(b) {
+        let x = p.0 + (((q.0 - p.0) * r) >> shift);
+        let y = p.1 + (((q.1 - p.1) * r) >> shift);
+        *o = (x, y);
+    }
+}
+
+/// Largest vertical node difference for the 32-bit node interpolation (2^27,
+/// 2048 px in 16.16 fixed point).
+const SMALL_STEP: i64 = 1 << 27;
 
 /// The exact source position of output pixel `(u, v)` of a plane (no grid),
 /// for accuracy checks.

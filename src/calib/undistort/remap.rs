@@ -763,24 +763,41 @@ mod avx512 {
             let mut top = [[_mm512_setzero_si512(); 2]; N];
             let mut bot = [[_mm512_setzero_si512(); 2]; N];
             let mut prev: [__mmask32; 2] = [0; 2];
-            for r in ymin..=ymax + 1 {
-                let vr = _mm512_set1_epi16(r as i16);
-                let m = [_mm512_cmpeq_epi16_mask(yi[0], vr), _mm512_cmpeq_epi16_mask(yi[1], vr)];
-                for n in 0..N {
-                    // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
-                    // lie inside the buffer (see the function docs).
-                    let (t0, t1) = unsafe {
-                        let p = bases[n].add(r as usize * stride + xmin as usize);
-                        (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
-                    };
-                    for h in 0..2 {
-                        let hr = _mm512_permutex2var_epi8(t0, idx[h], t1);
-                        top[n][h] = _mm512_mask_mov_epi16(top[n][h], m[h], hr);
-                        bot[n][h] = _mm512_mask_mov_epi16(bot[n][h], prev[h], hr);
+            macro_rules! source_row {
+                ($r:expr) => {{
+                    let r: u32 = $r;
+                    let vr = _mm512_set1_epi16(r as i16);
+                    let m = [_mm512_cmpeq_epi16_mask(yi[0], vr), _mm512_cmpeq_epi16_mask(yi[1], vr)];
+                    for n in 0..N {
+                        // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
+                        // lie inside the buffer (see the function docs).
+                        let (t0, t1) = unsafe {
+                            let p = bases[n].add(r as usize * stride + xmin as usize);
+                            (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
+                        };
+                        for h in 0..2 {
+                            let hr = _mm512_permutex2var_epi8(t0, idx[h], t1);
+                            top[n][h] = _mm512_mask_mov_epi16(top[n][h], m[h], hr);
+                            bot[n][h] = _mm512_mask_mov_epi16(bot[n][h], prev[h], hr);
+                        }
                     }
-                }
-                prev = m;
+                    prev = m;
+                }};
             }
+            if ymax <= ymin + 1 && ymin <= src.height as u32 {
+                // The common case, with a fixed trip count (no mispredicted
+                // loop exit): rows ymin .. ymin + 2 cover ymin ..= ymax + 1; an
+                // extra row (ymax == ymin) has no lane and lies inside the
+                // buffer (ymin + 2 <= height + 2).
+                source_row!(ymin);
+                source_row!(ymin + 1);
+                source_row!(ymin + 2);
+            } else {
+                for r in ymin..=ymax + 1 {
+                    source_row!(r);
+                }
+            }
+            let _ = prev;
             for n in 0..N {
                 let mut v = [_mm512_setzero_si512(); 2];
                 for h in 0..2 {
