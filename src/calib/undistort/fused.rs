@@ -159,10 +159,9 @@ impl FusedPlan {
         for k in 0..raw.imcu_count {
             let last = k + 1 == raw.imcu_count;
             let mut avail = [0usize; 3];
-            for c in 0..np {
-                let n = raw.imcu_rows[c];
-                for (r, p) in ptrs[c].iter_mut().enumerate().take(n) {
-                    *p = self.rings[c].row_ptr(PAD_TOP + k * n + r).unwrap_or(scratch);
+            for ((pc, ring), &n) in ptrs.iter_mut().zip(self.rings.iter_mut()).zip(&raw.imcu_rows).take(np) {
+                for (r, p) in pc.iter_mut().enumerate().take(n) {
+                    *p = ring.row_ptr(PAD_TOP + k * n + r).unwrap_or(scratch);
                 }
             }
             let mut rows = [ptrs[0].as_mut_ptr(), ptrs[1].as_mut_ptr(), ptrs[2].as_mut_ptr()];

@@ -75,7 +75,7 @@ impl RingMap {
     /// zero-filled and prefaulted.
     pub fn new(slice: usize, copies: usize) -> Result<RingMap, RingError> {
         let page = page_size();
-        if slice == 0 || slice % page != 0 || copies == 0 {
+        if slice == 0 || !slice.is_multiple_of(page) || copies == 0 {
             return Err(RingError::Size { bytes: slice, page });
         }
         let sys = |call: &'static str| RingError::Sys { call, bytes: slice, source: std::io::Error::last_os_error() };
