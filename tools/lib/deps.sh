@@ -3,7 +3,7 @@
 # shellcheck shell=bash
 
 # System packages the build and the tests need.
-GAITRIG_APT_BUILD=(pkg-config libturbojpeg0-dev clang libclang-dev libfontconfig1-dev libfreetype-dev libopencv-dev fonts-dejavu-core)
+GAITRIG_APT_BUILD=(pkg-config libturbojpeg0-dev libjpeg62-turbo-dev clang libclang-dev libfontconfig1-dev libfreetype-dev libopencv-dev fonts-dejavu-core)
 GAITRIG_APT_TEST=(python3 python3-pip v4l-utils systemd util-linux passwd)
 # What the benchmarks compare against: CloudCompare (C2C), GStreamer's
 # cameraundistort, and (Python) Open3D for ICP and Poisson.
