@@ -13,7 +13,9 @@
 //! JPEG in a file, with the settings string generated from the same
 //! calibration.
 //!
-//! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst]`
+//! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst]`;
+//! `--only fused|unfused|decode|rawdecode N` times just that path for N frames
+//! (for profilers).
 
 use std::process::Command;
 use std::time::Instant;
