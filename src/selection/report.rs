@@ -212,9 +212,13 @@ fn draw_heatmap<DB: DrawingBackend>(
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let root = root.titled(title, ("sans-serif", 22)).map_err(|e| e.to_string())?;
     let areas = root.split_evenly((2, 3));
-    let all: Vec<f64> = g.iter().flatten().flatten().copied().filter(|v| v.is_finite()).collect();
-    let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // One colour scale for all phases, so that they compare, from the 2nd
+    // to the 95th percentile of every cell: the few worst cells (leg swaps
+    // in double support) saturate instead of washing out the others.
+    let mut all: Vec<f64> = g.iter().flatten().flatten().copied().filter(|v| v.is_finite()).collect();
+    all.sort_by(f64::total_cmp);
+    let pct = |x: f64| all.get(((all.len().saturating_sub(1)) as f64 * x).round() as usize).copied();
+    let (lo, hi) = (pct(0.02).unwrap_or(0.0), pct(0.95).unwrap_or(1.0));
     for (pi, area) in areas.iter().enumerate() {
         let p = Phase::ALL[pi];
         let vals: Vec<f64> = g[pi].iter().flatten().copied().filter(|v| v.is_finite()).collect();
@@ -274,7 +278,9 @@ fn draw_heatmap<DB: DrawingBackend>(
 /// Writes the heatmap as SVG and PNG (`heatmap.svg`, `heatmap.png` in `dir`).
 pub fn write_heatmap(dir: &Path, m: &ScoreMatrix, events: &[EventFrame], label: &str) -> Result<(), SelectionError> {
     let phases = keyframe_phases(events, m.frames());
-    let title = format!("Mean evaluation score per gait phase, mm (yellow = low = good, purple = high) - {label}");
+    let title = format!(
+        "Mean evaluation score per gait phase, mm (yellow = low = good, purple = high; scale 2nd-95th percentile) - {label}"
+    );
     let svg = dir.join("heatmap.svg");
     draw_heatmap(SVGBackend::new(&svg, (1500, 800)).into_drawing_area(), m, &phases, &title)
         .map_err(|e| draw_err(&svg, e))?;

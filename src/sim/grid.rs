@@ -35,7 +35,8 @@ pub fn candidate_grid() -> Vec<Candidate> {
     for hi in 0..7 {
         for ai in 0..24 {
             let angle_deg = ai as f64 * 15.0;
-            let height_m = hi as f64 * 0.2;
+            // Whole centimetres, so that 3 x 0.2 is written as 0.6.
+            let height_m = (hi * 20) as f64 / 100.0;
             let pose = CameraPose::on_rig(angle_deg, height_m, RADIUS_M, height_m);
             out.push(Candidate {
                 name: format!("a{:03}_h{:.1}", angle_deg as u32, height_m),
