@@ -151,6 +151,11 @@ fn main() {
     let popt = PoissonOptions { depth, ..PoissonOptions::default() };
     let pm = reconstruct(&gt.vertices, &pn, &popt).unwrap();
     let p_secs = t0.elapsed().as_secs_f64();
+    // The previous configuration, in the same run: every level dense, screening 16.
+    let t0 = Instant::now();
+    let dense_opt = PoissonOptions { dense_depth: depth, screening: 16.0, ..popt };
+    let pm_dense = reconstruct(&gt.vertices, &pn, &dense_opt).unwrap();
+    let dense_secs = t0.elapsed().as_secs_f64();
 
     // Open3D, same inputs.
     let st = std::process::Command::new(&python).arg(d.join("bench.py")).arg(d).status();
@@ -248,6 +253,19 @@ fn main() {
         "  C2C HF to the true surface",
         ours_c.p95_mm,
         o3d_c.map_or("-".into(), |s| format!("{:.3} mm", s.p95_mm))
+    );
+    let dense_c = c2c(&pm_dense);
+    println!(
+        "{:32} {:9.3} s, C2C {:.3} mm (p95 {:.3}), watertight {}; narrow band {:.2}x faster (dense levels up to {}, band {} cells, screening {})",
+        "  ours all-dense, screening 16",
+        dense_secs,
+        dense_c.mean_mm,
+        dense_c.p95_mm,
+        is_watertight(&pm_dense),
+        dense_secs / p_secs,
+        popt.dense_depth,
+        popt.band_cells,
+        popt.screening
     );
     println!(
         "speedup = Open3D time / ours (above 1: ours is faster); C2C: mean over each mesh's vertices, lower is better"

@@ -143,7 +143,7 @@ impl Default for PoissonOptions {
             levels: 4,
             trim_radius_cells: 2.0,
             trim: true,
-            dense_depth: 7,
+            dense_depth: 6,
             band_cells: 4,
         }
     }
