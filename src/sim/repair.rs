@@ -7,8 +7,9 @@
 //!    `aii_step`) gives the camera set and, per keyframe, the assigned
 //!    camera: the ALP;
 //! 2. the foot-region score of every candidate at every keyframe
-//!    (`foot_scores.csv`, same format) gives, per keyframe, the RFG: the best
-//!    camera by foot score;
+//!    (`foot_scores.csv`, same format; [`NO_FEET_MM`] where a reconstruction
+//!    has no vertex in the foot region) gives, per keyframe, the RFG: the
+//!    best camera by foot score;
 //! 3. each repaired cell `(camera, keyframe)` is the merge
 //!    ([`crate::mesh::repair::merge`]) of that camera's reconstruction (legs)
 //!    with the RFG's (feet), scored by the subischial C2C HF mean (mm) of
@@ -36,6 +37,11 @@ use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::Path;
+
+/// The foot score (mm) of a reconstruction with no vertex in the foot
+/// region (its feet were moved out of it): worse than any real score, and
+/// finite, as score matrices must be.
+pub const NO_FEET_MM: f64 = 1000.0;
 
 /// Errors of the repair pass.
 #[derive(Debug, thiserror::Error)]
@@ -223,9 +229,17 @@ fn foot_scores(
             let x = &fr[f];
             let rec = reconstruct_from(&x.gt, &x.kp, &grid[ci].camera, seed, ci, f);
             let pts: Vec<_> = rec.mesh.vertices.iter().step_by(stride.max(1)).copied().collect();
-            c2c_region(&pts, &x.reference, &RegionFilter::from_keypoints(Region::Foot, &x.kp), &C2cOptions::default())
-                .map(|s| s.mean_mm)
-                .map_err(|source| SimRepairError::Metric { camera: grid[ci].name.clone(), frame: f + 1, source })
+            match c2c_region(
+                &pts,
+                &x.reference,
+                &RegionFilter::from_keypoints(Region::Foot, &x.kp),
+                &C2cOptions::default(),
+            ) {
+                Ok(s) => Ok(s.mean_mm),
+                // A reconstruction with no vertex in the foot region cannot be the RFG.
+                Err(MetricError::Empty { which: "compared", .. }) => Ok(NO_FEET_MM),
+                Err(source) => Err(SimRepairError::Metric { camera: grid[ci].name.clone(), frame: f + 1, source }),
+            }
         })
         .collect::<Result<_, _>>()?;
     Ok(ScoreMatrix::new(
