@@ -14,9 +14,11 @@
 //! only the nodes within `band_cells` cells of a cell holding a sample are
 //! unknowns, and the band's outer neighbours take the coarser level's values
 //! (Dirichlet). Far from the samples chi is flat, so the band loses nothing
-//! measurable (same scores to 0.01 mm on the actor at depth 8) and the finest
-//! level has 0.34 M unknowns instead of 2.6 M. The iso-value is the
-//! area-weighted mean of chi at the samples. The surface is extracted by
+//! measurable: at depth 8 on keyframe 9's reconstructions and ground truth,
+//! all-dense against dense up to 6 gave foot scores 9.07 / 9.04, 10.21 /
+//! 10.06 and 1.27 / 1.23 mm, subischial 15.56 / 15.54, 11.45 / 11.45 and
+//! 1.46 / 1.47 mm; the finest level has 0.34 M unknowns instead of about
+//! 2.5 M. The iso-value is the area-weighted mean of chi at the samples. The surface is extracted by
 //! marching tetrahedra on the Freudenthal (Kuhn) decomposition of the
 //! crossed cells of the finest level, with one vertex per crossed grid edge,
 //! so a closed level set inside the band gives a closed, edge-manifold mesh;
@@ -35,6 +37,13 @@
 //! keyframe 5 raised its subischial score 13.88 -> 14.91 mm at screening 16,
 //! -> 14.17 mm at 256; the foot score of the merge of keyframe 9 was 9.12 mm
 //! at 16, 9.07 at 64, 8.89 at 256.
+//!
+//! Measured by `bench_repair` (release, this 2-core machine shared with
+//! three other builds, load about 5, the actor's 31,568 vertices, depth 8):
+//! 6.1 s and a mean C2C HF of 2.685 mm (p95 16.0 mm) to the true surface;
+//! in the same run Open3D 0.20 took 5.5 s for 2.407 mm (p95 12.0 mm), and
+//! this solver all dense at screening 16 (the previous configuration)
+//! 40.4 s for 2.720 mm. Kazhdan's adaptive octree is still a little closer.
 //!
 //! Depth: a sensible depth makes a cell about the sample spacing or a bit
 //! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory
