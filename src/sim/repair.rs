@@ -12,9 +12,12 @@
 //!    best camera by foot score;
 //! 3. each repaired cell `(camera, keyframe)` is the merge
 //!    ([`crate::mesh::repair::merge`]) of that camera's reconstruction (legs)
-//!    with the RFG's (feet), scored by the subischial C2C HF mean (mm) of
-//!    uniform surface samples ([`crate::mesh::repair::score_mesh`]; the
-//!    Poisson mesh's vertices are laid out unlike the reconstruction's);
+//!    with the RFG's (feet). Its subischial and foot scores are those of
+//!    scores.csv and foot_scores.csv times the ratio repaired / unrepaired,
+//!    both measured by the C2C HF mean (mm) of uniform surface samples
+//!    ([`crate::mesh::repair::score_mesh`]; the Poisson mesh's vertices are
+//!    laid out unlike the reconstruction's, and scoring one mesh by vertices
+//!    or by surface samples differs by more than a repair changes);
 //! 4. `repaired.csv` is `scores.csv` with the repaired cells replaced. Which
 //!    cells: [`RepairCells::Forward`] repairs every camera of the forward set
 //!    at every keyframe (the reverse pass only ever looks at those, and each
@@ -156,9 +159,9 @@ pub struct KeyframeRepair {
     pub alp_foot: f64,
     /// RFG foot score, mm.
     pub rfg_foot: f64,
-    /// Repaired subischial score, mm.
+    /// Repaired subischial score, mm, on the scale of scores.csv (see the module docs).
     pub repaired_subischial: f64,
-    /// Repaired foot score, mm.
+    /// Repaired foot score, mm, on the scale of foot_scores.csv.
     pub repaired_foot: f64,
     /// ICP fitness and inlier RMSE (m) of the foot alignment.
     pub icp_fitness: f64,
@@ -311,9 +314,18 @@ pub fn repair_matrix(
         };
         let (mesh, rep) = merge(&legs.mesh, &feet.mesh, Some(&x.kp), None, &opt.repair).map_err(&err)?;
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &x.kp);
+        // The repaired and the unrepaired mesh are both scored on uniform
+        // surface samples, and their ratio scales the cell of scores.csv
+        // (which scores reconstruction vertices): so every cell of
+        // repaired.csv is on the scale of scores.csv. The two samplings of
+        // one mesh differ by more than a repair changes (12.3 against 13.9 mm
+        // measured), so mixing them would bias the reverse pass.
         let after = score_mesh(&mesh, &x.reference, &filter_of, "repaired").map_err(&err)?;
-        repaired.scores[c][f] = after.subischial;
-        tracing::debug!(camera = %m.cameras[c], frame = f + 1, before = m.scores[c][f], after = after.subischial, "repaired");
+        let before = score_mesh(&legs.mesh, &x.reference, &filter_of, "legs").map_err(&err)?;
+        let scale = |v: f64, a: f64, b: f64| if b > 0.0 && a.is_finite() { v * a / b } else { v };
+        let subischial = scale(m.scores[c][f], after.subischial, before.subischial);
+        repaired.scores[c][f] = subischial;
+        tracing::debug!(camera = %m.cameras[c], frame = f + 1, before = m.scores[c][f], after = subischial, "repaired");
         if assigned[f] == c {
             detail[f] = Some(KeyframeRepair {
                 frame: f + 1,
@@ -322,8 +334,8 @@ pub fn repair_matrix(
                 alp_subischial: m.scores[c][f],
                 alp_foot: foot.scores[c][f],
                 rfg_foot: foot.scores[rfg[f]][f],
-                repaired_subischial: after.subischial,
-                repaired_foot: after.foot,
+                repaired_subischial: subischial,
+                repaired_foot: scale(foot.scores[c][f], after.foot, before.foot),
                 icp_fitness: rep.icp.fitness,
                 icp_rmse: rep.icp.inlier_rmse,
             });
@@ -365,7 +377,7 @@ pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepai
         ))),
     )?;
     let mut csv = String::from(
-        "# gaitrig repair v1\nframe,alp,rfg,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
+        "# gaitrig repair v2 (2: repaired scores on the scale of scores.csv)\nframe,alp,rfg,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
     );
     for k in &out.keyframes {
         csv.push_str(&format!(
