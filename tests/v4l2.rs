@@ -611,6 +611,17 @@ impl DaemonRig {
     fn spawn(&self) -> common::Gaitd {
         common::Gaitd::spawn(self.dir.path(), &self.config, &self.prefix)
     }
+
+    /// A separate subscriber checking every frame of `ids`, keeping timestamps.
+    fn monitor(&self, ids: &[String]) -> gaitrig::publish::monitor::Monitor {
+        let opts = gaitrig::publish::monitor::MonitorOptions {
+            keep_latencies: Some(100),
+            keep_timestamps: true,
+            buffer: self.cfg.publish.subscriber_buffer,
+            wait: Default::default(),
+        };
+        gaitrig::publish::monitor::Monitor::start(&self.prefix, ids, opts, Arc::new(SystemClock)).expect("monitor")
+    }
 }
 
 fn status(d: &common::Gaitd) -> serde_json::Value {
@@ -621,19 +632,12 @@ fn status(d: &common::Gaitd) -> serde_json::Value {
 
 #[test]
 fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
-    use gaitrig::publish::monitor::{Monitor, MonitorOptions};
     let Some(rig) = DaemonRig::new(7, 2, "v4l2-seven") else { return };
-    let (cfg, cam, prefix) = (&rig.cfg, &rig.cam, &rig.prefix);
+    let (cfg, cam) = (&rig.cfg, &rig.cam);
     let d = rig.spawn();
     let ids: Vec<String> = cfg.cameras.iter().map(|c| c.id.clone()).collect();
     assert_eq!(ids.len(), 7);
-    let opts = MonitorOptions {
-        keep_latencies: Some(100),
-        keep_timestamps: true,
-        buffer: cfg.publish.subscriber_buffer,
-        wait: Default::default(),
-    };
-    let monitor = Monitor::start(prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
+    let monitor = rig.monitor(&ids);
     let o = d.ctl(&["start"]);
     assert!(o.status.success() && common::text(&o).contains("capturing from 7 cameras"), "{}", common::text(&o));
     std::thread::sleep(Duration::from_millis(10_500));
@@ -671,18 +675,11 @@ fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
 
 #[test]
 fn gaitd_marks_an_unplugged_camera_lost_and_reopens_it_while_the_others_lose_nothing() {
-    use gaitrig::publish::monitor::{Monitor, MonitorOptions};
     let Some(rig) = DaemonRig::new(3, 1, "v4l2-unplug") else { return };
-    let (cfg, cam, prefix) = (&rig.cfg, &rig.cam, &rig.prefix);
+    let cam = &rig.cam;
     let d = rig.spawn();
     let ids: Vec<String> = vec!["cam0".into(), "cam2".into()];
-    let opts = MonitorOptions {
-        keep_latencies: Some(100),
-        keep_timestamps: true,
-        buffer: cfg.publish.subscriber_buffer,
-        wait: Default::default(),
-    };
-    let monitor = Monitor::start(prefix, &ids, opts, Arc::new(SystemClock)).expect("monitor");
+    let monitor = rig.monitor(&ids);
     assert!(d.ctl(&["start"]).status.success());
     std::thread::sleep(Duration::from_millis(1000));
     cam.command("1 unplug").expect("unplug");
