@@ -350,6 +350,31 @@ fn step_point_to_plane(
     Some(Isometry3::from_parts(Translation3::new(x[3], x[4], x[5]), rot))
 }
 
+/// Target normals, borrowed from the caller or estimated.
+type Normals<'a> = std::borrow::Cow<'a, [Vector3<f64>]>;
+
+/// The target indexed, with the normals the method needs: none for
+/// point-to-point, else the given ones (one per point) or estimated ones.
+fn indexed_target<'a>(
+    target: &[Point3<f64>],
+    target_normals: Option<&'a [Vector3<f64>]>,
+    opt: &IcpOptions,
+) -> Result<(Cloud, Normals<'a>), IcpError> {
+    use std::borrow::Cow;
+    check(target, "target")?;
+    if let Some(n) = target_normals
+        && n.len() != target.len()
+    {
+        return Err(IcpError::NormalCount { normals: n.len(), points: target.len() });
+    }
+    let normals = match (opt.method, target_normals) {
+        (IcpMethod::PointToPoint, _) => Cow::Borrowed(&[][..]),
+        (IcpMethod::PointToPlane, Some(n)) => Cow::Borrowed(n),
+        (IcpMethod::PointToPlane, None) => Cow::Owned(estimate_normals(target, opt.normal_k)),
+    };
+    Ok((Cloud::new(target), normals))
+}
+
 /// Registers `source` to `target` from the initial transform `init`. For
 /// point-to-plane, `target_normals` (one per target point) are used when
 /// given, else estimated by [`estimate_normals`].
@@ -361,22 +386,8 @@ pub fn icp(
     opt: &IcpOptions,
 ) -> Result<IcpResult, IcpError> {
     check(source, "source")?;
-    check(target, "target")?;
-    if let Some(n) = target_normals
-        && n.len() != target.len()
-    {
-        return Err(IcpError::NormalCount { normals: n.len(), points: target.len() });
-    }
-    let cloud = Cloud::new(target);
-    let est;
-    let normals: &[Vector3<f64>] = match (opt.method, target_normals) {
-        (IcpMethod::PointToPoint, _) => &[],
-        (IcpMethod::PointToPlane, Some(n)) => n,
-        (IcpMethod::PointToPlane, None) => {
-            est = estimate_normals(target, opt.normal_k);
-            &est
-        }
-    };
+    let (cloud, normals) = indexed_target(target, target_normals, opt)?;
+    let normals: &[Vector3<f64>] = &normals;
     icp_indexed(source, &cloud, normals, init, opt)
 }
 
@@ -457,22 +468,8 @@ pub fn icp_multiscale(
     opt: &IcpOptions,
 ) -> Result<IcpResult, IcpError> {
     check(source, "source")?;
-    check(target, "target")?;
-    if let Some(n) = target_normals
-        && n.len() != target.len()
-    {
-        return Err(IcpError::NormalCount { normals: n.len(), points: target.len() });
-    }
-    let cloud = Cloud::new(target);
-    let est;
-    let normals: &[Vector3<f64>] = match (opt.method, target_normals) {
-        (IcpMethod::PointToPoint, _) => &[],
-        (IcpMethod::PointToPlane, Some(n)) => n,
-        (IcpMethod::PointToPlane, None) => {
-            est = estimate_normals(target, opt.normal_k);
-            &est
-        }
-    };
+    let (cloud, normals) = indexed_target(target, target_normals, opt)?;
+    let normals: &[Vector3<f64>] = &normals;
     let mut cur = *init;
     let mut last: Option<IcpResult> = None;
     let mut iters = 0;
