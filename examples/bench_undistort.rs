@@ -6,7 +6,8 @@
 //!
 //! "Ours" is the fused path gaitd runs (libjpeg raw decoding by iMCU rows
 //! into row rings, each output row remapped as soon as its source rows are
-//! in); the unfused path (TurboJPEG whole-frame decode, then remap) and both
+//! in), with 4:2:0 output (gaitd's default) and with 4:2:2 output, each with
+//! its decode-overhead percentage; the unfused path (TurboJPEG whole-frame decode, then remap) and both
 //! decoders' decode-only costs are measured too. Our figures and OpenCV's
 //! are the median of 5 rounds that interleave the methods; GStreamer runs once per pipeline as a `gst-launch-1.0` child
 //! (CPU time of the child from `getrusage(RUSAGE_CHILDREN)`), on the same
@@ -14,7 +15,7 @@
 //! calibration.
 //!
 //! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst]`;
-//! `--only fused|unfused|decode|rawdecode N` times just that path for N frames
+//! `--only fused|fused422|unfused|decode|rawdecode N` times just that path for N frames
 //! (for profilers).
 
 use std::process::Command;
@@ -24,7 +25,7 @@ use gaitrig::calib::board::{BoardPattern, BoardSpec};
 use gaitrig::calib::board_render::{LensRays, RenderOptions, render_board};
 use gaitrig::calib::model::{CameraModel, CameraPose, Distortion, Intrinsics};
 use gaitrig::calib::undistort::jpeg::Subsampling;
-use gaitrig::calib::undistort::{Undistorter, optimal_new_camera_matrix};
+use gaitrig::calib::undistort::{OutputChroma, Undistorter, optimal_new_camera_matrix};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{Mat, Scalar};
 use opencv::prelude::*;
@@ -181,22 +182,24 @@ fn main() -> anyhow::Result<()> {
         );
     };
 
-    // Ours.
+    // Ours: the same JPEG to 4:2:0 output (the default) and to 4:2:2 output.
     let kernel = gaitrig::calib::undistort::remap::Kernel::best();
-    let mut u = Undistorter::new(&k, &d, nk);
+    let mut u = Undistorter::with_chroma(&k, &d, nk, OutputChroma::S420);
+    let mut u422 = Undistorter::with_chroma(&k, &d, nk, OutputChroma::S422);
     // The output as a loaned shared-memory sample would be: page-aligned.
-    let mut out_store = vec![0u8; u.output_len(Subsampling::S422) + 4096];
+    let len422 = u422.output_len(Subsampling::S422);
+    let mut out_store = vec![0u8; len422 + 4096];
     let skip = out_store.as_ptr().align_offset(4096);
-    let out = &mut out_store[skip..][..u.output_len(Subsampling::S422)];
-    let layout = u.layout_for(&jpeg)?;
-    let mut remap_out = vec![0u8; layout.len];
+    let out = &mut out_store[skip..][..len422];
+    let mut remap_out = vec![0u8; len422];
+    let mut check = vec![0u8; len422];
 
     // Rounds interleave the methods, so that load from elsewhere on the
     // machine hits all of them alike; each figure is the median over rounds.
     let rounds = 5usize;
     let per = frames.div_ceil(rounds).max(2);
     let cv_per = per.min(40);
-    // `--only fused|unfused|decode|rawdecode N`: just that, N frames (for profilers).
+    // `--only fused|fused422|unfused|decode|rawdecode N`: just that, N frames (for profilers).
     if let Some(i) = args.iter().position(|a| a == "--only") {
         let what = args.get(i + 1).map(String::as_str).unwrap_or("fused");
         let n: usize = args.get(i + 2).and_then(|v| v.parse().ok()).unwrap_or(500);
@@ -205,18 +208,23 @@ fn main() -> anyhow::Result<()> {
                 "unfused" => u.process_unfused(&jpeg, out).map(|_| ()),
                 "decode" => u.decode_only(&jpeg).map(|_| ()),
                 "rawdecode" => u.decode_fused_only(&jpeg).map(|_| ()),
+                "fused422" => u422.process_fused(&jpeg, out).map(|_| ()),
                 _ => u.process_fused(&jpeg, out).map(|_| ()),
             };
         });
         println!("{what}: {c:.2} CPU ms/frame over {n} frames");
         return Ok(());
     }
-    let mut t: Vec<Vec<f64>> = vec![Vec::new(); 8];
+    let mut t: Vec<Vec<f64>> = vec![Vec::new(); 12];
     let mut ours_wall = Vec::new();
     // Both paths must succeed on the frame (and agree), or the figures mean nothing.
-    u.process_fused(&jpeg, out)?;
-    u.process_unfused(&jpeg, &mut remap_out)?;
-    anyhow::ensure!(*out == remap_out[..], "fused and unfused outputs differ");
+    for (name, un) in [("4:2:0", &mut u), ("4:2:2", &mut u422)] {
+        let n = un.output_len(Subsampling::S422);
+        un.process_fused(&jpeg, &mut out[..n])?;
+        un.process_unfused(&jpeg, &mut check[..n])?;
+        anyhow::ensure!(out[..n] == check[..n], "{name} out: fused and unfused outputs differ");
+    }
+    let len420 = u.output_len(Subsampling::S422);
     for _ in 0..rounds {
         t[0].push(
             measure(per, || {
@@ -232,20 +240,39 @@ fn main() -> anyhow::Result<()> {
         );
         t[7].push(
             measure(per, || {
-                let _ = u.process_unfused(&jpeg, out);
+                let _ = u.process_unfused(&jpeg, &mut out[..len420]);
             })
             .0,
         );
         let (c, wl) = measure(per, || {
-            let _ = u.process_fused(&jpeg, out);
+            let _ = u.process_fused(&jpeg, &mut out[..len420]);
         });
         t[1].push(c);
         ours_wall.push(wl);
-        // The planes of the last decode_only() stay decoded for the remap-only figure.
+        t[8].push(
+            measure(per, || {
+                let _ = u422.process_fused(&jpeg, out);
+            })
+            .0,
+        );
+        t[9].push(
+            measure(per, || {
+                let _ = u422.process_unfused(&jpeg, out);
+            })
+            .0,
+        );
+        // The planes of the last decode_only() stay decoded for the remap-only figures.
         let _ = u.decode_only(&jpeg);
         t[2].push(
             measure(per, || {
                 let _ = u.remap_decoded(Subsampling::S422, &mut remap_out);
+            })
+            .0,
+        );
+        let _ = u422.decode_only(&jpeg);
+        t[10].push(
+            measure(per, || {
+                let _ = u422.remap_decoded(Subsampling::S422, &mut remap_out);
             })
             .0,
         );
@@ -277,8 +304,13 @@ fn main() -> anyhow::Result<()> {
     let cv_y_cpu = med(&mut t[5]);
     let raw_dec_cpu = med(&mut t[6]);
     let unfused_cpu = med(&mut t[7]);
+    let ours422_cpu = med(&mut t[8]);
+    let unfused422_cpu = med(&mut t[9]);
+    let remap422_cpu = med(&mut t[10]);
     let ours_wall = med(&mut ours_wall);
     let rings = u.ring_rows(Subsampling::S422);
+    let steps420: Vec<usize> = u.maps(Subsampling::S422).iter().map(|m| m.step).collect();
+    let steps422: Vec<usize> = u422.maps(Subsampling::S422).iter().map(|m| m.step).collect();
 
     // GStreamer, fed the same JPEG from a file.
     let dir = std::env::temp_dir().join(format!("gaitrig-bench-undistort-{}", std::process::id()));
@@ -317,9 +349,12 @@ fn main() -> anyhow::Result<()> {
     println!("|{:-<60}|{:-<10}|{:-<10}|{:-<8}|{:-<9}|", "", "", "", "", "");
     row("ours: TurboJPEG decode to planar YUV only (whole frame)", dec_cpu);
     row("ours: libjpeg raw decode only (iMCU rows into row rings)", raw_dec_cpu);
-    row(&format!("ours: remap only (Y; U+V in one pass; {kernel:?})"), remap_cpu);
-    row("ours: unfused: TurboJPEG decode, then remap", unfused_cpu);
-    row("ours: fused decode + undistort, band by band (4:2:2 out)", ours_cpu);
+    row(&format!("ours: remap only, 4:2:2 out (Y; U+V in one pass; {kernel:?})"), remap422_cpu);
+    row(&format!("ours: remap only, 4:2:0 out (Y; U+V in one pass; {kernel:?})"), remap_cpu);
+    row("ours: unfused, 4:2:2 out: TurboJPEG decode, then remap", unfused422_cpu);
+    row("ours: unfused, 4:2:0 out: TurboJPEG decode, then remap", unfused_cpu);
+    row("ours: fused decode + undistort, band by band, 4:2:2 out", ours422_cpu);
+    row("ours: fused decode + undistort, band by band, 4:2:0 out", ours_cpu);
     row("OpenCV 4.6: imdecode to BGR only", cv_dec_cpu);
     row("OpenCV 4.6: Y-plane remap only (16SC2 maps)", cv_y_cpu);
     row("OpenCV 4.6: imdecode + BGR remap (16SC2 maps, 1 thread)", cv_cpu);
@@ -331,22 +366,43 @@ fn main() -> anyhow::Result<()> {
     }
     println!();
     println!(
-        "\"ours\" is the fused path (what gaitd runs); row rings (padded rows, Y U V): {rings:?} of {} rows",
+        "\"ours\" is the fused path with 4:2:0 output (what gaitd runs by default, `[undistort] chroma = \"420\"`); \
+         row rings (padded rows, Y U V): {rings:?} of {} rows",
         h + 3
     );
+    println!("map grid steps (Y U V): 4:2:2 out {steps422:?}, 4:2:0 out {steps420:?}");
     let best_dec = dec_cpu.min(raw_dec_cpu);
-    println!(
-        "undistortion adds {:.0}% to the decode-only cost of the same decoder (libjpeg raw), {:.0}% to the faster \
-         decode-only figure ({:.2} ms) (goal <= 40%)",
-        (ours_cpu / raw_dec_cpu - 1.0) * 100.0,
-        (ours_cpu / best_dec - 1.0) * 100.0,
-        best_dec
-    );
-    println!("fused vs unfused: {:.2}x", unfused_cpu / ours_cpu);
-    println!("ours vs OpenCV per core: {:.2}x (goal >= 3x)", cv_cpu / ours_cpu);
-    if let Some(g) = gst_full {
-        println!("ours vs GStreamer per core: {:.2}x (goal >= 3x)", g / ours_cpu);
+    for (name, fused) in [("4:2:2 out", ours422_cpu), ("4:2:0 out", ours_cpu)] {
+        println!(
+            "{name}: undistortion adds {:.0}% to the decode-only cost of the same decoder (libjpeg raw, {:.2} ms), \
+             {:.0}% to the faster decode-only figure ({:.2} ms) (goal <= 40%)",
+            (fused / raw_dec_cpu - 1.0) * 100.0,
+            raw_dec_cpu,
+            (fused / best_dec - 1.0) * 100.0,
+            best_dec
+        );
     }
-    println!("ours wall ms/frame {ours_wall:.2}; 7x1080p60 needs {:.2} cores", 420.0 * ours_cpu / 1000.0);
+    println!(
+        "fused vs unfused: {:.2}x (4:2:0 out), {:.2}x (4:2:2 out)",
+        unfused_cpu / ours_cpu,
+        unfused422_cpu / ours422_cpu
+    );
+    println!(
+        "ours vs OpenCV per core: {:.2}x (4:2:0 out), {:.2}x (4:2:2 out) (goal >= 3x)",
+        cv_cpu / ours_cpu,
+        cv_cpu / ours422_cpu
+    );
+    if let Some(g) = gst_full {
+        println!(
+            "ours vs GStreamer per core: {:.2}x (4:2:0 out), {:.2}x (4:2:2 out) (goal >= 3x)",
+            g / ours_cpu,
+            g / ours422_cpu
+        );
+    }
+    println!(
+        "ours wall ms/frame {ours_wall:.2}; 7x1080p60 needs {:.2} cores (4:2:0 out), {:.2} cores (4:2:2 out)",
+        420.0 * ours_cpu / 1000.0,
+        420.0 * ours422_cpu / 1000.0
+    );
     Ok(())
 }

@@ -40,6 +40,8 @@ struct ImageStreamReport {
     /// Sum of `dropped_before` over the images after the first.
     reported_dropped: u64,
     bad_headers: u64,
+    /// Pixel formats of the images (fourcc text; `YU12` or `422P` by `[undistort] chroma`).
+    formats: std::collections::BTreeSet<String>,
 }
 
 fn image_subscriber(
@@ -66,6 +68,7 @@ fn image_subscriber(
                 r.bad_headers += 1;
                 continue;
             }
+            r.formats.insert(String::from_utf8_lossy(&h.pixel_format.to_le_bytes()).into_owned());
             if let Some(last) = r.last {
                 r.gaps += h.sequence.saturating_sub(last + 1);
                 r.reported_dropped += h.dropped_before as u64;
@@ -166,6 +169,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "camera", "raw recv", "raw gaps", "pool recv", "published", "dropped", "img recv", "img gaps", "img reprt"
     );
     let (mut raw_gaps, mut raw_frames, mut all_dropped, mut mismatch) = (0u64, 0u64, 0u64, 0u64);
+    let mut formats = std::collections::BTreeSet::new();
     for (id, img) in ids.iter().zip(&images) {
         let r = raw.iter().find(|r| &r.camera == id);
         let (rf, rg) = r.map(|r| (r.frames, r.sequence_gaps + r.bad_headers + r.bad_payloads)).unwrap_or((0, 0));
@@ -175,6 +179,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         all_dropped += pd;
         match img {
             Ok(i) => {
+                formats.extend(i.formats.iter().cloned());
                 if i.gaps != i.reported_dropped || i.bad_headers > 0 {
                     mismatch += 1;
                 }
@@ -198,6 +203,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "undistortion: {} images published, {all_dropped} dropped and counted; {per_busy:.1} images per busy worker-second; worker busy s {busy:?}",
         pool.get("images").and_then(|v| v.as_u64()).unwrap_or(0)
+    );
+    println!(
+        "undistorted image pixel formats: {formats:?} (rig file `[undistort] chroma = \"{}\"`)",
+        cfg.undistort.chroma
     );
     println!(
         "raw MJPEG streams: {raw_frames} frames received, {raw_gaps} sequence gaps -> {}",

@@ -113,7 +113,7 @@ mod undistortion {
     use gaitrig::calib::board::BoardPattern;
     use gaitrig::calib::board_render::{GrayImage, LensRays, render_board};
     use gaitrig::calib::undistort::jpeg::Subsampling;
-    use gaitrig::calib::undistort::{Undistorter, optimal_new_camera_matrix, output_layout};
+    use gaitrig::calib::undistort::{OutputChroma, Undistorter, optimal_new_camera_matrix, output_layout};
     use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
     use opencv::core::{Mat, Scalar};
     use opencv::prelude::*;
@@ -207,16 +207,23 @@ mod undistortion {
         .unwrap()
     }
 
-    fn check_against_opencv(w: u32, h: u32, supersample: u32) {
+    /// A 4:2:2 JPEG undistorted to `chroma` (4:2:2 or 4:2:0 output), every
+    /// plane against OpenCV's remap of the same decoded plane with the same maps.
+    fn check_against_opencv(w: u32, h: u32, supersample: u32, chroma: OutputChroma) {
         let cam = camera(w, h);
         let spec: BoardSpec = "chessboard:15x9:0.03".parse().unwrap();
         let jpeg = jpeg_of(&scene(&cam, &spec, supersample));
         let (k, d) = (cam.intrinsics, cam.distortion);
         let nk = optimal_new_camera_matrix(&k, &d, 0.5).unwrap();
-        let mut u = Undistorter::new(&k, &d, nk);
+        let mut u = Undistorter::with_chroma(&k, &d, nk, chroma);
         let mut out = vec![0u8; u.output_len(Subsampling::S422)];
         let layout = u.process(&jpeg, &mut out).unwrap();
-        assert_eq!(layout, output_layout(w as usize, h as usize, Subsampling::S422));
+        let out_ss = chroma.output_for(Subsampling::S422);
+        assert_eq!(layout, output_layout(w as usize, h as usize, out_ss));
+        // Fused (what `process` ran) and unfused agree bit for bit.
+        let mut unfused = vec![0u8; out.len()];
+        u.process_unfused(&jpeg, &mut unfused).unwrap();
+        assert!(out == unfused, "{chroma:?}: fused and unfused differ");
         // Reference: the same decoded planes through OpenCV's remap with the same maps.
         let yuv = turbojpeg::decompress_to_yuv(&jpeg).unwrap();
         let (yw, yh) = (w as usize, h as usize);
@@ -226,11 +233,14 @@ mod undistortion {
         for (i, &(off, pw, ph, border)) in planes.iter().enumerate() {
             let src = &yuv.pixels[off..off + pw * ph];
             let (mx, my) = maps[i].to_float_maps();
-            let reference = cv_remap(src, pw, ph, &mx, &my, pw, ph, border);
-            let ours = &out[layout.planes[i].offset as usize..][..pw * ph];
+            let (ow, oh) = out_ss.plane_size(i, yw, yh);
+            let reference = cv_remap(src, pw, ph, &mx, &my, ow, oh, border);
+            let ours = &out[layout.planes[i].offset as usize..][..ow * oh];
             let p = psnr(ours, &reference);
-            eprintln!("{w}x{h} plane {i}: PSNR vs OpenCV remap, same maps: {p:.1} dB");
-            assert!(p >= 40.0, "plane {i}: PSNR {p:.1} dB");
+            eprintln!(
+                "{w}x{h} {chroma:?} plane {i} ({ow}x{oh} from {pw}x{ph}): PSNR vs OpenCV remap, same maps: {p:.1} dB"
+            );
+            assert!(p >= 40.0, "{chroma:?} plane {i}: PSNR {p:.1} dB");
         }
         // And the luma plane against OpenCV's own exact maps (initUndistortRectifyMap).
         let (mut m1, mut m2) = (Mat::default(), Mat::default());
@@ -265,12 +275,22 @@ mod undistortion {
 
     #[test]
     fn calib_undistort_matches_opencv_remap_640() {
-        check_against_opencv(640, 480, 3);
+        check_against_opencv(640, 480, 3, OutputChroma::S422);
     }
 
     #[test]
     fn calib_undistort_matches_opencv_remap_1080p() {
-        check_against_opencv(1920, 1080, 1);
+        check_against_opencv(1920, 1080, 1, OutputChroma::S422);
+    }
+
+    #[test]
+    fn calib_undistort_420_matches_opencv_remap_640() {
+        check_against_opencv(640, 480, 3, OutputChroma::S420);
+    }
+
+    #[test]
+    fn calib_undistort_420_matches_opencv_remap_1080p() {
+        check_against_opencv(1920, 1080, 1, OutputChroma::S420);
     }
 
     /// Rows and columns of chessboard corners: RMS distance from their
@@ -312,7 +332,7 @@ mod undistortion {
         let spec: BoardSpec = "chessboard:11x7:0.03".parse().unwrap();
         let img = scene(&cam, &spec, 3);
         let before = worst_line_rms(&img, &spec);
-        let jpeg = {
+        let gray_jpeg = {
             let image = turbojpeg::Image {
                 pixels: img.data.as_slice(),
                 width: img.width,
@@ -323,28 +343,38 @@ mod undistortion {
             turbojpeg::compress(image, 95, turbojpeg::Subsamp::Gray).unwrap().to_vec()
         };
         let (k, d) = (cam.intrinsics, cam.distortion);
-        let mut u = Undistorter::new(&k, &d, optimal_new_camera_matrix(&k, &d, 0.0).unwrap());
-        let mut out = vec![0u8; u.output_len(Subsampling::Gray)];
-        u.process(&jpeg, &mut out).unwrap();
-        let after = worst_line_rms(
-            &GrayImage { width: w as usize, height: h as usize, data: out[..(w * h) as usize].to_vec() },
-            &spec,
-        );
         // Baseline: the same scene rendered through an ideal pinhole with the output camera matrix.
-        let nk = u.new_camera_matrix();
+        let nk = optimal_new_camera_matrix(&k, &d, 0.0).unwrap();
         let ideal_k =
             Intrinsics { width: w, height: h, fx: nk[(0, 0)], fy: nk[(1, 1)], cx: nk[(0, 2)], cy: nk[(1, 2)] };
         let ideal = CameraModel { intrinsics: ideal_k, distortion: Distortion::default(), ..cam };
         let baseline = worst_line_rms(&scene(&ideal, &spec, 3), &spec);
-        eprintln!(
-            "worst RMS distance from a straight line: distorted {before:.2} px, undistorted {after:.3} px, ideal pinhole render {baseline:.3} px"
-        );
         assert!(before > 2.0, "the lens visibly bends lines ({before} px)");
-        // Straight within the corner detector's own scatter on an ideal render.
-        assert!(
-            after < 0.2 && after < 1.6 * baseline,
-            "undistorted lines are straight ({after} px, ideal {baseline} px)"
-        );
+        // A grey JPEG (grey output), and a colour 4:2:2 JPEG undistorted to 4:2:0
+        // and to 4:2:2: the luma plane's lines are straight.
+        let cases = [
+            ("grey", gray_jpeg, Subsampling::Gray, OutputChroma::S420),
+            ("4:2:2 to 4:2:0", jpeg_of(&img), Subsampling::S422, OutputChroma::S420),
+            ("4:2:2 to 4:2:2", jpeg_of(&img), Subsampling::S422, OutputChroma::S422),
+        ];
+        for (name, jpeg, ss, chroma) in cases {
+            let mut u = Undistorter::with_chroma(&k, &d, nk, chroma);
+            let mut out = vec![0u8; u.output_len(ss)];
+            let layout = u.process(&jpeg, &mut out).unwrap();
+            assert_eq!(layout.pixel_format, chroma.output_for(ss).fourcc());
+            let after = worst_line_rms(
+                &GrayImage { width: w as usize, height: h as usize, data: out[..(w * h) as usize].to_vec() },
+                &spec,
+            );
+            eprintln!(
+                "{name}: worst RMS distance from a straight line: distorted {before:.2} px, undistorted {after:.3} px, ideal pinhole render {baseline:.3} px"
+            );
+            // Straight within the corner detector's own scatter on an ideal render.
+            assert!(
+                after < 0.2 && after < 1.6 * baseline,
+                "{name}: undistorted lines are straight ({after} px, ideal {baseline} px)"
+            );
+        }
     }
 
     fn cam_d() -> Distortion {
@@ -608,10 +638,10 @@ mod cli_and_storage {
 
 mod pool {
     use super::*;
-    use gaitrig::calib::undistort::Undistorter;
     use gaitrig::calib::undistort::image::ImageHeader as ImageHeaderAlias;
     use gaitrig::calib::undistort::jpeg::Subsampling;
     use gaitrig::calib::undistort::pool::{PoolCamera, PoolConfig, UndistortPool, VecSink};
+    use gaitrig::calib::undistort::{OutputChroma, Undistorter};
     use gaitrig::clock::{Clock, SystemClock};
     use gaitrig::daemon::tap::FrameTap;
     use gaitrig::publish::header::FrameHeader;
@@ -667,10 +697,15 @@ mod pool {
         tap.frame(&bad, b"not a jpeg at all");
         tap.frame(&bad, &vec![0u8; 100 * 1024]);
         assert!(pool.drain(Duration::from_secs(20), &SystemClock));
+        // A truncated JPEG (good header; sent after the drain so that no queued
+        // frame makes room for it): decoded once, counted as undecodable, not as a fallback.
+        bad.sequence = n + 1;
+        tap.frame(&bad, &frames[0][..frames[0].len() / 2]);
+        assert!(pool.drain(Duration::from_secs(20), &SystemClock));
         let st = pool.stop();
         let imgs = images.lock().unwrap();
         for c in &st.cameras {
-            let extra = if c.id == "cam0" { 2 } else { 0 };
+            let extra = if c.id == "cam0" { 3 } else { 0 };
             assert_eq!(c.received, n + extra, "{c:?}");
             assert_eq!(
                 c.processed + c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors,
@@ -695,14 +730,45 @@ mod pool {
             );
         }
         let c0 = &st.cameras[0];
-        assert_eq!((c0.decode_errors, c0.dropped_oversize), (1, 1));
-        // Published images equal a direct undistortion of the same frame.
-        let mut u = Undistorter::new(&k, &d, k.matrix());
+        assert_eq!((c0.decode_errors, c0.dropped_oversize, c0.fused_fallbacks), (2, 1, 0), "{c0:?}");
+        // Published images equal a direct undistortion of the same frame, in
+        // the default output format (4:2:0).
+        let mut u = Undistorter::with_chroma(&k, &d, k.matrix(), OutputChroma::default());
         let mut direct = vec![0u8; u.output_len(Subsampling::S422)];
         let (h0, p0) = &imgs[0];
         h0.validate().unwrap();
         u.process(&frames[(h0.sequence % 4) as usize], &mut direct).unwrap();
         assert_eq!(p0, &direct);
+        assert_eq!(h0.pixel_format, u32::from_le_bytes(*b"YU12"));
+        assert_eq!((h0.planes[1].width, h0.planes[1].height), (w as u32 / 2, h as u32 / 2));
+        assert_eq!(h0.payload_len as usize, w * h * 3 / 2);
+    }
+
+    /// A camera set to 4:2:2 output publishes 4:2:2 images.
+    #[test]
+    fn calib_pool_publishes_the_configured_chroma() {
+        let (w, h) = (160usize, 120usize);
+        let cam = camera(w as u32, h as u32);
+        let (k, d) = (cam.intrinsics, cam.distortion);
+        let cams = vec![PoolCamera::new("cam0", 0, &k, &d, k.matrix()).with_chroma(OutputChroma::S422)];
+        let (sink, images) = VecSink::factory();
+        let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+        let pool = UndistortPool::start(cams, PoolConfig::default(), sink, clock).unwrap();
+        let frame = jpeg(w, h, 7);
+        let mut hd = FrameHeader::new("cam0", 0);
+        hd.payload_len = frame.len() as u32;
+        pool.tap().frame(&hd, &frame);
+        assert!(pool.drain(Duration::from_secs(20), &SystemClock));
+        let st = pool.stop();
+        assert_eq!(st.cameras[0].processed, 1, "{st:?}");
+        let imgs = images.lock().unwrap();
+        let (h0, p0) = &imgs[0];
+        h0.validate().unwrap();
         assert_eq!(h0.pixel_format, u32::from_le_bytes(*b"422P"));
+        let mut u = Undistorter::with_chroma(&k, &d, k.matrix(), OutputChroma::S422);
+        let mut direct = vec![0u8; u.output_len(Subsampling::S422)];
+        u.process(&frame, &mut direct).unwrap();
+        assert_eq!(p0, &direct);
+        assert_eq!(p0.len(), w * h * 2);
     }
 }

@@ -112,6 +112,9 @@ pub struct RigConfig {
     /// V4L2 cameras (used when `rig.source = "v4l2"`).
     #[serde(default)]
     pub v4l2: v4l2::V4l2Section,
+    /// Undistorted images (see [`crate::calib::undistort::UndistortSection`]).
+    #[serde(default)]
+    pub undistort: crate::calib::undistort::UndistortSection,
     /// The cameras.
     #[serde(rename = "camera")]
     pub cameras: Vec<CameraConfig>,

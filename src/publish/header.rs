@@ -136,6 +136,61 @@ pub enum HeaderError {
     },
 }
 
+/// The first three fields of every versioned shared-memory header of ours
+/// (this one and `calib::undistort::image::ImageHeader`): magic, version,
+/// length. [`Preamble::check`] is the check both headers' `validate` start with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Preamble {
+    /// Magic number.
+    pub magic: u32,
+    /// Format version.
+    pub version: u16,
+    /// Header length, bytes.
+    pub header_len: u16,
+}
+
+/// The first field of a [`Preamble`] that differs from what this build reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PreambleMismatch {
+    /// Magic found.
+    Magic(u32),
+    /// Version found.
+    Version(u16),
+    /// Length found and expected.
+    Length {
+        /// Found.
+        found: u16,
+        /// Expected.
+        expected: u16,
+    },
+}
+
+impl Preamble {
+    /// Compares magic, then version, then length with `expected`.
+    pub fn check(self, expected: Preamble) -> Result<(), PreambleMismatch> {
+        if self.magic != expected.magic {
+            return Err(PreambleMismatch::Magic(self.magic));
+        }
+        if self.version != expected.version {
+            return Err(PreambleMismatch::Version(self.version));
+        }
+        if self.header_len != expected.header_len {
+            return Err(PreambleMismatch::Length { found: self.header_len, expected: expected.header_len });
+        }
+        Ok(())
+    }
+}
+
+impl From<PreambleMismatch> for HeaderError {
+    fn from(m: PreambleMismatch) -> Self {
+        match m {
+            PreambleMismatch::Magic(found) => HeaderError::Magic { found },
+            PreambleMismatch::Version(found) => HeaderError::Version { found },
+            PreambleMismatch::Length { found, expected } => HeaderError::Length { found, expected },
+        }
+    }
+}
+
 /// A camera id as the headers carry it: UTF-8, NUL-padded to
 /// [`CAMERA_ID_LEN`] bytes, cut at that length.
 pub fn pack_camera_id(camera_id: &str) -> [u8; CAMERA_ID_LEN] {
@@ -180,16 +235,12 @@ impl FrameHeader {
 
     /// Checks magic, version and length.
     pub fn validate(&self) -> Result<(), HeaderError> {
-        if self.magic != FRAME_MAGIC {
-            return Err(HeaderError::Magic { found: self.magic });
-        }
-        if self.version != FRAME_HEADER_VERSION {
-            return Err(HeaderError::Version { found: self.version });
-        }
-        let expected = std::mem::size_of::<FrameHeader>() as u16;
-        if self.header_len != expected {
-            return Err(HeaderError::Length { found: self.header_len, expected });
-        }
+        let expected = Preamble {
+            magic: FRAME_MAGIC,
+            version: FRAME_HEADER_VERSION,
+            header_len: std::mem::size_of::<FrameHeader>() as u16,
+        };
+        Preamble { magic: self.magic, version: self.version, header_len: self.header_len }.check(expected)?;
         Ok(())
     }
 

@@ -1,7 +1,8 @@
 //! Wiring of undistortion into `gaitd`: load and check the calibration at
 //! daemon start (a calibration whose image size does not match a camera mode
 //! is refused), and for every run start a worker pool publishing on
-//! `<prefix>/cam/<id>/image`, registered as a frame tap whose status
+//! `<prefix>/cam/<id>/image` with the rig file's `[undistort] chroma`
+//! ([`super::UndistortSection`]), registered as a frame tap whose status
 //! (`gaitctl status`) shows throughput and drops.
 //!
 //! ```no_run
@@ -104,7 +105,7 @@ pub fn tap_factory(
         let (k, d) = (c.intrinsics(), c.distortion());
         let nk = optimal_new_camera_matrix(&k, &d, s.alpha)
             .map_err(|source| WiringError::Maps { camera: cam.id.clone(), source })?;
-        cameras.push(PoolCamera::new(&cam.id, i as u16, &k, &d, nk));
+        cameras.push(PoolCamera::new(&cam.id, i as u16, &k, &d, nk).with_chroma(rig.undistort.chroma));
     }
     if cameras.is_empty() {
         return Ok(None);
@@ -184,6 +185,7 @@ impl FrameTap for UndistortRun {
             "images": st.processed(),
             "dropped": st.dropped(),
             "fused_fallbacks": st.cameras.iter().map(|c| c.fused_fallbacks).sum::<u64>(),
+            "decode_errors": st.cameras.iter().map(|c| c.decode_errors).sum::<u64>(),
             "frames_per_busy_s": if busy_s > 0.0 { st.processed() as f64 / busy_s } else { 0.0 },
             "worker_busy_s": st.worker_busy_ns.iter().map(|&b| b as f64 / 1e9).collect::<Vec<_>>(),
             "cameras": st.cameras,

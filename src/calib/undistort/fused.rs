@@ -75,6 +75,8 @@ pub fn ring_rows_needed(rows: &[(usize, usize)], height: usize, imcu_rows: usize
 /// One subsampling's rings and schedule.
 #[derive(Debug)]
 pub struct FusedPlan {
+    /// Output subsampling.
+    out: Subsampling,
     imcu_rows: [usize; 3],
     imcu_count: usize,
     /// iMCU rows decoded per remap step.
@@ -86,9 +88,17 @@ pub struct FusedPlan {
 }
 
 impl FusedPlan {
-    /// Plans the planes of `ss` for an image of `width` x `height` decoded
-    /// with `raw`'s iMCU geometry, remapped through `maps`.
-    pub fn new(maps: &[PlaneMap], ss: Subsampling, width: usize, height: usize, raw: &RawInfo) -> FusedPlan {
+    /// Plans the planes of a JPEG of subsampling `ss` for an image of
+    /// `width` x `height` decoded with `raw`'s iMCU geometry, remapped
+    /// through `maps` into an output of subsampling `out` (same plane count).
+    pub fn new(
+        maps: &[PlaneMap],
+        ss: Subsampling,
+        out: Subsampling,
+        width: usize,
+        height: usize,
+        raw: &RawInfo,
+    ) -> FusedPlan {
         let mut rings = Vec::new();
         let mut rows = Vec::new();
         let mut widest = 0;
@@ -103,6 +113,7 @@ impl FusedPlan {
             rows.push(r);
         }
         FusedPlan {
+            out,
             imcu_rows: raw.imcu_rows,
             imcu_count: raw.imcu_count,
             band,
@@ -136,8 +147,11 @@ impl FusedPlan {
         let raw = session.info();
         let info = raw.info;
         let ss = info.subsampling;
-        let layout = output_layout(info.width, info.height, ss);
+        let layout = output_layout(info.width, info.height, self.out);
         let np = ss.planes();
+        if self.out.planes() != np {
+            return Err(UndistortError::Unsupported { what: format!("{ss:?} JPEG to {:?} output", self.out) });
+        }
         if let Some(o) = &out
             && o.len() < layout.len
         {

@@ -3,11 +3,19 @@
 //! `<prefix>/cam/<id>/image` services; iceoryx2 type name
 //! `gaitrig::ImageHeader`; payload `[u8]`).
 //!
-//! The payload holds the planes of one undistorted image, planar YUV with the
-//! chroma subsampling the camera's JPEG had (UVC webcams: 4:2:2), JFIF full
-//! range (BT.601, Y 0..255, black = Y 0 / U,V 128). Pixels that see no part of
+//! The payload holds the planes of one undistorted image, planar YUV, JFIF
+//! full range (BT.601, Y 0..255, black = Y 0 / U,V 128), with the chroma
+//! subsampling the rig file's `[undistort] chroma` chooses
+//! ([`super::OutputChroma`]): 4:2:0 (`YU12`, the default) or 4:2:2 (`422P`)
+//! whatever the camera's JPEG had, or the JPEG's own; a grey JPEG gives a
+//! `GREY` image. Chroma siting is JPEG's (and MPEG-1's): each chroma sample is
+//! centred in its block of luma samples (2x2 for 4:2:0, 2x1 for 4:2:2).
+//! Readers must take the format from `pixel_format` and the plane geometry
+//! from `planes` ([`ImageHeader::subsampling`]). Pixels that see no part of
 //! the camera image are black. Native byte order (little-endian), no padding,
-//! 176 bytes, alignment 8.
+//! 176 bytes, alignment 8. Version 1 has always allowed every listed
+//! `pixel_format`; what `gaitd` publishes by default changed from `422P` to
+//! `YU12` without a layout change.
 //!
 //! | offset | type          | field                 | meaning |
 //! |-------:|---------------|-----------------------|---------|
@@ -20,7 +28,7 @@
 //! | 32     | u64           | `done_mono_ns`        | when undistortion finished, CLOCK_MONOTONIC ns |
 //! | 40     | u32           | `width`               | image (luma) width, px |
 //! | 44     | u32           | `height`              | image (luma) height, px |
-//! | 48     | u32           | `pixel_format`        | fourcc: `422P` (4:2:2), `YU12` (4:2:0), `444P`, `440P`, `GREY` |
+//! | 48     | u32           | `pixel_format`        | fourcc: `YU12` (4:2:0, I420: Y, then U and V of `ceil(w/2)` x `ceil(h/2)`), `422P` (4:2:2: U, V `ceil(w/2)` x `h`), `444P`, `440P` (U, V `w` x `ceil(h/2)`), `GREY` (Y only) |
 //! | 52     | u32           | `payload_len`         | bytes of the payload used by the planes |
 //! | 56     | u32           | `flags`               | the camera frame's [`flags`](crate::publish::header::flags) |
 //! | 60     | u32           | `dropped_before`      | undistorted frames of this camera dropped since the previous image |
@@ -32,21 +40,30 @@
 //! | 144    | f64 x 4       | `fx`, `fy`, `cx`, `cy`| pinhole intrinsics of the undistorted image, px |
 //!
 //! Plane `i` starts `planes[i].offset` bytes into the payload; row `y` of it at
-//! `offset + y * stride`. Unused plane entries are zero. Invariants: planes do
-//! not overlap and lie inside `payload_len`; the image is distortion-free with
-//! camera matrix `[[fx 0 cx] [0 fy cy] [0 0 1]]`.
+//! `offset + y * stride`. Unused plane entries are zero. Invariants (checked
+//! by [`ImageHeader::validate`]): `pixel_format` is one of the listed
+//! fourccs, `plane_count` and each plane's size are the ones it implies for
+//! `width` x `height`; planes lie inside `payload_len` (and do not overlap);
+//! the image is distortion-free with camera matrix `[[fx 0 cx] [0 fy cy] [0 0 1]]`.
 //!
 //! ```
 //! use gaitrig::calib::undistort::image::{ImageHeader, IMAGE_HEADER_VERSION};
-//! let h = ImageHeader::new("cam0", 0);
+//! use gaitrig::calib::undistort::{jpeg::Subsampling, output_layout};
+//! let mut h = ImageHeader::new("cam0", 0);
 //! assert_eq!(std::mem::size_of::<ImageHeader>(), 176);
 //! assert_eq!(h.version, IMAGE_HEADER_VERSION);
+//! assert!(h.validate().is_err()); // no pixel format yet
+//! h.set_layout(64, 48, &output_layout(64, 48, Subsampling::S420));
+//! assert_eq!(h.subsampling(), Some(Subsampling::S420));
+//! assert_eq!((h.planes[2].offset, h.planes[2].width, h.planes[2].height), (64 * 48 + 32 * 24, 32, 24));
 //! assert!(h.validate().is_ok());
 //! ```
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::publish::header::CAMERA_ID_LEN;
+use super::OutputLayout;
+use super::jpeg::Subsampling;
+use crate::publish::header::{CAMERA_ID_LEN, Preamble, PreambleMismatch};
 
 /// The header's magic number ("GRIM").
 pub const IMAGE_MAGIC: u32 = 0x4D49_5247;
@@ -119,6 +136,23 @@ pub struct ImageHeader {
     pub cy: f64,
 }
 
+impl ImageHeader {
+    /// The chroma subsampling `pixel_format` names, `None` for an unknown fourcc.
+    pub fn subsampling(&self) -> Option<Subsampling> {
+        Subsampling::from_fourcc(self.pixel_format)
+    }
+
+    /// Sets size, pixel format, payload length and planes from an output layout.
+    pub fn set_layout(&mut self, width: u32, height: u32, layout: &OutputLayout) {
+        self.width = width;
+        self.height = height;
+        self.pixel_format = layout.pixel_format;
+        self.payload_len = layout.len as u32;
+        self.plane_count = layout.plane_count as u16;
+        self.planes = layout.planes;
+    }
+}
+
 /// Errors of image header validation.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ImageHeaderError {
@@ -134,6 +168,56 @@ pub enum ImageHeaderError {
         /// Found.
         found: u16,
     },
+    /// Wrong length.
+    #[error("image header says it is {found} bytes, expected {expected}")]
+    Length {
+        /// Found.
+        found: u16,
+        /// What this build uses.
+        expected: u16,
+    },
+    /// Unknown pixel format.
+    #[error("image pixel format {found:#010x} is none of YU12, 422P, 444P, 440P, GREY")]
+    PixelFormat {
+        /// Found.
+        found: u32,
+    },
+    /// Plane count or a plane's size is not what the pixel format implies.
+    #[error(
+        "image plane {plane} is {got:?} (width x height, of {planes} planes), the {format} format implies {expected:?}"
+    )]
+    Geometry {
+        /// Plane index.
+        plane: usize,
+        /// Planes in the header.
+        planes: u16,
+        /// The format's name.
+        format: String,
+        /// The header's plane size.
+        got: (u32, u32),
+        /// The size the format implies.
+        expected: (u32, u32),
+    },
+    /// Rows shorter than the plane.
+    #[error("image plane {plane} has stride {stride}, below its width {width}")]
+    Stride {
+        /// Plane index.
+        plane: usize,
+        /// Stride.
+        stride: u32,
+        /// Width.
+        width: u32,
+    },
+    /// A plane starts inside the previous one.
+    #[error("image plane {plane} starts at byte {offset}, inside the previous plane (which ends at {prev_end})")]
+    Overlap {
+        /// Plane index.
+        plane: usize,
+        /// Its offset.
+        offset: u32,
+        /// End of the previous plane.
+        prev_end: u64,
+    },
     /// Planes outside the payload.
     #[error("image plane {plane} ends at byte {end}, beyond the payload of {payload_len} bytes")]
     Plane {
@@ -144,6 +228,16 @@ pub enum ImageHeaderError {
         /// Payload length.
         payload_len: u32,
     },
+}
+
+impl From<PreambleMismatch> for ImageHeaderError {
+    fn from(m: PreambleMismatch) -> Self {
+        match m {
+            PreambleMismatch::Magic(found) => ImageHeaderError::Magic { found },
+            PreambleMismatch::Version(found) => ImageHeaderError::Version { found },
+            PreambleMismatch::Length { found, expected } => ImageHeaderError::Length { found, expected },
+        }
+    }
 }
 
 impl Default for ImageHeader {
@@ -182,13 +276,35 @@ impl ImageHeader {
         }
     }
 
-    /// Checks magic, version and that planes lie inside the payload.
+    /// Checks magic, version, length, that the pixel format is known and the
+    /// planes have the sizes it implies, and that planes lie inside the
+    /// payload, in order, without overlapping.
     pub fn validate(&self) -> Result<(), ImageHeaderError> {
-        if self.magic != IMAGE_MAGIC {
-            return Err(ImageHeaderError::Magic { found: self.magic });
-        }
-        if self.version != IMAGE_HEADER_VERSION {
-            return Err(ImageHeaderError::Version { found: self.version });
+        let expected = Preamble {
+            magic: IMAGE_MAGIC,
+            version: IMAGE_HEADER_VERSION,
+            header_len: std::mem::size_of::<ImageHeader>() as u16,
+        };
+        Preamble { magic: self.magic, version: self.version, header_len: self.header_len }.check(expected)?;
+        let ss = self.subsampling().ok_or(ImageHeaderError::PixelFormat { found: self.pixel_format })?;
+        let format = String::from_utf8_lossy(&self.pixel_format.to_le_bytes()).into_owned();
+        for i in 0..3 {
+            let expected = if i < ss.planes() {
+                let (w, h) = ss.plane_size(i, self.width as usize, self.height as usize);
+                (w as u32, h as u32)
+            } else {
+                (0, 0)
+            };
+            let got = (self.planes[i].width, self.planes[i].height);
+            if got != expected || self.plane_count as usize != ss.planes() {
+                return Err(ImageHeaderError::Geometry {
+                    plane: i,
+                    planes: self.plane_count,
+                    format: format.clone(),
+                    got,
+                    expected,
+                });
+            }
         }
         for (i, p) in self.planes.iter().enumerate().take(self.plane_count as usize) {
             let end = if p.height == 0 {
@@ -198,6 +314,16 @@ impl ImageHeader {
             };
             if end > self.payload_len as u64 {
                 return Err(ImageHeaderError::Plane { plane: i, end, payload_len: self.payload_len });
+            }
+            if p.stride < p.width {
+                return Err(ImageHeaderError::Stride { plane: i, stride: p.stride, width: p.width });
+            }
+            if i > 0 {
+                let q = self.planes[i - 1];
+                let prev_end = q.offset as u64 + q.stride as u64 * q.height as u64;
+                if (p.offset as u64) < prev_end && p.height > 0 {
+                    return Err(ImageHeaderError::Overlap { plane: i, offset: p.offset, prev_end });
+                }
             }
         }
         Ok(())
@@ -226,11 +352,36 @@ mod tests {
     #[test]
     fn planes_beyond_the_payload_are_rejected() {
         let mut h = ImageHeader::new("c", 0);
-        h.plane_count = 1;
-        h.planes[0] = PlaneDesc { offset: 0, stride: 10, width: 10, height: 10 };
+        h.set_layout(10, 10, &crate::calib::undistort::output_layout(10, 10, Subsampling::Gray));
         h.payload_len = 99;
         assert!(matches!(h.validate(), Err(ImageHeaderError::Plane { plane: 0, end: 100, .. })));
         h.payload_len = 100;
         assert!(h.validate().is_ok());
+    }
+
+    #[test]
+    fn both_output_formats_validate_and_wrong_geometry_is_rejected() {
+        use crate::calib::undistort::output_layout;
+        for (ss, chroma) in [(Subsampling::S420, (960, 540)), (Subsampling::S422, (960, 1080))] {
+            let mut h = ImageHeader::new("c", 0);
+            h.set_layout(1920, 1080, &output_layout(1920, 1080, ss));
+            h.validate().expect("valid");
+            assert_eq!(h.subsampling(), Some(ss));
+            assert_eq!((h.planes[1].width, h.planes[1].height), chroma);
+            // The other format's fourcc with these planes is wrong.
+            let other = if ss == Subsampling::S420 { Subsampling::S422 } else { Subsampling::S420 };
+            let mut bad = h;
+            bad.pixel_format = other.fourcc();
+            assert!(matches!(bad.validate(), Err(ImageHeaderError::Geometry { plane: 1, .. })), "{ss:?}");
+            let mut bad = h;
+            bad.pixel_format = u32::from_le_bytes(*b"NV12");
+            assert!(matches!(bad.validate(), Err(ImageHeaderError::PixelFormat { .. })));
+            let mut bad = h;
+            bad.planes[2].offset = bad.planes[1].offset + 1;
+            assert!(matches!(bad.validate(), Err(ImageHeaderError::Overlap { plane: 2, .. })));
+            let mut bad = h;
+            bad.header_len = 100;
+            assert!(matches!(bad.validate(), Err(ImageHeaderError::Length { found: 100, expected: 176 })));
+        }
     }
 }

@@ -58,6 +58,13 @@ impl Subsampling {
         })
     }
 
+    /// The subsampling a fourcc of [`Subsampling::fourcc`] names.
+    pub fn from_fourcc(fourcc: u32) -> Option<Subsampling> {
+        [Subsampling::S420, Subsampling::S422, Subsampling::S444, Subsampling::S440, Subsampling::Gray]
+            .into_iter()
+            .find(|s| s.fourcc() == fourcc)
+    }
+
     fn from_tj(v: i32) -> Option<Subsampling> {
         Some(match v {
             0 => Subsampling::S444,

@@ -9,6 +9,14 @@
 //! numbers. The map is a few kilobytes instead of the 8 MB of a per-pixel
 //! 1080p map, so remapping reads only the source and writes only the output.
 //!
+//! The output plane and the source plane may sample the luma grid
+//! differently ([`PlaneMap::build_between`]): a 4:2:0 output chroma plane
+//! remapped from a 4:2:2 source chroma plane has its samples centred in 2x2
+//! luma blocks while the source's are centred in 2x1 blocks, so without
+//! distortion output chroma row `j` reads source chroma rows `2j` and `2j + 1`
+//! half and half (a 2-tap box filter, the decimation the bilinear kernel
+//! gives for free).
+//!
 //! Invariants: `step` is a power of two; the grid covers the output with one
 //! node beyond its last pixel in each direction; node coordinates are clamped
 //! to `[-COORD_LIMIT, COORD_LIMIT]` px so that fixed-point arithmetic cannot
@@ -85,11 +93,29 @@ impl PlaneMap {
     /// Builds the map of one plane: output pixel -> ray through `new_k` ->
     /// distortion -> source pixel through `k`. `out_width`/`out_height` are
     /// the plane's sizes; `step` is rounded up to a power of two (at least 2).
+    /// Source and output plane sample the luma grid alike (`geom`).
     pub fn build(
         k: &Intrinsics,
         d: &Distortion,
         new_k: &Matrix3<f64>,
         geom: PlaneGeometry,
+        out_width: usize,
+        out_height: usize,
+        step: usize,
+    ) -> PlaneMap {
+        PlaneMap::build_between(k, d, new_k, geom, geom, out_width, out_height, step)
+    }
+
+    /// [`PlaneMap::build`] for a source plane of geometry `src` and an
+    /// output plane of geometry `out` (e.g. 4:2:2 source chroma, 4:2:0
+    /// output chroma); `out_width`/`out_height` are the output plane's sizes.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_between(
+        k: &Intrinsics,
+        d: &Distortion,
+        new_k: &Matrix3<f64>,
+        src: PlaneGeometry,
+        out: PlaneGeometry,
         out_width: usize,
         out_height: usize,
         step: usize,
@@ -103,8 +129,8 @@ impl PlaneMap {
         let scale = (1u64 << FRAC_BITS) as f64;
         for gy in 0..grid_h {
             for gx in 0..grid_w {
-                let u = PlaneGeometry::to_luma((gx * step) as f64, geom.sub_x);
-                let v = PlaneGeometry::to_luma((gy * step) as f64, geom.sub_y);
+                let u = PlaneGeometry::to_luma((gx * step) as f64, out.sub_x);
+                let v = PlaneGeometry::to_luma((gy * step) as f64, out.sub_y);
                 let r = inv * Vector3::new(u, v, 1.0);
                 let (sx, sy) = if r.z.abs() < 1e-12 {
                     (COORD_LIMIT, COORD_LIMIT)
@@ -112,8 +138,8 @@ impl PlaneMap {
                     let (xd, yd) = d.distort(r.x / r.z, r.y / r.z);
                     (k.fx * xd + k.cx, k.fy * yd + k.cy)
                 };
-                let px = PlaneGeometry::from_luma(sx, geom.sub_x);
-                let py = PlaneGeometry::from_luma(sy, geom.sub_y);
+                let px = PlaneGeometry::from_luma(sx, src.sub_x);
+                let py = PlaneGeometry::from_luma(sy, src.sub_y);
                 let clamp = |c: f64| {
                     if c.is_finite() { c.clamp(-COORD_LIMIT, COORD_LIMIT) } else { COORD_LIMIT }
                 };
@@ -139,10 +165,26 @@ impl PlaneMap {
         out_height: usize,
         max_error_px: f64,
     ) -> PlaneMap {
+        PlaneMap::build_adaptive_between(k, d, new_k, geom, geom, out_width, out_height, max_error_px)
+    }
+
+    /// [`PlaneMap::build_adaptive`] between a source plane of geometry `src`
+    /// and an output plane of geometry `out` (see [`PlaneMap::build_between`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_adaptive_between(
+        k: &Intrinsics,
+        d: &Distortion,
+        new_k: &Matrix3<f64>,
+        src: PlaneGeometry,
+        out: PlaneGeometry,
+        out_width: usize,
+        out_height: usize,
+        max_error_px: f64,
+    ) -> PlaneMap {
         let mut step = 16;
         loop {
-            let m = PlaneMap::build(k, d, new_k, geom, out_width, out_height, step);
-            if step <= 4 || m.max_error(k, d, new_k, geom) <= max_error_px {
+            let m = PlaneMap::build_between(k, d, new_k, src, out, out_width, out_height, step);
+            if step <= 4 || m.max_error_between(k, d, new_k, src, out) <= max_error_px {
                 return m;
             }
             step /= 2;
@@ -153,6 +195,18 @@ impl PlaneMap {
     /// position at the grid cell centres (where bilinear interpolation errs
     /// most), px.
     pub fn max_error(&self, k: &Intrinsics, d: &Distortion, new_k: &Matrix3<f64>, geom: PlaneGeometry) -> f64 {
+        self.max_error_between(k, d, new_k, geom, geom)
+    }
+
+    /// [`PlaneMap::max_error`] of a map built between geometries `src` and `out`.
+    pub fn max_error_between(
+        &self,
+        k: &Intrinsics,
+        d: &Distortion,
+        new_k: &Matrix3<f64>,
+        src: PlaneGeometry,
+        out: PlaneGeometry,
+    ) -> f64 {
         let mut xs = vec![0i32; self.out_width];
         let mut ys = vec![0i32; self.out_width];
         let s = (1u64 << FRAC_BITS) as f64;
@@ -163,7 +217,7 @@ impl PlaneMap {
             self.row_coords(y, &mut xs, &mut ys);
             let mut x = half.min(self.out_width.saturating_sub(1));
             while x < self.out_width {
-                let (ex, ey) = exact_source(k, d, new_k, geom, x as f64, y as f64);
+                let (ex, ey) = exact_source_between(k, d, new_k, src, out, x as f64, y as f64);
                 // Only positions that see the source image matter.
                 if ex > -1.0 && ey > -1.0 && ex < self.out_width as f64 * 4.0 && ey < self.out_height as f64 * 4.0 {
                     worst = worst.max((xs[x] as f64 / s - ex).abs()).max((ys[x] as f64 / s - ey).abs());
@@ -270,10 +324,24 @@ pub fn exact_source(
     u: f64,
     v: f64,
 ) -> (f64, f64) {
+    exact_source_between(k, d, new_k, geom, geom, u, v)
+}
+
+/// [`exact_source`] for output pixel `(u, v)` of a plane of geometry `out`
+/// reading a source plane of geometry `src`.
+pub fn exact_source_between(
+    k: &Intrinsics,
+    d: &Distortion,
+    new_k: &Matrix3<f64>,
+    src: PlaneGeometry,
+    out: PlaneGeometry,
+    u: f64,
+    v: f64,
+) -> (f64, f64) {
     let inv = new_k.try_inverse().unwrap_or_else(Matrix3::identity);
-    let r = inv * Vector3::new(PlaneGeometry::to_luma(u, geom.sub_x), PlaneGeometry::to_luma(v, geom.sub_y), 1.0);
+    let r = inv * Vector3::new(PlaneGeometry::to_luma(u, out.sub_x), PlaneGeometry::to_luma(v, out.sub_y), 1.0);
     let (xd, yd) = d.distort(r.x / r.z, r.y / r.z);
-    (PlaneGeometry::from_luma(k.fx * xd + k.cx, geom.sub_x), PlaneGeometry::from_luma(k.fy * yd + k.cy, geom.sub_y))
+    (PlaneGeometry::from_luma(k.fx * xd + k.cx, src.sub_x), PlaneGeometry::from_luma(k.fy * yd + k.cy, src.sub_y))
 }
 
 #[cfg(test)]
@@ -290,18 +358,42 @@ mod tests {
         #[test]
         fn grid_interpolation_is_within_a_fiftieth_of_a_pixel(u in 0usize..1920, v in 0usize..1080) {
             let (k, d) = lens();
-            for geom in [PlaneGeometry::LUMA, PlaneGeometry { sub_x: 2, sub_y: 1 }] {
-                let (w, h) = (1920 / geom.sub_x as usize, 1080 / geom.sub_y as usize);
-                let m = PlaneMap::build(&k, &d, &k.matrix(), geom, w, h, 16);
-                let (u, v) = (u / geom.sub_x as usize, v / geom.sub_y as usize);
+            let c422 = PlaneGeometry { sub_x: 2, sub_y: 1 };
+            let c420 = PlaneGeometry { sub_x: 2, sub_y: 2 };
+            // (source, output, step): luma, 4:2:2 chroma, and 4:2:2 source chroma to
+            // 4:2:0 output chroma (whose step 8 spans 16 luma rows, as the others').
+            for (src, out, step) in [(PlaneGeometry::LUMA, PlaneGeometry::LUMA, 16), (c422, c422, 16), (c422, c420, 8)] {
+                let (w, h) = (1920 / out.sub_x as usize, 1080 / out.sub_y as usize);
+                let m = PlaneMap::build_between(&k, &d, &k.matrix(), src, out, w, h, step);
+                let (u, v) = (u / out.sub_x as usize, v / out.sub_y as usize);
                 let mut xs = vec![0; w];
                 let mut ys = vec![0; w];
                 m.row_coords(v, &mut xs, &mut ys);
-                let (ex, ey) = exact_source(&k, &d, &k.matrix(), geom, u as f64, v as f64);
+                let (ex, ey) = exact_source_between(&k, &d, &k.matrix(), src, out, u as f64, v as f64);
                 let s = 65536.0;
                 prop_assert!((xs[u] as f64 / s - ex).abs() < 0.02, "x {} vs {}", xs[u] as f64 / s, ex);
                 prop_assert!((ys[u] as f64 / s - ey).abs() < 0.02, "y {} vs {}", ys[u] as f64 / s, ey);
             }
         }
+    }
+
+    #[test]
+    fn chroma_420_from_422_reads_between_two_source_rows() {
+        // No lens: output 4:2:0 chroma sample (i, j) sits at luma (2i + 0.5, 2j + 0.5),
+        // which is 4:2:2 source chroma (i, 2j + 0.5): a 2-tap vertical box.
+        let k = Intrinsics::from_hfov(64, 32, 70.0);
+        let (src, out) = (PlaneGeometry { sub_x: 2, sub_y: 1 }, PlaneGeometry { sub_x: 2, sub_y: 2 });
+        let m = PlaneMap::build_between(&k, &Distortion::default(), &k.matrix(), src, out, 32, 16, 8);
+        let (mut xs, mut ys) = (vec![0i32; 32], vec![0i32; 32]);
+        for j in 0..16 {
+            m.row_coords(j, &mut xs, &mut ys);
+            for (i, (&x, &y)) in xs.iter().zip(&ys).enumerate() {
+                assert!((x as f64 / 65536.0 - i as f64).abs() < 1e-3, "x of ({i}, {j})");
+                assert!((y as f64 / 65536.0 - (2 * j) as f64 - 0.5).abs() < 1e-3, "y of ({i}, {j})");
+            }
+        }
+        // The same geometry on both sides is the plain build.
+        let a = PlaneMap::build_between(&k, &Distortion::default(), &k.matrix(), src, src, 32, 32, 8);
+        assert_eq!(a, PlaneMap::build(&k, &Distortion::default(), &k.matrix(), src, 32, 32, 8));
     }
 }

@@ -2,16 +2,30 @@
 //! through the camera's undistortion map straight into an output buffer (a
 //! loaned shared-memory sample on `<prefix>/cam/<id>/image`).
 //!
+//! Output chroma ([`OutputChroma`], per rig: `[undistort] chroma` in the rig
+//! file, default `"420"`): 4:2:0 (I420, JPEG/MPEG-1 siting: each chroma
+//! sample centred in its 2x2 luma block) or 4:2:2 whatever the JPEG's
+//! subsampling (grey JPEGs give grey images), or the JPEG's own
+//! ([`Undistorter::new`]). The chroma planes are remapped from the JPEG's
+//! chroma planes with the same bilinear kernel at the output's chroma sites
+//! (the map takes separate source and output plane geometries,
+//! [`map::PlaneMap::build_between`]): 4:2:2 to 4:2:0 samples between two
+//! source chroma rows, a 2-tap box decimation. 4:2:0 is the default because
+//! it is what encoders and pose-estimation input pipelines take and because
+//! it is cheaper (half the chroma output; `bench_undistort` prints both).
+//!
 //! Pipeline per frame ([`Undistorter::process`]), fused ([`fused`]):
 //! libjpeg-turbo decodes the JPEG one iMCU row at a time ([`rawjpeg`]) into
 //! small per-plane row rings ([`ring`]), and each output row is remapped with
 //! bilinear interpolation ([`remap`]) through a coarse map ([`map`])
 //! evaluated on the fly, into the output buffer (laid out as described by
 //! [`image::ImageHeader`]), as soon as its source rows are in. Should that
-//! path fail on a frame, the frame goes the unfused way
-//! ([`Undistorter::process_unfused`]: TurboJPEG decodes the whole frame into
-//! preallocated planes ([`jpeg`]), then each plane is remapped), with the
-//! same output bit for bit, and [`Undistorter::fused_fallbacks`] counts it. The maps are built once per camera
+//! path fail on a frame for a reason the other path does not share (not a
+//! corrupt JPEG, which both decoders refuse alike, nor a wrong size), the
+//! frame goes the unfused way ([`Undistorter::process_unfused`]: TurboJPEG
+//! decodes the whole frame into preallocated planes ([`jpeg`]), then each
+//! plane is remapped), with the same output bit for bit, and
+//! [`Undistorter::fused_fallbacks`] counts it. The maps are built once per camera
 //! from its calibration and a chosen `alpha` (OpenCV's
 //! `getOptimalNewCameraMatrix`: 0 = only valid pixels, 1 = all source pixels).
 //! [`pool`] runs it on worker threads behind a [`crate::daemon::tap::FrameTap`].
@@ -21,9 +35,14 @@
 //! use gaitrig::calib::undistort::Undistorter;
 //! let k = Intrinsics::from_hfov(64, 32, 70.0);
 //! let d = Distortion { k1: -0.1, ..Default::default() };
+//! use gaitrig::calib::undistort::{OutputChroma, jpeg::Subsampling};
 //! let u = Undistorter::new(&k, &d, k.matrix());
-//! // 4:2:2 output: Y 64x32 + U, V 32x32 each.
-//! assert_eq!(u.output_len(gaitrig::calib::undistort::jpeg::Subsampling::S422), 64 * 32 * 2);
+//! // The JPEG's chroma: a 4:2:2 JPEG gives Y 64x32 + U, V 32x32 each.
+//! assert_eq!(u.output_len(Subsampling::S422), 64 * 32 * 2);
+//! // 4:2:0 output from the same JPEG: Y 64x32 + U, V 32x16 each.
+//! let u = Undistorter::with_chroma(&k, &d, k.matrix(), OutputChroma::S420);
+//! assert_eq!(u.output_len(Subsampling::S422), 64 * 32 * 3 / 2);
+//! assert_eq!("420".parse::<OutputChroma>().unwrap(), OutputChroma::S420);
 //! ```
 
 pub mod daemon;
@@ -95,6 +114,91 @@ pub enum UndistortError {
     OpenCv(#[from] opencv::Error),
 }
 
+/// The chroma subsampling of undistorted images; see the module docs. In
+/// the rig file `[undistort] chroma = "420" | "422" | "source"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum OutputChroma {
+    /// 4:2:0 (I420, `YU12`): chroma halved in both directions.
+    #[default]
+    S420,
+    /// 4:2:2 (`422P`): chroma halved horizontally.
+    S422,
+    /// The JPEG's own subsampling.
+    Source,
+}
+
+impl OutputChroma {
+    /// The output subsampling for a JPEG of subsampling `src` (grey stays grey).
+    pub fn output_for(self, src: Subsampling) -> Subsampling {
+        match (self, src) {
+            (_, Subsampling::Gray) => Subsampling::Gray,
+            (OutputChroma::S420, _) => Subsampling::S420,
+            (OutputChroma::S422, _) => Subsampling::S422,
+            (OutputChroma::Source, s) => s,
+        }
+    }
+
+    /// The rig-file spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            OutputChroma::S420 => "420",
+            OutputChroma::S422 => "422",
+            OutputChroma::Source => "source",
+        }
+    }
+}
+
+/// An `[undistort] chroma` value that is none of the accepted ones.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("undistort.chroma must be \"420\" (4:2:0), \"422\" (4:2:2) or \"source\" (as the JPEG), got {0:?}")]
+pub struct ChromaParseError(pub String);
+
+impl std::str::FromStr for OutputChroma {
+    type Err = ChromaParseError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "420" => Ok(OutputChroma::S420),
+            "422" => Ok(OutputChroma::S422),
+            "source" => Ok(OutputChroma::Source),
+            _ => Err(ChromaParseError(s.to_string())),
+        }
+    }
+}
+
+impl TryFrom<String> for OutputChroma {
+    type Error = ChromaParseError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
+impl From<OutputChroma> for String {
+    fn from(c: OutputChroma) -> String {
+        c.as_str().to_string()
+    }
+}
+
+impl std::fmt::Display for OutputChroma {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// `[undistort]` of the rig file: how `gaitd` publishes undistorted images.
+///
+/// ```toml
+/// [undistort]
+/// chroma = "420"   # "420" (I420, default), "422", or "source" (the JPEG's subsampling)
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UndistortSection {
+    /// Output chroma subsampling.
+    #[serde(default)]
+    pub chroma: OutputChroma,
+}
+
 /// Where the planes of one output image lie.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct OutputLayout {
@@ -122,6 +226,8 @@ pub fn output_layout(width: usize, height: usize, ss: Subsampling) -> OutputLayo
 
 #[derive(Debug)]
 struct Prepared {
+    /// The output subsampling.
+    out: Subsampling,
     maps: Vec<PlaneMap>,
     srcs: Vec<SrcPlane>,
     /// Planes 1 and 2 have the same map (remapped in one pass).
@@ -140,18 +246,43 @@ pub struct Undistorter {
     decoder: Option<JpegDecoder>,
     raw: Option<RawDecoder>,
     fallbacks: u64,
+    chroma: OutputChroma,
 }
 
 impl Undistorter {
     /// An undistorter for frames of `k.width` x `k.height` with lens `d`,
-    /// producing images with camera matrix `new_k` of the same size. Maps and
-    /// buffers for 4:2:2 (the UVC format) are built now; other subsamplings on
-    /// their first frame.
+    /// producing images with camera matrix `new_k` of the same size, with
+    /// the JPEG's chroma subsampling ([`OutputChroma::Source`]). Maps and
+    /// buffers for 4:2:2 JPEGs (the UVC format) are built now; other
+    /// subsamplings on their first frame.
     pub fn new(k: &Intrinsics, d: &Distortion, new_k: Matrix3<f64>) -> Undistorter {
-        let mut u =
-            Undistorter { k: *k, d: *d, new_k, prepared: HashMap::new(), decoder: None, raw: None, fallbacks: 0 };
+        Undistorter::with_chroma(k, d, new_k, OutputChroma::Source)
+    }
+
+    /// [`Undistorter::new`] with output chroma `chroma`.
+    pub fn with_chroma(k: &Intrinsics, d: &Distortion, new_k: Matrix3<f64>, chroma: OutputChroma) -> Undistorter {
+        let mut u = Undistorter {
+            k: *k,
+            d: *d,
+            new_k,
+            prepared: HashMap::new(),
+            decoder: None,
+            raw: None,
+            fallbacks: 0,
+            chroma,
+        };
         u.prepare(Subsampling::S422);
         u
+    }
+
+    /// The output chroma setting.
+    pub fn chroma(&self) -> OutputChroma {
+        self.chroma
+    }
+
+    /// The output subsampling of a JPEG of subsampling `src`.
+    pub fn output_subsampling(&self, src: Subsampling) -> Subsampling {
+        self.chroma.output_for(src)
     }
 
     /// The undistorted image's camera matrix.
@@ -164,18 +295,19 @@ impl Undistorter {
         (self.k.width as usize, self.k.height as usize)
     }
 
-    /// Bytes of an output image.
+    /// Bytes of the output image of a JPEG of subsampling `ss`.
     pub fn output_len(&self, ss: Subsampling) -> usize {
         let (w, h) = self.size();
-        output_layout(w, h, ss).len
+        output_layout(w, h, self.output_subsampling(ss)).len
     }
 
     fn prepare(&mut self, ss: Subsampling) -> &mut Prepared {
-        let (k, d, nk) = (self.k, self.d, self.new_k);
-        self.prepared.entry(ss).or_insert_with(|| prepare(&k, &d, &nk, ss))
+        let (k, d, nk, out) = (self.k, self.d, self.new_k, self.output_subsampling(ss));
+        self.prepared.entry(ss).or_insert_with(|| prepare(&k, &d, &nk, ss, out))
     }
 
-    /// The maps of each plane for a subsampling (for references and tests).
+    /// The maps of each output plane for JPEGs of subsampling `ss` (for
+    /// references and tests; output plane `i` reads source plane `i`).
     pub fn maps(&mut self, ss: Subsampling) -> &[PlaneMap] {
         &self.prepare(ss).maps
     }
@@ -220,7 +352,7 @@ impl Undistorter {
     pub fn layout_for(&mut self, jpeg: &[u8]) -> Result<OutputLayout, UndistortError> {
         let r = self.check(jpeg);
         let info = self.reset_after(r)?;
-        Ok(output_layout(info.width, info.height, info.subsampling))
+        Ok(output_layout(info.width, info.height, self.output_subsampling(info.subsampling)))
     }
 
     /// The decoded source planes of the last frame.
@@ -230,13 +362,20 @@ impl Undistorter {
 
     /// Decodes and undistorts one JPEG frame into `out`, returning the layout
     /// written: the fused path, or the unfused one should the fused one fail
-    /// on this frame (counted by [`Undistorter::fused_fallbacks`]; a frame
-    /// of the wrong size is an error without a second try). Nothing is
-    /// allocated unless the frame's subsampling is new.
+    /// on this frame for a reason the unfused path can get past (counted by
+    /// [`Undistorter::fused_fallbacks`]). A corrupt JPEG, a frame of the wrong
+    /// size and a short output buffer are errors without a second try: both
+    /// paths use the same libjpeg-turbo and treat its warnings alike, so the
+    /// second try would fail the same way. Nothing is allocated unless the
+    /// frame's subsampling is new.
     pub fn process(&mut self, jpeg: &[u8], out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
         match self.process_fused(jpeg, out) {
             Ok(l) => Ok(l),
-            Err(e @ (UndistortError::SizeMismatch { .. } | UndistortError::OutputTooSmall { .. })) => Err(e),
+            Err(
+                e @ (UndistortError::SizeMismatch { .. }
+                | UndistortError::OutputTooSmall { .. }
+                | UndistortError::Corrupt { .. }),
+            ) => Err(e),
             Err(e) => {
                 self.fallbacks += 1;
                 tracing::debug!(count = self.fallbacks, "fused undistortion failed, trying the unfused path: {e}");
@@ -246,7 +385,7 @@ impl Undistorter {
     }
 
     /// Frames [`Undistorter::process`] sent the unfused way because the fused
-    /// path failed on them.
+    /// path failed on them (not counting corrupt frames, which are not retried).
     pub fn fused_fallbacks(&self) -> u64 {
         self.fallbacks
     }
@@ -302,10 +441,10 @@ impl Undistorter {
                 got: (info.width as u32, info.height as u32),
             });
         }
-        let (k, d, nk) = (self.k, self.d, self.new_k);
-        let p = self.prepared.entry(info.subsampling).or_insert_with(|| prepare(&k, &d, &nk, info.subsampling));
+        let (k, d, nk, out_ss) = (self.k, self.d, self.new_k, self.chroma.output_for(info.subsampling));
+        let p = self.prepared.entry(info.subsampling).or_insert_with(|| prepare(&k, &d, &nk, info.subsampling, out_ss));
         if !p.fused.as_ref().is_some_and(|f| f.fits(&ri)) {
-            p.fused = Some(FusedPlan::new(&p.maps, info.subsampling, w, h, &ri));
+            p.fused = Some(FusedPlan::new(&p.maps, info.subsampling, p.out, w, h, &ri));
         }
         let Some(plan) = p.fused.as_mut() else {
             return Err(UndistortError::Unsupported { what: "fused plan".into() });
@@ -320,7 +459,7 @@ impl Undistorter {
     /// [`Undistorter::process`] is decode then this).
     pub fn remap_decoded(&self, ss: Subsampling, out: &mut [u8]) -> Result<OutputLayout, UndistortError> {
         let (w, h) = self.size();
-        let layout = output_layout(w, h, ss);
+        let layout = output_layout(w, h, self.output_subsampling(ss));
         if out.len() < layout.len {
             return Err(UndistortError::OutputTooSmall { needed: layout.len, got: out.len() });
         }
@@ -343,19 +482,24 @@ impl Undistorter {
     }
 }
 
-/// Maps and whole-plane source buffers of one subsampling.
-fn prepare(k: &Intrinsics, d: &Distortion, nk: &Matrix3<f64>, ss: Subsampling) -> Prepared {
+/// Maps and whole-plane source buffers of JPEGs of subsampling `ss`, for
+/// output subsampling `out` (same plane count).
+fn prepare(k: &Intrinsics, d: &Distortion, nk: &Matrix3<f64>, ss: Subsampling, out: Subsampling) -> Prepared {
     let (w, h) = (k.width as usize, k.height as usize);
     let mut maps = Vec::new();
     let mut srcs = Vec::new();
+    let geom = |s: Subsampling, i: usize| {
+        let (sub_x, sub_y) = s.factors(i);
+        PlaneGeometry { sub_x, sub_y }
+    };
     for i in 0..ss.planes() {
-        let (sx, sy) = ss.factors(i);
         let (pw, ph) = ss.plane_size(i, w, h);
-        maps.push(PlaneMap::build_adaptive(k, d, nk, PlaneGeometry { sub_x: sx, sub_y: sy }, pw, ph, MAP_MAX_ERROR_PX));
+        let (ow, oh) = out.plane_size(i, w, h);
+        maps.push(PlaneMap::build_adaptive_between(k, d, nk, geom(ss, i), geom(out, i), ow, oh, MAP_MAX_ERROR_PX));
         srcs.push(SrcPlane::new(pw, ph, if i == 0 { 0 } else { 128 }));
     }
     let chroma_pair = maps.len() == 3 && maps[1] == maps[2];
-    Prepared { maps, srcs, chroma_pair, fused: None }
+    Prepared { out, maps, srcs, chroma_pair, fused: None }
 }
 
 /// OpenCV's `getOptimalNewCameraMatrix` for the same image size: `alpha` 0
@@ -407,12 +551,16 @@ mod tests {
     }
 
     fn undistorter(w: u32, h: u32) -> Undistorter {
+        undistorter_with(w, h, OutputChroma::Source)
+    }
+
+    fn undistorter_with(w: u32, h: u32, chroma: OutputChroma) -> Undistorter {
         let k = Intrinsics { cx: w as f64 / 2.0 + 3.0, cy: h as f64 / 2.0 - 2.0, ..Intrinsics::from_hfov(w, h, 80.0) };
         let d = Distortion { k1: -0.15, k2: 0.04, p1: 0.0008, p2: -0.0005, k3: 0.0 };
         let mut nk = k.matrix();
         nk[(0, 0)] *= 0.85;
         nk[(1, 1)] *= 0.85;
-        Undistorter::new(&k, &d, nk)
+        Undistorter::with_chroma(&k, &d, nk, chroma)
     }
 
     #[test]
@@ -428,21 +576,58 @@ mod tests {
         ];
         for (w, h, ss, gray) in cases {
             let j = jpeg(w, h, ss, gray);
-            let mut u = undistorter(w as u32, h as u32);
-            let layout = u.layout_for(&j).expect("header");
-            let mut a = vec![1u8; layout.len];
-            let mut b = vec![2u8; layout.len];
-            let la = u.process_unfused(&j, &mut a).expect("unfused");
-            let lb = u.process_fused(&j, &mut b).expect("fused");
-            assert_eq!(la, lb);
-            assert!(a == b, "{w}x{h} {ss:?} gray {gray}: fused output differs");
-            // Again, with the rings holding the previous frame.
-            let mut c = vec![3u8; layout.len];
-            u.process(&j, &mut c).expect("process");
-            assert!(a == c, "{w}x{h} {ss:?}: second fused frame differs");
-            assert_eq!(u.fused_fallbacks(), 0);
-            let info = u.decode_fused_only(&j).expect("decode only");
-            assert_eq!((info.width, info.height), (w, h));
+            for chroma in [OutputChroma::Source, OutputChroma::S420, OutputChroma::S422] {
+                let mut u = undistorter_with(w as u32, h as u32, chroma);
+                let layout = u.layout_for(&j).expect("header");
+                let src_ss = u.decode_only(&j).expect("decode").subsampling;
+                let out_ss = chroma.output_for(src_ss);
+                assert_eq!(layout, output_layout(w, h, out_ss));
+                assert_eq!(layout.pixel_format, out_ss.fourcc());
+                let mut a = vec![1u8; layout.len];
+                let mut b = vec![2u8; layout.len];
+                let la = u.process_unfused(&j, &mut a).expect("unfused");
+                let lb = u.process_fused(&j, &mut b).expect("fused");
+                assert_eq!(la, lb);
+                assert!(a == b, "{w}x{h} {ss:?} gray {gray} {chroma:?}: fused output differs");
+                // Again, with the rings holding the previous frame.
+                let mut c = vec![3u8; layout.len];
+                u.process(&j, &mut c).expect("process");
+                assert!(a == c, "{w}x{h} {ss:?} {chroma:?}: second fused frame differs");
+                assert_eq!(u.fused_fallbacks(), 0);
+                let info = u.decode_fused_only(&j).expect("decode only");
+                assert_eq!((info.width, info.height), (w, h));
+            }
+        }
+    }
+
+    /// Without a lens, 4:2:0 output chroma from a 4:2:2 JPEG is the rounded
+    /// mean of the two source chroma rows it sits between (a 2-tap box), and
+    /// luma is the source's.
+    #[test]
+    fn chroma_420_from_422_without_a_lens_is_a_two_row_box() {
+        let (w, h) = (320, 240);
+        let j = jpeg(w, h, turbojpeg::Subsamp::Sub2x1, false);
+        let k = Intrinsics::from_hfov(w as u32, h as u32, 70.0);
+        let mut u = Undistorter::with_chroma(&k, &Distortion::default(), k.matrix(), OutputChroma::S420);
+        let mut out = vec![0u8; u.output_len(Subsampling::S422)];
+        let layout = u.process(&j, &mut out).expect("process");
+        assert_eq!(layout.pixel_format, u32::from_le_bytes(*b"YU12"));
+        assert_eq!((layout.planes[1].width, layout.planes[1].height), (w as u32 / 2, h as u32 / 2));
+        u.decode_only(&j).expect("decode");
+        let src = u.source_planes(Subsampling::S422).expect("planes");
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(out[y * w + x], src[0].get(x, y), "Y ({x}, {y})");
+            }
+        }
+        for (c, (p, sp)) in layout.planes.iter().zip(src).enumerate().skip(1) {
+            for y in 0..h / 2 {
+                for x in 0..w / 2 {
+                    let (a, b) = (sp.get(x, 2 * y) as u32, sp.get(x, 2 * y + 1) as u32);
+                    let got = out[p.offset as usize + y * p.stride as usize + x] as u32;
+                    assert_eq!(got, (a + b + 1) >> 1, "plane {c} ({x}, {y})");
+                }
+            }
         }
     }
 
@@ -461,16 +646,18 @@ mod tests {
     }
 
     #[test]
-    fn corrupt_frames_are_errors_and_fall_back() {
+    fn corrupt_frames_are_errors_without_a_second_try() {
         let (w, h) = (320, 240);
         let j = jpeg(w, h, turbojpeg::Subsamp::Sub2x1, false);
         let mut u = undistorter(w as u32, h as u32);
         let mut out = vec![0u8; u.output_len(Subsampling::S422)];
-        // Truncated: libjpeg warns (premature end), which is an error on both paths.
+        // Truncated: libjpeg warns (premature end), which is an error on both paths;
+        // `process` does not retry it on the unfused path.
         let cut = &j[..j.len() / 2];
         assert!(matches!(u.process_fused(cut, &mut out), Err(UndistortError::Corrupt { .. })));
-        assert!(u.process(cut, &mut out).is_err());
-        assert_eq!(u.fused_fallbacks(), 1);
+        assert!(matches!(u.process_unfused(cut, &mut out), Err(UndistortError::Corrupt { .. })));
+        assert!(matches!(u.process(cut, &mut out), Err(UndistortError::Corrupt { .. })));
+        assert_eq!(u.fused_fallbacks(), 0);
         // Garbage in the entropy-coded data, a broken header, nothing at all.
         let mut bad = j.clone();
         let n = bad.len();
@@ -483,6 +670,7 @@ mod tests {
         assert!(u.process(&header, &mut out).is_err());
         assert!(u.process(&[], &mut out).is_err());
         assert!(u.process(&[0xff, 0xd8, 0xff], &mut out).is_err());
+        assert_eq!(u.fused_fallbacks(), 0, "corrupt frames are never retried");
         // A good frame after all that decodes as before.
         let mut a = vec![0u8; out.len()];
         u.process_unfused(&j, &mut a).expect("unfused");
@@ -493,6 +681,29 @@ mod tests {
         let before = u.fused_fallbacks();
         assert!(matches!(u.process(&other, &mut out), Err(UndistortError::SizeMismatch { .. })));
         assert_eq!(u.fused_fallbacks(), before);
+    }
+
+    #[test]
+    fn rig_file_chroma_is_parsed_and_a_bad_value_names_field_and_file() {
+        let base = include_str!("../../../firmware-config/synthetic.toml");
+        let path = std::path::Path::new("/etc/gaitrig/rig.toml");
+        let cfg = crate::config::parse(base, path).expect("rig file");
+        assert_eq!(cfg.undistort.chroma, OutputChroma::S420, "default");
+        for (v, want) in [("420", OutputChroma::S420), ("422", OutputChroma::S422), ("source", OutputChroma::Source)] {
+            let cfg = crate::config::parse(&format!("{base}\n[undistort]\nchroma = \"{v}\"\n"), path).expect(v);
+            assert_eq!(cfg.undistort.chroma, want);
+            // It serializes back to the same spelling (rig files are stored in recordings).
+            assert_eq!(toml::to_string(&cfg.undistort).expect("toml"), format!("chroma = \"{v}\"\n"));
+        }
+        for bad in ["chroma = \"411\"", "chroma = 420", "colour = \"420\""] {
+            let text = format!("{base}\n[undistort]\n{bad}\n");
+            let e = crate::config::parse(&text, path).expect_err(bad).to_string();
+            let line = text.lines().count();
+            assert!(e.contains("/etc/gaitrig/rig.toml") && e.contains(&format!("line {line}")), "{bad}: {e}");
+            if bad.starts_with("chroma = \"") {
+                assert!(e.contains("undistort.chroma") && e.contains("\"411\""), "{e}");
+            }
+        }
     }
 
     proptest! {

@@ -10,10 +10,13 @@
 //! consumers) and reuses its slot; drops are counted per camera
 //! ([`CameraStats::dropped_queue`]); the next image's `dropped_before` says
 //! how many frames of its camera (by sequence) since the previous image have
-//! no image, whatever the cause. Oversized and undecodable frames are counted too.
+//! no image, whatever the cause. Oversized and undecodable frames are counted
+//! too ([`CameraStats::dropped_oversize`], [`CameraStats::decode_errors`]: a
+//! corrupt JPEG is decoded once and counted there, not retried).
 //! Each frame is decoded and remapped band by band ([`super::fused`]); a
-//! frame that path fails on goes the unfused way and is counted
-//! ([`CameraStats::fused_fallbacks`]). The
+//! frame that path fails on for another reason goes the unfused way and is
+//! counted ([`CameraStats::fused_fallbacks`]). Each camera's images have the
+//! chroma subsampling of its [`PoolCamera::chroma`]. The
 //! raw MJPEG stream and the recorder are unaffected by any of this.
 //!
 //! Workers are threads named `undist-<n>`, at nice [`WORKER_NICE`] (so that
@@ -44,8 +47,8 @@ use std::time::Duration;
 use crossbeam_channel::{Receiver, Sender, bounded};
 use nalgebra::Matrix3;
 
-use super::Undistorter;
 use super::image::ImageHeader;
+use super::{OutputChroma, Undistorter};
 use crate::calib::model::{Distortion, Intrinsics};
 use crate::clock::Clock;
 use crate::daemon::tap::FrameTap;
@@ -102,12 +105,19 @@ pub struct PoolCamera {
     pub distortion: Distortion,
     /// Camera matrix of the output images.
     pub new_k: Matrix3<f64>,
+    /// Output chroma subsampling.
+    pub chroma: OutputChroma,
 }
 
 impl PoolCamera {
-    /// A camera entry.
+    /// A camera entry, with the default output chroma (4:2:0).
     pub fn new(id: &str, index: u16, k: &Intrinsics, d: &Distortion, new_k: Matrix3<f64>) -> PoolCamera {
-        PoolCamera { id: id.to_string(), index, intrinsics: *k, distortion: *d, new_k }
+        PoolCamera { id: id.to_string(), index, intrinsics: *k, distortion: *d, new_k, chroma: OutputChroma::default() }
+    }
+
+    /// The same camera with output chroma `chroma`.
+    pub fn with_chroma(self, chroma: OutputChroma) -> PoolCamera {
+        PoolCamera { chroma, ..self }
     }
 }
 
@@ -155,13 +165,14 @@ pub struct CameraStats {
     pub dropped_queue: u64,
     /// Frames larger than the slots.
     pub dropped_oversize: u64,
-    /// Frames that did not decode or had the wrong size.
+    /// Frames that did not decode (corrupt JPEGs, decoded once: not
+    /// retried on the unfused path) or had the wrong size.
     pub decode_errors: u64,
     /// Images the output could not take.
     pub sink_errors: u64,
-    /// Frames the fused decode-and-remap path failed on, sent the unfused
-    /// way (TurboJPEG, then remap); if that failed too they are also in
-    /// `decode_errors`.
+    /// Frames the fused decode-and-remap path failed on for a reason other
+    /// than corrupt data or size, sent the unfused way (TurboJPEG, then
+    /// remap); if that failed too they are also in `decode_errors`.
     #[serde(default)]
     pub fused_fallbacks: u64,
 }
@@ -444,7 +455,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
         .iter()
         .map(|&c| {
             let cam = &s.cameras[c];
-            (c, Undistorter::new(&cam.intrinsics, &cam.distortion, cam.new_k))
+            (c, Undistorter::with_chroma(&cam.intrinsics, &cam.distortion, cam.new_k, cam.chroma))
         })
         .collect();
     let q = &s.workers[wi];
@@ -494,14 +505,9 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
                             ih.capture_mono_ns = hdr.capture_mono_ns;
                             ih.capture_realtime_ns = hdr.capture_realtime_ns;
                             ih.done_mono_ns = clock.now().0;
-                            ih.width = w as u32;
-                            ih.height = h as u32;
-                            ih.pixel_format = layout.pixel_format;
-                            ih.payload_len = layout.len as u32;
+                            ih.set_layout(w as u32, h as u32, &layout);
                             ih.flags = hdr.flags;
                             ih.dropped_before = dropped_before;
-                            ih.plane_count = layout.plane_count as u16;
-                            ih.planes = layout.planes;
                             ih.fx = nk[(0, 0)];
                             ih.fy = nk[(1, 1)];
                             ih.cx = nk[(0, 2)];

@@ -16,7 +16,9 @@
 //! source row the group touches and picks the pixel pairs with one byte
 //! permute (`vpermi2b`) per row and 32 pixels, selecting rows per lane with
 //! masks. Groups whose footprint is too wide (more than 126 columns or 9
-//! rows, which only extreme lenses produce) take the scalar path.
+//! rows, which only extreme lenses produce) take the scalar path. It runs
+//! maps of grid step 8 or more (step 8: the 4:2:0 chroma maps of ordinary
+//! lenses); finer maps take the AVX2 kernel.
 //!
 //! ```
 //! use gaitrig::calib::model::{Distortion, Intrinsics};
@@ -253,7 +255,7 @@ pub enum Kernel {
     /// AVX2 gathers (x86_64 with AVX2 only).
     Avx2,
     /// AVX-512 BW + VBMI byte permutes (x86_64 only); rows with a grid step
-    /// under 16 use the AVX2 kernel.
+    /// under 8 use the AVX2 kernel.
     Avx512,
 }
 
@@ -671,7 +673,7 @@ mod avx512 {
         let w = dsts[0].len();
         let same = srcs.iter().all(|p| (p.width, p.height, p.stride) == (src.width, src.height, src.stride))
             && dsts.iter().all(|d| d.len() == w);
-        if shift < 4 || nodes.len() < 2 || !same {
+        if shift < 3 || nodes.len() < 2 || !same {
             for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
                 // SAFETY: AVX2 is present (caller's contract).
                 unsafe { super::avx2::row_avx2(step, nodes, p, d) };
@@ -690,6 +692,7 @@ mod avx512 {
         let xlim = _mm512_set1_epi16(((src.width as i32 + 1) * 32) as i16);
         let ylim = _mm512_set1_epi16(((src.height as i32 + 1) * 32) as i16);
         let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let iota8 = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
         let m31 = _mm512_set1_epi16(31);
         let c32 = _mm512_set1_epi16(32);
         let c255 = _mm512_set1_epi16(255);
@@ -701,25 +704,44 @@ mod avx512 {
         let bases = srcs.map(|p| p.buf.as_ptr());
         let stride = src.stride;
         let mut x = 0usize;
-        // Groups of 64 whose four 16-pixel blocks each lie in one grid segment.
+        // Groups of 64 whose four 16-pixel blocks each lie in one grid segment
+        // (step 16 or more) or two (step 8).
         while x + 64 <= w && ((x + 63) >> shift) < segs {
             let mut vx = [_mm512_setzero_si512(); 4];
             let mut vy = [_mm512_setzero_si512(); 4];
             for q in 0..4 {
                 let xq = x + 16 * q;
                 let k = xq >> shift;
-                let l0 = (xq - (k << shift)) as i32;
-                let (dxk, dyk) = (sc.dx[k], sc.dy[k]);
-                let bxk = sc.bx[k] + l0 * dxk;
-                let byk = sc.by[k] + l0 * dyk;
-                vx[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
-                    _mm512_set1_epi32(bxk),
-                    _mm512_mullo_epi32(iota, _mm512_set1_epi32(dxk)),
-                ));
-                vy[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
-                    _mm512_set1_epi32(byk),
-                    _mm512_mullo_epi32(iota, _mm512_set1_epi32(dyk)),
-                ));
+                if shift >= 4 {
+                    let l0 = (xq - (k << shift)) as i32;
+                    let (dxk, dyk) = (sc.dx[k], sc.dy[k]);
+                    let bxk = sc.bx[k] + l0 * dxk;
+                    let byk = sc.by[k] + l0 * dyk;
+                    vx[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
+                        _mm512_set1_epi32(bxk),
+                        _mm512_mullo_epi32(iota, _mm512_set1_epi32(dxk)),
+                    ));
+                    vy[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
+                        _mm512_set1_epi32(byk),
+                        _mm512_mullo_epi32(iota, _mm512_set1_epi32(dyk)),
+                    ));
+                } else {
+                    // Step 8 (4:2:0 chroma maps of ordinary lenses): xq is a
+                    // multiple of 16, so lanes 0-7 lie in segment k and lanes
+                    // 8-15 in segment k + 1, each from its segment's start
+                    // (k + 1 < segs by the group condition).
+                    let pick = |v: &[i32]| {
+                        _mm512_mask_blend_epi32(0xff00, _mm512_set1_epi32(v[k]), _mm512_set1_epi32(v[k + 1]))
+                    };
+                    vx[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
+                        pick(&sc.bx),
+                        _mm512_mullo_epi32(iota8, pick(&sc.dx)),
+                    ));
+                    vy[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
+                        pick(&sc.by),
+                        _mm512_mullo_epi32(iota8, pick(&sc.dy)),
+                    ));
+                }
             }
             // Padded positions in 1/32 px: packus clamps below at 0 (one pixel
             // left of / above the image), min clamps at one pixel past its end.
@@ -856,6 +878,30 @@ mod tests {
             remap_plane_pair(&map, [&src, &src2], [&mut p, &mut q], w).unwrap();
             prop_assert_eq!(&a, &p);
             prop_assert_eq!(&a2, &q);
+        }
+    }
+
+    /// Step-8 maps (the AVX-512 kernel's two-segment blocks), wide enough for
+    /// many 64-pixel groups, single and paired: bit-identical to scalar.
+    #[test]
+    fn step_8_maps_agree_across_kernels() {
+        for (w, h, k1) in [(256usize, 24usize, -0.12), (333, 17, 0.1), (640, 12, -0.3)] {
+            let k = Intrinsics::from_hfov(w as u32, h as u32 * 4, 80.0);
+            let d = Distortion { k1, k2: 0.02, p1: 0.001, p2: -0.001, k3: 0.0 };
+            let geom = PlaneGeometry { sub_x: 2, sub_y: 2 };
+            let map = PlaneMap::build_between(&k, &d, &k.matrix(), PlaneGeometry { sub_x: 2, sub_y: 1 }, geom, w, h, 8);
+            assert_eq!(map.step, 8);
+            let mut src = SrcPlane::new(w, h * 2, 128);
+            let px: Vec<u8> = (0..w * h * 2).map(|i| ((i as u64 * 2654435761) >> 9) as u8).collect();
+            src.fill_from(&px, w);
+            let mut a = vec![0u8; w * h];
+            let mut c = vec![0u8; w * h];
+            remap_plane_with(Kernel::Scalar, &map, &src, &mut a, w).unwrap();
+            remap_plane_with(Kernel::Avx512, &map, &src, &mut c, w).unwrap();
+            assert_eq!(a, c, "{w}x{h} k1 {k1}");
+            let (mut p, mut q) = (vec![0u8; w * h], vec![0u8; w * h]);
+            remap_plane_pair(&map, [&src, &src], [&mut p, &mut q], w).unwrap();
+            assert_eq!((&a, &a), (&p, &q), "{w}x{h} k1 {k1} pair");
         }
     }
 

@@ -85,8 +85,9 @@ impl ShmImageSink {
                 .map_err(|e| err(&cam.id, &e))?;
             let publisher = pubsub
                 .publisher_builder()
-                // 4:2:2, what UVC MJPEG carries (4:4:4 frames would not fit
-                // and are counted as output errors).
+                // 4:2:2, the larger of the `chroma = "420"` and `"422"`
+                // outputs whatever the JPEG's subsampling (4:4:4 frames under
+                // `chroma = "source"` would not fit and are counted as output errors).
                 .initial_max_slice_len(w * h * 2)
                 .allocation_strategy(AllocationStrategy::Static)
                 .max_loaned_samples(1)
