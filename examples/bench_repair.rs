@@ -24,7 +24,7 @@ use gaitrig::mesh::Mesh;
 use gaitrig::mesh::icp::{IcpMethod, IcpOptions, estimate_normals, icp};
 use gaitrig::mesh::io::read_mesh;
 use gaitrig::mesh::metric::{C2cOptions, c2c_hf, sample_surface};
-use gaitrig::mesh::poisson::{PoissonOptions, is_watertight, reconstruct};
+use gaitrig::mesh::poisson::{PoissonOptions, interior_samples, is_watertight, reconstruct};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use std::io::Write;
@@ -58,16 +58,17 @@ for name, est in [("point_to_point", o3d.pipelines.registration.TransformationEs
         s = time.perf_counter() - t0
         best = s if best is None else min(best, s)
     out[name] = {"seconds": best, "fitness": r.fitness, "rmse": r.inlier_rmse, "transform": np.asarray(r.transformation).tolist()}
-pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(load("poi_p.f64")))
-pc.normals = o3d.utility.Vector3dVector(load("poi_n.f64"))
-t0 = time.perf_counter()
-mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=cfg["depth"])
-dens = np.asarray(dens)
-mesh.remove_vertices_by_mask(dens < np.quantile(dens, 0.01))
-s = time.perf_counter() - t0
-o3d.io.write_triangle_mesh(d + "/o3d_poisson.ply", mesh)
-out["poisson"] = {"seconds": s, "vertices": len(mesh.vertices), "triangles": len(mesh.triangles),
-                  "watertight": bool(mesh.is_watertight())}
+for key, suffix in [("poisson", ""), ("poisson_kept", "_kept")]:
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(load("poi_p%s.f64" % suffix)))
+    pc.normals = o3d.utility.Vector3dVector(load("poi_n%s.f64" % suffix))
+    t0 = time.perf_counter()
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=cfg["depth"])
+    dens = np.asarray(dens)
+    mesh.remove_vertices_by_mask(dens < np.quantile(dens, 0.01))
+    s = time.perf_counter() - t0
+    o3d.io.write_triangle_mesh(d + "/o3d_%s.ply" % key, mesh)
+    out[key] = {"seconds": s, "vertices": len(mesh.vertices), "triangles": len(mesh.triangles),
+                "watertight": bool(mesh.is_watertight())}
 json.dump(out, open(d + "/o3d.json", "w"))
 "#;
 
@@ -79,6 +80,49 @@ fn write_f64(path: &Path, v: impl Iterator<Item = [f64; 3]>) {
         }
     }
     w.flush().unwrap();
+}
+
+/// About `n` points spread by area over the mesh's triangles (centroids,
+/// systematic in cumulative area) that lie on the outer surface: outside
+/// every other closed part of the mesh, by the generalised winding number
+/// of the whole mesh at the point moved 0.5 mm along its triangle's normal
+/// (below 0.5: outside).
+fn outer_surface_samples(m: &Mesh, n: usize) -> Vec<Point3<f64>> {
+    use rayon::prelude::*;
+    let tri = |t: &[u32; 3]| t.map(|i| m.vertices[i as usize]);
+    let total = m.area();
+    let step = total / n as f64;
+    let mut acc = 0.0;
+    let mut next = 0.5 * step;
+    let mut cand = Vec::new();
+    for t in &m.triangles {
+        let [a, b, c] = tri(t);
+        let cr = (b - a).cross(&(c - a));
+        acc += 0.5 * cr.norm();
+        while acc > next && cr.norm() > 0.0 {
+            cand.push((Point3::from((a.coords + b.coords + c.coords) / 3.0), cr.normalize()));
+            next += step;
+        }
+    }
+    cand.par_iter()
+        .filter(|(p, nrm)| {
+            let q = p + nrm * 5e-4;
+            let w: f64 = m
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = tri(t).map(|v| v - q);
+                    let (la, lb, lc) = (a.norm(), b.norm(), c.norm());
+                    let det = a.dot(&b.cross(&c));
+                    let den = la * lb * lc + a.dot(&b) * lc + b.dot(&c) * la + c.dot(&a) * lb;
+                    2.0 * det.atan2(den)
+                })
+                .sum::<f64>()
+                / (4.0 * std::f64::consts::PI);
+            w < 0.5
+        })
+        .map(|(p, _)| *p)
+        .collect()
 }
 
 fn ratio(a: f64, b: Option<f64>) -> String {
@@ -117,6 +161,14 @@ fn main() {
     let pn = gt.vertex_normals();
     write_f64(&d.join("poi_p.f64"), gt.vertices.iter().map(|p| [p.x, p.y, p.z]));
     write_f64(&d.join("poi_n.f64"), pn.iter().map(|p| [p.x, p.y, p.z]));
+    // The same minus the samples our reconstruction drops as interior, so
+    // that Open3D can be compared on the same kept samples too.
+    let inner = interior_samples(&gt.vertices, &pn, &PoissonOptions { depth, ..PoissonOptions::default() }).unwrap();
+    let kept = |v: &[[f64; 3]]| v.iter().zip(&inner).filter(|(_, i)| !**i).map(|(p, _)| *p).collect::<Vec<_>>();
+    let gp: Vec<[f64; 3]> = gt.vertices.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let gn: Vec<[f64; 3]> = pn.iter().map(|p| [p.x, p.y, p.z]).collect();
+    write_f64(&d.join("poi_p_kept.f64"), kept(&gp).into_iter());
+    write_f64(&d.join("poi_n_kept.f64"), kept(&gn).into_iter());
     std::fs::write(
         d.join("cfg.json"),
         format!("{{\"max_dist\": {max_dist}, \"iters\": {iters}, \"depth\": {depth}, \"repeats\": {repeats}}}"),
@@ -151,11 +203,12 @@ fn main() {
     let popt = PoissonOptions { depth, ..PoissonOptions::default() };
     let pm = reconstruct(&gt.vertices, &pn, &popt).unwrap();
     let p_secs = t0.elapsed().as_secs_f64();
-    // The previous configuration, in the same run: every level dense, screening 16.
+    // The previous configuration, in the same run: every sample kept
+    // (interior ones too), dense grids up to depth 6.
     let t0 = Instant::now();
-    let dense_opt = PoissonOptions { dense_depth: depth, screening: 16.0, ..popt };
-    let pm_dense = reconstruct(&gt.vertices, &pn, &dense_opt).unwrap();
-    let dense_secs = t0.elapsed().as_secs_f64();
+    let prev_opt = PoissonOptions { interior_cut: 0.0, dense_depth: 6, ..popt };
+    let pm_prev = reconstruct(&gt.vertices, &pn, &prev_opt).unwrap();
+    let prev_secs = t0.elapsed().as_secs_f64();
 
     // Open3D, same inputs.
     let st = std::process::Command::new(&python).arg(d.join("bench.py")).arg(d).status();
@@ -254,18 +307,67 @@ fn main() {
         ours_c.p95_mm,
         o3d_c.map_or("-".into(), |s| format!("{:.3} mm", s.p95_mm))
     );
-    let dense_c = c2c(&pm_dense);
+    let prev_c = c2c(&pm_prev);
     println!(
-        "{:32} {:9.3} s, C2C {:.3} mm (p95 {:.3}), watertight {}; narrow band {:.2}x faster (dense levels up to {}, band {} cells, screening {})",
-        "  ours all-dense, screening 16",
-        dense_secs,
-        dense_c.mean_mm,
-        dense_c.p95_mm,
-        is_watertight(&pm_dense),
-        dense_secs / p_secs,
-        popt.dense_depth,
-        popt.band_cells,
-        popt.screening
+        "{:32} {:9.3} s, C2C {:.3} mm (p95 {:.3}), watertight {}",
+        "  ours before (no interior cut)",
+        prev_secs,
+        prev_c.mean_mm,
+        prev_c.p95_mm,
+        is_watertight(&pm_prev),
+    );
+    // Like with like, independent of where each mesher puts its vertices:
+    // accuracy over area-uniform samples of each surface, and completeness:
+    // the distance from the true OUTER surface (samples not inside another
+    // of the actor's overlapping parts, by the winding number) to each mesh.
+    let outer = outer_surface_samples(&gt, 4000);
+    println!(
+        "{:32} {} samples of the true outer surface ({:.3} m2 of the parts' {:.3} m2)",
+        "  area-uniform comparison",
+        outer.len(),
+        gt.area() * outer.len() as f64 / 4000.0,
+        gt.area()
+    );
+    let o3d_kept = read_mesh(&d.join("o3d_poisson_kept.ply")).ok();
+    if let Some(m) = &o3d_kept {
+        let c = c2c(m);
+        println!(
+            "{:32} {:>9} s, C2C {:.3} mm (p95 {:.3}), {} verts ({} of {} samples, the ones ours keeps)",
+            "  Open3D on ours' kept samples",
+            o3d.get("poisson_kept").and_then(|v| v["seconds"].as_f64()).map_or("-".into(), |v| format!("{v:.3}")),
+            c.mean_mm,
+            c.p95_mm,
+            m.vertices.len(),
+            inner.iter().filter(|i| !**i).count(),
+            inner.len()
+        );
+    }
+    let mut rows = vec![
+        ("ours", Some(&pm)),
+        ("ours before", Some(&pm_prev)),
+        ("Open3D", o3d_mesh.as_ref()),
+        ("Open3D, kept samples", o3d_kept.as_ref()),
+    ];
+    rows.retain(|r| r.1.is_some());
+    for (name, m) in rows {
+        let m = m.unwrap();
+        let surf = sample_surface(m, 300_000, 4);
+        let acc = c2c_hf(&surf, &truth_pts, &C2cOptions::default()).unwrap();
+        let comp = c2c_hf(&outer, &surf, &C2cOptions::default()).unwrap();
+        println!(
+            "{:32} accuracy mean {:.3} mm p95 {:.3} mm; completeness mean {:.3} mm p95 {:.3} mm; area {:.3} m2",
+            format!("    {name}"),
+            acc.mean_mm,
+            acc.p95_mm,
+            comp.mean_mm,
+            comp.p95_mm,
+            m.area()
+        );
+    }
+    println!(
+        "trimming: ours drops vertices farther than {} cells + the sample spacing from every sample; Open3D's vertices \
+         below the 1 % density quantile are removed (remove_vertices_by_mask)",
+        popt.trim_radius_cells
     );
     println!(
         "speedup = Open3D time / ours (above 1: ours is faster); C2C: mean over each mesh's vertices, lower is better"

@@ -141,6 +141,10 @@ pub struct PoissonOptions {
     pub dense_depth: usize,
     /// Half-width of the narrow band, in cells of its grid.
     pub band_cells: usize,
+    /// Samples lying inside the solid by more than this fraction of the
+    /// indicator's jump (from an unscreened solve one level coarser) are
+    /// dropped before the solve; 0 keeps every sample.
+    pub interior_cut: f64,
 }
 
 impl Default for PoissonOptions {
@@ -152,8 +156,9 @@ impl Default for PoissonOptions {
             levels: 4,
             trim_radius_cells: 2.0,
             trim: true,
-            dense_depth: 6,
+            dense_depth: 5,
             band_cells: 4,
+            interior_cut: 0.5,
         }
     }
 }
@@ -222,7 +227,14 @@ struct Splat {
 const EPS: f64 = 1e-8;
 
 /// Jacobi-preconditioned conjugate gradients on `apply(x) = rhs`, from `x`.
-fn cg(apply: &dyn Fn(&[f64], &mut [f64]), rhs: &[f64], diag: &[f64], mut x: Vec<f64>, iters: usize) -> Vec<f64> {
+/// Stops at `iters` iterations or when the residual is below `tol` x |rhs|.
+fn cg(
+    apply: &dyn Fn(&[f64], &mut [f64]),
+    rhs: &[f64],
+    diag: &[f64],
+    mut x: Vec<f64>,
+    (iters, tol): (usize, f64),
+) -> Vec<f64> {
     let n = rhs.len();
     let dot = |a: &[f64], b: &[f64]| a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum::<f64>();
     let mut r = vec![0.0; n];
@@ -243,7 +255,7 @@ fn cg(apply: &dyn Fn(&[f64], &mut [f64]), rhs: &[f64], diag: &[f64], mut x: Vec<
         let alpha = rz / pap;
         x.par_iter_mut().zip(p.par_iter()).for_each(|(xi, pi)| *xi += alpha * pi);
         r.par_iter_mut().zip(ap.par_iter()).for_each(|(ri, api)| *ri -= alpha * api);
-        if dot(&r, &r).sqrt() < 1e-7 * b_norm {
+        if dot(&r, &r).sqrt() < tol * b_norm {
             done = it + 1;
             break;
         }
@@ -265,7 +277,7 @@ fn solve(
     area: &[f64],
     opt: &PoissonOptions,
     x0: Option<Vec<f64>>,
-    iters: usize,
+    iters: (usize, f64),
 ) -> Vec<f64> {
     let n = g.len();
     let splats: Vec<Splat> = points
@@ -337,6 +349,9 @@ fn solve(
             }
             *ya = acc;
         });
+        if opt.screening == 0.0 {
+            return;
+        }
         for (s, sw) in splats.iter().zip(&screen) {
             let val: f64 = (0..8).map(|b| s.w[b] * x[g.corner(s.cell, b)]).sum();
             for b in 0..8 {
@@ -460,7 +475,7 @@ fn solve_band(
     normals: &[Vector3<f64>],
     area: &[f64],
     opt: &PoissonOptions,
-    iters: usize,
+    iters: (usize, f64),
 ) -> Vec<f64> {
     const NONE: u32 = u32::MAX;
     let m = band.nodes.len();
@@ -551,6 +566,9 @@ fn solve_band(
             }
             *ya = acc;
         });
+        if opt.screening == 0.0 {
+            return;
+        }
         for ((r, w), sw) in splats.iter().zip(&screen) {
             let val: f64 = (0..8).filter(|&b| r[b] != NONE).map(|b| w[b] * x[r[b] as usize]).sum();
             for b in 0..8 {
@@ -571,13 +589,97 @@ fn solve_band(
     cg(&apply, &rhs, &diag, x0, iters)
 }
 
-/// Reconstructs a surface from points and their outward normals.
-pub fn reconstruct(
+/// The cascade of `opt.levels` grids up to `opt.depth`: dense grids up to
+/// `dense_depth`, narrow bands above; conjugate gradients stop at the
+/// relative residual `tol`.
+#[allow(clippy::too_many_arguments)]
+fn cascade(
+    lo: &Point3<f64>,
+    hi: &Point3<f64>,
+    extent: f64,
     points: &[Point3<f64>],
-    normals: &[Vector3<f64>],
+    unit: &[Vector3<f64>],
+    area: &[f64],
     opt: &PoissonOptions,
-) -> Result<Mesh, PoissonError> {
-    const MIN: usize = 10;
+    tol: f64,
+) -> Option<Field> {
+    let mut field: Option<Field> = None;
+    for d in opt.depth + 1 - opt.levels..=opt.depth {
+        let t0 = std::time::Instant::now();
+        let g = grid_for(lo, hi, extent, d);
+        let iters = (opt.cg_iterations * 4usize.pow((opt.depth - d) as u32), tol);
+        field = Some(match field.take() {
+            Some(parent) if d > opt.dense_depth => {
+                let band = Band::new(&g, points, opt.band_cells);
+                let x = solve_band(&g, &band, &parent, points, unit, area, opt, iters);
+                tracing::debug!(
+                    depth = d,
+                    nodes = band.nodes.len(),
+                    secs = t0.elapsed().as_secs_f64(),
+                    "poisson band level"
+                );
+                Field::Band { g, band, x, parent: Box::new(parent) }
+            }
+            parent => {
+                let x0 = parent.map(|f| {
+                    (0..g.len())
+                        .into_par_iter()
+                        .map(|a| f.value(&g.node(a % g.n[0], (a / g.n[0]) % g.n[1], a / (g.n[0] * g.n[1]))))
+                        .collect()
+                });
+                let x = solve(&g, points, unit, area, opt, x0, iters);
+                tracing::debug!(depth = d, nodes = g.len(), secs = t0.elapsed().as_secs_f64(), "poisson dense level");
+                Field::Dense { g, x }
+            }
+        });
+    }
+    field
+}
+
+/// Relative residual at which conjugate gradients stop.
+const TOL: f64 = 1e-7;
+/// The same for the unscreened pre-solve that finds the interior samples
+/// (only the sign of chi against a level half a jump away matters there).
+const PRE_TOL: f64 = 1e-4;
+
+/// Which samples lie inside the solid, from the unscreened indicator `chi`
+/// at the samples (lower inside) and its value `outside` far from them:
+/// the median sample sits on the surface, half a jump `J = 2 (outside -
+/// median)` below `outside`; a sample more than `cut` x J below the median
+/// is inside. A surface with no interior samples has none flagged only if
+/// fewer than half of them are interior (the median must be a surface
+/// sample).
+fn flag_interior(chi: &[f64], outside: f64, cut: f64) -> Vec<bool> {
+    if chi.is_empty() {
+        return Vec::new();
+    }
+    let mut sorted = chi.to_vec();
+    let mid = sorted.len() / 2;
+    let (_, med, _) = sorted.select_nth_unstable_by(mid, f64::total_cmp);
+    let med = *med;
+    let jump = 2.0 * (outside - med);
+    if !(jump > 0.0 && jump.is_finite()) {
+        return vec![false; chi.len()];
+    }
+    chi.iter().map(|&c| med - c > cut * jump).collect()
+}
+
+/// Checked input, its bounding box and the samples' spacing and area.
+struct Prepared {
+    unit: Vec<Vector3<f64>>,
+    lo: Point3<f64>,
+    hi: Point3<f64>,
+    extent: f64,
+    cloud: Cloud,
+    spacing: Vec<f64>,
+    area: Vec<f64>,
+    inner: Vec<bool>,
+}
+
+/// Fewest samples for a surface.
+const MIN: usize = 10;
+
+fn prepare(points: &[Point3<f64>], normals: &[Vector3<f64>], opt: &PoissonOptions) -> Result<Prepared, PoissonError> {
     if points.len() < MIN {
         return Err(PoissonError::TooFew { points: points.len(), min: MIN });
     }
@@ -592,6 +694,9 @@ pub fn reconstruct(
     }
     if !(opt.screening >= 0.0 && opt.screening.is_finite()) {
         return Err(PoissonError::BadOption { field: "screening", value: opt.screening, range: ">= 0" });
+    }
+    if !(0.0..=10.0).contains(&opt.interior_cut) {
+        return Err(PoissonError::BadOption { field: "interior_cut", value: opt.interior_cut, range: "0..=10" });
     }
     if !(opt.trim_radius_cells > 0.0 && opt.trim_radius_cells.is_finite()) {
         return Err(PoissonError::BadOption { field: "trim_radius_cells", value: opt.trim_radius_cells, range: "> 0" });
@@ -623,38 +728,61 @@ pub fn reconstruct(
         })
         .collect();
     let area: Vec<f64> = spacing.iter().map(|r| std::f64::consts::PI * r * r / 8.0).collect();
-    // Cascade: dense grids up to `dense_depth`, narrow bands above.
-    let mut field: Option<Field> = None;
-    let first = opt.depth + 1 - opt.levels;
-    for d in first..=opt.depth {
-        let t0 = std::time::Instant::now();
-        let g = grid_for(&lo, &hi, extent, d);
-        let iters = opt.cg_iterations * 4usize.pow((opt.depth - d) as u32);
-        field = Some(match field.take() {
-            Some(parent) if d > opt.dense_depth => {
-                let band = Band::new(&g, points, opt.band_cells);
-                let x = solve_band(&g, &band, &parent, points, &unit, &area, opt, iters);
-                tracing::debug!(
-                    depth = d,
-                    nodes = band.nodes.len(),
-                    secs = t0.elapsed().as_secs_f64(),
-                    "poisson band level"
-                );
-                Field::Band { g, band, x, parent: Box::new(parent) }
-            }
-            parent => {
-                let x0 = parent.map(|f| {
-                    (0..g.len())
-                        .into_par_iter()
-                        .map(|a| f.value(&g.node(a % g.n[0], (a / g.n[0]) % g.n[1], a / (g.n[0] * g.n[1]))))
-                        .collect()
-                });
-                let x = solve(&g, points, &unit, &area, opt, x0, iters);
-                tracing::debug!(depth = d, nodes = g.len(), secs = t0.elapsed().as_secs_f64(), "poisson dense level");
-                Field::Dense { g, x }
-            }
-        });
+    // Samples inside the solid: dropped (see the module docs).
+    let inner = if opt.interior_cut > 0.0 && opt.depth > 1 {
+        let pre = PoissonOptions {
+            screening: 0.0,
+            depth: opt.depth - 1,
+            levels: (opt.levels - 1).clamp(1, opt.depth - 1),
+            ..*opt
+        };
+        let f = cascade(&lo, &hi, extent, points, &unit, &area, &pre, PRE_TOL).ok_or(PoissonError::NoSurface)?;
+        let chi: Vec<f64> = points.par_iter().map(|p| f.value(p)).collect();
+        flag_interior(&chi, f.value(&(lo - Vector3::repeat(0.05 * extent))), opt.interior_cut)
+    } else {
+        vec![false; points.len()]
+    };
+    Ok(Prepared { unit, lo, hi, extent, cloud, spacing, area, inner })
+}
+
+/// Which samples [`reconstruct`] drops as lying inside the solid (see the
+/// module docs; all `false` with `interior_cut` 0). Same checks and errors
+/// as [`reconstruct`].
+pub fn interior_samples(
+    points: &[Point3<f64>],
+    normals: &[Vector3<f64>],
+    opt: &PoissonOptions,
+) -> Result<Vec<bool>, PoissonError> {
+    Ok(prepare(points, normals, opt)?.inner)
+}
+
+/// Reconstructs a surface from points and their outward normals.
+pub fn reconstruct(
+    points: &[Point3<f64>],
+    normals: &[Vector3<f64>],
+    opt: &PoissonOptions,
+) -> Result<Mesh, PoissonError> {
+    let t_start = std::time::Instant::now();
+    let Prepared { unit, lo, hi, extent, cloud, spacing, area, inner } = prepare(points, normals, opt)?;
+    let kept: Vec<usize> = (0..points.len()).filter(|&i| !inner[i]).collect();
+    tracing::debug!(
+        interior = points.len() - kept.len(),
+        secs = t_start.elapsed().as_secs_f64(),
+        "poisson interior samples"
+    );
+    let (points, unit, area): (Vec<_>, Vec<_>, Vec<_>) = if kept.len() == inner.len() {
+        (points.to_vec(), unit, area)
+    } else {
+        (
+            kept.iter().map(|&i| points[i]).collect(),
+            kept.iter().map(|&i| unit[i]).collect(),
+            kept.iter().map(|&i| area[i]).collect(),
+        )
+    };
+    if points.len() < MIN {
+        return Err(PoissonError::TooFew { points: points.len(), min: MIN });
     }
+    let field = cascade(&lo, &hi, extent, &points, &unit, &area, opt, TOL);
     let field = field.ok_or(PoissonError::NoSurface)?;
     let g = *field.grid();
     let wsum: f64 = area.iter().sum();
@@ -662,6 +790,7 @@ pub fn reconstruct(
     let t0 = std::time::Instant::now();
     let (verts, tris) = marching_tetrahedra(&field, iso);
     tracing::debug!(triangles = tris.len(), secs = t0.elapsed().as_secs_f64(), "poisson surface");
+    let t0 = std::time::Instant::now();
     let keep: Vec<bool> = if opt.trim {
         let r = opt.trim_radius_cells * g.h;
         verts
@@ -675,6 +804,7 @@ pub fn reconstruct(
         vec![true; verts.len()]
     };
     let mut mesh = compact(&verts, &tris, &keep);
+    tracing::debug!(secs = t0.elapsed().as_secs_f64(), "poisson trim");
     if mesh.triangles.is_empty() {
         return Err(PoissonError::NoSurface);
     }
