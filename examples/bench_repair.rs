@@ -209,6 +209,10 @@ fn main() {
     let prev_opt = PoissonOptions { interior_cut: 0.0, dense_depth: 6, ..popt };
     let pm_prev = reconstruct(&gt.vertices, &pn, &prev_opt).unwrap();
     let prev_secs = t0.elapsed().as_secs_f64();
+    // A stronger interior cut (better on the actor, worse on the merges).
+    let t0 = Instant::now();
+    let pm_half = reconstruct(&gt.vertices, &pn, &PoissonOptions { interior_cut: 0.5, ..popt }).unwrap();
+    let half_secs = t0.elapsed().as_secs_f64();
 
     // Open3D, same inputs.
     let st = std::process::Command::new(&python).arg(d.join("bench.py")).arg(d).status();
@@ -316,6 +320,15 @@ fn main() {
         prev_c.p95_mm,
         is_watertight(&pm_prev),
     );
+    let half_c = c2c(&pm_half);
+    println!(
+        "{:32} {:9.3} s, C2C {:.3} mm (p95 {:.3}), watertight {}",
+        "  ours, interior cut 0.5",
+        half_secs,
+        half_c.mean_mm,
+        half_c.p95_mm,
+        is_watertight(&pm_half),
+    );
     // Like with like, independent of where each mesher puts its vertices:
     // accuracy over area-uniform samples of each surface, and completeness:
     // the distance from the true OUTER surface (samples not inside another
@@ -344,6 +357,7 @@ fn main() {
     }
     let mut rows = vec![
         ("ours", Some(&pm)),
+        ("ours, interior cut 0.5", Some(&pm_half)),
         ("ours before", Some(&pm_prev)),
         ("Open3D", o3d_mesh.as_ref()),
         ("Open3D, kept samples", o3d_kept.as_ref()),

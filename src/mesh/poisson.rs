@@ -17,12 +17,37 @@
 //! measurable: at depth 8 on keyframe 9's reconstructions and ground truth,
 //! all-dense against dense up to 6 gave foot scores 9.07 / 9.04, 10.21 /
 //! 10.06 and 1.27 / 1.23 mm, subischial 15.56 / 15.54, 11.45 / 11.45 and
-//! 1.46 / 1.47 mm; the finest level has 0.34 M unknowns instead of about
-//! 2.5 M. The iso-value is the area-weighted mean of chi at the samples. The surface is extracted by
+//! 1.46 / 1.47 mm. Dense up to 5 (the default; depth 6 is then a band of
+//! 28 k instead of 70 k nodes) gives the same C2C on the actor (0.536 mm
+//! both, area-uniform samples) 0.4 s sooner. The iso-value is the
+//! area-weighted mean of chi at the samples. The surface is extracted by
 //! marching tetrahedra on the Freudenthal (Kuhn) decomposition of the
 //! crossed cells of the finest level, with one vertex per crossed grid edge,
 //! so a closed level set inside the band gives a closed, edge-manifold mesh;
 //! each triangle is oriented along the gradient of chi (outwards).
+//!
+//! Interior samples: the actor's mesh (and the synthetic reconstructions
+//! made from it) is a union of overlapping closed parts, so about a fifth of
+//! its vertices lie inside another part, with normals that claim a surface
+//! there. Screening pins chi to the surface level at them, and the
+//! iso-surface then runs through the body's inside: `debug_poisson` found
+//! 10.8 % of our vertices (Open3D's: 6.7 %) more than 10 mm from the true
+//! surface, all inside the body (winding number 1 of the true mesh) and
+//! spread over every part (pelvis, torso, thighs, arms, neck), as sheets
+//! between nested parts and blobs at the parts' buried ends; this was the
+//! whole gap to Open3D, and the p95. So, before the screened solve, an
+//! unscreened cascade one level coarser (relative residual 1e-4) gives chi
+//! at every sample; chi is lower inside, the median sample sits on the
+//! surface, half a jump `J = 2 (outside - median)` below the value far away;
+//! samples more than `interior_cut` x J below the median are dropped (an
+//! interior sample sits a whole J below). The cut trades the actor against
+//! the merges, measured: on the actor (depth 8) cut 0.5 / 0.6 / 0.75 / 1 /
+//! off gave a mean C2C of 0.60 / 0.81 / 1.47 / 2.59 / 2.69 mm; on the merge
+//! test (`tests/repair.rs`, 8 merged keyframes), cut 0.6 already breaks its
+//! 5 % subischial bound (keyframe 21 +8.9 %, 27 +4.1 %; 0.5: +10.5 % and
+//! +5.9 %), while 0.75 keeps every keyframe within 1.2 points of the
+//! no-cut figures (subischial changes -6.2 ... +7.8 %, against -5.7 ...
+//! +7.4 % without the cut). Default 0.75; 0 turns it off.
 //!
 //! Why hand-written: the `poisson_reconstruction` crate (0.4, the maintained
 //! Rust implementation) was measured here first: 2000 points on a 1 m
@@ -38,12 +63,23 @@
 //! -> 14.17 mm at 256; the foot score of the merge of keyframe 9 was 9.12 mm
 //! at 16, 9.07 at 64, 8.89 at 256.
 //!
-//! Measured by `bench_repair` (release, this 2-core machine shared with
-//! three other builds, load about 5, the actor's 31,568 vertices, depth 8):
-//! 6.1 s and a mean C2C HF of 2.685 mm (p95 16.0 mm) to the true surface;
-//! in the same run Open3D 0.20 took 5.5 s for 2.407 mm (p95 12.0 mm), and
-//! this solver all dense at screening 16 (the previous configuration)
-//! 40.4 s for 2.720 mm. Kazhdan's adaptive octree is still a little closer.
+//! Measured by `bench_repair` (release, the actor's 31,568 vertices at
+//! keyframe 7, depth 8; this 2-core machine shared with other builds, load
+//! 5.6 by `uptime`; times scale with the load, so compare them only within
+//! a run): ours 2.31 s for a mean C2C HF of 1.472 mm (p95 8.59 mm) over its
+//! vertices to the true surface; in the same run Open3D 0.20 (Kazhdan's,
+//! depth 8, its vertices below the 1 % density quantile removed) 3.08 s for
+//! 2.407 mm (p95 11.99 mm); this solver before the interior cut (dense up
+//! to 6) 3.01 s for 2.685 mm (p95 16.04 mm); at cut 0.5, 1.74 s for
+//! 0.603 mm (p95 2.43 mm). Over area-uniform samples of each surface
+//! (independent of where each mesher puts its vertices): ours 1.41 mm,
+//! Open3D 2.69 mm; completeness (the distance from the true outer surface,
+//! 1.75 of the parts' 2.45 m2, to the mesh): ours 0.71 mm (p95 2.5), Open3D
+//! 2.07 mm (p95 9.6). Given the same kept samples, Open3D reaches 1.19 mm
+//! (p95 5.5) with a completeness of 1.28 mm (p95 5.9): on equal input
+//! Kazhdan's adaptive B-spline solver is still closer per vertex to the
+//! truth, ours more complete. (Quiet machine, before this change: ours
+//! 1.54 s, 2.685 mm; Open3D 2.09 s, 2.407 mm.)
 //!
 //! Depth: a sensible depth makes a cell about the sample spacing or a bit
 //! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory
@@ -158,7 +194,7 @@ impl Default for PoissonOptions {
             trim: true,
             dense_depth: 5,
             band_cells: 4,
-            interior_cut: 0.5,
+            interior_cut: 0.75,
         }
     }
 }
@@ -968,6 +1004,69 @@ pub fn signed_volume(mesh: &Mesh) -> f64 {
 mod tests {
     use super::*;
     use crate::mesh::metric::{C2cOptions, c2c_hf, fibonacci_sphere};
+    use proptest::prelude::*;
+
+    /// An outer sphere of radius 0.5 around a whole inner one of radius 0.3
+    /// (outward normals): the inner samples lie inside the solid, like the
+    /// actor's overlapping parts.
+    fn nested() -> (Vec<Point3<f64>>, Vec<Vector3<f64>>, usize) {
+        let mut pts = fibonacci_sphere(6000, 0.5, 0.0);
+        let outer = pts.len();
+        pts.extend(fibonacci_sphere(2000, 0.3, 0.3));
+        let nrm = pts.iter().map(|p| p.coords.normalize()).collect();
+        (pts, nrm, outer)
+    }
+
+    #[test]
+    fn poisson_interior_samples_are_the_enclosed_ones() {
+        let (pts, nrm, outer) = nested();
+        let o = PoissonOptions { depth: 6, ..PoissonOptions::default() };
+        let inner = interior_samples(&pts, &nrm, &o).unwrap();
+        assert!(inner[..outer].iter().all(|i| !i), "an outer-sphere sample is flagged");
+        assert!(
+            inner[outer..].iter().all(|&i| i),
+            "{} of the inner samples kept",
+            inner[outer..].iter().filter(|i| !**i).count()
+        );
+        // Off: nothing is flagged; a single surface has no interior samples.
+        assert!(interior_samples(&pts, &nrm, &PoissonOptions { interior_cut: 0.0, ..o }).unwrap().iter().all(|i| !i));
+        assert!(interior_samples(&pts[..outer], &nrm[..outer], &o).unwrap().iter().all(|i| !i));
+    }
+
+    #[test]
+    fn poisson_drops_the_enclosed_surface() {
+        let (pts, nrm, _) = nested();
+        let o = PoissonOptions { depth: 6, ..PoissonOptions::default() };
+        let m = reconstruct(&pts, &nrm, &o).unwrap();
+        assert!(is_watertight(&m), "boundary {} nonmanifold {}", boundary_edges(&m), nonmanifold_edges(&m));
+        let worst = m.vertices.iter().map(|v| (v.coords.norm() - 0.5).abs()).fold(0.0, f64::max);
+        assert!(worst < 0.02, "a vertex {worst} m off the outer sphere");
+        // Without the cut the inner samples leave surface inside.
+        let all = reconstruct(&pts, &nrm, &PoissonOptions { interior_cut: 0.0, ..o }).unwrap();
+        assert!(all.vertices.iter().any(|v| v.coords.norm() < 0.45));
+    }
+
+    proptest! {
+        #[test]
+        fn poisson_flag_interior_is_a_threshold_below_the_median(
+            chi in prop::collection::vec(-3.0f64..0.0, 1..200),
+            cut in 0.05f64..2.0,
+        ) {
+            let f = flag_interior(&chi, 0.0, cut);
+            prop_assert_eq!(f.len(), chi.len());
+            let mut s = chi.clone();
+            s.sort_by(f64::total_cmp);
+            let med = s[s.len() / 2];
+            for (c, fl) in chi.iter().zip(&f) {
+                // Flagged exactly when more than cut x the jump 2 (0 - med) below the median.
+                prop_assert_eq!(*fl, med - c > cut * 2.0 * (0.0 - med));
+            }
+            // At most half are flagged (the median and everything above it stay).
+            prop_assert!(f.iter().filter(|x| **x).count() <= chi.len() / 2);
+            // With the outside level not above the median, nothing is flagged.
+            prop_assert!(flag_interior(&chi, med, cut).iter().all(|x| !x));
+        }
+    }
 
     #[test]
     fn small_sphere_is_closed_and_close() {
@@ -994,6 +1093,10 @@ mod tests {
         assert!(matches!(reconstruct(&pts, &bad, &o), Err(PoissonError::BadPoint { index: 7 })));
         let same = vec![Point3::new(1.0, 1.0, 1.0); 20];
         assert!(matches!(reconstruct(&same, &nrm[..20], &o), Err(PoissonError::Degenerate { .. })));
+        assert!(matches!(
+            reconstruct(&pts, &nrm, &PoissonOptions { interior_cut: -1.0, ..o }),
+            Err(PoissonError::BadOption { field: "interior_cut", .. })
+        ));
         assert!(matches!(
             reconstruct(&pts, &nrm, &PoissonOptions { depth: 0, ..o }),
             Err(PoissonError::BadOption { field: "depth", .. })
