@@ -37,6 +37,9 @@ mesh.remove_vertices_by_mask(dens < np.quantile(dens, 0.01))
 o3d.io.write_triangle_mesh(out, mesh)
 "#;
 
+/// Points, mean and p95 (mm), share of the summed error.
+type Row = (usize, f64, f64, f64);
+
 fn write_f64(path: &Path, v: impl Iterator<Item = [f64; 3]>) {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     for p in v {
@@ -125,7 +128,7 @@ fn main() {
         is_watertight(&ours),
         o3d.as_ref().map_or(0, |m| m.vertices.len())
     );
-    let mut table: BTreeMap<String, [Option<(usize, f64, f64, f64)>; 2]> = BTreeMap::new();
+    let mut table: BTreeMap<String, [Option<Row>; 2]> = BTreeMap::new();
     for (which, m) in [Some(&ours), o3d.as_ref()].into_iter().enumerate() {
         let Some(m) = m else { continue };
         let d = c2c_distances(&m.vertices, &reference, &C2cOptions::default()).unwrap();
@@ -169,7 +172,7 @@ fn main() {
         "part", "n", "mean", "p95", "share", "n", "mean", "p95", "share"
     );
     for (k, [o, b]) in &table {
-        let f = |x: &Option<(usize, f64, f64, f64)>| {
+        let f = |x: &Option<Row>| {
             x.map_or(format!("{:>31}", "-"), |(n, m, p, s)| format!("{n:7} {m:7.3} {p:7.2} {:5.1}%", s * 100.0))
         };
         println!("{k:14} {} | {}", f(o), f(b));

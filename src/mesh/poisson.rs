@@ -45,8 +45,8 @@
 //! off gave a mean C2C of 0.60 / 0.81 / 1.47 / 2.59 / 2.69 mm; on the merge
 //! test (`tests/repair.rs`, 8 merged keyframes), cut 0.6 already breaks its
 //! 5 % subischial bound (keyframe 21 +8.9 %, 27 +4.1 %; 0.5: +10.5 % and
-//! +5.9 %), while 0.75 keeps every keyframe within 1.2 points of the
-//! no-cut figures (subischial changes -6.2 ... +7.8 %, against -5.7 ...
+//! +5.9 %), while 0.75 keeps every keyframe within 1.3 points of the
+//! no-cut figures (subischial changes -6.2 ... +7.8 %, against -5.6 ...
 //! +7.4 % without the cut). Default 0.75; 0 turns it off.
 //!
 //! Why hand-written: the `poisson_reconstruction` crate (0.4, the maintained
