@@ -14,7 +14,14 @@
 //! JPEG in a file, with the settings string generated from the same
 //! calibration.
 //!
-//! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst]`;
+//! "Per core" is literal: the whole process, and with it the GStreamer child
+//! and OpenCV, is pinned to one CPU (`--cpu N`, default the CPU it starts
+//! on), so that no method can spread over the other core. On this 2-vCPU
+//! machine every figure still moves with what runs on the other vCPU
+//! (GStreamer's pipeline between 21 and 27 CPU-ms, ours by about 7 %):
+//! compare figures of a quiet machine.
+//!
+//! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst] [--cpu N]`;
 //! `--only fused|fused422|unfused|decode|rawdecode N` times just that path for N frames
 //! (for profilers).
 
@@ -36,6 +43,23 @@ fn cpu_ns(who: i32) -> u64 {
     unsafe { libc::getrusage(who, &mut r) };
     let t = |tv: libc::timeval| tv.tv_sec as u64 * 1_000_000_000 + tv.tv_usec as u64 * 1000;
     t(r.ru_utime) + t(r.ru_stime)
+}
+
+/// Pins this process (and the children it starts) to `cpu`, or to the CPU
+/// it runs on now; returns the CPU.
+fn pin_to_one_cpu(cpu: Option<usize>) -> anyhow::Result<usize> {
+    // SAFETY: sched_getcpu has no arguments; cpu_set_t is plain data that
+    // CPU_ZERO/CPU_SET fill and sched_setaffinity reads.
+    let cpu = cpu.unwrap_or_else(|| unsafe { libc::sched_getcpu() }.max(0) as usize);
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    unsafe {
+        libc::CPU_ZERO(&mut set);
+        libc::CPU_SET(cpu, &mut set);
+    }
+    if unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) } != 0 {
+        anyhow::bail!("cannot pin the benchmark to CPU {cpu}: {}", std::io::Error::last_os_error());
+    }
+    Ok(cpu)
 }
 
 fn measure(frames: usize, mut f: impl FnMut()) -> (f64, f64) {
@@ -138,6 +162,9 @@ fn main() -> anyhow::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(200);
     let no_gst = args.iter().any(|a| a == "--no-gst");
+    let cpu = pin_to_one_cpu(
+        args.iter().position(|a| a == "--cpu").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()),
+    )?;
     let (w, h) = (1920u32, 1080u32);
     let k = Intrinsics { cx: 963.0, cy: 537.0, ..Intrinsics::from_hfov(w, h, 78.0) };
     let d = Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 };
@@ -146,7 +173,7 @@ fn main() -> anyhow::Result<()> {
     let alpha = 0.5;
     let nk = optimal_new_camera_matrix(&k, &d, alpha)?;
     println!(
-        "frame: {w}x{h} 4:2:2 JPEG, {} bytes; lens k1 {} k2 {}; alpha {alpha}; {frames} frames per method",
+        "frame: {w}x{h} 4:2:2 JPEG, {} bytes; lens k1 {} k2 {}; alpha {alpha}; {frames} frames per method; all on CPU {cpu}",
         jpeg.len(),
         d.k1,
         d.k2
