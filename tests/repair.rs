@@ -197,13 +197,8 @@ fn poisson_actor_is_watertight() {
 /// grid (every third angle at three heights, 24 cameras); each keyframe
 /// whose ALP and RFG differ is merged with the default options.
 ///
-/// Known failure (issue 8 stays open on it): keyframe 21 (ALP a270_h0.2,
-/// RFG a000_h0.2, mid-swing) since reconstruction model v2: foot 6.43 ->
-/// 6.01 mm but subischial 12.95 -> 13.97 mm (+7.9 %). Poisson alone (the ALP
-/// merged with itself) costs +2.0 % there; the rest comes with the frontal
-/// camera's feet. The test fails on any other keyframe, and on this one if
-/// its subischial gets worse still or its foot stops improving.
-const KNOWN_SUBISCHIAL_FAILURES: &[(usize, f64)] = &[(21, 0.085)];
+/// Every merge must improve the foot score where the ALP feet are worse than
+/// the RFG's, and keep the subischial score within 5 %.
 
 #[test]
 fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
@@ -261,8 +256,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
                 failures.push(format!("keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot));
             }
         }
-        let budget = KNOWN_SUBISCHIAL_FAILURES.iter().find(|(f, _)| *f == k + 1).map_or(0.05, |(_, b)| *b);
-        if after.subischial > (1.0 + budget) * before.subischial {
+        if after.subischial > 1.05 * before.subischial {
             failures.push(format!(
                 "keyframe {}: subischial {:.2} -> {:.2} mm",
                 k + 1,

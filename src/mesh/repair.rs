@@ -204,6 +204,12 @@ pub struct MergeReport {
     pub cut_from: &'static str,
     /// Cut height above the ankle centre along the shank (keypoints) or above the floor (extent), m.
     pub cut_height_m: f64,
+    /// Per foot (left, right; both alike for an extent cut): whether the
+    /// RFG's foot was taken (see [`MIN_FOOT_AREA_RATIO`]).
+    pub rfg_feet: [bool; 2],
+    /// Per foot: the surface area of the ALP's and of the (aligned) RFG's
+    /// triangles on the foot side of the cut, cm^2.
+    pub foot_areas_cm2: [[f64; 2]; 2],
     /// ALP points kept (above the cut) and RFG points kept (below it).
     pub merged_points: [usize; 2],
     /// Vertices and triangles of the repaired mesh.
@@ -287,6 +293,61 @@ impl FootCut {
         }
     }
 
+    /// The foot a point belongs to: the one with the nearest heel-toe
+    /// segment (0 for an extent cut, which treats both feet as one).
+    pub fn foot_index(&self, p: &Point3<f64>) -> usize {
+        match *self {
+            FootCut::Keypoints { feet, .. } => {
+                let d = |(_, _, heel, toe): FootAxes| {
+                    let ab = toe - heel;
+                    let u = ((p - heel).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                    (p - (heel + ab * u)).norm()
+                };
+                usize::from(d(feet[1]) < d(feet[0]))
+            }
+            FootCut::Extent { .. } => 0,
+        }
+    }
+
+    /// Whether `p` is on the foot side of foot `i`'s cut, its radius scaled
+    /// by `scale` (an extent cut: below its height, for either `i`).
+    pub fn below_foot(&self, i: usize, p: &Point3<f64>, scale: f64) -> bool {
+        match *self {
+            FootCut::Keypoints { feet, height, radius } => {
+                let (ankle, axis, heel, toe) = feet[i.min(1)];
+                if (p - ankle).dot(&axis) >= height {
+                    return false;
+                }
+                let ab = toe - heel;
+                let u = ((p - heel).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                (p - (heel + ab * u)).norm() < radius * scale
+            }
+            FootCut::Extent { z, .. } => p.z < z,
+        }
+    }
+
+    /// Per foot, the area (m^2) of the triangles of `mesh` whose centroid
+    /// belongs to that foot ([`FootCut::foot_index`]) and lies on its foot
+    /// side. An extent cut counts everything below it as foot 0, and foot 1
+    /// gets the same figure.
+    pub fn foot_areas(&self, mesh: &Mesh) -> [f64; 2] {
+        let mut area = [0.0; 2];
+        for t in &mesh.triangles {
+            let [Some(a), Some(b), Some(c)] = t.map(|i| mesh.vertices.get(i as usize)) else {
+                continue;
+            };
+            let g = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+            let f = self.foot_index(&g);
+            if self.below_foot(f, &g, 1.0) {
+                area[f] += 0.5 * (b - a).cross(&(c - a)).norm();
+            }
+        }
+        if matches!(self, FootCut::Extent { .. }) {
+            area[1] = area[0];
+        }
+        area
+    }
+
     fn height(&self) -> f64 {
         match *self {
             FootCut::Keypoints { height, .. } => height,
@@ -297,6 +358,12 @@ impl FootCut {
 
 /// The radius scale of the foot cut on the ALP side.
 pub const ALP_MARGIN: f64 = 2.0;
+
+/// The RFG's foot is taken only where its area on the foot side of the
+/// cut is at least this share of the ALP's there (a foot moved out of the
+/// foot region, as a leg swap or a large offset leaves it, would otherwise
+/// replace the ALP's foot by nothing).
+pub const MIN_FOOT_AREA_RATIO: f64 = 0.5;
 
 /// Fewest foot-region vertices ICP works with.
 pub const MIN_FOOT_POINTS: usize = 30;
@@ -387,16 +454,22 @@ pub fn merge(
         }
     };
     let iso = reg.isometry();
-    // 2-3. Cut and join.
+    // 2. Per foot: take the RFG's only where the RFG has a foot there.
+    let alp_area = cut.foot_areas(legs);
+    let rfg_area = cut.foot_areas(&Mesh { vertices: feet.vertices.iter().map(|p| iso * p).collect(), ..feet.clone() });
+    let take: [bool; 2] =
+        std::array::from_fn(|i| rfg_area[i] > 0.0 && rfg_area[i] >= MIN_FOOT_AREA_RATIO * alp_area[i]);
+    // 3. Cut and join.
     let mut pts = Vec::new();
     let mut nrm = Vec::new();
     // Where each input vertex went in `pts` (u32::MAX: not kept).
     let mut legs_at = vec![u32::MAX; legs.vertices.len()];
     let mut feet_at = vec![u32::MAX; feet.vertices.len()];
-    // The ALP loses its feet with a wider margin: its feet may lie a few cm
-    // off (a fragment left beside the RFG feet would become a blob).
+    // The ALP loses a replaced foot with a wider margin: its feet may lie a
+    // few cm off (a fragment left beside the RFG feet would become a blob).
     for (i, (p, n)) in legs.vertices.iter().zip(&legs_n).enumerate() {
-        if !cut.below_within(p, ALP_MARGIN) && n.norm_squared() > 0.5 {
+        let f = cut.foot_index(p);
+        if !(take[f] && cut.below_foot(f, p, ALP_MARGIN)) && n.norm_squared() > 0.5 {
             legs_at[i] = pts.len() as u32;
             pts.push(*p);
             nrm.push(*n);
@@ -405,7 +478,8 @@ pub fn merge(
     let n_legs = pts.len();
     for (i, (p, n)) in feet.vertices.iter().zip(&feet_n).enumerate() {
         let q = iso * p;
-        if cut.below(&q) && n.norm_squared() > 0.5 {
+        let f = cut.foot_index(&q);
+        if take[f] && cut.below_foot(f, &q, 1.0) && n.norm_squared() > 0.5 {
             feet_at[i] = pts.len() as u32;
             pts.push(q);
             nrm.push(iso.rotation * n);
@@ -414,9 +488,6 @@ pub fn merge(
     let n_feet = pts.len() - n_legs;
     if n_legs == 0 {
         return Err(RepairError::EmptyCut { which: "legs", side: "above" });
-    }
-    if n_feet == 0 {
-        return Err(RepairError::EmptyCut { which: "feet", side: "below" });
     }
     // The kept input surface: the triangles whose vertices were all kept.
     let support: Vec<[u32; 3]> = [(legs, &legs_at), (feet, &feet_at)]
@@ -428,12 +499,15 @@ pub fn merge(
             })
         })
         .collect();
-    let mut mesh = reconstruct(&pts, &nrm, &opt.poisson)?;
-    if opt.snap_cells > 0.0 {
+    let mesh = if n_feet == 0 {
+        // No RFG foot is taken: the ALP stays as it is.
+        legs.clone()
+    } else {
+        let poisson = reconstruct(&pts, &nrm, &opt.poisson)?;
         let (lo, hi) = pts.iter().fold((pts[0], pts[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
         let cell = 1.1 * (hi - lo).max() / 2f64.powi(opt.poisson.depth as i32);
-        snap(&mut mesh, &pts, &support, opt.snap_cells * cell);
-    }
+        if opt.snap_cells > 0.0 { join(&pts, &support, poisson, opt.snap_cells * cell) } else { poisson }
+    };
     // 4. Score.
     let scores = match reference {
         None => None,
@@ -448,12 +522,14 @@ pub fn merge(
         }
     };
     let report = MergeReport {
-        version: 2,
+        version: 3,
         align: opt.align,
         icp_points: [tgt.len(), src.len()],
         icp: reg,
         cut_from: if keypoints.is_some() { "keypoints" } else { "extent" },
         cut_height_m: cut.height(),
+        rfg_feet: take,
+        foot_areas_cm2: [0, 1].map(|i| [alp_area[i] * 1e4, rfg_area[i] * 1e4]),
         merged_points: [n_legs, n_feet],
         vertices: mesh.vertices.len(),
         triangles: mesh.triangles.len(),
@@ -462,12 +538,56 @@ pub fn merge(
     Ok((mesh, report))
 }
 
+/// The repaired mesh: the kept input surface (`points`, `triangles`) as it
+/// is, and of the Poisson surface only the triangles with a vertex farther
+/// than `max_dist` from it (the join); their vertices within `max_dist` are
+/// projected onto the kept surface, so the join meets it.
+pub fn join(points: &[Point3<f64>], triangles: &[[u32; 3]], mut poisson: Mesh, max_dist: f64) -> Mesh {
+    let near = snap(&mut poisson, points, triangles, max_dist);
+    let mut vertices = points.to_vec();
+    let mut tris = triangles.to_vec();
+    let mut at = vec![u32::MAX; poisson.vertices.len()];
+    for t in &poisson.triangles {
+        if t.iter().all(|&i| near.get(i as usize).copied().unwrap_or(true)) {
+            continue;
+        }
+        let mut u = [0u32; 3];
+        for (k, &i) in t.iter().enumerate() {
+            let i = i as usize;
+            if at[i] == u32::MAX {
+                at[i] = vertices.len() as u32;
+                vertices.push(poisson.vertices[i]);
+            }
+            u[k] = at[i];
+        }
+        tris.push(u);
+    }
+    // Vertices no triangle uses (input vertices of dropped triangles) are
+    // left out.
+    let mut used = vec![u32::MAX; vertices.len()];
+    let mut out_v = Vec::new();
+    for t in &mut tris {
+        for i in t.iter_mut() {
+            let j = *i as usize;
+            if used[j] == u32::MAX {
+                used[j] = out_v.len() as u32;
+                out_v.push(vertices[j]);
+            }
+            *i = used[j];
+        }
+    }
+    let mut m = Mesh { vertices: out_v, triangles: tris, normals: None };
+    m.normals = Some(m.vertex_normals());
+    m
+}
+
 /// Projects each vertex of `mesh` within `max_dist` of the surface
 /// (`points`, `triangles`) onto its closest point there; resets the normals.
-pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max_dist: f64) {
+/// Returns which vertices were projected.
+pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max_dist: f64) -> Vec<bool> {
     use rayon::prelude::*;
-    if triangles.is_empty() || points.is_empty() {
-        return;
+    if triangles.is_empty() || points.is_empty() || max_dist <= 0.0 {
+        return vec![false; mesh.vertices.len()];
     }
     let mut incident: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
     for (ti, t) in triangles.iter().enumerate() {
@@ -478,25 +598,32 @@ pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max
         }
     }
     let cloud = super::icp::Cloud::new(points);
-    mesh.vertices.par_iter_mut().for_each(|v| {
-        let mut best: Option<(f64, Point3<f64>)> = None;
-        for i in cloud.knn(v, 8) {
-            for &ti in &incident[i] {
-                let [a, b, c] = triangles[ti as usize].map(|k| points[k as usize]);
-                let q = closest_on_triangle(v, &a, &b, &c);
-                let d = (q - *v).norm();
-                if best.is_none_or(|(bd, _)| d < bd) {
-                    best = Some((d, q));
+    let snapped = mesh
+        .vertices
+        .par_iter_mut()
+        .map(|v| {
+            let mut best: Option<(f64, Point3<f64>)> = None;
+            for i in cloud.knn(v, 8) {
+                for &ti in &incident[i] {
+                    let [a, b, c] = triangles[ti as usize].map(|k| points[k as usize]);
+                    let q = closest_on_triangle(v, &a, &b, &c);
+                    let d = (q - *v).norm();
+                    if best.is_none_or(|(bd, _)| d < bd) {
+                        best = Some((d, q));
+                    }
                 }
             }
-        }
-        if let Some((d, q)) = best
-            && d <= max_dist
-        {
-            *v = q;
-        }
-    });
+            if let Some((d, q)) = best
+                && d <= max_dist
+            {
+                *v = q;
+                return true;
+            }
+            false
+        })
+        .collect();
     mesh.normals = Some(mesh.vertex_normals());
+    snapped
 }
 
 /// The closest point to `p` on the triangle `a b c` (Ericson, Real-Time
