@@ -8,7 +8,9 @@ use gaitrig::mesh::icp::{IcpMethod, IcpOptions, icp_multiscale};
 use gaitrig::mesh::io::write_ply;
 use gaitrig::mesh::metric::{Reference, Region, RegionFilter, fibonacci_sphere, sample_surface};
 use gaitrig::mesh::poisson::{PoissonOptions, boundary_edges, is_watertight, nonmanifold_edges, reconstruct};
-use gaitrig::mesh::repair::{RepairError, RepairOptions, merge, score_regions};
+use gaitrig::mesh::repair::{
+    FootCut, RepairError, RepairOptions, merge, merge_feet, per_foot_scores, score_mesh, score_regions,
+};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::recon::reconstruct_from;
@@ -193,13 +195,15 @@ fn poisson_actor_is_watertight() {
 }
 
 /// On the SYNTHETIC model: at every other keyframe, the ALP is the best
-/// subischial camera and the RFG the best foot camera over a subset of the
-/// grid (every third angle at three heights, 24 cameras); each keyframe
-/// whose ALP and RFG differ is merged with the default options.
+/// subischial camera over a subset of the grid (every third angle at three
+/// heights, 24 cameras), the RFG the best foot camera, and each foot's RFG
+/// the best camera for that foot (all by vertex scores, as scores.csv and
+/// the repair pass). Each keyframe where a foot's RFG is not the ALP is
+/// merged ([`merge_feet`], the ALP keeping the feet it is best at) with the
+/// default options and scored on surface samples.
 ///
-/// Every merge must improve the foot score where the ALP feet are worse than
-/// the RFG's, and keep the subischial score within 5 %.
-
+/// Every merge must improve the foot score where the ALP feet are worse
+/// than the RFG's (issue 8), and keep the subischial score within 5 %.
 #[test]
 fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     let a = actor();
@@ -212,7 +216,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         .collect();
     assert_eq!(cams.len(), 24);
     let opt = RepairOptions::default();
-    let (mut worse_feet, mut merged) = (0, 0);
+    let (mut worse_feet, mut merged, mut per_foot_differs) = (0, 0, 0);
     let mut failures = Vec::new();
     for k in (0..a.keyframe_times().len()).step_by(2) {
         let t = a.keyframe_times()[k];
@@ -220,37 +224,50 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let kp = a.keypoints_at(t);
         let reference = Reference::new(&gt.mesh.vertices).unwrap();
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
+        let cut = FootCut::from_keypoints(&kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
         let sc: Vec<_> =
             recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 4, "rec").unwrap()).collect();
-        // (ALP and RFG chosen by vertex scores, as scores.csv does; the
-        // comparison below samples every mesh alike.)
+        let per: Vec<[f64; 2]> = recs
+            .iter()
+            .map(|r| {
+                let pts: Vec<_> = r.mesh.vertices.iter().step_by(4).copied().collect();
+                per_foot_scores(&pts, &reference, &cut).unwrap().map(|s| s.unwrap_or(f64::INFINITY))
+            })
+            .collect();
         let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
         let rfg = (0..cams.len()).min_by(|&i, &j| sc[i].foot.total_cmp(&sc[j].foot)).unwrap();
-        if alp == rfg {
-            eprintln!("f{:02} ALP = RFG = {}: nothing to merge", k + 1, grid[cams[alp]].name);
+        let rfg_foot: [usize; 2] =
+            std::array::from_fn(|f| (0..cams.len()).min_by(|&i, &j| per[i][f].total_cmp(&per[j][f])).unwrap());
+        per_foot_differs += usize::from(rfg_foot != [rfg, rfg]);
+        let name = |i: usize| grid[cams[i]].name.as_str();
+        if rfg_foot == [alp, alp] {
+            eprintln!("f{:02} ALP = RFG of both feet = {}: nothing to merge", k + 1, name(alp));
             continue;
         }
-        let (mesh, rep) = merge(&recs[alp].mesh, &recs[rfg].mesh, Some(&kp), Some(&gt.mesh), &opt).unwrap();
+        let feet = rfg_foot.map(|i| (i != alp).then(|| &recs[i].mesh));
+        let (mesh, rep) = merge_feet(&recs[alp].mesh, feet, Some(&kp), Some(&gt.mesh), &opt).unwrap();
         merged += 1;
         let s = rep.scores.unwrap();
         assert!(!mesh.triangles.is_empty());
+        let rfg_scores = score_mesh(&recs[rfg].mesh, &reference, &filter_of, "rfg").unwrap();
         let (before, after) = (s.legs, s.repaired);
         eprintln!(
-            "f{:02} ALP {} RFG {}: foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %), feet agree: fitness {:.3} rmse {:.2} mm",
+            "f{:02} ALP {} RFG {} (left {}, right {}, taken {:?}): foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %)",
             k + 1,
-            grid[cams[alp]].name,
-            grid[cams[rfg]].name,
+            name(alp),
+            name(rfg),
+            name(rfg_foot[0]),
+            name(rfg_foot[1]),
+            rep.rfg_feet,
             before.foot,
-            s.feet.foot,
+            rfg_scores.foot,
             after.foot,
             before.subischial,
             after.subischial,
             100.0 * (after.subischial / before.subischial - 1.0),
-            rep.icp.fitness,
-            rep.icp.inlier_rmse * 1e3
         );
-        if before.foot > s.feet.foot {
+        if rfg != alp && before.foot > rfg_scores.foot {
             worse_feet += 1;
             if after.foot >= before.foot {
                 failures.push(format!("keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot));
@@ -267,6 +284,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
     assert!(worse_feet >= 3, "{worse_feet} of {merged} merged keyframes had ALP feet worse than RFG feet");
+    assert!(per_foot_differs >= 1, "no keyframe where a foot's best camera is not the best for both feet");
 }
 
 fn gaitstage(args: &[&str]) -> std::process::Output {

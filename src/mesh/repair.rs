@@ -183,7 +183,8 @@ pub struct RegionScores {
 pub struct ScoreComparison {
     /// The ALP (legs) mesh.
     pub legs: RegionScores,
-    /// The RFG (feet) mesh, as given (before alignment).
+    /// The RFG (feet) mesh, as given (before alignment; the left foot's with
+    /// an RFG per foot).
     pub feet: RegionScores,
     /// The repaired mesh.
     pub repaired: RegionScores,
@@ -196,8 +197,11 @@ pub struct MergeReport {
     pub version: u32,
     /// The registration region.
     pub align: AlignOn,
-    /// The registration of the RFG to the ALP mesh.
+    /// The registration of the RFG to the ALP mesh (of the left foot's RFG
+    /// with an RFG per foot).
     pub icp: IcpResult,
+    /// With two different RFG meshes ([`merge_feet`]): the right foot's.
+    pub icp_right: Option<IcpResult>,
     /// Foot-region vertices of the ALP and of the RFG mesh used by ICP.
     pub icp_points: [usize; 2],
     /// How the cut was placed: `"keypoints"` or `"extent"`.
@@ -402,6 +406,34 @@ pub fn score_regions(
     Ok(RegionScores { full: s(Region::Full)?, subischial: s(Region::Subischial)?, foot: s(Region::Foot)? })
 }
 
+/// Per foot (left, right), the C2C HF mean (mm) of the `points` on that
+/// foot's side of the cut ([`FootCut::foot_index`], [`FootCut::below_foot`];
+/// the foot region split between the feet); `None` where none lies there.
+pub fn per_foot_scores(
+    points: &[Point3<f64>],
+    reference: &Reference,
+    cut: &FootCut,
+) -> Result<[Option<f64>; 2], MetricError> {
+    let (pts, side): (Vec<Point3<f64>>, Vec<usize>) = points
+        .iter()
+        .filter_map(|p| {
+            let f = cut.foot_index(p);
+            cut.below_foot(f, p, 1.0).then_some((*p, f))
+        })
+        .unzip();
+    if pts.is_empty() {
+        return Ok([None, None]);
+    }
+    let d = super::metric::c2c_distances(&pts, reference, &C2cOptions::default())?;
+    let mut sum = [0.0; 2];
+    let mut n = [0usize; 2];
+    for (d, &f) in d.iter().zip(&side) {
+        sum[f] += d * 1000.0;
+        n[f] += 1;
+    }
+    Ok([0, 1].map(|i| (n[i] > 0).then(|| sum[i] / n[i] as f64)))
+}
+
 /// Merges the ALP `legs` with the RFG `feet`. `keypoints` place the foot
 /// region and the cut (else the ALP mesh's extent does); with a `reference`
 /// the region scores before and after are reported.
@@ -412,12 +444,44 @@ pub fn merge(
     reference: Option<&Mesh>,
     opt: &RepairOptions,
 ) -> Result<(Mesh, MergeReport), RepairError> {
+    merge_feet(legs, [Some(feet), Some(feet)], keypoints, reference, opt)
+}
+
+/// [`merge`] with an RFG per foot (left, right; an extent cut uses the left
+/// one for both): `None` keeps the ALP's own foot (the ALP is that foot's
+/// best camera). Each distinct RFG mesh is registered on its own.
+pub fn merge_feet(
+    legs: &Mesh,
+    feet: [Option<&Mesh>; 2],
+    keypoints: Option<&[Point3<f64>; 11]>,
+    reference: Option<&Mesh>,
+    opt: &RepairOptions,
+) -> Result<(Mesh, MergeReport), RepairError> {
     if legs.triangles.is_empty() {
         return Err(RepairError::NoFaces { which: "legs" });
     }
-    if feet.triangles.is_empty() {
-        return Err(RepairError::NoFaces { which: "feet" });
+    let feet = match keypoints {
+        Some(_) => feet,
+        None => [feet[0], feet[0]],
+    };
+    // The distinct RFG meshes, and which of them each foot takes.
+    let mut rfgs: Vec<&Mesh> = Vec::new();
+    let mut of_foot = [None; 2];
+    for (i, m) in feet.iter().enumerate() {
+        if let Some(m) = m {
+            if m.triangles.is_empty() {
+                return Err(RepairError::NoFaces { which: "feet" });
+            }
+            let j = rfgs.iter().position(|r| std::ptr::eq(*r, *m)).unwrap_or_else(|| {
+                rfgs.push(m);
+                rfgs.len() - 1
+            });
+            of_foot[i] = Some(j);
+        }
     }
+    let Some(&first) = rfgs.first() else {
+        return Err(RepairError::EmptyCut { which: "feet", side: "below" });
+    };
     let filter_of = |r: Region| match keypoints {
         Some(kp) => RegionFilter::from_keypoints(r, kp),
         None => RegionFilter::from_extent(r, &legs.vertices),
@@ -426,7 +490,6 @@ pub fn merge(
     let cut = keypoints.map_or_else(|| FootCut::from_extent(&legs.vertices), FootCut::from_keypoints);
     // 1. Align on the foot region.
     let legs_n = legs.vertex_normals();
-    let feet_n = feet.vertex_normals();
     let (tgt, tgt_n): (Vec<Point3<f64>>, Vec<Vector3<f64>>) = legs
         .vertices
         .iter()
@@ -434,37 +497,57 @@ pub fn merge(
         .filter(|(p, n)| (opt.align == AlignOn::Body || foot.contains(p)) && n.norm_squared() > 0.5)
         .map(|(p, n)| (*p, *n))
         .unzip();
-    let src: Vec<Point3<f64>> =
-        feet.vertices.iter().filter(|p| opt.align == AlignOn::Body || foot.contains(p)).copied().collect();
     // Both meshes must have feet, whatever the registration region.
     let n_foot = |m: &Mesh| m.vertices.iter().filter(|p| foot.contains(p)).count();
-    for (which, found) in [("legs", n_foot(legs)), ("feet", n_foot(feet))] {
+    for (which, found) in std::iter::once(("legs", n_foot(legs))).chain(rfgs.iter().map(|m| ("feet", n_foot(m)))) {
         if found < MIN_FOOT_POINTS {
             return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
         }
     }
-    let reg = match opt.align {
-        AlignOn::None => {
-            let finest = opt.icp_distances.last().copied().unwrap_or(opt.icp.max_correspondence_distance);
-            let eval = IcpOptions { max_iterations: 0, ..opt.icp };
-            icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &[finest], &eval)?
-        }
-        AlignOn::Foot | AlignOn::Body => {
-            icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &opt.icp_distances, &opt.icp)?
-        }
-    };
-    let iso = reg.isometry();
+    let mut regs = Vec::new();
+    let mut src_len = 0;
+    for m in &rfgs {
+        let src: Vec<Point3<f64>> =
+            m.vertices.iter().filter(|p| opt.align == AlignOn::Body || foot.contains(p)).copied().collect();
+        src_len = src_len.max(src.len());
+        let reg = match opt.align {
+            AlignOn::None => {
+                let finest = opt.icp_distances.last().copied().unwrap_or(opt.icp.max_correspondence_distance);
+                let eval = IcpOptions { max_iterations: 0, ..opt.icp };
+                icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &[finest], &eval)?
+            }
+            AlignOn::Foot | AlignOn::Body => icp_multiscale(
+                &src,
+                &tgt,
+                Some(&tgt_n),
+                &nalgebra::Isometry3::identity(),
+                &opt.icp_distances,
+                &opt.icp,
+            )?,
+        };
+        regs.push(reg);
+    }
+    let isos: Vec<_> = regs.iter().map(IcpResult::isometry).collect();
+    let aligned: Vec<Mesh> = rfgs
+        .iter()
+        .zip(&isos)
+        .map(|(m, iso)| Mesh {
+            vertices: m.vertices.iter().map(|p| iso * p).collect(),
+            triangles: m.triangles.clone(),
+            normals: None,
+        })
+        .collect();
     // 2. Per foot: take the RFG's only where the RFG has a foot there.
     let alp_area = cut.foot_areas(legs);
-    let rfg_area = cut.foot_areas(&Mesh { vertices: feet.vertices.iter().map(|p| iso * p).collect(), ..feet.clone() });
-    let take: [bool; 2] =
-        std::array::from_fn(|i| rfg_area[i] > 0.0 && rfg_area[i] >= MIN_FOOT_AREA_RATIO * alp_area[i]);
+    let rfg_area: [f64; 2] = std::array::from_fn(|i| of_foot[i].map_or(0.0, |j| cut.foot_areas(&aligned[j])[i]));
+    let take: [bool; 2] = std::array::from_fn(|i| {
+        of_foot[i].is_some() && rfg_area[i] > 0.0 && rfg_area[i] >= MIN_FOOT_AREA_RATIO * alp_area[i]
+    });
     // 3. Cut and join.
     let mut pts = Vec::new();
     let mut nrm = Vec::new();
     // Where each input vertex went in `pts` (u32::MAX: not kept).
     let mut legs_at = vec![u32::MAX; legs.vertices.len()];
-    let mut feet_at = vec![u32::MAX; feet.vertices.len()];
     // The ALP loses a replaced foot with a wider margin: its feet may lie a
     // few cm off (a fragment left beside the RFG feet would become a blob).
     for (i, (p, n)) in legs.vertices.iter().zip(&legs_n).enumerate() {
@@ -476,22 +559,27 @@ pub fn merge(
         }
     }
     let n_legs = pts.len();
-    for (i, (p, n)) in feet.vertices.iter().zip(&feet_n).enumerate() {
-        let q = iso * p;
-        let f = cut.foot_index(&q);
-        if take[f] && cut.below_foot(f, &q, 1.0) && n.norm_squared() > 0.5 {
-            feet_at[i] = pts.len() as u32;
-            pts.push(q);
-            nrm.push(iso.rotation * n);
+    let mut feet_at: Vec<Vec<u32>> = Vec::new();
+    for (j, m) in aligned.iter().enumerate() {
+        let mut at = vec![u32::MAX; m.vertices.len()];
+        let normals = rfgs[j].vertex_normals();
+        for (i, (q, n)) in m.vertices.iter().zip(&normals).enumerate() {
+            let f = cut.foot_index(q);
+            if take[f] && of_foot[f] == Some(j) && cut.below_foot(f, q, 1.0) && n.norm_squared() > 0.5 {
+                at[i] = pts.len() as u32;
+                pts.push(*q);
+                nrm.push(isos[j].rotation * n);
+            }
         }
+        feet_at.push(at);
     }
     let n_feet = pts.len() - n_legs;
     if n_legs == 0 {
         return Err(RepairError::EmptyCut { which: "legs", side: "above" });
     }
     // The kept input surface: the triangles whose vertices were all kept.
-    let support: Vec<[u32; 3]> = [(legs, &legs_at), (feet, &feet_at)]
-        .into_iter()
+    let support: Vec<[u32; 3]> = std::iter::once((legs, &legs_at))
+        .chain(aligned.iter().zip(&feet_at))
         .flat_map(|(m, at)| {
             m.triangles.iter().filter_map(move |t| {
                 let u = t.map(|i| at.get(i as usize).copied().unwrap_or(u32::MAX));
@@ -516,16 +604,18 @@ pub fn merge(
                 Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
             Some(ScoreComparison {
                 legs: score_mesh(legs, &rf, &filter_of, "legs")?,
-                feet: score_mesh(feet, &rf, &filter_of, "feet")?,
+                feet: score_mesh(first, &rf, &filter_of, "feet")?,
                 repaired: score_mesh(&mesh, &rf, &filter_of, "repaired")?,
             })
         }
     };
+    let mut regs = regs.into_iter();
     let report = MergeReport {
         version: 3,
         align: opt.align,
-        icp_points: [tgt.len(), src.len()],
-        icp: reg,
+        icp_points: [tgt.len(), src_len],
+        icp: regs.next().unwrap_or_else(|| unreachable!("one registration per RFG mesh, at least one")),
+        icp_right: regs.next(),
         cut_from: if keypoints.is_some() { "keypoints" } else { "extent" },
         cut_height_m: cut.height(),
         rfg_feet: take,

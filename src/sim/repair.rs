@@ -34,7 +34,7 @@ use super::actor::{Actor, ActorMesh, ActorParams};
 use super::grid::{Candidate, candidate_grid};
 use super::recon::{SYNTHETIC_LABEL, reconstruct_from};
 use crate::mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
-use crate::mesh::repair::{RepairError, RepairOptions, merge, score_mesh};
+use crate::mesh::repair::{FootCut, RepairError, RepairOptions, merge_feet, per_foot_scores, score_mesh};
 use crate::selection::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
 use nalgebra::Point3;
 use rayon::prelude::*;
@@ -151,13 +151,17 @@ pub struct KeyframeRepair {
     pub frame: usize,
     /// The ALP camera (assigned by the forward pass).
     pub alp: String,
-    /// The RFG camera (best foot score).
+    /// The best camera by foot score (both feet).
     pub rfg: String,
+    /// The RFG of the left foot (best left-foot score): its foot is taken.
+    pub rfg_left: String,
+    /// The RFG of the right foot.
+    pub rfg_right: String,
     /// ALP subischial score before, mm (as in scores.csv).
     pub alp_subischial: f64,
     /// ALP foot score, mm.
     pub alp_foot: f64,
-    /// RFG foot score, mm.
+    /// Foot score of `rfg`, mm.
     pub rfg_foot: f64,
     /// Repaired subischial score, mm, on the scale of scores.csv (see the module docs).
     pub repaired_subischial: f64,
@@ -225,32 +229,53 @@ fn foot_scores(
     seed: u64,
     stride: usize,
 ) -> Result<ScoreMatrix, SimRepairError> {
+    Ok(foot_scores_per_foot(fr, grid, cams, seed, stride)?.0)
+}
+
+/// Per-foot scores: `[camera][frame]`, left and right.
+type PerFoot = [Vec<Vec<f64>>; 2];
+
+/// The foot scores of the reconstructions of `cams` at every frame, and per
+/// foot ([`crate::mesh::repair::per_foot_scores`]; [`NO_FEET_MM`] where a
+/// reconstruction has nothing on a foot's side of the cut).
+fn foot_scores_per_foot(
+    fr: &[Frame],
+    grid: &[Candidate],
+    cams: &[usize],
+    seed: u64,
+    stride: usize,
+) -> Result<(ScoreMatrix, PerFoot), SimRepairError> {
     let pairs: Vec<(usize, usize)> = cams.iter().flat_map(|&c| (0..fr.len()).map(move |f| (c, f))).collect();
-    let vals: Vec<f64> = pairs
+    let vals: Vec<[f64; 3]> = pairs
         .par_iter()
         .map(|&(ci, f)| {
             let x = &fr[f];
             let rec = reconstruct_from(&x.gt, &x.kp, &grid[ci].camera, seed, ci, f);
             let pts: Vec<_> = rec.mesh.vertices.iter().step_by(stride.max(1)).copied().collect();
-            match c2c_region(
+            let err = |source| SimRepairError::Metric { camera: grid[ci].name.clone(), frame: f + 1, source };
+            let both = match c2c_region(
                 &pts,
                 &x.reference,
                 &RegionFilter::from_keypoints(Region::Foot, &x.kp),
                 &C2cOptions::default(),
             ) {
-                Ok(s) => Ok(s.mean_mm),
+                Ok(s) => s.mean_mm,
                 // A reconstruction with no vertex in the foot region cannot be the RFG.
-                Err(MetricError::Empty { which: "compared", .. }) => Ok(NO_FEET_MM),
-                Err(source) => Err(SimRepairError::Metric { camera: grid[ci].name.clone(), frame: f + 1, source }),
-            }
+                Err(MetricError::Empty { which: "compared", .. }) => NO_FEET_MM,
+                Err(source) => return Err(err(source)),
+            };
+            let per = per_foot_scores(&pts, &x.reference, &FootCut::from_keypoints(&x.kp)).map_err(err)?;
+            Ok([both, per[0].unwrap_or(NO_FEET_MM), per[1].unwrap_or(NO_FEET_MM)])
         })
         .collect::<Result<_, _>>()?;
-    Ok(ScoreMatrix::new(
+    let mat = |k: usize| -> Vec<Vec<f64>> { vals.chunks(fr.len()).map(|c| c.iter().map(|v| v[k]).collect()).collect() };
+    let m = ScoreMatrix::new(
         cams.iter().map(|&c| grid[c].name.clone()).collect(),
         cams.iter().map(|&c| grid[c].height_m).collect(),
         cams.iter().map(|&c| grid[c].angle_deg).collect(),
-        vals.chunks(fr.len()).map(<[f64]>::to_vec).collect(),
-    )?)
+        mat(0),
+    )?;
+    Ok((m, [mat(1), mat(2)]))
 }
 
 /// The seed in a scores file's provenance (`...; seed N`).
@@ -284,7 +309,7 @@ pub fn repair_matrix(
     if m.frames() != fr.len() {
         return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_string() });
     }
-    let foot = foot_scores(&fr, &grid, &cams, seed, opt.stride)?;
+    let (foot, per_foot) = foot_scores_per_foot(&fr, &grid, &cams, seed, opt.stride)?;
     let min = min_set(m, events);
     let max = max_set(m);
     let (fw, stop) = forward_pass(m, &min, &max, opt.aii_step);
@@ -293,6 +318,9 @@ pub fn repair_matrix(
     let rfg: Vec<usize> = (0..fr.len())
         .map(|f| (0..cams.len()).min_by(|&a, &b| foot.scores[a][f].total_cmp(&foot.scores[b][f])).unwrap_or(0))
         .collect();
+    // The RFG of each foot: its best camera.
+    let best = |s: &Vec<Vec<f64>>, f: usize| (0..cams.len()).min_by(|&a, &b| s[a][f].total_cmp(&s[b][f])).unwrap_or(0);
+    let rfg_foot: Vec<[usize; 2]> = (0..fr.len()).map(|f| [best(&per_foot[0], f), best(&per_foot[1], f)]).collect();
     let cells: Vec<(usize, usize)> = match opt.cells {
         RepairCells::Forward => set.iter().flat_map(|&c| (0..fr.len()).map(move |f| (c, f))).collect(),
         RepairCells::Assigned => assigned.iter().enumerate().map(|(f, &c)| (c, f)).collect(),
@@ -303,16 +331,29 @@ pub fn repair_matrix(
     let mut detail = vec![None; fr.len()];
     for &(c, f) in &cells {
         let x = &fr[f];
-        let (ci, ri) = (cams[c], cams[rfg[f]]);
+        let ci = cams[c];
         let legs = reconstruct_from(&x.gt, &x.kp, &grid[ci].camera, seed, ci, f);
-        let feet = reconstruct_from(&x.gt, &x.kp, &grid[ri].camera, seed, ri, f);
         let err = |source| SimRepairError::Repair {
             camera: m.cameras[c].clone(),
-            feet: m.cameras[rfg[f]].clone(),
+            feet: format!("{} (left) / {} (right)", m.cameras[rfg_foot[f][0]], m.cameras[rfg_foot[f][1]]),
             frame: f + 1,
             source,
         };
-        let (mesh, rep) = merge(&legs.mesh, &feet.mesh, Some(&x.kp), None, &opt.repair).map_err(&err)?;
+        // Each foot from its best camera; where that is this camera, its own.
+        let rec_of =
+            |r: usize| (r != c).then(|| reconstruct_from(&x.gt, &x.kp, &grid[cams[r]].camera, seed, cams[r], f));
+        let [rl, rr] = rfg_foot[f];
+        let left = rec_of(rl);
+        let right = if rr == rl { None } else { rec_of(rr) };
+        let right_mesh = if rr == rl { left.as_ref() } else { right.as_ref() };
+        let feet = [left.as_ref().map(|r| &r.mesh), right_mesh.map(|r| &r.mesh)];
+        let (mesh, icp) = if feet.iter().all(Option::is_none) {
+            // This camera's feet are the best ones: nothing to repair.
+            (legs.mesh.clone(), None)
+        } else {
+            let (mesh, rep) = merge_feet(&legs.mesh, feet, Some(&x.kp), None, &opt.repair).map_err(&err)?;
+            (mesh, Some(rep.icp))
+        };
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &x.kp);
         // The repaired and the unrepaired mesh are both scored on uniform
         // surface samples, and their ratio scales the cell of scores.csv
@@ -331,13 +372,15 @@ pub fn repair_matrix(
                 frame: f + 1,
                 alp: m.cameras[c].clone(),
                 rfg: m.cameras[rfg[f]].clone(),
+                rfg_left: m.cameras[rfg_foot[f][0]].clone(),
+                rfg_right: m.cameras[rfg_foot[f][1]].clone(),
                 alp_subischial: m.scores[c][f],
                 alp_foot: foot.scores[c][f],
                 rfg_foot: foot.scores[rfg[f]][f],
                 repaired_subischial: subischial,
                 repaired_foot: scale(foot.scores[c][f], after.foot, before.foot),
-                icp_fitness: rep.icp.fitness,
-                icp_rmse: rep.icp.inlier_rmse,
+                icp_fitness: icp.as_ref().map_or(1.0, |r| r.fitness),
+                icp_rmse: icp.as_ref().map_or(0.0, |r| r.inlier_rmse),
             });
         }
     }
@@ -377,14 +420,16 @@ pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepai
         ))),
     )?;
     let mut csv = String::from(
-        "# gaitrig repair v2 (2: repaired scores on the scale of scores.csv)\nframe,alp,rfg,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
+        "# gaitrig repair v3 (2: repaired scores on the scale of scores.csv; 3: an RFG per foot)\nframe,alp,rfg,rfg_left,rfg_right,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
     );
     for k in &out.keyframes {
         csv.push_str(&format!(
-            "{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.3}\n",
+            "{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.3}\n",
             k.frame,
             k.alp,
             k.rfg,
+            k.rfg_left,
+            k.rfg_right,
             k.alp_subischial,
             k.alp_foot,
             k.rfg_foot,
