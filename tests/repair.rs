@@ -253,13 +253,15 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let rfg_scores = score_mesh(&recs[rfg].mesh, &reference, &filter_of, "rfg").unwrap();
         let (before, after) = (s.legs, s.repaired);
         eprintln!(
-            "f{:02} ALP {} RFG {} (left {}, right {}, taken {:?}): foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %)",
+            "f{:02} ALP {} RFG {} (left {}, right {}, taken {:?}, RFG/ALP foot area {:.2} {:.2}): foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %)",
             k + 1,
             name(alp),
             name(rfg),
             name(rfg_foot[0]),
             name(rfg_foot[1]),
             rep.rfg_feet,
+            rep.foot_areas_cm2[0][1] / rep.foot_areas_cm2[0][0],
+            rep.foot_areas_cm2[1][1] / rep.foot_areas_cm2[1][0],
             before.foot,
             rfg_scores.foot,
             after.foot,

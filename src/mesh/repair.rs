@@ -10,29 +10,67 @@
 //!    given (fitness and inlier RMSE of the identity at 0.75 cm).
 //! 2. Cut: per foot, a plane across the shank axis (ankle -> knee) at the
 //!    foot height above the ankle centre: `foot_top` of the foot region, 6 cm
-//!    for a 20 cm foot, scaled with the heel-toe length. A point is on the
-//!    foot side of the cut when it is below that plane and within the foot
-//!    radius (11.5 cm for a 20 cm foot) of the heel-toe segment; the ALP side
-//!    drops its feet within twice that radius (its feet may lie off). Without
-//!    keypoints, the cut is horizontal at 8.5 % of the ALP mesh's height.
-//! 3. Join: the ALP vertices above the cut and the aligned RFG vertices below
+//!    for a 20 cm foot, scaled with the heel-toe length. A point belongs to
+//!    the foot with the nearer heel-toe segment ([`FootCut::foot_index`]) and
+//!    is on its foot side when it is below that plane and within the foot
+//!    radius (11.5 cm for a 20 cm foot) of the segment; the ALP side drops a
+//!    replaced foot within twice that radius (its feet may lie off). Without
+//!    keypoints, the cut is horizontal at 8.5 % of the ALP mesh's height and
+//!    both feet are one.
+//! 3. Per foot, whether to take the RFG's: [`merge_feet`] takes an RFG mesh
+//!    per foot (`None`: the ALP is that foot's best camera and keeps it), and
+//!    a foot is taken only if the RFG's triangles on its foot side cover at
+//!    least [`MIN_FOOT_AREA_RATIO`] (half) of the ALP's area there. Else the
+//!    ALP keeps that foot.
+//! 4. Join: the ALP vertices above the cut and the aligned RFG vertices below
 //!    it, each with its mesh's (area-weighted, outward) vertex normal, are
 //!    reconstructed by screened Poisson ([`super::poisson`]), trimmed where
-//!    the sample density is low. Then every vertex of the Poisson surface
-//!    within [`RepairOptions::snap_cells`] cells (3) of the kept input
-//!    surface (the input triangles whose vertices were all kept) is moved to
-//!    its closest point there ([`snap`]): the legs stay the ALP's and the feet
-//!    the RFG's as reconstructed, and only the join, away from both, is
-//!    Poisson's. Measured: Poisson alone cost up to 7 % of the subischial
-//!    score (smoothing and bridges between touching parts) and 0.5-1.2 mm of
-//!    the foot score, more than the ALP-RFG foot difference of several
-//!    keyframes (0.1-0.5 mm); with the projection every merge of the test
-//!    passes (1.5 cells: keyframe 27 still 8.26 -> 8.30 mm).
-//! 4. Score (with a reference): the full, subischial and foot-region C2C HF
+//!    the sample density is low. The repaired mesh ([`join`]) is the kept
+//!    input surface (the input triangles whose vertices were all kept) as
+//!    it is, plus the Poisson triangles with a vertex farther than
+//!    [`RepairOptions::snap_cells`] cells (3) from it: Poisson only fills the
+//!    join, and its vertices near the kept surface are projected onto it
+//!    ([`snap`]) so that the fill meets it.
+//! 5. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface
 //!    ([`score_mesh`]; vertices would weight the reconstruction's dense rings
 //!    and the Poisson mesh's even grid differently).
+//!
+//! Why steps 3 and 4 are so (issue 8's subischial failures, measured with
+//! `examples/diag_repair.rs`, which splits the subischial score per leg and
+//! into the foot side of the cut, the ALP margin ring and above, for the
+//! ALP, the RFG, the kept surface before the join, Poisson, and the merge):
+//! - A missing RFG foot. Keyframe 21 of the test (ALP a270_h0.2, RFG
+//!   a000_h0.2) went 12.95 -> 13.97 mm subischial (+7.9 %) with a better
+//!   foot score (6.43 -> 6.01 mm): the frontal RFG's right foot lies 10 cm
+//!   off (108 mm mean error, none of it in the right foot region), so it had
+//!   the best foot score on its left foot alone, and the merge dropped the
+//!   ALP's good right foot (5.06 mm) for nothing: 3526 surface samples
+//!   there in the ALP, 12 in the merge. The foot score "improved" only
+//!   because the right foot was gone. The same held for the end-to-end
+//!   keyframe 21 (a105_h0.4 with a345_h0.2's feet, +5.2 %). C2C from the
+//!   compared mesh does not see missing surface, so the check is on area:
+//!   a misplaced foot has (nearly) none in its region (0 against 3400
+//!   samples here), an intact one about the ALP's (0.95-1.05 of it on every
+//!   merge of the test), so half is far from both. A real ARA's foot moved
+//!   off by a wrong pose fails it the same way.
+//! - The Poisson surface itself. Merging the ALP with itself cost 0.2-0.4 mm
+//!   of foot score and +0.2 to +3.8 % subischial on the six keyframes
+//!   diagnosed (end to end, seed 1, the pass's self-merges: up to keyframe 4
+//!   9.995 -> 10.334 mm, +3.4 %), more than the ALP-RFG foot differences of
+//!   the three end-to-end foot failures (keyframes 6, 13, 26: RFG better by
+//!   0.08-0.44 mm, merged 0.4-0.6 mm worse than the kept surfaces, e.g.
+//!   keyframe 26: kept surfaces 5.16 mm foot, Poisson 5.87, snapped 5.83).
+//!   At depth 8 the cells are 7.7 mm, coarse for a foot. With the kept
+//!   triangles output as they are, the self-merge costs -0.1 to +0.1 mm of
+//!   foot score and -0.1 to +2.4 % subischial on the same keyframes, and
+//!   those keyframes' feet improve (26: 5.45 -> 5.17 mm).
+//! - One RFG for both feet. The best camera by the both-feet score often
+//!   has one foot worse than the ALP's (end-to-end keyframe 21: left 5.24
+//!   against the ALP's 4.95 mm), so the pass and the test pick each foot's
+//!   RFG by its own score ([`per_foot_scores`]), and the ALP keeps a foot it
+//!   is best at.
 //!
 //! Registration region ([`AlignOn`]): issue 8 aligns on the foot region,
 //! which assumes the ALP feet are in the right place with a broken surface
@@ -52,7 +90,8 @@
 //! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
 //! different frames (a real ARA's normalised outputs).
 //!
-//! The merge report is JSON with `version: 2` (2: `align` may be `none`) (see [`MergeReport`]).
+//! The merge report is JSON with `version: 3` (2: `align` may be `none`;
+//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`) (see [`MergeReport`]).
 //!
 //! ```no_run
 //! use gaitrig::mesh::{io::read_mesh, repair::{merge, RepairOptions}};

@@ -9,11 +9,16 @@
 //! 2. the foot-region score of every candidate at every keyframe
 //!    (`foot_scores.csv`, same format; [`NO_FEET_MM`] where a reconstruction
 //!    has no vertex in the foot region) gives, per keyframe, the RFG: the
-//!    best camera by foot score;
+//!    best camera by foot score; and the score of each foot alone
+//!    ([`crate::mesh::repair::per_foot_scores`]) gives each foot's RFG;
 //! 3. each repaired cell `(camera, keyframe)` is the merge
-//!    ([`crate::mesh::repair::merge`]) of that camera's reconstruction (legs)
-//!    with the RFG's (feet). Its subischial and foot scores are those of
-//!    scores.csv and foot_scores.csv times the ratio repaired / unrepaired,
+//!    ([`crate::mesh::repair::merge_feet`]) of that camera's reconstruction
+//!    (legs) with each foot's RFG (that camera keeps a foot it is the best
+//!    camera for; a cell whose camera is best for both feet stays as it is).
+//!    One RFG for both feet often has one foot worse than the ALP's, or none
+//!    in place (see [`crate::mesh::repair`]). Its subischial and foot scores
+//!    are those of scores.csv and foot_scores.csv times the ratio repaired /
+//!    unrepaired,
 //!    both measured by the C2C HF mean (mm) of uniform surface samples
 //!    ([`crate::mesh::repair::score_mesh`]; the Poisson mesh's vertices are
 //!    laid out unlike the reconstruction's, and scoring one mesh by vertices
@@ -29,6 +34,14 @@
 //!
 //! `gaitstage select --scores scores.csv --reverse-scores repaired.csv` then
 //! runs its reverse pass on the repaired scores.
+//!
+//! Measured (seed 1, a full release simulation, `gaitstage repair --sim-dir
+//! DIR --cells assigned`, 30 merges in 161 s on the shared machine): in 14
+//! keyframes the ALP feet were worse than the (both-feet) RFG's and the
+//! merge improved all 14; subischial change mean -2.3 %, range -12.1 % to
+//! +1.5 %; every foot score but one improved (keyframe 30, whose ALP is the
+//! best camera for both feet together: 4.58 -> 4.62 mm). Before the per-foot
+//! RFG and the kept-surface join: 11 of 14, range -10.6 % to +5.2 %.
 
 use super::actor::{Actor, ActorMesh, ActorParams};
 use super::grid::{Candidate, candidate_grid};

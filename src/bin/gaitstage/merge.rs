@@ -1,10 +1,10 @@
-//! `gaitstage merge --legs ALP.ply --feet RFG.ply [--reference GT.ply] [--keypoints FILE [--frame N]] [--align none|foot|body] --out merged.ply [--json]`,
+//! `gaitstage merge --legs ALP.ply --feet RFG.ply [--feet-right RFG2.ply] [--reference GT.ply] [--keypoints FILE [--frame N]] [--align none|foot|body] --out merged.ply [--json]`,
 //! and `gaitstage repair --sim-dir DIR`: mesh repair (paper, II-F).
 
 use anyhow::Context;
 use gaitrig::mesh::io::{read_mesh, write_ply_with_comments};
 use gaitrig::mesh::poisson::PoissonOptions;
-use gaitrig::mesh::repair::{AlignOn, RepairError, RepairOptions, merge, read_keypoints};
+use gaitrig::mesh::repair::{AlignOn, RepairError, RepairOptions, merge_feet, read_keypoints};
 use gaitrig::sim::repair::{RepairCells, SimRepairOptions, run as repair_run};
 use std::path::PathBuf;
 
@@ -17,6 +17,10 @@ pub struct Args {
     /// The mesh with robust foot geometry (RFG): its feet are kept.
     #[arg(long)]
     feet: PathBuf,
+    /// The RFG of the right foot, when it is another mesh than --feet (which
+    /// then gives the left foot).
+    #[arg(long)]
+    feet_right: Option<PathBuf>,
     /// Ground-truth mesh: report each region's score before and after.
     #[arg(long)]
     reference: Option<PathBuf>,
@@ -45,6 +49,7 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let legs = read_mesh(&a.legs)?;
     let feet = read_mesh(&a.feet)?;
+    let feet_right = a.feet_right.as_ref().map(|p| read_mesh(p)).transpose()?;
     let reference = a.reference.as_ref().map(|p| read_mesh(p)).transpose()?;
     let kp = a.keypoints.as_ref().map(|p| read_keypoints(p, a.frame)).transpose()?;
     let align = match a.align.as_str() {
@@ -58,26 +63,31 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
         ..RepairOptions::default()
     };
-    let (mesh, report) = merge(&legs, &feet, kp.as_ref(), reference.as_ref(), &opt).map_err(|e| {
-        // Name the file the error is about, last.
-        let file = match &e {
-            RepairError::NoFaces { which }
-            | RepairError::EmptyFoot { which, .. }
-            | RepairError::EmptyCut { which, .. } => Some(*which),
-            RepairError::Metric { which, .. } => Some(*which),
-            _ => None,
-        }
-        .and_then(|w| match w {
-            "legs" => Some(a.legs.display().to_string()),
-            "feet" => Some(a.feet.display().to_string()),
-            "reference" => a.reference.as_ref().map(|p| p.display().to_string()),
-            _ => None,
-        });
-        match file {
-            Some(f) => anyhow::anyhow!("{e}: {f}"),
-            None => anyhow::anyhow!("merging {} with the feet of {}: {e}", a.legs.display(), a.feet.display()),
-        }
-    })?;
+    let right = feet_right.as_ref().unwrap_or(&feet);
+    let (mesh, report) =
+        merge_feet(&legs, [Some(&feet), Some(right)], kp.as_ref(), reference.as_ref(), &opt).map_err(|e| {
+            // Name the file the error is about, last.
+            let file = match &e {
+                RepairError::NoFaces { which }
+                | RepairError::EmptyFoot { which, .. }
+                | RepairError::EmptyCut { which, .. } => Some(*which),
+                RepairError::Metric { which, .. } => Some(*which),
+                _ => None,
+            }
+            .and_then(|w| match w {
+                "legs" => Some(a.legs.display().to_string()),
+                "feet" => Some(match &a.feet_right {
+                    Some(r) => format!("{} or {}", a.feet.display(), r.display()),
+                    None => a.feet.display().to_string(),
+                }),
+                "reference" => a.reference.as_ref().map(|p| p.display().to_string()),
+                _ => None,
+            });
+            match file {
+                Some(f) => anyhow::anyhow!("{e}: {f}"),
+                None => anyhow::anyhow!("merging {} with the feet of {}: {e}", a.legs.display(), a.feet.display()),
+            }
+        })?;
     write_ply_with_comments(
         &a.out,
         &mesh,
@@ -85,6 +95,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "gaitrig repaired mesh v1".into(),
             format!("legs {}", a.legs.display()),
             format!("feet {}", a.feet.display()),
+            format!("right foot {}", a.feet_right.as_ref().unwrap_or(&a.feet).display()),
         ],
     )?;
     if a.json {
@@ -108,6 +119,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             report.triangles,
             a.out.display()
         );
+        for (i, foot) in ["left", "right"].iter().enumerate() {
+            let [alp, rfg] = report.foot_areas_cm2[i];
+            println!(
+                "{foot} foot: {} (RFG area {rfg:.1} cm2, ALP {alp:.1} cm2)",
+                if report.rfg_feet[i] { "the RFG's" } else { "the ALP's kept" }
+            );
+        }
         if let Some(s) = &report.scores {
             for (name, r) in [("legs (ALP)", s.legs), ("feet (RFG)", s.feet), ("repaired", s.repaired)] {
                 println!(
