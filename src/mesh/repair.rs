@@ -52,7 +52,7 @@
 //!   keyframe 21 (a105_h0.4 with a345_h0.2's feet, +5.2 %). C2C from the
 //!   compared mesh does not see missing surface, so the check is on area:
 //!   a misplaced foot has (nearly) none in its region (0 against 3400
-//!   samples here), an intact one about the ALP's (0.95-1.05 of it on every
+//!   samples here), an intact one about the ALP's (0.94-1.04 of it on every
 //!   merge of the test), so half is far from both. A real ARA's foot moved
 //!   off by a wrong pose fails it the same way.
 //! - The Poisson surface itself. Merging the ALP with itself cost 0.2-0.4 mm
@@ -889,5 +889,93 @@ mod tests {
         }
         assert!(below_foot as f64 > 0.9 * foot as f64, "{below_foot} of {foot}");
         assert_eq!(below_other, 0);
+    }
+
+    fn actor_frame(k: usize) -> (crate::sim::actor::ActorMesh, [Point3<f64>; 11]) {
+        use crate::sim::actor::{Actor, ActorParams};
+        let a = Actor::new(ActorParams::default()).unwrap();
+        let t = a.keyframe_times()[k];
+        (a.mesh_at(t), a.keypoints_at(t))
+    }
+
+    #[test]
+    fn points_belong_to_the_nearer_foot() {
+        use crate::body::Side;
+        use crate::sim::actor::BodyPart;
+        let (m, kp) = actor_frame(9);
+        let cut = FootCut::from_keypoints(&kp);
+        for (side, want) in [(Side::Left, 0), (Side::Right, 1)] {
+            let feet: Vec<_> =
+                m.mesh.vertices.iter().zip(&m.parts).filter(|(_, p)| **p == BodyPart::Foot(side)).collect();
+            let right = feet.iter().filter(|(p, _)| cut.foot_index(p) == want).count();
+            assert!(right as f64 > 0.97 * feet.len() as f64, "{side:?}: {right} of {}", feet.len());
+        }
+        let ext = FootCut::from_extent(&m.mesh.vertices);
+        assert_eq!(ext.foot_index(&m.mesh.vertices[0]), 0);
+        assert_eq!(ext.foot_areas(&m.mesh)[0], ext.foot_areas(&m.mesh)[1]);
+    }
+
+    #[test]
+    fn join_keeps_the_kept_surface_and_only_the_far_poisson_triangles() {
+        let pts = vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)];
+        let kept = vec![[0u32, 1, 2]];
+        // Poisson: a triangle just above the kept one, and one far from it sharing a vertex.
+        let poisson = Mesh {
+            vertices: vec![
+                Point3::new(0.1, 0.1, 0.01),
+                Point3::new(0.5, 0.1, 0.01),
+                Point3::new(0.1, 0.5, 0.01),
+                Point3::new(0.1, 0.1, 0.5),
+            ],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            normals: None,
+        };
+        let m = join(&pts, &kept, poisson, 0.05);
+        assert_eq!(m.triangles.len(), 2, "{m:?}");
+        assert_eq!(m.vertices.len(), 3 + 3);
+        // The kept triangle is there as it was; the join's near vertices lie on it.
+        assert!(m.vertices[..3] == pts[..]);
+        assert!(m.vertices[3..].iter().filter(|v| v.z.abs() < 1e-12).count() == 2, "{:?}", m.vertices);
+        assert!(m.vertices.iter().any(|v| (v.z - 0.5).abs() < 1e-12));
+    }
+
+    /// The actor's mesh with one foot moved by `off` (a misplaced foot).
+    fn with_foot_moved(m: &crate::sim::actor::ActorMesh, side: crate::body::Side, off: Vector3<f64>) -> Mesh {
+        use crate::sim::actor::BodyPart;
+        let mut out = m.mesh.clone();
+        for (v, p) in out.vertices.iter_mut().zip(&m.parts) {
+            if *p == BodyPart::Foot(side) {
+                *v += off;
+            }
+        }
+        out.normals = None;
+        out
+    }
+
+    #[test]
+    fn a_misplaced_rfg_foot_is_not_taken_and_the_alp_keeps_it() {
+        use crate::body::Side;
+        let (m, kp) = actor_frame(4);
+        let rfg = with_foot_moved(&m, Side::Right, Vector3::new(0.0, 0.0, 0.25));
+        let opt =
+            RepairOptions { poisson: PoissonOptions { depth: 6, ..PoissonOptions::default() }, ..Default::default() };
+        let (out, rep) = merge(&m.mesh, &rfg, Some(&kp), None, &opt).unwrap();
+        assert_eq!(rep.rfg_feet, [true, false], "{:?}", rep.foot_areas_cm2);
+        let cut = FootCut::from_keypoints(&kp);
+        let (before, after) = (cut.foot_areas(&m.mesh), cut.foot_areas(&out));
+        for i in 0..2 {
+            assert!((after[i] / before[i] - 1.0).abs() < 0.1, "foot {i}: {before:?} -> {after:?}");
+        }
+        // Only the ankle's skin is left on the RFG's right foot side.
+        let [alp_r, rfg_r] = rep.foot_areas_cm2[1];
+        assert!(rfg_r < 0.3 * alp_r, "{:?}", rep.foot_areas_cm2);
+        // Both feet of the merge are on the true surface.
+        let rf = Reference::new(&m.mesh.vertices).unwrap();
+        let s = per_foot_scores(&out.vertices, &rf, &cut).unwrap();
+        assert!(s[0].unwrap() < 1.0 && s[1].unwrap() < 1.0, "{s:?}");
+        // Keeping the ALP's foot (None) is the same decision made by the caller.
+        let (_, rep) = merge_feet(&m.mesh, [Some(&m.mesh), None], Some(&kp), None, &opt).unwrap();
+        assert_eq!(rep.rfg_feet, [true, false]);
+        assert!(rep.icp_right.is_none());
     }
 }
