@@ -368,3 +368,87 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
         Err(RepairError::NoFaces { which: "feet" })
     ));
 }
+
+/// The simulate -> repair -> select chain at a small scale (4 cameras, the
+/// actor's 30 keyframes, Poisson depth 5): the repaired matrix has the
+/// scores' shape and format, differs from them exactly at the assigned cells
+/// that were merged, and `select --reverse-scores` runs its reverse pass on it.
+#[test]
+fn simulate_repair_select_chain() {
+    use gaitrig::selection::{ScoreMatrix, assignment, forward_pass, max_set, min_set, mse, read_events_csv};
+    use gaitrig::sim::repair::{RepairCells, SimRepairOptions, run as repair_run};
+    use gaitrig::sim::simulate::{SimOptions, run as sim_run};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let grid = candidate_grid();
+    let names = ["a000_h0.2", "a090_h0.2", "a180_h0.2", "a270_h0.2"];
+    let cameras: Vec<usize> = names.iter().map(|n| grid.iter().position(|c| c.name == *n).unwrap()).collect();
+    sim_run(d, &SimOptions { cameras, stride: 8, ..SimOptions::default() }).unwrap();
+    let opt = SimRepairOptions {
+        cells: RepairCells::Assigned,
+        stride: 8,
+        repair: RepairOptions {
+            poisson: PoissonOptions { depth: 5, ..PoissonOptions::default() },
+            ..Default::default()
+        },
+        ..SimRepairOptions::default()
+    };
+    let out = repair_run(d, &opt).unwrap();
+    let scores = ScoreMatrix::read_csv(&d.join("scores.csv")).unwrap();
+    let text = std::fs::read_to_string(d.join("repaired.csv")).unwrap();
+    assert!(text.starts_with("# gaitrig scores v1\n") && text.contains("after mesh repair"), "{text}");
+    let repaired = ScoreMatrix::parse_csv(&text, "repaired.csv").unwrap();
+    assert_eq!((&repaired.cameras, repaired.frames()), (&scores.cameras, scores.frames()));
+    assert_eq!(scores.cameras.len(), 4);
+    assert_eq!(out.cells, scores.frames());
+    // The ALP of each keyframe is the forward pass's assigned camera.
+    let events = read_events_csv(&d.join("events.csv"), scores.frames()).unwrap();
+    let (fw, stop) = forward_pass(&scores, &min_set(&scores, &events), &max_set(&scores), opt.aii_step);
+    let assigned = assignment(&scores, &fw[stop].cameras);
+    let rep = std::fs::read_to_string(d.join("repair.csv")).unwrap();
+    let mut lines = rep.lines();
+    assert!(lines.next().unwrap().starts_with("# gaitrig repair v3"));
+    assert!(lines.next().unwrap().starts_with("frame,alp,rfg,rfg_left,rfg_right,"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), scores.frames());
+    let mut merged = vec![false; scores.frames()];
+    for (f, r) in rows.iter().enumerate() {
+        assert_eq!(r[0], (f + 1).to_string());
+        assert_eq!(r[1], scores.cameras[assigned[f]], "keyframe {}", f + 1);
+        merged[f] = r[3] != r[1] || r[4] != r[1];
+    }
+    assert!(merged.iter().any(|&m| m), "no keyframe merged");
+    for c in 0..scores.cameras.len() {
+        for f in 0..scores.frames() {
+            let changed = repaired.scores[c][f] != scores.scores[c][f];
+            let expect = merged[f] && assigned[f] == c;
+            assert_eq!(changed, expect, "{} keyframe {}", scores.cameras[c], f + 1);
+        }
+    }
+    // select: the reverse pass starts from the forward set scored on the repaired matrix.
+    let select = |reverse: bool| -> serde_json::Value {
+        let s = d.join("scores.csv");
+        let e = d.join("events.csv");
+        let r = d.join("repaired.csv");
+        let mut args = vec!["select", "--scores", s.to_str().unwrap(), "--events", e.to_str().unwrap(), "--json"];
+        if reverse {
+            args.extend(["--reverse-scores", r.to_str().unwrap()]);
+        }
+        let o = gaitstage(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let (with, without) = (select(true), select(false));
+    let set: Vec<usize> = with["forward_stop"]["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| scores.cameras.iter().position(|c| c == n.as_str().unwrap()).unwrap())
+        .collect();
+    assert_eq!(set, fw[stop].cameras);
+    let first = |v: &serde_json::Value| v["reverse"][0]["mse"].as_f64().unwrap();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    assert!(close(first(&with), mse(&repaired, &set)), "{} vs {}", first(&with), mse(&repaired, &set));
+    assert!(close(first(&without), mse(&scores, &set)));
+    assert!(!close(first(&with), first(&without)));
+}
