@@ -9,8 +9,8 @@
 use gaitrig::body::Keypoint;
 use gaitrig::mesh::Mesh;
 use gaitrig::mesh::metric::{C2cOptions, Reference, Region, RegionFilter, c2c_distances, sample_surface};
-use gaitrig::mesh::poisson::reconstruct;
-use gaitrig::mesh::repair::{ALP_MARGIN, FootCut, RepairOptions, SAMPLES_PER_M2, merge, score_regions};
+use gaitrig::mesh::poisson::{boundary_edges, reconstruct};
+use gaitrig::mesh::repair::{ALP_MARGIN, FootCut, RepairOptions, SAMPLES_PER_M2, join, merge, score_regions};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::recon::reconstruct_from;
@@ -162,6 +162,27 @@ fn main() {
         report("cut-only", &cut_mesh, &rf, &kp, &cut);
         let pm = reconstruct(&pts, &nrm, &opt.poisson).unwrap();
         report("poisson", &pm, &rf, &kp, &cut);
+        let n_kept = cut_mesh.triangles.len();
+        for cells in [1.5, 3.0] {
+            let (lo, hi) = pts.iter().fold((pts[0], pts[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+            let cell = 1.1 * (hi - lo).max() / 2f64.powi(opt.poisson.depth as i32);
+            let j = join(&pts, &cut_mesh.triangles, pm.clone(), cells * cell, &|p| {
+                let f = cut.foot_index(p);
+                cut.near_cut(f, p, ALP_MARGIN)
+            });
+            let fill = Mesh { vertices: j.vertices.clone(), triangles: j.triangles[n_kept..].to_vec(), normals: None };
+            println!(
+                "join {cells} cells: {} fill triangles, {:.1} cm2, boundary edges {} (kept surface alone {})",
+                fill.triangles.len(),
+                fill.area() * 1e4,
+                boundary_edges(&j),
+                boundary_edges(&cut_mesh)
+            );
+            if !fill.triangles.is_empty() {
+                report(&format!("fill{cells}"), &fill, &rf, &kp, &cut);
+            }
+            report(&format!("join{cells}"), &j, &rf, &kp, &cut);
+        }
         let (m, _) = merge(legs, feet, Some(&kp), None, &opt).unwrap();
         report("merged", &m, &rf, &kp, &cut);
         let (s, _) = merge(legs, legs, Some(&kp), None, &opt).unwrap();

@@ -28,9 +28,14 @@
 //!    the sample density is low. The repaired mesh ([`join`]) is the kept
 //!    input surface (the input triangles whose vertices were all kept) as
 //!    it is, plus the Poisson triangles with a vertex farther than
-//!    [`RepairOptions::snap_cells`] cells (3) from it: Poisson only fills the
-//!    join, and its vertices near the kept surface are projected onto it
-//!    ([`snap`]) so that the fill meets it.
+//!    [`RepairOptions::snap_cells`] cells (3) from it in the join zone of a
+//!    replaced foot (within the ALP margin of it, up to one cut height above
+//!    the cut, [`FootCut::near_cut`]): Poisson only fills the join, and its
+//!    vertices near the kept surface are projected onto it ([`snap`]) so
+//!    that the fill meets it. Without the zone, the fill took 1036 cm^2 on
+//!    keyframe 6 of the end-to-end run, 97 % of it above the ischium
+//!    (Poisson's bridges at the arms), and 1768 boundary edges against the
+//!    kept surface's 208.
 //! 5. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface
@@ -369,6 +374,19 @@ impl FootCut {
         }
     }
 
+    /// Whether `p` is in foot `i`'s join zone: within `scale` radii of its
+    /// heel-toe segment and below twice the cut height (one cut height
+    /// above the cut; an extent cut: below twice its height above the floor).
+    pub fn near_cut(&self, i: usize, p: &Point3<f64>, scale: f64) -> bool {
+        match *self {
+            FootCut::Keypoints { feet, height, radius } => {
+                let doubled = FootCut::Keypoints { feet, height: 2.0 * height, radius };
+                doubled.below_foot(i, p, scale)
+            }
+            FootCut::Extent { z, floor } => p.z < floor + 2.0 * (z - floor),
+        }
+    }
+
     /// Per foot, the area (m^2) of the triangles of `mesh` whose centroid
     /// belongs to that foot ([`FootCut::foot_index`]) and lies on its foot
     /// side. An extent cut counts everything below it as foot 0, and foot 1
@@ -633,7 +651,15 @@ pub fn merge_feet(
         let poisson = reconstruct(&pts, &nrm, &opt.poisson)?;
         let (lo, hi) = pts.iter().fold((pts[0], pts[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
         let cell = 1.1 * (hi - lo).max() / 2f64.powi(opt.poisson.depth as i32);
-        if opt.snap_cells > 0.0 { join(&pts, &support, poisson, opt.snap_cells * cell) } else { poisson }
+        // The join zone: around each replaced foot, within the ALP's margin
+        // and up to one cut height above the cut (Poisson's departures from
+        // the kept surface elsewhere, bridges between arms and torso, are
+        // not the join).
+        let zone = |p: &Point3<f64>| {
+            let f = cut.foot_index(p);
+            take[f] && cut.near_cut(f, p, ALP_MARGIN)
+        };
+        if opt.snap_cells > 0.0 { join(&pts, &support, poisson, opt.snap_cells * cell, &zone) } else { poisson }
     };
     // 4. Score.
     let scores = match reference {
@@ -669,15 +695,28 @@ pub fn merge_feet(
 
 /// The repaired mesh: the kept input surface (`points`, `triangles`) as it
 /// is, and of the Poisson surface only the triangles with a vertex farther
-/// than `max_dist` from it (the join); their vertices within `max_dist` are
-/// projected onto the kept surface, so the join meets it.
-pub fn join(points: &[Point3<f64>], triangles: &[[u32; 3]], mut poisson: Mesh, max_dist: f64) -> Mesh {
+/// than `max_dist` from it and their centroid in the join `zone` (the
+/// join); their vertices within `max_dist` are projected onto the kept
+/// surface, so the join meets it.
+pub fn join(
+    points: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+    mut poisson: Mesh,
+    max_dist: f64,
+    zone: &dyn Fn(&Point3<f64>) -> bool,
+) -> Mesh {
     let near = snap(&mut poisson, points, triangles, max_dist);
     let mut vertices = points.to_vec();
     let mut tris = triangles.to_vec();
     let mut at = vec![u32::MAX; poisson.vertices.len()];
     for t in &poisson.triangles {
         if t.iter().all(|&i| near.get(i as usize).copied().unwrap_or(true)) {
+            continue;
+        }
+        let [Some(a), Some(b), Some(c)] = t.map(|i| poisson.vertices.get(i as usize)) else {
+            continue;
+        };
+        if !zone(&Point3::from((a.coords + b.coords + c.coords) / 3.0)) {
             continue;
         }
         let mut u = [0u32; 3];
@@ -711,8 +750,10 @@ pub fn join(points: &[Point3<f64>], triangles: &[[u32; 3]], mut poisson: Mesh, m
 }
 
 /// Projects each vertex of `mesh` within `max_dist` of the surface
-/// (`points`, `triangles`) onto its closest point there; resets the normals.
-/// Returns which vertices were projected.
+/// (`points`, `triangles`) onto its closest point there, unless that point
+/// lies on the surface's border (an edge of one triangle: the vertex is
+/// beyond the surface's edge, in a gap); resets the normals. Returns which
+/// vertices were projected.
 pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max_dist: f64) -> Vec<bool> {
     use rayon::prelude::*;
     if triangles.is_empty() || points.is_empty() || max_dist <= 0.0 {
@@ -726,24 +767,47 @@ pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max
             }
         }
     }
+    // The border of the surface: edges of one triangle only. A vertex whose
+    // closest point lies on it is beyond the surface's edge (in a gap the
+    // join must fill), not on the surface: it is not projected.
+    let mut edges: std::collections::HashMap<(u32, u32), u32> = std::collections::HashMap::new();
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        }
+    }
+    let on_border = |ti: usize, q: &Point3<f64>| {
+        let t = triangles[ti];
+        (0..3).any(|k| {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            edges.get(&(a.min(b), a.max(b))) == Some(&1) && {
+                let (pa, pb) = (points[a as usize], points[b as usize]);
+                let ab = pb - pa;
+                let u = ((q - pa).dot(&ab) / ab.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+                (q - (pa + ab * u)).norm() < 1e-9
+            }
+        })
+    };
     let cloud = super::icp::Cloud::new(points);
     let snapped = mesh
         .vertices
         .par_iter_mut()
         .map(|v| {
-            let mut best: Option<(f64, Point3<f64>)> = None;
+            let mut best: Option<(f64, Point3<f64>, usize)> = None;
             for i in cloud.knn(v, 8) {
                 for &ti in &incident[i] {
                     let [a, b, c] = triangles[ti as usize].map(|k| points[k as usize]);
                     let q = closest_on_triangle(v, &a, &b, &c);
                     let d = (q - *v).norm();
-                    if best.is_none_or(|(bd, _)| d < bd) {
-                        best = Some((d, q));
+                    if best.is_none_or(|(bd, _, _)| d < bd) {
+                        best = Some((d, q, ti as usize));
                     }
                 }
             }
-            if let Some((d, q)) = best
+            if let Some((d, q, ti)) = best
                 && d <= max_dist
+                && !on_border(ti, &q)
             {
                 *v = q;
                 return true;
@@ -930,7 +994,10 @@ mod tests {
             triangles: vec![[0, 1, 2], [0, 2, 3]],
             normals: None,
         };
-        let m = join(&pts, &kept, poisson, 0.05);
+        let m = join(&pts, &kept, poisson.clone(), 0.05, &|_| true);
+        // Outside the join zone nothing of Poisson's is added.
+        let none = join(&pts, &kept, poisson, 0.05, &|p| p.z < 0.0);
+        assert_eq!(none.triangles.len(), 1);
         assert_eq!(m.triangles.len(), 2, "{m:?}");
         assert_eq!(m.vertices.len(), 3 + 3);
         // The kept triangle is there as it was; the join's near vertices lie on it.
