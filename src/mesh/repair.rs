@@ -35,7 +35,13 @@
 //!    that the fill meets it. Without the zone, the fill took 1036 cm^2 on
 //!    keyframe 6 of the end-to-end run, 97 % of it above the ischium
 //!    (Poisson's bridges at the arms), and 1768 boundary edges against the
-//!    kept surface's 208.
+//!    kept surface's 208; with the zone alone, none at all (the seam within
+//!    3 cells of both surfaces everywhere) and the seam open. Not projecting
+//!    the vertices whose closest kept point is on the kept surface's border
+//!    lets the fill span the seam: 210 cm^2 there (foot 5.29, subischial
+//!    11.72 mm against 5.27 and 11.85 for the kept surfaces alone). The
+//!    repaired mesh is therefore not watertight: the fill overlaps the kept
+//!    surfaces' borders by up to 3 cells instead of sharing their vertices.
 //! 5. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface

@@ -36,11 +36,11 @@
 //! runs its reverse pass on the repaired scores.
 //!
 //! Measured (seed 1, a full release simulation, `gaitstage repair --sim-dir
-//! DIR --cells assigned`, 30 merges in 161 s on the shared machine): in 14
+//! DIR --cells assigned`, 30 merges in 170 s on the shared machine): in 14
 //! keyframes the ALP feet were worse than the (both-feet) RFG's and the
-//! merge improved all 14; subischial change mean -2.3 %, range -12.1 % to
-//! +1.5 %; every foot score but one improved (keyframe 30, whose ALP is the
-//! best camera for both feet together: 4.58 -> 4.62 mm). Before the per-foot
+//! merge improved all 14; subischial change mean -2.6 %, range -11.9 % to
+//! +0.3 %; every foot score but one improved (keyframe 30, whose ALP is the
+//! best camera for both feet together: 4.58 -> 4.65 mm). Before the per-foot
 //! RFG and the kept-surface join: 11 of 14, range -10.6 % to +5.2 %.
 
 use super::actor::{Actor, ActorMesh, ActorParams};
