@@ -1004,6 +1004,17 @@ mod tests {
         // Outside the join zone nothing of Poisson's is added.
         let none = join(&pts, &kept, poisson, 0.05, &|p| p.z < 0.0);
         assert_eq!(none.triangles.len(), 1);
+        // A Poisson triangle in the gap beyond the kept triangle's border
+        // (within the distance, its closest kept points on the border) is
+        // the join: kept, and not flattened onto the border.
+        let gap = Mesh {
+            vertices: vec![Point3::new(0.52, 0.52, 0.0), Point3::new(0.55, 0.5, 0.0), Point3::new(0.5, 0.55, 0.0)],
+            triangles: vec![[0, 1, 2]],
+            normals: None,
+        };
+        let g = join(&pts, &kept, gap.clone(), 0.05, &|_| true);
+        assert_eq!(g.triangles.len(), 2);
+        assert!(gap.vertices.iter().all(|v| g.vertices.contains(v)), "{:?}", g.vertices);
         assert_eq!(m.triangles.len(), 2, "{m:?}");
         assert_eq!(m.vertices.len(), 3 + 3);
         // The kept triangle is there as it was; the join's near vertices lie on it.
