@@ -200,8 +200,10 @@ pub struct RepairOptions {
     pub icp_distances: Vec<f64>,
     /// Poisson options.
     pub poisson: PoissonOptions,
-    /// Vertices of the Poisson surface within this many of its cells of the
-    /// kept input surface are projected onto it (0: none).
+    /// The join's distance, in Poisson cells: Poisson triangles with all
+    /// vertices within it of the kept input surface (not on its border) are
+    /// left out, and their vertices there projected onto it ([`join`]). 0:
+    /// the repaired mesh is the Poisson surface alone.
     pub snap_cells: f64,
 }
 
