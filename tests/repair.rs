@@ -8,7 +8,9 @@ use gaitrig::mesh::icp::{IcpMethod, IcpOptions, icp_multiscale};
 use gaitrig::mesh::io::write_ply;
 use gaitrig::mesh::metric::{Reference, Region, RegionFilter, fibonacci_sphere, sample_surface};
 use gaitrig::mesh::poisson::{PoissonOptions, boundary_edges, is_watertight, nonmanifold_edges, reconstruct};
-use gaitrig::mesh::repair::{RepairError, RepairOptions, merge, score_regions};
+use gaitrig::mesh::repair::{
+    FootCut, RepairError, RepairOptions, merge, merge_feet, per_foot_scores, score_mesh, score_regions,
+};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::recon::reconstruct_from;
@@ -193,18 +195,15 @@ fn poisson_actor_is_watertight() {
 }
 
 /// On the SYNTHETIC model: at every other keyframe, the ALP is the best
-/// subischial camera and the RFG the best foot camera over a subset of the
-/// grid (every third angle at three heights, 24 cameras); each keyframe
-/// whose ALP and RFG differ is merged with the default options.
+/// subischial camera over a subset of the grid (every third angle at three
+/// heights, 24 cameras), the RFG the best foot camera, and each foot's RFG
+/// the best camera for that foot (all by vertex scores, as scores.csv and
+/// the repair pass). Each keyframe where a foot's RFG is not the ALP is
+/// merged ([`merge_feet`], the ALP keeping the feet it is best at) with the
+/// default options and scored on surface samples.
 ///
-/// Known failure (issue 8 stays open on it): keyframe 21 (ALP a270_h0.2,
-/// RFG a000_h0.2, mid-swing) since reconstruction model v2: foot 6.43 ->
-/// 6.01 mm but subischial 12.95 -> 13.97 mm (+7.9 %). Poisson alone (the ALP
-/// merged with itself) costs +2.0 % there; the rest comes with the frontal
-/// camera's feet. The test fails on any other keyframe, and on this one if
-/// its subischial gets worse still or its foot stops improving.
-const KNOWN_SUBISCHIAL_FAILURES: &[(usize, f64)] = &[(21, 0.085)];
-
+/// Every merge must improve the foot score where the ALP feet are worse
+/// than the RFG's (issue 8), and keep the subischial score within 5 %.
 #[test]
 fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     let a = actor();
@@ -217,7 +216,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         .collect();
     assert_eq!(cams.len(), 24);
     let opt = RepairOptions::default();
-    let (mut worse_feet, mut merged) = (0, 0);
+    let (mut worse_feet, mut merged, mut per_foot_differs) = (0, 0, 0);
     let mut failures = Vec::new();
     for k in (0..a.keyframe_times().len()).step_by(2) {
         let t = a.keyframe_times()[k];
@@ -225,44 +224,58 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let kp = a.keypoints_at(t);
         let reference = Reference::new(&gt.mesh.vertices).unwrap();
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
+        let cut = FootCut::from_keypoints(&kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
         let sc: Vec<_> =
             recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 4, "rec").unwrap()).collect();
-        // (ALP and RFG chosen by vertex scores, as scores.csv does; the
-        // comparison below samples every mesh alike.)
+        let per: Vec<[f64; 2]> = recs
+            .iter()
+            .map(|r| {
+                let pts: Vec<_> = r.mesh.vertices.iter().step_by(4).copied().collect();
+                per_foot_scores(&pts, &reference, &cut).unwrap().map(|s| s.unwrap_or(f64::INFINITY))
+            })
+            .collect();
         let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
         let rfg = (0..cams.len()).min_by(|&i, &j| sc[i].foot.total_cmp(&sc[j].foot)).unwrap();
-        if alp == rfg {
-            eprintln!("f{:02} ALP = RFG = {}: nothing to merge", k + 1, grid[cams[alp]].name);
+        let rfg_foot: [usize; 2] =
+            std::array::from_fn(|f| (0..cams.len()).min_by(|&i, &j| per[i][f].total_cmp(&per[j][f])).unwrap());
+        per_foot_differs += usize::from(rfg_foot != [rfg, rfg]);
+        let name = |i: usize| grid[cams[i]].name.as_str();
+        if rfg_foot == [alp, alp] {
+            eprintln!("f{:02} ALP = RFG of both feet = {}: nothing to merge", k + 1, name(alp));
             continue;
         }
-        let (mesh, rep) = merge(&recs[alp].mesh, &recs[rfg].mesh, Some(&kp), Some(&gt.mesh), &opt).unwrap();
+        let feet = rfg_foot.map(|i| (i != alp).then(|| &recs[i].mesh));
+        let (mesh, rep) = merge_feet(&recs[alp].mesh, feet, Some(&kp), Some(&gt.mesh), &opt).unwrap();
         merged += 1;
         let s = rep.scores.unwrap();
         assert!(!mesh.triangles.is_empty());
+        let rfg_scores = score_mesh(&recs[rfg].mesh, &reference, &filter_of, "rfg").unwrap();
         let (before, after) = (s.legs, s.repaired);
         eprintln!(
-            "f{:02} ALP {} RFG {}: foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %), feet agree: fitness {:.3} rmse {:.2} mm",
+            "f{:02} ALP {} RFG {} (left {}, right {}, taken {:?}, RFG/ALP foot area {:.2} {:.2}): foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %)",
             k + 1,
-            grid[cams[alp]].name,
-            grid[cams[rfg]].name,
+            name(alp),
+            name(rfg),
+            name(rfg_foot[0]),
+            name(rfg_foot[1]),
+            rep.rfg_feet,
+            rep.foot_areas_cm2[0][1] / rep.foot_areas_cm2[0][0],
+            rep.foot_areas_cm2[1][1] / rep.foot_areas_cm2[1][0],
             before.foot,
-            s.feet.foot,
+            rfg_scores.foot,
             after.foot,
             before.subischial,
             after.subischial,
             100.0 * (after.subischial / before.subischial - 1.0),
-            rep.icp.fitness,
-            rep.icp.inlier_rmse * 1e3
         );
-        if before.foot > s.feet.foot {
+        if rfg != alp && before.foot > rfg_scores.foot {
             worse_feet += 1;
             if after.foot >= before.foot {
                 failures.push(format!("keyframe {}: foot {:.2} -> {:.2} mm", k + 1, before.foot, after.foot));
             }
         }
-        let budget = KNOWN_SUBISCHIAL_FAILURES.iter().find(|(f, _)| *f == k + 1).map_or(0.05, |(_, b)| *b);
-        if after.subischial > (1.0 + budget) * before.subischial {
+        if after.subischial > 1.05 * before.subischial {
             failures.push(format!(
                 "keyframe {}: subischial {:.2} -> {:.2} mm",
                 k + 1,
@@ -273,6 +286,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
     assert!(worse_feet >= 3, "{worse_feet} of {merged} merged keyframes had ALP feet worse than RFG feet");
+    assert!(per_foot_differs >= 1, "no keyframe where a foot's best camera is not the best for both feet");
 }
 
 fn gaitstage(args: &[&str]) -> std::process::Output {
@@ -353,4 +367,88 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
         merge(&m, &cloud, Some(&k), None, &RepairOptions::default()),
         Err(RepairError::NoFaces { which: "feet" })
     ));
+}
+
+/// The simulate -> repair -> select chain at a small scale (4 cameras, the
+/// actor's 30 keyframes, Poisson depth 5): the repaired matrix has the
+/// scores' shape and format, differs from them exactly at the assigned cells
+/// that were merged, and `select --reverse-scores` runs its reverse pass on it.
+#[test]
+fn simulate_repair_select_chain() {
+    use gaitrig::selection::{ScoreMatrix, assignment, forward_pass, max_set, min_set, mse, read_events_csv};
+    use gaitrig::sim::repair::{RepairCells, SimRepairOptions, run as repair_run};
+    use gaitrig::sim::simulate::{SimOptions, run as sim_run};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let grid = candidate_grid();
+    let names = ["a000_h0.2", "a090_h0.2", "a180_h0.2", "a270_h0.2"];
+    let cameras: Vec<usize> = names.iter().map(|n| grid.iter().position(|c| c.name == *n).unwrap()).collect();
+    sim_run(d, &SimOptions { cameras, stride: 8, ..SimOptions::default() }).unwrap();
+    let opt = SimRepairOptions {
+        cells: RepairCells::Assigned,
+        stride: 8,
+        repair: RepairOptions {
+            poisson: PoissonOptions { depth: 5, ..PoissonOptions::default() },
+            ..Default::default()
+        },
+        ..SimRepairOptions::default()
+    };
+    let out = repair_run(d, &opt).unwrap();
+    let scores = ScoreMatrix::read_csv(&d.join("scores.csv")).unwrap();
+    let text = std::fs::read_to_string(d.join("repaired.csv")).unwrap();
+    assert!(text.starts_with("# gaitrig scores v1\n") && text.contains("after mesh repair"), "{text}");
+    let repaired = ScoreMatrix::parse_csv(&text, "repaired.csv").unwrap();
+    assert_eq!((&repaired.cameras, repaired.frames()), (&scores.cameras, scores.frames()));
+    assert_eq!(scores.cameras.len(), 4);
+    assert_eq!(out.cells, scores.frames());
+    // The ALP of each keyframe is the forward pass's assigned camera.
+    let events = read_events_csv(&d.join("events.csv"), scores.frames()).unwrap();
+    let (fw, stop) = forward_pass(&scores, &min_set(&scores, &events), &max_set(&scores), opt.aii_step);
+    let assigned = assignment(&scores, &fw[stop].cameras);
+    let rep = std::fs::read_to_string(d.join("repair.csv")).unwrap();
+    let mut lines = rep.lines();
+    assert!(lines.next().unwrap().starts_with("# gaitrig repair v3"));
+    assert!(lines.next().unwrap().starts_with("frame,alp,rfg,rfg_left,rfg_right,"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), scores.frames());
+    let mut merged = vec![false; scores.frames()];
+    for (f, r) in rows.iter().enumerate() {
+        assert_eq!(r[0], (f + 1).to_string());
+        assert_eq!(r[1], scores.cameras[assigned[f]], "keyframe {}", f + 1);
+        merged[f] = r[3] != r[1] || r[4] != r[1];
+    }
+    assert!(merged.iter().any(|&m| m), "no keyframe merged");
+    for c in 0..scores.cameras.len() {
+        for f in 0..scores.frames() {
+            let changed = repaired.scores[c][f] != scores.scores[c][f];
+            let expect = merged[f] && assigned[f] == c;
+            assert_eq!(changed, expect, "{} keyframe {}", scores.cameras[c], f + 1);
+        }
+    }
+    // select: the reverse pass starts from the forward set scored on the repaired matrix.
+    let select = |reverse: bool| -> serde_json::Value {
+        let s = d.join("scores.csv");
+        let e = d.join("events.csv");
+        let r = d.join("repaired.csv");
+        let mut args = vec!["select", "--scores", s.to_str().unwrap(), "--events", e.to_str().unwrap(), "--json"];
+        if reverse {
+            args.extend(["--reverse-scores", r.to_str().unwrap()]);
+        }
+        let o = gaitstage(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let (with, without) = (select(true), select(false));
+    let set: Vec<usize> = with["forward_stop"]["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| scores.cameras.iter().position(|c| c == n.as_str().unwrap()).unwrap())
+        .collect();
+    assert_eq!(set, fw[stop].cameras);
+    let first = |v: &serde_json::Value| v["reverse"][0]["mse"].as_f64().unwrap();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    assert!(close(first(&with), mse(&repaired, &set)), "{} vs {}", first(&with), mse(&repaired, &set));
+    assert!(close(first(&without), mse(&scores, &set)));
+    assert!(!close(first(&with), first(&without)));
 }
