@@ -293,6 +293,66 @@ fn gaitstage(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_gaitstage")).args(args).output().unwrap()
 }
 
+/// Writes one frame of keypoints as `gaitstage merge --keypoints` reads them.
+fn write_keypoints(path: &std::path::Path, k: &[Point3<f64>]) {
+    let mut csv = String::from("frame,time_s,name,x,y,z\n");
+    for key in Keypoint::ALL {
+        let p = k[key.index()];
+        csv.push_str(&format!("1,0,{},{},{},{}\n", key.name(), p.x, p.y, p.z));
+    }
+    std::fs::write(path, csv).unwrap();
+}
+
+/// `gaitstage merge` keeps the input triangles and lets Poisson fill the
+/// join by default; with `--join-cells 0` the output is the Poisson surface
+/// alone: no input vertex in it, and every edge shared by at most two
+/// triangles.
+#[test]
+fn merge_join_cells_zero_outputs_the_poisson_surface_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = actor();
+    let t = a.keyframe_times()[3];
+    let m = a.mesh_at(t).mesh;
+    let mesh = dir.path().join("alp.ply");
+    write_ply(&mesh, &m).unwrap();
+    let kp = dir.path().join("kp.csv");
+    write_keypoints(&kp, &a.keypoints_at(t));
+    let input: std::collections::HashSet<[u64; 3]> =
+        m.vertices.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32].map(|c| c.to_bits() as u64)).collect();
+    let shared_with_input = |out: &Mesh| {
+        out.vertices
+            .iter()
+            .filter(|p| input.contains(&[p.x as f32, p.y as f32, p.z as f32].map(|c| c.to_bits() as u64)))
+            .count()
+    };
+    let mut outs = Vec::new();
+    for cells in ["3", "0"] {
+        let out = dir.path().join(format!("merged_{cells}.ply"));
+        let args = ["merge", "--legs", mesh.to_str().unwrap(), "--feet", mesh.to_str().unwrap()];
+        let o = gaitstage(
+            &[
+                &args[..],
+                &[
+                    "--keypoints",
+                    kp.to_str().unwrap(),
+                    "--depth",
+                    "6",
+                    "--join-cells",
+                    cells,
+                    "--out",
+                    out.to_str().unwrap(),
+                ],
+            ]
+            .concat(),
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        outs.push(gaitrig::mesh::io::read_mesh(&out).unwrap());
+    }
+    assert!(shared_with_input(&outs[0]) > m.vertices.len() / 2, "the default join keeps the input surface");
+    assert_eq!(shared_with_input(&outs[1]), 0, "the Poisson surface alone has no input vertex");
+    assert!(nonmanifold_edges(&outs[1]) == 0, "the Poisson surface is edge-manifold");
+}
+
 #[test]
 fn malformed_mesh_and_empty_foot_region_name_the_file() {
     let dir = tempfile::tempdir().unwrap();
@@ -336,13 +396,8 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
     let footless = dir.path().join("footless.ply");
     write_ply(&footless, &upper).unwrap();
     let kp = dir.path().join("kp.csv");
-    let mut csv = String::from("frame,time_s,name,x,y,z\n");
     let k = a.keypoints_at(t);
-    for key in Keypoint::ALL {
-        let p = k[key.index()];
-        csv.push_str(&format!("1,0,{},{},{},{}\n", key.name(), p.x, p.y, p.z));
-    }
-    std::fs::write(&kp, csv).unwrap();
+    write_keypoints(&kp, &k);
     let o = gaitstage(&[
         "merge",
         "--legs",

@@ -1,4 +1,4 @@
-//! `gaitstage merge --legs ALP.ply --feet RFG.ply [--feet-right RFG2.ply] [--reference GT.ply] [--keypoints FILE [--frame N]] [--align none|foot|body] --out merged.ply [--json]`,
+//! `gaitstage merge --legs ALP.ply --feet RFG.ply [--feet-right RFG2.ply] [--reference GT.ply] [--keypoints FILE [--frame N]] [--align none|foot|body] [--join-cells C] --out merged.ply [--json]`,
 //! and `gaitstage repair --sim-dir DIR`: mesh repair (paper, II-F).
 
 use anyhow::Context;
@@ -37,6 +37,12 @@ pub struct Args {
     /// Poisson depth (2^depth cells along the longest side).
     #[arg(long, default_value_t = 8)]
     depth: usize,
+    /// The join's distance in Poisson cells: the kept ALP and RFG triangles are
+    /// output as they are and Poisson fills only the join beyond this distance
+    /// from them; 0 outputs the Poisson surface alone (one surface, no
+    /// overlap at the seams, but Poisson's smoothing everywhere).
+    #[arg(long, default_value_t = RepairOptions::default().snap_cells)]
+    join_cells: f64,
     /// Registration of the feet mesh to the legs mesh: none (the meshes share
     /// a frame), foot (ICP on the foot region) or body (ICP on all vertices).
     #[arg(long, default_value = "none")]
@@ -58,9 +64,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "body" => AlignOn::Body,
         other => anyhow::bail!("--align must be none, foot or body, not {other:?}"),
     };
+    if !(a.join_cells.is_finite() && a.join_cells >= 0.0) {
+        anyhow::bail!("--join-cells must be a number of cells >= 0, not {}", a.join_cells);
+    }
     let opt = RepairOptions {
         align,
         poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
+        snap_cells: a.join_cells,
         ..RepairOptions::default()
     };
     let right = feet_right.as_ref().unwrap_or(&feet);
