@@ -9,17 +9,23 @@
 //! in), with 4:2:0 output (gaitd's default) and with 4:2:2 output, each with
 //! its decode-overhead percentage; the unfused path (TurboJPEG whole-frame decode, then remap) and both
 //! decoders' decode-only costs are measured too. Our figures and OpenCV's
-//! are the median of 5 rounds that interleave the methods; GStreamer runs once per pipeline as a `gst-launch-1.0` child
-//! (CPU time of the child from `getrusage(RUSAGE_CHILDREN)`), on the same
-//! JPEG in a file, with the settings string generated from the same
-//! calibration.
+//! are the median of 5 rounds that interleave the methods. GStreamer runs as
+//! a `gst-launch-1.0` child on the same JPEG in a file, with the settings
+//! string generated from the same calibration; its figure is the child's CPU
+//! time (`getrusage(RUSAGE_CHILDREN)`) of a run of N frames minus that of a
+//! run of 1 frame (its start, about 0.15 s, is not a per-frame cost), over
+//! N - 1, each the median of 3 runs. GStreamer's `jpegdec` decodes with
+//! libjpeg's `ifast` IDCT by default, ours with `islow`, so the pipeline is
+//! timed both ways (with libjpeg-turbo's AVX2 code the two cost the same).
 //!
 //! "Per core" is literal: the whole process, and with it the GStreamer child
 //! and OpenCV, is pinned to one CPU (`--cpu N`, default the CPU it starts
-//! on), so that no method can spread over the other core. On this 2-vCPU
-//! machine every figure still moves with what runs on the other vCPU
-//! (GStreamer's pipeline between 21 and 27 CPU-ms, ours by about 7 %):
-//! compare figures of a quiet machine.
+//! on), so that no method can spread over the other core. Quiet-machine
+//! GStreamer pipeline figures: unpinned with its start counted 25.4-26.9
+//! CPU-ms a frame (the figure earlier runs reported), pinned with its start
+//! counted 22.4-23.4, pinned without its start 20.3-20.4. Ours does not
+//! move with pinning (7.7-7.8 ms at 4:2:0 out). Figures still move with
+//! what runs on the other vCPU: compare figures of a quiet machine.
 //!
 //! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst] [--cpu N]`;
 //! `--only fused|fused422|unfused|decode|rawdecode N` times just that path for N frames
@@ -127,7 +133,27 @@ fn k_mat(m: &nalgebra::Matrix3<f64>) -> Mat {
     .expect("mat")
 }
 
-fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64) -> Option<f64> {
+/// GStreamer's CPU-ms per frame: `jpegdec` with `idct-method` `idct` (its
+/// default is `ifast`; ours decodes with libjpeg's `islow`), then with
+/// `settings` `videoconvert ! cameraundistort`. The child's CPU time
+/// includes its start (plugin registry, OpenCV, the undistortion maps:
+/// about 0.15 s, 0.75 ms a frame over 200 frames), so a run of 1 frame is
+/// subtracted from a run of `frames`; each is the median of 3.
+fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64, idct: &str) -> Option<f64> {
+    let median = |n: usize| -> Option<f64> {
+        let mut runs = Vec::new();
+        for _ in 0..3 {
+            runs.push(gst_once(n, file, settings, alpha, idct)?);
+        }
+        runs.sort_by(f64::total_cmp);
+        Some(runs[1])
+    };
+    let (one, all) = (median(1)?, median(frames.max(2))?);
+    Some((all - one) / (frames.max(2) - 1) as f64)
+}
+
+/// Total CPU-ms of one `gst-launch-1.0` run of `frames` frames.
+fn gst_once(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64, idct: &str) -> Option<f64> {
     let mut args: Vec<String> = vec![
         "-q".into(),
         "multifilesrc".into(),
@@ -137,6 +163,7 @@ fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64
         "caps=image/jpeg,framerate=1000/1".into(),
         "!".into(),
         "jpegdec".into(),
+        format!("idct-method={idct}"),
     ];
     if let Some(s) = settings {
         args.extend(["!", "videoconvert", "!", "cameraundistort"].map(String::from));
@@ -150,7 +177,7 @@ fn gst(frames: usize, file: &std::path::Path, settings: Option<&str>, alpha: f64
         eprintln!("gst-launch-1.0 failed ({st}); is gstreamer1.0-opencv installed?");
         return None;
     }
-    Some((cpu_ns(libc::RUSAGE_CHILDREN) - c0) as f64 / 1e6 / frames as f64)
+    Some((cpu_ns(libc::RUSAGE_CHILDREN) - c0) as f64 / 1e6)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -354,11 +381,12 @@ fn main() -> anyhow::Result<()> {
         fs.write_mat("distCoeffs", &Mat::from_slice(&darr)?.try_clone()?)?;
         fs.release_and_get_string()?
     };
-    let (gst_dec, gst_full) = if no_gst {
-        (None, None)
-    } else {
-        (gst(frames, &file, None, alpha), gst(frames, &file, Some(&settings), alpha))
-    };
+    // [default ifast IDCT, islow as ours] x [decode only, full pipeline].
+    let gst_runs: Option<[[Option<f64>; 2]; 2]> = (!no_gst).then(|| {
+        ["ifast", "islow"]
+            .map(|idct| [gst(frames, &file, None, alpha, idct), gst(frames, &file, Some(&settings), alpha, idct)])
+    });
+    let [[gst_dec, gst_full], [gst_dec_islow, gst_full_islow]] = gst_runs.unwrap_or_default();
     let _ = std::fs::remove_dir_all(&dir);
 
     let row = |name: &str, ms: f64| {
@@ -386,10 +414,16 @@ fn main() -> anyhow::Result<()> {
     row("OpenCV 4.6: Y-plane remap only (16SC2 maps)", cv_y_cpu);
     row("OpenCV 4.6: imdecode + BGR remap (16SC2 maps, 1 thread)", cv_cpu);
     if let Some(g) = gst_dec {
-        row("GStreamer: jpegdec only", g);
+        row("GStreamer: jpegdec only (its default ifast IDCT)", g);
     }
     if let Some(g) = gst_full {
         row("GStreamer: jpegdec ! videoconvert ! cameraundistort", g);
+    }
+    if let Some(g) = gst_dec_islow {
+        row("GStreamer: jpegdec idct-method=islow (our IDCT) only", g);
+    }
+    if let Some(g) = gst_full_islow {
+        row("GStreamer: the same pipeline, jpegdec idct-method=islow", g);
     }
     println!();
     println!(
@@ -419,12 +453,14 @@ fn main() -> anyhow::Result<()> {
         cv_cpu / ours_cpu,
         cv_cpu / ours422_cpu
     );
-    if let Some(g) = gst_full {
-        println!(
-            "ours vs GStreamer per core: {:.2}x (4:2:0 out), {:.2}x (4:2:2 out) (goal >= 3x)",
-            g / ours_cpu,
-            g / ours422_cpu
-        );
+    for (what, g) in [("its default ifast IDCT", gst_full), ("islow, the IDCT ours uses", gst_full_islow)] {
+        if let Some(g) = g {
+            println!(
+                "ours vs GStreamer per core ({what}): {:.2}x (4:2:0 out), {:.2}x (4:2:2 out) (goal >= 3x)",
+                g / ours_cpu,
+                g / ours422_cpu
+            );
+        }
     }
     println!(
         "ours wall ms/frame {ours_wall:.2}; 7x1080p60 needs {:.2} cores (4:2:0 out), {:.2} cores (4:2:2 out)",
