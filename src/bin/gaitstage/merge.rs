@@ -188,11 +188,22 @@ pub fn run_repair(a: RepairArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let out = repair_run(&a.sim_dir, &opt).with_context(|| format!("repair pass in {}", a.sim_dir.display()))?;
     println!("(SYNTHETIC scores)");
-    println!("frame  ALP          RFG          subischial mm before -> after   foot mm ALP / RFG -> after");
+    println!(
+        "frame  ALP          RFG (both feet)  left foot from  right foot from  subischial mm before -> after   foot mm ALP / RFG -> after"
+    );
     for k in &out.keyframes {
         println!(
-            "f{:02}    {:12} {:12} {:8.2} -> {:8.2}            {:7.2} / {:7.2} -> {:7.2}",
-            k.frame, k.alp, k.rfg, k.alp_subischial, k.repaired_subischial, k.alp_foot, k.rfg_foot, k.repaired_foot
+            "f{:02}    {:12} {:16} {:15} {:15} {:8.2} -> {:8.2}            {:7.2} / {:7.2} -> {:7.2}",
+            k.frame,
+            k.alp,
+            k.rfg,
+            k.rfg_left,
+            k.rfg_right,
+            k.alp_subischial,
+            k.repaired_subischial,
+            k.alp_foot,
+            k.rfg_foot,
+            k.repaired_foot
         );
     }
     println!(
