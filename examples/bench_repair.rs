@@ -27,8 +27,9 @@ use gaitrig::mesh::metric::{C2cOptions, c2c_hf, sample_surface};
 use gaitrig::mesh::poisson::{PoissonOptions, interior_samples, is_watertight, reconstruct};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
-use std::io::Write;
-use std::path::Path;
+
+mod common;
+use common::write_f64;
 use std::time::Instant;
 
 const SCRIPT: &str = r#"
@@ -71,16 +72,6 @@ for key, suffix in [("poisson", ""), ("poisson_kept", "_kept")]:
                 "watertight": bool(mesh.is_watertight())}
 json.dump(out, open(d + "/o3d.json", "w"))
 "#;
-
-fn write_f64(path: &Path, v: impl Iterator<Item = [f64; 3]>) {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
-    for p in v {
-        for c in p {
-            w.write_all(&c.to_le_bytes()).unwrap();
-        }
-    }
-    w.flush().unwrap();
-}
 
 /// About `n` points spread by area over the mesh's triangles (centroids,
 /// systematic in cumulative area) that lie on the outer surface: outside
@@ -154,21 +145,21 @@ fn main() {
     let truth = motion.inverse();
     let max_dist = 0.1;
     let iters = 100;
-    write_f64(&d.join("icp_src.f64"), src.iter().map(|p| [p.x, p.y, p.z]));
-    write_f64(&d.join("icp_tgt.f64"), tgt.iter().map(|p| [p.x, p.y, p.z]));
-    write_f64(&d.join("icp_tgt_n.f64"), tgt_n.iter().map(|p| [p.x, p.y, p.z]));
+    write_f64(&d.join("icp_src.f64"), src.iter().map(|p| [p.x, p.y, p.z])).unwrap();
+    write_f64(&d.join("icp_tgt.f64"), tgt.iter().map(|p| [p.x, p.y, p.z])).unwrap();
+    write_f64(&d.join("icp_tgt_n.f64"), tgt_n.iter().map(|p| [p.x, p.y, p.z])).unwrap();
     // Poisson inputs: the actor's vertices and normals.
     let pn = gt.vertex_normals();
-    write_f64(&d.join("poi_p.f64"), gt.vertices.iter().map(|p| [p.x, p.y, p.z]));
-    write_f64(&d.join("poi_n.f64"), pn.iter().map(|p| [p.x, p.y, p.z]));
+    write_f64(&d.join("poi_p.f64"), gt.vertices.iter().map(|p| [p.x, p.y, p.z])).unwrap();
+    write_f64(&d.join("poi_n.f64"), pn.iter().map(|p| [p.x, p.y, p.z])).unwrap();
     // The same minus the samples our reconstruction drops as interior, so
     // that Open3D can be compared on the same kept samples too.
     let inner = interior_samples(&gt.vertices, &pn, &PoissonOptions { depth, ..PoissonOptions::default() }).unwrap();
     let kept = |v: &[[f64; 3]]| v.iter().zip(&inner).filter(|(_, i)| !**i).map(|(p, _)| *p).collect::<Vec<_>>();
     let gp: Vec<[f64; 3]> = gt.vertices.iter().map(|p| [p.x, p.y, p.z]).collect();
     let gn: Vec<[f64; 3]> = pn.iter().map(|p| [p.x, p.y, p.z]).collect();
-    write_f64(&d.join("poi_p_kept.f64"), kept(&gp).into_iter());
-    write_f64(&d.join("poi_n_kept.f64"), kept(&gn).into_iter());
+    write_f64(&d.join("poi_p_kept.f64"), kept(&gp).into_iter()).unwrap();
+    write_f64(&d.join("poi_n_kept.f64"), kept(&gn).into_iter()).unwrap();
     std::fs::write(
         d.join("cfg.json"),
         format!("{{\"max_dist\": {max_dist}, \"iters\": {iters}, \"depth\": {depth}, \"repeats\": {repeats}}}"),

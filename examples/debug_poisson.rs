@@ -22,6 +22,9 @@ use gaitrig::sim::actor::{Actor, ActorParams};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
+
+mod common;
+use common::write_f64;
 use std::time::Instant;
 
 const SCRIPT: &str = r#"
@@ -39,16 +42,6 @@ o3d.io.write_triangle_mesh(out, mesh)
 
 /// Points, mean and p95 (mm), share of the summed error.
 type Row = (usize, f64, f64, f64);
-
-fn write_f64(path: &Path, v: impl Iterator<Item = [f64; 3]>) {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
-    for p in v {
-        for c in p {
-            w.write_all(&c.to_le_bytes()).unwrap();
-        }
-    }
-    w.flush().unwrap();
-}
 
 fn write_err_ply(path: &Path, m: &Mesh, err_mm: &[f64]) {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
@@ -106,8 +99,8 @@ fn main() {
     std::fs::create_dir_all(&tmp).unwrap();
     let o3d_path = tmp.join(format!("o3d_d{depth}.ply"));
     if !o3d_path.exists() {
-        write_f64(&tmp.join("p.f64"), gt.vertices.iter().map(|p| [p.x, p.y, p.z]));
-        write_f64(&tmp.join("n.f64"), pn.iter().map(|p| [p.x, p.y, p.z]));
+        write_f64(&tmp.join("p.f64"), gt.vertices.iter().map(|p| [p.x, p.y, p.z])).unwrap();
+        write_f64(&tmp.join("n.f64"), pn.iter().map(|p| [p.x, p.y, p.z])).unwrap();
         std::fs::write(tmp.join("o3d.py"), SCRIPT).unwrap();
         let st = std::process::Command::new("python3")
             .arg(tmp.join("o3d.py"))

@@ -1,10 +1,12 @@
-//! What the gaitd benchmarks share: their command line, and a gaitd of
-//! their own (own socket, service prefix and scratch directory) started
-//! from the built binary next to the example.
+//! What the benchmarks share: their command line, a gaitd of their own
+//! (own socket, service prefix and scratch directory) started from the
+//! built binary next to the example, and the raw point files they hand to
+//! the Python baselines.
 
 #![allow(dead_code)] // each benchmark uses part of it
 
 use gaitrig::control::{Request, client};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -96,4 +98,16 @@ impl BenchDaemon {
         let _ = self.child.wait();
         let _ = std::fs::remove_dir_all(&self.dir);
     }
+}
+
+/// Writes points as raw little-endian f64 triples (`numpy.fromfile(path).reshape(-1, 3)`),
+/// for the Open3D baselines.
+pub fn write_f64(path: &Path, v: impl Iterator<Item = [f64; 3]>) -> std::io::Result<()> {
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    for p in v {
+        for c in p {
+            w.write_all(&c.to_le_bytes())?;
+        }
+    }
+    w.flush()
 }
