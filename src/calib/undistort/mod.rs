@@ -685,9 +685,15 @@ mod tests {
 
     #[test]
     fn rig_file_chroma_is_parsed_and_a_bad_value_names_field_and_file() {
-        let base = include_str!("../../../firmware-config/synthetic.toml");
+        let shipped = include_str!("../../../firmware-config/synthetic.toml");
         let path = std::path::Path::new("/etc/gaitrig/rig.toml");
-        let cfg = crate::config::parse(base, path).expect("rig file");
+        let cfg = crate::config::parse(shipped, path).expect("rig file");
+        assert_eq!(cfg.undistort.chroma, OutputChroma::S420, "as shipped");
+        // The shipped file without its [undistort] section (up to the next table).
+        let start = shipped.find("\n[undistort]\n").expect("the shipped file states [undistort]");
+        let end = shipped[start + 1..].find("\n[").map_or(shipped.len(), |i| start + 1 + i);
+        let base = &format!("{}{}", &shipped[..start], &shipped[end..]);
+        let cfg = crate::config::parse(base, path).expect("rig file without [undistort]");
         assert_eq!(cfg.undistort.chroma, OutputChroma::S420, "default");
         for (v, want) in [("420", OutputChroma::S420), ("422", OutputChroma::S422), ("source", OutputChroma::Source)] {
             let cfg = crate::config::parse(&format!("{base}\n[undistort]\nchroma = \"{v}\"\n"), path).expect(v);
