@@ -141,6 +141,9 @@ pub enum RepairError {
         /// Needed.
         min: usize,
     },
+    /// [`merge_feet`] was given no RFG mesh for either foot.
+    #[error("no feet mesh for either foot: nothing to merge")]
+    NoFeetMesh,
     /// Nothing is left of a mesh on its side of the cut.
     #[error("the {which} mesh has no vertices {side} the foot cut")]
     EmptyCut {
@@ -514,7 +517,8 @@ pub fn merge(
 
 /// [`merge`] with an RFG per foot (left, right; an extent cut uses the left
 /// one for both): `None` keeps the ALP's own foot (the ALP is that foot's
-/// best camera). Each distinct RFG mesh is registered on its own.
+/// best camera); both `None` is [`RepairError::NoFeetMesh`]. Each distinct
+/// RFG mesh is registered on its own.
 pub fn merge_feet(
     legs: &Mesh,
     feet: [Option<&Mesh>; 2],
@@ -545,7 +549,7 @@ pub fn merge_feet(
         }
     }
     let Some(&first) = rfgs.first() else {
-        return Err(RepairError::EmptyCut { which: "feet", side: "below" });
+        return Err(RepairError::NoFeetMesh);
     };
     let filter_of = |r: Region| match keypoints {
         Some(kp) => RegionFilter::from_keypoints(r, kp),
@@ -922,6 +926,19 @@ pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<[Point3<f64>; 1
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn no_feet_mesh_for_either_foot_is_its_own_error() {
+        let tri = Mesh::new(
+            vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)],
+            vec![[0, 1, 2]],
+        )
+        .unwrap();
+        assert!(matches!(
+            merge_feet(&tri, [None, None], None, None, &RepairOptions::default()),
+            Err(RepairError::NoFeetMesh)
+        ));
+    }
 
     #[test]
     fn keypoints_parse_and_errors() {

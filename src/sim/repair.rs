@@ -30,17 +30,18 @@
 //!    repaired for the ADI to compare like with like);
 //!    [`RepairCells::Assigned`] only the assigned camera of each keyframe.
 //!    `repair.csv` lists, per keyframe, the ALP and RFG cameras with their
-//!    subischial and foot scores before and after.
+//!    subischial and foot scores before and after, and the ICP fitness and
+//!    inlier RMSE of the foot registration (empty where nothing was merged).
 //!
 //! `gaitstage select --scores scores.csv --reverse-scores repaired.csv` then
 //! runs its reverse pass on the repaired scores.
 //!
 //! Measured (seed 1, a full release simulation, `gaitstage repair --sim-dir
-//! DIR --cells assigned`, 30 merges in 170 s on the shared machine): in 14
+//! DIR --cells assigned`, 30 cells in 70 s on the quiet machine): in 14
 //! keyframes the ALP feet were worse than the (both-feet) RFG's and the
-//! merge improved all 14; subischial change mean -2.6 %, range -11.9 % to
-//! +0.3 %; every foot score but one improved (keyframe 30, whose ALP is the
-//! best camera for both feet together: 4.58 -> 4.65 mm). Before the per-foot
+//! merge improved all 14; subischial change mean -2.6 %, range -11.8 % to
+//! +0.4 %; every foot score but one improved (keyframe 30, whose ALP is the
+//! best camera for both feet together: 4.58 -> 4.67 mm). Before the per-foot
 //! RFG and the kept-surface join: 11 of 14, range -10.6 % to +5.2 %.
 
 use super::actor::{Actor, ActorMesh, ActorParams};
@@ -180,10 +181,11 @@ pub struct KeyframeRepair {
     pub repaired_subischial: f64,
     /// Repaired foot score, mm, on the scale of foot_scores.csv.
     pub repaired_foot: f64,
-    /// ICP fitness and inlier RMSE (m) of the foot alignment.
-    pub icp_fitness: f64,
-    /// ICP inlier RMSE, m.
-    pub icp_rmse: f64,
+    /// ICP fitness of the foot alignment; `None` when nothing was merged
+    /// (this camera is the best for both feet).
+    pub icp_fitness: Option<f64>,
+    /// ICP inlier RMSE, m; `None` when nothing was merged.
+    pub icp_rmse: Option<f64>,
 }
 
 /// The outcome of the pass.
@@ -222,36 +224,13 @@ fn frames(actor: &Actor) -> Result<Vec<Frame>, SimRepairError> {
         .collect()
 }
 
-/// Foot-region scores (C2C HF mean, mm, every `stride`-th vertex) of the
-/// synthetic reconstructions of `cams` (grid indices) at every keyframe.
-pub fn foot_score_matrix(
-    actor: &Actor,
-    grid: &[Candidate],
-    cams: &[usize],
-    seed: u64,
-    stride: usize,
-) -> Result<ScoreMatrix, SimRepairError> {
-    let fr = frames(actor)?;
-    foot_scores(&fr, grid, cams, seed, stride)
-}
-
-fn foot_scores(
-    fr: &[Frame],
-    grid: &[Candidate],
-    cams: &[usize],
-    seed: u64,
-    stride: usize,
-) -> Result<ScoreMatrix, SimRepairError> {
-    Ok(foot_scores_per_foot(fr, grid, cams, seed, stride)?.0)
-}
-
 /// Per-foot scores: `[camera][frame]`, left and right.
 type PerFoot = [Vec<Vec<f64>>; 2];
 
 /// The foot scores of the reconstructions of `cams` at every frame, and per
 /// foot ([`crate::mesh::repair::per_foot_scores`]; [`NO_FEET_MM`] where a
 /// reconstruction has nothing on a foot's side of the cut).
-fn foot_scores_per_foot(
+fn foot_scores(
     fr: &[Frame],
     grid: &[Candidate],
     cams: &[usize],
@@ -322,17 +301,16 @@ pub fn repair_matrix(
     if m.frames() != fr.len() {
         return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_string() });
     }
-    let (foot, per_foot) = foot_scores_per_foot(&fr, &grid, &cams, seed, opt.stride)?;
+    let (foot, per_foot) = foot_scores(&fr, &grid, &cams, seed, opt.stride)?;
     let min = min_set(m, events);
     let max = max_set(m);
     let (fw, stop) = forward_pass(m, &min, &max, opt.aii_step);
     let set = fw[stop].cameras.clone();
     let assigned = assignment(m, &set);
-    let rfg: Vec<usize> = (0..fr.len())
-        .map(|f| (0..cams.len()).min_by(|&a, &b| foot.scores[a][f].total_cmp(&foot.scores[b][f])).unwrap_or(0))
-        .collect();
-    // The RFG of each foot: its best camera.
+    // The best camera by a `[camera][frame]` score: by both feet (the RFG
+    // reported), and per foot (the RFG each foot is taken from).
     let best = |s: &Vec<Vec<f64>>, f: usize| (0..cams.len()).min_by(|&a, &b| s[a][f].total_cmp(&s[b][f])).unwrap_or(0);
+    let rfg: Vec<usize> = (0..fr.len()).map(|f| best(&foot.scores, f)).collect();
     let rfg_foot: Vec<[usize; 2]> = (0..fr.len()).map(|f| [best(&per_foot[0], f), best(&per_foot[1], f)]).collect();
     let cells: Vec<(usize, usize)> = match opt.cells {
         RepairCells::Forward => set.iter().flat_map(|&c| (0..fr.len()).map(move |f| (c, f))).collect(),
@@ -392,8 +370,8 @@ pub fn repair_matrix(
                 rfg_foot: foot.scores[rfg[f]][f],
                 repaired_subischial: subischial,
                 repaired_foot: scale(foot.scores[c][f], after.foot, before.foot),
-                icp_fitness: icp.as_ref().map_or(1.0, |r| r.fitness),
-                icp_rmse: icp.as_ref().map_or(0.0, |r| r.inlier_rmse),
+                icp_fitness: icp.as_ref().map(|r| r.fitness),
+                icp_rmse: icp.as_ref().map(|r| r.inlier_rmse),
             });
         }
     }
@@ -437,7 +415,7 @@ pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepai
     );
     for k in &out.keyframes {
         csv.push_str(&format!(
-            "{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.3}\n",
+            "{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{}\n",
             k.frame,
             k.alp,
             k.rfg,
@@ -448,8 +426,9 @@ pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepai
             k.rfg_foot,
             k.repaired_subischial,
             k.repaired_foot,
-            k.icp_fitness,
-            k.icp_rmse * 1000.0
+            // Empty where nothing was merged.
+            k.icp_fitness.map_or(String::new(), |v| format!("{v:.4}")),
+            k.icp_rmse.map_or(String::new(), |v| format!("{:.3}", v * 1000.0))
         ));
     }
     write(&dir.join("repair.csv"), &csv)?;
