@@ -449,6 +449,9 @@ struct Shared {
     pending_pings: BTreeMap<u32, MonoNs>,
     flashes: VecDeque<FlashReport>,
     protocol_errors: u64,
+    /// Edges that came before the first ping answer (no clock map yet):
+    /// dropped, as they cannot be put on the rig clock.
+    unmapped_edges: u64,
     events_total: u64,
 }
 
@@ -549,6 +552,7 @@ impl TriggerBox {
                 pending_pings: BTreeMap::new(),
                 flashes: VecDeque::with_capacity(64),
                 protocol_errors: 0,
+                unmapped_edges: 0,
                 events_total: 0,
             }),
             std::sync::Condvar::new(),
@@ -686,6 +690,12 @@ impl TriggerBox {
         lock(&self.shared.0).protocol_errors
     }
 
+    /// Edges dropped because they came before the first ping answer, when
+    /// there is no clock map to put them on the rig clock.
+    pub fn unmapped_edges(&self) -> u64 {
+        lock(&self.shared.0).unmapped_edges
+    }
+
     /// Stops the reader thread.
     pub fn close(&mut self) {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -787,7 +797,11 @@ fn reader(
             }
             Ok(DeviceLine::Edge { input, rising, t_us }) => {
                 let Some(rig) = g.map.to_rig(t_us) else {
-                    g.protocol_errors += 1;
+                    // Not a protocol error: the box was not pinged back yet.
+                    g.unmapped_edges += 1;
+                    if g.unmapped_edges.is_power_of_two() {
+                        tracing::warn!(device = %path.display(), count = g.unmapped_edges, "trigger edge before the first ping answer, dropped (no clock map yet)");
+                    }
                     return;
                 };
                 let ev = TriggerEvent {

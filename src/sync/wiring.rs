@@ -227,6 +227,7 @@ impl FrameTap for TriggerStatus {
             "clock_residual_us": residual.map(|r| r / 1e3),
             "edges": self.0.events_total(),
             "protocol_errors": self.0.protocol_errors(),
+            "unmapped_edges": self.0.unmapped_edges(),
         })
     }
 }
