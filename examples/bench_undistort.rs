@@ -28,7 +28,7 @@
 //! what runs on the other vCPU: compare figures of a quiet machine.
 //!
 //! `cargo run --release --example bench_undistort -- [--frames N] [--no-gst] [--cpu N]`;
-//! `--only fused|fused422|unfused|decode|rawdecode N` times just that path for N frames
+//! `--only fused|fused422|unfused|decode|rawdecode|remap N` times just that path for N frames
 //! (for profilers).
 
 use std::process::Command;
@@ -253,16 +253,21 @@ fn main() -> anyhow::Result<()> {
     let rounds = 5usize;
     let per = frames.div_ceil(rounds).max(2);
     let cv_per = per.min(40);
-    // `--only fused|fused422|unfused|decode|rawdecode N`: just that, N frames (for profilers).
+    // `--only fused|fused422|unfused|decode|rawdecode|remap N`: just that, N frames (for profilers).
     if let Some(i) = args.iter().position(|a| a == "--only") {
         let what = args.get(i + 1).map(String::as_str).unwrap_or("fused");
         let n: usize = args.get(i + 2).and_then(|v| v.parse().ok()).unwrap_or(500);
+        if what == "remap" {
+            u.decode_only(&jpeg)?;
+        }
         let (c, _) = measure(n, || {
             let _ = match what {
                 "unfused" => u.process_unfused(&jpeg, out).map(|_| ()),
                 "decode" => u.decode_only(&jpeg).map(|_| ()),
                 "rawdecode" => u.decode_fused_only(&jpeg).map(|_| ()),
                 "fused422" => u422.process_fused(&jpeg, out).map(|_| ()),
+                // The planes of a decode_only() before the timed loop stay decoded.
+                "remap" => u.remap_decoded(Subsampling::S422, &mut remap_out).map(|_| ()),
                 _ => u.process_fused(&jpeg, out).map(|_| ()),
             };
         });

@@ -13,12 +13,17 @@
 //!
 //! The AVX-512 kernel (AVX-512 BW + VBMI: Ice Lake and later Xeons, Zen 4)
 //! uses no gathers: for 64 output pixels it loads 128 source bytes of each
-//! source row the group touches and picks the pixel pairs with one byte
-//! permute (`vpermi2b`) per row and 32 pixels, selecting rows per lane with
-//! masks. Groups whose footprint is too wide (more than 126 columns or 9
-//! rows, which only extreme lenses produce) take the scalar path. It runs
-//! maps of grid step 8 or more (step 8: the 4:2:0 chroma maps of ordinary
-//! lenses); finer maps take the AVX2 kernel.
+//! source row a half group (32 pixels) touches and picks the pixel pairs
+//! with one byte permute (`vpermi2b`) per row and half, selecting rows per
+//! lane with masks. Per row it first sets up every grid segment's start
+//! and step 16 segments at a time; per group it computes positions with
+//! `madd_epi16` (steps packed in 16-bit pairs, exact below 128 px a pixel)
+//! and finds the footprint from the ends of each 8-pixel run, where a
+//! position that is linear in the pixel index has its extremes. Groups
+//! whose footprint is too wide (more than 126 columns or 9 rows, which only
+//! extreme lenses produce) take the scalar path. It runs maps of grid step
+//! 16 or 8 (what [`PlaneMap::build_adaptive`] picks for ordinary lenses;
+//! step 8 is also the 4:2:0 chroma maps); other steps take the AVX2 kernel.
 //!
 //! ```
 //! use gaitrig::calib::model::{Distortion, Intrinsics};
@@ -599,7 +604,8 @@ mod avx512 {
     use std::arch::x86_64::*;
 
     /// Per-row scratch of the AVX-512 kernel: each grid segment's start
-    /// position (rounding and the one-pixel pad folded in) and per-pixel step.
+    /// position (rounding and the one-pixel pad folded in) and per-pixel step
+    /// packed as [`pack_step`] gives it.
     #[derive(Debug)]
     pub(super) struct RowScratch {
         bx: Vec<i32>,
@@ -630,23 +636,111 @@ mod avx512 {
         t
     };
 
+    /// Byte indices (into `xi[0]`, `xi[1]` as one 128-byte table) of the
+    /// ends of each half block: lanes 0, 7, 8 and 15 of blocks 0-3, where
+    /// lane `e` of block `q` sits at word `8 (e / 4) + 4 (q % 2) + e % 4` of
+    /// vector `q / 2` (the order of `packus_epi32`). `ENDS_X` puts them in
+    /// bytes 0-31, `ENDS_Y` in bytes 32-63.
+    const fn ends(at: usize) -> [u8; 64] {
+        let mut t = [0u8; 64];
+        let lanes = [0usize, 7, 8, 15];
+        let mut i = 0;
+        while i < 16 {
+            let (q, e) = (i / 4, lanes[i % 4]);
+            let word = 8 * (e / 4) + 4 * (q % 2) + e % 4;
+            let byte = 64 * (q / 2) + 2 * word;
+            t[at + 2 * i] = byte as u8;
+            t[at + 2 * i + 1] = byte as u8 + 1;
+            i += 1;
+        }
+        t
+    }
+    const ENDS_X: [u8; 64] = ends(0);
+    const ENDS_Y: [u8; 64] = ends(32);
+
+    /// Per-pixel steps the packed form holds: `|step| < 2^23`.
+    const STEP_RANGE: std::ops::Range<i32> = -(1 << 23)..(1 << 23);
+
+    /// A step `d` as the 16-bit pair `(d & 255, d >> 8)`, so that
+    /// `madd_epi16((l, 256 l), pack_step(d)) = l * d` exactly for
+    /// `d` in [`STEP_RANGE`] and `l < 128`.
     #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx2,sse4.1")]
-    fn hmin(a: __m512i, b: __m512i) -> u32 {
-        let m = _mm512_min_epu16(a, b);
-        let m = _mm256_min_epu16(_mm512_castsi512_si256(m), _mm512_extracti64x4_epi64::<1>(m));
-        let m = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
-        (_mm_cvtsi128_si32(_mm_minpos_epu16(m)) & 0xffff) as u32
+    fn pack_step(d: i32) -> i32 {
+        (d & 255) | (d >> 8).wrapping_shl(16)
     }
 
+    /// Each 128-bit lane's minimum (unsigned 16-bit) in its word 0.
     #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx2,sse4.1")]
-    fn hmax(a: __m512i, b: __m512i) -> u32 {
-        let m = _mm512_max_epu16(a, b);
-        let m = _mm256_max_epu16(_mm512_castsi512_si256(m), _mm512_extracti64x4_epi64::<1>(m));
-        let m = _mm_max_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
-        let m = _mm_xor_si128(m, _mm_set1_epi32(-1));
-        0xffff - (_mm_cvtsi128_si32(_mm_minpos_epu16(m)) & 0xffff) as u32
+    #[target_feature(enable = "avx512f,avx512bw")]
+    fn reduce_min(c: __m512i) -> __m512i {
+        let c = _mm512_min_epu16(c, _mm512_shuffle_epi32::<0x4e>(c));
+        let c = _mm512_min_epu16(c, _mm512_shuffle_epi32::<0xb1>(c));
+        _mm512_min_epu16(c, _mm512_srli_epi32::<16>(c))
+    }
+
+    /// [`pack_step`] of each lane.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn pack_steps(d: __m512i) -> __m512i {
+        _mm512_or_si512(_mm512_and_si512(d, _mm512_set1_epi32(255)), _mm512_slli_epi32::<16>(_mm512_srai_epi32::<8>(d)))
+    }
+
+    /// Start position (rounding and the one-pixel pad folded in) and packed
+    /// per-pixel step ([`pack_step`]) of every grid segment of a row, into
+    /// `sc`; whether every step lies in [`STEP_RANGE`] (a row with a larger
+    /// one, over 128 px a pixel, must take another kernel). 16 segments at
+    /// a time; the result equals the scalar tail's formula for each.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512 F and BW; `sc` holds at least
+    /// `nodes.len() - 1` entries.
+    #[target_feature(enable = "avx512f,avx512bw,avx2")]
+    unsafe fn segments(nodes: &[(i32, i32)], shift: u32, sc: &mut RowScratch) -> bool {
+        let segs = nodes.len().saturating_sub(1);
+        let base = ROUND + (32 << SHIFT);
+        let count = _mm_cvtsi32_si128(shift as i32);
+        let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        let odd = _mm512_add_epi32(even, _mm512_set1_epi32(1));
+        let vbase = _mm512_set1_epi32(base);
+        let (mut lo, mut hi) = (_mm512_set1_epi32(i32::MAX), _mm512_set1_epi32(i32::MIN));
+        let p = nodes.as_ptr() as *const i32;
+        let mut k = 0;
+        // Segments k .. k + 16 read nodes k ..= k + 16.
+        while k + 16 <= segs {
+            // SAFETY: nodes k .. k + 17 exist (k + 16 <= segs = nodes.len() - 1);
+            // the scratch holds `segs` >= k + 16 entries.
+            unsafe {
+                let (a0, a1) =
+                    (_mm512_loadu_si512(p.add(2 * k) as *const _), _mm512_loadu_si512(p.add(2 * k + 16) as *const _));
+                let (b0, b1) = (
+                    _mm512_loadu_si512(p.add(2 * k + 2) as *const _),
+                    _mm512_loadu_si512(p.add(2 * k + 18) as *const _),
+                );
+                let (x0, y0) = (_mm512_permutex2var_epi32(a0, even, a1), _mm512_permutex2var_epi32(a0, odd, a1));
+                let (x1, y1) = (_mm512_permutex2var_epi32(b0, even, b1), _mm512_permutex2var_epi32(b0, odd, b1));
+                let dx = _mm512_sra_epi32(_mm512_sub_epi32(x1, x0), count);
+                let dy = _mm512_sra_epi32(_mm512_sub_epi32(y1, y0), count);
+                lo = _mm512_min_epi32(lo, _mm512_min_epi32(dx, dy));
+                hi = _mm512_max_epi32(hi, _mm512_max_epi32(dx, dy));
+                _mm512_storeu_si512(sc.bx.as_mut_ptr().add(k) as *mut _, _mm512_add_epi32(x0, vbase));
+                _mm512_storeu_si512(sc.by.as_mut_ptr().add(k) as *mut _, _mm512_add_epi32(y0, vbase));
+                _mm512_storeu_si512(sc.dx.as_mut_ptr().add(k) as *mut _, pack_steps(dx));
+                _mm512_storeu_si512(sc.dy.as_mut_ptr().add(k) as *mut _, pack_steps(dy));
+            }
+            k += 16;
+        }
+        let mut fit = _mm512_reduce_min_epi32(lo) >= STEP_RANGE.start && _mm512_reduce_max_epi32(hi) < STEP_RANGE.end;
+        for k in k..segs {
+            let (x0, y0) = nodes[k];
+            let (x1, y1) = nodes[k + 1];
+            let (dx, dy) = ((x1 - x0) >> shift, (y1 - y0) >> shift);
+            fit &= STEP_RANGE.contains(&dx) && STEP_RANGE.contains(&dy);
+            sc.bx[k] = x0 + base;
+            sc.by[k] = y0 + base;
+            sc.dx[k] = pack_step(dx);
+            sc.dy[k] = pack_step(dy);
+        }
+        fit
     }
 
     /// One output row of `N` planes that share one map and one geometry
@@ -673,37 +767,87 @@ mod avx512 {
         let w = dsts[0].len();
         let same = srcs.iter().all(|p| (p.width, p.height, p.stride) == (src.width, src.height, src.stride))
             && dsts.iter().all(|d| d.len() == w);
-        if shift < 3 || nodes.len() < 2 || !same {
+        if !(3..=4).contains(&shift) || nodes.len() < 2 || !same {
             for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
                 // SAFETY: AVX2 is present (caller's contract).
                 unsafe { super::avx2::row_avx2(step, nodes, p, d) };
             }
             return;
         }
-        let segs = (nodes.len() - 1).min(sc.bx.len());
-        for k in 0..segs {
-            let (x0, y0) = nodes[k];
-            let (x1, y1) = nodes[k + 1];
-            sc.bx[k] = x0 + ROUND + (32 << SHIFT);
-            sc.by[k] = y0 + ROUND + (32 << SHIFT);
-            sc.dx[k] = (x1 - x0) >> shift;
-            sc.dy[k] = (y1 - y0) >> shift;
+        let segs = nodes.len() - 1;
+        if sc.bx.len() < segs {
+            *sc = RowScratch::new(segs);
+        }
+        // SAFETY: the scratch holds `segs` entries (just ensured); AVX-512 F
+        // and BW are present (caller's contract).
+        let steps_fit = unsafe { segments(nodes, shift, sc) };
+        if !steps_fit {
+            for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
+                // SAFETY: AVX2 is present (caller's contract).
+                unsafe { super::avx2::row_avx2(step, nodes, p, d) };
+            }
+            return;
         }
         let xlim = _mm512_set1_epi16(((src.width as i32 + 1) * 32) as i16);
         let ylim = _mm512_set1_epi16(((src.height as i32 + 1) * 32) as i16);
-        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        let iota8 = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
+        // Lane l of a block: (l, 256 l) (step 16) or, with l = lane mod 8,
+        // the same (step 8), so that madd_epi16 with a packed step gives
+        // l * step exactly.
+        let iota = _mm512_setr_epi32(
+            0,
+            1 | (256 << 16),
+            2 | (512 << 16),
+            3 | (768 << 16),
+            4 | (1024 << 16),
+            5 | (1280 << 16),
+            6 | (1536 << 16),
+            7 | (1792 << 16),
+            8 | (2048 << 16),
+            9 | (2304 << 16),
+            10 | (2560 << 16),
+            11 | (2816 << 16),
+            12 | (3072 << 16),
+            13 | (3328 << 16),
+            14 | (3584 << 16),
+            15 | (3840 << 16),
+        );
+        let iota8 = _mm512_setr_epi32(
+            0,
+            1 | (256 << 16),
+            2 | (512 << 16),
+            3 | (768 << 16),
+            4 | (1024 << 16),
+            5 | (1280 << 16),
+            6 | (1536 << 16),
+            7 | (1792 << 16),
+            0,
+            1 | (256 << 16),
+            2 | (512 << 16),
+            3 | (768 << 16),
+            4 | (1024 << 16),
+            5 | (1280 << 16),
+            6 | (1536 << 16),
+            7 | (1792 << 16),
+        );
         let m31 = _mm512_set1_epi16(31);
         let c32 = _mm512_set1_epi16(32);
         let c255 = _mm512_set1_epi16(255);
         let c257 = _mm512_set1_epi16(0x0101);
         let c256 = _mm512_set1_epi16(0x0100);
         let c16 = _mm512_set1_epi16(16);
-        // SAFETY: FIX is 64 bytes.
-        let fix = unsafe { _mm512_loadu_si512(FIX.as_ptr() as *const _) };
+        let ones = _mm512_set1_epi32(-1);
+        // SAFETY: FIX, ENDS_X and ENDS_Y are 64 bytes.
+        let (fix, ends_x, ends_y) = unsafe {
+            (
+                _mm512_loadu_si512(FIX.as_ptr() as *const _),
+                _mm512_loadu_si512(ENDS_X.as_ptr() as *const _),
+                _mm512_loadu_si512(ENDS_Y.as_ptr() as *const _),
+            )
+        };
         let bases = srcs.map(|p| p.buf.as_ptr());
         let stride = src.stride;
         let mut x = 0usize;
+        let mut red = [0u16; 64];
         // Groups of 64 whose four 16-pixel blocks each lie in one grid segment
         // (step 16 or more) or two (step 8).
         while x + 64 <= w && ((x + 63) >> shift) < segs {
@@ -711,35 +855,32 @@ mod avx512 {
             let mut vy = [_mm512_setzero_si512(); 4];
             for q in 0..4 {
                 let xq = x + 16 * q;
-                let k = xq >> shift;
-                if shift >= 4 {
-                    let l0 = (xq - (k << shift)) as i32;
-                    let (dxk, dyk) = (sc.dx[k], sc.dy[k]);
-                    let bxk = sc.bx[k] + l0 * dxk;
-                    let byk = sc.by[k] + l0 * dyk;
+                if shift == 4 {
+                    // Step 16: the block is segment xq / 16.
+                    let k = xq >> 4;
                     vx[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
-                        _mm512_set1_epi32(bxk),
-                        _mm512_mullo_epi32(iota, _mm512_set1_epi32(dxk)),
+                        _mm512_set1_epi32(sc.bx[k]),
+                        _mm512_madd_epi16(iota, _mm512_set1_epi32(sc.dx[k])),
                     ));
                     vy[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
-                        _mm512_set1_epi32(byk),
-                        _mm512_mullo_epi32(iota, _mm512_set1_epi32(dyk)),
+                        _mm512_set1_epi32(sc.by[k]),
+                        _mm512_madd_epi16(iota, _mm512_set1_epi32(sc.dy[k])),
                     ));
                 } else {
-                    // Step 8 (4:2:0 chroma maps of ordinary lenses): xq is a
-                    // multiple of 16, so lanes 0-7 lie in segment k and lanes
-                    // 8-15 in segment k + 1, each from its segment's start
-                    // (k + 1 < segs by the group condition).
+                    // Step 8: xq is a multiple of 16, so lanes 0-7 lie in
+                    // segment k and lanes 8-15 in segment k + 1, each from its
+                    // segment's start (k + 1 < segs by the group condition).
+                    let k = xq >> shift;
                     let pick = |v: &[i32]| {
                         _mm512_mask_blend_epi32(0xff00, _mm512_set1_epi32(v[k]), _mm512_set1_epi32(v[k + 1]))
                     };
                     vx[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
                         pick(&sc.bx),
-                        _mm512_mullo_epi32(iota8, pick(&sc.dx)),
+                        _mm512_madd_epi16(iota8, pick(&sc.dx)),
                     ));
                     vy[q] = _mm512_srai_epi32::<{ SHIFT }>(_mm512_add_epi32(
                         pick(&sc.by),
-                        _mm512_mullo_epi32(iota8, pick(&sc.dy)),
+                        _mm512_madd_epi16(iota8, pick(&sc.dy)),
                     ));
                 }
             }
@@ -755,11 +896,35 @@ mod avx512 {
             ];
             let xi = [_mm512_srli_epi16::<5>(px[0]), _mm512_srli_epi16::<5>(px[1])];
             let yi = [_mm512_srli_epi16::<5>(py[0]), _mm512_srli_epi16::<5>(py[1])];
-            let xmin = hmin(xi[0], xi[1]);
-            let xmax = hmax(xi[0], xi[1]);
-            let ymin = hmin(yi[0], yi[1]);
-            let ymax = hmax(yi[0], yi[1]);
-            if xmax - xmin > 126 || ymax - ymin > 8 {
+            // Extremes: within a half block (8 lanes of one segment) a
+            // position is a monotone function of the lane, so its extremes
+            // are at the half block's ends. Gather those ends (the 16 of x
+            // into 128-bit lanes 0-1, the 8 of y of each half group, blocks
+            // 0-1 and 2-3, into lanes 2 and 3), fold the x lanes into the
+            // minimum and the complemented maximum, and reduce each lane: x
+            // over the group, y over each half (each half reads its own rows).
+            let ends = _mm512_mask_blend_epi64(
+                0xf0,
+                _mm512_permutex2var_epi8(xi[0], ends_x, xi[1]),
+                _mm512_permutex2var_epi8(yi[0], ends_y, yi[1]),
+            );
+            let swapped = _mm512_shuffle_i64x2::<0xb1>(ends, ends);
+            let folded = _mm512_mask_blend_epi64(
+                0x0c,
+                _mm512_min_epu16(ends, swapped),
+                _mm512_xor_si512(_mm512_max_epu16(ends, swapped), ones),
+            );
+            let lows = reduce_min(_mm512_mask_blend_epi64(0xf0, folded, ends));
+            let highs = reduce_min(_mm512_xor_si512(ends, ones));
+            // SAFETY: `red` is 128 bytes.
+            unsafe {
+                _mm512_storeu_si512(red.as_mut_ptr() as *mut _, lows);
+                _mm512_storeu_si512(red.as_mut_ptr().add(32) as *mut _, highs);
+            }
+            let (xmin, xmax) = (red[0] as u32, (red[8] ^ 0xffff) as u32);
+            let ylo = [red[16] as u32, red[24] as u32];
+            let yhi = [(red[48] ^ 0xffff) as u32, (red[56] ^ 0xffff) as u32];
+            if xmax - xmin > 126 || yhi[0] - ylo[0] > 8 || yhi[1] - ylo[1] > 8 {
                 for (p, d) in srcs.iter().zip(dsts.iter_mut()) {
                     row_scalar(1 << shift, nodes, p, &mut d[..x + 64], x);
                 }
@@ -784,42 +949,49 @@ mod avx512 {
             ];
             let mut top = [[_mm512_setzero_si512(); 2]; N];
             let mut bot = [[_mm512_setzero_si512(); 2]; N];
-            let mut prev: [__mmask32; 2] = [0; 2];
-            macro_rules! source_row {
-                ($r:expr) => {{
-                    let r: u32 = $r;
-                    let vr = _mm512_set1_epi16(r as i16);
-                    let m = [_mm512_cmpeq_epi16_mask(yi[0], vr), _mm512_cmpeq_epi16_mask(yi[1], vr)];
-                    for n in 0..N {
-                        // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
-                        // lie inside the buffer (see the function docs).
-                        let (t0, t1) = unsafe {
-                            let p = bases[n].add(r as usize * stride + xmin as usize);
-                            (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
-                        };
-                        for h in 0..2 {
-                            let hr = _mm512_permutex2var_epi8(t0, idx[h], t1);
-                            top[n][h] = _mm512_mask_mov_epi16(top[n][h], m[h], hr);
-                            bot[n][h] = _mm512_mask_mov_epi16(bot[n][h], prev[h], hr);
-                        }
-                    }
-                    prev = m;
+            // The pixel pairs of half `h` from padded source row `r` of plane `n`.
+            macro_rules! pairs {
+                ($n:expr, $r:expr, $h:expr) => {{
+                    // SAFETY: padded row r <= height + 2 and columns xmin .. xmin + 127
+                    // lie inside the buffer (see the function docs).
+                    let (t0, t1) = unsafe {
+                        let p = bases[$n].add(($r) as usize * stride + xmin as usize);
+                        (_mm512_loadu_si512(p as *const _), _mm512_loadu_si512(p.add(64) as *const _))
+                    };
+                    _mm512_permutex2var_epi8(t0, idx[$h], t1)
                 }};
             }
-            if ymax <= ymin + 1 && ymin <= src.height as u32 {
-                // The common case, with a fixed trip count (no mispredicted
-                // loop exit): rows ymin .. ymin + 2 cover ymin ..= ymax + 1; an
-                // extra row (ymax == ymin) has no lane and lies inside the
-                // buffer (ymin + 2 <= height + 2).
-                source_row!(ymin);
-                source_row!(ymin + 1);
-                source_row!(ymin + 2);
-            } else {
-                for r in ymin..=ymax + 1 {
-                    source_row!(r);
+            for h in 0..2 {
+                let (y0, y1) = (ylo[h], yhi[h]);
+                if y1 == y0 {
+                    // Every pixel of the half between rows y0 and y0 + 1
+                    // (y0 + 1 <= height + 2 as yi <= height + 1).
+                    for n in 0..N {
+                        top[n][h] = pairs!(n, y0, h);
+                        bot[n][h] = pairs!(n, y0 + 1, h);
+                    }
+                } else if y1 == y0 + 1 {
+                    // Pixels between rows y0 and y0 + 1, or y0 + 1 and y0 + 2
+                    // (= y1 + 1 <= height + 2).
+                    let lower = _mm512_cmpeq_epi16_mask(yi[h], _mm512_set1_epi16(y1 as i16));
+                    for n in 0..N {
+                        let (r0, r1, r2) = (pairs!(n, y0, h), pairs!(n, y0 + 1, h), pairs!(n, y0 + 2, h));
+                        top[n][h] = _mm512_mask_mov_epi16(r0, lower, r1);
+                        bot[n][h] = _mm512_mask_mov_epi16(r1, lower, r2);
+                    }
+                } else {
+                    let mut prev: __mmask32 = 0;
+                    for r in y0..=y1 + 1 {
+                        let m = _mm512_cmpeq_epi16_mask(yi[h], _mm512_set1_epi16(r as i16));
+                        for n in 0..N {
+                            let hr = pairs!(n, r, h);
+                            top[n][h] = _mm512_mask_mov_epi16(top[n][h], m, hr);
+                            bot[n][h] = _mm512_mask_mov_epi16(bot[n][h], prev, hr);
+                        }
+                        prev = m;
+                    }
                 }
             }
-            let _ = prev;
             for n in 0..N {
                 let mut v = [_mm512_setzero_si512(); 2];
                 for h in 0..2 {
@@ -902,6 +1074,44 @@ mod tests {
             let (mut p, mut q) = (vec![0u8; w * h], vec![0u8; w * h]);
             remap_plane_pair(&map, [&src, &src], [&mut p, &mut q], w).unwrap();
             assert_eq!((&a, &a), (&p, &q), "{w}x{h} k1 {k1} pair");
+        }
+    }
+
+    /// Full-width 1080p rows (the 16-segment vector setup, groups spanning
+    /// many source rows at the corners) and extreme lenses (steps over
+    /// 128 px a pixel where positions reach the coordinate limit, which
+    /// the AVX-512 kernel hands to the AVX2 one): every kernel agrees.
+    #[test]
+    fn full_width_and_extreme_rows_agree_across_kernels() {
+        let (w, h) = (1920usize, 1080usize);
+        let mut src = SrcPlane::new(w, h, 40);
+        let px: Vec<u8> = (0..w * h).map(|i| ((i as u64 * 2654435761) >> 11) as u8).collect();
+        src.fill_from(&px, w);
+        for (k1, step, hfov) in [
+            (-0.12, 16, 78.0),
+            (-0.35, 16, 100.0),
+            (0.2, 8, 78.0),
+            (8.0, 16, 120.0),
+            (8.0, 8, 120.0),
+            (400.0, 16, 150.0),
+        ] {
+            let k = Intrinsics::from_hfov(w as u32, h as u32, hfov);
+            let d = Distortion { k1, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 };
+            let mut nk = k.matrix();
+            nk[(0, 0)] *= 0.7;
+            nk[(1, 1)] *= 0.7;
+            let map = PlaneMap::build(&k, &d, &nk, PlaneGeometry::LUMA, w, h, step);
+            let mut outs = Vec::new();
+            for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Avx512] {
+                let mut out = vec![0u8; w * h];
+                let mut scratch = RemapScratch::new(&map);
+                for rows in [0..6, 200..204, 538..542, 1074..1080] {
+                    remap_rows_with(kernel, &map, &src, &mut out, w, rows, &mut scratch).unwrap();
+                }
+                outs.push(out);
+            }
+            assert!(outs[0] == outs[1], "k1 {k1} step {step}: AVX2 differs from scalar");
+            assert!(outs[0] == outs[2], "k1 {k1} step {step}: AVX-512 differs from scalar");
         }
     }
 
