@@ -41,21 +41,21 @@ pub struct UndistortSettings {
     pub alpha: f64,
     /// Worker threads.
     pub workers: usize,
-    /// Frame slots per worker.
+    /// Pending frames per camera ([`PoolConfig::queue_depth`]).
     pub queue_depth: usize,
     /// The shared-memory filesystem checked for room before each run.
     pub shm_path: PathBuf,
 }
 
 impl UndistortSettings {
-    /// Defaults: alpha 0 (no black borders), 2 workers, 3 slots each.
+    /// Defaults: alpha 0 (no black borders), 2 workers, each camera's latest frame only (`queue_depth` 1).
     pub fn new(calibration: PathBuf, prefix: &str) -> UndistortSettings {
         UndistortSettings {
             calibration,
             prefix: prefix.to_string(),
             alpha: 0.0,
             workers: 2,
-            queue_depth: 3,
+            queue_depth: 1,
             shm_path: PathBuf::from("/dev/shm"),
         }
     }

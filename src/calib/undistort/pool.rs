@@ -1,23 +1,59 @@
 //! The undistortion worker pool behind a [`FrameTap`].
 //!
 //! Cameras are assigned to workers round-robin (camera `i` to worker
-//! `i % workers`), so each camera's images come out in capture order and each
-//! output service has exactly one publisher. Each worker has `queue_depth`
-//! preallocated frame slots of `max_jpeg_bytes`. The tap (on the capture
-//! thread) takes a free slot, copies the JPEG in and queues it; it never
-//! blocks or allocates. When a worker has no free slot, the tap **drops the
-//! oldest queued frame** of that worker (stale images are useless to live
-//! consumers) and reuses its slot; drops are counted per camera
-//! ([`CameraStats::dropped_queue`]); the next image's `dropped_before` says
-//! how many frames of its camera (by sequence) since the previous image have
-//! no image, whatever the cause. Oversized and undecodable frames are counted
-//! too ([`CameraStats::dropped_oversize`], [`CameraStats::decode_errors`]: a
-//! corrupt JPEG is decoded once and counted there, not retried).
+//! `i % workers`), so each output service has exactly one publisher. Every
+//! camera has its own **mailbox**: room for `queue_depth` pending frames
+//! (default 1: only the latest frame) in `queue_depth + 2` preallocated
+//! slots of `max_jpeg_bytes` (the slot the tap writes into, the slot the
+//! worker decodes from, and the pending ones: triple buffering at depth 1).
+//! A worker serves its cameras round-robin among those with a pending frame
+//! ([`RoundRobin`]), taking that camera's oldest pending frame. So when the
+//! workers are short of CPU every camera of a worker gets the same share of
+//! it (within one image), and at depth 1 the frame a worker decodes is the
+//! newest its camera had when the worker picked it. (With a single queue per
+//! worker that drops its oldest frame, the cameras' fixed capture phases kept
+//! favouring the same cameras: in a 60 s run one camera got 99% of its frames
+//! undistorted, another 17%.)
+//!
+//! The scheduling is plain values: [`Mailbox`] (which slot the tap writes,
+//! which the worker holds, which are pending; what a new frame replaces) and
+//! [`RoundRobin`] (which camera next). The pool keeps each camera's
+//! [`Mailbox`] packed in one atomic word and changes it only by
+//! compare-and-swap of those transitions.
+//!
+//! # Invariants
+//!
+//! - **The tap never blocks and never allocates.** On the capture thread it
+//!   copies the JPEG into its camera's writer slot, posts it with one
+//!   compare-and-swap (retried only if the worker changed the mailbox in
+//!   between), and unparks the camera's worker. No lock is ever waited for.
+//! - **The tap and the worker never touch the same slot.** The writer slot,
+//!   the worker's slot and the pending slots are always distinct, and only
+//!   the tap moves the writer slot. Each slot has a mutex only to make that
+//!   handoff safe Rust: the tap only try-locks it, which cannot fail by this
+//!   protocol; should it ever fail, or two threads tap the same camera at
+//!   once (one capture thread per camera never does), the new frame is
+//!   dropped and counted rather than waited for.
+//! - **Newest wins.** When `queue_depth` frames of a camera are pending, a
+//!   new frame replaces the oldest of them, which is counted as dropped
+//!   ([`CameraStats::dropped_queue`]).
+//! - **Every frame is counted once.** Each frame the tap sees is published
+//!   ([`CameraStats::processed`]) or counted in exactly one of
+//!   [`CameraStats::dropped_queue`], [`CameraStats::dropped_oversize`]
+//!   (larger than the slots), [`CameraStats::decode_errors`] (a corrupt
+//!   JPEG is decoded once and counted there, not retried) or
+//!   [`CameraStats::sink_errors`]. Frames still pending when the pool stops
+//!   (after capture has stopped) are counted in `dropped_queue`.
+//! - **Capture order.** Each camera has one worker, which takes its pending
+//!   frames oldest first, so each camera's images come out in capture order;
+//!   an image's `dropped_before` says how many frames of its camera (by
+//!   sequence) since the previous image have no image, whatever the cause.
+//!
 //! Each frame is decoded and remapped band by band ([`super::fused`]); a
 //! frame that path fails on for another reason goes the unfused way and is
 //! counted ([`CameraStats::fused_fallbacks`]). Each camera's images have the
-//! chroma subsampling of its [`PoolCamera::chroma`]. The
-//! raw MJPEG stream and the recorder are unaffected by any of this.
+//! chroma subsampling of its [`PoolCamera::chroma`]. The raw MJPEG stream and
+//! the recorder are unaffected by any of this.
 //!
 //! Workers are threads named `undist-<n>`, at nice [`WORKER_NICE`] (so that
 //! when the machine is short of CPU, capture, publishing and the subscribers
@@ -26,7 +62,7 @@
 //! sinks need not be `Send`).
 //!
 //! ```
-//! use gaitrig::calib::undistort::pool::{VecSink, UndistortPool, PoolCamera, PoolConfig};
+//! use gaitrig::calib::undistort::pool::{Mailbox, RoundRobin, VecSink, UndistortPool, PoolCamera, PoolConfig};
 //! use gaitrig::calib::model::{Distortion, Intrinsics};
 //! use gaitrig::clock::SystemClock;
 //! use std::sync::Arc;
@@ -36,15 +72,28 @@
 //! let pool = UndistortPool::start(cams, PoolConfig::default(), sink, Arc::new(SystemClock)).unwrap();
 //! assert_eq!(pool.stats().cameras[0].processed, 0);
 //! pool.stop();
+//!
+//! // The scheduling core: a newer frame replaces the pending one...
+//! let (m, replaced) = Mailbox::new(1).post();
+//! assert_eq!(replaced, None);
+//! let first = m.pending_slots().next();
+//! let (m, replaced) = m.post();
+//! assert_eq!(replaced, first, "the older frame is dropped, its slot written next");
+//! // ...and a worker takes it, then serves the next camera with a frame.
+//! let (m, _slot) = m.take().unwrap();
+//! assert_eq!(m.pending(), 0);
+//! let mut rr = RoundRobin::new(3);
+//! assert_eq!(rr.pick(|_| true), Some(0));
+//! assert_eq!(rr.pick(|c| c != 1), Some(2));
+//! assert_eq!(rr.pick(|_| true), Some(0));
 //! ```
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex, OnceLock, PoisonError, TryLockError};
+use std::thread::{JoinHandle, Thread};
 use std::time::Duration;
 
-use crossbeam_channel::{Receiver, Sender, bounded};
 use nalgebra::Matrix3;
 
 use super::image::ImageHeader;
@@ -75,12 +124,19 @@ pub enum PoolError {
     },
 }
 
+/// Largest [`PoolConfig::queue_depth`].
+pub const MAX_QUEUE_DEPTH: usize = 8;
+
 /// Pool settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoolConfig {
-    /// Worker threads.
+    /// Worker threads (at most one per camera).
     pub workers: usize,
-    /// Frame slots per worker (the bounded queue).
+    /// Pending frames per camera, 1 to [`MAX_QUEUE_DEPTH`] (others are
+    /// clamped into that range, with a warning). 1, the default, keeps only
+    /// each camera's latest frame; more absorb short stalls of a worker at
+    /// the price of staler images when it is behind. Each camera has
+    /// `queue_depth + 2` slots of `max_jpeg_bytes`.
     pub queue_depth: usize,
     /// Largest JPEG accepted, bytes.
     pub max_jpeg_bytes: usize,
@@ -88,7 +144,7 @@ pub struct PoolConfig {
 
 impl Default for PoolConfig {
     fn default() -> Self {
-        PoolConfig { workers: 2, queue_depth: 3, max_jpeg_bytes: 1 << 20 }
+        PoolConfig { workers: 2, queue_depth: 1, max_jpeg_bytes: 1 << 20 }
     }
 }
 
@@ -161,7 +217,10 @@ pub struct CameraStats {
     pub received: u64,
     /// Images published.
     pub processed: u64,
-    /// Frames dropped because the worker was behind (oldest first).
+    /// Frames dropped because the worker was behind: replaced in the
+    /// camera's mailbox by a newer frame before the worker took them, still
+    /// pending when the pool stopped, or (never expected, see the module
+    /// docs) not posted because the tap found the mailbox busy.
     pub dropped_queue: u64,
     /// Frames larger than the slots.
     pub dropped_oversize: u64,
@@ -197,6 +256,215 @@ impl PoolStats {
     }
 }
 
+/// One camera's mailbox: which of its `depth + 2` slots the tap writes into
+/// (the writer slot), which one its worker holds (the reader slot, if any),
+/// and which hold pending frames, oldest first. A plain value whose
+/// transitions are all the scheduling there is: the pool keeps it packed in
+/// one atomic word and replaces it by compare-and-swap. The writer slot, the
+/// reader slot and the pending slots are always distinct (see
+/// [`Mailbox::is_consistent`]).
+///
+/// ```
+/// use gaitrig::calib::undistort::pool::Mailbox;
+/// let m = Mailbox::new(2);
+/// let (m, _) = m.post(); // frame 0
+/// let (m, _) = m.post(); // frame 1
+/// let oldest = m.pending_slots().next();
+/// let (m, replaced) = m.post(); // frame 2 replaces frame 0
+/// assert_eq!(replaced, oldest);
+/// assert_eq!(Some(m.writer()), oldest, "frame 0's slot is written next");
+/// let (m, slot) = m.take().unwrap(); // the worker takes frame 1
+/// assert_eq!((m.reader(), m.pending()), (Some(slot), 1));
+/// assert!(m.take().is_none(), "one frame in hand at a time");
+/// let (m, _) = m.release().take().unwrap(); // frame 2
+/// assert!(m.release().is_idle());
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Mailbox {
+    depth: u8,
+    writer: u8,
+    reader: Option<u8>,
+    len: u8,
+    pending: [u8; MAX_QUEUE_DEPTH],
+}
+
+/// The packed `reader` of a mailbox whose worker holds no slot.
+const NO_SLOT: u8 = 0xF;
+
+impl Mailbox {
+    /// An empty mailbox for `depth` pending frames (clamped to
+    /// 1..=[`MAX_QUEUE_DEPTH`]); the tap writes slot 0 first.
+    pub fn new(depth: usize) -> Mailbox {
+        let depth = depth.clamp(1, MAX_QUEUE_DEPTH) as u8;
+        Mailbox { depth, writer: 0, reader: None, len: 0, pending: [0; MAX_QUEUE_DEPTH] }
+    }
+
+    /// Pending frames it holds at most.
+    pub fn depth(&self) -> usize {
+        self.depth as usize
+    }
+
+    /// Slots it needs: `depth + 2`.
+    pub fn slots(&self) -> usize {
+        self.depth as usize + 2
+    }
+
+    /// The slot the tap writes the next frame into.
+    pub fn writer(&self) -> usize {
+        self.writer as usize
+    }
+
+    /// The slot the worker holds, if it holds one.
+    pub fn reader(&self) -> Option<usize> {
+        self.reader.map(usize::from)
+    }
+
+    /// Pending frames.
+    pub fn pending(&self) -> usize {
+        self.len as usize
+    }
+
+    /// The slots of the pending frames, oldest first.
+    pub fn pending_slots(&self) -> impl Iterator<Item = usize> + '_ {
+        self.pending[..self.pending()].iter().map(|&s| s as usize)
+    }
+
+    /// No frame pending and none in the worker's hands.
+    pub fn is_idle(&self) -> bool {
+        self.len == 0 && self.reader.is_none()
+    }
+
+    /// The writer slot, the reader slot and the pending slots are distinct
+    /// slots of this mailbox, and at most `depth` frames are pending.
+    pub fn is_consistent(&self) -> bool {
+        let n = self.slots();
+        let mut seen = 0u32;
+        let all = std::iter::once(self.writer()).chain(self.reader()).chain(self.pending_slots());
+        for s in all {
+            if s >= n || seen & (1 << s) != 0 {
+                return false;
+            }
+            seen |= 1 << s;
+        }
+        self.len <= self.depth
+    }
+
+    fn in_use(&self, slot: u8) -> bool {
+        slot == self.writer || self.reader == Some(slot) || self.pending[..self.pending()].contains(&slot)
+    }
+
+    fn pop_oldest(&mut self) -> u8 {
+        let (oldest, n) = (self.pending[0], self.pending());
+        self.pending.copy_within(1..n, 0);
+        self.len -= 1;
+        self.pending[self.pending()] = 0;
+        oldest
+    }
+
+    /// The tap has filled the writer slot: its frame becomes the newest
+    /// pending one. With fewer than `depth` frames pending a free slot
+    /// becomes the writer slot; otherwise the oldest pending frame is
+    /// replaced: its slot is returned (the caller counts its frame as
+    /// dropped) and is the next writer slot.
+    #[must_use]
+    pub fn post(self) -> (Mailbox, Option<usize>) {
+        let mut m = self;
+        // Below `depth` pending frames a free slot exists: the writer, the
+        // reader and at most `depth - 1` pending frames fill `depth + 1` of
+        // the `depth + 2` slots.
+        let free = if m.len < m.depth { (0..m.slots() as u8).find(|&s| !m.in_use(s)) } else { None };
+        let replaced = match free {
+            Some(f) => {
+                m.pending[m.pending()] = m.writer;
+                m.len += 1;
+                m.writer = f;
+                None
+            }
+            None if m.len == 0 => return (m, None), // not reachable, see above
+            None => {
+                let oldest = m.pop_oldest();
+                m.pending[m.pending()] = m.writer;
+                m.len += 1;
+                m.writer = oldest;
+                Some(oldest as usize)
+            }
+        };
+        (m, replaced)
+    }
+
+    /// The worker takes the oldest pending frame: returns the new state and
+    /// the frame's slot, or `None` when nothing is pending or the worker
+    /// still holds a slot.
+    #[must_use]
+    pub fn take(self) -> Option<(Mailbox, usize)> {
+        if self.reader.is_some() || self.len == 0 {
+            return None;
+        }
+        let mut m = self;
+        let s = m.pop_oldest();
+        m.reader = Some(s);
+        Some((m, s as usize))
+    }
+
+    /// The worker is done with its slot; it becomes free.
+    #[must_use]
+    pub fn release(self) -> Mailbox {
+        Mailbox { reader: None, ..self }
+    }
+
+    /// Empties the mailbox (the pool stopping, its worker gone): returns the
+    /// new state and how many frames it held (pending or in the worker's
+    /// hands), all of them dropped.
+    #[must_use]
+    pub fn clear(self) -> (Mailbox, usize) {
+        let held = self.pending() + usize::from(self.reader.is_some());
+        (Mailbox { len: 0, reader: None, pending: [0; MAX_QUEUE_DEPTH], ..self }, held)
+    }
+
+    /// Nibbles: depth, len, writer, reader (`NO_SLOT` for none), then the
+    /// pending slots.
+    fn pack(self) -> u64 {
+        let nibbles = [self.depth, self.len, self.writer, self.reader.unwrap_or(NO_SLOT)];
+        nibbles.iter().chain(&self.pending).enumerate().fold(0u64, |b, (i, &v)| b | (u64::from(v) & 0xF) << (4 * i))
+    }
+
+    fn unpack(b: u64) -> Mailbox {
+        let nib = |i: usize| ((b >> (4 * i)) & 0xF) as u8;
+        let reader = nib(3);
+        Mailbox {
+            depth: nib(0),
+            len: nib(1),
+            writer: nib(2),
+            reader: (reader != NO_SLOT).then_some(reader),
+            pending: std::array::from_fn(|i| nib(4 + i)),
+        }
+    }
+}
+
+/// Which of a worker's cameras it serves next: the first with a pending
+/// frame at or after the one after the camera served last, wrapping around.
+/// A camera with a pending frame is served within `n` picks, and cameras
+/// that always have a frame pending are served in turn.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RoundRobin {
+    next: usize,
+    n: usize,
+}
+
+impl RoundRobin {
+    /// Round-robin over cameras `0..n` (positions in the worker's list).
+    pub fn new(n: usize) -> RoundRobin {
+        RoundRobin { next: 0, n }
+    }
+
+    /// The next camera for which `ready` is true, if any.
+    pub fn pick(&mut self, mut ready: impl FnMut(usize) -> bool) -> Option<usize> {
+        let c = (0..self.n).map(|k| (self.next + k) % self.n).find(|&c| ready(c))?;
+        self.next = (c + 1) % self.n;
+        Some(c)
+    }
+}
+
 #[derive(Debug)]
 struct Slot {
     header: FrameHeader,
@@ -204,13 +472,111 @@ struct Slot {
     data: Box<[u8]>,
 }
 
+/// What became of a frame the tap offered a camera's mailbox.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Posted {
+    /// Pending, nothing replaced.
+    Pending,
+    /// Pending; it replaced the oldest pending frame, which is dropped.
+    Replaced,
+    /// Not posted (never expected: another tap call of the same camera in
+    /// progress, the writer slot locked, or larger than the slots).
+    Refused,
+}
+
+/// One camera's mailbox and slots.
 #[derive(Debug)]
-struct WorkerQueues {
-    slots: Vec<Mutex<Slot>>,
-    free_tx: Sender<usize>,
-    free_rx: Receiver<usize>,
-    work_tx: Sender<usize>,
-    work_rx: Receiver<usize>,
+struct CameraBox {
+    /// The packed [`Mailbox`].
+    state: AtomicU64,
+    slots: Box<[Mutex<Slot>]>,
+    /// Set while a tap call writes into this mailbox.
+    tapping: AtomicBool,
+}
+
+impl CameraBox {
+    fn new(depth: usize, max_jpeg: usize) -> CameraBox {
+        let m = Mailbox::new(depth);
+        CameraBox {
+            state: AtomicU64::new(m.pack()),
+            slots: (0..m.slots())
+                .map(|_| {
+                    Mutex::new(Slot {
+                        header: FrameHeader::new("", 0),
+                        len: 0,
+                        data: vec![0u8; max_jpeg].into_boxed_slice(),
+                    })
+                })
+                .collect(),
+            tapping: AtomicBool::new(false),
+        }
+    }
+
+    fn load(&self) -> Mailbox {
+        Mailbox::unpack(self.state.load(Ordering::Acquire))
+    }
+
+    /// Applies transition `f` by compare-and-swap; `None` when `f` declines.
+    fn update<R>(&self, f: impl Fn(Mailbox) -> Option<(Mailbox, R)>) -> Option<R> {
+        let mut cur = self.state.load(Ordering::Acquire);
+        loop {
+            let (next, r) = f(Mailbox::unpack(cur))?;
+            match self.state.compare_exchange_weak(cur, next.pack(), Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => return Some(r),
+                Err(now) => cur = now,
+            }
+        }
+    }
+
+    /// The tap's side: copies the frame into the writer slot and posts it.
+    fn post(&self, header: &FrameHeader, payload: &[u8]) -> Posted {
+        if self.tapping.swap(true, Ordering::Acquire) {
+            return Posted::Refused;
+        }
+        let r = self.post_exclusive(header, payload);
+        self.tapping.store(false, Ordering::Release);
+        r
+    }
+
+    fn post_exclusive(&self, header: &FrameHeader, payload: &[u8]) -> Posted {
+        // Only the tap moves the writer slot, so it stays the tap's while it
+        // copies, and the worker never holds it.
+        let Some(slot) = self.slots.get(self.load().writer()) else {
+            return Posted::Refused;
+        };
+        {
+            let mut g = match slot.try_lock() {
+                Ok(g) => g,
+                Err(TryLockError::Poisoned(p)) => p.into_inner(),
+                Err(TryLockError::WouldBlock) => return Posted::Refused,
+            };
+            let Some(dst) = g.data.get_mut(..payload.len()) else {
+                return Posted::Refused;
+            };
+            dst.copy_from_slice(payload);
+            g.header = *header;
+            g.len = payload.len();
+        }
+        match self.update(|m| Some(m.post())) {
+            Some(Some(_)) => Posted::Replaced,
+            _ => Posted::Pending,
+        }
+    }
+
+    /// The worker's side: takes the oldest pending frame's slot.
+    fn take(&self) -> Option<usize> {
+        self.update(Mailbox::take)
+    }
+
+    /// The worker is done with its slot.
+    fn release(&self) {
+        let _ = self.update(|m| Some((m.release(), ())));
+    }
+
+    /// Empties the mailbox; returns how many frames it held.
+    fn clear(&self) -> usize {
+        self.update(|m| Some(m.clear())).unwrap_or(0)
+    }
 }
 
 #[derive(Debug)]
@@ -218,10 +584,19 @@ struct Shared {
     cameras: Vec<PoolCamera>,
     by_index: HashMap<u16, usize>,
     counters: Vec<CameraCounters>,
-    workers: Vec<WorkerQueues>,
+    boxes: Vec<CameraBox>,
+    /// Each worker's thread, set by the worker when it starts (the tap
+    /// unparks it when it posts a frame).
+    wakers: Vec<OnceLock<Thread>>,
     busy_ns: Vec<AtomicU64>,
     stop: AtomicBool,
     max_jpeg: usize,
+}
+
+impl Shared {
+    fn worker_of(&self, camera: usize) -> usize {
+        camera % self.wakers.len().max(1)
+    }
 }
 
 /// The capture-side end of the pool; see the module docs.
@@ -248,46 +623,27 @@ impl FrameTap for UndistortTap {
             c.dropped_oversize.fetch_add(1, Ordering::Relaxed);
             return;
         }
-        let w = &s.workers[cam % s.workers.len()];
-        let slot = match w.free_rx.try_recv() {
-            Ok(i) => i,
-            Err(_) => match w.work_rx.try_recv() {
-                // Drop the oldest queued frame and reuse its slot.
-                Ok(i) => {
-                    let victim =
-                        w.slots[i].try_lock().ok().and_then(|g| s.by_index.get(&g.header.camera_index).copied());
-                    let v = victim.unwrap_or(cam);
-                    s.counters[v].dropped_queue.fetch_add(1, Ordering::Relaxed);
-                    i
-                }
-                Err(_) => {
-                    // Every slot is being decoded right now.
-                    c.dropped_queue.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
-            },
-        };
-        match w.slots[slot].try_lock() {
-            Ok(mut g) => {
-                g.header = *header;
-                g.len = payload.len();
-                g.data[..payload.len()].copy_from_slice(payload);
-            }
-            Err(_) => {
-                // Cannot happen by the slot protocol; keep the slot and count.
-                let _ = w.free_tx.try_send(slot);
+        if s.stop.load(Ordering::Relaxed) {
+            c.dropped_queue.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        match s.boxes[cam].post(header, payload) {
+            Posted::Pending => {}
+            Posted::Replaced | Posted::Refused => {
                 c.dropped_queue.fetch_add(1, Ordering::Relaxed);
-                return;
             }
         }
-        if w.work_tx.try_send(slot).is_err() {
-            let _ = w.free_tx.try_send(slot);
-            c.dropped_queue.fetch_add(1, Ordering::Relaxed);
+        if let Some(t) = s.wakers[s.worker_of(cam)].get() {
+            t.unpark();
         }
     }
 
     fn capture_stopped(&self) {}
 }
+
+/// How long an idle worker sleeps between looks at its mailboxes when no
+/// tap wakes it.
+const IDLE_WAIT: Duration = Duration::from_millis(20);
 
 /// The running pool.
 #[derive(Debug)]
@@ -305,39 +661,23 @@ impl UndistortPool {
         clock: Arc<dyn Clock>,
     ) -> Result<UndistortPool, PoolError> {
         let nw = config.workers.clamp(1, cameras.len().max(1));
-        let depth = config.queue_depth.max(1);
-        let workers = (0..nw)
-            .map(|_| {
-                let (free_tx, free_rx) = bounded(depth);
-                let (work_tx, work_rx) = bounded(depth);
-                for i in 0..depth {
-                    let _ = free_tx.try_send(i);
-                }
-                WorkerQueues {
-                    slots: (0..depth)
-                        .map(|_| {
-                            Mutex::new(Slot {
-                                header: FrameHeader::new("", 0),
-                                len: 0,
-                                data: vec![0u8; config.max_jpeg_bytes].into_boxed_slice(),
-                            })
-                        })
-                        .collect(),
-                    free_tx,
-                    free_rx,
-                    work_tx,
-                    work_rx,
-                }
-            })
-            .collect();
+        let depth = config.queue_depth.clamp(1, MAX_QUEUE_DEPTH);
+        if depth != config.queue_depth {
+            tracing::warn!(
+                queue_depth = config.queue_depth,
+                used = depth,
+                "undistortion queue depth out of range 1..={MAX_QUEUE_DEPTH}"
+            );
+        }
         let shared = Arc::new(Shared {
             by_index: cameras.iter().enumerate().map(|(i, c)| (c.index, i)).collect(),
             counters: cameras
                 .iter()
                 .map(|_| CameraCounters { first_sequence: AtomicU64::new(u64::MAX), ..Default::default() })
                 .collect(),
+            boxes: cameras.iter().map(|_| CameraBox::new(depth, config.max_jpeg_bytes)).collect(),
             cameras,
-            workers,
+            wakers: (0..nw).map(|_| OnceLock::new()).collect(),
             busy_ns: (0..nw).map(|_| AtomicU64::new(0)).collect(),
             stop: AtomicBool::new(false),
             max_jpeg: config.max_jpeg_bytes,
@@ -370,16 +710,28 @@ impl UndistortPool {
         stats_of(&self.shared)
     }
 
-    /// Stops the workers after they finish the frames in hand (queued frames are dropped).
+    /// Stops the workers after they finish the frames in hand; frames still
+    /// pending are dropped and counted (`dropped_queue`). Call it after
+    /// capture has stopped.
     pub fn stop(mut self) -> PoolStats {
         self.shutdown();
         stats_of(&self.shared)
     }
 
     fn shutdown(&mut self) {
-        self.shared.stop.store(true, Ordering::Relaxed);
+        let s = &*self.shared;
+        s.stop.store(true, Ordering::Relaxed);
+        for t in s.wakers.iter().filter_map(OnceLock::get) {
+            t.unpark();
+        }
         for h in self.handles.drain(..) {
             let _ = h.join();
+        }
+        for (b, c) in s.boxes.iter().zip(&s.counters) {
+            let n = b.clear() as u64;
+            if n > 0 {
+                c.dropped_queue.fetch_add(n, Ordering::Relaxed);
+            }
         }
     }
 
@@ -387,8 +739,7 @@ impl UndistortPool {
     pub fn drain(&self, timeout: Duration, clock: &dyn Clock) -> bool {
         let end = clock.now().add_ns(timeout.as_nanos() as u64);
         loop {
-            let idle = self.shared.workers.iter().all(|w| w.free_rx.len() == w.slots.len());
-            if idle {
+            if self.shared.boxes.iter().all(|b| b.load().is_idle()) {
                 return true;
             }
             if clock.now().0 >= end.0 {
@@ -440,10 +791,19 @@ fn lower_priority(worker: usize) {
     }
 }
 
+/// What a worker keeps per camera of its own.
+struct WorkerCamera {
+    /// Index into the pool's cameras.
+    cam: usize,
+    und: Undistorter,
+    /// Sequence of the camera's last published image.
+    prev_seq: Option<u64>,
+}
+
 fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
     lower_priority(wi);
-    let nw = s.workers.len();
-    let mine: Vec<usize> = (0..s.cameras.len()).filter(|c| c % nw == wi).collect();
+    let _ = s.wakers[wi].set(std::thread::current());
+    let mine: Vec<usize> = (0..s.cameras.len()).filter(|&c| s.worker_of(c) == wi).collect();
     let mut sink = match sink(wi, &s.cameras, &mine) {
         Ok(k) => k,
         Err(e) => {
@@ -451,108 +811,123 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
             return;
         }
     };
-    let mut und: HashMap<usize, Undistorter> = mine
+    let mut cams: Vec<WorkerCamera> = mine
         .iter()
         .map(|&c| {
             let cam = &s.cameras[c];
-            (c, Undistorter::with_chroma(&cam.intrinsics, &cam.distortion, cam.new_k, cam.chroma))
+            let und = Undistorter::with_chroma(&cam.intrinsics, &cam.distortion, cam.new_k, cam.chroma);
+            WorkerCamera { cam: c, und, prev_seq: None }
         })
         .collect();
-    let q = &s.workers[wi];
+    let mut rr = RoundRobin::new(cams.len());
     let mut warned_at: u64 = 0;
-    // Sequence of each camera's last published image (each camera has one worker).
-    let mut prev_seq: Vec<Option<u64>> = vec![None; s.cameras.len()];
     while !s.stop.load(Ordering::Relaxed) {
-        let Ok(slot) = q.work_rx.recv_timeout(Duration::from_millis(50)) else {
+        let Some(k) = rr.pick(|k| s.boxes[cams[k].cam].load().pending() > 0) else {
+            // A tap posting after the look above unparks us, so this returns at once.
+            std::thread::park_timeout(IDLE_WAIT);
             continue;
         };
+        let wc = &mut cams[k];
+        let b = &s.boxes[wc.cam];
+        let Some(slot) = b.take() else { continue };
         let t0 = clock.now();
-        if let Ok(g) = q.slots[slot].lock() {
-            let hdr = g.header;
-            if let Some(&cam) = s.by_index.get(&hdr.camera_index)
-                && let Some(u) = und.get_mut(&cam)
-            {
-                // By sequence: every frame between the previous image and this one
-                // was dropped (and counted by its cause), whenever that happened.
-                let from = match prev_seq[cam] {
-                    Some(p) => p.saturating_add(1),
-                    None => s.counters[cam].first_sequence.load(Ordering::Acquire).min(hdr.sequence),
-                };
-                let dropped_before = u32::try_from(hdr.sequence.saturating_sub(from)).unwrap_or(u32::MAX);
-                let span = tracing::trace_span!("undistort", camera = %s.cameras[cam].id, sequence = hdr.sequence);
-                let _e = span.enter();
-                let c = &s.counters[cam];
-                let (w, h) = u.size();
-                let jpeg = &g.data[..g.len];
-                let mut decode_failed = None;
-                // The exact output size comes from the JPEG header (subsampling).
-                let len = match u.layout_for(jpeg) {
-                    Ok(l) => l.len,
-                    Err(e) => {
-                        decode_failed = Some(e);
-                        0
-                    }
-                };
-                let fallbacks_before = u.fused_fallbacks();
-                let r = if decode_failed.is_some() {
-                    Ok(())
-                } else {
-                    sink.send(cam, len, &mut |buf, ih| match u.process(jpeg, buf) {
-                        Ok(layout) => {
-                            let nk = u.new_camera_matrix();
-                            *ih = ImageHeader::new(&s.cameras[cam].id, hdr.camera_index);
-                            ih.sequence = hdr.sequence;
-                            ih.capture_mono_ns = hdr.capture_mono_ns;
-                            ih.capture_realtime_ns = hdr.capture_realtime_ns;
-                            ih.done_mono_ns = clock.now().0;
-                            ih.set_layout(w as u32, h as u32, &layout);
-                            ih.flags = hdr.flags;
-                            ih.dropped_before = dropped_before;
-                            ih.fx = nk[(0, 0)];
-                            ih.fy = nk[(1, 1)];
-                            ih.cx = nk[(0, 2)];
-                            ih.cy = nk[(1, 2)];
-                            true
-                        }
-                        Err(e) => {
-                            decode_failed = Some(e);
-                            false
-                        }
-                    })
-                };
-                let fell_back = u.fused_fallbacks().saturating_sub(fallbacks_before);
-                if fell_back > 0 {
-                    let n = c.fused_fallbacks.fetch_add(fell_back, Ordering::Relaxed) + fell_back;
-                    if n.is_power_of_two() {
-                        tracing::warn!(camera = %s.cameras[cam].id, sequence = hdr.sequence, count = n, "fused undistortion failed on a frame, it went the unfused way");
-                    }
-                }
-                match (r, decode_failed) {
-                    (_, Some(e)) => {
-                        c.decode_errors.fetch_add(1, Ordering::Relaxed);
-                        let n = c.decode_errors.load(Ordering::Relaxed);
-                        if n >= warned_at * 2 {
-                            warned_at = n;
-                            tracing::warn!(camera = %s.cameras[cam].id, sequence = hdr.sequence, count = n, "frame not undistorted: {e}");
-                        }
-                    }
-                    (Err(e), None) => {
-                        c.sink_errors.fetch_add(1, Ordering::Relaxed);
-                        let n = c.sink_errors.load(Ordering::Relaxed);
-                        if n >= warned_at * 2 {
-                            warned_at = n;
-                            tracing::warn!(camera = %s.cameras[cam].id, count = n, "undistorted image not published: {e}");
-                        }
-                    }
-                    (Ok(()), None) => {
-                        c.processed.fetch_add(1, Ordering::Relaxed);
-                        prev_seq[cam] = Some(hdr.sequence);
-                    }
-                }
+        if let Some(m) = b.slots.get(slot) {
+            // Uncontended: the tap never locks a slot the worker holds.
+            let g = m.lock().unwrap_or_else(PoisonError::into_inner);
+            undistort_one(&s, wc, &g, sink.as_mut(), clock.as_ref(), &mut warned_at);
+        }
+        b.release();
+        s.busy_ns[wi].fetch_add(clock.now().since(t0), Ordering::Relaxed);
+    }
+}
+
+/// Decodes, remaps and publishes one frame, and counts what became of it.
+fn undistort_one(
+    s: &Shared,
+    wc: &mut WorkerCamera,
+    slot: &Slot,
+    sink: &mut dyn ImageSink,
+    clock: &dyn Clock,
+    warned_at: &mut u64,
+) {
+    let cam = wc.cam;
+    let hdr = slot.header;
+    let c = &s.counters[cam];
+    let id = &s.cameras[cam].id;
+    // By sequence: every frame between the previous image and this one was
+    // dropped (and counted by its cause), whenever that happened.
+    let from = match wc.prev_seq {
+        Some(p) => p.saturating_add(1),
+        None => c.first_sequence.load(Ordering::Acquire).min(hdr.sequence),
+    };
+    let dropped_before = u32::try_from(hdr.sequence.saturating_sub(from)).unwrap_or(u32::MAX);
+    let span = tracing::trace_span!("undistort", camera = %id, sequence = hdr.sequence);
+    let _e = span.enter();
+    let u = &mut wc.und;
+    let (w, h) = u.size();
+    let jpeg = slot.data.get(..slot.len).unwrap_or_default();
+    let mut decode_failed = None;
+    // The exact output size comes from the JPEG header (subsampling).
+    let len = match u.layout_for(jpeg) {
+        Ok(l) => l.len,
+        Err(e) => {
+            decode_failed = Some(e);
+            0
+        }
+    };
+    let fallbacks_before = u.fused_fallbacks();
+    let r = if decode_failed.is_some() {
+        Ok(())
+    } else {
+        sink.send(cam, len, &mut |buf, ih| match u.process(jpeg, buf) {
+            Ok(layout) => {
+                let nk = u.new_camera_matrix();
+                *ih = ImageHeader::new(id, hdr.camera_index);
+                ih.sequence = hdr.sequence;
+                ih.capture_mono_ns = hdr.capture_mono_ns;
+                ih.capture_realtime_ns = hdr.capture_realtime_ns;
+                ih.done_mono_ns = clock.now().0;
+                ih.set_layout(w as u32, h as u32, &layout);
+                ih.flags = hdr.flags;
+                ih.dropped_before = dropped_before;
+                ih.fx = nk[(0, 0)];
+                ih.fy = nk[(1, 1)];
+                ih.cx = nk[(0, 2)];
+                ih.cy = nk[(1, 2)];
+                true
+            }
+            Err(e) => {
+                decode_failed = Some(e);
+                false
+            }
+        })
+    };
+    let fell_back = u.fused_fallbacks().saturating_sub(fallbacks_before);
+    if fell_back > 0 {
+        let n = c.fused_fallbacks.fetch_add(fell_back, Ordering::Relaxed) + fell_back;
+        if n.is_power_of_two() {
+            tracing::warn!(camera = %id, sequence = hdr.sequence, count = n, "fused undistortion failed on a frame, it went the unfused way");
+        }
+    }
+    match (r, decode_failed) {
+        (_, Some(e)) => {
+            let n = c.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
+            if n >= *warned_at * 2 {
+                *warned_at = n;
+                tracing::warn!(camera = %id, sequence = hdr.sequence, count = n, "frame not undistorted: {e}");
             }
         }
-        let _ = q.free_tx.try_send(slot);
-        s.busy_ns[wi].fetch_add(clock.now().since(t0), Ordering::Relaxed);
+        (Err(e), None) => {
+            let n = c.sink_errors.fetch_add(1, Ordering::Relaxed) + 1;
+            if n >= *warned_at * 2 {
+                *warned_at = n;
+                tracing::warn!(camera = %id, count = n, "undistorted image not published: {e}");
+            }
+        }
+        (Ok(()), None) => {
+            c.processed.fetch_add(1, Ordering::Relaxed);
+            wc.prev_seq = Some(hdr.sequence);
+        }
     }
 }
 
