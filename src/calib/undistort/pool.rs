@@ -970,3 +970,406 @@ impl ImageSink for VecSink {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// One worker serving `n` cameras' mailboxes round-robin, with the frame
+    /// (by sequence) each live slot holds, as the pool runs them.
+    #[derive(Debug)]
+    struct Model {
+        boxes: Vec<Mailbox>,
+        /// The frame in each slot that is pending or in the worker's hands.
+        live: Vec<Vec<Option<u64>>>,
+        arrived: Vec<u64>,
+        processed: Vec<Vec<u64>>,
+        dropped: Vec<Vec<u64>>,
+        rr: RoundRobin,
+        /// (camera, slot, frame) the worker holds.
+        hand: Option<(usize, usize, u64)>,
+        /// Picks of other cameras since each camera's pending frame waits.
+        waited: Vec<usize>,
+    }
+
+    impl Model {
+        fn new(n: usize, depth: usize) -> Model {
+            let m = Mailbox::new(depth);
+            Model {
+                boxes: vec![m; n],
+                live: vec![vec![None; m.slots()]; n],
+                arrived: vec![0; n],
+                processed: vec![Vec::new(); n],
+                dropped: vec![Vec::new(); n],
+                rr: RoundRobin::new(n),
+                hand: None,
+                waited: vec![0; n],
+            }
+        }
+
+        fn check(&self, cam: usize) {
+            let m = self.boxes[cam];
+            assert!(m.is_consistent(), "{m:?}");
+            assert_eq!(Mailbox::unpack(m.pack()), m);
+            // Exactly the pending slots and the reader slot hold live frames.
+            for (slot, f) in self.live[cam].iter().enumerate() {
+                let held = m.reader() == Some(slot) || m.pending_slots().any(|p| p == slot);
+                assert_eq!(f.is_some(), held, "slot {slot} of {m:?}");
+            }
+        }
+
+        fn arrive(&mut self, cam: usize) {
+            let m = self.boxes[cam];
+            let w = m.writer();
+            assert_eq!(self.live[cam][w], None, "the tap writes over a live frame: {m:?}");
+            let seq = self.arrived[cam];
+            self.arrived[cam] += 1;
+            self.live[cam][w] = Some(seq);
+            let (m, replaced) = m.post();
+            if let Some(r) = replaced {
+                let f = self.live[cam][r].take().expect("the replaced slot held a frame");
+                self.dropped[cam].push(f);
+                assert_eq!(m.writer(), r);
+            }
+            self.boxes[cam] = m;
+            self.check(cam);
+        }
+
+        fn serve(&mut self) -> Option<usize> {
+            if self.hand.is_some() {
+                return None;
+            }
+            let n = self.boxes.len();
+            let boxes = &self.boxes;
+            let k = self.rr.pick(|c| boxes[c].pending() > 0)?;
+            for c in (0..n).filter(|&c| c != k && self.boxes[c].pending() > 0) {
+                self.waited[c] += 1;
+                assert!(self.waited[c] < n, "camera {c} waited {} picks of {n} cameras", self.waited[c]);
+            }
+            self.waited[k] = 0;
+            let (m, slot) = self.boxes[k].take().expect("a pending frame");
+            let f = self.live[k][slot].expect("a pending slot holds its frame");
+            if m.depth() == 1 {
+                assert_eq!(f + 1, self.arrived[k], "depth 1 serves the newest frame");
+            }
+            self.boxes[k] = m;
+            self.hand = Some((k, slot, f));
+            self.check(k);
+            Some(k)
+        }
+
+        fn finish(&mut self) {
+            if let Some((k, slot, f)) = self.hand.take() {
+                self.live[k][slot] = None;
+                self.processed[k].push(f);
+                self.boxes[k] = self.boxes[k].release();
+                self.check(k);
+            }
+        }
+
+        /// Stops the pool: the frame in hand is finished, pending ones dropped.
+        fn stop(&mut self) {
+            self.finish();
+            for cam in 0..self.boxes.len() {
+                let m = self.boxes[cam];
+                for s in m.pending_slots() {
+                    let f = self.live[cam][s].take().expect("a pending slot holds its frame");
+                    self.dropped[cam].push(f);
+                }
+                let (m2, n) = m.clear();
+                assert_eq!(n, m.pending());
+                self.boxes[cam] = m2;
+                self.check(cam);
+                assert!(m2.is_idle());
+            }
+        }
+
+        /// Every frame processed (in capture order) or dropped, once.
+        fn check_accounting(&self) {
+            for cam in 0..self.boxes.len() {
+                let p = &self.processed[cam];
+                assert!(p.windows(2).all(|w| w[0] < w[1]), "camera {cam} out of order: {p:?}");
+                let mut all: Vec<u64> = p.iter().chain(&self.dropped[cam]).copied().collect();
+                all.sort_unstable();
+                assert_eq!(all, (0..self.arrived[cam]).collect::<Vec<_>>(), "camera {cam}");
+            }
+        }
+    }
+
+    #[derive(Debug, Clone)]
+    enum Op {
+        Arrive(usize),
+        Serve,
+        Finish,
+    }
+
+    fn op() -> impl Strategy<Value = Op> {
+        prop_oneof![3 => (0usize..16).prop_map(Op::Arrive), 1 => Just(Op::Serve), 1 => Just(Op::Finish)]
+    }
+
+    proptest! {
+        /// Under any interleaving of arrivals, takes and releases: the tap
+        /// never writes over a live frame, every frame is processed or
+        /// dropped exactly once, each camera's images are in capture order,
+        /// a camera with a pending frame waits fewer picks than there are
+        /// cameras, and at depth 1 the worker always gets the newest frame.
+        #[test]
+        fn undistort_mailbox_counts_every_frame_once_in_order(
+            n in 1usize..6,
+            depth in 1usize..=4,
+            ops in proptest::collection::vec(op(), 0..400),
+        ) {
+            let mut m = Model::new(n, depth);
+            for o in ops {
+                match o {
+                    Op::Arrive(c) => m.arrive(c % n),
+                    Op::Serve => {
+                        m.serve();
+                    }
+                    Op::Finish => m.finish(),
+                }
+            }
+            m.stop();
+            m.check_accounting();
+        }
+
+        /// With every camera always pending (extra frames arriving at random),
+        /// each camera of a worker is served within one image of the others.
+        #[test]
+        fn undistort_round_robin_is_fair_when_all_cameras_are_pending(
+            n in 1usize..8,
+            depth in 1usize..=3,
+            extra in proptest::collection::vec(proptest::collection::vec(0usize..8, 0..4), 1..1500),
+        ) {
+            let mut m = Model::new(n, depth);
+            for more in extra {
+                for c in 0..n {
+                    if m.boxes[c].pending() == 0 {
+                        m.arrive(c);
+                    }
+                }
+                for c in more {
+                    m.arrive(c % n);
+                }
+                prop_assert!(m.serve().is_some());
+                m.finish();
+            }
+            let served: Vec<usize> = m.processed.iter().map(Vec::len).collect();
+            let (lo, hi) = (served.iter().min().copied().unwrap_or(0), served.iter().max().copied().unwrap_or(0));
+            prop_assert!(hi - lo <= 1, "served {served:?}");
+            m.stop();
+            m.check_accounting();
+        }
+    }
+
+    #[test]
+    fn undistort_mailbox_latest_frame_replaces_the_pending_one() {
+        let m = Mailbox::new(1);
+        assert_eq!((m.slots(), m.writer(), m.reader(), m.pending()), (3, 0, None, 0));
+        assert_eq!(Mailbox::unpack(m.pack()), m);
+        let (m, r) = m.post();
+        assert_eq!((r, m.writer(), m.pending_slots().collect::<Vec<_>>()), (None, 1, vec![0]));
+        let (m, slot) = m.take().expect("pending");
+        assert_eq!((slot, m.reader(), m.pending()), (0, Some(0), 0));
+        // While the worker decodes slot 0, frames alternate over slots 1 and 2.
+        let (m, r) = m.post();
+        assert_eq!((r, m.writer()), (None, 2));
+        let (m, r) = m.post();
+        assert_eq!((r, m.writer(), m.pending_slots().collect::<Vec<_>>()), (Some(1), 1, vec![2]));
+        let (m, r) = m.post();
+        assert_eq!((r, m.writer(), m.pending_slots().collect::<Vec<_>>()), (Some(2), 2, vec![1]));
+        assert!(m.take().is_none(), "the worker still holds slot 0");
+        let (m, slot) = m.release().take().expect("pending");
+        assert_eq!(slot, 1);
+        let (m, held) = m.clear();
+        assert_eq!(held, 1, "the slot in hand");
+        assert!(m.is_idle() && m.is_consistent());
+    }
+
+    #[test]
+    fn undistort_mailbox_depth_is_clamped() {
+        assert_eq!(Mailbox::new(0).depth(), 1);
+        assert_eq!(Mailbox::new(100).depth(), MAX_QUEUE_DEPTH);
+        let mut m = Mailbox::new(MAX_QUEUE_DEPTH);
+        for i in 0..MAX_QUEUE_DEPTH {
+            let (next, r) = m.post();
+            assert_eq!(r, None, "frame {i}");
+            m = next;
+        }
+        let (m, r) = m.post();
+        assert_eq!(r, Some(0), "the oldest of a full mailbox is replaced");
+        assert!(m.is_consistent());
+        assert_eq!(Mailbox::unpack(m.pack()), m);
+    }
+
+    #[test]
+    fn undistort_round_robin_skips_cameras_without_frames() {
+        let mut rr = RoundRobin::new(4);
+        assert_eq!(rr.pick(|_| false), None);
+        assert_eq!(rr.pick(|c| c == 2), Some(2));
+        assert_eq!(rr.pick(|c| c == 2 || c == 1), Some(1), "wraps around");
+        assert_eq!(rr.pick(|_| true), Some(2));
+        assert_eq!(RoundRobin::new(0).pick(|_| true), None);
+    }
+
+    /// A tap thread and a worker thread on one real mailbox: every frame the
+    /// worker gets is whole (bytes and header of one frame), in order, and
+    /// every frame is taken or counted as replaced; no post is refused.
+    #[test]
+    fn undistort_mailbox_threads_hand_over_whole_frames() {
+        for depth in [1, 2] {
+            let b = Arc::new(CameraBox::new(depth, 64));
+            let done = Arc::new(AtomicBool::new(false));
+            let (b2, done2) = (b.clone(), done.clone());
+            let worker = std::thread::spawn(move || {
+                let mut got: Vec<u64> = Vec::new();
+                loop {
+                    if let Some(slot) = b2.take() {
+                        let g = b2.slots[slot].lock().expect("slot lock");
+                        let seq = g.header.sequence;
+                        assert_eq!(g.len, 1 + (seq % 63) as usize, "frame {seq}");
+                        assert!(g.data[..g.len].iter().all(|&x| x == seq as u8), "frame {seq} torn");
+                        assert!(got.last().is_none_or(|&l| l < seq), "frame {seq} out of order");
+                        got.push(seq);
+                        drop(g);
+                        b2.release();
+                    } else if done2.load(Ordering::Acquire) && b2.load().pending() == 0 {
+                        return got;
+                    } else {
+                        std::thread::yield_now();
+                    }
+                }
+            });
+            let n = 20_000u64;
+            let mut payload = [0u8; 64];
+            let (mut replaced, mut refused) = (0u64, 0u64);
+            let mut hd = FrameHeader::new("cam0", 0);
+            for seq in 0..n {
+                let len = 1 + (seq % 63) as usize;
+                payload[..len].fill(seq as u8);
+                hd.sequence = seq;
+                match b.post(&hd, &payload[..len]) {
+                    Posted::Pending => {}
+                    Posted::Replaced => replaced += 1,
+                    Posted::Refused => refused += 1,
+                }
+            }
+            done.store(true, Ordering::Release);
+            let got = worker.join().expect("worker thread");
+            assert_eq!(refused, 0);
+            assert_eq!(got.len() as u64 + replaced, n, "depth {depth}");
+            assert!(b.load().is_idle());
+        }
+    }
+
+    #[test]
+    fn undistort_mailbox_refuses_rather_than_waits() {
+        let b = CameraBox::new(1, 8);
+        let hd = FrameHeader::new("cam0", 0);
+        assert_eq!(b.post(&hd, &[0u8; 9]), Posted::Refused, "larger than the slots");
+        b.tapping.store(true, Ordering::Relaxed);
+        assert_eq!(b.post(&hd, &[1]), Posted::Refused, "another tap call in progress");
+        b.tapping.store(false, Ordering::Relaxed);
+        let g = b.slots[b.load().writer()].lock().expect("slot lock");
+        assert_eq!(b.post(&hd, &[1]), Posted::Refused, "writer slot locked");
+        drop(g);
+        assert!(b.load().is_idle(), "nothing was posted");
+        assert_eq!(b.post(&hd, &[1]), Posted::Pending);
+        assert_eq!(b.post(&hd, &[2]), Posted::Replaced);
+        assert_eq!(b.clear(), 1);
+    }
+
+    /// A sink that reports each image and then waits for the test's go, so
+    /// that the test posts frames only while the worker is busy.
+    struct GateSink {
+        done: crossbeam_channel::Sender<(usize, ImageHeader)>,
+        go: crossbeam_channel::Receiver<()>,
+        buf: Vec<u8>,
+    }
+
+    impl ImageSink for GateSink {
+        fn send(
+            &mut self,
+            camera: usize,
+            len: usize,
+            fill: &mut dyn FnMut(&mut [u8], &mut ImageHeader) -> bool,
+        ) -> Result<(), PoolError> {
+            self.buf.resize(len, 0);
+            let mut h = ImageHeader::new("", 0);
+            if fill(&mut self.buf, &mut h) {
+                let _ = self.done.send((camera, h));
+                // A guard against a hung test, not a timing check.
+                let _ = self.go.recv_timeout(Duration::from_secs(60));
+            }
+            Ok(())
+        }
+    }
+
+    fn small_jpeg(w: usize, h: usize) -> Vec<u8> {
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
+        let image = turbojpeg::Image {
+            pixels: rgb.as_slice(),
+            width: w,
+            pitch: w * 3,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1).expect("jpeg").to_vec()
+    }
+
+    /// One worker, three cameras that all deliver a frame while the worker
+    /// is busy: the worker serves them in turn, each time the camera's newest
+    /// frame, and the skipped frames are counted (also in `dropped_before`).
+    #[test]
+    fn undistort_pool_serves_a_workers_cameras_in_turn_with_their_newest_frame() {
+        let k = Intrinsics::from_hfov(64, 32, 70.0);
+        let d = Distortion::default();
+        let ids = ["cam0", "cam1", "cam2"];
+        let cams: Vec<PoolCamera> =
+            ids.iter().enumerate().map(|(i, id)| PoolCamera::new(id, i as u16, &k, &d, k.matrix())).collect();
+        let (done_tx, done_rx) = crossbeam_channel::unbounded();
+        let (go_tx, go_rx) = crossbeam_channel::unbounded::<()>();
+        let sink: SinkFactory = Arc::new(move |_, _, _| {
+            Ok(Box::new(GateSink { done: done_tx.clone(), go: go_rx.clone(), buf: Vec::new() }) as Box<dyn ImageSink>)
+        });
+        let clock: Arc<dyn Clock> = Arc::new(crate::clock::SystemClock);
+        let config = PoolConfig { workers: 1, queue_depth: 1, max_jpeg_bytes: 64 * 1024 };
+        let pool = UndistortPool::start(cams, config, sink, clock.clone()).expect("pool");
+        let tap = pool.tap();
+        let jpeg = small_jpeg(64, 32);
+        let rounds = 12u64;
+        let mut images: Vec<(usize, ImageHeader)> = Vec::new();
+        for r in 0..rounds {
+            for (i, id) in ids.iter().enumerate() {
+                let mut hd = FrameHeader::new(id, i as u16);
+                hd.sequence = r;
+                hd.payload_len = jpeg.len() as u32;
+                tap.frame(&hd, &jpeg);
+            }
+            if r > 0 {
+                go_tx.send(()).expect("go");
+            }
+            let (cam, h) = done_rx.recv_timeout(Duration::from_secs(60)).expect("an image");
+            assert_eq!((cam, h.sequence), ((r % 3) as usize, r), "round {r}");
+            images.push((cam, h));
+        }
+        drop(go_tx);
+        assert!(pool.drain(Duration::from_secs(60), clock.as_ref()));
+        let st = pool.stop();
+        images.extend(done_rx.try_iter());
+        let served: Vec<u64> = st.cameras.iter().map(|c| c.processed).collect();
+        assert_eq!(served, vec![5, 5, 4], "{st:?}");
+        for (cam, c) in st.cameras.iter().enumerate() {
+            assert_eq!((c.received, c.processed + c.dropped_queue), (rounds, rounds), "{c:?}");
+            let mine: Vec<&ImageHeader> = images.iter().filter(|(i, _)| *i == cam).map(|(_, h)| h).collect();
+            assert_eq!(mine.len() as u64, c.processed);
+            let mut expected_seq = 0u64;
+            for h in mine {
+                assert!(h.sequence >= expected_seq, "{cam}: in order");
+                assert_eq!(u64::from(h.dropped_before), h.sequence - expected_seq, "{cam} at {}", h.sequence);
+                expected_seq = h.sequence + 1;
+            }
+        }
+    }
+}
