@@ -523,12 +523,12 @@ pub fn optimal_new_camera_matrix(k: &Intrinsics, d: &Distortion, alpha: f64) -> 
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use proptest::prelude::*;
 
     /// A colour JPEG of `w` x `h` with detail everywhere (a tinted pattern).
-    fn jpeg(w: usize, h: usize, ss: turbojpeg::Subsamp, gray: bool) -> Vec<u8> {
+    pub(in crate::calib::undistort) fn jpeg(w: usize, h: usize, ss: turbojpeg::Subsamp, gray: bool) -> Vec<u8> {
         let mut rgb = vec![0u8; w * h * 3];
         for y in 0..h {
             for x in 0..w {

@@ -1307,15 +1307,7 @@ mod tests {
     }
 
     fn small_jpeg(w: usize, h: usize) -> Vec<u8> {
-        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
-        let image = turbojpeg::Image {
-            pixels: rgb.as_slice(),
-            width: w,
-            pitch: w * 3,
-            height: h,
-            format: turbojpeg::PixelFormat::RGB,
-        };
-        turbojpeg::compress(image, 90, turbojpeg::Subsamp::Sub2x1).expect("jpeg").to_vec()
+        super::super::tests::jpeg(w, h, turbojpeg::Subsamp::Sub2x1, false)
     }
 
     /// One worker, three cameras that all deliver a frame while the worker

@@ -658,6 +658,23 @@ mod avx512 {
     const ENDS_X: [u8; 64] = ends(0);
     const ENDS_Y: [u8; 64] = ends(32);
 
+    /// Lane `l` as the 16-bit pair `(l mod m, 256 (l mod m))` (the partner
+    /// of [`pack_step`] in `madd_epi16`).
+    const fn lane_pairs(m: i32) -> [i32; 16] {
+        let mut t = [0i32; 16];
+        let mut l = 0;
+        while l < 16 {
+            let i = l as i32 % m;
+            t[l] = i | ((256 * i) << 16);
+            l += 1;
+        }
+        t
+    }
+    /// Lane pairs of a 16-pixel block in one segment (step 16).
+    const IOTA16: [i32; 16] = lane_pairs(16);
+    /// Lane pairs of a block over two 8-pixel segments (step 8).
+    const IOTA8: [i32; 16] = lane_pairs(8);
+
     /// Per-pixel steps the packed form holds: `|step| < 2^23`.
     const STEP_RANGE: std::ops::Range<i32> = -(1 << 23)..(1 << 23);
 
@@ -793,42 +810,10 @@ mod avx512 {
         // Lane l of a block: (l, 256 l) (step 16) or, with l = lane mod 8,
         // the same (step 8), so that madd_epi16 with a packed step gives
         // l * step exactly.
-        let iota = _mm512_setr_epi32(
-            0,
-            1 | (256 << 16),
-            2 | (512 << 16),
-            3 | (768 << 16),
-            4 | (1024 << 16),
-            5 | (1280 << 16),
-            6 | (1536 << 16),
-            7 | (1792 << 16),
-            8 | (2048 << 16),
-            9 | (2304 << 16),
-            10 | (2560 << 16),
-            11 | (2816 << 16),
-            12 | (3072 << 16),
-            13 | (3328 << 16),
-            14 | (3584 << 16),
-            15 | (3840 << 16),
-        );
-        let iota8 = _mm512_setr_epi32(
-            0,
-            1 | (256 << 16),
-            2 | (512 << 16),
-            3 | (768 << 16),
-            4 | (1024 << 16),
-            5 | (1280 << 16),
-            6 | (1536 << 16),
-            7 | (1792 << 16),
-            0,
-            1 | (256 << 16),
-            2 | (512 << 16),
-            3 | (768 << 16),
-            4 | (1024 << 16),
-            5 | (1280 << 16),
-            6 | (1536 << 16),
-            7 | (1792 << 16),
-        );
+        // SAFETY: both tables are 64 bytes.
+        let (iota, iota8) = unsafe {
+            (_mm512_loadu_si512(IOTA16.as_ptr() as *const _), _mm512_loadu_si512(IOTA8.as_ptr() as *const _))
+        };
         let m31 = _mm512_set1_epi16(31);
         let c32 = _mm512_set1_epi16(32);
         let c255 = _mm512_set1_epi16(255);
