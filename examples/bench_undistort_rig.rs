@@ -42,6 +42,40 @@ struct ImageStreamReport {
     bad_headers: u64,
     /// Pixel formats of the images (fourcc text; `YU12` or `422P` by `[undistort] chroma`).
     formats: std::collections::BTreeSet<String>,
+    /// Capture times of the images, monotonic ns.
+    captures: Vec<u64>,
+}
+
+/// Ticks of period `period_ns` (phase: the median capture phase of all
+/// images, taken circularly about the first image's) on which every one of
+/// `streams` has an image, and on which at least one has: how many framesets
+/// of undistorted images a live consumer (a triangulating pose estimator)
+/// can form.
+fn frameset_ticks(streams: &[&[u64]], period_ns: u64) -> (usize, usize) {
+    let p = period_ns as i128;
+    let Some(&t0) = streams.iter().find_map(|s| s.first()) else {
+        return (0, 0);
+    };
+    // Phases relative to the first image's, in (-p/2, p/2].
+    let mut rel: Vec<i128> = streams
+        .iter()
+        .flat_map(|s| s.iter())
+        .map(|&t| {
+            let d = (t as i128 - t0 as i128).rem_euclid(p);
+            if d > p / 2 { d - p } else { d }
+        })
+        .collect();
+    rel.sort_unstable();
+    let phase = t0 as i128 + rel.get(rel.len() / 2).copied().unwrap_or(0);
+    let mut ticks: std::collections::HashMap<i128, usize> = std::collections::HashMap::new();
+    for s in streams {
+        let mut mine: Vec<i128> = s.iter().map(|&t| (t as i128 - phase + p / 2).div_euclid(p)).collect();
+        mine.dedup();
+        for k in mine {
+            *ticks.entry(k).or_default() += 1;
+        }
+    }
+    (ticks.values().filter(|&&n| n == streams.len()).count(), ticks.len())
 }
 
 fn image_subscriber(
@@ -77,6 +111,7 @@ fn image_subscriber(
             }
             r.last = Some(h.sequence);
             r.images += 1;
+            r.captures.push(h.capture_mono_ns);
         }
         if !got {
             std::thread::sleep(Duration::from_micros(500));
@@ -153,7 +188,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let cams = pool.get("cameras").and_then(|c| c.as_array()).cloned().unwrap_or_default();
         let c = cams.iter().find(|c| c.get("id").and_then(|v| v.as_str()) == Some(id));
         let g = |k: &str| c.and_then(|c| c.get(k)).and_then(|v| v.as_u64()).unwrap_or(0);
-        let dropped = g("dropped_queue") + g("dropped_oversize") + g("decode_errors") + g("sink_errors");
+        let dropped =
+            g("dropped_queue") + g("dropped_oversize") + g("decode_errors") + g("sink_errors") + g("dropped_stride");
         (g("received"), g("processed"), dropped)
     };
 
@@ -201,8 +237,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or_default();
     let per_busy = pool.get("frames_per_busy_s").and_then(|v| v.as_f64()).unwrap_or(0.0);
     println!(
-        "undistortion: {} images published, {all_dropped} dropped and counted; {per_busy:.1} images per busy worker-second; worker busy s {busy:?}",
-        pool.get("images").and_then(|v| v.as_u64()).unwrap_or(0)
+        "undistortion: {} images published, {all_dropped} dropped and counted ({} of them on the rig ticks the stride leaves out; stride {} at the end, `[undistort] stride = {}`); {per_busy:.1} images per busy worker-second; worker busy s {busy:?}",
+        pool.get("images").and_then(|v| v.as_u64()).unwrap_or(0),
+        pool.get("dropped_stride").and_then(|v| v.as_u64()).unwrap_or(0),
+        pool.get("stride").and_then(|v| v.as_u64()).unwrap_or(0),
+        cfg.undistort.stride,
     );
     println!(
         "undistorted image pixel formats: {formats:?} (rig file `[undistort] chroma = \"{}\"`)",
@@ -216,6 +255,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "undistorted streams: gaps seen by the subscribers {} the drops the daemon reported -> {}",
         if mismatch == 0 { "equal" } else { "differ from" },
         if mismatch == 0 { "every missing image is counted" } else { "MISMATCH (see table)" }
+    );
+    let fps = cfg.cameras.first().map(|c| c.mode.fps).unwrap_or(60).max(1) as u64;
+    let streams: Vec<&[u64]> = images.iter().filter_map(|i| i.as_ref().ok()).map(|i| i.captures.as_slice()).collect();
+    let (complete, any) = frameset_ticks(&streams, 1_000_000_000 / fps);
+    println!(
+        "undistorted framesets: {complete} rig ticks with an image from all {} cameras ({:.1} a second), {any} ticks with any",
+        streams.len(),
+        complete as f64 / seconds.max(1) as f64
     );
     if raw_gaps > 0 || raw_frames == 0 || mismatch > 0 {
         return Err("the run lost raw frames or left undistorted drops uncounted".into());

@@ -675,7 +675,7 @@ mod pool {
         let clock: Arc<dyn Clock> = Arc::new(SystemClock);
         let pool = UndistortPool::start(
             cams,
-            PoolConfig { workers: 2, queue_depth: 2, max_jpeg_bytes: 64 * 1024 },
+            PoolConfig { workers: 2, queue_depth: 2, max_jpeg_bytes: 64 * 1024, ..Default::default() },
             sink,
             clock.clone(),
         )

@@ -113,7 +113,16 @@ pub fn tap_factory(
     let max_jpeg = rig.publish.max_payload_bytes;
     let max_subs = rig.publish.max_subscribers;
     let prefix = s.prefix.clone();
-    let config = PoolConfig { workers: s.workers, queue_depth: s.queue_depth, max_jpeg_bytes: max_jpeg };
+    // One tick period for the rig: its cameras share a mode (the frameset
+    // assembler ticks at the same rate).
+    let fps = rig.cameras.first().map_or(0, |c| c.mode.fps);
+    let config = PoolConfig {
+        workers: s.workers,
+        queue_depth: s.queue_depth,
+        max_jpeg_bytes: max_jpeg,
+        stride: rig.undistort.stride,
+        tick_period_ns: if fps > 0 { 1_000_000_000 / fps as u64 } else { 0 },
+    };
     let shm_needed: u64 = cameras
         .iter()
         .map(|c| super::shm::image_service_bytes(c.intrinsics.width as usize, c.intrinsics.height as usize, max_subs))
@@ -186,6 +195,8 @@ impl FrameTap for UndistortRun {
             "dropped": st.dropped(),
             "fused_fallbacks": st.cameras.iter().map(|c| c.fused_fallbacks).sum::<u64>(),
             "decode_errors": st.cameras.iter().map(|c| c.decode_errors).sum::<u64>(),
+            "stride": st.stride,
+            "dropped_stride": st.cameras.iter().map(|c| c.dropped_stride).sum::<u64>(),
             "frames_per_busy_s": if busy_s > 0.0 { st.processed() as f64 / busy_s } else { 0.0 },
             "worker_busy_s": st.worker_busy_ns.iter().map(|&b| b as f64 / 1e9).collect::<Vec<_>>(),
             "cameras": st.cameras,

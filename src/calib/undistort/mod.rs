@@ -55,6 +55,7 @@ pub mod rawjpeg;
 pub mod remap;
 pub mod ring;
 pub mod shm;
+pub mod stride;
 
 use std::collections::HashMap;
 
@@ -190,6 +191,7 @@ impl std::fmt::Display for OutputChroma {
 /// ```toml
 /// [undistort]
 /// chroma = "420"   # "420" (I420, default), "422", or "source" (the JPEG's subsampling)
+/// stride = "auto"  # "auto" (default) or N: undistort every N-th rig tick, all cameras alike
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -197,6 +199,9 @@ pub struct UndistortSection {
     /// Output chroma subsampling.
     #[serde(default)]
     pub chroma: OutputChroma,
+    /// Which rig ticks are undistorted ([`stride`]).
+    #[serde(default)]
+    pub stride: stride::Stride,
 }
 
 /// Where the planes of one output image lie.
@@ -699,7 +704,20 @@ pub(super) mod tests {
             let cfg = crate::config::parse(&format!("{base}\n[undistort]\nchroma = \"{v}\"\n"), path).expect(v);
             assert_eq!(cfg.undistort.chroma, want);
             // It serializes back to the same spelling (rig files are stored in recordings).
-            assert_eq!(toml::to_string(&cfg.undistort).expect("toml"), format!("chroma = \"{v}\"\n"));
+            assert_eq!(
+                toml::to_string(&cfg.undistort).expect("toml"),
+                format!("chroma = \"{v}\"\nstride = \"auto\"\n")
+            );
+        }
+        for (v, want) in [("\"auto\"", stride::Stride::Auto), ("2", stride::Stride::Every(2))] {
+            let cfg = crate::config::parse(&format!("{base}\n[undistort]\nstride = {v}\n"), path).expect(v);
+            assert_eq!(cfg.undistort.stride, want);
+        }
+        assert_eq!(cfg.undistort.stride, stride::Stride::Auto, "default");
+        for bad in ["stride = 0", "stride = \"fast\""] {
+            let text = format!("{base}\n[undistort]\n{bad}\n");
+            let e = crate::config::parse(&text, path).expect_err(bad).to_string();
+            assert!(e.contains("/etc/gaitrig/rig.toml") && e.contains("undistort.stride"), "{bad}: {e}");
         }
         for bad in ["chroma = \"411\"", "chroma = 420", "colour = \"420\""] {
             let text = format!("{base}\n[undistort]\n{bad}\n");

@@ -15,6 +15,13 @@
 //! favouring the same cameras: in a 60 s run one camera got 99% of its frames
 //! undistorted, another 17%.)
 //!
+//! Before any of that, the tap offers a frame only if it lies on a rig tick
+//! the stride admits ([`super::stride`]: every `m`-th tick, the same ticks
+//! for every camera, `m` chosen from the workers' load with `[undistort]
+//! stride = "auto"`), so that when the workers cannot keep up the ticks that
+//! are undistorted are undistorted for every camera and form framesets.
+//! Frames of the other ticks are counted ([`CameraStats::dropped_stride`]).
+//!
 //! The scheduling is plain values: [`Mailbox`] (which slot the tap writes,
 //! which the worker holds, which are pending; what a new frame replaces) and
 //! [`RoundRobin`] (which camera next). The pool keeps each camera's
@@ -39,7 +46,7 @@
 //!   ([`CameraStats::dropped_queue`]).
 //! - **Every frame is counted once.** Each frame the tap sees is published
 //!   ([`CameraStats::processed`]) or counted in exactly one of
-//!   [`CameraStats::dropped_queue`], [`CameraStats::dropped_oversize`]
+//!   [`CameraStats::dropped_stride`], [`CameraStats::dropped_queue`], [`CameraStats::dropped_oversize`]
 //!   (larger than the slots), [`CameraStats::decode_errors`] (a corrupt
 //!   JPEG is decoded once and counted there, not retried) or
 //!   [`CameraStats::sink_errors`]. Frames still pending when the pool stops
@@ -97,6 +104,7 @@ use std::time::Duration;
 use nalgebra::Matrix3;
 
 use super::image::ImageHeader;
+use super::stride::{Stride, TickGate};
 use super::{OutputChroma, Undistorter};
 use crate::calib::model::{Distortion, Intrinsics};
 use crate::clock::Clock;
@@ -140,11 +148,18 @@ pub struct PoolConfig {
     pub queue_depth: usize,
     /// Largest JPEG accepted, bytes.
     pub max_jpeg_bytes: usize,
+    /// Which rig ticks are undistorted ([`super::stride`]).
+    pub stride: Stride,
+    /// The rig tick period, ns (the cameras' frame interval; 0: no ticks,
+    /// every frame is offered whatever the stride).
+    pub tick_period_ns: u64,
 }
 
 impl Default for PoolConfig {
+    /// 2 workers, depth 1, 1 MiB JPEGs, every frame offered (stride 1, no
+    /// ticks); `gaitd` sets the stride and period from the rig file.
     fn default() -> Self {
-        PoolConfig { workers: 2, queue_depth: 1, max_jpeg_bytes: 1 << 20 }
+        PoolConfig { workers: 2, queue_depth: 1, max_jpeg_bytes: 1 << 20, stride: Stride::Every(1), tick_period_ns: 0 }
     }
 }
 
@@ -204,6 +219,7 @@ struct CameraCounters {
     decode_errors: AtomicU64,
     sink_errors: AtomicU64,
     fused_fallbacks: AtomicU64,
+    dropped_stride: AtomicU64,
     /// Sequence of the first frame the tap saw (`u64::MAX` before it).
     first_sequence: AtomicU64,
 }
@@ -234,6 +250,11 @@ pub struct CameraStats {
     /// remap); if that failed too they are also in `decode_errors`.
     #[serde(default)]
     pub fused_fallbacks: u64,
+    /// Frames of the rig ticks the stride leaves out ([`super::stride`]):
+    /// not offered to the workers, so that the ticks that are undistorted
+    /// are undistorted for every camera.
+    #[serde(default)]
+    pub dropped_stride: u64,
 }
 
 /// A snapshot of the pool's counters.
@@ -243,6 +264,9 @@ pub struct PoolStats {
     pub cameras: Vec<CameraStats>,
     /// Busy time of each worker, ns (throughput = processed / busy).
     pub worker_busy_ns: Vec<u64>,
+    /// The stride in force: every how many rig ticks is undistorted.
+    #[serde(default)]
+    pub stride: u32,
 }
 
 impl PoolStats {
@@ -252,7 +276,10 @@ impl PoolStats {
     }
     /// Total frames dropped for any reason.
     pub fn dropped(&self) -> u64 {
-        self.cameras.iter().map(|c| c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors).sum()
+        self.cameras
+            .iter()
+            .map(|c| c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors + c.dropped_stride)
+            .sum()
     }
 }
 
@@ -589,6 +616,12 @@ struct Shared {
     /// unparks it when it posts a frame).
     wakers: Vec<OnceLock<Thread>>,
     busy_ns: Vec<AtomicU64>,
+    /// Which ticks are offered to the workers.
+    gate: TickGate,
+    /// Each worker's utilisation at stride 1 (f64 bits), for the automatic stride.
+    loads: Vec<AtomicU64>,
+    /// When the stride is next set (monotonic ns).
+    next_stride_ns: AtomicU64,
     stop: AtomicBool,
     max_jpeg: usize,
 }
@@ -625,6 +658,10 @@ impl FrameTap for UndistortTap {
         }
         if s.stop.load(Ordering::Relaxed) {
             c.dropped_queue.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        if !s.gate.admit(header.capture_mono_ns) {
+            c.dropped_stride.fetch_add(1, Ordering::Relaxed);
             return;
         }
         match s.boxes[cam].post(header, payload) {
@@ -679,6 +716,9 @@ impl UndistortPool {
             cameras,
             wakers: (0..nw).map(|_| OnceLock::new()).collect(),
             busy_ns: (0..nw).map(|_| AtomicU64::new(0)).collect(),
+            gate: TickGate::new(config.stride, config.tick_period_ns),
+            loads: (0..nw).map(|_| AtomicU64::new(0)).collect(),
+            next_stride_ns: AtomicU64::new(0),
             stop: AtomicBool::new(false),
             max_jpeg: config.max_jpeg_bytes,
         });
@@ -771,9 +811,11 @@ fn stats_of(s: &Shared) -> PoolStats {
                 decode_errors: c.decode_errors.load(Ordering::Relaxed),
                 sink_errors: c.sink_errors.load(Ordering::Relaxed),
                 fused_fallbacks: c.fused_fallbacks.load(Ordering::Relaxed),
+                dropped_stride: c.dropped_stride.load(Ordering::Relaxed),
             })
             .collect(),
         worker_busy_ns: s.busy_ns.iter().map(|b| b.load(Ordering::Relaxed)).collect(),
+        stride: s.gate.stride(),
     }
 }
 
@@ -820,6 +862,7 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
         })
         .collect();
     let mut rr = RoundRobin::new(cams.len());
+    let mut service_ns = 0.0f64;
     let mut warned_at: u64 = 0;
     while !s.stop.load(Ordering::Relaxed) {
         let Some(k) = rr.pick(|k| s.boxes[cams[k].cam].load().pending() > 0) else {
@@ -837,7 +880,47 @@ fn worker(wi: usize, s: Arc<Shared>, sink: SinkFactory, clock: Arc<dyn Clock>) {
             undistort_one(&s, wc, &g, sink.as_mut(), clock.as_ref(), &mut warned_at);
         }
         b.release();
-        s.busy_ns[wi].fetch_add(clock.now().since(t0), Ordering::Relaxed);
+        let now = clock.now();
+        let took = now.since(t0);
+        s.busy_ns[wi].fetch_add(took, Ordering::Relaxed);
+        service_ns =
+            if service_ns == 0.0 { took as f64 } else { service_ns + (took as f64 - service_ns) / SERVICE_EWMA };
+        report_load(&s, wi, mine.len(), service_ns, now.0);
+    }
+}
+
+/// Weight of a new image's time in a worker's mean time per image.
+const SERVICE_EWMA: f64 = 16.0;
+/// How often the automatic stride is set.
+const STRIDE_INTERVAL_NS: u64 = 500_000_000;
+
+/// Stores worker `wi`'s utilisation at stride 1 (`cameras` of its own at the
+/// tick rate, `service_ns` an image) and, at most every
+/// [`STRIDE_INTERVAL_NS`], sets the stride from the busiest worker's.
+fn report_load(s: &Shared, wi: usize, cameras: usize, service_ns: f64, now_ns: u64) {
+    let period = s.gate.period();
+    if period == 0 {
+        return;
+    }
+    let load = cameras as f64 * service_ns / period as f64;
+    s.loads[wi].store(load.to_bits(), Ordering::Relaxed);
+    let due = s.next_stride_ns.load(Ordering::Relaxed);
+    if now_ns < due
+        || s.next_stride_ns
+            .compare_exchange(due, now_ns + STRIDE_INTERVAL_NS, Ordering::AcqRel, Ordering::Relaxed)
+            .is_err()
+    {
+        return;
+    }
+    let busiest = s.loads.iter().map(|l| f64::from_bits(l.load(Ordering::Relaxed))).fold(0.0, f64::max);
+    let before = s.gate.stride();
+    let after = s.gate.update(busiest);
+    if after != before {
+        tracing::info!(
+            stride = after,
+            utilisation_at_stride_1 = busiest,
+            "undistorting every {after} rig tick(s), all cameras alike"
+        );
     }
 }
 
@@ -1326,7 +1409,7 @@ mod tests {
             Ok(Box::new(GateSink { done: done_tx.clone(), go: go_rx.clone(), buf: Vec::new() }) as Box<dyn ImageSink>)
         });
         let clock: Arc<dyn Clock> = Arc::new(crate::clock::SystemClock);
-        let config = PoolConfig { workers: 1, queue_depth: 1, max_jpeg_bytes: 64 * 1024 };
+        let config = PoolConfig { workers: 1, queue_depth: 1, max_jpeg_bytes: 64 * 1024, ..Default::default() };
         let pool = UndistortPool::start(cams, config, sink, clock.clone()).expect("pool");
         let tap = pool.tap();
         let jpeg = small_jpeg(64, 32);
@@ -1362,6 +1445,56 @@ mod tests {
                 assert_eq!(u64::from(h.dropped_before), h.sequence - expected_seq, "{cam} at {}", h.sequence);
                 expected_seq = h.sequence + 1;
             }
+        }
+    }
+
+    /// With a stride of 2, every camera's frames of the even rig ticks are
+    /// undistorted and those of the odd ticks counted in `dropped_stride`:
+    /// the same ticks for every camera, though the cameras are off the
+    /// common phase by up to a fifth of a period and deliver in any order.
+    #[test]
+    fn undistort_pool_stride_undistorts_the_same_ticks_for_every_camera() {
+        let k = Intrinsics::from_hfov(64, 32, 70.0);
+        let d = Distortion::default();
+        let ids = ["cam0", "cam1", "cam2"];
+        let cams: Vec<PoolCamera> =
+            ids.iter().enumerate().map(|(i, id)| PoolCamera::new(id, i as u16, &k, &d, k.matrix())).collect();
+        let (sink, images) = VecSink::factory();
+        let clock: Arc<dyn Clock> = Arc::new(crate::clock::SystemClock);
+        let period = 16_666_667u64;
+        let config = PoolConfig { stride: Stride::Every(2), tick_period_ns: period, ..Default::default() };
+        let pool = UndistortPool::start(cams, config, sink, clock.clone()).expect("pool");
+        let tap = pool.tap();
+        let jpeg = small_jpeg(64, 32);
+        let offsets = [0i64, 3_000_000, -3_000_000];
+        let ticks = 20u64;
+        for t in 0..ticks {
+            for j in 0..ids.len() {
+                let i = (j + t as usize) % ids.len();
+                let mut hd = FrameHeader::new(ids[i], i as u16);
+                hd.sequence = t;
+                hd.capture_mono_ns = (5_000_000_000 + t as i64 * period as i64 + offsets[i]) as u64;
+                hd.payload_len = jpeg.len() as u32;
+                tap.frame(&hd, &jpeg);
+            }
+            // One tick at a time, so that no frame is replaced in a mailbox.
+            assert!(pool.drain(Duration::from_secs(60), clock.as_ref()));
+        }
+        let st = pool.stop();
+        assert_eq!(st.stride, 2);
+        for c in &st.cameras {
+            assert_eq!(
+                (c.received, c.processed, c.dropped_stride, c.dropped_queue),
+                (ticks, ticks / 2, ticks / 2, 0),
+                "{c:?}"
+            );
+        }
+        let got = images.lock().expect("images");
+        for (i, id) in ids.iter().enumerate() {
+            let mut seqs: Vec<u64> =
+                got.iter().filter(|(h, _)| h.camera_index == i as u16).map(|(h, _)| h.sequence).collect();
+            seqs.sort_unstable();
+            assert_eq!(seqs, (0..ticks).step_by(2).collect::<Vec<_>>(), "{id}");
         }
     }
 }
