@@ -42,7 +42,7 @@
 //! assert_eq!("auto".parse::<Stride>().unwrap(), Stride::Auto);
 //! ```
 
-use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU32, Ordering};
 
 /// Largest stride (one undistorted frameset a second at 60 fps).
 pub const MAX_STRIDE: u32 = 60;
@@ -153,10 +153,13 @@ pub fn auto_stride(current: u32, load: f64) -> u32 {
 pub struct TickGate {
     mode: Stride,
     period: u64,
+    /// The common capture phase, ns ([`UNSET`] before the first frame).
     phase: AtomicI64,
-    phase_set: AtomicBool,
     stride: AtomicU32,
 }
+
+/// The phase before the first frame.
+const UNSET: i64 = i64::MIN;
 
 impl TickGate {
     /// A gate for ticks `period_ns` apart (0: every frame is admitted).
@@ -165,13 +168,7 @@ impl TickGate {
             Stride::Auto => 1,
             Stride::Every(n) => n.clamp(1, MAX_STRIDE),
         };
-        TickGate {
-            mode,
-            period: period_ns,
-            phase: AtomicI64::new(0),
-            phase_set: AtomicBool::new(false),
-            stride: AtomicU32::new(start),
-        }
+        TickGate { mode, period: period_ns, phase: AtomicI64::new(UNSET), stride: AtomicU32::new(start) }
     }
 
     /// Whether the frame captured at `t` (ns) is on an admitted tick; moves
@@ -180,17 +177,22 @@ impl TickGate {
         if self.period == 0 {
             return true;
         }
-        if !self.phase_set.load(Ordering::Acquire) && !self.phase_set.swap(true, Ordering::AcqRel) {
-            self.phase.store(t as i64, Ordering::Release);
+        let mut phase = self.phase.load(Ordering::Acquire);
+        if phase == UNSET {
+            // The first frame sets it (or another capture thread's, just before).
+            phase = match self.phase.compare_exchange(UNSET, t as i64, Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => t as i64,
+                Err(now) => now,
+            };
         }
-        let (k, residual) = tick(t, self.phase.load(Ordering::Acquire), self.period);
+        let (k, residual) = tick(t, phase, self.period);
         self.phase.fetch_add(residual >> PHASE_GAIN_SHIFT, Ordering::AcqRel);
         k.rem_euclid(self.stride() as i64) == 0
     }
 
-    /// The stride in force.
+    /// The stride in force (1 without ticks: every frame is admitted).
     pub fn stride(&self) -> u32 {
-        self.stride.load(Ordering::Relaxed).max(1)
+        if self.period == 0 { 1 } else { self.stride.load(Ordering::Relaxed).max(1) }
     }
 
     /// The tick period, ns (0: no ticks).
@@ -251,6 +253,7 @@ mod tests {
         assert_eq!(g.update(100.0), 2);
         let all = TickGate::new(Stride::Every(3), 0);
         assert!((0..10).all(|i| all.admit(i * 7)));
+        assert_eq!(all.stride(), 1);
     }
 
     proptest! {
