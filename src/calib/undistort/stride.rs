@@ -200,11 +200,6 @@ impl TickGate {
         self.period
     }
 
-    /// The configured mode.
-    pub fn mode(&self) -> Stride {
-        self.mode
-    }
-
     /// With `"auto"`, sets the stride for the busiest worker's utilisation
     /// `load` at stride 1; returns the stride in force.
     pub fn update(&self, load: f64) -> u32 {
