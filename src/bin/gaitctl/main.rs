@@ -180,6 +180,8 @@ pub fn render_status(s: &Status) -> String {
     for (name, v) in &s.taps {
         if name == "sync" {
             out.push_str(&sync::render_status(v));
+        } else if name == "undistort" {
+            out.push_str(&gaitrig::calib::undistort::daemon::render_status(v));
         } else {
             let _ = writeln!(out, "{name}: {v}");
         }
