@@ -55,21 +55,26 @@ pub fn write_order<'a>(names: impl IntoIterator<Item = &'a str>) -> Vec<&'a str>
 }
 
 /// Spaces writes: [`ControlSpacer::wait`] sleeps (on the passed-in clock)
-/// until [`MIN_CONTROL_SPACING_NS`] after the previous write.
+/// until [`MIN_CONTROL_SPACING_NS`] after the previous write *returned*
+/// ([`ControlSpacer::written`]), so that the camera sees its writes at least
+/// that far apart however long each one took to reach it.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct ControlSpacer {
     last: Option<MonoNs>,
 }
 
 impl ControlSpacer {
-    /// Waits until the next write may go, and records it.
-    pub fn wait(&mut self, clock: &dyn Clock) -> MonoNs {
+    /// Waits until the next write may go; returns the time it may go at.
+    pub fn wait(&self, clock: &dyn Clock) -> MonoNs {
         if let Some(last) = self.last {
             clock.sleep_until(last.add_ns(MIN_CONTROL_SPACING_NS));
         }
-        let now = clock.now();
-        self.last = Some(now);
-        now
+        clock.now()
+    }
+
+    /// Records that a write has just returned (whether it succeeded or not).
+    pub fn written(&mut self, clock: &dyn Clock) {
+        self.last = Some(clock.now());
     }
 }
 
@@ -100,10 +105,16 @@ mod tests {
         let clock = MockClock::new(MonoNs(1_000), 0);
         let mut s = ControlSpacer::default();
         let a = s.wait(&clock);
+        assert_eq!(a, MonoNs(1_000), "the first write goes at once");
+        // The write takes 3 ms to return; 10 ms pass before the next one.
+        clock.advance(3_000_000);
+        s.written(&clock);
+        let a_done = clock.now();
         clock.advance(10_000_000);
         let b = s.wait(&clock);
+        assert_eq!(b.since(a_done), MIN_CONTROL_SPACING_NS, "spaced from the write's return, not its start");
+        s.written(&clock);
         let c = s.wait(&clock);
-        assert_eq!(b.since(a), MIN_CONTROL_SPACING_NS);
         assert_eq!(c.since(b), MIN_CONTROL_SPACING_NS);
     }
 

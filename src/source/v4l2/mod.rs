@@ -365,7 +365,9 @@ impl V4l2Source {
                 continue;
             };
             self.spacer.wait(self.clock.as_ref());
-            match dev.set_control(info.id, v) {
+            let set = dev.set_control(info.id, v);
+            self.spacer.written(self.clock.as_ref());
+            match set {
                 Ok(_) => {}
                 Err(e) if e.raw_os_error() == Some(libc::ENODEV) => {
                     return Err(self.fail("VIDIOC_S_EXT_CTRLS", e));
