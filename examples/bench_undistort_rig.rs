@@ -52,24 +52,18 @@ struct ImageStreamReport {
 /// of undistorted images a live consumer (a triangulating pose estimator)
 /// can form.
 fn frameset_ticks(streams: &[&[u64]], period_ns: u64) -> (usize, usize) {
-    let p = period_ns as i128;
+    use gaitrig::calib::undistort::stride::tick;
     let Some(&t0) = streams.iter().find_map(|s| s.first()) else {
         return (0, 0);
     };
-    // Phases relative to the first image's, in (-p/2, p/2].
-    let mut rel: Vec<i128> = streams
-        .iter()
-        .flat_map(|s| s.iter())
-        .map(|&t| {
-            let d = (t as i128 - t0 as i128).rem_euclid(p);
-            if d > p / 2 { d - p } else { d }
-        })
-        .collect();
+    // Phases relative to the first image's, in [-P/2, P/2): the residuals
+    // of the ticks about it.
+    let mut rel: Vec<i64> = streams.iter().flat_map(|s| s.iter()).map(|&t| tick(t, t0 as i64, period_ns).1).collect();
     rel.sort_unstable();
-    let phase = t0 as i128 + rel.get(rel.len() / 2).copied().unwrap_or(0);
-    let mut ticks: std::collections::HashMap<i128, usize> = std::collections::HashMap::new();
+    let phase = t0 as i64 + rel.get(rel.len() / 2).copied().unwrap_or(0);
+    let mut ticks: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
     for s in streams {
-        let mut mine: Vec<i128> = s.iter().map(|&t| (t as i128 - phase + p / 2).div_euclid(p)).collect();
+        let mut mine: Vec<i64> = s.iter().map(|&t| tick(t, phase, period_ns).0).collect();
         mine.dedup();
         for k in mine {
             *ticks.entry(k).or_default() += 1;
