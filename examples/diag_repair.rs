@@ -6,7 +6,7 @@
 //! `cargo run --release --example diag_repair -- 21 [9 ...]`
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
-use gaitrig::body::Keypoint;
+use gaitrig::body::{Keypoint, Keypoints};
 use gaitrig::mesh::Mesh;
 use gaitrig::mesh::metric::{C2cOptions, Reference, Region, RegionFilter, c2c_distances, sample_surface};
 use gaitrig::mesh::poisson::{boundary_edges, reconstruct};
@@ -22,7 +22,7 @@ fn seg_dist(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
     (p - (a + ab * u)).norm()
 }
 
-fn leg_dist(p: &Point3<f64>, kp: &[Point3<f64>; 11], left: bool) -> f64 {
+fn leg_dist(p: &Point3<f64>, kp: &Keypoints, left: bool) -> f64 {
     let g = |k: Keypoint| kp[k.index()];
     let ch = if left {
         [Keypoint::LHip, Keypoint::LKnee, Keypoint::LAnkle, Keypoint::LHeel, Keypoint::LToe]
@@ -36,7 +36,7 @@ fn leg_dist(p: &Point3<f64>, kp: &[Point3<f64>; 11], left: bool) -> f64 {
     d.min(seg_dist(p, &g(ch[2]), &g(ch[4])))
 }
 
-fn report(name: &str, mesh: &Mesh, rf: &Reference, kp: &[Point3<f64>; 11], cut: &FootCut) {
+fn report(name: &str, mesh: &Mesh, rf: &Reference, kp: &Keypoints, cut: &FootCut) {
     let sub = RegionFilter::from_keypoints(Region::Subischial, kp);
     let n = (mesh.area() * SAMPLES_PER_M2).ceil() as usize;
     let pts: Vec<_> = sample_surface(mesh, n, 1).into_iter().filter(|p| sub.contains(p)).collect();

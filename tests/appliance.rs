@@ -590,7 +590,7 @@ fn under_systemd_logs_go_to_journald_with_camera_and_sequence_fields() {
         .arg(prefix("journal"))
         .arg("--start")
         .env("JOURNAL_STREAM", &stream)
-        .env("GAITRIG_LOG", "info,gaitrig::daemon::capture=trace")
+        .env("GAITRIG_LOG", "info,gaitrig_capture::daemon::capture=trace")
         .env_remove("NOTIFY_SOCKET")
         .stdout(Stdio::null())
         .stderr(stderr)

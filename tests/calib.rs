@@ -638,13 +638,13 @@ mod cli_and_storage {
 
 mod pool {
     use super::*;
-    use gaitrig::calib::undistort::image::ImageHeader as ImageHeaderAlias;
     use gaitrig::calib::undistort::jpeg::Subsampling;
     use gaitrig::calib::undistort::pool::{PoolCamera, PoolConfig, UndistortPool, VecSink};
     use gaitrig::calib::undistort::{OutputChroma, Undistorter};
     use gaitrig::clock::{Clock, SystemClock};
     use gaitrig::daemon::tap::FrameTap;
     use gaitrig::publish::header::FrameHeader;
+    use gaitrig_core::image::ImageHeader as ImageHeaderAlias;
     use std::sync::Arc;
     use std::time::Duration;
 

@@ -755,8 +755,9 @@ mod fuzz_style {
 
 #[test]
 fn framesets_of_the_sync_engine_are_recorded_through_the_sink() {
+    use gaitrig::daemon::tap::FramesetSink;
     use gaitrig::sync::frameset::{Frameset, camera_flags};
-    use gaitrig::sync::tap::FramesetSink;
+    use gaitrig::sync::tap::ChannelSink;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("fs.mcap");
     let ids: Vec<String> = ["a", "b", "c"].iter().map(|s| s.to_string()).collect();
@@ -764,7 +765,11 @@ fn framesets_of_the_sync_engine_are_recorded_through_the_sink() {
     let opts = RecorderOptions { slots: 4, slot_bytes: 4096, ..RecorderOptions::default() };
     let rec = Recorder::start(&path, "", &ids, opts, clock).unwrap();
     let (tx, rx) = crossbeam_channel::bounded::<Frameset>(8);
-    let mut sink = gaitrig::record::recorder::RecordingFramesetSink::new(rec.clone(), ids.clone(), Some(Box::new(tx)));
+    let mut sink = gaitrig::record::recorder::RecordingFramesetSink::new(
+        rec.clone(),
+        ids.clone(),
+        Some(Box::new(ChannelSink(tx))),
+    );
     let mut fs = Frameset::empty(3, 16_666_667, 4_000_000);
     fs.tick_id = 9;
     fs.tick_mono_ns = 1_000_000_000;

@@ -316,7 +316,7 @@ fn merge_join_cells_zero_outputs_the_poisson_surface_alone() {
     let mesh = dir.path().join("alp.ply");
     write_ply(&mesh, &m).unwrap();
     let kp = dir.path().join("kp.csv");
-    write_keypoints(&kp, &a.keypoints_at(t));
+    write_keypoints(&kp, &a.keypoints_at(t).0);
     let input: std::collections::HashSet<[u64; 3]> =
         m.vertices.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32].map(|c| c.to_bits() as u64)).collect();
     let shared_with_input = |out: &Mesh| {
@@ -397,7 +397,7 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
     write_ply(&footless, &upper).unwrap();
     let kp = dir.path().join("kp.csv");
     let k = a.keypoints_at(t);
-    write_keypoints(&kp, &k);
+    write_keypoints(&kp, &k.0);
     let o = gaitstage(&[
         "merge",
         "--legs",

@@ -202,7 +202,7 @@ fn save_and_export(cal: &mut store::Calibration, board: &BoardSpec, o: &Output, 
     store::save(cal, path)?;
     println!("wrote {}", path.display());
     if let Some(p) = &o.export_opencv {
-        store::export_opencv(cal, p)?;
+        gaitrig::calib::export::export_opencv(cal, p)?;
         println!("exported OpenCV FileStorage YAML to {}", p.display());
     }
     if let Some(p) = &o.export_pose2sim {

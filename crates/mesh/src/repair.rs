@@ -1,0 +1,996 @@
+//! Mesh repair (paper, section II-F): the legs of the mesh with accurate leg
+//! positioning (ALP) joined with the feet of the mesh with robust foot
+//! geometry (RFG).
+//!
+//! 1. Align ([`AlignOn`], default none): the RFG mesh's vertices are
+//!    registered to the ALP mesh's (those of the foot region, or all) by
+//!    point-to-plane ICP ([`super::icp`]), coarse to fine over
+//!    [`RepairOptions::icp_distances`] (3, 1.5, 0.75 cm), from the identity.
+//!    Without registration ICP only evaluates how well the feet agree as
+//!    given (fitness and inlier RMSE of the identity at 0.75 cm).
+//! 2. Cut: per foot, a plane across the shank axis (ankle -> knee) at the
+//!    foot height above the ankle centre: `foot_top` of the foot region, 6 cm
+//!    for a 20 cm foot, scaled with the heel-toe length. A point belongs to
+//!    the foot with the nearer heel-toe segment ([`FootCut::foot_index`]) and
+//!    is on its foot side when it is below that plane and within the foot
+//!    radius (11.5 cm for a 20 cm foot) of the segment; the ALP side drops a
+//!    replaced foot within twice that radius (its feet may lie off). Without
+//!    keypoints, the cut is horizontal at 8.5 % of the ALP mesh's height and
+//!    both feet are one.
+//! 3. Per foot, whether to take the RFG's: [`merge_feet`] takes an RFG mesh
+//!    per foot (`None`: the ALP is that foot's best camera and keeps it), and
+//!    a foot is taken only if the RFG's triangles on its foot side cover at
+//!    least [`MIN_FOOT_AREA_RATIO`] (half) of the ALP's area there. Else the
+//!    ALP keeps that foot.
+//! 4. Join: the ALP vertices above the cut and the aligned RFG vertices below
+//!    it, each with its mesh's (area-weighted, outward) vertex normal, are
+//!    reconstructed by screened Poisson ([`super::poisson`]), trimmed where
+//!    the sample density is low. The repaired mesh ([`join`]) is the kept
+//!    input surface (the input triangles whose vertices were all kept) as
+//!    it is, plus the Poisson triangles with a vertex farther than
+//!    [`RepairOptions::snap_cells`] cells (3) from it in the join zone of a
+//!    replaced foot (within the ALP margin of it, up to one cut height above
+//!    the cut, [`FootCut::near_cut`]): Poisson only fills the join, and its
+//!    vertices near the kept surface are projected onto it ([`snap`]) so
+//!    that the fill meets it. Without the zone, the fill took 1036 cm^2 on
+//!    keyframe 6 of the end-to-end run, 97 % of it above the ischium
+//!    (Poisson's bridges at the arms), and 1768 boundary edges against the
+//!    kept surface's 208; with the zone alone, none at all (the seam within
+//!    3 cells of both surfaces everywhere) and the seam open. Not projecting
+//!    the vertices whose closest kept point is on the kept surface's border
+//!    lets the fill span the seam: 210 cm^2 there (foot 5.29, subischial
+//!    11.72 mm against 5.27 and 11.85 for the kept surfaces alone). The
+//!    repaired mesh is therefore not watertight: the fill overlaps the kept
+//!    surfaces' borders by up to 3 cells instead of sharing their vertices.
+//! 5. Score (with a reference): the full, subischial and foot-region C2C HF
+//!    means (mm) of the ALP, the RFG and the repaired mesh against the
+//!    reference, each mesh sampled uniformly over its surface
+//!    ([`score_mesh`]; vertices would weight the reconstruction's dense rings
+//!    and the Poisson mesh's even grid differently).
+//!
+//! Why steps 3 and 4 are so (issue 8's subischial failures, measured with
+//! `examples/diag_repair.rs`, which splits the subischial score per leg and
+//! into the foot side of the cut, the ALP margin ring and above, for the
+//! ALP, the RFG, the kept surface before the join, Poisson, and the merge):
+//! - A missing RFG foot. Keyframe 21 of the test (ALP a270_h0.2, RFG
+//!   a000_h0.2) went 12.95 -> 13.97 mm subischial (+7.9 %) with a better
+//!   foot score (6.43 -> 6.01 mm): the frontal RFG's right foot lies 10 cm
+//!   off (108 mm mean error, none of it in the right foot region), so it had
+//!   the best foot score on its left foot alone, and the merge dropped the
+//!   ALP's good right foot (5.06 mm) for nothing: 3526 surface samples
+//!   there in the ALP, 12 in the merge. The foot score "improved" only
+//!   because the right foot was gone. The same held for the end-to-end
+//!   keyframe 21 (a105_h0.4 with a345_h0.2's feet, +5.2 %). C2C from the
+//!   compared mesh does not see missing surface, so the check is on area:
+//!   a misplaced foot has (nearly) none in its region (0 against 3400
+//!   samples here), an intact one about the ALP's (0.94-1.04 of it on every
+//!   merge of the test), so half is far from both. A real ARA's foot moved
+//!   off by a wrong pose fails it the same way.
+//! - The Poisson surface itself. Merging the ALP with itself cost 0.2-0.4 mm
+//!   of foot score and +0.2 to +3.8 % subischial on the six keyframes
+//!   diagnosed (end to end, seed 1, the pass's self-merges: up to keyframe 4
+//!   9.995 -> 10.334 mm, +3.4 %), more than the ALP-RFG foot differences of
+//!   the three end-to-end foot failures (keyframes 6, 13, 26: RFG better by
+//!   0.08-0.44 mm, merged 0.4-0.6 mm worse than the kept surfaces, e.g.
+//!   keyframe 26: kept surfaces 5.16 mm foot, Poisson 5.87, snapped 5.83).
+//!   At depth 8 the cells are 7.7 mm, coarse for a foot. With the kept
+//!   triangles output as they are, the self-merge costs -0.1 to +0.1 mm of
+//!   foot score and -0.1 to +2.4 % subischial on the same keyframes, and
+//!   those keyframes' feet improve (26: 5.45 -> 5.17 mm).
+//! - One RFG for both feet. The best camera by the both-feet score often
+//!   has one foot worse than the ALP's (end-to-end keyframe 21: left 5.24
+//!   against the ALP's 4.95 mm), so the pass and the test pick each foot's
+//!   RFG by its own score ([`per_foot_scores`]), and the ALP keeps a foot it
+//!   is best at.
+//!
+//! Registration region ([`AlignOn`]): issue 8 aligns on the foot region,
+//! which assumes the ALP feet are in the right place with a broken surface
+//! and that the meshes come in different frames. The synthetic model's
+//! reconstructions share the world frame and their ALP feet are misplaced
+//! (rigid part offsets, grazing views of the sole), so any registration
+//! onto the ALP moves the good RFG feet towards its errors. Measured on the
+//! merged RFG feet before Poisson (foot score, mm; identity / body / foot
+//! region): keyframe 1 8.62 / 9.42 / 11.64, 5 6.73 / 7.85 / 15.22, 9 8.31 /
+//! 15.84 / 12.34, 17 6.61 / 7.09 / 7.09. On keyframe 9 the body ICP found a
+//! 15.4 degree yaw and 44 mm: the two meshes are flattened along different
+//! view rays (a180, a225), and a rigid fit absorbs that anisotropy as a
+//! rotation that swings the feet (the cause of that keyframe's 9.00 ->
+//! 15.76 mm). A per-leg registration on the lower shank is degenerate
+//! (a near-cylinder: 50 degree rotations) and its centroid version moved
+//! the feet by the ALP-RFG shank offsets (17 mm; 8.31 -> 10.39 mm). So the
+//! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
+//! different frames (a real ARA's normalised outputs).
+//!
+//! The merge report is JSON with `version: 3` (2: `align` may be `none`;
+//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`) (see [`MergeReport`]).
+//!
+//! ```no_run
+//! use gaitrig_mesh::{io::read_mesh, repair::{merge, RepairOptions}};
+//! let alp = read_mesh("alp.ply".as_ref()).unwrap();
+//! let rfg = read_mesh("rfg.ply".as_ref()).unwrap();
+//! let (mesh, report) = merge(&alp, &rfg, None, None, &RepairOptions::default()).unwrap();
+//! assert!(report.icp.fitness > 0.0 && !mesh.triangles.is_empty());
+//! ```
+
+use super::Mesh;
+use super::icp::{IcpError, IcpMethod, IcpOptions, IcpResult, icp_multiscale};
+use super::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region, sample_surface};
+use super::poisson::{PoissonError, PoissonOptions, reconstruct};
+use gaitrig_core::body::{Keypoint, Keypoints};
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+use std::path::Path;
+
+/// Errors of mesh repair. `which` is `"legs"` (ALP), `"feet"` (RFG) or
+/// `"reference"`; the CLI adds the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RepairError {
+    /// A mesh has no triangles, so no oriented normals.
+    #[error("the {which} mesh has no triangles (repair needs a surface with oriented normals)")]
+    NoFaces {
+        /// Which mesh.
+        which: &'static str,
+    },
+    /// A mesh has too few vertices in the foot region.
+    #[error("the {which} mesh has {found} vertices in the foot region (need at least {min})")]
+    EmptyFoot {
+        /// Which mesh.
+        which: &'static str,
+        /// Found.
+        found: usize,
+        /// Needed.
+        min: usize,
+    },
+    /// [`merge_feet`] was given no RFG mesh for either foot.
+    #[error("no feet mesh for either foot: nothing to merge")]
+    NoFeetMesh,
+    /// Nothing is left of a mesh on its side of the cut.
+    #[error("the {which} mesh has no vertices {side} the foot cut")]
+    EmptyCut {
+        /// Which mesh.
+        which: &'static str,
+        /// `"above"` or `"below"`.
+        side: &'static str,
+    },
+    /// ICP failed.
+    #[error("aligning the feet mesh to the legs mesh on the foot region: {0}")]
+    Icp(#[from] IcpError),
+    /// Poisson failed.
+    #[error("Poisson reconstruction of the merged points: {0}")]
+    Poisson(#[from] PoissonError),
+    /// Scoring failed.
+    #[error("scoring the {which} mesh against the reference: {source}")]
+    Metric {
+        /// Which mesh.
+        which: &'static str,
+        /// Cause.
+        source: MetricError,
+    },
+    /// The keypoint file is unreadable or incomplete.
+    #[error("keypoints: {reason}: {path}")]
+    Keypoints {
+        /// What is wrong.
+        reason: String,
+        /// The file.
+        path: String,
+    },
+}
+
+/// Where the RFG mesh is registered to the ALP mesh.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AlignOn {
+    /// No registration: the meshes share a frame (world-frame
+    /// reconstructions, as the synthetic model's). ICP only evaluates the
+    /// agreement of the feet as given (fitness and RMSE of the identity).
+    None,
+    /// The foot region (issue 8's choice): right when the ALP feet are in
+    /// the right place and only their surface is broken.
+    Foot,
+    /// The whole body: right when the ALP feet are misplaced too, since then
+    /// aligning the RFG feet onto them carries the misplacement over.
+    Body,
+}
+
+/// Options of [`merge`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RepairOptions {
+    /// The registration region.
+    pub align: AlignOn,
+    /// ICP metric and convergence (its distance is overridden by the schedule).
+    pub icp: IcpOptions,
+    /// Maximum correspondence distances, coarse to fine (metres).
+    pub icp_distances: Vec<f64>,
+    /// Poisson options.
+    pub poisson: PoissonOptions,
+    /// The join's distance, in Poisson cells: Poisson triangles with all
+    /// vertices within it of the kept input surface (not on its border) are
+    /// left out, and their vertices there projected onto it ([`join`]). 0:
+    /// the repaired mesh is the Poisson surface alone.
+    pub snap_cells: f64,
+}
+
+impl Default for RepairOptions {
+    fn default() -> Self {
+        RepairOptions {
+            align: AlignOn::None,
+            icp: IcpOptions { method: IcpMethod::PointToPlane, max_iterations: 50, ..IcpOptions::default() },
+            icp_distances: vec![0.03, 0.015, 0.0075],
+            poisson: PoissonOptions::default(),
+            snap_cells: 3.0,
+        }
+    }
+}
+
+/// Mean C2C HF (mm) per region.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RegionScores {
+    /// Whole body.
+    pub full: f64,
+    /// Below the ischium.
+    pub subischial: f64,
+    /// Feet.
+    pub foot: f64,
+}
+
+/// Scores before and after.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ScoreComparison {
+    /// The ALP (legs) mesh.
+    pub legs: RegionScores,
+    /// The RFG (feet) mesh, as given (before alignment; the left foot's with
+    /// an RFG per foot).
+    pub feet: RegionScores,
+    /// The repaired mesh.
+    pub repaired: RegionScores,
+}
+
+/// What [`merge`] did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MergeReport {
+    /// Format version (2).
+    pub version: u32,
+    /// The registration region.
+    pub align: AlignOn,
+    /// The registration of the RFG to the ALP mesh (of the left foot's RFG
+    /// with an RFG per foot).
+    pub icp: IcpResult,
+    /// With two different RFG meshes ([`merge_feet`]): the right foot's.
+    pub icp_right: Option<IcpResult>,
+    /// Foot-region vertices of the ALP and of the RFG mesh used by ICP.
+    pub icp_points: [usize; 2],
+    /// How the cut was placed: `"keypoints"` or `"extent"`.
+    pub cut_from: &'static str,
+    /// Cut height above the ankle centre along the shank (keypoints) or above the floor (extent), m.
+    pub cut_height_m: f64,
+    /// Per foot (left, right; both alike for an extent cut): whether the
+    /// RFG's foot was taken (see [`MIN_FOOT_AREA_RATIO`]).
+    pub rfg_feet: [bool; 2],
+    /// Per foot: the surface area of the ALP's and of the (aligned) RFG's
+    /// triangles on the foot side of the cut, cm^2.
+    pub foot_areas_cm2: [[f64; 2]; 2],
+    /// ALP points kept (above the cut) and RFG points kept (below it).
+    pub merged_points: [usize; 2],
+    /// Vertices and triangles of the repaired mesh.
+    pub vertices: usize,
+    /// Triangles of the repaired mesh.
+    pub triangles: usize,
+    /// Region scores, with a reference.
+    pub scores: Option<ScoreComparison>,
+}
+
+/// Ankle centre, unit shank axis, heel and toe of one foot.
+pub type FootAxes = (Point3<f64>, Vector3<f64>, Point3<f64>, Point3<f64>);
+
+/// The foot side of the cut.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FootCut {
+    /// From keypoints: per foot, shank-axis plane and heel-toe neighbourhood.
+    Keypoints {
+        /// Per foot: ankle centre, unit shank axis, heel, toe.
+        feet: [FootAxes; 2],
+        /// Cut height above the ankle along the shank axis, m.
+        height: f64,
+        /// Radius around the heel-toe segment, m.
+        radius: f64,
+    },
+    /// Horizontal, from the extent.
+    Extent {
+        /// Cut height, m (world z).
+        z: f64,
+        /// Floor height (lowest point), m.
+        floor: f64,
+    },
+}
+
+impl FootCut {
+    /// From keypoints (indexed by [`Keypoint::index`]), with the foot region's
+    /// dimensions.
+    pub fn from_keypoints(kp: &Keypoints) -> FootCut {
+        let g = |k: Keypoint| kp[k.index()];
+        let foot_len =
+            0.5 * ((g(Keypoint::LToe) - g(Keypoint::LHeel)).norm() + (g(Keypoint::RToe) - g(Keypoint::RHeel)).norm());
+        let axis = |a: Keypoint, k: Keypoint| {
+            let v = g(k) - g(a);
+            if v.norm() > 1e-9 { v.normalize() } else { Vector3::z() }
+        };
+        FootCut::Keypoints {
+            feet: [
+                (g(Keypoint::LAnkle), axis(Keypoint::LAnkle, Keypoint::LKnee), g(Keypoint::LHeel), g(Keypoint::LToe)),
+                (g(Keypoint::RAnkle), axis(Keypoint::RAnkle, Keypoint::RKnee), g(Keypoint::RHeel), g(Keypoint::RToe)),
+            ],
+            height: 0.06 * foot_len / 0.2,
+            radius: 0.115 * foot_len / 0.2,
+        }
+    }
+
+    /// Horizontal at 8.5 % of the height of `points` above their lowest point.
+    pub fn from_extent(points: &[Point3<f64>]) -> FootCut {
+        let zmin = points.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
+        let zmax = points.iter().map(|p| p.z).fold(f64::NEG_INFINITY, f64::max);
+        FootCut::Extent { z: zmin + 0.085 * (zmax - zmin).max(0.0), floor: zmin }
+    }
+
+    /// Whether `p` is on the foot side.
+    pub fn below(&self, p: &Point3<f64>) -> bool {
+        self.below_within(p, 1.0)
+    }
+
+    /// [`FootCut::below`] with the radius scaled by `scale`.
+    pub fn below_within(&self, p: &Point3<f64>, scale: f64) -> bool {
+        match *self {
+            FootCut::Keypoints { feet, height, radius } => feet.iter().any(|&(ankle, axis, heel, toe)| {
+                let radius = radius * scale;
+                if (p - ankle).dot(&axis) >= height {
+                    return false;
+                }
+                let ab = toe - heel;
+                let u = ((p - heel).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                (p - (heel + ab * u)).norm() < radius
+            }),
+            FootCut::Extent { z, .. } => p.z < z,
+        }
+    }
+
+    /// The foot a point belongs to: the one with the nearest heel-toe
+    /// segment (0 for an extent cut, which treats both feet as one).
+    pub fn foot_index(&self, p: &Point3<f64>) -> usize {
+        match *self {
+            FootCut::Keypoints { feet, .. } => {
+                let d = |(_, _, heel, toe): FootAxes| {
+                    let ab = toe - heel;
+                    let u = ((p - heel).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                    (p - (heel + ab * u)).norm()
+                };
+                usize::from(d(feet[1]) < d(feet[0]))
+            }
+            FootCut::Extent { .. } => 0,
+        }
+    }
+
+    /// Whether `p` is on the foot side of foot `i`'s cut, its radius scaled
+    /// by `scale` (an extent cut: below its height, for either `i`).
+    pub fn below_foot(&self, i: usize, p: &Point3<f64>, scale: f64) -> bool {
+        match *self {
+            FootCut::Keypoints { feet, height, radius } => {
+                let (ankle, axis, heel, toe) = feet[i.min(1)];
+                if (p - ankle).dot(&axis) >= height {
+                    return false;
+                }
+                let ab = toe - heel;
+                let u = ((p - heel).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                (p - (heel + ab * u)).norm() < radius * scale
+            }
+            FootCut::Extent { z, .. } => p.z < z,
+        }
+    }
+
+    /// Whether `p` is in foot `i`'s join zone: within `scale` radii of its
+    /// heel-toe segment and below twice the cut height (one cut height
+    /// above the cut; an extent cut: below twice its height above the floor).
+    pub fn near_cut(&self, i: usize, p: &Point3<f64>, scale: f64) -> bool {
+        match *self {
+            FootCut::Keypoints { feet, height, radius } => {
+                let doubled = FootCut::Keypoints { feet, height: 2.0 * height, radius };
+                doubled.below_foot(i, p, scale)
+            }
+            FootCut::Extent { z, floor } => p.z < floor + 2.0 * (z - floor),
+        }
+    }
+
+    /// Per foot, the area (m^2) of the triangles of `mesh` whose centroid
+    /// belongs to that foot ([`FootCut::foot_index`]) and lies on its foot
+    /// side. An extent cut counts everything below it as foot 0, and foot 1
+    /// gets the same figure.
+    pub fn foot_areas(&self, mesh: &Mesh) -> [f64; 2] {
+        let mut area = [0.0; 2];
+        for t in &mesh.triangles {
+            let [Some(a), Some(b), Some(c)] = t.map(|i| mesh.vertices.get(i as usize)) else {
+                continue;
+            };
+            let g = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+            let f = self.foot_index(&g);
+            if self.below_foot(f, &g, 1.0) {
+                area[f] += 0.5 * (b - a).cross(&(c - a)).norm();
+            }
+        }
+        if matches!(self, FootCut::Extent { .. }) {
+            area[1] = area[0];
+        }
+        area
+    }
+
+    fn height(&self) -> f64 {
+        match *self {
+            FootCut::Keypoints { height, .. } => height,
+            FootCut::Extent { z, floor } => z - floor,
+        }
+    }
+}
+
+/// The radius scale of the foot cut on the ALP side.
+pub const ALP_MARGIN: f64 = 2.0;
+
+/// The RFG's foot is taken only where its area on the foot side of the
+/// cut is at least this share of the ALP's there (a foot moved out of the
+/// foot region, as a leg swap or a large offset leaves it, would otherwise
+/// replace the ALP's foot by nothing).
+pub const MIN_FOOT_AREA_RATIO: f64 = 0.5;
+
+/// Fewest foot-region vertices ICP works with.
+pub const MIN_FOOT_POINTS: usize = 30;
+
+/// Surface samples per square metre of [`score_mesh`] (2 per cm^2).
+pub const SAMPLES_PER_M2: f64 = 20_000.0;
+
+/// Region scores of a mesh's surface, sampled uniformly ([`SAMPLES_PER_M2`],
+/// seed 1), so that meshes with different vertex layouts (a reconstruction
+/// and its Poisson repair) are weighted alike.
+pub fn score_mesh(
+    mesh: &Mesh,
+    reference: &Reference,
+    filter_of: &dyn Fn(Region) -> RegionFilter,
+    which: &'static str,
+) -> Result<RegionScores, RepairError> {
+    let n = (mesh.area() * SAMPLES_PER_M2).ceil() as usize;
+    let pts = sample_surface(mesh, n.clamp(1, 2_000_000), 1);
+    score_regions(&pts, reference, filter_of, 1, which)
+}
+
+/// Region scores of `points` against an indexed reference.
+pub fn score_regions(
+    points: &[Point3<f64>],
+    reference: &Reference,
+    filter_of: &dyn Fn(Region) -> RegionFilter,
+    stride: usize,
+    which: &'static str,
+) -> Result<RegionScores, RepairError> {
+    let pts: Vec<Point3<f64>> = points.iter().step_by(stride.max(1)).copied().collect();
+    let s = |r: Region| {
+        c2c_region(&pts, reference, &filter_of(r), &C2cOptions::default())
+            .map(|s| s.mean_mm)
+            .map_err(|source| RepairError::Metric { which, source })
+    };
+    Ok(RegionScores { full: s(Region::Full)?, subischial: s(Region::Subischial)?, foot: s(Region::Foot)? })
+}
+
+/// Per foot (left, right), the C2C HF mean (mm) of the `points` on that
+/// foot's side of the cut ([`FootCut::foot_index`], [`FootCut::below_foot`];
+/// the foot region split between the feet); `None` where none lies there.
+pub fn per_foot_scores(
+    points: &[Point3<f64>],
+    reference: &Reference,
+    cut: &FootCut,
+) -> Result<[Option<f64>; 2], MetricError> {
+    let (pts, side): (Vec<Point3<f64>>, Vec<usize>) = points
+        .iter()
+        .filter_map(|p| {
+            let f = cut.foot_index(p);
+            cut.below_foot(f, p, 1.0).then_some((*p, f))
+        })
+        .unzip();
+    if pts.is_empty() {
+        return Ok([None, None]);
+    }
+    let d = super::metric::c2c_distances(&pts, reference, &C2cOptions::default())?;
+    let mut sum = [0.0; 2];
+    let mut n = [0usize; 2];
+    for (d, &f) in d.iter().zip(&side) {
+        sum[f] += d * 1000.0;
+        n[f] += 1;
+    }
+    Ok([0, 1].map(|i| (n[i] > 0).then(|| sum[i] / n[i] as f64)))
+}
+
+/// Merges the ALP `legs` with the RFG `feet`. `keypoints` place the foot
+/// region and the cut (else the ALP mesh's extent does); with a `reference`
+/// the region scores before and after are reported.
+pub fn merge(
+    legs: &Mesh,
+    feet: &Mesh,
+    keypoints: Option<&Keypoints>,
+    reference: Option<&Mesh>,
+    opt: &RepairOptions,
+) -> Result<(Mesh, MergeReport), RepairError> {
+    merge_feet(legs, [Some(feet), Some(feet)], keypoints, reference, opt)
+}
+
+/// [`merge`] with an RFG per foot (left, right; an extent cut uses the left
+/// one for both): `None` keeps the ALP's own foot (the ALP is that foot's
+/// best camera); both `None` is [`RepairError::NoFeetMesh`]. Each distinct
+/// RFG mesh is registered on its own.
+pub fn merge_feet(
+    legs: &Mesh,
+    feet: [Option<&Mesh>; 2],
+    keypoints: Option<&Keypoints>,
+    reference: Option<&Mesh>,
+    opt: &RepairOptions,
+) -> Result<(Mesh, MergeReport), RepairError> {
+    if legs.triangles.is_empty() {
+        return Err(RepairError::NoFaces { which: "legs" });
+    }
+    let feet = match keypoints {
+        Some(_) => feet,
+        None => [feet[0], feet[0]],
+    };
+    // The distinct RFG meshes, and which of them each foot takes.
+    let mut rfgs: Vec<&Mesh> = Vec::new();
+    let mut of_foot = [None; 2];
+    for (i, m) in feet.iter().enumerate() {
+        if let Some(m) = m {
+            if m.triangles.is_empty() {
+                return Err(RepairError::NoFaces { which: "feet" });
+            }
+            let j = rfgs.iter().position(|r| std::ptr::eq(*r, *m)).unwrap_or_else(|| {
+                rfgs.push(m);
+                rfgs.len() - 1
+            });
+            of_foot[i] = Some(j);
+        }
+    }
+    let Some(&first) = rfgs.first() else {
+        return Err(RepairError::NoFeetMesh);
+    };
+    let filter_of = |r: Region| match keypoints {
+        Some(kp) => RegionFilter::from_keypoints(r, kp),
+        None => RegionFilter::from_extent(r, &legs.vertices),
+    };
+    let foot = filter_of(Region::Foot);
+    let cut = keypoints.map_or_else(|| FootCut::from_extent(&legs.vertices), FootCut::from_keypoints);
+    // 1. Align on the foot region.
+    let legs_n = legs.vertex_normals();
+    let (tgt, tgt_n): (Vec<Point3<f64>>, Vec<Vector3<f64>>) = legs
+        .vertices
+        .iter()
+        .zip(&legs_n)
+        .filter(|(p, n)| (opt.align == AlignOn::Body || foot.contains(p)) && n.norm_squared() > 0.5)
+        .map(|(p, n)| (*p, *n))
+        .unzip();
+    // Both meshes must have feet, whatever the registration region.
+    let n_foot = |m: &Mesh| m.vertices.iter().filter(|p| foot.contains(p)).count();
+    for (which, found) in std::iter::once(("legs", n_foot(legs))).chain(rfgs.iter().map(|m| ("feet", n_foot(m)))) {
+        if found < MIN_FOOT_POINTS {
+            return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
+        }
+    }
+    let mut regs = Vec::new();
+    let mut src_len = 0;
+    for m in &rfgs {
+        let src: Vec<Point3<f64>> =
+            m.vertices.iter().filter(|p| opt.align == AlignOn::Body || foot.contains(p)).copied().collect();
+        src_len = src_len.max(src.len());
+        let reg = match opt.align {
+            AlignOn::None => {
+                let finest = opt.icp_distances.last().copied().unwrap_or(opt.icp.max_correspondence_distance);
+                let eval = IcpOptions { max_iterations: 0, ..opt.icp };
+                icp_multiscale(&src, &tgt, Some(&tgt_n), &nalgebra::Isometry3::identity(), &[finest], &eval)?
+            }
+            AlignOn::Foot | AlignOn::Body => icp_multiscale(
+                &src,
+                &tgt,
+                Some(&tgt_n),
+                &nalgebra::Isometry3::identity(),
+                &opt.icp_distances,
+                &opt.icp,
+            )?,
+        };
+        regs.push(reg);
+    }
+    let isos: Vec<_> = regs.iter().map(IcpResult::isometry).collect();
+    let aligned: Vec<Mesh> = rfgs
+        .iter()
+        .zip(&isos)
+        .map(|(m, iso)| Mesh {
+            vertices: m.vertices.iter().map(|p| iso * p).collect(),
+            triangles: m.triangles.clone(),
+            normals: None,
+        })
+        .collect();
+    // 2. Per foot: take the RFG's only where the RFG has a foot there.
+    let alp_area = cut.foot_areas(legs);
+    let rfg_area: [f64; 2] = std::array::from_fn(|i| of_foot[i].map_or(0.0, |j| cut.foot_areas(&aligned[j])[i]));
+    let take: [bool; 2] = std::array::from_fn(|i| {
+        of_foot[i].is_some() && rfg_area[i] > 0.0 && rfg_area[i] >= MIN_FOOT_AREA_RATIO * alp_area[i]
+    });
+    // 3. Cut and join.
+    let mut pts = Vec::new();
+    let mut nrm = Vec::new();
+    // Where each input vertex went in `pts` (u32::MAX: not kept).
+    let mut legs_at = vec![u32::MAX; legs.vertices.len()];
+    // The ALP loses a replaced foot with a wider margin: its feet may lie a
+    // few cm off (a fragment left beside the RFG feet would become a blob).
+    for (i, (p, n)) in legs.vertices.iter().zip(&legs_n).enumerate() {
+        let f = cut.foot_index(p);
+        if !(take[f] && cut.below_foot(f, p, ALP_MARGIN)) && n.norm_squared() > 0.5 {
+            legs_at[i] = pts.len() as u32;
+            pts.push(*p);
+            nrm.push(*n);
+        }
+    }
+    let n_legs = pts.len();
+    let mut feet_at: Vec<Vec<u32>> = Vec::new();
+    for (j, m) in aligned.iter().enumerate() {
+        let mut at = vec![u32::MAX; m.vertices.len()];
+        let normals = rfgs[j].vertex_normals();
+        for (i, (q, n)) in m.vertices.iter().zip(&normals).enumerate() {
+            let f = cut.foot_index(q);
+            if take[f] && of_foot[f] == Some(j) && cut.below_foot(f, q, 1.0) && n.norm_squared() > 0.5 {
+                at[i] = pts.len() as u32;
+                pts.push(*q);
+                nrm.push(isos[j].rotation * n);
+            }
+        }
+        feet_at.push(at);
+    }
+    let n_feet = pts.len() - n_legs;
+    if n_legs == 0 {
+        return Err(RepairError::EmptyCut { which: "legs", side: "above" });
+    }
+    // The kept input surface: the triangles whose vertices were all kept.
+    let support: Vec<[u32; 3]> = std::iter::once((legs, &legs_at))
+        .chain(aligned.iter().zip(&feet_at))
+        .flat_map(|(m, at)| {
+            m.triangles.iter().filter_map(move |t| {
+                let u = t.map(|i| at.get(i as usize).copied().unwrap_or(u32::MAX));
+                u.iter().all(|&i| i != u32::MAX).then_some(u)
+            })
+        })
+        .collect();
+    let mesh = if n_feet == 0 {
+        // No RFG foot is taken: the ALP stays as it is.
+        legs.clone()
+    } else {
+        let poisson = reconstruct(&pts, &nrm, &opt.poisson)?;
+        let (lo, hi) = pts.iter().fold((pts[0], pts[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        let cell = 1.1 * (hi - lo).max() / 2f64.powi(opt.poisson.depth as i32);
+        // The join zone: around each replaced foot, within the ALP's margin
+        // and up to one cut height above the cut (Poisson's departures from
+        // the kept surface elsewhere, bridges between arms and torso, are
+        // not the join).
+        let zone = |p: &Point3<f64>| {
+            let f = cut.foot_index(p);
+            take[f] && cut.near_cut(f, p, ALP_MARGIN)
+        };
+        if opt.snap_cells > 0.0 { join(&pts, &support, poisson, opt.snap_cells * cell, &zone) } else { poisson }
+    };
+    // 4. Score.
+    let scores = match reference {
+        None => None,
+        Some(r) => {
+            let rf =
+                Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
+            Some(ScoreComparison {
+                legs: score_mesh(legs, &rf, &filter_of, "legs")?,
+                feet: score_mesh(first, &rf, &filter_of, "feet")?,
+                repaired: score_mesh(&mesh, &rf, &filter_of, "repaired")?,
+            })
+        }
+    };
+    let mut regs = regs.into_iter();
+    let report = MergeReport {
+        version: 3,
+        align: opt.align,
+        icp_points: [tgt.len(), src_len],
+        icp: regs.next().unwrap_or_else(|| unreachable!("one registration per RFG mesh, at least one")),
+        icp_right: regs.next(),
+        cut_from: if keypoints.is_some() { "keypoints" } else { "extent" },
+        cut_height_m: cut.height(),
+        rfg_feet: take,
+        foot_areas_cm2: [0, 1].map(|i| [alp_area[i] * 1e4, rfg_area[i] * 1e4]),
+        merged_points: [n_legs, n_feet],
+        vertices: mesh.vertices.len(),
+        triangles: mesh.triangles.len(),
+        scores,
+    };
+    Ok((mesh, report))
+}
+
+/// The repaired mesh: the kept input surface (`points`, `triangles`) as it
+/// is, and of the Poisson surface only the triangles with a vertex farther
+/// than `max_dist` from it and their centroid in the join `zone` (the
+/// join); their vertices within `max_dist` are projected onto the kept
+/// surface, so the join meets it.
+pub fn join(
+    points: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+    mut poisson: Mesh,
+    max_dist: f64,
+    zone: &dyn Fn(&Point3<f64>) -> bool,
+) -> Mesh {
+    let near = snap(&mut poisson, points, triangles, max_dist);
+    let mut vertices = points.to_vec();
+    let mut tris = triangles.to_vec();
+    let mut at = vec![u32::MAX; poisson.vertices.len()];
+    for t in &poisson.triangles {
+        if t.iter().all(|&i| near.get(i as usize).copied().unwrap_or(true)) {
+            continue;
+        }
+        let [Some(a), Some(b), Some(c)] = t.map(|i| poisson.vertices.get(i as usize)) else {
+            continue;
+        };
+        if !zone(&Point3::from((a.coords + b.coords + c.coords) / 3.0)) {
+            continue;
+        }
+        let mut u = [0u32; 3];
+        for (k, &i) in t.iter().enumerate() {
+            let i = i as usize;
+            if at[i] == u32::MAX {
+                at[i] = vertices.len() as u32;
+                vertices.push(poisson.vertices[i]);
+            }
+            u[k] = at[i];
+        }
+        tris.push(u);
+    }
+    // Vertices no triangle uses (input vertices of dropped triangles) are
+    // left out.
+    let mut used = vec![u32::MAX; vertices.len()];
+    let mut out_v = Vec::new();
+    for t in &mut tris {
+        for i in t.iter_mut() {
+            let j = *i as usize;
+            if used[j] == u32::MAX {
+                used[j] = out_v.len() as u32;
+                out_v.push(vertices[j]);
+            }
+            *i = used[j];
+        }
+    }
+    let mut m = Mesh { vertices: out_v, triangles: tris, normals: None };
+    m.normals = Some(m.vertex_normals());
+    m
+}
+
+/// Projects each vertex of `mesh` within `max_dist` of the surface
+/// (`points`, `triangles`) onto its closest point there, unless that point
+/// lies on the surface's border (an edge of one triangle: the vertex is
+/// beyond the surface's edge, in a gap); resets the normals. Returns which
+/// vertices were projected.
+pub fn snap(mesh: &mut Mesh, points: &[Point3<f64>], triangles: &[[u32; 3]], max_dist: f64) -> Vec<bool> {
+    use rayon::prelude::*;
+    if triangles.is_empty() || points.is_empty() || max_dist <= 0.0 {
+        return vec![false; mesh.vertices.len()];
+    }
+    let mut incident: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
+    for (ti, t) in triangles.iter().enumerate() {
+        for &v in t {
+            if let Some(l) = incident.get_mut(v as usize) {
+                l.push(ti as u32);
+            }
+        }
+    }
+    // The border of the surface: edges of one triangle only. A vertex whose
+    // closest point lies on it is beyond the surface's edge (in a gap the
+    // join must fill), not on the surface: it is not projected.
+    let mut edges: std::collections::HashMap<(u32, u32), u32> = std::collections::HashMap::new();
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        }
+    }
+    let on_border = |ti: usize, q: &Point3<f64>| {
+        let t = triangles[ti];
+        (0..3).any(|k| {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            edges.get(&(a.min(b), a.max(b))) == Some(&1) && {
+                let (pa, pb) = (points[a as usize], points[b as usize]);
+                let ab = pb - pa;
+                let u = ((q - pa).dot(&ab) / ab.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+                (q - (pa + ab * u)).norm() < 1e-9
+            }
+        })
+    };
+    let cloud = super::icp::Cloud::new(points);
+    let snapped = mesh
+        .vertices
+        .par_iter_mut()
+        .map(|v| {
+            let mut best: Option<(f64, Point3<f64>, usize)> = None;
+            for i in cloud.knn(v, 8) {
+                for &ti in &incident[i] {
+                    let [a, b, c] = triangles[ti as usize].map(|k| points[k as usize]);
+                    let q = closest_on_triangle(v, &a, &b, &c);
+                    let d = (q - *v).norm();
+                    if best.is_none_or(|(bd, _, _)| d < bd) {
+                        best = Some((d, q, ti as usize));
+                    }
+                }
+            }
+            if let Some((d, q, ti)) = best
+                && d <= max_dist
+                && !on_border(ti, &q)
+            {
+                *v = q;
+                return true;
+            }
+            false
+        })
+        .collect();
+    mesh.normals = Some(mesh.vertex_normals());
+    snapped
+}
+
+/// The closest point to `p` on the triangle `a b c` (Ericson, Real-Time
+/// Collision Detection, 5.1.5).
+pub fn closest_on_triangle(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> Point3<f64> {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return *a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return *b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return *c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = va + vb + vc;
+    if denom.abs() < 1e-300 {
+        return *a;
+    }
+    a + ab * (vb / denom) + ac * (vc / denom)
+}
+
+/// Reads one frame's keypoints from a keypoint CSV (`frame,time_s,name,x,y,z`,
+/// as `gaitstage simulate` writes; other columns ignored). `frame` picks the
+/// frame; without it the file must hold exactly one. All 11 keypoints must be
+/// present and finite.
+pub fn read_keypoints(path: &Path, frame: Option<u64>) -> Result<Keypoints, RepairError> {
+    let ps = path.display().to_string();
+    let bad = |reason: String| RepairError::Keypoints { reason, path: ps.clone() };
+    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read ({e})")))?;
+    parse_keypoints(&text, frame).map_err(bad)
+}
+
+/// [`read_keypoints`] on text; the error is the reason.
+pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, String> {
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
+    let (_, header) = lines.next().ok_or("empty file")?;
+    let h: Vec<&str> = header.split(',').map(str::trim).collect();
+    let col = |n: &str| h.iter().position(|c| c.eq_ignore_ascii_case(n)).ok_or(format!("no column {n:?}"));
+    let (cf, cn, cx, cy, cz) = (col("frame")?, col("name")?, col("x")?, col("y")?, col("z")?);
+    let mut frames = std::collections::BTreeSet::new();
+    let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
+    for (i, line) in lines {
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let get = |c: usize| f.get(c).copied().unwrap_or("");
+        let fr: u64 = get(cf).parse().map_err(|_| format!("line {}: frame {:?} is not an integer", i + 1, get(cf)))?;
+        frames.insert(fr);
+        if frame.is_some_and(|want| want != fr) {
+            continue;
+        }
+        let Some(k) = Keypoint::from_name(get(cn)) else {
+            continue;
+        };
+        let mut xyz = [0.0; 3];
+        for (j, c) in [cx, cy, cz].into_iter().enumerate() {
+            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or(format!(
+                "line {}: {} coordinate {:?} is not a number",
+                i + 1,
+                k.name(),
+                get(c)
+            ))?;
+        }
+        kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
+    }
+    match frame {
+        None if frames.len() > 1 => return Err(format!("{} frames in the file: say which one", frames.len())),
+        Some(want) if !frames.contains(&want) => return Err(format!("no frame {want}")),
+        _ => {}
+    }
+    let mut out = [Point3::origin(); 11];
+    for k in Keypoint::ALL {
+        out[k.index()] = kp[k.index()].ok_or(format!("keypoint {} missing", k.name()))?;
+    }
+    Ok(Keypoints(out))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_feet_mesh_for_either_foot_is_its_own_error() {
+        let tri = Mesh::new(
+            vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)],
+            vec![[0, 1, 2]],
+        )
+        .unwrap();
+        assert!(matches!(
+            merge_feet(&tri, [None, None], None, None, &RepairOptions::default()),
+            Err(RepairError::NoFeetMesh)
+        ));
+    }
+
+    #[test]
+    fn keypoints_parse_and_errors() {
+        let mut csv = String::from("frame,time_s,name,x,y,z\n");
+        for f in [1, 2] {
+            for k in Keypoint::ALL {
+                csv.push_str(&format!("{f},0.0,{},{},0,0.5\n", k.name(), k.index() as f64 * 0.1 + f as f64));
+            }
+        }
+        let kp = parse_keypoints(&csv, Some(2)).unwrap();
+        assert!((kp[Keypoint::LKnee.index()].x - (Keypoint::LKnee.index() as f64 * 0.1 + 2.0)).abs() < 1e-12);
+        assert!(parse_keypoints(&csv, None).unwrap_err().contains("2 frames"));
+        assert!(parse_keypoints(&csv, Some(3)).unwrap_err().contains("no frame 3"));
+        let cut: String = csv.lines().filter(|l| !l.contains("r_toe")).collect::<Vec<_>>().join("\n");
+        assert!(parse_keypoints(&cut, Some(1)).unwrap_err().contains("missing"));
+    }
+
+    #[test]
+    fn join_keeps_the_kept_surface_and_only_the_far_poisson_triangles() {
+        let pts = vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)];
+        let kept = vec![[0u32, 1, 2]];
+        // Poisson: a triangle just above the kept one, and one far from it sharing a vertex.
+        let poisson = Mesh {
+            vertices: vec![
+                Point3::new(0.1, 0.1, 0.01),
+                Point3::new(0.5, 0.1, 0.01),
+                Point3::new(0.1, 0.5, 0.01),
+                Point3::new(0.1, 0.1, 0.5),
+            ],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            normals: None,
+        };
+        let m = join(&pts, &kept, poisson.clone(), 0.05, &|_| true);
+        // Outside the join zone nothing of Poisson's is added.
+        let none = join(&pts, &kept, poisson, 0.05, &|p| p.z < 0.0);
+        assert_eq!(none.triangles.len(), 1);
+        // A Poisson triangle in the gap beyond the kept triangle's border
+        // (within the distance, its closest kept points on the border) is
+        // the join: kept, and not flattened onto the border.
+        let gap = Mesh {
+            vertices: vec![Point3::new(0.52, 0.52, 0.0), Point3::new(0.55, 0.5, 0.0), Point3::new(0.5, 0.55, 0.0)],
+            triangles: vec![[0, 1, 2]],
+            normals: None,
+        };
+        let g = join(&pts, &kept, gap.clone(), 0.05, &|_| true);
+        assert_eq!(g.triangles.len(), 2);
+        assert!(gap.vertices.iter().all(|v| g.vertices.contains(v)), "{:?}", g.vertices);
+        assert_eq!(m.triangles.len(), 2, "{m:?}");
+        assert_eq!(m.vertices.len(), 3 + 3);
+        // The kept triangle is there as it was; the join's near vertices lie on it.
+        assert!(m.vertices[..3] == pts[..]);
+        assert!(m.vertices[3..].iter().filter(|v| v.z.abs() < 1e-12).count() == 2, "{:?}", m.vertices);
+        assert!(m.vertices.iter().any(|v| (v.z - 0.5).abs() < 1e-12));
+    }
+}
