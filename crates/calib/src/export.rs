@@ -70,3 +70,53 @@ pub fn export_opencv(cal: &Calibration, path: &Path) -> Result<(), ExportError> 
     fs.release().map_err(cv)?;
     Ok(())
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use gaitrig_capture::undistort::optimal_new_camera_matrix;
+    use gaitrig_core::camera::{Distortion, Intrinsics};
+    use opencv::core::{Mat, Rect, Size};
+    use opencv::prelude::*;
+
+    /// gaitd's OpenCV-free `optimal_new_camera_matrix` gives OpenCV's
+    /// `getOptimalNewCameraMatrix` (to float precision: OpenCV undistorts the
+    /// grid in single precision).
+    #[test]
+    fn optimal_new_camera_matrix_matches_opencv() {
+        let lenses = [
+            Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 },
+            Distortion { k1: 0.08, k2: -0.02, p1: -0.001, p2: 0.0007, k3: 0.004 },
+            Distortion { k1: -0.3, k2: 0.1, p1: 0.0, p2: 0.0, k3: -0.01 },
+        ];
+        for (i, d) in lenses.iter().enumerate() {
+            let k = Intrinsics {
+                fx: 1400.0 + 50.0 * i as f64,
+                fy: 1395.0,
+                cx: 962.0,
+                cy: 538.5,
+                width: 1920,
+                height: 1080,
+            };
+            for alpha in [0.0, 0.5, 1.0] {
+                let ours = optimal_new_camera_matrix(&k, d, alpha).unwrap();
+                let km = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]).unwrap();
+                let darr = d.as_array();
+                let dm = Mat::from_slice(&darr).unwrap();
+                let size = Size::new(k.width as i32, k.height as i32);
+                let mut roi = Rect::default();
+                let cv =
+                    opencv::calib3d::get_optimal_new_camera_matrix(&km, &dm, size, alpha, size, Some(&mut roi), false)
+                        .unwrap();
+                for (r, c) in [(0, 0), (1, 1), (0, 2), (1, 2)] {
+                    let want = *cv.at_2d::<f64>(r, c).unwrap();
+                    let got = ours[(r as usize, c as usize)];
+                    assert!(
+                        (got - want).abs() < 1e-3 * want.abs().max(1.0),
+                        "lens {i} alpha {alpha} ({r},{c}): ours {got}, OpenCV {want}"
+                    );
+                }
+            }
+        }
+    }
+}
