@@ -108,7 +108,7 @@ pub enum AraError {
 }
 
 /// One keyframe to reconstruct.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
 pub struct AraJob {
     /// Frame number.
     pub frame: u64,
@@ -121,7 +121,7 @@ pub struct AraJob {
 }
 
 /// What a successful job returned.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
 pub struct AraOutput {
     /// Frame number.
     pub frame: u64,
@@ -245,7 +245,7 @@ impl AraAdapter for SyntheticAdapter {
 }
 
 /// The `[ara]` table of a configuration.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AraConfig {
     /// `command` or `synthetic`.
@@ -309,8 +309,26 @@ pub fn collect(job: &AraJob) -> Result<AraOutput, AraError> {
     Ok(AraOutput { frame: job.frame, mesh, keypoints })
 }
 
-/// Runs every job (in parallel), retrying a failed one once; `progress` is
-/// called after each job. Returns the outputs in job order and the failures.
+/// Runs one job, retrying it once when it fails: what every executor (this
+/// machine's threads, a Slurm array task) does with a job.
+pub fn run_job(adapter: &dyn AraAdapter, job: &AraJob) -> Result<AraOutput, AraError> {
+    let attempt = || -> Result<AraOutput, AraError> {
+        std::fs::create_dir_all(&job.out).map_err(|source| AraError::Io {
+            frame: job.frame,
+            source,
+            path: job.out.clone(),
+        })?;
+        adapter.run(job)?;
+        collect(job)
+    };
+    attempt().or_else(|first| {
+        tracing::debug!(frame = job.frame, "ARA job failed once, retrying: {first}");
+        attempt()
+    })
+}
+
+/// Runs every job (in parallel) with [`run_job`]; `progress` is called after
+/// each job. Returns the outputs in job order and the failures.
 pub fn run_jobs<F: Fn() + Sync>(
     adapter: &dyn AraAdapter,
     jobs: &[AraJob],
@@ -320,19 +338,7 @@ pub fn run_jobs<F: Fn() + Sync>(
     let results: Vec<Result<AraOutput, AraFailure>> = jobs
         .par_iter()
         .map(|job| {
-            let attempt = || -> Result<AraOutput, AraError> {
-                std::fs::create_dir_all(&job.out).map_err(|source| AraError::Io {
-                    frame: job.frame,
-                    source,
-                    path: job.out.clone(),
-                })?;
-                adapter.run(job)?;
-                collect(job)
-            };
-            let r = attempt().or_else(|first| {
-                tracing::debug!(frame = job.frame, "ARA job failed once, retrying: {first}");
-                attempt()
-            });
+            let r = run_job(adapter, job);
             progress();
             r.map_err(|error| AraFailure { job: job.clone(), error })
         })

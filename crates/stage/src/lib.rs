@@ -31,6 +31,7 @@
 //! ```
 
 pub mod input;
+pub mod sweep;
 pub mod undistort;
 
 use std::path::{Path, PathBuf};
@@ -237,7 +238,7 @@ impl KeyframeWriter {
                 None => None,
             };
             let bytes = fixed.as_deref().unwrap_or(jpeg);
-            std::fs::write(&p, bytes).map_err(|source| StageError::Io { source, path: p.clone() })?;
+            gaitrig_exec::write_atomic(&p, bytes).map_err(|source| StageError::Io { source, path: p.clone() })?;
             paths.push(p);
         }
         self.jobs.push(AraJob { frame: index, t: t_s, images: paths, out: frame_dir.join("out") });

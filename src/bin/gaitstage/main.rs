@@ -1,11 +1,13 @@
 //! `gaitstage`: the offline mesh-and-gait stage. One file per subcommand.
 
 mod evaluate;
+mod executor;
 mod gait;
 mod merge;
 mod run;
 mod select;
 mod simulate;
+mod task;
 
 use clap::{Parser, Subcommand};
 
@@ -39,15 +41,18 @@ enum Command {
     Merge(merge::Args),
     /// Mesh repair pass over a simulation directory: writes repaired.csv for select --reverse-scores.
     Repair(merge::RepairArgs),
+    /// One array task of a sweep on a cluster (run by the sweep's Slurm batch script).
+    Task(task::Args),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
     gaitrig::publish::quiet_iceoryx2();
-    match Cli::parse().command {
+    let r = match Cli::parse().command {
+        Command::Task(a) => return task::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Select(a) => select::run(a),
@@ -55,5 +60,12 @@ fn main() -> anyhow::Result<()> {
         Command::Run(a) => run::run(a),
         Command::Merge(a) => merge::run(a),
         Command::Repair(a) => merge::run_repair(a),
+    };
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }

@@ -9,7 +9,8 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use gaitrig::clock::{SharedClock, SystemClock};
-use gaitrig::gait::ara::{self, AraConfig, AraError};
+use gaitrig::gait::ara::{self, AraConfig};
+use gaitrig::stage::sweep;
 use gaitrig::stage::{KeyframeWriter, Selection, input};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -26,7 +27,7 @@ pub struct RunArgs {
     /// Output directory: keyframe images, ARA results, the gait report in `report/`.
     #[arg(long)]
     out: PathBuf,
-    /// The ARA adapter: a TOML file with an `[ara]` table (see `gaitrig::gait::ara`); default: the built-in synthetic adapter.
+    /// The stage configuration: a TOML file with an `[ara]` table (the ARA adapter; see `gaitrig::gait::ara`) and an optional `[executor]` table; default: the built-in synthetic adapter on this machine.
     #[arg(long)]
     ara_config: Option<PathBuf>,
     /// The selection framework's output (`gaitstage select --json`): its keyframe-to-camera assignment picks each keyframe's camera.
@@ -59,6 +60,9 @@ pub struct RunArgs {
     /// Anterior pelvic tilt (deg) for hip flexion; default: the digital actor's with the synthetic adapter, else 0.
     #[arg(long)]
     pelvic_tilt: Option<f64>,
+    /// Where the reconstruction jobs run (default: this machine).
+    #[command(flatten)]
+    executor: crate::executor::ExecutorArgs,
 }
 
 fn spinner(what: &'static str) -> ProgressBar {
@@ -73,7 +77,14 @@ fn spinner(what: &'static str) -> ProgressBar {
 /// Runs the stage.
 pub fn run(a: RunArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let keyframe_dir = a.out.join("keyframes");
+    let config_text = match &a.ara_config {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?),
+        None => None,
+    };
+    let executor = a.executor.resolve(config_text.as_deref().zip(a.ara_config.as_deref()))?;
+    // The jobs' directory: the output directory, or one on the cluster's shared filesystem.
+    let work = std::path::absolute(gaitrig::stage::sweep::work_dir(&executor, &a.out)?)?;
+    let keyframe_dir = work.join("keyframes");
     // The rig: recorded in the file, or the live configuration.
     let recording = a.recording.as_deref().map(gaitrig::record::reader::Recording::open).transpose()?;
     let rig = match &recording {
@@ -139,33 +150,48 @@ pub fn run(a: RunArgs) -> Result<()> {
     }
 
     // The ARA.
-    let ara_cfg = match &a.ara_config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-            AraConfig::from_toml(&text).with_context(|| format!("in {}", p.display()))?
-        }
-        None => AraConfig { kind: "synthetic".into(), command: Vec::new(), timeout_s: None },
+    let ara_cfg = match (&config_text, &a.ara_config) {
+        (Some(text), Some(p)) => AraConfig::from_toml(text).with_context(|| format!("in {}", p.display()))?,
+        _ => AraConfig { kind: "synthetic".into(), command: Vec::new(), timeout_s: None },
     };
     let synthetic = ara_cfg.kind == "synthetic";
-    let adapter = ara_cfg.adapter(|| {
-        let params = actor_params.unwrap_or_default();
-        gaitrig::sim::actor::Actor::new(params).map_err(|e| AraError::Config { message: e.to_string() })
-    })?;
+    let njobs = jobs.len();
+    let manifest = sweep::Manifest { format_version: sweep::MANIFEST_VERSION, ara: ara_cfg, actor: actor_params, jobs };
+    let sweep = sweep::AraSweep::create(&work, manifest)?;
     if synthetic {
         println!("ARA: the built-in SYNTHETIC adapter (the digital actor's mesh at each keyframe time; images unused)");
     } else {
-        println!("ARA: {} per keyframe", adapter.name());
+        println!("ARA: {} per keyframe", sweep.adapter_name());
     }
-    let bar = ProgressBar::new(jobs.len() as u64);
-    if let Ok(style) = ProgressStyle::with_template("ARA {bar:40} {pos}/{len} keyframes {elapsed} (eta {eta})") {
-        bar.set_style(style);
-    }
-    let (ok, failed) = ara::run_jobs(adapter.as_ref(), &jobs, || bar.inc(1));
-    bar.finish_and_clear();
+    println!("executor: {} (jobs in {})", executor.name(), work.display());
+    let exe = std::env::current_exe().context("cannot find gaitstage's own path for the array tasks")?;
+    let task = gaitrig_exec::TaskCommand(vec![
+        exe.display().to_string(),
+        "task".into(),
+        "--sweep".into(),
+        sweep.dir().root().display().to_string(),
+    ]);
+    let cancel = crate::executor::cancel_on_signals()?;
+    let progress = gaitrig_exec::Progress::bar("ARA keyframes");
+    let exec_report = gaitrig_exec::execute(&executor, &sweep, sweep.dir(), &task, &progress, &cancel)?;
+    let exec_path = a.out.join("executor.json");
+    std::fs::write(&exec_path, serde_json::to_string_pretty(&exec_report)?)
+        .with_context(|| format!("cannot write {}", exec_path.display()))?;
+    let messages: Vec<(usize, String)> = exec_report
+        .failed
+        .iter()
+        .map(|f| {
+            let slurm = f.slurm_job_id.map_or(String::new(), |id| {
+                format!("Slurm job {id}, {}, exit {}: ", f.state, f.exit_code.as_deref().unwrap_or("?"))
+            });
+            (f.job, format!("{slurm}{}", f.message))
+        })
+        .collect();
+    let (ok, failed) = sweep.collect(&messages);
     for f in &failed {
         eprintln!("warning: keyframe {} not reconstructed (after one retry): {}", f.job.frame, f.error);
     }
-    println!("reconstructed {} of {} keyframes ({} failed)", ok.len(), jobs.len(), failed.len());
+    println!("reconstructed {} of {njobs} keyframes ({} failed)", ok.len(), failed.len());
     if ok.is_empty() {
         bail!(
             "every ARA job failed; the first error: {}",
@@ -183,7 +209,8 @@ pub fn run(a: RunArgs) -> Result<()> {
         "keyframes": kf,
         "undistorted": a.calibration.is_some(),
         "raw_cameras": raw_cameras,
-        "ara": { "adapter": adapter.name(), "synthetic": synthetic, "ok": ok.len(),
+        "executor": exec_report.executor,
+        "ara": { "adapter": sweep.adapter_name(), "synthetic": synthetic, "ok": ok.len(),
                  "failed": failed.iter().map(|f| serde_json::json!({"frame": f.job.frame, "error": f.error.to_string()})).collect::<Vec<_>>() },
         "report": report_dir,
     });
