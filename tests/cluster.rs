@@ -102,8 +102,10 @@ fn flaky_ara(dir: &Path, name: &str, fail: u32, from: &Path, sleep_s: u32) -> Pa
     std::fs::write(
         &cfg,
         format!(
-            "[ara]\nkind = \"command\"\ncommand = [\"{}\", \"{{out}}\", \"{{frame}}\"]\ntimeout_s = 120\n",
-            script.display()
+            "[ara]\nkind = \"command\"\ncommand = [\"{}\", \"{{out}}\", \"{{frame}}\"]\ntimeout_s = 120\n\n\
+             [executor]\nkind = \"slurm\"\nshared_dir = \"{}\"\npoll_interval_s = 1\n",
+            script.display(),
+            dir.join("shared").display()
         ),
     )
     .unwrap();
