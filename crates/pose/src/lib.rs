@@ -19,6 +19,8 @@
 //! assert!(p.landmark(Landmark::LHeel).is_none()); // COCO-17 has no heels
 //! ```
 
+pub mod blazepose;
+pub mod mask;
 pub mod skeleton;
 
 use skeleton::{Landmark, Skeleton};
