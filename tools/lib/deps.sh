@@ -4,7 +4,7 @@
 
 # System packages the build and the tests need.
 GAITRIG_APT_BUILD=(pkg-config libturbojpeg0-dev libjpeg62-turbo-dev clang libclang-dev libfontconfig1-dev libfreetype-dev libopencv-dev fonts-dejavu-core)
-GAITRIG_APT_TEST=(python3 python3-pip v4l-utils systemd util-linux passwd)
+GAITRIG_APT_TEST=(python3 python3-pip python3-venv v4l-utils systemd util-linux passwd)
 # What the benchmarks compare against: CloudCompare (C2C), GStreamer's
 # cameraundistort, and (Python) Open3D for ICP and Poisson.
 GAITRIG_APT_BENCH=(cloudcompare gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-opencv)
@@ -56,4 +56,51 @@ gaitrig_rust() {
 
 gaitrig_nextest() {
   command -v cargo-nextest >/dev/null 2>&1 || cargo install --locked cargo-nextest
+}
+
+# BlazePose (2D pose, gaitrig_pose::blazepose): mediapipe 0.10.14, whose
+# wheel ships the models, in its own venv (it needs numpy<2 and protobuf 4,
+# and its opencv-contrib-python would share cv2/ with the interpreter's
+# opencv-python-headless). Readable by every user, the service user too.
+GAITRIG_POSE_VENV="${GAITRIG_POSE_VENV:-/opt/gaitrig/pose-venv}"
+GAITRIG_POSE_PIP=("mediapipe==0.10.14" "numpy<2")
+
+# The venv works: mediapipe 0.10.14 imports and both models are in the wheel.
+gaitrig_pose_ok() {
+  "$GAITRIG_POSE_VENV/bin/python3" -I -c '
+import os, mediapipe, cv2, numpy
+assert mediapipe.__version__ == "0.10.14", mediapipe.__version__
+root = os.path.dirname(os.path.dirname(mediapipe.__file__))
+for m in ("pose_detection/pose_detection.tflite", "pose_landmark/pose_landmark_full.tflite"):
+    assert os.path.isfile(os.path.join(root, "mediapipe/modules", m)), m
+' >/dev/null 2>&1
+}
+
+gaitrig_pose_venv() {
+  gaitrig_pose_ok && return 0
+  local py="" c
+  # mediapipe 0.10.14 has wheels for CPython 3.8-3.12. A venv runs its base
+  # interpreter, so prefer the system's (a user's pyenv is not readable by
+  # the service user).
+  for c in /usr/bin/python3.12 /usr/bin/python3.11 /usr/bin/python3.10 /usr/bin/python3.9 /usr/bin/python3.8 \
+           python3.12 python3.11 python3.10 python3.9 python3.8 python3; do
+    if command -v "$c" >/dev/null 2>&1 && "$c" -c 'import sys; sys.exit(not ((3, 8) <= sys.version_info[:2] <= (3, 12)))' 2>/dev/null; then
+      py="$(command -v "$c")"; break
+    fi
+  done
+  if [ -z "$py" ]; then
+    gaitrig_apt python3 python3-venv
+    py="$(command -v python3)"
+  fi
+  "$py" -c 'import venv, ensurepip' 2>/dev/null || gaitrig_apt python3-venv
+  echo "installing BlazePose (mediapipe 0.10.14, about 1.1 GB) into $GAITRIG_POSE_VENV with $py"
+  gaitrig_sudo mkdir -p "$(dirname "$GAITRIG_POSE_VENV")"
+  if [ -e "$GAITRIG_POSE_VENV" ]; then
+    [ -f "$GAITRIG_POSE_VENV/pyvenv.cfg" ] || { echo "$GAITRIG_POSE_VENV exists and is not a venv: not touching it" >&2; return 1; }
+    gaitrig_sudo rm -rf "$GAITRIG_POSE_VENV"
+  fi
+  gaitrig_sudo "$py" -m venv "$GAITRIG_POSE_VENV"
+  gaitrig_sudo "$GAITRIG_POSE_VENV/bin/python3" -m pip install -q --disable-pip-version-check --no-input "${GAITRIG_POSE_PIP[@]}"
+  gaitrig_sudo chmod -R a+rX "$GAITRIG_POSE_VENV"
+  gaitrig_pose_ok || { echo "BlazePose venv $GAITRIG_POSE_VENV does not work after installing" >&2; return 1; }
 }
