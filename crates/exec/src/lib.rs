@@ -390,11 +390,36 @@ pub fn run_task(jobs: &dyn Jobs, task: usize, per_task: usize) -> Vec<(usize, Bo
     failed
 }
 
+/// Which executor runs the jobs, as the command line names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExecutorKind {
+    /// This machine's threads.
+    Local,
+    /// A Slurm job array.
+    Slurm,
+}
+
+impl std::str::FromStr for ExecutorKind {
+    type Err = ExecError;
+
+    fn from_str(s: &str) -> Result<Self, ExecError> {
+        match s {
+            "local" => Ok(ExecutorKind::Local),
+            "slurm" => Ok(ExecutorKind::Slurm),
+            _ => Err(ExecError::Config {
+                field: "executor.kind",
+                reason: format!("{s:?} is neither \"local\" nor \"slurm\""),
+                what: "the command line".into(),
+            }),
+        }
+    }
+}
+
 /// Command-line overrides of `[executor]` (each `None` keeps the file's).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Overrides {
     /// `local` or `slurm`.
-    pub kind: Option<String>,
+    pub kind: Option<ExecutorKind>,
     /// Local: parallel jobs.
     pub workers: Option<usize>,
     /// Slurm: the shared directory.
@@ -422,12 +447,12 @@ impl ExecutorConfig {
     /// checked; `what` names the configuration file for messages.
     pub fn with(self, o: &Overrides, what: &str) -> Result<ExecutorConfig, ExecError> {
         let bad = |field: &'static str, reason: String| ExecError::Config { field, reason, what: what.to_string() };
-        let mut c = match (o.kind.as_deref(), self) {
+        let mut c = match (o.kind, self) {
             (None, c) => c,
-            (Some("local"), c @ ExecutorConfig::Local { .. }) => c,
-            (Some("local"), ExecutorConfig::Slurm(_)) => ExecutorConfig::default(),
-            (Some("slurm"), c @ ExecutorConfig::Slurm(_)) => c,
-            (Some("slurm"), ExecutorConfig::Local { .. }) => match &o.shared_dir {
+            (Some(ExecutorKind::Local), c @ ExecutorConfig::Local { .. }) => c,
+            (Some(ExecutorKind::Local), ExecutorConfig::Slurm(_)) => ExecutorConfig::default(),
+            (Some(ExecutorKind::Slurm), c @ ExecutorConfig::Slurm(_)) => c,
+            (Some(ExecutorKind::Slurm), ExecutorConfig::Local { .. }) => match &o.shared_dir {
                 Some(d) => ExecutorConfig::Slurm(SlurmConfig::new(d.clone())),
                 None => {
                     return Err(bad(
@@ -436,7 +461,6 @@ impl ExecutorConfig {
                     ));
                 }
             },
-            (Some(k), _) => return Err(bad("executor.kind", format!("{k:?} is neither \"local\" nor \"slurm\""))),
         };
         match &mut c {
             ExecutorConfig::Local { workers } => {

@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 pub struct ExecutorArgs {
     /// `local` (this machine) or `slurm` (a job array).
     #[arg(long)]
-    executor: Option<String>,
+    executor: Option<gaitrig_exec::ExecutorKind>,
     /// Local: parallel jobs (default: one per core).
     #[arg(long)]
     workers: Option<usize>,
@@ -51,7 +51,7 @@ impl ExecutorArgs {
             None => (None, "the command line".to_string()),
         };
         let o = Overrides {
-            kind: self.executor.clone(),
+            kind: self.executor,
             workers: self.workers,
             shared_dir: self.shared_dir.clone(),
             partition: self.partition.clone(),
