@@ -10,80 +10,31 @@
 //! Laplacian plus the screening term, symmetric positive definite) are
 //! solved by Jacobi-preconditioned conjugate gradients, cascadic: coarse
 //! grids first, each solution interpolated as the start of the next finer
-//! one. Grids up to `dense_depth` are dense; finer ones are narrow bands:
-//! only the nodes within `band_cells` cells of a cell holding a sample are
-//! unknowns, and the band's outer neighbours take the coarser level's values
-//! (Dirichlet). Far from the samples chi is flat, so the band loses nothing
-//! measurable: at depth 8 on keyframe 9's reconstructions and ground truth,
-//! all-dense against dense up to 6 gave foot scores 9.07 / 9.04, 10.21 /
-//! 10.06 and 1.27 / 1.23 mm, subischial 15.56 / 15.54, 11.45 / 11.45 and
-//! 1.46 / 1.47 mm. Dense up to 5 (the default; depth 6 is then a band of
-//! 28 k instead of 70 k nodes) gives the same C2C on the actor (0.536 mm
-//! both, area-uniform samples) 0.4 s sooner. The iso-value is the
+//! one. Grids up to `dense_depth` (default 5) are dense; finer ones are narrow
+//! bands: only the nodes within `band_cells` cells of a cell holding a sample
+//! are unknowns, and the band's outer neighbours take the coarser level's
+//! values (Dirichlet); far from the samples chi is flat. The iso-value is the
 //! area-weighted mean of chi at the samples. The surface is extracted by
 //! marching tetrahedra on the Freudenthal (Kuhn) decomposition of the
 //! crossed cells of the finest level, with one vertex per crossed grid edge,
 //! so a closed level set inside the band gives a closed, edge-manifold mesh;
 //! each triangle is oriented along the gradient of chi (outwards).
 //!
-//! Interior samples: the actor's mesh (and the synthetic reconstructions
-//! made from it) is a union of overlapping closed parts, so about a fifth of
-//! its vertices lie inside another part, with normals that claim a surface
-//! there. Screening pins chi to the surface level at them, and the
-//! iso-surface then runs through the body's inside: `debug_poisson` found
-//! 10.8 % of our vertices (Open3D's: 6.7 %) more than 10 mm from the true
-//! surface, all inside the body (winding number 1 of the true mesh) and
-//! spread over every part (pelvis, torso, thighs, arms, neck), as sheets
-//! between nested parts and blobs at the parts' buried ends; this was the
-//! whole gap to Open3D, and the p95. So, before the screened solve, an
-//! unscreened cascade one level coarser (relative residual 1e-4) gives chi
-//! at every sample; chi is lower inside, the median sample sits on the
-//! surface, half a jump `J = 2 (outside - median)` below the value far away;
-//! samples more than `interior_cut` x J below the median are dropped (an
-//! interior sample sits a whole J below). The cut trades the actor against
-//! the merges, measured: on the actor (depth 8) cut 0.5 / 0.6 / 0.75 / 1 /
-//! off gave a mean C2C of 0.60 / 0.81 / 1.47 / 2.59 / 2.69 mm; on the merge
-//! test (`tests/repair.rs`, 8 merged keyframes), cut 0.6 already breaks its
-//! 5 % subischial bound (keyframe 21 +8.9 %, 27 +4.1 %; 0.5: +10.5 % and
-//! +5.9 %), while 0.75 keeps every keyframe within 1.3 points of the
-//! no-cut figures (subischial changes -6.2 ... +7.8 %, against -5.6 ...
-//! +7.4 % without the cut). Default 0.75; 0 turns it off.
+//! Interior samples: a mesh made of overlapping closed parts (the digital
+//! actor, and reconstructions made from it) has vertices inside other parts
+//! whose normals claim a surface there, and screening would pull the
+//! iso-surface through the body. So, before the screened solve, an
+//! unscreened cascade one level coarser (relative residual 1e-4) gives chi at
+//! every sample; chi is lower inside, the median sample sits on the surface,
+//! half a jump `J = 2 (outside - median)` below the value far away; samples
+//! more than `interior_cut` x J below the median are dropped (default 0.75;
+//! 0 turns it off).
 //!
-//! Why hand-written: the `poisson_reconstruction` crate (0.4, the maintained
-//! Rust implementation) was measured here first: 2000 points on a 1 m
-//! sphere took 51-94 s to solve at depth 5, and its surface lay 140-170 mm
-//! from the sphere on average. Kazhdan's PoissonRecon has no binding in a
-//! registry we can use. `bench_repair` compares this implementation with
-//! Kazhdan's, as shipped in Open3D, on the same input (time and C2C).
-//!
-//! Screening 256 (Kazhdan's default is 4 in his weighting): the inputs
-//! here are dense, so the surface should interpolate them. Measured on the
-//! synthetic model's reconstructions (depth 8): Poisson alone on the ALP of
-//! keyframe 5 raised its subischial score 13.88 -> 14.91 mm at screening 16,
-//! -> 14.17 mm at 256; the foot score of the merge of keyframe 9 was 9.12 mm
-//! at 16, 9.07 at 64, 8.89 at 256.
-//!
-//! Measured by `bench_repair` (release, the actor's 31,568 vertices at
-//! keyframe 7, depth 8; this 2-core machine shared with other builds, load
-//! 5.6 by `uptime`; times scale with the load, so compare them only within
-//! a run): ours 2.31 s for a mean C2C HF of 1.472 mm (p95 8.59 mm) over its
-//! vertices to the true surface; in the same run Open3D 0.20 (Kazhdan's,
-//! depth 8, its vertices below the 1 % density quantile removed) 3.08 s for
-//! 2.407 mm (p95 11.99 mm); this solver before the interior cut (dense up
-//! to 6) 3.01 s for 2.685 mm (p95 16.04 mm); at cut 0.5, 1.74 s for
-//! 0.603 mm (p95 2.43 mm). Over area-uniform samples of each surface
-//! (independent of where each mesher puts its vertices): ours 1.41 mm,
-//! Open3D 2.69 mm; completeness (the distance from the true outer surface,
-//! 1.75 of the parts' 2.45 m2, to the mesh): ours 0.71 mm (p95 2.5), Open3D
-//! 2.07 mm (p95 9.6). Given the same kept samples, Open3D reaches 1.19 mm
-//! (p95 5.5) with a completeness of 1.28 mm (p95 5.9): on equal input
-//! Kazhdan's adaptive B-spline solver is still closer per vertex to the
-//! truth, ours more complete. (Quiet machine, before this change: ours
-//! 1.54 s, 2.685 mm; Open3D 2.09 s, 2.407 mm.)
-//!
-//! Depth: a sensible depth makes a cell about the sample spacing or a bit
-//! more: 7 for the 1 m sphere (1.7 cm cells), 8 for the 1.8 m actor. Memory
-//! is about 60 bytes per grid node.
+//! Screening defaults to 256, so that the surface interpolates dense inputs.
+//! Depth: a cell of about the sample spacing or a bit more (7 for a 1 m
+//! sphere, 8 for the 1.8 m actor); memory is about 60 bytes per grid node.
+//! The measurements behind these defaults and the comparison with Kazhdan's
+//! implementation in Open3D are in `docs/mesh-repair.md`.
 //!
 //! Trimming: Poisson closes every surface, also where there were no samples
 //! (holes, cut ends). With `trim`, a triangle is trimmed off when one of its

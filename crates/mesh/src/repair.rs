@@ -32,74 +32,23 @@
 //!    replaced foot (within the ALP margin of it, up to one cut height above
 //!    the cut, [`FootCut::near_cut`]): Poisson only fills the join, and its
 //!    vertices near the kept surface are projected onto it ([`snap`]) so
-//!    that the fill meets it. Without the zone, the fill took 1036 cm^2 on
-//!    keyframe 6 of the end-to-end run, 97 % of it above the ischium
-//!    (Poisson's bridges at the arms), and 1768 boundary edges against the
-//!    kept surface's 208; with the zone alone, none at all (the seam within
-//!    3 cells of both surfaces everywhere) and the seam open. Not projecting
-//!    the vertices whose closest kept point is on the kept surface's border
-//!    lets the fill span the seam: 210 cm^2 there (foot 5.29, subischial
-//!    11.72 mm against 5.27 and 11.85 for the kept surfaces alone). The
-//!    repaired mesh is therefore not watertight: the fill overlaps the kept
-//!    surfaces' borders by up to 3 cells instead of sharing their vertices.
+//!    that the fill meets it. Vertices whose closest kept point is on the
+//!    kept surface's border are not projected, so the fill spans the seam;
+//!    the repaired mesh is therefore not watertight: the fill overlaps the
+//!    kept surfaces' borders by up to 3 cells instead of sharing their
+//!    vertices.
 //! 5. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface
 //!    ([`score_mesh`]; vertices would weight the reconstruction's dense rings
 //!    and the Poisson mesh's even grid differently).
 //!
-//! Why steps 3 and 4 are so (issue 8's subischial failures, measured with
-//! `examples/diag_repair.rs`, which splits the subischial score per leg and
-//! into the foot side of the cut, the ALP margin ring and above, for the
-//! ALP, the RFG, the kept surface before the join, Poisson, and the merge):
-//! - A missing RFG foot. Keyframe 21 of the test (ALP a270_h0.2, RFG
-//!   a000_h0.2) went 12.95 -> 13.97 mm subischial (+7.9 %) with a better
-//!   foot score (6.43 -> 6.01 mm): the frontal RFG's right foot lies 10 cm
-//!   off (108 mm mean error, none of it in the right foot region), so it had
-//!   the best foot score on its left foot alone, and the merge dropped the
-//!   ALP's good right foot (5.06 mm) for nothing: 3526 surface samples
-//!   there in the ALP, 12 in the merge. The foot score "improved" only
-//!   because the right foot was gone. The same held for the end-to-end
-//!   keyframe 21 (a105_h0.4 with a345_h0.2's feet, +5.2 %). C2C from the
-//!   compared mesh does not see missing surface, so the check is on area:
-//!   a misplaced foot has (nearly) none in its region (0 against 3400
-//!   samples here), an intact one about the ALP's (0.94-1.04 of it on every
-//!   merge of the test), so half is far from both. A real ARA's foot moved
-//!   off by a wrong pose fails it the same way.
-//! - The Poisson surface itself. Merging the ALP with itself cost 0.2-0.4 mm
-//!   of foot score and +0.2 to +3.8 % subischial on the six keyframes
-//!   diagnosed (end to end, seed 1, the pass's self-merges: up to keyframe 4
-//!   9.995 -> 10.334 mm, +3.4 %), more than the ALP-RFG foot differences of
-//!   the three end-to-end foot failures (keyframes 6, 13, 26: RFG better by
-//!   0.08-0.44 mm, merged 0.4-0.6 mm worse than the kept surfaces, e.g.
-//!   keyframe 26: kept surfaces 5.16 mm foot, Poisson 5.87, snapped 5.83).
-//!   At depth 8 the cells are 7.7 mm, coarse for a foot. With the kept
-//!   triangles output as they are, the self-merge costs -0.1 to +0.1 mm of
-//!   foot score and -0.1 to +2.4 % subischial on the same keyframes, and
-//!   those keyframes' feet improve (26: 5.45 -> 5.17 mm).
-//! - One RFG for both feet. The best camera by the both-feet score often
-//!   has one foot worse than the ALP's (end-to-end keyframe 21: left 5.24
-//!   against the ALP's 4.95 mm), so the pass and the test pick each foot's
-//!   RFG by its own score ([`per_foot_scores`]), and the ALP keeps a foot it
-//!   is best at.
-//!
-//! Registration region ([`AlignOn`]): issue 8 aligns on the foot region,
-//! which assumes the ALP feet are in the right place with a broken surface
-//! and that the meshes come in different frames. The synthetic model's
-//! reconstructions share the world frame and their ALP feet are misplaced
-//! (rigid part offsets, grazing views of the sole), so any registration
-//! onto the ALP moves the good RFG feet towards its errors. Measured on the
-//! merged RFG feet before Poisson (foot score, mm; identity / body / foot
-//! region): keyframe 1 8.62 / 9.42 / 11.64, 5 6.73 / 7.85 / 15.22, 9 8.31 /
-//! 15.84 / 12.34, 17 6.61 / 7.09 / 7.09. On keyframe 9 the body ICP found a
-//! 15.4 degree yaw and 44 mm: the two meshes are flattened along different
-//! view rays (a180, a225), and a rigid fit absorbs that anisotropy as a
-//! rotation that swings the feet (the cause of that keyframe's 9.00 ->
-//! 15.76 mm). A per-leg registration on the lower shank is degenerate
-//! (a near-cylinder: 50 degree rotations) and its centroid version moved
-//! the feet by the ALP-RFG shank offsets (17 mm; 8.31 -> 10.39 mm). So the
-//! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
-//! different frames (a real ARA's normalised outputs).
+//! Registration region ([`AlignOn`]): the default is [`AlignOn::None`],
+//! for meshes that share the world frame (the synthetic model's): a rigid
+//! fit onto the ALP moves good RFG feet towards the ALP's errors. `Foot`
+//! and `Body` are for meshes in different frames (a real ARA's normalised
+//! outputs). The measurements behind steps 3 and 4, the join zone and this
+//! default are in `docs/mesh-repair.md`.
 //!
 //! The merge report is JSON with `version: 3` (2: `align` may be `none`;
 //! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`) (see [`MergeReport`]).

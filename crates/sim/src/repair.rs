@@ -36,13 +36,7 @@
 //! `gaitstage select --scores scores.csv --reverse-scores repaired.csv` then
 //! runs its reverse pass on the repaired scores.
 //!
-//! Measured (seed 1, a full release simulation, `gaitstage repair --sim-dir
-//! DIR --cells assigned`, 30 cells in 70 s on the quiet machine): in 14
-//! keyframes the ALP feet were worse than the (both-feet) RFG's and the
-//! merge improved all 14; subischial change mean -2.6 %, range -11.8 % to
-//! +0.4 %; every foot score but one improved (keyframe 30, whose ALP is the
-//! best camera for both feet together: 4.58 -> 4.67 mm). Before the per-foot
-//! RFG and the kept-surface join: 11 of 14, range -10.6 % to +5.2 %.
+//! The figures of a full simulation's repair pass are in `docs/mesh-repair.md`.
 
 use super::actor::{Actor, ActorMesh, ActorParams};
 use super::grid::{Candidate, candidate_grid};

@@ -47,8 +47,8 @@ pub struct DemoArgs {
     fakecam: bool,
     /// Also run a flash sync (`gaitctl sync`) against a simulated trigger box
     /// while recording. Off by default: at 1920x1080 the synthetic cameras
-    /// re-encode every frame while the LED is lit, which these two cores do
-    /// not keep up with in real time (the flash sync test runs at 160x120).
+    /// re-encode every frame while the LED is lit, which a small machine may
+    /// not keep up with in real time.
     #[arg(long)]
     flash_sync: bool,
     /// Skip the calibration (no undistortion).
