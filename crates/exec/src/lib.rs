@@ -440,6 +440,8 @@ pub struct Overrides {
     pub throttle: Option<u32>,
     /// Slurm: jobs per array task.
     pub jobs_per_task: Option<usize>,
+    /// Slurm: seconds between two `squeue` polls.
+    pub poll_interval_s: Option<f64>,
 }
 
 impl ExecutorConfig {
@@ -486,6 +488,9 @@ impl ExecutorConfig {
                 s.throttle = o.throttle.or(s.throttle);
                 if let Some(j) = o.jobs_per_task {
                     s.jobs_per_task = j;
+                }
+                if let Some(p) = o.poll_interval_s {
+                    s.poll_interval_s = p;
                 }
             }
         }

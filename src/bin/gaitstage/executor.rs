@@ -41,6 +41,9 @@ pub struct ExecutorArgs {
     /// Slurm: jobs per array task.
     #[arg(long)]
     jobs_per_task: Option<usize>,
+    /// Slurm: seconds between two `squeue` polls (at least 0.5).
+    #[arg(long)]
+    poll_interval_s: Option<f64>,
 }
 
 impl ExecutorArgs {
@@ -62,6 +65,7 @@ impl ExecutorArgs {
             gres: self.gres.clone(),
             throttle: self.throttle,
             jobs_per_task: self.jobs_per_task,
+            poll_interval_s: self.poll_interval_s,
         };
         Ok(file.unwrap_or_default().with(&o, &what)?)
     }
