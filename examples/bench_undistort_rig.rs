@@ -175,16 +175,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     daemon.shutdown();
 
     let pool = match status.body {
-        ResponseBody::Status { status } => status.taps.get("undistort").cloned().unwrap_or_default(),
-        _ => serde_json::Value::Null,
+        ResponseBody::Status { status } => status.undistort().cloned().unwrap_or_default(),
+        _ => Default::default(),
     };
     let pool_cam = |id: &str| -> (u64, u64, u64) {
-        let cams = pool.get("cameras").and_then(|c| c.as_array()).cloned().unwrap_or_default();
-        let c = cams.iter().find(|c| c.get("id").and_then(|v| v.as_str()) == Some(id));
-        let g = |k: &str| c.and_then(|c| c.get(k)).and_then(|v| v.as_u64()).unwrap_or(0);
-        let dropped =
-            g("dropped_queue") + g("dropped_oversize") + g("decode_errors") + g("sink_errors") + g("dropped_stride");
-        (g("received"), g("processed"), dropped)
+        let Some(c) = pool.cameras.iter().find(|c| c.id == id) else { return (0, 0, 0) };
+        let dropped = c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors + c.dropped_stride;
+        (c.received, c.processed, dropped)
     };
 
     println!(
@@ -224,18 +221,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
-    let busy: Vec<f64> = pool
-        .get("worker_busy_s")
-        .and_then(|v| v.as_array())
-        .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
-        .unwrap_or_default();
-    let per_busy = pool.get("frames_per_busy_s").and_then(|v| v.as_f64()).unwrap_or(0.0);
+    let busy: Vec<f64> = pool.worker_busy_s.clone();
+    let per_busy = pool.frames_per_busy_s;
     println!(
         "undistortion: {} images published, {all_dropped} dropped and counted ({} of them on the rig ticks the stride leaves out; stride {} at the end, `[undistort] stride = {}`); {per_busy:.1} images per busy worker-second; worker busy s {busy:?}",
-        pool.get("images").and_then(|v| v.as_u64()).unwrap_or(0),
-        pool.get("dropped_stride").and_then(|v| v.as_u64()).unwrap_or(0),
-        pool.get("stride").and_then(|v| v.as_u64()).unwrap_or(0),
-        cfg.undistort.stride,
+        pool.images, pool.dropped_stride, pool.stride, cfg.undistort.stride,
     );
     println!(
         "undistorted image pixel formats: {formats:?} (rig file `[undistort] chroma = \"{}\"`)",

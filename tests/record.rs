@@ -6,6 +6,7 @@ mod common;
 
 use common::*;
 use gaitrig::clock::{Clock, MockClock, MonoNs, SharedClock};
+use gaitrig::daemon::Status;
 use gaitrig::daemon::tap::FrameTap;
 use gaitrig::publish::header::{FrameHeader, flags};
 use gaitrig::record::reader::{End, IndexOptions, Recording};
@@ -510,11 +511,10 @@ fn disk_full_ends_the_recording_cleanly_reports_it_and_capture_goes_on() {
     assert!(in_file > 0 && in_file <= written, "{in_file} in the file, {written} written");
 }
 
-fn wait_recorder(d: &Gaitd, state: &str) -> serde_json::Value {
+fn wait_recorder(d: &Gaitd, state: RecorderState) -> Status {
     for _ in 0..300 {
-        let o = d.ctl(&["status", "--json"]);
-        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        if v["taps"]["recorder"]["state"] == state {
+        let v = d.status_json();
+        if v.recorder().map(|r| r.state) == Some(state) {
             return v;
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -534,13 +534,13 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     let o = d.ctl(&["status"]);
     assert!(text(&o).contains("recorder"), "{}", text(&o));
     assert!(d.ctl(&["stop"]).status.success());
-    let status = wait_recorder(&d, "finished");
+    let status = wait_recorder(&d, RecorderState::Finished);
     // Zero loss: every published frame is in the file.
     let i: serde_json::Value =
         serde_json::from_slice(&gaitctl(&["inspect", "--json", file.to_str().unwrap()]).stdout).unwrap();
     assert_eq!(i["complete"], true);
-    for (cam, st) in i["cameras"].as_array().unwrap().iter().zip(status["cameras"].as_array().unwrap()) {
-        assert_eq!(cam["frames"], st["frames"], "{cam} vs {st}");
+    for (cam, st) in i["cameras"].as_array().unwrap().iter().zip(&status.cameras) {
+        assert_eq!(cam["frames"], st.frames, "{cam} vs {st:?}");
         assert_eq!(cam["lost"], 0);
         assert!(cam["frames"].as_u64().unwrap() >= 60);
     }
@@ -559,14 +559,14 @@ fn gaitd_records_with_start_record_and_survives_kill_9() {
     let o = d.ctl(&["start", "--record", file2.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     std::thread::sleep(Duration::from_millis(2200));
-    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    let v = d.status_json();
     let pid = d.child.id() as i32;
     nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL).unwrap();
     std::thread::sleep(Duration::from_millis(200));
     let ix = Recording::open(&file2).unwrap().index().unwrap();
     assert!(!ix.end.is_complete());
-    for (cam, st) in ix.cameras.iter().zip(v["cameras"].as_array().unwrap()) {
-        let published = st["frames"].as_u64().unwrap();
+    for (cam, st) in ix.cameras.iter().zip(&v.cameras) {
+        let published = st.frames;
         assert!(
             cam.frames.len() as u64 + 60 >= published,
             "{}: {} frames in the file, {published} published before the kill",
@@ -656,22 +656,21 @@ fn gaitd_disk_full_shows_in_status_and_capture_goes_on() {
     let file = mnt.join("run.mcap");
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
-    let failed = wait_recorder(&d, "failed");
-    let err = failed["taps"]["recorder"]["error"].as_str().unwrap().to_string();
+    let failed = wait_recorder(&d, RecorderState::Failed);
+    let err = failed.recorder().unwrap().error.clone().unwrap();
     assert!(err.contains("disk full") && err.ends_with("run.mcap"), "{err}");
     // Capture goes on: every camera keeps publishing after the recording ended.
-    let before: Vec<u64> =
-        failed["cameras"].as_array().unwrap().iter().map(|c| c["frames"].as_u64().unwrap()).collect();
+    let before: Vec<u64> = failed.cameras.iter().map(|c| c.frames).collect();
     std::thread::sleep(Duration::from_millis(700));
     let o = d.ctl(&["status"]);
     assert!(text(&o).contains("disk full"), "gaitctl status shows the error: {}", text(&o));
-    let v: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
-    assert_eq!(v["capturing"], true);
-    for (c, b) in v["cameras"].as_array().unwrap().iter().zip(&before) {
-        assert!(c["frames"].as_u64().unwrap() >= b + 30, "{}: capture stalled after disk full", c["id"]);
-        assert_eq!(c["lost"], 0, "{}", c["id"]);
+    let v = d.status_json();
+    assert!(v.capturing);
+    for (c, b) in v.cameras.iter().zip(&before) {
+        assert!(c.frames >= b + 30, "{}: capture stalled after disk full", c.id);
+        assert_eq!(c.lost, 0, "{}", c.id);
     }
-    assert!(v["taps"]["recorder"]["cameras"][0]["not_recorded"].as_u64().unwrap() > 0);
+    assert!(v.recorder().unwrap().cameras[0].not_recorded > 0);
     assert!(d.ctl(&["stop"]).status.success());
     // The file is closed and readable.
     let ix = Recording::open(&file).unwrap().index().unwrap();

@@ -7,6 +7,7 @@ mod common;
 
 use common::*;
 use gaitrig::clock::{SharedClock, SystemClock};
+use gaitrig::daemon::stats::CameraState;
 use gaitrig::publish::monitor::{Monitor, MonitorOptions, Wait};
 use std::sync::Arc;
 use std::time::Duration;
@@ -38,13 +39,12 @@ fn a_separate_subscriber_gets_every_frame_of_seven_cameras_for_ten_seconds() {
     let o = d.ctl(&["start"]);
     assert!(o.status.success(), "{}", text(&o));
     std::thread::sleep(Duration::from_millis(10_500));
-    let status: serde_json::Value = serde_json::from_slice(&d.ctl(&["status", "--json"]).stdout).unwrap();
+    let status = d.status_json();
     assert!(d.ctl(&["stop"]).status.success());
     std::thread::sleep(Duration::from_millis(300));
     let reports = monitor.finish().unwrap();
-    let cams = status["cameras"].as_array().unwrap();
-    for (r, cam) in reports.iter().zip(cams) {
-        let published = cam["frames"].as_u64().unwrap();
+    for (r, cam) in reports.iter().zip(&status.cameras) {
+        let published = cam.frames;
         assert!(r.frames >= 600, "{}: only {} frames in 10 s", r.camera, r.frames);
         assert_eq!(
             r.first_sequence,
@@ -99,17 +99,15 @@ fn gaitctl_start_stop_status_and_their_error_cases() {
     assert!(o.status.success());
     assert!(text(&o).contains("already capturing"), "{}", text(&o));
     std::thread::sleep(Duration::from_millis(1500));
-    let o = d.ctl(&["status", "--json"]);
-    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(s["capturing"], true);
-    for c in s["cameras"].as_array().unwrap() {
-        assert_eq!(c["state"], "streaming");
-        assert!(c["frames"].as_u64().unwrap() >= 60, "{c}");
-        let fps = c["fps"].as_f64().unwrap();
-        assert!((fps - 60.0).abs() < 1.0, "{c}");
-        assert_eq!(c["lost"], 0);
-        assert_eq!(c["corrupt"], 0);
-        assert!(c["last_sequence"].as_u64().is_some() && c["last_capture_ns"].as_u64().is_some());
+    let s = d.status_json();
+    assert!(s.capturing);
+    for c in &s.cameras {
+        assert_eq!(c.state, CameraState::Streaming);
+        assert!(c.frames >= 60, "{c:?}");
+        assert!((c.fps - 60.0).abs() < 1.0, "{c:?}");
+        assert_eq!(c.lost, 0);
+        assert_eq!(c.corrupt, 0);
+        assert!(c.last_sequence.is_some() && c.last_capture_ns.is_some());
     }
     let human = text(&d.ctl(&["status"]));
     for col in ["camera", "state", "frames", "fps", "lost", "corrupt", "last ts"] {

@@ -443,9 +443,9 @@ mod align_phase {
         std::thread::sleep(Duration::from_millis(800));
         let o = d.ctl(&["sync", "--align-phase", "--json"]);
         assert!(o.status.success(), "{}\n{}", text(&o), std::fs::read_to_string(&d.log).unwrap_or_default());
-        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
-        println!("gaitctl sync --align-phase: {} restarts in total; per camera: {}", v["restarts"], v["cameras"]);
-        assert_eq!(v["aligned"], true);
+        let v: gaitrig::sync::align::AlignReport = serde_json::from_slice(&o.stdout).expect("json");
+        println!("gaitctl sync --align-phase: {} restarts in total; per camera: {:?}", v.restarts, v.cameras);
+        assert!(v.aligned);
         // Independently: the published framesets.
         gaitrig::publish::quiet_iceoryx2();
         let sub =
@@ -482,6 +482,7 @@ mod align_phase {
 
 mod flash_e2e {
     use super::common::*;
+    use gaitrig::sync::stats::{SkewSummary, SyncStatus};
     use std::time::Duration;
 
     /// True latency offsets of the rig's cameras, ms (spread over 0-8 ms).
@@ -516,22 +517,18 @@ mod flash_e2e {
         })
     }
 
-    fn skew_of(d: &Gaitd) -> serde_json::Value {
-        let o = d.ctl(&["status", "--json"]);
-        assert!(o.status.success(), "{}", text(&o));
-        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("status json");
-        v["taps"]["sync"].clone()
+    fn skew_of(d: &Gaitd) -> SyncStatus {
+        d.status_json().framesets().cloned().expect("frameset assembly runs")
     }
 
-    fn show(label: &str, s: &serde_json::Value) -> String {
-        let ms = |k: &str| s[k].as_f64().unwrap_or(f64::NAN) / 1e3;
+    fn show(label: &str, s: &SkewSummary) -> String {
         format!(
             "{label}: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, mean {:.3} ms (n = {})",
-            ms("p50_us"),
-            ms("p99_us"),
-            ms("max_us"),
-            ms("mean_us"),
-            s["count"]
+            s.p50_us / 1e3,
+            s.p99_us / 1e3,
+            s.max_us / 1e3,
+            s.mean_us / 1e3,
+            s.count
         )
     }
 
@@ -555,26 +552,26 @@ mod flash_e2e {
         let o = d.ctl(&["sync", "--json"]);
         let log = || std::fs::read_to_string(&d.log).unwrap_or_default();
         assert!(o.status.success(), "{}\n{}", text(&o), log());
-        let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
-        let flashes = report["flashes"].as_array().map_or(0, |a| a.len());
-        assert_eq!(flashes, 6, "{report}");
-        assert_eq!(report["applied"], true);
-        let cams = report["cameras"].as_array().expect("cameras");
+        let report: gaitrig::sync::flashsync::FlashSyncReport = serde_json::from_slice(&o.stdout).expect("json");
+        let flashes = report.flashes.len();
+        assert_eq!(flashes, 6, "{report:?}");
+        assert!(report.applied);
+        let cams = &report.cameras;
         assert_eq!(cams.len(), TRUTH_MS.len());
         let mut lines = Vec::new();
         for (c, truth) in cams.iter().zip(TRUTH_MS) {
-            let est = c["offset_ms"].as_f64().unwrap_or_else(|| panic!("no offset: {c}"));
-            let used = c["flash_offsets_ms"].as_array().map_or(0, |a| a.iter().filter(|v| !v.is_null()).count());
-            println!("{}: per flash {}", c["camera"], c["flash_offsets_ms"]);
+            let est = c.offset_ms.unwrap_or_else(|| panic!("no offset: {c:?}"));
+            let used = c.flash_offsets_ms.iter().flatten().count();
+            println!("{}: per flash {:?}", c.camera, c.flash_offsets_ms);
             lines.push(format!(
                 "{}: true {truth:.2} ms, measured {est:.3} ms (error {:+.3} ms, {used} of {flashes} flashes, spread {:.3} ms)",
-                c["camera"].as_str().unwrap_or("?"),
+                c.camera,
                 est - truth,
-                c["spread_ms"].as_f64().unwrap_or(f64::NAN)
+                c.spread_ms
             ));
-            assert!((est - truth).abs() < 1.0, "{c}");
+            assert!((est - truth).abs() < 1.0, "{c:?}");
         }
-        println!("gaitctl sync (box drift {} ppm):\n  {}", report["box_drift_ppm"], lines.join("\n  "));
+        println!("gaitctl sync (box drift {:?} ppm):\n  {}", report.box_drift_ppm, lines.join("\n  "));
         // The rig file holds the offsets, and everything else it had.
         let cfg = gaitrig::config::load(&config).expect("rig file still valid");
         for (i, truth) in TRUTH_MS.iter().enumerate() {
@@ -587,22 +584,21 @@ mod flash_e2e {
         }
         std::thread::sleep(Duration::from_millis(3000));
         let after = skew_of(&d);
-        println!("frameset |exposure - tick| before sync: {}", show("skew", &before["skew"]));
-        println!("frameset spread before sync:            {}", show("spread", &before["spread"]));
-        println!("frameset |exposure - tick| after sync:  {}", show("skew", &after["skew"]));
-        println!("frameset spread after sync:             {}", show("spread", &after["spread"]));
-        println!("completeness before {} after {}", before["completeness"], after["completeness"]);
-        let p99 = |v: &serde_json::Value, k: &str| v[k]["p99_us"].as_f64().unwrap_or(f64::NAN);
-        assert!(p99(&before, "skew") > 3_000.0, "before: {before}");
-        assert!(p99(&after, "skew") < 1_500.0, "after: {after}");
-        assert!(p99(&after, "spread") < 3_000.0, "after: {after}");
-        assert!(after["skew"]["count"].as_u64().unwrap_or(0) > 500, "{after}");
+        println!("frameset |exposure - tick| before sync: {}", show("skew", &before.skew));
+        println!("frameset spread before sync:            {}", show("spread", &before.spread));
+        println!("frameset |exposure - tick| after sync:  {}", show("skew", &after.skew));
+        println!("frameset spread after sync:             {}", show("spread", &after.spread));
+        println!("completeness before {} after {}", before.completeness, after.completeness);
+        assert!(before.skew.p99_us > 3_000.0, "before: {before:?}");
+        assert!(after.skew.p99_us < 1_500.0, "after: {after:?}");
+        assert!(after.spread.p99_us < 3_000.0, "after: {after:?}");
+        assert!(after.skew.count > 500, "{after:?}");
         // Offsets applied wrongly would leave cameras out of their tick's
         // window altogether; a few slots missed while the 2-core CI machine
         // runs other tests beside this one (a clean-clone run saw 5 of 148
         // per camera, every camera at once, with no undistortion in this
         // rig) are load, not sync.
-        assert!(after["completeness"].as_f64().unwrap_or(0.0) > 0.95, "{after}");
+        assert!(after.completeness > 0.95, "{after:?}");
         d.shutdown();
     }
 
@@ -637,12 +633,11 @@ mod flash_e2e {
         // business, not this one's.
         let o = d.ctl(&["sync", "--dry-run", "--count", "2"]);
         assert!(text(&o).contains("2 flashes fired") && text(&o).contains("dry run"), "{}", text(&o));
-        let st = d.ctl(&["status", "--json"]);
-        let st: serde_json::Value = serde_json::from_slice(&st.stdout).expect("status json");
-        let tb = &st["taps"]["trigger"];
-        assert_eq!(tb["name"], "simulated trigger box", "{st}");
-        assert!(tb["edges"].as_u64().unwrap_or(0) >= 5, "{tb}");
-        assert!(tb["clock_drift_ppm"].is_number() && tb["protocol_errors"] == 0, "{tb}");
+        let st = d.status_json();
+        let tb = st.trigger_box().unwrap_or_else(|| panic!("no trigger box in {st:?}"));
+        assert_eq!(tb.name, "simulated trigger box", "{st:?}");
+        assert!(tb.edges >= 5, "{tb:?}");
+        assert!(tb.clock_drift_ppm.is_some() && tb.protocol_errors == 0, "{tb:?}");
         let o = d.ctl(&["stop"]);
         assert!(o.status.success(), "{}", text(&o));
         d.shutdown();

@@ -6,6 +6,7 @@
 
 use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::config::{CameraConfig, ControlValue, Mode, SyntheticCamera};
+use gaitrig::daemon::stats::CameraState;
 use gaitrig::fakecam::device::{self, NodeSpec, SentFrame};
 use gaitrig::fakecam::feed::{FrameFeed, PatternFeed};
 use gaitrig::fakecam::{Fakecam, fuse_available};
@@ -514,9 +515,9 @@ fn gait_fakecam_binary_mounts_and_takes_commands_from_its_control_file() {
         .expect("spawn gait-fakecam");
     let mut line = String::new();
     std::io::BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("ready line");
-    let ready: serde_json::Value = serde_json::from_str(&line).expect("ready json");
-    assert_eq!(ready["ready"], true);
-    let by_id = ready["cameras"][1]["by_id"].as_str().expect("by_id").to_string();
+    let ready: gaitrig::fakecam::Ready = serde_json::from_str(&line).expect("ready json");
+    assert!(ready.ready);
+    let by_id = ready.cameras[1].by_id.to_str().expect("by_id").to_string();
     let mut src = V4l2Source::new(camera("cam1", &by_id, 30, &[]), Arc::new(SystemClock), V4l2Options::default());
     src.open().expect("open through the binary's mount");
     src.start().expect("start");
@@ -533,10 +534,10 @@ fn gait_fakecam_binary_mounts_and_takes_commands_from_its_control_file() {
         }
     };
     assert!(matches!(e, SourceError::Disconnected { .. }), "{e}");
-    let status: serde_json::Value =
+    let status: gaitrig::fakecam::FakecamStatus =
         serde_json::from_slice(&std::fs::read(mnt.join("control")).expect("read status")).expect("status json");
-    assert_eq!(status["cameras"][1]["present"], false);
-    assert_eq!(status["cameras"][0]["present"], true);
+    assert!(!status.cameras[1].present);
+    assert!(status.cameras[0].present);
     let bad =
         std::fs::OpenOptions::new().write(true).open(mnt.join("control")).and_then(|mut f| f.write_all(b"1 explode\n"));
     assert!(bad.is_err(), "an unknown fault is refused");
@@ -624,10 +625,8 @@ impl DaemonRig {
     }
 }
 
-fn status(d: &common::Gaitd) -> serde_json::Value {
-    let o = d.ctl(&["status", "--json"]);
-    assert!(o.status.success(), "{}", common::text(&o));
-    serde_json::from_slice(&o.stdout).expect("status json")
+fn status(d: &common::Gaitd) -> gaitrig::daemon::Status {
+    d.status_json()
 }
 
 #[test]
@@ -645,10 +644,10 @@ fn gaitd_on_seven_emulated_cameras_gets_every_frame_through_v4l2() {
     assert!(d.ctl(&["stop"]).status.success());
     std::thread::sleep(Duration::from_millis(300));
     let reports = monitor.finish().expect("reports");
-    for (i, (r, c)) in reports.iter().zip(st["cameras"].as_array().expect("cameras")).enumerate() {
-        assert_eq!(c["state"], "streaming", "{}: {c}", r.camera);
-        assert_eq!(c["lost"], 0, "{}: {c}", r.camera);
-        assert_eq!(c["corrupt"], 0, "{}: {c}", r.camera);
+    for (i, (r, c)) in reports.iter().zip(&st.cameras).enumerate() {
+        assert_eq!(c.state, CameraState::Streaming, "{}: {c:?}", r.camera);
+        assert_eq!(c.lost, 0, "{}: {c:?}", r.camera);
+        assert_eq!(c.corrupt, 0, "{}: {c:?}", r.camera);
         assert!(r.frames >= 600, "{}: only {} frames in 10 s at 60 fps", r.camera, r.frames);
         assert_eq!(r.first_sequence, Some(0), "{}", r.camera);
         assert_eq!((r.sequence_gaps, r.reported_lost, r.bad_headers, r.bad_payloads), (0, 0, 0, 0), "{}", r.camera);
@@ -685,22 +684,22 @@ fn gaitd_marks_an_unplugged_camera_lost_and_reopens_it_while_the_others_lose_not
     cam.command("1 unplug").expect("unplug");
     std::thread::sleep(Duration::from_millis(1500));
     let during = status(&d);
-    let c1 = &during["cameras"][1];
-    assert_eq!(c1["state"], "lost", "{c1}");
-    assert!(c1["error"].as_str().is_some_and(|e| e.contains("ENODEV")), "{c1}");
-    assert_eq!(during["cameras"][0]["state"], "streaming");
+    let c1 = &during.cameras[1];
+    assert_eq!(c1.state, CameraState::Lost, "{c1:?}");
+    assert!(c1.error.as_deref().is_some_and(|e| e.contains("ENODEV")), "{c1:?}");
+    assert_eq!(during.cameras[0].state, CameraState::Streaming);
     cam.command("1 replug").expect("replug");
     std::thread::sleep(Duration::from_millis(2500));
     let after = status(&d);
-    let c1 = &after["cameras"][1];
-    assert_eq!(c1["state"], "streaming", "cam1 is back: {c1}");
-    assert_eq!(c1["reopened"], 1, "{c1}");
-    assert!(c1["error"].is_null(), "{c1}");
+    let c1 = &after.cameras[1];
+    assert_eq!(c1.state, CameraState::Streaming, "cam1 is back: {c1:?}");
+    assert_eq!(c1.reopened, 1, "{c1:?}");
+    assert!(c1.error.is_none(), "{c1:?}");
     assert!(d.ctl(&["stop"]).status.success());
     std::thread::sleep(Duration::from_millis(300));
     for (k, r) in monitor.finish().expect("reports").iter().enumerate() {
         let i = [0, 2][k];
-        assert_eq!(after["cameras"][i]["lost"], 0, "{}", r.camera);
+        assert_eq!(after.cameras[i].lost, 0, "{}", r.camera);
         assert_eq!((r.sequence_gaps, r.reported_lost, r.bad_payloads), (0, 0, 0), "{}: lost nothing", r.camera);
         let sent: Vec<u64> = cam.sent(i).iter().filter(|f| f.delivered).map(|f| f.ts_ns).collect();
         assert_eq!(r.capture_ns[..], sent[..r.capture_ns.len()], "{}", r.camera);
@@ -721,9 +720,9 @@ fn gaitd_reports_enospc_in_plain_words_and_starts_the_other_cameras() {
         assert!(text.contains(want), "start answer lacks {want:?}: {text}");
     }
     let st = status(&d);
-    assert_eq!(st["cameras"][0]["state"], "streaming");
-    assert_eq!(st["cameras"][2]["state"], "failed");
-    assert!(st["cameras"][2]["error"].as_str().is_some_and(|e| e.contains("ENOSPC")));
+    assert_eq!(st.cameras[0].state, CameraState::Streaming);
+    assert_eq!(st.cameras[2].state, CameraState::Failed);
+    assert!(st.cameras[2].error.as_deref().is_some_and(|e| e.contains("ENOSPC")));
     assert!(d.ctl(&["stop"]).status.success());
     assert_eq!(d.shutdown().code(), Some(0));
 }

@@ -103,20 +103,7 @@ fn main() -> Result<()> {
         },
         clock,
     )?;
-    let cams: Vec<serde_json::Value> = (0..cam.len())
-        .map(|i| {
-            serde_json::json!({
-                "index": i,
-                "video": cam.video_path(i),
-                "by_id": cam.by_id_path(i),
-                "by_path": cam.by_path_path(i),
-            })
-        })
-        .collect();
-    println!(
-        "{}",
-        serde_json::json!({"ready": true, "mount": cam.dir(), "control": cam.dir().join("control"), "cameras": cams})
-    );
+    println!("{}", serde_json::to_string(&cam.ready())?);
     let sig = sigs.wait().context("waiting for SIGINT/SIGTERM")?;
     tracing::info!("{sig:?}: unmounting {}", cam.dir().display());
     drop(cam);

@@ -60,7 +60,7 @@ fn main() -> std::process::ExitCode {
     match run(&opts, Arc::new(SystemClock)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            error!("{}", gaitrig_appliance::gaitd::error_chain(&e));
+            error!("{}", gaitrig_core::error::chain(&e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -97,6 +97,13 @@ impl Gaitd {
         gaitctl(&a)
     }
 
+    /// `gaitctl status --json` against this daemon, read as the typed status.
+    pub fn status_json(&self) -> gaitrig::daemon::Status {
+        let o = self.ctl(&["status", "--json"]);
+        assert!(o.status.success(), "{}", text(&o));
+        serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("gaitctl status --json: {e}: {}", text(&o)))
+    }
+
     /// Asks the daemon to exit and waits for it.
     pub fn shutdown(mut self) -> std::process::ExitStatus {
         let _ = self.ctl(&["shutdown"]);

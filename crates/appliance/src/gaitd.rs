@@ -176,20 +176,7 @@ impl Appliance {
     }
 }
 
-/// An error and its sources, `: `-separated (what a client sees).
-pub fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut cur = e.source();
-    while let Some(c) = cur {
-        let t = c.to_string();
-        if !s.ends_with(&t) {
-            s.push_str(": ");
-            s.push_str(&t);
-        }
-        cur = c.source();
-    }
-    s
-}
+use gaitrig_core::error::chain as error_chain;
 
 /// Runs gaitd until a termination signal or a `shutdown` request.
 pub fn run(args: &GaitdOptions, clock: SharedClock) -> Result<(), GaitdError> {

@@ -19,8 +19,9 @@ use gaitrig_core::config::RigConfig;
 use gaitrig_core::config::trigger::FlashSection;
 use gaitrig_core::flash::FlashLed;
 use gaitrig_core::frameset::Frameset;
-use gaitrig_core::tap::FrameTap;
 use gaitrig_core::tap::FramesetSink;
+use gaitrig_core::tap::status::TriggerBoxStatus;
+use gaitrig_core::tap::{FrameTap, TapStatus};
 use gaitrig_core::tap::{TapError, TapFactory};
 use gaitrig_record::recorder::{Recorder, RecordingFramesetSink};
 use gaitrig_record::schema::{SIDE_VERSION, TriggerRecord};
@@ -197,17 +198,17 @@ impl FrameTap for TriggerStatus {
 
     fn frame(&self, _header: &gaitrig_core::frame::FrameHeader, _payload: &[u8]) {}
 
-    fn status(&self) -> serde_json::Value {
+    fn status(&self) -> Option<TapStatus> {
         let (drift, residual) = self.0.clock_fit();
-        serde_json::json!({
-            "name": self.0.name,
-            "device": self.0.device(),
-            "clock_drift_ppm": drift,
-            "clock_residual_us": residual.map(|r| r / 1e3),
-            "edges": self.0.events_total(),
-            "protocol_errors": self.0.protocol_errors(),
-            "unmapped_edges": self.0.unmapped_edges(),
-        })
+        Some(TapStatus::TriggerBox(TriggerBoxStatus {
+            name: self.0.name.clone(),
+            device: self.0.device().to_path_buf(),
+            clock_drift_ppm: drift,
+            clock_residual_us: residual.map(|r| r / 1e3),
+            edges: self.0.events_total(),
+            protocol_errors: self.0.protocol_errors(),
+            unmapped_edges: self.0.unmapped_edges(),
+        }))
     }
 }
 

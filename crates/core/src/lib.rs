@@ -16,6 +16,7 @@ pub mod calibration;
 pub mod camera;
 pub mod clock;
 pub mod config;
+pub mod error;
 pub mod flash;
 pub mod frame;
 pub mod frameset;

@@ -25,6 +25,10 @@
 //! assert_eq!(c.0.load(Ordering::Relaxed), 3);
 //! ```
 
+pub mod status;
+
+pub use status::TapStatus;
+
 use crate::config::RigConfig;
 use crate::frame::FrameHeader;
 use crate::frameset::Frameset;
@@ -49,9 +53,9 @@ pub trait FrameTap: Send + Sync + std::fmt::Debug {
     fn start_failed(&self) {}
     /// The cameras' timestamp offsets changed (`gaitctl sync`), by rig index.
     fn offsets_changed(&self, _offsets: &crate::clock::CameraOffsets) {}
-    /// The tap's counters for `gaitctl status` (a JSON object), if it has any.
-    fn status(&self) -> serde_json::Value {
-        serde_json::Value::Null
+    /// The tap's counters for `gaitctl status`, if it has any.
+    fn status(&self) -> Option<TapStatus> {
+        None
     }
 }
 

@@ -270,7 +270,7 @@ pub enum FrameAction {
 }
 
 /// Why a frame was lost inside the emulator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum LostReason {
     /// The `drop` fault.
     Injected,
@@ -279,7 +279,7 @@ pub enum LostReason {
 }
 
 /// One entry of the emulator's log of frames it produced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SentFrame {
     /// Sequence.
     pub sequence: u32,
@@ -296,7 +296,7 @@ pub struct SentFrame {
 }
 
 /// Counters a node keeps (read by tests and `control`'s status).
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct NodeStats {
     /// Frames written into buffers.
     pub delivered: u64,

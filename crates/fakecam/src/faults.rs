@@ -58,7 +58,7 @@ pub enum Fault {
 }
 
 /// The ENOSPC-at-STREAMON setting.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Enospc {
     /// STREAMON works.
     #[default]
@@ -154,7 +154,7 @@ pub fn parse_command(line: &str) -> Result<Command, CommandError> {
 }
 
 /// The faults armed on one node.
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Faults {
     /// Frames still to drop.
     pub drop: u32,

@@ -249,32 +249,32 @@ impl Shared {
         Ok(())
     }
 
-    /// The JSON status of every camera.
-    pub fn status_json(&self) -> serde_json::Value {
-        let nodes: Vec<serde_json::Value> = self
+    /// The status of every camera.
+    pub fn status(&self) -> crate::FakecamStatus {
+        let cameras = self
             .cells
             .iter()
             .enumerate()
             .map(|(i, m)| {
                 let c = lock(m);
-                let (w, h, fps) = c.node.mode();
-                serde_json::json!({
-                    "index": i,
-                    "serial": c.node.spec.serial,
-                    "video": format!("video{}", c.video),
-                    "by_id": c.node.spec.by_id,
-                    "by_path": c.node.spec.by_path,
-                    "bus_info": c.node.spec.bus_info,
-                    "present": c.node.present,
-                    "streaming": c.node.streaming(),
-                    "mode": {"width": w, "height": h, "fps": fps},
-                    "stats": c.node.stats,
-                    "faults": c.node.faults,
-                    "sent": c.node.sent,
-                })
+                let (width, height, fps) = c.node.mode();
+                crate::CameraNodeStatus {
+                    index: i,
+                    serial: c.node.spec.serial.clone(),
+                    video: format!("video{}", c.video),
+                    by_id: c.node.spec.by_id.clone(),
+                    by_path: c.node.spec.by_path.clone(),
+                    bus_info: c.node.spec.bus_info.clone(),
+                    present: c.node.present,
+                    streaming: c.node.streaming(),
+                    mode: crate::ModeStatus { width, height, fps },
+                    stats: c.node.stats.clone(),
+                    faults: c.node.faults.clone(),
+                    sent: c.node.sent.iter().copied().collect(),
+                }
             })
             .collect();
-        serde_json::json!({ "version": 1, "cameras": nodes })
+        crate::FakecamStatus { version: crate::STATUS_VERSION, cameras }
     }
 
     fn attr(&self, ino: u64) -> Option<FileAttr> {
@@ -396,7 +396,7 @@ impl Filesystem for FakecamFs {
         let s = &self.shared;
         let fh = s.next_fh.fetch_add(1, Ordering::SeqCst);
         if ino.0 == INO_CONTROL {
-            let snapshot = serde_json::to_vec_pretty(&s.status_json()).unwrap_or_default();
+            let snapshot = serde_json::to_vec_pretty(&s.status()).unwrap_or_default();
             s.fhs().insert(fh, FhKind::Control { snapshot });
             reply.opened(FileHandle(fh), FopenFlags::FOPEN_DIRECT_IO);
             return;

@@ -241,10 +241,105 @@ impl Fakecam {
         self.shared.cells.get(i).and_then(|m| lock(m).node.control(id))
     }
 
-    /// The status as JSON (what reading `control` returns).
-    pub fn status_json(&self) -> serde_json::Value {
-        self.shared.status_json()
+    /// The status (what reading `control` returns, as JSON).
+    pub fn status(&self) -> FakecamStatus {
+        self.shared.status()
     }
+
+    /// What `gait-fakecam` prints on its first line once every camera is up.
+    pub fn ready(&self) -> Ready {
+        Ready {
+            ready: true,
+            mount: self.dir().to_path_buf(),
+            control: self.dir().join("control"),
+            cameras: (0..self.len())
+                .map(|i| ReadyCamera {
+                    index: i,
+                    video: self.video_path(i),
+                    by_id: self.by_id_path(i),
+                    by_path: self.by_path_path(i),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Version of [`FakecamStatus`] (what reading `control` returns).
+pub const STATUS_VERSION: u32 = 1;
+
+/// A camera's mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ModeStatus {
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// Frames per second.
+    pub fps: u32,
+}
+
+/// One emulated camera's state.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CameraNodeStatus {
+    /// Index in the emulator.
+    pub index: usize,
+    /// USB serial.
+    pub serial: String,
+    /// Its `videoN` node now (it changes on replug).
+    pub video: String,
+    /// Its `v4l/by-id` name.
+    pub by_id: String,
+    /// Its `v4l/by-path` name.
+    pub by_path: String,
+    /// V4L2 bus info.
+    pub bus_info: String,
+    /// Plugged in.
+    pub present: bool,
+    /// Streaming.
+    pub streaming: bool,
+    /// The mode set.
+    pub mode: ModeStatus,
+    /// Its counters.
+    pub stats: device::NodeStats,
+    /// The faults armed.
+    pub faults: faults::Faults,
+    /// The log of frames it produced (last [`device::SENT_LOG_LEN`]).
+    pub sent: Vec<device::SentFrame>,
+}
+
+/// What reading the mount's `control` file returns (as JSON).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct FakecamStatus {
+    /// [`STATUS_VERSION`].
+    pub version: u32,
+    /// Per camera.
+    pub cameras: Vec<CameraNodeStatus>,
+}
+
+/// Where one camera's nodes are.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ReadyCamera {
+    /// Index.
+    pub index: usize,
+    /// Its video node.
+    pub video: PathBuf,
+    /// Its `v4l/by-id` link.
+    pub by_id: PathBuf,
+    /// Its `v4l/by-path` link.
+    pub by_path: PathBuf,
+}
+
+/// `gait-fakecam`'s first line on stdout (JSON) once every camera is up.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Ready {
+    /// Always true.
+    pub ready: bool,
+    /// The mount.
+    pub mount: PathBuf,
+    /// The control file.
+    pub control: PathBuf,
+    /// Per camera.
+    pub cameras: Vec<ReadyCamera>,
 }
 
 impl Drop for Fakecam {

@@ -45,8 +45,7 @@ use super::{RecordError, proto, schema};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
 use gaitrig_core::clock::{MonoNs, SharedClock};
 use gaitrig_core::frame::FrameHeader;
-use gaitrig_core::tap::{FrameTap, FramesetSink, SinkError, StartOptions, TapError, TapFactory};
-use serde::{Deserialize, Serialize};
+use gaitrig_core::tap::{FrameTap, FramesetSink, SinkError, StartOptions, TapError, TapFactory, TapStatus};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
@@ -94,57 +93,7 @@ impl RecorderOptions {
     }
 }
 
-/// Where the recording is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RecorderState {
-    /// Writing.
-    Recording,
-    /// Capture stopped; writing what is queued and the index.
-    Finishing,
-    /// Ended normally: the file is complete and indexed.
-    Finished,
-    /// Ended by an error (e.g. disk full); the file is complete up to its last chunk.
-    Failed,
-}
-
-/// One camera's recording counters.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct CameraRecordStats {
-    /// Camera id.
-    pub camera: String,
-    /// Frames written to the file.
-    pub written: u64,
-    /// Frames the recorder dropped (queue full or frame larger than a buffer).
-    pub dropped: u64,
-    /// Frames that came after the recording had ended (stopped or failed).
-    pub not_recorded: u64,
-}
-
-/// The recorder's status, for `gaitctl status`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct RecorderStats {
-    /// The recording.
-    pub file: PathBuf,
-    /// State.
-    pub state: RecorderState,
-    /// Message bytes written.
-    pub bytes: u64,
-    /// Per camera.
-    pub cameras: Vec<CameraRecordStats>,
-    /// Framesets written.
-    pub framesets: u64,
-    /// Trigger events written.
-    pub triggers: u64,
-    /// Calibrations written.
-    pub calibrations: u64,
-    /// Side messages (framesets, triggers, calibrations) dropped.
-    pub side_dropped: u64,
-    /// Frames whose header named a camera index outside the rig.
-    pub unknown_camera: u64,
-    /// The error that ended the recording.
-    pub error: Option<String>,
-}
+pub use gaitrig_core::tap::status::{CameraRecordStats, RecorderState, RecorderStats};
 
 #[derive(Debug, Default)]
 struct CamCounters {
@@ -554,8 +503,8 @@ impl FrameTap for Recorder {
         }
     }
 
-    fn status(&self) -> serde_json::Value {
-        serde_json::to_value(self.stats()).unwrap_or(serde_json::Value::Null)
+    fn status(&self) -> Option<TapStatus> {
+        Some(TapStatus::Recorder(self.stats()))
     }
 
     fn capture_stopped(&self) {

@@ -17,6 +17,7 @@ use clap::Args;
 use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::control::{Request, client};
 use gaitrig::publish::monitor::{Monitor, MonitorOptions};
+use gaitrig::record::recorder::RecorderState;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -178,7 +179,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let _ = client::request(&socket, &Request::Shutdown, Duration::from_secs(10));
     let _ = daemon.0.wait();
 
-    print!("{}", crate::render_status(&status));
+    print!("{}", status.to_text());
     let mut ok = synced.unwrap_or(true);
     println!("\nseen by a separate subscriber process:");
     for r in &reports {
@@ -307,10 +308,11 @@ fn start_watched(
 fn wait_recorder_done(socket: &Path) -> Result<()> {
     let t0 = Instant::now();
     loop {
-        let v = serde_json::to_value(crate::fetch_status(socket)?)?;
-        match v["taps"]["recorder"]["state"].as_str() {
-            Some("finished") | None => return Ok(()),
-            Some("failed") => bail!("the recorder failed: {}", v["taps"]["recorder"]),
+        let s = crate::fetch_status(socket)?;
+        match s.recorder() {
+            Some(r) if r.state == RecorderState::Finished => return Ok(()),
+            None => return Ok(()),
+            Some(r) if r.state == RecorderState::Failed => bail!("the recorder failed: {}", r.to_text()),
             _ if t0.elapsed() > Duration::from_secs(60) => bail!("the recorder did not finish within 60 s"),
             _ => std::thread::sleep(Duration::from_millis(100)),
         }

@@ -63,7 +63,7 @@ pub fn spawn(config: &Path, out: &Path) -> Result<FakecamGuard> {
     let stdout = child.stdout.take().context("no stdout from gait-fakecam")?;
     let mut guard = FakecamGuard { child };
     std::io::BufReader::new(stdout).read_line(&mut line)?;
-    if !line.contains("\"ready\":true") {
+    if !serde_json::from_str::<gaitrig::fakecam::Ready>(&line).is_ok_and(|r| r.ready) {
         let status = guard.child.wait()?;
         bail!("gait-fakecam did not start ({status}); see {}", log_path.display());
     }

@@ -7,10 +7,10 @@ mod fakecam;
 mod record;
 mod sync;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 use gaitrig::config;
-use gaitrig::control::{Request, ResponseBody, client};
+use gaitrig::control::{Request, client};
 use gaitrig::daemon::Status;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -104,7 +104,7 @@ fn run(args: Args) -> Result<()> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&status)?);
             } else {
-                print!("{}", render_status(&status));
+                print!("{}", status.to_text());
             }
             Ok(())
         }
@@ -125,66 +125,10 @@ fn simple(socket: &std::path::Path, req: Request) -> Result<()> {
 
 /// Sends a request and returns the answer's message.
 pub fn simple_quiet(socket: &std::path::Path, req: Request) -> Result<String> {
-    match client::request(socket, &req, TIMEOUT)?.body {
-        ResponseBody::Done { message, .. } => Ok(message),
-        ResponseBody::Error { message } => bail!("{message}"),
-        _ => bail!("unexpected answer to {req:?}"),
-    }
+    Ok(client::done(socket, &req, TIMEOUT)?.message)
 }
 
 /// Fetches the daemon's status.
 pub fn fetch_status(socket: &std::path::Path) -> Result<Status> {
-    match client::request(socket, &Request::Status, TIMEOUT)?.body {
-        ResponseBody::Status { status } => Ok(*status),
-        ResponseBody::Error { message } => bail!("{message}"),
-        _ => bail!("unexpected answer to a status request"),
-    }
-}
-
-/// The status as a table for people.
-pub fn render_status(s: &Status) -> String {
-    use std::fmt::Write;
-    let mut out = String::new();
-    let state = match (s.capturing, s.capturing_for_s) {
-        (true, Some(t)) => format!("capturing for {t:.1} s"),
-        _ => "stopped".to_string(),
-    };
-    let _ = writeln!(out, "rig {} ({:?}), gaitd {} pid {}: {state}", s.rig, s.source, s.version, s.pid);
-    if let Some(r) = &s.recording {
-        let _ = writeln!(out, "recording to {}", r.display());
-    }
-    let _ = writeln!(
-        out,
-        "{:<10} {:<10} {:>8} {:>7} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
-        "camera", "state", "frames", "fps", "lost", "corrupt", "dropped", "timeouts", "last seq", "last ts (s)"
-    );
-    for c in &s.cameras {
-        let _ = writeln!(
-            out,
-            "{:<10} {:<10} {:>8} {:>7.2} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
-            c.id,
-            format!("{:?}", c.state).to_lowercase(),
-            c.frames,
-            c.fps,
-            c.lost,
-            c.corrupt,
-            c.publish_dropped,
-            c.timeouts,
-            c.last_sequence.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
-            c.last_capture_ns.map(|v| format!("{:.6}", v as f64 / 1e9)).unwrap_or_else(|| "-".into()),
-        );
-        if let Some(e) = &c.error {
-            let _ = writeln!(out, "           ! {e}");
-        }
-    }
-    for (name, v) in &s.taps {
-        if name == "sync" {
-            out.push_str(&sync::render_status(v));
-        } else if name == "undistort" {
-            out.push_str(&gaitrig::calib::undistort::daemon::render_status(v));
-        } else {
-            let _ = writeln!(out, "{name}: {v}");
-        }
-    }
-    out
+    Ok(client::status(socket, TIMEOUT)?)
 }

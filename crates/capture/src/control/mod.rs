@@ -1,17 +1,26 @@
 //! The control channel between `gaitctl` and `gaitd`: one JSON request per
 //! line on a Unix stream socket, answered by one JSON response line.
 //!
-//! Protocol version [`PROTOCOL_VERSION`]. Every response carries it; a client
-//! refuses a daemon that speaks another version.
+//! Protocol version [`PROTOCOL_VERSION`]. Every request and every response
+//! carries it (`"protocol": 2`). The daemon answers a request of another
+//! version (or of none: a gaitctl older than version 2) with an error in
+//! the shape every version reads; a client refuses an answer of another
+//! version before it reads anything else, so a mismatch of gaitctl and gaitd
+//! fails with both versions named, never with a misread answer.
+//! [`parse_request`] and [`parse_response`] are the only parsers of the
+//! wire; they never panic on any input.
 //!
 //! ```
-//! use gaitrig_capture::control::{Request, Response};
-//! let line = serde_json::to_string(&Request::Start { record: None }).unwrap();
-//! assert_eq!(line, r#"{"cmd":"start","record":null}"#);
-//! let r: Request = serde_json::from_str(r#"{"cmd":"stop"}"#).unwrap();
-//! assert_eq!(r, Request::Stop);
+//! use gaitrig_capture::control::{encode_request, parse_request, parse_response, Request, Response, PROTOCOL_VERSION};
+//! let line = encode_request(&Request::Start { record: None });
+//! assert_eq!(line, r#"{"protocol":2,"cmd":"start","record":null}"#);
+//! assert_eq!(parse_request(&line).unwrap(), Request::Start { record: None });
+//! // A request without a version comes from an older gaitctl.
+//! assert!(parse_request(r#"{"cmd":"stop"}"#).unwrap_err().to_string().contains("protocol 2"));
 //! let ok = Response::done(true, "capturing from 7 cameras");
-//! assert!(serde_json::to_string(&ok).unwrap().contains("\"changed\":true"));
+//! let answer = serde_json::to_string(&ok).unwrap();
+//! assert!(answer.contains("\"changed\":true"));
+//! assert_eq!(parse_response(&answer).unwrap(), ok);
 //! ```
 
 pub mod auth;
@@ -22,8 +31,11 @@ use crate::daemon::Status;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
-/// The protocol version.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// The protocol version: 2 since tap status is typed ([`TapStatus`]) and
+/// requests carry the version.
+///
+/// [`TapStatus`]: gaitrig_core::tap::TapStatus
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// A request to the daemon.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,6 +69,20 @@ pub enum Request {
         #[serde(default)]
         dry_run: bool,
     },
+}
+
+impl Request {
+    /// The command's name on the wire (`"start"`, `"status"`, ...).
+    pub fn cmd(&self) -> &'static str {
+        match self {
+            Request::Start { .. } => "start",
+            Request::Stop => "stop",
+            Request::Status => "status",
+            Request::Shutdown => "shutdown",
+            Request::RestartCamera { .. } => "restart_camera",
+            Request::SyncFlash { .. } => "sync_flash",
+        }
+    }
 }
 
 /// The daemon's answer.
@@ -116,6 +142,80 @@ impl Response {
     }
 }
 
+/// What is wrong with a line of the protocol.
+#[derive(Debug, thiserror::Error)]
+pub enum ProtocolError {
+    /// The line is not JSON of the protocol (or not of this request or answer kind).
+    #[error("unknown or malformed {what}")]
+    Malformed {
+        /// `request` or `answer`.
+        what: &'static str,
+        /// The parser's error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A request from a client of another version, or of none (older than version 2).
+    #[error(
+        "gaitctl speaks control protocol {}, this gaitd speaks {ours}: use the gaitctl of the same release",
+        peer.map_or_else(|| "1 (no version in its request)".to_string(), |v| v.to_string())
+    )]
+    ClientVersion {
+        /// The client's version, if it sent one.
+        peer: Option<u32>,
+        /// Ours.
+        ours: u32,
+    },
+    /// An answer from a daemon of another version.
+    #[error("gaitd speaks control protocol {peer}, this gaitctl speaks {ours}: use the gaitctl of the same release")]
+    DaemonVersion {
+        /// The daemon's version.
+        peer: u32,
+        /// Ours.
+        ours: u32,
+    },
+}
+
+/// Only the version of a line, whatever else it holds.
+#[derive(Debug, Deserialize)]
+struct Version {
+    protocol: Option<u32>,
+}
+
+#[derive(Debug, Serialize)]
+struct RequestLine<'a> {
+    protocol: u32,
+    #[serde(flatten)]
+    request: &'a Request,
+}
+
+/// One request line (without the newline), with the version.
+pub fn encode_request(req: &Request) -> String {
+    // A Request holds only strings, paths, numbers and booleans: it always serialises.
+    serde_json::to_string(&RequestLine { protocol: PROTOCOL_VERSION, request: req }).unwrap_or_default()
+}
+
+/// Reads one request line: first its version, then the request.
+pub fn parse_request(line: &str) -> Result<Request, ProtocolError> {
+    let malformed = |source| ProtocolError::Malformed { what: "request", source };
+    let v: Version = serde_json::from_str(line).map_err(malformed)?;
+    if v.protocol != Some(PROTOCOL_VERSION) {
+        return Err(ProtocolError::ClientVersion { peer: v.protocol, ours: PROTOCOL_VERSION });
+    }
+    serde_json::from_str(line).map_err(malformed)
+}
+
+/// Reads one answer line: first its version, then the answer.
+pub fn parse_response(line: &str) -> Result<Response, ProtocolError> {
+    let malformed = |source| ProtocolError::Malformed { what: "answer", source };
+    let v: Version = serde_json::from_str(line).map_err(malformed)?;
+    match v.protocol {
+        Some(PROTOCOL_VERSION) => serde_json::from_str(line).map_err(malformed),
+        // Every version's answers carry one; an answer without it is not the protocol.
+        None => serde_json::from_str::<Response>(line).map_err(malformed),
+        Some(peer) => Err(ProtocolError::DaemonVersion { peer, ours: PROTOCOL_VERSION }),
+    }
+}
+
 /// Errors of the control channel.
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
@@ -141,20 +241,36 @@ pub enum ControlError {
         path: PathBuf,
     },
     /// I/O on the socket failed.
-    #[error("control socket {what}: {source}: {path}")]
+    #[error("control socket {what}: {path}")]
     Io {
         /// What we were doing.
         what: &'static str,
         /// The error.
+        #[source]
         source: std::io::Error,
         /// The socket path.
         path: PathBuf,
     },
-    /// The peer sent something that is not the protocol.
-    #[error("control protocol error ({detail}): {path}")]
+    /// The peer sent something that is not the protocol, or another version of it.
+    #[error("control protocol: {path}")]
     Protocol {
         /// What was wrong.
-        detail: String,
+        #[source]
+        source: ProtocolError,
+        /// The socket path.
+        path: PathBuf,
+    },
+    /// The daemon answered the request with an error.
+    #[error("gaitd: {message}")]
+    Refused {
+        /// Its message (the daemon's error chain, formatted there).
+        message: String,
+    },
+    /// The daemon answered with another kind of answer than the request asks for.
+    #[error("unexpected answer to {request}: {path}")]
+    UnexpectedAnswer {
+        /// The request's command.
+        request: &'static str,
         /// The socket path.
         path: PathBuf,
     },

@@ -2,7 +2,8 @@
 //! request to a handler and writes its answer. Runs on the daemon's main
 //! (control) thread; capture runs on its own threads and never waits for it.
 
-use super::{ControlError, Request, Response};
+use super::{ControlError, Request, Response, parse_request};
+use gaitrig_core::error::chain;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
@@ -82,12 +83,12 @@ impl ControlServer {
         let mut line = String::new();
         let resp = match reader.read_line(&mut line) {
             Ok(0) => return false,
-            Ok(_) => match serde_json::from_str::<Request>(line.trim()) {
+            Ok(_) => match parse_request(line.trim()) {
                 Ok(req) => {
                     debug!(?req, "control request");
                     handle(req)
                 }
-                Err(e) => Response::error(format!("unknown or malformed request: {e}")),
+                Err(e) => Response::error(chain(&e)),
             },
             Err(e) => Response::error(format!("cannot read request: {e}")),
         };

@@ -19,7 +19,8 @@ use crossbeam_channel::{Sender, bounded};
 use gaitrig_core::clock::SharedClock;
 use gaitrig_core::config::{RigConfig, SourceKind};
 use gaitrig_core::source::FrameSource;
-use gaitrig_core::tap::{FrameTap, StartOptions, TapError, TapFactory};
+use gaitrig_core::tap::status::{RecorderStats, SyncStatus, TriggerBoxStatus, UndistortStatus};
+use gaitrig_core::tap::{FrameTap, StartOptions, TapError, TapFactory, TapStatus};
 use serde::{Deserialize, Serialize};
 use stats::{CameraState, CameraStats, CameraStatus};
 use std::path::{Path, PathBuf};
@@ -146,8 +147,83 @@ pub struct Status {
     pub runs: u64,
     /// Per camera.
     pub cameras: Vec<CameraStatus>,
-    /// Per tap (recorder, framesets, undistortion), by name.
-    pub taps: serde_json::Map<String, serde_json::Value>,
+    /// Per tap of the run (recorder, framesets, undistortion, ...), typed by kind.
+    pub taps: Vec<TapStatus>,
+}
+
+impl Status {
+    /// The recorder's counters, when this run records.
+    pub fn recorder(&self) -> Option<&RecorderStats> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::Recorder(s) => Some(s),
+            _ => None,
+        })
+    }
+    /// Frameset assembly's counters, while capturing.
+    pub fn framesets(&self) -> Option<&SyncStatus> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::Framesets(s) => Some(s),
+            _ => None,
+        })
+    }
+    /// The undistortion's counters, when cameras are calibrated.
+    pub fn undistort(&self) -> Option<&UndistortStatus> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::Undistort(s) => Some(s),
+            _ => None,
+        })
+    }
+    /// The status as a table for people (`gaitctl status`): the daemon, one
+    /// line per camera, then each tap in its own words.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write;
+        let s = self;
+        let mut out = String::new();
+        let state = match (s.capturing, s.capturing_for_s) {
+            (true, Some(t)) => format!("capturing for {t:.1} s"),
+            _ => "stopped".to_string(),
+        };
+        let _ = writeln!(out, "rig {} ({:?}), gaitd {} pid {}: {state}", s.rig, s.source, s.version, s.pid);
+        if let Some(r) = &s.recording {
+            let _ = writeln!(out, "recording to {}", r.display());
+        }
+        let _ = writeln!(
+            out,
+            "{:<10} {:<10} {:>8} {:>7} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
+            "camera", "state", "frames", "fps", "lost", "corrupt", "dropped", "timeouts", "last seq", "last ts (s)"
+        );
+        for c in &s.cameras {
+            let _ = writeln!(
+                out,
+                "{:<10} {:<10} {:>8} {:>7.2} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
+                c.id,
+                format!("{:?}", c.state).to_lowercase(),
+                c.frames,
+                c.fps,
+                c.lost,
+                c.corrupt,
+                c.publish_dropped,
+                c.timeouts,
+                c.last_sequence.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
+                c.last_capture_ns.map(|v| format!("{:.6}", v as f64 / 1e9)).unwrap_or_else(|| "-".into()),
+            );
+            if let Some(e) = &c.error {
+                let _ = writeln!(out, "           ! {e}");
+            }
+        }
+        for t in &s.taps {
+            out.push_str(&t.to_text());
+        }
+        out
+    }
+
+    /// The trigger box's state, when it is open.
+    pub fn trigger_box(&self) -> Option<&TriggerBoxStatus> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::TriggerBox(s) => Some(s),
+            _ => None,
+        })
+    }
 }
 
 /// Checks, before any camera is opened, that shared memory can hold the services.
@@ -384,13 +460,7 @@ impl Daemon {
     /// A snapshot of everything `gaitctl status` shows.
     pub fn status(&self) -> Status {
         let now = self.clock.now().0;
-        let mut taps = serde_json::Map::new();
-        for t in self.taps.iter() {
-            let v = t.status();
-            if !v.is_null() {
-                taps.insert(t.name().to_string(), v);
-            }
-        }
+        let taps = self.taps.iter().filter_map(|t| t.status()).collect();
         Status {
             rig: self.config.rig.name.clone(),
             source: self.config.rig.source,

@@ -41,7 +41,8 @@ use gaitrig_core::config::RigConfig;
 use gaitrig_core::config::trigger::FlashSection;
 use gaitrig_core::flash::{CameraTiming, measure_offset, median_offset};
 use gaitrig_core::frame::FrameHeader;
-use gaitrig_core::tap::FrameTap;
+use gaitrig_core::tap::status::FlashCollectorStatus;
+use gaitrig_core::tap::{FrameTap, TapStatus};
 use serde::{Deserialize, Serialize};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -200,6 +201,14 @@ impl FrameTap for FlashCollector {
             }
         }
     }
+
+    fn status(&self) -> Option<TapStatus> {
+        Some(TapStatus::FlashCollector(FlashCollectorStatus {
+            cameras: self.cams.len(),
+            armed: self.armed.load(Ordering::Relaxed),
+            skipped: self.skipped(),
+        }))
+    }
 }
 
 /// What a flash sync run does.
@@ -285,10 +294,82 @@ pub struct FlashSyncReport {
     pub write_error: Option<String>,
 }
 
+/// What a flash sync run left undone (its report says the rest).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FlashSyncShortfall {
+    /// The offsets were measured and applied, but the rig file is unchanged.
+    #[error("the offsets apply to this capture run only; the rig file is unchanged: {write_error}")]
+    NotWritten {
+        /// Why the rig file could not be written (formatted in gaitd).
+        write_error: String,
+    },
+    /// Some cameras have no offset.
+    #[error("no offset measured for {} (their offsets are unchanged)", cameras.join(", "))]
+    NotMeasured {
+        /// Their ids.
+        cameras: Vec<String>,
+    },
+}
+
 impl FlashSyncReport {
     /// The measured offsets by camera id, ms.
     pub fn offsets_ms(&self) -> std::collections::BTreeMap<String, f64> {
         self.cameras.iter().filter_map(|c| c.offset_ms.map(|o| (c.camera.clone(), o))).collect()
+    }
+
+    /// Whether the run did all it should: every camera measured and the rig
+    /// file written (unless `dry_run`).
+    pub fn shortfall(&self) -> Result<(), FlashSyncShortfall> {
+        if let Some(e) = &self.write_error {
+            return Err(FlashSyncShortfall::NotWritten { write_error: e.clone() });
+        }
+        let failed: Vec<String> =
+            self.cameras.iter().filter(|c| c.offset_ms.is_none()).map(|c| c.camera.clone()).collect();
+        if !failed.is_empty() {
+            return Err(FlashSyncShortfall::NotMeasured { cameras: failed });
+        }
+        Ok(())
+    }
+
+    /// The report for people (`gaitctl sync`): the flashes, one line per
+    /// camera, and where the offsets went.
+    pub fn to_text(&self, dry_run: bool) -> String {
+        use std::fmt::Write;
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "{} flashes fired; trigger box clock {}",
+            self.flashes.len(),
+            self.box_drift_ppm.map_or("not fitted".into(), |d| format!("{d:+.1} ppm off the rig clock"))
+        );
+        let _ = writeln!(
+            out,
+            "{:<10} {:>12} {:>12} {:>8} {:>10} {:>10}",
+            "camera", "offset ms", "before ms", "flashes", "spread ms", "jitter ms"
+        );
+        for c in &self.cameras {
+            let used = c.flash_offsets_ms.iter().flatten().count();
+            let _ = writeln!(
+                out,
+                "{:<10} {:>12} {:>12.3} {:>8} {:>10.3} {:>10}",
+                c.camera,
+                c.offset_ms.map_or("-".into(), |o| format!("{o:.3}")),
+                c.previous_ms,
+                format!("{used}/{}", c.flash_offsets_ms.len()),
+                c.spread_ms,
+                c.jitter_ms.map_or("-".into(), |j| format!("{j:.3}"))
+            );
+            if let Some(e) = &c.error {
+                let _ = writeln!(out, "           ! {e}");
+            }
+        }
+        let _ = match (&self.written, self.applied) {
+            (Some(p), true) => writeln!(out, "offsets written to {} and applied", p.display()),
+            (Some(p), false) => writeln!(out, "offsets written to {}", p.display()),
+            (None, _) if dry_run => writeln!(out, "dry run: nothing written"),
+            (None, _) => writeln!(out, "nothing written"),
+        };
+        out
     }
 }
 

@@ -11,8 +11,6 @@
 //! assert_eq!(d.max_us, 99.0);
 //! ```
 
-use serde::{Deserialize, Serialize};
-
 /// Histogram bin width, ns.
 pub const BIN_NS: u64 = 5_000;
 /// Number of bins (the last one holds everything beyond 81.92 ms... minus a bin).
@@ -33,21 +31,7 @@ impl Default for SkewHistogram {
     }
 }
 
-/// Percentiles of a [`SkewHistogram`], microseconds (upper bin edges, so
-/// conservative by at most [`BIN_NS`]; `max_us` is exact).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct SkewSummary {
-    /// Values recorded.
-    pub count: u64,
-    /// Median, µs.
-    pub p50_us: f64,
-    /// 99th percentile, µs.
-    pub p99_us: f64,
-    /// Maximum, µs.
-    pub max_us: f64,
-    /// Mean, µs.
-    pub mean_us: f64,
-}
+pub use gaitrig_core::tap::status::{CameraSyncStats, SkewSummary, SyncStatus};
 
 impl SkewHistogram {
     /// An empty histogram (allocates its bins once).
@@ -98,54 +82,4 @@ impl SkewHistogram {
         self.max_ns = 0;
         self.sum_ns = 0;
     }
-}
-
-/// Per-camera frameset counters.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct CameraSyncStats {
-    /// Framesets this camera was present in.
-    pub present: u64,
-    /// Framesets it was missing from.
-    pub missing: u64,
-    /// Frames that arrived after their tick's frameset was emitted.
-    pub late: u64,
-    /// Frames outside the tolerance of every tick (or extra frames in one tick's window).
-    pub unmatched: u64,
-    /// Frames whose exposure time did not increase (dropped).
-    pub out_of_order: u64,
-    /// Frames dropped because the per-camera buffer was full.
-    pub overflow: u64,
-    /// Slowly averaged signed skew (exposure - tick), µs, over the framesets it was in.
-    pub mean_skew_us: f64,
-    /// The camera's exposure phase against the tick (median of its last
-    /// frames, wrapped to half a period), µs, whether or not it is within
-    /// tolerance; `None` until measured (again, after a stream restart).
-    pub phase_us: Option<f64>,
-    /// Frames behind `phase_us` (at most 16).
-    pub phase_samples: u32,
-    /// Stream restarts seen (sequence going backwards).
-    pub restarts: u64,
-}
-
-/// What `gaitctl status` shows about framesets.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct SyncStatus {
-    /// Framesets emitted.
-    pub framesets: u64,
-    /// Framesets with every camera present.
-    pub complete: u64,
-    /// Fraction of camera slots filled, 0..=1.
-    pub completeness: f64,
-    /// Per-camera |exposure - tick| distribution.
-    pub skew: SkewSummary,
-    /// Per-frameset exposure spread (max - min over present cameras).
-    pub spread: SkewSummary,
-    /// Per camera, by rig index.
-    pub cameras: Vec<CameraSyncStats>,
-    /// Times the assembler went idle (no frames for a while) and re-acquired the phase.
-    pub reacquired: u64,
-    /// Frame headers the tap dropped because its queue to the sync thread was full.
-    pub tap_dropped: u64,
-    /// Warnings for the operator (e.g. a camera drifted off the tick).
-    pub warnings: Vec<String>,
 }

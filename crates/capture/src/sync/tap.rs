@@ -41,7 +41,7 @@ use gaitrig_core::clock::{CameraOffsets, Dejitter, MonoNs, RealtimeTracker, Shar
 use gaitrig_core::config::RigConfig;
 use gaitrig_core::frame::FrameHeader;
 use gaitrig_core::frameset::Frameset;
-use gaitrig_core::tap::{FrameTap, FramesetSink, SinkError};
+use gaitrig_core::tap::{FrameTap, FramesetSink, SinkError, TapStatus};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -276,8 +276,8 @@ impl FrameTap for FramesetAssembler {
         }
     }
 
-    fn status(&self) -> serde_json::Value {
-        serde_json::to_value(FramesetAssembler::status(self)).unwrap_or(serde_json::Value::Null)
+    fn status(&self) -> Option<TapStatus> {
+        Some(TapStatus::Framesets(FramesetAssembler::status(self)))
     }
 }
 

@@ -27,7 +27,7 @@ use gaitrig_core::calibration::{self, StoreError};
 use gaitrig_core::clock::SharedClock;
 use gaitrig_core::config::RigConfig;
 use gaitrig_core::frame::FrameHeader;
-use gaitrig_core::tap::{FrameTap, TapError, TapFactory};
+use gaitrig_core::tap::{FrameTap, TapError, TapFactory, TapStatus};
 
 /// How `gaitd` undistorts.
 #[derive(Debug, Clone, PartialEq)]
@@ -186,90 +186,7 @@ impl FrameTap for UndistortRun {
         }
     }
 
-    fn status(&self) -> serde_json::Value {
-        let Some(st) = self.stats() else { return serde_json::Value::Null };
-        let busy_s: f64 = st.worker_busy_ns.iter().sum::<u64>() as f64 / 1e9;
-        serde_json::json!({
-            "images": st.processed(),
-            "dropped": st.dropped(),
-            "fused_fallbacks": st.cameras.iter().map(|c| c.fused_fallbacks).sum::<u64>(),
-            "decode_errors": st.cameras.iter().map(|c| c.decode_errors).sum::<u64>(),
-            "stride": st.stride,
-            "dropped_stride": st.cameras.iter().map(|c| c.dropped_stride).sum::<u64>(),
-            "frames_per_busy_s": if busy_s > 0.0 { st.processed() as f64 / busy_s } else { 0.0 },
-            "worker_busy_s": st.worker_busy_ns.iter().map(|&b| b as f64 / 1e9).collect::<Vec<_>>(),
-            "cameras": st.cameras,
-        })
-    }
-}
-
-/// The undistortion tap's status (what [`UndistortRun`] reports) for
-/// people: throughput, the stride, and each camera's images and drops by
-/// cause; the JSON itself when it is not that shape.
-pub fn render_status(v: &serde_json::Value) -> String {
-    use std::fmt::Write;
-    let cams: Vec<super::pool::CameraStats> = match v.get("cameras").cloned().map(serde_json::from_value) {
-        Some(Ok(c)) => c,
-        _ => return format!("undistort: {v}\n"),
-    };
-    let num = |k: &str| v.get(k).and_then(serde_json::Value::as_f64).unwrap_or(0.0);
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "undistort: {} images, every {} rig tick(s); {:.1} images per busy worker-second; {} frames dropped ({} by the stride)",
-        num("images"),
-        num("stride"),
-        num("frames_per_busy_s"),
-        num("dropped"),
-        num("dropped_stride"),
-    );
-    for c in &cams {
-        let _ = writeln!(
-            out,
-            "  {:<8} received {} images {} | dropped: stride {} behind {} oversize {} undecodable {} output {} | fused fallbacks {}",
-            c.id,
-            c.received,
-            c.processed,
-            c.dropped_stride,
-            c.dropped_queue,
-            c.dropped_oversize,
-            c.decode_errors,
-            c.sink_errors,
-            c.fused_fallbacks
-        );
-    }
-    out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::undistort::pool::CameraStats;
-
-    #[test]
-    fn status_renders_stride_and_drops_by_cause_per_camera() {
-        let cam = CameraStats {
-            id: "cam3".into(),
-            received: 600,
-            processed: 190,
-            dropped_queue: 4,
-            dropped_stride: 400,
-            decode_errors: 6,
-            ..Default::default()
-        };
-        let v = serde_json::json!({
-            "images": 190, "dropped": 410, "dropped_stride": 400, "stride": 3,
-            "frames_per_busy_s": 120.25, "cameras": [cam],
-        });
-        let text = render_status(&v);
-        assert!(text.starts_with("undistort: 190 images, every 3 rig tick(s); 120.2 images per busy worker-second; 410 frames dropped (400 by the stride)"), "{text}");
-        assert!(
-            text.contains(
-                "cam3     received 600 images 190 | dropped: stride 400 behind 4 oversize 0 undecodable 6 output 0"
-            ),
-            "{text}"
-        );
-        // Anything else is shown as it is.
-        assert_eq!(render_status(&serde_json::json!({"x": 1})), "undistort: {\"x\":1}\n");
+    fn status(&self) -> Option<TapStatus> {
+        self.stats().map(|st| TapStatus::Undistort(st.status()))
     }
 }

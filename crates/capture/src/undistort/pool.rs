@@ -225,37 +225,7 @@ struct CameraCounters {
 }
 
 /// A snapshot of one camera's counters.
-#[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-pub struct CameraStats {
-    /// Camera id.
-    pub id: String,
-    /// Frames the tap saw.
-    pub received: u64,
-    /// Images published.
-    pub processed: u64,
-    /// Frames dropped because the worker was behind: replaced in the
-    /// camera's mailbox by a newer frame before the worker took them, still
-    /// pending when the pool stopped, or (never expected, see the module
-    /// docs) not posted because the tap found the mailbox busy.
-    pub dropped_queue: u64,
-    /// Frames larger than the slots.
-    pub dropped_oversize: u64,
-    /// Frames that did not decode (corrupt JPEGs, decoded once: not
-    /// retried on the unfused path) or had the wrong size.
-    pub decode_errors: u64,
-    /// Images the output could not take.
-    pub sink_errors: u64,
-    /// Frames the fused decode-and-remap path failed on for a reason other
-    /// than corrupt data or size, sent the unfused way (TurboJPEG, then
-    /// remap); if that failed too they are also in `decode_errors`.
-    #[serde(default)]
-    pub fused_fallbacks: u64,
-    /// Frames of the rig ticks the stride leaves out ([`super::stride`]):
-    /// not offered to the workers, so that the ticks that are undistorted
-    /// are undistorted for every camera.
-    #[serde(default)]
-    pub dropped_stride: u64,
-}
+pub use gaitrig_core::tap::status::UndistortCameraStats as CameraStats;
 
 /// A snapshot of the pool's counters.
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -280,6 +250,22 @@ impl PoolStats {
             .iter()
             .map(|c| c.dropped_queue + c.dropped_oversize + c.decode_errors + c.sink_errors + c.dropped_stride)
             .sum()
+    }
+
+    /// What `gaitctl status` shows: the totals, throughput and each camera.
+    pub fn status(&self) -> gaitrig_core::tap::status::UndistortStatus {
+        let busy_s: f64 = self.worker_busy_ns.iter().sum::<u64>() as f64 / 1e9;
+        gaitrig_core::tap::status::UndistortStatus {
+            images: self.processed(),
+            dropped: self.dropped(),
+            fused_fallbacks: self.cameras.iter().map(|c| c.fused_fallbacks).sum(),
+            decode_errors: self.cameras.iter().map(|c| c.decode_errors).sum(),
+            stride: self.stride,
+            dropped_stride: self.cameras.iter().map(|c| c.dropped_stride).sum(),
+            frames_per_busy_s: if busy_s > 0.0 { self.processed() as f64 / busy_s } else { 0.0 },
+            worker_busy_s: self.worker_busy_ns.iter().map(|&b| b as f64 / 1e9).collect(),
+            cameras: self.cameras.clone(),
+        }
     }
 }
 
