@@ -519,7 +519,7 @@ fn wait_recorder(d: &Gaitd, state: RecorderState) -> Status {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    panic!("recorder never reached {state}");
+    panic!("recorder never reached {state:?}");
 }
 
 #[test]

@@ -212,8 +212,8 @@ fn capture_thread(
                             last.push(s);
                         }
                     }
-                    Err(SourceError::Disconnected { detail, .. }) => {
-                        events.push(format!("lost: {detail}"));
+                    Err(e @ SourceError::Disconnected { .. }) => {
+                        events.push(format!("lost: {e}"));
                         let _ = src.stop();
                         loop {
                             if stop.load(Ordering::SeqCst) {

@@ -130,7 +130,7 @@ pub struct Context {
     /// The synthetic rig's simulated trigger box, whose LED its cameras see.
     pub sim_trigger: Option<SyntheticTrigger>,
     /// The trigger box, or why it did not open.
-    pub trigger: Result<Option<Arc<TriggerBox>>, String>,
+    pub trigger: Result<Option<Arc<TriggerBox>>, SyncError>,
 }
 
 impl Appliance {
@@ -207,11 +207,10 @@ pub fn run(args: &GaitdOptions, clock: SharedClock) -> Result<(), GaitdError> {
         clock.clone(),
         sim_trigger.as_ref().map(|s| s.device.path.as_path()),
     )
-    .map(|t| t.map(Arc::new))
-    .map_err(|e| {
-        warn!("capturing without the trigger box: {}", error_chain(&e));
-        error_chain(&e)
-    });
+    .map(|t| t.map(Arc::new));
+    if let Err(e) = &trigger {
+        warn!("capturing without the trigger box: {}", error_chain(e));
+    }
     let ctx = Context { clock: clock.clone(), options, undistort: und, sim_trigger, trigger };
     let mut app = Appliance::build(cfg, &ctx)?;
     if args.realtime {
@@ -290,7 +289,7 @@ pub fn run(args: &GaitdOptions, clock: SharedClock) -> Result<(), GaitdError> {
 /// (keeping its comments) and applies them to the running frameset assembly.
 pub fn flash_sync(
     daemon: &mut Daemon,
-    trigger: Result<Option<&TriggerBox>, &String>,
+    trigger: Result<Option<&TriggerBox>, &SyncError>,
     collector: &FlashCollector,
     clock: &SharedClock,
     count: Option<u32>,
@@ -304,7 +303,9 @@ pub fn flash_sync(
                 daemon.config_path().display()
             ));
         }
-        Err(e) => return Response::error(format!("the trigger box did not open when gaitd started: {e}")),
+        Err(e) => {
+            return Response::error(format!("the trigger box did not open when gaitd started: {}", error_chain(e)));
+        }
     };
     if !daemon.is_capturing() {
         return Response::error("the daemon is not capturing; run `gaitctl start` first");
@@ -336,8 +337,9 @@ pub fn flash_sync(
             Ok(()) => report.written = Some(path),
             Err(e) => {
                 // Keep the measurement: apply it, and say the file is unchanged.
-                error!("{e}");
-                report.write_error = Some(e.to_string());
+                let why = error_chain(&e);
+                error!("{why}");
+                report.write_error = Some(why);
             }
         }
         daemon.apply_offsets(&offsets);

@@ -49,9 +49,7 @@ fn load_trigger_config(
     config_path: &Path,
 ) -> Result<Option<gaitrig_core::config::trigger::TriggerConfig>, gaitrig_capture::sync::SyncError> {
     let Some(path) = trigger_config_path(cfg, config_path) else { return Ok(None) };
-    gaitrig_core::config::trigger::load(&path)
-        .map(Some)
-        .map_err(|e| gaitrig_capture::sync::SyncError::Serial { message: format!("trigger configuration: {e}"), path })
+    Ok(Some(gaitrig_core::config::trigger::load(&path)?))
 }
 
 /// The `[flash]` section of the rig's trigger box (its defaults without one).

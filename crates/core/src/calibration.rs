@@ -89,10 +89,18 @@ pub enum StoreError {
         path: PathBuf,
     },
     /// Not TOML of this format.
-    #[error("calibration does not parse: {message}: {}", path.display())]
+    #[error("calibration does not parse: {}: {}", error.message().trim(), path.display())]
     Parse {
+        /// What toml says (its multi-line rendering with the snippet is `error.to_string()`).
+        error: toml::de::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The calibration cannot be written as TOML.
+    #[error("calibration cannot be written as TOML: {source}: {}", path.display())]
+    Encode {
         /// What toml says.
-        message: String,
+        source: toml::ser::Error,
         /// The file.
         path: PathBuf,
     },
@@ -290,7 +298,7 @@ impl Calibration {
 /// Parses and validates calibration text; `path` is for messages.
 pub fn parse(text: &str, path: &Path) -> Result<Calibration, StoreError> {
     let cal: Calibration =
-        toml::from_str(text).map_err(|e| StoreError::Parse { message: e.to_string(), path: path.to_path_buf() })?;
+        toml::from_str(text).map_err(|error| StoreError::Parse { error, path: path.to_path_buf() })?;
     let invalid = |camera: &str, field: &'static str, reason: String| StoreError::Invalid {
         camera: camera.to_string(),
         field,
@@ -348,8 +356,7 @@ pub fn load(path: &Path) -> Result<Calibration, StoreError> {
 
 /// Writes a calibration file atomically (temporary file + rename).
 pub fn save(cal: &Calibration, path: &Path) -> Result<(), StoreError> {
-    let body =
-        toml::to_string(cal).map_err(|e| StoreError::Parse { message: e.to_string(), path: path.to_path_buf() })?;
+    let body = toml::to_string(cal).map_err(|source| StoreError::Encode { source, path: path.to_path_buf() })?;
     let text = format!(
         "# gaitrig camera calibration, format version {CALIBRATION_VERSION}; written by `gaitctl calibrate`.\n\
          # Model: OpenCV pinhole K with distortion (k1 k2 p1 p2 k3); extrinsics rvec/tvec world-to-camera, metres,\n\

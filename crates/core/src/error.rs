@@ -2,8 +2,9 @@
 //! where it must become text (a control-protocol answer, a status field, a
 //! log line), [`chain`] formats the whole chain once, outermost first.
 //!
-//! A cause whose text the outer message already ends with (an outer
-//! `"{source}"` in its format) is not repeated.
+//! The project's messages name their source in their own text and put the
+//! path last (`"cannot read configuration: {source}: {path}"`); a cause
+//! whose text the message so far already holds is therefore not repeated.
 //!
 //! ```
 //! #[derive(Debug, thiserror::Error)]
@@ -19,7 +20,7 @@ pub fn chain(e: &dyn std::error::Error) -> String {
     let mut cur = e.source();
     while let Some(c) = cur {
         let t = c.to_string();
-        if !s.ends_with(&t) {
+        if !s.contains(&t) {
             s.push_str(": ");
             s.push_str(&t);
         }
@@ -40,9 +41,18 @@ mod tests {
     #[error("top")]
     struct Top(#[source] Repeats);
 
+    #[derive(Debug, thiserror::Error)]
+    #[error("write: {source}: {path}")]
+    struct PathLast {
+        source: std::io::Error,
+        path: String,
+    }
+
     #[test]
     fn a_cause_already_in_the_message_is_not_repeated() {
         let e = Top(Repeats(std::io::Error::other("disk full")));
         assert_eq!(chain(&e), "top: outer: disk full");
+        let e = PathLast { source: std::io::Error::other("disk full"), path: "/x/run.mcap".into() };
+        assert_eq!(chain(&e), "write: disk full: /x/run.mcap");
     }
 }

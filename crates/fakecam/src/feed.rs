@@ -21,18 +21,18 @@ pub trait FrameFeed: Send {
 #[derive(Debug, thiserror::Error)]
 pub enum FeedError {
     /// JPEG encoding failed.
-    #[error("fakecam: encoding a {width}x{height} test frame failed: {message}")]
+    #[error("fakecam: encoding a {width}x{height} test frame failed: {source}")]
     Encode {
         /// Width.
         width: u32,
         /// Height.
         height: u32,
-        /// The encoder's message.
-        message: String,
+        /// The encoder's error.
+        source: turbojpeg::Error,
     },
     /// The frame source failed.
     #[error("fakecam: frame source: {0}")]
-    Source(String),
+    Source(#[source] gaitrig_sim::synthetic::SyntheticError),
 }
 
 /// Distinct frames per size in [`PatternFeed`].
@@ -72,10 +72,10 @@ pub fn pattern_jpeg(k: u64, width: u32, height: u32, tint: u8) -> Result<Vec<u8>
         height: h,
         format: turbojpeg::PixelFormat::RGB,
     };
-    let out = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).map_err(|e| FeedError::Encode {
+    let out = turbojpeg::compress(img, 80, turbojpeg::Subsamp::Sub2x1).map_err(|source| FeedError::Encode {
         width,
         height,
-        message: e.to_string(),
+        source,
     })?;
     Ok(out.to_vec())
 }
@@ -121,9 +121,7 @@ impl SyntheticFeed {
     pub fn for_rig(rig: &gaitrig_core::config::RigConfig) -> Result<Vec<SyntheticFeed>, FeedError> {
         let clock: gaitrig_core::clock::SharedClock =
             Arc::new(gaitrig_core::clock::MockClock::new(gaitrig_core::clock::MonoNs(0), 0));
-        let cams = gaitrig_sim::synthetic::SyntheticRig::prepare(rig, clock)
-            .map_err(|e| FeedError::Source(e.to_string()))?
-            .into_cameras();
+        let cams = gaitrig_sim::synthetic::SyntheticRig::prepare(rig, clock).map_err(FeedError::Source)?.into_cameras();
         Ok(cams
             .iter()
             .zip(&rig.cameras)

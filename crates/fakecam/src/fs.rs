@@ -202,18 +202,18 @@ impl Shared {
     }
 
     /// Applies a control command.
-    pub fn apply(&self, cmd: &Command) -> Result<(), String> {
+    pub fn apply(&self, cmd: &Command) -> Result<(), crate::FakecamError> {
         let idxs: Vec<usize> = match &cmd.target {
             Target::All => (0..self.cells.len()).collect(),
             Target::Index(i) if *i < self.cells.len() => vec![*i],
             Target::Index(i) => {
-                return Err(format!("no camera {i} (there are {})", self.cells.len()));
+                return Err(crate::FakecamError::NoCamera { index: *i, cameras: self.cells.len() });
             }
             Target::Serial(s) => {
                 let found: Vec<usize> =
                     (0..self.cells.len()).filter(|&i| lock(&self.cells[i]).node.spec.serial == *s).collect();
                 if found.is_empty() {
-                    return Err(format!("no camera with serial {s}"));
+                    return Err(crate::FakecamError::NoSerial { serial: s.clone() });
                 }
                 found
             }
@@ -481,7 +481,9 @@ impl Filesystem for FakecamFs {
         }
         let text = String::from_utf8_lossy(data);
         for line in text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')) {
-            let res = super::faults::parse_command(line).map_err(|e| e.to_string()).and_then(|c| self.shared.apply(&c));
+            let res = super::faults::parse_command(line)
+                .map_err(crate::FakecamError::from)
+                .and_then(|c| self.shared.apply(&c));
             if let Err(e) = res {
                 tracing::warn!("{e}");
                 reply.error(Errno::EINVAL);

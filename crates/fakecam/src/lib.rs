@@ -62,7 +62,7 @@ use std::thread::JoinHandle;
 pub enum FakecamError {
     /// /dev/fuse is missing.
     #[error("fakecam: FUSE is not available ({0}); the emulated cameras need /dev/fuse")]
-    NoFuse(String),
+    NoFuse(#[source] FuseUnavailable),
     /// Mounting failed.
     #[error("fakecam: mounting failed: {source}: {path}")]
     Mount {
@@ -74,10 +74,29 @@ pub enum FakecamError {
     /// A thread could not be started.
     #[error("fakecam: starting a thread failed: {0}")]
     Thread(std::io::Error),
-    /// A control command was invalid.
-    #[error("{0}")]
-    Command(String),
+    /// A control command did not parse.
+    #[error(transparent)]
+    Command(#[from] faults::CommandError),
+    /// A command named a camera index the emulator does not have.
+    #[error("no camera {index} (there are {cameras})")]
+    NoCamera {
+        /// The index.
+        index: usize,
+        /// Cameras emulated.
+        cameras: usize,
+    },
+    /// A command named a serial no camera has.
+    #[error("no camera with serial {serial}")]
+    NoSerial {
+        /// The serial.
+        serial: String,
+    },
 }
+
+/// `/dev/fuse` cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}: /dev/fuse")]
+pub struct FuseUnavailable(#[source] pub std::io::Error);
 
 /// Emulated cameras for a rig file: one per `[[camera]]`, with the by-id (or
 /// by-path) link name of its selector, the serial in it, and its mode offered
@@ -116,11 +135,8 @@ pub fn specs_for_rig(cfg: &gaitrig_core::config::RigConfig, per_controller: usiz
 }
 
 /// Whether this machine can run the emulator (`/dev/fuse` exists); the reason if not.
-pub fn fuse_available() -> Result<(), String> {
-    match std::fs::metadata("/dev/fuse") {
-        Ok(_) => Ok(()),
-        Err(e) => Err(format!("/dev/fuse: {e}")),
-    }
+pub fn fuse_available() -> Result<(), FuseUnavailable> {
+    std::fs::metadata("/dev/fuse").map(|_| ()).map_err(FuseUnavailable)
 }
 
 /// Running emulated cameras; unmounted on drop.
@@ -214,8 +230,8 @@ impl Fakecam {
 
     /// Applies a control command (see [`faults`]).
     pub fn command(&self, line: &str) -> Result<(), FakecamError> {
-        let c = faults::parse_command(line).map_err(|e| FakecamError::Command(e.to_string()))?;
-        self.shared.apply(&c).map_err(FakecamError::Command)
+        let c = faults::parse_command(line)?;
+        self.shared.apply(&c)
     }
 
     /// The frames camera `i` produced (delivered or lost), oldest first.

@@ -114,6 +114,18 @@ pub enum RecordError {
         /// The file.
         path: PathBuf,
     },
+    /// A record or message that does not decode.
+    #[error("recording is damaged at byte {offset}: {what} ({source}): {path}")]
+    Undecodable {
+        /// Byte offset of the damaged record.
+        offset: u64,
+        /// What it should have been.
+        what: String,
+        /// The decoder's error.
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+        /// The file.
+        path: PathBuf,
+    },
     /// Valid MCAP that this build cannot read (e.g. compressed chunks).
     #[error("recording uses {detail}, which gaitrig does not read: {path}")]
     Unsupported {

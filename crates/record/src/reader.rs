@@ -324,13 +324,22 @@ impl<'a> Walker<'a> {
         RecordError::Corrupt { offset: offset as u64, detail, path: self.path.to_path_buf() }
     }
 
+    fn undecodable(
+        &self,
+        offset: usize,
+        what: String,
+        e: impl std::error::Error + Send + Sync + 'static,
+    ) -> RecordError {
+        RecordError::Undecodable { offset: offset as u64, what, source: Box::new(e), path: self.path.to_path_buf() }
+    }
+
     fn offset_of(&self, s: &[u8]) -> usize {
         (s.as_ptr() as usize).wrapping_sub(self.base.as_ptr() as usize)
     }
 
     fn parse(&self, opcode: u8, body: &'a [u8], at: usize) -> Result<Record<'a>, RecordError> {
         mcap::read::parse_record(opcode, body)
-            .map_err(|e| self.corrupt(at, format!("{} record does not parse ({e})", op_name(opcode))))
+            .map_err(|e| self.undecodable(at, format!("{} record does not parse", op_name(opcode)), e))
     }
 
     /// Handles a record that may appear in the data section or in a chunk.
@@ -399,7 +408,7 @@ impl<'a> Walker<'a> {
                 if let Some(&cam) = self.camera_of_channel.get(&header.channel_id) {
                     let img = proto::parse_compressed_image(data).map_err(|e| {
                         let id = self.ix.cameras.get(cam).map(|c| c.id.as_str()).unwrap_or("?");
-                        self.corrupt(at, format!("frame of camera {id} is not a CompressedImage ({e})"))
+                        self.undecodable(at, format!("frame of camera {id} is not a CompressedImage"), e)
                     })?;
                     if let Some(track) = self.ix.cameras.get_mut(cam) {
                         let prev = track.frames.last().map(|f| f.sequence);

@@ -123,7 +123,11 @@ impl ReplayFile {
     /// Maps and indexes a recording. A truncated file replays up to its last
     /// complete chunk (and says so in the log).
     pub fn open(path: &Path, opts: ReplayOptions, clock: SharedClock) -> Result<Arc<ReplayFile>, SourceError> {
-        let setup = |e: crate::RecordError| SourceError::Setup { camera: "replay".into(), message: e.to_string() };
+        let setup = |e: crate::RecordError| SourceError::Backend {
+            camera: "replay".into(),
+            what: "the recording",
+            source: Box::new(e),
+        };
         if let Pace::Speed(s) = opts.pace
             && !(s.is_finite() && s > 0.0)
         {
@@ -376,7 +380,11 @@ impl FrameSource for ReplayCamera {
             }
             file.clock.sleep_until(due);
         }
-        file.check(&f).map_err(|e| SourceError::Setup { camera: self.camera_id.clone(), message: e.to_string() })?;
+        file.check(&f).map_err(|e| SourceError::Backend {
+            camera: self.camera_id.clone(),
+            what: "the recording",
+            source: Box::new(e),
+        })?;
         let meta = file
             .frame_meta(self.track, self.pos, self.pass)
             .ok_or_else(|| SourceError::EndOfStream { camera: self.camera_id.clone() })?;

@@ -282,7 +282,7 @@ pub fn admit(policy: &AccessPolicy, stream: &UnixStream) -> bool {
             let _ = stream.set_write_timeout(Some(std::time::Duration::from_secs(1)));
             let mut request = Vec::new();
             let _ = std::io::BufReader::new(std::io::Read::take(stream, 64 * 1024)).read_until(b'\n', &mut request);
-            if let Ok(mut line) = serde_json::to_string(&super::Response::error(e.to_string())) {
+            if let Ok(mut line) = serde_json::to_string(&super::Response::error(gaitrig_core::error::chain(&e))) {
                 line.push('\n');
                 let _ = (&*stream).write_all(line.as_bytes());
             }

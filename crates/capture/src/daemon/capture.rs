@@ -12,6 +12,7 @@ use super::stats::{CameraState, CameraStats, RateLimit, sequence_gap};
 use crate::publish::{CameraPublisher, PublishError, ServiceSizing};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use gaitrig_core::clock::SharedClock;
+use gaitrig_core::error::chain;
 use gaitrig_core::source::{FrameSource, SourceError};
 use gaitrig_core::tap::FrameTap;
 use std::sync::Arc;
@@ -26,6 +27,22 @@ const REOPEN_INTERVAL: Duration = Duration::from_millis(1000);
 /// How often an idle capture thread shows progress to the watchdog.
 const IDLE_TICK: Duration = Duration::from_millis(200);
 
+/// Why a capture thread could not set up or start its camera (sent back to
+/// the daemon; shared because a thread that failed to set up answers every
+/// later start with the same error).
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    /// The camera's shared-memory publisher could not be created.
+    #[error("cannot publish: {0}")]
+    Publish(#[source] Arc<PublishError>),
+    /// The camera did not start streaming.
+    #[error(transparent)]
+    Start(#[from] SourceError),
+}
+
+/// A capture thread's answer to a start (or its setup).
+pub type Ack = Result<(), Arc<CaptureError>>;
+
 /// Commands to a capture thread.
 #[derive(Debug)]
 pub enum Command {
@@ -34,7 +51,7 @@ pub enum Command {
         /// Taps of this run.
         taps: Arc<[Arc<dyn FrameTap>]>,
         /// Where to answer.
-        ack: Sender<Result<(), String>>,
+        ack: Sender<Ack>,
     },
     /// Stop streaming; the answer goes to `ack` once stopped.
     Stop {
@@ -66,7 +83,7 @@ pub struct CaptureContext {
     /// Commands.
     pub commands: Receiver<Command>,
     /// Where the thread reports that its publisher is ready (or why not).
-    pub ready: Sender<Result<(), String>>,
+    pub ready: Sender<Ack>,
 }
 
 impl std::fmt::Debug for CaptureContext {
@@ -100,14 +117,15 @@ pub fn run(ctx: CaptureContext) {
 }
 
 fn fail_setup(ctx: &CaptureContext, e: PublishError) {
+    let e = Arc::new(CaptureError::Publish(Arc::new(e)));
     ctx.stats.set_state(CameraState::Failed);
-    ctx.stats.set_error(Some(e.to_string()));
-    let _ = ctx.ready.send(Err(e.to_string()));
+    ctx.stats.set_error(Some(chain(&*e)));
+    let _ = ctx.ready.send(Err(Arc::clone(&e)));
     // Stay alive for commands so that the daemon can report and stop cleanly.
     loop {
         match ctx.commands.recv_timeout(IDLE_TICK) {
             Ok(Command::Start { ack, .. }) => {
-                let _ = ack.send(Err(e.to_string()));
+                let _ = ack.send(Err(Arc::clone(&e)));
             }
             Ok(Command::Stop { ack }) => {
                 let _ = ack.send(());
@@ -153,13 +171,14 @@ impl Capture {
         }
     }
 
-    fn stream(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<Result<(), String>>) -> After {
+    fn stream(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<Ack>) -> After {
         let stats = Arc::clone(&self.ctx.stats);
         stats.reset_run();
         if let Err(e) = self.ctx.source.start() {
+            let e = CaptureError::Start(e);
             stats.set_state(CameraState::Failed);
-            stats.set_error(Some(e.to_string()));
-            let _ = ack.send(Err(e.to_string()));
+            stats.set_error(Some(chain(&e)));
+            let _ = ack.send(Err(Arc::new(e)));
             return After::Idle;
         }
         stats.set_state(CameraState::Streaming);
@@ -253,19 +272,21 @@ impl Capture {
                     stats.set_state(CameraState::Ended);
                     return self.wait_for_stop();
                 }
-                Err(SourceError::Disconnected { detail, .. }) => {
+                Err(e @ SourceError::Disconnected { .. }) => {
+                    let why = chain(&e);
                     stats.set_state(CameraState::Lost);
-                    stats.set_error(Some(format!("disconnected: {detail}")));
-                    error!("camera lost: {detail}; the other cameras keep running, it is reopened when it returns");
+                    error!("{why}; the other cameras keep running, it is reopened when it returns");
+                    stats.set_error(Some(why));
                     match self.reopen() {
                         Some(after) => return after,
                         None => previous = None,
                     }
                 }
                 Err(e) => {
+                    let why = chain(&e);
                     stats.set_state(CameraState::Failed);
-                    stats.set_error(Some(e.to_string()));
-                    error!("capture failed: {e}");
+                    error!("capture failed: {why}");
+                    stats.set_error(Some(why));
                     self.stop_source();
                     return self.wait_for_stop();
                 }

@@ -50,12 +50,20 @@ pub enum DaemonError {
         camera: String,
     },
     /// A camera's stream did not start again.
-    #[error("camera {camera} did not restart: {message}")]
+    #[error("camera {camera} did not restart: {source}")]
     Restart {
         /// Camera id.
         camera: String,
         /// What its capture thread reported.
-        message: String,
+        source: Arc<capture::CaptureError>,
+    },
+    /// A camera's capture thread could not set up its publisher.
+    #[error("camera {camera}: {source}")]
+    Setup {
+        /// Camera id.
+        camera: String,
+        /// What its capture thread reported.
+        source: Arc<capture::CaptureError>,
     },
     /// A capture thread is gone.
     #[error("capture thread of camera {camera} is not answering")]
@@ -260,9 +268,10 @@ impl Daemon {
                     info!(camera = %cam.id, "{}: {}x{} at {:.2} fps", info.description, info.width, info.height, 1e9 / info.frame_period_ns as f64)
                 }
                 Err(e) => {
-                    warn!(camera = %cam.id, "cannot open camera: {e}");
+                    let why = gaitrig_core::error::chain(&e);
+                    warn!(camera = %cam.id, "cannot open camera: {why}");
                     stats.set_state(CameraState::Failed);
-                    stats.set_error(Some(e.to_string()));
+                    stats.set_error(Some(why));
                 }
             }
             let (tx, rx) = bounded(8);
@@ -289,9 +298,7 @@ impl Daemon {
         for (id, ready) in readies {
             match ready.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => {
-                    return Err(DaemonError::Publish(crate::publish::PublishError::Setup { detail: e, service: id }));
-                }
+                Ok(Err(source)) => return Err(DaemonError::Setup { camera: id, source }),
                 Err(_) => return Err(DaemonError::ThreadGone { camera: id }),
             }
         }
@@ -364,7 +371,7 @@ impl Daemon {
         for (id, rx) in acks {
             match rx.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => failed.push(format!("{id}: {e}")),
+                Ok(Err(e)) => failed.push(format!("{id}: {}", gaitrig_core::error::chain(&*e))),
                 Err(_) => failed.push(format!("{id}: no answer from its capture thread")),
             }
         }
@@ -437,7 +444,7 @@ impl Daemon {
         cam.commands.send(Command::Start { taps: Arc::clone(&self.taps), ack: tx }).map_err(|_| gone())?;
         match rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => Ok(Outcome { changed: true, message: format!("restarted the stream of camera {id}") }),
-            Ok(Err(message)) => Err(DaemonError::Restart { camera: id.to_string(), message }),
+            Ok(Err(source)) => Err(DaemonError::Restart { camera: id.to_string(), source }),
             Err(_) => Err(gone()),
         }
     }

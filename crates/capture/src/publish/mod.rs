@@ -45,18 +45,34 @@ pub fn service_name(prefix: &str, camera_id: &str) -> String {
 #[derive(Debug, thiserror::Error)]
 pub enum PublishError {
     /// Creating the node, service or port failed.
-    #[error("cannot set up shared-memory service: {detail}: {service}")]
+    #[error("cannot set up shared-memory service: {source}: {service}")]
     Setup {
         /// iceoryx2's error.
-        detail: String,
+        source: BoxError,
         /// The service name.
         service: String,
     },
+    /// A thread of a subscriber could not start (or ended by a panic).
+    #[error("{what}: {service}")]
+    Thread {
+        /// What happened.
+        what: &'static str,
+        /// The services it was for.
+        service: String,
+    },
+    /// A subscriber thread could not be spawned.
+    #[error("cannot spawn a subscriber thread: {source}: {service}")]
+    Spawn {
+        /// The OS error.
+        source: std::io::Error,
+        /// The services it was for.
+        service: String,
+    },
     /// No sample could be loaned (all slots in use).
-    #[error("no free shared-memory sample ({detail}): {service}")]
+    #[error("no free shared-memory sample ({source}): {service}")]
     Loan {
         /// iceoryx2's error.
-        detail: String,
+        source: iceoryx2::port::LoanError,
         /// The service name.
         service: String,
     },
@@ -71,10 +87,10 @@ pub enum PublishError {
         service: String,
     },
     /// Sending or receiving failed.
-    #[error("shared-memory transfer failed ({detail}): {service}")]
+    #[error("shared-memory transfer failed ({source}): {service}")]
     Transfer {
         /// iceoryx2's error.
-        detail: String,
+        source: BoxError,
         /// The service name.
         service: String,
     },
@@ -93,10 +109,10 @@ pub enum PublishError {
         path: PathBuf,
     },
     /// The shared-memory filesystem could not be inspected.
-    #[error("cannot inspect shared-memory filesystem ({detail}): {path}")]
+    #[error("cannot inspect shared-memory filesystem ({source}): {path}")]
     ShmStat {
         /// The OS error.
-        detail: String,
+        source: nix::Error,
         /// The filesystem checked.
         path: PathBuf,
     },
@@ -144,7 +160,7 @@ impl ServiceSizing {
 /// Checks that the shared-memory filesystem at `path` has room for `needed` bytes.
 pub fn check_shm_space(path: &Path, needed: u64) -> Result<(), PublishError> {
     let st = nix::sys::statvfs::statvfs(path)
-        .map_err(|e| PublishError::ShmStat { detail: e.to_string(), path: path.to_path_buf() })?;
+        .map_err(|source| PublishError::ShmStat { source, path: path.to_path_buf() })?;
     let free = st.blocks_available() as u64 * st.fragment_size() as u64;
     if free < needed {
         return Err(PublishError::ShmSpace {
@@ -156,9 +172,16 @@ pub fn check_shm_space(path: &Path, needed: u64) -> Result<(), PublishError> {
     Ok(())
 }
 
-fn setup_err(service: &str) -> impl Fn(&dyn std::fmt::Debug) -> PublishError + use<> {
+/// Any error, boxed, kept as the source of a [`PublishError`].
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+fn setup_err<E: std::error::Error + Send + Sync + 'static>(service: &str) -> impl Fn(E) -> PublishError + use<E> {
     let service = service.to_string();
-    move |e| PublishError::Setup { detail: format!("{e:?}"), service: service.clone() }
+    move |e| PublishError::Setup { source: Box::new(e), service: service.clone() }
+}
+
+fn transfer(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> PublishError {
+    PublishError::Transfer { source: Box::new(e), service: service.to_string() }
 }
 
 /// Keeps iceoryx2's own logger to errors (it warns on stderr when no
@@ -169,8 +192,8 @@ pub fn quiet_iceoryx2() {
 
 /// Creates an iceoryx2 node for this thread.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, PublishError> {
-    let node_name = NodeName::new(name).map_err(|e| setup_err(name)(&e))?;
-    NodeBuilder::new().name(&node_name).create::<ipc::Service>().map_err(|e| setup_err(name)(&e))
+    let node_name = NodeName::new(name).map_err(setup_err(name))?;
+    NodeBuilder::new().name(&node_name).create::<ipc::Service>().map_err(setup_err(name))
 }
 
 /// The publisher of one camera's MJPEG stream. Create it on the thread that uses it.
@@ -193,8 +216,7 @@ impl CameraPublisher {
         sizing: ServiceSizing,
     ) -> Result<CameraPublisher, PublishError> {
         let service = service_name(prefix, camera_id);
-        let err = setup_err(&service);
-        let name = ServiceName::new(&service).map_err(|e| err(&e))?;
+        let name = ServiceName::new(&service).map_err(setup_err(&service))?;
         let pubsub = node
             .service_builder(&name)
             .publish_subscribe::<[u8]>()
@@ -206,7 +228,7 @@ impl CameraPublisher {
             .history_size(0)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| err(&e))?;
+            .map_err(setup_err(&service))?;
         let publisher = pubsub
             .publisher_builder()
             .initial_max_slice_len(sizing.max_payload_bytes)
@@ -214,9 +236,9 @@ impl CameraPublisher {
             .max_loaned_samples(MAX_LOANS)
             .backpressure_strategy(iceoryx2::port::backpressure_strategy::BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| err(&e))?;
-        let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&e))?;
-        let notifier = event.notifier_builder().create().map_err(|e| err(&e))?;
+            .map_err(setup_err(&service))?;
+        let event = node.service_builder(&name).event().open_or_create().map_err(setup_err(&service))?;
+        let notifier = event.notifier_builder().create().map_err(setup_err(&service))?;
         Ok(CameraPublisher {
             publisher,
             notifier,
@@ -254,7 +276,7 @@ impl CameraPublisher {
         let mut sample = self
             .publisher
             .loan_slice_uninit(data.len())
-            .map_err(|e| PublishError::Loan { detail: format!("{e:?}"), service: self.service.clone() })?;
+            .map_err(|source| PublishError::Loan { source, service: self.service.clone() })?;
         let mut h = self.template;
         h.sequence = meta.sequence;
         h.capture_mono_ns = meta.capture.0;
@@ -268,12 +290,8 @@ impl CameraPublisher {
         h.publish_mono_ns = ready.0;
         *sample.user_header_mut() = h;
         let sample = sample.write_from_slice(data);
-        sample
-            .send()
-            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })?;
-        self.notifier
-            .notify()
-            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })?;
+        sample.send().map_err(|e| transfer(&self.service, e))?;
+        self.notifier.notify().map_err(|e| transfer(&self.service, e))?;
         Ok(h)
     }
 }
@@ -298,17 +316,16 @@ impl CameraSubscriber {
         buffer: usize,
     ) -> Result<CameraSubscriber, PublishError> {
         let service = service_name(prefix, camera_id);
-        let err = setup_err(&service);
-        let name = ServiceName::new(&service).map_err(|e| err(&e))?;
+        let name = ServiceName::new(&service).map_err(setup_err(&service))?;
         let pubsub = node
             .service_builder(&name)
             .publish_subscribe::<[u8]>()
             .user_header::<FrameHeader>()
             .open()
-            .map_err(|e| err(&e))?;
-        let subscriber = pubsub.subscriber_builder().buffer_size(buffer).create().map_err(|e| err(&e))?;
-        let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&e))?;
-        let listener = event.listener_builder().create().map_err(|e| err(&e))?;
+            .map_err(setup_err(&service))?;
+        let subscriber = pubsub.subscriber_builder().buffer_size(buffer).create().map_err(setup_err(&service))?;
+        let event = node.service_builder(&name).event().open_or_create().map_err(setup_err(&service))?;
+        let listener = event.listener_builder().create().map_err(setup_err(&service))?;
         Ok(CameraSubscriber { subscriber, listener, service })
     }
 
@@ -318,17 +335,12 @@ impl CameraSubscriber {
         if self.subscriber.has_samples().unwrap_or(false) {
             return Ok(());
         }
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })
+        self.listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(|e| transfer(&self.service, e))
     }
 
     /// Takes the next sample, if any.
     pub fn receive(&self) -> Result<Option<FrameSample>, PublishError> {
-        self.subscriber
-            .receive()
-            .map_err(|e| PublishError::Transfer { detail: format!("{e:?}"), service: self.service.clone() })
+        self.subscriber.receive().map_err(|e| transfer(&self.service, e))
     }
 
     /// The service name.

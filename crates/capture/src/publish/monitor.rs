@@ -106,7 +106,7 @@ impl Monitor {
             let h = std::thread::Builder::new()
                 .name(name)
                 .spawn(move || watch(&prefix, &group, options, &stop, &*clock, ready))
-                .map_err(|e| PublishError::Setup { detail: e.to_string(), service: cameras.join(",") })?;
+                .map_err(|source| PublishError::Spawn { source, service: cameras.join(",") })?;
             threads.push(h);
         }
         for _ in &groups {
@@ -114,10 +114,7 @@ impl Monitor {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => return Err(e),
                 Err(_) => {
-                    return Err(PublishError::Setup {
-                        detail: "monitor thread did not start".into(),
-                        service: prefix.into(),
-                    });
+                    return Err(PublishError::Thread { what: "monitor thread did not start", service: prefix.into() });
                 }
             }
         }
@@ -132,10 +129,7 @@ impl Monitor {
             match t.join() {
                 Ok(r) => out.extend(r?),
                 Err(_) => {
-                    return Err(PublishError::Setup {
-                        detail: "monitor thread panicked".into(),
-                        service: String::new(),
-                    });
+                    return Err(PublishError::Thread { what: "monitor thread panicked", service: String::new() });
                 }
             }
         }
@@ -237,8 +231,9 @@ fn watch(
             v
         }
         Err(e) => {
-            let _ = ready.send(Err(PublishError::Setup { detail: e.to_string(), service: ids.join(",") }));
-            return Err(e);
+            // Reported once, to `Monitor::start`, which then fails.
+            let _ = ready.send(Err(e));
+            return Ok(Vec::new());
         }
     };
     let mut checkers: Vec<Checker> = ids.iter().map(|id| Checker::new(id, options)).collect();

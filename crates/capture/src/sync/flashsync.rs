@@ -422,7 +422,7 @@ pub fn run(
         windows.push(per_cam);
     }
     if fired.is_empty() {
-        return Err(last_error.unwrap_or(SyncError::Thread { message: "no flash was fired".into() }));
+        return Err(last_error.unwrap_or(SyncError::Thread { what: "no flash was fired" }));
     }
     let all_times: Vec<Vec<(u64, MonoNs)>> = (0..n_cams).map(|c| collector.timestamps(c)).collect();
     let skipped = collector.skipped();
@@ -458,7 +458,7 @@ pub fn run(
             match measure_offset(id, &view, MonoNs(f.rig_mono_ns), timing) {
                 Ok(o) => per_flash.push(o),
                 Err(e) => {
-                    errors.push(e.to_string());
+                    errors.push(e);
                     per_flash.push(None);
                 }
             }
@@ -475,7 +475,7 @@ pub fn run(
                 "camera {id}: the flash showed in {} of {} flashes, {need} needed (is the LED in view? {})",
                 got.len(),
                 fired.len(),
-                errors.first().map_or("no brightness step found".to_string(), |e| e.clone())
+                errors.first().map_or("no brightness step found".to_string(), |e| gaitrig_core::error::chain(e))
             ))
         } else {
             None

@@ -18,6 +18,9 @@ pub mod stats;
 pub mod tap;
 pub mod trigger;
 
+/// Any error, boxed, kept as the source of a [`SyncError`].
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// Errors of the sync module.
 #[derive(Debug, thiserror::Error)]
 pub enum SyncError {
@@ -29,19 +32,38 @@ pub enum SyncError {
         /// What is wrong.
         message: String,
     },
-    /// A frameset could not be published.
-    #[error("cannot publish frameset: {message} (service {service})")]
+    /// The trigger box's configuration file.
+    #[error(transparent)]
+    TriggerConfig(#[from] gaitrig_core::config::ConfigError),
+    /// A frameset or trigger event could not be published.
+    #[error("cannot publish: {source} (service {service})")]
     Publish {
         /// The service or channel.
         service: String,
         /// What went wrong.
-        message: String,
+        source: BoxError,
     },
-    /// The sync thread could not be started or reached.
-    #[error("sync thread: {message}")]
+    /// A sync thread could not be spawned.
+    #[error("cannot start {what}: {source}")]
+    Spawn {
+        /// Which thread.
+        what: &'static str,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A sync thread did not come up, or is gone.
+    #[error("sync thread: {what}")]
     Thread {
-        /// What went wrong.
-        message: String,
+        /// What happened.
+        what: &'static str,
+    },
+    /// The sync thread's queue did not take a message.
+    #[error("sync thread: {what} not taken ({})", if *full { "queue full" } else { "thread gone" })]
+    Queue {
+        /// What was sent.
+        what: &'static str,
+        /// Full (else the thread is gone).
+        full: bool,
     },
     /// A line from the trigger box did not parse.
     #[error("trigger box sent {line:?}: {message}")]
@@ -51,11 +73,21 @@ pub enum SyncError {
         /// What is wrong.
         message: String,
     },
-    /// Serial I/O with the trigger box failed.
+    /// The trigger box did not do what it should (its own words).
     #[error("trigger box: {message}: {}", path.display())]
     Serial {
         /// What went wrong.
         message: String,
+        /// The tty.
+        path: std::path::PathBuf,
+    },
+    /// Serial I/O with the trigger box failed.
+    #[error("trigger box: {what}: {source}: {}", path.display())]
+    SerialIo {
+        /// What was being done.
+        what: &'static str,
+        /// The OS error (`std::io::Error` or `nix::Error`).
+        source: BoxError,
         /// The tty.
         path: std::path::PathBuf,
     },
@@ -67,4 +99,11 @@ pub enum SyncError {
         /// What went wrong.
         message: String,
     },
+}
+
+impl SyncError {
+    /// A failed `try_send` to a sync thread.
+    pub fn queue<T>(what: &'static str, e: crossbeam_channel::TrySendError<T>) -> SyncError {
+        SyncError::Queue { what, full: e.is_full() }
+    }
 }

@@ -30,8 +30,8 @@ pub fn trigger_service(prefix: &str) -> String {
     format!("{prefix}/trigger")
 }
 
-fn err(service: &str, e: impl Debug) -> SyncError {
-    SyncError::Publish { service: service.to_string(), message: format!("{e:?}") }
+fn err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> SyncError {
+    SyncError::Publish { service: service.to_string(), source: Box::new(e) }
 }
 
 /// Sizes of a record service.

@@ -88,9 +88,11 @@ impl SimulatedTriggerBox {
         led: Arc<FlashLed>,
         params: SimBoxParams,
     ) -> Result<SimulatedTriggerBox, SyncError> {
-        let err = |message: String| SyncError::Serial { message, path: PathBuf::from("/dev/ptmx") };
-        let p = nix::pty::openpty(None, None).map_err(|e| err(format!("cannot open a pseudo-terminal: {e}")))?;
-        let path = nix::unistd::ttyname(&p.slave).map_err(|e| err(format!("pty without a name: {e}")))?;
+        let err = |what: &'static str| {
+            move |e: nix::Error| SyncError::SerialIo { what, source: Box::new(e), path: PathBuf::from("/dev/ptmx") }
+        };
+        let p = nix::pty::openpty(None, None).map_err(err("cannot open a pseudo-terminal"))?;
+        let path = nix::unistd::ttyname(&p.slave).map_err(err("pty without a name"))?;
         configure_tty(&p.slave, 115_200, &path)?;
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
@@ -98,7 +100,7 @@ impl SimulatedTriggerBox {
         let thread = std::thread::Builder::new()
             .name("sim-trigger".into())
             .spawn(move || device(master, clock, led, params, &s))
-            .map_err(|e| SyncError::Thread { message: format!("cannot start the simulated trigger box: {e}") })?;
+            .map_err(|source| SyncError::Spawn { what: "the simulated trigger box", source })?;
         tracing::info!(tty = %path.display(), drift_ppm = params.drift_ppm, "simulated trigger box running");
         Ok(SimulatedTriggerBox { path, _slave: p.slave, stop, thread: Some(thread) })
     }

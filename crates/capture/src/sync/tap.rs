@@ -183,12 +183,12 @@ impl FramesetAssembler {
                 }
                 .run()
             })
-            .map_err(|e| SyncError::Thread { message: e.to_string() })?;
+            .map_err(|source| SyncError::Spawn { what: "the sync thread", source })?;
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => return Err(e),
             Err(_) => {
-                return Err(SyncError::Thread { message: "the sync thread did not start".into() });
+                return Err(SyncError::Thread { what: "the sync thread did not start" });
             }
         }
         Ok(FramesetAssembler { tx, dropped, last_warn_ns: AtomicU64::new(0), status, thread: Mutex::new(Some(thread)) })
@@ -209,12 +209,12 @@ impl FramesetAssembler {
     /// frames are assembled, the tick is re-acquired on the corrected
     /// times, and the statistics start over half a second later.
     pub fn set_offsets(&self, offsets: CameraOffsets) -> Result<(), SyncError> {
-        self.tx.try_send(Msg::Offsets(offsets)).map_err(|e| SyncError::Thread { message: e.to_string() })
+        self.tx.try_send(Msg::Offsets(offsets)).map_err(|e| SyncError::queue("the new offsets", e))
     }
 
     /// Forgets the statistics (e.g. after re-aligning phases).
     pub fn reset_stats(&self) -> Result<(), SyncError> {
-        self.tx.try_send(Msg::ResetStats).map_err(|e| SyncError::Thread { message: e.to_string() })
+        self.tx.try_send(Msg::ResetStats).map_err(|e| SyncError::queue("a statistics reset", e))
     }
 
     /// Flushes and stops the thread, waiting for it.

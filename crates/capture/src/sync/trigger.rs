@@ -311,7 +311,7 @@ pub trait TriggerSink {
 
 impl TriggerSink for crossbeam_channel::Sender<TriggerEvent> {
     fn event(&mut self, ev: &TriggerEvent) -> Result<(), SyncError> {
-        self.try_send(*ev).map_err(|e| SyncError::Publish { service: "channel".into(), message: e.to_string() })
+        self.try_send(*ev).map_err(|e| SyncError::Publish { service: "channel".into(), source: Box::new(e) })
     }
 }
 
@@ -353,7 +353,7 @@ fn baud_rate(baud: u32) -> Option<nix::sys::termios::BaudRate> {
 /// Puts a tty into raw mode at `baud`.
 pub fn configure_tty(fd: impl AsFd, baud: u32, path: &Path) -> Result<(), SyncError> {
     use nix::sys::termios;
-    let io = |e: nix::Error| SyncError::Serial { message: e.to_string(), path: path.to_path_buf() };
+    let io = |e: nix::Error| SyncError::SerialIo { what: "configure", source: Box::new(e), path: path.to_path_buf() };
     let rate = baud_rate(baud).ok_or_else(|| SyncError::Serial {
         message: format!("unsupported baud rate {baud}"),
         path: path.to_path_buf(),
@@ -462,7 +462,7 @@ impl TriggerBox {
     ) -> Result<TriggerBox, SyncError> {
         use std::os::unix::fs::OpenOptionsExt;
         let path = settings.device.clone();
-        let serial = |e: std::io::Error| SyncError::Serial { message: e.to_string(), path: path.clone() };
+        let serial = |e: std::io::Error| SyncError::SerialIo { what: "open", source: Box::new(e), path: path.clone() };
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -542,13 +542,13 @@ impl TriggerBox {
                     };
                     reader(&port, &shared, &stop, &settings, clock, realtime, sink.as_mut(), lines);
                 })
-                .map_err(|e| SyncError::Thread { message: e.to_string() })?
+                .map_err(|source| SyncError::Spawn { what: "the trigger thread", source })?
         };
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => return Err(e),
             Err(_) => {
-                return Err(SyncError::Thread { message: "the trigger thread did not start".into() });
+                return Err(SyncError::Thread { what: "the trigger thread did not start" });
             }
         }
         let tb = TriggerBox {
@@ -588,9 +588,11 @@ impl TriggerBox {
 
     fn send(&self, line: &str) -> Result<(), SyncError> {
         let _w = lock(&self.write_lock);
-        (&*self.port)
-            .write_all(line.as_bytes())
-            .map_err(|e| SyncError::Serial { message: e.to_string(), path: self.settings.device.clone() })
+        (&*self.port).write_all(line.as_bytes()).map_err(|e| SyncError::SerialIo {
+            what: "write",
+            source: Box::new(e),
+            path: self.settings.device.clone(),
+        })
     }
 
     /// Sets (or clears) the observer of edges and flashes.
@@ -685,7 +687,7 @@ fn wait_readable(port: &std::fs::File, ns: u64, path: &Path) -> Result<bool, Syn
     match poll(&mut fds, PollTimeout::from(ms)) {
         Ok(n) => Ok(n > 0),
         Err(nix::Error::EINTR) => Ok(false),
-        Err(e) => Err(SyncError::Serial { message: e.to_string(), path: path.to_path_buf() }),
+        Err(e) => Err(SyncError::SerialIo { what: "poll", source: Box::new(e), path: path.to_path_buf() }),
     }
 }
 

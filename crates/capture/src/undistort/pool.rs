@@ -123,12 +123,18 @@ pub enum PoolError {
         source: std::io::Error,
     },
     /// The output could not be set up or written.
-    #[error("undistortion output for camera {camera}: {message}")]
+    #[error("undistortion output for camera {camera}: {source}")]
     Sink {
-        /// Camera id.
+        /// Camera id (or its service).
         camera: String,
-        /// What failed.
-        message: String,
+        /// What failed (iceoryx2's error).
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    },
+    /// A worker was asked to publish for a camera it has no publisher of.
+    #[error("undistortion output for camera {camera}: no publisher for this camera")]
+    NoPublisher {
+        /// Camera index.
+        camera: String,
     },
 }
 

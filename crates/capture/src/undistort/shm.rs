@@ -59,17 +59,17 @@ impl ShmImageSink {
         mine: &[usize],
         max_subscribers: usize,
     ) -> Result<ShmImageSink, PoolError> {
-        let err = |camera: &str, e: &dyn std::fmt::Debug| PoolError::Sink {
+        let err = |camera: &str, e: Box<dyn std::error::Error + Send + Sync>| PoolError::Sink {
             camera: camera.to_string(),
-            message: format!("{e:?}"),
+            source: e,
         };
-        let node_name = NodeName::new(&format!("gaitd-undist-{worker}")).map_err(|e| err("-", &e))?;
-        let node = NodeBuilder::new().name(&node_name).create::<ipc::Service>().map_err(|e| err("-", &e))?;
+        let node_name = NodeName::new(&format!("gaitd-undist-{worker}")).map_err(|e| err("-", Box::new(e)))?;
+        let node = NodeBuilder::new().name(&node_name).create::<ipc::Service>().map_err(|e| err("-", Box::new(e)))?;
         let mut ports: Vec<Option<Port>> = (0..cameras.len()).map(|_| None).collect();
         for &c in mine {
             let cam = &cameras[c];
             let service = image_service_name(prefix, &cam.id);
-            let name = ServiceName::new(&service).map_err(|e| err(&cam.id, &e))?;
+            let name = ServiceName::new(&service).map_err(|e| err(&cam.id, Box::new(e)))?;
             let (w, h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
             let pubsub = node
                 .service_builder(&name)
@@ -82,7 +82,7 @@ impl ShmImageSink {
                 .history_size(0)
                 .enable_safe_overflow(true)
                 .open_or_create()
-                .map_err(|e| err(&cam.id, &e))?;
+                .map_err(|e| err(&cam.id, Box::new(e)))?;
             let publisher = pubsub
                 .publisher_builder()
                 // 4:2:2, the larger of the `chroma = "420"` and `"422"`
@@ -93,9 +93,9 @@ impl ShmImageSink {
                 .max_loaned_samples(1)
                 .backpressure_strategy(iceoryx2::port::backpressure_strategy::BackpressureStrategy::DiscardData)
                 .create()
-                .map_err(|e| err(&cam.id, &e))?;
-            let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&cam.id, &e))?;
-            let notifier = event.notifier_builder().create().map_err(|e| err(&cam.id, &e))?;
+                .map_err(|e| err(&cam.id, Box::new(e)))?;
+            let event = node.service_builder(&name).event().open_or_create().map_err(|e| err(&cam.id, Box::new(e)))?;
+            let notifier = event.notifier_builder().create().map_err(|e| err(&cam.id, Box::new(e)))?;
             ports[c] = Some(Port { publisher, notifier, service });
         }
         Ok(ShmImageSink { _node: node, ports })
@@ -110,10 +110,11 @@ impl ImageSink for ShmImageSink {
         fill: &mut dyn FnMut(&mut [u8], &mut ImageHeader) -> bool,
     ) -> Result<(), PoolError> {
         let Some(Some(port)) = self.ports.get(camera) else {
-            return Err(PoolError::Sink { camera: camera.to_string(), message: "no publisher for this camera".into() });
+            return Err(PoolError::NoPublisher { camera: camera.to_string() });
         };
-        let err = |e: &dyn std::fmt::Debug| PoolError::Sink { camera: port.service.clone(), message: format!("{e:?}") };
-        let mut sample = port.publisher.loan_slice_uninit(len).map_err(|e| err(&e))?;
+        let err =
+            |e: Box<dyn std::error::Error + Send + Sync>| PoolError::Sink { camera: port.service.clone(), source: e };
+        let mut sample = port.publisher.loan_slice_uninit(len).map_err(|e| err(Box::new(e)))?;
         let mut header = ImageHeader::new("", 0);
         let payload = sample.payload_mut();
         // SAFETY: u8 has no invalid values and the shared-memory pages are
@@ -126,8 +127,8 @@ impl ImageSink for ShmImageSink {
         *sample.user_header_mut() = header;
         // SAFETY: see above; every payload byte the header describes was written.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| err(&e))?;
-        port.notifier.notify().map_err(|e| err(&e))?;
+        sample.send().map_err(|e| err(Box::new(e)))?;
+        port.notifier.notify().map_err(|e| err(Box::new(e)))?;
         Ok(())
     }
 }
@@ -152,23 +153,21 @@ impl ImageSubscriber {
     pub fn open(node: &Node<ipc::Service>, prefix: &str, camera_id: &str) -> Result<ImageSubscriber, PoolError> {
         let service = image_service_name(prefix, camera_id);
         let err =
-            |e: &dyn std::fmt::Debug| PoolError::Sink { camera: camera_id.to_string(), message: format!("{e:?}") };
-        let name = ServiceName::new(&service).map_err(|e| err(&e))?;
+            |e: Box<dyn std::error::Error + Send + Sync>| PoolError::Sink { camera: camera_id.to_string(), source: e };
+        let name = ServiceName::new(&service).map_err(|e| err(Box::new(e)))?;
         let pubsub = node
             .service_builder(&name)
             .publish_subscribe::<[u8]>()
             .user_header::<ImageHeader>()
             .open()
-            .map_err(|e| err(&e))?;
+            .map_err(|e| err(Box::new(e)))?;
         let subscriber =
-            pubsub.subscriber_builder().buffer_size(IMAGE_SUBSCRIBER_BUFFER).create().map_err(|e| err(&e))?;
+            pubsub.subscriber_builder().buffer_size(IMAGE_SUBSCRIBER_BUFFER).create().map_err(|e| err(Box::new(e)))?;
         Ok(ImageSubscriber { subscriber, service })
     }
 
     /// Takes the next image, if any.
     pub fn receive(&self) -> Result<Option<ImageSample>, PoolError> {
-        self.subscriber
-            .receive()
-            .map_err(|e| PoolError::Sink { camera: self.service.clone(), message: format!("{e:?}") })
+        self.subscriber.receive().map_err(|e| PoolError::Sink { camera: self.service.clone(), source: Box::new(e) })
     }
 }

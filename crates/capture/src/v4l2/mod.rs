@@ -172,19 +172,72 @@ impl SequenceTracker {
     }
 }
 
+/// An OS error named by its errno (`ENODEV`), as the operator's tools show it.
+#[derive(Debug, thiserror::Error)]
+#[error("{0} ({name})", name = errno_name(.0))]
+pub struct Errno(pub std::io::Error);
+
+fn errno_name(e: &std::io::Error) -> &'static str {
+    match e.raw_os_error() {
+        Some(libc::ENODEV) => "ENODEV",
+        Some(libc::ENOENT) => "ENOENT",
+        Some(libc::ENOSPC) => "ENOSPC",
+        Some(libc::EBUSY) => "EBUSY",
+        Some(libc::EIO) => "EIO",
+        _ => "errno",
+    }
+}
+
+/// An error about a file, path last.
+#[derive(Debug, thiserror::Error)]
+#[error("{source}: {}", path.display())]
+pub struct PathError {
+    /// The error.
+    pub source: Errno,
+    /// The file.
+    pub path: PathBuf,
+}
+
+/// Why a payload is not a complete JPEG of the stream's size.
+#[derive(Debug, thiserror::Error)]
+pub enum JpegCheckError {
+    /// It does not begin with SOI.
+    #[error("no JPEG start marker")]
+    NoStart,
+    /// It does not end with EOI.
+    #[error("no JPEG end marker (truncated frame)")]
+    NoEnd,
+    /// Its header does not parse.
+    #[error("bad JPEG header: {0}")]
+    Header(#[source] turbojpeg::Error),
+    /// Another size than the stream's.
+    #[error("JPEG is {}x{}, the stream is {}x{}", got.0, got.1, stream.0, stream.1)]
+    Size {
+        /// The JPEG's width and height.
+        got: (usize, usize),
+        /// The stream's.
+        stream: (u32, u32),
+    },
+}
+
 /// Checks a payload is one complete JPEG (SOI first, EOI last, trailing
 /// padding of zero bytes allowed) whose header says `width` x `height`.
-pub fn check_jpeg(data: &[u8], width: u32, height: u32, dec: &mut turbojpeg::Decompressor) -> Result<(), String> {
+pub fn check_jpeg(
+    data: &[u8],
+    width: u32,
+    height: u32,
+    dec: &mut turbojpeg::Decompressor,
+) -> Result<(), JpegCheckError> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
-        return Err("no JPEG start marker".into());
+        return Err(JpegCheckError::NoStart);
     }
     let end = data.iter().rposition(|&b| b != 0).map(|i| i + 1).unwrap_or(0);
     if end < 2 || data[end - 2] != 0xFF || data[end - 1] != 0xD9 {
-        return Err("no JPEG end marker (truncated frame)".into());
+        return Err(JpegCheckError::NoEnd);
     }
-    let h = dec.read_header(data).map_err(|e| format!("bad JPEG header: {e}"))?;
+    let h = dec.read_header(data).map_err(JpegCheckError::Header)?;
     if h.width != width as usize || h.height != height as usize {
-        return Err(format!("JPEG is {}x{}, the stream is {width}x{height}", h.width, h.height));
+        return Err(JpegCheckError::Size { got: (h.width, h.height), stream: (width, height) });
     }
     Ok(())
 }
@@ -270,17 +323,18 @@ impl V4l2Source {
     }
 
     /// Maps an errno from a call to a source error (ENODEV: disconnected).
-    fn fail(&mut self, what: &str, e: std::io::Error) -> SourceError {
+    fn fail(&mut self, call: &'static str, e: std::io::Error) -> SourceError {
         let camera = self.cfg.id.clone();
         if e.raw_os_error() == Some(libc::ENODEV) {
             bump(&self.counters.disconnects);
             self.stream = None;
             self.dev = None;
-            return SourceError::Disconnected { camera, detail: format!("{what}: {e} (ENODEV)") };
+            return SourceError::Disconnected { camera, call, source: Box::new(Errno(e)) };
         }
         SourceError::Io {
             camera,
-            source: std::io::Error::new(e.kind(), format!("{what}: {e}")),
+            call,
+            source: e,
             path: self.dev.as_ref().map(|d| d.path.clone()).unwrap_or_else(|| self.selector_path()),
         }
     }
@@ -439,16 +493,18 @@ impl FrameSource for V4l2Source {
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         self.close();
         self.adjustments.clear();
-        let path = selector::resolve(&self.cfg.selector, &self.opts.dev_root)
-            .map_err(|e| SourceError::Disconnected { camera: self.cfg.id.clone(), detail: e.to_string() })?;
+        let path = selector::resolve(&self.cfg.selector, &self.opts.dev_root).map_err(|e| {
+            SourceError::Disconnected { camera: self.cfg.id.clone(), call: "find the device", source: Box::new(e) }
+        })?;
         let dev = sys::Dev::open(&path).map_err(|e| {
             if matches!(e.raw_os_error(), Some(libc::ENODEV) | Some(libc::ENOENT)) {
                 SourceError::Disconnected {
                     camera: self.cfg.id.clone(),
-                    detail: format!("open: {e}: {}", path.display()),
+                    call: "open",
+                    source: Box::new(PathError { source: Errno(e), path: path.clone() }),
                 }
             } else {
-                SourceError::Io { camera: self.cfg.id.clone(), source: e, path: path.clone() }
+                SourceError::Io { camera: self.cfg.id.clone(), call: "open", source: e, path: path.clone() }
             }
         })?;
         let caps = dev.querycap().map_err(|e| self.fail("VIDIOC_QUERYCAP", e))?;
@@ -564,9 +620,9 @@ impl FrameSource for V4l2Source {
                 self.counters.lost.fetch_add(lost, Ordering::Relaxed);
                 tracing::warn!(camera = %camera, lost, sequence = wide, "frames lost (driver sequence gap)");
             }
-            let mut skip: Option<String> = None;
+            let mut skip: Option<gaitrig_core::source::BoxError> = None;
             if b.index as usize >= n_maps {
-                skip = Some(format!("driver returned buffer index {} of {n_maps}", b.index));
+                skip = Some(format!("driver returned buffer index {} of {n_maps}", b.index).into());
                 bump(&self.counters.driver_errors);
             } else if b.flags & v4l::v4l_sys::V4L2_BUF_FLAG_ERROR != 0 {
                 skip = Some("buffer flagged ERROR by the driver".into());
@@ -580,7 +636,7 @@ impl FrameSource for V4l2Source {
                 if let (Some(data), Some(dec)) = (data, self.dec.as_mut())
                     && let Err(why) = check_jpeg(data, info.width, info.height, dec)
                 {
-                    skip = Some(why);
+                    skip = Some(Box::new(why));
                     bump(&self.counters.bad_jpeg);
                 }
             }
@@ -745,10 +801,10 @@ mod tests {
         let mut padded = good.clone();
         padded.extend_from_slice(&[0, 0, 0]);
         assert!(check_jpeg(&padded, 32, 16, &mut dec).is_ok());
-        assert!(check_jpeg(&good, 64, 16, &mut dec).unwrap_err().contains("32x16"));
+        assert!(check_jpeg(&good, 64, 16, &mut dec).unwrap_err().to_string().contains("32x16"));
         let mut bad = good.clone();
         gaitrig_fakecam::faults::corrupt_jpeg(&mut bad);
-        assert!(check_jpeg(&bad, 32, 16, &mut dec).unwrap_err().contains("end marker"));
+        assert!(matches!(check_jpeg(&bad, 32, 16, &mut dec), Err(JpegCheckError::NoEnd)));
         assert!(check_jpeg(&[1, 2, 3], 32, 16, &mut dec).is_err());
     }
 

@@ -54,11 +54,14 @@ pub enum ConfigError {
         /// The file.
         path: PathBuf,
     },
-    /// TOML syntax or type error (the message carries line and column).
-    #[error("{message} in {path}")]
+    /// TOML syntax or type error: the parser's message and its line.
+    #[error("{}{} in {path}", error.message().trim(), line.map(|l| format!(" (line {l})")).unwrap_or_default())]
     Syntax {
-        /// The parser's message, with line and field.
-        message: String,
+        /// The parser's error (its message is this error's; its multi-line
+        /// rendering with the source snippet is `error.to_string()`).
+        error: toml::de::Error,
+        /// 1-based line, where known.
+        line: Option<usize>,
         /// The file.
         path: PathBuf,
     },
@@ -414,21 +417,15 @@ pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
 
 /// Parses and validates configuration text; `path` is only used in errors.
 pub fn parse(text: &str, path: &Path) -> Result<RigConfig, ConfigError> {
-    let cfg: RigConfig = toml::from_str(text)
-        .map_err(|e| ConfigError::Syntax { message: syntax_message(&e, text), path: path.to_path_buf() })?;
+    let cfg: RigConfig = toml::from_str(text).map_err(|e| syntax_error(e, text, path))?;
     validate(&cfg, text, path)?;
     Ok(cfg)
 }
 
-fn syntax_message(e: &toml::de::Error, text: &str) -> String {
-    let msg = e.message().trim().to_string();
-    match e.span() {
-        Some(span) => {
-            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-            format!("{msg} (line {line})")
-        }
-        None => msg,
-    }
+/// A TOML error of `text` (read from `path`) with its line.
+pub(crate) fn syntax_error(error: toml::de::Error, text: &str, path: &Path) -> ConfigError {
+    let line = error.span().map(|span| text[..span.start.min(text.len())].matches('\n').count() + 1);
+    ConfigError::Syntax { error, line, path: path.to_path_buf() }
 }
 
 /// One step of a field path.

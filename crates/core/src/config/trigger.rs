@@ -216,16 +216,7 @@ fn line_of(text: &str, field: &str) -> Option<usize> {
 
 /// Parses and validates trigger configuration text; `path` is only used in errors.
 pub fn parse(text: &str, path: &Path) -> Result<TriggerConfig, ConfigError> {
-    let cfg: TriggerConfig = toml::from_str(text).map_err(|e| {
-        let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-        ConfigError::Syntax {
-            message: match line {
-                Some(l) => format!("{} (line {l})", e.message().trim()),
-                None => e.message().trim().to_string(),
-            },
-            path: path.to_path_buf(),
-        }
-    })?;
+    let cfg: TriggerConfig = toml::from_str(text).map_err(|e| super::syntax_error(e, text, path))?;
     let fail = |field: String, message: String| ConfigError::Invalid {
         line: line_of(text, &field),
         field,
@@ -436,10 +427,10 @@ pub enum OffsetWriteError {
         path: PathBuf,
     },
     /// The file is not TOML any more.
-    #[error("cannot update the rig configuration: {message}: {path}")]
+    #[error("cannot update the rig configuration: {source}: {path}")]
     Parse {
         /// What the parser said.
-        message: String,
+        source: toml_edit::TomlError,
         /// The file.
         path: PathBuf,
     },
@@ -457,10 +448,8 @@ pub fn write_offsets(
 ) -> Result<(), OffsetWriteError> {
     let io = |source| OffsetWriteError::Io { source, path: path.to_path_buf() };
     let text = std::fs::read_to_string(path).map_err(io)?;
-    let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| OffsetWriteError::Parse {
-        message: e.to_string(),
-        path: path.to_path_buf(),
-    })?;
+    let mut doc: toml_edit::DocumentMut =
+        text.parse().map_err(|source| OffsetWriteError::Parse { source, path: path.to_path_buf() })?;
     if !doc.contains_table("sync") {
         doc["sync"] = toml_edit::table();
     }

@@ -64,6 +64,9 @@ pub struct Frame<'a> {
     pub data: &'a [u8],
 }
 
+/// Any error, boxed, kept as the source of a [`SourceError`].
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// Errors of camera sources. Each names the camera.
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
@@ -76,12 +79,14 @@ pub enum SourceError {
         waited_ms: u64,
     },
     /// The device went away (unplugged, ENODEV).
-    #[error("camera {camera}: device disconnected ({detail})")]
+    #[error("camera {camera}: device disconnected ({call}: {source})")]
     Disconnected {
         /// Camera id.
         camera: String,
-        /// What the driver said.
-        detail: String,
+        /// What was being done (`open`, `VIDIOC_DQBUF`, ...).
+        call: &'static str,
+        /// What the driver or the device lookup said.
+        source: BoxError,
     },
     /// The source has no more frames (end of a recording).
     #[error("camera {camera}: end of stream")]
@@ -98,7 +103,8 @@ pub enum SourceError {
         /// Its sequence number.
         sequence: u64,
         /// What is wrong with it.
-        reason: String,
+        #[source]
+        reason: BoxError,
     },
     /// A call in the wrong state (e.g. `next` before `start`).
     #[error("camera {camera}: {call} called while {state}")]
@@ -110,7 +116,8 @@ pub enum SourceError {
         /// The state it was in.
         state: &'static str,
     },
-    /// The source could not be prepared (render, open, negotiate).
+    /// The source could not be prepared (render, open, negotiate); the
+    /// message is the source's own.
     #[error("camera {camera}: {message}")]
     Setup {
         /// Camera id.
@@ -118,11 +125,23 @@ pub enum SourceError {
         /// What went wrong.
         message: String,
     },
+    /// What the source stands on failed (its recording, its renderer).
+    #[error("camera {camera}: {what}: {source}")]
+    Backend {
+        /// Camera id.
+        camera: String,
+        /// What was being done.
+        what: &'static str,
+        /// The error.
+        source: BoxError,
+    },
     /// An I/O error, with the path it concerns.
-    #[error("camera {camera}: {source}: {path}")]
+    #[error("camera {camera}: {call}: {source}: {path}")]
     Io {
         /// Camera id.
         camera: String,
+        /// What was being done (`open`, `VIDIOC_S_FMT`, ...).
+        call: &'static str,
         /// The underlying error.
         source: std::io::Error,
         /// The file or device.
