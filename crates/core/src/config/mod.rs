@@ -59,7 +59,7 @@ pub enum ConfigError {
     Syntax {
         /// The parser's error (its message is this error's; its multi-line
         /// rendering with the source snippet is `error.to_string()`).
-        error: toml::de::Error,
+        error: Box<toml::de::Error>,
         /// 1-based line, where known.
         line: Option<usize>,
         /// The file.
@@ -425,7 +425,7 @@ pub fn parse(text: &str, path: &Path) -> Result<RigConfig, ConfigError> {
 /// A TOML error of `text` (read from `path`) with its line.
 pub(crate) fn syntax_error(error: toml::de::Error, text: &str, path: &Path) -> ConfigError {
     let line = error.span().map(|span| text[..span.start.min(text.len())].matches('\n').count() + 1);
-    ConfigError::Syntax { error, line, path: path.to_path_buf() }
+    ConfigError::Syntax { error: Box::new(error), line, path: path.to_path_buf() }
 }
 
 /// One step of a field path.
