@@ -20,7 +20,7 @@
 //! | [`gaitrig_gait`] | gait analysis and reports |
 //! | [`gaitrig_stage`] | `gaitstage run` |
 
-pub use gaitrig_core::{body, clock, config};
+pub use gaitrig_core::{body, clock, config, csvfile};
 
 /// Camera model, calibration and undistortion.
 pub mod calib {

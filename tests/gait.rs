@@ -184,7 +184,7 @@ fn fukuchi_keypoints_only_heel_strikes_match_annotations() {
         serde_json::from_str(&std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap()).unwrap();
     let trial = loaded.trial.clone();
     let a = report::analyse(loaded.trial, None, &Options::default(), loaded.problems);
-    assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Zeni2008);
+    assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::KeypointConsensus);
     let fps = 150.0;
     let frames =
         |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
@@ -604,4 +604,213 @@ fn actor_keypoints_only_zeni_events_are_close() {
             assert!(max <= 4.0, "{}: {errs:?}", ev.name());
         }
     }
+}
+
+/// The actor's keypoints as a markerless system gives them: every
+/// coordinate jittered by N(0, `sigma_m`), and short gaps (runs of 1-4
+/// frames, about 3 % of each keypoint's frames) dropped.
+fn markerless_trial(actor: &Actor, fps: f64, n: usize, t0: f64, sigma_m: f64, seed: u64) -> Trial {
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, Normal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, sigma_m.max(1e-12)).unwrap();
+    let mut gap_left = [0usize; 11];
+    let frames: Vec<TrialFrame> = (0..n)
+        .map(|k| {
+            let t = t0 + k as f64 / fps;
+            let kp = actor.keypoints_at(t);
+            let mut out = [None; 11];
+            for (i, slot) in out.iter_mut().enumerate() {
+                if gap_left[i] == 0 && rng.random_bool(0.012) {
+                    gap_left[i] = rng.random_range(1..=4);
+                }
+                if gap_left[i] > 0 {
+                    gap_left[i] -= 1;
+                    continue;
+                }
+                let p = kp.0[i];
+                let mut j = || noise.sample(&mut rng);
+                *slot = Some(nalgebra::Point3::new(p.x + j(), p.y + j(), p.z + j()));
+            }
+            TrialFrame { frame: k as u64, t, keypoints: out }
+        })
+        .collect();
+    Trial::new(fps, frames)
+}
+
+/// Signed IC errors (frames) of `found` against the truth, per true IC away
+/// from the edges; `None` for a true IC with no detection within 6 frames.
+fn ic_errors(found: &gaitrig::gait::events::Events, gt: &[(Side, GaitEvent, f64)], fps: f64, t0: f64, t1: f64) -> Vec<Option<f64>> {
+    gt.iter()
+        .filter(|g| g.1 == GaitEvent::IC && g.2 > t0 + 0.3 && g.2 < t1 - 0.3)
+        .map(|g| {
+            let e = found
+                .times(g.0, GaitEvent::IC)
+                .iter()
+                .map(|t| (t - g.2) * fps)
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()))?;
+            (e.abs() <= 6.0).then_some(e)
+        })
+        .collect()
+}
+
+/// Heel strikes from keypoints alone on the digital actor, three gaits
+/// (1.2 m/s at 110 steps/min, 1.0 m/s at 95, 1.5 m/s at 125), 60 fps, with
+/// markerless-like keypoints (jitter 5, 10 and 15 mm, short gaps): each
+/// method's IC error against the actor's contact-based truth, side by side,
+/// and the bounds each holds. Every true IC must be found by the default
+/// (consensus) rule.
+#[test]
+fn keypoint_heel_strikes_on_the_noisy_actor_by_method() {
+    use gaitrig::gait::events::kinematic::KeypointMethod;
+    use gaitrig::gait::events::{EventConfig, keypoint_events_by};
+    let fps = 60.0;
+    let cases = [
+        ActorParams::default(),
+        ActorParams { cadence_steps_per_min: 95.0, speed_m_s: 1.0, step_width_m: 0.10, ..ActorParams::default() },
+        ActorParams { cadence_steps_per_min: 125.0, speed_m_s: 1.5, step_width_m: 0.16, ..ActorParams::default() },
+    ];
+    let methods = [
+        KeypointMethod::Zeni2008,
+        KeypointMethod::Hreljac2000,
+        KeypointMethod::OConnor2007,
+        KeypointMethod::Ghoussayni2004,
+        KeypointMethod::Consensus,
+    ];
+    // Per method and noise level: |errors| and misses over the three gaits.
+    let sigmas = [0.0, 0.005, 0.010, 0.015];
+    let mut table: Vec<Vec<(Vec<f64>, usize)>> = vec![vec![(Vec::new(), 0); sigmas.len()]; methods.len()];
+    let cfg = EventConfig::default();
+    let s = gaitrig::gait::angles::Sagittal { pelvic_tilt_deg: PELVIS_TILT_DEG, ..Default::default() };
+    for (ci, p) in cases.iter().enumerate() {
+        let actor = Actor::new(*p).unwrap();
+        let n = (4.2 * actor.cycle_s() * fps) as usize;
+        let t0 = 0.031 + 0.17 * ci as f64;
+        let t1 = t0 + (n - 1) as f64 / fps;
+        let gt = truth(&actor, t0, t1);
+        for (si, &sigma) in sigmas.iter().enumerate() {
+            let trial = markerless_trial(&actor, fps, n, t0, sigma, 11 + ci as u64 * 7 + si as u64);
+            for (mi, &m) in methods.iter().enumerate() {
+                let ev = keypoint_events_by(&trial, &s, &cfg, m);
+                for e in ic_errors(&ev, &gt, fps, t0, t1) {
+                    match e {
+                        Some(e) => table[mi][si].0.push(e),
+                        None => table[mi][si].1 += 1,
+                    }
+                }
+            }
+        }
+    }
+    let stat = |v: &[f64]| {
+        let n = v.len().max(1) as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let mae = v.iter().map(|e| e.abs()).sum::<f64>() / n;
+        let max = v.iter().map(|e| e.abs()).fold(0.0, f64::max);
+        (mean, mae, max)
+    };
+    eprintln!("IC error on the actor, frames at 60 fps (bias / mean |error| / max |error| / missed), 3 gaits:");
+    eprintln!("{:<16} {}", "method", sigmas.map(|s| format!("{:>24}", format!("jitter {:.0} mm", s * 1e3))).join(""));
+    let mut summary = Vec::new();
+    for (mi, m) in methods.iter().enumerate() {
+        let cells: Vec<String> = table[mi]
+            .iter()
+            .map(|(v, miss)| {
+                let (b, a, x) = stat(v);
+                format!("{:>24}", format!("{b:+.2}/{a:.2}/{x:.2}/{miss}"))
+            })
+            .collect();
+        eprintln!("{:<16} {}", m.name(), cells.join(""));
+        summary.push(table[mi].iter().map(|(v, miss)| (stat(v), *miss)).collect::<Vec<_>>());
+    }
+    // Bounds (frames at 60 fps), measured with margin; see docs/gait-events.md.
+    let consensus = &summary[4];
+    for (si, ((_, mae, max), miss)) in consensus.iter().enumerate() {
+        assert_eq!(*miss, 0, "consensus missed ICs at jitter {} mm", sigmas[si] * 1e3);
+        assert!(*mae < 2.0 && *max < 5.0, "consensus at jitter {} mm: mean {mae:.2} max {max:.2}", sigmas[si] * 1e3);
+    }
+    for (mi, rows) in summary.iter().enumerate() {
+        for (si, ((_, mae, _), miss)) in rows.iter().enumerate() {
+            assert!(*miss <= 2, "{}: {miss} missed at jitter {} mm", methods[mi].name(), sigmas[si] * 1e3);
+            assert!(*mae < 4.0, "{} at jitter {} mm: mean |error| {mae:.2}", methods[mi].name(), sigmas[si] * 1e3);
+        }
+    }
+}
+
+/// Sub-frame events: the symmetric actor's stride is 65 frames at 60 fps
+/// (cadence rounded as the synthetic rig does), so whole-frame events would
+/// split it 32/33; with interpolated crossings its step-time symmetry index
+/// is within 0.5 %.
+#[test]
+fn symmetric_actor_step_time_symmetry_within_half_a_percent() {
+    let fps = 60.0;
+    let p = ActorParams { cadence_steps_per_min: 120.0 * 60.0 / 65.0, ..ActorParams::default() };
+    let actor = Actor::new(p).unwrap();
+    let n = (5.2 * actor.cycle_s() * fps) as usize;
+    let (trial, fp) = actor_trial(&actor, fps, n, 0.0137);
+    let a = report::analyse(trial, Some(fp), &options(Some(p.speed_m_s)), Vec::new());
+    assert_eq!(a.events.method, gaitrig::gait::events::EventMethod::Footprint);
+    let st = &a.params.step_time_s;
+    let si = st.symmetry_index_pct.unwrap();
+    eprintln!(
+        "symmetric actor, 65-frame stride: step time left {:.4} s right {:.4} s, symmetry index {si:+.3} %",
+        st.left.unwrap().mean,
+        st.right.unwrap().mean
+    );
+    assert!(si.abs() < 0.5, "step-time symmetry {si} %");
+}
+
+/// The annotated interior heel strikes of the Fukuchi trial (frames), the
+/// near-duplicate left strike merged and those too early to detect left out.
+fn fukuchi_strikes() -> Vec<(Side, f64)> {
+    let ann: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data("fukuchi_healthy_annotations.json")).unwrap()).unwrap();
+    let mut out = Vec::new();
+    for (side, key) in [(Side::Left, "left"), (Side::Right, "right")] {
+        let mut hs: Vec<f64> = ann["hs_frames"][key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        hs.sort_by(f64::total_cmp);
+        hs.dedup_by(|b, a| *b - *a < 0.15 * 150.0);
+        out.extend(hs.into_iter().filter(|&h| h >= 0.1 * 150.0).map(|h| (side, h)));
+    }
+    out
+}
+
+/// Each keypoint method on the real Fukuchi 2018 trial (150 Hz markers),
+/// side by side: mean and max |error| of the annotated heel strikes, ms.
+#[test]
+fn fukuchi_heel_strikes_by_method() {
+    use gaitrig::gait::events::kinematic::KeypointMethod;
+    use gaitrig::gait::events::{EventConfig, keypoint_events_by};
+    use gaitrig::gait::input::{Axis, Convention, Units, read_keypoints_csv};
+    let conv = Convention { up: Axis::Y, forward: None, units: Some(Units::Mm), fps: None };
+    let loaded = read_keypoints_csv(&data("fukuchi_healthy_keypoints.csv"), &conv).unwrap();
+    let fps = loaded.trial.fps;
+    let strikes = fukuchi_strikes();
+    let cfg = EventConfig::default();
+    let s = gaitrig::gait::angles::Sagittal::default();
+    let mut rows = Vec::new();
+    for m in [
+        KeypointMethod::Zeni2008,
+        KeypointMethod::Hreljac2000,
+        KeypointMethod::OConnor2007,
+        KeypointMethod::Ghoussayni2004,
+        KeypointMethod::Consensus,
+    ] {
+        let ev = keypoint_events_by(&loaded.trial, &s, &cfg, m);
+        let errs: Vec<f64> = strikes
+            .iter()
+            .map(|&(side, h)| {
+                ev.times(side, GaitEvent::IC).iter().map(|t| (t * fps - h).abs()).fold(f64::INFINITY, f64::min) / fps
+                    * 1e3
+            })
+            .collect();
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        let max = errs.iter().copied().fold(0.0, f64::max);
+        eprintln!("Fukuchi 2018, {:<15} heel strikes n = {}: mean |error| {mean:5.1} ms, max {max:5.1} ms; {errs:.1?}", m.name(), errs.len());
+        rows.push((m, mean, max));
+    }
+    let get = |m: KeypointMethod| rows.iter().find(|r| r.0 == m).map(|r| (r.1, r.2)).unwrap();
+    let (zm, _) = get(KeypointMethod::Zeni2008);
+    let (cm, cx) = get(KeypointMethod::Consensus);
+    assert!(cm < zm, "the default rule ({cm:.1} ms) is no better than Zeni alone ({zm:.1} ms)");
+    assert!(cm < 30.0 && cx < 90.0, "consensus: mean {cm:.1} ms, max {cx:.1} ms");
 }

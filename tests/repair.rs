@@ -2,6 +2,8 @@
 //! watertightness and accuracy, the merge on the SYNTHETIC model, and errors.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use gaitrig::body::Keypoint;
 use gaitrig::mesh::Mesh;
 use gaitrig::mesh::icp::{IcpMethod, IcpOptions, icp_multiscale};
@@ -451,7 +453,10 @@ fn simulate_repair_select_chain() {
     let out = repair_run(d, &opt).unwrap();
     let scores = ScoreMatrix::read_csv(&d.join("scores.csv")).unwrap();
     let text = std::fs::read_to_string(d.join("repaired.csv")).unwrap();
-    assert!(text.starts_with("# gaitrig scores v1\n") && text.contains("after mesh repair"), "{text}");
+    assert!(text.starts_with("camera,height_m,angle_deg,f1,"), "{text}");
+    let prov = gaitrig::csvfile::read_provenance(&d.join("repaired.csv")).unwrap().unwrap();
+    assert_eq!((prov.kind.as_str(), prov.kind_version, prov.seed), ("scores", 1, Some(1)));
+    assert!(prov.notes.iter().any(|n| n.contains("after mesh repair")), "{prov:?}");
     let repaired = ScoreMatrix::parse_csv(&text, "repaired.csv").unwrap();
     assert_eq!((&repaired.cameras, repaired.frames()), (&scores.cameras, scores.frames()));
     assert_eq!(scores.cameras.len(), 4);
@@ -462,8 +467,9 @@ fn simulate_repair_select_chain() {
     let assigned = assignment(&scores, &fw[stop].cameras);
     let rep = std::fs::read_to_string(d.join("repair.csv")).unwrap();
     let mut lines = rep.lines();
-    assert!(lines.next().unwrap().starts_with("# gaitrig repair v3"));
     assert!(lines.next().unwrap().starts_with("frame,alp,rfg,rfg_left,rfg_right,"));
+    let rp = gaitrig::csvfile::read_provenance(&d.join("repair.csv")).unwrap().unwrap();
+    assert_eq!((rp.kind.as_str(), rp.kind_version), ("repair", 3));
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), scores.frames());
     let mut merged = vec![false; scores.frames()];
@@ -506,4 +512,121 @@ fn simulate_repair_select_chain() {
     assert!(close(first(&with), mse(&repaired, &set)), "{} vs {}", first(&with), mse(&repaired, &set));
     assert!(close(first(&without), mse(&scores, &set)));
     assert!(!close(first(&with), first(&without)));
+    // Every CSV the simulation and the repair pass wrote, as pandas reads it.
+    let frames = scores.frames();
+    let score_cols: Vec<String> =
+        ["camera", "height_m", "angle_deg"].map(String::from).into_iter().chain((1..=frames).map(|f| format!("f{f}"))).collect();
+    let cols = |c: &str| c.split(',').map(String::from).collect::<Vec<_>>();
+    let n = common::check_csvs_with_pandas(d, &|name| match name {
+        "scores.csv" | "scores_far_leg.csv" | "scores_near_leg.csv" | "foot_scores.csv" | "repaired.csv" => {
+            Some(score_cols.clone())
+        }
+        "events.csv" => Some(cols("event,foot,keyframe")),
+        "keypoints.csv" => Some(cols("frame,time_s,name,x,y,z")),
+        "repair.csv" => Some(cols(
+            "frame,alp,rfg,rfg_left,rfg_right,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm",
+        )),
+        other => panic!("a CSV this test does not know: {other}"),
+    });
+    assert!(n == 0 || n == 8, "{n} CSV files");
+    if n > 0 {
+        let rows = common::pandas_read(&[d.join("scores.csv"), d.join("repair.csv"), d.join("ground_truth/keypoints.csv")]).unwrap();
+        assert_eq!(rows[0].1, 4, "one row per camera");
+        assert_eq!(rows[1].1, frames, "one row per keyframe");
+        assert_eq!(rows[2].1, frames * 11, "eleven keypoints per keyframe");
+    }
+    // Provenance sidecars of the simulation.
+    let sp = gaitrig::csvfile::read_provenance(&d.join("scores.csv")).unwrap().unwrap();
+    assert!(sp.model.as_deref().is_some_and(|m| m.contains("SYNTHETIC")) && sp.units.as_deref() == Some("mm"), "{sp:?}");
+}
+
+/// Feet worse than the legs' own (issue 24): legs from a side view, feet
+/// from frontal views. The merge reports each foot's check, and names in
+/// its warnings exactly the taken feet whose score (from the reference) is
+/// worse than the legs' own; `gaitstage merge --reference` prints them as
+/// warnings, and without a reference the report still carries the
+/// reference-free disagreement.
+#[test]
+fn merge_says_when_the_feet_taken_are_worse_than_the_legs_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = actor();
+    let k = 3;
+    let t = a.keyframe_times()[k];
+    let gt = a.mesh_at(t);
+    let kp = a.keypoints_at(t);
+    let grid = candidate_grid();
+    let by_name = |n: &str| grid.iter().position(|c| c.name == n).unwrap();
+    let alp_i = by_name("a090_h0.6");
+    let alp = reconstruct_from(&gt, &kp, &grid[alp_i].camera, 1, alp_i, k).mesh;
+    let reference = Reference::new(&gt.mesh.vertices).unwrap();
+    let cut = FootCut::from_keypoints(&kp);
+    let foot_scores = |m: &Mesh| {
+        let pts = sample_surface(m, (m.area() * 20_000.0).ceil() as usize, 1);
+        per_foot_scores(&pts, &reference, &cut).unwrap()
+    };
+    let alp_feet = foot_scores(&alp);
+    // The frontal view whose feet are worst against the side view's.
+    let (rfg_name, rfg, rfg_feet) = ["a000_h0.2", "a000_h0.6", "a000_h1.0", "a345_h1.0", "a015_h1.0"]
+        .iter()
+        .map(|n| {
+            let i = by_name(n);
+            let m = reconstruct_from(&gt, &kp, &grid[i].camera, 1, i, k).mesh;
+            let s = foot_scores(&m);
+            (n.to_string(), m, s)
+        })
+        .max_by(|x, y| {
+            let worse = |s: &[Option<f64>; 2]| {
+                (0..2).map(|f| s[f].unwrap_or(0.0) - alp_feet[f].unwrap_or(0.0)).fold(f64::MIN, f64::max)
+            };
+            worse(&x.2).total_cmp(&worse(&y.2))
+        })
+        .unwrap();
+    let (_, rep) = merge(&alp, &rfg, Some(&kp), Some(&gt.mesh), &RepairOptions::default()).unwrap();
+    eprintln!(
+        "legs a090_h0.6 feet {rfg_name}: foot scores legs {alp_feet:?} feet {rfg_feet:?}; check {:?}; warnings {:?}",
+        rep.foot_check, rep.warnings
+    );
+    assert_eq!(rep.version, 4);
+    let mut warned = 0;
+    for (f, name) in ["left", "right"].iter().enumerate() {
+        let c = &rep.foot_check[f];
+        let (l, r) = (c.legs_foot_mm.unwrap(), c.feet_foot_mm.unwrap());
+        assert!((l - alp_feet[f].unwrap()).abs() < 0.5, "{name}: legs {l} vs {:?}", alp_feet[f]);
+        assert!(c.disagreement_mm.is_some_and(|d| d > 0.0), "{c:?}");
+        assert_eq!(c.feet_worse, Some(r > l));
+        let says = rep.warnings.iter().any(|w| w.contains(&format!("the {name} foot")) && w.contains("worse"));
+        assert_eq!(says, c.taken && r > l, "{name}: {c:?} {:?}", rep.warnings);
+        warned += usize::from(says);
+    }
+    assert!(warned >= 1, "a frontal view's feet are worse than the side view's on some foot: {:?}", rep.foot_check);
+    // The command line: a warning on stderr with --reference.
+    let [legs_p, feet_p, ref_p, kp_p] = ["legs.ply", "feet.ply", "gt.ply", "kp.csv"].map(|n| dir.path().join(n));
+    write_ply(&legs_p, &alp).unwrap();
+    write_ply(&feet_p, &rfg).unwrap();
+    write_ply(&ref_p, &gt.mesh).unwrap();
+    write_keypoints(&kp_p, &kp.0);
+    let out = dir.path().join("merged.ply");
+    let base = [
+        "merge",
+        "--legs",
+        legs_p.to_str().unwrap(),
+        "--feet",
+        feet_p.to_str().unwrap(),
+        "--keypoints",
+        kp_p.to_str().unwrap(),
+        "--depth",
+        "6",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = gaitstage(&[&base[..], &["--reference", ref_p.to_str().unwrap()]].concat());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("warning: the") && err.contains("worse than the legs' own"), "{err}");
+    let o = gaitstage(&[&base[..], &["--json"]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["version"], 4);
+    assert!(v["foot_check"][0]["disagreement_mm"].as_f64().is_some(), "{}", v["foot_check"]);
+    assert!(v["foot_check"][0]["feet_worse"].is_null(), "no reference, no verdict");
 }

@@ -115,7 +115,7 @@ fn select_cli_prints_the_json_report_and_writes_pictures() {
             .collect(),
     )
     .unwrap();
-    std::fs::write(d.path().join("scores.csv"), m.to_csv(&["test matrix".into()])).unwrap();
+    std::fs::write(d.path().join("scores.csv"), m.to_csv()).unwrap();
     let actor = Actor::new(ActorParams::default()).unwrap();
     std::fs::write(d.path().join("events.csv"), events_to_csv(&event_keyframes(&actor))).unwrap();
     let out = d.path().join("out");

@@ -81,7 +81,25 @@ fn run_on_a_recording_of_the_synthetic_rig_ends_with_the_gait_report() {
     // The ARA's images are the bytes the cameras sent: JPEGs of the mode's size.
     let img = std::fs::read(out.join("keyframes/frame_000000/cam0.jpg")).unwrap();
     assert_eq!(gaitrig::source::mjpeg::dimensions(&img), Some((320, 180)));
-    check_report(&out, rig_cadence(&config));
+    let g = check_report(&out, rig_cadence(&config));
+    // Every CSV the stage wrote, as pandas reads it.
+    let cols = |c: &str| c.split(',').map(String::from).collect::<Vec<_>>();
+    let n = check_csvs_with_pandas(&out, &|name| match name {
+        "footprint.csv" => Some(cols("frame,time_s,left_area_cm2,left_pct,right_area_cm2,right_pct")),
+        "angles.csv" => Some(cols(
+            "frame,time_s,l_hip_flexion_deg,l_knee_flexion_deg,l_ankle_dorsiflexion_deg,r_hip_flexion_deg,r_knee_flexion_deg,r_ankle_dorsiflexion_deg",
+        )),
+        "cycles.csv" => {
+            Some(cols("side,cycle,start_s,end_s,cycle_pct,hip_flexion_deg,knee_flexion_deg,ankle_dorsiflexion_deg"))
+        }
+        "keypoints.csv" => Some(cols("frame,time_s,name,x,y,z")),
+        _ => None,
+    });
+    if n > 0 {
+        let frames = g["input"]["frames"].as_u64().unwrap() as usize;
+        let r = pandas_read(&[out.join("report/footprint.csv"), out.join("report/angles.csv")]).unwrap();
+        assert_eq!((r[0].1, r[1].1), (frames, frames), "one row per frame");
+    }
 
     // With the calibration the ARA gets undistorted images of the same size,
     // different from the raw frames.

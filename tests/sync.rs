@@ -480,6 +480,77 @@ mod align_phase {
     }
 }
 
+mod align_shipped_rig {
+    use super::common::*;
+    use gaitrig::sync::frameset::Frameset;
+    use gaitrig::sync::publish::{RecordSubscriber, frameset_service};
+    use std::time::Duration;
+
+    fn p99_skew_ms(got: &[Frameset]) -> f64 {
+        let mut s: Vec<u32> = got
+            .iter()
+            .flat_map(|f| {
+                (0..f.camera_count as usize).filter(|&c| f.is_present(c)).map(|c| f.cameras[c].skew_ns.unsigned_abs())
+            })
+            .collect();
+        s.sort_unstable();
+        s.get((s.len() * 99 / 100).min(s.len().saturating_sub(1))).copied().unwrap_or(u32::MAX) as f64 / 1e6
+    }
+
+    fn framesets(prefix: &str, n: usize) -> Vec<Frameset> {
+        gaitrig::publish::quiet_iceoryx2();
+        let sub = RecordSubscriber::<Frameset>::open("test-align-shipped", &frameset_service(prefix), 256)
+            .expect("subscribe");
+        std::thread::sleep(Duration::from_millis(200));
+        let mut got = Vec::new();
+        let t0 = std::time::Instant::now();
+        while got.len() < n && t0.elapsed() < Duration::from_secs(20) {
+            if let Some(f) = sub.next(Duration::from_millis(200)).expect("receive") {
+                got.push(f);
+            }
+        }
+        got
+    }
+
+    /// `gaitctl sync --align-phase` on the shipped rig file itself
+    /// (`firmware-config/synthetic.toml`; only its render cache is moved):
+    /// its cameras report timestamps 0-6.6 ms late (offsets no flash sync
+    /// has measured), so their phases are off the tick; every restart lands
+    /// at a new phase, so alignment succeeds and the framesets' skew drops
+    /// from several ms to p99 under 1.5 ms.
+    #[test]
+    fn align_phase_works_on_the_shipped_rig_file() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let config = write_rig(dir.path(), |_| {});
+        let prefix = prefix("align-shipped");
+        let d = Gaitd::spawn(dir.path(), &config, &prefix);
+        let o = d.ctl(&["start"]);
+        assert!(o.status.success(), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(800));
+        let before = p99_skew_ms(&framesets(&prefix, 120));
+        let o = d.ctl(&["sync", "--align-phase", "--json"]);
+        assert!(o.status.success(), "{}\n{}", text(&o), std::fs::read_to_string(&d.log).unwrap_or_default());
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        assert_eq!(v["aligned"], true);
+        let after_sets = framesets(&prefix, 300);
+        let after = p99_skew_ms(&after_sets);
+        let complete = after_sets.iter().filter(|f| f.is_complete()).count();
+        println!(
+            "shipped rig: frameset |skew| p99 {before:.3} ms before, {after:.3} ms after {} restarts ({} framesets, {complete} complete); per camera: {}",
+            v["restarts"],
+            after_sets.len(),
+            v["cameras"]
+        );
+        assert!(before > 2.0, "the shipped rig starts off the tick: p99 {before} ms");
+        assert!(after_sets.len() >= 250, "{} framesets", after_sets.len());
+        assert!(after < 1.5, "p99 skew after alignment {after} ms");
+        assert!(complete * 100 >= after_sets.len() * 98, "{complete} of {} complete", after_sets.len());
+        let st = d.ctl(&["status"]);
+        assert!(!text(&st).contains("--align-phase"), "advice still printed after alignment:\n{}", text(&st));
+        d.shutdown();
+    }
+}
+
 mod flash_e2e {
     use super::common::*;
     use std::time::Duration;

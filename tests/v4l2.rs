@@ -537,6 +537,16 @@ fn gait_fakecam_binary_mounts_and_takes_commands_from_its_control_file() {
         serde_json::from_slice(&std::fs::read(mnt.join("control")).expect("read status")).expect("status json");
     assert_eq!(status["cameras"][1]["present"], false);
     assert_eq!(status["cameras"][0]["present"], true);
+    // The way people write to such files: the shell opens it with O_TRUNC.
+    let sh = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("echo 0 unplug > '{}'", mnt.join("control").display()))
+        .output()
+        .expect("sh");
+    assert!(sh.status.success(), "echo 0 unplug > control: {}", String::from_utf8_lossy(&sh.stderr));
+    let status: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(mnt.join("control")).expect("read status")).expect("status json");
+    assert_eq!(status["cameras"][0]["present"], false, "{status}");
     let bad =
         std::fs::OpenOptions::new().write(true).open(mnt.join("control")).and_then(|mut f| f.write_all(b"1 explode\n"));
     assert!(bad.is_err(), "an unknown fault is refused");

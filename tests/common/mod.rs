@@ -129,3 +129,63 @@ pub fn gaitctl(args: &[&str]) -> Output {
 pub fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }
+
+/// Every `.csv` file under `dir` (recursively), sorted.
+pub fn csv_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "csv") {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// What `pandas.read_csv(path)` (default arguments) makes of each file:
+/// its column names and row count. `None` (with a note) when
+/// `GAITRIG_SKIP_PYTHON` is set.
+pub fn pandas_read(files: &[PathBuf]) -> Option<Vec<(Vec<String>, usize)>> {
+    if std::env::var_os("GAITRIG_SKIP_PYTHON").is_some() {
+        eprintln!("SKIPPED: the pandas check (GAITRIG_SKIP_PYTHON is set)");
+        return None;
+    }
+    let script = "import json, sys\nimport pandas as pd\nout = []\nfor p in sys.argv[1:]:\n    df = pd.read_csv(p)\n    out.append([[str(c) for c in df.columns], int(len(df))])\nprint(json.dumps(out))\n";
+    let o = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(files)
+        .output()
+        .expect("python3 (with pandas: tools/lib/deps.sh installs it)");
+    assert!(o.status.success(), "pandas could not read the CSVs: {}", String::from_utf8_lossy(&o.stderr));
+    let v: Vec<(Vec<String>, usize)> = serde_json::from_slice(&o.stdout).unwrap();
+    Some(v)
+}
+
+/// Checks every CSV under `dir` with pandas: the header is the first line
+/// (no `#` column), each file's columns are `expect(name)` where that knows
+/// the file, and its row count is its line count less the header.
+pub fn check_csvs_with_pandas(dir: &Path, expect: &dyn Fn(&str) -> Option<Vec<String>>) -> usize {
+    let files = csv_files(dir);
+    assert!(!files.is_empty(), "no CSV under {}", dir.display());
+    let Some(read) = pandas_read(&files) else { return 0 };
+    for (f, (cols, rows)) in files.iter().zip(&read) {
+        let text = std::fs::read_to_string(f).unwrap();
+        let header: Vec<String> = text.lines().next().unwrap_or("").split(',').map(|s| s.trim().to_string()).collect();
+        assert!(!text.starts_with('#'), "{} opens with a # line", f.display());
+        assert_eq!(cols, &header, "pandas' columns of {}", f.display());
+        let name = f.file_name().unwrap().to_string_lossy().to_string();
+        if let Some(want) = expect(&name) {
+            assert_eq!(cols, &want, "columns of {}", f.display());
+        }
+        assert_eq!(*rows, text.lines().count() - 1, "pandas' rows of {}", f.display());
+        eprintln!("pandas reads {}: {} columns, {rows} rows", f.display(), cols.len());
+    }
+    files.len()
+}

@@ -10,7 +10,7 @@ GAITRIG_APT_TEST=(python3 python3-pip v4l-utils systemd util-linux passwd)
 GAITRIG_APT_BENCH=(cloudcompare gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-opencv)
 GAITRIG_PIP_BENCH=(open3d)
 # Python packages the tests use as independent readers of our files.
-GAITRIG_PIP_TEST=(mcap mcap-protobuf-support protobuf pillow ezc3d opencv-python-headless)
+GAITRIG_PIP_TEST=(mcap mcap-protobuf-support protobuf pillow ezc3d opencv-python-headless pandas)
 
 gaitrig_sudo() {
   if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi

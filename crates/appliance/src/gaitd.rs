@@ -168,6 +168,7 @@ impl Appliance {
             Request::Stop => done(d.stop()),
             Request::Status => Response::status(d.status()),
             Request::RestartCamera { camera } => done(d.restart_camera(&camera)),
+            Request::Record { record } => done(d.retap(StartOptions { record })),
             Request::SyncFlash { count, dry_run } => {
                 flash_sync(d, ctx.trigger.as_ref().map(Option::as_deref), &self.collector, &ctx.clock, count, dry_run)
             }

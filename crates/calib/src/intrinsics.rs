@@ -1,13 +1,28 @@
 //! Intrinsic calibration: view selection, degeneracy checks and OpenCV's
 //! `calibrateCamera`.
 //!
-//! View selection ([`ViewSelector`]) keeps a view only if it is sharp
-//! (at least [`SHARPNESS_RATIO`] of the sharpest view so far) and new: it
-//! covers a cell of a 4x4 grid of the image that no kept view covers, or its
-//! pose (image position, scale, and tilt read from the board's perspective)
-//! differs enough from every kept view. [`check_views`] refuses sets with
-//! too few views, only fronto-parallel views, or poor coverage, and says
-//! which image cells lack views.
+//! View selection ([`ViewSelector`]) judges sharpness on a scale-free
+//! measure ([`crate::detect::sharpness`]: the blur of the board's edges,
+//! px, beside its square size, px). A view is blurred when its edge spread
+//! exceeds [`MAX_EDGE_SPREAD_FRACTION`] of its square size (its corners'
+//! refinement windows are then mostly blur) or [`MAX_EDGE_SPREAD_PX`]
+//! whatever the board's size (corners of such views are a pixel off).
+//! Two policies:
+//! - [`ViewSelector::for_photos`], for a person's deliberate photos: every
+//!   photo that shows the board and is not blurred by that standard is kept,
+//!   near or far, and every photo dropped is listed with its reason
+//!   ([`ViewSelector::dropped`], [`ViewSelector::summary`]).
+//! - [`ViewSelector::new`], for frames picked out of a stream (a live camera,
+//!   a recording), where consecutive frames are near-identical: a view is
+//!   also dropped when its relative edge spread is more than
+//!   [`STREAM_SPREAD_RATIO`] times the best seen so far (a sharper frame of
+//!   the same board will come), or when it is not new: it covers no cell of a
+//!   4x4 grid of the image that no kept view covers, and its pose (image
+//!   position, scale, and tilt read from the board's perspective) is close
+//!   to a kept view's.
+//!
+//! [`check_views`] refuses sets with too few views, only fronto-parallel
+//! views, or poor coverage, and says which image cells lack views.
 //!
 //! ```
 //! use gaitrig_calib::intrinsics::{coverage_gaps, GRID};
@@ -21,13 +36,17 @@ use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
 use opencv::prelude::*;
 
 use crate::board::{BoardSpec, object_points};
-use crate::detect::Detection;
+use crate::detect::{Detection, Sharpness};
 use gaitrig_core::camera::{Distortion, Intrinsics};
 
 /// Cells per side of the coverage grid.
 pub const GRID: usize = 4;
-/// A view is sharp enough at this fraction of the best sharpness seen.
-pub const SHARPNESS_RATIO: f64 = 0.4;
+/// A view is blurred when its edge spread exceeds this fraction of its square size.
+pub const MAX_EDGE_SPREAD_FRACTION: f64 = 0.1;
+/// A view is blurred when its edge spread exceeds this many pixels, whatever its scale.
+pub const MAX_EDGE_SPREAD_PX: f64 = 2.5;
+/// In a stream, a view is too blurred at this multiple of the best relative edge spread seen.
+pub const STREAM_SPREAD_RATIO: f64 = 2.5;
 /// Fewest views accepted for a calibration.
 pub const MIN_VIEWS: usize = 6;
 /// Fewest corners in a view.
@@ -81,7 +100,7 @@ pub struct View {
     /// Corners.
     pub detection: Detection,
     /// [`crate::detect::sharpness`].
-    pub sharpness: f64,
+    pub sharpness: Sharpness,
     /// Geometry.
     pub geometry: ViewGeometry,
 }
@@ -180,46 +199,163 @@ pub fn coverage_gaps(covered: &[[bool; GRID]; GRID]) -> String {
     gaps.join(", ")
 }
 
+/// Which blur limit a view exceeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BlurLimit {
+    /// [`MAX_EDGE_SPREAD_FRACTION`] of its square size.
+    Relative,
+    /// [`MAX_EDGE_SPREAD_PX`].
+    Absolute,
+    /// [`STREAM_SPREAD_RATIO`] times the best view's relative spread (streams only).
+    ComparedToBest {
+        /// The best relative edge spread so far.
+        best_relative: f64,
+    },
+}
+
 /// Why a view was not kept.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Verdict {
     /// Kept.
     Kept,
-    /// Too blurred compared to the best view so far.
+    /// Too blurred.
     Blurred {
         /// Its sharpness.
-        sharpness: f64,
-        /// The best so far.
-        best: f64,
+        sharpness: Sharpness,
+        /// The limit it exceeds.
+        limit: BlurLimit,
     },
-    /// Adds neither coverage nor pose diversity.
+    /// Adds neither coverage nor pose diversity (streams only).
     Redundant,
     /// Too few corners.
     TooFewCorners(usize),
+    /// No board was found in it.
+    NoBoard,
+    /// The board was found but its geometry is not usable (no homography).
+    Unusable,
 }
 
-/// Live view selection; see the module docs.
-#[derive(Debug, Default)]
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Verdict::Kept => write!(f, "kept"),
+            Verdict::Blurred { sharpness, limit } => {
+                let why = match limit {
+                    BlurLimit::Relative => {
+                        format!("more than {:.0} % of the square size", 100.0 * MAX_EDGE_SPREAD_FRACTION)
+                    }
+                    BlurLimit::Absolute => format!("more than {MAX_EDGE_SPREAD_PX} px"),
+                    BlurLimit::ComparedToBest { best_relative } => format!(
+                        "more than {STREAM_SPREAD_RATIO} times the sharpest view's {:.1} %",
+                        100.0 * best_relative
+                    ),
+                };
+                write!(f, "too blurred: {sharpness}, {why}")
+            }
+            Verdict::Redundant => write!(f, "skipped, adds no coverage or new pose"),
+            Verdict::TooFewCorners(c) => write!(f, "skipped, only {c} corners (at least {MIN_CORNERS})"),
+            Verdict::NoBoard => write!(f, "no board found"),
+            Verdict::Unusable => write!(f, "board geometry not usable"),
+        }
+    }
+}
+
+/// Judges a view's sharpness against the absolute and relative limits.
+pub fn blur_verdict(sharpness: &Sharpness) -> Option<BlurLimit> {
+    if !(sharpness.edge_spread_px <= MAX_EDGE_SPREAD_PX) {
+        Some(BlurLimit::Absolute)
+    } else if sharpness.relative() > MAX_EDGE_SPREAD_FRACTION {
+        Some(BlurLimit::Relative)
+    } else {
+        None
+    }
+}
+
+/// Which views a [`ViewSelector`] keeps; see the module docs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Policy {
+    /// Frames out of a stream: sharp, and new in coverage or pose.
+    #[default]
+    Stream,
+    /// Deliberate photos: every one that is not blurred.
+    Photos,
+}
+
+/// View selection; see the module docs.
+#[derive(Debug)]
 pub struct ViewSelector {
+    policy: Policy,
     kept: Vec<View>,
-    best_sharpness: f64,
+    dropped: Vec<(String, Verdict)>,
+    best_relative: f64,
     covered: [[bool; GRID]; GRID],
 }
 
+impl Default for ViewSelector {
+    fn default() -> Self {
+        ViewSelector::new()
+    }
+}
+
 impl ViewSelector {
-    /// An empty selector.
+    /// An empty selector for frames of a stream ([`Policy::Stream`]).
     pub fn new() -> ViewSelector {
-        ViewSelector::default()
+        ViewSelector {
+            policy: Policy::Stream,
+            kept: Vec::new(),
+            dropped: Vec::new(),
+            best_relative: f64::INFINITY,
+            covered: [[false; GRID]; GRID],
+        }
     }
 
-    /// Offers a view; keeps it if sharp and new.
+    /// An empty selector for deliberate photos ([`Policy::Photos`]).
+    pub fn for_photos() -> ViewSelector {
+        ViewSelector { policy: Policy::Photos, ..ViewSelector::new() }
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> Policy {
+        self.policy
+    }
+
+    /// Offers a view; keeps it if the policy says so, and remembers why not.
     pub fn offer(&mut self, view: View) -> Verdict {
+        let v = self.judge(&view);
+        if v == Verdict::Kept {
+            for &(c, r) in &view.geometry.cells {
+                self.covered[r][c] = true;
+            }
+            self.kept.push(view);
+        } else {
+            self.dropped.push((view.name.clone(), v.clone()));
+        }
+        v
+    }
+
+    /// Records a view that never reached [`ViewSelector::offer`] (no board
+    /// found, geometry not usable), so that [`ViewSelector::summary`] lists it.
+    pub fn note(&mut self, name: impl Into<String>, verdict: Verdict) {
+        self.dropped.push((name.into(), verdict));
+    }
+
+    fn judge(&mut self, view: &View) -> Verdict {
         if view.detection.ids.len() < MIN_CORNERS {
             return Verdict::TooFewCorners(view.detection.ids.len());
         }
-        self.best_sharpness = self.best_sharpness.max(view.sharpness);
-        if view.sharpness < SHARPNESS_RATIO * self.best_sharpness {
-            return Verdict::Blurred { sharpness: view.sharpness, best: self.best_sharpness };
+        if let Some(limit) = blur_verdict(&view.sharpness) {
+            return Verdict::Blurred { sharpness: view.sharpness, limit };
+        }
+        if self.policy == Policy::Photos {
+            return Verdict::Kept;
+        }
+        let rel = view.sharpness.relative();
+        self.best_relative = self.best_relative.min(rel);
+        if rel > STREAM_SPREAD_RATIO * self.best_relative {
+            return Verdict::Blurred {
+                sharpness: view.sharpness,
+                limit: BlurLimit::ComparedToBest { best_relative: self.best_relative },
+            };
         }
         let g = &view.geometry;
         let new_cell = g.cells.iter().any(|&(c, r)| !self.covered[r][c]);
@@ -233,16 +369,29 @@ impl ViewSelector {
         if !(new_cell || novel) {
             return Verdict::Redundant;
         }
-        for &(c, r) in &g.cells {
-            self.covered[r][c] = true;
-        }
-        self.kept.push(view);
         Verdict::Kept
     }
 
     /// Views kept so far.
     pub fn kept(&self) -> &[View] {
         &self.kept
+    }
+
+    /// Views dropped so far, with the reason, in the order offered.
+    pub fn dropped(&self) -> &[(String, Verdict)] {
+        &self.dropped
+    }
+
+    /// One plain sentence: how many views were kept and, for each dropped
+    /// one, its name and why.
+    pub fn summary(&self) -> String {
+        let n = self.kept.len() + self.dropped.len();
+        let what = if self.policy == Policy::Photos { "photos" } else { "views" };
+        if self.dropped.is_empty() {
+            return format!("kept all {n} {what}");
+        }
+        let list: Vec<String> = self.dropped.iter().map(|(name, v)| format!("{name} ({v})")).collect();
+        format!("kept {} of {n} {what}; dropped: {}", self.kept.len(), list.join("; "))
     }
 
     /// Cells that still lack views, in words (empty when all are covered).
@@ -373,4 +522,143 @@ pub fn calibrate(
         per_view.push((v.name.clone(), (se / v.detection.points.len().max(1) as f64).sqrt()));
     }
     Ok(IntrinsicResult { intrinsics, distortion, rms_px: rms, per_view })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::board::BoardPattern;
+    use crate::board_render::{LensRays, RenderOptions, board_visible, render_board};
+    use crate::detect::{Detector, sharpness};
+    use gaitrig_core::camera::{CameraModel, CameraPose};
+    use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
+
+    fn webcam() -> CameraModel {
+        CameraModel {
+            intrinsics: Intrinsics::from_hfov(1280, 720, 70.0),
+            distortion: Distortion { k1: -0.1, k2: 0.02, ..Default::default() },
+            pose: CameraPose { rotation: Default::default(), translation: Default::default() },
+        }
+    }
+
+    /// A person's photos of a 4x7 chessboard (60 mm squares): near to far
+    /// (the board spans 70 % down to 15 % of the image width), tilted, over
+    /// the whole image.
+    fn photo_poses(cam: &CameraModel, spec: &BoardSpec) -> Vec<(f64, Isometry3<f64>)> {
+        let k = &cam.intrinsics;
+        let (lo, hi) = spec.extent();
+        let size = hi.x - lo.x;
+        let c = spec.center();
+        let shots: [(f64, (f64, f64), (f64, f64)); 8] = [
+            (0.70, (0.5, 0.5), (25.0, 0.0)),
+            (0.55, (0.4, 0.4), (0.0, 28.0)),
+            (0.45, (0.65, 0.6), (-22.0, 18.0)),
+            (0.35, (0.3, 0.7), (18.0, -22.0)),
+            (0.28, (0.75, 0.3), (-25.0, 0.0)),
+            (0.22, (0.2, 0.25), (0.0, -28.0)),
+            (0.18, (0.8, 0.75), (20.0, 20.0)),
+            (0.15, (0.5, 0.2), (-20.0, -20.0)),
+        ];
+        shots
+            .iter()
+            .map(|&(fill, (cu, cv), (ax, ay))| {
+                let dist = size * k.fx / (fill * k.width as f64);
+                let rot = Rotation3::from_euler_angles(ax.to_radians(), ay.to_radians(), 0.1);
+                let (x, y) = cam.pixel_to_normalized(cu * k.width as f64, cv * k.height as f64);
+                let t = nalgebra::Vector3::new(x, y, 1.0) * dist - rot * nalgebra::Vector3::new(c.x, c.y, 0.0);
+                let pose = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&rot));
+                assert!(board_visible(cam, spec, &pose, 3.0), "fill {fill}");
+                (fill, pose)
+            })
+            .collect()
+    }
+
+    fn shoot(cam: &CameraModel, spec: &BoardSpec, pose: &Isometry3<f64>, blur: f64, seed: u64) -> Option<View> {
+        let opts = RenderOptions { supersample: 3, noise_sigma: 2.0, blur_sigma: blur, seed, ..Default::default() };
+        let img = render_board(cam, &LensRays::new(cam), &BoardPattern::new(spec).unwrap(), pose, &opts);
+        let det = Detector::new(spec).unwrap().detect(&img).unwrap()?;
+        let s = sharpness(&img, &det).unwrap();
+        let g = view_geometry(spec, &det, img.width, img.height).unwrap();
+        Some(View { name: format!("fill{:.2}-blur{blur}", 0.0), detection: det, sharpness: s, geometry: g })
+    }
+
+    /// Sharp photos near and far are all kept (the criterion does not grow
+    /// with the board's size in the image) and calibrate the camera; the
+    /// same photos blurred on purpose (sigma 3.5 px) are all dropped, each
+    /// with its reason; the measured edge spread follows the applied blur.
+    #[test]
+    fn deliberate_photos_near_to_far_are_kept_and_blurred_ones_dropped() {
+        let cam = webcam();
+        let spec: BoardSpec = "chessboard:7x4:0.06".parse().unwrap();
+        let poses = photo_poses(&cam, &spec);
+        let mut sel = ViewSelector::for_photos();
+        let mut spreads = Vec::new();
+        for (i, (fill, pose)) in poses.iter().enumerate() {
+            let mut v = shoot(&cam, &spec, pose, 0.0, i as u64).expect("board found");
+            v.name = format!("sharp-{fill:.2}");
+            spreads.push((*fill, v.sharpness));
+            assert_eq!(sel.offer(v), Verdict::Kept, "{fill}: {}", spreads.last().unwrap().1);
+            let mut b = shoot(&cam, &spec, pose, 3.5, 100 + i as u64).expect("blurred board still found");
+            b.name = format!("blurred-{fill:.2}");
+            let s = b.sharpness;
+            assert!(
+                matches!(sel.offer(b), Verdict::Blurred { .. }),
+                "blurred photo at fill {fill} kept: {s}"
+            );
+            assert!((s.edge_spread_px - 3.5).abs() < 0.8, "applied 3.5 px, measured {s}");
+        }
+        for (fill, s) in &spreads {
+            eprintln!("fill {fill:.2}: {s}");
+            assert!(s.edge_spread_px < 0.9, "sharp render at fill {fill}: {s}");
+        }
+        let summary = sel.summary();
+        eprintln!("{summary}");
+        assert!(summary.starts_with("kept 8 of 16 photos"), "{summary}");
+        assert!(summary.contains("blurred-0.15 (too blurred: edge spread"), "{summary}");
+        assert_eq!(sel.dropped().len(), 8);
+        let views = sel.into_views();
+        let r = calibrate("cam01", &spec, &views, 1280, 720, IntrinsicOptions::default()).unwrap();
+        eprintln!("fx {} (truth {}), rms {}", r.intrinsics.fx, cam.intrinsics.fx, r.rms_px);
+        assert!((r.intrinsics.fx / cam.intrinsics.fx - 1.0).abs() < 0.01, "fx {}", r.intrinsics.fx);
+        assert!(r.rms_px < 0.3, "rms {}", r.rms_px);
+    }
+
+    /// The measured edge spread tracks the applied Gaussian blur at a near
+    /// and a far board alike, so that one threshold serves both.
+    #[test]
+    fn edge_spread_follows_the_blur_at_any_distance() {
+        let cam = webcam();
+        let spec: BoardSpec = "chessboard:7x4:0.06".parse().unwrap();
+        let poses = photo_poses(&cam, &spec);
+        for idx in [0usize, 7] {
+            let (fill, pose) = &poses[idx];
+            for blur in [1.0, 2.0] {
+                let v = shoot(&cam, &spec, pose, blur, 5).expect("found");
+                let expect = (blur * blur + 0.45f64.powi(2)).sqrt();
+                eprintln!("fill {fill}: blur {blur}: {}", v.sharpness);
+                assert!(
+                    (v.sharpness.edge_spread_px - expect).abs() < 0.35 * expect,
+                    "fill {fill} blur {blur}: {}",
+                    v.sharpness
+                );
+            }
+        }
+    }
+
+    /// In a stream, a frame much blurrier than the best one seen is dropped
+    /// even when under the absolute limits, and a repeated pose is redundant.
+    #[test]
+    fn stream_policy_prefers_the_sharp_and_the_new() {
+        let cam = webcam();
+        let spec: BoardSpec = "chessboard:7x4:0.06".parse().unwrap();
+        let poses = photo_poses(&cam, &spec);
+        let mut sel = ViewSelector::new();
+        let sharp = shoot(&cam, &spec, &poses[1].1, 0.0, 1).unwrap();
+        assert_eq!(sel.offer(sharp.clone()), Verdict::Kept);
+        assert_eq!(sel.offer(sharp), Verdict::Redundant);
+        let soft = shoot(&cam, &spec, &poses[2].1, 1.8, 2).unwrap();
+        let v = sel.offer(soft);
+        assert!(matches!(v, Verdict::Blurred { limit: BlurLimit::ComparedToBest { .. }, .. }), "{v}");
+    }
 }

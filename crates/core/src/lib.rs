@@ -5,7 +5,8 @@
 //! images ([`image`]), the [`source::FrameSource`] trait every camera
 //! implements with its conformance suite, the frame taps ([`tap`]), the
 //! frameset record ([`frameset`]), the sync flash's timing model ([`flash`])
-//! and the rig configuration ([`config`]).
+//! the rig configuration ([`config`]), and the project's CSV files: their
+//! provenance sidecars and the one keypoint CSV reader ([`csvfile`]).
 //!
 //! Layer: the bottom. It may not import any other gaitrig crate, nor iceoryx2's
 //! runtime, OpenCV, V4L2 or MCAP: only the iceoryx2 derive that marks the
@@ -16,6 +17,7 @@ pub mod calibration;
 pub mod camera;
 pub mod clock;
 pub mod config;
+pub mod csvfile;
 pub mod flash;
 pub mod frame;
 pub mod frameset;

@@ -23,7 +23,7 @@ use super::faults::{Command, Fault, Target};
 use fuser::{
     Errno, FileAttr, FileHandle, FileType, Filesystem, FopenFlags, INodeNo, IoctlFlags, LockOwner, Notifier, OpenFlags,
     PollEvents, PollFlags, PollNotifier, ReplyAttr, ReplyData, ReplyDirectory, ReplyEmpty, ReplyEntry, ReplyIoctl,
-    ReplyOpen, ReplyPoll, ReplyWrite, Request, WriteFlags,
+    ReplyOpen, ReplyPoll, ReplyWrite, Request, TimeOrNow, WriteFlags,
 };
 use gaitrig_core::clock::SharedClock;
 use std::collections::{HashMap, VecDeque};
@@ -383,6 +383,41 @@ impl Filesystem for FakecamFs {
             Some(a) => reply.attr(&TTL, &a),
             None => reply.error(Errno::ENOENT),
         }
+    }
+
+    /// `control` takes a truncation (a shell's `echo 0 unplug > control`
+    /// opens it with `O_TRUNC`, which FUSE sends as a size change) and time
+    /// stamps (`touch`) as no-ops: it holds no data to cut. Other changes
+    /// (mode, owner, the size of a device node) are refused with `EPERM`.
+    #[allow(clippy::too_many_arguments)]
+    fn setattr(
+        &self,
+        _req: &Request,
+        ino: INodeNo,
+        mode: Option<u32>,
+        uid: Option<u32>,
+        gid: Option<u32>,
+        size: Option<u64>,
+        _atime: Option<TimeOrNow>,
+        _mtime: Option<TimeOrNow>,
+        _ctime: Option<SystemTime>,
+        _fh: Option<FileHandle>,
+        _crtime: Option<SystemTime>,
+        _chgtime: Option<SystemTime>,
+        _bkuptime: Option<SystemTime>,
+        _flags: Option<fuser::BsdFileFlags>,
+        reply: ReplyAttr,
+    ) {
+        let Some(attr) = self.shared.attr(ino.0) else {
+            reply.error(Errno::ENOENT);
+            return;
+        };
+        let resize_ok = size.is_none() || (ino.0 == INO_CONTROL && size == Some(0));
+        if mode.is_some() || uid.is_some() || gid.is_some() || !resize_ok {
+            reply.error(Errno::EPERM);
+            return;
+        }
+        reply.attr(&TTL, &attr);
     }
 
     fn readlink(&self, _req: &Request, ino: INodeNo, reply: ReplyData) {

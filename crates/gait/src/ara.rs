@@ -361,14 +361,24 @@ pub fn stage(outputs: &[AraOutput], dir: &Path) -> Result<(PathBuf, PathBuf), Ar
         std::fs::rename(&o.mesh, &dst)
             .or_else(|_| std::fs::copy(&o.mesh, &dst).map(|_| ()))
             .map_err(|source| AraError::Io { frame: o.frame, source, path: o.mesh.clone() })?;
-        let text = std::fs::read_to_string(&o.keypoints).map_err(|source| AraError::Io {
+        // Read by the project's keypoint CSV reader: any column order, `#`
+        // lines and other columns are fine; rows are written back as ours.
+        let file = std::fs::File::open(&o.keypoints).map_err(|source| AraError::Io {
             frame: o.frame,
             source,
             path: o.keypoints.clone(),
         })?;
-        for line in text.lines().skip(1).filter(|l| !l.trim().is_empty()) {
-            csv.push_str(line);
-            csv.push('\n');
+        let rows = gaitrig_core::csvfile::read_keypoint_rows(std::io::BufReader::new(file)).map_err(|e| {
+            AraError::Io { frame: o.frame, source: std::io::Error::other(e), path: o.keypoints.clone() }
+        })?;
+        for r in &rows.rows {
+            let t = r.t.map_or(String::new(), |t| format!("{t:.9}"));
+            match r.xyz {
+                Some([x, y, z]) => {
+                    csv.push_str(&format!("{},{t},{},{x:.9},{y:.9},{z:.9}\n", r.frame, r.keypoint.name()))
+                }
+                None => csv.push_str(&format!("{},{t},{},NaN,NaN,NaN\n", r.frame, r.keypoint.name())),
+            }
         }
     }
     let kp = dir.join("keypoints.csv");

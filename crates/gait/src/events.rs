@@ -8,10 +8,17 @@
 //! begins; FF the first frame whose footprint covers both the heel region
 //! (`u <` [`EventConfig::heel_region_u`]) and the forefoot region (`u >`
 //! [`EventConfig::toe_region_u`]); HR the first frame after FF without the heel
-//! region; TO where the run ends. An event between
-//! frames `k-1` and `k` (the first frame that meets its condition) is placed at
-//! their midpoint, so the error is at most half a frame plus the effect of the
-//! contact height.
+//! region; TO where the run ends. Each event is placed between frames
+//! `k-1` and `k` (the first frame that meets its condition) at the sub-frame
+//! time where its curve crosses the threshold ([`crossing`]): the area
+//! through `contact_frac` of full contact for IC and TO, the footprint's
+//! front end through `toe_region_u` for FF, its back end through
+//! `heel_region_u` for HR. Where the neighbour outside the condition carries
+//! no information (no contact at all before an IC, or after a TO) the
+//! crossing is extrapolated from the two frames inside; without two usable
+//! frames the event falls back to the midpoint. Whole-frame (or midpoint)
+//! times would split a 65-frame stride 32/33 between the feet and make a
+//! symmetric gait look 3 % asymmetric.
 //!
 //! **From keypoints only** ([`zeni_events`]): Zeni, Richards & Higginson 2008,
 //! "Two simple methods for determining gait events during treadmill and
@@ -37,6 +44,8 @@
 //! assert!((p[0] - 0.25).abs() < 1e-3 && (p[1] - 1.25).abs() < 1e-3);
 //! ```
 
+pub mod kinematic;
+
 use serde::{Deserialize, Serialize};
 
 use crate::Trial;
@@ -59,6 +68,9 @@ pub struct EventConfig {
     pub peak_half_window_s: f64,
     /// Height tolerance of the keypoint-only FF/HR heuristic (m).
     pub kp_height_tol_m: f64,
+    /// The keypoint-only IC/TO detectors ([`kinematic`]).
+    #[serde(default)]
+    pub kinematic: kinematic::KinematicConfig,
 }
 
 impl Default for EventConfig {
@@ -70,6 +82,7 @@ impl Default for EventConfig {
             min_stance_s: 0.15,
             peak_half_window_s: 0.3,
             kp_height_tol_m: 0.01,
+            kinematic: kinematic::KinematicConfig::default(),
         }
     }
 }
@@ -95,6 +108,31 @@ pub enum EventMethod {
     Footprint,
     /// Zeni et al. 2008 coordinate-based, from keypoints alone.
     Zeni2008,
+    /// Hreljac & Marshall 2000, from keypoints alone ([`kinematic`]).
+    Hreljac2000,
+    /// O'Connor et al. 2007, from keypoints alone ([`kinematic`]).
+    #[serde(rename = "oconnor2007")]
+    OConnor2007,
+    /// Ghoussayni et al. 2004, from keypoints alone ([`kinematic`]).
+    Ghoussayni2004,
+    /// The median of the four keypoint methods ([`kinematic`]).
+    KeypointConsensus,
+}
+
+impl EventMethod {
+    /// What people read.
+    pub fn describe(self) -> &'static str {
+        match self {
+            EventMethod::Footprint => "footprints of the meshes",
+            EventMethod::Zeni2008 => "keypoints (Zeni 2008)",
+            EventMethod::Hreljac2000 => "keypoints (Hreljac & Marshall 2000)",
+            EventMethod::OConnor2007 => "keypoints (O'Connor 2007)",
+            EventMethod::Ghoussayni2004 => "keypoints (Ghoussayni 2004)",
+            EventMethod::KeypointConsensus => {
+                "keypoints (median of Zeni 2008, Hreljac 2000, O'Connor 2007, Ghoussayni 2004)"
+            }
+        }
+    }
 }
 
 /// Events of a trial, sorted by time.
@@ -222,29 +260,94 @@ pub fn contact_events(t: &[f64], fp: &[Option<FootContact>], full: f64, cfg: &Ev
         if prev_known_off && next_known_off && t[end] - t[start] < cfg.min_stance_s {
             continue;
         }
-        let ic = prev_known_off.then(|| event_mid(t, &on, start));
-        let to = next_known_off.then(|| event_mid(t, &on, end + 1));
+        let area = |k: usize| fp[k].map(|c| c.area_m2);
+        let front = |k: usize| fp[k].and_then(|c| c.u_range).map(|r| r.1);
+        let back = |k: usize| fp[k].and_then(|c| c.u_range).map(|r| r.0);
+        let thr = cfg.contact_frac * full;
+        let ic = prev_known_off.then(|| crossing(t, &on, start, &area, thr, Rising::Up, true));
+        let to = next_known_off.then(|| crossing(t, &on, end + 1, &area, thr, Rising::Down, true));
         let ff_k = (start..=end).find(|&k| flat[k] == Some(true));
-        let ff = ff_k.filter(|&k| k > start || prev_known_off).map(|k| event_mid(t, &flat, k));
+        let ff = ff_k
+            .filter(|&k| k > start || prev_known_off)
+            .map(|k| crossing(t, &flat, k, &front, cfg.toe_region_u, Rising::Up, false).max(ic.unwrap_or(f64::MIN)));
         let hr = ff_k.and_then(|k0| {
             let k = (k0..=end).find(|&k| heel[k] == Some(false))?;
-            Some(event_mid(t, &heel, k))
+            Some(crossing(t, &heel, k, &back, cfg.heel_region_u, Rising::Up, false))
         });
         out.push(Stance { ic, ff, hr, to });
     }
     out
 }
 
-/// Midpoint between frame `k` and the last frame before it whose state is known.
-fn event_mid(t: &[f64], state: &[Option<bool>], k: usize) -> f64 {
-    let prev = (0..k).rev().find(|&j| state[j].is_some()).unwrap_or(k);
+/// Which way a curve crosses its threshold at an event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rising {
+    /// From below to above (IC: the area grows; FF, HR: the footprint's ends move forward).
+    Up,
+    /// From above to below (TO: the area shrinks).
+    Down,
+}
+
+/// The sub-frame time of an event whose condition (`state`) first holds at
+/// frame `k` (for [`Rising::Down`]: first fails at `k`), from the curve
+/// `value(k)` crossing `thr`: interpolated between the last known frame
+/// before `k` and `k` when both carry the curve and straddle the threshold;
+/// else extrapolated from the two frames on the inside of the event (a
+/// foot in the air has area 0, which says nothing about when the contact
+/// began: `silent_zero` says so for an area), clamped to that frame
+/// interval; else the midpoint.
+pub fn crossing(
+    t: &[f64],
+    state: &[Option<bool>],
+    k: usize,
+    value: &dyn Fn(usize) -> Option<f64>,
+    thr: f64,
+    dir: Rising,
+    silent_zero: bool,
+) -> f64 {
     if k >= t.len() {
         return t[t.len() - 1];
     }
-    if prev == k {
-        return t[k];
+    let Some(prev) = (0..k).rev().find(|&j| state[j].is_some()) else { return t[k] };
+    let (ta, tb) = (t[prev], t[k]);
+    let mid = 0.5 * (ta + tb);
+    let clamp = |x: f64| if x.is_finite() { x.clamp(ta, tb) } else { mid };
+    let lin = |t0: f64, v0: f64, t1: f64, v1: f64| {
+        if (v1 - v0).abs() > 1e-15 { t0 + (thr - v0) / (v1 - v0) * (t1 - t0) } else { f64::NAN }
+    };
+    // Both sides of the crossing carry the curve: interpolate.
+    if let (Some(a), Some(b)) = (value(prev), value(k)) {
+        let straddles = match dir {
+            Rising::Up => a < thr && b >= thr,
+            Rising::Down => a >= thr && b < thr,
+        };
+        let informative = !silent_zero
+            || match dir {
+                Rising::Up => a > 0.0,
+                Rising::Down => b > 0.0,
+            };
+        if straddles && informative {
+            return clamp(lin(ta, a, tb, b));
+        }
     }
-    0.5 * (t[prev] + t[k])
+    // Extrapolate from the inside: k and the next frame (Up), the frame
+    // before prev and prev (Down).
+    let inside = match dir {
+        Rising::Up => (k + 1 < t.len()).then_some((k, k + 1)),
+        Rising::Down => (0..prev).rev().find(|&j| state[j].is_some()).map(|j| (j, prev)),
+    };
+    if let Some((i, j)) = inside
+        && let (Some(a), Some(b)) = (value(i), value(j))
+    {
+        let ok = match dir {
+            Rising::Up => b > a && a >= thr,
+            Rising::Down => b < a && b >= thr,
+        };
+        if ok {
+            return clamp(lin(t[i], a, t[j], b));
+        }
+    }
+    mid
 }
 
 /// Events from the footprint curves (`areas[side]` per frame, full contact per side).
@@ -278,30 +381,67 @@ pub fn zeni_events(trial: &Trial, s: &Sagittal, cfg: &EventConfig) -> Events {
         let ics = find_peaks(&t, &heel, cfg.peak_half_window_s);
         let tos = find_peaks(&t, &toe_neg, cfg.peak_half_window_s);
         stances[si] = pair_stances(&ics, &tos, &t);
-        // FF / HR heuristic from heights.
-        let hz = |k: Keypoint| -> Vec<Option<f64>> { trial.frames.iter().map(|fr| fr.kp(k).map(|p| p.z)).collect() };
-        let heel_z = hz(body::heel(side));
-        let toe_z = hz(body::toe(side));
-        for st in &mut stances[si] {
-            let (Some(a), Some(b)) = (st.ic, st.to) else {
-                continue;
-            };
-            let idx: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= a && t[k] <= b).collect();
-            let min_of = |z: &[Option<f64>]| idx.iter().filter_map(|&k| z[k]).fold(f64::INFINITY, f64::min);
-            let (hmin, tmin) = (min_of(&heel_z), min_of(&toe_z));
-            let ff_k = idx.iter().copied().find(|&k| toe_z[k].is_some_and(|z| z <= tmin + cfg.kp_height_tol_m));
-            st.ff = ff_k.map(|k| if k > 0 { 0.5 * (t[k - 1] + t[k]) } else { t[k] }).map(|v| v.max(a));
-            if let Some(k0) = ff_k {
-                st.hr = idx
-                    .iter()
-                    .copied()
-                    .filter(|&k| k > k0)
-                    .find(|&k| heel_z[k].is_some_and(|z| z > hmin + cfg.kp_height_tol_m))
-                    .map(|k| 0.5 * (t[k - 1] + t[k]));
-            }
-        }
+        height_ff_hr(trial, &t, side, &mut stances[si], cfg);
     }
     assemble(trial, stances, s, EventMethod::Zeni2008)
+}
+
+/// The keypoint-only FF/HR heuristic (see the module docs) on stances
+/// whose IC and TO are known.
+fn height_ff_hr(trial: &Trial, t: &[f64], side: Side, stances: &mut [Stance], cfg: &EventConfig) {
+    let hz = |k: Keypoint| -> Vec<Option<f64>> { trial.frames.iter().map(|fr| fr.kp(k).map(|p| p.z)).collect() };
+    let heel_z = hz(body::heel(side));
+    let toe_z = hz(body::toe(side));
+    for st in stances {
+        let (Some(a), Some(b)) = (st.ic, st.to) else {
+            continue;
+        };
+        let idx: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= a && t[k] <= b).collect();
+        let min_of = |z: &[Option<f64>]| idx.iter().filter_map(|&k| z[k]).fold(f64::INFINITY, f64::min);
+        let (hmin, tmin) = (min_of(&heel_z), min_of(&toe_z));
+        let ff_k = idx.iter().copied().find(|&k| toe_z[k].is_some_and(|z| z <= tmin + cfg.kp_height_tol_m));
+        st.ff = ff_k.map(|k| if k > 0 { 0.5 * (t[k - 1] + t[k]) } else { t[k] }).map(|v| v.max(a));
+        if let Some(k0) = ff_k {
+            st.hr = idx
+                .iter()
+                .copied()
+                .filter(|&k| k > k0)
+                .find(|&k| heel_z[k].is_some_and(|z| z > hmin + cfg.kp_height_tol_m))
+                .map(|k| 0.5 * (t[k - 1] + t[k]));
+        }
+    }
+}
+
+/// Events from keypoints alone by the configured method
+/// ([`kinematic::KinematicConfig::method`]; see [`kinematic`] for the
+/// methods and the rule that combines them); FF and HR by the height
+/// heuristic, CIC and FA as for the other methods.
+pub fn keypoint_events(trial: &Trial, s: &Sagittal, cfg: &EventConfig) -> Events {
+    keypoint_events_by(trial, s, cfg, cfg.kinematic.method)
+}
+
+/// [`keypoint_events`] with an explicit method.
+pub fn keypoint_events_by(trial: &Trial, s: &Sagittal, cfg: &EventConfig, method: kinematic::KeypointMethod) -> Events {
+    use kinematic::KeypointMethod as M;
+    if method == M::Zeni2008 {
+        return zeni_events(trial, s, cfg);
+    }
+    let t = trial.times();
+    let found = kinematic::detect(trial, s, method, &cfg.kinematic);
+    let mut stances: [Vec<Stance>; 2] = Default::default();
+    for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+        let (ics, tos) = &found[si];
+        stances[si] = pair_stances(ics, tos, &t);
+        height_ff_hr(trial, &t, side, &mut stances[si], cfg);
+    }
+    let m = match method {
+        M::Zeni2008 => EventMethod::Zeni2008,
+        M::Hreljac2000 => EventMethod::Hreljac2000,
+        M::OConnor2007 => EventMethod::OConnor2007,
+        M::Ghoussayni2004 => EventMethod::Ghoussayni2004,
+        M::Consensus => EventMethod::KeypointConsensus,
+    };
+    assemble(trial, stances, s, m)
 }
 
 /// Pairs each IC with the next TO (before the next IC) into stances.

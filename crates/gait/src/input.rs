@@ -166,78 +166,34 @@ struct RawFrame {
     kp: Keypoints,
 }
 
-/// Parses keypoint CSV text; `path` is used in messages.
+/// Parses keypoint CSV text; `path` is used in messages. The rows are read
+/// by the project's one keypoint CSV reader, [`gaitrig_core::csvfile::read_keypoint_rows`].
 pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
-    let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).from_reader(reader);
-    let headers = rdr
-        .headers()
-        .map_err(|e| GaitError::Csv { line: 1, message: format!("no header row ({e})"), path: path.into() })?
-        .clone();
-    let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
-    let need = |name: &'static str| {
-        col(name).ok_or_else(|| GaitError::Csv {
-            line: 1,
-            message: format!("missing column {name:?} (need frame,time_s,name,x,y,z)"),
-            path: path.into(),
-        })
-    };
-    let (cf, cn, cx, cy, cz) = (need("frame")?, need("name")?, need("x")?, need("y")?, need("z")?);
-    let ct = col("time_s");
+    use gaitrig_core::csvfile::{RowProblem, read_keypoint_rows};
+    let read = read_keypoint_rows(reader)
+        .map_err(|e| GaitError::Csv { line: 1, message: e.to_string(), path: path.into() })?;
     let scale = conv.units.unwrap_or(Units::M).to_m();
-
-    let mut problems = Vec::new();
+    let mut problems: Vec<GaitError> = read
+        .problems
+        .iter()
+        .map(|p| match p {
+            RowProblem::Csv { line, message } => GaitError::Csv { line: *line, message: message.clone(), path: path.into() },
+            RowProblem::Frame { line, value } => GaitError::Csv {
+                line: *line,
+                message: format!("frame {value:?} is not a non-negative integer, row skipped"),
+                path: path.into(),
+            },
+            RowProblem::Time { line, frame, value } => GaitError::Csv {
+                line: *line,
+                message: format!("frame {frame}: time_s {value:?} is not a number, row skipped"),
+                path: path.into(),
+            },
+        })
+        .collect();
     let mut frames: BTreeMap<u64, RawFrame> = BTreeMap::new();
     let mut order: Vec<u64> = Vec::new();
-    let mut rec = csv::StringRecord::new();
-    let mut line = 1u64;
-    loop {
-        match rdr.read_record(&mut rec) {
-            Ok(false) => break,
-            Ok(true) => {}
-            Err(e) => {
-                line += 1;
-                problems.push(GaitError::Csv { line, message: e.to_string(), path: path.into() });
-                continue;
-            }
-        }
-        line = rec.position().map(|p| p.line()).unwrap_or(line + 1);
-        let get = |i: usize| rec.get(i).unwrap_or("");
-        let frame: u64 = match get(cf).parse() {
-            Ok(v) => v,
-            Err(_) => {
-                problems.push(GaitError::Csv {
-                    line,
-                    message: format!("frame {:?} is not a non-negative integer, row skipped", get(cf)),
-                    path: path.into(),
-                });
-                continue;
-            }
-        };
-        let Some(k) = Keypoint::from_name(get(cn)) else {
-            continue;
-        };
-        let t = match ct.map(get) {
-            None | Some("") => None,
-            Some(s) => match s.parse::<f64>() {
-                Ok(v) if v.is_finite() => Some(v),
-                _ => {
-                    problems.push(GaitError::Csv {
-                        line,
-                        message: format!("frame {frame}: time_s {s:?} is not a number, row skipped"),
-                        path: path.into(),
-                    });
-                    continue;
-                }
-            },
-        };
-        let mut xyz = [0.0; 3];
-        let mut ok = true;
-        for (j, c) in [cx, cy, cz].into_iter().enumerate() {
-            match get(c).parse::<f64>() {
-                Ok(v) if v.is_finite() => xyz[j] = v * scale,
-                _ => ok = false,
-            }
-        }
+    for row in &read.rows {
+        let (frame, k, t) = (row.frame, row.keypoint, row.t);
         let entry = frames.entry(frame).or_insert_with(|| {
             order.push(frame);
             RawFrame { t, kp: [None; 11] }
@@ -245,15 +201,15 @@ pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -
         if entry.t.is_none() {
             entry.t = t;
         }
-        if !ok {
+        let Some(xyz) = row.xyz else {
             problems.push(GaitError::NonFinite { frame, name: k.name().into(), path: path.into() });
             continue;
-        }
+        };
         if entry.kp[k.index()].is_some() {
             problems.push(GaitError::DuplicateFrame { frame, path: path.into() });
             continue;
         }
-        entry.kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
+        entry.kp[k.index()] = Some(Point3::new(xyz[0] * scale, xyz[1] * scale, xyz[2] * scale));
     }
     if frames.is_empty() {
         return Err(GaitError::Unusable { message: "no keypoint rows".into(), path: path.into() });

@@ -74,12 +74,27 @@ where
     };
     for (si, side) in [Side::Left, Side::Right].into_iter().enumerate() {
         let area = &areas[si];
+        let marked: Vec<&Event> = events.iter().filter(|e| e.side == side && e.event != GaitEvent::CIC).collect();
+        let c = RGBColor(220, 0, 0);
+        let font = ("sans-serif", 12).into_font().color(&c);
+        let w_px: Vec<f64> = marked
+            .iter()
+            .map(|e| area.estimate_text_size(e.event.name(), &font).map_or(16.0, |(w, _)| w as f64))
+            .collect();
+        // Head room above the curves for the label rows (x estimated as
+        // the chart below will place it).
+        let (aw, ah) = area.dim_in_pixel();
+        let (left, right) = (60.0, aw as f64 - 10.0);
+        let est_x: Vec<f64> = marked.iter().map(|e| left + (e.t - t0) / (t1 - t0) * (right - left)).collect();
+        let extra_rows = label_rows(&est_x, &w_px, LABEL_GAP_PX).into_iter().max().unwrap_or(0) as f64;
+        let plot_h = (ah as f64 - 90.0).max(60.0);
+        let top_value = -5.0 + 120.0 / (1.0 - (extra_rows * LABEL_ROW_PX as f64 / plot_h).min(0.6));
         let mut ch = ChartBuilder::on(area)
             .caption(format!("{} footprint (% of full contact)", side.name()), ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(50)
-            .build_cartesian_2d(t0..t1, -5.0..115.0)
+            .build_cartesian_2d(t0..t1, -5.0..top_value)
             .map_err(|e| e.to_string())?;
         ch.configure_mesh().x_desc("time (s)").y_desc("contact (%)").draw().map_err(|e| e.to_string())?;
         let col = side_color(side);
@@ -97,19 +112,47 @@ where
         for sg in segs {
             ch.draw_series(LineSeries::new(sg, col.stroke_width(2))).map_err(|e| e.to_string())?;
         }
-        for e in events.iter().filter(|e| e.side == side && e.event != GaitEvent::CIC) {
-            let c = RGBColor(220, 0, 0);
-            ch.draw_series(std::iter::once(PathElement::new(vec![(e.t, -5.0), (e.t, 108.0)], c.mix(0.6))))
+        // Labels in pixels, stacked in rows wherever they would overlap.
+        let x_px: Vec<f64> = marked.iter().map(|e| ch.backend_coord(&(e.t, 0.0)).0 as f64).collect();
+        let rows = label_rows(&x_px, &w_px, LABEL_GAP_PX);
+        let (_, top) = ch.backend_coord(&(t0, top_value));
+        for ((e, &row), (&x, &w)) in marked.iter().zip(&rows).zip(x_px.iter().zip(&w_px)) {
+            let y = top + 2 + row as i32 * LABEL_ROW_PX;
+            let (_, bottom) = ch.backend_coord(&(e.t, -5.0));
+            root.draw(&PathElement::new(vec![(x as i32, y + LABEL_ROW_PX - 2), (x as i32, bottom)], c.mix(0.6)))
                 .map_err(|e| e.to_string())?;
-            ch.draw_series(std::iter::once(Text::new(
-                e.event.name().to_string(),
-                (e.t, 112.0),
-                ("sans-serif", 12).into_font().color(&c),
-            )))
-            .map_err(|e| e.to_string())?;
+            root.draw(&Text::new(e.event.name().to_string(), ((x - w / 2.0).round() as i32, y), font.clone()))
+                .map_err(|e| e.to_string())?;
         }
     }
     Ok(())
+}
+
+/// Gap kept between two event labels in one row, px.
+pub const LABEL_GAP_PX: f64 = 3.0;
+/// Height of a row of event labels, px.
+const LABEL_ROW_PX: i32 = 14;
+
+/// Rows for labels centred at `x` (px) of widths `w` (px): each label, in
+/// order of `x`, takes the lowest row where it keeps `gap` px from the
+/// label before it in that row, so no two labels overlap however close
+/// their events are.
+pub fn label_rows(x: &[f64], w: &[f64], gap: f64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..x.len().min(w.len())).collect();
+    order.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+    let mut right_edge: Vec<f64> = Vec::new();
+    let mut rows = vec![0; order.len()];
+    for i in order {
+        let (lo, hi) = (x[i] - w[i] / 2.0, x[i] + w[i] / 2.0);
+        let r = right_edge.iter().position(|&e| lo >= e + gap).unwrap_or(right_edge.len());
+        if r == right_edge.len() {
+            right_edge.push(hi);
+        } else {
+            right_edge[r] = hi;
+        }
+        rows[i] = r;
+    }
+    rows
 }
 
 /// Writes `<stem>.svg` and `<stem>.png`: 3 panels (hip, knee, ankle), mean ± SD
@@ -195,4 +238,37 @@ where
             .map_err(|e| e.to_string())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// However close the events, no two labels of one row overlap, and
+        /// a label goes up a row only when the rows below are taken there.
+        #[test]
+        fn labels_never_overlap(xs in prop::collection::vec(0.0f64..900.0, 0..40), w in 10.0f64..30.0) {
+            let ws = vec![w; xs.len()];
+            let rows = label_rows(&xs, &ws, LABEL_GAP_PX);
+            for i in 0..xs.len() {
+                for j in i + 1..xs.len() {
+                    if rows[i] == rows[j] {
+                        prop_assert!((xs[i] - xs[j]).abs() >= w + LABEL_GAP_PX - 1e-9, "{} {} row {}", xs[i], xs[j], rows[i]);
+                    }
+                }
+                for r in 0..rows[i] {
+                    prop_assert!((0..xs.len()).any(|j| j != i && rows[j] == r && (xs[i] - xs[j]).abs() < w + LABEL_GAP_PX));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn close_events_stack_and_far_ones_share_a_row() {
+        // IC and FF 4 px apart, TO far away.
+        let rows = label_rows(&[100.0, 104.0, 400.0], &[16.0, 16.0, 16.0], LABEL_GAP_PX);
+        assert_eq!(rows, vec![0, 1, 0]);
+    }
 }

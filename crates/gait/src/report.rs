@@ -161,7 +161,8 @@ pub struct Analysis {
 }
 
 /// Runs the analysis. Events come from the footprints when given and usable
-/// (both feet have contact), else from the keypoints (Zeni 2008).
+/// (both feet have contact), else from the keypoints
+/// ([`events::keypoint_events`]).
 pub fn analyse(
     trial: Trial,
     footprints: Option<FootprintCurves>,
@@ -174,13 +175,14 @@ pub fn analyse(
     let events = match usable {
         Some(f) => events::footprint_events(&trial, &f.contact, f.full_m2, &s, &opts.events),
         None => {
+            let ev = events::keypoint_events(&trial, &s, &opts.events);
             if footprints.is_some() {
-                problems.push(
-                    "footprints show no contact for at least one foot: events from keypoints (Zeni 2008) instead"
-                        .into(),
-                );
+                problems.push(format!(
+                    "footprints show no contact for at least one foot: events from {} instead",
+                    ev.method.describe()
+                ));
             }
-            events::zeni_events(&trial, &s, &opts.events)
+            ev
         }
     };
     let phases = events::phases(&events);

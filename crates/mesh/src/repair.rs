@@ -101,8 +101,17 @@
 //! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
 //! different frames (a real ARA's normalised outputs).
 //!
-//! The merge report is JSON with `version: 3` (2: `align` may be `none`;
-//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`) (see [`MergeReport`]).
+//! 6. Check the feet taken ([`FootCheck`]): per foot, how far the RFG's foot
+//!    surface lies from the ALP's own (no reference needed), and with a
+//!    reference each one's foot score on that foot alone; a taken RFG foot
+//!    whose score is worse than the ALP's own is named in
+//!    [`MergeReport::warnings`] (the area check of step 3 does not see a foot
+//!    that is present but worse). Without a reference, a disagreement over
+//!    [`FOOT_DISAGREEMENT_MM`] is reported as a reason to check.
+//!
+//! The merge report is JSON with `version: 4` (2: `align` may be `none`;
+//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`; 4: `foot_check`,
+//! `warnings`) (see [`MergeReport`]).
 //!
 //! ```no_run
 //! use gaitrig_mesh::{io::read_mesh, repair::{merge, RepairOptions}};
@@ -245,10 +254,30 @@ pub struct ScoreComparison {
     pub repaired: RegionScores,
 }
 
+/// A taken RFG foot and the ALP's own disagree by more than this (mean, mm):
+/// without a reference, the report says to check the merge.
+pub const FOOT_DISAGREEMENT_MM: f64 = 15.0;
+
+/// The check of one foot ([`merge_feet`], step 6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FootCheck {
+    /// Whether the RFG's foot was taken.
+    pub taken: bool,
+    /// Mean distance from the RFG's foot surface (samples on the foot side
+    /// of the cut) to the ALP's foot surface, mm: how far the two disagree.
+    pub disagreement_mm: Option<f64>,
+    /// With a reference: the ALP's own foot's mean C2C, mm.
+    pub legs_foot_mm: Option<f64>,
+    /// With a reference: the RFG's foot's mean C2C, mm.
+    pub feet_foot_mm: Option<f64>,
+    /// With a reference: the RFG's foot is worse than the ALP's own.
+    pub feet_worse: Option<bool>,
+}
+
 /// What [`merge`] did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MergeReport {
-    /// Format version (2).
+    /// Format version (4).
     pub version: u32,
     /// The registration region.
     pub align: AlignOn,
@@ -277,6 +306,11 @@ pub struct MergeReport {
     pub triangles: usize,
     /// Region scores, with a reference.
     pub scores: Option<ScoreComparison>,
+    /// Per foot (left, right): the RFG's foot against the ALP's own.
+    pub foot_check: [FootCheck; 2],
+    /// Plain sentences about feet taken that are (or may be) worse than the
+    /// legs' own; empty when nothing is wrong.
+    pub warnings: Vec<String>,
 }
 
 /// Ankle centre, unit shank axis, heel and toe of one foot.
@@ -686,9 +720,11 @@ pub fn merge_feet(
             })
         }
     };
+    // 5. Check the feet against the legs' own.
+    let (foot_check, warnings) = check_feet(legs, &aligned, &of_foot, take, &cut, reference)?;
     let mut regs = regs.into_iter();
     let report = MergeReport {
-        version: 3,
+        version: 4,
         align: opt.align,
         icp_points: [tgt.len(), src_len],
         icp: regs.next().unwrap_or_else(|| unreachable!("one registration per RFG mesh, at least one")),
@@ -701,8 +737,85 @@ pub fn merge_feet(
         vertices: mesh.vertices.len(),
         triangles: mesh.triangles.len(),
         scores,
+        foot_check,
+        warnings,
     };
     Ok((mesh, report))
+}
+
+/// Step 6 of [`merge_feet`]: per foot, the RFG's foot against the ALP's own.
+fn check_feet(
+    legs: &Mesh,
+    aligned: &[Mesh],
+    of_foot: &[Option<usize>; 2],
+    take: [bool; 2],
+    cut: &FootCut,
+    reference: Option<&Mesh>,
+) -> Result<([FootCheck; 2], Vec<String>), RepairError> {
+    let samples = |m: &Mesh| {
+        let n = (m.area() * SAMPLES_PER_M2).ceil() as usize;
+        sample_surface(m, n.clamp(1, 2_000_000), 1)
+    };
+    let foot_side = |pts: &[Point3<f64>], f: usize| -> Vec<Point3<f64>> {
+        pts.iter().filter(|p| cut.foot_index(p) == f && cut.below_foot(f, p, 1.0)).copied().collect()
+    };
+    let legs_pts = samples(legs);
+    let rfg_pts: Vec<Vec<Point3<f64>>> = aligned.iter().map(samples).collect();
+    let reference = match reference {
+        Some(r) => {
+            Some(Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?)
+        }
+        None => None,
+    };
+    let metric = |which| move |source| RepairError::Metric { which, source };
+    let legs_scores = match &reference {
+        Some(r) => per_foot_scores(&legs_pts, r, cut).map_err(metric("legs"))?,
+        None => [None, None],
+    };
+    let mut checks = [FootCheck {
+        taken: false,
+        disagreement_mm: None,
+        legs_foot_mm: None,
+        feet_foot_mm: None,
+        feet_worse: None,
+    }; 2];
+    let mut warnings = Vec::new();
+    for (f, name) in ["left", "right"].into_iter().enumerate() {
+        let Some(j) = of_foot[f] else { continue };
+        let alp_foot = foot_side(&legs_pts, f);
+        let rfg_foot = foot_side(&rfg_pts[j], f);
+        let disagreement_mm = if alp_foot.is_empty() || rfg_foot.is_empty() {
+            None
+        } else {
+            let r = Reference::new(&alp_foot).map_err(metric("legs"))?;
+            let d = super::metric::c2c_distances(&rfg_foot, &r, &C2cOptions::default()).map_err(metric("feet"))?;
+            Some(1000.0 * d.iter().sum::<f64>() / d.len().max(1) as f64)
+        };
+        let feet_foot_mm = match &reference {
+            Some(r) => per_foot_scores(&rfg_pts[j], r, cut).map_err(metric("feet"))?[f],
+            None => None,
+        };
+        let legs_foot_mm = legs_scores[f];
+        let feet_worse = match (legs_foot_mm, feet_foot_mm) {
+            (Some(l), Some(r)) => Some(r > l),
+            _ => None,
+        };
+        checks[f] = FootCheck { taken: take[f], disagreement_mm, legs_foot_mm, feet_foot_mm, feet_worse };
+        if !take[f] {
+            continue;
+        }
+        match (feet_worse, legs_foot_mm, feet_foot_mm) {
+            (Some(true), Some(l), Some(r)) => warnings.push(format!(
+                "the {name} foot taken from the feet mesh is worse than the legs' own: {r:.1} mm against {l:.1} mm from the reference"
+            )),
+            (None, ..) if disagreement_mm.is_some_and(|d| d > FOOT_DISAGREEMENT_MM) => warnings.push(format!(
+                "the {name} foot taken from the feet mesh lies {:.1} mm (mean) from the legs' own: one of them is off; check with a reference",
+                disagreement_mm.unwrap_or_default()
+            )),
+            _ => {}
+        }
+    }
+    Ok((checks, warnings))
 }
 
 /// The repaired mesh: the kept input surface (`points`, `triangles`) as it
@@ -879,36 +992,28 @@ pub fn read_keypoints(path: &Path, frame: Option<u64>) -> Result<Keypoints, Repa
     parse_keypoints(&text, frame).map_err(bad)
 }
 
-/// [`read_keypoints`] on text; the error is the reason.
+/// [`read_keypoints`] on text (read by the project's one keypoint CSV
+/// reader, [`gaitrig_core::csvfile::read_keypoint_rows`]); the error is the reason.
 pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, String> {
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
-    let (_, header) = lines.next().ok_or("empty file")?;
-    let h: Vec<&str> = header.split(',').map(str::trim).collect();
-    let col = |n: &str| h.iter().position(|c| c.eq_ignore_ascii_case(n)).ok_or(format!("no column {n:?}"));
-    let (cf, cn, cx, cy, cz) = (col("frame")?, col("name")?, col("x")?, col("y")?, col("z")?);
-    let mut frames = std::collections::BTreeSet::new();
+    use gaitrig_core::csvfile::{RowProblem, read_keypoint_rows};
+    let read = read_keypoint_rows(text.as_bytes()).map_err(|e| e.to_string())?;
+    if read.rows.is_empty() && read.problems.is_empty() {
+        return Err("empty file".into());
+    }
+    if let Some(p) = read.problems.first() {
+        return Err(match p {
+            RowProblem::Frame { line, value } => format!("line {line}: frame {value:?} is not an integer"),
+            RowProblem::Time { line, value, .. } => format!("line {line}: time_s {value:?} is not a number"),
+            RowProblem::Csv { line, message } => format!("line {line}: {message}"),
+        });
+    }
+    let frames: std::collections::BTreeSet<u64> = read.rows.iter().map(|r| r.frame).collect();
     let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
-    for (i, line) in lines {
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |c: usize| f.get(c).copied().unwrap_or("");
-        let fr: u64 = get(cf).parse().map_err(|_| format!("line {}: frame {:?} is not an integer", i + 1, get(cf)))?;
-        frames.insert(fr);
-        if frame.is_some_and(|want| want != fr) {
-            continue;
-        }
-        let Some(k) = Keypoint::from_name(get(cn)) else {
-            continue;
-        };
-        let mut xyz = [0.0; 3];
-        for (j, c) in [cx, cy, cz].into_iter().enumerate() {
-            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or(format!(
-                "line {}: {} coordinate {:?} is not a number",
-                i + 1,
-                k.name(),
-                get(c)
-            ))?;
-        }
-        kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
+    for r in read.rows.iter().filter(|r| frame.is_none_or(|want| want == r.frame)) {
+        let xyz = r
+            .xyz
+            .ok_or_else(|| format!("line {}: a {} coordinate is not a number", r.line, r.keypoint.name()))?;
+        kp[r.keypoint.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }
     match frame {
         None if frames.len() > 1 => return Err(format!("{} frames in the file: say which one", frames.len())),
@@ -954,6 +1059,8 @@ mod tests {
         assert!(parse_keypoints(&csv, Some(3)).unwrap_err().contains("no frame 3"));
         let cut: String = csv.lines().filter(|l| !l.contains("r_toe")).collect::<Vec<_>>().join("\n");
         assert!(parse_keypoints(&cut, Some(1)).unwrap_err().contains("missing"));
+        // Files written with `#` lines above the header still read.
+        assert_eq!(parse_keypoints(&format!("# gaitrig keypoints v1\n{csv}"), Some(2)).unwrap(), kp);
     }
 
     #[test]

@@ -164,13 +164,10 @@ impl ScoreMatrix {
         ScoreMatrix::new(cams, hs, angs, sc).map_err(|e| err(e.to_string(), 0))
     }
 
-    /// Writes the CSV, with `comment` lines (each prefixed by `# `) first.
-    pub fn to_csv(&self, comment: &[String]) -> String {
-        let mut s = String::new();
-        for c in comment {
-            s.push_str(&format!("# {c}\n"));
-        }
-        s.push_str("camera,height_m,angle_deg");
+    /// The CSV text: the header line and one row per camera (provenance
+    /// goes to a sidecar, [`gaitrig_core::csvfile`]).
+    pub fn to_csv(&self) -> String {
+        let mut s = String::from("camera,height_m,angle_deg");
         for f in 0..self.frames() {
             s.push_str(&format!(",f{}", f + 1));
         }
@@ -516,7 +513,7 @@ mod tests {
     #[test]
     fn csv_round_trip_and_errors() {
         let m = matrix(3, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
-        let text = m.to_csv(&["SYNTHETIC".into()]);
+        let text = format!("# SYNTHETIC (a file written before provenance sidecars)\n{}", m.to_csv());
         let back = ScoreMatrix::parse_csv(&text, "s.csv").unwrap();
         assert_eq!(back, m);
         let e = ScoreMatrix::parse_csv("camera,height_m,angle_deg,f1\nc0,0.2,0,x\n", "s.csv").unwrap_err().to_string();

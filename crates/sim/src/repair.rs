@@ -33,6 +33,10 @@
 //!    subischial and foot scores before and after, and the ICP fitness and
 //!    inlier RMSE of the foot registration (empty where nothing was merged).
 //!
+//! Each CSV is a header line and rows; its provenance (version, model,
+//! seed, units) is in its sidecar `<name>.csv.json` ([`gaitrig_core::csvfile`]);
+//! the seed is read from `scores.csv`'s ([`seed_of_scores`]).
+//!
 //! `gaitstage select --scores scores.csv --reverse-scores repaired.csv` then
 //! runs its reverse pass on the repaired scores.
 //!
@@ -48,6 +52,7 @@ use super::actor::{Actor, ActorMesh, ActorParams};
 use super::grid::{Candidate, candidate_grid};
 use super::recon::{SYNTHETIC_LABEL, reconstruct_from};
 use gaitrig_core::body::Keypoints;
+use gaitrig_core::csvfile::Provenance;
 use gaitrig_mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
 use gaitrig_mesh::repair::{FootCut, RepairError, RepairOptions, merge_feet, per_foot_scores, score_mesh};
 use gaitrig_select::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
@@ -270,11 +275,10 @@ fn foot_scores(
     Ok((m, [mat(1), mat(2)]))
 }
 
-/// The seed in a scores file's provenance (`...; seed N`).
-pub fn seed_from_provenance(text: &str) -> Option<u64> {
-    text.lines()
-        .filter(|l| l.trim_start().starts_with('#'))
-        .find_map(|l| l.split("seed ").nth(1).and_then(|s| s.split_whitespace().next()?.parse().ok()))
+/// The seed in a scores file's provenance: its sidecar's, or (a file
+/// written before sidecars) a `seed N` in its `#` lines.
+pub fn seed_of_scores(csv: &Path) -> Option<u64> {
+    gaitrig_core::csvfile::read_provenance(csv).ok().flatten()?.seed
 }
 
 /// Repairs the cells of `m` (the subischial scores of the synthetic model
@@ -378,8 +382,13 @@ pub fn repair_matrix(
     Ok(RepairOutcome { foot, repaired, keyframes: detail.into_iter().flatten().collect(), cells: cells.len() })
 }
 
-fn write(path: &Path, text: &str) -> Result<(), SimRepairError> {
-    std::fs::write(path, text).map_err(|source| SimRepairError::Io { source, path: path.display().to_string() })
+fn write_csv(path: &Path, text: &str, prov: &Provenance) -> Result<(), SimRepairError> {
+    gaitrig_core::csvfile::write_with_provenance(path, text, prov).map_err(|e| match e {
+        gaitrig_core::csvfile::CsvFileError::Io { source, path, .. } => {
+            SimRepairError::Io { source, path: path.display().to_string() }
+        }
+        other => SimRepairError::Io { source: std::io::Error::other(other), path: path.display().to_string() },
+    })
 }
 
 /// Runs the pass on a simulation directory; writes `foot_scores.csv`,
@@ -390,28 +399,29 @@ pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepai
         std::fs::read_to_string(&sp).map_err(|source| SelectionError::Io { source, path: sp.display().to_string() })?;
     let m = ScoreMatrix::parse_csv(&text, &sp.display().to_string())?;
     let events = read_events_csv(&dir.join("events.csv"), m.frames())?;
-    let seed = opt.seed.or_else(|| seed_from_provenance(&text)).unwrap_or(1);
+    let seed = opt.seed.or_else(|| seed_of_scores(&sp)).unwrap_or(1);
     let actor = Actor::new(opt.params)?;
     let out = repair_matrix(&actor, &m, &events, seed, opt, &sp.display().to_string())?;
-    let prov =
-        |what: &str| vec!["gaitrig scores v1".to_string(), format!("{SYNTHETIC_LABEL}; seed {seed}"), what.to_string()];
-    write(
+    let prov = |what: &str| Provenance::new("scores", 1).model(SYNTHETIC_LABEL).seed(seed).units("mm").note(what);
+    write_csv(
         &dir.join("foot_scores.csv"),
-        &out.foot.to_csv(&prov("score: foot-region C2C HF mean (k=12, closest point), mm, lower is better")),
+        &out.foot.to_csv(),
+        &prov("score: foot-region C2C HF mean (k=12, closest point), mm, lower is better"),
     )?;
-    write(
+    write_csv(
         &dir.join("repaired.csv"),
-        &out.repaired.to_csv(&prov(&format!(
+        &out.repaired.to_csv(),
+        &prov(&format!(
             "score: subischial C2C HF mean, mm, after mesh repair (ICP + Poisson, feet of the best foot-score camera) of {} cells ({}); other cells as in scores.csv",
             out.cells,
             match opt.cells {
                 RepairCells::Forward => "every forward-set camera at every keyframe",
                 RepairCells::Assigned => "the assigned camera of every keyframe",
             }
-        ))),
+        )),
     )?;
     let mut csv = String::from(
-        "# gaitrig repair v3 (2: repaired scores on the scale of scores.csv; 3: an RFG per foot)\nframe,alp,rfg,rfg_left,rfg_right,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
+        "frame,alp,rfg,rfg_left,rfg_right,alp_subischial_mm,alp_foot_mm,rfg_foot_mm,repaired_subischial_mm,repaired_foot_mm,icp_fitness,icp_rmse_mm\n",
     );
     for k in &out.keyframes {
         csv.push_str(&format!(
@@ -431,7 +441,13 @@ pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepai
             k.icp_rmse.map_or(String::new(), |v| format!("{:.3}", v * 1000.0))
         ));
     }
-    write(&dir.join("repair.csv"), &csv)?;
+    let repair_prov = Provenance::new("repair", 3)
+        .model(SYNTHETIC_LABEL)
+        .seed(seed)
+        .units("mm; icp_fitness a fraction")
+        .note("3: an RFG per foot; 2: repaired scores on the scale of scores.csv")
+        .note("icp_fitness and icp_rmse_mm are empty where nothing was merged");
+    write_csv(&dir.join("repair.csv"), &csv, &repair_prov)?;
     Ok(out)
 }
 
@@ -440,9 +456,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn seed_is_read_from_the_provenance() {
-        let t = "# gaitrig scores v1\n# SYNTHETIC reconstruction model (x); seed 42\ncamera,height_m\n";
-        assert_eq!(seed_from_provenance(t), Some(42));
-        assert_eq!(seed_from_provenance("camera,x\n"), None);
+    fn seed_is_read_from_the_sidecar_or_an_old_files_comments() {
+        let d = tempfile::tempdir().unwrap();
+        let old = d.path().join("old.csv");
+        std::fs::write(&old, "# gaitrig scores v1\n# SYNTHETIC reconstruction model (x); seed 42\ncamera,height_m\n")
+            .unwrap();
+        assert_eq!(seed_of_scores(&old), Some(42));
+        let new = d.path().join("scores.csv");
+        gaitrig_core::csvfile::write_with_provenance(&new, "camera,height_m\n", &Provenance::new("scores", 1).seed(5))
+            .unwrap();
+        assert_eq!(seed_of_scores(&new), Some(5));
+        let bare = d.path().join("bare.csv");
+        std::fs::write(&bare, "camera,x\n").unwrap();
+        assert_eq!(seed_of_scores(&bare), None);
     }
 }

@@ -12,6 +12,10 @@
 //! other leg is counts as misplaced. The far leg of a camera at a keyframe
 //! is the leg whose knee-ankle midpoint is farther from the camera
 //! ([`super::recon::far_leg`]); the near leg is the other one.
+//!
+//! Every CSV is a header line and rows; each score matrix's provenance
+//! (model, seed, units, what the score is) is in its sidecar
+//! `<name>.csv.json` ([`scores_provenance`], [`gaitrig_core::csvfile`]).
 
 use super::actor::BodyPart;
 use super::actor::{Actor, ActorError, ActorParams, KEYFRAMES};
@@ -21,6 +25,7 @@ use gaitrig_core::body::Side;
 use gaitrig_core::body::{GaitEvent, Keypoint};
 use gaitrig_mesh::io::{MeshIoError, write_ply_with_comments};
 use gaitrig_mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
+use gaitrig_core::csvfile::Provenance;
 use gaitrig_select::{EventFrame, ScoreMatrix, SelectionError, events_to_csv};
 use rayon::prelude::*;
 use std::path::Path;
@@ -229,6 +234,26 @@ pub fn provenance(opt: &SimOptions) -> Vec<String> {
     ]
 }
 
+/// The sidecar of a score matrix written by [`run`]: version 1 of the
+/// scores CSV, the model and seed, millimetres, and what the score is
+/// (`leg`: the per-leg matrices' leg, else the subischial region).
+pub fn scores_provenance(opt: &SimOptions, leg: Option<&str>) -> Provenance {
+    let mut what = provenance(opt).pop().unwrap_or_default();
+    if let Some(leg) = leg {
+        what = what.replace("score: subischial", &format!("score: {leg}, vertex labels,"));
+    }
+    Provenance::new("scores", 1).model(SYNTHETIC_LABEL).seed(opt.seed).units("mm").note(what)
+}
+
+fn write_csv(path: &Path, text: &str, prov: &Provenance) -> Result<(), SimError> {
+    gaitrig_core::csvfile::write_with_provenance(path, text, prov).map_err(|e| match e {
+        gaitrig_core::csvfile::CsvFileError::Io { source, path, .. } => {
+            SimError::Io { source, path: path.display().to_string() }
+        }
+        other => SimError::Io { source: std::io::Error::other(other), path: path.display().to_string() },
+    })
+}
+
 fn write(path: &Path, text: &str) -> Result<(), SimError> {
     std::fs::write(path, text).map_err(|source| SimError::Io { source, path: path.display().to_string() })
 }
@@ -240,7 +265,7 @@ pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
     let grid = candidate_grid();
     let gt_dir = out.join("ground_truth");
     std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io { source, path: gt_dir.display().to_string() })?;
-    let mut kp_csv = String::from("frame,time_s,name,x,y,z\n");
+    let mut kp_csv = format!("{}\n", gaitrig_core::csvfile::KEYPOINT_HEADER);
     for (f, &t) in actor.keyframe_times().iter().enumerate() {
         let m = actor.mesh_at(t);
         write_ply_with_comments(
@@ -251,23 +276,19 @@ pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
         let kp = actor.keypoints_at(t);
         for k in Keypoint::ALL {
             let p = kp[k.index()];
-            kp_csv.push_str(&format!("{},{t:.6},{},{:.6},{:.6},{:.6}\n", f + 1, k.name(), p.x, p.y, p.z));
+            kp_csv.push_str(&gaitrig_core::csvfile::keypoint_row(f as u64 + 1, t, k, &p));
         }
     }
     write(&gt_dir.join("keypoints.csv"), &kp_csv)?;
     let events = event_keyframes(&actor);
     write(&out.join("events.csv"), &events_to_csv(&events))?;
     let all = score_matrices(&actor, &grid, opt)?;
-    write(&out.join("scores.csv"), &all.subischial.to_csv(&provenance(opt)))?;
+    write_csv(&out.join("scores.csv"), &all.subischial.to_csv(), &scores_provenance(opt, None))?;
     for (file, m, what) in [
         ("scores_far_leg.csv", &all.far_leg, "far leg (the leg farther from the camera)"),
         ("scores_near_leg.csv", &all.near_leg, "near leg (the leg nearer to the camera)"),
     ] {
-        let mut prov = provenance(opt);
-        if let Some(l) = prov.last_mut() {
-            *l = l.replace("score: subischial", &format!("score: {what}, vertex labels,"));
-        }
-        write(&out.join(file), &m.to_csv(&prov))?;
+        write_csv(&out.join(file), &m.to_csv(), &scores_provenance(opt, Some(what)))?;
     }
     let m = all.subischial;
     if !opt.mesh_cameras.is_empty() {

@@ -213,24 +213,26 @@ fn save_and_export(cal: &mut store::Calibration, board: &BoardSpec, o: &Output, 
 }
 
 fn offer(sel: &mut ViewSelector, det: &Detector, spec: &BoardSpec, name: String, img: &GrayImage) -> Result<String> {
-    let Some(d) = det.detect(img)? else { return Ok(format!("{name}: no board found")) };
+    let Some(d) = det.detect(img)? else {
+        sel.note(name.clone(), Verdict::NoBoard);
+        return Ok(format!("{name}: {}", Verdict::NoBoard));
+    };
     let s = sharpness(img, &d)?;
     let Some(g) = view_geometry(spec, &d, img.width, img.height) else {
-        return Ok(format!("{name}: board geometry not usable"));
+        sel.note(name.clone(), Verdict::Unusable);
+        return Ok(format!("{name}: {}", Verdict::Unusable));
     };
     let n = d.ids.len();
     Ok(match sel.offer(View { name: name.clone(), detection: d, sharpness: s, geometry: g }) {
-        Verdict::Kept => format!("{name}: kept ({n} corners, sharpness {s:.3})"),
-        Verdict::Blurred { sharpness, best } => format!("{name}: too blurred ({sharpness:.3}, best {best:.3})"),
-        Verdict::Redundant => format!("{name}: skipped, adds no coverage or new pose"),
-        Verdict::TooFewCorners(c) => format!("{name}: skipped, only {c} corners"),
+        Verdict::Kept => format!("{name}: kept ({n} corners, {s})"),
+        v => format!("{name}: {v}"),
     })
 }
 
 fn intrinsic(a: IntrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> Result<()> {
     let spec: BoardSpec = a.board.parse()?;
     let det = Detector::new(&spec)?;
-    let mut sel = ViewSelector::new();
+    let mut sel = if a.source.images.is_some() { ViewSelector::for_photos() } else { ViewSelector::new() };
     let mut size: Option<(usize, usize)> = None;
     if let Some(dir) = &a.source.images {
         let files = image_files(dir)?;
@@ -310,6 +312,9 @@ fn intrinsic(a: IntrinsicArgs, rig: Option<&RigConfig>, config_path: &Path) -> R
         }
     }
     let Some((w, h)) = size else { bail!("no frames received") };
+    if sel.policy() == gaitrig::calib::intrinsics::Policy::Photos {
+        println!("{}", sel.summary());
+    }
     let missing = sel.missing();
     if !missing.is_empty() {
         println!("image parts without views: {missing}");

@@ -2,9 +2,11 @@
 //!
 //! 1. Calibrates the synthetic rig from rendered board views
 //!    (`gaitctl calibrate synthetic`), so that `gaitd` undistorts every frame.
-//! 2. Starts `gaitd` on the embedded synthetic configuration and records the
-//!    run (`start --record`), watching every camera from this separate
-//!    process, with live status.
+//! 2. Starts `gaitd` on the embedded synthetic configuration, puts every
+//!    camera's exposure phase on the rig tick (`gaitctl sync --align-phase`,
+//!    which restarts streams), then records without restarting them
+//!    (`gaitctl record`), watching every camera from this separate process,
+//!    with live status.
 //! 3. Inspects the recording and replays it through a second `gaitd` whose
 //!    source is the recording, checking that the subscriber sees every frame.
 //! 4. Runs the offline stage on the recording (`gaitstage run`) and ends with
@@ -142,8 +144,22 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let recording = out.join("demo.mcap");
     let _ = std::fs::remove_file(&recording);
     let record = (!args.no_record).then(|| recording.clone());
-    let started = crate::simple_quiet(&socket, Request::Start { record: record.clone() })?;
+    let started = crate::simple_quiet(&socket, Request::Start { record: None })?;
     println!("{started}");
+    // Free-running cameras start at random exposure phases: align them
+    // before recording, then record without restarting a stream.
+    std::thread::sleep(Duration::from_millis(800));
+    println!("== phase alignment: gaitctl sync --align-phase");
+    let aligned = Command::new(std::env::current_exe()?)
+        .arg("--socket")
+        .arg(&socket)
+        .args(["sync", "--align-phase"])
+        .status()
+        .context("cannot run gaitctl sync --align-phase")?
+        .success();
+    if let Some(r) = &record {
+        println!("{}", crate::simple_quiet(&socket, Request::Record { record: Some(r.clone()) })?);
+    }
     let t0 = Instant::now();
     let mut synced = None;
     while t0.elapsed() < Duration::from_secs(args.seconds) {
@@ -179,7 +195,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let _ = daemon.0.wait();
 
     print!("{}", crate::render_status(&status));
-    let mut ok = synced.unwrap_or(true);
+    let mut ok = synced.unwrap_or(true) && aligned;
     println!("\nseen by a separate subscriber process:");
     for r in &reports {
         let clean =
@@ -243,6 +259,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "seconds": args.seconds,
         "calibrated": calibrated,
         "flash_sync_ok": synced,
+        "phase_aligned": aligned,
         "daemon_status": status,
         "subscriber": reports,
         "recording": record,

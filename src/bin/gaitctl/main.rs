@@ -37,6 +37,12 @@ enum Cmd {
         #[arg(long)]
         record: Option<PathBuf>,
     },
+    /// Start recording the running capture to FILE without restarting the
+    /// streams (the cameras keep their exposure phases); without FILE, stop recording.
+    Record {
+        /// The MCAP file.
+        file: Option<PathBuf>,
+    },
     /// Stop capture.
     Stop,
     /// Show per-camera state and counters.
@@ -97,6 +103,7 @@ fn run(args: Args) -> Result<()> {
     let socket = socket_path(&args);
     match args.command {
         Cmd::Start { record } => simple(&socket, Request::Start { record }),
+        Cmd::Record { file } => simple(&socket, Request::Record { record: file }),
         Cmd::Stop => simple(&socket, Request::Stop),
         Cmd::Shutdown => simple(&socket, Request::Shutdown),
         Cmd::Status { json } => {

@@ -144,6 +144,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 );
             }
         }
+        for (foot, c) in ["left", "right"].iter().zip(&report.foot_check) {
+            let mm = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1} mm"));
+            println!(
+                "{foot} foot check: feet vs legs' own surface {}; foot score legs {} feet {}",
+                mm(c.disagreement_mm),
+                mm(c.legs_foot_mm),
+                mm(c.feet_foot_mm)
+            );
+        }
+        for w in &report.warnings {
+            println!("note: {w}");
+        }
+    }
+    if a.reference.is_some() {
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
     }
     Ok(())
 }

@@ -35,10 +35,9 @@ pub struct Args {
     out: Option<PathBuf>,
 }
 
-fn comments(path: &PathBuf) -> Vec<String> {
-    std::fs::read_to_string(path)
-        .map(|t| t.lines().filter_map(|l| l.trim_start().strip_prefix('#').map(|c| c.trim().to_string())).collect())
-        .unwrap_or_default()
+/// The scores file's provenance statements (its sidecar's, or an old file's `#` lines).
+fn comments(path: &std::path::Path) -> Vec<String> {
+    gaitrig::csvfile::read_provenance(path).ok().flatten().map(|p| p.lines()).unwrap_or_default()
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {

@@ -46,6 +46,14 @@ pub enum Request {
         /// Camera id.
         camera: String,
     },
+    /// Start recording to `record` (or stop recording, with none) while
+    /// capturing, without restarting the streams, so the cameras keep the
+    /// exposure phases `gaitctl sync --align-phase` gave them.
+    Record {
+        /// Record to this MCAP file; none: stop recording.
+        #[serde(default)]
+        record: Option<PathBuf>,
+    },
     /// `gaitctl sync`: fire the trigger box's flash, measure every camera's
     /// timestamp offset, write them to the rig file and apply them (unless
     /// `dry_run`). Answered by [`ResponseBody::FlashSync`].

@@ -41,6 +41,15 @@ pub enum Command {
         /// Where to answer.
         ack: Sender<()>,
     },
+    /// Show the frames from now on to these taps instead (the stream keeps
+    /// running, so the camera keeps its exposure phase); the camera's run
+    /// counters start over with them. The answer goes to `ack`.
+    Retap {
+        /// The new taps.
+        taps: Arc<[Arc<dyn FrameTap>]>,
+        /// Where to answer.
+        ack: Sender<()>,
+    },
     /// Leave the thread.
     Shutdown,
 }
@@ -92,6 +101,7 @@ pub fn run(ctx: CaptureContext) {
     let mut capture = Capture {
         ctx,
         publisher,
+        taps: Arc::from(Vec::new()),
         warn_drop: RateLimit::default(),
         warn_timeout: RateLimit::default(),
         warn_corrupt: RateLimit::default(),
@@ -109,7 +119,7 @@ fn fail_setup(ctx: &CaptureContext, e: PublishError) {
             Ok(Command::Start { ack, .. }) => {
                 let _ = ack.send(Err(e.to_string()));
             }
-            Ok(Command::Stop { ack }) => {
+            Ok(Command::Stop { ack }) | Ok(Command::Retap { ack, .. }) => {
                 let _ = ack.send(());
             }
             Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return,
@@ -123,6 +133,8 @@ fn fail_setup(ctx: &CaptureContext, e: PublishError) {
 struct Capture {
     ctx: CaptureContext,
     publisher: CameraPublisher,
+    /// The taps of the current run.
+    taps: Arc<[Arc<dyn FrameTap>]>,
     warn_drop: RateLimit,
     warn_timeout: RateLimit,
     warn_corrupt: RateLimit,
@@ -142,7 +154,7 @@ impl Capture {
                         return;
                     }
                 }
-                Ok(Command::Stop { ack }) => {
+                Ok(Command::Stop { ack }) | Ok(Command::Retap { ack, .. }) => {
                     let _ = ack.send(());
                 }
                 Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return,
@@ -153,7 +165,23 @@ impl Capture {
         }
     }
 
+    /// Takes new taps (see [`Command::Retap`]).
+    fn retap(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<()>) {
+        self.taps = taps;
+        self.ctx.stats.reset_run();
+        let _ = ack.send(());
+        info!("frames go to a new set of taps");
+    }
+
+    /// Streams until stopped; the run's taps are released when it ends.
     fn stream(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<Result<(), String>>) -> After {
+        self.taps = taps;
+        let after = self.stream_run(ack);
+        self.taps = Arc::from(Vec::new());
+        after
+    }
+
+    fn stream_run(&mut self, ack: Sender<Result<(), String>>) -> After {
         let stats = Arc::clone(&self.ctx.stats);
         stats.reset_run();
         if let Err(e) = self.ctx.source.start() {
@@ -182,6 +210,7 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
+                Ok(Command::Retap { taps, ack }) => self.retap(taps, ack),
                 Err(TryRecvError::Empty) => {}
             }
             if let Some(h) = &stall {
@@ -209,7 +238,7 @@ impl Capture {
                         ready,
                     ) {
                         Ok(header) => {
-                            for tap in taps.iter() {
+                            for tap in self.taps.iter() {
                                 tap.frame(&header, frame.data);
                             }
                             if stats.frames.load(Relaxed) == 0 {
@@ -294,6 +323,7 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
+                Ok(Command::Retap { taps, ack }) => self.retap(taps, ack),
                 Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
                     return After::Shutdown;
                 }
@@ -320,6 +350,7 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
+                Ok(Command::Retap { taps, ack }) => self.retap(taps, ack),
                 Err(RecvTimeoutError::Timeout) => {}
             }
             self.ctx.stats.progress.fetch_add(1, Relaxed);

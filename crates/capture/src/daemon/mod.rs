@@ -366,6 +366,81 @@ impl Daemon {
         }
     }
 
+    /// Replaces this run's taps by those made for `options` (e.g. to start
+    /// recording once `gaitctl sync --align-phase` has put the cameras on
+    /// the rig tick) without restarting any stream, so that every camera
+    /// keeps its exposure phase. The old taps are handed `capture_stopped`
+    /// (a recording is closed) before the new ones are made; each camera's
+    /// run counters start over at the frame its new taps see first. When the
+    /// new taps cannot be made, the run goes on with taps made without a
+    /// recording and the error is returned.
+    pub fn retap(&mut self, options: StartOptions) -> Result<Outcome, DaemonError> {
+        if self.run.is_none() {
+            return Ok(Outcome { changed: false, message: "not capturing; run `gaitctl start` first".into() });
+        }
+        self.send_taps(Arc::from(Vec::new()))?;
+        let old = std::mem::replace(&mut self.taps, Arc::from(Vec::new()));
+        for tap in old.iter() {
+            tap.capture_stopped();
+        }
+        drop(old);
+        let (taps, failed) = match self.make_taps(&options) {
+            Ok(t) => (t, None),
+            Err(e) => (self.make_taps(&StartOptions::default()).unwrap_or_default(), Some(e)),
+        };
+        self.taps = Arc::from(taps);
+        self.send_taps(Arc::clone(&self.taps))?;
+        if let Some(e) = failed {
+            if let Some(run) = &mut self.run {
+                run.options = StartOptions::default();
+            }
+            return Err(e.into());
+        }
+        let message = match &options.record {
+            Some(p) => format!("recording to {} (streams not restarted)", p.display()),
+            None => "not recording (streams not restarted)".to_string(),
+        };
+        if let Some(run) = &mut self.run {
+            run.options = options;
+        }
+        info!("{message}");
+        Ok(Outcome { changed: true, message })
+    }
+
+    /// Every tap factory's taps for `options`; on an error, the taps made
+    /// so far are told that the run did not start.
+    fn make_taps(&self, options: &StartOptions) -> Result<Vec<Arc<dyn FrameTap>>, TapError> {
+        let mut taps: Vec<Arc<dyn FrameTap>> = Vec::new();
+        for f in &self.tap_factories {
+            match f(options, &self.config) {
+                Ok(t) => taps.extend(t),
+                Err(e) => {
+                    for t in &taps {
+                        t.start_failed();
+                    }
+                    return Err(e);
+                }
+            }
+        }
+        Ok(taps)
+    }
+
+    /// Hands `taps` to every capture thread and waits for each to take them.
+    fn send_taps(&self, taps: Arc<[Arc<dyn FrameTap>]>) -> Result<(), DaemonError> {
+        let mut acks = Vec::new();
+        for cam in &self.cameras {
+            let (tx, rx) = bounded(1);
+            cam.commands
+                .send(Command::Retap { taps: Arc::clone(&taps), ack: tx })
+                .map_err(|_| DaemonError::ThreadGone { camera: cam.id.clone() })?;
+            acks.push((cam.id.clone(), rx));
+        }
+        for (id, rx) in acks {
+            rx.recv_timeout(Duration::from_secs(10)).map_err(|_| DaemonError::ThreadGone { camera: id })?;
+        }
+        Ok(())
+    }
+
     /// Takes new per-camera timestamp offsets (ms, by camera id; cameras
     /// not named keep theirs) into the running configuration and hands the
     /// whole table to this run's taps (frameset assembly uses it at once).

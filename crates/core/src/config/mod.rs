@@ -346,7 +346,9 @@ pub struct SyntheticCamera {
     /// Standard deviation of timestamp jitter, ms.
     #[serde(default)]
     pub jitter_ms: f64,
-    /// Exposure phase relative to the rig start, ms.
+    /// Exposure phase of the first stream start relative to the rig tick
+    /// grid, ms; every later start (a restart) picks a new phase, as a
+    /// free-running UVC camera does, reproducibly from the rig's seed.
     #[serde(default)]
     pub phase_ms: f64,
     /// Clock drift of the camera, parts per million (positive: slower frames).
@@ -355,8 +357,8 @@ pub struct SyntheticCamera {
     /// Lens distortion `[k1, k2, p1, p2, k3]`.
     #[serde(default)]
     pub distortion: Option<[f64; 5]>,
-    /// Pick a random exposure phase at every stream start (a free-running
-    /// UVC camera); `phase_ms` is then ignored.
+    /// Draw the first start's exposure phase too (from the seed, like the
+    /// restarts' phases); `phase_ms` is then ignored.
     #[serde(default)]
     pub random_phase: bool,
 }

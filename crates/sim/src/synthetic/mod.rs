@@ -21,6 +21,15 @@
 //! share a grid), and reported timestamp `e_k + offset_i + N(0, jitter_i)`,
 //! kept strictly increasing; the frame is delivered at its reported time.
 //!
+//! The exposure phase `phase_i` is where the camera's free-running sensor
+//! clock happens to be when its stream starts, so it changes at every start,
+//! as with a UVC camera: start number `n` (0 for the first) of camera `i`
+//! takes [`start_phase_ns`]`(seed, i, n)`, uniform over the period and the
+//! same on every run with the same seed. The configured `phase_ms` is the
+//! phase of the first start only (unless `random_phase` is set, which draws
+//! that one too); `gaitctl sync --align-phase` relies on restarts landing
+//! somewhere new.
+//!
 //! Delivery writes the frame into the camera's own transfer buffer first, as
 //! a UVC driver does: uvcvideo copies each USB packet's payload into the V4L2
 //! buffer with the CPU as it arrives, so a dequeued buffer is warm in cache
@@ -85,6 +94,22 @@ pub enum SyntheticError {
         /// The encoder's message.
         message: String,
     },
+}
+
+/// The exposure phase, ns in `0..period_ns`, of start number `start` (0 for
+/// the first) of camera `index` of a rig with `seed`: uniform over the
+/// period, independent between cameras and starts, and reproducible.
+pub fn start_phase_ns(seed: u64, index: usize, start: u64, period_ns: u64) -> u64 {
+    let mut h = Sha256::new();
+    h.update(b"gaitrig synthetic start phase v1");
+    h.update(seed.to_le_bytes());
+    h.update((index as u64).to_le_bytes());
+    h.update(start.to_le_bytes());
+    let d = h.finalize();
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&d[..8]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(u64::from_le_bytes(b));
+    rand::Rng::random_range(&mut rng, 0..period_ns.max(1))
 }
 
 /// One rendered gait cycle of one camera.
@@ -294,7 +319,13 @@ pub struct SyntheticCamera {
     offset_ns: i64,
     jitter: Option<Normal<f64>>,
     phase_ns: u64,
-    random_phase: bool,
+    /// The phase of the first start (`phase_ms`), unless `random_phase`.
+    first_phase_ns: Option<u64>,
+    /// A phase set by [`SyntheticCamera::set_phase_ns`] for the next start.
+    next_phase_ns: Option<u64>,
+    seed: u64,
+    index: usize,
+    starts: u64,
     drift: f64,
     rng: rand_chacha::ChaCha8Rng,
     clock: SharedClock,
@@ -329,8 +360,12 @@ impl SyntheticCamera {
             period_ns: cam.mode.period_ns(),
             offset_ns: (s.offset_ms * 1e6).round() as i64,
             jitter: (jitter_ns > 0.0).then(|| Normal::new(0.0, jitter_ns)).and_then(Result::ok),
-            phase_ns: (s.phase_ms * 1e6).round() as u64,
-            random_phase: s.random_phase,
+            phase_ns: 0,
+            first_phase_ns: (!s.random_phase).then(|| (s.phase_ms * 1e6).round() as u64),
+            next_phase_ns: None,
+            seed,
+            index,
+            starts: 0,
             drift: s.drift_ppm * 1e-6,
             rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ (index as u64).wrapping_mul(0x5851_F42D_4C95_7F2D)),
             clock,
@@ -361,10 +396,20 @@ impl SyntheticCamera {
         self.t0.add_ns(self.phase_ns + t.round() as u64)
     }
 
-    /// Sets the exposure phase for the next start (the phase a UVC camera
-    /// picks at random when its stream starts).
+    /// Sets the exposure phase of the next start only (instead of
+    /// [`start_phase_ns`]).
     pub fn set_phase_ns(&mut self, phase_ns: u64) {
-        self.phase_ns = phase_ns % self.period_ns.max(1);
+        self.next_phase_ns = Some(phase_ns % self.period_ns.max(1));
+    }
+
+    /// The exposure phase of the current (or last) stream, ns.
+    pub fn phase_ns(&self) -> u64 {
+        self.phase_ns
+    }
+
+    /// Streams started so far.
+    pub fn starts(&self) -> u64 {
+        self.starts
     }
 
     /// The frames of one cycle.
@@ -403,9 +448,13 @@ impl FrameSource for SyntheticCamera {
             State::Open => {
                 let now = self.clock.now().0 + 5_000_000;
                 self.t0 = MonoNs(now.div_ceil(self.period_ns) * self.period_ns);
-                if self.random_phase {
-                    self.phase_ns = rand::Rng::random_range(&mut self.rng, 0..self.period_ns.max(1));
-                }
+                let period = self.period_ns.max(1);
+                self.phase_ns = match (self.next_phase_ns.take(), self.starts, self.first_phase_ns) {
+                    (Some(p), _, _) => p,
+                    (None, 0, Some(p)) => p % period,
+                    (None, n, _) => start_phase_ns(self.seed, self.index, n, period),
+                };
+                self.starts += 1;
                 self.next_k = 0;
                 self.last_reported = None;
                 self.state = State::Streaming;
@@ -606,6 +655,45 @@ mod tests {
             gaitrig_core::clock::Clock::now(clock.as_ref()) >= readout_end,
             "delivered before its last row was exposed"
         );
+    }
+
+    /// A restarted stream starts at a new exposure phase (as a UVC camera's
+    /// does), the first at the configured one; the phases depend only on
+    /// the seed, the camera and the start count, and spread over the period.
+    #[test]
+    fn restarts_pick_new_reproducible_phases() {
+        let period = 16_666_666u64;
+        let run = |seed: u64, index: usize| {
+            let clock = Arc::new(MockClock::new(MonoNs(1_000_000_000), 0));
+            let mut cam = SyntheticCamera::new(&camera(2.0, 0.3, 3.0, 0.0), index, seed, frames(), clock);
+            cam.open().unwrap();
+            let mut phases = Vec::new();
+            for _ in 0..40 {
+                cam.start().unwrap();
+                let _ = cam.next(Duration::from_secs(1)).unwrap();
+                let e = cam.exposure_time(0).0;
+                assert_eq!(e % period, cam.phase_ns(), "the phase is the exposure's offset from the grid");
+                phases.push(cam.phase_ns());
+                cam.stop().unwrap();
+            }
+            assert_eq!(cam.starts(), 40);
+            phases
+        };
+        let a = run(7, 0);
+        assert_eq!(a[0], 3_000_000, "the first start keeps phase_ms");
+        assert_eq!(a, run(7, 0), "reproducible from seed, camera and start count");
+        assert_ne!(a, run(8, 0), "another seed, other phases");
+        assert_ne!(a, run(7, 1), "another camera, other phases");
+        let mut distinct = a.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        assert_eq!(distinct.len(), a.len(), "every restart lands somewhere new");
+        // Spread over the whole period: every sixth of it is hit.
+        let mut bins = [0; 6];
+        for p in &a[1..] {
+            bins[(*p * 6 / period) as usize] += 1;
+        }
+        assert!(bins.iter().all(|&b| b > 0), "{bins:?}");
     }
 
     #[test]
