@@ -514,8 +514,11 @@ fn simulate_repair_select_chain() {
     assert!(!close(first(&with), first(&without)));
     // Every CSV the simulation and the repair pass wrote, as pandas reads it.
     let frames = scores.frames();
-    let score_cols: Vec<String> =
-        ["camera", "height_m", "angle_deg"].map(String::from).into_iter().chain((1..=frames).map(|f| format!("f{f}"))).collect();
+    let score_cols: Vec<String> = ["camera", "height_m", "angle_deg"]
+        .map(String::from)
+        .into_iter()
+        .chain((1..=frames).map(|f| format!("f{f}")))
+        .collect();
     let cols = |c: &str| c.split(',').map(String::from).collect::<Vec<_>>();
     let n = common::check_csvs_with_pandas(d, &|name| match name {
         "scores.csv" | "scores_far_leg.csv" | "scores_near_leg.csv" | "foot_scores.csv" | "repaired.csv" => {
@@ -530,14 +533,19 @@ fn simulate_repair_select_chain() {
     });
     assert!(n == 0 || n == 8, "{n} CSV files");
     if n > 0 {
-        let rows = common::pandas_read(&[d.join("scores.csv"), d.join("repair.csv"), d.join("ground_truth/keypoints.csv")]).unwrap();
+        let rows =
+            common::pandas_read(&[d.join("scores.csv"), d.join("repair.csv"), d.join("ground_truth/keypoints.csv")])
+                .unwrap();
         assert_eq!(rows[0].1, 4, "one row per camera");
         assert_eq!(rows[1].1, frames, "one row per keyframe");
         assert_eq!(rows[2].1, frames * 11, "eleven keypoints per keyframe");
     }
     // Provenance sidecars of the simulation.
     let sp = gaitrig::csvfile::read_provenance(&d.join("scores.csv")).unwrap().unwrap();
-    assert!(sp.model.as_deref().is_some_and(|m| m.contains("SYNTHETIC")) && sp.units.as_deref() == Some("mm"), "{sp:?}");
+    assert!(
+        sp.model.as_deref().is_some_and(|m| m.contains("SYNTHETIC")) && sp.units.as_deref() == Some("mm"),
+        "{sp:?}"
+    );
 }
 
 /// Feet worse than the legs' own (issue 24): legs from a side view, feet

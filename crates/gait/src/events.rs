@@ -16,7 +16,9 @@
 //! `heel_region_u` for HR. Where the neighbour outside the condition carries
 //! no information (no contact at all before an IC, or after a TO) the
 //! crossing is extrapolated from the two frames inside; without two usable
-//! frames the event falls back to the midpoint. Whole-frame (or midpoint)
+//! frames the event falls back to the midpoint. An area jumps at contact,
+//! so the ICs are then timed within their frame by the foot's rotation onto
+//! the floor that follows ([`align_contacts`]). Whole-frame (or midpoint)
 //! times would split a 65-frame stride 32/33 between the feet and make a
 //! symmetric gait look 3 % asymmetric.
 //!
@@ -115,7 +117,7 @@ pub enum EventMethod {
     OConnor2007,
     /// Ghoussayni et al. 2004, from keypoints alone ([`kinematic`]).
     Ghoussayni2004,
-    /// The median of the four keypoint methods ([`kinematic`]).
+    /// The consensus of the keypoint methods ([`kinematic`]).
     KeypointConsensus,
 }
 
@@ -128,9 +130,7 @@ impl EventMethod {
             EventMethod::Hreljac2000 => "keypoints (Hreljac & Marshall 2000)",
             EventMethod::OConnor2007 => "keypoints (O'Connor 2007)",
             EventMethod::Ghoussayni2004 => "keypoints (Ghoussayni 2004)",
-            EventMethod::KeypointConsensus => {
-                "keypoints (median of Zeni 2008, Hreljac 2000, O'Connor 2007, Ghoussayni 2004)"
-            }
+            EventMethod::KeypointConsensus => "keypoints (mean of Zeni 2008 and Ghoussayni 2004)",
         }
     }
 }
@@ -330,6 +330,10 @@ pub fn crossing(
             return clamp(lin(ta, a, tb, b));
         }
     }
+    if silent_zero {
+        // An area jumps at contact (a heel pad lands whole): no extrapolation.
+        return mid;
+    }
     // Extrapolate from the inside: k and the next frame (Up), the frame
     // before prev and prev (Down).
     let inside = match dir {
@@ -364,7 +368,83 @@ pub fn footprint_events(
         stances[si] = if full[si] > 0.0 { contact_events(&t, &areas[si], full[si], cfg) } else { Vec::new() };
         let _ = side;
     }
+    let toe_z = [Side::Left, Side::Right]
+        .map(|side| trial.frames.iter().map(|f| f.kp(body::toe(side)).map(|p| p.z)).collect::<Vec<_>>());
+    align_contacts(&t, &toe_z, &mut stances, ALIGN_TOE_FRAC);
     assemble(trial, stances, s, EventMethod::Footprint)
+}
+
+/// The toe height [`align_contacts`] times the contacts by: this fraction
+/// of the toe's median height at the first frame in contact.
+pub const ALIGN_TOE_FRAC: f64 = 0.5;
+
+/// Sub-frame ICs from what follows the contact. A landing heel shows a
+/// patch of footprint at once (and a mesh's footprint area is too uneven
+/// from frame to frame to interpolate), so when within a frame the contact
+/// began is read from the foot's rotation onto the floor after it: the
+/// time `tA` at which the toe keypoint comes down through a fixed height
+/// (`frac` of its median height at the first frame in contact, interpolated
+/// between two frames in contact) is a fixed delay `D` after the contact.
+/// Each stance bounds `D` (its contact began between the last frame off and
+/// the first frame on: `tA - t_on <= D < tA - t_off`); `D` is the middle of
+/// what all stances of both feet allow, and each IC is `tA - D`, kept
+/// within its frame interval. Stances sampled at different phases of the
+/// frame interval (as the two feet of any gait whose step is not a whole
+/// number of frames) narrow `D` down; when the bounds disagree (an uneven
+/// gait, noisy keypoints) the ICs stay where [`contact_events`] put them.
+pub fn align_contacts(t: &[f64], toe_z: &[Vec<Option<f64>>; 2], stances: &mut [Vec<Stance>; 2], frac: f64) {
+    let first_on = |ic: f64| t.partition_point(|&x| x < ic);
+    let mut at_on: Vec<f64> = Vec::new();
+    for si in 0..2 {
+        for st in &stances[si] {
+            if let Some(z) = st.ic.map(first_on).and_then(|k| toe_z[si].get(k).copied().flatten()) {
+                at_on.push(z);
+            }
+        }
+    }
+    if at_on.len() < 2 {
+        return;
+    }
+    at_on.sort_by(f64::total_cmp);
+    let level = frac * at_on[at_on.len() / 2];
+    // (side, stance, tA, t_off, t_on)
+    let mut found: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
+    for si in 0..2 {
+        let z = |k: usize| toe_z[si].get(k).copied().flatten();
+        for (j, st) in stances[si].iter().enumerate() {
+            let Some(ic) = st.ic else { continue };
+            let k_on = first_on(ic);
+            if k_on == 0 || k_on + 1 >= t.len() {
+                continue;
+            }
+            let end = st.to.map_or(t.len(), first_on).min(t.len());
+            let Some(k) = (k_on + 1..end).find(|&k| z(k).is_some_and(|v| v <= level)) else { continue };
+            let (Some(a), Some(b)) = (z(k - 1), z(k)) else { continue };
+            if a <= level || b >= a {
+                continue;
+            }
+            let ta = t[k - 1] + (a - level) / (a - b) * (t[k] - t[k - 1]);
+            found.push((si, j, ta, t[k_on - 1], t[k_on]));
+        }
+    }
+    if found.len() < 2 {
+        return;
+    }
+    let lo = found.iter().map(|f| f.2 - f.4).fold(f64::NEG_INFINITY, f64::max);
+    let hi = found.iter().map(|f| f.2 - f.3).fold(f64::INFINITY, f64::min);
+    if !(lo <= hi) {
+        return;
+    }
+    let d = 0.5 * (lo + hi);
+    for (si, j, ta, off, on) in found {
+        if let Some(st) = stances[si].get_mut(j) {
+            let ic = (ta - d).clamp(off, on);
+            st.ic = Some(ic);
+            if let Some(ff) = st.ff.as_mut() {
+                *ff = ff.max(ic);
+            }
+        }
+    }
 }
 
 /// Events from keypoints alone, by Zeni et al. 2008 (see module docs).

@@ -170,14 +170,19 @@ struct RawFrame {
 /// by the project's one keypoint CSV reader, [`gaitrig_core::csvfile::read_keypoint_rows`].
 pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     use gaitrig_core::csvfile::{RowProblem, read_keypoint_rows};
-    let read = read_keypoint_rows(reader)
-        .map_err(|e| GaitError::Csv { line: 1, message: e.to_string(), path: path.into() })?;
+    let read = read_keypoint_rows(reader).map_err(|e| GaitError::Csv {
+        line: 1,
+        message: e.to_string(),
+        path: path.into(),
+    })?;
     let scale = conv.units.unwrap_or(Units::M).to_m();
     let mut problems: Vec<GaitError> = read
         .problems
         .iter()
         .map(|p| match p {
-            RowProblem::Csv { line, message } => GaitError::Csv { line: *line, message: message.clone(), path: path.into() },
+            RowProblem::Csv { line, message } => {
+                GaitError::Csv { line: *line, message: message.clone(), path: path.into() }
+            }
             RowProblem::Frame { line, value } => GaitError::Csv {
                 line: *line,
                 message: format!("frame {value:?} is not a non-negative integer, row skipped"),

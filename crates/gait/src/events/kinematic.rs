@@ -39,16 +39,20 @@
 //! crossing in the window, refined to sub-frame time (a parabola through an
 //! extremum, linear interpolation of a crossing).
 //!
-//! The rule ([`KeypointMethod::Consensus`], the default): each IC is the
-//! median of the four methods' estimates for that step, each TO the median
-//! of theirs, when at least three of them found it (else the methods'
-//! mean, else Zeni's). Each method has its own bias (acceleration and
-//! velocity extrema sit a frame or two around contact, the coordinate
-//! maxima a little after it) and its own failure under noise; the median
-//! of four keeps the middle two and discards one wild estimate. The
-//! measured errors behind this choice (actor at three speeds and
-//! cadences, with 5-15 mm jitter and gaps, and the real Fukuchi 2018 trial)
-//! are in `docs/gait-events.md` and held by `tests/gait.rs`.
+//! The rule ([`KeypointMethod::Consensus`], the default): each IC (and
+//! TO) is the mean of Zeni's and Ghoussayni's estimates for that step, or
+//! the one of them that found it. Measured on the digital actor (three
+//! gaits, 0-15 mm jitter with gaps) and on the real Fukuchi 2018 trial,
+//! the two bracket the contact: Zeni's coordinate maxima come about two
+//! frames (35 ms at 60 fps) before the actor's contact and Ghoussayni's
+//! speed threshold about 1.3 frames after it, so their mean is nearly
+//! unbiased, and on the real trial they err on different strikes. Hreljac's
+//! acceleration peak and O'Connor's velocity trough, once the trajectories
+//! are smoothed as jittery keypoints need, fall at the end of the foot's
+//! fast descent in terminal swing, 100-200 ms before contact on both the
+//! actor and the real trial: they are computed and reported, not combined.
+//! The figures, and the commands that reproduce them, are in
+//! `docs/gait-events.md`; `tests/gait.rs` holds the bounds.
 //!
 //! ```
 //! use gaitrig_gait::events::kinematic::{lowpass, KinematicConfig};
@@ -80,7 +84,7 @@ pub enum KeypointMethod {
     OConnor2007,
     /// Ghoussayni et al. 2004, heel and toe sagittal speed threshold.
     Ghoussayni2004,
-    /// The median of the four per event (the default).
+    /// The mean of Zeni's and Ghoussayni's per event (the default; see the module docs).
     #[default]
     Consensus,
 }
@@ -298,7 +302,8 @@ fn single(
 ) -> (Vec<Option<f64>>, Vec<Option<f64>>) {
     let n = t.len();
     let z = |p: &[Option<Point3<f64>>]| -> Vec<Option<f64>> { p.iter().map(|q| q.map(|q| q.z)).collect() };
-    let fwd = |p: &[Option<Point3<f64>>]| -> Vec<Option<f64>> { p.iter().map(|q| q.map(|q| q.coords.dot(f))).collect() };
+    let fwd =
+        |p: &[Option<Point3<f64>>]| -> Vec<Option<f64>> { p.iter().map(|q| q.map(|q| q.coords.dot(f))).collect() };
     let heel_z = z(&foot.heel);
     let (peaks, stride) = swing_peaks(t, &heel_z);
     let dt = if n > 1 { (t[n - 1] - t[0]) / (n - 1) as f64 } else { 1.0 };
@@ -369,20 +374,13 @@ fn single(
     }
 }
 
-fn median_of(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
-}
+/// The methods [`KeypointMethod::Consensus`] combines (see the module docs).
+pub const CONSENSUS_OF: [KeypointMethod; 2] = [KeypointMethod::Zeni2008, KeypointMethod::Ghoussayni2004];
 
-/// Consensus of the single methods' estimates of one event (see the module docs).
-fn consensus(estimates: &[Option<f64>], zeni: Option<f64>) -> Option<f64> {
-    let mut v: Vec<f64> = estimates.iter().flatten().copied().collect();
-    match v.len() {
-        0 => zeni,
-        1 | 2 => Some(v.iter().sum::<f64>() / v.len() as f64),
-        _ => Some(median_of(&mut v)),
-    }
+/// The consensus of the combined methods' estimates of one event: their mean.
+fn consensus(estimates: &[Option<f64>]) -> Option<f64> {
+    let v: Vec<f64> = estimates.iter().flatten().copied().collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
 /// IC and TO times per foot (`[left, right]`, each sorted) by `method`.
@@ -398,13 +396,13 @@ pub fn detect(trial: &Trial, s: &Sagittal, method: KeypointMethod, cfg: &Kinemat
         let foot = Foot { heel: track(body::heel(side)), toe: track(body::toe(side)), pelvis: pelvis.clone() };
         let (ic, to) = if method == KeypointMethod::Consensus {
             let all: Vec<(Vec<Option<f64>>, Vec<Option<f64>>)> =
-                KeypointMethod::SINGLE.iter().map(|&m| single(&t, &foot, &f, m, cfg)).collect();
+                CONSENSUS_OF.iter().map(|&m| single(&t, &foot, &f, m, cfg)).collect();
             let w = all[0].0.len();
             let pick = |which: usize, i: usize| -> Vec<Option<f64>> {
                 all.iter().map(|r| if which == 0 { r.0[i] } else { r.1[i] }).collect()
             };
-            let ic = (0..w).map(|i| consensus(&pick(0, i), all[0].0[i])).collect::<Vec<_>>();
-            let to = (0..w).map(|i| consensus(&pick(1, i), all[0].1[i])).collect::<Vec<_>>();
+            let ic = (0..w).map(|i| consensus(&pick(0, i))).collect::<Vec<_>>();
+            let to = (0..w).map(|i| consensus(&pick(1, i))).collect::<Vec<_>>();
             (ic, to)
         } else {
             single(&t, &foot, &f, method, cfg)
