@@ -602,10 +602,7 @@ mod tests {
             let mut b = shoot(&cam, &spec, pose, 3.5, 100 + i as u64).expect("blurred board still found");
             b.name = format!("blurred-{fill:.2}");
             let s = b.sharpness;
-            assert!(
-                matches!(sel.offer(b), Verdict::Blurred { .. }),
-                "blurred photo at fill {fill} kept: {s}"
-            );
+            assert!(matches!(sel.offer(b), Verdict::Blurred { .. }), "blurred photo at fill {fill} kept: {s}");
             assert!((s.edge_spread_px - 3.5).abs() < 0.8, "applied 3.5 px, measured {s}");
         }
         for (fill, s) in &spreads {

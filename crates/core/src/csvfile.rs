@@ -196,11 +196,14 @@ pub fn leading_comments(text: &str) -> Vec<String> {
 pub fn read_provenance(csv: &Path) -> Result<Option<Provenance>, CsvFileError> {
     let side = sidecar_path(csv);
     match std::fs::read_to_string(&side) {
-        Ok(t) => return Provenance::from_json(&t).map(Some).map_err(|source| CsvFileError::Sidecar { source, path: side }),
+        Ok(t) => {
+            return Provenance::from_json(&t).map(Some).map_err(|source| CsvFileError::Sidecar { source, path: side });
+        }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
         Err(source) => return Err(CsvFileError::Io { action: "read", source, path: side }),
     }
-    let text = std::fs::read_to_string(csv).map_err(|source| CsvFileError::Io { action: "read", source, path: csv.into() })?;
+    let text =
+        std::fs::read_to_string(csv).map_err(|source| CsvFileError::Io { action: "read", source, path: csv.into() })?;
     let lines = leading_comments(&text);
     Ok((!lines.is_empty()).then(|| Provenance::from_comment_lines(&lines)))
 }
@@ -262,11 +265,11 @@ pub struct KeypointRows {
 /// Reads a keypoint CSV (see the module docs). Only a header without the
 /// needed columns is an error.
 pub fn read_keypoint_rows<R: Read>(reader: R) -> Result<KeypointRows, CsvFileError> {
-    let mut rdr =
-        csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).comment(Some(b'#')).from_reader(reader);
+    let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).comment(Some(b'#')).from_reader(reader);
     let headers = rdr.headers().map_err(|e| CsvFileError::Header { message: format!("no header row ({e})") })?.clone();
     let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
-    let need = |name: &str| col(name).ok_or_else(|| CsvFileError::Header { message: format!("missing column {name:?}") });
+    let need =
+        |name: &str| col(name).ok_or_else(|| CsvFileError::Header { message: format!("missing column {name:?}") });
     let (cf, cn, cx, cy, cz) = (need("frame")?, need("name")?, need("x")?, need("y")?, need("z")?);
     let ct = col("time_s");
     let mut out = KeypointRows { has_time: ct.is_some(), ..KeypointRows::default() };

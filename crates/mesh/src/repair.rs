@@ -772,13 +772,9 @@ fn check_feet(
         Some(r) => per_foot_scores(&legs_pts, r, cut).map_err(metric("legs"))?,
         None => [None, None],
     };
-    let mut checks = [FootCheck {
-        taken: false,
-        disagreement_mm: None,
-        legs_foot_mm: None,
-        feet_foot_mm: None,
-        feet_worse: None,
-    }; 2];
+    let mut checks =
+        [FootCheck { taken: false, disagreement_mm: None, legs_foot_mm: None, feet_foot_mm: None, feet_worse: None };
+            2];
     let mut warnings = Vec::new();
     for (f, name) in ["left", "right"].into_iter().enumerate() {
         let Some(j) = of_foot[f] else { continue };
@@ -1010,9 +1006,8 @@ pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, Stri
     let frames: std::collections::BTreeSet<u64> = read.rows.iter().map(|r| r.frame).collect();
     let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
     for r in read.rows.iter().filter(|r| frame.is_none_or(|want| want == r.frame)) {
-        let xyz = r
-            .xyz
-            .ok_or_else(|| format!("line {}: a {} coordinate is not a number", r.line, r.keypoint.name()))?;
+        let xyz =
+            r.xyz.ok_or_else(|| format!("line {}: a {} coordinate is not a number", r.line, r.keypoint.name()))?;
         kp[r.keypoint.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }
     match frame {
