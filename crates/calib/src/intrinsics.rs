@@ -543,7 +543,7 @@ mod tests {
     }
 
     /// A person's photos of a 4x7 chessboard (60 mm squares): near to far
-    /// (the board spans 70 % down to 15 % of the image width), tilted, over
+    /// (the board spans 62 % down to 15 % of the image width), tilted, over
     /// the whole image.
     fn photo_poses(cam: &CameraModel, spec: &BoardSpec) -> Vec<(f64, Isometry3<f64>)> {
         let k = &cam.intrinsics;
@@ -551,7 +551,7 @@ mod tests {
         let size = hi.x - lo.x;
         let c = spec.center();
         let shots: [(f64, (f64, f64), (f64, f64)); 8] = [
-            (0.70, (0.5, 0.5), (25.0, 0.0)),
+            (0.62, (0.5, 0.5), (25.0, 0.0)),
             (0.55, (0.4, 0.4), (0.0, 28.0)),
             (0.45, (0.65, 0.6), (-22.0, 18.0)),
             (0.35, (0.3, 0.7), (18.0, -22.0)),
