@@ -57,6 +57,34 @@ pub enum AraError {
         /// What is wrong.
         message: String,
     },
+    /// The configuration file cannot be read.
+    #[error("cannot read ARA config: {source}: {}", path.display())]
+    ConfigIo {
+        /// Why.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The configuration file is not valid TOML, or its `[ara]` table has
+    /// unknown or mistyped fields.
+    #[error("ARA config: {source}: {}", path.display())]
+    ConfigToml {
+        /// The TOML parser's error (it names the field).
+        source: toml::de::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The built-in synthetic adapter's actor rejected its parameters.
+    #[error("ARA synthetic adapter: {0}")]
+    Actor(#[from] gaitrig_sim::actor::ActorError),
+    /// Writing the synthetic adapter's mesh failed.
+    #[error("frame {frame}: {source}")]
+    Mesh {
+        /// Frame number.
+        frame: u64,
+        /// The writer's error (it names the file).
+        source: gaitrig_mesh::io::MeshIoError,
+    },
     /// The command could not be started.
     #[error("frame {frame}: cannot start ARA command {program:?}: {source}")]
     Spawn {
@@ -81,7 +109,7 @@ pub enum AraError {
         /// Frame number.
         frame: u64,
         /// Exit status.
-        status: String,
+        status: std::process::ExitStatus,
         /// The end of its standard error.
         stderr: String,
     },
@@ -206,11 +234,7 @@ impl AraAdapter for CommandAdapter {
         if !status.success() {
             let err = std::fs::read_to_string(&err_log).unwrap_or_default();
             let tail: String = err.chars().rev().take(400).collect::<Vec<_>>().into_iter().rev().collect();
-            return Err(AraError::Failed {
-                frame: job.frame,
-                status: status.to_string(),
-                stderr: tail.trim().to_string(),
-            });
+            return Err(AraError::Failed { frame: job.frame, status, stderr: tail.trim().to_string() });
         }
         Ok(())
     }
@@ -232,7 +256,7 @@ impl AraAdapter for SyntheticAdapter {
         let io = |source, path: &Path| AraError::Io { frame: job.frame, source, path: path.into() };
         let mesh = self.actor.mesh_at(job.t).mesh;
         let mp = job.out.join("mesh.obj");
-        gaitrig_mesh::io::write_obj(&mp, &mesh).map_err(|e| io(std::io::Error::other(e.to_string()), &mp))?;
+        gaitrig_mesh::io::write_obj(&mp, &mesh).map_err(|source| AraError::Mesh { frame: job.frame, source })?;
         let kp = self.actor.keypoints_at(job.t);
         let mut s = String::from("frame,time_s,name,x,y,z\n");
         for k in Keypoint::ALL {
@@ -277,13 +301,21 @@ impl AraConfig {
 }
 
 impl AraConfig {
-    /// Parses the `[ara]` table out of a TOML document.
-    pub fn from_toml(text: &str) -> Result<AraConfig, AraError> {
+    /// Reads the `[ara]` table of a TOML file.
+    pub fn read(path: &Path) -> Result<AraConfig, AraError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| AraError::ConfigIo { source, path: path.to_path_buf() })?;
+        AraConfig::from_toml(&text, path)
+    }
+
+    /// Parses the `[ara]` table out of a TOML document; `path` names it in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<AraConfig, AraError> {
         #[derive(Deserialize)]
         struct Doc {
             ara: AraConfig,
         }
-        let d: Doc = toml::from_str(text).map_err(|e| AraError::Config { message: e.to_string() })?;
+        let d: Doc =
+            toml::from_str(text).map_err(|source| AraError::ConfigToml { source, path: path.to_path_buf() })?;
         match d.ara.kind.as_str() {
             "synthetic" => Ok(d.ara),
             "command" if !d.ara.command.is_empty() => Ok(d.ara),
@@ -455,11 +487,15 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
 
     #[test]
     fn config_parses_and_rejects() {
-        let c = AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n").unwrap();
+        let c =
+            AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n", "a.toml".as_ref())
+                .unwrap();
         assert_eq!(c.command, vec!["econ", "{image}"]);
-        assert!(AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n").is_ok());
-        assert!(AraConfig::from_toml("[ara]\nkind = \"command\"\n").is_err());
-        assert!(AraConfig::from_toml("[ara]\nkind = \"gpu\"\n").unwrap_err().to_string().contains("gpu"));
+        assert!(AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n", "a.toml".as_ref()).is_ok());
+        assert!(AraConfig::from_toml("[ara]\nkind = \"command\"\n", "a.toml".as_ref()).is_err());
+        assert!(
+            AraConfig::from_toml("[ara]\nkind = \"gpu\"\n", "a.toml".as_ref()).unwrap_err().to_string().contains("gpu")
+        );
     }
 
     #[test]

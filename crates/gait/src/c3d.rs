@@ -31,6 +31,41 @@ use std::path::Path;
 
 use crate::GaitError;
 
+/// Why a trial does not fit a C3D file.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum C3dWriteError {
+    /// The header counts frames in 16 bits.
+    #[error("{0} frames: more than a C3D header can hold (65535)")]
+    TooManyFrames(usize),
+    /// The header counts points in 16 bits.
+    #[error("{0} points: more than a C3D header can hold (65535)")]
+    TooManyPoints(usize),
+    /// A point has another number of frames than the file.
+    #[error("point {label} has {found} frames, expected {expected}")]
+    PointFrames {
+        /// The point's label.
+        label: String,
+        /// Its frames.
+        found: usize,
+        /// The file's.
+        expected: usize,
+    },
+    /// A parameter is larger than its record can hold.
+    #[error("parameter {group}:{name} too large for C3D")]
+    ParameterTooLarge {
+        /// Its group.
+        group: &'static str,
+        /// Its name.
+        name: &'static str,
+    },
+    /// The parameter section needs more than 255 blocks.
+    #[error("parameter section too large ({blocks} blocks of 512 bytes, at most 255)")]
+    ParametersTooLarge {
+        /// Blocks needed.
+        blocks: usize,
+    },
+}
+
 /// One event for the `EVENT` group.
 #[derive(Debug, Clone, PartialEq)]
 pub struct C3dEvent {
@@ -106,7 +141,7 @@ impl C3dWriter {
 
     /// Writes the file.
     pub fn write(&self, path: &Path) -> Result<(), GaitError> {
-        let bytes = self.to_bytes().map_err(|m| GaitError::C3d { message: m, path: path.into() })?;
+        let bytes = self.to_bytes().map_err(|source| GaitError::C3dWrite { source, path: path.into() })?;
         std::fs::write(path, bytes).map_err(|source| GaitError::Io { action: "write", source, path: path.into() })
     }
 
@@ -192,7 +227,7 @@ impl C3dWriter {
         ]
     }
 
-    fn params_bytes(&self, data_start: u16) -> Result<Vec<u8>, String> {
+    fn params_bytes(&self, data_start: u16) -> Result<Vec<u8>, C3dWriteError> {
         let mut b: Vec<u8> = vec![0x01, 0x50, 0, 84];
         let groups = self.groups(data_start);
         let ng = groups.len();
@@ -212,7 +247,7 @@ impl C3dWriter {
                     Data::Strings(v) => {
                         let len = v.iter().map(|s| s.len()).max().unwrap_or(0).max(1);
                         if len > 255 || v.len() > 255 {
-                            return Err(format!("parameter {gname}:{} too large for C3D", p.name));
+                            return Err(C3dWriteError::ParameterTooLarge { group: gname, name: p.name });
                         }
                         let mut bytes = Vec::with_capacity(len * v.len());
                         for s in v {
@@ -236,7 +271,7 @@ impl C3dWriter {
                 let next = if last {
                     0i16
                 } else {
-                    i16::try_from(next).map_err(|_| format!("parameter {gname}:{} too large", p.name))?
+                    i16::try_from(next).map_err(|_| C3dWriteError::ParameterTooLarge { group: gname, name: p.name })?
                 };
                 b.extend_from_slice(&next.to_le_bytes());
                 b.push(ty as u8);
@@ -249,7 +284,7 @@ impl C3dWriter {
         }
         let blocks = b.len().div_ceil(512);
         if blocks > 255 {
-            return Err("parameter section too large".into());
+            return Err(C3dWriteError::ParametersTooLarge { blocks });
         }
         b[2] = blocks as u8;
         b.resize(blocks * 512, 0);
@@ -257,16 +292,20 @@ impl C3dWriter {
     }
 
     /// The whole file.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+    pub fn to_bytes(&self) -> Result<Vec<u8>, C3dWriteError> {
         if self.frames > u16::MAX as usize {
-            return Err(format!("{} frames: more than a C3D header can hold (65535)", self.frames));
+            return Err(C3dWriteError::TooManyFrames(self.frames));
         }
         if self.points.len() > u16::MAX as usize {
-            return Err("too many points".into());
+            return Err(C3dWriteError::TooManyPoints(self.points.len()));
         }
         for p in &self.points {
             if p.data.len() != self.frames {
-                return Err(format!("point {} has {} frames, expected {}", p.label, p.data.len(), self.frames));
+                return Err(C3dWriteError::PointFrames {
+                    label: p.label.clone(),
+                    found: p.data.len(),
+                    expected: self.frames,
+                });
             }
         }
         // The parameter size does not depend on DATA_START's value: size it first.

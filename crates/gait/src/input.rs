@@ -61,9 +61,20 @@ impl Axis {
     }
 }
 
+/// A text that names no axis or no units.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConventionParseError {
+    /// Not `x`, `y`, `z`, with an optional sign.
+    #[error("axis must be x, y, z, -x, -y or -z, not {0:?}")]
+    Axis(String),
+    /// Not `m` or `mm`.
+    #[error("units must be m or mm, not {0:?}")]
+    Units(String),
+}
+
 impl FromStr for Axis {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Axis, String> {
+    type Err = ConventionParseError;
+    fn from_str(s: &str) -> Result<Axis, ConventionParseError> {
         let t = s.trim().to_ascii_lowercase();
         let (neg, rest) = match t.strip_prefix('-') {
             Some(r) => (true, r),
@@ -73,7 +84,7 @@ impl FromStr for Axis {
             "x" => 0,
             "y" => 1,
             "z" => 2,
-            _ => return Err(format!("axis must be x, y, z, -x, -y or -z, not {s:?}")),
+            _ => return Err(ConventionParseError::Axis(s.to_string())),
         };
         Ok(Axis { index, negative: neg })
     }
@@ -99,12 +110,12 @@ impl Units {
 }
 
 impl FromStr for Units {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Units, String> {
+    type Err = ConventionParseError;
+    fn from_str(s: &str) -> Result<Units, ConventionParseError> {
         match s.trim().to_ascii_lowercase().as_str() {
             "m" => Ok(Units::M),
             "mm" => Ok(Units::Mm),
-            _ => Err(format!("units must be m or mm, not {s:?}")),
+            _ => Err(ConventionParseError::Units(s.to_string())),
         }
     }
 }
@@ -442,11 +453,11 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     let bytes = std::fs::read(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;
     // c3dio indexes into the file without checking every offset: contain a
     // malformed file's panic and report it as an error on that file.
-    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(|e| format!("{e:?}")));
+    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes));
     let c3d = match parsed {
         Ok(Ok(c)) => c,
-        Ok(Err(e)) => {
-            return Err(GaitError::C3d { message: format!("unreadable ({e})"), path: path.into() });
+        Ok(Err(source)) => {
+            return Err(GaitError::C3dRead { source, path: path.into() });
         }
         Err(_) => {
             return Err(GaitError::C3d { message: "malformed file (parser aborted)".into(), path: path.into() });

@@ -156,15 +156,13 @@ pub enum GaitError {
         /// The file.
         path: PathBuf,
     },
-    /// A mesh could not be read.
-    #[error("frame {frame}: mesh unreadable ({message}), frame skipped: {path}")]
+    /// A mesh could not be read (the reader's error names the file).
+    #[error("frame {frame}: mesh unreadable, frame skipped: {source}")]
     BadMesh {
         /// Frame number.
         frame: u64,
-        /// What went wrong.
-        message: String,
-        /// The mesh file.
-        path: PathBuf,
+        /// The reader's error.
+        source: gaitrig_mesh::io::MeshIoError,
     },
     /// A mesh has no surface near a foot's keypoints.
     #[error("frame {frame}: mesh has no {side} foot near the keypoints, footprint unknown for that frame: {path}")]
@@ -184,6 +182,40 @@ pub enum GaitError {
         /// The input.
         path: PathBuf,
     },
+    /// A C3D file cannot be written: the trial does not fit the format.
+    #[error("C3D: {source}: {path}")]
+    C3dWrite {
+        /// What does not fit.
+        source: c3d::C3dWriteError,
+        /// The file.
+        path: PathBuf,
+    },
+    /// A JSON document could not be produced.
+    #[error("cannot encode JSON: {source}: {path}")]
+    Json {
+        /// The encoder's error.
+        source: serde_json::Error,
+        /// The output file.
+        path: PathBuf,
+    },
+    /// A normative data file is not CSV.
+    #[error("normative data, {what}: {source}: {path}")]
+    NormativeCsv {
+        /// Where: "header" or "row N".
+        what: String,
+        /// The CSV reader's error.
+        source: csv::Error,
+        /// The file (or `<built-in ...>`).
+        path: PathBuf,
+    },
+    /// The C3D parser refused a file.
+    #[error("C3D unreadable: {source}: {path}")]
+    C3dRead {
+        /// The parser's error.
+        source: c3dio::C3dParseError,
+        /// The file.
+        path: PathBuf,
+    },
     /// A C3D file is malformed or unsupported.
     #[error("C3D: {message}: {path}")]
     C3d {
@@ -201,10 +233,10 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// Plotting failed.
-    #[error("plot failed ({message}): {path}")]
+    #[error("plot failed: {source}: {path}")]
     Plot {
-        /// What went wrong.
-        message: String,
+        /// The plotting backend's error.
+        source: Box<dyn std::error::Error + Send + Sync>,
         /// The output file.
         path: PathBuf,
     },

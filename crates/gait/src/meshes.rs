@@ -102,11 +102,7 @@ impl MeshDir {
 /// Reads one mesh file (PLY or OBJ, by [`gaitrig_mesh::io::read_mesh`]) and puts
 /// it in the world frame; `frame` names the frame in errors.
 pub fn load_mesh(path: &Path, frame: u64, to_world: &WorldTransform) -> Result<Mesh, GaitError> {
-    let mut m = gaitrig_mesh::io::read_mesh(path).map_err(|e| GaitError::BadMesh {
-        frame,
-        message: e.to_string(),
-        path: path.into(),
-    })?;
+    let mut m = gaitrig_mesh::io::read_mesh(path).map_err(|source| GaitError::BadMesh { frame, source })?;
     for v in &mut m.vertices {
         *v = to_world.apply(v);
     }

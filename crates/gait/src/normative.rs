@@ -87,7 +87,8 @@ impl Normative {
     pub fn parse(text: &str, source: &str, path: &Path) -> Result<Normative, GaitError> {
         let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
         let err = |m: String| GaitError::Normative { message: m, path: path.into() };
-        let h = rdr.headers().map_err(|e| err(format!("header: {e}")))?.clone();
+        let csv_err = |what: String| move |source| GaitError::NormativeCsv { what, source, path: path.into() };
+        let h = rdr.headers().map_err(csv_err("header".into()))?.clone();
         let col = |n: &str| h.iter().position(|x| x == n).ok_or_else(|| err(format!("missing column {n:?}")));
         let c_pct = col("cycle_pct")?;
         let mut cm = [0; 3];
@@ -99,7 +100,7 @@ impl Normative {
         let mut n =
             Normative { source: source.into(), pct: Vec::new(), mean: Default::default(), sd: Default::default() };
         for (i, r) in rdr.records().enumerate() {
-            let r = r.map_err(|e| err(format!("row {}: {e}", i + 2)))?;
+            let r = r.map_err(csv_err(format!("row {}", i + 2)))?;
             let num = |c: usize| -> Result<f64, GaitError> {
                 r.get(c)
                     .and_then(|s| s.parse::<f64>().ok())

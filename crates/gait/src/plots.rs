@@ -37,8 +37,11 @@ fn side_color(s: Side) -> RGBColor {
     }
 }
 
-fn perr<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> GaitError + '_ {
-    move |e| GaitError::Plot { message: e.to_string(), path: path.into() }
+/// A drawing backend's error (`plotters`' errors are generic over the backend).
+type DrawError = Box<dyn std::error::Error + Send + Sync>;
+
+fn perr<E: Into<DrawError>>(path: &Path) -> impl Fn(E) -> GaitError + '_ {
+    move |e| GaitError::Plot { source: e.into(), path: path.into() }
 }
 
 /// Writes `<stem>.svg` and `<stem>.png`.
@@ -62,11 +65,11 @@ fn draw_footprints<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     s: &FootprintSeries,
     events: &[Event],
-) -> Result<(), String>
+) -> Result<(), DrawError>
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    root.fill(&WHITE)?;
     let areas = root.split_evenly((2, 1));
     let (t0, t1) = match (s.t.first(), s.t.last()) {
         (Some(&a), Some(&b)) if b > a => (a, b),
@@ -79,9 +82,8 @@ where
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(50)
-            .build_cartesian_2d(t0..t1, -5.0..115.0)
-            .map_err(|e| e.to_string())?;
-        ch.configure_mesh().x_desc("time (s)").y_desc("contact (%)").draw().map_err(|e| e.to_string())?;
+            .build_cartesian_2d(t0..t1, -5.0..115.0)?;
+        ch.configure_mesh().x_desc("time (s)").y_desc("contact (%)").draw()?;
         let col = side_color(side);
         // Line segments between present samples.
         let mut seg: Vec<(f64, f64)> = Vec::new();
@@ -95,18 +97,16 @@ where
         }
         segs.push(seg);
         for sg in segs {
-            ch.draw_series(LineSeries::new(sg, col.stroke_width(2))).map_err(|e| e.to_string())?;
+            ch.draw_series(LineSeries::new(sg, col.stroke_width(2)))?;
         }
         for e in events.iter().filter(|e| e.side == side && e.event != GaitEvent::CIC) {
             let c = RGBColor(220, 0, 0);
-            ch.draw_series(std::iter::once(PathElement::new(vec![(e.t, -5.0), (e.t, 108.0)], c.mix(0.6))))
-                .map_err(|e| e.to_string())?;
+            ch.draw_series(std::iter::once(PathElement::new(vec![(e.t, -5.0), (e.t, 108.0)], c.mix(0.6))))?;
             ch.draw_series(std::iter::once(Text::new(
                 e.event.name().to_string(),
                 (e.t, 112.0),
                 ("sans-serif", 12).into_font().color(&c),
-            )))
-            .map_err(|e| e.to_string())?;
+            )))?;
         }
     }
     Ok(())
@@ -134,11 +134,11 @@ fn draw_angles<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     stats: &[SideStats],
     norm: &Normative,
-) -> Result<(), String>
+) -> Result<(), DrawError>
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    root.fill(&WHITE)?;
     let panels = root.split_evenly((1, 3));
     let titles = ["Hip flexion (deg)", "Knee flexion (deg)", "Ankle dorsiflexion (deg)"];
     for j in 0..3 {
@@ -163,15 +163,13 @@ where
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(45)
-            .build_cartesian_2d(0.0..100.0, (lo - pad)..(hi + pad))
-            .map_err(|e| e.to_string())?;
-        ch.configure_mesh().x_desc("gait cycle (%)").draw().map_err(|e| e.to_string())?;
+            .build_cartesian_2d(0.0..100.0, (lo - pad)..(hi + pad))?;
+        ch.configure_mesh().x_desc("gait cycle (%)").draw()?;
         // Normative band.
         let mut band: Vec<(f64, f64)> =
             norm.pct.iter().zip(norm.mean[j].iter().zip(&norm.sd[j])).map(|(&p, (m, s))| (p, m + s)).collect();
         band.extend(norm.pct.iter().zip(norm.mean[j].iter().zip(&norm.sd[j])).rev().map(|(&p, (m, s))| (p, m - s)));
-        ch.draw_series(std::iter::once(Polygon::new(band, RGBColor(160, 160, 160).mix(0.35))))
-            .map_err(|e| e.to_string())?
+        ch.draw_series(std::iter::once(Polygon::new(band, RGBColor(160, 160, 160).mix(0.35))))?
             .label("normative ±1 SD")
             .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], RGBColor(160, 160, 160).mix(0.35).filled()));
         for st in stats {
@@ -179,20 +177,18 @@ where
             let pts = |k: f64| -> Vec<(f64, f64)> {
                 (0..CYCLE_POINTS).map(|i| (i as f64, st.mean[j][i] + k * st.sd[j][i])).collect()
             };
-            ch.draw_series(LineSeries::new(pts(0.0), col.stroke_width(2)))
-                .map_err(|e| e.to_string())?
+            ch.draw_series(LineSeries::new(pts(0.0), col.stroke_width(2)))?
                 .label(format!("{} (n = {})", st.side.name(), st.n))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col.stroke_width(2)));
             for k in [-1.0, 1.0] {
-                ch.draw_series(LineSeries::new(pts(k), col.mix(0.5))).map_err(|e| e.to_string())?;
+                ch.draw_series(LineSeries::new(pts(k), col.mix(0.5)))?;
             }
         }
         ch.configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .position(SeriesLabelPosition::LowerLeft)
-            .draw()
-            .map_err(|e| e.to_string())?;
+            .draw()?;
     }
     Ok(())
 }

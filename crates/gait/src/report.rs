@@ -297,8 +297,7 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
         problems: &a.problems,
     };
     let p = out.join("gait.json");
-    let text = serde_json::to_string_pretty(&rep)
-        .map_err(|e| GaitError::Unusable { message: e.to_string(), path: p.clone() })?;
+    let text = serde_json::to_string_pretty(&rep).map_err(|source| GaitError::Json { source, path: p.clone() })?;
     std::fs::write(&p, text).map_err(io_err("write", &p))?;
     written.push(p);
 

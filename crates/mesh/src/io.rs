@@ -18,34 +18,50 @@ use super::Mesh;
 use nalgebra::Point3;
 use ply_rs::ply::{DefaultElement, Property};
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Errors of mesh reading and writing.
 #[derive(Debug, thiserror::Error)]
 pub enum MeshIoError {
     /// The file could not be opened, read or written.
-    #[error("cannot access mesh file: {source}: {path}")]
+    #[error("cannot access mesh file: {source}: {}", path.display())]
     Io {
         /// Underlying error.
         source: std::io::Error,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
-    /// The file is malformed.
-    #[error("malformed {format} ({what}): {path}")]
+    /// The PLY parser refused the file (its header or its data).
+    #[error("malformed PLY: {source}: {}", path.display())]
+    Ply {
+        /// The parser's error.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The OBJ parser refused the file.
+    #[error("malformed OBJ: {source}: {}", path.display())]
+    Obj {
+        /// The parser's error.
+        source: tobj::LoadError,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The file parses but is not a mesh.
+    #[error("malformed {format} ({what}): {}", path.display())]
     Malformed {
         /// `"PLY"` or `"OBJ"`.
         format: &'static str,
         /// What is wrong, with the element / line where known.
         what: String,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
     /// Unknown extension.
-    #[error("unknown mesh format (expected .ply or .obj): {path}")]
+    #[error("unknown mesh format (expected .ply or .obj): {}", path.display())]
     Format {
         /// The file.
-        path: String,
+        path: PathBuf,
     },
 }
 
@@ -75,14 +91,27 @@ fn list(p: &Property) -> Option<Vec<i64>> {
     })
 }
 
+fn read_file(path: &Path) -> Result<Vec<u8>, MeshIoError> {
+    std::fs::read(path).map_err(|source| MeshIoError::Io { source, path: path.to_path_buf() })
+}
+
 /// Reads a PLY file.
 pub fn read_ply(path: &Path) -> Result<Mesh, MeshIoError> {
-    let ps = path.display().to_string();
-    let bad = |what: String| MeshIoError::Malformed { format: "PLY", what, path: ps.clone() };
-    let f = std::fs::File::open(path).map_err(|source| MeshIoError::Io { source, path: ps.clone() })?;
-    let mut r = std::io::BufReader::new(f);
+    parse_ply(&read_file(path)?, path)
+}
+
+/// Parses the bytes of a PLY file (ascii, binary little or big endian);
+/// `path` names it in errors. Vertices need numeric `x`, `y`, `z`; faces
+/// (optional) a `vertex_indices` (or `vertex_index`) list of at least three
+/// vertices in range, fanned into triangles.
+pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<Mesh, MeshIoError> {
+    let bad = |what: String| MeshIoError::Malformed { format: "PLY", what, path: path.to_path_buf() };
+    if let Some(n) = too_large_ply_header_number(bytes) {
+        return Err(bad(format!("header number {n} is too large")));
+    }
+    let mut r = bytes;
     let parser = ply_rs::parser::Parser::<DefaultElement>::new();
-    let ply = parser.read_ply(&mut r).map_err(|e| bad(e.to_string()))?;
+    let ply = parser.read_ply(&mut r).map_err(|source| MeshIoError::Ply { source, path: path.to_path_buf() })?;
     let verts = ply.payload.get("vertex").ok_or_else(|| bad("no vertex element".into()))?;
     let mut vertices = Vec::with_capacity(verts.len());
     for (i, v) in verts.iter().enumerate() {
@@ -116,23 +145,55 @@ pub fn read_ply(path: &Path) -> Result<Mesh, MeshIoError> {
     Ok(Mesh { vertices, triangles, normals: None })
 }
 
-/// Reads an OBJ file (all objects merged, polygons triangulated).
+/// The first number of a PLY header that `ply-rs` would parse as `u64`
+/// (element counts, the format version) and that does not fit one: `ply-rs`
+/// panics on the overflow instead of returning an error.
+fn too_large_ply_header_number(bytes: &[u8]) -> Option<String> {
+    for line in bytes.split(|&b| b == b'\n').map(|l| String::from_utf8_lossy(l)) {
+        let mut words = line.split_ascii_whitespace();
+        let numbers: Vec<&str> = match words.next() {
+            Some("end_header") => break,
+            Some("element") => words.nth(1).into_iter().collect(),
+            Some("format") => words.nth(1).map(|v| v.split('.').collect()).unwrap_or_default(),
+            _ => continue,
+        };
+        for n in numbers {
+            if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) && n.parse::<u64>().is_err() {
+                return Some(n.to_string());
+            }
+        }
+    }
+    None
+}
+
+/// Reads an OBJ file (all objects merged, polygons triangulated; materials
+/// are not read).
 pub fn read_obj(path: &Path) -> Result<Mesh, MeshIoError> {
-    let ps = path.display().to_string();
+    parse_obj(&read_file(path)?, path)
+}
+
+/// Parses the bytes of an OBJ file (all objects merged, polygons
+/// triangulated, points and lines ignored, `mtllib` not followed); `path`
+/// names it in errors.
+pub fn parse_obj(bytes: &[u8], path: &Path) -> Result<Mesh, MeshIoError> {
     let opts = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
-    let (models, _) = tobj::load_obj(path, &opts).map_err(|e| match e {
-        tobj::LoadError::OpenFileFailed => MeshIoError::Io {
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "cannot open"),
-            path: ps.clone(),
-        },
-        other => MeshIoError::Malformed { format: "OBJ", what: other.to_string(), path: ps.clone() },
-    })?;
+    let mut r = bytes;
+    let (models, _) = tobj::load_obj_buf(&mut r, &opts, |_| Ok((Vec::new(), Default::default())))
+        .map_err(|source| MeshIoError::Obj { source, path: path.to_path_buf() })?;
     let mut m = Mesh::default();
     for model in models {
         let base = m.vertices.len() as u32;
         let p = &model.mesh.positions;
         for c in p.chunks_exact(3) {
-            m.vertices.push(Point3::new(c[0] as f64, c[1] as f64, c[2] as f64));
+            let v = Point3::new(c[0] as f64, c[1] as f64, c[2] as f64);
+            if !v.coords.iter().all(|c| c.is_finite()) {
+                return Err(MeshIoError::Malformed {
+                    format: "OBJ",
+                    what: format!("vertex {} is not finite", m.vertices.len()),
+                    path: path.to_path_buf(),
+                });
+            }
+            m.vertices.push(v);
         }
         for t in model.mesh.indices.chunks_exact(3) {
             m.triangles.push([base + t[0], base + t[1], base + t[2]]);
@@ -144,7 +205,7 @@ pub fn read_obj(path: &Path) -> Result<Mesh, MeshIoError> {
         return Err(MeshIoError::Malformed {
             format: "OBJ",
             what: format!("face {t} refers to a missing vertex"),
-            path: ps,
+            path: path.to_path_buf(),
         });
     }
     Ok(m)
@@ -155,15 +216,14 @@ pub fn read_mesh(path: &Path) -> Result<Mesh, MeshIoError> {
     match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("ply") => read_ply(path),
         Some("obj") => read_obj(path),
-        _ => Err(MeshIoError::Format { path: path.display().to_string() }),
+        _ => Err(MeshIoError::Format { path: path.to_path_buf() }),
     }
 }
 
 /// Writes a binary little-endian PLY (float64 vertices, uint32 faces), with
 /// optional comment lines.
 pub fn write_ply_with_comments(path: &Path, m: &Mesh, comments: &[String]) -> Result<(), MeshIoError> {
-    let ps = path.display().to_string();
-    let io = |source| MeshIoError::Io { source, path: ps.clone() };
+    let io = |source| MeshIoError::Io { source, path: path.to_path_buf() };
     let f = std::fs::File::create(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(f);
     let mut h = String::from("ply\nformat binary_little_endian 1.0\n");
@@ -197,8 +257,7 @@ pub fn write_ply(path: &Path, m: &Mesh) -> Result<(), MeshIoError> {
 
 /// Writes an OBJ.
 pub fn write_obj(path: &Path, m: &Mesh) -> Result<(), MeshIoError> {
-    let ps = path.display().to_string();
-    let io = |source| MeshIoError::Io { source, path: ps.clone() };
+    let io = |source| MeshIoError::Io { source, path: path.to_path_buf() };
     let f = std::fs::File::create(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(f);
     for v in &m.vertices {

@@ -119,7 +119,7 @@ use super::poisson::{PoissonError, PoissonOptions, reconstruct};
 use gaitrig_core::body::{Keypoint, Keypoints};
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Errors of mesh repair. `which` is `"legs"` (ALP), `"feet"` (RFG) or
 /// `"reference"`; the CLI adds the file.
@@ -166,14 +166,60 @@ pub enum RepairError {
         /// Cause.
         source: MetricError,
     },
-    /// The keypoint file is unreadable or incomplete.
-    #[error("keypoints: {reason}: {path}")]
+    /// The keypoint file cannot be read.
+    #[error("cannot read keypoints: {source}: {}", path.display())]
+    KeypointsIo {
+        /// Why.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The keypoint file is malformed or incomplete.
+    #[error("keypoints: {source}: {}", path.display())]
     Keypoints {
         /// What is wrong.
-        reason: String,
+        source: KeypointsError,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
+}
+
+/// What is wrong with a keypoint CSV ([`parse_keypoints`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KeypointsError {
+    /// No header row.
+    #[error("empty file")]
+    Empty,
+    /// A needed column is missing from the header.
+    #[error("no column {0:?}")]
+    NoColumn(&'static str),
+    /// A frame number is not an integer.
+    #[error("line {line}: frame {value:?} is not an integer")]
+    BadFrame {
+        /// 1-based line.
+        line: usize,
+        /// The text.
+        value: String,
+    },
+    /// A coordinate is not a finite number.
+    #[error("line {line}: {keypoint} coordinate {value:?} is not a number")]
+    BadCoordinate {
+        /// 1-based line.
+        line: usize,
+        /// The keypoint's name.
+        keypoint: &'static str,
+        /// The text.
+        value: String,
+    },
+    /// No frame was asked for, and the file holds several.
+    #[error("{0} frames in the file: say which one")]
+    SeveralFrames(usize),
+    /// The frame asked for is not in the file.
+    #[error("no frame {0}")]
+    NoFrame(u64),
+    /// A keypoint is missing from the frame.
+    #[error("keypoint {} missing", .0.name())]
+    Missing(Keypoint),
 }
 
 /// Where the RFG mesh is registered to the ALP mesh.
@@ -873,25 +919,25 @@ pub fn closest_on_triangle(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c:
 /// frame; without it the file must hold exactly one. All 11 keypoints must be
 /// present and finite.
 pub fn read_keypoints(path: &Path, frame: Option<u64>) -> Result<Keypoints, RepairError> {
-    let ps = path.display().to_string();
-    let bad = |reason: String| RepairError::Keypoints { reason, path: ps.clone() };
-    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read ({e})")))?;
-    parse_keypoints(&text, frame).map_err(bad)
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| RepairError::KeypointsIo { source, path: path.to_path_buf() })?;
+    parse_keypoints(&text, frame).map_err(|source| RepairError::Keypoints { source, path: path.to_path_buf() })
 }
 
-/// [`read_keypoints`] on text; the error is the reason.
-pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, String> {
+/// [`read_keypoints`] on text.
+pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, KeypointsError> {
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
-    let (_, header) = lines.next().ok_or("empty file")?;
+    let (_, header) = lines.next().ok_or(KeypointsError::Empty)?;
     let h: Vec<&str> = header.split(',').map(str::trim).collect();
-    let col = |n: &str| h.iter().position(|c| c.eq_ignore_ascii_case(n)).ok_or(format!("no column {n:?}"));
+    let col = |n: &'static str| h.iter().position(|c| c.eq_ignore_ascii_case(n)).ok_or(KeypointsError::NoColumn(n));
     let (cf, cn, cx, cy, cz) = (col("frame")?, col("name")?, col("x")?, col("y")?, col("z")?);
     let mut frames = std::collections::BTreeSet::new();
     let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
     for (i, line) in lines {
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         let get = |c: usize| f.get(c).copied().unwrap_or("");
-        let fr: u64 = get(cf).parse().map_err(|_| format!("line {}: frame {:?} is not an integer", i + 1, get(cf)))?;
+        let fr: u64 =
+            get(cf).parse().map_err(|_| KeypointsError::BadFrame { line: i + 1, value: get(cf).to_string() })?;
         frames.insert(fr);
         if frame.is_some_and(|want| want != fr) {
             continue;
@@ -901,23 +947,20 @@ pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, Stri
         };
         let mut xyz = [0.0; 3];
         for (j, c) in [cx, cy, cz].into_iter().enumerate() {
-            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or(format!(
-                "line {}: {} coordinate {:?} is not a number",
-                i + 1,
-                k.name(),
-                get(c)
-            ))?;
+            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+                KeypointsError::BadCoordinate { line: i + 1, keypoint: k.name(), value: get(c).to_string() }
+            })?;
         }
         kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }
     match frame {
-        None if frames.len() > 1 => return Err(format!("{} frames in the file: say which one", frames.len())),
-        Some(want) if !frames.contains(&want) => return Err(format!("no frame {want}")),
+        None if frames.len() > 1 => return Err(KeypointsError::SeveralFrames(frames.len())),
+        Some(want) if !frames.contains(&want) => return Err(KeypointsError::NoFrame(want)),
         _ => {}
     }
     let mut out = [Point3::origin(); 11];
     for k in Keypoint::ALL {
-        out[k.index()] = kp[k.index()].ok_or(format!("keypoint {} missing", k.name()))?;
+        out[k.index()] = kp[k.index()].ok_or(KeypointsError::Missing(k))?;
     }
     Ok(Keypoints(out))
 }
@@ -950,10 +993,11 @@ mod tests {
         }
         let kp = parse_keypoints(&csv, Some(2)).unwrap();
         assert!((kp[Keypoint::LKnee.index()].x - (Keypoint::LKnee.index() as f64 * 0.1 + 2.0)).abs() < 1e-12);
-        assert!(parse_keypoints(&csv, None).unwrap_err().contains("2 frames"));
-        assert!(parse_keypoints(&csv, Some(3)).unwrap_err().contains("no frame 3"));
+        assert_eq!(parse_keypoints(&csv, None), Err(KeypointsError::SeveralFrames(2)));
+        assert_eq!(parse_keypoints(&csv, Some(3)), Err(KeypointsError::NoFrame(3)));
         let cut: String = csv.lines().filter(|l| !l.contains("r_toe")).collect::<Vec<_>>().join("\n");
-        assert!(parse_keypoints(&cut, Some(1)).unwrap_err().contains("missing"));
+        assert_eq!(parse_keypoints(&cut, Some(1)), Err(KeypointsError::Missing(Keypoint::RToe)));
+        assert_eq!(parse_keypoints(&cut, Some(1)).unwrap_err().to_string(), "keypoint r_toe missing");
     }
 
     #[test]

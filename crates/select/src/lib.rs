@@ -50,6 +50,14 @@ pub enum SelectionError {
         /// The file.
         path: String,
     },
+    /// Drawing a plot failed.
+    #[error("cannot draw plot: {source}: {}", path.display())]
+    Plot {
+        /// The plotting backend's error.
+        source: Box<dyn std::error::Error + Send + Sync>,
+        /// The output file.
+        path: std::path::PathBuf,
+    },
     /// The matrix is inconsistent.
     #[error("score matrix: {reason}")]
     Matrix {
@@ -161,7 +169,10 @@ impl ScoreMatrix {
             }
             sc.push(row);
         }
-        ScoreMatrix::new(cams, hs, angs, sc).map_err(|e| err(e.to_string(), 0))
+        ScoreMatrix::new(cams, hs, angs, sc).map_err(|e| match e {
+            SelectionError::Matrix { reason } => err(reason, 0),
+            other => other,
+        })
     }
 
     /// Writes the CSV, with `comment` lines (each prefixed by `# `) first.

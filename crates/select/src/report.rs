@@ -173,9 +173,12 @@ pub fn keyframe_phases(events: &[EventFrame], frames: usize) -> Vec<Option<Phase
         .collect()
 }
 
-/// Errors of drawing.
-fn draw_err(path: &Path, e: impl std::fmt::Display) -> SelectionError {
-    SelectionError::Io { source: std::io::Error::other(e.to_string()), path: path.display().to_string() }
+/// A drawing backend's error (`plotters`' errors are generic over the backend).
+type DrawError = Box<dyn std::error::Error + Send + Sync>;
+
+fn draw_err(path: &Path) -> impl FnOnce(DrawError) -> SelectionError {
+    let path = path.to_path_buf();
+    move |source| SelectionError::Plot { source, path }
 }
 
 /// Mean score per phase over (angle, height): `[phase][height][angle]`, with
@@ -207,10 +210,13 @@ fn draw_heatmap<DB: DrawingBackend>(
     m: &ScoreMatrix,
     phases: &[Option<Phase>],
     title: &str,
-) -> Result<(), String> {
+) -> Result<(), DrawError>
+where
+    DB::ErrorType: 'static,
+{
     let (angles, heights, g) = phase_grid(m, phases);
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = root.titled(title, ("sans-serif", 22)).map_err(|e| e.to_string())?;
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 22))?;
     let areas = root.split_evenly((2, 3));
     // One colour scale for all phases, so that they compare, from the 2nd
     // to the 95th percentile of every cell: the few worst cells (leg swaps
@@ -233,8 +239,7 @@ fn draw_heatmap<DB: DrawingBackend>(
             .margin(6)
             .x_label_area_size(28)
             .y_label_area_size(36)
-            .build_cartesian_2d(-0.5..angles.len() as f64 - 0.5, -0.5..heights.len() as f64 - 0.5)
-            .map_err(|e| e.to_string())?;
+            .build_cartesian_2d(-0.5..angles.len() as f64 - 0.5, -0.5..heights.len() as f64 - 0.5)?;
         let ang = angles.clone();
         let hts = heights.clone();
         chart
@@ -246,8 +251,7 @@ fn draw_heatmap<DB: DrawingBackend>(
             .y_label_formatter(&move |y| hts.get(*y as usize).map_or(String::new(), |h| format!("{h:.1}")))
             .x_desc("angle (deg)")
             .y_desc("height (m)")
-            .draw()
-            .map_err(|e| e.to_string())?;
+            .draw()?;
         for (hi_, row) in g[pi].iter().enumerate() {
             for (ai, &v) in row.iter().enumerate() {
                 let (x0, y0) = (ai as f64 - 0.5, hi_ as f64 - 0.5);
@@ -257,22 +261,18 @@ fn draw_heatmap<DB: DrawingBackend>(
                 } else {
                     RGBColor(200, 200, 200)
                 };
-                chart
-                    .draw_series(std::iter::once(Rectangle::new([(x0, y0), (x0 + 1.0, y0 + 1.0)], color.filled())))
-                    .map_err(|e| e.to_string())?;
+                chart.draw_series(std::iter::once(Rectangle::new([(x0, y0), (x0 + 1.0, y0 + 1.0)], color.filled())))?;
                 if v.is_finite() && (v <= good || v >= bad) {
                     let c = if v <= good { RGBColor(0, 140, 0) } else { RGBColor(220, 0, 0) };
-                    chart
-                        .draw_series(std::iter::once(Rectangle::new(
-                            [(x0 + 0.08, y0 + 0.08), (x0 + 0.92, y0 + 0.92)],
-                            c.stroke_width(2),
-                        )))
-                        .map_err(|e| e.to_string())?;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(x0 + 0.08, y0 + 0.08), (x0 + 0.92, y0 + 0.92)],
+                        c.stroke_width(2),
+                    )))?;
                 }
             }
         }
     }
-    root.present().map_err(|e| e.to_string())
+    Ok(root.present()?)
 }
 
 /// Writes the heatmap as SVG and PNG (`heatmap.svg`, `heatmap.png` in `dir`).
@@ -282,11 +282,10 @@ pub fn write_heatmap(dir: &Path, m: &ScoreMatrix, events: &[EventFrame], label: 
         "Mean evaluation score per gait phase, mm (yellow = low = good, purple = high; scale 2nd-95th percentile) - {label}"
     );
     let svg = dir.join("heatmap.svg");
-    draw_heatmap(SVGBackend::new(&svg, (1500, 800)).into_drawing_area(), m, &phases, &title)
-        .map_err(|e| draw_err(&svg, e))?;
+    draw_heatmap(SVGBackend::new(&svg, (1500, 800)).into_drawing_area(), m, &phases, &title).map_err(draw_err(&svg))?;
     let png = dir.join("heatmap.png");
     draw_heatmap(BitMapBackend::new(&png, (1500, 800)).into_drawing_area(), m, &phases, &title)
-        .map_err(|e| draw_err(&png, e))?;
+        .map_err(draw_err(&png))?;
     Ok(())
 }
 
@@ -294,8 +293,11 @@ fn draw_curves<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     r: &SelectReport,
     label: &str,
-) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+) -> Result<(), DrawError>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
     let kmax = r.forward.iter().map(|s| s.cameras.len()).max().unwrap_or(1).max(1);
     let ymax = r.reverse.iter().map(|s| s.adi).filter(|v| v.is_finite()).fold(1.0f64, f64::max).min(3.0) * 100.0;
     let mut chart = ChartBuilder::on(&root)
@@ -303,16 +305,14 @@ fn draw_curves<DB: DrawingBackend>(
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(48)
-        .build_cartesian_2d(0.5..kmax as f64 + 0.5, 0.0..ymax.max(100.0) * 1.05)
-        .map_err(|e| e.to_string())?;
-    chart.configure_mesh().x_desc("cameras").y_desc("index (%)").draw().map_err(|e| e.to_string())?;
+        .build_cartesian_2d(0.5..kmax as f64 + 0.5, 0.0..ymax.max(100.0) * 1.05)?;
+    chart.configure_mesh().x_desc("cameras").y_desc("index (%)").draw()?;
     let fw: Vec<(f64, f64)> = r.forward.iter().map(|s| (s.cameras.len() as f64, 100.0 * s.aii)).collect();
     chart
-        .draw_series(LineSeries::new(fw.clone(), BLUE.stroke_width(2)))
-        .map_err(|e| e.to_string())?
+        .draw_series(LineSeries::new(fw.clone(), BLUE.stroke_width(2)))?
         .label("AII (forward)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
-    chart.draw_series(fw.iter().map(|&p| Circle::new(p, 4, BLUE.filled()))).map_err(|e| e.to_string())?;
+    chart.draw_series(fw.iter().map(|&p| Circle::new(p, 4, BLUE.filled())))?;
     let rv: Vec<(f64, f64)> = r
         .reverse
         .iter()
@@ -320,29 +320,24 @@ fn draw_curves<DB: DrawingBackend>(
         .map(|s| (s.cameras.len() as f64, 100.0 * s.adi.min(3.0)))
         .collect();
     chart
-        .draw_series(LineSeries::new(rv.clone(), RED.stroke_width(2)))
-        .map_err(|e| e.to_string())?
+        .draw_series(LineSeries::new(rv.clone(), RED.stroke_width(2)))?
         .label("ADI (reverse)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
-    chart.draw_series(rv.iter().map(|&p| Circle::new(p, 4, RED.filled()))).map_err(|e| e.to_string())?;
+    chart.draw_series(rv.iter().map(|&p| Circle::new(p, 4, RED.filled())))?;
     let fs = r.forward_stop.cameras.len() as f64;
     let rs = r.reverse_stop.cameras.len() as f64;
-    chart
-        .draw_series(std::iter::once(PathElement::new(vec![(fs, 0.0), (fs, 100.0)], BLUE.mix(0.4))))
-        .map_err(|e| e.to_string())?;
-    chart
-        .draw_series(std::iter::once(PathElement::new(vec![(rs, 0.0), (rs, 100.0)], RED.mix(0.4))))
-        .map_err(|e| e.to_string())?;
-    chart.configure_series_labels().background_style(WHITE).border_style(BLACK).draw().map_err(|e| e.to_string())?;
-    root.present().map_err(|e| e.to_string())
+    chart.draw_series(std::iter::once(PathElement::new(vec![(fs, 0.0), (fs, 100.0)], BLUE.mix(0.4))))?;
+    chart.draw_series(std::iter::once(PathElement::new(vec![(rs, 0.0), (rs, 100.0)], RED.mix(0.4))))?;
+    chart.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    Ok(root.present()?)
 }
 
 /// Writes the AII/ADI curves (`passes.svg`, `passes.png`).
 pub fn write_curves(dir: &Path, r: &SelectReport, label: &str) -> Result<(), SelectionError> {
     let svg = dir.join("passes.svg");
-    draw_curves(SVGBackend::new(&svg, (900, 560)).into_drawing_area(), r, label).map_err(|e| draw_err(&svg, e))?;
+    draw_curves(SVGBackend::new(&svg, (900, 560)).into_drawing_area(), r, label).map_err(draw_err(&svg))?;
     let png = dir.join("passes.png");
-    draw_curves(BitMapBackend::new(&png, (900, 560)).into_drawing_area(), r, label).map_err(|e| draw_err(&png, e))?;
+    draw_curves(BitMapBackend::new(&png, (900, 560)).into_drawing_area(), r, label).map_err(draw_err(&png))?;
     Ok(())
 }
 

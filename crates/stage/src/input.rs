@@ -51,8 +51,7 @@ pub fn recorded_rig(rec: &Recording) -> Result<Option<(String, gaitrig_core::con
     else {
         return Ok(None);
     };
-    let cfg = gaitrig_core::config::parse(&text, rec.path())
-        .map_err(|e| StageError::RigConfig { detail: e.to_string(), path: rec.path().to_path_buf() })?;
+    let cfg = gaitrig_core::config::parse(&text, rec.path()).map_err(|source| StageError::RigConfig { source })?;
     Ok(Some((text, cfg)))
 }
 

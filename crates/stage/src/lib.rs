@@ -50,12 +50,10 @@ pub enum StageError {
         path: PathBuf,
     },
     /// The recorded rig configuration is unusable.
-    #[error("the recording's rig configuration: {detail}: {path}")]
+    #[error("the recording's rig configuration: {source}")]
     RigConfig {
-        /// What is wrong.
-        detail: String,
-        /// The recording.
-        path: PathBuf,
+        /// The configuration's error (it names the recording).
+        source: gaitrig_core::config::ConfigError,
     },
     /// Frameset assembly failed.
     #[error(transparent)]
@@ -63,6 +61,22 @@ pub enum StageError {
     /// Shared memory.
     #[error(transparent)]
     Publish(#[from] gaitrig_capture::publish::PublishError),
+    /// A selection file cannot be read.
+    #[error("cannot read selection: {source}: {}", path.display())]
+    SelectionIo {
+        /// Why.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// A selection file is not the JSON of `gaitstage select --json`.
+    #[error("selection: {source}: {}", path.display())]
+    SelectionJson {
+        /// The JSON parser's error (it names line and column, and a missing or mistyped field).
+        source: serde_json::Error,
+        /// The file.
+        path: PathBuf,
+    },
     /// A selection file is unusable.
     #[error("selection {field}: {detail}: {path}")]
     Selection {
@@ -74,12 +88,12 @@ pub enum StageError {
         path: PathBuf,
     },
     /// Undistorting a keyframe image failed.
-    #[error("cannot undistort the image of camera {camera}: {detail}")]
+    #[error("cannot undistort the image of camera {camera}: {source}")]
     Undistort {
         /// The camera.
         camera: String,
-        /// OpenCV's message.
-        detail: String,
+        /// OpenCV's error.
+        source: opencv::Error,
     },
     /// Writing an image failed.
     #[error("cannot write keyframe image: {source}: {path}")]
@@ -104,17 +118,17 @@ pub struct Selection {
 impl Selection {
     /// Reads the `assignment` of a `gaitstage select --json` output.
     pub fn read(path: &Path, cycle_s: f64) -> Result<Selection, StageError> {
+        /// The part of `gaitstage select --json` the stage reads.
+        #[derive(serde::Deserialize)]
+        struct SelectJson {
+            assignment: Vec<String>,
+        }
         let err = |field, detail: String| StageError::Selection { field, detail, path: path.to_path_buf() };
-        let text = std::fs::read_to_string(path).map_err(|e| err("(file)", e.to_string()))?;
-        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err("(file)", e.to_string()))?;
-        let list = v.get("assignment").and_then(|a| a.as_array()).ok_or_else(|| err("assignment", "missing".into()))?;
-        let keyframe_cameras = list
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                c.as_str().map(str::to_string).ok_or_else(|| err("assignment", format!("entry {i} is not a name")))
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| StageError::SelectionIo { source, path: path.into() })?;
+        let keyframe_cameras = serde_json::from_str::<SelectJson>(&text)
+            .map_err(|source| StageError::SelectionJson { source, path: path.into() })?
+            .assignment;
         if keyframe_cameras.is_empty() {
             return Err(err("assignment", "empty".into()));
         }

@@ -28,7 +28,7 @@ impl std::fmt::Debug for ImageUndistorter {
 }
 
 fn cv(camera: &str, e: opencv::Error) -> StageError {
-    StageError::Undistort { camera: camera.to_string(), detail: e.to_string() }
+    StageError::Undistort { camera: camera.to_string(), source: e }
 }
 
 impl ImageUndistorter {

@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use gaitrig::clock::{SharedClock, SystemClock};
-use gaitrig::gait::ara::{self, AraConfig, AraError};
+use gaitrig::gait::ara::{self, AraConfig};
 use gaitrig::stage::{KeyframeWriter, Selection, input};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -140,16 +140,13 @@ pub fn run(a: RunArgs) -> Result<()> {
 
     // The ARA.
     let ara_cfg = match &a.ara_config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-            AraConfig::from_toml(&text).with_context(|| format!("in {}", p.display()))?
-        }
+        Some(p) => AraConfig::read(p)?,
         None => AraConfig { kind: "synthetic".into(), command: Vec::new(), timeout_s: None },
     };
     let synthetic = ara_cfg.kind == "synthetic";
     let adapter = ara_cfg.adapter(|| {
         let params = actor_params.unwrap_or_default();
-        gaitrig::sim::actor::Actor::new(params).map_err(|e| AraError::Config { message: e.to_string() })
+        Ok(gaitrig::sim::actor::Actor::new(params)?)
     })?;
     if synthetic {
         println!("ARA: the built-in SYNTHETIC adapter (the digital actor's mesh at each keyframe time; images unused)");

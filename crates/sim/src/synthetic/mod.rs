@@ -78,12 +78,12 @@ pub enum SyntheticError {
         path: PathBuf,
     },
     /// JPEG encoding failed.
-    #[error("camera {camera}: JPEG encoding failed: {message}")]
+    #[error("camera {camera}: JPEG encoding failed: {source}")]
     Encode {
         /// Camera id.
         camera: String,
-        /// The encoder's message.
-        message: String,
+        /// The encoder's error.
+        source: turbojpeg::Error,
     },
 }
 
@@ -151,10 +151,23 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> SyntheticError + '_ {
     move |source| SyntheticError::Cache { source, path: path.to_path_buf() }
 }
 
+/// `manifest.json` of a cache entry.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct Manifest {
+    /// [`CACHE_VERSION`].
+    version: u32,
+    /// Frames of the cycle.
+    frames: usize,
+    /// Camera id.
+    camera: String,
+    /// What the entry is, for a human.
+    what: String,
+}
+
 fn read_cached(dir: &Path, frames: usize) -> Option<Vec<Vec<u8>>> {
     let manifest = std::fs::read_to_string(dir.join("manifest.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&manifest).ok()?;
-    if v.get("version")?.as_u64()? != CACHE_VERSION as u64 || v.get("frames")?.as_u64()? != frames as u64 {
+    let m: Manifest = serde_json::from_str(&manifest).ok()?;
+    if m.version != CACHE_VERSION || m.frames != frames {
         return None;
     }
     (0..frames).map(|i| std::fs::read(dir.join(format!("{i:04}.jpg"))).ok()).collect()
@@ -193,17 +206,20 @@ pub fn render_cycle(
         let mesh = actor.mesh_at(i as f64 * period);
         let canvas = renderer.render(&mesh, rig.synthetic.seed ^ ((i as u64) << 20));
         let jpeg = render::encode_jpeg(canvas, rig.synthetic.jpeg_quality)
-            .map_err(|message| SyntheticError::Encode { camera: cam.id.clone(), message })?;
+            .map_err(|source| SyntheticError::Encode { camera: cam.id.clone(), source })?;
         let path = tmp.join(format!("{i:04}.jpg"));
         std::fs::write(&path, &jpeg).map_err(io_err(&path))?;
         out.push(jpeg);
     }
-    let manifest = serde_json::json!({
-        "version": CACHE_VERSION, "frames": frames, "camera": cam.id,
-        "what": "synthetic rig: one gait cycle of the digital actor, MJPEG",
-    });
+    let manifest = Manifest {
+        version: CACHE_VERSION,
+        frames,
+        camera: cam.id.clone(),
+        what: "synthetic rig: one gait cycle of the digital actor, MJPEG".into(),
+    };
     let mpath = tmp.join("manifest.json");
-    std::fs::write(&mpath, manifest.to_string()).map_err(io_err(&mpath))?;
+    let text = serde_json::to_string(&manifest).map_err(|e| io_err(&mpath)(e.into()))?;
+    std::fs::write(&mpath, text).map_err(io_err(&mpath))?;
     match std::fs::rename(&tmp, &dir) {
         Ok(()) => {}
         // Another process rendered the same entry first: keep theirs.

@@ -252,7 +252,7 @@ fn add_noise(rgb: &mut [u8], seed: u64) {
 
 /// Encodes an RGB canvas as a baseline JPEG with 4:2:2 chroma, as UVC
 /// webcams send MJPEG.
-pub fn encode_jpeg(canvas: &Canvas, quality: u8) -> Result<Vec<u8>, String> {
+pub fn encode_jpeg(canvas: &Canvas, quality: u8) -> Result<Vec<u8>, turbojpeg::Error> {
     let image = turbojpeg::Image {
         pixels: canvas.rgb.as_slice(),
         width: canvas.width,
@@ -260,7 +260,5 @@ pub fn encode_jpeg(canvas: &Canvas, quality: u8) -> Result<Vec<u8>, String> {
         height: canvas.height,
         format: turbojpeg::PixelFormat::RGB,
     };
-    turbojpeg::compress(image, quality as i32, turbojpeg::Subsamp::Sub2x1)
-        .map(|buf| buf.to_vec())
-        .map_err(|e| e.to_string())
+    turbojpeg::compress(image, quality as i32, turbojpeg::Subsamp::Sub2x1).map(|buf| buf.to_vec())
 }
