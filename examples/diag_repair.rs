@@ -10,7 +10,7 @@ use gaitrig::body::{Keypoint, Keypoints};
 use gaitrig::mesh::Mesh;
 use gaitrig::mesh::metric::{C2cOptions, Reference, Region, RegionFilter, c2c_distances, sample_surface};
 use gaitrig::mesh::poisson::{boundary_edges, reconstruct};
-use gaitrig::mesh::repair::{ALP_MARGIN, FootCut, RepairOptions, SAMPLES_PER_M2, join, merge, score_regions};
+use gaitrig::mesh::repair::{ALP_MARGIN, FootCut, MeshRole, RepairOptions, SAMPLES_PER_M2, join, merge, score_regions};
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
 use gaitrig::sim::recon::reconstruct_from;
@@ -109,8 +109,10 @@ fn main() {
         let rf = Reference::new(&gt.mesh.vertices).unwrap();
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
-        let sc: Vec<_> =
-            recs.iter().map(|r| score_regions(&r.mesh.vertices, &rf, &filter_of, 4, "rec").unwrap()).collect();
+        let sc: Vec<_> = recs
+            .iter()
+            .map(|r| score_regions(&r.mesh.vertices, &rf, &filter_of, 4, MeshRole::Reconstruction).unwrap())
+            .collect();
         let alp = (0..cams.len()).min_by(|&i, &j| sc[i].subischial.total_cmp(&sc[j].subischial)).unwrap();
         let rfg = (0..cams.len()).min_by(|&i, &j| sc[i].foot.total_cmp(&sc[j].foot)).unwrap();
         let (legs, feet) = if names.len() == 2 {

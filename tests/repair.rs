@@ -9,7 +9,7 @@ use gaitrig::mesh::io::write_ply;
 use gaitrig::mesh::metric::{Reference, Region, RegionFilter, fibonacci_sphere, sample_surface};
 use gaitrig::mesh::poisson::{PoissonOptions, boundary_edges, is_watertight, nonmanifold_edges, reconstruct};
 use gaitrig::mesh::repair::{
-    FootCut, RepairError, RepairOptions, merge, merge_feet, per_foot_scores, score_mesh, score_regions,
+    FootCut, MeshRole, RepairError, RepairOptions, merge, merge_feet, per_foot_scores, score_mesh, score_regions,
 };
 use gaitrig::sim::actor::{Actor, ActorParams};
 use gaitrig::sim::grid::candidate_grid;
@@ -226,8 +226,10 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         let filter_of = |r: Region| RegionFilter::from_keypoints(r, &kp);
         let cut = FootCut::from_keypoints(&kp);
         let recs: Vec<_> = cams.iter().map(|&c| reconstruct_from(&gt, &kp, &grid[c].camera, 1, c, k)).collect();
-        let sc: Vec<_> =
-            recs.iter().map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 4, "rec").unwrap()).collect();
+        let sc: Vec<_> = recs
+            .iter()
+            .map(|r| score_regions(&r.mesh.vertices, &reference, &filter_of, 4, MeshRole::Reconstruction).unwrap())
+            .collect();
         let per: Vec<[f64; 2]> = recs
             .iter()
             .map(|r| {
@@ -250,7 +252,7 @@ fn merging_repairs_feet_and_keeps_legs_on_the_synthetic_model() {
         merged += 1;
         let s = rep.scores.unwrap();
         assert!(!mesh.triangles.is_empty());
-        let rfg_scores = score_mesh(&recs[rfg].mesh, &reference, &filter_of, "rfg").unwrap();
+        let rfg_scores = score_mesh(&recs[rfg].mesh, &reference, &filter_of, MeshRole::Feet).unwrap();
         let (before, after) = (s.legs, s.repaired);
         eprintln!(
             "f{:02} ALP {} RFG {} (left {}, right {}, taken {:?}, RFG/ALP foot area {:.2} {:.2}): foot {:.2} (RFG {:.2}) -> {:.2} mm, subischial {:.2} -> {:.2} mm ({:+.1} %)",
@@ -414,13 +416,13 @@ fn malformed_mesh_and_empty_foot_region_name_the_file() {
     assert!(!o.status.success() && line.trim_end().ends_with("footless.ply"), "{err}");
     assert!(matches!(
         merge(&m, &upper, Some(&k), None, &RepairOptions::default()),
-        Err(RepairError::EmptyFoot { which: "feet", .. })
+        Err(RepairError::EmptyFoot { which: MeshRole::Feet, .. })
     ));
     // A point cloud (no faces) has no oriented normals.
     let cloud = Mesh { vertices: m.vertices.clone(), triangles: vec![], normals: None };
     assert!(matches!(
         merge(&m, &cloud, Some(&k), None, &RepairOptions::default()),
-        Err(RepairError::NoFaces { which: "feet" })
+        Err(RepairError::NoFaces { which: MeshRole::Feet })
     ));
 }
 

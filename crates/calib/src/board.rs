@@ -70,9 +70,39 @@ pub enum BoardSpec {
         square_m: f64,
         /// Marker side, m.
         marker_m: f64,
-        /// OpenCV dictionary name, e.g. `DICT_4X4_50`.
-        dictionary: String,
+        /// The ArUco dictionary of its markers.
+        dictionary: ArucoDictionary,
     },
+}
+
+/// One of OpenCV's predefined ArUco dictionaries (`DICT_4X4_50` ...
+/// `DICT_7X7_1000`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ArucoDictionary(usize);
+
+impl ArucoDictionary {
+    /// By OpenCV's name (case-insensitive), e.g. `DICT_4X4_50`.
+    pub fn from_name(name: &str) -> Option<ArucoDictionary> {
+        let name = name.trim().to_ascii_uppercase();
+        DICTS.iter().position(|(n, _)| *n == name).map(ArucoDictionary)
+    }
+    /// OpenCV's name.
+    pub fn name(self) -> &'static str {
+        DICTS[self.0].0
+    }
+    /// Markers in the dictionary.
+    pub fn capacity(self) -> u32 {
+        [50, 100, 250, 1000][self.0 % 4]
+    }
+    fn opencv_code(self) -> i32 {
+        DICTS[self.0].1
+    }
+}
+
+impl fmt::Display for ArucoDictionary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 const DICTS: [(&str, i32); 16] = [
@@ -139,12 +169,10 @@ impl FromStr for BoardSpec {
                 if marker_m >= square_m {
                     return Err(err("the marker must be smaller than the square"));
                 }
-                let dictionary = parts[4].trim().to_ascii_uppercase();
-                let Some(&(_, _)) = DICTS.iter().find(|(n, _)| *n == dictionary) else {
+                let Some(dictionary) = ArucoDictionary::from_name(parts[4]) else {
                     return Err(err("unknown dictionary (DICT_4X4_50 ... DICT_7X7_1000)"));
                 };
-                let capacity: u32 = dictionary.rsplit('_').next().and_then(|n| n.parse().ok()).unwrap_or(0);
-                if (squares_x * squares_y).div_ceil(2) > capacity {
+                if (squares_x * squares_y).div_ceil(2) > dictionary.capacity() {
                     return Err(err("the dictionary has too few markers for this board"));
                 }
                 Ok(BoardSpec::Charuco { squares_x, squares_y, square_m, marker_m, dictionary })
@@ -207,8 +235,7 @@ impl BoardSpec {
         let BoardSpec::Charuco { dictionary, .. } = self else {
             return Ok(None);
         };
-        let code = DICTS.iter().find(|(n, _)| n == dictionary).map(|d| d.1).unwrap_or(0);
-        let name = opencv::aruco::PREDEFINED_DICTIONARY_NAME::try_from(code)?;
+        let name = opencv::aruco::PREDEFINED_DICTIONARY_NAME::try_from(dictionary.opencv_code())?;
         Ok(Some(opencv::aruco::get_predefined_dictionary(name)?))
     }
 
@@ -382,6 +409,18 @@ mod tests {
         let at = |x: f64, y: f64| p.sample(x, y).unwrap();
         assert_eq!(at(s - 0.001, s - 0.001) == 0.0, at(s + 0.001, s + 0.001) == 0.0);
         assert!(p.sample(-0.05, 0.0).is_none());
+    }
+
+    #[test]
+    fn dictionaries_round_trip_with_their_capacity() {
+        for (name, _) in DICTS {
+            let d = ArucoDictionary::from_name(&name.to_ascii_lowercase()).unwrap();
+            assert_eq!(d.name(), name);
+            assert_eq!(name.rsplit('_').next().unwrap().parse::<u32>().unwrap(), d.capacity());
+            let spec: BoardSpec = format!("charuco:5x4:0.04:0.03:{name}").parse().unwrap();
+            assert_eq!(spec.to_string().parse::<BoardSpec>().unwrap(), spec);
+        }
+        assert_eq!(ArucoDictionary::from_name("DICT_8X8_50"), None);
     }
 
     #[test]

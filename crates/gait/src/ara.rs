@@ -268,12 +268,24 @@ impl AraAdapter for SyntheticAdapter {
     }
 }
 
-/// The `[ara]` table of a configuration.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// Which adapter an `[ara]` table configures (`kind = "command"` or
+/// `"synthetic"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AraKind {
+    /// An external command run per job ([`CommandAdapter`]).
+    Command,
+    /// The built-in digital actor ([`SyntheticAdapter`]).
+    #[default]
+    Synthetic,
+}
+
+/// The `[ara]` table of a configuration; the default is the synthetic adapter.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AraConfig {
-    /// `command` or `synthetic`.
-    pub kind: String,
+    /// Which adapter.
+    pub kind: AraKind,
     /// For `command`: program and arguments with placeholders.
     #[serde(default)]
     pub command: Vec<String>,
@@ -286,9 +298,9 @@ pub struct AraConfig {
 impl AraConfig {
     /// The adapter this configuration describes (`actor` serves `synthetic`).
     pub fn adapter(&self, actor: impl FnOnce() -> Result<Actor, AraError>) -> Result<Box<dyn AraAdapter>, AraError> {
-        match self.kind.as_str() {
-            "synthetic" => Ok(Box::new(SyntheticAdapter { actor: actor()? })),
-            _ => {
+        match self.kind {
+            AraKind::Synthetic => Ok(Box::new(SyntheticAdapter { actor: actor()? })),
+            AraKind::Command => {
                 let secs = self.timeout_s.unwrap_or(600.0);
                 if !(secs.is_finite() && secs >= 0.0) {
                     return Err(AraError::Config { message: format!("ara.timeout_s must be >= 0, got {secs}") });
@@ -316,11 +328,11 @@ impl AraConfig {
         }
         let d: Doc =
             toml::from_str(text).map_err(|source| AraError::ConfigToml { source, path: path.to_path_buf() })?;
-        match d.ara.kind.as_str() {
-            "synthetic" => Ok(d.ara),
-            "command" if !d.ara.command.is_empty() => Ok(d.ara),
-            "command" => Err(AraError::Config { message: "ara.command is empty".into() }),
-            k => Err(AraError::Config { message: format!("ara.kind {k:?} is neither \"command\" nor \"synthetic\"") }),
+        match d.ara.kind {
+            AraKind::Command if d.ara.command.is_empty() => {
+                Err(AraError::Config { message: "ara.command is empty".into() })
+            }
+            AraKind::Synthetic | AraKind::Command => Ok(d.ara),
         }
     }
 }
@@ -466,7 +478,7 @@ if [ "$f" = 1 ]; then exec sleep 600; fi
 printf 'o\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n' > "$out/mesh.obj"
 printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv""#;
         let cfg = AraConfig {
-            kind: "command".into(),
+            kind: AraKind::Command,
             command: vec!["sh".into(), "-c".into(), script.into(), "ara".into(), "{out}".into(), "{frame}".into()],
             timeout_s: Some(0.3),
         };
@@ -480,7 +492,7 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
 
     #[test]
     fn a_negative_timeout_is_a_config_error() {
-        let c = AraConfig { kind: "command".into(), command: vec!["x".into()], timeout_s: Some(-1.0) };
+        let c = AraConfig { kind: AraKind::Command, command: vec!["x".into()], timeout_s: Some(-1.0) };
         let e = c.adapter(|| Err(AraError::Config { message: "no actor".into() })).err().unwrap();
         assert!(e.to_string().contains("ara.timeout_s"), "{e}");
     }

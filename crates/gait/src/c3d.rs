@@ -18,10 +18,11 @@
 //! carries `MANUFACTURER:VERSION_LABEL` = this crate's version.
 //!
 //! ```
-//! use gaitrig_gait::c3d::{C3dWriter, C3dEvent};
+//! use gaitrig_gait::c3d::{C3dEvent, C3dEventKind, C3dWriter};
+//! use gaitrig_core::body::Side;
 //! let mut w = C3dWriter::new(100.0, 2);
 //! w.add_point("l_heel", "keypoint", vec![Some([1.0, 2.0, 3.0]), None]);
-//! w.add_event(C3dEvent { label: "Foot Strike".into(), context: "Left".into(), time_s: 0.01 });
+//! w.add_event(C3dEvent { kind: C3dEventKind::FootStrike, side: Side::Left, time_s: 0.01 });
 //! let bytes = w.to_bytes().unwrap();
 //! assert_eq!(bytes.len() % 512, 0);
 //! assert_eq!(bytes[1], 0x50);
@@ -30,6 +31,7 @@
 use std::path::Path;
 
 use crate::GaitError;
+use gaitrig_core::body::Side;
 
 /// Why a trial does not fit a C3D file.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -66,13 +68,45 @@ pub enum C3dWriteError {
     },
 }
 
+/// The events a C3D file carries (`EVENT:LABELS`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum C3dEventKind {
+    /// "Foot Strike": initial contact (IC).
+    FootStrike,
+    /// "Foot Off": toe off (TO).
+    FootOff,
+}
+
+impl C3dEventKind {
+    /// The C3D label.
+    pub fn label(self) -> &'static str {
+        match self {
+            C3dEventKind::FootStrike => "Foot Strike",
+            C3dEventKind::FootOff => "Foot Off",
+        }
+    }
+    fn description(self) -> &'static str {
+        match self {
+            C3dEventKind::FootStrike => "Initial contact",
+            C3dEventKind::FootOff => "Toe off",
+        }
+    }
+    /// `EVENT:ICON_IDS`.
+    fn icon(self) -> i16 {
+        match self {
+            C3dEventKind::FootStrike => 1,
+            C3dEventKind::FootOff => 2,
+        }
+    }
+}
+
 /// One event for the `EVENT` group.
 #[derive(Debug, Clone, PartialEq)]
 pub struct C3dEvent {
-    /// Label, e.g. "Foot Strike".
-    pub label: String,
-    /// Context, e.g. "Left".
-    pub context: String,
+    /// Which event.
+    pub kind: C3dEventKind,
+    /// The foot (`EVENT:CONTEXTS` "Left" or "Right").
+    pub side: Side,
     /// Seconds from the first frame.
     pub time_s: f64,
 }
@@ -196,21 +230,17 @@ impl C3dWriter {
                     [m as f32, (e.time_s - 60.0 * m) as f32]
                 })
                 .collect();
-            event.push(p_strings("CONTEXTS", "Context", self.events.iter().map(|e| e.context.clone()).collect()));
-            event.push(p_strings("LABELS", "Label", self.events.iter().map(|e| e.label.clone()).collect()));
+            let context = |s: Side| if s == Side::Left { "Left" } else { "Right" };
+            event.push(p_strings("CONTEXTS", "Context", self.events.iter().map(|e| context(e.side).into()).collect()));
+            event.push(p_strings("LABELS", "Label", self.events.iter().map(|e| e.kind.label().into()).collect()));
             event.push(p_strings(
                 "DESCRIPTIONS",
                 "Description",
-                self.events.iter().map(|e| describe(&e.label)).collect(),
+                self.events.iter().map(|e| e.kind.description().into()).collect(),
             ));
             event.push(p_strings("SUBJECTS", "Subject", vec![String::new(); ne]));
             event.push(p_float("TIMES", "Minutes, seconds from the first frame", times, vec![2, ne as u8]));
-            event.push(p_int(
-                "ICON_IDS",
-                "Icon",
-                self.events.iter().map(|e| if e.label == "Foot Strike" { 1 } else { 2 }).collect(),
-                vec![ne as u8],
-            ));
+            event.push(p_int("ICON_IDS", "Icon", self.events.iter().map(|e| e.kind.icon()).collect(), vec![ne as u8]));
             event.push(p_int("GENERIC_FLAGS", "Generic flag", vec![0; ne], vec![ne as u8]));
         }
         let manu = vec![
@@ -354,14 +384,6 @@ impl C3dWriter {
     }
 }
 
-fn describe(label: &str) -> String {
-    match label {
-        "Foot Strike" => "Initial contact".into(),
-        "Foot Off" => "Toe off".into(),
-        _ => String::new(),
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -375,8 +397,8 @@ mod tests {
         let mut w = C3dWriter::new(60.0, n);
         w.add_point("l_heel", "kp", (0..n).map(|i| if i == 5 { None } else { Some([i as f64, 2.0, 3.0]) }).collect());
         w.add_angle("LKneeAngles", "deg", (0..n).map(|i| Some([i as f64 * 0.5, 0.0, 0.0])).collect());
-        w.add_event(C3dEvent { label: "Foot Strike".into(), context: "Left".into(), time_s: 0.25 });
-        w.add_event(C3dEvent { label: "Foot Off".into(), context: "Right".into(), time_s: 61.5 });
+        w.add_event(C3dEvent { kind: C3dEventKind::FootStrike, side: Side::Left, time_s: 0.25 });
+        w.add_event(C3dEvent { kind: C3dEventKind::FootOff, side: Side::Right, time_s: 61.5 });
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.c3d");
         w.write(&path).unwrap();

@@ -76,7 +76,7 @@ pub mod report;
 use nalgebra::Point3;
 use std::path::PathBuf;
 
-use gaitrig_core::body::Keypoint;
+use gaitrig_core::body::{Keypoint, Side};
 
 /// Errors and input problems of the gait analysis.
 ///
@@ -164,13 +164,21 @@ pub enum GaitError {
         /// The reader's error.
         source: gaitrig_mesh::io::MeshIoError,
     },
+    /// A mesh of a frame that the keypoints do not have: the mesh is not used.
+    #[error("frame {frame}: no keypoints for this mesh, mesh not used: {path}")]
+    UnmatchedMesh {
+        /// Frame number.
+        frame: u64,
+        /// The mesh file.
+        path: PathBuf,
+    },
     /// A mesh has no surface near a foot's keypoints.
-    #[error("frame {frame}: mesh has no {side} foot near the keypoints, footprint unknown for that frame: {path}")]
+    #[error("frame {frame}: mesh has no {} foot near the keypoints, footprint unknown for that frame: {path}", side.name())]
     NoFoot {
         /// Frame number.
         frame: u64,
-        /// "left" or "right".
-        side: &'static str,
+        /// The foot.
+        side: Side,
         /// The mesh file.
         path: PathBuf,
     },

@@ -88,11 +88,7 @@ impl MeshDir {
         let known: std::collections::HashSet<u64> = trial.frames.iter().map(|f| f.frame).collect();
         for (f, p) in &self.files {
             if !known.contains(f) {
-                problems.push(GaitError::MissingKeypoint {
-                    frame: *f,
-                    name: "all keypoints (mesh not used)",
-                    path: p.clone(),
-                });
+                problems.push(GaitError::UnmatchedMesh { frame: *f, path: p.clone() });
             }
         }
         (out, problems)

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::angles::{self, Sagittal, SagittalAngles};
-use crate::c3d::{C3dEvent, C3dWriter};
+use crate::c3d::{C3dEvent, C3dEventKind, C3dWriter};
 use crate::cycles::{self, Cycle, NormComparison, SideStats};
 use crate::events::{self, EventConfig, Events, PhaseSpan};
 use crate::footprint::{self, FootprintConfig};
@@ -61,7 +61,7 @@ impl Default for Options {
             belt_speed: None,
             footprint: FootprintConfig::default(),
             events: EventConfig::default(),
-            normative: Normative::builtin_default(),
+            normative: Normative::builtin(crate::normative::Band::Free),
             pelvic_tilt_deg: 0.0,
         }
     }
@@ -109,7 +109,7 @@ where
                         let has_kp = fr.kp(gaitrig_core::body::heel(side)).is_some()
                             && fr.kp(gaitrig_core::body::toe(side)).is_some();
                         if a[s].is_none() && has_kp {
-                            probs.push(GaitError::NoFoot { frame: fr.frame, side: side.name(), path: path.clone() });
+                            probs.push(GaitError::NoFoot { frame: fr.frame, side, path: path.clone() });
                         }
                     }
                     (a, probs)
@@ -421,16 +421,12 @@ pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
         }
     }
     for e in &a.events.events {
-        let label = match e.event {
-            GaitEvent::IC => "Foot Strike",
-            GaitEvent::TO => "Foot Off",
+        let kind = match e.event {
+            GaitEvent::IC => C3dEventKind::FootStrike,
+            GaitEvent::TO => C3dEventKind::FootOff,
             _ => continue,
         };
-        let context = match e.side {
-            Side::Left => "Left",
-            Side::Right => "Right",
-        };
-        w.add_event(C3dEvent { label: label.into(), context: context.into(), time_s: e.t - first.t });
+        w.add_event(C3dEvent { kind, side: e.side, time_s: e.t - first.t });
     }
     w.write(path)
 }

@@ -48,20 +48,38 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::num::NonZero;
 
+/// Which cloud of a registration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudRole {
+    /// The cloud that is moved.
+    Source,
+    /// The cloud it is registered to.
+    Target,
+}
+
+impl std::fmt::Display for CloudRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CloudRole::Source => "source",
+            CloudRole::Target => "target",
+        })
+    }
+}
+
 /// Errors of registration.
 #[derive(Debug, thiserror::Error)]
 pub enum IcpError {
     /// A cloud has no points.
     #[error("the {which} cloud has no points")]
     Empty {
-        /// `"source"` or `"target"`.
-        which: &'static str,
+        /// Which cloud.
+        which: CloudRole,
     },
     /// A coordinate is NaN or infinite.
     #[error("the {which} cloud has a non-finite coordinate at point {index}")]
     NonFinite {
-        /// `"source"` or `"target"`.
-        which: &'static str,
+        /// Which cloud.
+        which: CloudRole,
         /// Point index.
         index: usize,
     },
@@ -169,7 +187,7 @@ fn to_isometry(m: &Matrix4<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), rot)
 }
 
-fn check(points: &[Point3<f64>], which: &'static str) -> Result<(), IcpError> {
+fn check(points: &[Point3<f64>], which: CloudRole) -> Result<(), IcpError> {
     if points.is_empty() {
         return Err(IcpError::Empty { which });
     }
@@ -361,7 +379,7 @@ fn indexed_target<'a>(
     opt: &IcpOptions,
 ) -> Result<(Cloud, Normals<'a>), IcpError> {
     use std::borrow::Cow;
-    check(target, "target")?;
+    check(target, CloudRole::Target)?;
     if let Some(n) = target_normals
         && n.len() != target.len()
     {
@@ -385,7 +403,7 @@ pub fn icp(
     init: &Isometry3<f64>,
     opt: &IcpOptions,
 ) -> Result<IcpResult, IcpError> {
-    check(source, "source")?;
+    check(source, CloudRole::Source)?;
     let (cloud, normals) = indexed_target(target, target_normals, opt)?;
     let normals: &[Vector3<f64>] = &normals;
     icp_indexed(source, &cloud, normals, init, opt)
@@ -399,9 +417,9 @@ pub fn icp_indexed(
     init: &Isometry3<f64>,
     opt: &IcpOptions,
 ) -> Result<IcpResult, IcpError> {
-    check(source, "source")?;
+    check(source, CloudRole::Source)?;
     if target.is_empty() {
-        return Err(IcpError::Empty { which: "target" });
+        return Err(IcpError::Empty { which: CloudRole::Target });
     }
     let max_d = opt.max_correspondence_distance;
     if !(max_d > 0.0 && max_d.is_finite()) {
@@ -467,7 +485,7 @@ pub fn icp_multiscale(
     distances: &[f64],
     opt: &IcpOptions,
 ) -> Result<IcpResult, IcpError> {
-    check(source, "source")?;
+    check(source, CloudRole::Source)?;
     let (cloud, normals) = indexed_target(target, target_normals, opt)?;
     let normals: &[Vector3<f64>] = &normals;
     let mut cur = *init;
@@ -483,7 +501,7 @@ pub fn icp_multiscale(
         cur = r.isometry();
         last = Some(r);
     }
-    let mut r = last.ok_or(IcpError::Empty { which: "source" })?;
+    let mut r = last.ok_or(IcpError::Empty { which: CloudRole::Source })?;
     r.iterations = iters;
     Ok(r)
 }
@@ -575,8 +593,14 @@ mod tests {
     fn bad_input_is_an_error() {
         let p = vec![Point3::new(0.0, 0.0, 0.0); 4];
         let o = IcpOptions::default();
-        assert!(matches!(icp(&[], &p, None, &Isometry3::identity(), &o), Err(IcpError::Empty { which: "source" })));
-        assert!(matches!(icp(&p, &[], None, &Isometry3::identity(), &o), Err(IcpError::Empty { which: "target" })));
+        assert!(matches!(
+            icp(&[], &p, None, &Isometry3::identity(), &o),
+            Err(IcpError::Empty { which: CloudRole::Source })
+        ));
+        assert!(matches!(
+            icp(&p, &[], None, &Isometry3::identity(), &o),
+            Err(IcpError::Empty { which: CloudRole::Target })
+        ));
         let bad = vec![Point3::new(f64::NAN, 0.0, 0.0)];
         assert!(matches!(icp(&bad, &p, None, &Isometry3::identity(), &o), Err(IcpError::NonFinite { .. })));
         let o2 = IcpOptions { max_correspondence_distance: -1.0, ..o };

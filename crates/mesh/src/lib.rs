@@ -33,6 +33,19 @@ pub enum MeshError {
     },
 }
 
+/// A name (of a region, a registration region, ...) that is not one of the
+/// known ones; the `FromStr` error of this crate's named choices.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} {name:?} (expected {expected})")]
+pub struct UnknownName {
+    /// What was named.
+    pub what: &'static str,
+    /// The name given.
+    pub name: String,
+    /// The names there are.
+    pub expected: &'static str,
+}
+
 /// An indexed triangle mesh.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Mesh {

@@ -45,14 +45,32 @@ use serde::{Deserialize, Serialize};
 use std::num::NonZero;
 use std::sync::OnceLock;
 
+/// Which cloud of a comparison.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudRole {
+    /// The compared cloud (its points are scored).
+    Compared,
+    /// The reference cloud (its surface is fitted).
+    Reference,
+}
+
+impl std::fmt::Display for CloudRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CloudRole::Compared => "compared",
+            CloudRole::Reference => "reference",
+        })
+    }
+}
+
 /// Errors of the metric.
 #[derive(Debug, thiserror::Error)]
 pub enum MetricError {
     /// One of the clouds is empty (after region cropping).
     #[error("the {which} cloud has no points{detail}")]
     Empty {
-        /// `"compared"` or `"reference"`.
-        which: &'static str,
+        /// Which cloud.
+        which: CloudRole,
         /// Extra context, e.g. the region.
         detail: String,
     },
@@ -71,8 +89,8 @@ pub enum MetricError {
     /// A coordinate is NaN or infinite.
     #[error("the {which} cloud has a non-finite coordinate at point {index}")]
     NonFinite {
-        /// `"compared"` or `"reference"`.
-        which: &'static str,
+        /// Which cloud.
+        which: CloudRole,
         /// Point index.
         index: usize,
     },
@@ -125,6 +143,17 @@ pub enum Region {
     Subischial,
     /// The feet.
     Foot,
+}
+
+impl std::str::FromStr for Region {
+    type Err = crate::UnknownName;
+    fn from_str(s: &str) -> Result<Region, crate::UnknownName> {
+        Region::from_name(s).ok_or_else(|| crate::UnknownName {
+            what: "region",
+            name: s.to_string(),
+            expected: "full, subischial or foot",
+        })
+    }
 }
 
 impl Region {
@@ -463,13 +492,13 @@ impl Reference {
     /// Indexes a reference cloud.
     pub fn new(points: &[Point3<f64>]) -> Result<Reference, MetricError> {
         if points.is_empty() {
-            return Err(MetricError::Empty { which: "reference", detail: String::new() });
+            return Err(MetricError::Empty { which: CloudRole::Reference, detail: String::new() });
         }
         if points.len() > u32::MAX as usize {
             return Err(MetricError::TooMany { points: points.len() });
         }
         if let Some(index) = points.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
-            return Err(MetricError::NonFinite { which: "reference", index });
+            return Err(MetricError::NonFinite { which: CloudRole::Reference, index });
         }
         let raw: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
         let (grid, pts) = CellGrid::new(&raw);
@@ -743,10 +772,10 @@ pub fn c2c_distances(
         return Err(MetricError::BadK { k: opt.k });
     }
     if compared.is_empty() {
-        return Err(MetricError::Empty { which: "compared", detail: String::new() });
+        return Err(MetricError::Empty { which: CloudRole::Compared, detail: String::new() });
     }
     if let Some(index) = compared.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
-        return Err(MetricError::NonFinite { which: "compared", index });
+        return Err(MetricError::NonFinite { which: CloudRole::Compared, index });
     }
     let cache: Vec<OnceLock<LocalModel>> = if opt.local_model {
         (0..reference.pts.len()).into_par_iter().with_min_len(4096).map(|_| OnceLock::new()).collect()
@@ -829,7 +858,10 @@ pub fn c2c_region(
 ) -> Result<C2cStats, MetricError> {
     let cropped: Vec<Point3<f64>> = compared.iter().filter(|p| filter.contains(p)).copied().collect();
     if cropped.is_empty() {
-        return Err(MetricError::Empty { which: "compared", detail: format!(" in region {}", filter.region.name()) });
+        return Err(MetricError::Empty {
+            which: CloudRole::Compared,
+            detail: format!(" in region {}", filter.region.name()),
+        });
     }
     Ok(stats(&c2c_distances(&cropped, reference, opt)?))
 }

@@ -112,30 +112,75 @@
 //! assert!(report.icp.fitness > 0.0 && !mesh.triangles.is_empty());
 //! ```
 
-use super::Mesh;
 use super::icp::{IcpError, IcpMethod, IcpOptions, IcpResult, icp_multiscale};
 use super::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region, sample_surface};
 use super::poisson::{PoissonError, PoissonOptions, reconstruct};
+use super::{Mesh, UnknownName};
 use gaitrig_core::body::{Keypoint, Keypoints};
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
-/// Errors of mesh repair. `which` is `"legs"` (ALP), `"feet"` (RFG) or
-/// `"reference"`; the CLI adds the file.
+/// Which mesh of a repair an error or a score is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MeshRole {
+    /// The mesh with accurate leg positioning (ALP): its legs are kept.
+    Legs,
+    /// The mesh with robust foot geometry (RFG): its feet are kept.
+    Feet,
+    /// The ground truth the meshes are scored against.
+    Reference,
+    /// The repaired mesh.
+    Repaired,
+    /// A reconstruction scored on its own (a candidate for either part).
+    Reconstruction,
+}
+
+impl std::fmt::Display for MeshRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            MeshRole::Legs => "legs",
+            MeshRole::Feet => "feet",
+            MeshRole::Reference => "reference",
+            MeshRole::Repaired => "repaired",
+            MeshRole::Reconstruction => "reconstruction",
+        })
+    }
+}
+
+/// A side of the foot cut.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CutSide {
+    /// Above the cut: the legs.
+    Above,
+    /// Below the cut: the feet.
+    Below,
+}
+
+impl std::fmt::Display for CutSide {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CutSide::Above => "above",
+            CutSide::Below => "below",
+        })
+    }
+}
+
+/// Errors of mesh repair; the CLI adds the file of the mesh `which` names.
 #[derive(Debug, thiserror::Error)]
 pub enum RepairError {
     /// A mesh has no triangles, so no oriented normals.
     #[error("the {which} mesh has no triangles (repair needs a surface with oriented normals)")]
     NoFaces {
         /// Which mesh.
-        which: &'static str,
+        which: MeshRole,
     },
     /// A mesh has too few vertices in the foot region.
     #[error("the {which} mesh has {found} vertices in the foot region (need at least {min})")]
     EmptyFoot {
         /// Which mesh.
-        which: &'static str,
+        which: MeshRole,
         /// Found.
         found: usize,
         /// Needed.
@@ -148,9 +193,9 @@ pub enum RepairError {
     #[error("the {which} mesh has no vertices {side} the foot cut")]
     EmptyCut {
         /// Which mesh.
-        which: &'static str,
-        /// `"above"` or `"below"`.
-        side: &'static str,
+        which: MeshRole,
+        /// The side that is empty.
+        side: CutSide,
     },
     /// ICP failed.
     #[error("aligning the feet mesh to the legs mesh on the foot region: {0}")]
@@ -162,7 +207,7 @@ pub enum RepairError {
     #[error("scoring the {which} mesh against the reference: {source}")]
     Metric {
         /// Which mesh.
-        which: &'static str,
+        which: MeshRole,
         /// Cause.
         source: MetricError,
     },
@@ -238,6 +283,18 @@ pub enum AlignOn {
     Body,
 }
 
+impl std::str::FromStr for AlignOn {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<AlignOn, UnknownName> {
+        match s {
+            "none" => Ok(AlignOn::None),
+            "foot" => Ok(AlignOn::Foot),
+            "body" => Ok(AlignOn::Body),
+            _ => Err(UnknownName { what: "registration region", name: s.to_string(), expected: "none, foot or body" }),
+        }
+    }
+}
+
 /// Options of [`merge`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RepairOptions {
@@ -305,8 +362,8 @@ pub struct MergeReport {
     pub icp_right: Option<IcpResult>,
     /// Foot-region vertices of the ALP and of the RFG mesh used by ICP.
     pub icp_points: [usize; 2],
-    /// How the cut was placed: `"keypoints"` or `"extent"`.
-    pub cut_from: &'static str,
+    /// How the cut was placed.
+    pub cut_from: CutFrom,
     /// Cut height above the ankle centre along the shank (keypoints) or above the floor (extent), m.
     pub cut_height_m: f64,
     /// Per foot (left, right; both alike for an extent cut): whether the
@@ -323,6 +380,25 @@ pub struct MergeReport {
     pub triangles: usize,
     /// Region scores, with a reference.
     pub scores: Option<ScoreComparison>,
+}
+
+/// How the foot cut was placed (JSON `"keypoints"` or `"extent"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CutFrom {
+    /// Per foot, from the keypoints ([`FootCut::Keypoints`]).
+    Keypoints,
+    /// Horizontal, from the legs mesh's extent ([`FootCut::Extent`]).
+    Extent,
+}
+
+impl std::fmt::Display for CutFrom {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CutFrom::Keypoints => "keypoints",
+            CutFrom::Extent => "extent",
+        })
+    }
 }
 
 /// Ankle centre, unit shank axis, heel and toe of one foot.
@@ -496,7 +572,7 @@ pub fn score_mesh(
     mesh: &Mesh,
     reference: &Reference,
     filter_of: &dyn Fn(Region) -> RegionFilter,
-    which: &'static str,
+    which: MeshRole,
 ) -> Result<RegionScores, RepairError> {
     let n = (mesh.area() * SAMPLES_PER_M2).ceil() as usize;
     let pts = sample_surface(mesh, n.clamp(1, 2_000_000), 1);
@@ -509,7 +585,7 @@ pub fn score_regions(
     reference: &Reference,
     filter_of: &dyn Fn(Region) -> RegionFilter,
     stride: usize,
-    which: &'static str,
+    which: MeshRole,
 ) -> Result<RegionScores, RepairError> {
     let pts: Vec<Point3<f64>> = points.iter().step_by(stride.max(1)).copied().collect();
     let s = |r: Region| {
@@ -573,7 +649,7 @@ pub fn merge_feet(
     opt: &RepairOptions,
 ) -> Result<(Mesh, MergeReport), RepairError> {
     if legs.triangles.is_empty() {
-        return Err(RepairError::NoFaces { which: "legs" });
+        return Err(RepairError::NoFaces { which: MeshRole::Legs });
     }
     let feet = match keypoints {
         Some(_) => feet,
@@ -585,7 +661,7 @@ pub fn merge_feet(
     for (i, m) in feet.iter().enumerate() {
         if let Some(m) = m {
             if m.triangles.is_empty() {
-                return Err(RepairError::NoFaces { which: "feet" });
+                return Err(RepairError::NoFaces { which: MeshRole::Feet });
             }
             let j = rfgs.iter().position(|r| std::ptr::eq(*r, *m)).unwrap_or_else(|| {
                 rfgs.push(m);
@@ -614,7 +690,9 @@ pub fn merge_feet(
         .unzip();
     // Both meshes must have feet, whatever the registration region.
     let n_foot = |m: &Mesh| m.vertices.iter().filter(|p| foot.contains(p)).count();
-    for (which, found) in std::iter::once(("legs", n_foot(legs))).chain(rfgs.iter().map(|m| ("feet", n_foot(m)))) {
+    for (which, found) in
+        std::iter::once((MeshRole::Legs, n_foot(legs))).chain(rfgs.iter().map(|m| (MeshRole::Feet, n_foot(m))))
+    {
         if found < MIN_FOOT_POINTS {
             return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
         }
@@ -690,7 +768,7 @@ pub fn merge_feet(
     }
     let n_feet = pts.len() - n_legs;
     if n_legs == 0 {
-        return Err(RepairError::EmptyCut { which: "legs", side: "above" });
+        return Err(RepairError::EmptyCut { which: MeshRole::Legs, side: CutSide::Above });
     }
     // The kept input surface: the triangles whose vertices were all kept.
     let support: Vec<[u32; 3]> = std::iter::once((legs, &legs_at))
@@ -723,12 +801,12 @@ pub fn merge_feet(
     let scores = match reference {
         None => None,
         Some(r) => {
-            let rf =
-                Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
+            let rf = Reference::new(&r.vertices)
+                .map_err(|source| RepairError::Metric { which: MeshRole::Reference, source })?;
             Some(ScoreComparison {
-                legs: score_mesh(legs, &rf, &filter_of, "legs")?,
-                feet: score_mesh(first, &rf, &filter_of, "feet")?,
-                repaired: score_mesh(&mesh, &rf, &filter_of, "repaired")?,
+                legs: score_mesh(legs, &rf, &filter_of, MeshRole::Legs)?,
+                feet: score_mesh(first, &rf, &filter_of, MeshRole::Feet)?,
+                repaired: score_mesh(&mesh, &rf, &filter_of, MeshRole::Repaired)?,
             })
         }
     };
@@ -739,7 +817,7 @@ pub fn merge_feet(
         icp_points: [tgt.len(), src_len],
         icp: regs.next().unwrap_or_else(|| unreachable!("one registration per RFG mesh, at least one")),
         icp_right: regs.next(),
-        cut_from: if keypoints.is_some() { "keypoints" } else { "extent" },
+        cut_from: if keypoints.is_some() { CutFrom::Keypoints } else { CutFrom::Extent },
         cut_height_m: cut.height(),
         rfg_feet: take,
         foot_areas_cm2: [0, 1].map(|i| [alp_area[i] * 1e4, rfg_area[i] * 1e4]),

@@ -48,8 +48,8 @@ use super::actor::{Actor, ActorMesh, ActorParams};
 use super::grid::{Candidate, candidate_grid};
 use super::recon::{SYNTHETIC_LABEL, reconstruct_from};
 use gaitrig_core::body::Keypoints;
-use gaitrig_mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
-use gaitrig_mesh::repair::{FootCut, RepairError, RepairOptions, merge_feet, per_foot_scores, score_mesh};
+use gaitrig_mesh::metric::{C2cOptions, CloudRole, MetricError, Reference, Region, RegionFilter, c2c_region};
+use gaitrig_mesh::repair::{FootCut, MeshRole, RepairError, RepairOptions, merge_feet, per_foot_scores, score_mesh};
 use gaitrig_select::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -126,6 +126,21 @@ pub enum RepairCells {
     Forward,
     /// The assigned camera of each keyframe.
     Assigned,
+}
+
+impl std::str::FromStr for RepairCells {
+    type Err = gaitrig_mesh::UnknownName;
+    fn from_str(s: &str) -> Result<RepairCells, gaitrig_mesh::UnknownName> {
+        match s {
+            "forward" => Ok(RepairCells::Forward),
+            "assigned" => Ok(RepairCells::Assigned),
+            _ => Err(gaitrig_mesh::UnknownName {
+                what: "set of repaired cells",
+                name: s.to_string(),
+                expected: "forward or assigned",
+            }),
+        }
+    }
 }
 
 /// Options of the repair pass.
@@ -253,7 +268,7 @@ fn foot_scores(
             ) {
                 Ok(s) => s.mean_mm,
                 // A reconstruction with no vertex in the foot region cannot be the RFG.
-                Err(MetricError::Empty { which: "compared", .. }) => NO_FEET_MM,
+                Err(MetricError::Empty { which: CloudRole::Compared, .. }) => NO_FEET_MM,
                 Err(source) => return Err(err(source)),
             };
             let per = per_foot_scores(&pts, &x.reference, &FootCut::from_keypoints(&x.kp)).map_err(err)?;
@@ -352,8 +367,8 @@ pub fn repair_matrix(
         // repaired.csv is on the scale of scores.csv. The two samplings of
         // one mesh differ by more than a repair changes (12.3 against 13.9 mm
         // measured), so mixing them would bias the reverse pass.
-        let after = score_mesh(&mesh, &x.reference, &filter_of, "repaired").map_err(&err)?;
-        let before = score_mesh(&legs.mesh, &x.reference, &filter_of, "legs").map_err(&err)?;
+        let after = score_mesh(&mesh, &x.reference, &filter_of, MeshRole::Repaired).map_err(&err)?;
+        let before = score_mesh(&legs.mesh, &x.reference, &filter_of, MeshRole::Legs).map_err(&err)?;
         let scale = |v: f64, a: f64, b: f64| if b > 0.0 && a.is_finite() { v * a / b } else { v };
         let subischial = scale(m.scores[c][f], after.subischial, before.subischial);
         repaired.scores[c][f] = subischial;

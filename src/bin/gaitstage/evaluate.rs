@@ -16,7 +16,7 @@ pub struct Args {
     reference: PathBuf,
     /// Region: full, subischial or foot (from the reference's extent).
     #[arg(long, default_value = "full")]
-    region: String,
+    region: Region,
     /// Neighbours of the local model.
     #[arg(long, default_value_t = 12)]
     k: usize,
@@ -26,8 +26,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let region = Region::from_name(&a.region)
-        .with_context(|| format!("--region must be full, subischial or foot, not {:?}", a.region))?;
+    let region = a.region;
     let comp = read_mesh(&a.mesh)?;
     let refm = read_mesh(&a.reference)?;
     let filter = RegionFilter::from_extent(region, &refm.vertices);

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 use gaitrig::gait::input::{self, Axis, Convention, Units};
-use gaitrig::gait::normative::Normative;
+use gaitrig::gait::normative::NormativeSource;
 use gaitrig::gait::report::{self, Options, Sources};
 
 /// Arguments of `gaitstage gait`.
@@ -37,7 +37,7 @@ pub struct GaitArgs {
     pub(crate) fps: Option<f64>,
     /// Normative band: free, slow, fast (Schwartz 2008) or a CSV file.
     #[arg(long, default_value = "free")]
-    pub(crate) normative: String,
+    pub(crate) normative: NormativeSource,
     /// Anterior pelvic tilt (deg) for hip flexion; keypoints do not show it.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) pelvic_tilt: f64,
@@ -52,10 +52,7 @@ pub fn run(a: GaitArgs) -> anyhow::Result<()> {
     let is_c3d = a.keypoints.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d"));
     let loaded =
         if is_c3d { input::read_c3d(&a.keypoints, &conv)? } else { input::read_keypoints_csv(&a.keypoints, &conv)? };
-    let normative = match a.normative.as_str() {
-        "free" | "slow" | "fast" => Normative::builtin(&a.normative)?,
-        file => Normative::read(file.as_ref())?,
-    };
+    let normative = a.normative.load()?;
     let mut opts =
         Options { belt_speed: a.belt_speed, normative, pelvic_tilt_deg: a.pelvic_tilt, ..Options::default() };
     opts.footprint.contact_height_m = a.contact_height;

@@ -4,7 +4,7 @@
 use anyhow::Context;
 use gaitrig::mesh::io::{read_mesh, write_ply_with_comments};
 use gaitrig::mesh::poisson::PoissonOptions;
-use gaitrig::mesh::repair::{AlignOn, RepairError, RepairOptions, merge_feet, read_keypoints};
+use gaitrig::mesh::repair::{AlignOn, MeshRole, RepairError, RepairOptions, merge_feet, read_keypoints};
 use gaitrig::sim::repair::{RepairCells, SimRepairOptions, run as repair_run};
 use std::path::PathBuf;
 
@@ -46,7 +46,7 @@ pub struct Args {
     /// Registration of the feet mesh to the legs mesh: none (the meshes share
     /// a frame), foot (ICP on the foot region) or body (ICP on all vertices).
     #[arg(long, default_value = "none")]
-    align: String,
+    align: AlignOn,
     /// Print the JSON report.
     #[arg(long)]
     json: bool,
@@ -58,17 +58,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let feet_right = a.feet_right.as_ref().map(|p| read_mesh(p)).transpose()?;
     let reference = a.reference.as_ref().map(|p| read_mesh(p)).transpose()?;
     let kp = a.keypoints.as_ref().map(|p| read_keypoints(p, a.frame)).transpose()?;
-    let align = match a.align.as_str() {
-        "none" => AlignOn::None,
-        "foot" => AlignOn::Foot,
-        "body" => AlignOn::Body,
-        other => anyhow::bail!("--align must be none, foot or body, not {other:?}"),
-    };
     if !(a.join_cells.is_finite() && a.join_cells >= 0.0) {
         anyhow::bail!("--join-cells must be a number of cells >= 0, not {}", a.join_cells);
     }
     let opt = RepairOptions {
-        align,
+        align: a.align,
         poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
         snap_cells: a.join_cells,
         ..RepairOptions::default()
@@ -85,13 +79,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 _ => None,
             }
             .and_then(|w| match w {
-                "legs" => Some(a.legs.display().to_string()),
-                "feet" => Some(match &a.feet_right {
+                MeshRole::Legs => Some(a.legs.display().to_string()),
+                MeshRole::Feet => Some(match &a.feet_right {
                     Some(r) => format!("{} or {}", a.feet.display(), r.display()),
                     None => a.feet.display().to_string(),
                 }),
-                "reference" => a.reference.as_ref().map(|p| p.display().to_string()),
-                _ => None,
+                MeshRole::Reference => a.reference.as_ref().map(|p| p.display().to_string()),
+                MeshRole::Repaired | MeshRole::Reconstruction => None,
             });
             match file {
                 Some(f) => anyhow::anyhow!("{e}: {f}"),
@@ -160,7 +154,7 @@ pub struct RepairArgs {
     /// Repair every forward-set camera at every keyframe (forward) or only the
     /// assigned camera of each keyframe (assigned).
     #[arg(long, default_value = "forward")]
-    cells: String,
+    cells: RepairCells,
     /// Poisson depth.
     #[arg(long, default_value_t = 8)]
     depth: usize,
@@ -170,15 +164,10 @@ pub struct RepairArgs {
 }
 
 pub fn run_repair(a: RepairArgs) -> anyhow::Result<()> {
-    let cells = match a.cells.as_str() {
-        "forward" => RepairCells::Forward,
-        "assigned" => RepairCells::Assigned,
-        other => anyhow::bail!("--cells must be forward or assigned, not {other:?}"),
-    };
     let opt = SimRepairOptions {
         seed: a.seed,
         aii_step: a.aii_step,
-        cells,
+        cells: a.cells,
         repair: RepairOptions {
             poisson: PoissonOptions { depth: a.depth, ..PoissonOptions::default() },
             ..RepairOptions::default()

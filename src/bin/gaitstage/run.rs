@@ -141,9 +141,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     // The ARA.
     let ara_cfg = match &a.ara_config {
         Some(p) => AraConfig::read(p)?,
-        None => AraConfig { kind: "synthetic".into(), command: Vec::new(), timeout_s: None },
+        None => AraConfig::default(),
     };
-    let synthetic = ara_cfg.kind == "synthetic";
+    let synthetic = ara_cfg.kind == ara::AraKind::Synthetic;
     let adapter = ara_cfg.adapter(|| {
         let params = actor_params.unwrap_or_default();
         Ok(gaitrig::sim::actor::Actor::new(params)?)
@@ -196,7 +196,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         forward: None,
         units: None,
         fps: None,
-        normative: "free".into(),
+        normative: gaitrig::gait::normative::NormativeSource::Builtin(gaitrig::gait::normative::Band::Free),
         pelvic_tilt,
         contact_height: 0.005,
     })
