@@ -454,7 +454,7 @@ fn simulate_repair_select_chain() {
     let scores = ScoreMatrix::read_csv(&d.join("scores.csv")).unwrap();
     let text = std::fs::read_to_string(d.join("repaired.csv")).unwrap();
     assert!(text.starts_with("# gaitrig scores v1\n") && text.contains("after mesh repair"), "{text}");
-    let repaired = ScoreMatrix::parse_csv(&text, "repaired.csv").unwrap();
+    let repaired = ScoreMatrix::parse_csv(&text, std::path::Path::new("repaired.csv")).unwrap();
     assert_eq!((&repaired.cameras, repaired.frames()), (&scores.cameras, scores.frames()));
     assert_eq!(scores.cameras.len(), 4);
     assert_eq!(out.cells, scores.frames());

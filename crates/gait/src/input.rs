@@ -180,10 +180,7 @@ struct RawFrame {
 /// Parses keypoint CSV text; `path` is used in messages.
 pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).from_reader(reader);
-    let headers = rdr
-        .headers()
-        .map_err(|e| GaitError::Csv { line: 1, message: format!("no header row ({e})"), path: path.into() })?
-        .clone();
+    let headers = rdr.headers().map_err(|source| GaitError::CsvRead { line: 1, source, path: path.into() })?.clone();
     let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
     let need = |name: &'static str| {
         col(name).ok_or_else(|| GaitError::Csv {
@@ -205,9 +202,9 @@ pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -
         match rdr.read_record(&mut rec) {
             Ok(false) => break,
             Ok(true) => {}
-            Err(e) => {
+            Err(source) => {
                 line += 1;
-                problems.push(GaitError::Csv { line, message: e.to_string(), path: path.into() });
+                problems.push(GaitError::CsvRead { line, source, path: path.into() });
                 continue;
             }
         }
@@ -372,7 +369,7 @@ fn finish(
         if trial.frames.iter().any(|f| f.kp(k).is_some()) {
             for f in &trial.frames {
                 if f.kp(k).is_none() && !nonfinite.contains(&(f.frame, k.name().to_string())) {
-                    problems.push(GaitError::MissingKeypoint { frame: f.frame, name: k.name(), path: path.into() });
+                    problems.push(GaitError::MissingKeypoint { frame: f.frame, keypoint: k, path: path.into() });
                 }
             }
         } else {

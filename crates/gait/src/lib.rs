@@ -104,6 +104,16 @@ pub enum GaitError {
         /// The file.
         path: PathBuf,
     },
+    /// The CSV reader could not read a record (or the header row).
+    #[error("line {line}: {source}: {path}")]
+    CsvRead {
+        /// 1-based line number.
+        line: u64,
+        /// The CSV reader's error.
+        source: csv::Error,
+        /// The file.
+        path: PathBuf,
+    },
     /// A keypoint value is not finite.
     #[error("frame {frame}: keypoint {name} is not finite, dropped: {path}")]
     NonFinite {
@@ -147,12 +157,12 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// A frame lacks keypoints that a computation needs.
-    #[error("frame {frame}: keypoint {name} missing: {path}")]
+    #[error("frame {frame}: keypoint {} missing: {path}", keypoint.name())]
     MissingKeypoint {
         /// Frame number.
         frame: u64,
-        /// Keypoint name.
-        name: &'static str,
+        /// The keypoint.
+        keypoint: Keypoint,
         /// The file.
         path: PathBuf,
     },

@@ -247,12 +247,12 @@ pub enum KeypointsError {
         value: String,
     },
     /// A coordinate is not a finite number.
-    #[error("line {line}: {keypoint} coordinate {value:?} is not a number")]
+    #[error("line {line}: {} coordinate {value:?} is not a number", keypoint.name())]
     BadCoordinate {
         /// 1-based line.
         line: usize,
-        /// The keypoint's name.
-        keypoint: &'static str,
+        /// The keypoint.
+        keypoint: Keypoint,
         /// The text.
         value: String,
     },
@@ -1025,9 +1025,11 @@ pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, Keyp
         };
         let mut xyz = [0.0; 3];
         for (j, c) in [cx, cy, cz].into_iter().enumerate() {
-            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                KeypointsError::BadCoordinate { line: i + 1, keypoint: k.name(), value: get(c).to_string() }
-            })?;
+            xyz[j] = get(c)
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| KeypointsError::BadCoordinate { line: i + 1, keypoint: k, value: get(c).to_string() })?;
         }
         kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }

@@ -27,7 +27,7 @@ pub mod report;
 
 use gaitrig_core::body::{GaitEvent, Side};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Errors of the selection framework.
 #[derive(Debug, thiserror::Error)]
@@ -38,7 +38,7 @@ pub enum SelectionError {
         /// Underlying error.
         source: std::io::Error,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
     /// A CSV file is malformed.
     #[error("{reason} (line {line}): {path}")]
@@ -48,7 +48,7 @@ pub enum SelectionError {
         /// 1-based line.
         line: usize,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
     /// Drawing a plot failed.
     #[error("cannot draw plot: {source}: {}", path.display())]
@@ -120,14 +120,14 @@ impl ScoreMatrix {
 
     /// Reads a scores CSV.
     pub fn read_csv(path: &Path) -> Result<ScoreMatrix, SelectionError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| SelectionError::Io { source, path: path.display().to_string() })?;
-        ScoreMatrix::parse_csv(&text, &path.display().to_string())
+        let text =
+            std::fs::read_to_string(path).map_err(|source| SelectionError::Io { source, path: path.to_path_buf() })?;
+        ScoreMatrix::parse_csv(&text, path)
     }
 
     /// Parses scores CSV text; `path` names it in errors.
-    pub fn parse_csv(text: &str, path: &str) -> Result<ScoreMatrix, SelectionError> {
-        let err = |reason: String, line: usize| SelectionError::Csv { reason, line, path: path.to_string() };
+    pub fn parse_csv(text: &str, path: &Path) -> Result<ScoreMatrix, SelectionError> {
+        let err = |reason: String, line: usize| SelectionError::Csv { reason, line, path: path.to_path_buf() };
         let mut rows =
             text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
         let (hl, header) = rows.next().ok_or_else(|| err("empty file".into(), 0))?;
@@ -210,14 +210,14 @@ pub struct EventFrame {
 
 /// Reads an events CSV (`event,foot,keyframe`, keyframe 1-based).
 pub fn read_events_csv(path: &Path, frames: usize) -> Result<Vec<EventFrame>, SelectionError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| SelectionError::Io { source, path: path.display().to_string() })?;
-    parse_events_csv(&text, frames, &path.display().to_string())
+    let text =
+        std::fs::read_to_string(path).map_err(|source| SelectionError::Io { source, path: path.to_path_buf() })?;
+    parse_events_csv(&text, frames, path)
 }
 
 /// Parses events CSV text.
-pub fn parse_events_csv(text: &str, frames: usize, path: &str) -> Result<Vec<EventFrame>, SelectionError> {
-    let err = |reason: String, line: usize| SelectionError::Csv { reason, line, path: path.to_string() };
+pub fn parse_events_csv(text: &str, frames: usize, path: &Path) -> Result<Vec<EventFrame>, SelectionError> {
+    let err = |reason: String, line: usize| SelectionError::Csv { reason, line, path: path.to_path_buf() };
     let mut rows = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
     let (hl, header) = rows.next().ok_or_else(|| err("empty file".into(), 0))?;
     if header.split(',').map(str::trim).collect::<Vec<_>>() != ["event", "foot", "keyframe"] {
@@ -528,14 +528,16 @@ mod tests {
     fn csv_round_trip_and_errors() {
         let m = matrix(3, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         let text = m.to_csv(&["SYNTHETIC".into()]);
-        let back = ScoreMatrix::parse_csv(&text, "s.csv").unwrap();
+        let back = ScoreMatrix::parse_csv(&text, Path::new("s.csv")).unwrap();
         assert_eq!(back, m);
-        let e = ScoreMatrix::parse_csv("camera,height_m,angle_deg,f1\nc0,0.2,0,x\n", "s.csv").unwrap_err().to_string();
+        let e = ScoreMatrix::parse_csv("camera,height_m,angle_deg,f1\nc0,0.2,0,x\n", Path::new("s.csv"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line 2") && e.ends_with("s.csv"), "{e}");
-        let e = parse_events_csv("event,foot,keyframe\nIC,left,31\n", 30, "e.csv").unwrap_err().to_string();
+        let e = parse_events_csv("event,foot,keyframe\nIC,left,31\n", 30, Path::new("e.csv")).unwrap_err().to_string();
         assert!(e.contains("keyframe 31"), "{e}");
         let ev = vec![EventFrame { event: GaitEvent::TO, foot: Side::Left, keyframe: 4 }];
-        assert_eq!(parse_events_csv(&events_to_csv(&ev), 30, "e.csv").unwrap(), ev);
+        assert_eq!(parse_events_csv(&events_to_csv(&ev), 30, Path::new("e.csv")).unwrap(), ev);
     }
 
     #[test]

@@ -53,7 +53,7 @@ use gaitrig_mesh::repair::{FootCut, MeshRole, RepairError, RepairOptions, merge_
 use gaitrig_select::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
 use rayon::prelude::*;
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The foot score (mm) of a reconstruction with no vertex in the foot
 /// region (its feet were moved out of it): worse than any real score, and
@@ -75,7 +75,7 @@ pub enum SimRepairError {
         /// Camera.
         camera: String,
         /// The scores file.
-        path: String,
+        path: PathBuf,
     },
     /// The matrix has another number of keyframes than the actor.
     #[error("{found} keyframes in the score matrix, the actor has {expected}: {path}")]
@@ -85,7 +85,7 @@ pub enum SimRepairError {
         /// The actor's.
         expected: usize,
         /// The scores file.
-        path: String,
+        path: PathBuf,
     },
     /// Scoring.
     #[error("foot score of camera {camera} keyframe {frame}: {source}")]
@@ -115,7 +115,7 @@ pub enum SimRepairError {
         /// Cause.
         source: std::io::Error,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
 }
 
@@ -300,7 +300,7 @@ pub fn repair_matrix(
     events: &[gaitrig_select::EventFrame],
     seed: u64,
     opt: &SimRepairOptions,
-    path: &str,
+    path: &Path,
 ) -> Result<RepairOutcome, SimRepairError> {
     let grid = candidate_grid();
     let cams: Vec<usize> = m
@@ -309,12 +309,12 @@ pub fn repair_matrix(
         .map(|c| {
             grid.iter()
                 .position(|g| &g.name == c)
-                .ok_or_else(|| SimRepairError::UnknownCamera { camera: c.clone(), path: path.to_string() })
+                .ok_or_else(|| SimRepairError::UnknownCamera { camera: c.clone(), path: path.to_path_buf() })
         })
         .collect::<Result<_, _>>()?;
     let fr = frames(actor)?;
     if m.frames() != fr.len() {
-        return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_string() });
+        return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_path_buf() });
     }
     let (foot, per_foot) = foot_scores(&fr, &grid, &cams, seed, opt.stride)?;
     let min = min_set(m, events);
@@ -394,20 +394,19 @@ pub fn repair_matrix(
 }
 
 fn write(path: &Path, text: &str) -> Result<(), SimRepairError> {
-    std::fs::write(path, text).map_err(|source| SimRepairError::Io { source, path: path.display().to_string() })
+    std::fs::write(path, text).map_err(|source| SimRepairError::Io { source, path: path.to_path_buf() })
 }
 
 /// Runs the pass on a simulation directory; writes `foot_scores.csv`,
 /// `repaired.csv` and `repair.csv` there.
 pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepairError> {
     let sp = dir.join("scores.csv");
-    let text =
-        std::fs::read_to_string(&sp).map_err(|source| SelectionError::Io { source, path: sp.display().to_string() })?;
-    let m = ScoreMatrix::parse_csv(&text, &sp.display().to_string())?;
+    let text = std::fs::read_to_string(&sp).map_err(|source| SelectionError::Io { source, path: sp.clone() })?;
+    let m = ScoreMatrix::parse_csv(&text, &sp)?;
     let events = read_events_csv(&dir.join("events.csv"), m.frames())?;
     let seed = opt.seed.or_else(|| seed_from_provenance(&text)).unwrap_or(1);
     let actor = Actor::new(opt.params)?;
-    let out = repair_matrix(&actor, &m, &events, seed, opt, &sp.display().to_string())?;
+    let out = repair_matrix(&actor, &m, &events, seed, opt, &sp)?;
     let prov =
         |what: &str| vec!["gaitrig scores v1".to_string(), format!("{SYNTHETIC_LABEL}; seed {seed}"), what.to_string()];
     write(

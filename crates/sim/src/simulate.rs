@@ -23,7 +23,7 @@ use gaitrig_mesh::io::{MeshIoError, write_ply_with_comments};
 use gaitrig_mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
 use gaitrig_select::{EventFrame, ScoreMatrix, SelectionError, events_to_csv};
 use rayon::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Errors of the simulation.
 #[derive(Debug, thiserror::Error)]
@@ -53,7 +53,7 @@ pub enum SimError {
         /// Cause.
         source: std::io::Error,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
 }
 
@@ -230,16 +230,16 @@ pub fn provenance(opt: &SimOptions) -> Vec<String> {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), SimError> {
-    std::fs::write(path, text).map_err(|source| SimError::Io { source, path: path.display().to_string() })
+    std::fs::write(path, text).map_err(|source| SimError::Io { source, path: path.to_path_buf() })
 }
 
 /// Runs the whole simulation into `out`.
 pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
-    std::fs::create_dir_all(out).map_err(|source| SimError::Io { source, path: out.display().to_string() })?;
+    std::fs::create_dir_all(out).map_err(|source| SimError::Io { source, path: out.to_path_buf() })?;
     let actor = Actor::new(opt.params)?;
     let grid = candidate_grid();
     let gt_dir = out.join("ground_truth");
-    std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io { source, path: gt_dir.display().to_string() })?;
+    std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io { source, path: gt_dir.to_path_buf() })?;
     let mut kp_csv = String::from("frame,time_s,name,x,y,z\n");
     for (f, &t) in actor.keyframe_times().iter().enumerate() {
         let m = actor.mesh_at(t);
@@ -272,7 +272,7 @@ pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
     let m = all.subischial;
     if !opt.mesh_cameras.is_empty() {
         let rd = out.join("reconstructed");
-        std::fs::create_dir_all(&rd).map_err(|source| SimError::Io { source, path: rd.display().to_string() })?;
+        std::fs::create_dir_all(&rd).map_err(|source| SimError::Io { source, path: rd.to_path_buf() })?;
         for name in &opt.mesh_cameras {
             let Some(ci) = grid.iter().position(|c| &c.name == name) else {
                 continue;
