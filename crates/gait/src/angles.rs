@@ -90,8 +90,32 @@ impl SagittalAngles {
     }
 }
 
-/// Joint names in the order of [`SagittalAngles::to_array`].
-pub const JOINTS: [&str; 3] = ["hip_flexion", "knee_flexion", "ankle_dorsiflexion"];
+/// A sagittal joint angle; serialised by its [`Joint::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Joint {
+    /// Hip flexion.
+    HipFlexion,
+    /// Knee flexion.
+    KneeFlexion,
+    /// Ankle dorsiflexion.
+    AnkleDorsiflexion,
+}
+
+impl Joint {
+    /// `hip_flexion`, `knee_flexion`, `ankle_dorsiflexion`: the column stems
+    /// of the angle and normative CSVs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Joint::HipFlexion => "hip_flexion",
+            Joint::KneeFlexion => "knee_flexion",
+            Joint::AnkleDorsiflexion => "ankle_dorsiflexion",
+        }
+    }
+}
+
+/// The joints in the order of [`SagittalAngles::to_array`].
+pub const JOINTS: [Joint; 3] = [Joint::HipFlexion, Joint::KneeFlexion, Joint::AnkleDorsiflexion];
 
 /// Sagittal angles of one side; `None` when a needed keypoint is missing.
 pub fn joint_angles(kp: &Keypoints, side: Side, s: &Sagittal) -> Option<SagittalAngles> {
@@ -148,6 +172,13 @@ mod tests {
     use gaitrig_core::body::Keypoint;
     use nalgebra::Point3;
     use proptest::prelude::*;
+
+    #[test]
+    fn joints_serialise_by_their_name() {
+        for j in JOINTS {
+            assert_eq!(serde_json::to_string(&j).unwrap(), format!("\"{}\"", j.name()));
+        }
+    }
 
     fn leg(thigh: f64, knee: f64, ankle: f64) -> Keypoints {
         // Build a left leg from clinical angles, thigh 0.42 m, shank 0.42 m, foot 0.25 m.

@@ -503,7 +503,9 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
             AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n", "a.toml".as_ref())
                 .unwrap();
         assert_eq!(c.command, vec!["econ", "{image}"]);
-        assert!(AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n", "a.toml".as_ref()).is_ok());
+        assert_eq!(c.kind, AraKind::Command);
+        let s = AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n", "a.toml".as_ref()).unwrap();
+        assert_eq!(s, AraConfig::default());
         assert!(AraConfig::from_toml("[ara]\nkind = \"command\"\n", "a.toml".as_ref()).is_err());
         assert!(
             AraConfig::from_toml("[ara]\nkind = \"gpu\"\n", "a.toml".as_ref()).unwrap_err().to_string().contains("gpu")

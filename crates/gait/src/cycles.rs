@@ -141,8 +141,8 @@ pub fn side_stats(cycles: &[Cycle]) -> Vec<SideStats> {
 pub struct NormComparison {
     /// The foot.
     pub side: Side,
-    /// Joint name.
-    pub joint: &'static str,
+    /// The joint.
+    pub joint: crate::angles::Joint,
     /// RMS difference of the means (degrees).
     pub rms_diff_deg: f64,
     /// Share of samples within mean ± 1 SD (%).

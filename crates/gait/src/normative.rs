@@ -142,8 +142,8 @@ impl Normative {
         let mut cm = [0; 3];
         let mut cs = [0; 3];
         for (j, name) in crate::angles::JOINTS.iter().enumerate() {
-            cm[j] = col(&format!("{name}_mean_deg"))?;
-            cs[j] = col(&format!("{name}_sd_deg"))?;
+            cm[j] = col(&format!("{}_mean_deg", name.name()))?;
+            cs[j] = col(&format!("{}_sd_deg", name.name()))?;
         }
         let mut n =
             Normative { source: source.into(), pct: Vec::new(), mean: Default::default(), sd: Default::default() };

@@ -328,7 +328,7 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
     let mut s = String::from("frame,time_s");
     for side in ["l", "r"] {
         for j in angles::JOINTS {
-            s.push_str(&format!(",{side}_{j}_deg"));
+            s.push_str(&format!(",{side}_{}_deg", j.name()));
         }
     }
     s.push('\n');

@@ -1051,6 +1051,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn registration_regions_and_regions_parse_by_name_and_say_what_they_expect() {
+        for (name, a) in [("none", AlignOn::None), ("foot", AlignOn::Foot), ("body", AlignOn::Body)] {
+            assert_eq!(name.parse::<AlignOn>(), Ok(a));
+        }
+        let e = "feet".parse::<AlignOn>().unwrap_err();
+        assert_eq!(e.to_string(), "unknown registration region \"feet\" (expected none, foot or body)");
+        for r in [Region::Full, Region::Subischial, Region::Foot] {
+            assert_eq!(r.name().parse::<Region>(), Ok(r));
+        }
+        assert!("knee".parse::<Region>().unwrap_err().to_string().contains("full, subischial or foot"));
+        let e = RepairError::EmptyCut { which: MeshRole::Legs, side: CutSide::Above };
+        assert_eq!(e.to_string(), "the legs mesh has no vertices above the foot cut");
+    }
+
+    #[test]
     fn no_feet_mesh_for_either_foot_is_its_own_error() {
         let tri = Mesh::new(
             vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)],
