@@ -136,7 +136,7 @@ pub enum AraError {
 }
 
 /// One keyframe to reconstruct.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
 pub struct AraJob {
     /// Frame number.
     pub frame: u64,
@@ -149,7 +149,7 @@ pub struct AraJob {
 }
 
 /// What a successful job returned.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
 pub struct AraOutput {
     /// Frame number.
     pub frame: u64,
@@ -270,7 +270,7 @@ impl AraAdapter for SyntheticAdapter {
 
 /// Which adapter an `[ara]` table configures (`kind = "command"` or
 /// `"synthetic"`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum AraKind {
     /// An external command run per job ([`CommandAdapter`]).
@@ -281,7 +281,7 @@ pub enum AraKind {
 }
 
 /// The `[ara]` table of a configuration; the default is the synthetic adapter.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AraConfig {
     /// Which adapter.
@@ -353,8 +353,26 @@ pub fn collect(job: &AraJob) -> Result<AraOutput, AraError> {
     Ok(AraOutput { frame: job.frame, mesh, keypoints })
 }
 
-/// Runs every job (in parallel), retrying a failed one once; `progress` is
-/// called after each job. Returns the outputs in job order and the failures.
+/// Runs one job, retrying it once when it fails: what every executor (this
+/// machine's threads, a Slurm array task) does with a job.
+pub fn run_job(adapter: &dyn AraAdapter, job: &AraJob) -> Result<AraOutput, AraError> {
+    let attempt = || -> Result<AraOutput, AraError> {
+        std::fs::create_dir_all(&job.out).map_err(|source| AraError::Io {
+            frame: job.frame,
+            source,
+            path: job.out.clone(),
+        })?;
+        adapter.run(job)?;
+        collect(job)
+    };
+    attempt().or_else(|first| {
+        tracing::debug!(frame = job.frame, "ARA job failed once, retrying: {first}");
+        attempt()
+    })
+}
+
+/// Runs every job (in parallel) with [`run_job`]; `progress` is called after
+/// each job. Returns the outputs in job order and the failures.
 pub fn run_jobs<F: Fn() + Sync>(
     adapter: &dyn AraAdapter,
     jobs: &[AraJob],
@@ -364,19 +382,7 @@ pub fn run_jobs<F: Fn() + Sync>(
     let results: Vec<Result<AraOutput, AraFailure>> = jobs
         .par_iter()
         .map(|job| {
-            let attempt = || -> Result<AraOutput, AraError> {
-                std::fs::create_dir_all(&job.out).map_err(|source| AraError::Io {
-                    frame: job.frame,
-                    source,
-                    path: job.out.clone(),
-                })?;
-                adapter.run(job)?;
-                collect(job)
-            };
-            let r = attempt().or_else(|first| {
-                tracing::debug!(frame = job.frame, "ARA job failed once, retrying: {first}");
-                attempt()
-            });
+            let r = run_job(adapter, job);
             progress();
             r.map_err(|error| AraFailure { job: job.clone(), error })
         })
