@@ -103,7 +103,7 @@ impl std::fmt::Debug for AraSweep {
 }
 
 fn make_adapter(m: &Manifest) -> Result<Box<dyn AraAdapter>, AraError> {
-    m.ara.adapter(|| Actor::new(m.actor.unwrap_or_default()).map_err(|e| AraError::Config { message: e.to_string() }))
+    m.ara.adapter(|| Ok(Actor::new(m.actor.unwrap_or_default())?))
 }
 
 impl AraSweep {
