@@ -70,7 +70,7 @@ pub enum AraError {
     #[error("ARA config: {source}: {}", path.display())]
     ConfigToml {
         /// The TOML parser's error (it names the field).
-        source: toml::de::Error,
+        source: Box<toml::de::Error>,
         /// The file.
         path: PathBuf,
     },
@@ -83,7 +83,7 @@ pub enum AraError {
         /// Frame number.
         frame: u64,
         /// The writer's error (it names the file).
-        source: gaitrig_mesh::io::MeshIoError,
+        source: Box<gaitrig_mesh::io::MeshIoError>,
     },
     /// The command could not be started.
     #[error("frame {frame}: cannot start ARA command {program:?}: {source}")]
@@ -256,7 +256,8 @@ impl AraAdapter for SyntheticAdapter {
         let io = |source, path: &Path| AraError::Io { frame: job.frame, source, path: path.into() };
         let mesh = self.actor.mesh_at(job.t).mesh;
         let mp = job.out.join("mesh.obj");
-        gaitrig_mesh::io::write_obj(&mp, &mesh).map_err(|source| AraError::Mesh { frame: job.frame, source })?;
+        gaitrig_mesh::io::write_obj(&mp, &mesh)
+            .map_err(|source| AraError::Mesh { frame: job.frame, source: Box::new(source) })?;
         let kp = self.actor.keypoints_at(job.t);
         let mut s = String::from("frame,time_s,name,x,y,z\n");
         for k in Keypoint::ALL {
@@ -326,8 +327,8 @@ impl AraConfig {
         struct Doc {
             ara: AraConfig,
         }
-        let d: Doc =
-            toml::from_str(text).map_err(|source| AraError::ConfigToml { source, path: path.to_path_buf() })?;
+        let d: Doc = toml::from_str(text)
+            .map_err(|source| AraError::ConfigToml { source: Box::new(source), path: path.to_path_buf() })?;
         match d.ara.kind {
             AraKind::Command if d.ara.command.is_empty() => {
                 Err(AraError::Config { message: "ara.command is empty".into() })

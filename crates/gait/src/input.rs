@@ -450,7 +450,7 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     let bytes = std::fs::read(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;
     // c3dio indexes into the file without checking every offset: contain a
     // malformed file's panic and report it as an error on that file.
-    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes));
+    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(Box::new));
     let c3d = match parsed {
         Ok(Ok(c)) => c,
         Ok(Err(source)) => {

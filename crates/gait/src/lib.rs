@@ -230,7 +230,7 @@ pub enum GaitError {
     #[error("C3D unreadable: {source}: {path}")]
     C3dRead {
         /// The parser's error.
-        source: c3dio::C3dParseError,
+        source: Box<c3dio::C3dParseError>,
         /// The file.
         path: PathBuf,
     },
