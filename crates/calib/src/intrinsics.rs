@@ -262,7 +262,7 @@ impl std::fmt::Display for Verdict {
 
 /// Judges a view's sharpness against the absolute and relative limits.
 pub fn blur_verdict(sharpness: &Sharpness) -> Option<BlurLimit> {
-    if !(sharpness.edge_spread_px <= MAX_EDGE_SPREAD_PX) {
+    if sharpness.edge_spread_px.is_nan() || sharpness.edge_spread_px > MAX_EDGE_SPREAD_PX {
         Some(BlurLimit::Absolute)
     } else if sharpness.relative() > MAX_EDGE_SPREAD_FRACTION {
         Some(BlurLimit::Relative)
@@ -550,7 +550,9 @@ mod tests {
         let (lo, hi) = spec.extent();
         let size = hi.x - lo.x;
         let c = spec.center();
-        let shots: [(f64, (f64, f64), (f64, f64)); 8] = [
+        // (width share of the image, centre in the image, tilts in degrees)
+        type Shot = (f64, (f64, f64), (f64, f64));
+        let shots: [Shot; 8] = [
             (0.62, (0.5, 0.5), (25.0, 0.0)),
             (0.55, (0.4, 0.4), (0.0, 28.0)),
             (0.45, (0.65, 0.6), (-22.0, 18.0)),

@@ -57,6 +57,34 @@ pub enum AraError {
         /// What is wrong.
         message: String,
     },
+    /// The configuration file cannot be read.
+    #[error("cannot read ARA config: {source}: {}", path.display())]
+    ConfigIo {
+        /// Why.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The configuration file is not valid TOML, or its `[ara]` table has
+    /// unknown or mistyped fields.
+    #[error("ARA config: {source}: {}", path.display())]
+    ConfigToml {
+        /// The TOML parser's error (it names the field).
+        source: Box<toml::de::Error>,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The built-in synthetic adapter's actor rejected its parameters.
+    #[error("ARA synthetic adapter: {0}")]
+    Actor(#[from] gaitrig_sim::actor::ActorError),
+    /// Writing the synthetic adapter's mesh failed.
+    #[error("frame {frame}: {source}")]
+    Mesh {
+        /// Frame number.
+        frame: u64,
+        /// The writer's error (it names the file).
+        source: Box<gaitrig_mesh::io::MeshIoError>,
+    },
     /// The command could not be started.
     #[error("frame {frame}: cannot start ARA command {program:?}: {source}")]
     Spawn {
@@ -81,7 +109,7 @@ pub enum AraError {
         /// Frame number.
         frame: u64,
         /// Exit status.
-        status: String,
+        status: std::process::ExitStatus,
         /// The end of its standard error.
         stderr: String,
     },
@@ -206,11 +234,7 @@ impl AraAdapter for CommandAdapter {
         if !status.success() {
             let err = std::fs::read_to_string(&err_log).unwrap_or_default();
             let tail: String = err.chars().rev().take(400).collect::<Vec<_>>().into_iter().rev().collect();
-            return Err(AraError::Failed {
-                frame: job.frame,
-                status: status.to_string(),
-                stderr: tail.trim().to_string(),
-            });
+            return Err(AraError::Failed { frame: job.frame, status, stderr: tail.trim().to_string() });
         }
         Ok(())
     }
@@ -232,7 +256,8 @@ impl AraAdapter for SyntheticAdapter {
         let io = |source, path: &Path| AraError::Io { frame: job.frame, source, path: path.into() };
         let mesh = self.actor.mesh_at(job.t).mesh;
         let mp = job.out.join("mesh.obj");
-        gaitrig_mesh::io::write_obj(&mp, &mesh).map_err(|e| io(std::io::Error::other(e.to_string()), &mp))?;
+        gaitrig_mesh::io::write_obj(&mp, &mesh)
+            .map_err(|source| AraError::Mesh { frame: job.frame, source: Box::new(source) })?;
         let kp = self.actor.keypoints_at(job.t);
         let mut s = String::from("frame,time_s,name,x,y,z\n");
         for k in Keypoint::ALL {
@@ -244,12 +269,24 @@ impl AraAdapter for SyntheticAdapter {
     }
 }
 
-/// The `[ara]` table of a configuration.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+/// Which adapter an `[ara]` table configures (`kind = "command"` or
+/// `"synthetic"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AraKind {
+    /// An external command run per job ([`CommandAdapter`]).
+    Command,
+    /// The built-in digital actor ([`SyntheticAdapter`]).
+    #[default]
+    Synthetic,
+}
+
+/// The `[ara]` table of a configuration; the default is the synthetic adapter.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AraConfig {
-    /// `command` or `synthetic`.
-    pub kind: String,
+    /// Which adapter.
+    pub kind: AraKind,
     /// For `command`: program and arguments with placeholders.
     #[serde(default)]
     pub command: Vec<String>,
@@ -262,9 +299,9 @@ pub struct AraConfig {
 impl AraConfig {
     /// The adapter this configuration describes (`actor` serves `synthetic`).
     pub fn adapter(&self, actor: impl FnOnce() -> Result<Actor, AraError>) -> Result<Box<dyn AraAdapter>, AraError> {
-        match self.kind.as_str() {
-            "synthetic" => Ok(Box::new(SyntheticAdapter { actor: actor()? })),
-            _ => {
+        match self.kind {
+            AraKind::Synthetic => Ok(Box::new(SyntheticAdapter { actor: actor()? })),
+            AraKind::Command => {
                 let secs = self.timeout_s.unwrap_or(600.0);
                 if !(secs.is_finite() && secs >= 0.0) {
                     return Err(AraError::Config { message: format!("ara.timeout_s must be >= 0, got {secs}") });
@@ -277,18 +314,26 @@ impl AraConfig {
 }
 
 impl AraConfig {
-    /// Parses the `[ara]` table out of a TOML document.
-    pub fn from_toml(text: &str) -> Result<AraConfig, AraError> {
+    /// Reads the `[ara]` table of a TOML file.
+    pub fn read(path: &Path) -> Result<AraConfig, AraError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| AraError::ConfigIo { source, path: path.to_path_buf() })?;
+        AraConfig::from_toml(&text, path)
+    }
+
+    /// Parses the `[ara]` table out of a TOML document; `path` names it in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<AraConfig, AraError> {
         #[derive(Deserialize)]
         struct Doc {
             ara: AraConfig,
         }
-        let d: Doc = toml::from_str(text).map_err(|e| AraError::Config { message: e.to_string() })?;
-        match d.ara.kind.as_str() {
-            "synthetic" => Ok(d.ara),
-            "command" if !d.ara.command.is_empty() => Ok(d.ara),
-            "command" => Err(AraError::Config { message: "ara.command is empty".into() }),
-            k => Err(AraError::Config { message: format!("ara.kind {k:?} is neither \"command\" nor \"synthetic\"") }),
+        let d: Doc = toml::from_str(text)
+            .map_err(|source| AraError::ConfigToml { source: Box::new(source), path: path.to_path_buf() })?;
+        match d.ara.kind {
+            AraKind::Command if d.ara.command.is_empty() => {
+                Err(AraError::Config { message: "ara.command is empty".into() })
+            }
+            AraKind::Synthetic | AraKind::Command => Ok(d.ara),
         }
     }
 }
@@ -450,7 +495,7 @@ if [ "$f" = 1 ]; then exec sleep 600; fi
 printf 'o\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n' > "$out/mesh.obj"
 printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv""#;
         let cfg = AraConfig {
-            kind: "command".into(),
+            kind: AraKind::Command,
             command: vec!["sh".into(), "-c".into(), script.into(), "ara".into(), "{out}".into(), "{frame}".into()],
             timeout_s: Some(0.3),
         };
@@ -464,18 +509,24 @@ printf 'frame,time_s,name,x,y,z\n%s,0,pelvis,0,0,1\n' "$f" > "$out/keypoints.csv
 
     #[test]
     fn a_negative_timeout_is_a_config_error() {
-        let c = AraConfig { kind: "command".into(), command: vec!["x".into()], timeout_s: Some(-1.0) };
+        let c = AraConfig { kind: AraKind::Command, command: vec!["x".into()], timeout_s: Some(-1.0) };
         let e = c.adapter(|| Err(AraError::Config { message: "no actor".into() })).err().unwrap();
         assert!(e.to_string().contains("ara.timeout_s"), "{e}");
     }
 
     #[test]
     fn config_parses_and_rejects() {
-        let c = AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n").unwrap();
+        let c =
+            AraConfig::from_toml("[ara]\nkind = \"command\"\ncommand = [\"econ\", \"{image}\"]\n", "a.toml".as_ref())
+                .unwrap();
         assert_eq!(c.command, vec!["econ", "{image}"]);
-        assert!(AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n").is_ok());
-        assert!(AraConfig::from_toml("[ara]\nkind = \"command\"\n").is_err());
-        assert!(AraConfig::from_toml("[ara]\nkind = \"gpu\"\n").unwrap_err().to_string().contains("gpu"));
+        assert_eq!(c.kind, AraKind::Command);
+        let s = AraConfig::from_toml("[ara]\nkind = \"synthetic\"\n", "a.toml".as_ref()).unwrap();
+        assert_eq!(s, AraConfig::default());
+        assert!(AraConfig::from_toml("[ara]\nkind = \"command\"\n", "a.toml".as_ref()).is_err());
+        assert!(
+            AraConfig::from_toml("[ara]\nkind = \"gpu\"\n", "a.toml".as_ref()).unwrap_err().to_string().contains("gpu")
+        );
     }
 
     #[test]

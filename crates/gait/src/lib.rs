@@ -76,7 +76,7 @@ pub mod report;
 use nalgebra::Point3;
 use std::path::PathBuf;
 
-use gaitrig_core::body::Keypoint;
+use gaitrig_core::body::{Keypoint, Side};
 
 /// Errors and input problems of the gait analysis.
 ///
@@ -101,6 +101,24 @@ pub enum GaitError {
         line: u64,
         /// What is wrong.
         message: String,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The CSV reader could not read a record (or the header row).
+    #[error("line {line}: {source}: {path}")]
+    CsvRead {
+        /// 1-based line number.
+        line: u64,
+        /// The CSV reader's error.
+        source: std::sync::Arc<csv::Error>,
+        /// The file.
+        path: PathBuf,
+    },
+    /// A keypoint CSV's header cannot be used.
+    #[error("{source}: {path}")]
+    KeypointHeader {
+        /// What is wrong with it.
+        source: gaitrig_core::csvfile::CsvFileError,
         /// The file.
         path: PathBuf,
     },
@@ -147,32 +165,38 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// A frame lacks keypoints that a computation needs.
-    #[error("frame {frame}: keypoint {name} missing: {path}")]
+    #[error("frame {frame}: keypoint {} missing: {path}", keypoint.name())]
     MissingKeypoint {
         /// Frame number.
         frame: u64,
-        /// Keypoint name.
-        name: &'static str,
+        /// The keypoint.
+        keypoint: Keypoint,
         /// The file.
         path: PathBuf,
     },
-    /// A mesh could not be read.
-    #[error("frame {frame}: mesh unreadable ({message}), frame skipped: {path}")]
+    /// A mesh could not be read (the reader's error names the file).
+    #[error("frame {frame}: mesh unreadable, frame skipped: {source}")]
     BadMesh {
         /// Frame number.
         frame: u64,
-        /// What went wrong.
-        message: String,
+        /// The reader's error.
+        source: gaitrig_mesh::io::MeshIoError,
+    },
+    /// A mesh of a frame that the keypoints do not have: the mesh is not used.
+    #[error("frame {frame}: no keypoints for this mesh, mesh not used: {path}")]
+    UnmatchedMesh {
+        /// Frame number.
+        frame: u64,
         /// The mesh file.
         path: PathBuf,
     },
     /// A mesh has no surface near a foot's keypoints.
-    #[error("frame {frame}: mesh has no {side} foot near the keypoints, footprint unknown for that frame: {path}")]
+    #[error("frame {frame}: mesh has no {} foot near the keypoints, footprint unknown for that frame: {path}", side.name())]
     NoFoot {
         /// Frame number.
         frame: u64,
-        /// "left" or "right".
-        side: &'static str,
+        /// The foot.
+        side: Side,
         /// The mesh file.
         path: PathBuf,
     },
@@ -182,6 +206,40 @@ pub enum GaitError {
         /// What is wrong.
         message: String,
         /// The input.
+        path: PathBuf,
+    },
+    /// A C3D file cannot be written: the trial does not fit the format.
+    #[error("C3D: {source}: {path}")]
+    C3dWrite {
+        /// What does not fit.
+        source: c3d::C3dWriteError,
+        /// The file.
+        path: PathBuf,
+    },
+    /// A JSON document could not be produced.
+    #[error("cannot encode JSON: {source}: {path}")]
+    Json {
+        /// The encoder's error.
+        source: serde_json::Error,
+        /// The output file.
+        path: PathBuf,
+    },
+    /// A normative data file is not CSV.
+    #[error("normative data, {what}: {source}: {path}")]
+    NormativeCsv {
+        /// Where: "header" or "row N".
+        what: String,
+        /// The CSV reader's error.
+        source: csv::Error,
+        /// The file (or `<built-in ...>`).
+        path: PathBuf,
+    },
+    /// The C3D parser refused a file.
+    #[error("C3D unreadable: {source}: {path}")]
+    C3dRead {
+        /// The parser's error.
+        source: Box<c3dio::C3dParseError>,
+        /// The file.
         path: PathBuf,
     },
     /// A C3D file is malformed or unsupported.
@@ -201,10 +259,10 @@ pub enum GaitError {
         path: PathBuf,
     },
     /// Plotting failed.
-    #[error("plot failed ({message}): {path}")]
+    #[error("plot failed: {source}: {path}")]
     Plot {
-        /// What went wrong.
-        message: String,
+        /// The plotting backend's error.
+        source: Box<dyn std::error::Error + Send + Sync>,
         /// The output file.
         path: PathBuf,
     },

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::angles::{self, Sagittal, SagittalAngles};
-use crate::c3d::{C3dEvent, C3dWriter};
+use crate::c3d::{C3dEvent, C3dEventKind, C3dWriter};
 use crate::cycles::{self, Cycle, NormComparison, SideStats};
 use crate::events::{self, EventConfig, Events, PhaseSpan};
 use crate::footprint::{self, FootprintConfig};
@@ -61,7 +61,7 @@ impl Default for Options {
             belt_speed: None,
             footprint: FootprintConfig::default(),
             events: EventConfig::default(),
-            normative: Normative::builtin_default(),
+            normative: Normative::builtin(crate::normative::Band::Free),
             pelvic_tilt_deg: 0.0,
         }
     }
@@ -109,7 +109,7 @@ where
                         let has_kp = fr.kp(gaitrig_core::body::heel(side)).is_some()
                             && fr.kp(gaitrig_core::body::toe(side)).is_some();
                         if a[s].is_none() && has_kp {
-                            probs.push(GaitError::NoFoot { frame: fr.frame, side: side.name(), path: path.clone() });
+                            probs.push(GaitError::NoFoot { frame: fr.frame, side, path: path.clone() });
                         }
                     }
                     (a, probs)
@@ -299,8 +299,7 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
         problems: &a.problems,
     };
     let p = out.join("gait.json");
-    let text = serde_json::to_string_pretty(&rep)
-        .map_err(|e| GaitError::Unusable { message: e.to_string(), path: p.clone() })?;
+    let text = serde_json::to_string_pretty(&rep).map_err(|source| GaitError::Json { source, path: p.clone() })?;
     std::fs::write(&p, text).map_err(io_err("write", &p))?;
     written.push(p);
 
@@ -331,7 +330,7 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
     let mut s = String::from("frame,time_s");
     for side in ["l", "r"] {
         for j in angles::JOINTS {
-            s.push_str(&format!(",{side}_{j}_deg"));
+            s.push_str(&format!(",{side}_{}_deg", j.name()));
         }
     }
     s.push('\n');
@@ -424,16 +423,12 @@ pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
         }
     }
     for e in &a.events.events {
-        let label = match e.event {
-            GaitEvent::IC => "Foot Strike",
-            GaitEvent::TO => "Foot Off",
+        let kind = match e.event {
+            GaitEvent::IC => C3dEventKind::FootStrike,
+            GaitEvent::TO => C3dEventKind::FootOff,
             _ => continue,
         };
-        let context = match e.side {
-            Side::Left => "Left",
-            Side::Right => "Right",
-        };
-        w.add_event(C3dEvent { label: label.into(), context: context.into(), time_s: e.t - first.t });
+        w.add_event(C3dEvent { kind, side: e.side, time_s: e.t - first.t });
     }
     w.write(path)
 }

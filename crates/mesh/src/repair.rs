@@ -70,30 +70,75 @@
 //! assert!(report.icp.fitness > 0.0 && !mesh.triangles.is_empty());
 //! ```
 
-use super::Mesh;
 use super::icp::{IcpError, IcpMethod, IcpOptions, IcpResult, icp_multiscale};
 use super::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region, sample_surface};
 use super::poisson::{PoissonError, PoissonOptions, reconstruct};
+use super::{Mesh, UnknownName};
 use gaitrig_core::body::{Keypoint, Keypoints};
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-/// Errors of mesh repair. `which` is `"legs"` (ALP), `"feet"` (RFG) or
-/// `"reference"`; the CLI adds the file.
+/// Which mesh of a repair an error or a score is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MeshRole {
+    /// The mesh with accurate leg positioning (ALP): its legs are kept.
+    Legs,
+    /// The mesh with robust foot geometry (RFG): its feet are kept.
+    Feet,
+    /// The ground truth the meshes are scored against.
+    Reference,
+    /// The repaired mesh.
+    Repaired,
+    /// A reconstruction scored on its own (a candidate for either part).
+    Reconstruction,
+}
+
+impl std::fmt::Display for MeshRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            MeshRole::Legs => "legs",
+            MeshRole::Feet => "feet",
+            MeshRole::Reference => "reference",
+            MeshRole::Repaired => "repaired",
+            MeshRole::Reconstruction => "reconstruction",
+        })
+    }
+}
+
+/// A side of the foot cut.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CutSide {
+    /// Above the cut: the legs.
+    Above,
+    /// Below the cut: the feet.
+    Below,
+}
+
+impl std::fmt::Display for CutSide {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CutSide::Above => "above",
+            CutSide::Below => "below",
+        })
+    }
+}
+
+/// Errors of mesh repair; the CLI adds the file of the mesh `which` names.
 #[derive(Debug, thiserror::Error)]
 pub enum RepairError {
     /// A mesh has no triangles, so no oriented normals.
     #[error("the {which} mesh has no triangles (repair needs a surface with oriented normals)")]
     NoFaces {
         /// Which mesh.
-        which: &'static str,
+        which: MeshRole,
     },
     /// A mesh has too few vertices in the foot region.
     #[error("the {which} mesh has {found} vertices in the foot region (need at least {min})")]
     EmptyFoot {
         /// Which mesh.
-        which: &'static str,
+        which: MeshRole,
         /// Found.
         found: usize,
         /// Needed.
@@ -106,9 +151,9 @@ pub enum RepairError {
     #[error("the {which} mesh has no vertices {side} the foot cut")]
     EmptyCut {
         /// Which mesh.
-        which: &'static str,
-        /// `"above"` or `"below"`.
-        side: &'static str,
+        which: MeshRole,
+        /// The side that is empty.
+        side: CutSide,
     },
     /// ICP failed.
     #[error("aligning the feet mesh to the legs mesh on the foot region: {0}")]
@@ -120,18 +165,78 @@ pub enum RepairError {
     #[error("scoring the {which} mesh against the reference: {source}")]
     Metric {
         /// Which mesh.
-        which: &'static str,
+        which: MeshRole,
         /// Cause.
         source: MetricError,
     },
-    /// The keypoint file is unreadable or incomplete.
-    #[error("keypoints: {reason}: {path}")]
+    /// The keypoint file cannot be read.
+    #[error("cannot read keypoints: {source}: {}", path.display())]
+    KeypointsIo {
+        /// Why.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The keypoint file is malformed or incomplete.
+    #[error("keypoints: {source}: {}", path.display())]
     Keypoints {
         /// What is wrong.
-        reason: String,
+        source: KeypointsError,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
+}
+
+/// What is wrong with a keypoint CSV ([`parse_keypoints`]).
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum KeypointsError {
+    /// No header row.
+    #[error("empty file")]
+    Empty,
+    /// A needed column is missing from the header.
+    #[error("no column {0:?}")]
+    NoColumn(&'static str),
+    /// A frame number is not an integer.
+    #[error("line {line}: frame {value:?} is not an integer")]
+    BadFrame {
+        /// 1-based line.
+        line: usize,
+        /// The text.
+        value: String,
+    },
+    /// A `time_s` is not a number.
+    #[error("line {line}: time_s {value:?} is not a number")]
+    BadTime {
+        /// 1-based line.
+        line: usize,
+        /// The text.
+        value: String,
+    },
+    /// A coordinate is not a finite number.
+    #[error("line {line}: a {} coordinate is not a number", keypoint.name())]
+    BadCoordinate {
+        /// 1-based line.
+        line: usize,
+        /// The keypoint.
+        keypoint: Keypoint,
+    },
+    /// The CSV reader could not read a row.
+    #[error("line {line}: {source}")]
+    Csv {
+        /// 1-based line.
+        line: usize,
+        /// The CSV reader's error.
+        source: std::sync::Arc<csv::Error>,
+    },
+    /// No frame was asked for, and the file holds several.
+    #[error("{0} frames in the file: say which one")]
+    SeveralFrames(usize),
+    /// The frame asked for is not in the file.
+    #[error("no frame {0}")]
+    NoFrame(u64),
+    /// A keypoint is missing from the frame.
+    #[error("keypoint {} missing", .0.name())]
+    Missing(Keypoint),
 }
 
 /// Where the RFG mesh is registered to the ALP mesh.
@@ -148,6 +253,18 @@ pub enum AlignOn {
     /// The whole body: right when the ALP feet are misplaced too, since then
     /// aligning the RFG feet onto them carries the misplacement over.
     Body,
+}
+
+impl std::str::FromStr for AlignOn {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<AlignOn, UnknownName> {
+        match s {
+            "none" => Ok(AlignOn::None),
+            "foot" => Ok(AlignOn::Foot),
+            "body" => Ok(AlignOn::Body),
+            _ => Err(UnknownName { what: "registration region", name: s.to_string(), expected: "none, foot or body" }),
+        }
+    }
 }
 
 /// Options of [`merge`].
@@ -237,8 +354,8 @@ pub struct MergeReport {
     pub icp_right: Option<IcpResult>,
     /// Foot-region vertices of the ALP and of the RFG mesh used by ICP.
     pub icp_points: [usize; 2],
-    /// How the cut was placed: `"keypoints"` or `"extent"`.
-    pub cut_from: &'static str,
+    /// How the cut was placed.
+    pub cut_from: CutFrom,
     /// Cut height above the ankle centre along the shank (keypoints) or above the floor (extent), m.
     pub cut_height_m: f64,
     /// Per foot (left, right; both alike for an extent cut): whether the
@@ -260,6 +377,25 @@ pub struct MergeReport {
     /// Plain sentences about feet taken that are (or may be) worse than the
     /// legs' own; empty when nothing is wrong.
     pub warnings: Vec<String>,
+}
+
+/// How the foot cut was placed (JSON `"keypoints"` or `"extent"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CutFrom {
+    /// Per foot, from the keypoints ([`FootCut::Keypoints`]).
+    Keypoints,
+    /// Horizontal, from the legs mesh's extent ([`FootCut::Extent`]).
+    Extent,
+}
+
+impl std::fmt::Display for CutFrom {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CutFrom::Keypoints => "keypoints",
+            CutFrom::Extent => "extent",
+        })
+    }
 }
 
 /// Ankle centre, unit shank axis, heel and toe of one foot.
@@ -433,7 +569,7 @@ pub fn score_mesh(
     mesh: &Mesh,
     reference: &Reference,
     filter_of: &dyn Fn(Region) -> RegionFilter,
-    which: &'static str,
+    which: MeshRole,
 ) -> Result<RegionScores, RepairError> {
     let n = (mesh.area() * SAMPLES_PER_M2).ceil() as usize;
     let pts = sample_surface(mesh, n.clamp(1, 2_000_000), 1);
@@ -446,7 +582,7 @@ pub fn score_regions(
     reference: &Reference,
     filter_of: &dyn Fn(Region) -> RegionFilter,
     stride: usize,
-    which: &'static str,
+    which: MeshRole,
 ) -> Result<RegionScores, RepairError> {
     let pts: Vec<Point3<f64>> = points.iter().step_by(stride.max(1)).copied().collect();
     let s = |r: Region| {
@@ -510,7 +646,7 @@ pub fn merge_feet(
     opt: &RepairOptions,
 ) -> Result<(Mesh, MergeReport), RepairError> {
     if legs.triangles.is_empty() {
-        return Err(RepairError::NoFaces { which: "legs" });
+        return Err(RepairError::NoFaces { which: MeshRole::Legs });
     }
     let feet = match keypoints {
         Some(_) => feet,
@@ -522,7 +658,7 @@ pub fn merge_feet(
     for (i, m) in feet.iter().enumerate() {
         if let Some(m) = m {
             if m.triangles.is_empty() {
-                return Err(RepairError::NoFaces { which: "feet" });
+                return Err(RepairError::NoFaces { which: MeshRole::Feet });
             }
             let j = rfgs.iter().position(|r| std::ptr::eq(*r, *m)).unwrap_or_else(|| {
                 rfgs.push(m);
@@ -551,7 +687,9 @@ pub fn merge_feet(
         .unzip();
     // Both meshes must have feet, whatever the registration region.
     let n_foot = |m: &Mesh| m.vertices.iter().filter(|p| foot.contains(p)).count();
-    for (which, found) in std::iter::once(("legs", n_foot(legs))).chain(rfgs.iter().map(|m| ("feet", n_foot(m)))) {
+    for (which, found) in
+        std::iter::once((MeshRole::Legs, n_foot(legs))).chain(rfgs.iter().map(|m| (MeshRole::Feet, n_foot(m))))
+    {
         if found < MIN_FOOT_POINTS {
             return Err(RepairError::EmptyFoot { which, found, min: MIN_FOOT_POINTS });
         }
@@ -627,7 +765,7 @@ pub fn merge_feet(
     }
     let n_feet = pts.len() - n_legs;
     if n_legs == 0 {
-        return Err(RepairError::EmptyCut { which: "legs", side: "above" });
+        return Err(RepairError::EmptyCut { which: MeshRole::Legs, side: CutSide::Above });
     }
     // The kept input surface: the triangles whose vertices were all kept.
     let support: Vec<[u32; 3]> = std::iter::once((legs, &legs_at))
@@ -660,12 +798,12 @@ pub fn merge_feet(
     let scores = match reference {
         None => None,
         Some(r) => {
-            let rf =
-                Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?;
+            let rf = Reference::new(&r.vertices)
+                .map_err(|source| RepairError::Metric { which: MeshRole::Reference, source })?;
             Some(ScoreComparison {
-                legs: score_mesh(legs, &rf, &filter_of, "legs")?,
-                feet: score_mesh(first, &rf, &filter_of, "feet")?,
-                repaired: score_mesh(&mesh, &rf, &filter_of, "repaired")?,
+                legs: score_mesh(legs, &rf, &filter_of, MeshRole::Legs)?,
+                feet: score_mesh(first, &rf, &filter_of, MeshRole::Feet)?,
+                repaired: score_mesh(&mesh, &rf, &filter_of, MeshRole::Repaired)?,
             })
         }
     };
@@ -678,7 +816,7 @@ pub fn merge_feet(
         icp_points: [tgt.len(), src_len],
         icp: regs.next().unwrap_or_else(|| unreachable!("one registration per RFG mesh, at least one")),
         icp_right: regs.next(),
-        cut_from: if keypoints.is_some() { "keypoints" } else { "extent" },
+        cut_from: if keypoints.is_some() { CutFrom::Keypoints } else { CutFrom::Extent },
         cut_height_m: cut.height(),
         rfg_feet: take,
         foot_areas_cm2: [0, 1].map(|i| [alp_area[i] * 1e4, rfg_area[i] * 1e4]),
@@ -711,14 +849,14 @@ fn check_feet(
     let legs_pts = samples(legs);
     let rfg_pts: Vec<Vec<Point3<f64>>> = aligned.iter().map(samples).collect();
     let reference = match reference {
-        Some(r) => {
-            Some(Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?)
-        }
+        Some(r) => Some(
+            Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: MeshRole::Reference, source })?,
+        ),
         None => None,
     };
     let metric = |which| move |source| RepairError::Metric { which, source };
     let legs_scores = match &reference {
-        Some(r) => per_foot_scores(&legs_pts, r, cut).map_err(metric("legs"))?,
+        Some(r) => per_foot_scores(&legs_pts, r, cut).map_err(metric(MeshRole::Legs))?,
         None => [None, None],
     };
     let mut checks =
@@ -732,12 +870,13 @@ fn check_feet(
         let disagreement_mm = if alp_foot.is_empty() || rfg_foot.is_empty() {
             None
         } else {
-            let r = Reference::new(&alp_foot).map_err(metric("legs"))?;
-            let d = super::metric::c2c_distances(&rfg_foot, &r, &C2cOptions::default()).map_err(metric("feet"))?;
+            let r = Reference::new(&alp_foot).map_err(metric(MeshRole::Legs))?;
+            let d =
+                super::metric::c2c_distances(&rfg_foot, &r, &C2cOptions::default()).map_err(metric(MeshRole::Feet))?;
             Some(1000.0 * d.iter().sum::<f64>() / d.len().max(1) as f64)
         };
         let feet_foot_mm = match &reference {
-            Some(r) => per_foot_scores(&rfg_pts[j], r, cut).map_err(metric("feet"))?[f],
+            Some(r) => per_foot_scores(&rfg_pts[j], r, cut).map_err(metric(MeshRole::Feet))?[f],
             None => None,
         };
         let legs_foot_mm = legs_scores[f];
@@ -931,42 +1070,49 @@ pub fn closest_on_triangle(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c:
 /// frame; without it the file must hold exactly one. All 11 keypoints must be
 /// present and finite.
 pub fn read_keypoints(path: &Path, frame: Option<u64>) -> Result<Keypoints, RepairError> {
-    let ps = path.display().to_string();
-    let bad = |reason: String| RepairError::Keypoints { reason, path: ps.clone() };
-    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read ({e})")))?;
-    parse_keypoints(&text, frame).map_err(bad)
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| RepairError::KeypointsIo { source, path: path.to_path_buf() })?;
+    parse_keypoints(&text, frame).map_err(|source| RepairError::Keypoints { source, path: path.to_path_buf() })
 }
 
-/// [`read_keypoints`] on text (read by the project's one keypoint CSV
-/// reader, [`gaitrig_core::csvfile::read_keypoint_rows`]); the error is the reason.
-pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, String> {
-    use gaitrig_core::csvfile::{RowProblem, read_keypoint_rows};
-    let read = read_keypoint_rows(text.as_bytes()).map_err(|e| e.to_string())?;
+/// [`read_keypoints`] on text, read by the project's one keypoint CSV
+/// reader, [`gaitrig_core::csvfile::read_keypoint_rows`].
+pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, KeypointsError> {
+    use gaitrig_core::csvfile::{CsvFileError, RowProblem, read_keypoint_rows};
+    let read = read_keypoint_rows(text.as_bytes()).map_err(|e| match e {
+        CsvFileError::MissingColumn { column } => KeypointsError::NoColumn(column),
+        _ => KeypointsError::Empty,
+    })?;
     if read.rows.is_empty() && read.problems.is_empty() {
-        return Err("empty file".into());
+        return Err(KeypointsError::Empty);
     }
     if let Some(p) = read.problems.first() {
         return Err(match p {
-            RowProblem::Frame { line, value } => format!("line {line}: frame {value:?} is not an integer"),
-            RowProblem::Time { line, value, .. } => format!("line {line}: time_s {value:?} is not a number"),
-            RowProblem::Csv { line, message } => format!("line {line}: {message}"),
+            RowProblem::Frame { line, value } => {
+                KeypointsError::BadFrame { line: *line as usize, value: value.clone() }
+            }
+            RowProblem::Time { line, value, .. } => {
+                KeypointsError::BadTime { line: *line as usize, value: value.clone() }
+            }
+            RowProblem::Csv { line, source } => {
+                KeypointsError::Csv { line: *line as usize, source: std::sync::Arc::clone(source) }
+            }
         });
     }
     let frames: std::collections::BTreeSet<u64> = read.rows.iter().map(|r| r.frame).collect();
     let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
     for r in read.rows.iter().filter(|r| frame.is_none_or(|want| want == r.frame)) {
-        let xyz =
-            r.xyz.ok_or_else(|| format!("line {}: a {} coordinate is not a number", r.line, r.keypoint.name()))?;
+        let xyz = r.xyz.ok_or(KeypointsError::BadCoordinate { line: r.line as usize, keypoint: r.keypoint })?;
         kp[r.keypoint.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }
     match frame {
-        None if frames.len() > 1 => return Err(format!("{} frames in the file: say which one", frames.len())),
-        Some(want) if !frames.contains(&want) => return Err(format!("no frame {want}")),
+        None if frames.len() > 1 => return Err(KeypointsError::SeveralFrames(frames.len())),
+        Some(want) if !frames.contains(&want) => return Err(KeypointsError::NoFrame(want)),
         _ => {}
     }
     let mut out = [Point3::origin(); 11];
     for k in Keypoint::ALL {
-        out[k.index()] = kp[k.index()].ok_or(format!("keypoint {} missing", k.name()))?;
+        out[k.index()] = kp[k.index()].ok_or(KeypointsError::Missing(k))?;
     }
     Ok(Keypoints(out))
 }
@@ -975,6 +1121,21 @@ pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, Stri
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn registration_regions_and_regions_parse_by_name_and_say_what_they_expect() {
+        for (name, a) in [("none", AlignOn::None), ("foot", AlignOn::Foot), ("body", AlignOn::Body)] {
+            assert_eq!(name.parse::<AlignOn>(), Ok(a));
+        }
+        let e = "feet".parse::<AlignOn>().unwrap_err();
+        assert_eq!(e.to_string(), "unknown registration region \"feet\" (expected none, foot or body)");
+        for r in [Region::Full, Region::Subischial, Region::Foot] {
+            assert_eq!(r.name().parse::<Region>(), Ok(r));
+        }
+        assert!("knee".parse::<Region>().unwrap_err().to_string().contains("full, subischial or foot"));
+        let e = RepairError::EmptyCut { which: MeshRole::Legs, side: CutSide::Above };
+        assert_eq!(e.to_string(), "the legs mesh has no vertices above the foot cut");
+    }
 
     #[test]
     fn no_feet_mesh_for_either_foot_is_its_own_error() {
@@ -999,10 +1160,11 @@ mod tests {
         }
         let kp = parse_keypoints(&csv, Some(2)).unwrap();
         assert!((kp[Keypoint::LKnee.index()].x - (Keypoint::LKnee.index() as f64 * 0.1 + 2.0)).abs() < 1e-12);
-        assert!(parse_keypoints(&csv, None).unwrap_err().contains("2 frames"));
-        assert!(parse_keypoints(&csv, Some(3)).unwrap_err().contains("no frame 3"));
+        assert!(matches!(parse_keypoints(&csv, None), Err(KeypointsError::SeveralFrames(2))));
+        assert!(matches!(parse_keypoints(&csv, Some(3)), Err(KeypointsError::NoFrame(3))));
         let cut: String = csv.lines().filter(|l| !l.contains("r_toe")).collect::<Vec<_>>().join("\n");
-        assert!(parse_keypoints(&cut, Some(1)).unwrap_err().contains("missing"));
+        assert!(matches!(parse_keypoints(&cut, Some(1)), Err(KeypointsError::Missing(Keypoint::RToe))));
+        assert_eq!(parse_keypoints(&cut, Some(1)).unwrap_err().to_string(), "keypoint r_toe missing");
         // Files written with `#` lines above the header still read.
         assert_eq!(parse_keypoints(&format!("# gaitrig keypoints v1\n{csv}"), Some(2)).unwrap(), kp);
     }

@@ -135,13 +135,16 @@ impl Default for KinematicConfig {
     }
 }
 
+/// Initial-contact and toe-off times (s) of one method, per found step.
+type ContactTimes = (Vec<Option<f64>>, Vec<Option<f64>>);
+
 /// A zero-phase low-pass Butterworth filter: one 2nd-order section run
 /// forwards then backwards (4th order in effect, no phase lag), with the
 /// ends padded by odd reflection so that they do not ring. `x` is sampled
 /// at `fs` Hz; a cut-off at or above 0.45 `fs` returns `x` unchanged.
 pub fn lowpass(x: &[f64], fs: f64, cutoff_hz: f64) -> Vec<f64> {
     let n = x.len();
-    if n < 4 || !(cutoff_hz > 0.0) || cutoff_hz >= 0.45 * fs {
+    if n < 4 || cutoff_hz.is_nan() || cutoff_hz <= 0.0 || cutoff_hz >= 0.45 * fs {
         return x.to_vec();
     }
     // Bilinear transform of a 2nd-order Butterworth, pre-warped.
@@ -395,8 +398,7 @@ pub fn detect(trial: &Trial, s: &Sagittal, method: KeypointMethod, cfg: &Kinemat
     [Side::Left, Side::Right].map(|side| {
         let foot = Foot { heel: track(body::heel(side)), toe: track(body::toe(side)), pelvis: pelvis.clone() };
         let (ic, to) = if method == KeypointMethod::Consensus {
-            let all: Vec<(Vec<Option<f64>>, Vec<Option<f64>>)> =
-                CONSENSUS_OF.iter().map(|&m| single(&t, &foot, &f, m, cfg)).collect();
+            let all: Vec<ContactTimes> = CONSENSUS_OF.iter().map(|&m| single(&t, &foot, &f, m, cfg)).collect();
             let w = all[0].0.len();
             let pick = |which: usize, i: usize| -> Vec<Option<f64>> {
                 all.iter().map(|r| if which == 0 { r.0[i] } else { r.1[i] }).collect()
