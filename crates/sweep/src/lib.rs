@@ -1,0 +1,3 @@
+//! scratch
+pub mod score;
+pub mod view;
