@@ -24,7 +24,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Simulate the digital actor and the SYNTHETIC score matrix.
+    /// Simulate the digital actor and the SYNTHETIC score matrix, or (--ara
+    /// blazepose, --ara-config) score rendered views with a real reconstructor.
     Simulate(simulate::Args),
     /// C2C evaluation score of a mesh against a reference.
     Evaluate(evaluate::Args),

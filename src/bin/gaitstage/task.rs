@@ -18,6 +18,21 @@ pub struct Args {
 
 /// Runs the task; the exit status tells Slurm whether it failed.
 pub fn run(a: Args) -> std::process::ExitCode {
+    if gaitrig::sweep::sweep::is_view_sweep(&a.sweep) {
+        return match gaitrig::sweep::sweep::run_task_in(&a.sweep, a.task) {
+            Ok(failed) if failed.is_empty() => std::process::ExitCode::SUCCESS,
+            Ok(failed) => {
+                for (job, e) in &failed {
+                    eprintln!("gaitstage task {}: view {job} failed: {}", a.task, gaitrig_exec::error_chain(e.as_ref()));
+                }
+                std::process::ExitCode::FAILURE
+            }
+            Err(e) => {
+                eprintln!("gaitstage task {}: {}", a.task, gaitrig_exec::error_chain(&e));
+                std::process::ExitCode::FAILURE
+            }
+        };
+    }
     match run_task_in(&a.sweep, a.task) {
         Ok(failed) if failed.is_empty() => std::process::ExitCode::SUCCESS,
         Ok(failed) => {
