@@ -137,8 +137,8 @@ fn main() {
         p_rate.push(pr);
         ratio.push(or / pr);
         o_wall.push(o.views as f64 / o.wall_s);
-        for j in 0..3 {
-            shares[j].push(o.steps[j] / total);
+        for (share, step) in shares.iter_mut().zip(o.steps) {
+            share.push(step / total);
         }
     }
     let show = |name: &str, v: &[f64], scale: f64| {

@@ -1,7 +1,8 @@
 //! Runs a view sweep with the local executor and writes its matrices:
 //! the library path of `gaitstage simulate --ara blazepose` (resumable).
 //!
-//! `cargo run --release -p gaitrig-sweep --example view_sweep -- OUT [JOB_THREADS] [POSE_WORKERS] [CAMERA_STEP] [KEYFRAME_STEP]`
+//! `cargo run --release -p gaitrig-sweep --example view_sweep -- OUT [JOB_THREADS] [POSE_WORKERS] [CAMERA_STEP] [KEYFRAME_STEP] [CAMERAS]`
+//! (`CAMERAS`: only the first N of the grid, height-major)
 //! `cargo run --release -p gaitrig-sweep --example view_sweep -- --synthetic OUT`: the SYNTHETIC
 //! matrices (`gaitstage simulate --out OUT`) to compare with.
 
@@ -20,10 +21,10 @@ fn main() {
     }
     let out = std::path::PathBuf::from(&args[1]);
     let num = |i: usize, d: usize| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
-    let (threads, workers, cstep, kstep) = (num(2, 3), num(3, 2), num(4, 1), num(5, 1));
+    let (threads, workers, cstep, kstep, ncam) = (num(2, 3), num(3, 2), num(4, 1), num(5, 1), num(6, 168));
     let m = Manifest::new(
         Reconstructor::Blazepose { workers },
-        (0..168).step_by(cstep).collect(),
+        (0..ncam.min(168)).step_by(cstep).collect(),
         (0..30).step_by(kstep).collect(),
     );
     let s = ViewSweep::create(&out, m).unwrap();

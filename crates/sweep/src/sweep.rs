@@ -306,10 +306,18 @@ impl ViewSweep {
         check(&manifest)?;
         let p = dir.join(MANIFEST_FILE);
         if p.exists() {
-            let s = ViewSweep::open(dir)?;
-            if s.manifest != manifest {
+            let mut s = ViewSweep::open(dir)?;
+            // The pool size is this process's, not the sweep's.
+            let pool = |m: &Manifest| match m.reconstructor {
+                Reconstructor::Blazepose { .. } => {
+                    Manifest { reconstructor: Reconstructor::Blazepose { workers: 1 }, ..m.clone() }
+                }
+                _ => m.clone(),
+            };
+            if pool(&s.manifest) != pool(&manifest) {
                 return Err(SweepError::Different { path: p });
             }
+            s.manifest.reconstructor = manifest.reconstructor;
             return Ok(s);
         }
         let sd = SweepDir::create(dir)?;
