@@ -31,7 +31,7 @@ def read_events(path):
     ev = {}
     for r in csv.DictReader(open(path)):
         if r["foot"] in ("right", "R", "r"):
-            ev[r["event"]] = int(r["keyframe"])
+            ev[r["event"]] = int(r["keyframe"]) - 1  # 1-based in the file
     return ev
 
 
