@@ -2,9 +2,11 @@
 //!
 //! 1. Calibrates the synthetic rig from rendered board views
 //!    (`gaitctl calibrate synthetic`), so that `gaitd` undistorts every frame.
-//! 2. Starts `gaitd` on the embedded synthetic configuration and records the
-//!    run (`start --record`), watching every camera from this separate
-//!    process, with live status.
+//! 2. Starts `gaitd` on the embedded synthetic configuration, puts every
+//!    camera's exposure phase on the rig tick (`gaitctl sync --align-phase`,
+//!    which restarts streams), then records without restarting them
+//!    (`gaitctl record`), watching every camera from this separate process,
+//!    with live status.
 //! 3. Inspects the recording and replays it through a second `gaitd` whose
 //!    source is the recording, checking that the subscriber sees every frame.
 //! 4. Runs the offline stage on the recording (`gaitstage run`) and ends with
@@ -17,6 +19,7 @@ use clap::Args;
 use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::control::{Request, client};
 use gaitrig::publish::monitor::{Monitor, MonitorOptions};
+use gaitrig::record::recorder::RecorderState;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -47,8 +50,8 @@ pub struct DemoArgs {
     fakecam: bool,
     /// Also run a flash sync (`gaitctl sync`) against a simulated trigger box
     /// while recording. Off by default: at 1920x1080 the synthetic cameras
-    /// re-encode every frame while the LED is lit, which these two cores do
-    /// not keep up with in real time (the flash sync test runs at 160x120).
+    /// re-encode every frame while the LED is lit, which a small machine may
+    /// not keep up with in real time.
     #[arg(long)]
     flash_sync: bool,
     /// Skip the calibration (no undistortion).
@@ -142,8 +145,22 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let recording = out.join("demo.mcap");
     let _ = std::fs::remove_file(&recording);
     let record = (!args.no_record).then(|| recording.clone());
-    let started = crate::simple_quiet(&socket, Request::Start { record: record.clone() })?;
+    let started = crate::simple_quiet(&socket, Request::Start { record: None })?;
     println!("{started}");
+    // Free-running cameras start at random exposure phases: align them
+    // before recording, then record without restarting a stream.
+    std::thread::sleep(Duration::from_millis(800));
+    println!("== phase alignment: gaitctl sync --align-phase");
+    let aligned = Command::new(std::env::current_exe()?)
+        .arg("--socket")
+        .arg(&socket)
+        .args(["sync", "--align-phase"])
+        .status()
+        .context("cannot run gaitctl sync --align-phase")?
+        .success();
+    if let Some(r) = &record {
+        println!("{}", crate::simple_quiet(&socket, Request::Record { record: Some(r.clone()) })?);
+    }
     let t0 = Instant::now();
     let mut synced = None;
     while t0.elapsed() < Duration::from_secs(args.seconds) {
@@ -178,8 +195,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let _ = client::request(&socket, &Request::Shutdown, Duration::from_secs(10));
     let _ = daemon.0.wait();
 
-    print!("{}", crate::render_status(&status));
-    let mut ok = synced.unwrap_or(true);
+    print!("{}", status.to_text());
+    let mut ok = synced.unwrap_or(true) && aligned;
     println!("\nseen by a separate subscriber process:");
     for r in &reports {
         let clean =
@@ -243,6 +260,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "seconds": args.seconds,
         "calibrated": calibrated,
         "flash_sync_ok": synced,
+        "phase_aligned": aligned,
         "daemon_status": status,
         "subscriber": reports,
         "recording": record,
@@ -307,10 +325,11 @@ fn start_watched(
 fn wait_recorder_done(socket: &Path) -> Result<()> {
     let t0 = Instant::now();
     loop {
-        let v = serde_json::to_value(crate::fetch_status(socket)?)?;
-        match v["taps"]["recorder"]["state"].as_str() {
-            Some("finished") | None => return Ok(()),
-            Some("failed") => bail!("the recorder failed: {}", v["taps"]["recorder"]),
+        let s = crate::fetch_status(socket)?;
+        match s.recorder() {
+            Some(r) if r.state == RecorderState::Finished => return Ok(()),
+            None => return Ok(()),
+            Some(r) if r.state == RecorderState::Failed => bail!("the recorder failed: {}", r.to_text()),
             _ if t0.elapsed() > Duration::from_secs(60) => bail!("the recorder did not finish within 60 s"),
             _ => std::thread::sleep(Duration::from_millis(100)),
         }

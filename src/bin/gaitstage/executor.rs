@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 pub struct ExecutorArgs {
     /// `local` (this machine) or `slurm` (a job array).
     #[arg(long)]
-    executor: Option<String>,
+    executor: Option<gaitrig_exec::ExecutorKind>,
     /// Local: parallel jobs (default: one per core).
     #[arg(long)]
     workers: Option<usize>,
@@ -41,6 +41,9 @@ pub struct ExecutorArgs {
     /// Slurm: jobs per array task.
     #[arg(long)]
     jobs_per_task: Option<usize>,
+    /// Slurm: seconds between two `squeue` polls (at least 0.5).
+    #[arg(long)]
+    poll_interval_s: Option<f64>,
 }
 
 impl ExecutorArgs {
@@ -51,7 +54,7 @@ impl ExecutorArgs {
             None => (None, "the command line".to_string()),
         };
         let o = Overrides {
-            kind: self.executor.clone(),
+            kind: self.executor,
             workers: self.workers,
             shared_dir: self.shared_dir.clone(),
             partition: self.partition.clone(),
@@ -62,6 +65,7 @@ impl ExecutorArgs {
             gres: self.gres.clone(),
             throttle: self.throttle,
             jobs_per_task: self.jobs_per_task,
+            poll_interval_s: self.poll_interval_s,
         };
         Ok(file.unwrap_or_default().with(&o, &what)?)
     }

@@ -19,7 +19,8 @@ use crossbeam_channel::{Sender, bounded};
 use gaitrig_core::clock::SharedClock;
 use gaitrig_core::config::{RigConfig, SourceKind};
 use gaitrig_core::source::FrameSource;
-use gaitrig_core::tap::{FrameTap, StartOptions, TapError, TapFactory};
+use gaitrig_core::tap::status::{RecorderStats, SyncStatus, TriggerBoxStatus, UndistortStatus};
+use gaitrig_core::tap::{FrameTap, StartOptions, TapError, TapFactory, TapStatus};
 use serde::{Deserialize, Serialize};
 use stats::{CameraState, CameraStats, CameraStatus};
 use std::path::{Path, PathBuf};
@@ -49,12 +50,20 @@ pub enum DaemonError {
         camera: String,
     },
     /// A camera's stream did not start again.
-    #[error("camera {camera} did not restart: {message}")]
+    #[error("camera {camera} did not restart: {source}")]
     Restart {
         /// Camera id.
         camera: String,
         /// What its capture thread reported.
-        message: String,
+        source: Arc<capture::CaptureError>,
+    },
+    /// A camera's capture thread could not set up its publisher.
+    #[error("camera {camera}: {source}")]
+    Setup {
+        /// Camera id.
+        camera: String,
+        /// What its capture thread reported.
+        source: Arc<capture::CaptureError>,
     },
     /// A capture thread is gone.
     #[error("capture thread of camera {camera} is not answering")]
@@ -146,8 +155,83 @@ pub struct Status {
     pub runs: u64,
     /// Per camera.
     pub cameras: Vec<CameraStatus>,
-    /// Per tap (recorder, framesets, undistortion), by name.
-    pub taps: serde_json::Map<String, serde_json::Value>,
+    /// Per tap of the run (recorder, framesets, undistortion, ...), typed by kind.
+    pub taps: Vec<TapStatus>,
+}
+
+impl Status {
+    /// The recorder's counters, when this run records.
+    pub fn recorder(&self) -> Option<&RecorderStats> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::Recorder(s) => Some(s),
+            _ => None,
+        })
+    }
+    /// Frameset assembly's counters, while capturing.
+    pub fn framesets(&self) -> Option<&SyncStatus> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::Framesets(s) => Some(s),
+            _ => None,
+        })
+    }
+    /// The undistortion's counters, when cameras are calibrated.
+    pub fn undistort(&self) -> Option<&UndistortStatus> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::Undistort(s) => Some(s),
+            _ => None,
+        })
+    }
+    /// The status as a table for people (`gaitctl status`): the daemon, one
+    /// line per camera, then each tap in its own words.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write;
+        let s = self;
+        let mut out = String::new();
+        let state = match (s.capturing, s.capturing_for_s) {
+            (true, Some(t)) => format!("capturing for {t:.1} s"),
+            _ => "stopped".to_string(),
+        };
+        let _ = writeln!(out, "rig {} ({:?}), gaitd {} pid {}: {state}", s.rig, s.source, s.version, s.pid);
+        if let Some(r) = &s.recording {
+            let _ = writeln!(out, "recording to {}", r.display());
+        }
+        let _ = writeln!(
+            out,
+            "{:<10} {:<10} {:>8} {:>7} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
+            "camera", "state", "frames", "fps", "lost", "corrupt", "dropped", "timeouts", "last seq", "last ts (s)"
+        );
+        for c in &s.cameras {
+            let _ = writeln!(
+                out,
+                "{:<10} {:<10} {:>8} {:>7.2} {:>6} {:>7} {:>7} {:>8} {:>10} {:>16}",
+                c.id,
+                format!("{:?}", c.state).to_lowercase(),
+                c.frames,
+                c.fps,
+                c.lost,
+                c.corrupt,
+                c.publish_dropped,
+                c.timeouts,
+                c.last_sequence.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
+                c.last_capture_ns.map(|v| format!("{:.6}", v as f64 / 1e9)).unwrap_or_else(|| "-".into()),
+            );
+            if let Some(e) = &c.error {
+                let _ = writeln!(out, "           ! {e}");
+            }
+        }
+        for t in &s.taps {
+            out.push_str(&t.to_text());
+        }
+        out
+    }
+
+    /// The trigger box's state, when it is open.
+    pub fn trigger_box(&self) -> Option<&TriggerBoxStatus> {
+        self.taps.iter().find_map(|t| match t {
+            TapStatus::TriggerBox(s) => Some(s),
+            _ => None,
+        })
+    }
 }
 
 /// Checks, before any camera is opened, that shared memory can hold the services.
@@ -184,9 +268,10 @@ impl Daemon {
                     info!(camera = %cam.id, "{}: {}x{} at {:.2} fps", info.description, info.width, info.height, 1e9 / info.frame_period_ns as f64)
                 }
                 Err(e) => {
-                    warn!(camera = %cam.id, "cannot open camera: {e}");
+                    let why = gaitrig_core::error::chain(&e);
+                    warn!(camera = %cam.id, "cannot open camera: {why}");
                     stats.set_state(CameraState::Failed);
-                    stats.set_error(Some(e.to_string()));
+                    stats.set_error(Some(why));
                 }
             }
             let (tx, rx) = bounded(8);
@@ -213,9 +298,7 @@ impl Daemon {
         for (id, ready) in readies {
             match ready.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => {
-                    return Err(DaemonError::Publish(crate::publish::PublishError::Setup { detail: e, service: id }));
-                }
+                Ok(Err(source)) => return Err(DaemonError::Setup { camera: id, source }),
                 Err(_) => return Err(DaemonError::ThreadGone { camera: id }),
             }
         }
@@ -288,7 +371,7 @@ impl Daemon {
         for (id, rx) in acks {
             match rx.recv_timeout(Duration::from_secs(10)) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => failed.push(format!("{id}: {e}")),
+                Ok(Err(e)) => failed.push(format!("{id}: {}", gaitrig_core::error::chain(&*e))),
                 Err(_) => failed.push(format!("{id}: no answer from its capture thread")),
             }
         }
@@ -361,9 +444,84 @@ impl Daemon {
         cam.commands.send(Command::Start { taps: Arc::clone(&self.taps), ack: tx }).map_err(|_| gone())?;
         match rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => Ok(Outcome { changed: true, message: format!("restarted the stream of camera {id}") }),
-            Ok(Err(message)) => Err(DaemonError::Restart { camera: id.to_string(), message }),
+            Ok(Err(source)) => Err(DaemonError::Restart { camera: id.to_string(), source }),
             Err(_) => Err(gone()),
         }
+    }
+
+    /// Replaces this run's taps by those made for `options` (e.g. to start
+    /// recording once `gaitctl sync --align-phase` has put the cameras on
+    /// the rig tick) without restarting any stream, so that every camera
+    /// keeps its exposure phase. The old taps are handed `capture_stopped`
+    /// (a recording is closed) before the new ones are made; each camera's
+    /// run counters start over at the frame its new taps see first. When the
+    /// new taps cannot be made, the run goes on with taps made without a
+    /// recording and the error is returned.
+    pub fn retap(&mut self, options: StartOptions) -> Result<Outcome, DaemonError> {
+        if self.run.is_none() {
+            return Ok(Outcome { changed: false, message: "not capturing; run `gaitctl start` first".into() });
+        }
+        self.send_taps(Arc::from(Vec::new()))?;
+        let old = std::mem::replace(&mut self.taps, Arc::from(Vec::new()));
+        for tap in old.iter() {
+            tap.capture_stopped();
+        }
+        drop(old);
+        let (taps, failed) = match self.make_taps(&options) {
+            Ok(t) => (t, None),
+            Err(e) => (self.make_taps(&StartOptions::default()).unwrap_or_default(), Some(e)),
+        };
+        self.taps = Arc::from(taps);
+        self.send_taps(Arc::clone(&self.taps))?;
+        if let Some(e) = failed {
+            if let Some(run) = &mut self.run {
+                run.options = StartOptions::default();
+            }
+            return Err(e.into());
+        }
+        let message = match &options.record {
+            Some(p) => format!("recording to {} (streams not restarted)", p.display()),
+            None => "not recording (streams not restarted)".to_string(),
+        };
+        if let Some(run) = &mut self.run {
+            run.options = options;
+        }
+        info!("{message}");
+        Ok(Outcome { changed: true, message })
+    }
+
+    /// Every tap factory's taps for `options`; on an error, the taps made
+    /// so far are told that the run did not start.
+    fn make_taps(&self, options: &StartOptions) -> Result<Vec<Arc<dyn FrameTap>>, TapError> {
+        let mut taps: Vec<Arc<dyn FrameTap>> = Vec::new();
+        for f in &self.tap_factories {
+            match f(options, &self.config) {
+                Ok(t) => taps.extend(t),
+                Err(e) => {
+                    for t in &taps {
+                        t.start_failed();
+                    }
+                    return Err(e);
+                }
+            }
+        }
+        Ok(taps)
+    }
+
+    /// Hands `taps` to every capture thread and waits for each to take them.
+    fn send_taps(&self, taps: Arc<[Arc<dyn FrameTap>]>) -> Result<(), DaemonError> {
+        let mut acks = Vec::new();
+        for cam in &self.cameras {
+            let (tx, rx) = bounded(1);
+            cam.commands
+                .send(Command::Retap { taps: Arc::clone(&taps), ack: tx })
+                .map_err(|_| DaemonError::ThreadGone { camera: cam.id.clone() })?;
+            acks.push((cam.id.clone(), rx));
+        }
+        for (id, rx) in acks {
+            rx.recv_timeout(Duration::from_secs(10)).map_err(|_| DaemonError::ThreadGone { camera: id })?;
+        }
+        Ok(())
     }
 
     /// Takes new per-camera timestamp offsets (ms, by camera id; cameras
@@ -384,13 +542,7 @@ impl Daemon {
     /// A snapshot of everything `gaitctl status` shows.
     pub fn status(&self) -> Status {
         let now = self.clock.now().0;
-        let mut taps = serde_json::Map::new();
-        for t in self.taps.iter() {
-            let v = t.status();
-            if !v.is_null() {
-                taps.insert(t.name().to_string(), v);
-            }
-        }
+        let taps = self.taps.iter().filter_map(|t| t.status()).collect();
         Status {
             rig: self.config.rig.name.clone(),
             source: self.config.rig.source,
