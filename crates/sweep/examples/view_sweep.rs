@@ -14,6 +14,16 @@ use std::sync::atomic::AtomicBool;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    if args[1] == "--select" {
+        // What `gaitstage select --scores DIR/scores.csv --events DIR/events.csv` computes.
+        let d = std::path::Path::new(&args[2]);
+        let m = gaitrig_select::ScoreMatrix::read_csv(&d.join("scores.csv")).unwrap();
+        let ev = gaitrig_select::read_events_csv(&d.join("events.csv"), m.frames()).unwrap();
+        let lim = gaitrig_select::exact::Limits { max_nodes: 2_000_000 };
+        let r = gaitrig_select::report::run(&m, &ev, None, 0.05, 0.5, &lim, Vec::new()).unwrap();
+        println!("{}", serde_json::to_string_pretty(&r).unwrap());
+        return;
+    }
     if args[1] == "--synthetic" {
         let opt = gaitrig_sim::simulate::SimOptions::default();
         gaitrig_sim::simulate::run(std::path::Path::new(&args[2]), &opt).unwrap();
