@@ -142,7 +142,13 @@ fn ours(imgs: &Images, workers: usize) -> Run {
 
 fn plain(imgs: &Images, python: &Path, script: &Path, dir: &Path) -> Run {
     let out = dir.join("plain.json");
-    let st = Command::new(python).arg(script).arg(&imgs.list).arg(&out).stderr(std::process::Stdio::null()).status().unwrap();
+    let st = Command::new(python)
+        .arg(script)
+        .arg(&imgs.list)
+        .arg(&out)
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
     assert!(st.success(), "{} {} failed: {st}", python.display(), script.display());
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     let landmarks = v["landmarks"]

@@ -23,7 +23,11 @@ pub fn run(a: Args) -> std::process::ExitCode {
             Ok(failed) if failed.is_empty() => std::process::ExitCode::SUCCESS,
             Ok(failed) => {
                 for (job, e) in &failed {
-                    eprintln!("gaitstage task {}: view {job} failed: {}", a.task, gaitrig_exec::error_chain(e.as_ref()));
+                    eprintln!(
+                        "gaitstage task {}: view {job} failed: {}",
+                        a.task,
+                        gaitrig_exec::error_chain(e.as_ref())
+                    );
                 }
                 std::process::ExitCode::FAILURE
             }
