@@ -60,11 +60,17 @@ pub enum CsvFileError {
         /// The file.
         path: PathBuf,
     },
-    /// A keypoint CSV's header lacks a needed column (or is unreadable).
-    #[error("{message} (need {KEYPOINT_HEADER})")]
-    Header {
-        /// What is wrong.
-        message: String,
+    /// A keypoint CSV has no readable header row.
+    #[error("no header row (need {KEYPOINT_HEADER}): {source}")]
+    NoHeader {
+        /// The CSV reader's error.
+        source: csv::Error,
+    },
+    /// A keypoint CSV's header lacks a needed column.
+    #[error("missing column {column:?} (need {KEYPOINT_HEADER})")]
+    MissingColumn {
+        /// The column.
+        column: &'static str,
     },
 }
 
@@ -224,14 +230,14 @@ pub struct KeypointRow {
 }
 
 /// A row of a keypoint CSV that could not be read.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum RowProblem {
     /// The CSV layer failed on the row.
     Csv {
         /// Line.
         line: u64,
-        /// The parser's message.
-        message: String,
+        /// The CSV reader's error (shared: a problem list is cloned).
+        source: std::sync::Arc<csv::Error>,
     },
     /// `frame` is not a non-negative integer.
     Frame {
@@ -251,6 +257,23 @@ pub enum RowProblem {
     },
 }
 
+impl PartialEq for RowProblem {
+    /// Equal problems of the same kind on the same line; two CSV-layer
+    /// problems on one line are equal when the reader said the same.
+    fn eq(&self, other: &Self) -> bool {
+        match (self, other) {
+            (RowProblem::Csv { line: a, source: x }, RowProblem::Csv { line: b, source: y }) => {
+                a == b && format!("{x}") == format!("{y}")
+            }
+            (RowProblem::Frame { line: a, value: x }, RowProblem::Frame { line: b, value: y }) => a == b && x == y,
+            (RowProblem::Time { line: a, frame: f, value: x }, RowProblem::Time { line: b, frame: g, value: y }) => {
+                a == b && f == g && x == y
+            }
+            _ => false,
+        }
+    }
+}
+
 /// A keypoint CSV as read.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct KeypointRows {
@@ -266,10 +289,9 @@ pub struct KeypointRows {
 /// needed columns is an error.
 pub fn read_keypoint_rows<R: Read>(reader: R) -> Result<KeypointRows, CsvFileError> {
     let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).comment(Some(b'#')).from_reader(reader);
-    let headers = rdr.headers().map_err(|e| CsvFileError::Header { message: format!("no header row ({e})") })?.clone();
+    let headers = rdr.headers().map_err(|source| CsvFileError::NoHeader { source })?.clone();
     let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
-    let need =
-        |name: &str| col(name).ok_or_else(|| CsvFileError::Header { message: format!("missing column {name:?}") });
+    let need = |column: &'static str| col(column).ok_or(CsvFileError::MissingColumn { column });
     let (cf, cn, cx, cy, cz) = (need("frame")?, need("name")?, need("x")?, need("y")?, need("z")?);
     let ct = col("time_s");
     let mut out = KeypointRows { has_time: ct.is_some(), ..KeypointRows::default() };
@@ -281,7 +303,7 @@ pub fn read_keypoint_rows<R: Read>(reader: R) -> Result<KeypointRows, CsvFileErr
             Ok(true) => {}
             Err(e) => {
                 line += 1;
-                out.problems.push(RowProblem::Csv { line, message: e.to_string() });
+                out.problems.push(RowProblem::Csv { line, source: std::sync::Arc::new(e) });
                 continue;
             }
         }

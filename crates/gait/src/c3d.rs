@@ -18,10 +18,11 @@
 //! carries `MANUFACTURER:VERSION_LABEL` = this crate's version.
 //!
 //! ```
-//! use gaitrig_gait::c3d::{C3dWriter, C3dEvent};
+//! use gaitrig_gait::c3d::{C3dEvent, C3dEventKind, C3dWriter};
+//! use gaitrig_core::body::Side;
 //! let mut w = C3dWriter::new(100.0, 2);
 //! w.add_point("l_heel", "keypoint", vec![Some([1.0, 2.0, 3.0]), None]);
-//! w.add_event(C3dEvent { label: "Foot Strike".into(), context: "Left".into(), time_s: 0.01 });
+//! w.add_event(C3dEvent { kind: C3dEventKind::FootStrike, side: Side::Left, time_s: 0.01 });
 //! let bytes = w.to_bytes().unwrap();
 //! assert_eq!(bytes.len() % 512, 0);
 //! assert_eq!(bytes[1], 0x50);
@@ -30,14 +31,82 @@
 use std::path::Path;
 
 use crate::GaitError;
+use gaitrig_core::body::Side;
+
+/// Why a trial does not fit a C3D file.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum C3dWriteError {
+    /// The header counts frames in 16 bits.
+    #[error("{0} frames: more than a C3D header can hold (65535)")]
+    TooManyFrames(usize),
+    /// The header counts points in 16 bits.
+    #[error("{0} points: more than a C3D header can hold (65535)")]
+    TooManyPoints(usize),
+    /// A point has another number of frames than the file.
+    #[error("point {label} has {found} frames, expected {expected}")]
+    PointFrames {
+        /// The point's label.
+        label: String,
+        /// Its frames.
+        found: usize,
+        /// The file's.
+        expected: usize,
+    },
+    /// A parameter is larger than its record can hold.
+    #[error("parameter {group}:{name} too large for C3D")]
+    ParameterTooLarge {
+        /// Its group.
+        group: &'static str,
+        /// Its name.
+        name: &'static str,
+    },
+    /// The parameter section needs more than 255 blocks.
+    #[error("parameter section too large ({blocks} blocks of 512 bytes, at most 255)")]
+    ParametersTooLarge {
+        /// Blocks needed.
+        blocks: usize,
+    },
+}
+
+/// The events a C3D file carries (`EVENT:LABELS`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum C3dEventKind {
+    /// "Foot Strike": initial contact (IC).
+    FootStrike,
+    /// "Foot Off": toe off (TO).
+    FootOff,
+}
+
+impl C3dEventKind {
+    /// The C3D label.
+    pub fn label(self) -> &'static str {
+        match self {
+            C3dEventKind::FootStrike => "Foot Strike",
+            C3dEventKind::FootOff => "Foot Off",
+        }
+    }
+    fn description(self) -> &'static str {
+        match self {
+            C3dEventKind::FootStrike => "Initial contact",
+            C3dEventKind::FootOff => "Toe off",
+        }
+    }
+    /// `EVENT:ICON_IDS`.
+    fn icon(self) -> i16 {
+        match self {
+            C3dEventKind::FootStrike => 1,
+            C3dEventKind::FootOff => 2,
+        }
+    }
+}
 
 /// One event for the `EVENT` group.
 #[derive(Debug, Clone, PartialEq)]
 pub struct C3dEvent {
-    /// Label, e.g. "Foot Strike".
-    pub label: String,
-    /// Context, e.g. "Left".
-    pub context: String,
+    /// Which event.
+    pub kind: C3dEventKind,
+    /// The foot (`EVENT:CONTEXTS` "Left" or "Right").
+    pub side: Side,
     /// Seconds from the first frame.
     pub time_s: f64,
 }
@@ -106,7 +175,7 @@ impl C3dWriter {
 
     /// Writes the file.
     pub fn write(&self, path: &Path) -> Result<(), GaitError> {
-        let bytes = self.to_bytes().map_err(|m| GaitError::C3d { message: m, path: path.into() })?;
+        let bytes = self.to_bytes().map_err(|source| GaitError::C3dWrite { source, path: path.into() })?;
         std::fs::write(path, bytes).map_err(|source| GaitError::Io { action: "write", source, path: path.into() })
     }
 
@@ -161,21 +230,17 @@ impl C3dWriter {
                     [m as f32, (e.time_s - 60.0 * m) as f32]
                 })
                 .collect();
-            event.push(p_strings("CONTEXTS", "Context", self.events.iter().map(|e| e.context.clone()).collect()));
-            event.push(p_strings("LABELS", "Label", self.events.iter().map(|e| e.label.clone()).collect()));
+            let context = |s: Side| if s == Side::Left { "Left" } else { "Right" };
+            event.push(p_strings("CONTEXTS", "Context", self.events.iter().map(|e| context(e.side).into()).collect()));
+            event.push(p_strings("LABELS", "Label", self.events.iter().map(|e| e.kind.label().into()).collect()));
             event.push(p_strings(
                 "DESCRIPTIONS",
                 "Description",
-                self.events.iter().map(|e| describe(&e.label)).collect(),
+                self.events.iter().map(|e| e.kind.description().into()).collect(),
             ));
             event.push(p_strings("SUBJECTS", "Subject", vec![String::new(); ne]));
             event.push(p_float("TIMES", "Minutes, seconds from the first frame", times, vec![2, ne as u8]));
-            event.push(p_int(
-                "ICON_IDS",
-                "Icon",
-                self.events.iter().map(|e| if e.label == "Foot Strike" { 1 } else { 2 }).collect(),
-                vec![ne as u8],
-            ));
+            event.push(p_int("ICON_IDS", "Icon", self.events.iter().map(|e| e.kind.icon()).collect(), vec![ne as u8]));
             event.push(p_int("GENERIC_FLAGS", "Generic flag", vec![0; ne], vec![ne as u8]));
         }
         let manu = vec![
@@ -192,7 +257,7 @@ impl C3dWriter {
         ]
     }
 
-    fn params_bytes(&self, data_start: u16) -> Result<Vec<u8>, String> {
+    fn params_bytes(&self, data_start: u16) -> Result<Vec<u8>, C3dWriteError> {
         let mut b: Vec<u8> = vec![0x01, 0x50, 0, 84];
         let groups = self.groups(data_start);
         let ng = groups.len();
@@ -212,7 +277,7 @@ impl C3dWriter {
                     Data::Strings(v) => {
                         let len = v.iter().map(|s| s.len()).max().unwrap_or(0).max(1);
                         if len > 255 || v.len() > 255 {
-                            return Err(format!("parameter {gname}:{} too large for C3D", p.name));
+                            return Err(C3dWriteError::ParameterTooLarge { group: gname, name: p.name });
                         }
                         let mut bytes = Vec::with_capacity(len * v.len());
                         for s in v {
@@ -236,7 +301,7 @@ impl C3dWriter {
                 let next = if last {
                     0i16
                 } else {
-                    i16::try_from(next).map_err(|_| format!("parameter {gname}:{} too large", p.name))?
+                    i16::try_from(next).map_err(|_| C3dWriteError::ParameterTooLarge { group: gname, name: p.name })?
                 };
                 b.extend_from_slice(&next.to_le_bytes());
                 b.push(ty as u8);
@@ -249,7 +314,7 @@ impl C3dWriter {
         }
         let blocks = b.len().div_ceil(512);
         if blocks > 255 {
-            return Err("parameter section too large".into());
+            return Err(C3dWriteError::ParametersTooLarge { blocks });
         }
         b[2] = blocks as u8;
         b.resize(blocks * 512, 0);
@@ -257,16 +322,20 @@ impl C3dWriter {
     }
 
     /// The whole file.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+    pub fn to_bytes(&self) -> Result<Vec<u8>, C3dWriteError> {
         if self.frames > u16::MAX as usize {
-            return Err(format!("{} frames: more than a C3D header can hold (65535)", self.frames));
+            return Err(C3dWriteError::TooManyFrames(self.frames));
         }
         if self.points.len() > u16::MAX as usize {
-            return Err("too many points".into());
+            return Err(C3dWriteError::TooManyPoints(self.points.len()));
         }
         for p in &self.points {
             if p.data.len() != self.frames {
-                return Err(format!("point {} has {} frames, expected {}", p.label, p.data.len(), self.frames));
+                return Err(C3dWriteError::PointFrames {
+                    label: p.label.clone(),
+                    found: p.data.len(),
+                    expected: self.frames,
+                });
             }
         }
         // The parameter size does not depend on DATA_START's value: size it first.
@@ -315,14 +384,6 @@ impl C3dWriter {
     }
 }
 
-fn describe(label: &str) -> String {
-    match label {
-        "Foot Strike" => "Initial contact".into(),
-        "Foot Off" => "Toe off".into(),
-        _ => String::new(),
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -336,8 +397,8 @@ mod tests {
         let mut w = C3dWriter::new(60.0, n);
         w.add_point("l_heel", "kp", (0..n).map(|i| if i == 5 { None } else { Some([i as f64, 2.0, 3.0]) }).collect());
         w.add_angle("LKneeAngles", "deg", (0..n).map(|i| Some([i as f64 * 0.5, 0.0, 0.0])).collect());
-        w.add_event(C3dEvent { label: "Foot Strike".into(), context: "Left".into(), time_s: 0.25 });
-        w.add_event(C3dEvent { label: "Foot Off".into(), context: "Right".into(), time_s: 61.5 });
+        w.add_event(C3dEvent { kind: C3dEventKind::FootStrike, side: Side::Left, time_s: 0.25 });
+        w.add_event(C3dEvent { kind: C3dEventKind::FootOff, side: Side::Right, time_s: 61.5 });
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.c3d");
         w.write(&path).unwrap();
