@@ -349,7 +349,7 @@ impl ViewSweep {
         let adapter = match &manifest.reconstructor {
             Reconstructor::Blazepose { .. } => None,
             Reconstructor::Command { ara } => Some(
-                ara.adapter(|| Actor::new(manifest.actor).map_err(|e| AraError::Config { message: e.to_string() }))?,
+                ara.adapter(|| Actor::new(manifest.actor).map_err(AraError::from))?,
             ),
         };
         Ok(ViewSweep {
@@ -591,7 +591,10 @@ impl ViewSweep {
             Reconstructor::Command { ara } => (
                 format!(
                     "external reconstructor ({} adapter{}), one view",
-                    ara.kind,
+                    match ara.kind {
+                        gaitrig_gait::ara::AraKind::Command => "command",
+                        gaitrig_gait::ara::AraKind::Synthetic => "synthetic",
+                    },
                     if ara.command.is_empty() { String::new() } else { format!(": {}", ara.command.join(" ")) }
                 ),
                 "score: subischial C2C HF mean (k=12, closest point), pelvis-aligned (translation only), mm, lower is better",

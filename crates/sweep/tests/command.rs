@@ -41,7 +41,7 @@ fn an_external_command_is_scored_by_c2c_its_failures_counted_and_a_rerun_redoes_
         g = gt.display()
     );
     let ara = AraConfig {
-        kind: "command".into(),
+        kind: gaitrig_gait::ara::AraKind::Command,
         command: vec!["sh".into(), "-c".into(), script, "{image}".into(), "{frame}".into(), "{out}".into()],
         timeout_s: Some(60.0),
     };
