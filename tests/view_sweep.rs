@@ -73,7 +73,7 @@ fn blazepose_sweep_on_a_reduced_grid_counts_failures_resumes_and_feeds_select() 
     let failed_csv = std::fs::read_to_string(out.join("failed_views.csv")).unwrap();
     assert_eq!(failed_csv.lines().count() - 1, failed.len());
     assert!(first.contains(&format!("; {} failed views", failed.len())), "{first}");
-    let scores = std::fs::read_to_string(out.join("scores.csv")).unwrap();
+    let scores = std::fs::read_to_string(out.join("scores.csv.json")).unwrap();
     assert!(scores.contains(&format!("failed views: {} of 36", failed.len())), "{scores}");
     assert!(scores.contains("BlazePose") && !scores.contains("SYNTHETIC"));
     // A failed view stays in the matrix with the null score; the network

@@ -348,9 +348,7 @@ impl ViewSweep {
         let actor = Actor::new(manifest.actor)?;
         let adapter = match &manifest.reconstructor {
             Reconstructor::Blazepose { .. } => None,
-            Reconstructor::Command { ara } => Some(
-                ara.adapter(|| Actor::new(manifest.actor).map_err(AraError::from))?,
-            ),
+            Reconstructor::Command { ara } => Some(ara.adapter(|| Actor::new(manifest.actor).map_err(AraError::from))?),
         };
         Ok(ViewSweep {
             frames: Mutex::new(vec![None; KEYFRAMES]),
@@ -647,7 +645,16 @@ impl Summary {
             std::fs::write(&p, text).map_err(|source| SweepError::Io { source, path: p })
         };
         std::fs::create_dir_all(out).map_err(|source| SweepError::Io { source, path: out.into() })?;
-        w("scores.csv", &self.subischial.to_csv(&self.provenance))?;
+        let wp = |name: &str, text: &str, lines: &[String]| -> Result<(), SweepError> {
+            let p = out.join(name);
+            let prov = lines
+                .iter()
+                .skip(1)
+                .fold(gaitrig_core::csvfile::Provenance::new("scores", 1), |p, l| p.note(l.clone()));
+            gaitrig_core::csvfile::write_with_provenance(&p, text, &prov)
+                .map_err(|e| SweepError::Io { source: std::io::Error::other(e), path: p })
+        };
+        wp("scores.csv", &self.subischial.to_csv(), &self.provenance)?;
         for (file, m, what) in [
             ("scores_far_leg.csv", &self.far_leg, "far leg (the leg farther from the camera)"),
             ("scores_near_leg.csv", &self.near_leg, "near leg (the leg nearer to the camera)"),
@@ -657,7 +664,7 @@ impl Summary {
                 .iter()
                 .map(|l| l.replacen("score: subischial", &format!("score: {what},"), 1))
                 .collect();
-            w(file, &m.to_csv(&prov))?;
+            wp(file, &m.to_csv(), &prov)?;
         }
         w("events.csv", &events_to_csv(&self.events))?;
         let mut views = String::from(

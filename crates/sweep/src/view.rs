@@ -63,6 +63,6 @@ impl ViewRenderer {
     pub fn jpeg(&mut self, cam: &CameraModel, mesh: &ActorMesh, seed: u64) -> Result<Vec<u8>, EncodeError> {
         let q = self.quality;
         let c = self.renderer(cam).render(mesh, seed);
-        encode_jpeg(c, q).map_err(EncodeError)
+        encode_jpeg(c, q).map_err(|e| EncodeError(e.to_string()))
     }
 }

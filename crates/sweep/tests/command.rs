@@ -72,7 +72,7 @@ fn an_external_command_is_scored_by_c2c_its_failures_counted_and_a_rerun_redoes_
     }
     let out = d.path().join("out");
     sum.write(&out).unwrap();
-    let scores = std::fs::read_to_string(out.join("scores.csv")).unwrap();
+    let scores = std::fs::read_to_string(out.join("scores.csv.json")).unwrap();
     assert!(scores.contains("failed views: 4 of 8") && scores.contains("C2C"), "{scores}");
     assert!(!scores.contains("SYNTHETIC"));
     assert_eq!(std::fs::read_to_string(out.join("failed_views.csv")).unwrap().lines().count(), 5);

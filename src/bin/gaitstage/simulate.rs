@@ -98,7 +98,7 @@ fn view_sweep(a: &Args, reconstructor: Reconstructor, config: Option<(&str, &std
 pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(p) = &a.ara_config {
         let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-        let ara = gaitrig::gait::ara::AraConfig::from_toml(&text).with_context(|| p.display().to_string())?;
+        let ara = gaitrig::gait::ara::AraConfig::from_toml(&text, p)?;
         return view_sweep(&a, Reconstructor::Command { ara }, Some((&text, p)));
     }
     if a.ara == Some(Ara::Blazepose) {
