@@ -144,7 +144,9 @@ pub struct Extrinsics {
 impl Extrinsics {
     /// From a pose.
     pub fn from_pose(pose: &CameraPose, rms_px: f64, date: &str) -> Extrinsics {
-        let r = pose.rotation.scaled_axis();
+        // Through the quaternion: Rotation3::scaled_axis is zero for a
+        // half-turn (a camera facing -y of a level rig is one exactly).
+        let r = nalgebra::UnitQuaternion::from_rotation_matrix(&pose.rotation).scaled_axis();
         let t = pose.translation;
         Extrinsics { rvec: [r.x, r.y, r.z], tvec: [t.x, t.y, t.z], rms_px, date: date.to_string() }
     }
@@ -482,6 +484,10 @@ mod tests {
         let mut c = CameraCalibration::new("cam0", &k, &Distortion { k1: -0.1, ..Default::default() }, 0.1, 20, "d");
         c.extrinsics = Some(Extrinsics::from_pose(&CameraPose::on_rig(30.0, 1.0, 2.5, 1.0), 0.2, "d"));
         cal.upsert(c);
+        // A half-turn (a level camera facing -y) survives the Rodrigues vector.
+        let half = CameraPose::on_rig(90.0, 0.2, 2.5, 0.9);
+        let back = Extrinsics::from_pose(&half, 0.0, "").pose();
+        assert!((back.center() - half.center()).norm() < 1e-9, "{:?}", back.center());
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.toml");
         save(&cal, &p).unwrap();
