@@ -72,3 +72,5 @@ pub use gaitrig_mesh as mesh;
 pub use gaitrig_select as selection;
 pub use gaitrig_sim as sim;
 pub use gaitrig_stage as stage;
+pub use gaitrig_markerless as markerless;
+pub use gaitrig_pose as pose;

@@ -239,6 +239,9 @@ fn record_calibration(rec: &Recorder, path: &std::path::Path, running: &RigConfi
         return 0;
     };
     let now = clock.now();
+    if let Ok(text) = std::fs::read_to_string(path) {
+        rec.record_calibration_file(now, &text);
+    }
     let realtime = clock.realtime_mapping();
     let mut n = 0;
     for c in cal.cameras.iter().filter(|c| running.cameras.iter().any(|r| r.id == c.id)) {

@@ -6,7 +6,7 @@
 //!
 //! | file | content |
 //! |---|---|
-//! | `gait.json` | format `gaitrig.gait` version [`GAIT_JSON_VERSION`]: input, events (time and frame), phases, parameters, cycles, normative comparison, problems |
+//! | `gait.json` | format `gaitrig.gait` version [`GAIT_JSON_VERSION`]: input, events (time and frame), phases, parameters, cycles, normative comparison, problems; after a markerless reconstruction also `markerless` (its per-camera and per-keypoint records) |
 //! | `footprint.csv` | `frame,time_s,left_area_cm2,left_pct,right_area_cm2,right_pct` (empty = unknown) |
 //! | `angles.csv` | `frame,time_s,l_hip_flexion_deg,l_knee_flexion_deg,l_ankle_dorsiflexion_deg,r_...` |
 //! | `cycles.csv` | `side,cycle,start_s,end_s,cycle_pct,hip_flexion_deg,knee_flexion_deg,ankle_dorsiflexion_deg`; `cycle` is the cycle number, or `mean` / `sd` |
@@ -158,6 +158,23 @@ pub struct Analysis {
     pub problems: Vec<String>,
     /// Contact height used (m).
     pub contact_height_m: f64,
+    /// More 3D points for `gait.c3d` (a markerless reconstruction's
+    /// landmarks), by frame number; empty from [`analyse`].
+    pub extra_points: Vec<ExtraPoint>,
+    /// A section `gait.json` carries as `markerless` (its per-camera
+    /// records); `None` from [`analyse`].
+    pub markerless: Option<serde_json::Value>,
+}
+
+/// A 3D point written into `gait.c3d` besides the keypoints.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExtraPoint {
+    /// C3D label.
+    pub label: String,
+    /// C3D description.
+    pub description: String,
+    /// World position (m) by frame number; frames without one are invalid.
+    pub positions: std::collections::BTreeMap<u64, [f64; 3]>,
 }
 
 /// Runs the analysis. Events come from the footprints when given and usable
@@ -202,6 +219,8 @@ pub fn analyse(
         normative: opts.normative.clone(),
         problems,
         contact_height_m: opts.footprint.contact_height_m,
+        extra_points: Vec::new(),
+        markerless: None,
     }
 }
 
@@ -218,6 +237,8 @@ struct JsonReport<'a> {
     normative: JsonNorm<'a>,
     footprint: Option<JsonFootprint>,
     problems: &'a [String],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    markerless: Option<&'a serde_json::Value>,
 }
 
 #[derive(Serialize)]
@@ -295,6 +316,7 @@ pub fn write_all(a: &Analysis, src: Sources<'_>, out: &Path) -> Result<Vec<PathB
             contact_height_m: a.contact_height_m,
         }),
         problems: &a.problems,
+        markerless: a.markerless.as_ref(),
     };
     let p = out.join("gait.json");
     let text = serde_json::to_string_pretty(&rep)
@@ -413,6 +435,12 @@ pub fn write_c3d(a: &Analysis, path: &Path) -> Result<(), GaitError> {
             .map(|i| i.and_then(|i| a.trial.frames[i].kp(k)).map(|p| [p.x * 1e3, p.y * 1e3, p.z * 1e3]))
             .collect();
         w.add_point(k.name(), "keypoint (mm)", data);
+    }
+    for e in &a.extra_points {
+        let data = (0..n as u64)
+            .map(|i| e.positions.get(&(first.frame + i)).map(|p| [p[0] * 1e3, p[1] * 1e3, p[2] * 1e3]))
+            .collect();
+        w.add_point(&e.label, &e.description, data);
     }
     for (si, pre) in ["L", "R"].into_iter().enumerate() {
         for (j, name) in ["HipAngles", "KneeAngles", "AnkleAngles"].into_iter().enumerate() {

@@ -67,6 +67,9 @@ pub enum RigError {
         /// The file.
         path: PathBuf,
     },
+    /// Our calibration format, invalid.
+    #[error(transparent)]
+    Ours(gaitrig_core::calibration::StoreError),
     /// No camera in the file.
     #[error("calibration has no camera tables: {}", path.display())]
     Empty {
@@ -185,6 +188,18 @@ impl Rig {
     }
 }
 
+/// Either format: our `calibration.toml` (it has `[[camera]]` tables) or a
+/// Pose2Sim `Calib.toml`.
+pub fn load_calibration(path: &Path) -> Result<Calibration, RigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| RigError::Io { source, path: path.to_path_buf() })?;
+    let ours = toml::from_str::<toml::Table>(&text).ok().is_some_and(|t| t.get("camera").is_some_and(|c| c.is_array()));
+    if ours {
+        gaitrig_core::calibration::parse(&text, path).map_err(RigError::Ours)
+    } else {
+        parse_pose2sim(&text, path)
+    }
+}
+
 /// Reads a Pose2Sim `Calib.toml` into our calibration type (model
 /// `opencv-brown5`, k3 = 0; a camera whose rotation and translation are all
 /// zero gets no extrinsics).
@@ -296,7 +311,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("Calib.toml");
         gaitrig_core::calibration::export_pose2sim(&cal, &p).unwrap();
-        let back = read_pose2sim(&p).unwrap();
+        let back = load_calibration(&p).unwrap();
+        let ours = dir.path().join("calibration.toml");
+        gaitrig_core::calibration::save(&cal, &ours).unwrap();
+        assert_eq!(load_calibration(&ours).unwrap(), cal);
         let ids = ["cam0", "cam1", "cam2"];
         let (a, b) = (Rig::from_calibration(&cal, &ids), Rig::from_calibration(&back, &ids));
         assert_eq!(b.cameras[2].state, CameraState::NoExtrinsics, "zeros are no extrinsics");

@@ -19,6 +19,7 @@
 //! assert!(p.landmark(Landmark::LHeel).is_none()); // COCO-17 has no heels
 //! ```
 
+pub mod openpose;
 pub mod skeleton;
 
 use skeleton::{Landmark, Skeleton};

@@ -15,6 +15,7 @@
 //! | `/trigger`                  | `gaitrig.TriggerEvent` (jsonschema, json) | [`schema::TriggerRecord`] |
 //! | metadata `gaitrig.recording`| -                                         | `format_version`, `software`, `software_version`, `rig_config` (the rig TOML) |
 //! | metadata `gaitrig.recording_stats` | -                                  | written at a clean end: per camera `<id>.written`, `<id>.dropped` (frames the recorder had to drop) |
+//! | metadata `gaitrig.calibration` | -                                     | when a calibration file exists: `format_version` (1) and `calibration_toml`, the whole file (intrinsics and extrinsics, `gaitrig_core::calibration`'s format) |
 //!
 //! Invariants of a frame message: `log_time` = the capture time, CLOCK_MONOTONIC
 //! ns (exactly `FrameHeader::capture_mono_ns`); `publish_time` = the
@@ -52,6 +53,8 @@ use std::path::PathBuf;
 pub const RECORDING_FORMAT_VERSION: u32 = 1;
 /// Metadata record of the recording (software, rig config).
 pub const META_RECORDING: &str = "gaitrig.recording";
+/// Metadata record of the calibration file in force when the recording started.
+pub const META_CALIBRATION: &str = "gaitrig.calibration";
 /// Metadata record of the recorder's counters at a clean end.
 pub const META_STATS: &str = "gaitrig.recording_stats";
 /// Topic of framesets.

@@ -181,6 +181,7 @@ enum Side {
     Frameset,
     Trigger,
     Calibration(String),
+    CalibrationFile,
 }
 
 #[derive(Debug)]
@@ -401,6 +402,15 @@ impl Recorder {
     /// Records a trigger event (log time = its time).
     pub fn record_trigger(&self, t: &schema::TriggerRecord) -> bool {
         self.side(Side::Trigger, MonoNs(t.t_ns), |buf| serde_json::to_writer(&mut *buf, t).is_ok())
+    }
+
+    /// Records the calibration file's text (`gaitrig.calibration` metadata,
+    /// which carries the extrinsics the per-camera messages cannot).
+    pub fn record_calibration_file(&self, log_time: MonoNs, toml: &str) -> bool {
+        self.side(Side::CalibrationFile, log_time, |buf| {
+            buf.extend_from_slice(toml.as_bytes());
+            true
+        })
     }
 
     /// Records a camera's calibration (see [`proto::camera_calibration`]) at `log_time`.
@@ -671,6 +681,13 @@ impl RecorderThread {
                         Side::Calibration(id) => {
                             (self.writer.write_calibration(id, log_time, &buf, now), &self.shared.calibrations)
                         }
+                        Side::CalibrationFile => (
+                            match std::str::from_utf8(&buf) {
+                                Ok(text) => self.writer.write_calibration_file(text, now),
+                                Err(_) => Ok(()),
+                            },
+                            &self.shared.calibrations,
+                        ),
                     };
                     match res {
                         Ok(()) => {

@@ -289,6 +289,20 @@ impl McapFileWriter {
         self.write_side(channel, log_time.0, msg, now)
     }
 
+    /// Writes the calibration file's text as the `gaitrig.calibration`
+    /// metadata record.
+    pub fn write_calibration_file(&mut self, toml: &str, now: MonoNs) -> Result<(), RecordError> {
+        let meta = Metadata {
+            name: super::META_CALIBRATION.into(),
+            metadata: BTreeMap::from([
+                ("format_version".to_string(), "1".to_string()),
+                ("calibration_toml".to_string(), toml.to_string()),
+            ]),
+        };
+        self.note_write(now);
+        self.w()?.write_metadata(&meta).map_err(|e| self.mcap_err(e))
+    }
+
     /// Records that one frame's header flags differ from its stream's (e.g. the
     /// driver flagged it as erroneous), on `/cam/<id>/frame_flags`.
     pub fn write_frame_flags(

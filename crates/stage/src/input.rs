@@ -56,6 +56,17 @@ pub fn recorded_rig(rec: &Recording) -> Result<Option<(String, gaitrig_core::con
     Ok(Some((text, cfg)))
 }
 
+/// The calibration file a recording carries (`gaitrig.calibration`
+/// metadata), parsed; `None` when it has none.
+pub fn recorded_calibration(rec: &Recording) -> Result<Option<gaitrig_core::calibration::Calibration>, StageError> {
+    let index = rec.index()?;
+    let Some(text) = index.metadata_named(gaitrig_record::META_CALIBRATION).and_then(|m| m.get("calibration_toml"))
+    else {
+        return Ok(None);
+    };
+    Ok(Some(gaitrig_core::calibration::parse(text, rec.path())?))
+}
+
 /// Assembles the framesets of a recording and hands each to `on`, in tick order.
 pub fn from_recording(
     rec: &Recording,

@@ -17,6 +17,13 @@
 //! 4. **Analysis**: meshes and keypoints are gathered ([`gaitrig_gait::ara::stage`])
 //!    and analysed as `gaitstage gait` does.
 //!
+//! With a calibration whose cameras have extrinsics, the stage is
+//! markerless instead of steps 2 and 3 ([`markerless`]): every image of
+//! every frameset goes through a 2D pose detector, the subject's keypoints
+//! are triangulated in the calibration's world frame, and the gait analysis
+//! runs on them. Footage that gaitd did not record comes from video files
+//! ([`video`]).
+//!
 //! Frame numbers of the keyframes count framesets from the first one of the
 //! trial; `t_s` is the frameset's tick time since the first tick.
 //!
@@ -31,7 +38,9 @@
 //! ```
 
 pub mod input;
+pub mod markerless;
 pub mod undistort;
+pub mod video;
 
 use std::path::{Path, PathBuf};
 
@@ -57,6 +66,9 @@ pub enum StageError {
         /// The recording.
         path: PathBuf,
     },
+    /// The calibration a recording carries does not parse.
+    #[error(transparent)]
+    Calibration(#[from] gaitrig_core::calibration::StoreError),
     /// Frameset assembly failed.
     #[error(transparent)]
     Sync(#[from] gaitrig_capture::sync::SyncError),

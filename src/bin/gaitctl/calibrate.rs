@@ -39,6 +39,9 @@ struct SyntheticArgs {
     /// Rendered views per camera.
     #[arg(long, default_value_t = 16)]
     views: usize,
+    /// Intrinsics only: skip the extrinsics (a ChArUco board on the floor, then upright facing the cameras).
+    #[arg(long)]
+    no_extrinsics: bool,
     #[command(flatten)]
     output: Output,
 }
@@ -145,7 +148,22 @@ pub fn run(args: CalibrateArgs, config_path: &Path) -> Result<()> {
                     c.id, c.image_width, c.image_height, c.fx, c.fy, c.cx, c.cy, c.k1, c.k2, c.rms_px, c.views
                 );
             }
-            let spec: BoardSpec = gaitrig::calib::synthetic::SYNTHETIC_BOARD.parse()?;
+            let mut spec: BoardSpec = gaitrig::calib::synthetic::SYNTHETIC_BOARD.parse()?;
+            if !a.no_extrinsics {
+                let r = gaitrig::calib::synthetic::calibrate_rig_extrinsics(&rig, &mut cal, &now_utc())?;
+                println!("extrinsics: reprojection RMS {:.3} px before joint refinement, {:.3} px after", r.initial_rms_px, r.rms_px);
+                for (c, cfg) in r.cameras.iter().zip(&rig.cameras) {
+                    let truth = gaitrig::source::synthetic::camera_model(&rig, cfg).pose;
+                    let p = c.pose.center();
+                    let dpos = (p - truth.center()).norm();
+                    let drot = (c.pose.rotation * truth.rotation.inverse()).angle().to_degrees();
+                    println!(
+                        "  {}: at ({:.3}, {:.3}, {:.3}) m, RMS {:.3} px over {} views; off the truth by {:.1} mm, {:.3} deg",
+                        c.id, p.x, p.y, p.z, c.rms_px, c.views, dpos * 1e3, drot
+                    );
+                }
+                spec = gaitrig::calib::synthetic::SYNTHETIC_EXTRINSIC_BOARD.parse()?;
+            }
             let path = out_path(&a.output, config_path);
             save_and_export(&mut cal, &spec, &a.output, &path)
         }

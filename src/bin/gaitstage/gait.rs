@@ -46,8 +46,26 @@ pub struct GaitArgs {
     pub(crate) contact_height: f64,
 }
 
+/// What a caller adds to the report once the input's world transform is known.
+#[derive(Debug, Default)]
+pub struct Extras {
+    /// More C3D points.
+    pub points: Vec<gaitrig::gait::report::ExtraPoint>,
+    /// The `markerless` section of gait.json.
+    pub markerless: Option<serde_json::Value>,
+}
+
 /// Runs the analysis and writes the report.
 pub fn run(a: GaitArgs) -> anyhow::Result<()> {
+    run_with(a, |_| Ok(Extras::default())).map(|_| ())
+}
+
+/// Runs the analysis and writes the report, with `extras` (called with the
+/// input-to-world transform) in gait.c3d and gait.json; returns the analysis.
+pub fn run_with(
+    a: GaitArgs,
+    extras: impl FnOnce(&input::WorldTransform) -> anyhow::Result<Extras>,
+) -> anyhow::Result<report::Analysis> {
     let conv = Convention { up: a.up, forward: a.forward, units: a.units, fps: a.fps };
     let is_c3d = a.keypoints.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d"));
     let loaded =
@@ -68,7 +86,11 @@ pub fn run(a: GaitArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let analysis = report::analyse(loaded.trial, footprints, &opts, problems);
+    let to_world = loaded.to_world;
+    let mut analysis = report::analyse(loaded.trial, footprints, &opts, problems);
+    let x = extras(&to_world)?;
+    analysis.extra_points = x.points;
+    analysis.markerless = x.markerless;
     // The problems are part of the command's output (and of gait.json).
     for p in &analysis.problems {
         eprintln!("warning: {p}");
@@ -88,7 +110,7 @@ pub fn run(a: GaitArgs) -> anyhow::Result<()> {
         pr.belt_speed_source
     );
     println!("problems: {}; wrote {} files into {}", analysis.problems.len(), written.len(), a.out.display());
-    Ok(())
+    Ok(analysis)
 }
 
 mod gait_meshes {

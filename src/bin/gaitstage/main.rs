@@ -1,7 +1,9 @@
 //! `gaitstage`: the offline mesh-and-gait stage. One file per subcommand.
 
+mod detector;
 mod evaluate;
 mod gait;
+mod markerless;
 mod merge;
 mod run;
 mod select;
@@ -31,9 +33,11 @@ enum Command {
     /// Gait analysis of a mesh sequence and/or keypoints: events, phases,
     /// joint angles, spatio-temporal parameters, plots, C3D and OpenSim files.
     Gait(gait::GaitArgs),
-    /// The stage as a process: framesets from a recording (--recording) or
-    /// the running rig (--live), keyframe images, the ARA per keyframe, and
-    /// the gait report.
+    /// The stage as a process: framesets from a recording (--recording), the
+    /// running rig (--live) or videos (--videos), or 2D keypoints made
+    /// elsewhere (--pose-json); markerless 3D keypoints (or, with --synthetic
+    /// or --ara-config, an avatar reconstruction per keyframe), and the gait
+    /// report.
     Run(run::RunArgs),
     /// Mesh repair: the legs of one mesh joined with the feet of another (ICP + Poisson).
     Merge(merge::Args),

@@ -10,12 +10,13 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use gaitrig::clock::{SharedClock, SystemClock};
 use gaitrig::gait::ara::{self, AraConfig, AraError};
+use gaitrig::gait::input::{Axis, Units};
 use gaitrig::stage::{KeyframeWriter, Selection, input};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Arguments of `gaitstage run`.
 #[derive(Debug, Args)]
-#[command(group(clap::ArgGroup::new("from").required(true).args(["recording", "live"])))]
+#[command(group(clap::ArgGroup::new("from").required(true).args(["recording", "live", "videos", "pose_json"])))]
 pub struct RunArgs {
     /// Take the framesets from this recording (`gaitctl start --record`).
     #[arg(long)]
@@ -23,6 +24,50 @@ pub struct RunArgs {
     /// Take the framesets from the running rig (iceoryx2).
     #[arg(long)]
     live: bool,
+    /// Footage gaitd did not record: one video per camera (comma-separated;
+    /// H.264, MJPEG, anything ffmpeg decodes; frame-aligned), with --calibration.
+    #[arg(long, value_delimiter = ',', num_args = 1..)]
+    videos: Vec<PathBuf>,
+    /// 2D keypoints made elsewhere (OpenPose, RTMPose, MMPose, Pose2Sim): a
+    /// directory with one OpenPose-JSON directory per camera (`<id>/` or
+    /// `<id>_json/`), with --calibration.
+    #[arg(long)]
+    pose_json: Option<PathBuf>,
+    /// The skeleton of --pose-json: BODY_25, HALPE_26, COCO_17 or BLAZEPOSE.
+    #[arg(long, default_value = "BODY_25")]
+    skeleton: gaitrig::pose::skeleton::Skeleton,
+    /// Use the built-in SYNTHETIC adapter (the digital actor's mesh at each
+    /// keyframe time; the images are not looked at) instead of the markerless
+    /// reconstruction.
+    #[arg(long, conflicts_with_all = ["videos", "pose_json"])]
+    synthetic: bool,
+    /// Markerless: the calibration's up axis (x, y, z, -x, ...), for a world frame that is not ours.
+    #[arg(long, default_value = "z")]
+    up: Axis,
+    /// Markerless: the calibration's walking direction; default: the pelvis's travel overground, else x.
+    #[arg(long)]
+    forward: Option<Axis>,
+    /// Markerless: the calibration's length units (m or mm); default m.
+    #[arg(long)]
+    units: Option<Units>,
+    /// Markerless: reprojection error (px, for a 1920-wide image) above which a camera is voted out.
+    #[arg(long, default_value_t = 20.0)]
+    reproj_threshold: f64,
+    /// Markerless: cameras that must agree on a keypoint.
+    #[arg(long, default_value_t = 2)]
+    min_cameras: usize,
+    /// Markerless: low-pass cut-off (Hz) of the zero-lag Butterworth filter; 0: no filtering.
+    #[arg(long, default_value_t = 6.0)]
+    cutoff_hz: f64,
+    /// Markerless: order of the zero-lag filter (even; 4 = a 2nd-order Butterworth forward and back).
+    #[arg(long, default_value_t = 4)]
+    filter_order: usize,
+    /// Markerless: longest gap (frames) filled by interpolation.
+    #[arg(long, default_value_t = 10)]
+    max_gap: usize,
+    /// --pose-json: the frame rate of the keypoint files.
+    #[arg(long, default_value_t = 60.0)]
+    fps: f64,
     /// Output directory: keyframe images, ARA results, the gait report in `report/`.
     #[arg(long)]
     out: PathBuf,
@@ -35,7 +80,9 @@ pub struct RunArgs {
     /// Gait cycle duration (s) that the assignment's keyframes span; default: the synthetic rig's.
     #[arg(long)]
     cycle_s: Option<f64>,
-    /// Undistort the ARA's images with this calibration (`gaitctl calibrate`'s calibration.toml); default: raw images.
+    /// The calibration (our calibration.toml or Pose2Sim's Calib.toml):
+    /// markerless, the cameras' lenses and poses (default: the one the
+    /// recording carries); with an ARA, the images are undistorted with it.
     #[arg(long)]
     calibration: Option<PathBuf>,
     /// Use every N-th frameset as a keyframe.
@@ -70,9 +117,55 @@ fn spinner(what: &'static str) -> ProgressBar {
     bar
 }
 
+/// The calibration for the markerless path: `--calibration`, else the
+/// recording's, else (live) the one next to the rig configuration.
+fn markerless_calibration(a: &RunArgs, recording: Option<&gaitrig::record::reader::Recording>) -> Result<Option<gaitrig::calib::store::Calibration>> {
+    if let Some(p) = &a.calibration {
+        return Ok(Some(gaitrig::markerless::rig::load_calibration(p)?));
+    }
+    if let Some(rec) = recording {
+        return Ok(input::recorded_calibration(rec)?);
+    }
+    if a.live {
+        let p = gaitrig::calib::undistort::daemon::default_calibration_path(&a.config);
+        if p.exists() {
+            return Ok(Some(gaitrig::markerless::rig::load_calibration(&p)?));
+        }
+    }
+    Ok(None)
+}
+
+fn with_extrinsics(cal: &gaitrig::calib::store::Calibration) -> usize {
+    cal.cameras.iter().filter(|c| c.extrinsics.is_some()).count()
+}
+
 /// Runs the stage.
 pub fn run(a: RunArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    if !a.videos.is_empty() || a.pose_json.is_some() {
+        let Some(p) = &a.calibration else { bail!("--videos and --pose-json need --calibration (calibration.toml or Pose2Sim Calib.toml)") };
+        let cal = gaitrig::markerless::rig::load_calibration(p)?;
+        return markerless_run(&a, &cal, None);
+    }
+    if a.ara_config.is_none() && !a.synthetic {
+        let recording = a.recording.as_deref().map(gaitrig::record::reader::Recording::open).transpose()?;
+        let cal = markerless_calibration(&a, recording.as_ref())?;
+        match cal {
+            Some(cal) if with_extrinsics(&cal) >= 2 => return markerless_run(&a, &cal, recording.as_ref()),
+            cal => {
+                let what = match &cal {
+                    None => "there is no calibration (none recorded, no --calibration)".to_string(),
+                    Some(c) => format!(
+                        "only {} camera(s) of the calibration have extrinsics (calibrate them: gaitctl calibrate extrinsics)",
+                        with_extrinsics(c)
+                    ),
+                };
+                bail!(
+                    "cannot reconstruct markerlessly: {what}; give a calibration with extrinsics (--calibration), or choose the built-in SYNTHETIC adapter (--synthetic) or an ARA (--ara-config)"
+                );
+            }
+        }
+    }
     let keyframe_dir = a.out.join("keyframes");
     // The rig: recorded in the file, or the live configuration.
     let recording = a.recording.as_deref().map(gaitrig::record::reader::Recording::open).transpose()?;
@@ -152,7 +245,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         gaitrig::sim::actor::Actor::new(params).map_err(|e| AraError::Config { message: e.to_string() })
     })?;
     if synthetic {
-        println!("ARA: the built-in SYNTHETIC adapter (the digital actor's mesh at each keyframe time; images unused)");
+        println!("ARA: the built-in SYNTHETIC adapter, as asked (the digital actor's mesh at each keyframe time; the images are not looked at)");
     } else {
         println!("ARA: {} per keyframe", adapter.name());
     }
@@ -203,4 +296,51 @@ pub fn run(a: RunArgs) -> Result<()> {
         pelvic_tilt,
         contact_height: 0.005,
     })
+}
+
+fn markerless_run(
+    a: &RunArgs,
+    cal: &gaitrig::calib::store::Calibration,
+    recording: Option<&gaitrig::record::reader::Recording>,
+) -> Result<()> {
+    let rig = match recording {
+        Some(rec) => input::recorded_rig(rec)?.map(|(_, cfg)| cfg),
+        None if a.live => Some(gaitrig::config::load(&a.config)?),
+        None => None,
+    };
+    let mut options = crate::markerless::options(a.reproj_threshold, a.min_cameras, a.cutoff_hz, a.filter_order, a.max_gap);
+    if a.pose_json.is_some() {
+        options.fps = Some(a.fps);
+    }
+    let settings = crate::markerless::Settings {
+        out: a.out.clone(),
+        options,
+        hips: gaitrig::markerless::HipModel::Landmarks,
+        up: a.up,
+        forward: a.forward,
+        units: a.units,
+        belt_speed: a.belt_speed.or(rig.as_ref().map(|r| r.rig.belt_speed_m_s)),
+        pelvic_tilt: a.pelvic_tilt.unwrap_or(0.0),
+        framesets: if a.live { Some(a.framesets.unwrap_or(600)) } else { a.framesets },
+    };
+    println!("reconstruction: markerless (2D keypoints per camera, triangulated)");
+    let source = if let Some(dir) = &a.pose_json {
+        crate::markerless::Source::PoseJson(dir, a.skeleton)
+    } else if !a.videos.is_empty() {
+        crate::markerless::Source::Videos(&a.videos)
+    } else if let Some(rec) = recording {
+        crate::markerless::Source::Recording(rec)
+    } else {
+        let Some(cfg) = &rig else { bail!("no rig configuration") };
+        crate::markerless::Source::Live {
+            prefix: a.service_prefix.clone().unwrap_or_else(|| cfg.publish.service_prefix.clone()),
+            cameras: cfg.cameras.iter().map(|c| c.id.clone()).collect(),
+            buffer: cfg.publish.subscriber_buffer,
+            framesets: a.framesets.unwrap_or(600),
+            idle: Duration::from_secs_f64(a.idle_s.max(0.1)),
+        }
+    };
+    let mut detector = if a.pose_json.is_some() { None } else { Some(crate::detector::blazepose()?) };
+    crate::markerless::run(source, cal, detector.as_deref_mut().map(|d| d as &mut dyn gaitrig::stage::markerless::Detector2d), &settings)?;
+    Ok(())
 }

@@ -118,6 +118,23 @@ pub fn camera_model(rig: &RigConfig, cam: &CameraConfig) -> CameraModel {
     CameraModel { intrinsics, distortion, pose }
 }
 
+/// The frame of the rendered cycle a camera shows when it exposes at
+/// `exposure`: the actor's pose is a function of time, so cameras exposing
+/// at the same instant show the same pose whatever their sequence numbers
+/// (cameras started a period apart have sequence numbers one apart). Frame
+/// `i` of the cycle is the actor at `i` periods into its cycle, and the
+/// cycle restarts every `frames` periods of CLOCK_MONOTONIC.
+pub fn cycle_frame(exposure: MonoNs, period_ns: u64, frames: usize) -> usize {
+    let grid = (exposure.0 + period_ns / 2) / period_ns.max(1);
+    (grid % frames.max(1) as u64) as usize
+}
+
+/// The actor time (s, in `[0, cycle_s)`) of the pose a camera shows when it
+/// exposes at `exposure` (see [`cycle_frame`]): the truth behind its image.
+pub fn actor_time(exposure: MonoNs, period_ns: u64, frames: usize, cycle_s: f64) -> f64 {
+    cycle_frame(exposure, period_ns, frames) as f64 * cycle_s / frames.max(1) as f64
+}
+
 /// Frames per cycle and the actor parameters rounded to them.
 pub fn actor_for(rig: &RigConfig, fps: u32) -> (ActorParams, usize) {
     let s = &rig.synthetic;
@@ -447,7 +464,7 @@ impl FrameSource for SyntheticCamera {
         self.clock.sleep_until(deliver);
         self.next_k += 1;
         self.last_reported = Some(reported);
-        let cycle = &self.frames[(k % self.frames.len() as u64) as usize];
+        let cycle = &self.frames[cycle_frame(exposure, self.period_ns, self.frames.len())];
         let mut flashed = false;
         if let (Some(f), Some(t), Some(end)) = (&self.flash, timing, exposed) {
             f.led.windows_between(exposure, end, &mut self.flash_windows);
@@ -606,6 +623,32 @@ mod tests {
             gaitrig_core::clock::Clock::now(clock.as_ref()) >= readout_end,
             "delivered before its last row was exposed"
         );
+    }
+
+    /// Two cameras started a period apart show the same pose at the same
+    /// exposure time, though their sequence numbers differ.
+    #[test]
+    fn cameras_show_the_pose_of_the_exposure_time() {
+        let clock = Arc::new(MockClock::new(MonoNs(1_000_000_000), 0));
+        let distinct: Arc<Vec<Vec<u8>>> = Arc::new((0..5u8).map(|i| vec![i; 3]).collect());
+        let mut a = SyntheticCamera::new(&camera(0.0, 0.0, 0.0, 0.0), 0, 1, distinct.clone(), clock.clone());
+        a.open().unwrap();
+        a.start().unwrap();
+        let _ = a.next(Duration::from_secs(1)).unwrap();
+        let mut b = SyntheticCamera::new(&camera(0.0, 0.0, 0.0, 0.0), 1, 1, distinct.clone(), clock.clone());
+        b.open().unwrap();
+        b.start().unwrap();
+        for _ in 0..12 {
+            let fa = a.next(Duration::from_secs(1)).unwrap();
+            let (ea, da, sa) = (fa.meta.capture, fa.data.to_vec(), fa.meta.sequence);
+            let fb = b.next(Duration::from_secs(1)).unwrap();
+            assert_eq!(fb.meta.capture, ea, "same exposure grid");
+            assert_eq!(fb.meta.sequence + 1, sa, "b started a period later");
+            assert_eq!(fb.data, &da[..], "same pose at the same time");
+            assert_eq!(da[0] as usize, cycle_frame(ea, 16_666_666, 5));
+        }
+        let t = actor_time(MonoNs(3 * 16_666_666 + 40), 16_666_666, 5, 1.0);
+        assert!((t - 0.6).abs() < 1e-12);
     }
 
     #[test]
