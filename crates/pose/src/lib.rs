@@ -20,6 +20,8 @@
 //! ```
 
 pub mod openpose;
+pub mod blazepose;
+pub mod mask;
 pub mod skeleton;
 
 use skeleton::{Landmark, Skeleton};
