@@ -66,13 +66,16 @@ pub struct RunArgs {
     /// Markerless: longest gap (frames) filled by interpolation.
     #[arg(long, default_value_t = 10)]
     max_gap: usize,
-    /// --pose-json: the frame rate of the keypoint files.
+    /// --pose-json: the frame rate of the keypoint files; the detector's frame rate otherwise.
     #[arg(long, default_value_t = 60.0)]
     fps: f64,
+    /// Markerless: BlazePose worker processes (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pose_workers: usize,
     /// Output directory: keyframe images, ARA results, the gait report in `report/`.
     #[arg(long)]
     out: PathBuf,
-    /// The stage configuration: a TOML file with an `[ara]` table (the ARA adapter; see `gaitrig::gait::ara`) and an optional `[executor]` table; default: the built-in synthetic adapter on this machine.
+    /// The stage configuration: a TOML file with an `[ara]` table (the ARA adapter; see `gaitrig::gait::ara`) and an optional `[executor]` table; without it: the markerless reconstruction (or, with --synthetic, the built-in SYNTHETIC adapter) on this machine.
     #[arg(long)]
     ara_config: Option<PathBuf>,
     /// The selection framework's output (`gaitstage select --json`): its keyframe-to-camera assignment picks each keyframe's camera.
@@ -367,7 +370,7 @@ fn markerless_run(
             idle: Duration::from_secs_f64(a.idle_s.max(0.1)),
         }
     };
-    let mut detector = if a.pose_json.is_some() { None } else { Some(crate::detector::blazepose()?) };
+    let mut detector = if a.pose_json.is_some() { None } else { Some(crate::detector::blazepose(a.pose_workers, a.fps)?) };
     crate::markerless::run(source, cal, detector.as_deref_mut().map(|d| d as &mut dyn gaitrig::stage::markerless::Detector2d), &settings)?;
     Ok(())
 }
