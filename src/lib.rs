@@ -68,9 +68,9 @@ pub mod record {
 pub use gaitrig_capture::control;
 pub use gaitrig_fakecam as fakecam;
 pub use gaitrig_gait as gait;
+pub use gaitrig_markerless as markerless;
 pub use gaitrig_mesh as mesh;
+pub use gaitrig_pose as pose;
 pub use gaitrig_select as selection;
 pub use gaitrig_sim as sim;
 pub use gaitrig_stage as stage;
-pub use gaitrig_markerless as markerless;
-pub use gaitrig_pose as pose;

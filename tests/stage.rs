@@ -70,7 +70,16 @@ fn run_on_a_recording_of_the_synthetic_rig_ends_with_the_gait_report() {
     assert!(i["framesets"].as_u64().unwrap() > 200, "{i}");
 
     let out = dir.path().join("stage");
-    let o = gaitstage(&["run", "--synthetic", "--recording", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--stride", "2"]);
+    let o = gaitstage(&[
+        "run",
+        "--synthetic",
+        "--recording",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--stride",
+        "2",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let run = json(&out.join("run.json"));
     let framesets = run["keyframes"]["framesets"].as_u64().unwrap();

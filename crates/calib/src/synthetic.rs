@@ -21,13 +21,13 @@ use rayon::prelude::*;
 
 use crate::board::{BoardPattern, BoardSpec};
 use crate::board_render::{LensRays, render_board};
-use crate::extrinsics::{self, ExtrinsicCamera, ExtrinsicResult, floor_board_to_world};
-use gaitrig_core::calibration::Extrinsics;
-use gaitrig_core::camera::CameraPose;
 use crate::board_render::{RenderOptions, render_calibration_set};
 use crate::detect::{Detector, sharpness};
+use crate::extrinsics::{self, ExtrinsicCamera, ExtrinsicResult, floor_board_to_world};
 use crate::intrinsics::{self, IntrinsicOptions, View, ViewSelector, view_geometry};
+use gaitrig_core::calibration::Extrinsics;
 use gaitrig_core::calibration::{Calibration, CameraCalibration};
+use gaitrig_core::camera::CameraPose;
 use gaitrig_core::config::RigConfig;
 
 /// Errors of the synthetic calibration.
@@ -146,8 +146,7 @@ pub fn calibrate_rig_extrinsics(
     let views: Vec<Vec<Option<crate::detect::Detection>>> =
         (0..placements.len()).map(|p| per_camera.iter().map(|c| c[p].clone()).collect()).collect();
     for (p, row) in views.iter().enumerate() {
-        let seen: Vec<&str> =
-            row.iter().zip(&cams).filter(|(d, _)| d.is_some()).map(|(_, c)| c.id.as_str()).collect();
+        let seen: Vec<&str> = row.iter().zip(&cams).filter(|(d, _)| d.is_some()).map(|(_, c)| c.id.as_str()).collect();
         tracing::info!(placement = p, cameras = ?seen, "synthetic extrinsic board placement");
     }
     let r = extrinsics::calibrate(&spec, &cams, &views, Vector2::zeros())?;

@@ -328,10 +328,9 @@ fn state_name(s: &CameraState) -> String {
         CameraState::Ready(_) => "ready".into(),
         CameraState::NoCalibration => "no calibration".into(),
         CameraState::NoExtrinsics => "no extrinsics".into(),
-        CameraState::SizeMismatch { calibrated, images } => format!(
-            "calibrated for {}x{}, images are {}x{}",
-            calibrated.0, calibrated.1, images.0, images.1
-        ),
+        CameraState::SizeMismatch { calibrated, images } => {
+            format!("calibrated for {}x{}, images are {}x{}", calibrated.0, calibrated.1, images.0, images.1)
+        }
     }
 }
 
@@ -506,8 +505,7 @@ pub fn reconstruct(
             .map(|c| {
                 let k = cams[c].as_ref()?;
                 let p = f.views[c].as_ref()?.get(who[c]?)?.points.get(i)?;
-                (p.score >= opts.min_score && p.x.is_finite() && p.y.is_finite())
-                    .then(|| k.observe(p.x, p.y, p.score))
+                (p.score >= opts.min_score && p.x.is_finite() && p.y.is_finite()).then(|| k.observe(p.x, p.y, p.score))
             })
             .collect()
     };
@@ -575,18 +573,18 @@ pub fn reconstruct(
         if who.iter().all(Option::is_none) {
             no_subject += 1;
         }
-        for c in 0..n {
-            if let Some(v) = &f.views[c] {
-                cam_stats[c].images += 1;
-                cam_stats[c].nobody += usize::from(v.is_empty());
-                cam_stats[c].subject += usize::from(who[c].is_some());
+        for ((st, view), w) in cam_stats.iter_mut().zip(&f.views).zip(who.iter()).take(n) {
+            if let Some(v) = view {
+                st.images += 1;
+                st.nobody += usize::from(v.is_empty());
+                st.subject += usize::from(w.is_some());
             }
         }
         for (_, _, p) in &fit.pairs {
-            for c in 0..n {
-                if let Some(sw) = p.swapped[c] {
-                    cam_stats[c].pair_decisions += 1;
-                    cam_stats[c].swapped += usize::from(sw);
+            for (st, sw) in cam_stats.iter_mut().zip(&p.swapped).take(n) {
+                if let Some(sw) = *sw {
+                    st.pair_decisions += 1;
+                    st.swapped += usize::from(sw);
                 }
             }
         }
@@ -653,10 +651,8 @@ pub fn reconstruct(
 
     // 4. Smoothing, per keypoint.
     let per_point: Vec<Vec<Option<Point3<f64>>>> = (0..np).map(|i| raw.iter().map(|fr| fr[i]).collect()).collect();
-    let smoothed: Vec<(Vec<Option<Point3<f64>>>, SmoothStats)> = per_point
-        .par_iter()
-        .map(|p| smooth::smooth_points(p, fps, &opts.smooth))
-        .collect::<Result<_, _>>()?;
+    let smoothed: Vec<(Vec<Option<Point3<f64>>>, SmoothStats)> =
+        per_point.par_iter().map(|p| smooth::smooth_points(p, fps, &opts.smooth)).collect::<Result<_, _>>()?;
     let mut points = Vec::with_capacity(np);
     for (i, (p, s)) in smoothed.into_iter().enumerate() {
         let k = &mut kp_stats[i];

@@ -210,7 +210,8 @@ pub fn read_pose2sim(path: &Path) -> Result<Calibration, RigError> {
 
 /// Parses Pose2Sim calibration text; `path` names it in errors.
 pub fn parse_pose2sim(text: &str, path: &Path) -> Result<Calibration, RigError> {
-    let table: toml::Table = toml::from_str(text).map_err(|source| RigError::Toml { source, path: path.to_path_buf() })?;
+    let table: toml::Table =
+        toml::from_str(text).map_err(|source| RigError::Toml { source, path: path.to_path_buf() })?;
     let mut cal = Calibration { board: String::new(), created: String::new(), ..Calibration::default() };
     for (key, v) in &table {
         if matches!(key.as_str(), "metadata" | "capture_volume" | "charuco" | "checkerboard") {

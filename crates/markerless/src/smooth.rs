@@ -90,7 +90,11 @@ pub fn fill_gaps(y: &mut [Option<f64>], max_gap: usize) -> usize {
 
 /// The second-order sections of a Butterworth low-pass whose zero-lag
 /// (forward-backward) order is `order`.
-pub fn design(fs_hz: f64, cutoff_hz: f64, order: usize) -> Result<Vec<sci_rs::signal::filter::design::Sos<f64>>, SmoothError> {
+pub fn design(
+    fs_hz: f64,
+    cutoff_hz: f64,
+    order: usize,
+) -> Result<Vec<sci_rs::signal::filter::design::Sos<f64>>, SmoothError> {
     if !(cutoff_hz > 0.0 && cutoff_hz < fs_hz / 2.0 && cutoff_hz.is_finite()) {
         return Err(SmoothError::Cutoff { cutoff_hz, fs_hz });
     }
@@ -149,12 +153,15 @@ pub struct SmoothStats {
     pub unfiltered: usize,
 }
 
+/// A trajectory: one point per frame, `None` where it is missing.
+pub type Track = Vec<Option<Point3<f64>>>;
+
 /// Fills and filters a trajectory (each coordinate on its own).
 pub fn smooth_points(
     p: &[Option<Point3<f64>>],
     fs_hz: f64,
     opts: &SmoothOptions,
-) -> Result<(Vec<Option<Point3<f64>>>, SmoothStats), SmoothError> {
+) -> Result<(Track, SmoothStats), SmoothError> {
     let mut coords: Vec<Vec<Option<f64>>> = (0..3).map(|k| p.iter().map(|q| q.map(|q| q[k])).collect()).collect();
     let mut stats = SmoothStats::default();
     for (k, c) in coords.iter_mut().enumerate() {

@@ -109,7 +109,8 @@ impl Associator {
                 .min_by(|a, b| a.1.total_cmp(&b.1))
         };
         // (support, distance to reference, summed error, anchors)
-        let mut best: Option<(usize, f64, f64, [Option<Point3<f64>>; ANCHORS])> = None;
+        type Best = (usize, f64, f64, [Option<Point3<f64>>; ANCHORS]);
+        let mut best: Option<Best> = None;
         for a in 0..n {
             let Some(ka) = &cams[a] else { continue };
             for b in a + 1..n {
@@ -225,7 +226,8 @@ mod tests {
         assert_eq!(v.person[1], Some(1));
         assert!(v.person[2..].iter().all(Option::is_none), "{:?}", v.person);
         // Without anyone near the subject's last place: no subject at all.
-        let only_bystander: Vec<Vec<Anchors>> = cams.iter().map(|k| vec![see(k.as_ref().unwrap(), bystander)]).collect();
+        let only_bystander: Vec<Vec<Anchors>> =
+            cams.iter().map(|k| vec![see(k.as_ref().unwrap(), bystander)]).collect();
         assert_eq!(a.assign(2.0 / 60.0, &cams, &only_bystander).anchor, None);
     }
 }

@@ -33,7 +33,10 @@ pub fn to_string(name: &str, rate: f64, frames: &[(u64, f64)], markers: &[(&str,
     let mut s = String::new();
     let first = frames.first().map_or(0, |f| f.0);
     let _ = writeln!(s, "PathFileType\t4\t(X/Y/Z)\t{name}");
-    let _ = writeln!(s, "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames");
+    let _ = writeln!(
+        s,
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames"
+    );
     let _ = writeln!(s, "{rate}\t{rate}\t{}\t{}\tm\t{rate}\t{first}\t{}", frames.len(), markers.len(), frames.len());
     s.push_str("Frame#\tTime");
     for (m, _) in markers {

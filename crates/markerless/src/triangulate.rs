@@ -221,10 +221,8 @@ fn refine(cams: &[Option<Cam>], obs: &[Option<Obs>], mut x: Point3<f64>, min_cam
     };
     let mut inlier = used(&x);
     for _ in 0..2 {
-        let views: Vec<(&Cam, &Obs)> = (0..n)
-            .filter(|&c| inlier[c])
-            .filter_map(|c| Some((cams[c].as_ref()?, obs[c].as_ref()?)))
-            .collect();
+        let views: Vec<(&Cam, &Obs)> =
+            (0..n).filter(|&c| inlier[c]).filter_map(|c| Some((cams[c].as_ref()?, obs[c].as_ref()?))).collect();
         if views.len() < min_cameras.max(2) {
             return Fit::none(n);
         }
@@ -266,7 +264,9 @@ pub fn fit_point(cams: &[Option<Cam>], obs: &[Option<Obs>], min_cameras: usize) 
             }
             let cost: f64 = seen
                 .iter()
-                .filter_map(|&c| Some(msac(cams[c].as_ref()?.error_px(&x, obs[c].as_ref()?), cams[c].as_ref()?.threshold_px)))
+                .filter_map(|&c| {
+                    Some(msac(cams[c].as_ref()?.error_px(&x, obs[c].as_ref()?), cams[c].as_ref()?.threshold_px))
+                })
                 .sum();
             if best.is_none_or(|(b, _)| cost < b) {
                 best = Some((cost, x));
@@ -455,7 +455,7 @@ mod tests {
         let mut cams2 = cams.clone();
         cams2[2] = None;
         let obs2: Vec<Option<Obs>> = cams.iter().map(|c| c.as_ref().unwrap().observe_point(&x, 1.0)).collect();
-        assert_eq!(fit_point(&cams2, &obs2, 2).point.is_some(), true);
+        assert!(fit_point(&cams2, &obs2, 2).point.is_some());
         assert_eq!(fit_point(&cams2, &obs2, 3).point, None);
     }
 

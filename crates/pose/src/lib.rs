@@ -19,9 +19,9 @@
 //! assert!(p.landmark(Landmark::LHeel).is_none()); // COCO-17 has no heels
 //! ```
 
-pub mod openpose;
 pub mod blazepose;
 pub mod mask;
+pub mod openpose;
 pub mod skeleton;
 
 use skeleton::{Landmark, Skeleton};

@@ -120,7 +120,13 @@ struct Person {
 }
 
 /// Parses one frame's file of camera `camera`; `path` names it in errors.
-pub fn parse(text: &str, skeleton: Skeleton, camera: &str, frame: u64, path: &Path) -> Result<Detections, OpenPoseError> {
+pub fn parse(
+    text: &str,
+    skeleton: Skeleton,
+    camera: &str,
+    frame: u64,
+    path: &Path,
+) -> Result<Detections, OpenPoseError> {
     let f: File = serde_json::from_str(text).map_err(|source| OpenPoseError::Json { source, path: path.into() })?;
     let want = 3 * skeleton.len();
     let mut people = Vec::with_capacity(f.people.len());
@@ -147,7 +153,8 @@ pub fn parse(text: &str, skeleton: Skeleton, camera: &str, frame: u64, path: &Pa
             if !(0.0..=1.0 + 1e-9).contains(&c[2]) {
                 return Err(bad("confidence outside 0..1"));
             }
-            person.points[i] = if c[2] > 0.0 { Point2 { x: c[0], y: c[1], score: c[2].min(1.0) } } else { Point2::MISSING };
+            person.points[i] =
+                if c[2] > 0.0 { Point2 { x: c[0], y: c[1], score: c[2].min(1.0) } } else { Point2::MISSING };
         }
         people.push(person);
     }
@@ -309,8 +316,14 @@ mod tests {
         let mut kp = vec![0.0; 75];
         kp[22 * 3..22 * 3 + 3].copy_from_slice(&[10.0, 20.0, 0.5]); // RBigToe
         kp[21 * 3..21 * 3 + 3].copy_from_slice(&[30.0, 40.0, 0.6]); // LHeel
-        let d = parse(&serde_json::json!({"people": [{"pose_keypoints_2d": kp}, {}]}).to_string(), Skeleton::Body25, "c", 0, "x".as_ref())
-            .unwrap();
+        let d = parse(
+            &serde_json::json!({"people": [{"pose_keypoints_2d": kp}, {}]}).to_string(),
+            Skeleton::Body25,
+            "c",
+            0,
+            "x".as_ref(),
+        )
+        .unwrap();
         assert_eq!(d.people.len(), 1, "a person without keypoints is dropped");
         assert_eq!(d.people[0].landmark(Landmark::RToe).map(|p| (p.x, p.y)), Some((10.0, 20.0)));
         assert_eq!(d.people[0].landmark(Landmark::LHeel).map(|p| p.score), Some(0.6));

@@ -79,7 +79,11 @@ pub trait Detector2d {
     /// The people in each image of one frameset (`images[c]` is rig camera
     /// `c`'s, `None` when it has none), in the same order. Images of one
     /// camera come in frame order.
-    fn detect(&mut self, frame: u64, images: &[(&str, Option<ImageRef<'_>>)]) -> Vec<Option<Result<Vec<Person2d>, DetectError>>>;
+    fn detect(
+        &mut self,
+        frame: u64,
+        images: &[(&str, Option<ImageRef<'_>>)],
+    ) -> Vec<Option<Result<Vec<Person2d>, DetectError>>>;
 }
 
 /// Something wrong with one camera's input in one frame; the rest is used.
@@ -156,7 +160,8 @@ fn ranges(frames: &[u64]) -> String {
 /// The problems in a few lines: per camera and kind, the frames as ranges
 /// (an unreadable image and a size mismatch also say why, once).
 pub fn summarize(problems: &[InputProblem]) -> Vec<String> {
-    let mut by: BTreeMap<(String, &'static str), (Vec<u64>, Option<String>)> = BTreeMap::new();
+    type Frames = (Vec<u64>, Option<String>);
+    let mut by: BTreeMap<(String, &'static str), Frames> = BTreeMap::new();
     for p in problems {
         let (camera, what, frame) = p.key();
         let e = by.entry((camera.to_string(), what)).or_default();
@@ -175,7 +180,11 @@ pub fn summarize(problems: &[InputProblem]) -> Vec<String> {
             frames.dedup();
             let n = frames.len();
             let why = why.map(|w| format!("; first: {w}")).unwrap_or_default();
-            format!("camera {camera}: {what} frames {} ({n} frame{}){why}", ranges(&frames), if n == 1 { "" } else { "s" })
+            format!(
+                "camera {camera}: {what} frames {} ({n} frame{}){why}",
+                ranges(&frames),
+                if n == 1 { "" } else { "s" }
+            )
         })
         .collect()
 }
@@ -197,7 +206,15 @@ impl Collector {
     /// first `limit` framesets when given.
     pub fn new(rig: Rig, limit: Option<u64>) -> Collector {
         let n = rig.cameras.len();
-        Collector { rig, frames: Vec::new(), problems: Vec::new(), first_tick: None, limit, seen: 0, sized: vec![false; n] }
+        Collector {
+            rig,
+            frames: Vec::new(),
+            problems: Vec::new(),
+            first_tick: None,
+            limit,
+            seen: 0,
+            sized: vec![false; n],
+        }
     }
 
     /// Framesets beyond the limit are counted here and not used.
@@ -220,19 +237,19 @@ impl Collector {
         let mut usable: Vec<(&str, Option<ImageRef<'_>>)> = Vec::with_capacity(images.len());
         for (c, (id, img)) in images.iter().enumerate() {
             let mut img = *img;
-            if let (Some(i), false) = (img, self.sized.get(c).copied().unwrap_or(true)) {
-                if let Some(size) = i.size() {
-                    self.sized[c] = true;
-                    if let Some(CameraState::Ready(m)) = self.rig.cameras.get(c).map(|k| k.state) {
-                        let calibrated = (m.intrinsics.width, m.intrinsics.height);
-                        if self.rig.check_size(c, size) {
-                            self.problems.push(InputProblem::Size {
-                                camera: id.to_string(),
-                                frame,
-                                image: size,
-                                calibrated,
-                            });
-                        }
+            if let (Some(i), false) = (img, self.sized.get(c).copied().unwrap_or(true))
+                && let Some(size) = i.size()
+            {
+                self.sized[c] = true;
+                if let Some(CameraState::Ready(m)) = self.rig.cameras.get(c).map(|k| k.state) {
+                    let calibrated = (m.intrinsics.width, m.intrinsics.height);
+                    if self.rig.check_size(c, size) {
+                        self.problems.push(InputProblem::Size {
+                            camera: id.to_string(),
+                            frame,
+                            image: size,
+                            calibrated,
+                        });
                     }
                 }
             }
@@ -338,7 +355,10 @@ pub struct Outputs {
 
 /// The skeleton's triangulated landmarks, transformed by `to_world`, as
 /// (name, per frame) for the TRC and C3D files.
-pub fn landmark_tracks(r: &Reconstruction, to_world: &dyn Fn(&Point3<f64>) -> Point3<f64>) -> Vec<(String, Vec<Option<Point3<f64>>>)> {
+pub fn landmark_tracks(
+    r: &Reconstruction,
+    to_world: &dyn Fn(&Point3<f64>) -> Point3<f64>,
+) -> Vec<(String, Vec<Option<Point3<f64>>>)> {
     r.skeleton
         .names()
         .iter()
@@ -349,7 +369,13 @@ pub fn landmark_tracks(r: &Reconstruction, to_world: &dyn Fn(&Point3<f64>) -> Po
 }
 
 /// The markerless summary (`markerless.json`'s content).
-pub fn summary(r: &Reconstruction, rig: &Rig, detector: &str, hips: HipModel, problems: &[InputProblem]) -> serde_json::Value {
+pub fn summary(
+    r: &Reconstruction,
+    rig: &Rig,
+    detector: &str,
+    hips: HipModel,
+    problems: &[InputProblem],
+) -> serde_json::Value {
     serde_json::json!({
         "format": "gaitrig.markerless",
         "version": MARKERLESS_JSON_VERSION,
@@ -387,16 +413,28 @@ pub fn write_outputs(
     std::fs::write(&csv, s).map_err(|source| OutputError::Io { what: "keypoints", source, path: csv.clone() })?;
     let summary = summary(r, rig, detector, hips, problems);
     let json = dir.join("markerless.json");
-    let text = serde_json::to_string_pretty(&summary).map_err(|source| OutputError::Json { what: "markerless.json", source })?;
-    std::fs::write(&json, text).map_err(|source| OutputError::Io { what: "markerless.json", source, path: json.clone() })?;
+    let text = serde_json::to_string_pretty(&summary)
+        .map_err(|source| OutputError::Json { what: "markerless.json", source })?;
+    std::fs::write(&json, text).map_err(|source| OutputError::Io {
+        what: "markerless.json",
+        source,
+        path: json.clone(),
+    })?;
     Ok(Outputs { keypoints_csv: csv, trc: dir.join("keypoints.trc"), json, summary })
 }
 
 /// Writes the landmark tracks as `path` (TRC, Pose2Sim's layout).
-pub fn write_trc(path: &Path, r: &Reconstruction, tracks: &[(String, Vec<Option<Point3<f64>>>)]) -> Result<(), OutputError> {
+pub fn write_trc(
+    path: &Path,
+    r: &Reconstruction,
+    tracks: &[(String, Vec<Option<Point3<f64>>>)],
+) -> Result<(), OutputError> {
     let markers: Vec<(&str, Vec<Option<Point3<f64>>>)> = tracks.iter().map(|(n, p)| (n.as_str(), p.clone())).collect();
-    gaitrig_markerless::trc::write(path, r.stats.fps, &r.frames, &markers)
-        .map_err(|source| OutputError::Io { what: "TRC", source, path: path.into() })
+    gaitrig_markerless::trc::write(path, r.stats.fps, &r.frames, &markers).map_err(|source| OutputError::Io {
+        what: "TRC",
+        source,
+        path: path.into(),
+    })
 }
 
 /// A text table of the per-camera records: detection rate and median
@@ -405,8 +443,7 @@ pub fn write_trc(path: &Path, r: &Reconstruction, tracks: &[(String, Vec<Option<
 pub fn camera_table(r: &Reconstruction) -> String {
     use gaitrig_pose::skeleton::Landmark::*;
     let lower = [LHip, RHip, LKnee, RKnee, LAnkle, RAnkle, LHeel, RHeel, LToe, RToe];
-    let idx: Vec<(usize, &str)> =
-        lower.iter().filter_map(|l| r.skeleton.index_of(*l).map(|i| (i, l.name()))).collect();
+    let idx: Vec<(usize, &str)> = lower.iter().filter_map(|l| r.skeleton.index_of(*l).map(|i| (i, l.name()))).collect();
     let mut s = String::from("per camera: detection rate % / median reprojection error px of the used detections\n");
     let _ = write!(s, "{:<8} {:>6} {:>8} {:>9}", "camera", "images", "outvoted", "swapped");
     for (_, n) in &idx {
@@ -453,12 +490,16 @@ mod tests {
         fn label(&self) -> String {
             "echo".into()
         }
-        fn detect(&mut self, _: u64, images: &[(&str, Option<ImageRef<'_>>)]) -> Vec<Option<Result<Vec<Person2d>, DetectError>>> {
+        fn detect(
+            &mut self,
+            _: u64,
+            images: &[(&str, Option<ImageRef<'_>>)],
+        ) -> Vec<Option<Result<Vec<Person2d>, DetectError>>> {
             images
                 .iter()
                 .map(|(_, i)| {
                     i.map(|i| match i {
-                        ImageRef::Bgr { data, .. } if data.is_empty() => Err("corrupt".into()),
+                        ImageRef::Bgr { data: [], .. } => Err("corrupt".into()),
                         ImageRef::Bgr { data, .. } if data[0] == 0 => Ok(Vec::new()),
                         _ => Ok(vec![Person2d::empty(Skeleton::Coco17)]),
                     })
@@ -481,11 +522,21 @@ mod tests {
         let img = vec![1u8; 64 * 48 * 3];
         let small = vec![1u8; 32 * 24 * 3];
         let dark = vec![0u8; 64 * 48 * 3];
-        let bgr = |d: &[u8], w, h| Some(ImageRef::Bgr { width: w, height: h, data: d });
+        fn bgr(d: &[u8], w: u32, h: u32) -> Option<ImageRef<'_>> {
+            Some(ImageRef::Bgr { width: w, height: h, data: d })
+        }
         let mut det = Echo;
         col.frameset(&mut det, 1_000, &[("c0", bgr(&img, 64, 48)), ("c1", bgr(&small, 32, 24)), ("c2", None)]);
-        col.frameset(&mut det, 1_000 + 16_666_667, &[("c0", bgr(&[], 64, 48)), ("c1", bgr(&small, 32, 24)), ("c2", bgr(&dark, 64, 48))]);
-        col.frameset(&mut det, 1_000 + 33_333_333, &[("c0", bgr(&img, 64, 48)), ("c1", bgr(&small, 32, 24)), ("c2", bgr(&img, 64, 48))]);
+        col.frameset(
+            &mut det,
+            1_000 + 16_666_667,
+            &[("c0", bgr(&[], 64, 48)), ("c1", bgr(&small, 32, 24)), ("c2", bgr(&dark, 64, 48))],
+        );
+        col.frameset(
+            &mut det,
+            1_000 + 33_333_333,
+            &[("c0", bgr(&img, 64, 48)), ("c1", bgr(&small, 32, 24)), ("c2", bgr(&img, 64, 48))],
+        );
         col.frameset(&mut det, 1_000 + 50_000_000, &[("c0", bgr(&img, 64, 48)), ("c1", None), ("c2", None)]);
         assert!(col.full());
         assert_eq!(col.seen(), 4);
@@ -497,8 +548,13 @@ mod tests {
         assert_eq!(frames[2].views[0].as_ref().map(Vec::len), Some(1));
         let lines = summarize(&problems);
         assert_eq!(lines.len(), 4, "{lines:?}");
-        assert!(lines.iter().any(|l| l.starts_with("camera c0: image unusable in frames 1 (1 frame); first: corrupt")), "{lines:?}");
-        assert!(lines.iter().any(|l| l.contains("camera c1: size mismatch from frames 0") && l.contains("32x24") && l.contains("64x48")));
+        assert!(
+            lines.iter().any(|l| l.starts_with("camera c0: image unusable in frames 1 (1 frame); first: corrupt")),
+            "{lines:?}"
+        );
+        assert!(lines.iter().any(|l| l.contains("camera c1: size mismatch from frames 0")
+            && l.contains("32x24")
+            && l.contains("64x48")));
         assert!(lines.iter().any(|l| l == "camera c2: no image in frames 0 (1 frame)"));
         assert!(lines.iter().any(|l| l == "camera c2: nobody seen in frames 1 (1 frame)"));
     }

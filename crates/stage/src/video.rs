@@ -96,6 +96,10 @@ pub struct VideoInfo {
     pub codec: String,
 }
 
+/// What [`VideoSet::frames`] hands each frame to: its number and one
+/// packed BGR image per video (`None`: the decoder gave none); `false` stops.
+pub type FrameSink<'a> = dyn FnMut(u64, &[Option<Vec<u8>>]) -> bool + 'a;
+
 /// Frame-aligned videos, one per camera.
 #[derive(Debug, Clone)]
 pub struct VideoSet {
@@ -174,9 +178,15 @@ impl VideoSet {
             let lens: Vec<String> = self
                 .videos
                 .iter()
-                .map(|v| format!("{} ({} frames)", v.path.file_name().map_or("?".into(), |n| n.to_string_lossy()), v.frames))
+                .map(|v| {
+                    format!("{} ({} frames)", v.path.file_name().map_or("?".into(), |n| n.to_string_lossy()), v.frames)
+                })
                 .collect();
-            format!("videos differ in length ({}); all are trimmed to the first {} frames", lens.join(", "), self.frames)
+            format!(
+                "videos differ in length ({}); all are trimmed to the first {} frames",
+                lens.join(", "),
+                self.frames
+            )
         })
     }
 
@@ -188,7 +198,7 @@ impl VideoSet {
     /// Decodes every video and calls `on(index, images)` for each frame
     /// index `0..frames` in order, `images[c]` camera `c`'s packed BGR
     /// frame or `None`; `on` returns false to stop early.
-    pub fn frames(&self, on: &mut dyn FnMut(u64, &[Option<Vec<u8>>]) -> bool) -> Result<(), VideoError> {
+    pub fn frames(&self, on: &mut FrameSink<'_>) -> Result<(), VideoError> {
         let n = self.videos.len();
         let mut rx = Vec::with_capacity(n);
         let mut children = Vec::with_capacity(n);
@@ -197,7 +207,19 @@ impl VideoSet {
             let mut child = Command::new("ffmpeg")
                 .args(["-hide_banner", "-nostdin", "-v", "info", "-i"])
                 .arg(&v.path)
-                .args(["-map", "0:v:0", "-fps_mode", "passthrough", "-vf", "showinfo", "-f", "rawvideo", "-pix_fmt", "bgr24", "-"])
+                .args([
+                    "-map",
+                    "0:v:0",
+                    "-fps_mode",
+                    "passthrough",
+                    "-vf",
+                    "showinfo",
+                    "-f",
+                    "rawvideo",
+                    "-pix_fmt",
+                    "bgr24",
+                    "-",
+                ])
                 .stdout(Stdio::piped())
                 .stderr(Stdio::piped())
                 .spawn()

@@ -151,7 +151,10 @@ pub fn run(args: CalibrateArgs, config_path: &Path) -> Result<()> {
             let mut spec: BoardSpec = gaitrig::calib::synthetic::SYNTHETIC_BOARD.parse()?;
             if !a.no_extrinsics {
                 let r = gaitrig::calib::synthetic::calibrate_rig_extrinsics(&rig, &mut cal, &now_utc())?;
-                println!("extrinsics: reprojection RMS {:.3} px before joint refinement, {:.3} px after", r.initial_rms_px, r.rms_px);
+                println!(
+                    "extrinsics: reprojection RMS {:.3} px before joint refinement, {:.3} px after",
+                    r.initial_rms_px, r.rms_px
+                );
                 for (c, cfg) in r.cameras.iter().zip(&rig.cameras) {
                     let truth = gaitrig::source::synthetic::camera_model(&rig, cfg).pose;
                     let p = c.pose.center();
@@ -159,7 +162,14 @@ pub fn run(args: CalibrateArgs, config_path: &Path) -> Result<()> {
                     let drot = (c.pose.rotation * truth.rotation.inverse()).angle().to_degrees();
                     println!(
                         "  {}: at ({:.3}, {:.3}, {:.3}) m, RMS {:.3} px over {} views; off the truth by {:.1} mm, {:.3} deg",
-                        c.id, p.x, p.y, p.z, c.rms_px, c.views, dpos * 1e3, drot
+                        c.id,
+                        p.x,
+                        p.y,
+                        p.z,
+                        c.rms_px,
+                        c.views,
+                        dpos * 1e3,
+                        drot
                     );
                 }
                 spec = gaitrig::calib::synthetic::SYNTHETIC_EXTRINSIC_BOARD.parse()?;

@@ -10,9 +10,9 @@
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
+use gaitrig::pose::Person2d;
 use gaitrig::pose::blazepose::{BlazePose, BlazeposeConfig, Image, PoseRequest};
 use gaitrig::pose::skeleton::Skeleton;
-use gaitrig::pose::Person2d;
 use gaitrig::stage::markerless::{DetectError, Detector2d, ImageRef};
 
 /// The BlazePose pool as a [`Detector2d`].
@@ -31,7 +31,11 @@ impl Detector2d for Blaze {
         format!("BlazePose GHUM full (mediapipe 0.10.14), {} worker process(es), tracking", self.workers)
     }
 
-    fn detect(&mut self, frame: u64, images: &[(&str, Option<ImageRef<'_>>)]) -> Vec<Option<Result<Vec<Person2d>, DetectError>>> {
+    fn detect(
+        &mut self,
+        frame: u64,
+        images: &[(&str, Option<ImageRef<'_>>)],
+    ) -> Vec<Option<Result<Vec<Person2d>, DetectError>>> {
         let Some(pool) = &self.pool else {
             return images.iter().map(|(_, i)| i.map(|_| Err("the BlazePose pool is shut down".into()))).collect();
         };

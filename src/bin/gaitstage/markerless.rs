@@ -248,7 +248,8 @@ fn collect(
                 None => index.cameras.iter().map(|c| c.id.clone()).collect(),
             };
             let mut col = Collector::new(rig_for(cal, &ids), s.framesets);
-            let total = s.framesets.map(|n| n.min(index.cameras.iter().map(|c| c.frames.len() as u64).max().unwrap_or(0)));
+            let total =
+                s.framesets.map(|n| n.min(index.cameras.iter().map(|c| c.frames.len() as u64).max().unwrap_or(0)));
             let pb = bar(total, "2D keypoints");
             let (skeleton, label) = (det.skeleton(), det.label());
             let input = gaitrig::stage::input::from_recording(rec, &mut |(tick, images)| {
@@ -276,13 +277,21 @@ fn collect(
             let pb = bar(Some(framesets), "2D keypoints");
             let (skeleton, label) = (det.skeleton(), det.label());
             let clock: gaitrig::clock::SharedClock = std::sync::Arc::new(gaitrig::clock::SystemClock);
-            let got = gaitrig::stage::input::live(&prefix, &cameras, buffer, framesets, idle, &clock, &mut |(tick, images)| {
-                pb.inc(1);
-                let imgs: Vec<(&str, Option<ImageRef<'_>>)> =
-                    images.iter().map(|(id, j)| (*id, j.map(ImageRef::Jpeg))).collect();
-                col.frameset(det, tick, &imgs);
-                Ok(())
-            })
+            let got = gaitrig::stage::input::live(
+                &prefix,
+                &cameras,
+                buffer,
+                framesets,
+                idle,
+                &clock,
+                &mut |(tick, images)| {
+                    pb.inc(1);
+                    let imgs: Vec<(&str, Option<ImageRef<'_>>)> =
+                        images.iter().map(|(id, j)| (*id, j.map(ImageRef::Jpeg))).collect();
+                    col.frameset(det, tick, &imgs);
+                    Ok(())
+                },
+            )
             .with_context(|| format!("live framesets on {prefix}/frameset (is gaitd running and started?)"))?;
             pb.finish_and_clear();
             notes.push(format!("live: {} framesets, {} images not found", got.framesets, got.images_not_found));
@@ -293,8 +302,10 @@ fn collect(
             let det = detector.context("a 2D detector is needed for videos")?;
             let set = gaitrig::stage::video::VideoSet::open(paths)?;
             // Cameras: by file name when every video is named after a calibrated camera, else in calibration order.
-            let stems: Vec<String> =
-                paths.iter().map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+            let stems: Vec<String> = paths
+                .iter()
+                .map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default())
+                .collect();
             let ids: Vec<String> = if stems.iter().all(|s| cal.camera(s).is_some()) {
                 stems.clone()
             } else {

@@ -126,7 +126,10 @@ fn spinner(what: &'static str) -> ProgressBar {
 
 /// The calibration for the markerless path: `--calibration`, else the
 /// recording's, else (live) the one next to the rig configuration.
-fn markerless_calibration(a: &RunArgs, recording: Option<&gaitrig::record::reader::Recording>) -> Result<Option<gaitrig::calib::store::Calibration>> {
+fn markerless_calibration(
+    a: &RunArgs,
+    recording: Option<&gaitrig::record::reader::Recording>,
+) -> Result<Option<gaitrig::calib::store::Calibration>> {
     if let Some(p) = &a.calibration {
         return Ok(Some(gaitrig::markerless::rig::load_calibration(p)?));
     }
@@ -150,7 +153,9 @@ fn with_extrinsics(cal: &gaitrig::calib::store::Calibration) -> usize {
 pub fn run(a: RunArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     if !a.videos.is_empty() || a.pose_json.is_some() {
-        let Some(p) = &a.calibration else { bail!("--videos and --pose-json need --calibration (calibration.toml or Pose2Sim Calib.toml)") };
+        let Some(p) = &a.calibration else {
+            bail!("--videos and --pose-json need --calibration (calibration.toml or Pose2Sim Calib.toml)")
+        };
         let cal = gaitrig::markerless::rig::load_calibration(p)?;
         return markerless_run(&a, &cal, None);
     }
@@ -255,7 +260,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     let manifest = sweep::Manifest { format_version: sweep::MANIFEST_VERSION, ara: ara_cfg, actor: actor_params, jobs };
     let sweep = sweep::AraSweep::create(&work, manifest)?;
     if synthetic {
-        println!("ARA: the built-in SYNTHETIC adapter, as asked (the digital actor's mesh at each keyframe time; the images are not looked at)");
+        println!(
+            "ARA: the built-in SYNTHETIC adapter, as asked (the digital actor's mesh at each keyframe time; the images are not looked at)"
+        );
     } else {
         println!("ARA: {} per keyframe", sweep.adapter_name());
     }
@@ -338,7 +345,8 @@ fn markerless_run(
         None if a.live => Some(gaitrig::config::load(&a.config)?),
         None => None,
     };
-    let mut options = crate::markerless::options(a.reproj_threshold, a.min_cameras, a.cutoff_hz, a.filter_order, a.max_gap);
+    let mut options =
+        crate::markerless::options(a.reproj_threshold, a.min_cameras, a.cutoff_hz, a.filter_order, a.max_gap);
     if a.pose_json.is_some() {
         options.fps = Some(a.fps);
     }
@@ -370,7 +378,13 @@ fn markerless_run(
             idle: Duration::from_secs_f64(a.idle_s.max(0.1)),
         }
     };
-    let mut detector = if a.pose_json.is_some() { None } else { Some(crate::detector::blazepose(a.pose_workers, a.fps)?) };
-    crate::markerless::run(source, cal, detector.as_deref_mut().map(|d| d as &mut dyn gaitrig::stage::markerless::Detector2d), &settings)?;
+    let mut detector =
+        if a.pose_json.is_some() { None } else { Some(crate::detector::blazepose(a.pose_workers, a.fps)?) };
+    crate::markerless::run(
+        source,
+        cal,
+        detector.as_deref_mut().map(|d| d as &mut dyn gaitrig::stage::markerless::Detector2d),
+        &settings,
+    )?;
     Ok(())
 }
