@@ -211,9 +211,9 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
     }
     assert!(ev.iter().filter(|(k, _)| k.starts_with("IC")).count() >= 4, "{ev:?}");
     for (k, frames) in &ev {
-        assert!(*frames <= 4.0, "{k}: {frames} frames off");
+        assert!(*frames <= 2.0 + 1e-6, "{k}: {frames} frames off");
     }
-    assert!((cadence - want).abs() / want < 0.03, "cadence {cadence} vs {want}");
+    assert!((cadence - want).abs() / want < 0.01, "cadence {cadence} vs {want}");
     assert!(g["markerless"]["stats"]["cameras"].as_array().unwrap().len() == 7, "{}", g["markerless"]);
 }
 
