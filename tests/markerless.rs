@@ -282,7 +282,7 @@ fn write_pose_json(truth: &Truth, dir: &Path, frames: u64, faults: &Faults) {
                 let swap = faults.swapped.contains(&cam.id.as_str()) && f % 3 == 0;
                 let mut people = Vec::new();
                 if let Some(dy) = faults.bystander_m {
-                    let mut other = kp.clone();
+                    let mut other = kp;
                     for p in &mut other.0 {
                         *p += Vector3::new(0.3, dy, 0.0);
                     }

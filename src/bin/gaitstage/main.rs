@@ -40,7 +40,7 @@ enum Command {
     /// elsewhere (--pose-json); markerless 3D keypoints (or, with --synthetic
     /// or --ara-config, an avatar reconstruction per keyframe), and the gait
     /// report.
-    Run(run::RunArgs),
+    Run(Box<run::RunArgs>),
     /// Mesh repair: the legs of one mesh joined with the feet of another (ICP + Poisson).
     Merge(merge::Args),
     /// Mesh repair pass over a simulation directory: writes repaired.csv for select --reverse-scores.
@@ -61,7 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Evaluate(a) => evaluate::run(a),
         Command::Select(a) => select::run(a),
         Command::Gait(a) => gait::run(a),
-        Command::Run(a) => run::run(a),
+        Command::Run(a) => run::run(*a),
         Command::Merge(a) => merge::run(a),
         Command::Repair(a) => merge::run_repair(a),
     };
