@@ -68,6 +68,7 @@ pub mod record {
 pub use gaitrig_capture::control;
 pub use gaitrig_fakecam as fakecam;
 pub use gaitrig_gait as gait;
+pub use gaitrig_markerless as markerless;
 pub use gaitrig_mesh as mesh;
 pub use gaitrig_pose as pose;
 pub use gaitrig_select as selection;

@@ -62,14 +62,8 @@ const REQUESTS: &[&[u8]] = &[
     br#"{"protocol":1,"cmd":"stop"}"#,
 ];
 
-const DEVICE_LINES: &[&[u8]] = &[
-    b"HELLO gaittrig 1 bench box\r",
-    b"PONG 7 99",
-    b"FLASH 3 5",
-    b"EDGE 0 F 5",
-    b"EDGE 2 R 1234",
-    b"ERR busy",
-];
+const DEVICE_LINES: &[&[u8]] =
+    &[b"HELLO gaittrig 1 bench box\r", b"PONG 7 99", b"FLASH 3 5", b"EDGE 0 F 5", b"EDGE 2 R 1234", b"ERR busy"];
 
 const PLY: &[&[u8]] = &[
     b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n",
@@ -121,12 +115,13 @@ proptest! {
     /// are ours; its camera id reads as a prefix of the bytes.
     #[test]
     fn frame_header_validation(magic_ok in any::<bool>(), magic in any::<u32>(), version in any::<u16>(),
-                               len in any::<u16>(), id in prop::array::uniform32(any::<u8>())) {
+                               len in any::<u16>(), id in prop::collection::vec(any::<u8>(), gaitrig::publish::header::CAMERA_ID_LEN)) {
         let mut h = FrameHeader::new("cam0", 0);
         h.magic = if magic_ok { FRAME_MAGIC } else { magic };
         h.version = version;
         h.header_len = len;
-        h.camera_id.copy_from_slice(&id[..h.camera_id.len()]);
+        let n = h.camera_id.len();
+        h.camera_id.copy_from_slice(&id[..n]);
         let ours = h.magic == FRAME_MAGIC && version == FRAME_HEADER_VERSION
             && usize::from(len) == std::mem::size_of::<FrameHeader>();
         prop_assert_eq!(h.validate().is_ok(), ours);

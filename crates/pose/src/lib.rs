@@ -21,6 +21,7 @@
 
 pub mod blazepose;
 pub mod mask;
+pub mod openpose;
 pub mod skeleton;
 
 use skeleton::{Landmark, Skeleton};
