@@ -18,6 +18,7 @@
 //! | [`gaitrig_appliance`] | gaitd's composition root |
 //! | [`gaitrig_calib`] | OpenCV calibration |
 //! | [`gaitrig_gait`] | gait analysis and reports |
+//! | [`gaitrig_hull`] | silhouettes, the multi-view visual hull, its surface |
 //! | [`gaitrig_stage`] | `gaitstage run` |
 
 pub use gaitrig_core::{body, clock, config};
@@ -68,6 +69,7 @@ pub mod record {
 pub use gaitrig_capture::control;
 pub use gaitrig_fakecam as fakecam;
 pub use gaitrig_gait as gait;
+pub use gaitrig_hull as hull;
 pub use gaitrig_mesh as mesh;
 pub use gaitrig_select as selection;
 pub use gaitrig_sim as sim;

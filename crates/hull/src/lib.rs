@@ -98,6 +98,13 @@ pub enum ProblemKind {
     NoExtrinsics,
     /// The silhouette is empty (the person not found); carved without it.
     EmptyMask,
+    /// No background model for this camera, so no silhouette; carved without it.
+    NoBackground,
+    /// The camera's image could not be decoded; carved without it.
+    BadImage {
+        /// The decoder's message.
+        message: String,
+    },
     /// The image size differs from the calibration's; carved without it.
     SizeMismatch {
         /// The mask's size.
@@ -134,6 +141,10 @@ impl std::fmt::Display for Problem {
                 write!(f, "no extrinsics in the calibration (gaitctl calibrate extrinsics); camera left out")
             }
             ProblemKind::EmptyMask => write!(f, "empty silhouette (no person found); camera left out"),
+            ProblemKind::NoBackground => {
+                write!(f, "no background frames for this camera (gaitctl background); camera left out")
+            }
+            ProblemKind::BadImage { message } => write!(f, "the image does not decode ({message}); camera left out"),
             ProblemKind::SizeMismatch { image, calibration } => write!(
                 f,
                 "image is {}x{} but the calibration is for {}x{}; camera left out",

@@ -7,5 +7,6 @@ pub mod actor;
 pub mod grid;
 pub mod recon;
 pub mod repair;
+pub mod score;
 pub mod simulate;
 pub mod synthetic;

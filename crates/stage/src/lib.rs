@@ -30,6 +30,7 @@
 //! assert_eq!(sel.camera_for(0.75, &["cam0"]), Some(0));
 //! ```
 
+pub mod hull;
 pub mod input;
 pub mod undistort;
 
@@ -80,6 +81,56 @@ pub enum StageError {
         camera: String,
         /// OpenCV's message.
         detail: String,
+    },
+    /// Background frames are unusable.
+    #[error("background frames{}: {detail}: {}", if camera.is_empty() { String::new() } else { format!(" of camera {camera}") }, path.display())]
+    Background {
+        /// The camera (empty: the whole directory).
+        camera: String,
+        /// What is wrong.
+        detail: String,
+        /// The file.
+        path: PathBuf,
+    },
+    /// A background frame is not a JPEG.
+    #[error("background frame {frame} of camera {camera} does not decode: {source}: {}", path.display())]
+    BackgroundJpeg {
+        /// The camera.
+        camera: String,
+        /// The frame.
+        frame: usize,
+        /// The decoder's error.
+        source: turbojpeg::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The background manifest is not JSON.
+    #[error("background manifest: {source}: {}", path.display())]
+    BackgroundJson {
+        /// The parser's error.
+        source: serde_json::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// A camera's background model cannot be learnt.
+    #[error("background of camera {camera}: {source}: {}", path.display())]
+    BackgroundModel {
+        /// The camera.
+        camera: String,
+        /// Why.
+        source: gaitrig_hull::silhouette::SilhouetteError,
+        /// Its directory.
+        path: PathBuf,
+    },
+    /// Writing a hull mesh failed.
+    #[error("frame {frame}: cannot write the hull mesh: {source}: {}", path.display())]
+    Hull {
+        /// Frame number.
+        frame: u64,
+        /// Why.
+        source: gaitrig_hull::HullError,
+        /// The file.
+        path: PathBuf,
     },
     /// Writing an image failed.
     #[error("cannot write keyframe image: {source}: {path}")]

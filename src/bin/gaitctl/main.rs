@@ -1,5 +1,6 @@
 //! `gaitctl`: what the operator types to run the rig.
 
+mod background;
 mod calibrate;
 mod cameras;
 mod demo;
@@ -57,6 +58,8 @@ enum Cmd {
     Replay(record::ReplayArgs),
     /// List the V4L2 cameras present, grouped by USB controller.
     Cameras(cameras::CamerasArgs),
+    /// Frames of the empty scene per camera (the background of the hull's silhouettes).
+    Background(background::BackgroundArgs),
     /// Calibrate cameras (intrinsics, extrinsics) and write calibration.toml.
     Calibrate(calibrate::CalibrateArgs),
     /// Camera timing: measure latency offsets with the sync flash, or align exposure phases (`--align-phase`).
@@ -114,6 +117,7 @@ fn run(args: Args) -> Result<()> {
         Cmd::Replay(a) => record::replay(a, &args.config),
         Cmd::Cameras(c) => cameras::run(c),
         Cmd::Calibrate(c) => calibrate::run(c, &args.config),
+        Cmd::Background(a) => background::run(a, &args.config),
         Cmd::Sync(a) => sync::run(&socket, a),
     }
 }

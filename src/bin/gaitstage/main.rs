@@ -2,6 +2,7 @@
 
 mod evaluate;
 mod gait;
+mod hull;
 mod merge;
 mod run;
 mod select;

@@ -19,49 +19,73 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub struct RunArgs {
     /// Take the framesets from this recording (`gaitctl start --record`).
     #[arg(long)]
-    recording: Option<PathBuf>,
+    pub(crate) recording: Option<PathBuf>,
     /// Take the framesets from the running rig (iceoryx2).
     #[arg(long)]
-    live: bool,
+    pub(crate) live: bool,
     /// Output directory: keyframe images, ARA results, the gait report in `report/`.
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// The ARA adapter: a TOML file with an `[ara]` table (see `gaitrig::gait::ara`); default: the built-in synthetic adapter.
     #[arg(long)]
-    ara_config: Option<PathBuf>,
+    pub(crate) ara_config: Option<PathBuf>,
     /// The selection framework's output (`gaitstage select --json`): its keyframe-to-camera assignment picks each keyframe's camera.
     #[arg(long)]
-    selection: Option<PathBuf>,
+    pub(crate) selection: Option<PathBuf>,
     /// Gait cycle duration (s) that the assignment's keyframes span; default: the synthetic rig's.
     #[arg(long)]
-    cycle_s: Option<f64>,
+    pub(crate) cycle_s: Option<f64>,
     /// Undistort the ARA's images with this calibration (`gaitctl calibrate`'s calibration.toml); default: raw images.
     #[arg(long)]
-    calibration: Option<PathBuf>,
+    pub(crate) calibration: Option<PathBuf>,
     /// Use every N-th frameset as a keyframe.
     #[arg(long, default_value_t = 1)]
-    stride: u64,
+    pub(crate) stride: u64,
     /// Live: the rig configuration (cameras, service prefix).
     #[arg(long, default_value = "/etc/gaitrig/rig.toml")]
-    config: PathBuf,
+    pub(crate) config: PathBuf,
     /// Live: the iceoryx2 service prefix (default: the configuration's).
     #[arg(long)]
-    service_prefix: Option<String>,
+    pub(crate) service_prefix: Option<String>,
     /// Use only the first N framesets (live: stop after N; default 600 live, all of a recording).
     #[arg(long)]
-    framesets: Option<u64>,
+    pub(crate) framesets: Option<u64>,
     /// Live: stop when no frameset came for this long (s).
     #[arg(long, default_value_t = 5.0)]
-    idle_s: f64,
+    pub(crate) idle_s: f64,
     /// Treadmill belt speed (m/s); default: the rig configuration's.
     #[arg(long)]
-    belt_speed: Option<f64>,
+    pub(crate) belt_speed: Option<f64>,
+    /// Where the meshes come from: the ARA per keyframe, or the visual hull of each keyframe's frameset.
+    #[arg(long, value_enum, default_value_t = MeshSource::Ara)]
+    pub(crate) meshes: MeshSource,
+    /// Hull: the background frames (`gaitctl background --out DIR`).
+    #[arg(long)]
+    pub(crate) background: Option<PathBuf>,
+    /// Hull: voxel size (mm).
+    #[arg(long, default_value_t = 5.0)]
+    pub(crate) voxel_mm: f64,
+    /// Hull: cameras that may see a hull point outside their silhouette (a bad mask).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) tolerance: usize,
+    /// Hull on the synthetic rig: score every N-th hull against the digital actor (0: none).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) score_every: u64,
     /// Anterior pelvic tilt (deg) for hip flexion; default: the digital actor's with the synthetic adapter, else 0.
     #[arg(long)]
-    pelvic_tilt: Option<f64>,
+    pub(crate) pelvic_tilt: Option<f64>,
 }
 
-fn spinner(what: &'static str) -> ProgressBar {
+/// Where `gaitstage run` gets its meshes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MeshSource {
+    /// The avatar-reconstruction algorithm (`--ara-config`; default: the built-in synthetic adapter).
+    Ara,
+    /// The multi-view visual hull of each keyframe's frameset (`--background`).
+    Hull,
+}
+
+pub(crate) fn spinner(what: &'static str) -> ProgressBar {
     let bar = ProgressBar::new_spinner();
     if let Ok(style) = ProgressStyle::with_template("{spinner} {msg} {pos} framesets {elapsed}") {
         bar.set_style(style);
@@ -73,6 +97,9 @@ fn spinner(what: &'static str) -> ProgressBar {
 /// Runs the stage.
 pub fn run(a: RunArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    if a.meshes == MeshSource::Hull {
+        return crate::hull::run(a);
+    }
     let keyframe_dir = a.out.join("keyframes");
     // The rig: recorded in the file, or the live configuration.
     let recording = a.recording.as_deref().map(gaitrig::record::reader::Recording::open).transpose()?;

@@ -37,6 +37,7 @@
 //! assert_eq!(rig.into_sources().len(), 7);
 //! ```
 
+pub mod lab;
 pub mod render;
 
 use crate::actor::{Actor, ActorParams};
@@ -59,7 +60,7 @@ use std::time::Duration;
 use tracing::info;
 
 /// Version of the render cache (bump when the renderer changes its pixels).
-pub const CACHE_VERSION: u32 = 1;
+pub const CACHE_VERSION: u32 = 2;
 /// The default lens distortion of the synthetic cameras.
 pub const DEFAULT_DISTORTION: Distortion = Distortion { k1: -0.12, k2: 0.03, p1: 0.0005, p2: -0.0003, k3: 0.0 };
 
@@ -188,10 +189,13 @@ pub fn render_cycle(
     std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
     let mut renderer = render::Renderer::new(model);
     let period = actor.cycle_s() / frames as f64;
+    let (speed, belt_loop) = (rig.rig.belt_speed_m_s, lab::belt_loop_m(rig, actor));
     let mut out = Vec::with_capacity(frames);
     for i in 0..frames {
-        let mesh = actor.mesh_at(i as f64 * period);
-        let canvas = renderer.render(&mesh, rig.synthetic.seed ^ ((i as u64) << 20));
+        let t = i as f64 * period;
+        let mesh = actor.mesh_at(t);
+        let scene = render::Scene::lab(t, speed, belt_loop);
+        let canvas = renderer.render_scene(Some(&mesh), &scene, rig.synthetic.seed ^ ((i as u64) << 20));
         let jpeg = render::encode_jpeg(canvas, rig.synthetic.jpeg_quality)
             .map_err(|message| SyntheticError::Encode { camera: cam.id.clone(), message })?;
         let path = tmp.join(format!("{i:04}.jpg"));
