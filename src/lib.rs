@@ -21,7 +21,7 @@
 //! | [`gaitrig_hull`] | silhouettes, the multi-view visual hull, its surface |
 //! | [`gaitrig_stage`] | `gaitstage run` |
 
-pub use gaitrig_core::{body, clock, config};
+pub use gaitrig_core::{body, clock, config, csvfile};
 
 /// Camera model, calibration and undistortion.
 pub mod calib {

@@ -62,7 +62,7 @@ use std::thread::JoinHandle;
 pub enum FakecamError {
     /// /dev/fuse is missing.
     #[error("fakecam: FUSE is not available ({0}); the emulated cameras need /dev/fuse")]
-    NoFuse(String),
+    NoFuse(#[source] FuseUnavailable),
     /// Mounting failed.
     #[error("fakecam: mounting failed: {source}: {path}")]
     Mount {
@@ -74,10 +74,29 @@ pub enum FakecamError {
     /// A thread could not be started.
     #[error("fakecam: starting a thread failed: {0}")]
     Thread(std::io::Error),
-    /// A control command was invalid.
-    #[error("{0}")]
-    Command(String),
+    /// A control command did not parse.
+    #[error(transparent)]
+    Command(#[from] faults::CommandError),
+    /// A command named a camera index the emulator does not have.
+    #[error("no camera {index} (there are {cameras})")]
+    NoCamera {
+        /// The index.
+        index: usize,
+        /// Cameras emulated.
+        cameras: usize,
+    },
+    /// A command named a serial no camera has.
+    #[error("no camera with serial {serial}")]
+    NoSerial {
+        /// The serial.
+        serial: String,
+    },
 }
+
+/// `/dev/fuse` cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}: /dev/fuse")]
+pub struct FuseUnavailable(#[source] pub std::io::Error);
 
 /// Emulated cameras for a rig file: one per `[[camera]]`, with the by-id (or
 /// by-path) link name of its selector, the serial in it, and its mode offered
@@ -116,11 +135,8 @@ pub fn specs_for_rig(cfg: &gaitrig_core::config::RigConfig, per_controller: usiz
 }
 
 /// Whether this machine can run the emulator (`/dev/fuse` exists); the reason if not.
-pub fn fuse_available() -> Result<(), String> {
-    match std::fs::metadata("/dev/fuse") {
-        Ok(_) => Ok(()),
-        Err(e) => Err(format!("/dev/fuse: {e}")),
-    }
+pub fn fuse_available() -> Result<(), FuseUnavailable> {
+    std::fs::metadata("/dev/fuse").map(|_| ()).map_err(FuseUnavailable)
 }
 
 /// Running emulated cameras; unmounted on drop.
@@ -214,8 +230,8 @@ impl Fakecam {
 
     /// Applies a control command (see [`faults`]).
     pub fn command(&self, line: &str) -> Result<(), FakecamError> {
-        let c = faults::parse_command(line).map_err(|e| FakecamError::Command(e.to_string()))?;
-        self.shared.apply(&c).map_err(FakecamError::Command)
+        let c = faults::parse_command(line)?;
+        self.shared.apply(&c)
     }
 
     /// The frames camera `i` produced (delivered or lost), oldest first.
@@ -241,10 +257,105 @@ impl Fakecam {
         self.shared.cells.get(i).and_then(|m| lock(m).node.control(id))
     }
 
-    /// The status as JSON (what reading `control` returns).
-    pub fn status_json(&self) -> serde_json::Value {
-        self.shared.status_json()
+    /// The status (what reading `control` returns, as JSON).
+    pub fn status(&self) -> FakecamStatus {
+        self.shared.status()
     }
+
+    /// What `gait-fakecam` prints on its first line once every camera is up.
+    pub fn ready(&self) -> Ready {
+        Ready {
+            ready: true,
+            mount: self.dir().to_path_buf(),
+            control: self.dir().join("control"),
+            cameras: (0..self.len())
+                .map(|i| ReadyCamera {
+                    index: i,
+                    video: self.video_path(i),
+                    by_id: self.by_id_path(i),
+                    by_path: self.by_path_path(i),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Version of [`FakecamStatus`] (what reading `control` returns).
+pub const STATUS_VERSION: u32 = 1;
+
+/// A camera's mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ModeStatus {
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// Frames per second.
+    pub fps: u32,
+}
+
+/// One emulated camera's state.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CameraNodeStatus {
+    /// Index in the emulator.
+    pub index: usize,
+    /// USB serial.
+    pub serial: String,
+    /// Its `videoN` node now (it changes on replug).
+    pub video: String,
+    /// Its `v4l/by-id` name.
+    pub by_id: String,
+    /// Its `v4l/by-path` name.
+    pub by_path: String,
+    /// V4L2 bus info.
+    pub bus_info: String,
+    /// Plugged in.
+    pub present: bool,
+    /// Streaming.
+    pub streaming: bool,
+    /// The mode set.
+    pub mode: ModeStatus,
+    /// Its counters.
+    pub stats: device::NodeStats,
+    /// The faults armed.
+    pub faults: faults::Faults,
+    /// The log of frames it produced (last [`device::SENT_LOG_LEN`]).
+    pub sent: Vec<device::SentFrame>,
+}
+
+/// What reading the mount's `control` file returns (as JSON).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct FakecamStatus {
+    /// [`STATUS_VERSION`].
+    pub version: u32,
+    /// Per camera.
+    pub cameras: Vec<CameraNodeStatus>,
+}
+
+/// Where one camera's nodes are.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ReadyCamera {
+    /// Index.
+    pub index: usize,
+    /// Its video node.
+    pub video: PathBuf,
+    /// Its `v4l/by-id` link.
+    pub by_id: PathBuf,
+    /// Its `v4l/by-path` link.
+    pub by_path: PathBuf,
+}
+
+/// `gait-fakecam`'s first line on stdout (JSON) once every camera is up.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Ready {
+    /// Always true.
+    pub ready: bool,
+    /// The mount.
+    pub mount: PathBuf,
+    /// The control file.
+    pub control: PathBuf,
+    /// Per camera.
+    pub cameras: Vec<ReadyCamera>,
 }
 
 impl Drop for Fakecam {

@@ -32,77 +32,35 @@
 //!    replaced foot (within the ALP margin of it, up to one cut height above
 //!    the cut, [`FootCut::near_cut`]): Poisson only fills the join, and its
 //!    vertices near the kept surface are projected onto it ([`snap`]) so
-//!    that the fill meets it. Without the zone, the fill took 1036 cm^2 on
-//!    keyframe 6 of the end-to-end run, 97 % of it above the ischium
-//!    (Poisson's bridges at the arms), and 1768 boundary edges against the
-//!    kept surface's 208; with the zone alone, none at all (the seam within
-//!    3 cells of both surfaces everywhere) and the seam open. Not projecting
-//!    the vertices whose closest kept point is on the kept surface's border
-//!    lets the fill span the seam: 210 cm^2 there (foot 5.29, subischial
-//!    11.72 mm against 5.27 and 11.85 for the kept surfaces alone). The
-//!    repaired mesh is therefore not watertight: the fill overlaps the kept
-//!    surfaces' borders by up to 3 cells instead of sharing their vertices.
+//!    that the fill meets it. Vertices whose closest kept point is on the
+//!    kept surface's border are not projected, so the fill spans the seam;
+//!    the repaired mesh is therefore not watertight: the fill overlaps the
+//!    kept surfaces' borders by up to 3 cells instead of sharing their
+//!    vertices.
 //! 5. Score (with a reference): the full, subischial and foot-region C2C HF
 //!    means (mm) of the ALP, the RFG and the repaired mesh against the
 //!    reference, each mesh sampled uniformly over its surface
 //!    ([`score_mesh`]; vertices would weight the reconstruction's dense rings
 //!    and the Poisson mesh's even grid differently).
 //!
-//! Why steps 3 and 4 are so (issue 8's subischial failures, measured with
-//! `examples/diag_repair.rs`, which splits the subischial score per leg and
-//! into the foot side of the cut, the ALP margin ring and above, for the
-//! ALP, the RFG, the kept surface before the join, Poisson, and the merge):
-//! - A missing RFG foot. Keyframe 21 of the test (ALP a270_h0.2, RFG
-//!   a000_h0.2) went 12.95 -> 13.97 mm subischial (+7.9 %) with a better
-//!   foot score (6.43 -> 6.01 mm): the frontal RFG's right foot lies 10 cm
-//!   off (108 mm mean error, none of it in the right foot region), so it had
-//!   the best foot score on its left foot alone, and the merge dropped the
-//!   ALP's good right foot (5.06 mm) for nothing: 3526 surface samples
-//!   there in the ALP, 12 in the merge. The foot score "improved" only
-//!   because the right foot was gone. The same held for the end-to-end
-//!   keyframe 21 (a105_h0.4 with a345_h0.2's feet, +5.2 %). C2C from the
-//!   compared mesh does not see missing surface, so the check is on area:
-//!   a misplaced foot has (nearly) none in its region (0 against 3400
-//!   samples here), an intact one about the ALP's (0.94-1.04 of it on every
-//!   merge of the test), so half is far from both. A real ARA's foot moved
-//!   off by a wrong pose fails it the same way.
-//! - The Poisson surface itself. Merging the ALP with itself cost 0.2-0.4 mm
-//!   of foot score and +0.2 to +3.8 % subischial on the six keyframes
-//!   diagnosed (end to end, seed 1, the pass's self-merges: up to keyframe 4
-//!   9.995 -> 10.334 mm, +3.4 %), more than the ALP-RFG foot differences of
-//!   the three end-to-end foot failures (keyframes 6, 13, 26: RFG better by
-//!   0.08-0.44 mm, merged 0.4-0.6 mm worse than the kept surfaces, e.g.
-//!   keyframe 26: kept surfaces 5.16 mm foot, Poisson 5.87, snapped 5.83).
-//!   At depth 8 the cells are 7.7 mm, coarse for a foot. With the kept
-//!   triangles output as they are, the self-merge costs -0.1 to +0.1 mm of
-//!   foot score and -0.1 to +2.4 % subischial on the same keyframes, and
-//!   those keyframes' feet improve (26: 5.45 -> 5.17 mm).
-//! - One RFG for both feet. The best camera by the both-feet score often
-//!   has one foot worse than the ALP's (end-to-end keyframe 21: left 5.24
-//!   against the ALP's 4.95 mm), so the pass and the test pick each foot's
-//!   RFG by its own score ([`per_foot_scores`]), and the ALP keeps a foot it
-//!   is best at.
+//! Registration region ([`AlignOn`]): the default is [`AlignOn::None`],
+//! for meshes that share the world frame (the synthetic model's): a rigid
+//! fit onto the ALP moves good RFG feet towards the ALP's errors. `Foot`
+//! and `Body` are for meshes in different frames (a real ARA's normalised
+//! outputs). The measurements behind steps 3 and 4, the join zone and this
+//! default are in `docs/mesh-repair.md`.
 //!
-//! Registration region ([`AlignOn`]): issue 8 aligns on the foot region,
-//! which assumes the ALP feet are in the right place with a broken surface
-//! and that the meshes come in different frames. The synthetic model's
-//! reconstructions share the world frame and their ALP feet are misplaced
-//! (rigid part offsets, grazing views of the sole), so any registration
-//! onto the ALP moves the good RFG feet towards its errors. Measured on the
-//! merged RFG feet before Poisson (foot score, mm; identity / body / foot
-//! region): keyframe 1 8.62 / 9.42 / 11.64, 5 6.73 / 7.85 / 15.22, 9 8.31 /
-//! 15.84 / 12.34, 17 6.61 / 7.09 / 7.09. On keyframe 9 the body ICP found a
-//! 15.4 degree yaw and 44 mm: the two meshes are flattened along different
-//! view rays (a180, a225), and a rigid fit absorbs that anisotropy as a
-//! rotation that swings the feet (the cause of that keyframe's 9.00 ->
-//! 15.76 mm). A per-leg registration on the lower shank is degenerate
-//! (a near-cylinder: 50 degree rotations) and its centroid version moved
-//! the feet by the ALP-RFG shank offsets (17 mm; 8.31 -> 10.39 mm). So the
-//! default is [`AlignOn::None`]; `Foot` and `Body` are for meshes in
-//! different frames (a real ARA's normalised outputs).
+//! 6. Check the feet taken ([`FootCheck`]): per foot, how far the RFG's foot
+//!    surface lies from the ALP's own (no reference needed), and with a
+//!    reference each one's foot score on that foot alone; a taken RFG foot
+//!    whose score is worse than the ALP's own is named in
+//!    [`MergeReport::warnings`] (the area check of step 3 does not see a foot
+//!    that is present but worse). Without a reference, a disagreement over
+//!    [`FOOT_DISAGREEMENT_MM`] is reported as a reason to check.
 //!
-//! The merge report is JSON with `version: 3` (2: `align` may be `none`;
-//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`) (see [`MergeReport`]).
+//! The merge report is JSON with `version: 4` (2: `align` may be `none`;
+//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`; 4: `foot_check`,
+//! `warnings`) (see [`MergeReport`]).
 //!
 //! ```no_run
 //! use gaitrig_mesh::{io::read_mesh, repair::{merge, RepairOptions}};
@@ -245,10 +203,30 @@ pub struct ScoreComparison {
     pub repaired: RegionScores,
 }
 
+/// A taken RFG foot and the ALP's own disagree by more than this (mean, mm):
+/// without a reference, the report says to check the merge.
+pub const FOOT_DISAGREEMENT_MM: f64 = 15.0;
+
+/// The check of one foot ([`merge_feet`], step 6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FootCheck {
+    /// Whether the RFG's foot was taken.
+    pub taken: bool,
+    /// Mean distance from the RFG's foot surface (samples on the foot side
+    /// of the cut) to the ALP's foot surface, mm: how far the two disagree.
+    pub disagreement_mm: Option<f64>,
+    /// With a reference: the ALP's own foot's mean C2C, mm.
+    pub legs_foot_mm: Option<f64>,
+    /// With a reference: the RFG's foot's mean C2C, mm.
+    pub feet_foot_mm: Option<f64>,
+    /// With a reference: the RFG's foot is worse than the ALP's own.
+    pub feet_worse: Option<bool>,
+}
+
 /// What [`merge`] did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MergeReport {
-    /// Format version (2).
+    /// Format version (4).
     pub version: u32,
     /// The registration region.
     pub align: AlignOn,
@@ -277,6 +255,11 @@ pub struct MergeReport {
     pub triangles: usize,
     /// Region scores, with a reference.
     pub scores: Option<ScoreComparison>,
+    /// Per foot (left, right): the RFG's foot against the ALP's own.
+    pub foot_check: [FootCheck; 2],
+    /// Plain sentences about feet taken that are (or may be) worse than the
+    /// legs' own; empty when nothing is wrong.
+    pub warnings: Vec<String>,
 }
 
 /// Ankle centre, unit shank axis, heel and toe of one foot.
@@ -686,9 +669,11 @@ pub fn merge_feet(
             })
         }
     };
+    // 5. Check the feet against the legs' own.
+    let (foot_check, warnings) = check_feet(legs, &aligned, &of_foot, take, &cut, reference)?;
     let mut regs = regs.into_iter();
     let report = MergeReport {
-        version: 3,
+        version: 4,
         align: opt.align,
         icp_points: [tgt.len(), src_len],
         icp: regs.next().unwrap_or_else(|| unreachable!("one registration per RFG mesh, at least one")),
@@ -701,8 +686,81 @@ pub fn merge_feet(
         vertices: mesh.vertices.len(),
         triangles: mesh.triangles.len(),
         scores,
+        foot_check,
+        warnings,
     };
     Ok((mesh, report))
+}
+
+/// Step 6 of [`merge_feet`]: per foot, the RFG's foot against the ALP's own.
+fn check_feet(
+    legs: &Mesh,
+    aligned: &[Mesh],
+    of_foot: &[Option<usize>; 2],
+    take: [bool; 2],
+    cut: &FootCut,
+    reference: Option<&Mesh>,
+) -> Result<([FootCheck; 2], Vec<String>), RepairError> {
+    let samples = |m: &Mesh| {
+        let n = (m.area() * SAMPLES_PER_M2).ceil() as usize;
+        sample_surface(m, n.clamp(1, 2_000_000), 1)
+    };
+    let foot_side = |pts: &[Point3<f64>], f: usize| -> Vec<Point3<f64>> {
+        pts.iter().filter(|p| cut.foot_index(p) == f && cut.below_foot(f, p, 1.0)).copied().collect()
+    };
+    let legs_pts = samples(legs);
+    let rfg_pts: Vec<Vec<Point3<f64>>> = aligned.iter().map(samples).collect();
+    let reference = match reference {
+        Some(r) => {
+            Some(Reference::new(&r.vertices).map_err(|source| RepairError::Metric { which: "reference", source })?)
+        }
+        None => None,
+    };
+    let metric = |which| move |source| RepairError::Metric { which, source };
+    let legs_scores = match &reference {
+        Some(r) => per_foot_scores(&legs_pts, r, cut).map_err(metric("legs"))?,
+        None => [None, None],
+    };
+    let mut checks =
+        [FootCheck { taken: false, disagreement_mm: None, legs_foot_mm: None, feet_foot_mm: None, feet_worse: None };
+            2];
+    let mut warnings = Vec::new();
+    for (f, name) in ["left", "right"].into_iter().enumerate() {
+        let Some(j) = of_foot[f] else { continue };
+        let alp_foot = foot_side(&legs_pts, f);
+        let rfg_foot = foot_side(&rfg_pts[j], f);
+        let disagreement_mm = if alp_foot.is_empty() || rfg_foot.is_empty() {
+            None
+        } else {
+            let r = Reference::new(&alp_foot).map_err(metric("legs"))?;
+            let d = super::metric::c2c_distances(&rfg_foot, &r, &C2cOptions::default()).map_err(metric("feet"))?;
+            Some(1000.0 * d.iter().sum::<f64>() / d.len().max(1) as f64)
+        };
+        let feet_foot_mm = match &reference {
+            Some(r) => per_foot_scores(&rfg_pts[j], r, cut).map_err(metric("feet"))?[f],
+            None => None,
+        };
+        let legs_foot_mm = legs_scores[f];
+        let feet_worse = match (legs_foot_mm, feet_foot_mm) {
+            (Some(l), Some(r)) => Some(r > l),
+            _ => None,
+        };
+        checks[f] = FootCheck { taken: take[f], disagreement_mm, legs_foot_mm, feet_foot_mm, feet_worse };
+        if !take[f] {
+            continue;
+        }
+        match (feet_worse, legs_foot_mm, feet_foot_mm) {
+            (Some(true), Some(l), Some(r)) => warnings.push(format!(
+                "the {name} foot taken from the feet mesh is worse than the legs' own: {r:.1} mm against {l:.1} mm from the reference"
+            )),
+            (None, ..) if disagreement_mm.is_some_and(|d| d > FOOT_DISAGREEMENT_MM) => warnings.push(format!(
+                "the {name} foot taken from the feet mesh lies {:.1} mm (mean) from the legs' own: one of them is off; check with a reference",
+                disagreement_mm.unwrap_or_default()
+            )),
+            _ => {}
+        }
+    }
+    Ok((checks, warnings))
 }
 
 /// The repaired mesh: the kept input surface (`points`, `triangles`) as it
@@ -879,36 +937,27 @@ pub fn read_keypoints(path: &Path, frame: Option<u64>) -> Result<Keypoints, Repa
     parse_keypoints(&text, frame).map_err(bad)
 }
 
-/// [`read_keypoints`] on text; the error is the reason.
+/// [`read_keypoints`] on text (read by the project's one keypoint CSV
+/// reader, [`gaitrig_core::csvfile::read_keypoint_rows`]); the error is the reason.
 pub fn parse_keypoints(text: &str, frame: Option<u64>) -> Result<Keypoints, String> {
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
-    let (_, header) = lines.next().ok_or("empty file")?;
-    let h: Vec<&str> = header.split(',').map(str::trim).collect();
-    let col = |n: &str| h.iter().position(|c| c.eq_ignore_ascii_case(n)).ok_or(format!("no column {n:?}"));
-    let (cf, cn, cx, cy, cz) = (col("frame")?, col("name")?, col("x")?, col("y")?, col("z")?);
-    let mut frames = std::collections::BTreeSet::new();
+    use gaitrig_core::csvfile::{RowProblem, read_keypoint_rows};
+    let read = read_keypoint_rows(text.as_bytes()).map_err(|e| e.to_string())?;
+    if read.rows.is_empty() && read.problems.is_empty() {
+        return Err("empty file".into());
+    }
+    if let Some(p) = read.problems.first() {
+        return Err(match p {
+            RowProblem::Frame { line, value } => format!("line {line}: frame {value:?} is not an integer"),
+            RowProblem::Time { line, value, .. } => format!("line {line}: time_s {value:?} is not a number"),
+            RowProblem::Csv { line, message } => format!("line {line}: {message}"),
+        });
+    }
+    let frames: std::collections::BTreeSet<u64> = read.rows.iter().map(|r| r.frame).collect();
     let mut kp: [Option<Point3<f64>>; 11] = [None; 11];
-    for (i, line) in lines {
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |c: usize| f.get(c).copied().unwrap_or("");
-        let fr: u64 = get(cf).parse().map_err(|_| format!("line {}: frame {:?} is not an integer", i + 1, get(cf)))?;
-        frames.insert(fr);
-        if frame.is_some_and(|want| want != fr) {
-            continue;
-        }
-        let Some(k) = Keypoint::from_name(get(cn)) else {
-            continue;
-        };
-        let mut xyz = [0.0; 3];
-        for (j, c) in [cx, cy, cz].into_iter().enumerate() {
-            xyz[j] = get(c).parse::<f64>().ok().filter(|v| v.is_finite()).ok_or(format!(
-                "line {}: {} coordinate {:?} is not a number",
-                i + 1,
-                k.name(),
-                get(c)
-            ))?;
-        }
-        kp[k.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
+    for r in read.rows.iter().filter(|r| frame.is_none_or(|want| want == r.frame)) {
+        let xyz =
+            r.xyz.ok_or_else(|| format!("line {}: a {} coordinate is not a number", r.line, r.keypoint.name()))?;
+        kp[r.keypoint.index()] = Some(Point3::new(xyz[0], xyz[1], xyz[2]));
     }
     match frame {
         None if frames.len() > 1 => return Err(format!("{} frames in the file: say which one", frames.len())),
@@ -954,6 +1003,8 @@ mod tests {
         assert!(parse_keypoints(&csv, Some(3)).unwrap_err().contains("no frame 3"));
         let cut: String = csv.lines().filter(|l| !l.contains("r_toe")).collect::<Vec<_>>().join("\n");
         assert!(parse_keypoints(&cut, Some(1)).unwrap_err().contains("missing"));
+        // Files written with `#` lines above the header still read.
+        assert_eq!(parse_keypoints(&format!("# gaitrig keypoints v1\n{csv}"), Some(2)).unwrap(), kp);
     }
 
     #[test]
