@@ -92,7 +92,7 @@ fn main() {
             dense.push(t0.elapsed().as_secs_f64());
             m_dense = Some(m);
         }
-        let mut row = |name: &str, times: &[f64], m: &gaitrig_mesh::Mesh| {
+        let row = |name: &str, times: &[f64], m: &gaitrig_mesh::Mesh| {
             let (med, lo, hi) = median_spread(times);
             let s = gaitrig_sim::score::score_mesh(&actor, t, m).unwrap();
             let (f, b) = (s.full.unwrap(), s.subischial.unwrap());

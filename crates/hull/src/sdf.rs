@@ -84,8 +84,8 @@ fn squared_distance(w: usize, h: usize, feature: impl Fn(usize, usize) -> bool) 
     let mut grid = vec![FAR; w * h];
     // Columns.
     for x in 0..w {
-        for y in 0..h {
-            f[y] = if feature(x, y) { 0.0 } else { FAR };
+        for (y, fy) in f[..h].iter_mut().enumerate() {
+            *fy = if feature(x, y) { 0.0 } else { FAR };
         }
         dt1(&f[..h], &mut d[..h], &mut v, &mut z);
         for y in 0..h {

@@ -203,8 +203,8 @@ impl BackgroundModel {
             .map(|i| {
                 let mut s = [0f32; 3];
                 for f in frames {
-                    for c in 0..3 {
-                        s[c] += f.data[i * 3 + c] as f32;
+                    for (c, sc) in s.iter_mut().enumerate() {
+                        *sc += f.data[i * 3 + c] as f32;
                     }
                 }
                 [s[0] * inv, s[1] * inv, s[2] * inv]
@@ -216,8 +216,8 @@ impl BackgroundModel {
             .map(|i| {
                 let mut s = 0f32;
                 for f in frames {
-                    for c in 0..3 {
-                        let d = f.data[i * 3 + c] as f32 - mean[i][c];
+                    for (c, m) in mean[i].iter().enumerate() {
+                        let d = f.data[i * 3 + c] as f32 - m;
                         s += d * d;
                     }
                 }

@@ -153,7 +153,8 @@ pub fn extract_with_stats(field: &CarvedField) -> (Mesh, ExtractStats) {
                 let (gi, gj, gk) = ((base[0] + x) as i64, (base[1] + y) as i64, (base[2] + z) as i64);
                 let d1 = g(x, y, z);
                 // (axis A's far corner, -B offset, -C offset) as fast-surface-nets orders them.
-                let axes: [((usize, usize, usize), [i64; 3], [i64; 3]); 3] = [
+                type Axis = ((usize, usize, usize), [i64; 3], [i64; 3]);
+                let axes: [Axis; 3] = [
                     ((x + 1, y, z), [0, 1, 0], [0, 0, 1]),
                     ((x, y + 1, z), [0, 0, 1], [1, 0, 0]),
                     ((x, y, z + 1), [1, 0, 0], [0, 1, 0]),

@@ -282,8 +282,8 @@ impl Renderer {
             for &(i, x, y) in &self.belt {
                 let c = belt_colour(x as f64 + scene.belt_offset_m, y as f64, scene.belt_period_m);
                 let i = i as usize * 3;
-                for k in 0..3 {
-                    self.frame.rgb[i + k] = c[k].clamp(0.0, 255.0) as u8;
+                for (out, ck) in self.frame.rgb[i..i + 3].iter_mut().zip(c) {
+                    *out = ck.clamp(0.0, 255.0) as u8;
                 }
             }
         }
