@@ -322,7 +322,7 @@ pub fn sharpness(img: &GrayImage, det: &Detection) -> Result<Sharpness, DetectEr
         for j in i + 1..p.len() {
             let d = d2(i, j);
             let near = nearest[i].min(nearest[j]);
-            if !(d < 1.5 * near) {
+            if d.is_nan() || d >= 1.5 * near {
                 continue;
             }
             if let Some((rise, contrast)) = edge_rise(img, p[i], p[j], 0.3 * near) {

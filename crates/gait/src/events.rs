@@ -432,7 +432,7 @@ pub fn align_contacts(t: &[f64], toe_z: &[Vec<Option<f64>>; 2], stances: &mut [V
     }
     let lo = found.iter().map(|f| f.2 - f.4).fold(f64::NEG_INFINITY, f64::max);
     let hi = found.iter().map(|f| f.2 - f.3).fold(f64::INFINITY, f64::min);
-    if !(lo <= hi) {
+    if lo.is_nan() || hi.is_nan() || lo > hi {
         return;
     }
     let d = 0.5 * (lo + hi);

@@ -61,9 +61,20 @@ impl Axis {
     }
 }
 
+/// A text that names no axis or no units.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConventionParseError {
+    /// Not `x`, `y`, `z`, with an optional sign.
+    #[error("axis must be x, y, z, -x, -y or -z, not {0:?}")]
+    Axis(String),
+    /// Not `m` or `mm`.
+    #[error("units must be m or mm, not {0:?}")]
+    Units(String),
+}
+
 impl FromStr for Axis {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Axis, String> {
+    type Err = ConventionParseError;
+    fn from_str(s: &str) -> Result<Axis, ConventionParseError> {
         let t = s.trim().to_ascii_lowercase();
         let (neg, rest) = match t.strip_prefix('-') {
             Some(r) => (true, r),
@@ -73,7 +84,7 @@ impl FromStr for Axis {
             "x" => 0,
             "y" => 1,
             "z" => 2,
-            _ => return Err(format!("axis must be x, y, z, -x, -y or -z, not {s:?}")),
+            _ => return Err(ConventionParseError::Axis(s.to_string())),
         };
         Ok(Axis { index, negative: neg })
     }
@@ -99,12 +110,12 @@ impl Units {
 }
 
 impl FromStr for Units {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Units, String> {
+    type Err = ConventionParseError;
+    fn from_str(s: &str) -> Result<Units, ConventionParseError> {
         match s.trim().to_ascii_lowercase().as_str() {
             "m" => Ok(Units::M),
             "mm" => Ok(Units::Mm),
-            _ => Err(format!("units must be m or mm, not {s:?}")),
+            _ => Err(ConventionParseError::Units(s.to_string())),
         }
     }
 }
@@ -170,18 +181,14 @@ struct RawFrame {
 /// by the project's one keypoint CSV reader, [`gaitrig_core::csvfile::read_keypoint_rows`].
 pub fn parse_keypoints_csv<R: Read>(reader: R, path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     use gaitrig_core::csvfile::{RowProblem, read_keypoint_rows};
-    let read = read_keypoint_rows(reader).map_err(|e| GaitError::Csv {
-        line: 1,
-        message: e.to_string(),
-        path: path.into(),
-    })?;
+    let read = read_keypoint_rows(reader).map_err(|source| GaitError::KeypointHeader { source, path: path.into() })?;
     let scale = conv.units.unwrap_or(Units::M).to_m();
     let mut problems: Vec<GaitError> = read
         .problems
         .iter()
         .map(|p| match p {
-            RowProblem::Csv { line, message } => {
-                GaitError::Csv { line: *line, message: message.clone(), path: path.into() }
+            RowProblem::Csv { line, source } => {
+                GaitError::CsvRead { line: *line, source: std::sync::Arc::clone(source), path: path.into() }
             }
             RowProblem::Frame { line, value } => GaitError::Csv {
                 line: *line,
@@ -322,7 +329,7 @@ fn finish(
         if trial.frames.iter().any(|f| f.kp(k).is_some()) {
             for f in &trial.frames {
                 if f.kp(k).is_none() && !nonfinite.contains(&(f.frame, k.name().to_string())) {
-                    problems.push(GaitError::MissingKeypoint { frame: f.frame, name: k.name(), path: path.into() });
+                    problems.push(GaitError::MissingKeypoint { frame: f.frame, keypoint: k, path: path.into() });
                 }
             }
         } else {
@@ -403,11 +410,11 @@ pub fn read_c3d(path: &Path, conv: &Convention) -> Result<Loaded, GaitError> {
     let bytes = std::fs::read(path).map_err(|source| GaitError::Io { action: "read", source, path: path.into() })?;
     // c3dio indexes into the file without checking every offset: contain a
     // malformed file's panic and report it as an error on that file.
-    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(|e| format!("{e:?}")));
+    let parsed = std::panic::catch_unwind(|| c3dio::C3d::from_bytes(&bytes).map_err(Box::new));
     let c3d = match parsed {
         Ok(Ok(c)) => c,
-        Ok(Err(e)) => {
-            return Err(GaitError::C3d { message: format!("unreadable ({e})"), path: path.into() });
+        Ok(Err(source)) => {
+            return Err(GaitError::C3dRead { source, path: path.into() });
         }
         Err(_) => {
             return Err(GaitError::C3d { message: "malformed file (parser aborted)".into(), path: path.into() });

@@ -47,12 +47,12 @@ use super::grid::{Candidate, candidate_grid};
 use super::recon::{SYNTHETIC_LABEL, reconstruct_from};
 use gaitrig_core::body::Keypoints;
 use gaitrig_core::csvfile::Provenance;
-use gaitrig_mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
-use gaitrig_mesh::repair::{FootCut, RepairError, RepairOptions, merge_feet, per_foot_scores, score_mesh};
+use gaitrig_mesh::metric::{C2cOptions, CloudRole, MetricError, Reference, Region, RegionFilter, c2c_region};
+use gaitrig_mesh::repair::{FootCut, MeshRole, RepairError, RepairOptions, merge_feet, per_foot_scores, score_mesh};
 use gaitrig_select::{ScoreMatrix, SelectionError, assignment, forward_pass, max_set, min_set, read_events_csv};
 use rayon::prelude::*;
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The foot score (mm) of a reconstruction with no vertex in the foot
 /// region (its feet were moved out of it): worse than any real score, and
@@ -62,6 +62,9 @@ pub const NO_FEET_MM: f64 = 1000.0;
 /// Errors of the repair pass.
 #[derive(Debug, thiserror::Error)]
 pub enum SimRepairError {
+    /// Writing a CSV or its provenance sidecar.
+    #[error(transparent)]
+    CsvFile(#[from] gaitrig_core::csvfile::CsvFileError),
     /// Reading the score matrix or events, or a mismatch with the grid.
     #[error(transparent)]
     Selection(#[from] SelectionError),
@@ -74,7 +77,7 @@ pub enum SimRepairError {
         /// Camera.
         camera: String,
         /// The scores file.
-        path: String,
+        path: PathBuf,
     },
     /// The matrix has another number of keyframes than the actor.
     #[error("{found} keyframes in the score matrix, the actor has {expected}: {path}")]
@@ -84,7 +87,7 @@ pub enum SimRepairError {
         /// The actor's.
         expected: usize,
         /// The scores file.
-        path: String,
+        path: PathBuf,
     },
     /// Scoring.
     #[error("foot score of camera {camera} keyframe {frame}: {source}")]
@@ -114,7 +117,7 @@ pub enum SimRepairError {
         /// Cause.
         source: std::io::Error,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
 }
 
@@ -125,6 +128,21 @@ pub enum RepairCells {
     Forward,
     /// The assigned camera of each keyframe.
     Assigned,
+}
+
+impl std::str::FromStr for RepairCells {
+    type Err = gaitrig_mesh::UnknownName;
+    fn from_str(s: &str) -> Result<RepairCells, gaitrig_mesh::UnknownName> {
+        match s {
+            "forward" => Ok(RepairCells::Forward),
+            "assigned" => Ok(RepairCells::Assigned),
+            _ => Err(gaitrig_mesh::UnknownName {
+                what: "set of repaired cells",
+                name: s.to_string(),
+                expected: "forward or assigned",
+            }),
+        }
+    }
 }
 
 /// Options of the repair pass.
@@ -252,7 +270,7 @@ fn foot_scores(
             ) {
                 Ok(s) => s.mean_mm,
                 // A reconstruction with no vertex in the foot region cannot be the RFG.
-                Err(MetricError::Empty { which: "compared", .. }) => NO_FEET_MM,
+                Err(MetricError::Empty { which: CloudRole::Compared, .. }) => NO_FEET_MM,
                 Err(source) => return Err(err(source)),
             };
             let per = per_foot_scores(&pts, &x.reference, &FootCut::from_keypoints(&x.kp)).map_err(err)?;
@@ -283,7 +301,7 @@ pub fn repair_matrix(
     events: &[gaitrig_select::EventFrame],
     seed: u64,
     opt: &SimRepairOptions,
-    path: &str,
+    path: &Path,
 ) -> Result<RepairOutcome, SimRepairError> {
     let grid = candidate_grid();
     let cams: Vec<usize> = m
@@ -292,12 +310,12 @@ pub fn repair_matrix(
         .map(|c| {
             grid.iter()
                 .position(|g| &g.name == c)
-                .ok_or_else(|| SimRepairError::UnknownCamera { camera: c.clone(), path: path.to_string() })
+                .ok_or_else(|| SimRepairError::UnknownCamera { camera: c.clone(), path: path.to_path_buf() })
         })
         .collect::<Result<_, _>>()?;
     let fr = frames(actor)?;
     if m.frames() != fr.len() {
-        return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_string() });
+        return Err(SimRepairError::Frames { found: m.frames(), expected: fr.len(), path: path.to_path_buf() });
     }
     let (foot, per_foot) = foot_scores(&fr, &grid, &cams, seed, opt.stride)?;
     let min = min_set(m, events);
@@ -350,8 +368,8 @@ pub fn repair_matrix(
         // repaired.csv is on the scale of scores.csv. The two samplings of
         // one mesh differ by more than a repair changes (12.3 against 13.9 mm
         // measured), so mixing them would bias the reverse pass.
-        let after = score_mesh(&mesh, &x.reference, &filter_of, "repaired").map_err(&err)?;
-        let before = score_mesh(&legs.mesh, &x.reference, &filter_of, "legs").map_err(&err)?;
+        let after = score_mesh(&mesh, &x.reference, &filter_of, MeshRole::Repaired).map_err(&err)?;
+        let before = score_mesh(&legs.mesh, &x.reference, &filter_of, MeshRole::Legs).map_err(&err)?;
         let scale = |v: f64, a: f64, b: f64| if b > 0.0 && a.is_finite() { v * a / b } else { v };
         let subischial = scale(m.scores[c][f], after.subischial, before.subischial);
         repaired.scores[c][f] = subischial;
@@ -377,25 +395,19 @@ pub fn repair_matrix(
 }
 
 fn write_csv(path: &Path, text: &str, prov: &Provenance) -> Result<(), SimRepairError> {
-    gaitrig_core::csvfile::write_with_provenance(path, text, prov).map_err(|e| match e {
-        gaitrig_core::csvfile::CsvFileError::Io { source, path, .. } => {
-            SimRepairError::Io { source, path: path.display().to_string() }
-        }
-        other => SimRepairError::Io { source: std::io::Error::other(other), path: path.display().to_string() },
-    })
+    Ok(gaitrig_core::csvfile::write_with_provenance(path, text, prov)?)
 }
 
 /// Runs the pass on a simulation directory; writes `foot_scores.csv`,
 /// `repaired.csv` and `repair.csv` there.
 pub fn run(dir: &Path, opt: &SimRepairOptions) -> Result<RepairOutcome, SimRepairError> {
     let sp = dir.join("scores.csv");
-    let text =
-        std::fs::read_to_string(&sp).map_err(|source| SelectionError::Io { source, path: sp.display().to_string() })?;
-    let m = ScoreMatrix::parse_csv(&text, &sp.display().to_string())?;
+    let text = std::fs::read_to_string(&sp).map_err(|source| SelectionError::Io { source, path: sp.clone() })?;
+    let m = ScoreMatrix::parse_csv(&text, &sp)?;
     let events = read_events_csv(&dir.join("events.csv"), m.frames())?;
     let seed = opt.seed.or_else(|| seed_of_scores(&sp)).unwrap_or(1);
     let actor = Actor::new(opt.params)?;
-    let out = repair_matrix(&actor, &m, &events, seed, opt, &sp.display().to_string())?;
+    let out = repair_matrix(&actor, &m, &events, seed, opt, &sp)?;
     let prov = |what: &str| Provenance::new("scores", 1).model(SYNTHETIC_LABEL).seed(seed).units("mm").note(what);
     write_csv(
         &dir.join("foot_scores.csv"),

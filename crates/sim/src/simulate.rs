@@ -28,11 +28,14 @@ use gaitrig_mesh::io::{MeshIoError, write_ply_with_comments};
 use gaitrig_mesh::metric::{C2cOptions, MetricError, Reference, Region, RegionFilter, c2c_region};
 use gaitrig_select::{EventFrame, ScoreMatrix, SelectionError, events_to_csv};
 use rayon::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Errors of the simulation.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// Writing a CSV or its provenance sidecar.
+    #[error(transparent)]
+    CsvFile(#[from] gaitrig_core::csvfile::CsvFileError),
     /// The actor.
     #[error(transparent)]
     Actor(#[from] ActorError),
@@ -58,7 +61,7 @@ pub enum SimError {
         /// Cause.
         source: std::io::Error,
         /// The file.
-        path: String,
+        path: PathBuf,
     },
 }
 
@@ -246,25 +249,20 @@ pub fn scores_provenance(opt: &SimOptions, leg: Option<&str>) -> Provenance {
 }
 
 fn write_csv(path: &Path, text: &str, prov: &Provenance) -> Result<(), SimError> {
-    gaitrig_core::csvfile::write_with_provenance(path, text, prov).map_err(|e| match e {
-        gaitrig_core::csvfile::CsvFileError::Io { source, path, .. } => {
-            SimError::Io { source, path: path.display().to_string() }
-        }
-        other => SimError::Io { source: std::io::Error::other(other), path: path.display().to_string() },
-    })
+    Ok(gaitrig_core::csvfile::write_with_provenance(path, text, prov)?)
 }
 
 fn write(path: &Path, text: &str) -> Result<(), SimError> {
-    std::fs::write(path, text).map_err(|source| SimError::Io { source, path: path.display().to_string() })
+    std::fs::write(path, text).map_err(|source| SimError::Io { source, path: path.to_path_buf() })
 }
 
 /// Runs the whole simulation into `out`.
 pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
-    std::fs::create_dir_all(out).map_err(|source| SimError::Io { source, path: out.display().to_string() })?;
+    std::fs::create_dir_all(out).map_err(|source| SimError::Io { source, path: out.to_path_buf() })?;
     let actor = Actor::new(opt.params)?;
     let grid = candidate_grid();
     let gt_dir = out.join("ground_truth");
-    std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io { source, path: gt_dir.display().to_string() })?;
+    std::fs::create_dir_all(&gt_dir).map_err(|source| SimError::Io { source, path: gt_dir.to_path_buf() })?;
     let mut kp_csv = format!("{}\n", gaitrig_core::csvfile::KEYPOINT_HEADER);
     for (f, &t) in actor.keyframe_times().iter().enumerate() {
         let m = actor.mesh_at(t);
@@ -293,7 +291,7 @@ pub fn run(out: &Path, opt: &SimOptions) -> Result<ScoreMatrix, SimError> {
     let m = all.subischial;
     if !opt.mesh_cameras.is_empty() {
         let rd = out.join("reconstructed");
-        std::fs::create_dir_all(&rd).map_err(|source| SimError::Io { source, path: rd.display().to_string() })?;
+        std::fs::create_dir_all(&rd).map_err(|source| SimError::Io { source, path: rd.to_path_buf() })?;
         for name in &opt.mesh_cameras {
             let Some(ci) = grid.iter().position(|c| &c.name == name) else {
                 continue;
