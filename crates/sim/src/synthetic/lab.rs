@@ -48,7 +48,7 @@ pub fn render_background(
             let scene = Scene::lab(t, rig.rig.belt_speed_m_s, belt_loop);
             let canvas = r.render_scene(None, &scene, rig.synthetic.seed ^ 0xB6 ^ ((k as u64) << 24));
             encode_jpeg(canvas, rig.synthetic.jpeg_quality)
-                .map_err(|message| SyntheticError::Encode { camera: cam.id.clone(), message })
+                .map_err(|source| SyntheticError::Encode { camera: cam.id.clone(), source })
         })
         .collect()
 }
@@ -109,7 +109,7 @@ pub fn render_frameset(
             let model = *r.camera();
             let canvas = r.render_scene(Some(&mesh), &scene, rig.synthetic.seed ^ (frame << 20) ^ ((i as u64) << 8));
             let jpeg = encode_jpeg(canvas, rig.synthetic.jpeg_quality)
-                .map_err(|message| SyntheticError::Encode { camera: cam.id.clone(), message })?;
+                .map_err(|source| SyntheticError::Encode { camera: cam.id.clone(), source })?;
             Ok(View { camera: cam.id.clone(), model, jpeg, exact_mask: canvas.mask.clone(), gain })
         })
         .collect()
