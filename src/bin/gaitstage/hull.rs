@@ -295,7 +295,7 @@ fn finish(
         forward: None,
         units: None,
         fps: None,
-        normative: "free".into(),
+        normative: gaitrig::gait::normative::NormativeSource::Builtin(gaitrig::gait::normative::Band::Free),
         pelvic_tilt: a.pelvic_tilt.unwrap_or(gaitrig::sim::actor::PELVIS_TILT_DEG),
         contact_height: 0.005,
     })
