@@ -4,6 +4,7 @@ mod detector;
 mod evaluate;
 mod executor;
 mod gait;
+mod hull;
 mod markerless;
 mod merge;
 mod run;

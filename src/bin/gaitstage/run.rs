@@ -21,10 +21,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub struct RunArgs {
     /// Take the framesets from this recording (`gaitctl start --record`).
     #[arg(long)]
-    recording: Option<PathBuf>,
+    pub(crate) recording: Option<PathBuf>,
     /// Take the framesets from the running rig (iceoryx2).
     #[arg(long)]
-    live: bool,
+    pub(crate) live: bool,
     /// Footage gaitd did not record: one video per camera (comma-separated;
     /// H.264, MJPEG, anything ffmpeg decodes; frame-aligned), with --calibration.
     #[arg(long, value_delimiter = ',', num_args = 1..)]
@@ -74,48 +74,72 @@ pub struct RunArgs {
     pose_workers: usize,
     /// Output directory: keyframe images, ARA results, the gait report in `report/`.
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// The stage configuration: a TOML file with an `[ara]` table (the ARA adapter; see `gaitrig::gait::ara`) and an optional `[executor]` table; without it: the markerless reconstruction (or, with --synthetic, the built-in SYNTHETIC adapter) on this machine.
     #[arg(long)]
-    ara_config: Option<PathBuf>,
+    pub(crate) ara_config: Option<PathBuf>,
     /// The selection framework's output (`gaitstage select --json`): its keyframe-to-camera assignment picks each keyframe's camera.
     #[arg(long)]
-    selection: Option<PathBuf>,
+    pub(crate) selection: Option<PathBuf>,
     /// Gait cycle duration (s) that the assignment's keyframes span; default: the synthetic rig's.
     #[arg(long)]
-    cycle_s: Option<f64>,
+    pub(crate) cycle_s: Option<f64>,
     /// The calibration (our calibration.toml or Pose2Sim's Calib.toml):
     /// markerless, the cameras' lenses and poses (default: the one the
     /// recording carries); with an ARA, the images are undistorted with it.
     #[arg(long)]
-    calibration: Option<PathBuf>,
+    pub(crate) calibration: Option<PathBuf>,
     /// Use every N-th frameset as a keyframe.
     #[arg(long, default_value_t = 1)]
-    stride: u64,
+    pub(crate) stride: u64,
     /// Live: the rig configuration (cameras, service prefix).
     #[arg(long, default_value = "/etc/gaitrig/rig.toml")]
-    config: PathBuf,
+    pub(crate) config: PathBuf,
     /// Live: the iceoryx2 service prefix (default: the configuration's).
     #[arg(long)]
-    service_prefix: Option<String>,
+    pub(crate) service_prefix: Option<String>,
     /// Use only the first N framesets (live: stop after N; default 600 live, all of a recording).
     #[arg(long)]
-    framesets: Option<u64>,
+    pub(crate) framesets: Option<u64>,
     /// Live: stop when no frameset came for this long (s).
     #[arg(long, default_value_t = 5.0)]
-    idle_s: f64,
+    pub(crate) idle_s: f64,
     /// Treadmill belt speed (m/s); default: the rig configuration's.
     #[arg(long)]
-    belt_speed: Option<f64>,
+    pub(crate) belt_speed: Option<f64>,
+    /// Where the meshes come from: the ARA per keyframe, or the visual hull of each keyframe's frameset.
+    #[arg(long, value_enum, default_value_t = MeshSource::Ara)]
+    pub(crate) meshes: MeshSource,
+    /// Hull: the background frames (`gaitctl background --out DIR`).
+    #[arg(long)]
+    pub(crate) background: Option<PathBuf>,
+    /// Hull: voxel size (mm).
+    #[arg(long, default_value_t = 5.0)]
+    pub(crate) voxel_mm: f64,
+    /// Hull: cameras that may see a hull point outside their silhouette (a bad mask).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) tolerance: usize,
+    /// Hull on the synthetic rig: score every N-th hull against the digital actor (0: none).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) score_every: u64,
     /// Anterior pelvic tilt (deg) for hip flexion; default: the digital actor's with the synthetic adapter, else 0.
     #[arg(long)]
-    pelvic_tilt: Option<f64>,
+    pub(crate) pelvic_tilt: Option<f64>,
     /// Where the reconstruction jobs run (default: this machine).
     #[command(flatten)]
-    executor: crate::executor::ExecutorArgs,
+    pub(crate) executor: crate::executor::ExecutorArgs,
 }
 
-fn spinner(what: &'static str) -> ProgressBar {
+/// Where `gaitstage run` gets its meshes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MeshSource {
+    /// The avatar-reconstruction algorithm (`--ara-config`; default: the built-in synthetic adapter).
+    Ara,
+    /// The multi-view visual hull of each keyframe's frameset (`--background`).
+    Hull,
+}
+
+pub(crate) fn spinner(what: &'static str) -> ProgressBar {
     let bar = ProgressBar::new_spinner();
     if let Ok(style) = ProgressStyle::with_template("{spinner} {msg} {pos} framesets {elapsed}") {
         bar.set_style(style);
@@ -152,6 +176,9 @@ fn with_extrinsics(cal: &gaitrig::calib::store::Calibration) -> usize {
 /// Runs the stage.
 pub fn run(a: RunArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    if a.meshes == MeshSource::Hull {
+        return crate::hull::run(a);
+    }
     if !a.videos.is_empty() || a.pose_json.is_some() {
         let Some(p) = &a.calibration else {
             bail!("--videos and --pose-json need --calibration (calibration.toml or Pose2Sim Calib.toml)")
