@@ -4,7 +4,7 @@
 //! This crate is a facade: it re-exports the layer crates under the module
 //! paths the project has always had (`gaitrig::clock`, `gaitrig::calib::model`,
 //! `gaitrig::source::synthetic`, ...), and holds the binaries (`gaitd`,
-//! `gaitctl`, `gaitstage`, `gait-fakecam`), the integration tests and the
+//! `gaitctl`, `gaitstage`, `gaitui`, `gait-fakecam`), the integration tests and the
 //! benchmarks. The layers, bottom to top:
 //!
 //! | crate | owns |
@@ -19,6 +19,7 @@
 //! | [`gaitrig_calib`] | OpenCV calibration |
 //! | [`gaitrig_gait`] | gait analysis and reports |
 //! | [`gaitrig_stage`] | `gaitstage run` |
+//! | [`gaitrig_ui`] | `gaitui`, the operator's screen |
 
 pub use gaitrig_core::{body, clock, config};
 
@@ -72,3 +73,4 @@ pub use gaitrig_mesh as mesh;
 pub use gaitrig_select as selection;
 pub use gaitrig_sim as sim;
 pub use gaitrig_stage as stage;
+pub use gaitrig_ui as ui;

@@ -39,7 +39,7 @@ fn bin_dir() -> PathBuf {
 /// binaries (what tools/install does for another prefix).
 fn units_for_this_build(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
-    for unit in ["gaitd.service", "gaitstage.service"] {
+    for unit in ["gaitd.service", "gaitstage.service", "gaitui.service"] {
         let text = std::fs::read_to_string(repo(&format!("systemd/{unit}"))).unwrap();
         let exe = text
             .lines()
@@ -70,7 +70,8 @@ fn every_unit_passes_systemd_analyze_verify() {
     assert!(units.iter().any(|u| u.ends_with("gaitd.service")));
     let o = Command::new("systemd-analyze").arg("verify").args(&units).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    let ours: Vec<&str> = err.lines().filter(|l| l.contains("gaitd") || l.contains("gaitstage")).collect();
+    let ours: Vec<&str> =
+        err.lines().filter(|l| l.contains("gaitd") || l.contains("gaitstage") || l.contains("gaitui")).collect();
     assert!(o.status.success() && ours.is_empty(), "systemd-analyze verify: {}", text(&o));
 }
 
@@ -80,7 +81,7 @@ fn gaitd_service_exposure_is_at_most_2_5() {
         eprintln!("SKIP: systemd-analyze is not installed (apt-get install systemd)");
         return;
     }
-    for (unit, limit) in [("gaitd.service", 2.5), ("gaitstage.service", 2.5)] {
+    for (unit, limit) in [("gaitd.service", 2.5), ("gaitstage.service", 2.5), ("gaitui.service", 2.5)] {
         let o = Command::new("systemd-analyze")
             .args(["security", "--offline=yes", "--no-pager"])
             .arg(repo(&format!("systemd/{unit}")))
@@ -459,6 +460,10 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
         "opt/gaitrig/bin/gaitctl",
         "etc/systemd/system/gaitd.service",
         "etc/systemd/system/multi-user.target.wants/gaitd.service",
+        "etc/systemd/system/gaitui.service",
+        "etc/systemd/system/multi-user.target.wants/gaitui.service",
+        "etc/gaitrig/ui.toml",
+        "etc/gaitrig/ui.token",
         "etc/sysusers.d/gaitrig.conf",
         "etc/tmpfiles.d/gaitrig.conf",
         "etc/udev/rules.d/70-gaitrig.rules",
@@ -470,6 +475,13 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
     }
     let unit = std::fs::read_to_string(root.join("etc/systemd/system/gaitd.service")).unwrap();
     assert!(unit.contains("ExecStart=/opt/gaitrig/bin/gaitd "), "prefix not applied");
+    // The screen's token: root:gaitrig 0640, a valid token, kept by a second install.
+    let token = root.join("etc/gaitrig/ui.token");
+    let tmeta = std::fs::metadata(&token).unwrap();
+    assert_eq!(tmeta.permissions().mode() & 0o777, 0o640);
+    assert_eq!(std::os::unix::fs::MetadataExt::uid(&tmeta), 0);
+    let token_text = std::fs::read_to_string(&token).unwrap();
+    assert!(gaitrig::ui::auth::Token::load(&token).is_ok(), "{token_text:?}");
     let passwd = std::fs::read_to_string(root.join("etc/passwd")).unwrap();
     assert!(passwd.lines().any(|l| l.starts_with("gaitrig:")), "{passwd}");
     let meta = std::fs::metadata(root.join("var/lib/gaitrig")).unwrap();
@@ -524,6 +536,8 @@ fn install_twice_gives_the_same_tree_and_keeps_an_edited_configuration() {
     assert!(!root.join("opt/gaitrig/bin/gaitd").exists());
     assert!(!root.join("etc/systemd/system/gaitd.service").exists());
     assert!(!root.join("etc/systemd/system/multi-user.target.wants/gaitd.service").is_symlink());
+    assert!(!root.join("etc/systemd/system/gaitui.service").exists());
+    assert!(!root.join("etc/gaitrig/ui.token").exists(), "the generated token goes");
     assert!(!synthetic.exists(), "the unedited synthetic.toml should go");
     assert_eq!(std::fs::read_to_string(&rig).unwrap(), edited);
     assert!(root.join("var/lib/gaitrig/recordings").is_dir());
