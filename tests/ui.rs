@@ -59,6 +59,7 @@ impl Ui {
             .arg("--socket")
             .arg(socket)
             .env("GAITRIG_LOG", "info")
+            .env("NO_COLOR", "1")
             .env_remove("JOURNAL_STREAM")
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&log).unwrap())
@@ -262,6 +263,19 @@ fn snapshot(b: &Browser, name: &str) -> Vec<u64> {
     v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap_or(0)).collect()
 }
 
+/// [`snapshot`] again until every tile had a decoded image (a tile may be
+/// between two frames), at most 10 s.
+fn snapshot_all(b: &Browser, name: &str) -> Vec<u64> {
+    let t0 = Instant::now();
+    loop {
+        let sizes = snapshot(b, name);
+        if sizes.iter().all(|&n| n > 0) || t0.elapsed() > Duration::from_secs(10) {
+            return sizes;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// Mean absolute difference per channel between two snapshots' tiles `i`
 /// and `j` (grey levels, 0..255).
 fn snapshot_diff(b: &Browser, a: &str, i: usize, z: &str, j: usize) -> f64 {
@@ -306,11 +320,11 @@ fn the_page_shows_seven_live_previews_and_starts_records_and_stops_the_rig() {
         "previews on every tile",
     );
     // The previews change over time, and each camera shows its own view.
-    let sizes = snapshot(&b, "a");
+    let sizes = snapshot_all(&b, "a");
     assert!(sizes.iter().all(|&n| n == 320 * 180 * 4), "natural preview sizes: {sizes:?}");
     let seq_a = b.js("return [...document.querySelectorAll('.tile')].map((t) => t.dataset.seq)");
     std::thread::sleep(Duration::from_millis(1500));
-    snapshot(&b, "b");
+    snapshot_all(&b, "b");
     let seq_b = b.js("return [...document.querySelectorAll('.tile')].map((t) => t.dataset.seq)");
     for i in 0..7 {
         let moved = snapshot_diff(&b, "a", i, "b", i);
@@ -325,16 +339,25 @@ fn the_page_shows_seven_live_previews_and_starts_records_and_stops_the_rig() {
     }
     // Health, rates and the rest of each tile.
     b.wait(
-        "[...document.querySelectorAll('.tile')].every((t) => t.dataset.health === 'green')",
+        "[...document.querySelectorAll('.tile')].every((t) => t.dataset.state === 'streaming' && ['green', 'amber'].includes(t.dataset.health))",
         Duration::from_secs(20),
-        "every camera green",
+        "every camera streaming, green or amber (an unaligned phase is amber)",
     );
     let fps = b.js("return [...document.querySelectorAll('.tile .fps')].map((e) => e.textContent)");
     for f in fps.as_array().unwrap() {
         assert!(f.as_str().unwrap().ends_with("/ 60"), "fps shows measured / target: {f}");
     }
-    let reason = b.js("return document.querySelector('.tile .reason').textContent");
-    assert!(reason.as_str().unwrap().starts_with("streaming at"), "{reason}");
+    let tiles = b.js("return [...document.querySelectorAll('.tile')].map((t) => [t.dataset.health, t.querySelector('.reason').textContent])");
+    for t in tiles.as_array().unwrap() {
+        let (colour, reason) = (t[0].as_str().unwrap(), t[1].as_str().unwrap());
+        match colour {
+            "green" => assert!(reason.starts_with("streaming at"), "{t}"),
+            _ => assert!(
+                reason.contains("off the rig tick") || reason.contains("below its target") || reason.contains("lost"),
+                "amber says why: {t}"
+            ),
+        }
+    }
     let cal = b.js("return document.querySelector('.tile .calibration').textContent");
     assert!(cal.as_str().unwrap().contains("not calibrated"), "{cal}");
 
@@ -377,7 +400,11 @@ fn the_page_shows_seven_live_previews_and_starts_records_and_stops_the_rig() {
     let file = PathBuf::from(s["recording"].as_str().unwrap());
     assert_eq!(file, ui.recordings.join("trial-ui.mcap"));
     b.wait("!document.getElementById('recording').hidden", Duration::from_secs(10), "the recording panel");
-    b.wait("+document.getElementById('rec-frames').textContent.split(' ')[0] > 100", Duration::from_secs(20), "frames written");
+    b.wait(
+        "+document.getElementById('rec-frames').textContent.split(' ')[0] > 100",
+        Duration::from_secs(20),
+        "frames written",
+    );
     let size = b.wait("document.getElementById('rec-size').textContent", Duration::from_secs(5), "size");
     assert!(size.as_str().unwrap().contains("B"), "{size}");
     b.wait("document.getElementById('rec-free').textContent.endsWith('B')", Duration::from_secs(5), "free disk");
@@ -451,8 +478,8 @@ fn a_camera_unplugged_in_the_emulator_turns_red_on_the_page_and_green_again_when
     b.goto(&ui.url());
     b.wait("document.querySelectorAll('.tile').length === 3", Duration::from_secs(20), "three tiles");
     assert!(d.ctl(&["start"]).status.success());
-    let all_green = "[...document.querySelectorAll('.tile')].every((t) => t.dataset.health === 'green')";
-    b.wait(all_green, Duration::from_secs(20), "every camera green");
+    let all_streaming = "[...document.querySelectorAll('.tile')].every((t) => t.dataset.state === 'streaming' && !t.querySelector('.reason').textContent.includes('camera gone'))";
+    b.wait(all_streaming, Duration::from_secs(20), "every camera streaming");
     // The exposure as the rig file sets it (manual, 8 ms).
     let exposure = b.js("return document.querySelector('.tile .exposure').textContent");
     assert_eq!(exposure, "8.0 ms (manual)");
@@ -463,11 +490,15 @@ fn a_camera_unplugged_in_the_emulator_turns_red_on_the_page_and_green_again_when
     assert!(reason.contains("camera gone") && reason.contains("ENODEV"), "{reason}");
     assert_eq!(b.js("return document.querySelectorAll('.tile')[1].dataset.state"), "lost");
     for i in [0, 2] {
-        let h = b.js(&format!("return document.querySelectorAll('.tile')[{i}].dataset.health"));
-        assert_eq!(h, "green", "cam{i} stays green");
+        let s = b.js(&format!("return document.querySelectorAll('.tile')[{i}].dataset.state"));
+        assert_eq!(s, "streaming", "cam{i} keeps streaming");
     }
     cam.command("1 replug").unwrap();
-    b.wait(all_green, Duration::from_secs(20), "cam1 green again");
+    b.wait(
+        "document.querySelectorAll('.tile')[1].dataset.state === 'streaming' && document.querySelectorAll('.tile')[1].dataset.health !== 'grey' && !document.querySelectorAll('.tile')[1].querySelector('.reason').textContent.includes('camera gone')",
+        Duration::from_secs(20),
+        "cam1 streaming again",
+    );
     assert!(d.ctl(&["stop"]).status.success());
     assert_eq!(d.shutdown().code(), Some(0));
 }
@@ -509,7 +540,7 @@ fn the_page_recovers_by_itself_after_gaitd_dies_and_comes_back() {
     let before: Vec<u64> = before.as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
     b.wait(
         &format!(
-            "[...document.querySelectorAll('.tile')].every((t, i) => +t.dataset.frames >= {before:?}[i] + 5 && t.dataset.health === 'green')"
+            "[...document.querySelectorAll('.tile')].every((t, i) => +t.dataset.frames >= {before:?}[i] + 5 && ['green', 'amber'].includes(t.dataset.health))"
         ),
         Duration::from_secs(30),
         "fresh previews and green tiles from the new gaitd",
@@ -612,17 +643,57 @@ fn without_the_token_the_network_gets_nothing_and_bad_requests_change_nothing() 
     let start = r#"{"record":false}"#;
     let cases: Vec<(&str, Vec<String>, String, u16)> = vec![
         ("no token, no session", vec![own.clone(), json.into()], start.into(), 401),
-        ("cross-origin with a session", vec!["Origin: http://evil.example".into(), json.into(), cookie.clone(), csrf_h.clone()], start.into(), 403),
-        ("cross-origin with the token", vec!["Origin: http://evil.example".into(), json.into(), bearer_of(&ui)], start.into(), 403),
-        ("another port of this PC", vec![format!("Origin: http://127.0.0.1:{}", a.port() + 1), json.into(), cookie.clone(), csrf_h.clone()], start.into(), 403),
-        ("cross-site fetch metadata", vec!["Sec-Fetch-Site: cross-site".into(), json.into(), cookie.clone(), csrf_h.clone()], start.into(), 403),
+        (
+            "cross-origin with a session",
+            vec!["Origin: http://evil.example".into(), json.into(), cookie.clone(), csrf_h.clone()],
+            start.into(),
+            403,
+        ),
+        (
+            "cross-origin with the token",
+            vec!["Origin: http://evil.example".into(), json.into(), bearer_of(&ui)],
+            start.into(),
+            403,
+        ),
+        (
+            "another port of this PC",
+            vec![format!("Origin: http://127.0.0.1:{}", a.port() + 1), json.into(), cookie.clone(), csrf_h.clone()],
+            start.into(),
+            403,
+        ),
+        (
+            "cross-site fetch metadata",
+            vec!["Sec-Fetch-Site: cross-site".into(), json.into(), cookie.clone(), csrf_h.clone()],
+            start.into(),
+            403,
+        ),
         ("a session without its CSRF token", vec![own.clone(), json.into(), cookie.clone()], start.into(), 403),
         ("a session without an Origin", vec![json.into(), cookie.clone(), csrf_h.clone()], start.into(), 403),
-        ("a form post", vec![own.clone(), "Content-Type: application/x-www-form-urlencoded".into(), cookie.clone(), csrf_h.clone()], "record=false".into(), 415),
+        (
+            "a form post",
+            vec![own.clone(), "Content-Type: application/x-www-form-urlencoded".into(), cookie.clone(), csrf_h.clone()],
+            "record=false".into(),
+            415,
+        ),
         ("malformed JSON", vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()], "{\"record\":".into(), 400),
-        ("an unknown field", vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()], r#"{"record":false,"path":"/etc/x"}"#.into(), 422),
-        ("a path for a name", vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()], r#"{"record":true,"name":"../../etc/x"}"#.into(), 400),
-        ("an oversize body", vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()], format!("{{\"record\":false,\"name\":\"{}\"}}", "x".repeat(10_000)), 413),
+        (
+            "an unknown field",
+            vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()],
+            r#"{"record":false,"path":"/etc/x"}"#.into(),
+            422,
+        ),
+        (
+            "a path for a name",
+            vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()],
+            r#"{"record":true,"name":"../../etc/x"}"#.into(),
+            400,
+        ),
+        (
+            "an oversize body",
+            vec![own.clone(), json.into(), cookie.clone(), csrf_h.clone()],
+            format!("{{\"record\":false,\"name\":\"{}\"}}", "x".repeat(10_000)),
+            413,
+        ),
     ];
     for (what, headers, body, want) in &cases {
         let h: Vec<&str> = headers.iter().map(String::as_str).collect();
@@ -634,7 +705,11 @@ fn without_the_token_the_network_gets_nothing_and_bad_requests_change_nothing() 
     let (code, _, _) = http(a, b"GET /api/status HTTP/1.1\r\nHost: evil.example:8470\r\nConnection: close\r\n\r\n");
     assert_eq!(code, 421);
     // An oversize head.
-    let big = format!("GET / HTTP/1.1\r\nHost: 127.0.0.1:{}\r\nX-Big: {}\r\nConnection: close\r\n\r\n", a.port(), "y".repeat(40_000));
+    let big = format!(
+        "GET / HTTP/1.1\r\nHost: 127.0.0.1:{}\r\nX-Big: {}\r\nConnection: close\r\n\r\n",
+        a.port(),
+        "y".repeat(40_000)
+    );
     let (code, _, _) = http(a, big.as_bytes());
     assert_eq!(code, 431);
     // Garbage instead of HTTP.

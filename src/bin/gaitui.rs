@@ -108,7 +108,8 @@ fn run(a: Args) -> Result<()> {
                 Ok(c) => c.control.socket,
                 Err(_) => config::ControlSection::default().socket,
             });
-            let cfg = UiConfig { settings: s, socket, rig_config: a.config.clone(), calibration: a.calibration.clone() };
+            let cfg =
+                UiConfig { settings: s, socket, rig_config: a.config.clone(), calibration: a.calibration.clone() };
             let server = Server::start(cfg, Arc::new(SystemClock))?;
             server.run_until_signal()?;
             Ok(())

@@ -203,13 +203,17 @@ pub fn create_token_file(path: &Path, gid: Option<u32>) -> Result<Token, TokenEr
     let _ = std::fs::remove_file(&tmp);
     {
         use std::io::Write;
-        let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&tmp).map_err(io("create"))?;
+        let mut f =
+            std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&tmp).map_err(io("create"))?;
         f.write_all(format!("{}\n", token.secret()).as_bytes()).map_err(io("write"))?;
         f.sync_all().map_err(io("write"))?;
     }
     if let Some(g) = gid {
-        nix::unistd::chown(&tmp, None, Some(nix::unistd::Gid::from_raw(g)))
-            .map_err(|e| TokenError::Io { action: "chown", source: e.into(), path: path.to_path_buf() })?;
+        nix::unistd::chown(&tmp, None, Some(nix::unistd::Gid::from_raw(g))).map_err(|e| TokenError::Io {
+            action: "chown",
+            source: e.into(),
+            path: path.to_path_buf(),
+        })?;
     }
     std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(0o640)).map_err(io("chmod"))?;
     std::fs::rename(&tmp, path).map_err(io("rename"))?;
@@ -526,7 +530,8 @@ mod tests {
         for ok in ["127.0.0.1:8470", "localhost:8470", "[::1]:8470", "LOCALHOST:8470"] {
             assert!(h.allows(ok), "{ok}");
         }
-        for bad in ["127.0.0.1:8471", "127.0.0.1", "evil.example:8470", "", "a:b:c", "[::1", "x/y:8470", "10.0.0.5:8470"]
+        for bad in
+            ["127.0.0.1:8471", "127.0.0.1", "evil.example:8470", "", "a:b:c", "[::1", "x/y:8470", "10.0.0.5:8470"]
         {
             assert!(!h.allows(bad), "{bad}");
         }

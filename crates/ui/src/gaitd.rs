@@ -126,9 +126,7 @@ impl GaitdClient {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum NameError {
     /// Not a plain file name.
-    #[error(
-        "a recording name is 1 to 100 letters, digits, '-', '_' or '.', not starting with '.', got {0:?}"
-    )]
+    #[error("a recording name is 1 to 100 letters, digits, '-', '_' or '.', not starting with '.', got {0:?}")]
     Bad(String),
 }
 

@@ -184,9 +184,7 @@ impl Overlay {
                 if points.len() > MAX_POINTS || bones.len() > MAX_BONES {
                     return Err(bad("points", format!("{} points, {} bones: too many", points.len(), bones.len())));
                 }
-                if let Some(i) =
-                    points.iter().position(|p| !inside(p.x, p.y) || !(0.0..=1.0).contains(&p.score))
-                {
+                if let Some(i) = points.iter().position(|p| !inside(p.x, p.y) || !(0.0..=1.0).contains(&p.score)) {
                     return Err(bad("points", format!("keypoint {i} is outside the image or its score outside 0..1")));
                 }
                 if let Some(b) = bones.iter().find(|b| usize::from(b[0].max(b[1])) >= points.len()) {

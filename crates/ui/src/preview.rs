@@ -214,7 +214,11 @@ impl Previews {
                         slots.clear();
                     }
                     if t.cameras != cur.cameras {
-                        set = PreviewSet { tick: set.tick + 1, cameras: t.cameras.clone(), frames: vec![None; t.cameras.len()] };
+                        set = PreviewSet {
+                            tick: set.tick + 1,
+                            cameras: t.cameras.clone(),
+                            frames: vec![None; t.cameras.len()],
+                        };
                         out.send_replace(Arc::new(set.clone()));
                     }
                     cur = t;

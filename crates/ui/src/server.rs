@@ -32,7 +32,7 @@ use crate::settings::Settings;
 use crate::view::{self, ActionView, AlignView, CalibrationFile, DaemonState, History, Link, LinkEvent, PageModel};
 use axum::body::Body;
 use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
-use axum::extract::{DefaultBodyLimit, Path as UrlPath, Request, State};
+use axum::extract::{DefaultBodyLimit, FromRequest, Path as UrlPath, Request, State};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -189,6 +189,21 @@ fn json_error(status: u16, message: &str) -> Response {
     r
 }
 
+/// A JSON body of exactly type `T`; a refused body is answered like every
+/// other refusal, with its 4xx and one JSON error line.
+struct JsonBody<T>(T);
+
+impl<S: Send + Sync, T: serde::de::DeserializeOwned> axum::extract::FromRequest<S> for JsonBody<T> {
+    type Rejection = Response;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Response> {
+        match Json::<T>::from_request(req, state).await {
+            Ok(Json(v)) => Ok(JsonBody(v)),
+            Err(e) => Err(json_error(e.status().as_u16(), &e.body_text())),
+        }
+    }
+}
+
 fn access_of(method: &Method, path: &str) -> Access {
     let read = *method == Method::GET || *method == Method::HEAD;
     match path {
@@ -257,7 +272,8 @@ async fn guard(State(app): State<Arc<App>>, mut req: Request, next: Next) -> Res
     let json_post = method == Method::POST
         && header_str(h, header::CONTENT_TYPE)
             .is_some_and(|c| c.split(';').next().is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json")));
-    let too_long = header_str(h, header::CONTENT_LENGTH).and_then(|l| l.parse::<u64>().ok()).is_some_and(|l| l > MAX_BODY as u64);
+    let too_long =
+        header_str(h, header::CONTENT_LENGTH).and_then(|l| l.parse::<u64>().ok()).is_some_and(|l| l > MAX_BODY as u64);
     let mut resp = match verdict {
         Err(r) => {
             app.stats.refused.fetch_add(1, Ordering::Relaxed);
@@ -328,7 +344,7 @@ fn session_cookie(value: &str, max_age_s: u64) -> HeaderValue {
     .unwrap_or_else(|_| HeaderValue::from_static("gaitui_session=; Path=/; Max-Age=0"))
 }
 
-async fn login(State(app): State<Arc<App>>, headers: HeaderMap, Json(body): Json<LoginBody>) -> Response {
+async fn login(State(app): State<Arc<App>>, headers: HeaderMap, JsonBody(body): JsonBody<LoginBody>) -> Response {
     let now = app.clock.now();
     if headers.get(header::ORIGIN).is_none() && headers.get("sec-fetch-site").is_none() {
         // Browsers mark their requests; a script should send the bearer token instead.
@@ -424,10 +440,12 @@ impl App {
     }
 }
 
-async fn start(State(app): State<Arc<App>>, Json(body): Json<StartBody>) -> Response {
+async fn start(State(app): State<Arc<App>>, JsonBody(body): JsonBody<StartBody>) -> Response {
     let path = if body.record {
         match gaitd::recording_path(&app.settings.recordings_dir, body.name.as_deref(), app.clock.realtime_ns()) {
-            Ok(p) if p.exists() => return json_error(409, &format!("a recording of that name exists: {}", p.display())),
+            Ok(p) if p.exists() => {
+                return json_error(409, &format!("a recording of that name exists: {}", p.display()));
+            }
             Ok(p) => Some(p),
             Err(e) => return json_error(400, &e.to_string()),
         }
@@ -469,7 +487,7 @@ async fn start(State(app): State<Arc<App>>, Json(body): Json<StartBody>) -> Resp
     app.answer(what, r)
 }
 
-async fn stop(State(app): State<Arc<App>>, Json(_): Json<Empty>) -> Response {
+async fn stop(State(app): State<Arc<App>>, JsonBody(_): JsonBody<Empty>) -> Response {
     let Ok(_busy) = app.action_busy.try_lock() else {
         return json_error(409, "another start or stop is under way");
     };
@@ -477,7 +495,7 @@ async fn stop(State(app): State<Arc<App>>, Json(_): Json<Empty>) -> Response {
     app.answer("stop", r)
 }
 
-async fn align(State(app): State<Arc<App>>, Json(_): Json<Empty>) -> Response {
+async fn align(State(app): State<Arc<App>>, JsonBody(_): JsonBody<Empty>) -> Response {
     let model = app.model.borrow().model.clone();
     if !model.capturing {
         return json_error(409, "the rig is not capturing; start it first");
@@ -655,9 +673,10 @@ async fn poller(
             .calibration
             .clone()
             .unwrap_or_else(|| gaitrig_capture::undistort::daemon::default_calibration_path(&rig_path));
-        let cal_file = cal.get(&cal_path, |p| Ok(calibration_file(p))).clone().unwrap_or_else(|e| {
-            CalibrationFile::Unreadable { path: cal_path.clone(), message: e }
-        });
+        let cal_file = cal
+            .get(&cal_path, |p| Ok(calibration_file(p)))
+            .clone()
+            .unwrap_or_else(|e| CalibrationFile::Unreadable { path: cal_path.clone(), message: e });
         if let Some(s) = &status {
             let rec_bytes = view::Taps::of(s).recorder.map(|r| r.bytes);
             history.record(now, s, rec_bytes);
@@ -756,10 +775,7 @@ async fn accept_loop(listener: tokio::net::TcpListener, router: Router, mut stop
             });
             let io = hyper_util::rt::TokioIo::new(stream);
             let mut builder = hyper::server::conn::http1::Builder::new();
-            builder
-                .max_buf_size(MAX_HEAD)
-                .header_read_timeout(HEAD_TIMEOUT)
-                .timer(hyper_util::rt::TokioTimer::new());
+            builder.max_buf_size(MAX_HEAD).header_read_timeout(HEAD_TIMEOUT).timer(hyper_util::rt::TokioTimer::new());
             let conn = builder.serve_connection(io, hyper_util::service::TowerToHyperService::new(svc)).with_upgrades();
             let mut conn = std::pin::pin!(conn);
             tokio::select! {
@@ -877,7 +893,8 @@ impl Server {
         let (stop, stop_rx) = watch::channel(false);
         let router = router(app.clone());
         runtime.block_on(async {
-            let listener = tokio::net::TcpListener::from_std(std_listener).map_err(|source| UiError::Bind { addr, source })?;
+            let listener =
+                tokio::net::TcpListener::from_std(std_listener).map_err(|source| UiError::Bind { addr, source })?;
             tokio::spawn(accept_loop(listener, router, stop_rx));
             tokio::spawn(poller(app.clone(), cfg.clone(), model_tx, target_tx, overlays));
             Ok::<(), UiError>(())

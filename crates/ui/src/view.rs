@@ -161,7 +161,10 @@ pub fn camera_health(c: &CameraStatus, h: &HealthInputs) -> Health {
             if r.dropped > 0 {
                 found.push((
                     Colour::Amber,
-                    format!("{} frames not published in the last {secs} s (shared memory full: a slow reader?)", r.dropped),
+                    format!(
+                        "{} frames not published in the last {secs} s (shared memory full: a slow reader?)",
+                        r.dropped
+                    ),
                 ));
             }
             if r.corrupt > 0 {
@@ -755,7 +758,10 @@ pub struct Inputs<'a> {
 
 impl std::fmt::Debug for Inputs<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Inputs").field("link", self.link).field("status", &self.status.is_some()).finish_non_exhaustive()
+        f.debug_struct("Inputs")
+            .field("link", self.link)
+            .field("status", &self.status.is_some())
+            .finish_non_exhaustive()
     }
 }
 
@@ -779,7 +785,8 @@ pub fn build(i: Inputs<'_>) -> PageModel {
         .map(|(index, id)| {
             let cfg = i.rig.and_then(|r| r.camera(id));
             let st = status.and_then(|s| s.cameras.iter().find(|c| &c.id == id));
-            let phase_ms = taps.sync.as_ref().and_then(|s| s.cameras.get(index)).and_then(|c| c.phase_us).map(|p| p / 1e3);
+            let phase_ms =
+                taps.sync.as_ref().and_then(|s| s.cameras.get(index)).and_then(|c| c.phase_us).map(|p| p / 1e3);
             let target_fps = cfg.map(|c| f64::from(c.mode.fps));
             let health = match st {
                 Some(c) => camera_health(
@@ -935,7 +942,8 @@ mod tests {
         // Several findings: the worst first, all said.
         let mut both = cam(CameraState::Streaming);
         both.fps = 20.0;
-        let r = camera_health(&both, &HealthInputs { recent: Counters { dropped: 2, ..Default::default() }, ..inputs() });
+        let r =
+            camera_health(&both, &HealthInputs { recent: Counters { dropped: 2, ..Default::default() }, ..inputs() });
         assert_eq!(r.colour, Colour::Red);
         assert!(r.reason.starts_with("runs at 20.0") && r.reason.contains("2 frames not published"), "{}", r.reason);
     }
@@ -1003,11 +1011,20 @@ mod tests {
     #[test]
     fn calibration_states() {
         use gaitrig_core::calibration::{CameraCalibration, Extrinsics};
-        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../firmware-config/synthetic.toml")).unwrap();
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../firmware-config/synthetic.toml"))
+                .unwrap();
         let rig = gaitrig_core::config::parse(&text, Path::new("synthetic.toml")).unwrap();
         let c0 = &rig.cameras[0];
         let mut cal = Calibration::default();
-        let k = gaitrig_core::camera::Intrinsics { width: 1920, height: 1080, fx: 1000.0, fy: 1000.0, cx: 960.0, cy: 540.0 };
+        let k = gaitrig_core::camera::Intrinsics {
+            width: 1920,
+            height: 1080,
+            fx: 1000.0,
+            fy: 1000.0,
+            cx: 960.0,
+            cy: 540.0,
+        };
         cal.upsert(CameraCalibration::new("cam0", &k, &Default::default(), 0.21, 20, "2026-12-10T00:00:00Z"));
         let file = CalibrationFile::Loaded { path: "cal.toml".into(), calibration: cal.clone() };
         let now = parse_utc("2026-12-13T00:00:00Z").unwrap() * 1_000_000_000;
@@ -1015,7 +1032,8 @@ mod tests {
         assert_eq!(v.state, CalState::IntrinsicsOnly);
         assert_eq!(v.age_s, Some(3.0 * 86_400.0));
         assert!(v.text.contains("3 days ago") && v.text.contains("0.21 px"), "{}", v.text);
-        cal.cameras[0].extrinsics = Some(Extrinsics { rvec: [0.0; 3], tvec: [0.0; 3], rms_px: 0.3, date: String::new() });
+        cal.cameras[0].extrinsics =
+            Some(Extrinsics { rvec: [0.0; 3], tvec: [0.0; 3], rms_px: 0.3, date: String::new() });
         let file = CalibrationFile::Loaded { path: "cal.toml".into(), calibration: cal.clone() };
         assert_eq!(calibration_view(&file, c0, now).state, CalState::Calibrated);
         assert_eq!(calibration_view(&file, &rig.cameras[1], now).state, CalState::Missing);
@@ -1030,7 +1048,8 @@ mod tests {
 
     #[test]
     fn exposure_words() {
-        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../firmware-config/rig.toml")).unwrap();
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../firmware-config/rig.toml")).unwrap();
         let rig = gaitrig_core::config::parse(&text, Path::new("rig.toml")).unwrap();
         let (e, g) = exposure_and_gain(&rig.cameras[0], SourceKind::V4l2);
         assert!(e.ends_with("ms (manual)"), "{e}");

@@ -135,7 +135,10 @@ fn login_gives_an_http_only_strict_cookie_and_guessing_is_cut_short() {
     assert_eq!(v["csrf"].as_str().unwrap().len(), 64);
     // Wrong tokens: 401 ten times, then 429 even for the right one.
     for _ in 0..10 {
-        assert_eq!(req(a, "POST", "/api/login", &[json, &own], "{\"token\":\"wrong-wrong-wrong-wrong-wrong-wrong\"}").0, 401);
+        assert_eq!(
+            req(a, "POST", "/api/login", &[json, &own], "{\"token\":\"wrong-wrong-wrong-wrong-wrong-wrong\"}").0,
+            401
+        );
     }
     assert_eq!(req(a, "POST", "/api/login", &[json, &own], &format!("{{\"token\":\"{}\"}}", s.token)).0, 429);
     // Logging out ends the session.
