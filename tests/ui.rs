@@ -321,15 +321,20 @@ fn the_page_shows_seven_live_previews_and_starts_records_and_stops_the_rig() {
     );
     // The previews change over time, and each camera shows its own view.
     let sizes = snapshot_all(&b, "a");
-    assert!(sizes.iter().all(|&n| n == 320 * 180 * 4), "natural preview sizes: {sizes:?}");
+    let bad = b.js("return [...document.querySelectorAll('.tile')].map((t) => +(t.dataset.bad || 0))");
+    assert!(sizes.iter().all(|&n| n == 320 * 180 * 4), "natural preview sizes: {sizes:?}, undecodable frames: {bad}");
     let seq_a = b.js("return [...document.querySelectorAll('.tile')].map((t) => t.dataset.seq)");
-    std::thread::sleep(Duration::from_millis(1500));
+    b.wait(
+        &format!("(() => {{ const a = {seq_a}; return [...document.querySelectorAll('.tile')].every((t, i) => t.dataset.seq !== a[i]); }})()"),
+        Duration::from_secs(10),
+        "a newer frame on every tile",
+    );
     snapshot_all(&b, "b");
     let seq_b = b.js("return [...document.querySelectorAll('.tile')].map((t) => t.dataset.seq)");
     for i in 0..7 {
         let moved = snapshot_diff(&b, "a", i, "b", i);
-        assert!(moved > 0.05, "cam{i}: the preview did not change in 1.5 s (mean diff {moved})");
-        assert_ne!(seq_a[i], seq_b[i], "cam{i}: same frame sequence after 1.5 s");
+        assert!(moved > 0.05, "cam{i}: a newer frame shows the same picture (mean diff {moved})");
+        assert_ne!(seq_a[i], seq_b[i], "cam{i}: same frame sequence");
     }
     for i in 0..7 {
         for j in (i + 1)..7 {
@@ -717,20 +722,21 @@ fn without_the_token_the_network_gets_nothing_and_bad_requests_change_nothing() 
     assert_eq!(code, 400);
     // A WebSocket from another site's page.
     let ws = |origin: &str| {
-        request(
-            a,
-            "GET",
-            "/api/live",
-            &[
-                origin,
-                "Upgrade: websocket",
-                "Connection: Upgrade",
-                "Sec-WebSocket-Version: 13",
-                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
-            ],
-            "",
-        )
-        .0
+        let raw = format!(
+            "GET /api/live HTTP/1.1\r\nHost: 127.0.0.1:{}\r\n{origin}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+             Sec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n",
+            a.port()
+        );
+        let mut s = TcpStream::connect(a).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        s.write_all(raw.as_bytes()).unwrap();
+        let mut head = Vec::new();
+        let mut byte = [0u8; 1];
+        while !head.ends_with(b"\r\n\r\n") && s.read(&mut byte).unwrap_or(0) == 1 {
+            head.push(byte[0]);
+        }
+        let head = String::from_utf8_lossy(&head).into_owned();
+        head.split_whitespace().nth(1).and_then(|c| c.parse::<u16>().ok()).unwrap_or(0)
     };
     assert_eq!(ws("Origin: http://evil.example"), 403);
     assert_eq!(ws(&own), 101);

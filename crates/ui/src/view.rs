@@ -190,7 +190,7 @@ pub fn camera_health(c: &CameraStatus, h: &HealthInputs) -> Health {
             }
         }
     }
-    found.sort_by(|a, b| b.0.cmp(&a.0));
+    found.sort_by_key(|f| std::cmp::Reverse(f.0));
     let colour = found.first().map_or(Colour::Grey, |f| f.0);
     Health { colour, reason: found.into_iter().map(|f| f.1).collect::<Vec<_>>().join("; ") }
 }
@@ -579,11 +579,8 @@ pub fn disk_space(path: &Path) -> Option<DiskSpace> {
     let mut p = path;
     loop {
         if let Ok(st) = nix::sys::statvfs::statvfs(p) {
-            let f = st.fragment_size() as u64;
-            return Some(DiskSpace {
-                free_bytes: st.blocks_available() as u64 * f,
-                total_bytes: st.blocks() as u64 * f,
-            });
+            let f = st.fragment_size();
+            return Some(DiskSpace { free_bytes: st.blocks_available() * f, total_bytes: st.blocks() * f });
         }
         p = p.parent()?;
     }
