@@ -21,7 +21,7 @@
 //! | [`gaitrig_stage`] | `gaitstage run` |
 //! | [`gaitrig_ui`] | `gaitui`, the operator's screen |
 
-pub use gaitrig_core::{body, clock, config};
+pub use gaitrig_core::{body, clock, config, csvfile};
 
 /// Camera model, calibration and undistortion.
 pub mod calib {

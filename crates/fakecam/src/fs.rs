@@ -23,7 +23,7 @@ use super::faults::{Command, Fault, Target};
 use fuser::{
     Errno, FileAttr, FileHandle, FileType, Filesystem, FopenFlags, INodeNo, IoctlFlags, LockOwner, Notifier, OpenFlags,
     PollEvents, PollFlags, PollNotifier, ReplyAttr, ReplyData, ReplyDirectory, ReplyEmpty, ReplyEntry, ReplyIoctl,
-    ReplyOpen, ReplyPoll, ReplyWrite, Request, WriteFlags,
+    ReplyOpen, ReplyPoll, ReplyWrite, Request, TimeOrNow, WriteFlags,
 };
 use gaitrig_core::clock::SharedClock;
 use std::collections::{HashMap, VecDeque};
@@ -202,18 +202,18 @@ impl Shared {
     }
 
     /// Applies a control command.
-    pub fn apply(&self, cmd: &Command) -> Result<(), String> {
+    pub fn apply(&self, cmd: &Command) -> Result<(), crate::FakecamError> {
         let idxs: Vec<usize> = match &cmd.target {
             Target::All => (0..self.cells.len()).collect(),
             Target::Index(i) if *i < self.cells.len() => vec![*i],
             Target::Index(i) => {
-                return Err(format!("no camera {i} (there are {})", self.cells.len()));
+                return Err(crate::FakecamError::NoCamera { index: *i, cameras: self.cells.len() });
             }
             Target::Serial(s) => {
                 let found: Vec<usize> =
                     (0..self.cells.len()).filter(|&i| lock(&self.cells[i]).node.spec.serial == *s).collect();
                 if found.is_empty() {
-                    return Err(format!("no camera with serial {s}"));
+                    return Err(crate::FakecamError::NoSerial { serial: s.clone() });
                 }
                 found
             }
@@ -249,32 +249,32 @@ impl Shared {
         Ok(())
     }
 
-    /// The JSON status of every camera.
-    pub fn status_json(&self) -> serde_json::Value {
-        let nodes: Vec<serde_json::Value> = self
+    /// The status of every camera.
+    pub fn status(&self) -> crate::FakecamStatus {
+        let cameras = self
             .cells
             .iter()
             .enumerate()
             .map(|(i, m)| {
                 let c = lock(m);
-                let (w, h, fps) = c.node.mode();
-                serde_json::json!({
-                    "index": i,
-                    "serial": c.node.spec.serial,
-                    "video": format!("video{}", c.video),
-                    "by_id": c.node.spec.by_id,
-                    "by_path": c.node.spec.by_path,
-                    "bus_info": c.node.spec.bus_info,
-                    "present": c.node.present,
-                    "streaming": c.node.streaming(),
-                    "mode": {"width": w, "height": h, "fps": fps},
-                    "stats": c.node.stats,
-                    "faults": c.node.faults,
-                    "sent": c.node.sent,
-                })
+                let (width, height, fps) = c.node.mode();
+                crate::CameraNodeStatus {
+                    index: i,
+                    serial: c.node.spec.serial.clone(),
+                    video: format!("video{}", c.video),
+                    by_id: c.node.spec.by_id.clone(),
+                    by_path: c.node.spec.by_path.clone(),
+                    bus_info: c.node.spec.bus_info.clone(),
+                    present: c.node.present,
+                    streaming: c.node.streaming(),
+                    mode: crate::ModeStatus { width, height, fps },
+                    stats: c.node.stats.clone(),
+                    faults: c.node.faults.clone(),
+                    sent: c.node.sent.iter().copied().collect(),
+                }
             })
             .collect();
-        serde_json::json!({ "version": 1, "cameras": nodes })
+        crate::FakecamStatus { version: crate::STATUS_VERSION, cameras }
     }
 
     fn attr(&self, ino: u64) -> Option<FileAttr> {
@@ -385,6 +385,41 @@ impl Filesystem for FakecamFs {
         }
     }
 
+    /// `control` takes a truncation (a shell's `echo 0 unplug > control`
+    /// opens it with `O_TRUNC`, which FUSE sends as a size change) and time
+    /// stamps (`touch`) as no-ops: it holds no data to cut. Other changes
+    /// (mode, owner, the size of a device node) are refused with `EPERM`.
+    #[allow(clippy::too_many_arguments)]
+    fn setattr(
+        &self,
+        _req: &Request,
+        ino: INodeNo,
+        mode: Option<u32>,
+        uid: Option<u32>,
+        gid: Option<u32>,
+        size: Option<u64>,
+        _atime: Option<TimeOrNow>,
+        _mtime: Option<TimeOrNow>,
+        _ctime: Option<SystemTime>,
+        _fh: Option<FileHandle>,
+        _crtime: Option<SystemTime>,
+        _chgtime: Option<SystemTime>,
+        _bkuptime: Option<SystemTime>,
+        _flags: Option<fuser::BsdFileFlags>,
+        reply: ReplyAttr,
+    ) {
+        let Some(attr) = self.shared.attr(ino.0) else {
+            reply.error(Errno::ENOENT);
+            return;
+        };
+        let resize_ok = size.is_none() || (ino.0 == INO_CONTROL && size == Some(0));
+        if mode.is_some() || uid.is_some() || gid.is_some() || !resize_ok {
+            reply.error(Errno::EPERM);
+            return;
+        }
+        reply.attr(&TTL, &attr);
+    }
+
     fn readlink(&self, _req: &Request, ino: INodeNo, reply: ReplyData) {
         match self.shared.link_target(ino.0) {
             Some(t) => reply.data(t.as_bytes()),
@@ -396,7 +431,7 @@ impl Filesystem for FakecamFs {
         let s = &self.shared;
         let fh = s.next_fh.fetch_add(1, Ordering::SeqCst);
         if ino.0 == INO_CONTROL {
-            let snapshot = serde_json::to_vec_pretty(&s.status_json()).unwrap_or_default();
+            let snapshot = serde_json::to_vec_pretty(&s.status()).unwrap_or_default();
             s.fhs().insert(fh, FhKind::Control { snapshot });
             reply.opened(FileHandle(fh), FopenFlags::FOPEN_DIRECT_IO);
             return;
@@ -481,7 +516,9 @@ impl Filesystem for FakecamFs {
         }
         let text = String::from_utf8_lossy(data);
         for line in text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')) {
-            let res = super::faults::parse_command(line).map_err(|e| e.to_string()).and_then(|c| self.shared.apply(&c));
+            let res = super::faults::parse_command(line)
+                .map_err(crate::FakecamError::from)
+                .and_then(|c| self.shared.apply(&c));
             if let Err(e) = res {
                 tracing::warn!("{e}");
                 reply.error(Errno::EINVAL);

@@ -151,10 +151,10 @@ pub fn run(a: RunArgs) -> Result<()> {
 
     // The ARA.
     let ara_cfg = match (&config_text, &a.ara_config) {
-        (Some(text), Some(p)) => AraConfig::from_toml(text).with_context(|| format!("in {}", p.display()))?,
-        _ => AraConfig { kind: "synthetic".into(), command: Vec::new(), timeout_s: None },
+        (Some(text), Some(p)) => AraConfig::from_toml(text, p)?,
+        _ => AraConfig::default(),
     };
-    let synthetic = ara_cfg.kind == "synthetic";
+    let synthetic = ara_cfg.kind == ara::AraKind::Synthetic;
     let njobs = jobs.len();
     let manifest = sweep::Manifest { format_version: sweep::MANIFEST_VERSION, ara: ara_cfg, actor: actor_params, jobs };
     let sweep = sweep::AraSweep::create(&work, manifest)?;
@@ -226,7 +226,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         forward: None,
         units: None,
         fps: None,
-        normative: "free".into(),
+        normative: gaitrig::gait::normative::NormativeSource::Builtin(gaitrig::gait::normative::Band::Free),
         pelvic_tilt,
         contact_height: 0.005,
     })

@@ -12,6 +12,7 @@ use super::stats::{CameraState, CameraStats, RateLimit, sequence_gap};
 use crate::publish::{CameraPublisher, PublishError, ServiceSizing};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use gaitrig_core::clock::SharedClock;
+use gaitrig_core::error::chain;
 use gaitrig_core::source::{FrameSource, SourceError};
 use gaitrig_core::tap::FrameTap;
 use std::sync::Arc;
@@ -26,6 +27,22 @@ const REOPEN_INTERVAL: Duration = Duration::from_millis(1000);
 /// How often an idle capture thread shows progress to the watchdog.
 const IDLE_TICK: Duration = Duration::from_millis(200);
 
+/// Why a capture thread could not set up or start its camera (sent back to
+/// the daemon; shared because a thread that failed to set up answers every
+/// later start with the same error).
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    /// The camera's shared-memory publisher could not be created.
+    #[error("cannot publish: {0}")]
+    Publish(#[source] Arc<PublishError>),
+    /// The camera did not start streaming.
+    #[error(transparent)]
+    Start(#[from] SourceError),
+}
+
+/// A capture thread's answer to a start (or its setup).
+pub type Ack = Result<(), Arc<CaptureError>>;
+
 /// Commands to a capture thread.
 #[derive(Debug)]
 pub enum Command {
@@ -34,10 +51,19 @@ pub enum Command {
         /// Taps of this run.
         taps: Arc<[Arc<dyn FrameTap>]>,
         /// Where to answer.
-        ack: Sender<Result<(), String>>,
+        ack: Sender<Ack>,
     },
     /// Stop streaming; the answer goes to `ack` once stopped.
     Stop {
+        /// Where to answer.
+        ack: Sender<()>,
+    },
+    /// Show the frames from now on to these taps instead (the stream keeps
+    /// running, so the camera keeps its exposure phase); the camera's run
+    /// counters start over with them. The answer goes to `ack`.
+    Retap {
+        /// The new taps.
+        taps: Arc<[Arc<dyn FrameTap>]>,
         /// Where to answer.
         ack: Sender<()>,
     },
@@ -66,7 +92,7 @@ pub struct CaptureContext {
     /// Commands.
     pub commands: Receiver<Command>,
     /// Where the thread reports that its publisher is ready (or why not).
-    pub ready: Sender<Result<(), String>>,
+    pub ready: Sender<Ack>,
 }
 
 impl std::fmt::Debug for CaptureContext {
@@ -92,6 +118,7 @@ pub fn run(ctx: CaptureContext) {
     let mut capture = Capture {
         ctx,
         publisher,
+        taps: Arc::from(Vec::new()),
         warn_drop: RateLimit::default(),
         warn_timeout: RateLimit::default(),
         warn_corrupt: RateLimit::default(),
@@ -100,16 +127,17 @@ pub fn run(ctx: CaptureContext) {
 }
 
 fn fail_setup(ctx: &CaptureContext, e: PublishError) {
+    let e = Arc::new(CaptureError::Publish(Arc::new(e)));
     ctx.stats.set_state(CameraState::Failed);
-    ctx.stats.set_error(Some(e.to_string()));
-    let _ = ctx.ready.send(Err(e.to_string()));
+    ctx.stats.set_error(Some(chain(&*e)));
+    let _ = ctx.ready.send(Err(Arc::clone(&e)));
     // Stay alive for commands so that the daemon can report and stop cleanly.
     loop {
         match ctx.commands.recv_timeout(IDLE_TICK) {
             Ok(Command::Start { ack, .. }) => {
-                let _ = ack.send(Err(e.to_string()));
+                let _ = ack.send(Err(Arc::clone(&e)));
             }
-            Ok(Command::Stop { ack }) => {
+            Ok(Command::Stop { ack }) | Ok(Command::Retap { ack, .. }) => {
                 let _ = ack.send(());
             }
             Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return,
@@ -123,6 +151,8 @@ fn fail_setup(ctx: &CaptureContext, e: PublishError) {
 struct Capture {
     ctx: CaptureContext,
     publisher: CameraPublisher,
+    /// The taps of the current run.
+    taps: Arc<[Arc<dyn FrameTap>]>,
     warn_drop: RateLimit,
     warn_timeout: RateLimit,
     warn_corrupt: RateLimit,
@@ -142,7 +172,7 @@ impl Capture {
                         return;
                     }
                 }
-                Ok(Command::Stop { ack }) => {
+                Ok(Command::Stop { ack }) | Ok(Command::Retap { ack, .. }) => {
                     let _ = ack.send(());
                 }
                 Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => return,
@@ -153,13 +183,30 @@ impl Capture {
         }
     }
 
-    fn stream(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<Result<(), String>>) -> After {
+    /// Takes new taps (see [`Command::Retap`]).
+    fn retap(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<()>) {
+        self.taps = taps;
+        self.ctx.stats.reset_run();
+        let _ = ack.send(());
+        info!("frames go to a new set of taps");
+    }
+
+    /// Streams until stopped; the run's taps are released when it ends.
+    fn stream(&mut self, taps: Arc<[Arc<dyn FrameTap>]>, ack: Sender<Ack>) -> After {
+        self.taps = taps;
+        let after = self.stream_run(ack);
+        self.taps = Arc::from(Vec::new());
+        after
+    }
+
+    fn stream_run(&mut self, ack: Sender<Ack>) -> After {
         let stats = Arc::clone(&self.ctx.stats);
         stats.reset_run();
         if let Err(e) = self.ctx.source.start() {
+            let e = CaptureError::Start(e);
             stats.set_state(CameraState::Failed);
-            stats.set_error(Some(e.to_string()));
-            let _ = ack.send(Err(e.to_string()));
+            stats.set_error(Some(chain(&e)));
+            let _ = ack.send(Err(Arc::new(e)));
             return After::Idle;
         }
         stats.set_state(CameraState::Streaming);
@@ -182,6 +229,7 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
+                Ok(Command::Retap { taps, ack }) => self.retap(taps, ack),
                 Err(TryRecvError::Empty) => {}
             }
             if let Some(h) = &stall {
@@ -209,7 +257,7 @@ impl Capture {
                         ready,
                     ) {
                         Ok(header) => {
-                            for tap in taps.iter() {
+                            for tap in self.taps.iter() {
                                 tap.frame(&header, frame.data);
                             }
                             if stats.frames.load(Relaxed) == 0 {
@@ -253,19 +301,21 @@ impl Capture {
                     stats.set_state(CameraState::Ended);
                     return self.wait_for_stop();
                 }
-                Err(SourceError::Disconnected { detail, .. }) => {
+                Err(e @ SourceError::Disconnected { .. }) => {
+                    let why = chain(&e);
                     stats.set_state(CameraState::Lost);
-                    stats.set_error(Some(format!("disconnected: {detail}")));
-                    error!("camera lost: {detail}; the other cameras keep running, it is reopened when it returns");
+                    error!("{why}; the other cameras keep running, it is reopened when it returns");
+                    stats.set_error(Some(why));
                     match self.reopen() {
                         Some(after) => return after,
                         None => previous = None,
                     }
                 }
                 Err(e) => {
+                    let why = chain(&e);
                     stats.set_state(CameraState::Failed);
-                    stats.set_error(Some(e.to_string()));
-                    error!("capture failed: {e}");
+                    error!("capture failed: {why}");
+                    stats.set_error(Some(why));
                     self.stop_source();
                     return self.wait_for_stop();
                 }
@@ -294,6 +344,7 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
+                Ok(Command::Retap { taps, ack }) => self.retap(taps, ack),
                 Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
                     return After::Shutdown;
                 }
@@ -320,6 +371,7 @@ impl Capture {
                 Ok(Command::Start { ack, .. }) => {
                     let _ = ack.send(Ok(()));
                 }
+                Ok(Command::Retap { taps, ack }) => self.retap(taps, ack),
                 Err(RecvTimeoutError::Timeout) => {}
             }
             self.ctx.stats.progress.fetch_add(1, Relaxed);
