@@ -557,11 +557,18 @@ pub struct Taps {
 impl Taps {
     /// Reads the taps this page shows; a tap whose status does not read is left out.
     pub fn of(s: &Status) -> Taps {
-        let get = |name: &str| s.taps.get(name).cloned();
-        Taps {
-            sync: get("sync").and_then(|v| serde_json::from_value(v).ok()),
-            recorder: get("recorder").and_then(|v| serde_json::from_value(v).ok()),
+        fn read<T: serde::Serialize, U: serde::de::DeserializeOwned>(v: &T) -> Option<U> {
+            serde_json::to_value(v).ok().and_then(|v| serde_json::from_value(v).ok())
         }
+        let mut taps = Taps::default();
+        for tap in &s.taps {
+            match tap {
+                gaitrig_core::tap::TapStatus::Framesets(sync) => taps.sync = read(sync),
+                gaitrig_core::tap::TapStatus::Recorder(r) => taps.recorder = read(r),
+                _ => {}
+            }
+        }
+        taps
     }
 }
 
