@@ -19,6 +19,7 @@
 //! | [`gaitrig_calib`] | OpenCV calibration |
 //! | [`gaitrig_gait`] | gait analysis and reports |
 //! | [`gaitrig_stage`] | `gaitstage run` |
+//! | [`gaitrig_viz`] | the trial in 3D: glTF, the report page's viewer, Foxglove overlays |
 
 pub use gaitrig_core::{body, clock, config};
 
@@ -72,3 +73,4 @@ pub use gaitrig_mesh as mesh;
 pub use gaitrig_select as selection;
 pub use gaitrig_sim as sim;
 pub use gaitrig_stage as stage;
+pub use gaitrig_viz as viz;

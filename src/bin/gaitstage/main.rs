@@ -6,6 +6,7 @@ mod merge;
 mod run;
 mod select;
 mod simulate;
+mod viz;
 
 use clap::{Parser, Subcommand};
 

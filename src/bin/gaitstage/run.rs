@@ -202,5 +202,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         normative: "free".into(),
         pelvic_tilt,
         contact_height: 0.005,
-    })
+    })?;
+    // The trial in 3D: report/trial.glb, report/index.html, analysis.mcap.
+    crate::viz::export(&a.out, recording.as_ref(), rig.as_ref(), a.calibration.as_deref()).map(|_| ())
 }
