@@ -153,8 +153,9 @@ fn the_exports_read_back_with_the_gltf_and_mcap_crates() {
     let inputs = ExportInputs { stage_dir: dir.path(), cameras: &cams, clock: &clock, keypoints2d: Keypoints2dSource::Projected };
     let done = export(&inputs, &opts).unwrap();
     assert_eq!((done.meshes.available, done.meshes.chosen), (FRAMES as usize, 10));
-    // One footprint per stance of each foot within the trial (the trial starts in the right foot's stance).
-    assert!(done.footprints >= 5, "{done:?}");
+    // One footprint per stance within the trial: left [0.25, 0.75] and [1.25, end],
+    // right [start, 0.25] (the trial starts in its stance) and [0.75, 1.25].
+    assert_eq!(done.footprints, 4, "{done:?}");
 
     // trial.glb through the gltf crate.
     let bytes = std::fs::read(&done.glb).unwrap();
