@@ -6,9 +6,10 @@
 //! with protobuf decoding. One small stage run feeds all of them; Blender,
 //! Chromium and Python run side by side.
 //!
-//! Needs (installed by `tools/lib/deps.sh`, as `tools/test` does): apt
-//! blender python3-numpy chromium nodejs npm; npm ci in tools/viewer
-//! (gltf-validator, playwright-core); pip mcap mcap-protobuf-support protobuf.
+//! Needs what `tools/lib/deps.sh` installs when missing (`gaitrig_viz` and
+//! the test pip list, as `tools/test` runs them): apt blender python3-numpy
+//! chromium, Node.js with `npm ci --omit=dev` in tools/viewer (gltf-validator,
+//! playwright-core), pip mcap mcap-protobuf-support protobuf.
 #![allow(clippy::unwrap_used)]
 
 mod common;
@@ -29,7 +30,8 @@ fn require(ok: bool, what: &str) {
 /// The JSON after `marker` on a line of the output.
 fn result_line(o: &Output, marker: &str) -> serde_json::Value {
     let out = String::from_utf8_lossy(&o.stdout);
-    let line = out.lines().find_map(|l| l.strip_prefix(marker)).unwrap_or_else(|| panic!("no {marker} in:\n{}", text(o)));
+    let line =
+        out.lines().find_map(|l| l.strip_prefix(marker)).unwrap_or_else(|| panic!("no {marker} in:\n{}", text(o)));
     serde_json::from_str(line).unwrap()
 }
 
@@ -90,8 +92,8 @@ print("MCAP RESULT " + json.dumps({"counts": counts, "schemas": schemas, "images
 fn a_stage_run_shows_the_trial_in_3d_to_the_gltf_validator_blender_chromium_and_foxglove() {
     let viewer = repo("tools/viewer");
     require(have("node", &["--version"]), "node (apt nodejs)");
-    require(viewer.join("node_modules/gltf-validator").is_dir(), "npm ci --prefix tools/viewer");
-    require(viewer.join("node_modules/playwright-core").is_dir(), "npm ci --prefix tools/viewer");
+    require(viewer.join("node_modules/gltf-validator").is_dir(), "(cd tools/viewer && npm ci --omit=dev)");
+    require(viewer.join("node_modules/playwright-core").is_dir(), "(cd tools/viewer && npm ci --omit=dev)");
     require(have("blender", &["-b", "--version"]), "blender (apt blender python3-numpy)");
     require(Path::new("/usr/bin/chromium").exists(), "chromium (apt chromium)");
     require(
@@ -128,7 +130,10 @@ fn a_stage_run_shows_the_trial_in_3d_to_the_gltf_validator_blender_chromium_and_
     let glb = report.join("trial.glb");
     let o = Command::new("node").arg(viewer.join("validate.mjs")).arg(&glb).output().unwrap();
     let v = result_line(&o, "VALIDATOR RESULT ");
-    eprintln!("validator: {} errors, {} warnings, {} infos, {} hints", v["errors"], v["warnings"], v["infos"], v["hints"]);
+    eprintln!(
+        "validator: {} errors, {} warnings, {} infos, {} hints",
+        v["errors"], v["warnings"], v["infos"], v["hints"]
+    );
     assert!(o.status.success() && v["errors"] == 0, "{v}");
     assert_eq!(v["warnings"], 0, "{v}");
 
@@ -148,7 +153,10 @@ fn a_stage_run_shows_the_trial_in_3d_to_the_gltf_validator_blender_chromium_and_
         let node = g.document.nodes().find(|n| n.name() == Some(r[2])).unwrap_or_else(|| panic!("node {}", r[2]));
         let ch = anim
             .channels()
-            .find(|c| c.target().node().index() == node.index() && c.target().property() == gltf::animation::Property::Translation)
+            .find(|c| {
+                c.target().node().index() == node.index()
+                    && c.target().property() == gltf::animation::Property::Translation
+            })
             .unwrap();
         let reader = ch.reader(|_| Some(blob));
         let times: Vec<f32> = reader.read_inputs().unwrap().collect();
@@ -168,10 +176,12 @@ fn a_stage_run_shows_the_trial_in_3d_to_the_gltf_validator_blender_chromium_and_
     let extras: serde_json::Value =
         serde_json::from_str(g.document.default_scene().unwrap().extras().as_ref().unwrap().get()).unwrap();
     let x = &extras["gaitrig"];
-    let cameras: Vec<String> = x["cameras"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap().to_string()).collect();
+    let cameras: Vec<String> =
+        x["cameras"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap().to_string()).collect();
     assert_eq!(cameras, ["cam0", "cam1", "cam2"]);
     assert_eq!(g.document.cameras().count(), 3);
-    let gait: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(report.join("gait.json")).unwrap()).unwrap();
+    let gait: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("gait.json")).unwrap()).unwrap();
     let n_events = gait["events"].as_array().unwrap().len();
     assert!(n_events >= 8, "{gait}");
     assert_eq!(x["events"].as_array().unwrap().len(), n_events);

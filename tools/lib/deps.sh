@@ -104,3 +104,20 @@ gaitrig_pose_venv() {
   gaitrig_sudo chmod -R a+rX "$GAITRIG_POSE_VENV"
   gaitrig_pose_ok || { echo "BlazePose venv $GAITRIG_POSE_VENV does not work after installing" >&2; return 1; }
 }
+
+# The trial in 3D (tests/viz.rs): Debian's Blender (its glTF importer needs
+# numpy), Chromium, and Node.js (18 or newer) with tools/viewer's test
+# packages, the Khronos glTF validator and playwright-core (npm ci
+# --omit=dev, 9 MB; three.js and esbuild, for rebuilding dist/viewer.js, are
+# devDependencies and not installed here).
+GAITRIG_APT_VIZ=(blender python3-numpy chromium)
+
+gaitrig_viz() {
+  gaitrig_apt "${GAITRIG_APT_VIZ[@]}"
+  command -v node >/dev/null 2>&1 || gaitrig_apt nodejs
+  command -v npm >/dev/null 2>&1 || gaitrig_apt npm
+  if ! (cd tools/viewer && npm ls --omit=dev >/dev/null 2>&1); then
+    echo "installing tools/viewer's npm packages: gltf-validator playwright-core"
+    (cd tools/viewer && npm ci --omit=dev --ignore-scripts --no-audit --no-fund --loglevel=error)
+  fi
+}

@@ -206,7 +206,10 @@ fn annotations(k: &ImageKeypoints, stamp: Timestamp, label: &str) -> ImageAnnota
         points: k.points.iter().map(|p| px(p.2)).collect(),
         outline_colors: k.points.iter().map(|p| side_color(p.1)).collect(),
         thickness: 6.0,
-        metadata: vec![KeyValuePair { key: "names".into(), value: k.points.iter().map(|p| p.0).collect::<Vec<_>>().join(",") }],
+        metadata: vec![KeyValuePair {
+            key: "names".into(),
+            value: k.points.iter().map(|p| p.0).collect::<Vec<_>>().join(","),
+        }],
         ..Default::default()
     };
     let lines = PointsAnnotation {
@@ -264,7 +267,8 @@ pub fn write_analysis_mcap(path: &Path, scene: &AnalysisScene<'_>) -> Result<Mca
     let ch_mesh = out.channel::<SceneUpdate>(TOPIC_MESH, none())?;
     let ch_fp = out.channel::<SceneUpdate>(TOPIC_FOOTPRINTS, none())?;
     let ch_tf = out.channel::<FrameTransform>(TOPIC_TF, none())?;
-    let mut summary = McapSummary { keypoints2d: source.name(), recording_time: clock.is_recorded(), ..McapSummary::default() };
+    let mut summary =
+        McapSummary { keypoints2d: source.name(), recording_time: clock.is_recorded(), ..McapSummary::default() };
 
     // Every message of the trial, sorted by log time.
     enum Msg<'a> {

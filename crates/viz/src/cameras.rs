@@ -91,10 +91,9 @@ pub fn view_cameras(
         };
         let (pose, pose_src) = match file.and_then(|f| f.extrinsics.as_ref()) {
             Some(e) => (e.pose(), PoseSource::Extrinsics),
-            None => (
-                CameraPose::on_rig(c.angle_deg, c.height_m, c.radius_m, rig.rig.aim_height_m),
-                PoseSource::RigNominal,
-            ),
+            None => {
+                (CameraPose::on_rig(c.angle_deg, c.height_m, c.radius_m, rig.rig.aim_height_m), PoseSource::RigNominal)
+            }
         };
         cams.push(ViewCamera {
             id: c.id.clone(),

@@ -127,7 +127,8 @@ fn floor_box(lo: Point3<f64>, hi: Point3<f64>) -> Geometry {
             let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
             let base = g.positions.len() as u32;
             let corners = [(0, 0), (1, 0), (1, 1), (0, 1)];
-            let order: Vec<(usize, usize)> = if sign > 0.0 { corners.to_vec() } else { corners.iter().rev().copied().collect() };
+            let order: Vec<(usize, usize)> =
+                if sign > 0.0 { corners.to_vec() } else { corners.iter().rev().copied().collect() };
             for (a, b) in order {
                 let mut p = [0.0; 3];
                 p[axis] = c[side][axis];
@@ -363,7 +364,11 @@ impl Builder {
         self.root.push(json::Material {
             name: Some(name.into()),
             double_sided,
-            alpha_mode: Valid(if rgba[3] < 1.0 { json::material::AlphaMode::Blend } else { json::material::AlphaMode::Opaque }),
+            alpha_mode: Valid(if rgba[3] < 1.0 {
+                json::material::AlphaMode::Blend
+            } else {
+                json::material::AlphaMode::Opaque
+            }),
             pbr_metallic_roughness: json::material::PbrMetallicRoughness {
                 base_color_factor: json::material::PbrBaseColorFactor(rgba),
                 metallic_factor: json::material::StrengthFactor(0.0),
@@ -387,7 +392,10 @@ impl Builder {
             Some(i) => i,
             None => self.indices(&g.indices, g.positions.len()),
         };
-        let attributes = BTreeMap::from([(Valid(json::mesh::Semantic::Positions), pos), (Valid(json::mesh::Semantic::Normals), nrm)]);
+        let attributes = BTreeMap::from([
+            (Valid(json::mesh::Semantic::Positions), pos),
+            (Valid(json::mesh::Semantic::Normals), nrm),
+        ]);
         self.root.push(json::Mesh {
             extensions: None,
             extras: None,
@@ -574,7 +582,8 @@ pub fn trial_glb(scene: &TrialScene<'_>) -> Result<Vec<u8>, VizError> {
         let mesh = match ball_meshes[s] {
             Some(m) => m,
             None => {
-                let (name, mat) = [("keypoint_left", m_left), ("keypoint_right", m_right), ("keypoint_centre", m_mid)][s];
+                let (name, mat) =
+                    [("keypoint_left", m_left), ("keypoint_right", m_right), ("keypoint_centre", m_mid)][s];
                 let m = b.mesh(name, &ball, mat, None);
                 ball_meshes[s] = Some(m);
                 m

@@ -47,7 +47,9 @@ impl Keypoints2dSource<'_> {
     /// A sentence for people.
     pub fn describe(&self) -> &'static str {
         match self {
-            Keypoints2dSource::Projected => "the stage's 3D keypoints projected into the calibrated camera (not a 2D detection)",
+            Keypoints2dSource::Projected => {
+                "the stage's 3D keypoints projected into the calibrated camera (not a 2D detection)"
+            }
             Keypoints2dSource::Detected(_) => "the 2D detector's keypoints",
         }
     }
@@ -152,10 +154,7 @@ pub fn detected(trial: &Trial, detections: &[Detections]) -> Vec<ImageKeypoints>
                     pts.push((l.name(), landmark_side(l), [p.x, p.y]));
                 }
             }
-            let segments = LANDMARK_SEGMENTS
-                .iter()
-                .filter_map(|(a, b)| Some([*at.get(a)?, *at.get(b)?]))
-                .collect();
+            let segments = LANDMARK_SEGMENTS.iter().filter_map(|(a, b)| Some([*at.get(a)?, *at.get(b)?])).collect();
             out.push(ImageKeypoints { camera: d.camera.clone(), frame: d.frame, t_s: f.t, points: pts, segments });
         }
     }
@@ -199,8 +198,7 @@ mod tests {
             distortion: Distortion { k1: -0.1, ..Distortion::default() },
             pose: CameraPose::on_rig(90.0, 1.0, 3.0, 1.0),
         };
-        let cams =
-            [ViewCamera { id: "c".into(), model, lens: LensSource::Synthetic, pose: PoseSource::RigNominal }];
+        let cams = [ViewCamera { id: "c".into(), model, lens: LensSource::Synthetic, pose: PoseSource::RigNominal }];
         let o = projected(&trial(), &cams);
         assert_eq!(o.len(), 1);
         let names: Vec<&str> = o[0].points.iter().map(|p| p.0).collect();

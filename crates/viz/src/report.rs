@@ -152,7 +152,10 @@ pub fn page(report_dir: &Path, stage: &StageOutput) -> String {
     h.push_str("</table>\n</div>\n</section>\n");
     for (file, title) in [("angles.svg", "Joint angles"), ("footprint.svg", "Footprints")] {
         if report_dir.join(file).is_file() {
-            let _ = writeln!(h, "<section>\n<h2>{title}</h2>\n<img class=\"plot\" src=\"{file}\" alt=\"{title}\">\n</section>");
+            let _ = writeln!(
+                h,
+                "<section>\n<h2>{title}</h2>\n<img class=\"plot\" src=\"{file}\" alt=\"{title}\">\n</section>"
+            );
         }
     }
     h.push_str("<section>\n<h2>Files</h2>\n<ul>\n");

@@ -29,10 +29,10 @@
 use std::path::{Path, PathBuf};
 
 use gaitrig_core::body::{GaitEvent, Side};
+use gaitrig_gait::Trial;
 use gaitrig_gait::events::Event;
 use gaitrig_gait::input::{self, Axis, Convention};
 use gaitrig_gait::meshes::MeshDir;
-use gaitrig_gait::Trial;
 
 use crate::VizError;
 
@@ -59,14 +59,9 @@ pub struct Parameter {
 }
 
 fn unit_of(key: &str) -> (&str, &'static str) {
-    for (suffix, unit) in [
-        ("_steps_per_min", "steps/min"),
-        ("_m_s", "m/s"),
-        ("_pct", "%"),
-        ("_deg", "deg"),
-        ("_s", "s"),
-        ("_m", "m"),
-    ] {
+    for (suffix, unit) in
+        [("_steps_per_min", "steps/min"), ("_m_s", "m/s"), ("_pct", "%"), ("_deg", "deg"), ("_s", "s"), ("_m", "m")]
+    {
         if let Some(stem) = key.strip_suffix(suffix) {
             return (stem, unit);
         }
@@ -253,8 +248,8 @@ impl StageOutput {
     pub fn read(dir: &Path) -> Result<StageOutput, VizError> {
         let report = dir.join("report");
         let gj = report.join("gait.json");
-        let g: GaitJson = serde_json::from_str(&read_text(&gj)?)
-            .map_err(|source| VizError::Json { source, path: gj.clone() })?;
+        let g: GaitJson =
+            serde_json::from_str(&read_text(&gj)?).map_err(|source| VizError::Json { source, path: gj.clone() })?;
         if g.format != GAIT_JSON_FORMAT || g.version != gaitrig_gait::report::GAIT_JSON_VERSION {
             return Err(VizError::Format {
                 detail: format!(

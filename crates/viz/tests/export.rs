@@ -52,7 +52,9 @@ fn write_stage(dir: &Path) -> Vec<Event> {
         std::fs::create_dir_all(d).unwrap();
     }
     let mut csv = String::from("frame,time_s,name,x,y,z\n");
-    let mut angles = String::from("frame,time_s,l_hip_flexion_deg,l_knee_flexion_deg,l_ankle_dorsiflexion_deg,r_hip_flexion_deg,r_knee_flexion_deg,r_ankle_dorsiflexion_deg\n");
+    let mut angles = String::from(
+        "frame,time_s,l_hip_flexion_deg,l_knee_flexion_deg,l_ankle_dorsiflexion_deg,r_hip_flexion_deg,r_knee_flexion_deg,r_ankle_dorsiflexion_deg\n",
+    );
     let mut fp = String::from("frame,time_s,left_area_cm2,left_pct,right_area_cm2,right_pct\n");
     for f in 0..FRAMES {
         let t = t_of(f);
@@ -134,7 +136,10 @@ fn clock() -> TrialClock {
     let framesets = (0..FRAMES)
         .map(|f| {
             let tick = 10_000_000_000 + f * 16_666_667;
-            let cam = |c: u64| FrameStamp { log_time_ns: tick + 1000 * c, timestamp_ns: (tick + 1000 * c) as i64 + 7_000_000_000_000 };
+            let cam = |c: u64| FrameStamp {
+                log_time_ns: tick + 1000 * c,
+                timestamp_ns: (tick + 1000 * c) as i64 + 7_000_000_000_000,
+            };
             FramesetStamp { tick_mono_ns: tick, cameras: vec![Some(cam(0)), (f != 5).then(|| cam(1))] }
         })
         .collect();
@@ -150,7 +155,12 @@ fn the_exports_read_back_with_the_gltf_and_mcap_crates() {
     // A budget of 10 meshes.
     let m = gaitrig_mesh::io::read_mesh(&dir.path().join("staged/meshes/frame_000000.obj")).unwrap();
     let opts = ExportOptions { mesh_budget_bytes: gaitrig_viz::meshes::mesh_bytes(&m) * 10 };
-    let inputs = ExportInputs { stage_dir: dir.path(), cameras: &cams, clock: &clock, keypoints2d: Keypoints2dSource::Projected };
+    let inputs = ExportInputs {
+        stage_dir: dir.path(),
+        cameras: &cams,
+        clock: &clock,
+        keypoints2d: Keypoints2dSource::Projected,
+    };
     let done = export(&inputs, &opts).unwrap();
     assert_eq!((done.meshes.available, done.meshes.chosen), (FRAMES as usize, 10));
     // One footprint per stance within the trial: left [0.25, 0.75] and [1.25, end],
@@ -165,7 +175,8 @@ fn the_exports_read_back_with_the_gltf_and_mcap_crates() {
     let node = |name: &str| doc.nodes().find(|n| n.name() == Some(name)).unwrap_or_else(|| panic!("node {name}"));
     let anim = doc.animations().next().unwrap();
     let channels = |n: &gltf::Node<'_>, prop: gltf::animation::Property| {
-        let ch = anim.channels().find(|c| c.target().node().index() == n.index() && c.target().property() == prop).unwrap();
+        let ch =
+            anim.channels().find(|c| c.target().node().index() == n.index() && c.target().property() == prop).unwrap();
         let r = ch.reader(|_| Some(blob));
         let t: Vec<f32> = r.read_inputs().unwrap().collect();
         let v: Vec<Vec<f32>> = match r.read_outputs().unwrap() {
@@ -195,8 +206,14 @@ fn the_exports_read_back_with_the_gltf_and_mcap_crates() {
     let (_, rot, _) = channels(&bone, gltf::animation::Property::Rotation);
     let (_, sc, _) = channels(&bone, gltf::animation::Property::Scale);
     for f in [3usize, 44] {
-        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(rot[f][3] as f64, rot[f][0] as f64, rot[f][1] as f64, rot[f][2] as f64));
-        let end = Vector3::new(tr[f][0] as f64, tr[f][1] as f64, tr[f][2] as f64) + q * Vector3::new(0.0, sc[f][1] as f64, 0.0);
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            rot[f][3] as f64,
+            rot[f][0] as f64,
+            rot[f][1] as f64,
+            rot[f][2] as f64,
+        ));
+        let end = Vector3::new(tr[f][0] as f64, tr[f][1] as f64, tr[f][2] as f64)
+            + q * Vector3::new(0.0, sc[f][1] as f64, 0.0);
         let want = Vector3::from(to_gltf(&keypoint(Keypoint::LAnkle, t[f] as f64)));
         assert!((end - want).norm() < 1e-5, "frame {f}: {end} vs {want}");
     }
@@ -220,9 +237,11 @@ fn the_exports_read_back_with_the_gltf_and_mcap_crates() {
     let cam = node("left");
     assert!(cam.camera().is_some());
     let (tr, q, _) = cam.transform().decomposed();
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3] as f64, q[0] as f64, q[1] as f64, q[2] as f64));
+    let q =
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3] as f64, q[0] as f64, q[1] as f64, q[2] as f64));
     let view = q * -Vector3::z();
-    let aim = Vector3::from(to_gltf(&Point3::new(0.0, 0.0, 0.9))) - Vector3::new(tr[0] as f64, tr[1] as f64, tr[2] as f64);
+    let aim =
+        Vector3::from(to_gltf(&Point3::new(0.0, 0.0, 0.9))) - Vector3::new(tr[0] as f64, tr[1] as f64, tr[2] as f64);
     assert!(view.angle(&aim) < 1e-5, "{view} vs {aim}");
     let camera = cam.camera().unwrap();
     let gltf::camera::Projection::Perspective(p) = camera.projection() else { panic!() };
@@ -303,7 +322,9 @@ fn the_exports_read_back_with_the_gltf_and_mcap_crates() {
     let html = std::fs::read_to_string(&done.page).unwrap();
     assert_eq!(html.matches("<tr data-t=").count(), events.len());
     assert!(html.contains("cadence (steps/min)"));
-    assert!(html.contains("<script src=\"trial.glb.js\"></script>") && html.contains("<script src=\"viewer.js\"></script>"));
+    assert!(
+        html.contains("<script src=\"trial.glb.js\"></script>") && html.contains("<script src=\"viewer.js\"></script>")
+    );
     let viewer = std::fs::read(dir.path().join("report/viewer.js")).unwrap();
     assert_eq!(viewer, gaitrig_viz::report::VIEWER_JS);
     let js = std::fs::read_to_string(dir.path().join("report/trial.glb.js")).unwrap();

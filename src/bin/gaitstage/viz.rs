@@ -33,7 +33,10 @@ pub fn export(
             })?;
             (recorded_calibrations(rec, &index), stamps.finish())
         }
-        None => (Vec::new(), TrialClock::from_trial(rig.map(|r| r.cameras.iter().map(|c| c.id.clone()).collect()).unwrap_or_default())),
+        None => (
+            Vec::new(),
+            TrialClock::from_trial(rig.map(|r| r.cameras.iter().map(|c| c.id.clone()).collect()).unwrap_or_default()),
+        ),
     };
     let (cameras, notes) = match rig {
         Some(r) => view_cameras(r, cal.as_ref(), &recorded, |c| {
@@ -44,7 +47,8 @@ pub fn export(
     for n in &notes {
         eprintln!("warning: {n}");
     }
-    let inputs = ExportInputs { stage_dir: out, cameras: &cameras, clock: &clock, keypoints2d: Keypoints2dSource::Projected };
+    let inputs =
+        ExportInputs { stage_dir: out, cameras: &cameras, clock: &clock, keypoints2d: Keypoints2dSource::Projected };
     let done = gaitrig::viz::export(&inputs, &ExportOptions::default())
         .with_context(|| format!("writing the 3D exports of {}", out.display()))?;
     println!(
