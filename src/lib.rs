@@ -21,7 +21,7 @@
 //! | [`gaitrig_stage`] | `gaitstage run` |
 //! | [`gaitrig_viz`] | the trial in 3D: glTF, the report page's viewer, Foxglove overlays |
 
-pub use gaitrig_core::{body, clock, config};
+pub use gaitrig_core::{body, clock, config, csvfile};
 
 /// Camera model, calibration and undistortion.
 pub mod calib {

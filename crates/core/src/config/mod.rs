@@ -54,11 +54,14 @@ pub enum ConfigError {
         /// The file.
         path: PathBuf,
     },
-    /// TOML syntax or type error (the message carries line and column).
-    #[error("{message} in {path}")]
+    /// TOML syntax or type error: the parser's message and its line.
+    #[error("{}{} in {path}", error.message().trim(), line.map(|l| format!(" (line {l})")).unwrap_or_default())]
     Syntax {
-        /// The parser's message, with line and field.
-        message: String,
+        /// The parser's error (its message is this error's; its multi-line
+        /// rendering with the source snippet is `error.to_string()`).
+        error: Box<toml::de::Error>,
+        /// 1-based line, where known.
+        line: Option<usize>,
         /// The file.
         path: PathBuf,
     },
@@ -346,7 +349,9 @@ pub struct SyntheticCamera {
     /// Standard deviation of timestamp jitter, ms.
     #[serde(default)]
     pub jitter_ms: f64,
-    /// Exposure phase relative to the rig start, ms.
+    /// Exposure phase of the first stream start relative to the rig tick
+    /// grid, ms; every later start (a restart) picks a new phase, as a
+    /// free-running UVC camera does, reproducibly from the rig's seed.
     #[serde(default)]
     pub phase_ms: f64,
     /// Clock drift of the camera, parts per million (positive: slower frames).
@@ -355,8 +360,8 @@ pub struct SyntheticCamera {
     /// Lens distortion `[k1, k2, p1, p2, k3]`.
     #[serde(default)]
     pub distortion: Option<[f64; 5]>,
-    /// Pick a random exposure phase at every stream start (a free-running
-    /// UVC camera); `phase_ms` is then ignored.
+    /// Draw the first start's exposure phase too (from the seed, like the
+    /// restarts' phases); `phase_ms` is then ignored.
     #[serde(default)]
     pub random_phase: bool,
 }
@@ -414,21 +419,15 @@ pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
 
 /// Parses and validates configuration text; `path` is only used in errors.
 pub fn parse(text: &str, path: &Path) -> Result<RigConfig, ConfigError> {
-    let cfg: RigConfig = toml::from_str(text)
-        .map_err(|e| ConfigError::Syntax { message: syntax_message(&e, text), path: path.to_path_buf() })?;
+    let cfg: RigConfig = toml::from_str(text).map_err(|e| syntax_error(e, text, path))?;
     validate(&cfg, text, path)?;
     Ok(cfg)
 }
 
-fn syntax_message(e: &toml::de::Error, text: &str) -> String {
-    let msg = e.message().trim().to_string();
-    match e.span() {
-        Some(span) => {
-            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-            format!("{msg} (line {line})")
-        }
-        None => msg,
-    }
+/// A TOML error of `text` (read from `path`) with its line.
+pub(crate) fn syntax_error(error: toml::de::Error, text: &str, path: &Path) -> ConfigError {
+    let line = error.span().map(|span| text[..span.start.min(text.len())].matches('\n').count() + 1);
+    ConfigError::Syntax { error: Box::new(error), line, path: path.to_path_buf() }
 }
 
 /// One step of a field path.
