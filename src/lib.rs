@@ -21,6 +21,7 @@
 //! | [`gaitrig_hull`] | silhouettes, the multi-view visual hull, its surface |
 //! | [`gaitrig_stage`] | `gaitstage run` |
 //! | [`gaitrig_ui`] | `gaitui`, the operator's screen |
+//! | [`gaitrig_viz`] | the trial in 3D: glTF, the report page's viewer, Foxglove overlays |
 
 pub use gaitrig_core::{body, clock, config, csvfile};
 
@@ -79,3 +80,4 @@ pub use gaitrig_sim as sim;
 pub use gaitrig_stage as stage;
 pub use gaitrig_sweep as sweep;
 pub use gaitrig_ui as ui;
+pub use gaitrig_viz as viz;

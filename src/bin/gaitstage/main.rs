@@ -11,6 +11,7 @@ mod run;
 mod select;
 mod simulate;
 mod task;
+mod viz;
 
 use clap::{Parser, Subcommand};
 

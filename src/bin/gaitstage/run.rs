@@ -359,7 +359,9 @@ pub fn run(a: RunArgs) -> Result<()> {
         normative: gaitrig::gait::normative::NormativeSource::Builtin(gaitrig::gait::normative::Band::Free),
         pelvic_tilt,
         contact_height: 0.005,
-    })
+    })?;
+    // The trial in 3D: report/trial.glb, report/index.html, analysis.mcap.
+    crate::viz::export(&a.out, recording.as_ref(), rig.as_ref(), a.calibration.as_deref()).map(|_| ())
 }
 
 fn markerless_run(
