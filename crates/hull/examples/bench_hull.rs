@@ -1,7 +1,7 @@
 //! Benchmark (`tools/bench hull`): carving one frameset's visual hull coarse
 //! to fine ([`gaitrig_hull::carve::carve`] + sparse Surface Nets) against a
 //! plain dense-grid carving of the same masks ([`gaitrig_hull::carve::dense_field`]
-//! + `fast-surface-nets` on the whole grid), in the same run, interleaved, at
+//! and `fast-surface-nets` on the whole grid), in the same run, interleaved, at
 //! 10 mm and 5 mm voxels; with each mesh's C2C against the digital actor's
 //! true mesh (whole body and subischial), so that the speed is compared at
 //! the same accuracy.

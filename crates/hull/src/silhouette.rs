@@ -453,8 +453,8 @@ mod tests {
                 let n = ((s >> 60) as i32) - 8;
                 let base = [150 + (x % 13) as i32, 140 + (y % 9) as i32, 130];
                 let i = (y * w + x) * 3;
-                for c in 0..3 {
-                    img.data[i + c] = (base[c] + n / 3).clamp(0, 255) as u8;
+                for (d, b) in img.data[i..i + 3].iter_mut().zip(base) {
+                    *d = (b + n / 3).clamp(0, 255) as u8;
                 }
             }
         }

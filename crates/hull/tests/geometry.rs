@@ -187,7 +187,7 @@ fn the_floor_closes_the_hull() {
     };
     let hull = reconstruct(0, &inputs, &c).unwrap();
     let zmin = hull.mesh.vertices.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
-    assert!(zmin >= 0.0 && zmin < 0.002, "{zmin}");
+    assert!((0.0..0.002).contains(&zmin), "{zmin}");
     assert_eq!(open_edges(&hull.mesh), 0);
     // The floor disc: radius sqrt(0.2² - 0.15²) = 0.132 m; the hull's is a little larger.
     let disc: Vec<&Point3<f64>> = hull.mesh.vertices.iter().filter(|p| p.z < 0.001).collect();
