@@ -78,6 +78,9 @@ fn gaitstage(args: &[&str], conf: Option<&str>) -> Command {
 
 fn run_stage(rec: &Path, out: &Path, extra: &[&str], conf: Option<&str>) -> Output {
     let mut args = vec!["run", "--recording", rec.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    if !extra.contains(&"--ara-config") {
+        args.push("--synthetic");
+    }
     args.extend(["--framesets", "40", "--stride", "4"]);
     args.extend(extra);
     gaitstage(&args, conf).output().unwrap()
@@ -252,6 +255,7 @@ fn no_sbatch_no_partition_and_a_directory_that_is_not_shared_are_clear_errors() 
     let o = gaitstage(
         &[
             "run",
+            "--synthetic",
             "--recording",
             rec.to_str().unwrap(),
             "--out",
@@ -294,7 +298,7 @@ fn no_sbatch_no_partition_and_a_directory_that_is_not_shared_are_clear_errors() 
     let o = Command::new("unshare")
         .args(["--mount", "--propagation", "private", "sh", "-c", &script, "sh"])
         .arg(env!("CARGO_BIN_EXE_gaitstage"))
-        .args(["run", "--recording", rec.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .args(["run", "--synthetic", "--recording", rec.to_str().unwrap(), "--out", out.to_str().unwrap()])
         .args(["--framesets", "12", "--stride", "4", "--executor", "slurm", "--shared-dir", private.to_str().unwrap()])
         .env("SLURM_CONF", &cl.conf)
         .output()

@@ -114,7 +114,16 @@ fn a_stage_run_shows_the_trial_in_3d_to_the_gltf_validator_blender_chromium_and_
     assert_eq!(d.shutdown().code(), Some(0));
     let stage = dir.path().join("stage");
     let o = Command::new(env!("CARGO_BIN_EXE_gaitstage"))
-        .args(["run", "--recording", rec.to_str().unwrap(), "--out", stage.to_str().unwrap(), "--framesets", "100"])
+        .args([
+            "run",
+            "--synthetic",
+            "--recording",
+            rec.to_str().unwrap(),
+            "--out",
+            stage.to_str().unwrap(),
+            "--framesets",
+            "100",
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", text(&o));

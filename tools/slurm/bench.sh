@@ -37,7 +37,7 @@ fi
 conf=$(tools/slurm/cluster.sh up "$work/c" | sed -n 's/^SLURM_CONF=//p')
 [ -n "$conf" ] || { echo "bench.sh: cluster.sh up printed no SLURM_CONF" >&2; exit 1; }
 workers=$(nproc)
-"$bin/gaitstage" run --recording "$recording" --out "$work/seed" --framesets "$framesets" --stride "$stride" \
+"$bin/gaitstage" run --synthetic --recording "$recording" --out "$work/seed" --framesets "$framesets" --stride "$stride" \
   >"$work/seed.log" 2>&1 || { tail -20 "$work/seed.log" >&2; exit 1; }
 cat >"$work/ara.sh" <<SH
 #!/bin/sh

@@ -238,7 +238,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let stage_dir = out.join("stage");
         let gaitstage = gaitd_path(&args.gaitd)?.with_file_name("gaitstage");
         let st = Command::new(&gaitstage)
-            .args(["run", "--recording"])
+            .args(["run", "--synthetic", "--recording"])
             .arg(&recording)
             .arg("--out")
             .arg(&stage_dir)
