@@ -16,7 +16,7 @@
 //! assert_eq!(line, r#"{"protocol":2,"cmd":"start","record":null}"#);
 //! assert_eq!(parse_request(&line).unwrap(), Request::Start { record: None });
 //! // A request without a version comes from an older gaitctl.
-//! assert!(parse_request(r#"{"cmd":"stop"}"#).unwrap_err().to_string().contains("protocol 2"));
+//! assert!(parse_request(r#"{"cmd":"stop"}"#).unwrap_err().to_string().contains("this gaitd speaks 2"));
 //! let ok = Response::done(true, "capturing from 7 cameras");
 //! let answer = serde_json::to_string(&ok).unwrap();
 //! assert!(answer.contains("\"changed\":true"));
