@@ -8,7 +8,6 @@
 //! knee_flexion_sd_deg,ankle_dorsiflexion_mean_deg,ankle_dorsiflexion_sd_deg`.
 //!
 //! ```
-//! use gaitrig_gait::normative::Normative;
 //! use gaitrig_gait::normative::{Band, Normative};
 //! let n = Normative::builtin(Band::Free);
 //! assert_eq!(n.pct.len(), 51);

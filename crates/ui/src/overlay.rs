@@ -13,7 +13,7 @@
 //! and counted; an overlay older than [`OVERLAY_TTL_NS`] is not shown.
 //!
 //! ```
-//! use gaitrig_ui::overlay::{Overlay, OverlayStore, Shape, OVERLAY_VERSION};
+//! use gaitrig_ui::overlay::{Overlay, OverlaySource, OverlayStore, Shape, OVERLAY_VERSION};
 //! use gaitrig_core::clock::MonoNs;
 //! let o = Overlay {
 //!     version: OVERLAY_VERSION,
