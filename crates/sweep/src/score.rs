@@ -5,7 +5,7 @@
 //! BlazePose's world landmarks are metric, centred between its two hip
 //! landmarks, with x to the right of the image, y down and z away from the
 //! camera: the axes of the camera frame. The truth is put into that
-//! camera's frame ([`CameraPose::to_camera`]) and both are centred on their
+//! camera's frame ([`gaitrig_core::camera::CameraPose::to_camera`]) and both are centred on their
 //! hips (the truth's pelvis, the midpoint of the hip joint centres; the
 //! landmarks' midpoint of 23 and 24). That is the whole alignment:
 //! translation only.
