@@ -17,8 +17,9 @@
 //!    contact area in cm² and as % of the foot's full contact.
 //! 3. [`events`] finds IC, FF, HR and TO per foot from the footprint curves
 //!    (or, without meshes, IC and TO from the keypoints by four published
-//!    methods and a rule that combines them, [`events::kinematic`]), CIC from the other foot and FA from the ankles passing, and
-//!    derives the six phases LR, MS, TS, PS, IS, SW.
+//!    methods and a rule that combines them, [`events::kinematic`]), CIC
+//!    from the other foot and FA from the ankles passing, and derives the
+//!    six phases LR, MS, TS, PS, IS, SW.
 //! 4. [`angles`] computes sagittal hip flexion, knee flexion and ankle
 //!    dorsiflexion per frame with clinical signs; [`cycles`] cuts them into
 //!    IC..IC cycles normalised to 0-100 % with mean and SD per side, against a

@@ -42,14 +42,6 @@
 //!    reference, each mesh sampled uniformly over its surface
 //!    ([`score_mesh`]; vertices would weight the reconstruction's dense rings
 //!    and the Poisson mesh's even grid differently).
-//!
-//! Registration region ([`AlignOn`]): the default is [`AlignOn::None`],
-//! for meshes that share the world frame (the synthetic model's): a rigid
-//! fit onto the ALP moves good RFG feet towards the ALP's errors. `Foot`
-//! and `Body` are for meshes in different frames (a real ARA's normalised
-//! outputs). The measurements behind steps 3 and 4, the join zone and this
-//! default are in `docs/mesh-repair.md`.
-//!
 //! 6. Check the feet taken ([`FootCheck`]): per foot, how far the RFG's foot
 //!    surface lies from the ALP's own (no reference needed), and with a
 //!    reference each one's foot score on that foot alone; a taken RFG foot
@@ -58,9 +50,14 @@
 //!    that is present but worse). Without a reference, a disagreement over
 //!    [`FOOT_DISAGREEMENT_MM`] is reported as a reason to check.
 //!
-//! The merge report is JSON with `version: 4` (2: `align` may be `none`;
-//! 3: `rfg_feet`, `foot_areas_cm2`, `icp_right`; 4: `foot_check`,
-//! `warnings`) (see [`MergeReport`]).
+//! Registration region ([`AlignOn`]): the default is [`AlignOn::None`],
+//! for meshes that share the world frame (the synthetic model's): a rigid
+//! fit onto the ALP moves good RFG feet towards the ALP's errors. `Foot`
+//! and `Body` are for meshes in different frames (a real ARA's normalised
+//! outputs). The measurements behind steps 3 and 4, the join zone and this
+//! default are in `docs/mesh-repair.md`.
+//!
+//! The merge report is JSON with a `version` field ([`MergeReport`]).
 //!
 //! ```no_run
 //! use gaitrig_mesh::{io::read_mesh, repair::{merge, RepairOptions}};

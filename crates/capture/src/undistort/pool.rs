@@ -10,10 +10,8 @@
 //! ([`RoundRobin`]), taking that camera's oldest pending frame. So when the
 //! workers are short of CPU every camera of a worker gets the same share of
 //! it (within one image), and at depth 1 the frame a worker decodes is the
-//! newest its camera had when the worker picked it. (With a single queue per
-//! worker that drops its oldest frame, the cameras' fixed capture phases kept
-//! favouring the same cameras: in a 60 s run one camera got 99% of its frames
-//! undistorted, another 17%.)
+//! newest its camera had when the worker picked it (why not one queue per
+//! worker: `docs/undistortion.md`).
 //!
 //! Before any of that, the tap offers a frame only if it lies on a rig tick
 //! the stride admits ([`super::stride`]: every `m`-th tick, the same ticks

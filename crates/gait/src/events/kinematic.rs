@@ -41,18 +41,12 @@
 //!
 //! The rule ([`KeypointMethod::Consensus`], the default): each IC (and
 //! TO) is the mean of Zeni's and Ghoussayni's estimates for that step, or
-//! the one of them that found it. Measured on the digital actor (three
-//! gaits, 0-15 mm jitter with gaps) and on the real Fukuchi 2018 trial,
-//! the two bracket the contact: Zeni's coordinate maxima come about two
-//! frames (35 ms at 60 fps) before the actor's contact and Ghoussayni's
-//! speed threshold about 1.3 frames after it, so their mean is nearly
-//! unbiased, and on the real trial they err on different strikes. Hreljac's
-//! acceleration peak and O'Connor's velocity trough, once the trajectories
-//! are smoothed as jittery keypoints need, fall at the end of the foot's
-//! fast descent in terminal swing, 100-200 ms before contact on both the
-//! actor and the real trial: they are computed and reported, not combined.
-//! The figures, and the commands that reproduce them, are in
-//! `docs/gait-events.md`; `tests/gait.rs` holds the bounds.
+//! the one of them that found it: Zeni's estimate comes before the contact
+//! and Ghoussayni's after it, so their mean is nearly unbiased. Hreljac's
+//! and O'Connor's are computed and reported, not combined: on smoothed
+//! keypoints they fall well before the contact. Why, with the figures and
+//! the commands that reproduce them: `docs/gait-events.md`; `tests/gait.rs`
+//! holds the bounds.
 //!
 //! ```
 //! use gaitrig_gait::events::kinematic::{lowpass, KinematicConfig};
