@@ -129,6 +129,46 @@ pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Opt
             break;
         }
     }
+    let mut area = [0.0; 2];
+    let mut urange: [Option<(f64, f64)>; 2] = [None, None];
+    for_each_contact(mesh, kp, cfg.contact_height_m, cfg.foot_radius_m, |s, poly| {
+        let p2: Vec<Point2<f64>> = poly.iter().map(|p| Point2::new(p.x, p.y)).collect();
+        let a = shoelace(&p2);
+        if a <= 0.0 {
+            return;
+        }
+        area[s] += a;
+        if let Some((h0, t0)) = segs[s] {
+            let ax = t0 - h0;
+            let l2 = ax.norm_squared().max(1e-12);
+            for p in poly {
+                let u = (p - h0).dot(&ax) / l2;
+                urange[s] = Some(match urange[s] {
+                    Some((lo, hi)) => (lo.min(u), hi.max(u)),
+                    None => (u, u),
+                });
+            }
+        }
+    });
+    [0, 1].map(|s| (segs[s].is_some() && present[s]).then_some(FootContact { area_m2: area[s], u_range: urange[s] }))
+}
+
+/// The contact of one mesh with the floor, piece by piece: each downward
+/// (outward-normal) triangle clipped to `z <= contact_height_m`, given to
+/// `f` with the foot it belongs to (0 left, 1 right: the nearer heel-toe
+/// segment, within `foot_radius_m` of its centroid). Triangles with a
+/// non-finite vertex are skipped. This is the one contact rule: the areas of
+/// [`foot_contacts`] and the drawn footprints of the 3D views add up these
+/// pieces.
+pub fn for_each_contact(
+    mesh: &Mesh,
+    kp: &Keypoints,
+    contact_height_m: f64,
+    foot_radius_m: f64,
+    mut f: impl FnMut(usize, &[Point3<f64>]),
+) {
+    let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
+    let segs = [seg(Side::Left), seg(Side::Right)];
     // Orientation of the winding: outward normals when the signed volume is positive.
     let vol: f64 = mesh
         .triangles
@@ -140,9 +180,7 @@ pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Opt
         .filter(|v| v.is_finite())
         .sum();
     let sign = if vol < 0.0 { -1.0 } else { 1.0 };
-    let h = cfg.contact_height_m;
-    let mut area = [0.0; 2];
-    let mut urange: [Option<(f64, f64)>; 2] = [None, None];
+    let h = contact_height_m;
     for t in &mesh.triangles {
         let tri = t.map(|i| mesh.vertices[i as usize]);
         // Far from the floor, or a broken (non-finite) triangle.
@@ -166,28 +204,11 @@ pub fn foot_contacts(mesh: &Mesh, kp: &Keypoints, cfg: &FootprintConfig) -> [Opt
             [None, None] => None,
         };
         if let Some((s, dist)) = pick
-            && dist <= cfg.foot_radius_m
+            && dist <= foot_radius_m
         {
-            let p2: Vec<Point2<f64>> = poly.iter().map(|p| Point2::new(p.x, p.y)).collect();
-            let a = shoelace(&p2);
-            if a <= 0.0 {
-                continue;
-            }
-            area[s] += a;
-            if let Some((h0, t0)) = segs[s] {
-                let ax = t0 - h0;
-                let l2 = ax.norm_squared().max(1e-12);
-                for p in &poly {
-                    let u = (p - h0).dot(&ax) / l2;
-                    urange[s] = Some(match urange[s] {
-                        Some((lo, hi)) => (lo.min(u), hi.max(u)),
-                        None => (u, u),
-                    });
-                }
-            }
+            f(s, &poly);
         }
     }
-    [0, 1].map(|s| (segs[s].is_some() && present[s]).then_some(FootContact { area_m2: area[s], u_range: urange[s] }))
 }
 
 /// A foot's full contact area: the maximum of its median-of-3 filtered curve

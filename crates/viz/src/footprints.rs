@@ -28,9 +28,9 @@
 //! assert!(l.iter().flatten().all(|p| p.z == 0.0));
 //! ```
 
-use gaitrig_core::body::{self, Side};
+use gaitrig_core::body::Side;
 use gaitrig_gait::Keypoints;
-use gaitrig_gait::footprint::{FootprintConfig, segment_distance};
+use gaitrig_gait::footprint::{FootprintConfig, for_each_contact};
 use gaitrig_mesh::Mesh;
 use nalgebra::Point3;
 
@@ -61,22 +61,6 @@ pub fn patch_area(tris: &[FloorTriangle]) -> f64 {
     tris.iter().map(|[a, b, c]| ((b - a).cross(&(c - a))).z.abs() * 0.5).sum()
 }
 
-fn clip_below(tri: [Point3<f64>; 3], h: f64) -> Vec<Point3<f64>> {
-    let mut out = Vec::with_capacity(4);
-    for i in 0..3 {
-        let (a, b) = (tri[i], tri[(i + 1) % 3]);
-        let (ia, ib) = (a.z <= h, b.z <= h);
-        if ia {
-            out.push(a);
-        }
-        if ia != ib {
-            let w = (h - a.z) / (b.z - a.z);
-            out.push(a + (b - a) * w);
-        }
-    }
-    out
-}
-
 /// The contact patches of the left and right foot in one mesh (floor frame,
 /// the triangles projected to z = 0, counter-clockwise seen from above).
 pub fn contact_patches(
@@ -85,43 +69,8 @@ pub fn contact_patches(
     contact_height_m: f64,
     cfg: &FootprintConfig,
 ) -> [Vec<FloorTriangle>; 2] {
-    let seg = |side: Side| Some((kp[body::heel(side).index()]?, kp[body::toe(side).index()]?));
-    let segs = [seg(Side::Left), seg(Side::Right)];
-    let tri_of = |t: &[u32; 3]| t.map(|i| mesh.vertices[i as usize]);
-    // Outward normals: counter-clockwise triangles enclose a positive volume.
-    let volume: f64 = mesh
-        .triangles
-        .iter()
-        .map(|t| {
-            let [a, b, c] = tri_of(t);
-            a.coords.dot(&b.coords.cross(&c.coords))
-        })
-        .sum();
-    let outward = if volume < 0.0 { -1.0 } else { 1.0 };
     let mut out: [Vec<FloorTriangle>; 2] = [Vec::new(), Vec::new()];
-    for t in &mesh.triangles {
-        let tri = tri_of(t);
-        let [a, b, c] = tri;
-        let nz = (b - a).cross(&(c - a)).z * outward;
-        if nz >= 0.0 || a.z.min(b.z).min(c.z) > contact_height_m {
-            continue;
-        }
-        let poly = clip_below(tri, contact_height_m);
-        if poly.len() < 3 {
-            continue;
-        }
-        let n = poly.len() as f64;
-        let centroid = Point3::from(poly.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f64>>() / n);
-        let mut best: Option<(usize, f64)> = None;
-        for (s, sg) in segs.iter().enumerate() {
-            if let Some((h, to)) = sg {
-                let d = segment_distance(&centroid, h, to);
-                if d <= cfg.foot_radius_m && best.is_none_or(|(_, bd)| d < bd) {
-                    best = Some((s, d));
-                }
-            }
-        }
-        let Some((s, _)) = best else { continue };
+    for_each_contact(mesh, kp, contact_height_m, cfg.foot_radius_m, |s, poly| {
         let flat: Vec<Point3<f64>> = poly.iter().map(|p| Point3::new(p.x, p.y, 0.0)).collect();
         for k in 1..flat.len() - 1 {
             let (p, q, r) = (flat[0], flat[k], flat[k + 1]);
@@ -129,7 +78,7 @@ pub fn contact_patches(
             let tri = if (q - p).cross(&(r - p)).z >= 0.0 { [p, q, r] } else { [p, r, q] };
             out[s].push(tri);
         }
-    }
+    });
     out
 }
 
