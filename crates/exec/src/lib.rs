@@ -286,6 +286,62 @@ impl SweepDir {
     }
 }
 
+/// A sweep's manifest file could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    /// Reading or writing the file.
+    #[error("sweep manifest: {source}: {}", path.display())]
+    Io {
+        /// Why.
+        source: std::io::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// Not JSON of the manifest's shape.
+    #[error("sweep manifest: {source}: {}", path.display())]
+    Json {
+        /// Why.
+        source: serde_json::Error,
+        /// The file.
+        path: PathBuf,
+    },
+    /// Written by another format version (checked before the rest is read).
+    #[error("sweep manifest version {found} (this gaitstage reads {expected}): {}", path.display())]
+    Version {
+        /// The file's `format_version` (0 without one).
+        found: u32,
+        /// The version this build reads.
+        expected: u32,
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+/// Writes a manifest as pretty JSON, atomically ([`write_atomic`]).
+pub fn write_manifest<T: serde::Serialize>(path: &Path, manifest: &T) -> Result<(), ManifestError> {
+    let bytes =
+        serde_json::to_vec_pretty(manifest).map_err(|source| ManifestError::Json { source, path: path.into() })?;
+    write_atomic(path, &bytes).map_err(|source| ManifestError::Io { source, path: path.into() })
+}
+
+/// Reads a manifest whose top-level `format_version` must be `expected`; the
+/// version is checked first, so a file of another version is named as such
+/// rather than as malformed.
+pub fn read_manifest<T: serde::de::DeserializeOwned>(path: &Path, expected: u32) -> Result<T, ManifestError> {
+    #[derive(serde::Deserialize)]
+    struct Version {
+        #[serde(default)]
+        format_version: u32,
+    }
+    let text = std::fs::read(path).map_err(|source| ManifestError::Io { source, path: path.into() })?;
+    let json = |source| ManifestError::Json { source, path: path.into() };
+    let v: Version = serde_json::from_slice(&text).map_err(json)?;
+    if v.format_version != expected {
+        return Err(ManifestError::Version { found: v.format_version, expected, path: path.into() });
+    }
+    serde_json::from_slice(&text).map_err(json)
+}
+
 /// Writes a file atomically: to a temporary file in the same directory, then
 /// renamed over the target, so a reader (or a requeued task) sees either the
 /// old file or the whole new one.

@@ -47,19 +47,14 @@ pub struct Manifest {
 /// Errors of a sweep.
 #[derive(Debug, thiserror::Error)]
 pub enum SweepError {
-    /// The manifest could not be written or read.
-    #[error("sweep manifest: {source}: {}", path.display())]
-    Manifest {
+    /// The manifest could not be written or read, or is of another version.
+    #[error(transparent)]
+    Manifest(#[from] gaitrig_exec::ManifestError),
+    /// A job's result could not be written.
+    #[error("sweep result: {source}: {}", path.display())]
+    Result {
         /// Why.
         source: std::io::Error,
-        /// The file.
-        path: PathBuf,
-    },
-    /// The manifest is from another version.
-    #[error("sweep manifest version {found} (this gaitstage reads {MANIFEST_VERSION}): {}", path.display())]
-    Version {
-        /// The version in the file.
-        found: u32,
         /// The file.
         path: PathBuf,
     },
@@ -111,9 +106,7 @@ impl AraSweep {
     pub fn create(dir: &Path, manifest: Manifest) -> Result<AraSweep, SweepError> {
         let dir = SweepDir::create(dir)?;
         let p = dir.root().join("sweep.json");
-        let bytes = serde_json::to_vec_pretty(&manifest)
-            .map_err(|e| SweepError::Manifest { source: std::io::Error::other(e), path: p.clone() })?;
-        write_atomic(&p, &bytes).map_err(|source| SweepError::Manifest { source, path: p })?;
+        gaitrig_exec::write_manifest(&p, &manifest)?;
         let adapter = make_adapter(&manifest)?;
         Ok(AraSweep { manifest, adapter, dir })
     }
@@ -122,12 +115,7 @@ impl AraSweep {
     pub fn open(dir: &Path) -> Result<AraSweep, SweepError> {
         let dir = SweepDir::open(dir)?;
         let p = dir.root().join("sweep.json");
-        let text = std::fs::read(&p).map_err(|source| SweepError::Manifest { source, path: p.clone() })?;
-        let manifest: Manifest = serde_json::from_slice(&text)
-            .map_err(|e| SweepError::Manifest { source: std::io::Error::other(e), path: p.clone() })?;
-        if manifest.format_version != MANIFEST_VERSION {
-            return Err(SweepError::Version { found: manifest.format_version, path: p });
-        }
+        let manifest: Manifest = gaitrig_exec::read_manifest(&p, MANIFEST_VERSION)?;
         let adapter = make_adapter(&manifest)?;
         Ok(AraSweep { manifest, adapter, dir })
     }
@@ -210,7 +198,7 @@ impl Jobs for AraSweep {
         let out = ara::run_job(self.adapter.as_ref(), job)?;
         let p = self.result_path(i);
         let bytes = serde_json::to_vec(&out)?;
-        write_atomic(&p, &bytes).map_err(|source| SweepError::Manifest { source, path: p })?;
+        write_atomic(&p, &bytes).map_err(|source| SweepError::Result { source, path: p })?;
         Ok(())
     }
 }

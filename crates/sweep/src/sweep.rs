@@ -189,22 +189,9 @@ pub struct ViewResult {
 /// Errors of a sweep.
 #[derive(Debug, thiserror::Error)]
 pub enum SweepError {
-    /// The manifest could not be written or read.
-    #[error("sweep manifest: {source}: {}", path.display())]
-    Manifest {
-        /// Why.
-        source: std::io::Error,
-        /// The file.
-        path: PathBuf,
-    },
-    /// The manifest is from another version.
-    #[error("sweep manifest version {found} (this gaitstage reads {MANIFEST_VERSION}): {}", path.display())]
-    Version {
-        /// The version in the file.
-        found: u32,
-        /// The file.
-        path: PathBuf,
-    },
+    /// The manifest could not be written or read, or is of another version.
+    #[error(transparent)]
+    Manifest(#[from] gaitrig_exec::ManifestError),
     /// The directory holds another sweep.
     #[error("the directory holds a different sweep (other cameras, keyframes or reconstructor); use another directory or remove it: {}", path.display())]
     Different {
@@ -321,9 +308,7 @@ impl ViewSweep {
             return Ok(s);
         }
         let sd = SweepDir::create(dir)?;
-        let bytes = serde_json::to_vec_pretty(&manifest)
-            .map_err(|e| SweepError::Manifest { source: std::io::Error::other(e), path: p.clone() })?;
-        write_atomic(&p, &bytes).map_err(|source| SweepError::Manifest { source, path: p })?;
+        gaitrig_exec::write_manifest(&p, &manifest)?;
         ViewSweep::new(sd, manifest)
     }
 
@@ -331,15 +316,7 @@ impl ViewSweep {
     pub fn open(dir: &Path) -> Result<ViewSweep, SweepError> {
         let sd = SweepDir::open(dir)?;
         let p = sd.root().join(MANIFEST_FILE);
-        let text = std::fs::read(&p).map_err(|source| SweepError::Manifest { source, path: p.clone() })?;
-        let v: serde_json::Value = serde_json::from_slice(&text)
-            .map_err(|e| SweepError::Manifest { source: std::io::Error::other(e), path: p.clone() })?;
-        let found = v.get("format_version").and_then(serde_json::Value::as_u64).unwrap_or(0) as u32;
-        if found != MANIFEST_VERSION {
-            return Err(SweepError::Version { found, path: p });
-        }
-        let manifest: Manifest = serde_json::from_value(v)
-            .map_err(|e| SweepError::Manifest { source: std::io::Error::other(e), path: p.clone() })?;
+        let manifest: Manifest = gaitrig_exec::read_manifest(&p, MANIFEST_VERSION)?;
         check(&manifest)?;
         ViewSweep::new(sd, manifest)
     }
