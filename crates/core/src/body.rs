@@ -72,6 +72,24 @@ pub enum Keypoint {
 }
 
 impl Keypoint {
+    /// The same keypoint of the other side (the pelvis is its own).
+    pub fn mirror(self) -> Keypoint {
+        use Keypoint::*;
+        match self {
+            Pelvis => Pelvis,
+            LHip => RHip,
+            RHip => LHip,
+            LKnee => RKnee,
+            RKnee => LKnee,
+            LAnkle => RAnkle,
+            RAnkle => LAnkle,
+            LHeel => RHeel,
+            RHeel => LHeel,
+            LToe => RToe,
+            RToe => LToe,
+        }
+    }
+
     /// All keypoints, in CSV order.
     pub const ALL: [Keypoint; 11] = [
         Keypoint::Pelvis,

@@ -360,17 +360,11 @@ impl Reconstruction {
                 if let (Some(l), Some(r)) = (lh, rh) {
                     k[Keypoint::Pelvis.index()] = Some(nalgebra::center(&l, &r));
                 }
-                for (kp, l) in [
-                    (Keypoint::LKnee, Landmark::LKnee),
-                    (Keypoint::RKnee, Landmark::RKnee),
-                    (Keypoint::LAnkle, Landmark::LAnkle),
-                    (Keypoint::RAnkle, Landmark::RAnkle),
-                    (Keypoint::LHeel, Landmark::LHeel),
-                    (Keypoint::RHeel, Landmark::RHeel),
-                    (Keypoint::LToe, Landmark::LToe),
-                    (Keypoint::RToe, Landmark::RToe),
-                ] {
-                    k[kp.index()] = get(l, f);
+                // The hips come from the hip model above; the rest are their landmarks.
+                for kp in Keypoint::ALL.into_iter().filter(|k| !matches!(k, Keypoint::LHip | Keypoint::RHip)) {
+                    if let Some(l) = Landmark::of_keypoint(kp) {
+                        k[kp.index()] = get(l, f);
+                    }
                 }
                 k
             })

@@ -75,6 +75,26 @@ pub enum Landmark {
 }
 
 impl Landmark {
+    /// The landmark that stands for a gait keypoint: hips, knees, ankles,
+    /// heels and toes are their own landmarks; the pelvis has none (it is
+    /// the midpoint of the hips).
+    pub fn of_keypoint(k: gaitrig_core::body::Keypoint) -> Option<Landmark> {
+        use gaitrig_core::body::Keypoint as K;
+        Some(match k {
+            K::Pelvis => return None,
+            K::LHip => Landmark::LHip,
+            K::RHip => Landmark::RHip,
+            K::LKnee => Landmark::LKnee,
+            K::RKnee => Landmark::RKnee,
+            K::LAnkle => Landmark::LAnkle,
+            K::RAnkle => Landmark::RAnkle,
+            K::LHeel => Landmark::LHeel,
+            K::RHeel => Landmark::RHeel,
+            K::LToe => Landmark::LToe,
+            K::RToe => Landmark::RToe,
+        })
+    }
+
     /// Every landmark.
     pub const ALL: [Landmark; 17] = [
         Landmark::Nose,

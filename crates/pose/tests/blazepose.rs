@@ -59,31 +59,26 @@ fn config(workers: usize, mode: Mode) -> BlazeposeConfig {
     BlazeposeConfig { workers, options: PoseOptions { mode, ..PoseOptions::default() }, ..BlazeposeConfig::default() }
 }
 
-/// BlazePose ids of hips, knees, ankles, heels, foot tips (left, right
-/// alternating) and the actor's keypoints they stand for.
-const LOWER: [(usize, Keypoint); 10] = [
-    (23, Keypoint::LHip),
-    (24, Keypoint::RHip),
-    (25, Keypoint::LKnee),
-    (26, Keypoint::RKnee),
-    (27, Keypoint::LAnkle),
-    (28, Keypoint::RAnkle),
-    (29, Keypoint::LHeel),
-    (30, Keypoint::RHeel),
-    (31, Keypoint::LToe),
-    (32, Keypoint::RToe),
-];
+/// The actor's hips, knees, ankles, heels and toes (left, right
+/// alternating) and their BlazePose ids.
+fn lower() -> Vec<(usize, Keypoint)> {
+    Keypoint::ALL
+        .into_iter()
+        .filter_map(|k| Skeleton::Blazepose.index_of(Landmark::of_keypoint(k)?).map(|i| (i, k)))
+        .collect()
+}
 
 /// Median pixel distance of the lower-body landmarks from the projected
 /// truth, under the better of the two left/right labellings (single views
 /// swap the legs now and then; the triangulation sorts that out).
 fn lower_body_px(points: &[gaitrig_pose::Point2], kp: &Keypoints, cam: &CameraModel) -> f64 {
+    let lower = lower();
     let errs = |swap: bool| {
-        let mut e: Vec<f64> = LOWER
+        let mut e: Vec<f64> = lower
             .iter()
             .enumerate()
             .map(|(j, &(_, k))| {
-                let (id, _) = LOWER[if swap { j ^ 1 } else { j }];
+                let (id, _) = lower[if swap { j ^ 1 } else { j }];
                 let (u, v) = cam.project(&kp[k.index()]).unwrap();
                 ((points[id].x - u).powi(2) + (points[id].y - v).powi(2)).sqrt()
             })

@@ -42,41 +42,36 @@
 //! are far worse than any real reconstruction, so the selection avoids the
 //! view unless no camera sees that keyframe.
 //!
-//! ```no_run
-//! use gaitrig_core::body::Keypoint;
-//! use gaitrig_sweep::score::{score_landmarks, Truth};
+//! ```
+//! use gaitrig_core::body::{Keypoint, Keypoints, Side};
+//! use gaitrig_sweep::score::{blazepose_id, score_landmarks, Truth};
 //! use nalgebra::Point3;
-//! // The truth in the camera frame, and a hip-centred reconstruction of it
-//! // shifted by 1 m (the unit tests check the scores).
+//! // The truth in the camera frame (its pelvis midway between the hips), and
+//! // a reconstruction of it shifted by 1 m: translation does not count.
 //! let mut kp = [Point3::origin(); 11];
-//! for (i, k) in Keypoint::ALL.iter().enumerate() { kp[i] = Point3::new(0.1 * i as f64, 0.5 * i as f64, 2.0); }
-//! let truth = Truth::new(gaitrig_core::body::Keypoints(kp), gaitrig_core::body::Side::Left);
-//! let world: Vec<[f64; 3]> = (0..33).map(|i| {
-//!     let k = gaitrig_sweep::score::BLAZEPOSE_IDS.iter().find(|(b, _)| *b == i).map(|(_, k)| *k);
-//!     let p = k.map_or(Point3::origin(), |k| truth.centred(k));
-//!     [p.x + 1.0, p.y, p.z]
-//! }).collect();
+//! for k in Keypoint::ALL { kp[k.index()] = Point3::new(0.1 * k.index() as f64, 0.5 * k.index() as f64, 2.0); }
+//! kp[Keypoint::Pelvis.index()] = nalgebra::center(&kp[Keypoint::LHip.index()], &kp[Keypoint::RHip.index()]);
+//! let truth = Truth::new(Keypoints(kp), Side::Left);
+//! let mut world = vec![[0.0; 3]; 33];
+//! for k in Keypoint::ALL {
+//!     if let Some(i) = blazepose_id(k) {
+//!         let p = truth.centred(k);
+//!         world[i] = [p.x + 1.0, p.y, p.z];
+//!     }
+//! }
 //! let s = score_landmarks(&world, &truth).unwrap();
-//! println!("{:?}", s.scores);
+//! assert!(s.scores.subischial_mm < 1e-9 && s.scores.far_leg_mm < 1e-9);
 //! ```
 
 use gaitrig_core::body::{Keypoint, Keypoints, Side};
+use gaitrig_pose::skeleton::{Landmark, Skeleton};
 use nalgebra::{Matrix3, Point3, Vector3};
 
-/// BlazePose landmark ids of the actor's keypoints (hips first: they
-/// centre; the rest are scored).
-pub const BLAZEPOSE_IDS: [(usize, Keypoint); 10] = [
-    (23, Keypoint::LHip),
-    (24, Keypoint::RHip),
-    (25, Keypoint::LKnee),
-    (26, Keypoint::RKnee),
-    (27, Keypoint::LAnkle),
-    (28, Keypoint::RAnkle),
-    (29, Keypoint::LHeel),
-    (30, Keypoint::RHeel),
-    (31, Keypoint::LToe),
-    (32, Keypoint::RToe),
-];
+/// The BlazePose landmark id of a keypoint (none for the pelvis, which is
+/// the midpoint of the hips).
+pub fn blazepose_id(k: Keypoint) -> Option<usize> {
+    Skeleton::Blazepose.index_of(Landmark::of_keypoint(k)?)
+}
 
 /// The scored keypoints (subischial).
 pub const SCORED: [Keypoint; 8] = [
@@ -187,8 +182,8 @@ pub fn score_landmarks(world: &[[f64; 3]], truth: &Truth) -> Result<LandmarkScor
         let w = world[i];
         if w.iter().all(|c| c.is_finite()) { Ok(Vector3::new(w[0], w[1], w[2])) } else { Err(ScoreError::NotFinite(i)) }
     };
-    let hip = (get(23)? + get(24)?) / 2.0;
-    let id_of = |k: Keypoint| BLAZEPOSE_IDS.iter().find(|(_, q)| *q == k).map_or(0, |(i, _)| *i);
+    let id_of = |k: Keypoint| blazepose_id(k).map_or(0, |i| i);
+    let hip = (get(id_of(Keypoint::LHip))? + get(id_of(Keypoint::RHip))?) / 2.0;
     let mut pred = std::collections::HashMap::new();
     for k in SCORED {
         pred.insert(k, get(id_of(k))? - hip);
@@ -196,7 +191,7 @@ pub fn score_landmarks(world: &[[f64; 3]], truth: &Truth) -> Result<LandmarkScor
     let t = |k: Keypoint| truth.centred(k).coords;
     let err = |k: Keypoint| (pred[&k] - t(k)).norm() * 1000.0;
     let scores = scores_of(err, truth.far);
-    let swapped = scores_of(|k| (pred[&mirror(k)] - t(k)).norm() * 1000.0, truth.far).subischial_mm;
+    let swapped = scores_of(|k| (pred[&k.mirror()] - t(k)).norm() * 1000.0, truth.far).subischial_mm;
     let a: Vec<Vector3<f64>> = SCORED.iter().map(|k| pred[k]).collect();
     let b: Vec<Vector3<f64>> = SCORED.iter().map(|&k| t(k)).collect();
     let r = kabsch(&a, &b);
@@ -207,23 +202,6 @@ pub fn score_landmarks(world: &[[f64; 3]], truth: &Truth) -> Result<LandmarkScor
         procrustes_subischial_mm: procrustes,
         swapped_subischial_mm: swapped,
     })
-}
-
-fn mirror(k: Keypoint) -> Keypoint {
-    use Keypoint::*;
-    match k {
-        LHip => RHip,
-        RHip => LHip,
-        LKnee => RKnee,
-        RKnee => LKnee,
-        LAnkle => RAnkle,
-        RAnkle => LAnkle,
-        LHeel => RHeel,
-        RHeel => LHeel,
-        LToe => RToe,
-        RToe => LToe,
-        Pelvis => Pelvis,
-    }
 }
 
 /// The null reconstruction's scores (every keypoint at the pelvis): what a
@@ -262,9 +240,11 @@ mod tests {
 
     fn perfect(t: &Truth, shift: Vector3<f64>) -> Vec<[f64; 3]> {
         let mut w = vec![[0.0; 3]; 33];
-        for (i, k) in BLAZEPOSE_IDS {
-            let p = t.centred(k).coords + shift;
-            w[i] = [p.x, p.y, p.z];
+        for k in Keypoint::ALL {
+            if let Some(i) = blazepose_id(k) {
+                let p = t.centred(k).coords + shift;
+                w[i] = [p.x, p.y, p.z];
+            }
         }
         w
     }
