@@ -138,7 +138,9 @@ pub enum RecordError {
         path: PathBuf,
     },
     /// The MCAP writer failed.
-    #[error("writing the recording failed: {source}: {path}")]
+    /// The message holds the writer's whole cause chain (its I/O error
+    /// too) before the path, so the path stays last however it is shown.
+    #[error("writing the recording failed: {}: {}", gaitrig_core::error::chain(source), path.display())]
     Mcap {
         /// The writer's error.
         source: mcap::McapError,

@@ -603,7 +603,8 @@ impl RecorderThread {
         };
         let what = if e.is_disk_full() { "disk full" } else { "write error" };
         let msg = format!(
-            "recording ended early ({what}) after {written} frames; capture continues; {tail}; free space and run `gaitctl recover` to index it: {e}"
+            "recording ended early ({what}) after {written} frames; capture continues; {tail}; free space and run `gaitctl recover` to index it: {}",
+            gaitrig_core::error::chain(&e)
         );
         tracing::error!(file = %self.shared.path.display(), "{msg}");
         self.shared.set_error(msg);
