@@ -47,7 +47,10 @@ use gaitrig_core::clock::{MonoNs, SharedClock};
 use gaitrig_core::frame::FrameHeader;
 use gaitrig_core::tap::{FrameTap, FramesetSink, SinkError, StartOptions, TapError, TapFactory, TapStatus};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{
+    AtomicBool, AtomicU8, AtomicU64,
+    Ordering::{Acquire, Relaxed, Release},
+};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -244,7 +247,7 @@ impl Recorder {
     /// A snapshot of the counters.
     pub fn stats(&self) -> RecorderStats {
         let s = &self.shared;
-        let state = match s.state.load(Relaxed) {
+        let state = match s.state.load(Acquire) {
             STATE_RECORDING => RecorderState::Recording,
             STATE_FINISHING => RecorderState::Finishing,
             STATE_FINISHED => RecorderState::Finished,
@@ -519,9 +522,8 @@ impl FrameTap for Recorder {
 
     fn capture_stopped(&self) {
         self.shared.stop.store(true, Relaxed);
-        if self.shared.state.load(Relaxed) == STATE_RECORDING {
-            self.shared.state.store(STATE_FINISHING, Relaxed);
-        }
+        // Only a recording that has not failed becomes a finishing one.
+        let _ = self.shared.state.compare_exchange(STATE_RECORDING, STATE_FINISHING, Relaxed, Relaxed);
     }
 }
 
@@ -591,7 +593,7 @@ impl RecorderThread {
     }
 
     fn fail(&mut self, e: RecordError) {
-        if self.shared.state.swap(STATE_FAILED, Relaxed) == STATE_FAILED {
+        if self.shared.state.load(Acquire) == STATE_FAILED {
             return;
         }
         self.shared.closed.store(true, Relaxed);
@@ -607,7 +609,9 @@ impl RecorderThread {
             gaitrig_core::error::chain(&e)
         );
         tracing::error!(file = %self.shared.path.display(), "{msg}");
+        // The error is in place before anyone can see the failed state.
         self.shared.set_error(msg);
+        self.shared.state.store(STATE_FAILED, Release);
     }
 
     fn job(&mut self, job: Job) {
