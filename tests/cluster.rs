@@ -5,7 +5,8 @@
 //! task that always fails is reported with its job id and log, a restarted
 //! stage attaches to its array, cancelling the stage cancels the array, and
 //! the errors a lab meets (no sbatch, no partition, a directory that is not
-//! shared) say what is wrong.
+//! shared) say what is wrong. `gaitstage simulate`'s reduced view sweep
+//! through BlazePose gives the same matrices on Slurm as locally.
 #![allow(clippy::unwrap_used)]
 
 mod common;
@@ -305,6 +306,64 @@ fn no_sbatch_no_partition_and_a_directory_that_is_not_shared_are_clear_errors() 
         .unwrap();
     assert!(!o.status.success());
     assert!(text(&o).contains("cannot see the sweep directory"), "{}", text(&o));
+}
+
+/// `gaitstage simulate` with the given extra arguments, in `out`.
+fn simulate(out: &Path, extra: &[&str], conf: Option<&str>) -> Output {
+    let mut args = vec!["simulate", "--ara", "blazepose", "--out", out.to_str().unwrap()];
+    // a000, a090, a180 and a270 at 0.6 m, at the first and the middle keyframe.
+    args.extend(["--cameras", "72,78,84,90", "--keyframes", "0,15", "--pose-workers", "1"]);
+    args.extend(extra);
+    gaitstage(&args, conf).env("RUST_LOG", "warn").output().unwrap()
+}
+
+#[test]
+fn the_reduced_view_sweep_on_slurm_gives_the_local_matrices_and_a_private_directory_is_named() {
+    let Some(cl) = Cluster::up() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let shared = dir.path().join("shared");
+    let local = dir.path().join("local");
+    let o = simulate(&local, &["--executor", "local", "--workers", "2"], None);
+    assert!(o.status.success(), "{}", text(&o));
+    let on_slurm = dir.path().join("slurm");
+    let slurm = ["--executor", "slurm", "--shared-dir", shared.to_str().unwrap(), "--jobs-per-task", "3"];
+    let o =
+        simulate(&on_slurm, &[&slurm[..], &["--throttle", "2", "--poll-interval-s", "0.5"]].concat(), Some(&cl.conf));
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("4 cameras x 2 keyframes, 8 views run now"), "{}", text(&o));
+    // The same network on the same rendered images: the same matrices.
+    for f in ["scores.csv", "scores_far_leg.csv", "scores_near_leg.csv", "events.csv", "views.csv"] {
+        let read = |d: &Path| std::fs::read_to_string(d.join(f)).unwrap_or_else(|e| panic!("{e}: {f}"));
+        assert_eq!(read(&on_slurm), read(&local), "{f} differs between the Slurm and the local sweep");
+    }
+    // 8 views in tasks of 3: an array of 3 tasks, all completed.
+    let sweeps: Vec<_> = std::fs::read_dir(&shared).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(sweeps.len(), 1, "{sweeps:?}");
+    let state: serde_json::Value = json(&sweeps[0].join("slurm/state.json"));
+    let id = state["submissions"][0]["job_id"].as_u64().unwrap();
+    let states = cl.squeue(id);
+    assert_eq!(states.lines().filter(|l| l.ends_with("|COMPLETED")).count(), 3, "{states}");
+
+    // A shared directory only this process sees: the view sweep's tasks say
+    // that they cannot see it, and the stage names the directory.
+    if !have("unshare") {
+        eprintln!("SKIP part: unshare missing");
+        return;
+    }
+    let private = dir.path().join("private");
+    std::fs::create_dir_all(&private).unwrap();
+    let script = format!("mount -t tmpfs gaitrig-private \"{p}\" && exec \"$@\"", p = private.display());
+    let o = Command::new("unshare")
+        .args(["--mount", "--propagation", "private", "sh", "-c", &script, "sh"])
+        .arg(env!("CARGO_BIN_EXE_gaitstage"))
+        .args(["simulate", "--ara", "blazepose", "--out", dir.path().join("p").to_str().unwrap()])
+        .args(["--cameras", "72", "--keyframes", "0", "--executor", "slurm", "--shared-dir", private.to_str().unwrap()])
+        .env("SLURM_CONF", &cl.conf)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = text(&o);
+    assert!(err.contains("cannot see the sweep directory") && err.contains(private.to_str().unwrap()), "{err}");
 }
 
 fn have(prog: &str) -> bool {

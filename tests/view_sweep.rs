@@ -30,7 +30,6 @@ fn mtimes(dir: &Path) -> Vec<(String, std::time::SystemTime)> {
 }
 
 #[test]
-#[ignore = "not yet run by its author (the machine was too loaded to build it in time); run with --ignored and remove this"]
 fn blazepose_sweep_on_a_reduced_grid_counts_failures_resumes_and_feeds_select() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("bp");

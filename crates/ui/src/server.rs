@@ -536,6 +536,7 @@ async fn feed(socket: WebSocket, app: Arc<App>) {
     let mut model = app.model.clone();
     let mut previews = app.previews.clone();
     let mut sent: Vec<Option<u64>> = Vec::new();
+    let mut frames = 0u64;
     let first = model.borrow_and_update().json.clone();
     let mut ok = tokio::time::timeout(SEND_TIMEOUT, tx.send(Message::Text(first))).await.is_ok_and(|r| r.is_ok());
     previews.mark_changed();
@@ -556,6 +557,7 @@ async fn feed(socket: WebSocket, app: Arc<App>) {
                     sent[i] = Some(f.sequence);
                     ok = tokio::time::timeout(SEND_TIMEOUT, tx.send(Message::Binary(f.message.clone()))).await.is_ok_and(|r| r.is_ok());
                     if !ok { break; }
+                    frames += 1;
                     app.stats.frames_sent.fetch_add(1, Ordering::Relaxed);
                 }
             }
@@ -566,6 +568,7 @@ async fn feed(socket: WebSocket, app: Arc<App>) {
         }
     }
     app.stats.live.fetch_sub(1, Ordering::Relaxed);
+    info!(frames, "live feed closed");
 }
 
 /// The router with its guard and limits.
