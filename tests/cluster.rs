@@ -332,10 +332,20 @@ fn the_reduced_view_sweep_on_slurm_gives_the_local_matrices_and_a_private_direct
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("4 cameras x 2 keyframes, 8 views run now"), "{}", text(&o));
     // The same network on the same rendered images: the same matrices.
-    for f in ["scores.csv", "scores_far_leg.csv", "scores_near_leg.csv", "events.csv", "views.csv"] {
-        let read = |d: &Path| std::fs::read_to_string(d.join(f)).unwrap_or_else(|e| panic!("{e}: {f}"));
-        assert_eq!(read(&on_slurm), read(&local), "{f} differs between the Slurm and the local sweep");
+    let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap_or_else(|e| panic!("{e}: {f}"));
+    for f in ["scores.csv", "scores_far_leg.csv", "scores_near_leg.csv", "events.csv"] {
+        assert_eq!(read(&on_slurm, f), read(&local, f), "{f} differs between the Slurm and the local sweep");
     }
+    // Every view's outcome and errors; its step times are the machine's.
+    let without_times = |t: String| -> Vec<String> {
+        t.lines().map(|l| l.rsplitn(4, ',').nth(3).unwrap_or_default().to_string()).collect()
+    };
+    let views = without_times(read(&local, "views.csv"));
+    assert_eq!(
+        views[0],
+        "camera,keyframe,status,far_leg,subischial_mm,far_leg_mm,near_leg_mm,procrustes_subischial_mm,swapped_subischial_mm"
+    );
+    assert_eq!(without_times(read(&on_slurm, "views.csv")), views, "views.csv differs beyond the step times");
     // 8 views in tasks of 3: an array of 3 tasks, all completed.
     let sweeps: Vec<_> = std::fs::read_dir(&shared).unwrap().map(|e| e.unwrap().path()).collect();
     assert_eq!(sweeps.len(), 1, "{sweeps:?}");
