@@ -103,6 +103,48 @@ fn keypoint_errors(
         .collect()
 }
 
+/// Bounds on the sagittal angle errors from pixels, (median, p95) degrees,
+/// by joint: hip, knee, ankle.
+const ANGLE_BOUNDS_DEG: [(f64, f64); 3] = [(4.0, 12.0), (7.0, 18.0), (9.0, 30.0)];
+
+/// Median and 95th percentile of the error (degrees) of each sagittal joint
+/// angle per side, against the angle of the truth's keypoints at the same
+/// instant; every frame of the recording must have the angles.
+fn angle_errors(
+    truth: &Truth,
+    got: &BTreeMap<u64, [Option<Point3<f64>>; 11]>,
+    frames: u64,
+    actor_t: &dyn Fn(u64) -> f64,
+) -> Vec<(gaitrig::gait::angles::Joint, Side, f64, f64)> {
+    use gaitrig::gait::angles::{JOINTS, Sagittal, joint_angles};
+    let s = Sagittal::default();
+    let mut out = Vec::new();
+    for side in [Side::Left, Side::Right] {
+        let mut per: [Vec<f64>; 3] = Default::default();
+        for (f, k) in got {
+            let t = truth.actor.keypoints_at(actor_t(*f));
+            let t: [Option<Point3<f64>>; 11] = t.0.map(Some);
+            if let (Some(a), Some(b)) = (joint_angles(k, side, &s), joint_angles(&t, side, &s)) {
+                for (j, (x, y)) in a.to_array().iter().zip(b.to_array()).enumerate() {
+                    per[j].push((x - y).abs());
+                }
+            }
+        }
+        for (j, e) in per.iter_mut().enumerate() {
+            assert!(
+                e.len() as f64 >= 0.9 * frames as f64,
+                "{side:?} {}: {} of {frames} frames",
+                JOINTS[j].name(),
+                e.len()
+            );
+            e.sort_by(f64::total_cmp);
+            let q = |x: f64| e[((e.len() - 1) as f64 * x).round() as usize];
+            out.push((JOINTS[j], side, q(0.5), q(0.95)));
+        }
+    }
+    out
+}
+
 /// Per event kind, the timing errors (frames at 60 fps) of the report's
 /// initial contacts and toe-offs against the actor's, matched to the
 /// nearest truth event of the same foot within a cycle.
@@ -205,6 +247,19 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
     let cadence = g["parameters"]["cadence_steps_per_min"].as_f64().unwrap();
     let want = truth.actor.params().cadence_steps_per_min;
     println!("pixels: cadence {cadence:.2} steps/min, the actor's {want:.2}");
+    // On the treadmill a step is the belt's travel in a step time.
+    let step = g["parameters"]["step_length_m"]["both"]["mean"].as_f64().unwrap();
+    let want_step = truth.actor.params().speed_m_s * 60.0 / want;
+    println!("pixels: step length {:.1} mm, the actor's {:.1} mm", step * 1e3, want_step * 1e3);
+    let angles = angle_errors(&truth, &got, ticks.len() as u64, &actor_t);
+    for (joint, side, med, p95) in &angles {
+        println!("pixels: {side:?} {} error median {med:.1} deg, p95 {p95:.1} deg", joint.name());
+    }
+    assert!((step - want_step).abs() < 0.015, "step length {step} m vs {want_step} m");
+    for (joint, side, med, p95) in &angles {
+        let (med_bound, p95_bound) = ANGLE_BOUNDS_DEG[*joint as usize];
+        assert!(*med < med_bound && *p95 < p95_bound, "{side:?} {}: median {med:.1}, p95 {p95:.1} deg", joint.name());
+    }
     for (k, med, p95) in &e {
         assert!(*med < 60.0, "{}: median {med:.1} mm", k.name());
         // The toe tips' tails vary most between runs of the live rig (right
@@ -216,7 +271,8 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
     for (k, frames) in &ev {
         assert!(*frames <= event_bound(k) + 1e-6, "{k}: {frames} frames off");
     }
-    assert!((cadence - want).abs() / want < 0.01, "cadence {cadence} vs {want}");
+    // Three runs of the live rig: 110.72 to 111.85 against 110.77.
+    assert!((cadence - want).abs() / want < 0.02, "cadence {cadence} vs {want}");
     assert!(g["markerless"]["stats"]["cameras"].as_array().unwrap().len() == 7, "{}", g["markerless"]);
 }
 
