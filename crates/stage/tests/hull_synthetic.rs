@@ -14,7 +14,10 @@
 //! - the footprint contact-area curve (% of full contact) against the one
 //!   from the true meshes;
 //! - one camera's mask corrupted (half of it erased): the k = 1 hull stays
-//!   close to the truth.
+//!   close to the truth;
+//! - the best 4, 5 and 6 of the seven cameras (the selection framework's
+//!   forward step on the SYNTHETIC matrix of the rig's cameras) against all
+//!   seven, with k = 1 and k = 0, on every 8th frameset.
 
 use std::cell::RefCell;
 use std::collections::BTreeMap;
@@ -77,6 +80,8 @@ fn hull_meshes_footprints_and_events_match_the_truth() {
     let mut stage = HullStage::new(&mesh_dir, opts, cams.clone(), models).with_mask_sink(Box::new(sink));
     let mut rs = renderers(&rig);
     let mut last_views = Vec::new();
+    // Every 8th frameset's images, for the layouts of fewer cameras.
+    let mut sampled: Vec<(f64, Vec<(String, Vec<u8>)>)> = Vec::new();
     for k in 0..n {
         let t = t0 + k as f64 / FPS;
         let views = render_frameset(&rig, &actor, t, Some(drift), &mut rs).unwrap();
@@ -84,6 +89,9 @@ fn hull_meshes_footprints_and_events_match_the_truth() {
         let images: Vec<(&str, Option<&[u8]>)> =
             views.iter().map(|v| (v.camera.as_str(), Some(v.jpeg.as_slice()))).collect();
         stage.frameset((t * 1e9) as u64, &images).unwrap();
+        if k % 8 == 0 {
+            sampled.push((t, views.iter().map(|v| (v.camera.clone(), v.jpeg.clone())).collect()));
+        }
         last_views = views;
     }
     let (keyframes, stats) = stage.finish();
@@ -217,6 +225,74 @@ fn hull_meshes_footprints_and_events_match_the_truth() {
     let sub_bad = s.subischial.unwrap().mean_mm;
     eprintln!("one mask corrupted, k = 1: subischial mean {sub_bad:.2} mm");
     check(&mut fails, sub_bad < 25.0, format!("corrupted camera: subischial mean {sub_bad} mm"));
+
+    // The layout: the best 4, 5 and 6 of the rig's cameras by the selection
+    // framework's forward step (Algorithm 2, from no camera, on the SYNTHETIC
+    // score matrix of the rig's cameras, which are candidates of the grid),
+    // against all seven, on the sampled framesets.
+    let grid = gaitrig_sim::grid::candidate_grid();
+    let on_grid: Vec<usize> = rig
+        .cameras
+        .iter()
+        .map(|c| {
+            let name = format!("a{:03.0}_h{:.1}", c.angle_deg, c.height_m);
+            grid.iter().position(|g| g.name == name).unwrap_or_else(|| panic!("{} ({name}) is not on the grid", c.id))
+        })
+        .collect();
+    let sim = gaitrig_sim::simulate::SimOptions {
+        params: actor.params().clone(),
+        cameras: on_grid.clone(),
+        ..Default::default()
+    };
+    let m = gaitrig_sim::simulate::score_matrix(&actor, &grid, &sim).unwrap();
+    let mut order: Vec<usize> = Vec::new();
+    while let Some((c, _)) = gaitrig_select::best_addition(&m, &order) {
+        order.push(c);
+    }
+    let rig_index = |c: usize| on_grid.iter().position(|&g| m.cameras[c] == grid[g].name).unwrap();
+    let order: Vec<usize> = order.into_iter().map(rig_index).collect();
+    let ids: Vec<&str> = order.iter().map(|&i| rig.cameras[i].id.as_str()).collect();
+    eprintln!("forward order of the rig's cameras: {ids:?}");
+    // by_k[tolerance][layout]: subischial C2C means.
+    let mut by_k = [Vec::new(), Vec::new()];
+    for k in [4usize, 5, 6, 7] {
+        let keep = &order[..k];
+        let mut subs = [Vec::new(), Vec::new()];
+        for (t, views) in &sampled {
+            let masks: Vec<(usize, Mask)> = keep
+                .iter()
+                .map(|&i| {
+                    let (id, jpeg) = &views[i];
+                    (i, bg_models[id].silhouette(&decode_rgb(jpeg).unwrap(), None, &scfg).unwrap())
+                })
+                .collect();
+            let inputs: Vec<CameraInput> = masks
+                .iter()
+                .map(|(i, mask)| CameraInput { id: &cams[*i].0, model: cams[*i].1, mask: Some(mask) })
+                .collect();
+            for (tol, sub) in subs.iter_mut().enumerate() {
+                cfg.carve.tolerance = tol;
+                let hull = reconstruct(0, &inputs, &cfg).unwrap();
+                let s = gaitrig_sim::score::score_mesh(&actor, *t, &hull.mesh).unwrap();
+                sub.push(s.subischial.unwrap().mean_mm);
+            }
+        }
+        for tol in 0..2 {
+            let mean = avg(&subs[tol]);
+            eprintln!(
+                "best {k} cameras {:?}, k = {tol}: subischial mean {mean:.2} mm over {} framesets",
+                &ids[..k],
+                subs[tol].len()
+            );
+            by_k[tol].push(mean);
+        }
+    }
+    check(&mut fails, by_k[1][3] < 22.0, format!("seven cameras, k = 1, on the sampled framesets: {by_k:?}"));
+    // Without the tolerance (k = 0), the best 4, 5, 6 and 7 cameras; the
+    // seven meet the 10 mm goal.
+    for (m, bound) in by_k[0].iter().zip([30.0, 15.0, 12.5, 10.0]) {
+        check(&mut fails, *m < bound, format!("k = 0 layouts of 4-7 cameras: {by_k:?}"));
+    }
     assert!(fails.is_empty(), "{fails:#?}");
 }
 
