@@ -7,6 +7,7 @@ use gaitrig::calib::board_render::{RenderOptions, render_calibration_set};
 use gaitrig::calib::detect::{Detector, sharpness};
 use gaitrig::calib::intrinsics::{self, IntrinsicOptions, View, ViewSelector, view_geometry};
 use gaitrig::calib::model::{CameraModel, CameraPose, Distortion, Intrinsics};
+use std::path::Path;
 
 fn camera(w: u32, h: u32) -> CameraModel {
     CameraModel {
@@ -771,5 +772,27 @@ mod pool {
         u.process(&frame, &mut direct).unwrap();
         assert_eq!(p0, &direct);
         assert_eq!(p0.len(), w * h * 2);
+    }
+}
+
+/// `gaitctl calibrate synthetic` on the shipped rig (seven 1080p cameras at
+/// 0.2 to 1.0 m): intrinsics from rendered boards, then the extrinsics from
+/// the floor board and the upright boards; every camera's pose within 10 mm
+/// and 0.2 degrees of the truth (measured: 1.8-6.9 mm, 0.04-0.13 deg).
+#[test]
+fn the_shipped_rig_calibrates_its_extrinsics_from_rendered_boards() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware-config/synthetic.toml");
+    let rig = gaitrig::config::load(&p).unwrap();
+    let mut cal = gaitrig::calib::synthetic::calibrate_rig(&rig, 12, "2026-12-21T00:00:00Z").unwrap();
+    let r = gaitrig::calib::synthetic::calibrate_rig_extrinsics(&rig, &mut cal, "2026-12-21T00:00:00Z").unwrap();
+    assert!(r.rms_px < 1.0, "reprojection RMS {} px", r.rms_px);
+    assert_eq!(r.cameras.len(), 7);
+    for (c, cfg) in r.cameras.iter().zip(&rig.cameras) {
+        let truth = gaitrig::source::synthetic::camera_model(&rig, cfg).pose;
+        let dpos = (c.pose.center() - truth.center()).norm();
+        let drot = (c.pose.rotation * truth.rotation.inverse()).angle().to_degrees();
+        eprintln!("{}: {:.1} mm, {:.3} deg off the truth over {} views", c.id, dpos * 1e3, drot, c.views);
+        assert!(dpos < 0.010 && drot < 0.2, "{}: {:.1} mm, {drot:.3} deg", c.id, dpos * 1e3);
+        assert!(cal.camera(&c.id).unwrap().extrinsics.is_some(), "{}", c.id);
     }
 }

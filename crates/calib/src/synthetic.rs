@@ -133,7 +133,10 @@ pub fn calibrate_rig_extrinsics(
                     // The board's face normal (towards the side it is seen from) is -z of the board.
                     let normal = place.rotation * -Vector3::z();
                     let to_cam = centre - Point3::from(place.translation.vector);
-                    if normal.dot(&to_cam.normalize()) < 0.5 {
+                    // Every camera above the floor sees the floor board's
+                    // face, however obliquely: the detector decides.
+                    let min_cos = if p == 0 { 0.0 } else { 0.5 };
+                    if normal.dot(&to_cam.normalize()) <= min_cos {
                         return Ok(None);
                     }
                     let o = RenderOptions { seed: opts.seed ^ ((p * 16 + ci) as u64), ..opts };
