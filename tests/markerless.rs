@@ -222,6 +222,7 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
     let log = text(&o);
     assert!(log.contains("reconstruction: markerless"), "{log}");
     assert!(log.contains("BlazePose"), "{log}");
+    assert!(!log.contains("unusable"), "every image reaches the detector: {log}");
     for f in ["keypoints.csv", "keypoints.trc", "markerless.json", "report/gait.json", "report/gait.c3d"] {
         assert!(out.join(f).exists(), "{f} missing: {log}");
     }

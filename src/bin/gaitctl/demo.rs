@@ -9,8 +9,11 @@
 //!    with live status.
 //! 3. Inspects the recording and replays it through a second `gaitd` whose
 //!    source is the recording, checking that the subscriber sees every frame.
-//! 4. Runs the offline stage on the recording (`gaitstage run`) and ends with
-//!    the gait report.
+//! 4. Runs the offline stage on the recording (`gaitstage run --synthetic`:
+//!    the digital actor's meshes at the keyframes) to the gait report.
+//! 5. With the calibration, reconstructs the start of the recording from its
+//!    pixels (`gaitstage run`, markerless: BlazePose per camera,
+//!    triangulation) to a second gait report.
 //!
 //! It writes a summary (`summary.json`) of every step.
 
@@ -66,6 +69,12 @@ pub struct DemoArgs {
     /// Framesets of the recording the stage analyses (from the start).
     #[arg(long, default_value_t = 300)]
     stage_framesets: u64,
+    /// Framesets of the recording reconstructed from the pixels (BlazePose
+    /// per camera, triangulation) into a second report; 0 skips it. Needs
+    /// the calibration's extrinsics, so nothing is done with
+    /// `--no-calibrate`.
+    #[arg(long, default_value_t = 180)]
+    markerless_framesets: u64,
     /// Keep the stage's keyframe images and meshes (large) after the report.
     #[arg(long)]
     keep_meshes: bool,
@@ -218,6 +227,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
     let mut replay = serde_json::Value::Null;
     let mut stage = serde_json::Value::Null;
+    let mut markerless = serde_json::Value::Null;
     if record.is_some() {
         // 3. The recording: inspect it, then replay it through gaitd.
         println!("\n== the recording");
@@ -253,6 +263,24 @@ pub fn run(args: DemoArgs) -> Result<()> {
         }
         println!("gait report: {}", stage_dir.join("report").display());
         stage = serde_json::json!({ "ok": st.success(), "report": stage_dir.join("report") });
+
+        // 5. The same recording from its pixels: 2D pose per camera, triangulated
+        // with the calibration gaitd recorded.
+        if calibrated && args.markerless_framesets > 0 {
+            println!("\n== gaitstage run from the pixels (markerless, first {} framesets)", args.markerless_framesets);
+            let dir = out.join("markerless");
+            let st = Command::new(&gaitstage)
+                .args(["run", "--recording"])
+                .arg(&recording)
+                .arg("--out")
+                .arg(&dir)
+                .args(["--framesets", &args.markerless_framesets.to_string()])
+                .status()
+                .with_context(|| format!("cannot run {}", gaitstage.display()))?;
+            ok &= st.success();
+            println!("gait report from the pixels: {}", dir.join("report").display());
+            markerless = serde_json::json!({ "ok": st.success(), "report": dir.join("report") });
+        }
     }
 
     let summary = serde_json::json!({
@@ -266,6 +294,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "recording": record,
         "replay": replay,
         "stage": stage,
+        "markerless": markerless,
         "clean": ok,
     });
     let summary_path = out.join("summary.json");

@@ -39,7 +39,8 @@ impl Detector2d for Blaze {
         let Some(pool) = &self.pool else {
             return images.iter().map(|(_, i)| i.map(|_| Err("the BlazePose pool is shut down".into()))).collect();
         };
-        let timestamp_us = Some((frame as f64 * 1e6 / self.fps).round() as u64);
+        // The tracker's clock: frame 0 at one frame period (the worker takes positive times only).
+        let timestamp_us = Some(((frame + 1) as f64 * 1e6 / self.fps).round() as u64);
         let tickets: Vec<_> = images
             .iter()
             .map(|(camera, img)| {
