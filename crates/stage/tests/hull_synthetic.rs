@@ -36,6 +36,9 @@ use gaitrig_stage::hull::{HullOptions, HullStage, decode_rgb, learn_backgrounds,
 
 const FPS: f64 = 60.0;
 
+/// A frameset's time and its cameras' JPEGs.
+type Sampled = (f64, Vec<(String, Vec<u8>)>);
+
 fn rig() -> RigConfig {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../firmware-config/synthetic.toml");
     let mut cfg = gaitrig_core::config::load(&p).unwrap();
@@ -81,7 +84,7 @@ fn hull_meshes_footprints_and_events_match_the_truth() {
     let mut rs = renderers(&rig);
     let mut last_views = Vec::new();
     // Every 8th frameset's images, for the layouts of fewer cameras.
-    let mut sampled: Vec<(f64, Vec<(String, Vec<u8>)>)> = Vec::new();
+    let mut sampled: Vec<Sampled> = Vec::new();
     for k in 0..n {
         let t = t0 + k as f64 / FPS;
         let views = render_frameset(&rig, &actor, t, Some(drift), &mut rs).unwrap();
@@ -239,11 +242,8 @@ fn hull_meshes_footprints_and_events_match_the_truth() {
             grid.iter().position(|g| g.name == name).unwrap_or_else(|| panic!("{} ({name}) is not on the grid", c.id))
         })
         .collect();
-    let sim = gaitrig_sim::simulate::SimOptions {
-        params: actor.params().clone(),
-        cameras: on_grid.clone(),
-        ..Default::default()
-    };
+    let sim =
+        gaitrig_sim::simulate::SimOptions { params: *actor.params(), cameras: on_grid.clone(), ..Default::default() };
     let m = gaitrig_sim::simulate::score_matrix(&actor, &grid, &sim).unwrap();
     let mut order: Vec<usize> = Vec::new();
     while let Some((c, _)) = gaitrig_select::best_addition(&m, &order) {
