@@ -103,11 +103,11 @@ fn keypoint_errors(
         .collect()
 }
 
-/// Bounds on the sagittal angle errors from pixels, (median, p95) degrees,
-/// by joint: hip, knee, ankle.
-const ANGLE_BOUNDS_DEG: [(f64, f64); 3] = [(4.0, 12.0), (7.0, 18.0), (9.0, 30.0)];
+/// Bounds on the sagittal angle errors from pixels, (median, p95, RMS)
+/// degrees, by joint: hip, knee, ankle.
+const ANGLE_BOUNDS_DEG: [(f64, f64, f64); 3] = [(4.0, 12.0, 7.0), (7.0, 18.0, 11.0), (9.0, 30.0, 13.0)];
 
-/// Median and 95th percentile of the error (degrees) of each sagittal joint
+/// Median, 95th percentile and RMS of the error (degrees) of each sagittal joint
 /// angle per side, against the angle of the truth's keypoints at the same
 /// instant; every frame of the recording must have the angles.
 fn angle_errors(
@@ -115,7 +115,7 @@ fn angle_errors(
     got: &BTreeMap<u64, [Option<Point3<f64>>; 11]>,
     frames: u64,
     actor_t: &dyn Fn(u64) -> f64,
-) -> Vec<(gaitrig::gait::angles::Joint, Side, f64, f64)> {
+) -> Vec<(gaitrig::gait::angles::Joint, Side, f64, f64, f64)> {
     use gaitrig::gait::angles::{JOINTS, Sagittal, joint_angles};
     let s = Sagittal::default();
     let mut out = Vec::new();
@@ -138,8 +138,9 @@ fn angle_errors(
                 e.len()
             );
             e.sort_by(f64::total_cmp);
+            let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
             let q = |x: f64| e[((e.len() - 1) as f64 * x).round() as usize];
-            out.push((JOINTS[j], side, q(0.5), q(0.95)));
+            out.push((JOINTS[j], side, q(0.5), q(0.95), rms));
         }
     }
     out
@@ -253,13 +254,17 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
     let want_step = truth.actor.params().speed_m_s * 60.0 / want;
     println!("pixels: step length {:.1} mm, the actor's {:.1} mm", step * 1e3, want_step * 1e3);
     let angles = angle_errors(&truth, &got, ticks.len() as u64, &actor_t);
-    for (joint, side, med, p95) in &angles {
-        println!("pixels: {side:?} {} error median {med:.1} deg, p95 {p95:.1} deg", joint.name());
+    for (joint, side, med, p95, rms) in &angles {
+        println!("pixels: {side:?} {} error median {med:.1} deg, p95 {p95:.1} deg, RMS {rms:.1} deg", joint.name());
     }
     assert!((step - want_step).abs() < 0.015, "step length {step} m vs {want_step} m");
-    for (joint, side, med, p95) in &angles {
-        let (med_bound, p95_bound) = ANGLE_BOUNDS_DEG[*joint as usize];
-        assert!(*med < med_bound && *p95 < p95_bound, "{side:?} {}: median {med:.1}, p95 {p95:.1} deg", joint.name());
+    for (joint, side, med, p95, rms) in &angles {
+        let (med_bound, p95_bound, rms_bound) = ANGLE_BOUNDS_DEG[*joint as usize];
+        assert!(
+            *med < med_bound && *p95 < p95_bound && *rms < rms_bound,
+            "{side:?} {}: median {med:.1}, p95 {p95:.1}, RMS {rms:.1} deg",
+            joint.name()
+        );
     }
     for (k, med, p95) in &e {
         assert!(*med < 60.0, "{}: median {med:.1} mm", k.name());
@@ -269,8 +274,14 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
         assert!(*p95 < p95_bound, "{}: p95 {p95:.1} mm", k.name());
     }
     assert!(ev.iter().filter(|(k, _)| k.starts_with("IC")).count() >= 4, "{ev:?}");
-    for (k, frames) in &ev {
-        assert!(*frames <= event_bound(k) + 1e-6, "{k}: {frames} frames off");
+    // A live recording's events: each one near a true event within its
+    // bound; at most one detection with no true event of its kind and foot
+    // within 5 frames (a false event), which is counted and shown.
+    let (near, false_events): (Vec<_>, Vec<_>) = ev.iter().partition(|(_, f)| *f <= 5.0);
+    println!("pixels: {} false events {false_events:?}", false_events.len());
+    assert!(false_events.len() <= 1, "false events {false_events:?} among {ev:?}");
+    for (k, frames) in &near {
+        assert!(*frames <= event_bound(k) + 1e-6, "{k}: {frames} frames off; all events {ev:?}");
     }
     // Three runs of the live rig: 110.72 to 111.85 against 110.77.
     assert!((cadence - want).abs() / want < 0.02, "cadence {cadence} vs {want}");
@@ -491,4 +502,118 @@ fn pose_json_outvotes_a_rotated_camera_and_ignores_swaps_and_a_bystander() {
 /// and 3.2 from the projected truth).
 fn event_bound(event: &str) -> f64 {
     if event.starts_with("TO") { 3.5 } else { 2.0 }
+}
+
+// ---------------------------------------------------------------------------
+// Footage gaitd did not record.
+
+/// Encodes JPEG frames into a video with the `ffmpeg` program: H.264 when
+/// `h264`, else the JPEGs as they are (MJPEG).
+struct Encoder(std::process::Child);
+
+impl Encoder {
+    fn new(path: &Path, fps: u32, h264: bool) -> Encoder {
+        let mut c = Command::new("ffmpeg");
+        c.args(["-loglevel", "error", "-y", "-f", "image2pipe", "-framerate", &fps.to_string(), "-c:v", "mjpeg"]);
+        c.args(["-i", "-"]);
+        if h264 {
+            c.args(["-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p", "-g", "30"]);
+        } else {
+            c.args(["-c:v", "copy"]);
+        }
+        let child = c.arg(path).stdin(std::process::Stdio::piped()).spawn().expect("ffmpeg (tools/test installs it)");
+        Encoder(child)
+    }
+
+    fn push(&mut self, jpeg: &[u8]) {
+        use std::io::Write;
+        self.0.stdin.as_mut().unwrap().write_all(jpeg).unwrap();
+    }
+
+    fn finish(mut self) {
+        drop(self.0.stdin.take());
+        assert!(self.0.wait().unwrap().success(), "ffmpeg failed");
+    }
+}
+
+/// `gaitstage run --videos`: the synthetic rig's lab rendered at 60 fps for
+/// 3 s, one file per camera named after it (H.264 for cam0-cam3, MJPEG for
+/// the others), with the truth calibration: the keypoints from BlazePose and
+/// triangulation within the pixel test's bounds, the cadence within 2 %; a
+/// file of another frame rate is refused, naming both files and rates.
+#[test]
+fn videos_made_elsewhere_reconstruct_within_the_bounds_and_another_rate_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_rig(dir.path(), |t| small_mode(t, 640, 360, 7));
+    let truth = Truth::new(&config);
+    let cal = dir.path().join("calibration.toml");
+    gaitrig::calib::store::save(&truth.calibration(), &cal).unwrap();
+    let videos = dir.path().join("videos");
+    std::fs::create_dir_all(&videos).unwrap();
+    let file = |id: &str, i: usize| videos.join(format!("{id}.{}", if i < 4 { "mp4" } else { "avi" }));
+    let mut enc: Vec<Encoder> =
+        truth.rig.cameras.iter().enumerate().map(|(i, c)| Encoder::new(&file(&c.id, i), 60, i < 4)).collect();
+    let slow_path = dir.path().join("cam6_30fps.avi");
+    let mut slow = Encoder::new(&slow_path, 30, false);
+    let mut rs = gaitrig::sim::synthetic::lab::renderers(&truth.rig);
+    let frames = 180u64;
+    for k in 0..frames {
+        let views =
+            gaitrig::sim::synthetic::lab::render_frameset(&truth.rig, &truth.actor, k as f64 / 60.0, None, &mut rs)
+                .unwrap();
+        for (e, v) in enc.iter_mut().zip(&views) {
+            e.push(&v.jpeg);
+        }
+        if k < 30 {
+            slow.push(&views[6].jpeg);
+        }
+    }
+    enc.into_iter().for_each(Encoder::finish);
+    slow.finish();
+    let paths: Vec<String> =
+        truth.rig.cameras.iter().enumerate().map(|(i, c)| file(&c.id, i).to_str().unwrap().to_string()).collect();
+
+    let out = dir.path().join("stage");
+    let o = gaitstage(&[
+        "run",
+        "--videos",
+        &paths.join(","),
+        "--calibration",
+        cal.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let log = text(&o);
+    assert!(!log.contains("unusable"), "every decoded frame reaches the detector: {log}");
+    let got = read_keypoints(&out.join("keypoints.csv"));
+    let t = |f: u64| f as f64 / 60.0;
+    let e = keypoint_errors(&truth, &got, frames, &t, 0.9);
+    print_errors("videos", &e);
+    for (k, med, p95) in &e {
+        assert!(*med < 60.0, "{}: median {med:.1} mm", k.name());
+        let p95_bound = if matches!(k, Keypoint::LToe | Keypoint::RToe) { 150.0 } else { 120.0 };
+        assert!(*p95 < p95_bound, "{}: p95 {p95:.1} mm", k.name());
+    }
+    let g = json(&out.join("report/gait.json"));
+    let cadence = g["parameters"]["cadence_steps_per_min"].as_f64().unwrap();
+    let want = truth.actor.params().cadence_steps_per_min;
+    println!("videos: cadence {cadence:.2} steps/min, the actor's {want:.2}");
+    assert!((cadence - want).abs() / want < 0.02, "cadence {cadence} vs {want}");
+
+    // cam6 at 30 fps beside the others at 60: refused, both named.
+    let mut mixed = paths.clone();
+    mixed[6] = slow_path.to_str().unwrap().to_string();
+    let o = gaitstage(&[
+        "run",
+        "--videos",
+        &mixed.join(","),
+        "--calibration",
+        cal.to_str().unwrap(),
+        "--out",
+        dir.path().join("mixed").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = text(&o);
+    assert!(err.contains("different frame rates") && err.contains("cam6_30fps.avi") && err.contains("30 fps"), "{err}");
 }

@@ -4,7 +4,7 @@
 
 # System packages the build and the tests need.
 GAITRIG_APT_BUILD=(pkg-config libturbojpeg0-dev libjpeg62-turbo-dev clang libclang-dev libfontconfig1-dev libfreetype-dev libopencv-dev fonts-dejavu-core)
-GAITRIG_APT_TEST=(python3 python3-pip python3-venv v4l-utils systemd util-linux passwd slurmctld slurmd slurm-client munge chromium chromium-driver)
+GAITRIG_APT_TEST=(python3 python3-pip python3-venv v4l-utils systemd util-linux passwd slurmctld slurmd slurm-client munge chromium chromium-driver ffmpeg)
 # What the benchmarks compare against: CloudCompare (C2C), GStreamer's
 # cameraundistort, and (Python) Open3D for ICP and Poisson.
 GAITRIG_APT_BENCH=(cloudcompare gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-opencv)
