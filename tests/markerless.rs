@@ -205,10 +205,30 @@ fn print_errors(what: &str, e: &[(Keypoint, f64, f64)]) {
 /// the report; keypoints and events are compared with the actor's truth.
 #[test]
 fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
+    pixel_trial(false);
+}
+
+/// The same with the rig calibrated as the demo calibrates it (`gaitctl
+/// calibrate synthetic`: intrinsics and extrinsics from rendered boards, at
+/// the test's 640x360) instead of the true cameras.
+#[test]
+fn with_its_own_calibration_the_rig_reconstructs_from_the_pixels_within_the_bounds() {
+    pixel_trial(true);
+}
+
+fn pixel_trial(own_calibration: bool) {
     let dir = tempfile::tempdir().unwrap();
     let config = write_rig(dir.path(), |t| small_mode(t, 640, 360, 7));
     let truth = Truth::new(&config);
-    gaitrig::calib::store::save(&truth.calibration(), &dir.path().join("calibration.toml")).unwrap();
+    let cal = dir.path().join("calibration.toml");
+    if own_calibration {
+        let o =
+            gaitctl(&["calibrate", "synthetic", "--config", config.to_str().unwrap(), "--out", cal.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", text(&o));
+        println!("{}", text(&o));
+    } else {
+        gaitrig::calib::store::save(&truth.calibration(), &cal).unwrap();
+    }
     let d = Gaitd::spawn(dir.path(), &config, &prefix("markerless-rec"));
     let file = dir.path().join("trial.mcap");
     let o = d.ctl(&["start", "--record", file.to_str().unwrap()]);
@@ -266,11 +286,15 @@ fn run_on_a_recording_reconstructs_from_the_pixels_within_the_bounds() {
             joint.name()
         );
     }
+    // The toe tips' tails vary most between runs of the live rig (right toe
+    // p95 from 95 to 125 mm over four runs with the true cameras). The rig's
+    // own calibration at 640x360 puts the cameras 11-41 mm and 0.4-0.6 deg
+    // off (heel median 57 mm, toe p95 144 mm in its first run).
+    let (median_bound, p95_bound, toe_p95_bound) =
+        if own_calibration { (75.0, 150.0, 190.0) } else { (60.0, 120.0, 150.0) };
     for (k, med, p95) in &e {
-        assert!(*med < 60.0, "{}: median {med:.1} mm", k.name());
-        // The toe tips' tails vary most between runs of the live rig (right
-        // toe p95 from 95 to 125 mm over four runs): 150 mm for them.
-        let p95_bound = if matches!(k, Keypoint::LToe | Keypoint::RToe) { 150.0 } else { 120.0 };
+        assert!(*med < median_bound, "{}: median {med:.1} mm", k.name());
+        let p95_bound = if matches!(k, Keypoint::LToe | Keypoint::RToe) { toe_p95_bound } else { p95_bound };
         assert!(*p95 < p95_bound, "{}: p95 {p95:.1} mm", k.name());
     }
     assert!(ev.iter().filter(|(k, _)| k.starts_with("IC")).count() >= 4, "{ev:?}");
