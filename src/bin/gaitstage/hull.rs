@@ -23,20 +23,23 @@ use gaitrig::stage::input;
 
 use crate::run::{RunArgs, spinner};
 
-/// The synthetic recording's clock: which frame of the rendered cycle a tick shows.
+/// The synthetic rig's clock: the actor time a frameset at `tick` shows
+/// (each synthetic camera renders the actor at its exposure time, the rig
+/// tick of its frameset).
 struct TruthClock {
-    /// Capture time and sequence of the first recorded frame of the first camera.
-    first: (u64, u64),
-    period_ns: f64,
-    frames_per_cycle: u64,
+    period_ns: u64,
+    frames_per_cycle: usize,
     cycle_s: f64,
 }
 
 impl TruthClock {
-    /// The actor time a frameset at `tick` shows.
     fn at(&self, tick: u64) -> f64 {
-        let k = self.first.1 as i64 + ((tick as f64 - self.first.0 as f64) / self.period_ns).round() as i64;
-        k.rem_euclid(self.frames_per_cycle as i64) as f64 * self.cycle_s / self.frames_per_cycle as f64
+        gaitrig::source::synthetic::actor_time(
+            gaitrig::clock::MonoNs(tick),
+            self.period_ns,
+            self.frames_per_cycle,
+            self.cycle_s,
+        )
     }
 }
 
@@ -110,18 +113,11 @@ pub fn run(a: RunArgs) -> Result<()> {
     }
     println!("background models: {} cameras from {}", backgrounds.len(), bg_dir.display());
     // The truth of the synthetic rig: which cycle frame each tick shows.
-    let truth_clock = match (&recording, &actor) {
-        (Some(rec), Some(actor)) => {
-            let index = rec.index()?;
-            index.cameras.iter().find_map(|c| c.frames.first()).map(|f| TruthClock {
-                first: (f.capture.0, f.sequence),
-                period_ns: 1e9 / fps as f64,
-                frames_per_cycle: frames_per_cycle as u64,
-                cycle_s: actor.cycle_s(),
-            })
-        }
-        _ => None,
-    };
+    let truth_clock = actor.as_ref().zip(rig.cameras.first()).map(|(actor, c)| TruthClock {
+        period_ns: c.mode.period_ns(),
+        frames_per_cycle,
+        cycle_s: actor.cycle_s(),
+    });
     let truth_t = |tick: u64, t: f64| truth_clock.as_ref().map_or(t, |c| c.at(tick));
     // Exact masks for the silhouettes' IoU (synthetic only).
     let renderers: BTreeMap<String, gaitrig::source::synthetic::render::Renderer> = if synthetic {
