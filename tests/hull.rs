@@ -4,7 +4,8 @@
 //! the background from `gaitctl background`: a hull per keyframe carved
 //! through the calibrated cameras, the silhouette IoU and the C2C against the
 //! digital actor in `run.json` and `hull_scores.csv`, and the gait report
-//! from the hull meshes.
+//! from the hull meshes, their footprints assigned to feet by the markerless
+//! keypoints of the same framesets.
 #![allow(clippy::unwrap_used)]
 
 mod common;
@@ -43,6 +44,7 @@ fn hull_meshes_from_a_recording_with_the_rigs_own_calibration() {
     println!("{log}");
     assert!(o.status.success(), "{log}");
     assert!(log.contains("hull cameras: calibrated models from"), "{log}");
+    assert!(log.contains("keypoints: markerless"), "the footprints are assigned by markerless keypoints: {log}");
     assert!(out.join("report/gait.json").is_file(), "{log}");
 
     // C2C of every 4th hull against the actor's true mesh.
@@ -70,4 +72,17 @@ fn hull_meshes_from_a_recording_with_the_rigs_own_calibration() {
     let g: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report/gait.json")).unwrap()).unwrap();
     assert!(g["events"].as_array().is_some_and(|e| !e.is_empty()), "{}", g["events"]);
+    // The footprint events give the actor's cadence and step (measured:
+    // 110.6 against 110.77 steps/min, 652 against 650 mm).
+    let rig = gaitrig::config::load(&config).unwrap();
+    let (params, _) = gaitrig::source::synthetic::actor_for(&rig, 60);
+    let cadence = g["parameters"]["cadence_steps_per_min"].as_f64().unwrap();
+    let step = g["parameters"]["step_length_m"]["both"]["mean"].as_f64().unwrap();
+    let want_step = params.speed_m_s * 60.0 / params.cadence_steps_per_min;
+    println!(
+        "hull footprints: cadence {cadence:.2} (actor {:.2}), step {step:.3} m (actor {want_step:.3})",
+        params.cadence_steps_per_min
+    );
+    assert!((cadence - params.cadence_steps_per_min).abs() / params.cadence_steps_per_min < 0.03, "cadence {cadence}");
+    assert!((step - want_step).abs() < 0.02, "step length {step} m against {want_step} m");
 }

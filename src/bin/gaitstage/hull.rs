@@ -2,9 +2,11 @@
 //! frameset ([`gaitrig::stage::hull`]) in place of the ARA, then the gait
 //! analysis on those meshes. On the synthetic rig it also scores each
 //! keyframe's silhouettes against the renderer's exact masks (IoU per camera)
-//! and each hull against the digital actor's true mesh (C2C per region), and
-//! takes the keypoints that assign footprints to feet from the actor (the
-//! truth, labelled as such) until markerless keypoints are merged.
+//! and each hull against the digital actor's true mesh (C2C per region). The
+//! keypoints that assign footprints to feet are the markerless reconstruction
+//! of the same framesets (in `<out>/markerless/`) when the calibration has
+//! extrinsics; on the synthetic rig without one, the actor's truth, labelled
+//! as such.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -182,7 +184,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     bar.finish_and_clear();
     let (keyframes, stats) = stage.finish();
     let iou = iou_summary(&iou.borrow());
-    finish(&a, &rig, actor_ref, &keyframes, &stats, input_summary, &ticks, &truth_t, &iou)
+    finish(&a, &rig, recording.as_ref(), actor_ref, &keyframes, &stats, input_summary, &ticks, &truth_t, &iou)
 }
 
 fn iou_summary(iou: &BTreeMap<String, IouStats>) -> serde_json::Value {
@@ -199,6 +201,7 @@ fn iou_summary(iou: &BTreeMap<String, IouStats>) -> serde_json::Value {
 fn finish(
     a: &RunArgs,
     rig: &RigConfig,
+    recording: Option<&gaitrig::record::reader::Recording>,
     actor: Option<&Actor>,
     keyframes: &[gaitrig::stage::hull::HullKeyframe],
     stats: &gaitrig::stage::hull::HullStats,
@@ -244,37 +247,75 @@ fn finish(
     let mesh_dir = a.out.join("meshes");
     let staged = a.out.join("staged");
     std::fs::create_dir_all(&staged)?;
-    // Keypoints: the digital actor's (truth), until markerless keypoints are merged.
-    let Some(actor) = actor else {
-        bail!(
-            "hull meshes need keypoints to assign footprints to feet; on a real rig that needs the markerless keypoints (not yet merged)"
-        )
-    };
-    println!("keypoints: the digital actor's TRUE keypoints (markerless keypoints not merged yet)");
+    // The truth time of every keyframe (synthetic rig), for the scores.
     let tick_of = |frame: u64| ticks.get(&frame).copied();
     let first_tick = ticks.get(&0).copied().unwrap_or(0);
-    let mut csv = String::from("frame,time_s,name,x,y,z\n");
-    let mut truth_times = BTreeMap::new();
-    for k in keyframes {
-        let tt = tick_of(k.frame).map_or(k.t, |tick| truth_t(tick, tick.saturating_sub(first_tick) as f64 * 1e-9));
-        truth_times.insert(k.frame, tt);
-        let kp = actor.keypoints_at(tt);
-        for key in Keypoint::ALL {
-            let p = kp[key.index()];
-            csv.push_str(&format!("{},{:.9},{},{:.9},{:.9},{:.9}\n", k.frame, k.t, key.name(), p.x, p.y, p.z));
-        }
-    }
+    let truth_times: BTreeMap<u64, f64> = keyframes
+        .iter()
+        .map(|k| {
+            (k.frame, tick_of(k.frame).map_or(k.t, |tick| truth_t(tick, tick.saturating_sub(first_tick) as f64 * 1e-9)))
+        })
+        .collect();
+    // The keypoints that assign footprints to feet: the markerless
+    // reconstruction of the same framesets when the calibration has
+    // extrinsics, else (the synthetic rig only) the actor's truth.
+    let cal = match recording {
+        Some(_) => crate::run::markerless_calibration(a, recording)?,
+        None => None,
+    };
     let kp_path = staged.join("keypoints.csv");
-    std::fs::write(&kp_path, csv).with_context(|| format!("cannot write {}", kp_path.display()))?;
+    let keypoints_label = match cal {
+        Some(cal) if crate::run::with_extrinsics(&cal) >= 2 => {
+            let dir = a.out.join("markerless");
+            crate::run::markerless_run(a, &cal, recording, &dir)?;
+            let from = dir.join("keypoints.csv");
+            let text = std::fs::read_to_string(&from).with_context(|| format!("cannot read {}", from.display()))?;
+            let keep: std::collections::BTreeSet<u64> = keyframes.iter().map(|k| k.frame).collect();
+            let mut csv = String::new();
+            for (i, line) in text.lines().enumerate() {
+                let frame = line.split(',').next().and_then(|f| f.parse::<u64>().ok());
+                if i == 0 || frame.is_some_and(|f| keep.contains(&f)) {
+                    csv.push_str(line);
+                    csv.push('\n');
+                }
+            }
+            std::fs::write(&kp_path, csv).with_context(|| format!("cannot write {}", kp_path.display()))?;
+            println!("keypoints: markerless, from the same framesets ({})", dir.display());
+            format!("markerless: BlazePose per camera, triangulated ({})", dir.display())
+        }
+        _ => {
+            let Some(actor) = actor else {
+                bail!(
+                    "hull meshes need keypoints to assign footprints to feet: give a recording and a calibration with extrinsics (--calibration), for the markerless keypoints"
+                )
+            };
+            println!(
+                "keypoints: the digital actor's TRUE keypoints (no calibration with extrinsics for markerless ones)"
+            );
+            let mut csv = String::from("frame,time_s,name,x,y,z\n");
+            for k in keyframes {
+                let kp = actor.keypoints_at(truth_times[&k.frame]);
+                for key in Keypoint::ALL {
+                    let p = kp[key.index()];
+                    csv.push_str(&format!("{},{:.9},{},{:.9},{:.9},{:.9}\n", k.frame, k.t, key.name(), p.x, p.y, p.z));
+                }
+            }
+            std::fs::write(&kp_path, csv).with_context(|| format!("cannot write {}", kp_path.display()))?;
+            "the digital actor's true keypoints".to_string()
+        }
+    };
     // Scores against the truth.
-    let scores = if a.score_every > 0 { score(a, actor, keyframes, &truth_times)? } else { serde_json::Value::Null };
+    let scores = match actor {
+        Some(actor) if a.score_every > 0 => score(a, actor, keyframes, &truth_times)?,
+        _ => serde_json::Value::Null,
+    };
     let report_dir = a.out.join("report");
     let summary = serde_json::json!({
         "input": input_summary,
         "meshes": "hull",
         "hull": stats,
         "keyframes": keyframes,
-        "keypoints": "the digital actor's true keypoints (markerless keypoints not merged yet)",
+        "keypoints": keypoints_label,
         "silhouette_iou": iou,
         "scores": scores,
         "report": report_dir,

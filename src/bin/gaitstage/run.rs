@@ -150,7 +150,7 @@ pub(crate) fn spinner(what: &'static str) -> ProgressBar {
 
 /// The calibration for the markerless path: `--calibration`, else the
 /// recording's, else (live) the one next to the rig configuration.
-fn markerless_calibration(
+pub(crate) fn markerless_calibration(
     a: &RunArgs,
     recording: Option<&gaitrig::record::reader::Recording>,
 ) -> Result<Option<gaitrig::calib::store::Calibration>> {
@@ -169,7 +169,7 @@ fn markerless_calibration(
     Ok(None)
 }
 
-fn with_extrinsics(cal: &gaitrig::calib::store::Calibration) -> usize {
+pub(crate) fn with_extrinsics(cal: &gaitrig::calib::store::Calibration) -> usize {
     cal.cameras.iter().filter(|c| c.extrinsics.is_some()).count()
 }
 
@@ -184,13 +184,13 @@ pub fn run(a: RunArgs) -> Result<()> {
             bail!("--videos and --pose-json need --calibration (calibration.toml or Pose2Sim Calib.toml)")
         };
         let cal = gaitrig::markerless::rig::load_calibration(p)?;
-        return markerless_run(&a, &cal, None);
+        return markerless_run(&a, &cal, None, &a.out);
     }
     if a.ara_config.is_none() && !a.synthetic {
         let recording = a.recording.as_deref().map(gaitrig::record::reader::Recording::open).transpose()?;
         let cal = markerless_calibration(&a, recording.as_ref())?;
         match cal {
-            Some(cal) if with_extrinsics(&cal) >= 2 => return markerless_run(&a, &cal, recording.as_ref()),
+            Some(cal) if with_extrinsics(&cal) >= 2 => return markerless_run(&a, &cal, recording.as_ref(), &a.out),
             cal => {
                 let what = match &cal {
                     None => "there is no calibration (none recorded, no --calibration)".to_string(),
@@ -364,10 +364,11 @@ pub fn run(a: RunArgs) -> Result<()> {
     crate::viz::export(&a.out, recording.as_ref(), rig.as_ref(), a.calibration.as_deref()).map(|_| ())
 }
 
-fn markerless_run(
+pub(crate) fn markerless_run(
     a: &RunArgs,
     cal: &gaitrig::calib::store::Calibration,
     recording: Option<&gaitrig::record::reader::Recording>,
+    out: &std::path::Path,
 ) -> Result<()> {
     let rig = match recording {
         Some(rec) => input::recorded_rig(rec)?.map(|(_, cfg)| cfg),
@@ -380,7 +381,7 @@ fn markerless_run(
         options.fps = Some(a.fps);
     }
     let settings = crate::markerless::Settings {
-        out: a.out.clone(),
+        out: out.to_path_buf(),
         options,
         hips: gaitrig::markerless::HipModel::Landmarks,
         up: a.up,
