@@ -13,7 +13,8 @@
 //!    the digital actor's meshes at the keyframes) to the gait report.
 //! 5. With the calibration, reconstructs the start of the recording from its
 //!    pixels (`gaitstage run`, markerless: BlazePose per camera,
-//!    triangulation) to a second gait report.
+//!    triangulation) to a second gait report, and prints the keypoints' 3D
+//!    error against the digital actor's truth.
 //!
 //! It writes a summary (`summary.json`) of every step.
 
@@ -279,7 +280,26 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 .with_context(|| format!("cannot run {}", gaitstage.display()))?;
             ok &= st.success();
             println!("gait report from the pixels: {}", dir.join("report").display());
-            markerless = serde_json::json!({ "ok": st.success(), "report": dir.join("report") });
+            let errors = if st.success() {
+                match markerless_errors(&config_path, &recording, &dir.join("keypoints.csv")) {
+                    Ok(table) => {
+                        println!("\nmarkerless keypoints against the digital actor's truth (3D error, mm):");
+                        println!("  {:<8} {:>7} {:>7} {:>7}", "keypoint", "median", "p95", "frames");
+                        for r in &table {
+                            println!("  {:<8} {:>7.1} {:>7.1} {:>7}", r.keypoint, r.median_mm, r.p95_mm, r.frames);
+                        }
+                        serde_json::to_value(&table)?
+                    }
+                    Err(e) => {
+                        ok = false;
+                        println!("cannot compare the markerless keypoints with the truth: {e:#}");
+                        serde_json::Value::Null
+                    }
+                }
+            } else {
+                serde_json::Value::Null
+            };
+            markerless = serde_json::json!({ "ok": st.success(), "report": dir.join("report"), "error_mm": errors });
         }
     }
 
@@ -463,4 +483,56 @@ fn wait_ready(socket: &Path, daemon: &mut DaemonGuard, log: &Path) -> Result<()>
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// One keypoint's 3D error against the actor's truth.
+#[derive(serde::Serialize)]
+struct KeypointError {
+    keypoint: &'static str,
+    median_mm: f64,
+    p95_mm: f64,
+    frames: usize,
+}
+
+/// The markerless keypoints (`keypoints.csv`, frame = frameset index of the
+/// recording) against the digital actor's truth at each frameset's tick.
+fn markerless_errors(config: &Path, recording: &Path, keypoints: &Path) -> Result<Vec<KeypointError>> {
+    use gaitrig::body::Keypoint;
+    let rig = gaitrig::config::load(config)?;
+    let cam = rig.cameras.first().context("the rig has no camera")?;
+    let (params, frames_per_cycle) = gaitrig::source::synthetic::actor_for(&rig, cam.mode.fps);
+    let actor = gaitrig::sim::actor::Actor::new(params)?;
+    let rec = gaitrig::record::reader::Recording::open(recording)?;
+    let mut ticks = Vec::new();
+    gaitrig::stage::input::from_recording(&rec, &mut |(tick, _)| {
+        ticks.push(tick);
+        Ok(())
+    })?;
+    let mut errors: Vec<Vec<f64>> = vec![Vec::new(); Keypoint::ALL.len()];
+    let text = std::fs::read_to_string(keypoints).with_context(|| format!("cannot read {}", keypoints.display()))?;
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = || anyhow::anyhow!("line {}: not frame,time_s,name,x,y,z: {}", n + 1, keypoints.display());
+        let frame: usize = f.first().and_then(|v| v.parse().ok()).ok_or_else(bad)?;
+        let Some(key) = Keypoint::ALL.iter().copied().find(|k| Some(&k.name()) == f.get(2)) else { continue };
+        let v = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).ok_or_else(bad);
+        let p = nalgebra::Point3::new(v(3)?, v(4)?, v(5)?);
+        let Some(&tick) = ticks.get(frame) else { continue };
+        let t = gaitrig::source::synthetic::actor_time(
+            gaitrig::clock::MonoNs(tick),
+            cam.mode.period_ns(),
+            frames_per_cycle,
+            actor.cycle_s(),
+        );
+        errors[key.index()].push((p - actor.keypoints_at(t)[key]).norm() * 1e3);
+    }
+    Ok(Keypoint::ALL
+        .iter()
+        .map(|k| {
+            let e = &mut errors[k.index()];
+            e.sort_by(f64::total_cmp);
+            let q = |x: f64| if e.is_empty() { f64::NAN } else { e[((e.len() - 1) as f64 * x).round() as usize] };
+            KeypointError { keypoint: k.name(), median_mm: q(0.5), p95_mm: q(0.95), frames: e.len() }
+        })
+        .collect())
 }
