@@ -564,7 +564,8 @@ impl Encoder {
 /// 3 s, one file per camera named after it (H.264 for cam0-cam3, MJPEG for
 /// the others), with the truth calibration: the keypoints from BlazePose and
 /// triangulation within the pixel test's bounds, the cadence within 2 %; a
-/// file of another frame rate is refused, naming both files and rates.
+/// camera calibrated for another image size is named and left out; a file
+/// of another frame rate is refused, naming both files and rates.
 #[test]
 fn videos_made_elsewhere_reconstruct_within_the_bounds_and_another_rate_is_named() {
     let dir = tempfile::tempdir().unwrap();
@@ -624,6 +625,31 @@ fn videos_made_elsewhere_reconstruct_within_the_bounds_and_another_rate_is_named
     let want = truth.actor.params().cadence_steps_per_min;
     println!("videos: cadence {cadence:.2} steps/min, the actor's {want:.2}");
     assert!((cadence - want).abs() / want < 0.02, "cadence {cadence} vs {want}");
+
+    // A calibration made for another image size than cam5's videos: cam5 is
+    // named and left out, the others are reconstructed.
+    let mut other = truth.calibration();
+    let c5 = other.cameras.iter_mut().find(|c| c.id == "cam5").unwrap();
+    (c5.image_width, c5.image_height) = (1280, 720);
+    let other_path = dir.path().join("calibration-720p-cam5.toml");
+    gaitrig::calib::store::save(&other, &other_path).unwrap();
+    let sized = dir.path().join("sized");
+    let o = gaitstage(&[
+        "run",
+        "--videos",
+        &paths.join(","),
+        "--calibration",
+        other_path.to_str().unwrap(),
+        "--framesets",
+        "60",
+        "--out",
+        sized.to_str().unwrap(),
+    ]);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("camera cam5 is calibrated for 1280x720 but its images are 640x360"), "{log}");
+    assert!(log.contains("6 of 7 cameras calibrated inside and out"), "{log}");
+    assert!(sized.join("report/gait.json").is_file(), "{log}");
 
     // cam6 at 30 fps beside the others at 60: refused, both named.
     let mut mixed = paths.clone();
