@@ -509,22 +509,18 @@ fn markerless_errors(config: &Path, recording: &Path, keypoints: &Path) -> Resul
         Ok(())
     })?;
     let mut errors: Vec<Vec<f64>> = vec![Vec::new(); Keypoint::ALL.len()];
-    let text = std::fs::read_to_string(keypoints).with_context(|| format!("cannot read {}", keypoints.display()))?;
-    for (n, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let bad = || anyhow::anyhow!("line {}: not frame,time_s,name,x,y,z: {}", n + 1, keypoints.display());
-        let frame: usize = f.first().and_then(|v| v.parse().ok()).ok_or_else(bad)?;
-        let Some(key) = Keypoint::ALL.iter().copied().find(|k| Some(&k.name()) == f.get(2)) else { continue };
-        let v = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).ok_or_else(bad);
-        let p = nalgebra::Point3::new(v(3)?, v(4)?, v(5)?);
-        let Some(&tick) = ticks.get(frame) else { continue };
+    let file = std::fs::File::open(keypoints).with_context(|| format!("cannot read {}", keypoints.display()))?;
+    let rows = gaitrig::csvfile::read_keypoint_rows(file).with_context(|| keypoints.display().to_string())?;
+    for r in &rows.rows {
+        let (Some([x, y, z]), Some(&tick)) = (r.xyz, ticks.get(r.frame as usize)) else { continue };
         let t = gaitrig::source::synthetic::actor_time(
             gaitrig::clock::MonoNs(tick),
             cam.mode.period_ns(),
             frames_per_cycle,
             actor.cycle_s(),
         );
-        errors[key.index()].push((p - actor.keypoints_at(t)[key]).norm() * 1e3);
+        errors[r.keypoint.index()]
+            .push((nalgebra::Point3::new(x, y, z) - actor.keypoints_at(t)[r.keypoint]).norm() * 1e3);
     }
     Ok(Keypoint::ALL
         .iter()

@@ -259,27 +259,26 @@ fn finish(
     // The keypoints that assign footprints to feet: the markerless
     // reconstruction of the same framesets when the calibration has
     // extrinsics, else (the synthetic rig only) the actor's truth.
-    let cal = match recording {
-        Some(_) => crate::run::markerless_calibration(a, recording)?,
-        None => None,
-    };
+    let cal = if recording.is_some() { crate::run::markerless_calibration(a, recording)? } else { None };
     let kp_path = staged.join("keypoints.csv");
+    let mut csv = String::from("frame,time_s,name,x,y,z\n");
+    let mut push = |frame: u64, t: f64, key: Keypoint, [x, y, z]: [f64; 3]| {
+        csv.push_str(&format!("{frame},{t:.9},{},{x:.9},{y:.9},{z:.9}\n", key.name()));
+    };
     let keypoints_label = match cal {
         Some(cal) if crate::run::with_extrinsics(&cal) >= 2 => {
             let dir = a.out.join("markerless");
             crate::run::markerless_run(a, &cal, recording, &dir)?;
+            // The hull's keyframes only.
             let from = dir.join("keypoints.csv");
-            let text = std::fs::read_to_string(&from).with_context(|| format!("cannot read {}", from.display()))?;
-            let keep: std::collections::BTreeSet<u64> = keyframes.iter().map(|k| k.frame).collect();
-            let mut csv = String::new();
-            for (i, line) in text.lines().enumerate() {
-                let frame = line.split(',').next().and_then(|f| f.parse::<u64>().ok());
-                if i == 0 || frame.is_some_and(|f| keep.contains(&f)) {
-                    csv.push_str(line);
-                    csv.push('\n');
+            let file = std::fs::File::open(&from).with_context(|| format!("cannot read {}", from.display()))?;
+            let rows = gaitrig::csvfile::read_keypoint_rows(file).with_context(|| from.display().to_string())?;
+            let keep: BTreeMap<u64, f64> = keyframes.iter().map(|k| (k.frame, k.t)).collect();
+            for r in &rows.rows {
+                if let (Some(&t), Some(xyz)) = (keep.get(&r.frame), r.xyz) {
+                    push(r.frame, r.t.unwrap_or(t), r.keypoint, xyz);
                 }
             }
-            std::fs::write(&kp_path, csv).with_context(|| format!("cannot write {}", kp_path.display()))?;
             println!("keypoints: markerless, from the same framesets ({})", dir.display());
             format!("markerless: BlazePose per camera, triangulated ({})", dir.display())
         }
@@ -292,18 +291,17 @@ fn finish(
             println!(
                 "keypoints: the digital actor's TRUE keypoints (no calibration with extrinsics for markerless ones)"
             );
-            let mut csv = String::from("frame,time_s,name,x,y,z\n");
             for k in keyframes {
                 let kp = actor.keypoints_at(truth_times[&k.frame]);
                 for key in Keypoint::ALL {
                     let p = kp[key.index()];
-                    csv.push_str(&format!("{},{:.9},{},{:.9},{:.9},{:.9}\n", k.frame, k.t, key.name(), p.x, p.y, p.z));
+                    push(k.frame, k.t, key, [p.x, p.y, p.z]);
                 }
             }
-            std::fs::write(&kp_path, csv).with_context(|| format!("cannot write {}", kp_path.display()))?;
             "the digital actor's true keypoints".to_string()
         }
     };
+    std::fs::write(&kp_path, csv).with_context(|| format!("cannot write {}", kp_path.display()))?;
     // Scores against the truth.
     let scores = match actor {
         Some(actor) if a.score_every > 0 => score(a, actor, keyframes, &truth_times)?,
